@@ -1,0 +1,1 @@
+"""lqigdg code generation pipeline: spec -> design -> quantise -> render -> write."""

@@ -1,0 +1,163 @@
+"""Per-channel analysis of a verified design: poles, margins, attenuation, step metrics."""
+
+import warnings
+
+import control
+import numpy as np
+from scipy.linalg import sqrtm
+from scipy.optimize import minimize_scalar
+
+__all__ = ["analyse", "gain_margins", "hinf_norm", "step_metrics"]
+
+
+def _sigma_max(A, B, C, D, s):
+    n = A.shape[0]
+    G = C @ np.linalg.solve(s * np.eye(n) - A, B) + D
+    return float(np.linalg.svd(G, compute_uv=False)[0])
+
+
+def hinf_norm(A, B, C, D=None, *, dt=None, n_grid=1500):
+    """H∞ norm of a stable system by a log-frequency sweep refined by a bounded 1-D search.
+
+    ``dt=None`` means continuous time; otherwise the unit circle up to Nyquist is swept.
+    """
+    D = np.zeros((C.shape[0], B.shape[1])) if D is None else D
+    if dt is None:
+        w_hi = 1e3 * max(1.0, np.abs(np.linalg.eigvals(A)).max())
+        ws = np.concatenate([[0.0], np.logspace(-4, np.log10(w_hi), n_grid)])
+
+        def point(w):
+            return 1j * w
+    else:
+        ws = np.concatenate([[0.0], np.logspace(-4, np.log10(np.pi / dt), n_grid)])
+
+        def point(w):
+            return np.exp(1j * w * dt)
+
+    vals = np.array([_sigma_max(A, B, C, D, point(w)) for w in ws])
+    i = int(np.argmax(vals))
+    lo, hi = ws[max(i - 1, 0)], ws[min(i + 1, len(ws) - 1)]
+    if hi > lo:
+        r = minimize_scalar(
+            lambda w: -_sigma_max(A, B, C, D, point(w)), bounds=(lo, hi), method="bounded"
+        )
+        return max(vals[i], -r.fun), (r.x if -r.fun > vals[i] else ws[i])
+    return vals[i], ws[i]
+
+
+def step_metrics(Acl, Ts, *, angle_index=1, t_end=10.0):
+    """Unit set-point step on the linear closed loop in error coordinates.
+
+    With ``e = [rate, angle - ref, ∫(angle - ref)]`` and a constant reference, the error
+    state obeys ``e_{k+1} = Acl e_k`` from ``e_0 = [0, -1, 0]``; the angle is ``e[1] + 1``.
+    Returns rise time (10-90 %), 2 % settling time, overshoot (%) and final error.
+    """
+    n = round(t_end / Ts)
+    e = np.zeros(Acl.shape[0])
+    e[angle_index] = -1.0
+    y = np.empty(n + 1)
+    for k in range(n + 1):
+        y[k] = e[angle_index] + 1.0
+        e = Acl @ e
+    t = np.arange(n + 1) * Ts
+    t10 = t[np.argmax(y >= 0.1)] if np.any(y >= 0.1) else np.inf
+    t90 = t[np.argmax(y >= 0.9)] if np.any(y >= 0.9) else np.inf
+    outside = np.nonzero(np.abs(y - 1.0) > 0.02)[0]
+    settle = (
+        t[outside[-1] + 1]
+        if outside.size and outside[-1] + 1 <= n
+        else (0.0 if not outside.size else np.inf)
+    )
+    return {
+        "rise_time": float(t90 - t10),
+        "settling_time_2pct": float(settle),
+        "overshoot_pct": float(max(0.0, (y.max() - 1.0) * 100.0)),
+        "final_error": float(abs(y[-1] - 1.0)),
+    }
+
+
+def _stable_with_gain(A, B, K, k):
+    return np.abs(np.linalg.eigvals(A - k * (B @ K))).max() < 1.0
+
+
+def gain_margins(A, B, K, *, k_max=1e6, rtol=1e-6):
+    """Exact gain margins of ``u = -k K x`` (discrete): the range of k around 1 that stays stable.
+
+    Found by bisection on the closed loop's spectral radius rather than from phase
+    crossings, which python-control's ``stability_margins`` misses at the Nyquist frequency.
+
+    Returns
+    -------
+    (k_up, k_down) : float
+        Largest and smallest stabilising factors (``inf`` / ``0`` if unbounded).
+    """
+
+    def edge(lo, hi, ok_at_lo):
+        while hi / lo - 1 > rtol:
+            mid = np.sqrt(lo * hi)
+            if _stable_with_gain(A, B, K, mid) == ok_at_lo:
+                lo = mid
+            else:
+                hi = mid
+        return lo if ok_at_lo else hi
+
+    k = 2.0
+    while _stable_with_gain(A, B, K, k) and k < k_max:
+        k *= 2.0
+    up = float("inf") if k >= k_max else edge(k / 2.0, k, True)
+    k = 0.5
+    while _stable_with_gain(A, B, K, k) and k > 1 / k_max:
+        k /= 2.0
+    down = 0.0 if k <= 1 / k_max else edge(k, 2.0 * k, False)
+    return up, down
+
+
+def _margins(A, B, K, dt):
+    """Margins of ``L = K (zI - A)⁻¹ B`` broken at the plant input (negative feedback).
+
+    The integral-augmented plant is conditionally stable, so there are two gain margins:
+    how far the loop gain may rise (``gm_up_db``) and fall (``gm_down_db``, <= 0 dB).
+    """
+    up, down = gain_margins(A, B, K)
+    L = control.ss(A, B, K, np.zeros((1, 1)), dt)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _gm, pm, _sm, _wpc, wgc, _ = control.stability_margins(L)
+    return {
+        "gm_up_db": float(20 * np.log10(up)) if np.isfinite(up) else float("inf"),
+        "gm_down_db": float(20 * np.log10(down)) if down > 0 else float("-inf"),
+        "phase_margin_deg": float(pm),
+        "w_gain_crossover": float(wgc),
+    }
+
+
+def _perf_output(Q, R, K):
+    Qh = np.real(sqrtm(0.5 * (Q + Q.T)))
+    return np.vstack([Qh, -np.sqrt(R) * K])
+
+
+def analyse(cd):
+    """Closed-loop poles, margins at the plant input, attenuation and step metrics."""
+    p = cd.problem
+    K, Kd = cd.game.K, cd.game.Kd
+    Acl = cd.A - cd.Bu @ K
+    Awc = Acl + cd.Bd @ Kd
+    z = np.linalg.eigvals(Acl)
+    out = {
+        "poles_z": z,
+        "poles_s": np.log(z.astype(complex)) / cd.Ts,
+        "poles_worst_case_z": np.linalg.eigvals(Awc),
+        "margins": _margins(cd.A, cd.Bu, K, cd.Ts),
+        "margins_lqr": _margins(cd.A, cd.Bu, cd.K_lqr, cd.Ts),
+        "step": step_metrics(Acl, cd.Ts),
+        "step_lqr": step_metrics(cd.A - cd.Bu @ cd.K_lqr, cd.Ts),
+    }
+    # L2 gain from d (N·m) to z = [Q^½ x; R^½ u]: the game guarantees <= γ = √Rd (continuous).
+    gamma = float(np.sqrt(p.Rd))
+    c = cd.continuous
+    att_c = None
+    if c.ok:
+        att_c = hinf_norm(p.A - p.Bu @ c.K, p.Bd, _perf_output(p.Q, p.R, c.K))[0]
+    att_d = hinf_norm(Acl, cd.Bd, _perf_output(p.Q, p.R, K), dt=cd.Ts)[0]
+    out["attenuation"] = {"gamma": gamma, "continuous": att_c, "discrete": float(att_d)}
+    return out

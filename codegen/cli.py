@@ -1,0 +1,53 @@
+"""The ``lqigdg`` command line: ``design`` (this module), more subcommands as they land.
+
+Exit status: 0 success, 2 a bad spec or an infeasible design (message on stderr).
+"""
+
+import argparse
+import json
+import sys
+
+from .errors import InfeasibleDesignError, LqigdgError
+
+__all__ = ["main"]
+
+
+def _cmd_design(args):
+    from .design import design
+    from .report import design_json, design_text
+    from .spec import load_spec
+
+    d = design(load_spec(args.config))
+    if args.json:
+        print(json.dumps(design_json(d, continuous=args.continuous), indent=2, sort_keys=True))
+    else:
+        print(design_text(d, continuous=args.continuous))
+    d.require_feasible()
+    return 0
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="lqigdg", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("design", help="design and verify the game gains of a rig spec")
+    d.add_argument("config", help="rig spec (TOML)")
+    d.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    d.add_argument("--continuous", action="store_true", help="report the continuous-time game")
+    d.set_defaults(func=_cmd_design)
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except InfeasibleDesignError as e:
+        print(f"lqigdg: infeasible design: {e}", file=sys.stderr)
+        return 2
+    except LqigdgError as e:
+        print(f"lqigdg: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,227 @@
+"""Attitude EKF: its design from the spec and the double-precision reference implementation.
+
+State ``x = [p, q, r, φ, θ, ψ, b_x, b_y, b_z]`` (rates rad/s, ZYX Euler angles rad, gyro
+biases rad/s). Process model: eqs (15)-(20) from :mod:`codegen.model`, driven by the
+commanded moments and Ω_r, Euler-integrated over Ts; biases are random walks.
+Measurements, all through their nonlinear functions:
+
+* gyro ``ω + b`` (3),
+* accelerometer ``f_b(φ, θ) = g [sin θ, -sin φ cos θ, -cos φ cos θ]`` (3) — the gravity
+  direction itself, not angles computed beforehand,
+* heading: magnetometer ``Rᵀ m_n`` (3), or a yaw encoder ``ψ`` (1, wrapped innovation).
+
+The update processes the scalar measurements one at a time with the Joseph form,
+``P ← (I - k h) P (I - k h)ᵀ + k r kᵀ``, linearised once at the predicted state, which is
+algebraically the batch EKF for a diagonal R. The fixed-point core runs the same sequence.
+A scalar whose innovation exceeds ``innovation_gate`` σ is rejected and counted.
+
+Covariances at Ts from the sensor spec: a white noise of density N sampled at 1/Ts has
+variance ``N²/Ts``; quantisation adds ``LSB²/12``; a random walk of density N adds ``N² Ts``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from .model import (
+    RigModel,
+    gravity_body,
+    gravity_body_jacobian,
+    mag_body,
+    mag_body_jacobian,
+    rotation_nb,
+)
+
+__all__ = ["Ekf", "EkfDesign", "design_ekf"]
+
+NX = 9
+
+
+def wrap_pi(a):
+    """Wrap an angle to [-π, π)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class EkfDesign:
+    """Everything the EKF (reference and generated) needs, at the control period Ts."""
+
+    Ts: float
+    model: RigModel
+    gravity: float
+    field_ned: np.ndarray
+    heading: str  #: "magnetometer" or "yaw_encoder"
+    q_diag: np.ndarray  #: discrete process noise variances (9)
+    r_gyro: np.ndarray  #: measurement variances (3), (rad/s)²
+    r_accel: np.ndarray  #: (m/s²)²
+    r_heading: np.ndarray  #: (µT)² ×3 or rad² ×1
+    p0_diag: np.ndarray  #: initial covariance (9)
+    gate: float  #: innovation gate, σ
+    kind: str  #: "ekf" or "steady_state"
+
+    # ---- models -----------------------------------------------------------------------
+    def f(self, x, moments, omega_r):
+        """Discrete process model: one Euler step of eqs (15)-(20); biases held."""
+        xn = x.copy()
+        xn[:6] = x[:6] + self.Ts * self.model.state_derivative(x[:6], moments, omega_r)
+        xn[5] = wrap_pi(xn[5])
+        return xn
+
+    def F(self, x, omega_r):
+        """∂f/∂x (9×9)."""
+        F = np.eye(NX)
+        F[:6, :6] += self.Ts * self.model.state_jacobian(x[:6], omega_r)
+        return F
+
+    def h(self, x):
+        """Stacked measurement prediction ``[gyro(3), accel(3), heading(3 or 1)]``."""
+        ang = x[3:6]
+        head = mag_body(ang, self.field_ned) if self.heading == "magnetometer" else x[5:6]
+        return np.concatenate([x[:3] + x[6:9], gravity_body(ang, self.gravity), head])
+
+    def H(self, x):
+        """∂h/∂x."""
+        ang = x[3:6]
+        nh = 3 if self.heading == "magnetometer" else 1
+        H = np.zeros((6 + nh, NX))
+        H[:3, :3] = np.eye(3)
+        H[:3, 6:9] = np.eye(3)
+        H[3:6, 3:6] = gravity_body_jacobian(ang, self.gravity)
+        if self.heading == "magnetometer":
+            H[6:9, 3:6] = mag_body_jacobian(ang, self.field_ned)
+        else:
+            H[6, 5] = 1.0
+        return H
+
+    @property
+    def r_diag(self):
+        return np.concatenate([self.r_gyro, self.r_accel, self.r_heading])
+
+    def steady_state_gain(self):
+        """Constant Kalman gain (9 × m) of the model linearised at level, at rest.
+
+        Solves the filter DARE ``P = F P Fᵀ + Q - F P Hᵀ (H P Hᵀ + R)⁻¹ H P Fᵀ`` for the
+        a-priori covariance and returns ``K = P Hᵀ (H P Hᵀ + R)⁻¹``.
+        """
+        x0 = np.zeros(NX)
+        F, H, R = self.F(x0, 0.0), self.H(x0), np.diag(self.r_diag)
+        Q = np.diag(np.maximum(self.q_diag, 1e-12 * self.q_diag.max()))
+        P = solve_discrete_are(F.T, H.T, Q, R)
+        return P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+
+
+def design_ekf(spec):
+    """:class:`EkfDesign` of a spec's estimator at its control period."""
+    s, e, Ts = spec.sensors, spec.estimator, spec.control.Ts
+
+    def white(noise_density, lsb):
+        return noise_density**2 / Ts + lsb**2 / 12.0
+
+    q = np.zeros(NX)
+    q[:3] = e.rate_process_noise**2 * Ts
+    q[6:9] = s.gyro.bias_random_walk**2 * Ts
+    if e.heading == "magnetometer":
+        r_head = np.full(3, white(s.mag.noise_density, s.mag.resolution))
+    else:
+        enc = s.yaw_encoder
+        r_head = np.array([enc.noise**2 + enc.resolution**2 / 12.0])
+    p0 = np.concatenate(
+        [
+            np.full(3, e.initial_std_rate**2),
+            np.full(3, e.initial_std_angle**2),
+            np.full(3, e.initial_std_bias**2),
+        ]
+    )
+    return EkfDesign(
+        Ts=Ts,
+        model=RigModel.from_spec(spec),
+        gravity=s.gravity,
+        field_ned=np.array(s.mag.field_ned),
+        heading=e.heading,
+        q_diag=q,
+        r_gyro=np.full(3, white(s.gyro.noise_density, s.gyro.resolution)),
+        r_accel=np.full(3, white(s.accel.noise_density, s.accel.resolution)),
+        r_heading=r_head,
+        p0_diag=p0,
+        gate=e.innovation_gate,
+        kind=e.kind,
+    )
+
+
+class Ekf:
+    """Double-precision reference EKF (full covariance or constant gain).
+
+    Parameters
+    ----------
+    design : EkfDesign
+    x0 : array_like, optional
+        Initial state (default zeros).
+    """
+
+    def __init__(self, design, x0=None):
+        self.d = design
+        self.K_ss = design.steady_state_gain() if design.kind == "steady_state" else None
+        self.reset(x0)
+
+    def reset(self, x0=None):
+        self.x = np.zeros(NX) if x0 is None else np.array(x0, dtype=float)
+        self.P = np.diag(self.d.p0_diag)
+        self.rejected = 0
+
+    def align(self, accel, heading):
+        """Initialise the attitude from one accelerometer and heading sample.
+
+        ``φ = atan2(-f_y, -f_z)``, ``θ = atan2(f_x, √(f_y² + f_z²))``; with a magnetometer,
+        ψ is the field's heading after de-rotating by φ and θ, relative to the local field's
+        own declination ``atan2(m_E, m_N)``. Rates and biases are left at zero.
+        """
+        fx, fy, fz = accel
+        phi = np.arctan2(-fy, -fz)
+        th = np.arctan2(fx, np.hypot(fy, fz))
+        if self.d.heading == "magnetometer":
+            m = rotation_nb([phi, th, 0.0]) @ np.asarray(heading, dtype=float)  # level frame
+            mn = self.d.field_ned
+            psi = np.arctan2(mn[1], mn[0]) - np.arctan2(m[1], m[0])
+        else:
+            psi = heading[0]
+        self.x[3:6] = [phi, th, wrap_pi(psi)]
+
+    def predict(self, moments, omega_r=0.0):
+        """Propagate state and covariance one period with the commanded moments (N·m)."""
+        F = self.d.F(self.x, omega_r)
+        self.x = self.d.f(self.x, moments, omega_r)
+        if self.K_ss is None:
+            self.P = F @ self.P @ F.T + np.diag(self.d.q_diag)
+            self.P = 0.5 * (self.P + self.P.T)
+
+    def update(self, z):
+        """Fuse one stacked measurement ``[gyro, accel, heading]``; returns innovations."""
+        z = np.asarray(z, dtype=float)
+        nu = z - self.d.h(self.x)
+        if self.d.heading == "yaw_encoder":
+            nu[-1] = wrap_pi(nu[-1])
+        if self.K_ss is not None:
+            self.x = self.x + self.K_ss @ nu
+        else:
+            H, r = self.d.H(self.x), self.d.r_diag
+            x_pred = self.x.copy()
+            for i in range(len(z)):
+                h = H[i]
+                s = h @ self.P @ h + r[i]
+                innov = nu[i] - h @ (self.x - x_pred)
+                if innov * innov > self.d.gate**2 * s:
+                    self.rejected += 1
+                    continue
+                k = self.P @ h / s
+                self.x = self.x + k * innov
+                IKH = np.eye(NX) - np.outer(k, h)
+                self.P = IKH @ self.P @ IKH.T + r[i] * np.outer(k, k)
+            self.P = 0.5 * (self.P + self.P.T)
+        self.x[5] = wrap_pi(self.x[5])
+        return nu
+
+    def step(self, moments, omega_r, z):
+        """One control period: predict with the last commanded moments, then update."""
+        self.predict(moments, omega_r)
+        return self.update(z)

@@ -1,0 +1,313 @@
+"""The 3-DoF rig model: the single source of truth for the plant's equations.
+
+Everything that needs the plant imports it from here: the design's linearisation, the
+EKF's process and measurement models, the simulator in ``hil/``, and identification.
+
+State ``x = [p, q, r, φ, θ, ψ]`` (body rates rad/s, ZYX Euler angles rad). The model is
+held in the paper's ρ form, eqs (21)-(23), written with body moments:
+
+.. math::
+
+    \\dot p = α_1 q r + α_2 q Ω_r + κ_x (u_{roll} + d_{roll})
+
+    \\dot q = β_1 p r - β_2 p Ω_r + κ_y (u_{pitch} + d_{pitch})
+
+    \\dot r = γ_1 p q + κ_z (u_{yaw} + d_{yaw})
+
+with ``κ_x = α_3 / (b d_cg)``, ``κ_y = β_3 / (b d_cg)``, ``κ_z = γ_2 / d``. So ρ's input
+gains α3, β3, γ2 act on squared-speed differentials (rad²/s²): α3 multiplies
+``Ω_2² - Ω_4²``, β3 ``Ω_1² - Ω_3²``, γ2 ``Ω_1² - Ω_2² + Ω_3² - Ω_4²``; moments and
+disturbances are in N·m. From the inertia form, eqs (15)-(17):
+``α1 = (Iyy-Izz)/Ixx, α2 = Ir/Ixx, α3 = b d_cg/Ixx, β1 = (Izz-Ixx)/Iyy, β2 = Ir/Iyy,
+β3 = b d_cg/Iyy, γ1 = (Ixx-Iyy)/Izz, γ2 = d/Izz``.
+
+Deviations from the paper's text (see docs/paper-notes.md):
+
+* eq (2) prints ``(I_zz - I_zz)``; the Euler equation has ``(I_zz - I_xx)`` as eq (16).
+* eq (16) divides the gyroscopic term by ``I_xx``; it is ``I_rotor / I_yy``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "RigModel",
+    "euler_rates",
+    "gravity_body",
+    "gravity_body_jacobian",
+    "mag_body",
+    "mag_body_jacobian",
+    "rotation_nb",
+]
+
+# Mixer signs (eqs 8-14): rotor i contributes sign * Ω_i² to each squared-speed differential.
+ROLL_SIGN = np.array([0.0, 1.0, 0.0, -1.0])
+PITCH_SIGN = np.array([1.0, 0.0, -1.0, 0.0])
+YAW_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
+RESIDUAL_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])  # eq (7)
+
+
+@dataclass(frozen=True)
+class RigModel:
+    """Nonlinear rigid-body model of the rig in ρ form.
+
+    Build it with :meth:`from_spec`; the constructor takes the numbers directly.
+    """
+
+    alpha1: float
+    alpha2: float
+    alpha3: float
+    beta1: float
+    beta2: float
+    beta3: float
+    gamma1: float
+    gamma2: float
+    b: float
+    d: float
+    d_cg: float
+    omega_mean: float
+    omega_min: float
+    omega_max: float
+    time_constant: float
+
+    @classmethod
+    def from_spec(cls, spec, *, form=None):
+        """Model of ``spec``: its ρ if ``form == "identified"``, else from its inertias."""
+        form = form or spec.model_form
+        r = spec.rotor
+        rho = spec.rho if form == "identified" else rho_from_inertia(spec.inertia, r)
+        return cls(
+            **rho,
+            b=r.b,
+            d=r.d,
+            d_cg=r.d_cg,
+            omega_mean=r.omega_mean,
+            omega_min=r.omega_min,
+            omega_max=r.omega_max,
+            time_constant=r.time_constant,
+        )
+
+    # ---- input effectiveness -------------------------------------------------------
+    @property
+    def kappa(self):
+        """Moment effectiveness ``[κ_x, κ_y, κ_z]``, rad/s² per N·m (= 1/I in inertia form)."""
+        bd = self.b * self.d_cg
+        return np.array([self.alpha3 / bd, self.beta3 / bd, self.gamma2 / self.d])
+
+    @property
+    def rho(self):
+        """ρ = (α1, α2, α3, β1, β2, β3, γ1, γ2) as a dict."""
+        names = ("alpha1", "alpha2", "alpha3", "beta1", "beta2", "beta3", "gamma1", "gamma2")
+        return {k: getattr(self, k) for k in names}
+
+    # ---- rotors: eqs (7)-(14) --------------------------------------------------------
+    def moments(self, omega):
+        """Body moments ``[u_roll, u_pitch, u_yaw]`` (N·m) from rotor speeds (rad/s), eqs 8-10."""
+        w2 = np.asarray(omega, dtype=float) ** 2
+        bd = self.b * self.d_cg
+        return np.array([bd * ROLL_SIGN @ w2, bd * PITCH_SIGN @ w2, self.d * YAW_SIGN @ w2])
+
+    @staticmethod
+    def residual_speed(omega):
+        """Ω_r = -Ω1 + Ω2 - Ω3 + Ω4 (rad/s), eq (7)."""
+        return float(RESIDUAL_SIGN @ np.asarray(omega, dtype=float))
+
+    @property
+    def moment_limits(self):
+        """Largest moment magnitudes ``[roll, pitch, yaw]`` the mixer can produce around Ω_mean."""
+        hi, lo = self.omega_max**2, self.omega_min**2
+        head = min(hi - self.omega_mean**2, self.omega_mean**2 - lo)
+        bd = self.b * self.d_cg
+        return np.array([2 * bd * head, 2 * bd * head, 4 * self.d * head])
+
+    def mix(self, moments):
+        """Rotor speeds (rad/s) for demanded moments, eqs (11)-(14), clamped with priority.
+
+        Roll and pitch act on disjoint rotor pairs (2-4 and 1-3); each is limited to the
+        squared-speed headroom around Ω_mean first. Yaw then gets what the four rotors
+        still allow, so roll and pitch are never given up for yaw.
+
+        Returns
+        -------
+        omega : ndarray, shape (4,)
+            Rotor speed commands, rad/s, within [Ω_min, Ω_max].
+        achieved : ndarray, shape (3,)
+            The moments those speeds produce, N·m (for anti-windup).
+        """
+        u = np.asarray(moments, dtype=float)
+        m2, lo, hi = self.omega_mean**2, self.omega_min**2, self.omega_max**2
+        head = min(hi - m2, m2 - lo)
+        bd = self.b * self.d_cg
+        half_roll = np.clip(u[0] / (2 * bd), -head, head)
+        half_pitch = np.clip(u[1] / (2 * bd), -head, head)
+        s = m2 + ROLL_SIGN * half_roll + PITCH_SIGN * half_pitch
+        yaw = u[2] / (4 * self.d)
+        # per rotor: lo <= s_i + sign_i*yaw <= hi
+        up = np.where(YAW_SIGN > 0, hi - s, s - lo)
+        down = np.where(YAW_SIGN > 0, s - lo, hi - s)
+        yaw = float(np.clip(yaw, -down.min(), up.min()))
+        s = np.clip(s + YAW_SIGN * yaw, lo, hi)
+        omega = np.sqrt(s)
+        return omega, self.moments(omega)
+
+    # ---- rigid body: eqs (15)-(23) --------------------------------------------------
+    def rate_derivatives(self, rates, moments, omega_r=0.0, disturbance=(0.0, 0.0, 0.0)):
+        """``[ṗ, q̇, ṙ]`` (rad/s²), eqs (21)-(23) with moments in N·m."""
+        p, q, r = rates
+        k = self.kappa
+        m = np.asarray(moments, dtype=float) + np.asarray(disturbance, dtype=float)
+        return np.array(
+            [
+                self.alpha1 * q * r + self.alpha2 * q * omega_r + k[0] * m[0],
+                self.beta1 * p * r - self.beta2 * p * omega_r + k[1] * m[1],
+                self.gamma1 * p * q + k[2] * m[2],
+            ]
+        )
+
+    def state_derivative(self, x, moments, omega_r=0.0, disturbance=(0.0, 0.0, 0.0)):
+        """ẋ of the six-state model, eqs (15)-(20)."""
+        x = np.asarray(x, dtype=float)
+        return np.concatenate(
+            [
+                self.rate_derivatives(x[:3], moments, omega_r, disturbance),
+                euler_rates(x[:3], x[3:6]),
+            ]
+        )
+
+    def state_jacobian(self, x, omega_r=0.0):
+        """∂ẋ/∂x (6×6) of :meth:`state_derivative` (moments enter linearly)."""
+        p, q, r, phi, th, _ = np.asarray(x, dtype=float)
+        J = np.zeros((6, 6))
+        J[0, 1] = self.alpha1 * r + self.alpha2 * omega_r
+        J[0, 2] = self.alpha1 * q
+        J[1, 0] = self.beta1 * r - self.beta2 * omega_r
+        J[1, 2] = self.beta1 * p
+        J[2, 0] = self.gamma1 * q
+        J[2, 1] = self.gamma1 * p
+        J[3:6, :] = _euler_rates_jacobian(np.array([p, q, r]), phi, th)
+        return J
+
+    def linearize(self, channel):
+        """Per-channel linear model about level, eqs (27)-(29): x = [rate, angle].
+
+        Returns
+        -------
+        A : ndarray, shape (2, 2)
+        B : ndarray, shape (2, 1)
+            Input (and, eq 27, disturbance) matrix; u in N·m.
+        """
+        i = ("roll", "pitch", "yaw").index(channel)
+        A = np.array([[0.0, 0.0], [1.0, 0.0]])
+        B = np.array([[self.kappa[i]], [0.0]])
+        return A, B
+
+
+def rho_from_inertia(inertia, rotor):
+    """ρ of the inertia form (eqs 15-17 mapped onto eqs 21-23), with the corrected eq (16)."""
+    ixx, iyy, izz, ir = inertia.Ixx, inertia.Iyy, inertia.Izz, inertia.Irotor
+    bd = rotor.b * rotor.d_cg
+    return {
+        "alpha1": (iyy - izz) / ixx,
+        "alpha2": ir / ixx,
+        "alpha3": bd / ixx,
+        "beta1": (izz - ixx) / iyy,
+        "beta2": ir / iyy,  # paper eq (16): I_rotor / I_xx (typo)
+        "beta3": bd / iyy,
+        "gamma1": (ixx - iyy) / izz,
+        "gamma2": rotor.d / izz,
+    }
+
+
+def euler_rates(rates, angles):
+    """``[φ̇, θ̇, ψ̇]`` from body rates, eqs (18)-(20) (singular at θ = ±90°)."""
+    p, q, r = rates
+    phi, th = angles[0], angles[1]
+    sp, cp, ct = np.sin(phi), np.cos(phi), np.cos(th)
+    w = q * sp + r * cp
+    return np.array([p + w * np.tan(th), q * cp - r * sp, w / ct])
+
+
+def _euler_rates_jacobian(rates, phi, th):
+    _, q, r = rates
+    sp, cp, tt, ct = np.sin(phi), np.cos(phi), np.tan(th), np.cos(th)
+    w = q * sp + r * cp
+    dw = q * cp - r * sp  # ∂w/∂φ
+    sec2 = 1.0 / ct**2
+    return np.array(
+        [
+            [1.0, sp * tt, cp * tt, dw * tt, w * sec2, 0.0],
+            [0.0, cp, -sp, -q * sp - r * cp, 0.0, 0.0],
+            [0.0, sp / ct, cp / ct, dw / ct, w * np.sin(th) * sec2, 0.0],
+        ]
+    )
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _drx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[0, 0, 0], [0, -s, -c], [0, c, -s]])
+
+
+def _dry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[-s, 0, c], [0, 0, 0], [-c, 0, -s]])
+
+
+def _drz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[-s, -c, 0], [c, -s, 0], [0, 0, 0]])
+
+
+def rotation_nb(angles):
+    """Body-to-NED rotation ``R = Rz(ψ) Ry(θ) Rx(φ)`` (ZYX Euler)."""
+    phi, th, psi = angles
+    return _rz(psi) @ _ry(th) @ _rx(phi)
+
+
+def gravity_body(angles, g):
+    """Accelerometer's ideal reading at the pivot: specific force in body axes, m/s².
+
+    ``f_b = -Rᵀ [0, 0, g] = g [sin θ, -sin φ cos θ, -cos φ cos θ]``.
+    """
+    phi, th = angles[0], angles[1]
+    return g * np.array([np.sin(th), -np.sin(phi) * np.cos(th), -np.cos(phi) * np.cos(th)])
+
+
+def gravity_body_jacobian(angles, g):
+    """∂f_b/∂[φ, θ, ψ] (3×3)."""
+    phi, th = angles[0], angles[1]
+    sp, cp, st, ct = np.sin(phi), np.cos(phi), np.sin(th), np.cos(th)
+    return g * np.array([[0.0, ct, 0.0], [-cp * ct, sp * st, 0.0], [sp * ct, cp * st, 0.0]])
+
+
+def mag_body(angles, field_ned):
+    """Magnetometer's ideal reading: ``m_b = Rᵀ m_n`` (same unit as ``field_ned``)."""
+    return rotation_nb(angles).T @ np.asarray(field_ned, dtype=float)
+
+
+def mag_body_jacobian(angles, field_ned):
+    """∂m_b/∂[φ, θ, ψ] (3×3)."""
+    phi, th, psi = angles
+    m = np.asarray(field_ned, dtype=float)
+    rx, ry, rz = _rx(phi), _ry(th), _rz(psi)
+    cols = [
+        (rz @ ry @ _drx(phi)).T @ m,
+        (rz @ _dry(th) @ rx).T @ m,
+        (_drz(psi) @ ry @ rx).T @ m,
+    ]
+    return np.column_stack(cols)

@@ -1,0 +1,1 @@
+"""Ground station: MAVLink link, telemetry store, commands, recording (see issue 5)."""

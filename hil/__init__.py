@@ -1,0 +1,1 @@
+"""Plant simulator, SITL and HIL loops (see issues 4 and 6)."""

@@ -1,0 +1,107 @@
+"""The ``lqigdg design`` command as a user runs it: output, JSON, exit status."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, raw_config
+from test_game import value_iteration
+
+
+def run(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_design_default_prints_tables_and_exits_0():
+    r = run("design", str(CONFIGS / "default.toml"))
+    assert r.returncode == 0, r.stderr
+    for word in (
+        "== roll",
+        "== pitch",
+        "== yaw",
+        "saddle",
+        "Rd minimum",
+        "Ts maximum",
+        "margins",
+        "design FEASIBLE",
+    ):
+        assert word in r.stdout
+
+
+def test_design_json_lets_anyone_rederive_the_gains():
+    r = run("design", str(CONFIGS / "default.toml"), "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert set(out["channels"]) == {"roll", "pitch", "yaw"}
+    for c in out["channels"].values():
+        assert c["state_order"] == ["rate", "angle_err", "int_angle_err"]
+        A, Bu, Bd, Q, W, N = (np.array(c[k]) for k in ("A", "Bu", "Bd", "Q", "W", "N"))
+        assert W[1, 1] < 0  # disturbance block negative
+        B = np.hstack([Bu, Bd])
+        P = value_iteration(A, B, Q, W, N)
+        F = np.linalg.solve(W + B.T @ P @ B, B.T @ P @ A + N.T)
+        np.testing.assert_allclose(np.array(c["K"]), F[:1], rtol=1e-6)
+        np.testing.assert_allclose(np.array(c["Kd"]), -F[1:], rtol=1e-6)
+        assert all(v["ok"] for v in c["checks"].values())
+        assert c["rd_min"] < c["Rd"] and c["ts_max"] > c["Ts"]
+        assert np.array(c["K_lqr"]).shape == (1, 3)
+
+
+def test_design_continuous_json():
+    r = run("design", str(CONFIGS / "default.toml"), "--json", "--continuous")
+    c = json.loads(r.stdout)["channels"]["roll"]
+    assert c["time"] == "continuous"
+    A, Bu, Q, K = (np.array(c[k]) for k in ("A", "Bu", "Q", "K"))
+    P = np.array(c["P"])
+    S = Bu @ Bu.T * (1 / c["R"] - 1 / c["Rd"])
+    np.testing.assert_allclose(A.T @ P + P @ A + Q - P @ S @ P, 0.0, atol=1e-9)
+    np.testing.assert_allclose(K, Bu.T @ P / c["R"], rtol=1e-12)
+
+
+def test_infeasible_paper_design_exits_2_and_emits_no_gains():
+    r = run("design", str(CONFIGS / "paper.toml"), "--json")
+    assert r.returncode == 2
+    assert "pitch" in r.stderr and "saddle" in r.stderr
+    assert "raise Rd" in r.stderr and "lower Ts" in r.stderr
+    out = json.loads(r.stdout)
+    assert out["feasible"] is False
+    for c in out["channels"].values():
+        assert c["K"] is None and c["Kd"] is None and c["P"] is None and c["K_lqr"] is None
+    r = run("design", str(CONFIGS / "paper.toml"))
+    assert r.returncode == 2 and "K      =" not in r.stdout
+
+
+def test_bad_spec_exits_2_naming_file_and_key(tmp_path):
+    import tomllib  # noqa: F401
+
+    d = raw_config("default")
+    text = (CONFIGS / "default.toml").read_text().replace("Ts = 0.004", "Ts = -0.004")
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    r = run("design", str(bad))
+    assert r.returncode == 2
+    assert f"{bad}: control.Ts: must be > 0" in r.stderr
+    assert d["control"]["Ts"] == 0.004
+
+
+def test_paper_augmentation_mode_exits_2_naming_the_mode(tmp_path):
+    text = (
+        (CONFIGS / "paper.toml")
+        .read_text()
+        .replace('augmentation = "integral_error"', 'augmentation = "paper"')
+    )
+    p = tmp_path / "lit.toml"
+    p.write_text(text)
+    r = run("design", str(p))
+    assert r.returncode == 2
+    assert "not stabilisable" in r.stderr and "int_rate" in r.stderr
+
+
+@pytest.mark.parametrize("args", [[], ["design"], ["nope"]])
+def test_usage_errors_exit_nonzero(args):
+    assert run(*args).returncode != 0

@@ -1,0 +1,153 @@
+"""EKF: Jacobians against finite differences, covariances from the spec, convergence."""
+
+import numpy as np
+import pytest
+
+from codegen.ekf import NX, Ekf, design_ekf
+from codegen.model import gravity_body, mag_body
+
+from conftest import modified
+from test_model import fd_jacobian
+
+
+@pytest.fixture(scope="module")
+def ekf_design(default_spec):
+    return design_ekf(default_spec)
+
+
+def encoder_spec():
+    def edit(d):
+        d["sensors"]["yaw_encoder"] = {"resolution": 0.0015, "noise": 0.001}
+        d["estimator"]["heading"] = "yaw_encoder"
+
+    return modified("default", edit)
+
+
+def test_covariances_from_sensor_spec(default_spec, ekf_design):
+    s, Ts = default_spec.sensors, default_spec.control.Ts
+    np.testing.assert_allclose(
+        ekf_design.r_gyro, s.gyro.noise_density**2 / Ts + s.gyro.resolution**2 / 12
+    )
+    np.testing.assert_allclose(
+        ekf_design.r_accel, s.accel.noise_density**2 / Ts + s.accel.resolution**2 / 12
+    )
+    np.testing.assert_allclose(ekf_design.q_diag[6:], s.gyro.bias_random_walk**2 * Ts)
+    np.testing.assert_allclose(
+        ekf_design.q_diag[:3], default_spec.estimator.rate_process_noise**2 * Ts
+    )
+
+
+@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
+@pytest.mark.parametrize("seed", range(3))
+def test_ekf_jacobians_against_finite_differences(default_spec, heading, seed):
+    d = design_ekf(default_spec if heading == "magnetometer" else encoder_spec())
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, NX) * [2, 2, 2, 0.7, 0.7, 2.5, 0.05, 0.05, 0.05]
+    u = rng.uniform(-0.3, 0.3, 3)
+    om_r = rng.uniform(-30, 30)
+    np.testing.assert_allclose(d.F(x, om_r), fd_jacobian(lambda v: d.f(v, u, om_r), x), atol=1e-7)
+    np.testing.assert_allclose(d.H(x), fd_jacobian(d.h, x), atol=1e-6)
+
+
+def simulate(d, bias, n, seed, x0_true, outlier_at=None, align=False):
+    """Truth by RK4 of the shared model, sensors by the shared measurement functions."""
+    rng = np.random.default_rng(seed)
+    m, Ts = d.model, d.Ts
+    x = np.array(x0_true, dtype=float)
+    ekf = Ekf(d)
+    errs, Ps = [], []
+    for k in range(n):
+        t = k * Ts
+        u = (
+            0.03 * np.array([np.sin(t), np.cos(0.7 * t), np.sin(0.3 * t)])
+            - 0.3 * x[:3]
+            - 0.2 * np.r_[x[3:5], 0]
+        )
+
+        def f(y, u=u):
+            return m.state_derivative(y, u)
+
+        k1 = f(x)
+        k2 = f(x + Ts / 2 * k1)
+        k3 = f(x + Ts / 2 * k2)
+        k4 = f(x + Ts * k3)
+        x = x + Ts / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        head = mag_body(x[3:], d.field_ned) if d.heading == "magnetometer" else x[5:6]
+        z = np.concatenate([x[:3] + bias, gravity_body(x[3:], d.gravity), head])
+        z = z + rng.normal(0, np.sqrt(d.r_diag))
+        if align and k == 0:
+            ekf.align(z[3:6], z[6:])
+        if outlier_at == k:
+            z[3] += 50.0  # accelerometer spike, 5 g
+        ekf.step(u, 0.0, z)
+        e = ekf.x - np.concatenate([x, bias])
+        e[5] = (e[5] + np.pi) % (2 * np.pi) - np.pi
+        errs.append(e)
+        Ps.append(ekf.P.copy())
+    return np.array(errs), Ps, ekf
+
+
+@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
+def test_ekf_converges_from_wrong_initial_attitude(default_spec, heading):
+    spec = default_spec if heading == "magnetometer" else encoder_spec()
+    d = design_ekf(spec)
+    bias = np.array(spec.sensors.gyro.bias)
+    e, Ps, _ = simulate(d, bias, 5000, seed=3, x0_true=[0, 0, 0, 0.3, -0.2, 1.0])
+    late = e[2500:]
+    rms_deg = np.rad2deg(np.sqrt((late[:, 3:6] ** 2).mean(axis=0)))
+    assert np.all(rms_deg[:2] < 0.1), rms_deg
+    assert rms_deg[2] < (1.0 if heading == "magnetometer" else 0.2), rms_deg
+    assert np.all(np.abs(late[-500:, 6:9].mean(axis=0)) < 1e-3)  # gyro bias learnt
+    # errors consistent with the filter's own covariance (normalised error ~ chi²(3))
+    nees = [
+        ei[3:6] @ np.linalg.solve(P[3:6, 3:6], ei[3:6])
+        for ei, P in zip(late, Ps[2500:], strict=True)
+    ]
+    assert np.mean(nees) < 3 * 3
+    for P in Ps[::250]:
+        np.testing.assert_allclose(P, P.T, atol=0)
+        assert np.linalg.eigvalsh(P).min() > 0
+
+
+def test_innovation_gate_rejects_an_outlier_without_corrupting_the_state(default_spec):
+    d = design_ekf(default_spec)
+    bias = np.array(default_spec.sensors.gyro.bias)
+    e_clean, _, ekf_clean = simulate(d, bias, 1200, seed=5, x0_true=np.zeros(6))
+    e_spike, _, ekf_spike = simulate(d, bias, 1200, seed=5, x0_true=np.zeros(6), outlier_at=1000)
+    assert ekf_spike.rejected == ekf_clean.rejected + 1
+    # a 5 g spike accepted would tilt the estimate by degrees; rejected, it leaves the run as it was
+    assert np.abs(e_spike[1000:, 3:6] - e_clean[1000:, 3:6]).max() < 1e-4  # rad
+
+
+def test_alignment_from_accelerometer_and_magnetometer(default_spec):
+    d = design_ekf(default_spec)
+    ang = np.array([0.3, -0.4, 2.5])
+    ekf = Ekf(d)
+    ekf.align(gravity_body(ang, d.gravity), mag_body(ang, d.field_ned))
+    np.testing.assert_allclose(ekf.x[3:6], ang, atol=1e-12)
+    ekf_e = Ekf(design_ekf(encoder_spec()))
+    ekf_e.align(gravity_body(ang, d.gravity), np.array([2.5]))
+    np.testing.assert_allclose(ekf_e.x[3:6], ang, atol=1e-12)
+
+
+def test_steady_state_gain_is_the_limit_of_the_ekf_at_rest(default_spec):
+    def edit(d):
+        d["estimator"]["kind"] = "steady_state"
+
+    d = design_ekf(modified("default", edit))
+    K = d.steady_state_gain()
+    # independent: iterate the filter's covariance recursion at level until it stops moving
+    x0 = np.zeros(NX)
+    F, H, R, Q = d.F(x0, 0.0), d.H(x0), np.diag(d.r_diag), np.diag(d.q_diag)
+    P = np.diag(d.p0_diag)
+    for _ in range(200000):
+        S = H @ P @ H.T + R
+        Kk = P @ H.T @ np.linalg.inv(S)
+        Pn = F @ (P - Kk @ H @ P) @ F.T + Q
+        if np.abs(Pn - P).max() < 1e-16:
+            break
+        P = Pn
+    np.testing.assert_allclose(K, P @ H.T @ np.linalg.inv(H @ P @ H.T + R), rtol=1e-4, atol=1e-9)
+    bias = np.array(default_spec.sensors.gyro.bias)
+    e, _, _ = simulate(d, bias, 4000, seed=4, x0_true=[0, 0, 0, 0.2, -0.1, 0.5], align=True)
+    assert np.rad2deg(np.sqrt((e[2000:, 3:5] ** 2).mean())) < 0.2
