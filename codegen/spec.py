@@ -27,6 +27,7 @@ __all__ = [
     "RHO_NAMES",
     "AccelSpec",
     "ChannelWeights",
+    "CodegenSpec",
     "ControlSpec",
     "EstimatorSpec",
     "GyroSpec",
@@ -232,6 +233,15 @@ class EstimatorSpec:
 
 
 @dataclass(frozen=True)
+class CodegenSpec:
+    """Options of the generated C (``[codegen]``)."""
+
+    prefix: str  #: C identifier prefix of every symbol and macro
+    margin: float  #: each declared range is multiplied by this before a Q format is chosen
+    tilt_limit: float  #: |roll|, |pitch| the stand allows, rad; the kinematics clamp θ here
+
+
+@dataclass(frozen=True)
 class RigSpec:
     """A validated rig spec. ``rho`` is ``None`` when the file gives none."""
 
@@ -244,6 +254,7 @@ class RigSpec:
     sensors: SensorSpec
     control: ControlSpec
     estimator: EstimatorSpec
+    codegen: CodegenSpec | None  #: ``None`` when the file has no [codegen] (design only)
     hash: str  #: sha256 of the canonical JSON of the file's contents
 
     def weights(self, channel):
@@ -375,6 +386,20 @@ def _rho(t):
     return vals
 
 
+def _codegen(t):
+    prefix = t.raw("prefix")
+    if not isinstance(prefix, str) or not prefix.isidentifier() or not prefix.islower():
+        t.fail("prefix", f"must be a lower-case C identifier, got {prefix!r}")
+    margin = t.number("margin", positive=True)
+    if margin < 1.0:
+        t.fail("margin", f"must be >= 1 (it widens ranges), got {margin}")
+    tilt = t.number("tilt_limit_deg", positive=True)
+    if not tilt < 80.0:
+        t.fail("tilt_limit_deg", f"must be < 80 (1/cos θ grows without bound), got {tilt}")
+    t.done()
+    return CodegenSpec(prefix, margin, math.radians(tilt))
+
+
 def parse_spec(data, path="<string>"):
     """Validate a parsed TOML document and return a :class:`RigSpec`.
 
@@ -398,9 +423,12 @@ def parse_spec(data, path="<string>"):
     sensors = _sensors(root.sub("sensors"))
     control = _control(root.sub("control"))
     estimator = _estimator(root.sub("estimator"), sensors)
+    cg = _codegen(root.sub("codegen")) if root.has("codegen") else None
     root.done()
     digest = hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
-    return RigSpec(str(path), name, form, inertia, rotor, rho, sensors, control, estimator, digest)
+    return RigSpec(
+        str(path), name, form, inertia, rotor, rho, sensors, control, estimator, cg, digest
+    )
 
 
 def load_spec(path):

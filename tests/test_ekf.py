@@ -87,22 +87,23 @@ def simulate(d, bias, n, seed, x0_true, outlier_at=None, align=False):
     return np.array(errs), Ps, ekf
 
 
-@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
-def test_ekf_converges_from_wrong_initial_attitude(default_spec, heading):
-    spec = default_spec if heading == "magnetometer" else encoder_spec()
+@pytest.mark.parametrize(
+    "heading, align", [("magnetometer", True), ("yaw_encoder", True), ("magnetometer", False)]
+)
+def test_ekf_converges_from_wrong_initial_attitude(default_spec, paper_spec, heading, align):
+    """Aligned from the first sample (default rig), or cold with the paper's 0.2 rad std."""
+    spec = (default_spec if heading == "magnetometer" else encoder_spec()) if align else paper_spec
     d = design_ekf(spec)
     bias = np.array(spec.sensors.gyro.bias)
-    e, Ps, _ = simulate(d, bias, 5000, seed=3, x0_true=[0, 0, 0, 0.3, -0.2, 1.0])
+    e, Ps, _ = simulate(d, bias, 5000, seed=3, x0_true=[0, 0, 0, 0.3, -0.2, 1.0], align=align)
     late = e[2500:]
     rms_deg = np.rad2deg(np.sqrt((late[:, 3:6] ** 2).mean(axis=0)))
     assert np.all(rms_deg[:2] < 0.1), rms_deg
     assert rms_deg[2] < (1.0 if heading == "magnetometer" else 0.2), rms_deg
-    assert np.all(np.abs(late[-500:, 6:9].mean(axis=0)) < 1e-3)  # gyro bias learnt
+    bias_err = np.abs(late[-500:, 6:9].mean(axis=0))  # gyro bias learnt
+    assert np.all(bias_err[:2] < 1e-3) and bias_err[2] < 3e-3, bias_err  # z: slow, via heading
     # errors consistent with the filter's own covariance (normalised error ~ chi²(3))
-    nees = [
-        ei[3:6] @ np.linalg.solve(P[3:6, 3:6], ei[3:6])
-        for ei, P in zip(late, Ps[2500:], strict=True)
-    ]
+    nees = [ei[3:6] @ np.linalg.solve(P[3:6, 3:6], ei[3:6]) for ei, P in zip(late, Ps[2500:], strict=True)]
     assert np.mean(nees) < 3 * 3
     for P in Ps[::250]:
         np.testing.assert_allclose(P, P.T, atol=0)

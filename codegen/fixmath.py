@@ -1,0 +1,148 @@
+"""Bit-exact Python model of the fixed-point kernel ``<prefix>_fixmath.h``.
+
+Python integers are exact, so each function here reproduces the C operation bit for bit:
+64-bit accumulators, round half up by ``(x + 2^(n-1)) >> n`` on an arithmetic shift,
+saturation to int32 on every narrowing, division truncating toward zero (C99) after a
+symmetric half-divisor offset, so that it rounds half away from zero.
+
+Maximum errors, measured by ``tests/test_fixmath.py`` over dense sweeps:
+
+* ``sincos``: |error| <= 4e-9 (input Q3.28 rad, output Q1.30), about 4 LSB;
+* ``atan2``: |error| <= 5e-8 rad for max(|x|, |y|) >= 2^8 (output Q3.28);
+* ``isqrt64``: floor, exact;
+* ``sqrt_q30``: floor of the exact square root, error < 1 LSB of Q1.30.
+"""
+
+import math
+
+__all__ = [
+    "INT32_MAX",
+    "INT32_MIN",
+    "atan2_q28",
+    "cdiv",
+    "div_round",
+    "isqrt64",
+    "q",
+    "rmul",
+    "rshift",
+    "sat32",
+    "sincos_q30",
+    "sqrt_q30",
+]
+
+INT32_MAX = 2**31 - 1
+INT32_MIN = -(2**31)
+INT64_MAX = 2**63 - 1
+INT64_MIN = -(2**63)
+
+
+def q(value, frac):
+    """Round a real to an integer with ``frac`` fractional bits (half away from zero)."""
+    v = value * 2.0**frac
+    return int(math.floor(v + 0.5)) if v >= 0 else -int(math.floor(-v + 0.5))
+
+
+def sat32(x):
+    """Saturate to int32 (``<p>_sat32``)."""
+    return INT32_MAX if x > INT32_MAX else INT32_MIN if x < INT32_MIN else x
+
+
+def rshift(x, n):
+    """Round half up and shift right by ``n >= 0`` (``<p>_rshift``)."""
+    if n == 0:
+        return x
+    return (x + (1 << (n - 1))) >> n
+
+
+def rmul(a, b, n):
+    """``sat32(rshift(a*b, n))`` — multiply two int32 in a 64-bit product (``<p>_rmul``)."""
+    return sat32(rshift(a * b, n))
+
+
+def cdiv(a, b):
+    """C99 integer division: truncates toward zero."""
+    qq = abs(a) // abs(b)
+    return qq if (a >= 0) == (b > 0) else -qq
+
+
+def div_round(num, den, n):
+    """``sat32(round(num * 2^n / den))`` for ``den > 0`` (``<p>_div``)."""
+    x = num << n
+    h = den >> 1
+    return sat32(cdiv(x + h if x >= 0 else x - h, den))
+
+
+def isqrt64(x):
+    """Floor square root of a non-negative 64-bit value (``<p>_isqrt64``)."""
+    return math.isqrt(x)
+
+
+def sqrt_q30(x):
+    """Square root of a non-negative Q1.30 value, Q1.30 result (floor)."""
+    return isqrt64(max(x, 0) << 30)
+
+
+# sin/cos: reduction by π/2 in Q3.60, then Horner polynomials in Q1.30 on |r| <= π/4.
+HALF_PI_Q60 = q(math.pi / 2, 60)
+TWO_OVER_PI_Q30 = q(2 / math.pi, 30)
+SIN_COEF = [q(c, 30) for c in (1 / 362880, -1 / 5040, 1 / 120, -1 / 6, 1.0)]
+COS_COEF = [q(c, 30) for c in (-1 / 3628800, 1 / 40320, -1 / 720, 1 / 24, -1 / 2, 1.0)]
+
+
+def _horner(coef, x2):
+    p = coef[0]
+    for c in coef[1:]:
+        p = sat32(rmul(p, x2, 30) + c)
+    return p
+
+
+def sincos_q30(a):
+    """``(sin a, cos a)`` in Q1.30 for ``a`` in Q3.28 rad (|a| < 8) (``<p>_sincos``)."""
+    n = rshift(a * TWO_OVER_PI_Q30, 58)  # nearest quadrant
+    r60 = (a << 32) - n * HALF_PI_Q60
+    r = sat32(rshift(r60, 30))  # Q1.30, |r| <= π/4
+    x2 = rmul(r, r, 30)
+    s = rmul(_horner(SIN_COEF, x2), r, 30)
+    c = _horner(COS_COEF, x2)
+    quadrant = n & 3
+    if quadrant == 0:
+        return s, c
+    if quadrant == 1:
+        return c, -s
+    if quadrant == 2:
+        return -s, -c
+    return -c, s
+
+
+CORDIC_N = 30
+CORDIC_ATAN_Q28 = [q(math.atan(2.0**-i), 28) for i in range(CORDIC_N)]
+PI_Q28 = q(math.pi, 28)
+
+
+def atan2_q28(y, x):
+    """``atan2(y, x)`` in Q3.28 rad by CORDIC vectoring (``<p>_atan2``); inputs any common scale.
+
+    Inputs are normalised so the larger magnitude lies in [2^28, 2^29) before 30
+    iterations in 64-bit arithmetic; ``atan2(0, 0) = 0``.
+    """
+    if x == 0 and y == 0:
+        return 0
+    z = 0
+    if x < 0:  # rotate by ±π into the right half-plane
+        z = PI_Q28 if y >= 0 else -PI_Q28
+        x, y = -x, -y
+    m = max(abs(x), abs(y))
+    while m < (1 << 28):
+        x, y, m = x << 1, y << 1, m << 1
+    while m >= (1 << 29):
+        x, y, m = x >> 1, y >> 1, m >> 1
+    for i in range(CORDIC_N):
+        if y > 0:
+            x, y, z = x + (y >> i), y - (x >> i), z + CORDIC_ATAN_Q28[i]
+        else:
+            x, y, z = x - (y >> i), y + (x >> i), z - CORDIC_ATAN_Q28[i]
+    if z > PI_Q28:
+        z -= 2 * PI_Q28
+    elif z < -PI_Q28:
+        z += 2 * PI_Q28
+    return z
