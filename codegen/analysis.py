@@ -38,9 +38,7 @@ def hinf_norm(A, B, C, D=None, *, dt=None, n_grid=1500):
     i = int(np.argmax(vals))
     lo, hi = ws[max(i - 1, 0)], ws[min(i + 1, len(ws) - 1)]
     if hi > lo:
-        r = minimize_scalar(
-            lambda w: -_sigma_max(A, B, C, D, point(w)), bounds=(lo, hi), method="bounded"
-        )
+        r = minimize_scalar(lambda w: -_sigma_max(A, B, C, D, point(w)), bounds=(lo, hi), method="bounded")
         return max(vals[i], -r.fun), (r.x if -r.fun > vals[i] else ws[i])
     return vals[i], ws[i]
 
@@ -63,11 +61,7 @@ def step_metrics(Acl, Ts, *, angle_index=1, t_end=10.0):
     t10 = t[np.argmax(y >= 0.1)] if np.any(y >= 0.1) else np.inf
     t90 = t[np.argmax(y >= 0.9)] if np.any(y >= 0.9) else np.inf
     outside = np.nonzero(np.abs(y - 1.0) > 0.02)[0]
-    settle = (
-        t[outside[-1] + 1]
-        if outside.size and outside[-1] + 1 <= n
-        else (0.0 if not outside.size else np.inf)
-    )
+    settle = t[outside[-1] + 1] if outside.size and outside[-1] + 1 <= n else (0.0 if not outside.size else np.inf)
     return {
         "rise_time": float(t90 - t10),
         "settling_time_2pct": float(settle),

@@ -25,9 +25,7 @@ STATE_NAMES = {
     "integral_error": ("rate", "angle_err", "int_angle_err"),
 }
 
-PAPER_TO_INTEGRAL_ERROR = np.array(
-    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-)
+PAPER_TO_INTEGRAL_ERROR = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 def uncontrollable_modes(A, B, *, continuous=True, tol=1e-9):

@@ -187,16 +187,11 @@ class ChannelDesign:
         if self.rd_min is not None:
             hints.append(f"raise Rd from {p.Rd:g} to above {self.rd_min:.6g} at Ts = {self.Ts:g} s")
         if self.ts_max is not None:
-            hints.append(
-                f"lower Ts from {self.Ts:g} s to below {self.ts_max:.6g} s with Rd = {p.Rd:g}"
-            )
+            hints.append(f"lower Ts from {self.Ts:g} s to below {self.ts_max:.6g} s with Rd = {p.Rd:g}")
         if self.q_scale_max is not None:
-            hints.append(
-                f"scale Q (the weight that sets the bandwidth) by at most {self.q_scale_max:.4g}"
-            )
-        return (
-            f"{self.channel}: the game has no stabilising saddle point: {f}. Nearest feasible: "
-            + ("; or ".join(hints) if hints else "none found")
+            hints.append(f"scale Q (the weight that sets the bandwidth) by at most {self.q_scale_max:.4g}")
+        return f"{self.channel}: the game has no stabilising saddle point: {f}. Nearest feasible: " + (
+            "; or ".join(hints) if hints else "none found"
         )
 
 
@@ -216,9 +211,7 @@ class Design:
         """Raise :class:`InfeasibleDesignError` for the first infeasible channel."""
         for ch in self.channels.values():
             if not ch.feasible:
-                raise InfeasibleDesignError(
-                    ch.channel, [c.name for c in ch.game.failed], ch.infeasibility_message()
-                )
+                raise InfeasibleDesignError(ch.channel, [c.name for c in ch.game.failed], ch.infeasibility_message())
         return self
 
 

@@ -39,7 +39,7 @@ INT64_MIN = -(2**63)
 def q(value, frac):
     """Round a real to an integer with ``frac`` fractional bits (half away from zero)."""
     v = value * 2.0**frac
-    return int(math.floor(v + 0.5)) if v >= 0 else -int(math.floor(-v + 0.5))
+    return math.floor(v + 0.5) if v >= 0 else -math.floor(-v + 0.5)
 
 
 def sat32(x):

@@ -102,9 +102,7 @@ def solve_continuous_game(A, Bu, Bd, Q, R, Rd):
     """
     R, Rd = np.atleast_2d(R), np.atleast_2d(Rd)
     B = np.hstack([Bu, Bd])
-    W = np.block(
-        [[R, np.zeros((R.shape[0], Rd.shape[0]))], [np.zeros((Rd.shape[0], R.shape[0])), -Rd]]
-    )
+    W = np.block([[R, np.zeros((R.shape[0], Rd.shape[0]))], [np.zeros((Rd.shape[0], R.shape[0])), -Rd]])
     try:
         P = solve_continuous_are(A, B, Q, W)
     except (LinAlgError, ValueError) as e:

@@ -67,10 +67,7 @@ def _channel_json(c, *, continuous, emit):
             "Kd": _mat(g.Kd) if emit else None,
             "P": _mat(g.P) if emit else None,
             "feasible": bool(g.ok),
-            "checks": {
-                k.name: {"value": _num(k.value), "ok": bool(k.ok), "meaning": k.meaning}
-                for k in g.checks
-            },
+            "checks": {k.name: {"value": _num(k.value), "ok": bool(k.ok), "meaning": k.meaning} for k in g.checks},
             "rd_min": _num(c.rd_min),
             "ts_max": _num(c.ts_max),
             "q_scale_max": _num(c.q_scale_max),
@@ -102,9 +99,7 @@ def design_json(d, *, continuous=False):
         "feasible": bool(d.feasible),
         "kappa": [float(k) for k in d.model.kappa],
         "moment_limits": [float(k) for k in d.model.moment_limits],
-        "channels": {
-            ch: _channel_json(c, continuous=continuous, emit=emit) for ch, c in d.channels.items()
-        },
+        "channels": {ch: _channel_json(c, continuous=continuous, emit=emit) for ch, c in d.channels.items()},
     }
 
 
@@ -122,10 +117,8 @@ def design_text(d, *, continuous=False):
     """Readable per-channel report."""
     s = d.spec
     lines = [
-        f"rig {s.name!r} ({s.path}), model form {s.model_form}, "
-        f"augmentation {s.control.augmentation}",
-        f"Ts = {s.control.Ts:g} s, discretization {s.control.discretization}, "
-        f"spec sha256 {s.hash[:16]}",
+        f"rig {s.name!r} ({s.path}), model form {s.model_form}, augmentation {s.control.augmentation}",
+        f"Ts = {s.control.Ts:g} s, discretization {s.control.discretization}, spec sha256 {s.hash[:16]}",
         f"moment effectiveness κ = {_vec(d.model.kappa)} rad/s² per N·m; "
         f"moment limits {_vec(d.model.moment_limits)} N·m",
         "",
@@ -135,21 +128,16 @@ def design_text(d, *, continuous=False):
         g = c.continuous if continuous else c.game
         p = c.problem
         verdict = "FEASIBLE" if g.ok else "INFEASIBLE"
-        lines.append(
-            f"== {ch}  [{', '.join(p.state_names)}]  R = {p.R:g}, Rd = {p.Rd:g}  ->  {verdict}"
-        )
+        lines.append(f"== {ch}  [{', '.join(p.state_names)}]  R = {p.R:g}, Rd = {p.Rd:g}  ->  {verdict}")
         if emit:
             lines.append(f"  K      = {_vec(g.K)}    (u = -K x_a, N·m)")
             lines.append(f"  Kd     = {_vec(g.Kd)}    (worst-case d = Kd x_a, N·m)")
             lines.append(f"  K_lqr  = {_vec(c.K_lqr_continuous if continuous else c.K_lqr)}")
         lines.append("  checks:")
         for k in g.checks:
-            lines.append(
-                f"    {'ok  ' if k.ok else 'FAIL'} {k.name:<18} {k.value: .6g}   {k.meaning}"
-            )
+            lines.append(f"    {'ok  ' if k.ok else 'FAIL'} {k.name:<18} {k.value: .6g}   {k.meaning}")
         lines.append(
-            f"  Rd minimum (γ*²) at Ts: {_fmt(c.rd_min, '.6g')}     "
-            f"Ts maximum for Rd: {_fmt(c.ts_max, '.6g')} s"
+            f"  Rd minimum (γ*²) at Ts: {_fmt(c.rd_min, '.6g')}     Ts maximum for Rd: {_fmt(c.ts_max, '.6g')} s"
         )
         if c.q_scale_max is not None and c.q_scale_max < 1:
             lines.append(f"  largest feasible scale of Q: {c.q_scale_max:.4g}")

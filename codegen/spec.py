@@ -115,9 +115,7 @@ class _Table:
     def done(self):
         unknown = sorted(set(self.data) - self.used)
         if unknown:
-            self.fail(
-                unknown[0], "unknown key (typo?); allowed here: " + ", ".join(sorted(self.used))
-            )
+            self.fail(unknown[0], "unknown key (typo?); allowed here: " + ", ".join(sorted(self.used)))
 
 
 @dataclass(frozen=True)
@@ -281,9 +279,7 @@ def _weights(t, augmentation):
     Q = t.array(k, shape)
     Q = _frozen(np.diag(Q)) if Q.ndim == 1 else Q
     _check_psd(t, k, Q)
-    w = ChannelWeights(
-        Q=Q, q_layout=layout, R=t.number("R", positive=True), Rd=t.number("Rd", positive=True)
-    )
+    w = ChannelWeights(Q=Q, q_layout=layout, R=t.number("R", positive=True), Rd=t.number("Rd", positive=True))
     t.done()
     return w
 
@@ -300,10 +296,7 @@ def _inertia(t):
 
 def _rotor(t):
     b, d, dcg = (t.number(k, positive=True) for k in ("b", "d", "d_cg"))
-    wmean, wmin, wmax = (
-        t.number(k, positive=True) * RPM
-        for k in ("omega_mean_rpm", "omega_min_rpm", "omega_max_rpm")
-    )
+    wmean, wmin, wmax = (t.number(k, positive=True) * RPM for k in ("omega_mean_rpm", "omega_min_rpm", "omega_max_rpm"))
     tau = t.number("time_constant", positive=True)
     t.done()
     if wmin >= wmax:
@@ -426,9 +419,7 @@ def parse_spec(data, path="<string>"):
     cg = _codegen(root.sub("codegen")) if root.has("codegen") else None
     root.done()
     digest = hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
-    return RigSpec(
-        str(path), name, form, inertia, rotor, rho, sensors, control, estimator, cg, digest
-    )
+    return RigSpec(str(path), name, form, inertia, rotor, rho, sensors, control, estimator, cg, digest)
 
 
 def load_spec(path):

@@ -12,9 +12,7 @@ from test_game import value_iteration
 
 
 def run(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=120
-    )
+    return subprocess.run([sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=120)
 
 
 def test_design_default_prints_tables_and_exits_0():
@@ -90,11 +88,7 @@ def test_bad_spec_exits_2_naming_file_and_key(tmp_path):
 
 
 def test_paper_augmentation_mode_exits_2_naming_the_mode(tmp_path):
-    text = (
-        (CONFIGS / "paper.toml")
-        .read_text()
-        .replace('augmentation = "integral_error"', 'augmentation = "paper"')
-    )
+    text = (CONFIGS / "paper.toml").read_text().replace('augmentation = "integral_error"', 'augmentation = "paper"')
     p = tmp_path / "lit.toml"
     p.write_text(text)
     r = run("design", str(p))

@@ -46,9 +46,7 @@ def test_integral_error_augmentation_is_controllable():
 
 def test_paper_q_folds_int_rate_weight_into_angle():
     Q4 = np.diag([7.91, 0.01, 631.85, 214.28])
-    np.testing.assert_allclose(
-        map_weights(Q4, "paper", "integral_error"), np.diag([7.91, 631.86, 214.28])
-    )
+    np.testing.assert_allclose(map_weights(Q4, "paper", "integral_error"), np.diag([7.91, 631.86, 214.28]))
     # the mapping is exact: x4 = T x3 reproduces x4ᵀ Q4 x4 whenever ∫rate equals the angle
     rng = np.random.default_rng(0)
     Q4 = rng.normal(size=(4, 4))

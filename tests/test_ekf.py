@@ -25,16 +25,10 @@ def encoder_spec():
 
 def test_covariances_from_sensor_spec(default_spec, ekf_design):
     s, Ts = default_spec.sensors, default_spec.control.Ts
-    np.testing.assert_allclose(
-        ekf_design.r_gyro, s.gyro.noise_density**2 / Ts + s.gyro.resolution**2 / 12
-    )
-    np.testing.assert_allclose(
-        ekf_design.r_accel, s.accel.noise_density**2 / Ts + s.accel.resolution**2 / 12
-    )
+    np.testing.assert_allclose(ekf_design.r_gyro, s.gyro.noise_density**2 / Ts + s.gyro.resolution**2 / 12)
+    np.testing.assert_allclose(ekf_design.r_accel, s.accel.noise_density**2 / Ts + s.accel.resolution**2 / 12)
     np.testing.assert_allclose(ekf_design.q_diag[6:], s.gyro.bias_random_walk**2 * Ts)
-    np.testing.assert_allclose(
-        ekf_design.q_diag[:3], default_spec.estimator.rate_process_noise**2 * Ts
-    )
+    np.testing.assert_allclose(ekf_design.q_diag[:3], default_spec.estimator.rate_process_noise**2 * Ts)
 
 
 @pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
@@ -58,11 +52,7 @@ def simulate(d, bias, n, seed, x0_true, outlier_at=None, align=False):
     errs, Ps = [], []
     for k in range(n):
         t = k * Ts
-        u = (
-            0.03 * np.array([np.sin(t), np.cos(0.7 * t), np.sin(0.3 * t)])
-            - 0.3 * x[:3]
-            - 0.2 * np.r_[x[3:5], 0]
-        )
+        u = 0.03 * np.array([np.sin(t), np.cos(0.7 * t), np.sin(0.3 * t)]) - 0.3 * x[:3] - 0.2 * np.r_[x[3:5], 0]
 
         def f(y, u=u):
             return m.state_derivative(y, u)
@@ -87,9 +77,7 @@ def simulate(d, bias, n, seed, x0_true, outlier_at=None, align=False):
     return np.array(errs), Ps, ekf
 
 
-@pytest.mark.parametrize(
-    "heading, align", [("magnetometer", True), ("yaw_encoder", True), ("magnetometer", False)]
-)
+@pytest.mark.parametrize("heading, align", [("magnetometer", True), ("yaw_encoder", True), ("magnetometer", False)])
 def test_ekf_converges_from_wrong_initial_attitude(default_spec, paper_spec, heading, align):
     """Aligned from the first sample (default rig), or cold with the paper's 0.2 rad std."""
     spec = (default_spec if heading == "magnetometer" else encoder_spec()) if align else paper_spec

@@ -45,9 +45,7 @@ def test_matlab_idare_documented_example():
 def test_scalar_continuous_game_closed_form(a, b, bd, q, r, rd):
     sigma = b * b / r - bd * bd / rd
     p = (a + np.sqrt(a * a + q * sigma)) / sigma
-    g = solve_continuous_game(
-        np.array([[a]]), np.array([[b]]), np.array([[bd]]), np.array([[q]]), r, rd
-    )
+    g = solve_continuous_game(np.array([[a]]), np.array([[b]]), np.array([[bd]]), np.array([[q]]), r, rd)
     assert g.ok
     assert g.P[0, 0] == pytest.approx(p, rel=1e-10)
     assert g.K[0, 0] == pytest.approx(b * p / r, rel=1e-10)
@@ -67,9 +65,7 @@ def test_scalar_discrete_game_closed_form(a, b, bd, q, r, rd):
     sigma = b * b / r - bd * bd / rd
     c1 = 1 - q * sigma - a * a
     p = (-c1 + np.sqrt(c1 * c1 + 4 * sigma * q)) / (2 * sigma)
-    g = solve_discrete_game(
-        np.array([[a]]), np.array([[b]]), np.array([[bd]]), np.array([[q]]), np.diag([r, -rd])
-    )
+    g = solve_discrete_game(np.array([[a]]), np.array([[b]]), np.array([[bd]]), np.array([[q]]), np.diag([r, -rd]))
     assert g.ok
     assert g.P[0, 0] == pytest.approx(p, rel=1e-9)
 
@@ -108,9 +104,7 @@ def _table():
     return cases
 
 
-@pytest.mark.parametrize(
-    "ch, prob, Ts, Rd", _table(), ids=lambda v: str(v) if isinstance(v, (str, float)) else ""
-)
+@pytest.mark.parametrize("ch, prob, Ts, Rd", _table(), ids=lambda v: str(v) if isinstance(v, (str, float)) else "")
 def test_discrete_game_agrees_with_value_iteration(ch, prob, Ts, Rd):
     A, Bu, Bd, Q, W, N = prob.discrete(Ts, "zoh_exact", Rd=Rd)
     g = solve_discrete_game(A, Bu, Bd, Q, W, N)

@@ -133,9 +133,7 @@ def test_sensor_jacobians_against_finite_differences(seed):
         fd_jacobian(lambda a: gravity_body(a, 9.81), ang),
         atol=1e-7,
     )
-    np.testing.assert_allclose(
-        mag_body_jacobian(ang, field), fd_jacobian(lambda a: mag_body(a, field), ang), atol=1e-6
-    )
+    np.testing.assert_allclose(mag_body_jacobian(ang, field), fd_jacobian(lambda a: mag_body(a, field), ang), atol=1e-6)
 
 
 def test_sensor_models_are_rotations():

@@ -147,9 +147,7 @@ def test_validation_errors(edit, key, reason):
 
 
 def test_q_and_q_paper_are_exclusive():
-    expect_error(
-        _set("control.roll.Q_paper", [1.0, 1.0, 1.0, 1.0]), "control.roll.Q", "exactly one of"
-    )
+    expect_error(_set("control.roll.Q_paper", [1.0, 1.0, 1.0, 1.0]), "control.roll.Q", "exactly one of")
 
 
 def test_paper_augmentation_needs_four_entry_q():

@@ -1,0 +1,64 @@
+"""Build the generated core as a host shared library and call it through ctypes.
+
+Used by the tests and benchmarks to run the C that ships, not a copy of it.
+"""
+
+import ctypes
+import subprocess
+from pathlib import Path
+
+__all__ = ["CFLAGS", "CoreLib", "build_shared"]
+
+CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Wshadow", "-Werror"]
+
+
+def build_shared(core_dir, out, *, cc="gcc", opt="-O2", extra=()):
+    """Compile every ``.c`` of ``core_dir`` into the shared library ``out``."""
+    srcs = sorted(str(p) for p in Path(core_dir).glob("*.c"))
+    cmd = [cc, *CFLAGS, opt, "-fPIC", "-shared", *extra, *srcs, "-o", str(out), "-lm"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stderr}")
+    return Path(out)
+
+
+class CoreLib:
+    """ctypes binding of ``<prefix>_core_*`` with the layout of ``<prefix>_core.h``."""
+
+    def __init__(self, path, prefix, numeric):
+        self.lib = ctypes.CDLL(str(path))
+        q = ctypes.c_int32 if numeric == "fixed" else ctypes.c_float
+        self.q = q
+
+        class Input(ctypes.Structure):
+            _fields_ = [("gyro", ctypes.c_int16 * 3), ("accel", ctypes.c_int16 * 3), ("mag", ctypes.c_int16 * 3),
+                        ("yaw_counts", ctypes.c_int32), ("ref", q * 3), ("armed", ctypes.c_uint8)]  # fmt: skip
+
+        class Output(ctypes.Structure):
+            _fields_ = [("rotor", ctypes.c_uint16 * 4), ("u", q * 3), ("u_ach", q * 3), ("x", q * 9),
+                        ("integ", q * 3), ("rejected", ctypes.c_uint32)]  # fmt: skip
+
+        self.Input, self.Output = Input, Output
+        self.core = ctypes.create_string_buffer(8192)
+        self._step = getattr(self.lib, f"{prefix}_core_step")
+        self._reset = getattr(self.lib, f"{prefix}_core_reset")
+        self._reset(self.core)
+        self.inp, self.out = Input(), Output()
+
+    def reset(self):
+        self._reset(self.core)
+
+    def step(self, gyro, accel, heading, ref, armed):
+        i = self.inp
+        i.gyro[:] = gyro
+        i.accel[:] = accel
+        if len(heading) == 3:
+            i.mag[:] = heading
+        else:
+            i.yaw_counts = heading[0]
+        i.ref[:] = ref
+        i.armed = 1 if armed else 0
+        self._step(self.core, ctypes.byref(i), ctypes.byref(self.out))
+        o = self.out
+        return {"cmd": list(o.rotor), "u": list(o.u), "u_ach": list(o.u_ach), "x": list(o.x),
+                "integ": list(o.integ), "rejected": o.rejected}  # fmt: skip

@@ -1,0 +1,163 @@
+"""Render context: the plan as plain data (JSON-serialisable), with every literal pre-formatted.
+
+No arithmetic happens in templates; everything a template prints is computed here.
+"""
+
+import math
+
+from . import fixmath
+
+__all__ = ["build_context", "op_counts"]
+
+
+def _qname(frac):
+    return f"Q{31 - frac}.{frac}"
+
+
+def _literal(c, numeric):
+    if numeric == "float":
+        return f"{c.real:.9e}f"
+    return f"INT32_C({c.value})"
+
+
+def _comment(c, numeric):
+    if numeric == "float":
+        return f"{c.real:.9g}"
+    return f"{c.real:.9g}, {_qname(c.frac)}"
+
+
+def _rows(consts, numeric, per_row=4):
+    items = [f"{_literal(c, numeric)}," for c in consts]
+    return [" ".join(items[i : i + per_row]) for i in range(0, len(items), per_row)]
+
+
+FORMAT_NOTES = {
+    "X": "state: rates rad/s, angles rad, biases rad/s",
+    "T": "sin, cos, unit vectors",
+    "A": "angles into sin/cos and out of atan2, rad",
+    "REF": "attitude references, rad",
+    "SEC": "1/cos(theta), tan(theta), 1/cos^2",
+    "U": "moments, N·m",
+    "W": "rotor speeds and residual speed, rad/s",
+    "RR": "product of two rates, rad²/s²",
+    "RW": "rate times residual speed, rad²/s²",
+    "XD": "state derivatives",
+    "J": "process Jacobian",
+    "P": "scaled covariance S⁻¹ P S⁻¹",
+    "CE": "Ts s_k / s_j",
+    "E": "Ts S⁻¹ J S",
+    "D": "scaled state correction",
+    "I": "integral of the angle error, rad·s",
+}
+
+
+def op_counts(plan):
+    """Multiplies and divisions per step of each part of the core (from the loop structure)."""
+    n_meas = sum(g["n"] for g in plan.groups)
+    ekf = plan.ekf_kind == "ekf"
+    pred = 30 + (36 + 6 * 9 * 6 + 21 * 6 if ekf else 0)  # derivatives, E, E·P, M·Eᵀ
+    per_scalar = 9 + 81 + 9 + 9 + 9 + 9 + 45 * 2
+    upd = 40 + (n_meas * per_scalar if ekf else n_meas * 9) + 9
+    return {
+        "predict_mul": pred,
+        "update_mul": upd,
+        "update_div": 1 + (n_meas * 9 if ekf else 0),
+        "control_mul": 9 + 3,
+        "mixer_mul": 12,
+        "mixer_isqrt": 4,
+    }
+
+
+def build_context(plan, design, ekf, numeric):
+    """Everything the templates print, as plain data."""
+    spec = design.spec
+    p = plan.prefix
+    ops = op_counts(plan)
+    fx, fu = plan.f["X"], plan.f["U"]
+    arrays = []
+    names = ["S"]
+    names += (
+        ["CE", "Q_DIAG"] if plan.ekf_kind == "ekf" else sorted(k for k in plan.arrays if k.startswith(("KSS_", "SSS_")))
+    )
+    names += ["MAG_N"] if plan.heading == "magnetometer" else []
+    for name in names:
+        cname = "S_TAB" if name == "S" else name
+        consts = plan.arrays[name]
+        arrays.append({
+            "name": cname,
+            "length": len(consts),
+            "rows": _rows(consts, numeric),
+            "comment": {"CE": f"Ts s_k/s_j, {_qname(plan.f['CE'])}", "Q_DIAG": f"scaled process noise, {_qname(plan.f['P'])}",
+                        "S": f"state scaling S (initial std), {_qname(consts[0].frac)}",
+                        "MAG_N": "local field / |field|, Q1.30"}.get(name, f"steady-state {name}, {_qname(consts[0].frac)}"),
+        })  # fmt: skip
+    k = plan.arrays["K"]
+    k_rows = [
+        " ".join(f"{_literal(c, numeric)}, /* {_comment(c, numeric)} */" for c in k[3 * i : 3 * i + 3])
+        for i in range(3)
+    ]
+    groups, first = [], 0
+    for g in plan.groups:
+        groups.append({"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"]})
+        first += g["n"]
+    fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
+    return {
+        "p": p,
+        "P": p.upper(),
+        "numeric": numeric,
+        "rig": spec.name,
+        "spec_hash": spec.hash,
+        "design_line": (
+            f"Ts = {spec.control.Ts:g} s, augmentation {spec.control.augmentation}, "
+            f"discretization {spec.control.discretization}, estimator {ekf.kind}/{ekf.heading}"
+        ),
+        "ts": f"{spec.control.Ts:g}",
+        "heading": plan.heading,
+        "ekf_kind": plan.ekf_kind,
+        "n_meas": first,
+        "fx": fx,
+        "fu": fu,
+        "fw": plan.f["W"],
+        "fxd": plan.f["XD"],
+        "fj": plan.f["J"],
+        "fe": plan.f["E"],
+        "fi": plan.f["I"],
+        "fsec": plan.f["SEC"],
+        "formats": [
+            {"name": n, "frac": f, "comment": f"{_qname(f)} {FORMAT_NOTES.get(n, '')}".strip()}
+            for n, f in sorted(plan.f.items())
+        ],
+        "consts": [
+            {"name": n, "literal": _literal(c, numeric), "comment": _comment(c, numeric)}
+            for n, c in sorted(plan.c.items())
+        ],
+        "shifts": [{"name": n, "value": v} for n, v in sorted(plan.sh.items())],
+        "ekf_arrays": arrays,
+        "k_rows": k_rows,
+        "gains_comment": "rows roll, pitch, yaw",
+        "ki_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["KI_SIGN"]),
+        "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
+        "groups": groups,
+        "ops": {
+            "predict": f"About {ops['predict_mul']} multiplies.",
+            "update": f"About {ops['update_mul']} multiplies and {ops['update_div']} divisions.",
+        },
+        "gyro_lsb": f"{spec.sensors.gyro.resolution:g}",
+        "acc_lsb": f"{spec.sensors.accel.resolution:g}",
+        "mag_lsb": f"{spec.sensors.mag.resolution:g}",
+        "enc_lsb": f"{spec.sensors.yaw_encoder.resolution:g}" if spec.sensors.yaw_encoder else "-",
+        "ref_unit": "float rad" if numeric == "float" else "Q3.28 rad",
+        "x_unit": fx_note,
+        "u_unit": "float N·m" if numeric == "float" else f"{_qname(fu)} N·m",
+        "omega_min": f"{design.model.omega_min:.6g}",
+        "omega_max": f"{design.model.omega_max:.6g}",
+        # kernel tables (same for every rig)
+        "sin_coef": ", ".join(f"INT32_C({v})" for v in fixmath.SIN_COEF),
+        "cos_coef": ", ".join(f"INT32_C({v})" for v in fixmath.COS_COEF),
+        "two_over_pi_q30": fixmath.TWO_OVER_PI_Q30,
+        "half_pi_q60": fixmath.HALF_PI_Q60,
+        "cordic_n": fixmath.CORDIC_N,
+        "cordic_tab": ", ".join(f"INT32_C({v})" for v in fixmath.CORDIC_ATAN_Q28),
+        "pi_q28": fixmath.PI_Q28,
+        "pi_real": math.pi,
+    }

@@ -1,0 +1,462 @@
+"""Bit-exact Python model of the generated fixed-point core (EKF, controller, mixer).
+
+Each method mirrors one C function of ``firmware_templates/core`` operation for operation,
+using the kernel of :mod:`codegen.fixmath` and the formats of a
+:class:`~codegen.quantize.FixedPlan`. Tests require identical outputs from the compiled C.
+
+Interface (integer units at the core's boundary):
+
+* inputs: gyro, accelerometer and magnetometer in raw sensor counts (int16; LSBs from the
+  spec), yaw encoder in counts (int32), references in Q3.28 rad, ``armed`` 0/1;
+* outputs: rotor commands uint16, 0 = Ω_min (idle) .. 65535 = Ω_max; moments in the ``U``
+  format (N·m); estimated state in the ``X`` format.
+"""
+
+from .fixmath import atan2_q28, div_round, isqrt64, rmul, rshift, sat32, sincos_q30, sqrt_q30
+
+__all__ = ["FixedCore"]
+
+
+def _sh(x, n):
+    """Signed shift as in ``<p>_shift``: right with rounding for n >= 0, left otherwise."""
+    return rshift(x, n) if n >= 0 else x * (1 << -n)
+
+
+def _mul(a, b, n):
+    return sat32(_sh(a * b, n))
+
+
+def _clamp(x, lo, hi):
+    return lo if x < lo else hi if x > hi else x
+
+
+class FixedCore:
+    """The fixed-point core: ``reset``, ``step``; state held in plain attributes.
+
+    Parameters
+    ----------
+    plan : FixedPlan
+    """
+
+    def __init__(self, plan):
+        self.p = plan
+        c = plan.c
+        self.C = {k: v.value for k, v in c.items()}
+        self.A = {k: [x.value for x in v] for k, v in plan.arrays.items()}
+        self.reset()
+
+    # ---- life cycle -------------------------------------------------------------------
+    def reset(self):
+        self.x = [0] * 9
+        one = self.C["P_ONE"]
+        self.P = [[one if i == j else 0 for j in range(9)] for i in range(9)]
+        self.aligned = False
+        self.rejected = 0
+        self.integ = [0, 0, 0]
+        self.u_ach = [0, 0, 0]
+        self.omega_r = 0
+
+    # ---- helpers ------------------------------------------------------------------------
+    def _wrap(self, a):
+        pi, two = self.C["PI"], self.C["TWO_PI"]
+        if a >= pi:
+            a -= two
+        elif a < -pi:
+            a += two
+        return a
+
+    def _to_angle(self, x):
+        return _sh(x, self.p.sh["X_TO_A"])
+
+    # ---- EKF: process model ------------------------------------------------------------
+    def _trig(self):
+        x, C, sh = self.x, self.C, self.p.sh
+        sphi, cphi = sincos_q30(self._to_angle(x[3]))
+        th = _clamp(x[4], -C["TILT"], C["TILT"])
+        sth, cth = sincos_q30(self._to_angle(th))
+        sec = div_round(1 << 30, cth, sh["SEC_DIV"])
+        tan = rmul(sth, sec, 30)
+        return sphi, cphi, sth, cth, sec, tan
+
+    def _derivatives(self, trig):
+        """ẋ (XD format) of eqs (15)-(20) and the intermediate w, dw."""
+        x, C, sh = self.x, self.C, self.p.sh
+        p, qq, r = x[0], x[1], x[2]
+        sphi, cphi, _sth, _cth, sec, tan = trig
+        u, wr = self.u_ach, self.omega_r
+        qr = _mul(qq, r, sh["RR"])
+        pr = _mul(p, r, sh["RR"])
+        pq = _mul(p, qq, sh["RR"])
+        qw = _mul(qq, wr, sh["RW"])
+        pw = _mul(p, wr, sh["RW"])
+        pdot = sat32(
+            _mul(C["ALPHA1"], qr, sh["ALPHA1_XD"])
+            + _mul(C["ALPHA2"], qw, sh["ALPHA2_XD"])
+            + _mul(C["KAPPA_X"], u[0], sh["KAPPA_X_XD"])
+        )
+        qdot = sat32(
+            _mul(C["BETA1"], pr, sh["BETA1_XD"])
+            - _mul(C["BETA2"], pw, sh["BETA2_XD"])
+            + _mul(C["KAPPA_Y"], u[1], sh["KAPPA_Y_XD"])
+        )
+        rdot = sat32(_mul(C["GAMMA1"], pq, sh["GAMMA1_XD"]) + _mul(C["KAPPA_Z"], u[2], sh["KAPPA_Z_XD"]))
+        w = sat32(_mul(qq, sphi, sh["X_XD"]) + _mul(r, cphi, sh["X_XD"]))
+        dw = sat32(_mul(qq, cphi, sh["X_XD"]) - _mul(r, sphi, sh["X_XD"]))
+        phidot = sat32(_sh(p, sh["X_TO_XD"]) + _mul(w, tan, sh["SEC_SEC"]))
+        psidot = _mul(w, sec, sh["SEC_SEC"])
+        return [pdot, qdot, rdot, phidot, dw, psidot], w, dw
+
+    def _jacobian(self, trig, w, dw):
+        """6×6 ∂ẋ/∂x in the J format (row-major)."""
+        x, C, sh = self.x, self.C, self.p.sh
+        p, qq, r = x[0], x[1], x[2]
+        sphi, cphi, sth, _cth, sec, tan = trig
+        wr = self.omega_r
+        sec2 = _mul(sec, sec, sh["SEC_SEC"])
+        J = [0] * 36
+        J[1] = sat32(_mul(C["ALPHA1"], r, sh["ALPHA1_J"]) + _mul(C["ALPHA2"], wr, sh["ALPHA2_J"]))
+        J[2] = _mul(C["ALPHA1"], qq, sh["ALPHA1_J"])
+        J[6] = sat32(_mul(C["BETA1"], r, sh["BETA1_J"]) - _mul(C["BETA2"], wr, sh["BETA2_J"]))
+        J[8] = _mul(C["BETA1"], p, sh["BETA1_J"])
+        J[12] = _mul(C["GAMMA1"], qq, sh["GAMMA1_J"])
+        J[13] = _mul(C["GAMMA1"], p, sh["GAMMA1_J"])
+        J[18] = _sh(1 << 30, sh["T_J"])
+        J[19] = _mul(sphi, tan, sh["T_SEC_J"])
+        J[20] = _mul(cphi, tan, sh["T_SEC_J"])
+        J[21] = _mul(dw, tan, sh["XD_SEC_J"])
+        J[22] = _mul(w, sec2, sh["XD_SEC_J"])
+        J[25] = _sh(cphi, sh["T_J"])
+        J[26] = -_sh(sphi, sh["T_J"])
+        J[27] = -_sh(w, sh["XD_J"])
+        J[31] = _mul(sphi, sec, sh["T_SEC_J"])
+        J[32] = _mul(cphi, sec, sh["T_SEC_J"])
+        J[33] = _mul(dw, sec, sh["XD_SEC_J"])
+        J[34] = _mul(_mul(w, sth, sh["XD_T_XD"]), sec2, sh["XD_SEC_J"])
+        return J
+
+    def predict(self):
+        """Propagate state (Euler step) and scaled covariance ``P ← F P Fᵀ + Q``."""
+        sh, C, A = self.p.sh, self.C, self.A
+        trig = self._trig()
+        xd, w, dw = self._derivatives(trig)
+        if self.p.ekf_kind == "ekf":
+            J = self._jacobian(trig, w, dw)
+        for i in range(6):
+            self.x[i] = sat32(self.x[i] + _mul(xd[i], C["TS"], sh["TS_X"]))
+        for i in (3, 4, 5):
+            self.x[i] = self._wrap(self.x[i])
+        if self.p.ekf_kind != "ekf":
+            return
+        E = [_mul(J[i], A["CE"][i], sh["CE_E"]) for i in range(36)]
+        fe = self.p.f["E"]
+        P = self.P
+        M = [row[:] for row in P]
+        for j in range(6):
+            for k in range(9):
+                acc = 0
+                for n in range(6):
+                    acc += E[j * 6 + n] * P[n][k]
+                M[j][k] = sat32(P[j][k] + rshift(acc, fe))
+        for j in range(9):
+            for k in range(j, 9):
+                v = M[j][k]
+                if k < 6:
+                    acc = 0
+                    for n in range(6):
+                        acc += M[j][n] * E[k * 6 + n]
+                    v = sat32(v + rshift(acc, fe))
+                if j == k:
+                    v = sat32(v + A["Q_DIAG"][j])
+                P[j][k] = v
+                P[k][j] = v
+        self._condition()
+
+    def _condition(self):
+        """Diagonal into [P_FLOOR, P_MAX]; off-diagonals within Cauchy-Schwarz."""
+        P, C = self.P, self.C
+        for j in range(9):
+            P[j][j] = _clamp(P[j][j], C["P_FLOOR"], C["P_MAX"])
+        for j in range(9):
+            for k in range(j + 1, 9):
+                lim2 = P[j][j] * P[k][k]
+                if P[j][k] * P[j][k] > lim2:
+                    v = isqrt64(lim2)
+                    v = v if P[j][k] > 0 else -v
+                    P[j][k] = v
+                    P[k][j] = v
+
+    # ---- EKF: measurements -------------------------------------------------------------
+    def _h_and_H(self, trig, z):
+        """Innovations ν and scaled Jacobian rows h̃ for every scalar, in group formats."""
+        x, C, sh, A = self.x, self.C, self.p.sh, self.A
+        sphi, cphi, sth, cth, _sec, _tan = trig
+        rows, nus = [], []
+        g0 = self.p.groups[0]["name"]
+        for i in range(3):  # gyro: ω + b
+            h = [0] * 9
+            h[i] = C["S_RATE_H"]
+            h[6 + i] = C["S_BIAS_H"]
+            pred = sat32(_sh(x[i], sh[f"X_M_{g0}"]) + _sh(x[6 + i], sh[f"X_M_{g0}"]))
+            rows.append(h)
+            nus.append(sat32(z[i] - pred))
+        # accelerometer in g: [sθ, -sφ cθ, -cφ cθ]
+        ga = self.p.groups[1]["name"]
+        sphi_cth = rmul(sphi, cth, 30)
+        cphi_cth = rmul(cphi, cth, 30)
+        pred = [sth, -sphi_cth, -cphi_cth]
+        jac = [[0, cth, 0], [-cphi_cth, rmul(sphi, sth, 30), 0], [sphi_cth, rmul(cphi, sth, 30), 0]]
+        sa = A["S"][3]
+        for i in range(3):
+            h = [0] * 9
+            for k in range(3):
+                h[3 + k] = _mul(jac[i][k], sa, sh[f"SA_H_{ga}"])
+            rows.append(h)
+            nus.append(sat32(z[3 + i] - _sh(pred[i], sh[f"T_M_{ga}"])))
+        gh = self.p.groups[2]["name"]
+        if self.p.heading == "magnetometer":
+            spsi, cpsi = sincos_q30(self._to_angle(x[5]))
+            mn = A["MAG_N"]
+            a0 = sat32(rmul(cpsi, mn[0], 30) + rmul(spsi, mn[1], 30))
+            a1 = sat32(rmul(cpsi, mn[1], 30) - rmul(spsi, mn[0], 30))
+            a2 = mn[2]
+            b0 = sat32(rmul(cth, a0, 30) - rmul(sth, a2, 30))
+            b1 = a1
+            b2 = sat32(rmul(sth, a0, 30) + rmul(cth, a2, 30))
+            c1 = sat32(rmul(cphi, b1, 30) + rmul(sphi, b2, 30))
+            c2 = sat32(rmul(cphi, b2, 30) - rmul(sphi, b1, 30))
+            pred = [b0, c1, c2]
+            # ∂/∂φ = [0, c2, -c1]
+            dphi = [0, c2, -c1]
+            # ∂/∂θ: b_θ = [-sθ a0 - cθ a2, 0, cθ a0 - sθ a2]
+            bt0 = sat32(-rmul(sth, a0, 30) - rmul(cth, a2, 30))
+            bt2 = sat32(rmul(cth, a0, 30) - rmul(sth, a2, 30))
+            dth = [bt0, rmul(sphi, bt2, 30), rmul(cphi, bt2, 30)]
+            # ∂/∂ψ: a_ψ = [a1, -a0, 0]; b_ψ = [cθ a1, -a0, sθ a1]
+            bp0 = rmul(cth, a1, 30)
+            bp1 = -a0
+            bp2 = rmul(sth, a1, 30)
+            dpsi = [
+                bp0,
+                sat32(rmul(cphi, bp1, 30) + rmul(sphi, bp2, 30)),
+                sat32(rmul(cphi, bp2, 30) - rmul(sphi, bp1, 30)),
+            ]
+            for i in range(3):
+                h = [0] * 9
+                h[3] = _mul(dphi[i], sa, sh[f"SA_H_{gh}"])
+                h[4] = _mul(dth[i], sa, sh[f"SA_H_{gh}"])
+                h[5] = _mul(dpsi[i], sa, sh[f"SA_H_{gh}"])
+                rows.append(h)
+                nus.append(sat32(z[6 + i] - _sh(pred[i], sh[f"T_M_{gh}"])))
+        else:
+            h = [0] * 9
+            h[5] = C["S_ANGLE_H"]
+            rows.append(h)
+            nu = sat32(z[6] - _sh(x[5], sh[f"X_M_{gh}"]))
+            nus.append(self._wrap_m(nu))
+        return rows, nus
+
+    def _wrap_m(self, nu):
+        """Wrap an encoder innovation (ENC format) to [-π, π)."""
+        pi = self.C["PI_ENC"]
+        two = 2 * pi
+        if nu >= pi:
+            nu -= two
+        elif nu < -pi:
+            nu += two
+        return nu
+
+    def _scalar_update(self, h, nu, gname, delta):
+        sh, C, P = self.p.sh, self.C, self.P
+        acc = 0
+        for j in range(9):
+            acc += h[j] * delta[j]
+        innov = sat32(nu - _sh(acc, sh[f"HD_{gname}"]))
+        v = [0] * 9
+        for j in range(9):
+            acc = 0
+            for k in range(9):
+                acc += P[j][k] * h[k]
+            v[j] = sat32(_sh(acc, sh[f"PH_{gname}"]))
+        acc = 0
+        for j in range(9):
+            acc += h[j] * v[j]
+        s = sat32(_sh(acc, sh[f"HV_{gname}"]) + C[f"R_{gname}"])
+        lhs = _sh(innov * innov, sh[f"GATE_L_{gname}"])
+        rhs = _sh(C["GATE2"] * s, sh[f"GATE_R_{gname}"])
+        if lhs > rhs:
+            self.rejected += 1
+            return
+        k = [div_round_signed(v[j], s, sh[f"DIV_{gname}"]) for j in range(9)]
+        # Joseph form P - k vᵀ - v kᵀ + s k kᵀ written as P - k yᵀ - y kᵀ with y = v - (s k)/2
+        y = [sat32(v[j] - _mul(s, k[j], sh[f"SK_{gname}"] + 1)) for j in range(9)]
+        for j in range(9):
+            delta[j] = sat32(delta[j] + _mul(k[j], innov, sh[f"KM_{gname}"]))
+        for j in range(9):
+            for m in range(j, 9):
+                val = sat32(P[j][m] - _sh(k[j] * y[m] + y[j] * k[m], sh[f"KV_{gname}"]))
+                P[j][m] = val
+                P[m][j] = val
+
+    def update(self, z):
+        """Fuse one measurement vector (measurement formats); sequential scalar Joseph."""
+        trig = self._trig()
+        rows, nus = self._h_and_H(trig, z)
+        delta = [0] * 9
+        i = 0
+        for gr in self.p.groups:
+            for _ in range(gr["n"]):
+                if self.p.ekf_kind == "ekf":
+                    self._scalar_update(rows[i], nus[i], gr["name"], delta)
+                else:
+                    self._steady_update(nus, i, gr, delta)
+                i += 1
+        if self.p.ekf_kind == "ekf":
+            self._condition()
+        sh, A = self.p.sh, self.A
+        for j in range(9):
+            self.x[j] = sat32(self.x[j] + _mul(A["S"][j], delta[j], sh["SD_X"]))
+        for j in (3, 4, 5):
+            self.x[j] = self._wrap(self.x[j])
+
+    def _steady_update(self, nus, i, gr, delta):
+        """Constant-gain update: δ̃ += K̃[:, i] ν_i unless ν_i fails the gate."""
+        n, sh, A = gr["name"], self.p.sh, self.A
+        col = i - sum(g["n"] for g in self.p.groups[: self.p.groups.index(gr)])
+        nu = nus[i]
+        s = A[f"SSS_{n}"][col]
+        if _sh(nu * nu, sh[f"GATE_L_{n}"]) > _sh(self.C["GATE2"] * s, sh[f"GATE_R_{n}"]):
+            self.rejected += 1
+            return
+        for j in range(9):
+            kk = A[f"KSS_{n}"][j * gr["n"] + col]
+            delta[j] = sat32(delta[j] + _mul(kk, nu, sh[f"KSM_{n}"]))
+
+    def align(self, z):
+        """Attitude from one accelerometer (and magnetometer) sample; atan2 by CORDIC."""
+        sh, C = self.p.sh, self.C
+        fx, fy, fz = z[3], z[4], z[5]
+        phi = atan2_q28(-fy, -fz)
+        th = atan2_q28(fx, isqrt64(fy * fy + fz * fz))
+        if self.p.heading == "magnetometer":
+            sphi, cphi = sincos_q30(phi)
+            sth, cth = sincos_q30(th)
+            m0, m1, m2 = z[6], z[7], z[8]
+            v1 = sat32(rmul(cphi, m1, 30) - rmul(sphi, m2, 30))
+            v2 = sat32(rmul(sphi, m1, 30) + rmul(cphi, m2, 30))
+            l0 = sat32(rmul(cth, m0, 30) + rmul(sth, v2, 30))
+            psi = sat32(C["PSI_DECL"] - atan2_q28(v1, l0))
+            psi = _sh(psi, sh["A_TO_X"])
+        else:
+            psi = _sh(z[6], sh["ENC_X"])  # encoder measurement format -> state format
+        self.x[3] = _sh(phi, sh["A_TO_X"])
+        self.x[4] = _sh(th, sh["A_TO_X"])
+        self.x[5] = self._wrap(psi)
+        self.aligned = True
+
+    # ---- boundary -----------------------------------------------------------------------
+    def convert(self, gyro, accel, heading):
+        """Raw counts to measurement formats (the core's only unit conversion)."""
+        sh, C = self.p.sh, self.C
+        z = [_mul(g, C["GYRO_LSB"], sh["GYRO_LSB"]) for g in gyro]
+        z += [_mul(a, C["ACC_LSB"], sh["ACC_LSB"]) for a in accel]
+        if self.p.heading == "magnetometer":
+            z += [_mul(m, C["MAG_LSB"], sh["MAG_LSB"]) for m in heading]
+        else:
+            z += [self._wrap_m(_mul(heading[0], C["ENC_LSB"], sh["ENC_LSB"]))]
+        return z
+
+    # ---- controller and mixer -----------------------------------------------------------
+    def control(self, ref):
+        """u = -K x_a per channel, clamped to the mixer's limits; returns (u_raw, u, e)."""
+        sh, C, A, x = self.p.sh, self.C, self.A, self.x
+        u_raw, u, e = [], [], []
+        for i in range(3):
+            err = sat32(x[3 + i] - _sh(ref[i], sh["REF_TO_X"]))
+            if i == 2:
+                err = self._wrap(err)
+            K = A["K"][3 * i : 3 * i + 3]
+            acc = K[0] * x[i] + K[1] * err + K[2] * self.integ[i]
+            ur = sat32(-_sh(acc, sh[f"ACC_U_{i}"]))
+            lim = C[f"U_LIM_{i}"]
+            u_raw.append(ur)
+            u.append(_clamp(ur, -lim, lim))
+            e.append(err)
+        return u_raw, u, e
+
+    def mix(self, u):
+        """Moments (U format) to rotor commands with roll/pitch priority over yaw.
+
+        Returns (cmd uint16 ×4, achieved moments ×3, Ω_r in W format).
+        """
+        sh, C, A = self.p.sh, self.C, self.A
+        head = C["HEAD"]
+        hr = _clamp(_mul(u[0], C["C_RP"], sh["C_RP"]), -head, head)
+        hp = _clamp(_mul(u[1], C["C_RP"], sh["C_RP"]), -head, head)
+        yw = _mul(u[2], C["C_Y"], sh["C_Y"])
+        m2, lo, one = C["M2"], C["LO2"], C["ONE_Q30"]
+        s = [m2 + hp, m2 + hr, m2 - hp, m2 - hr]
+        up, down = one, one
+        for i in range(4):
+            if A["YAW_SIGN"][i] > 0:
+                up, down = min(up, one - s[i]), min(down, s[i] - lo)
+            else:
+                up, down = min(up, s[i] - lo), min(down, one - s[i])
+        yw = _clamp(yw, -down, up)
+        cmd, om = [], []
+        for i in range(4):
+            si = _clamp(s[i] + A["YAW_SIGN"][i] * yw, lo, one)
+            w = sqrt_q30(si)
+            om.append(w)
+            cmd.append(_clamp(rshift((w - C["W_LO"]) * C["CMD_SCALE"], sh["CMD_SCALE"]), 0, 65535))
+        ach = [_mul(hr, C["C_RP_INV"], sh["C_RP_INV"]), _mul(hp, C["C_RP_INV"], sh["C_RP_INV"]),
+               _mul(yw, C["C_Y_INV"], sh["C_Y_INV"])]  # fmt: skip
+        omega_r = _mul(-om[0] + om[1] - om[2] + om[3], C["OMEGA_MAX"], sh["OMEGA_MAX"])
+        return cmd, ach, omega_r
+
+    def integrate(self, e, u_raw, ach):
+        """Anti-windup by conditional integration, then clamp to ±I_MAX."""
+        sh, C, A = self.p.sh, self.C, self.A
+        for i in range(3):
+            inc = _mul(e[i], C["TS_I"], sh["TS_I"])
+            sat = (u_raw[i] > ach[i]) - (u_raw[i] < ach[i])  # +1: demanded more than achieved
+            push = -A["KI_SIGN"][i] * inc  # sign of the change this increment makes to u
+            if (sat > 0 and push > 0) or (sat < 0 and push < 0):
+                continue
+            lim = C[f"I_MAX_{i}"]
+            self.integ[i] = _clamp(sat32(self.integ[i] + inc), -lim, lim)
+
+    # ---- one control period -------------------------------------------------------------
+    def step(self, gyro, accel, heading, ref, armed):
+        """One period: convert, align or predict, update, control, mix, integrate.
+
+        Returns a dict of the outputs (integer units).
+        """
+        z = self.convert(gyro, accel, heading)
+        if not self.aligned:
+            self.align(z)
+        else:
+            self.predict()
+        self.update(z)
+        u_raw, u, e = self.control(ref)
+        cmd, ach, omega_r = self.mix(u)
+        if armed:
+            self.integrate(e, u_raw, ach)
+        else:
+            cmd, ach, omega_r = [0, 0, 0, 0], [0, 0, 0], 0
+            self.integ = [0, 0, 0]
+        self.u_ach, self.omega_r = ach, omega_r
+        return {
+            "cmd": cmd,
+            "u": u,
+            "u_ach": ach,
+            "x": list(self.x),
+            "integ": list(self.integ),
+            "rejected": self.rejected,
+        }
+
+
+def div_round_signed(num, den, n):
+    """``<p>_div``: round(num·2^n / den) with den > 0 and a signed shift n."""
+    if n < 0:
+        return div_round(rshift(num, -n), den, 0)
+    return div_round(num, den, n)

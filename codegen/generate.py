@@ -1,0 +1,37 @@
+"""The whole path from a spec to C, in order: spec -> design -> quantise -> context -> render -> write."""
+
+import json
+
+from .context import build_context
+from .design import design
+from .ekf import design_ekf
+from .quantize import quantize
+from .render import core_jobs, render, write
+from .spec import load_spec
+
+__all__ = ["generate", "generate_files"]
+
+
+def generate_files(spec, numeric="fixed", prefix=None):
+    """``{relative path: text}`` of the generated core (nothing written).
+
+    Raises
+    ------
+    InfeasibleDesignError, QuantizationError
+        No code is produced for an infeasible or unrepresentable design.
+    """
+    d = design(spec).require_feasible()
+    ekf = design_ekf(spec)
+    plan = quantize(d, ekf)
+    if prefix is not None:
+        plan.prefix = prefix
+    ctx = build_context(plan, d, ekf, numeric)
+    files = {job.output: render(job, ctx) for job in core_jobs(plan.prefix, numeric)}
+    files["plan.json"] = json.dumps({"context": ctx, "plan": plan.as_dict()}, indent=1, sort_keys=True) + "\n"
+    return files, plan
+
+
+def generate(config, out_dir, *, numeric="fixed", prefix=None):
+    """Generate the core of the rig spec at ``config`` into ``out_dir``; returns the paths."""
+    files, _ = generate_files(load_spec(config), numeric, prefix)
+    return write(out_dir, files)

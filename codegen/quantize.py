@@ -1,0 +1,493 @@
+"""Quantise: Q formats, integer constants and shifts of the fixed-point core, with proofs.
+
+Every signal gets a Q format chosen from its declared or derived range times the spec's
+margin (``frac = 30 - floor(log2(bound * margin))``, so ``|value| < 2^(31-frac)``); every
+constant gets the most fractional bits that fit int32. Every product, accumulation and
+narrowing of the core is listed in :attr:`FixedPlan.bounds` with its worst case from
+interval analysis and the bits to spare; a negative margin raises
+:class:`QuantizationError`. The same plan drives the C templates and the bit-exact model
+(:mod:`codegen.fixed_model`), so the two cannot disagree on a format.
+
+Notation: ``Qi.f`` has i integer bits and f fractional bits in an int32 (i + f = 31);
+"frac" below is f. All angles in rad, rates rad/s, moments N·m.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import LqigdgError
+from .fixmath import q
+from .model import ROLL_SIGN, YAW_SIGN
+
+__all__ = ["FixedPlan", "QuantizationError", "frac_for", "quantize"]
+
+P_MAX = 2.0  # scaled covariance ceiling: no state more uncertain than 2x its initial variance
+P_FLOOR_LSB = 16
+MIN_P_RESOLUTION_BITS = 8
+REF_FRAC = 28  # interface: attitude references and estimates in Q3.28 rad
+TRIG_FRAC = 30
+ANGLE_FRAC = 28  # input of sin/cos and output of atan2
+
+
+class QuantizationError(LqigdgError):
+    """A range or resolution cannot be represented in 32-bit words."""
+
+
+def frac_for(bound, margin=1.0):
+    """Fractional bits so that ``bound * margin`` fits an int32 with a bit to spare."""
+    b = float(bound) * margin
+    if not (b > 0 and math.isfinite(b)):
+        raise QuantizationError(f"cannot choose a Q format for the range {bound!r}")
+    return 30 - math.floor(math.log2(b))
+
+
+def const_frac(value):
+    """Fractional bits giving a non-zero constant ``|c|·2^f`` in ``[2^30, 2^31)``."""
+    return 30 - math.floor(math.log2(abs(value))) if value != 0 else 30
+
+
+@dataclass
+class Const:
+    """An integer constant with its format and rounding error."""
+
+    value: int
+    frac: int
+    real: float
+
+    @property
+    def error(self):
+        return abs(self.value / 2.0**self.frac - self.real)
+
+
+@dataclass
+class FixedPlan:
+    """Formats (frac bits), constants, shifts and bounds of one rig's fixed-point core."""
+
+    prefix: str
+    heading: str  #: "magnetometer" or "yaw_encoder"
+    ekf_kind: str  #: "ekf" or "steady_state"
+    f: dict = field(default_factory=dict)  #: signal name -> frac bits
+    c: dict = field(default_factory=dict)  #: constant name -> Const
+    arrays: dict = field(default_factory=dict)  #: name -> list of Const (or nested lists)
+    sh: dict = field(default_factory=dict)  #: shift name -> int (negative = left shift)
+    bounds: list = field(default_factory=list)  #: interval-analysis rows
+    groups: list = field(default_factory=list)  #: measurement groups in update order
+    resolution_bits: float = 0.0  #: steady-state scaled variance resolution, bits
+
+    # -- helpers used while building --------------------------------------------------
+    def const(self, name, value, frac=None):
+        frac = const_frac(value) if frac is None else frac
+        v = q(value, frac)
+        if not -(2**31) <= v < 2**31:
+            raise QuantizationError(f"constant {name} = {value:g} does not fit Q.{frac}")
+        self.c[name] = Const(v, frac, float(value))
+        return self.c[name]
+
+    def array(self, name, values, frac):
+        out = []
+        for x in np.ravel(values):
+            v = q(float(x), frac)
+            if not -(2**31) <= v < 2**31:
+                raise QuantizationError(f"{name} entry {x:g} does not fit Q.{frac}")
+            out.append(Const(v, frac, float(x)))
+        self.arrays[name] = out
+        return out
+
+    def bound(self, name, worst, capacity_bits, note):
+        """Record that ``|name| <= worst`` (raw integer units) fits ``2^capacity_bits``."""
+        spare = capacity_bits - math.log2(max(worst, 1.0))
+        self.bounds.append({"name": name, "worst_raw": float(worst), "capacity_bits": capacity_bits,
+                            "spare_bits": float(spare), "note": note})  # fmt: skip
+        if spare < 0:
+            raise QuantizationError(
+                f"{name} can reach {worst:.4g} (2^{math.log2(worst):.2f}) but holds only 2^{capacity_bits}: {note}"
+            )
+
+    def signal(self, name, bound, margin):
+        self.f[name] = frac_for(bound, margin)
+        return self.f[name]
+
+    def shift(self, name, value):
+        if not -62 <= value <= 62:
+            raise QuantizationError(f"shift {name} = {value} is out of range")
+        self.sh[name] = int(value)
+        return value
+
+    def rng(self, name):
+        """Largest real magnitude the format of signal ``name`` holds."""
+        return 2.0 ** (31 - self.f[name])
+
+    def as_dict(self):
+        """Plain data (formats, constants, shifts, bounds) for JSON and templates."""
+        return {
+            "prefix": self.prefix,
+            "heading": self.heading,
+            "ekf_kind": self.ekf_kind,
+            "formats": dict(self.f),
+            "constants": {k: {"value": c.value, "frac": c.frac, "real": c.real} for k, c in self.c.items()},
+            "arrays": {
+                k: [{"value": c.value, "frac": c.frac, "real": c.real} for c in v] for k, v in self.arrays.items()
+            },
+            "shifts": dict(self.sh),
+            "bounds": list(self.bounds),
+            "groups": [dict(g) for g in self.groups],
+        }
+
+
+def _mac_bound(plan, name, n, fa, ba, fb, bb, note):
+    plan.bound(name, n * ba * 2.0**fa * bb * 2.0**fb, 63, note)
+
+
+def quantize(design, ekf):
+    """Build the :class:`FixedPlan` of a feasible ``design`` and its ``ekf`` design.
+
+    Raises
+    ------
+    QuantizationError
+        Where a range cannot be represented or a resolution would be too coarse.
+    """
+    spec = design.spec
+    cg = spec.codegen
+    if cg is None:
+        raise QuantizationError(f"{spec.path}: codegen: missing key: generating C needs a [codegen] table")
+    m = design.model
+    mg = cg.margin
+    plan = FixedPlan(prefix=cg.prefix, heading=ekf.heading, ekf_kind=ekf.kind)
+    s = spec.sensors
+
+    # ---- ranges ---------------------------------------------------------------------
+    R = s.gyro.range  # rad/s
+    u_lim = m.moment_limits
+    omega_r_max = 2.0 * (m.omega_max - m.omega_min)
+    tilt = cg.tilt_limit
+    sec_max, tan_max = 1 / math.cos(tilt), math.tan(tilt)
+    plan.f["X"] = min(frac_for(max(R, math.pi), mg), ANGLE_FRAC)
+    plan.f["T"] = TRIG_FRAC
+    plan.f["A"] = ANGLE_FRAC
+    plan.f["REF"] = REF_FRAC
+    plan.signal("SEC", max(sec_max**2, tan_max, sec_max), mg)
+    plan.signal("U", u_lim.max(), mg)
+    plan.signal("W", omega_r_max, mg)  # rotor speeds and Ω_r, rad/s
+    plan.signal("RR", R * R, mg)  # products of two rates
+    plan.signal("RW", R * omega_r_max, mg)  # rate times Ω_r
+    a1, a2 = abs(m.alpha1), abs(m.alpha2)
+    b1, b2, g1 = abs(m.beta1), abs(m.beta2), abs(m.gamma1)
+    k = m.kappa
+    rate_dot = max(a1 * R * R + a2 * R * omega_r_max + k[0] * u_lim[0],
+                   b1 * R * R + b2 * R * omega_r_max + k[1] * u_lim[1],
+                   g1 * R * R + k[2] * u_lim[2])  # fmt: skip
+    w_max = math.sqrt(2) * R
+    angle_dot = max(R + w_max * tan_max, w_max * sec_max, w_max)
+    plan.signal("XD", max(rate_dot, angle_dot), mg)
+    j_max = max(a1 * R + a2 * omega_r_max, b1 * R + b2 * omega_r_max, g1 * R, 1.0, tan_max, sec_max,
+                w_max * tan_max, w_max * sec_max**2, w_max)  # fmt: skip
+    plan.signal("J", j_max, mg)
+
+    fx, fxd, fj, fsec = plan.f["X"], plan.f["XD"], plan.f["J"], plan.f["SEC"]
+    plan.bound("state", max(R, math.pi) * 2.0**fx, 31, "rates, angles and biases in one format")
+    if 2.0**-fx > s.gyro.resolution / 16:
+        raise QuantizationError(f"state LSB 2^-{fx} is coarser than 1/16 of the gyro LSB {s.gyro.resolution:g}")
+
+    # ---- model constants ------------------------------------------------------------
+    Ts = spec.control.Ts
+    for name, val in (("ALPHA1", m.alpha1), ("ALPHA2", m.alpha2), ("BETA1", m.beta1), ("BETA2", m.beta2),
+                      ("GAMMA1", m.gamma1), ("KAPPA_X", k[0]), ("KAPPA_Y", k[1]), ("KAPPA_Z", k[2])):  # fmt: skip
+        plan.const(name, val)
+    plan.const("TS", Ts)
+    plan.const("TILT", tilt, fx)
+    plan.const("PI", math.pi, fx)
+    plan.const("TWO_PI", 2 * math.pi, fx)
+    c = plan.c
+    plan.shift("RR", 2 * fx - plan.f["RR"])
+    plan.shift("RW", fx + plan.f["W"] - plan.f["RW"])
+    for name, fin in (
+        ("ALPHA1", "RR"),
+        ("BETA1", "RR"),
+        ("GAMMA1", "RR"),
+        ("ALPHA2", "RW"),
+        ("BETA2", "RW"),
+    ):
+        plan.shift(f"{name}_XD", c[name].frac + plan.f[fin] - fxd)
+    for ax in "XYZ":
+        plan.shift(f"KAPPA_{ax}_XD", c[f"KAPPA_{ax}"].frac + plan.f["U"] - fxd)
+    plan.shift("X_XD", fx + TRIG_FRAC - fxd)  # rate * trig -> XD
+    plan.shift("X_TO_XD", fx - fxd)
+    plan.shift("TS_X", c["TS"].frac + fxd - fx)
+    plan.shift("X_TO_A", fx - ANGLE_FRAC)  # <= 0: left shift
+    plan.shift("A_TO_X", ANGLE_FRAC - fx)
+    plan.shift("REF_TO_X", REF_FRAC - fx)
+    plan.shift("SEC_DIV", fsec)  # sec = 2^30 << SEC_DIV / cos
+    # Jacobian entries
+    for name, fin in (
+        ("ALPHA1", fx),
+        ("BETA1", fx),
+        ("GAMMA1", fx),
+        ("ALPHA2", plan.f["W"]),
+        ("BETA2", plan.f["W"]),
+    ):
+        plan.shift(f"{name}_J", c[name].frac + fin - fj)
+    plan.shift("T_SEC_J", TRIG_FRAC + fsec - fj)
+    plan.shift("XD_SEC_J", fxd + fsec - fj)
+    plan.shift("T_J", TRIG_FRAC - fj)
+    plan.shift("XD_J", fxd - fj)
+    plan.shift("XD_T_XD", TRIG_FRAC)  # XD * trig -> XD
+    plan.shift("SEC_SEC", fsec)
+
+    # ---- estimator: scaling, covariance ---------------------------------------------
+    S = np.sqrt(ekf.p0_diag)
+    plan.f["P"] = frac_for(P_MAX)  # Q2.29 with P_MAX = 2
+    fp = plan.f["P"]
+    plan.const("P_MAX", P_MAX, fp)
+    plan.c["P_FLOOR"] = Const(P_FLOOR_LSB, fp, P_FLOOR_LSB / 2.0**fp)
+    plan.const("P_ONE", 1.0, fp)
+    # E = Ts S⁻¹ J S on the 6x6 block
+    CE = np.array([[Ts * S[kk] / S[jj] for kk in range(6)] for jj in range(6)])
+    plan.f["CE"] = const_frac(CE.max())
+    plan.array("CE", CE, plan.f["CE"])
+    e_max = j_max * CE.max()
+    fe = frac_for(e_max, mg)
+    # guard bits so that the 6-term sums of E·P and M·Eᵀ fit int64
+    while 6 * e_max * 2.0**fe * (2 * P_MAX) * 2.0**fp >= 2.0**62:
+        fe -= 1
+    plan.f["E"] = fe
+    plan.shift("CE_E", plan.f["CE"] + fj - fe)
+    _mac_bound(plan, "E·P accumulator", 6, fe, e_max, fp, 2 * P_MAX, "covariance predict, M = P + E P")
+    plan.array("Q_DIAG", ekf.q_diag / S**2, fp)
+    plan.array("S", S, const_frac(S.max()))
+    post = _steady_posterior(ekf) / S**2
+    res_bits = math.log2(max(np.min(post) * 2.0**fp, 1.0))
+    plan.resolution_bits = res_bits
+    if res_bits < MIN_P_RESOLUTION_BITS:
+        worst = int(np.argmin(post))
+        raise QuantizationError(
+            f"the EKF covariance of state {worst} settles at {np.min(post) * 2.0**fp:.3g} LSB of Q2.29 "
+            f"(needs >= 2^{MIN_P_RESOLUTION_BITS}): lower estimator.initial_std_* towards the "
+            "steady-state uncertainty (the firmware aligns attitude from the first sample)"
+        )
+
+    # ---- measurement groups ---------------------------------------------------------
+    g = s.gravity
+    fnorm = np.linalg.norm(s.mag.field_ned)
+    gate = spec.estimator.innovation_gate
+    plan.const("GATE2", gate * gate)
+    s_rate, s_ang, s_bias = S[0], S[3], S[6]
+    groups = [
+        dict(name="GYRO", n=3, z_range=2 * max(R, math.pi), h_max=max(s_rate, s_bias), h_l1=s_rate + s_bias,
+             r=float(ekf.r_gyro[0])),
+        dict(name="ACC", n=3, z_range=s.accel.range / g + 1.0, h_max=s_ang, h_l1=2 * s_ang, r=float(ekf.r_accel[0]) / g**2),
+    ]  # fmt: skip
+    if ekf.heading == "magnetometer":
+        groups.append(dict(name="MAG", n=3, z_range=s.mag.range / fnorm + 1.0, h_max=s_ang, h_l1=3 * s_ang,
+                           r=float(ekf.r_heading[0]) / fnorm**2))  # fmt: skip
+    else:
+        groups.append(
+            dict(
+                name="ENC",
+                n=1,
+                z_range=2 * math.pi,
+                h_max=s_ang,
+                h_l1=s_ang,
+                r=float(ekf.r_heading[0]),
+            )
+        )
+    n_meas = sum(gr["n"] for gr in groups)
+    d_max = n_meas * gate * math.sqrt(P_MAX)
+    plan.signal("D", d_max, mg)
+    fd = plan.f["D"]
+    k_all = []
+    for gr in groups:
+        n = gr["name"]
+        fm = plan.signal(f"M_{n}", gr["z_range"], mg)
+        fh = plan.signal(f"H_{n}", gr["h_max"], mg)
+        fv = plan.signal(f"V_{n}", P_MAX * gr["h_l1"], mg)
+        # guard bits: the 9-term sums P·h and h·v must fit int64
+        while 9 * P_MAX * 2.0**fp * gr["h_max"] * 2.0**fh >= 2.0**62:
+            fh -= 1
+        while 9 * gr["h_max"] * 2.0**fh * P_MAX * gr["h_l1"] * 2.0**fv >= 2.0**62:
+            fv -= 1
+        plan.f[f"H_{n}"], plan.f[f"V_{n}"] = fh, fv
+        fs = plan.signal(f"S_{n}", P_MAX * gr["h_l1"] ** 2 + gr["r"], mg)
+        kmax = math.sqrt(P_MAX) / (2 * math.sqrt(gr["r"]))
+        k_all.append(kmax)
+        fk = plan.signal(f"K_{n}", kmax, mg)
+        plan.const(f"R_{n}", gr["r"], fs)
+        if c[f"R_{n}"].value < 256:
+            raise QuantizationError(f"measurement variance of {n} is only {c[f'R_{n}'].value} LSB in Q.{fs}")
+        plan.shift(f"HD_{n}", fh + fd - fm)
+        plan.shift(f"PH_{n}", fp + fh - fv)
+        plan.shift(f"HV_{n}", fh + fv - fs)
+        plan.shift(f"DIV_{n}", fk + fs - fv)
+        plan.shift(f"KM_{n}", fk + fm - fd)
+        plan.shift(f"KV_{n}", fk + fv - fp)
+        plan.shift(f"SK_{n}", fs + fk - fv)
+        _mac_bound(plan, f"P·h ({n})", 9, fp, P_MAX, fh, gr["h_max"], "v = P h")
+        _mac_bound(plan, f"h·v ({n})", 9, fh, gr["h_max"], fv, P_MAX * gr["h_l1"], "s = hᵀ v")
+        plan.bound(
+            f"k y + y k ({n})",
+            2 * kmax * 2.0**fk * 1.5 * P_MAX * gr["h_l1"] * 2.0**fv,
+            63,
+            "Joseph terms, |y| <= 1.5 |v|",
+        )
+        plan.bound(f"h·δ ({n})", gr["h_l1"] * d_max * 2.0 ** (fh + fd), 63, "innovation correction")
+        plan.bound(
+            f"v << DIV ({n})",
+            P_MAX * gr["h_l1"] * 2.0 ** (fv + max(plan.sh[f"DIV_{n}"], 0)),
+            63,
+            "gain numerator",
+        )
+        plan.bound(f"innov² ({n})", (gr["z_range"] * mg) ** 2 * 2.0 ** (2 * fm), 63, "gate test")
+        gr.update(fm=fm, fh=fh, fv=fv, fs=fs, fk=fk)
+    for gr in groups:
+        n = gr["name"]
+        # s·k_j = v_j up to the rounding of k (half an LSB of k times s)
+        s_max = P_MAX * gr["h_l1"] ** 2 + gr["r"]
+        sk = P_MAX * gr["h_l1"] * 2.0 ** (gr["fs"] + gr["fk"]) + s_max * 2.0 ** gr["fs"]
+        plan.bound(f"s·k ({n})", sk, 63, "w = s k (Joseph), |s k| = |v| + s/2 LSB")
+        fm = gr["fm"]
+        lo = min(2 * fm, plan.c["GATE2"].frac + gr["fs"])
+        plan.shift(f"GATE_L_{n}", 2 * fm - lo)
+        plan.shift(f"GATE_R_{n}", plan.c["GATE2"].frac + gr["fs"] - lo)
+    plan.groups = groups
+    plan.shift("SD_X", plan.arrays["S"][0].frac + fd - fx)
+    plan.shift("T_H", 30 - 30)  # unit-vector Jacobians are Q1.30
+    for gr in groups:
+        n = gr["name"]
+        plan.shift(f"SA_H_{n}", plan.arrays["S"][0].frac + TRIG_FRAC - gr["fh"])
+        plan.shift(f"X_M_{n}", fx - gr["fm"])
+        plan.shift(f"T_M_{n}", TRIG_FRAC - gr["fm"])
+    # h̃ constants for the gyro rows
+    plan.const("S_RATE_H", s_rate, groups[0]["fh"])
+    plan.const("S_BIAS_H", s_bias, groups[0]["fh"])
+    plan.const("S_ANGLE_H", s_ang, groups[-1]["fh"])  # encoder row (or unused)
+    plan.array("MAG_N", s.mag.field_ned / fnorm, TRIG_FRAC)
+    plan.const("PSI_DECL", math.atan2(s.mag.field_ned[1], s.mag.field_ned[0]), ANGLE_FRAC)
+    # boundary conversions: raw counts -> measurement formats
+    plan.const("GYRO_LSB", s.gyro.resolution)
+    plan.shift("GYRO_LSB", c["GYRO_LSB"].frac - groups[0]["fm"])
+    plan.const("ACC_LSB", s.accel.resolution / g)
+    plan.shift("ACC_LSB", c["ACC_LSB"].frac - groups[1]["fm"])
+    if ekf.heading == "magnetometer":
+        plan.const("MAG_LSB", s.mag.resolution / fnorm)
+        plan.shift("MAG_LSB", c["MAG_LSB"].frac - groups[2]["fm"])
+    else:
+        plan.const("ENC_LSB", spec.sensors.yaw_encoder.resolution)
+        plan.shift("ENC_LSB", c["ENC_LSB"].frac - groups[2]["fm"])
+        plan.const("PI_ENC", math.pi, groups[2]["fm"])
+        plan.shift("ENC_X", groups[2]["fm"] - fx)
+    plan.bound("raw sensor × LSB", 2.0**15 * 2.0**31, 63, "boundary conversion product")
+
+    if ekf.kind == "steady_state":
+        _steady_gain(plan, ekf, S, groups, mg)
+
+    _controller(plan, design, mg)
+    _mixer(plan, m, mg)
+    return plan
+
+
+def _steady_posterior(ekf):
+    """Diagonal of the steady-state a-posteriori covariance at level (double precision)."""
+    from scipy.linalg import solve_discrete_are
+
+    x0 = np.zeros(9)
+    F, H, Rm = ekf.F(x0, 0.0), ekf.H(x0), np.diag(ekf.r_diag)
+    Q = np.diag(np.maximum(ekf.q_diag, 1e-12 * ekf.q_diag.max()))
+    P = solve_discrete_are(F.T, H.T, Q, Rm)
+    return np.diag(P - P @ H.T @ np.linalg.solve(H @ P @ H.T + Rm, H @ P))
+
+
+def _steady_gain(plan, ekf, S, groups, mg):
+    """Constant gain in scaled state units per measurement unit, one format per group."""
+    K = ekf.steady_state_gain()  # 9 x m, physical units
+    g = ekf.gravity
+    fnorm = np.linalg.norm(ekf.field_ned)
+    unit = np.concatenate(
+        [
+            np.ones(3),
+            np.full(3, g),
+            np.full(len(ekf.r_heading), fnorm if ekf.heading == "magnetometer" else 1.0),
+        ]
+    )
+    Kt = (K * unit[None, :]) / S[:, None]  # δ̃ per (normalised) measurement unit
+    col = 0
+    for gr in groups:
+        n = gr["name"]
+        blk = Kt[:, col : col + gr["n"]]
+        fks = frac_for(np.abs(blk).max(), mg)
+        plan.f[f"KS_{n}"] = fks
+        plan.array(f"KSS_{n}", blk, fks)
+        plan.shift(f"KSM_{n}", fks + gr["fm"] - plan.f["D"])
+        col += gr["n"]
+    # constant innovation variances for the gate
+    x0 = np.zeros(9)
+    from scipy.linalg import solve_discrete_are
+
+    F, H, Rm = ekf.F(x0, 0.0), ekf.H(x0), np.diag(ekf.r_diag)
+    Q = np.diag(np.maximum(ekf.q_diag, 1e-12 * ekf.q_diag.max()))
+    P = solve_discrete_are(F.T, H.T, Q, Rm)
+    Sd = np.diag(H @ P @ H.T + Rm) / unit**2
+    col = 0
+    for gr in groups:
+        n = gr["name"]
+        plan.array(f"SSS_{n}", Sd[col : col + gr["n"]], gr["fs"])
+        col += gr["n"]
+
+
+def _controller(plan, design, mg):
+    """Gains, integrator limits and anti-windup constants of the three channels."""
+    fx, fu = plan.f["X"], plan.f["U"]
+    u_lim = design.model.moment_limits
+    i_max = [u_lim[i] / abs(design.channels[ch].K[0, 2]) for i, ch in enumerate(("roll", "pitch", "yaw"))]
+    plan.signal("I", max(i_max), mg)
+    fi = plan.f["I"]
+    plan.const("TS_I", design.spec.control.Ts)
+    plan.shift("TS_I", plan.c["TS_I"].frac + fx - fi)
+    gains, signs = [], []
+    for i, ch in enumerate(("roll", "pitch", "yaw")):
+        K = design.channels[ch].K[0]
+        fmt_in = [fx, fx, fi]
+        f_acc = min(const_frac(kk) + f for kk, f in zip(K, fmt_in, strict=True))
+        row = []
+        for kk, f in zip(K, fmt_in, strict=True):
+            v = q(float(kk), f_acc - f)
+            row.append(Const(v, f_acc - f, float(kk)))
+        gains.append(row)
+        plan.shift(f"ACC_U_{i}", f_acc - fu)
+        bound = sum(
+            abs(kk) * b for kk, b in zip(K, [design.spec.sensors.gyro.range, 2 * math.pi, i_max[i]], strict=True)
+        )
+        plan.bound(f"K·x ({ch})", bound * 2.0**f_acc, 63, "controller accumulator")
+        plan.const(f"U_LIM_{i}", u_lim[i], fu)
+        plan.const(f"I_MAX_{i}", i_max[i], fi)
+        signs.append(1 if K[2] > 0 else -1)
+    plan.arrays["K"] = [cc for row in gains for cc in row]
+    plan.arrays["KI_SIGN"] = [Const(sg, 0, float(sg)) for sg in signs]
+
+
+def _mixer(plan, m, mg):
+    """Normalised squared speeds σ = Ω²/Ω_max² in Q1.30 and the output scaling."""
+    wmax2 = m.omega_max**2
+    bd = m.b * m.d_cg
+    plan.const("M2", m.omega_mean**2 / wmax2, 30)
+    plan.const("LO2", m.omega_min**2 / wmax2, 30)
+    plan.const("ONE_Q30", 1.0 - 2**-30, 30)
+    head = min(1 - m.omega_mean**2 / wmax2, m.omega_mean**2 / wmax2 - m.omega_min**2 / wmax2)
+    plan.const("HEAD", head, 30)
+    plan.const("C_RP", 1 / (2 * bd * wmax2))
+    plan.const("C_Y", 1 / (4 * m.d * wmax2))
+    plan.const("C_RP_INV", 2 * bd * wmax2)
+    plan.const("C_Y_INV", 4 * m.d * wmax2)
+    fu = plan.f["U"]
+    plan.shift("C_RP", plan.c["C_RP"].frac + fu - 30)
+    plan.shift("C_Y", plan.c["C_Y"].frac + fu - 30)
+    plan.shift("C_RP_INV", plan.c["C_RP_INV"].frac + 30 - fu)
+    plan.shift("C_Y_INV", plan.c["C_Y_INV"].frac + 30 - fu)
+    w_lo = m.omega_min / m.omega_max
+    plan.const("W_LO", w_lo, 30)
+    plan.const("CMD_SCALE", 65535.0 / (1 - w_lo))
+    plan.shift("CMD_SCALE", plan.c["CMD_SCALE"].frac + 30)
+    plan.const("OMEGA_MAX", m.omega_max)
+    plan.shift("OMEGA_MAX", plan.c["OMEGA_MAX"].frac + 30 - plan.f["W"])
+    plan.arrays["ROLL_SIGN"] = [Const(int(v), 0, float(v)) for v in ROLL_SIGN]
+    plan.arrays["YAW_SIGN"] = [Const(int(v), 0, float(v)) for v in YAW_SIGN]
