@@ -26,6 +26,15 @@ def _cmd_design(args):
     return 0
 
 
+def _cmd_generate(args):
+    from .generate import generate
+
+    paths = generate(args.config, args.out, numeric=args.numeric, prefix=args.prefix)
+    for p in paths:
+        print(p)
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="lqigdg", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -34,6 +43,12 @@ def build_parser():
     d.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     d.add_argument("--continuous", action="store_true", help="report the continuous-time game")
     d.set_defaults(func=_cmd_design)
+    g = sub.add_parser("generate", help="generate the flight controller's C core")
+    g.add_argument("config", help="rig spec (TOML) with a [codegen] table")
+    g.add_argument("-o", "--out", required=True, help="output directory (core/ is written below it)")
+    g.add_argument("--numeric", choices=("fixed", "float"), default="fixed", help="arithmetic of the core")
+    g.add_argument("--prefix", default=None, help="C symbol prefix (default: [codegen].prefix)")
+    g.set_defaults(func=_cmd_generate)
     return p
 
 

@@ -83,13 +83,17 @@ def build_context(plan, design, ekf, numeric):
     for name in names:
         cname = "S_TAB" if name == "S" else name
         consts = plan.arrays[name]
+        notes = {
+            "CE": f"Ts s_k/s_j, {_qname(plan.f['CE'])}",
+            "Q_DIAG": f"scaled process noise, {_qname(plan.f['P'])}",
+            "S": f"state scaling S (initial std), {_qname(consts[0].frac)}",
+            "MAG_N": "local field / |field|, Q1.30",
+        }
         arrays.append({
             "name": cname,
             "length": len(consts),
             "rows": _rows(consts, numeric),
-            "comment": {"CE": f"Ts s_k/s_j, {_qname(plan.f['CE'])}", "Q_DIAG": f"scaled process noise, {_qname(plan.f['P'])}",
-                        "S": f"state scaling S (initial std), {_qname(consts[0].frac)}",
-                        "MAG_N": "local field / |field|, Q1.30"}.get(name, f"steady-state {name}, {_qname(consts[0].frac)}"),
+            "comment": notes.get(name, f"steady-state {name}, {_qname(consts[0].frac)}"),
         })  # fmt: skip
     k = plan.arrays["K"]
     k_rows = [
@@ -135,12 +139,13 @@ def build_context(plan, design, ekf, numeric):
         "ekf_arrays": arrays,
         "k_rows": k_rows,
         "gains_comment": "rows roll, pitch, yaw",
+        "k_ls": ", ".join(str(c.value) for c in plan.arrays["K_LS"]),
         "ki_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["KI_SIGN"]),
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
         "groups": groups,
         "ops": {
-            "predict": f"About {ops['predict_mul']} multiplies.",
-            "update": f"About {ops['update_mul']} multiplies and {ops['update_div']} divisions.",
+            "predict_text": f"About {ops['predict_mul']} multiplies.",
+            "update_text": f"About {ops['update_mul']} multiplies and {ops['update_div']} divisions.",
         },
         "gyro_lsb": f"{spec.sensors.gyro.resolution:g}",
         "acc_lsb": f"{spec.sensors.accel.resolution:g}",

@@ -374,8 +374,8 @@ class FixedCore:
             err = sat32(x[3 + i] - _sh(ref[i], sh["REF_TO_X"]))
             if i == 2:
                 err = self._wrap(err)
-            K = A["K"][3 * i : 3 * i + 3]
-            acc = K[0] * x[i] + K[1] * err + K[2] * self.integ[i]
+            K, ls = A["K"][3 * i : 3 * i + 3], A["K_LS"][3 * i : 3 * i + 3]
+            acc = (K[0] * x[i] << ls[0]) + (K[1] * err << ls[1]) + (K[2] * self.integ[i] << ls[2])
             ur = sat32(-_sh(acc, sh[f"ACC_U_{i}"]))
             lim = C[f"U_LIM_{i}"]
             u_raw.append(ur)

@@ -5,6 +5,7 @@ import json
 from .context import build_context
 from .design import design
 from .ekf import design_ekf
+from .errors import LqigdgError
 from .quantize import quantize
 from .render import core_jobs, render, write
 from .spec import load_spec
@@ -20,6 +21,8 @@ def generate_files(spec, numeric="fixed", prefix=None):
     InfeasibleDesignError, QuantizationError
         No code is produced for an infeasible or unrepresentable design.
     """
+    if prefix is not None and not (prefix.isidentifier() and prefix.islower() and prefix.isascii()):
+        raise LqigdgError(f"--prefix: must be a lower-case C identifier, got {prefix!r}")
     d = design(spec).require_feasible()
     ekf = design_ekf(spec)
     plan = quantize(d, ekf)

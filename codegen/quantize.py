@@ -276,7 +276,8 @@ def quantize(design, ekf):
     groups = [
         dict(name="GYRO", n=3, z_range=2 * max(R, math.pi), h_max=max(s_rate, s_bias), h_l1=s_rate + s_bias,
              r=float(ekf.r_gyro[0])),
-        dict(name="ACC", n=3, z_range=s.accel.range / g + 1.0, h_max=s_ang, h_l1=2 * s_ang, r=float(ekf.r_accel[0]) / g**2),
+        dict(name="ACC", n=3, z_range=s.accel.range / g + 1.0, h_max=s_ang, h_l1=2 * s_ang,
+             r=float(ekf.r_accel[0]) / g**2),
     ]  # fmt: skip
     if ekf.heading == "magnetometer":
         groups.append(dict(name="MAG", n=3, z_range=s.mag.range / fnorm + 1.0, h_max=s_ang, h_l1=3 * s_ang,
@@ -443,25 +444,28 @@ def _controller(plan, design, mg):
     fi = plan.f["I"]
     plan.const("TS_I", design.spec.control.Ts)
     plan.shift("TS_I", plan.c["TS_I"].frac + fx - fi)
-    gains, signs = [], []
+    gains, signs, lshift = [], [], []
     for i, ch in enumerate(("roll", "pitch", "yaw")):
         K = design.channels[ch].K[0]
         fmt_in = [fx, fx, fi]
-        f_acc = min(const_frac(kk) + f for kk, f in zip(K, fmt_in, strict=True))
+        # any state in range: a rate up to the X format's limit, an angle error of a wrapped angle
+        # minus any Q3.28 reference (< π + 8), the integrator up to I_MAX
+        bound = sum(abs(kk) * b for kk, b in zip(K, [2.0 ** (31 - fx), math.pi + 8.0, i_max[i]], strict=True))
+        # the widest accumulator the int64 sum allows; each gain at its own full precision
+        f_acc = min(62 - math.ceil(math.log2(bound)), max(const_frac(kk) + f for kk, f in zip(K, fmt_in, strict=True)))
         row = []
         for kk, f in zip(K, fmt_in, strict=True):
-            v = q(float(kk), f_acc - f)
-            row.append(Const(v, f_acc - f, float(kk)))
+            fk = min(const_frac(kk), f_acc - f)
+            row.append(Const(q(float(kk), fk), fk, float(kk)))
+            lshift.append(Const(f_acc - fk - f, 0, float(f_acc - fk - f)))
         gains.append(row)
         plan.shift(f"ACC_U_{i}", f_acc - fu)
-        bound = sum(
-            abs(kk) * b for kk, b in zip(K, [design.spec.sensors.gyro.range, 2 * math.pi, i_max[i]], strict=True)
-        )
-        plan.bound(f"K·x ({ch})", bound * 2.0**f_acc, 63, "controller accumulator")
+        plan.bound(f"K·x ({ch})", bound * 2.0**f_acc, 63, "controller accumulator (any state in range)")
         plan.const(f"U_LIM_{i}", u_lim[i], fu)
         plan.const(f"I_MAX_{i}", i_max[i], fi)
         signs.append(1 if K[2] > 0 else -1)
     plan.arrays["K"] = [cc for row in gains for cc in row]
+    plan.arrays["K_LS"] = lshift  # left shift aligning each product to the channel's accumulator
     plan.arrays["KI_SIGN"] = [Const(sg, 0, float(sg)) for sg in signs]
 
 

@@ -1,0 +1,134 @@
+"""The fixed-point kernel: exact integer semantics and the stated maximum errors, in Python and C."""
+
+import ctypes
+import math
+import subprocess
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from codegen import fixmath as fm
+from codegen.cbuild import CFLAGS
+
+i32 = st.integers(-(2**31), 2**31 - 1)
+
+
+def test_rshift_rounds_half_up_and_q_rounds_half_away():
+    assert [fm.rshift(x, 1) for x in (-3, -2, -1, 0, 1, 2, 3)] == [-1, -1, 0, 0, 1, 1, 2]
+    assert fm.q(0.5, 0) == 1 and fm.q(-0.5, 0) == -1 and fm.q(1.25, 1) == 3
+
+
+def test_sat32_and_div_round():
+    assert fm.sat32(2**40) == fm.INT32_MAX and fm.sat32(-(2**40)) == fm.INT32_MIN
+    assert fm.div_round(7, 2, 0) == 4 and fm.div_round(-7, 2, 0) == -4  # half away from zero
+    assert fm.div_round(1, 3, 30) == round(2**30 / 3)
+
+
+@settings(max_examples=500, deadline=None)
+@given(i32, st.integers(1, 2**31 - 1), st.integers(0, 30))
+def test_div_round_is_nearest_integer(num, den, n):
+    exact = num * 2**n / den
+    got = fm.div_round(num, den, n)
+    if abs(exact) < 2**31 - 1:
+        assert abs(got - exact) <= 0.5 + 1e-9 * abs(exact)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 2**63 - 1))
+def test_isqrt_is_floor(x):
+    r = fm.isqrt64(x)
+    assert r * r <= x < (r + 1) * (r + 1)
+
+
+def test_sincos_error_bound():
+    a = np.concatenate([np.linspace(-7.99, 7.99, 100001), np.random.default_rng(0).uniform(-8, 8, 20000)])
+    worst = 0.0
+    for v in a:
+        ai = fm.q(float(v), 28)
+        s, c = fm.sincos_q30(ai)
+        t = ai / 2**28
+        worst = max(worst, abs(s / 2**30 - math.sin(t)), abs(c / 2**30 - math.cos(t)))
+    assert worst <= 4e-9
+
+
+def test_atan2_error_bound():
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _ in range(30000):
+        ang = rng.uniform(-math.pi, math.pi)
+        r = 10 ** rng.uniform(math.log10(2**8), 9)
+        x, y = int(r * math.cos(ang)), int(r * math.sin(ang))
+        err = abs(fm.atan2_q28(y, x) / 2**28 - math.atan2(y, x))
+        worst = max(worst, min(err, 2 * math.pi - err))
+    assert worst <= 5e-8
+    assert fm.atan2_q28(0, 0) == 0
+    assert fm.atan2_q28(5, 0) == fm.q(math.pi / 2, 28) or abs(fm.atan2_q28(5, 0) / 2**28 - math.pi / 2) < 5e-8
+
+
+SHIM = r"""
+#include "t_fixmath.h"
+int32_t s_mul(int32_t a, int32_t b, int n) { return t_mul(a, b, n); }
+int32_t s_div(int32_t a, int32_t b, int n) { return t_div(a, b, n); }
+uint32_t s_isqrt(uint64_t x) { return t_isqrt64(x); }
+int32_t s_atan2(int32_t y, int32_t x) { return t_atan2(y, x); }
+void s_sincos(int32_t a, int32_t *s, int32_t *c) { t_sincos(a, s, c); }
+"""
+
+
+@pytest.fixture(scope="module")
+def ckernel(tmp_path_factory):
+    from codegen.context import build_context  # noqa: F401 (kernel tables come from fixmath)
+    from codegen.render import RenderJob, render
+
+    d = tmp_path_factory.mktemp("kernel")
+    ctx = {
+        "p": "t", "P": "T", "spec_hash": "0" * 64,
+        "sin_coef": ", ".join(f"INT32_C({v})" for v in fm.SIN_COEF),
+        "cos_coef": ", ".join(f"INT32_C({v})" for v in fm.COS_COEF),
+        "two_over_pi_q30": fm.TWO_OVER_PI_Q30, "half_pi_q60": fm.HALF_PI_Q60, "cordic_n": fm.CORDIC_N,
+        "cordic_tab": ", ".join(f"INT32_C({v})" for v in fm.CORDIC_ATAN_Q28), "pi_q28": fm.PI_Q28,
+    }  # fmt: skip
+    (d / "t_fixmath.h").write_text(render(RenderJob("core/fixmath_fixed.h.j2", "x"), ctx))
+    (d / "shim.c").write_text(SHIM)
+    so = d / "shim.so"
+    subprocess.run(["gcc", *CFLAGS, "-O2", "-fPIC", "-shared", str(d / "shim.c"), "-o", str(so)], check=True)
+    lib = ctypes.CDLL(str(so))
+    lib.s_mul.argtypes = lib.s_div.argtypes = [ctypes.c_int32, ctypes.c_int32, ctypes.c_int]
+    lib.s_mul.restype = lib.s_div.restype = ctypes.c_int32
+    lib.s_isqrt.argtypes, lib.s_isqrt.restype = [ctypes.c_uint64], ctypes.c_uint32
+    lib.s_atan2.argtypes, lib.s_atan2.restype = [ctypes.c_int32, ctypes.c_int32], ctypes.c_int32
+    return lib
+
+
+@settings(max_examples=400, deadline=None)
+@given(i32, i32, st.integers(-8, 40))
+def test_c_mul_matches_python(ckernel, a, b, n):
+    if n < 0 and abs(a * b) * 2 ** (-n) >= 2**62:
+        return  # left shifts beyond 64 bits are excluded by the interval analysis
+    assert ckernel.s_mul(a, b, n) == fm.sat32(fm.rshift(a * b, n) if n >= 0 else a * b * 2 ** (-n))
+
+
+@settings(max_examples=400, deadline=None)
+@given(i32, st.integers(1, 2**31 - 1), st.integers(-8, 31))
+def test_c_div_matches_python(ckernel, a, b, n):
+    from codegen.fixed_model import div_round_signed
+
+    assert ckernel.s_div(a, b, n) == div_round_signed(a, b, n)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 2**64 - 1))
+def test_c_isqrt_matches_python(ckernel, x):
+    assert ckernel.s_isqrt(x) == fm.isqrt64(x)
+
+
+@settings(max_examples=400, deadline=None)
+@given(i32, i32)
+def test_c_atan2_and_sincos_match_python(ckernel, y, x):
+    assert ckernel.s_atan2(y, x) == fm.atan2_q28(y, x)
+    a = y >> 1 if abs(y >> 1) < 8 * 2**28 else 0
+    s, c = ctypes.c_int32(), ctypes.c_int32()
+    ckernel.s_sincos(ctypes.c_int32(a), ctypes.byref(s), ctypes.byref(c))
+    assert (s.value, c.value) == fm.sincos_q30(a)

@@ -1,0 +1,268 @@
+"""The generated C core: bit-exact with the Python model, accurate, strict, deterministic."""
+
+import math
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from simdata import sensor_run
+
+from codegen.cbuild import CFLAGS
+from codegen.design import design
+from codegen.ekf import design_ekf
+from codegen.fixed_model import FixedCore
+from codegen.generate import generate_files
+from codegen.reference_core import ReferenceCore
+
+from conftest import VARIANTS
+
+
+def _arm_gcc():
+    exe = shutil.which("arm-none-eabi-gcc")
+    if exe is None:
+        pytest.fail("arm-none-eabi-gcc is missing: run `make sysdeps` (make test installs it)")
+    return exe
+
+
+def _run_both(py, lib, steps):
+    for k, frame in enumerate(steps):
+        gy, ac, hd, ref = ([int(v) for v in part] for part in frame[:4])
+        armed = bool(frame[4])
+        a = py.step(gy, ac, hd, ref, armed)
+        b = lib.step(gy, ac, hd, ref, armed)
+        assert a == b, f"step {k}: " + ", ".join(f"{key}: {a[key]} != {b[key]}" for key in a if a[key] != b[key])
+
+
+@pytest.mark.parametrize("kind, heading", VARIANTS)
+def test_c_is_bit_exact_with_python_model_on_a_realistic_run(built, kind, heading):
+    spec, plan, lib, _ = built(kind, heading)
+    lib.reset()
+    py = FixedCore(plan)
+    rng = np.random.default_rng(2)
+    steps = []
+    for k, (_x, gy, ac, hd) in enumerate(sensor_run(spec, 1500, seed=3)):
+        ref = [int(v) for v in rng.normal(0, 0.2, 3) * 2**28] if k % 300 == 0 or not steps else steps[-1][3]
+        steps.append((gy, ac, hd, ref, 50 < k < 1200))
+    _run_both(py, lib, steps)
+
+
+int16 = st.integers(-32768, 32767)
+frame = st.tuples(
+    st.lists(int16, min_size=3, max_size=3),
+    st.lists(int16, min_size=3, max_size=3),
+    st.lists(int16, min_size=3, max_size=3),
+    st.lists(st.integers(-(2**31), 2**31 - 1), min_size=3, max_size=3),
+    st.booleans(),
+)
+
+
+@pytest.mark.parametrize("kind, heading", VARIANTS)
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seq=st.lists(frame, min_size=1, max_size=40))
+def test_c_is_bit_exact_with_python_model_on_extreme_inputs(built, kind, heading, seq):
+    """Full-scale counts, references anywhere in int32 (beyond ±π), arming toggled at random."""
+    _, plan, lib, _ = built(kind, heading)
+    lib.reset()
+    py = FixedCore(plan)
+    if heading == "yaw_encoder":
+        seq = [(g, a, [h[0] * 65536 + (h[1] & 0xFFFF)], r, arm) for g, a, h, r, arm in seq]  # int32 counts
+    _run_both(py, lib, seq)
+
+
+@pytest.mark.parametrize("heading, tol_rp, tol_yaw", [("magnetometer", 0.002, 0.02), ("yaw_encoder", 0.002, 0.002)])
+def test_fixed_ekf_tracks_the_double_reference_over_a_long_run(built, heading, tol_rp, tol_yaw):
+    """80 s at 250 Hz, disarmed (estimator only): attitude difference in degrees."""
+    spec, plan, lib, _ = built("ekf", heading)
+    lib.reset()
+    ref = ReferenceCore(design(spec).require_feasible(), design_ekf(spec))
+    fx = plan.f["X"]
+    worst = np.zeros(3)
+    for _x, gy, ac, hd in sensor_run(spec, 20000, seed=5):
+        a = lib.step(list(gy), list(ac), list(hd), [0, 0, 0], False)
+        b = ref.step(gy, ac, hd, [0, 0, 0], False)
+        d = np.array(a["x"][3:6]) / 2**fx - b["x"][3:6]
+        d[2] = (d[2] + np.pi) % (2 * np.pi) - np.pi
+        worst = np.maximum(worst, np.abs(np.rad2deg(d)))
+    assert np.all(worst[:2] < tol_rp), worst
+    assert worst[2] < tol_yaw, worst
+
+
+def test_float_build_tracks_the_double_reference(built):
+    spec, _, lib, _ = built("ekf", "magnetometer", "float")
+    lib.reset()
+    ref = ReferenceCore(design(spec).require_feasible(), design_ekf(spec))
+    worst = 0.0
+    for _x, gy, ac, hd in sensor_run(spec, 5000, seed=6):
+        a = lib.step(list(gy), list(ac), list(hd), [0.1, -0.1, 0.0], True)
+        b = ref.step(gy, ac, hd, [0.1, -0.1, 0.0], True)
+        worst = max(worst, float(np.abs(np.rad2deg(np.array(a["x"][3:5]) - b["x"][3:5])).max()))
+    assert worst < 0.01
+
+
+def test_controller_output_within_a_few_lsb_of_double(built):
+    """Same integer inputs: the clamped moment differs from double arithmetic by a few LSB of the U format.
+
+    (The reference's own rounding into the state format, 2^-(F_X+1) rad, is an input resolution.)
+    """
+    spec, plan, _, _ = built()
+    py = FixedCore(plan)
+    d = design(spec).require_feasible()
+    K = np.vstack([d.channels[ch].K for ch in ("roll", "pitch", "yaw")])
+    fx, fu, fi = plan.f["X"], plan.f["U"], plan.f["I"]
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(2000):
+        x = rng.uniform(-1, 1, 9) * [3, 3, 3, 0.5, 0.5, 3, 0, 0, 0]
+        refs = rng.uniform(-0.5, 0.5, 3)
+        integ = rng.uniform(-1, 1, 3) * 0.1
+        py.x = [int(v) for v in np.round(x * 2**fx)]
+        py.integ = [int(v) for v in np.round(integ * 2**fi)]
+        ref_q = [int(v) for v in np.round(refs * 2**28)]
+        _, u_fix, e_q = py.control(ref_q)
+        xq = np.array(py.x) / 2**fx
+        e = np.array(e_q) / 2**fx  # the error as the fixed law sees it (reference rounded to the state format)
+        u_dbl = -np.sum(K * np.column_stack([xq[:3], e, np.array(py.integ) / 2**fi]), axis=1)
+        u_dbl = np.clip(u_dbl, -d.model.moment_limits, d.model.moment_limits)
+        worst = max(worst, float(np.abs(np.array(u_fix) / 2**fu - u_dbl).max() * 2**fu))
+    assert worst <= 8, f"{worst:.2f} LSB"
+
+
+def test_mixer_matches_the_model_mixer(built):
+    spec, plan, _, _ = built()
+    py = FixedCore(plan)
+    m = design(spec).model
+    fu = plan.f["U"]
+    rng = np.random.default_rng(1)
+    for _ in range(3000):
+        u = rng.uniform(-1.3, 1.3, 3) * m.moment_limits
+        cmd, ach, _ = py.mix([int(v) for v in np.round(u * 2**fu)])
+        omega, ach_d = m.mix(np.round(u * 2**fu) / 2**fu)
+        cmd_d = (omega - m.omega_min) / (m.omega_max - m.omega_min) * 65535
+        assert np.abs(np.array(cmd) - cmd_d).max() <= 2.0
+        np.testing.assert_allclose(np.array(ach) / 2**fu, ach_d, atol=1e-6)
+
+
+def test_covariance_stays_healthy_for_ten_minutes(built):
+    """150 000 periods at rest: P~ symmetric, diagonal within its clamps, positive definite."""
+    spec, plan, lib, _ = built()
+    lib.reset()
+    s = spec.sensors
+    rng = np.random.default_rng(7)
+    g_counts = s.gravity / s.accel.resolution
+    mag = np.array(s.mag.field_ned) / s.mag.resolution
+    n = 150000
+    gy = np.round(rng.normal(0, s.gyro.noise_density / math.sqrt(spec.control.Ts), (n, 3)) / s.gyro.resolution).astype(
+        int
+    )
+    ac = np.round(np.array([0, 0, -g_counts]) + rng.normal(0, 13, (n, 3))).astype(int)
+    mg = np.round(mag + rng.normal(0, 16, (n, 3))).astype(int)
+    for k in range(n):
+        out = lib.step(gy[k].tolist(), ac[k].tolist(), mg[k].tolist(), [0, 0, 0], False)
+    words = np.frombuffer(lib.core.raw, dtype=np.int32, count=90)
+    P = words[9:90].reshape(9, 9).astype(float) / 2 ** plan.f["P"]
+    np.testing.assert_array_equal(P, P.T)
+    assert np.linalg.eigvalsh(P).min() > 0
+    assert np.all(np.diag(P) <= 2.0) and np.all(np.diag(P) > 0)
+    assert max(abs(v) for v in out["x"][3:5]) / 2 ** plan.f["X"] < np.deg2rad(0.1)
+    assert out["rejected"] < n * 9 * 1e-3
+
+
+# ---- strictness of the generated C ---------------------------------------------------
+
+
+def _code_only(text):
+    text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+    return re.sub(r"//[^\n]*", "", text)
+
+
+@pytest.mark.parametrize("kind, heading", VARIANTS)
+def test_fixed_core_has_no_floating_point_and_compiles_strict_on_host(built, kind, heading):
+    _, _, _, d = built(kind, heading)
+    for f in sorted((d / "core").iterdir()):
+        code = _code_only(f.read_text())
+        assert not re.search(r"\b(float|double)\b", code), f.name
+        assert not re.search(r"\b(malloc|calloc|free|printf|fopen|time|clock)\s*\(", code), f.name
+        if f.suffix == ".c":
+            subprocess.run(["gcc", *CFLAGS, "-O2", "-c", str(f), "-o", str(d / (f.stem + ".o"))], check=True)
+
+
+def _nm(obj, tool="nm"):
+    out = subprocess.run([tool, str(obj)], capture_output=True, text=True, check=True).stdout
+    return [line.split() for line in out.splitlines() if line.strip()]
+
+
+@pytest.mark.cross
+@pytest.mark.parametrize("numeric", ["fixed", "float"])
+def test_cortex_m3_build_and_soft_float_symbols(built, numeric, tmp_path):
+    gcc = _arm_gcc()
+    _, plan, _, d = built("ekf", "magnetometer", numeric)
+    undefined = set()
+    for f in sorted((d / "core").glob("*.c")):
+        obj = tmp_path / (f.stem + ".o")
+        subprocess.run([gcc, "-mcpu=cortex-m3", "-mthumb", *CFLAGS, "-O2", "-c", str(f), "-o", str(obj)], check=True)
+        for row in _nm(obj, "arm-none-eabi-nm"):
+            if row[0] == "U":
+                undefined.add(row[1])
+            else:
+                assert row[-2] not in "bBdD", f"mutable global {row} in {f.name}"
+    soft = {u for u in undefined if u.startswith(("__aeabi_f", "__aeabi_d"))}
+    if numeric == "fixed":
+        assert soft == set(), soft
+        assert undefined <= {"memset", "memcpy", "__aeabi_ldivmod"} | {
+            f"{plan.prefix}_{n}"
+            for n in (
+                "ekf_reset",
+                "ekf_align",
+                "ekf_predict",
+                "ekf_update",
+                "ctrl_reset",
+                "ctrl_law",
+                "mix",
+                "ctrl_integrate",
+            )
+        }
+    else:
+        assert soft, "the float build on a Cortex-M3 must use soft-float helpers (the check would be blind)"
+
+
+def test_every_symbol_and_macro_carries_the_prefix(tmp_path, default_spec):
+    files, _ = generate_files(default_spec, "fixed", prefix="rig7")
+    for name, text in files.items():
+        if name.endswith((".h", ".c")):
+            assert name.startswith("core/rig7_")
+            for macro in re.findall(r"#define\s+(\w+)", text):
+                assert macro.startswith("RIG7_"), macro
+            for guard in re.findall(r"#ifndef\s+(\w+)", text):
+                assert guard.startswith("RIG7_")
+            (tmp_path / name.split("/")[1]).write_text(text)
+    for c in tmp_path.glob("*.c"):
+        obj = tmp_path / (c.stem + ".o")
+        subprocess.run(["gcc", *CFLAGS, "-O2", "-c", str(c), "-o", str(obj)], check=True)
+        for row in _nm(obj):
+            if row[0] != "U" and row[-2] in "TDBR":
+                assert row[-1].startswith("rig7_"), row
+
+
+def test_output_is_deterministic_and_carries_the_spec_hash(default_spec):
+    a, _ = generate_files(default_spec, "fixed")
+    b, _ = generate_files(default_spec, "fixed")
+    assert a == b
+    for name, text in a.items():
+        if name.endswith((".h", ".c")):
+            first = text.splitlines()[0]
+            assert "firmware_templates/core/" in first and "do not edit" in first and default_spec.hash in first
+    assert f'#define LQG_SPEC_HASH "{default_spec.hash}"' in a["core/lqg_params.h"]
+    assert not re.search(r"20\d\d-\d\d-\d\d|/work/|/tmp/", "".join(a.values()))
+
+
+def test_constants_are_printed_with_value_and_format(default_spec):
+    files, plan = generate_files(default_spec, "fixed")
+    text = files["core/lqg_params.h"]
+    c = plan.c["TS"]
+    assert f"#define LQG_C_TS INT32_C({c.value}) /* {c.real:.9g}, Q{31 - c.frac}.{c.frac} */" in text
+    for c in plan.c.values():
+        assert c.error <= 2.0 ** -(c.frac + 1) + 1e-18
