@@ -286,7 +286,8 @@ class FixedCore:
         if lhs > rhs:
             self.rejected += 1
             return
-        k = [div_round_signed(v[j], s, sh[f"DIV_{gname}"]) for j in range(9)]
+        inv_s = div_round_signed(1 << 30, s, sh[f"INV_{gname}"])  # 1/s, one division per scalar
+        k = [_mul(v[j], inv_s, sh[f"VINV_{gname}"]) for j in range(9)]
         # Joseph form P - k vᵀ - v kᵀ + s k kᵀ written as P - k yᵀ - y kᵀ with y = v - (s k)/2
         y = [sat32(v[j] - _mul(s, k[j], sh[f"SK_{gname}"] + 1)) for j in range(9)]
         for j in range(9):

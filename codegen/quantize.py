@@ -319,7 +319,9 @@ def quantize(design, ekf):
         plan.shift(f"HD_{n}", fh + fd - fm)
         plan.shift(f"PH_{n}", fp + fh - fv)
         plan.shift(f"HV_{n}", fh + fv - fs)
-        plan.shift(f"DIV_{n}", fk + fs - fv)
+        finv = plan.signal(f"INV_{n}", 1.0 / gr["r"], mg)  # s >= r, so 1/s <= 1/r
+        plan.shift(f"INV_{n}", finv + fs - 30)  # 2^30 (Q1.30 one) / s -> INV format
+        plan.shift(f"VINV_{n}", fv + finv - fk)
         plan.shift(f"KM_{n}", fk + fm - fd)
         plan.shift(f"KV_{n}", fk + fv - fp)
         plan.shift(f"SK_{n}", fs + fk - fv)
@@ -332,12 +334,8 @@ def quantize(design, ekf):
             "Joseph terms, |y| <= 1.5 |v|",
         )
         plan.bound(f"h·δ ({n})", gr["h_l1"] * d_max * 2.0 ** (fh + fd), 63, "innovation correction")
-        plan.bound(
-            f"v << DIV ({n})",
-            P_MAX * gr["h_l1"] * 2.0 ** (fv + max(plan.sh[f"DIV_{n}"], 0)),
-            63,
-            "gain numerator",
-        )
+        plan.bound(f"1 << INV ({n})", 2.0 ** (30 + max(plan.sh[f"INV_{n}"], 0)), 63, "numerator of 1/s")
+        plan.bound(f"v·(1/s) ({n})", P_MAX * gr["h_l1"] * 2.0**fv * 2.0**31, 63, "gain product")
         plan.bound(f"innov² ({n})", (gr["z_range"] * mg) ** 2 * 2.0 ** (2 * fm), 63, "gate test")
         gr.update(fm=fm, fh=fh, fv=fv, fs=fs, fk=fk)
     for gr in groups:

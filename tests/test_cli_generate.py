@@ -1,0 +1,93 @@
+"""``lqigdg generate``: files on success, exit 2 and nothing written on every refusal."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from codegen.design import design
+from codegen.ekf import design_ekf
+from codegen.quantize import QuantizationError, quantize
+
+from conftest import CONFIGS, modified
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_generate_writes_the_core_and_its_plan(tmp_path):
+    r = run("generate", str(CONFIGS / "default.toml"), "-o", str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in (tmp_path / "out" / "core").iterdir())
+    assert names == sorted(f"lqg_{n}" for n in ("fixmath.h", "params.h", "ekf.h", "ekf.c", "control.h", "control.c",
+                                               "core.h", "core.c"))  # fmt: skip
+    plan = json.loads((tmp_path / "out" / "plan.json").read_text())
+    assert all(b["spare_bits"] >= 0 for b in plan["plan"]["bounds"])
+
+
+def test_generate_float_and_prefix(tmp_path):
+    r = run("generate", str(CONFIGS / "default.toml"), "-o", str(tmp_path), "--numeric", "float", "--prefix", "att")
+    assert r.returncode == 0, r.stderr
+    text = (tmp_path / "core" / "att_core.h").read_text()
+    assert "float build" in text and "att_core_step" in text
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["configs/paper.toml"], "infeasible design: pitch"),
+        (["configs/default.toml", "--prefix", "Bad-Name"], "--prefix: must be a lower-case C identifier"),
+    ],
+)
+def test_generate_refuses_and_writes_nothing(tmp_path, args, message):
+    out = tmp_path / "out"
+    r = run("generate", *args, "-o", str(out))
+    assert r.returncode == 2 and message in r.stderr
+    assert not out.exists()
+
+
+def test_generate_needs_a_codegen_table(tmp_path):
+    text = (CONFIGS / "default.toml").read_text()
+    p = tmp_path / "nocg.toml"
+    p.write_text(text[: text.index("[codegen]")])
+    r = run("generate", str(p), "-o", str(tmp_path / "out"))
+    assert r.returncode == 2 and "codegen: missing key" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_coarse_covariance_resolution_is_refused():
+    """A cold start (0.5 rad initial std) leaves too few bits at steady state in Q2.29."""
+
+    def edit(d):
+        d["estimator"]["initial_std_angle"] = 0.5
+        d["estimator"]["initial_std_bias"] = 0.5
+
+    spec = modified("default", edit)
+    with pytest.raises(QuantizationError, match=r"EKF covariance of state \d settles at"):
+        quantize(design(spec).require_feasible(), design_ekf(spec))
+
+
+def test_gyro_resolution_finer_than_the_state_is_refused():
+    def edit(d):
+        d["sensors"]["gyro"]["resolution"] = 1e-9
+
+    spec = modified("default", edit)
+    with pytest.raises(QuantizationError, match="coarser than 1/16 of the gyro LSB"):
+        quantize(design(spec).require_feasible(), design_ekf(spec))
+
+
+CODEGEN_ERRORS = [("prefix", "Lqg", "lower-case C identifier"), ("margin", 0.5, "must be >= 1"),
+                  ("tilt_limit_deg", 85.0, "< 80")]  # fmt: skip
+
+
+@pytest.mark.parametrize("key, value, reason", CODEGEN_ERRORS)
+def test_codegen_table_validation(key, value, reason):
+    from codegen.errors import SpecError
+
+    def edit(d):
+        d["codegen"][key] = value
+
+    with pytest.raises(SpecError, match=reason):
+        modified("default", edit)
