@@ -26,6 +26,8 @@ sysdeps:
 
 demo: $(STAMP)
 	$(BIN)/lqigdg design configs/default.toml
+	$(BIN)/lqigdg generate configs/default.toml -o out/default
+	@echo "generated C core: out/default/core (plan: out/default/plan.json)"
 
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .

@@ -61,7 +61,7 @@ frame = st.tuples(
 
 
 @pytest.mark.parametrize("kind, heading", VARIANTS)
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seq=st.lists(frame, min_size=1, max_size=40))
 def test_c_is_bit_exact_with_python_model_on_extreme_inputs(built, kind, heading, seq):
     """Full-scale counts, references anywhere in int32 (beyond ±π), arming toggled at random."""
@@ -266,3 +266,30 @@ def test_constants_are_printed_with_value_and_format(default_spec):
     assert f"#define LQG_C_TS INT32_C({c.value}) /* {c.real:.9g}, Q{31 - c.frac}.{c.frac} */" in text
     for c in plan.c.values():
         assert c.error <= 2.0 ** -(c.frac + 1) + 1e-18
+
+
+@pytest.mark.parametrize("kind, heading", VARIANTS)
+def test_no_saturation_is_reached_on_a_realistic_run(built, kind, heading, monkeypatch):
+    """The interval analysis says estimator and mixer never saturate for in-range signals: check it.
+
+    (The control law's raw demand saturates by design before its clamp to the mixer's limits.)
+    """
+    import traceback
+
+    import codegen.fixed_model as fmod
+
+    spec, plan, _, _ = built(kind, heading)
+    clipped = []
+    real_sat = fmod.sat32
+
+    def counting_sat(x):
+        y = real_sat(x)
+        if y != x and traceback.extract_stack(limit=2)[0].name != "control":
+            clipped.append(x)
+        return y
+
+    monkeypatch.setattr(fmod, "sat32", counting_sat)
+    py = FixedCore(plan)
+    for _x, gy, ac, hd in sensor_run(spec, 1500, seed=9):
+        py.step([int(v) for v in gy], [int(v) for v in ac], [int(v) for v in hd], [0, 2**26, 0], True)
+    assert clipped == []
