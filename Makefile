@@ -28,6 +28,7 @@ demo: $(STAMP)
 	$(BIN)/lqigdg design configs/default.toml
 	$(BIN)/lqigdg generate configs/default.toml -o out/default
 	@echo "generated C core: out/default/core (plan: out/default/plan.json)"
+	$(BIN)/lqigdg sitl configs/default.toml --scenario all --out out/sitl
 
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .

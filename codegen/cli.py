@@ -29,10 +29,36 @@ def _cmd_design(args):
 def _cmd_generate(args):
     from .generate import generate
 
-    paths = generate(args.config, args.out, numeric=args.numeric, prefix=args.prefix)
+    paths = generate(args.config, args.out, numeric=args.numeric, prefix=args.prefix, controller=args.controller)
     for p in paths:
         print(p)
     return 0
+
+
+def _cmd_sitl(args):
+    from hil.scenarios import SCENARIOS
+    from hil.sitl import run_scenarios, write_report
+
+    from .spec import load_spec
+
+    spec = load_spec(args.config)
+    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+
+    def progress(name, res):
+        verdict = "PASS" if not res["failures"] else "FAIL"
+        print(f"[{names.index(name) + 1}/{len(names)}] {name:<12} {verdict}", file=sys.stderr, flush=True)
+        for f in res["failures"]:
+            print(f"      {f}", file=sys.stderr)
+
+    results = run_scenarios(spec, names, args.numeric, progress=progress)
+    html = write_report(spec, results, args.out)
+    failed = [n for n, r in results.items() if r["failures"]]
+    if args.json:
+        print((html.parent / "metrics.json").read_text())
+    else:
+        print(f"report: {html}")
+        print(f"{len(names) - len(failed)} passed, {len(failed)} failed")
+    return 1 if failed else 0
 
 
 def build_parser():
@@ -48,7 +74,17 @@ def build_parser():
     g.add_argument("-o", "--out", required=True, help="output directory (core/ is written below it)")
     g.add_argument("--numeric", choices=("fixed", "float"), default="fixed", help="arithmetic of the core")
     g.add_argument("--prefix", default=None, help="C symbol prefix (default: [codegen].prefix)")
+    g.add_argument("--controller", choices=("game", "lqr"), default="game",
+                   help="the game gains (default) or the LQR baseline with the same Q and R")  # fmt: skip
     g.set_defaults(func=_cmd_generate)
+    s = sub.add_parser("sitl", help="run the paper's scenarios against the generated core (in-process lockstep)")
+    s.add_argument("config", help="rig spec (TOML) with a [codegen] table")
+    s.add_argument("--scenario", default="all",
+                   choices=("all", "level", "square", "disturbance", "added_mass", "lqr_compare"))  # fmt: skip
+    s.add_argument("--numeric", choices=("fixed", "float"), default="fixed")
+    s.add_argument("--out", default="out/sitl", help="report directory (PNG, metrics.json, index.html)")
+    s.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    s.set_defaults(func=_cmd_sitl)
     return p
 
 

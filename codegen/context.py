@@ -113,10 +113,12 @@ def build_context(plan, design, ekf, numeric):
         "spec_hash": spec.hash,
         "design_line": (
             f"Ts = {spec.control.Ts:g} s, augmentation {spec.control.augmentation}, "
-            f"discretization {spec.control.discretization}, estimator {ekf.kind}/{ekf.heading}"
+            f"discretization {spec.control.discretization}, estimator {ekf.kind}/{ekf.heading}, "
+            f"controller {plan.controller}"
         ),
         "ts": f"{spec.control.Ts:g}",
         "heading": plan.heading,
+        "controller": plan.controller,
         "ekf_kind": plan.ekf_kind,
         "n_meas": first,
         "fx": fx,

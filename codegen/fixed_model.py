@@ -387,13 +387,14 @@ class FixedCore:
     def mix(self, u):
         """Moments (U format) to rotor commands with roll/pitch priority over yaw.
 
-        Returns (cmd uint16 ×4, achieved moments ×3, Ω_r in W format).
+        Returns (cmd uint16 ×4, achieved moments ×3, Ω_r in W format, saturation signs ×3).
         """
         sh, C, A = self.p.sh, self.C, self.A
         head = C["HEAD"]
-        hr = _clamp(_mul(u[0], C["C_RP"], sh["C_RP"]), -head, head)
-        hp = _clamp(_mul(u[1], C["C_RP"], sh["C_RP"]), -head, head)
-        yw = _mul(u[2], C["C_Y"], sh["C_Y"])
+        raw = [_mul(u[0], C["C_RP"], sh["C_RP"]), _mul(u[1], C["C_RP"], sh["C_RP"]), _mul(u[2], C["C_Y"], sh["C_Y"])]
+        hr = _clamp(raw[0], -head, head)
+        hp = _clamp(raw[1], -head, head)
+        yw = raw[2]
         m2, lo, one = C["M2"], C["LO2"], C["ONE_Q30"]
         s = [m2 + hp, m2 + hr, m2 - hp, m2 - hr]
         up, down = one, one
@@ -412,14 +413,19 @@ class FixedCore:
         ach = [_mul(hr, C["C_RP_INV"], sh["C_RP_INV"]), _mul(hp, C["C_RP_INV"], sh["C_RP_INV"]),
                _mul(yw, C["C_Y_INV"], sh["C_Y_INV"])]  # fmt: skip
         omega_r = _mul(-om[0] + om[1] - om[2] + om[3], C["OMEGA_MAX"], sh["OMEGA_MAX"])
-        return cmd, ach, omega_r
+        sat = [(r > v) - (r < v) for r, v in zip(raw, (hr, hp, yw), strict=True)]
+        return cmd, ach, omega_r, sat
 
-    def integrate(self, e, u_raw, ach):
-        """Anti-windup by conditional integration, then clamp to ±I_MAX."""
+    def integrate(self, e, u_raw, u, mix_sat):
+        """Anti-windup by conditional integration, then clamp to ±I_MAX.
+
+        A channel is saturated upwards (+1) or downwards (-1) where the controller's own clamp
+        to the moment limit or the mixer cut its demand.
+        """
         sh, C, A = self.p.sh, self.C, self.A
         for i in range(3):
             inc = _mul(e[i], C["TS_I"], sh["TS_I"])
-            sat = (u_raw[i] > ach[i]) - (u_raw[i] < ach[i])  # +1: demanded more than achieved
+            sat = (u_raw[i] > u[i]) - (u_raw[i] < u[i]) or mix_sat[i]
             push = -A["KI_SIGN"][i] * inc  # sign of the change this increment makes to u
             if (sat > 0 and push > 0) or (sat < 0 and push < 0):
                 continue
@@ -439,9 +445,9 @@ class FixedCore:
             self.predict()
         self.update(z)
         u_raw, u, e = self.control(ref)
-        cmd, ach, omega_r = self.mix(u)
+        cmd, ach, omega_r, mix_sat = self.mix(u)
         if armed:
-            self.integrate(e, u_raw, ach)
+            self.integrate(e, u_raw, u, mix_sat)
         else:
             cmd, ach, omega_r = [0, 0, 0, 0], [0, 0, 0], 0
             self.integ = [0, 0, 0]

@@ -13,7 +13,7 @@ from .spec import load_spec
 __all__ = ["generate", "generate_files"]
 
 
-def generate_files(spec, numeric="fixed", prefix=None):
+def generate_files(spec, numeric="fixed", prefix=None, controller="game"):
     """``{relative path: text}`` of the generated core (nothing written).
 
     Raises
@@ -25,7 +25,7 @@ def generate_files(spec, numeric="fixed", prefix=None):
         raise LqigdgError(f"--prefix: must be a lower-case C identifier, got {prefix!r}")
     d = design(spec).require_feasible()
     ekf = design_ekf(spec)
-    plan = quantize(d, ekf)
+    plan = quantize(d, ekf, controller)
     if prefix is not None:
         plan.prefix = prefix
     ctx = build_context(plan, d, ekf, numeric)
@@ -34,7 +34,7 @@ def generate_files(spec, numeric="fixed", prefix=None):
     return files, plan
 
 
-def generate(config, out_dir, *, numeric="fixed", prefix=None):
+def generate(config, out_dir, *, numeric="fixed", prefix=None, controller="game"):
     """Generate the core of the rig spec at ``config`` into ``out_dir``; returns the paths."""
-    files, _ = generate_files(load_spec(config), numeric, prefix)
+    files, _ = generate_files(load_spec(config), numeric, prefix, controller)
     return write(out_dir, files)

@@ -133,23 +133,27 @@ class RigModel:
         omega : ndarray, shape (4,)
             Rotor speed commands, rad/s, within [Ω_min, Ω_max].
         achieved : ndarray, shape (3,)
-            The moments those speeds produce, N·m (for anti-windup).
+            The moments those speeds produce, N·m.
+        saturated : ndarray, shape (3,)
+            +1 / -1 where a channel was clamped from above / below, else 0 (for anti-windup).
         """
         u = np.asarray(moments, dtype=float)
         m2, lo, hi = self.omega_mean**2, self.omega_min**2, self.omega_max**2
         head = min(hi - m2, m2 - lo)
         bd = self.b * self.d_cg
-        half_roll = np.clip(u[0] / (2 * bd), -head, head)
-        half_pitch = np.clip(u[1] / (2 * bd), -head, head)
+        raw = np.array([u[0] / (2 * bd), u[1] / (2 * bd), 0.0])
+        half_roll = np.clip(raw[0], -head, head)
+        half_pitch = np.clip(raw[1], -head, head)
         s = m2 + ROLL_SIGN * half_roll + PITCH_SIGN * half_pitch
-        yaw = u[2] / (4 * self.d)
+        raw[2] = u[2] / (4 * self.d)
         # per rotor: lo <= s_i + sign_i*yaw <= hi
         up = np.where(YAW_SIGN > 0, hi - s, s - lo)
         down = np.where(YAW_SIGN > 0, s - lo, hi - s)
-        yaw = float(np.clip(yaw, -down.min(), up.min()))
+        yaw = float(np.clip(raw[2], -down.min(), up.min()))
+        clamped = np.array([half_roll, half_pitch, yaw])
         s = np.clip(s + YAW_SIGN * yaw, lo, hi)
         omega = np.sqrt(s)
-        return omega, self.moments(omega)
+        return omega, self.moments(omega), np.sign(raw - clamped)
 
     # ---- rigid body: eqs (15)-(23) --------------------------------------------------
     def rate_derivatives(self, rates, moments, omega_r=0.0, disturbance=(0.0, 0.0, 0.0)):

@@ -75,6 +75,7 @@ class FixedPlan:
     bounds: list = field(default_factory=list)  #: interval-analysis rows
     groups: list = field(default_factory=list)  #: measurement groups in update order
     resolution_bits: float = 0.0  #: steady-state scaled variance resolution, bits
+    controller: str = "game"  #: "game" (LQ differential game) or "lqr" (baseline)
 
     # -- helpers used while building --------------------------------------------------
     def const(self, name, value, frac=None):
@@ -140,7 +141,7 @@ def _mac_bound(plan, name, n, fa, ba, fb, bb, note):
     plan.bound(name, n * ba * 2.0**fa * bb * 2.0**fb, 63, note)
 
 
-def quantize(design, ekf):
+def quantize(design, ekf, controller="game"):
     """Build the :class:`FixedPlan` of a feasible ``design`` and its ``ekf`` design.
 
     Raises
@@ -380,7 +381,8 @@ def quantize(design, ekf):
     if ekf.kind == "steady_state":
         _steady_gain(plan, ekf, S, groups, mg)
 
-    _controller(plan, design, mg)
+    plan.controller = controller
+    _controller(plan, design, mg, controller)
     _mixer(plan, m, mg)
     return plan
 
@@ -433,18 +435,27 @@ def _steady_gain(plan, ekf, S, groups, mg):
         col += gr["n"]
 
 
-def _controller(plan, design, mg):
+def _gain(channel, controller):
+    """The game gain K or the LQR baseline's gain of a channel design."""
+    if controller not in ("game", "lqr"):
+        raise QuantizationError(f"controller must be 'game' or 'lqr', got {controller!r}")
+    return channel.K if controller == "game" else channel.K_lqr
+
+
+def _controller(plan, design, mg, controller="game"):
     """Gains, integrator limits and anti-windup constants of the three channels."""
     fx, fu = plan.f["X"], plan.f["U"]
     u_lim = design.model.moment_limits
-    i_max = [u_lim[i] / abs(design.channels[ch].K[0, 2]) for i, ch in enumerate(("roll", "pitch", "yaw"))]
+    i_max = [
+        u_lim[i] / abs(_gain(design.channels[ch], controller)[0, 2]) for i, ch in enumerate(("roll", "pitch", "yaw"))
+    ]
     plan.signal("I", max(i_max), mg)
     fi = plan.f["I"]
     plan.const("TS_I", design.spec.control.Ts)
     plan.shift("TS_I", plan.c["TS_I"].frac + fx - fi)
     gains, signs, lshift = [], [], []
     for i, ch in enumerate(("roll", "pitch", "yaw")):
-        K = design.channels[ch].K[0]
+        K = _gain(design.channels[ch], controller)[0]
         fmt_in = [fx, fx, fi]
         # any state in range: a rate up to the X format's limit, an angle error of a wrapped angle
         # minus any Q3.28 reference (< π + 8), the integrator up to I_MAX

@@ -55,10 +55,10 @@ class ReferenceCore:
         u_raw = -np.sum(self.K * xa, axis=1)
         return u_raw, np.clip(u_raw, -self.u_lim, self.u_lim), e
 
-    def integrate(self, e, u_raw, ach):
+    def integrate(self, e, u_raw, u, mix_sat):
         inc = e * self.spec.control.Ts
         for i in range(3):
-            sat = np.sign(u_raw[i] - ach[i])
+            sat = np.sign(u_raw[i] - u[i]) or mix_sat[i]
             push = -np.sign(self.K[i, 2]) * inc[i]
             if (sat > 0 and push > 0) or (sat < 0 and push < 0):
                 continue
@@ -74,11 +74,11 @@ class ReferenceCore:
             self.ekf.predict(self.u_ach, self.omega_r)
         self.ekf.update(z)
         u_raw, u, e = self.control(ref)
-        omega, ach = self.model.mix(u)
+        omega, ach, mix_sat = self.model.mix(u)
         m = self.model
         cmd = (omega - m.omega_min) / (m.omega_max - m.omega_min) * 65535.0
         if armed:
-            self.integrate(e, u_raw, ach)
+            self.integrate(e, u_raw, u, mix_sat)
         else:
             cmd, ach, omega = np.zeros(4), np.zeros(3), np.full(4, 0.0)
             self.integ = np.zeros(3)

@@ -138,5 +138,6 @@ def test_steady_state_gain_is_the_limit_of_the_ekf_at_rest(default_spec):
         P = Pn
     np.testing.assert_allclose(K, P @ H.T @ np.linalg.inv(H @ P @ H.T + R), rtol=1e-4, atol=1e-9)
     bias = np.array(default_spec.sensors.gyro.bias)
-    e, _, _ = simulate(d, bias, 4000, seed=4, x0_true=[0, 0, 0, 0.2, -0.1, 0.5], align=True)
-    assert np.rad2deg(np.sqrt((e[2000:, 3:5] ** 2).mean())) < 0.2
+    # the constant gain learns gyro biases slowly (~30 s); judge its steady state over the last 12 s of 48 s
+    e, _, _ = simulate(d, bias, 12000, seed=4, x0_true=[0, 0, 0, 0.2, -0.1, 0.5], align=True)
+    assert np.rad2deg(np.sqrt((e[9000:, 3:5] ** 2).mean())) < 0.05

@@ -139,11 +139,14 @@ def test_mixer_matches_the_model_mixer(built):
     rng = np.random.default_rng(1)
     for _ in range(3000):
         u = rng.uniform(-1.3, 1.3, 3) * m.moment_limits
-        cmd, ach, _ = py.mix([int(v) for v in np.round(u * 2**fu)])
-        omega, ach_d = m.mix(np.round(u * 2**fu) / 2**fu)
+        cmd, ach, _, sat = py.mix([int(v) for v in np.round(u * 2**fu)])
+        omega, ach_d, sat_d = m.mix(np.round(u * 2**fu) / 2**fu)
         cmd_d = (omega - m.omega_min) / (m.omega_max - m.omega_min) * 65535
         assert np.abs(np.array(cmd) - cmd_d).max() <= 2.0
         np.testing.assert_allclose(np.array(ach) / 2**fu, ach_d, atol=1e-6)
+        for i in range(2):  # roll and pitch saturation flags agree away from the limit itself
+            if abs(abs(u[i]) - m.moment_limits[i]) > 1e-3 * m.moment_limits[i]:
+                assert sat[i] == sat_d[i]
 
 
 def test_covariance_stays_healthy_for_ten_minutes(built):
@@ -158,8 +161,10 @@ def test_covariance_stays_healthy_for_ten_minutes(built):
     gy = np.round(rng.normal(0, s.gyro.noise_density / math.sqrt(spec.control.Ts), (n, 3)) / s.gyro.resolution).astype(
         int
     )
-    ac = np.round(np.array([0, 0, -g_counts]) + rng.normal(0, 13, (n, 3))).astype(int)
-    mg = np.round(mag + rng.normal(0, 16, (n, 3))).astype(int)
+    sd = 1 / math.sqrt(spec.control.Ts)  # white noise of density N has std N/√Ts per sample
+    ac = np.round(np.array([0, 0, -g_counts]) + rng.normal(0, s.accel.noise_density * sd / s.accel.resolution, (n, 3)))
+    mg = np.round(mag + rng.normal(0, s.mag.noise_density * sd / s.mag.resolution, (n, 3)))
+    ac, mg = ac.astype(int), mg.astype(int)
     for k in range(n):
         out = lib.step(gy[k].tolist(), ac[k].tolist(), mg[k].tolist(), [0, 0, 0], False)
     words = np.frombuffer(lib.core.raw, dtype=np.int32, count=90)

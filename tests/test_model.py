@@ -89,13 +89,14 @@ def test_mixer_inverts_moments_inside_limits(frac):
     lim = m.moment_limits
     # inside the jointly feasible set: roll/pitch at most half, yaw what remains
     u = np.array(frac) * np.array([0.5 * lim[0], 0.5 * lim[1], 0.25 * lim[2]])
-    omega, achieved = m.mix(u)
+    omega, achieved, sat = m.mix(u)
+    np.testing.assert_array_equal(sat, 0)
     np.testing.assert_allclose(achieved, u, atol=1e-12 * lim.max())
     assert np.all(omega >= m.omega_min - 1e-9) and np.all(omega <= m.omega_max + 1e-9)
 
 
 def test_mixer_mean_speed_at_zero_moment(model):
-    omega, achieved = model.mix([0.0, 0.0, 0.0])
+    omega, achieved, _ = model.mix([0.0, 0.0, 0.0])
     np.testing.assert_allclose(omega, model.omega_mean)
     np.testing.assert_allclose(achieved, 0.0, atol=1e-15)
 
@@ -103,12 +104,14 @@ def test_mixer_mean_speed_at_zero_moment(model):
 def test_mixer_priority_keeps_roll_pitch_and_gives_up_yaw(model):
     lim = model.moment_limits
     u = np.array([0.9 * lim[0], -0.9 * lim[1], lim[2]])
-    omega, achieved = model.mix(u)
+    omega, achieved, sat = model.mix(u)
+    np.testing.assert_array_equal(sat, [0, 0, 1])  # yaw given up, from above
     np.testing.assert_allclose(achieved[:2], u[:2], rtol=1e-12)
     assert 0 <= achieved[2] < u[2]
     assert np.all(omega >= model.omega_min - 1e-9) and np.all(omega <= model.omega_max + 1e-9)
     # saturating roll beyond its limit clamps it to exactly the limit
-    _, ach = model.mix([3 * lim[0], 0.0, 0.0])
+    _, ach, sat = model.mix([3 * lim[0], 0.0, 0.0])
+    assert sat[0] == 1
     assert ach[0] == pytest.approx(lim[0])
 
 

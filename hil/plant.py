@@ -1,0 +1,174 @@
+"""Nonlinear plant of the 3-DoF rig for SITL/HIL, built on the shared model (no second copy).
+
+Rigid-body and kinematic equations come from :class:`codegen.model.RigModel`; this module
+adds what a simulator needs around them: first-order rotor dynamics with speed limits, a
+disturbance torque, added masses (inertia and gravity torque), scaled parameters, and the
+sensors (gyro, accelerometer, magnetometer, yaw encoder) with noise, bias, quantisation and
+optional misalignment. Fixed-step RK4 at ``substeps`` per control period; deterministic
+for a given seed.
+"""
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from codegen.model import RigModel, gravity_body, mag_body, rho_from_inertia
+
+__all__ = ["AddedMass", "Disturbance", "Plant", "PlantOptions", "plant_model"]
+
+
+@dataclass(frozen=True)
+class AddedMass:
+    """A point mass fixed to the airframe at ``position`` (body frame, m; z down)."""
+
+    mass: float  #: kg
+    position: tuple  #: (x, y, z) m
+
+    def inertia(self):
+        """Added principal inertia ``m(|p|² - p_i²)`` about x, y, z (kg·m²)."""
+        p = np.asarray(self.position, dtype=float)
+        return self.mass * (p @ p - p**2)
+
+    def gravity_torque(self, angles, g):
+        """``p × (m g_b)`` with the gravity force in body axes, N·m."""
+        f_b = -self.mass * gravity_body(angles, g)  # gravity force = -m × specific force at rest
+        return np.cross(np.asarray(self.position, dtype=float), f_b)
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """A torque (N·m, body axes) applied from ``t_on`` to ``t_off`` (s)."""
+
+    torque: tuple
+    t_on: float
+    t_off: float
+
+    def at(self, t):
+        return np.asarray(self.torque, dtype=float) if self.t_on <= t < self.t_off else np.zeros(3)
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """Model error and sensor options of one run."""
+
+    added_masses: tuple = ()
+    disturbances: tuple = ()
+    rho_scale: dict = field(default_factory=dict)  #: e.g. {"alpha3": 0.9}
+    misalignment: tuple = (0.0, 0.0, 0.0)  #: IMU mounting error (roll, pitch, yaw), rad
+    substeps: int = 4
+    seed: int = 0
+    noise: bool = True
+
+
+def plant_model(spec, opts=PlantOptions()):
+    """The rig's :class:`RigModel` with added masses and scaled parameters applied.
+
+    Inertia form: masses add to the inertias and ρ is recomputed. Identified form: each
+    input gain and gyroscopic gain is scaled by ``I/(I + ΔI)`` of its axis, using the spec's
+    inertias as the reference (an approximation stated in docs/sitl.md).
+    """
+    m = RigModel.from_spec(spec)
+    dI = sum((am.inertia() for am in opts.added_masses), np.zeros(3))
+    if np.any(dI):
+        i = spec.inertia
+        if spec.model_form == "inertia":
+            new = replace(i, Ixx=i.Ixx + dI[0], Iyy=i.Iyy + dI[1], Izz=i.Izz + dI[2])
+            m = replace(m, **rho_from_inertia(new, spec.rotor))
+        else:
+            f = np.array([i.Ixx, i.Iyy, i.Izz]) / (np.array([i.Ixx, i.Iyy, i.Izz]) + dI)
+            m = replace(m, alpha1=m.alpha1 * f[0], alpha2=m.alpha2 * f[0], alpha3=m.alpha3 * f[0],
+                        beta1=m.beta1 * f[1], beta2=m.beta2 * f[1], beta3=m.beta3 * f[1],
+                        gamma1=m.gamma1 * f[2], gamma2=m.gamma2 * f[2])  # fmt: skip
+    if opts.rho_scale:
+        m = replace(m, **{k: getattr(m, k) * v for k, v in opts.rho_scale.items()})
+    return m
+
+
+def _rot(angles):
+    from codegen.model import rotation_nb
+
+    return rotation_nb(angles)
+
+
+class Plant:
+    """The simulated rig: state, rotor speeds and sensors.
+
+    Parameters
+    ----------
+    spec : RigSpec
+    opts : PlantOptions
+    x0 : array_like, shape (6,)
+        Initial ``[p, q, r, φ, θ, ψ]``.
+    """
+
+    def __init__(self, spec, opts=PlantOptions(), x0=(0, 0, 0, 0, 0, 0)):
+        self.spec, self.opts = spec, opts
+        self.model = plant_model(spec, opts)
+        self.Ts = spec.control.Ts
+        self.x = np.array(x0, dtype=float)
+        self.omega = np.full(4, self.model.omega_min)
+        self.t = 0.0
+        self.rng = np.random.default_rng(opts.seed)
+        s = spec.sensors
+        self.gyro_bias = np.array(s.gyro.bias, dtype=float)
+        self.R_mis = _rot(opts.misalignment).T
+        self.g = s.gravity
+
+    # ---- dynamics -----------------------------------------------------------------------
+    def _torque(self, x, t):
+        tau = sum((d.at(t) for d in self.opts.disturbances), np.zeros(3))
+        for am in self.opts.added_masses:
+            tau = tau + am.gravity_torque(x[3:6], self.g)
+        return tau
+
+    def _deriv(self, y, omega_cmd, t):
+        x, om = y[:6], y[6:]
+        m = self.model
+        u = m.moments(om)
+        xd = m.state_derivative(x, u, m.residual_speed(om), self._torque(x, t))
+        omd = (omega_cmd - om) / m.time_constant
+        return np.concatenate([xd, omd])
+
+    def step(self, rotor_cmd):
+        """Advance one control period with rotor commands normalised to [0, 1]."""
+        m = self.model
+        c = np.clip(np.asarray(rotor_cmd, dtype=float), 0.0, 1.0)
+        omega_cmd = m.omega_min + c * (m.omega_max - m.omega_min)
+        h = self.Ts / self.opts.substeps
+        y = np.concatenate([self.x, self.omega])
+        t = self.t
+        for _ in range(self.opts.substeps):
+            k1 = self._deriv(y, omega_cmd, t)
+            k2 = self._deriv(y + h / 2 * k1, omega_cmd, t + h / 2)
+            k3 = self._deriv(y + h / 2 * k2, omega_cmd, t + h / 2)
+            k4 = self._deriv(y + h * k3, omega_cmd, t + h)
+            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            y[6:] = np.clip(y[6:], m.omega_min, m.omega_max)
+            t += h
+        self.x, self.omega, self.t = y[:6], y[6:], t
+        self.x[5] = (self.x[5] + math.pi) % (2 * math.pi) - math.pi
+
+    # ---- sensors ------------------------------------------------------------------------
+    def _noise(self, density, n=3):
+        if not self.opts.noise:
+            return np.zeros(n)
+        return self.rng.normal(0.0, density / math.sqrt(self.Ts), n)
+
+    def sensors(self):
+        """Raw counts ``(gyro int16×3, accel int16×3, mag int16×3, encoder int32)`` now."""
+        s, x = self.spec.sensors, self.x
+        gyro = self.R_mis @ x[:3] + self.gyro_bias + self._noise(s.gyro.noise_density)
+        acc = self.R_mis @ gravity_body(x[3:6], self.g) + np.asarray(s.accel.bias) + self._noise(s.accel.noise_density)
+        mag = self.R_mis @ mag_body(x[3:6], s.mag.field_ned) + np.asarray(s.mag.bias) + self._noise(s.mag.noise_density)
+
+        def q16(v, lsb, full):
+            v = np.clip(v, -full, full)
+            return np.clip(np.round(v / lsb), -32768, 32767).astype(int)
+
+        enc = 0
+        if s.yaw_encoder is not None:
+            noise = self.rng.normal(0.0, s.yaw_encoder.noise) if self.opts.noise else 0.0
+            enc = int(np.round((x[5] + noise) / s.yaw_encoder.resolution))
+        return (q16(gyro, s.gyro.resolution, s.gyro.range), q16(acc, s.accel.resolution, s.accel.range),
+                q16(mag, s.mag.resolution, s.mag.range), enc)  # fmt: skip

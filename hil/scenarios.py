@@ -1,0 +1,254 @@
+"""The paper's experiments (section 5) as scenarios with metrics and documented pass criteria.
+
+Each scenario gives a duration, initial state, set-point profile, plant options and the
+criteria it must meet. Metrics are computed on the *true* attitude of the plant; the
+estimate is reported beside it. Criteria (degrees unless stated) are in :data:`CRITERIA`
+and docs/sitl.md.
+"""
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .plant import AddedMass, Disturbance, PlantOptions
+
+__all__ = ["CRITERIA", "SCENARIOS", "Scenario", "evaluate", "metrics"]
+
+DEG = math.pi / 180.0
+AXES = ("roll", "pitch", "yaw")
+
+
+def square(amplitude, freq, t0=0.0):
+    """Square wave of ``amplitude`` rad at ``freq`` Hz, starting high at ``t0``."""
+
+    def f(t):
+        if t < t0:
+            return 0.0
+        return amplitude if math.floor(2 * freq * (t - t0)) % 2 == 0 else -amplitude
+
+    return f
+
+
+def steps(times, values):
+    """Piecewise-constant profile: ``values[i]`` from ``times[i]`` on (0 before)."""
+
+    def f(t):
+        v = 0.0
+        for ti, vi in zip(times, values, strict=True):
+            if t >= ti:
+                v = vi
+        return v
+
+    return f
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One experiment."""
+
+    name: str
+    figure: str
+    duration: float
+    x0: tuple
+    profile: tuple  #: three callables t -> rad
+    plant: PlantOptions
+    axes: tuple  #: axes the criteria apply to
+    controllers: tuple = ("game",)
+    notes: str = ""
+
+    def reference(self, t):
+        return np.array([f(t) for f in self.profile])
+
+
+def _zero(_t):
+    return 0.0
+
+
+# 0.5 N at the rotor arm (d_cg = 0.2 m on the shipped rigs): 0.1 N·m
+ARM_FORCE = 0.5
+
+
+def build(spec):
+    """The scenarios for ``spec`` (the disturbance torque uses its rotor arm)."""
+    torque = ARM_FORCE * spec.rotor.d_cg
+    r = spec.rotor.d_cg
+    dist = (Disturbance((torque, torque, 0.0), 20.0, 60.0),)
+    sq = square(20 * DEG, 0.02, 5.0)
+    # added masses split at ±r so that they change inertia without a net gravity torque
+    masses = (AddedMass(0.025, (0.0, r, 0.0)), AddedMass(0.025, (0.0, -r, 0.0)),
+              AddedMass(0.05, (r, 0.0, 0.0)), AddedMass(0.05, (-r, 0.0, 0.0)))  # fmt: skip
+    # one axis moves at a time, 5 s apart, so each step response is seen on its own
+    tracking = (steps((2, 17), (10 * DEG, -10 * DEG)), steps((7, 22), (-10 * DEG, 10 * DEG)),
+                steps((12, 27), (15 * DEG, -15 * DEG)))  # fmt: skip
+    return {
+        "level": Scenario("level", "Figs 12-13", 10.0, (0, 0, 0, 10 * DEG, -10 * DEG, 20 * DEG),
+                          (_zero, _zero, _zero), PlantOptions(seed=1), AXES,
+                          notes="from (10°, -10°, 20°) to level"),
+        "square": Scenario("square", "Fig 14", 105.0, (0, 0, 0, 0, 0, 0), (sq, sq, _zero), PlantOptions(seed=2),
+                           ("roll", "pitch"), notes="roll and pitch track a ±20° square wave at 0.02 Hz"),
+        "disturbance": Scenario("disturbance", "Fig 15", 80.0, (0, 0, 0, 0, 0, 0), (_zero, _zero, _zero),
+                                PlantOptions(disturbances=dist, seed=3), ("roll", "pitch"),
+                                notes=f"{ARM_FORCE} N at the rotor arm = {torque:.3g} N·m on roll and pitch, 20-60 s"),
+        "added_mass": Scenario("added_mass", "Fig 16", 32.0, (0, 0, 0, 0, 0, 0), tracking,
+                               PlantOptions(added_masses=masses, seed=4), AXES,
+                               notes="+50 g on the roll axis and +100 g on the pitch axis (split at ±d_cg), "
+                                     "all three axes tracking steps"),
+        "lqr_compare": Scenario("lqr_compare", "Fig 17", 80.0, (0, 0, 0, 0, 0, 0), (_zero, sq, _zero),
+                                PlantOptions(disturbances=dist, seed=5), ("pitch",), controllers=("game", "lqr"),
+                                notes="pitch square wave plus the disturbance, game against LQR"),
+    }  # fmt: skip
+
+
+SCENARIOS = ("level", "square", "disturbance", "added_mass", "lqr_compare")
+
+#: pass criteria (angles in degrees, times in s)
+CRITERIA = {
+    "level": {"converge_within": 3.0, "band": 1.0, "yaw_band": 1.5},
+    "square": {"settling_max": 5.0, "overshoot_max_pct": 30.0, "ss_error_max": 0.5, "band_frac": 0.02, "band_deg": 0.5},
+    "disturbance": {"peak_max": 5.0, "recovery_max": 5.0, "ss_error_max": 0.5, "band": 0.5},
+    "added_mass": {
+        "settling_max": 5.0,
+        "ss_error_max": 0.5,
+        "yaw_ss_error_max": 1.5,
+        "band_frac": 0.05,
+        "band_deg": 1.0,
+    },
+    "lqr_compare": {"game_peak_not_worse": True},
+}
+
+
+def _axis_metrics(t, y, r, u, Ts, band_frac=0.02, band_deg=0.5, cuts=()):
+    """Step metrics of one axis (y, r in rad) from each of its set-point changes to the next
+    change of any axis (``cuts``, sample indices), so cross-coupling from other axes' steps
+    is not counted as this axis's settling."""
+    e = y - r
+    out = {"iae": float(np.sum(np.abs(e)) * Ts / DEG), "rms_error": float(np.sqrt(np.mean(e**2)) / DEG),
+           "effort": float(np.sum(u**2) * Ts)}  # fmt: skip
+    segs = []
+    changes = [0, *(np.nonzero(np.abs(np.diff(r)) > 1e-12)[0] + 1), len(t)]
+    for i0, i1 in itertools.pairwise(changes):
+        later = [c for c in cuts if c > i0]
+        i1 = min([i1, *later])
+        if i0 == 0 or i1 - i0 < 10:
+            continue
+        r1, r0 = r[i0], r[i0 - 1]
+        step = r1 - r0
+        a = t[i0]
+        ys = y[i0:i1]
+        ts = t[i0:i1] - t[i0]
+        frac = (ys - r0) / step
+        rise = ts[np.argmax(frac >= 0.9)] - ts[np.argmax(frac >= 0.1)] if np.any(frac >= 0.9) else math.inf
+        outside = np.nonzero(np.abs(ys - r1) > max(band_frac * abs(step), band_deg * DEG))[0]
+        settle = 0.0 if outside.size == 0 else (ts[outside[-1] + 1] if outside[-1] + 1 < len(ts) else math.inf)
+        tail = ys[ts >= ts[-1] - 2.0]
+        segs.append({"t": float(a), "step_deg": float(step / DEG), "rise_time": float(rise),
+                     "settling_time": float(settle),
+                     "overshoot_pct": float(max(0.0, np.max(frac) - 1.0) * 100.0),
+                     "ss_error": float(np.mean(np.abs(tail - r1)) / DEG)})  # fmt: skip
+    out["steps"] = segs
+    return out
+
+
+def metrics(sc, tr, Ts):
+    """Metrics of a trace: per axis step metrics, disturbance response, saturation."""
+    res = {"axes": {}}
+    cuts = sorted({int(j) + 1 for i in range(3) for j in np.nonzero(np.abs(np.diff(tr.reference[:, i])) > 1e-12)[0]})
+    for i, ax in enumerate(AXES):
+        y, r = tr.truth[:, 3 + i], tr.reference[:, i]
+        if ax == "yaw":
+            y = r + (y - r + math.pi) % (2 * math.pi) - math.pi
+        c = CRITERIA[sc.name]
+        m = _axis_metrics(tr.t, y, r, tr.u[:, i], Ts, c.get("band_frac", 0.02), c.get("band_deg", 0.5), cuts)
+        m["estimation_rms"] = float(np.sqrt(np.mean(((tr.estimate[:, 3 + i] - tr.truth[:, 3 + i] + math.pi)
+                                                     % (2 * math.pi) - math.pi) ** 2)) / DEG)  # fmt: skip
+        m["final_error"] = float(abs(y[-1] - r[-1]) / DEG)
+        res["axes"][ax] = m
+    if sc.name == "level":
+        c = CRITERIA["level"]
+        for i, ax in enumerate(AXES):
+            e = (tr.truth[:, 3 + i] - tr.reference[:, i] + math.pi) % (2 * math.pi) - math.pi
+            band = c["yaw_band"] if ax == "yaw" else c["band"]
+            res["axes"][ax]["converge_time"] = converge_time(tr.t, e / DEG, band)
+    sat = np.any((tr.rotor <= 0.0) | (tr.rotor >= 1.0), axis=1)
+    res["saturated_fraction"] = float(np.mean(sat))
+    d = np.any(np.abs(tr.disturbance) > 0, axis=1)
+    if np.any(d):
+        on, off = tr.t[np.argmax(d)], tr.t[len(d) - 1 - np.argmax(d[::-1])]
+        for i, ax in enumerate(AXES):
+            if not np.any(tr.disturbance[:, i]):
+                continue
+            e = (tr.truth[:, 3 + i] - tr.reference[:, i]) / DEG
+            m = res["axes"][ax]
+            m["dist_peak"] = float(np.max(np.abs(e[(tr.t >= on) & (tr.t <= on + 5.0)])))
+            m["dist_recovery"] = _recovery(tr.t, e, on, 0.5)
+            m["release_peak"] = (
+                float(np.max(np.abs(e[(tr.t > off) & (tr.t <= off + 5.0)]))) if np.any(tr.t > off) else 0.0
+            )
+            m["release_recovery"] = _recovery(tr.t, e, off, 0.5)
+            late = (tr.t >= on + 10.0) & (tr.t <= off)
+            m["dist_ss_error"] = float(np.mean(np.abs(e[late])))
+    return res
+
+
+def _recovery(t, e_deg, t0, band):
+    """Time after ``t0`` until |e| stays within ``band`` degrees for 2 s."""
+    idx = np.nonzero(t >= t0)[0]
+    hold = 2.0
+    for j in idx:
+        win = (t >= t[j]) & (t <= t[j] + hold)
+        if t[j] + hold <= t[-1] and np.all(np.abs(e_deg[win]) <= band):
+            return float(t[j] - t0)
+    return math.inf
+
+
+def evaluate(sc, results):
+    """Check the scenario's criteria. ``results`` maps controller -> metrics. Returns failures."""
+    c = CRITERIA[sc.name]
+    m = results["game"]
+    fail = []
+    if sc.name == "level":
+        for ax in sc.axes:
+            band = c["yaw_band"] if ax == "yaw" else c["band"]
+            ok = m["axes"][ax]["converge_time"] <= c["converge_within"] if "converge_time" in m["axes"][ax] else False
+            if not ok:
+                fail.append(f"{ax}: not within ±{band}° of level by {c['converge_within']} s "
+                            f"(at {m['axes'][ax].get('converge_time')} s)")  # fmt: skip
+    if sc.name in ("square", "added_mass"):
+        for ax in sc.axes:
+            ssmax = c.get("yaw_ss_error_max", c["ss_error_max"]) if ax == "yaw" else c["ss_error_max"]
+            for s in m["axes"][ax]["steps"]:
+                if s["settling_time"] > c["settling_max"]:
+                    fail.append(
+                        f"{ax} step at {s['t']:g} s: settling {s['settling_time']:.2f} s > {c['settling_max']} s"
+                    )
+                if "overshoot_max_pct" in c and s["overshoot_pct"] > c["overshoot_max_pct"]:
+                    fail.append(
+                        f"{ax} step at {s['t']:g} s: overshoot {s['overshoot_pct']:.1f}% > {c['overshoot_max_pct']}%"
+                    )
+                if s["ss_error"] > ssmax:
+                    fail.append(f"{ax} step at {s['t']:g} s: steady-state error {s['ss_error']:.3f}° > {ssmax}°")
+    if sc.name == "disturbance":
+        for ax in sc.axes:
+            a = m["axes"][ax]
+            if a["dist_peak"] > c["peak_max"]:
+                fail.append(f"{ax}: peak deviation {a['dist_peak']:.2f}° > {c['peak_max']}°")
+            for k in ("dist_recovery", "release_recovery"):
+                if a[k] > c["recovery_max"]:
+                    fail.append(f"{ax}: {k} {a[k]:.2f} s > {c['recovery_max']} s")
+            if a["dist_ss_error"] > c["ss_error_max"]:
+                fail.append(f"{ax}: error under disturbance {a['dist_ss_error']:.3f}° > {c['ss_error_max']}°")
+    if sc.name == "lqr_compare":
+        g, lq = results["game"]["axes"]["pitch"], results["lqr"]["axes"]["pitch"]
+        if g["dist_peak"] > lq["dist_peak"]:
+            fail.append(f"pitch: game peak deviation {g['dist_peak']:.3f}° > LQR's {lq['dist_peak']:.3f}°")
+    return fail
+
+
+def converge_time(t, y_deg, band):
+    """First time after which |y| stays within ``band`` degrees to the end."""
+    outside = np.nonzero(np.abs(y_deg) > band)[0]
+    if outside.size == 0:
+        return 0.0
+    return float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else math.inf

@@ -1,0 +1,109 @@
+"""Run the paper's scenarios against the generated core and write the report.
+
+Transport today: in-process lockstep (:mod:`hil.loop`, the compiled core called through
+ctypes). The MAVLink lockstep over TCP 4560 with the firmware shell is issue 4's next step.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .loop import build_core, run
+from .scenarios import SCENARIOS, build, evaluate, metrics
+
+__all__ = ["run_scenarios", "write_report"]
+
+
+def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None):
+    """Run ``names``; returns ``{name: {"scenario", "traces", "metrics", "failures"}}``."""
+    scs = build(spec)
+    cores = {}
+    out = {}
+    for name in names:
+        sc = scs[name]
+        traces, mets = {}, {}
+        for ctl in sc.controllers:
+            if ctl not in cores:
+                cores[ctl] = build_core(spec, numeric, ctl)
+            tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0)
+            traces[ctl], mets[ctl] = tr, metrics(sc, tr, spec.control.Ts)
+        out[name] = {"scenario": sc, "traces": traces, "metrics": mets, "failures": evaluate(sc, mets)}
+        if progress:
+            progress(name, out[name])
+    return out
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_clean(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return "inf" if o > 0 else "-inf"
+    return o
+
+
+def _plot(name, res, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(5, 1, figsize=(9, 13), sharex=True)
+    for ctl, tr in res["traces"].items():
+        style = "-" if ctl == "game" else "--"
+        for i, (ax_name, color) in enumerate(zip(("roll", "pitch", "yaw"), ("C0", "C1", "C2"), strict=True)):
+            axs[0].plot(
+                tr.t, np.rad2deg(tr.truth[:, 3 + i]), style, color=color, lw=1.2, label=f"{ax_name} true ({ctl})"
+            )
+            if ctl == "game":
+                axs[0].plot(
+                    tr.t, np.rad2deg(tr.estimate[:, 3 + i]), ":", color=color, lw=1.0, label=f"{ax_name} estimate"
+                )
+                axs[0].plot(tr.t, np.rad2deg(tr.reference[:, i]), color="k", lw=0.6, alpha=0.5)
+        if ctl == "game":
+            err = np.rad2deg((tr.estimate[:, 3:6] - tr.truth[:, 3:6] + np.pi) % (2 * np.pi) - np.pi)
+            axs[1].plot(tr.t, err, lw=0.8)
+            axs[2].plot(tr.t, tr.rotor, lw=0.8)
+            axs[3].plot(tr.t, tr.integ, lw=0.8)
+            axs[4].plot(tr.t, tr.u, lw=0.8)
+    axs[0].set_ylabel("attitude (deg)")
+    axs[0].legend(fontsize=7, ncol=3)
+    axs[1].set_ylabel("estimation error (deg)")
+    axs[1].legend(["roll", "pitch", "yaw"], fontsize=7)
+    axs[2].set_ylabel("rotor command (0-1)")
+    axs[2].legend(["1", "2", "3", "4"], fontsize=7)
+    axs[3].set_ylabel("integrator (rad·s)")
+    axs[4].set_ylabel("moment demand (N·m)")
+    axs[4].set_xlabel("time (s)")
+    sc = res["scenario"]
+    fig.suptitle(f"{name} ({sc.figure}): {sc.notes}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def write_report(spec, results, out_dir):
+    """PNG per scenario, metrics.json, and index.html; returns the HTML path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {}
+    rows = []
+    for name, res in results.items():
+        png = out / f"{name}.png"
+        _plot(name, res, png)
+        summary[name] = {"passed": not res["failures"], "failures": res["failures"], "metrics": res["metrics"],
+                         "figure": res["scenario"].figure, "notes": res["scenario"].notes}  # fmt: skip
+        verdict = "PASS" if not res["failures"] else "FAIL: " + "; ".join(res["failures"])
+        rows.append(f"<h2>{name} ({res['scenario'].figure})</h2><p>{res['scenario'].notes}</p>"
+                    f"<p><b>{verdict}</b></p><img src='{png.name}' width='800'>")  # fmt: skip
+    (out / "metrics.json").write_text(json.dumps(_clean(summary), indent=1, sort_keys=True) + "\n")
+    html = out / "index.html"
+    html.write_text(
+        "<!doctype html><html><head><meta charset='utf-8'><title>lqigdg SITL report</title></head><body>"
+        f"<h1>SITL report: rig {spec.name}</h1><p>spec sha256 {spec.hash}</p>"
+        f"<p>metrics: <a href='metrics.json'>metrics.json</a></p>" + "".join(rows) + "</body></html>\n"
+    )
+    return html

@@ -1,0 +1,175 @@
+"""Plant simulator and the closed loop of the generated core against it."""
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.model import RigModel
+from hil.loop import build_core, run
+from hil.plant import AddedMass, Disturbance, Plant, PlantOptions, plant_model
+from hil.scenarios import CRITERIA, build, evaluate, metrics
+
+from conftest import CONFIGS
+
+DEG = math.pi / 180
+CHANGE = Path(__file__).parent / "change_indication" / "level.csv"
+
+
+def test_plant_uses_the_shared_model(default_spec):
+    assert plant_model(default_spec) == RigModel.from_spec(default_spec)
+
+
+def test_added_mass_inertia_and_gravity_torque_closed_forms():
+    am = AddedMass(0.1, (0.0, 0.2, 0.05))
+    np.testing.assert_allclose(am.inertia(), 0.1 * np.array([0.2**2 + 0.05**2, 0.05**2, 0.2**2]))
+    # level: weight m g down (+z body); torque p x F = (0.2, 0.05 offsets): [y*Fz, -x*Fz, 0]
+    np.testing.assert_allclose(am.gravity_torque([0, 0, 0], 9.81), [0.2 * 0.1 * 9.81, 0.0, 0.0], atol=1e-12)
+    # a mass below the pivot restores a roll: torque opposes φ
+    below = AddedMass(0.1, (0.0, 0.0, 0.1))
+    assert below.gravity_torque([0.2, 0, 0], 9.81)[0] < 0
+
+
+def test_added_mass_slows_the_axis(default_spec):
+    m0 = plant_model(default_spec)
+    m1 = plant_model(default_spec, PlantOptions(added_masses=(AddedMass(0.05, (0, 0.2, 0)),)))
+    i = default_spec.inertia
+    assert m1.kappa[0] == pytest.approx(1 / (i.Ixx + 0.05 * 0.2**2))
+    assert m1.kappa[0] < m0.kappa[0]
+
+
+def test_rotor_first_order_response(default_spec):
+    p = Plant(default_spec, PlantOptions(noise=False))
+    m = p.model
+    n = round(m.time_constant / p.Ts)
+    for _ in range(n):
+        p.step([1.0, 1.0, 1.0, 1.0])
+    expected = m.omega_max - (m.omega_max - m.omega_min) * math.exp(-n * p.Ts / m.time_constant)
+    np.testing.assert_allclose(p.omega, expected, rtol=1e-6)
+
+
+def test_disturbance_acts_only_in_its_window(default_spec):
+    d = Disturbance((0.1, 0, 0), 0.1, 0.2)
+    assert d.at(0.05)[0] == 0 and d.at(0.15)[0] == 0.1 and d.at(0.2)[0] == 0
+    p = Plant(default_spec, PlantOptions(disturbances=(d,), noise=False))
+    hover = (p.model.omega_mean - p.model.omega_min) / (p.model.omega_max - p.model.omega_min)
+    p.omega[:] = p.model.omega_mean
+    for _ in range(100):  # 0.4 s
+        p.step([hover] * 4)
+    # impulse 0.1 N·m over 0.1 s into Ixx: p = 0.01/Ixx
+    assert p.x[0] == pytest.approx(0.1 * 0.1 / default_spec.inertia.Ixx, rel=1e-3)
+
+
+def test_sensors_are_quantised_and_clipped(default_spec):
+    p = Plant(default_spec, PlantOptions(noise=False), x0=(50.0, 0, 0, 0, 0, 0))  # beyond the gyro range
+    gy, ac, _, _ = p.sensors()
+    s = default_spec.sensors
+    assert gy[0] == min(round(s.gyro.range / s.gyro.resolution), 32767)  # clipped to the range, then int16
+    assert ac[2] == round((-s.gravity + s.accel.bias[2]) / s.accel.resolution)
+
+
+def test_runs_are_deterministic(default_spec):
+    core = build_core(default_spec)
+    sc = build(default_spec)["level"]
+    a = run(default_spec, core, 2.0, sc.reference, sc.plant, sc.x0)
+    b = run(default_spec, core, 2.0, sc.reference, sc.plant, sc.x0)
+    np.testing.assert_array_equal(a.truth, b.truth)
+    np.testing.assert_array_equal(a.rotor, b.rotor)
+
+
+@pytest.fixture(scope="module")
+def cores(tmp_path_factory):
+    from codegen.spec import load_spec
+
+    spec = load_spec(CONFIGS / "default.toml")
+    return spec, {(n, c): build_core(spec, n, c) for n, c in (("fixed", "game"), ("float", "game"), ("fixed", "lqr"))}
+
+
+@pytest.mark.parametrize("name", ["level", "disturbance"])
+def test_scenario_passes_its_criteria(cores, name):
+    spec, built = cores
+    sc = build(spec)[name]
+    tr = run(spec, built[("fixed", "game")], sc.duration, sc.reference, sc.plant, sc.x0)
+    m = metrics(sc, tr, spec.control.Ts)
+    assert evaluate(sc, {"game": m}) == []
+    if name == "level":  # the paper's headline: every attitude within 1° of level in under 3 s
+        assert all(m["axes"][ax]["converge_time"] < CRITERIA["level"]["converge_within"] for ax in ("roll", "pitch"))
+
+
+def test_game_rejects_the_disturbance_better_than_lqr(cores):
+    spec, built = cores
+    sc = build(spec)["disturbance"]
+    peaks = {}
+    for ctl in ("game", "lqr"):
+        tr = run(spec, built[("fixed", ctl)], 30.0, sc.reference, sc.plant, sc.x0)
+        peaks[ctl] = metrics(sc, tr, spec.control.Ts)["axes"]["pitch"]["dist_peak"]
+    assert peaks["game"] < peaks["lqr"], peaks
+
+
+def test_fixed_and_float_builds_fly_the_same(cores):
+    """Same plant, same seed: true attitude trajectories agree within 0.05° RMS."""
+    spec, built = cores
+    sc = build(spec)["level"]
+    a = run(spec, built[("fixed", "game")], sc.duration, sc.reference, sc.plant, sc.x0)
+    b = run(spec, built[("float", "game")], sc.duration, sc.reference, sc.plant, sc.x0)
+    rms = np.rad2deg(np.sqrt(np.mean((a.truth[:, 3:6] - b.truth[:, 3:6]) ** 2, axis=0)))
+    assert np.all(rms < 0.05), rms
+
+
+def _change_indication(tr):
+    rows = ["t,roll,pitch,yaw,roll_est,pitch_est,yaw_est,rotor1,rotor2,rotor3,rotor4"]
+    for i in range(0, len(tr.t), 25):  # 10 Hz
+        vals = [tr.t[i], *np.rad2deg(tr.truth[i, 3:6]), *np.rad2deg(tr.estimate[i, 3:6]), *tr.rotor[i]]
+        rows.append(",".join(f"{v:.5f}" for v in vals))
+    return "\n".join(rows) + "\n"
+
+
+def test_change_indication_csv(cores):
+    """PX4-style change indication: a deterministic run's states and commands, checked in.
+
+    A change in behaviour shows up as a reviewable diff; update with LQIGDG_UPDATE_GOLDEN=1.
+    """
+    spec, built = cores
+    sc = build(spec)["level"]
+    text = _change_indication(run(spec, built[("fixed", "game")], sc.duration, sc.reference, sc.plant, sc.x0))
+    if os.environ.get("LQIGDG_UPDATE_GOLDEN") == "1":
+        CHANGE.write_text(text)
+    import difflib
+
+    want = CHANGE.read_text()
+    assert text == want, "".join(list(difflib.unified_diff(want.splitlines(True), text.splitlines(True)))[:60])
+
+
+def test_sitl_cli_reports_and_exits_nonzero_on_failure(tmp_path):
+    cmd = [sys.executable, "-m", "codegen.cli", "sitl"]
+    ok = subprocess.run([*cmd, str(CONFIGS / "default.toml"), "--scenario", "level", "--out", str(tmp_path / "ok")],
+                        capture_output=True, text=True)  # fmt: skip
+    assert ok.returncode == 0, ok.stderr
+    assert (tmp_path / "ok" / "index.html").exists() and (tmp_path / "ok" / "level.png").stat().st_size > 10000
+    slow = (CONFIGS / "default.toml").read_text().replace("Q = [0.05, 2.0, 8.0]", "Q = [0.01, 0.02, 0.001]")
+    cfg = tmp_path / "slow.toml"
+    cfg.write_text(slow)
+    bad = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(cfg), "--scenario", "level",
+                          "--out", str(tmp_path / "bad")], capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 1
+    assert "level        FAIL" in bad.stderr and "not within" in bad.stderr
+
+
+def test_identified_rig_with_default_weights_holds_level():
+    """The paper's identified plant (weak yaw: γ2 = 1.3e-6) under a feasible design."""
+    text = (CONFIGS / "paper_identified.toml").read_text()
+    d = (CONFIGS / "default.toml").read_text()
+    text = text[: text.index("[control]")] + d[d.index("[control]") :]
+    import tomllib
+
+    from codegen.spec import parse_spec
+
+    spec = parse_spec(tomllib.loads(text), "pif.toml")
+    core = build_core(spec)
+    sc = build(spec)["level"]
+    tr = run(spec, core, 6.0, sc.reference, sc.plant, (0, 0, 0, 5 * DEG, -5 * DEG, 0))
+    assert np.all(np.abs(np.rad2deg(tr.truth[-250:, 3:5])) < 1.0)
