@@ -27,6 +27,7 @@ Deviations from the paper's text (see docs/paper-notes.md):
 * eq (16) divides the gyroscopic term by ``I_xx``; it is ``I_rotor / I_yy``.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +46,6 @@ __all__ = [
 ROLL_SIGN = np.array([0.0, 1.0, 0.0, -1.0])
 PITCH_SIGN = np.array([1.0, 0.0, -1.0, 0.0])
 YAW_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
-RESIDUAL_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])  # eq (7)
 
 
 @dataclass(frozen=True)
@@ -104,14 +104,16 @@ class RigModel:
     # ---- rotors: eqs (7)-(14) --------------------------------------------------------
     def moments(self, omega):
         """Body moments ``[u_roll, u_pitch, u_yaw]`` (N·m) from rotor speeds (rad/s), eqs 8-10."""
-        w2 = np.asarray(omega, dtype=float) ** 2
+        o1, o2, o3, o4 = (float(v) for v in omega)
+        s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
         bd = self.b * self.d_cg
-        return np.array([bd * ROLL_SIGN @ w2, bd * PITCH_SIGN @ w2, self.d * YAW_SIGN @ w2])
+        return np.array([bd * (s2 - s4), bd * (s1 - s3), self.d * (s1 - s2 + s3 - s4)])
 
     @staticmethod
     def residual_speed(omega):
         """Ω_r = -Ω1 + Ω2 - Ω3 + Ω4 (rad/s), eq (7)."""
-        return float(RESIDUAL_SIGN @ np.asarray(omega, dtype=float))
+        o1, o2, o3, o4 = (float(v) for v in omega)
+        return -o1 + o2 - o3 + o4
 
     @property
     def moment_limits(self):
@@ -158,14 +160,14 @@ class RigModel:
     # ---- rigid body: eqs (15)-(23) --------------------------------------------------
     def rate_derivatives(self, rates, moments, omega_r=0.0, disturbance=(0.0, 0.0, 0.0)):
         """``[ṗ, q̇, ṙ]`` (rad/s²), eqs (21)-(23) with moments in N·m."""
-        p, q, r = rates
-        k = self.kappa
-        m = np.asarray(moments, dtype=float) + np.asarray(disturbance, dtype=float)
+        p, q, r = (float(v) for v in rates)
+        bd = self.b * self.d_cg
+        mx, my, mz = (float(a) + float(b) for a, b in zip(moments, disturbance, strict=True))
         return np.array(
             [
-                self.alpha1 * q * r + self.alpha2 * q * omega_r + k[0] * m[0],
-                self.beta1 * p * r - self.beta2 * p * omega_r + k[1] * m[1],
-                self.gamma1 * p * q + k[2] * m[2],
+                self.alpha1 * q * r + self.alpha2 * q * omega_r + self.alpha3 / bd * mx,
+                self.beta1 * p * r - self.beta2 * p * omega_r + self.beta3 / bd * my,
+                self.gamma1 * p * q + self.gamma2 / self.d * mz,
             ]
         )
 
@@ -225,11 +227,11 @@ def rho_from_inertia(inertia, rotor):
 
 def euler_rates(rates, angles):
     """``[φ̇, θ̇, ψ̇]`` from body rates, eqs (18)-(20) (singular at θ = ±90°)."""
-    p, q, r = rates
-    phi, th = angles[0], angles[1]
-    sp, cp, ct = np.sin(phi), np.cos(phi), np.cos(th)
+    p, q, r = (float(v) for v in rates)
+    phi, th = float(angles[0]), float(angles[1])
+    sp, cp, ct = math.sin(phi), math.cos(phi), math.cos(th)
     w = q * sp + r * cp
-    return np.array([p + w * np.tan(th), q * cp - r * sp, w / ct])
+    return np.array([p + w * math.tan(th), q * cp - r * sp, w / ct])
 
 
 def _euler_rates_jacobian(rates, phi, th):

@@ -56,7 +56,7 @@ class PlantOptions:
     disturbances: tuple = ()
     rho_scale: dict = field(default_factory=dict)  #: e.g. {"alpha3": 0.9}
     misalignment: tuple = (0.0, 0.0, 0.0)  #: IMU mounting error (roll, pitch, yaw), rad
-    substeps: int = 4
+    substeps: int = 2  #: RK4 steps per control period (h = Ts/2)
     seed: int = 0
     noise: bool = True
 
@@ -125,10 +125,9 @@ class Plant:
     def _deriv(self, y, omega_cmd, t):
         x, om = y[:6], y[6:]
         m = self.model
-        u = m.moments(om)
-        xd = m.state_derivative(x, u, m.residual_speed(om), self._torque(x, t))
-        omd = (omega_cmd - om) / m.time_constant
-        return np.concatenate([xd, omd])
+        tau = self._torque(x, t) if (self.opts.disturbances or self.opts.added_masses) else (0.0, 0.0, 0.0)
+        xd = m.state_derivative(x, m.moments(om), m.residual_speed(om), tau)
+        return np.concatenate([xd, (omega_cmd - om) / m.time_constant])
 
     def step(self, rotor_cmd):
         """Advance one control period with rotor commands normalised to [0, 1]."""

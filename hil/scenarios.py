@@ -188,7 +188,8 @@ def metrics(sc, tr, Ts):
             )
             m["release_recovery"] = _recovery(tr.t, e, off, 0.5)
             late = (tr.t >= on + 10.0) & (tr.t <= off)
-            m["dist_ss_error"] = float(np.mean(np.abs(e[late])))
+            if np.any(late):  # a run cut short of the settled window reports no steady state
+                m["dist_ss_error"] = float(np.mean(np.abs(e[late])))
     return res
 
 
