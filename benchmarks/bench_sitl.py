@@ -1,39 +1,49 @@
-"""SITL real-time factor: simulated seconds per wall second, at the rig's rate and at 1 kHz.
+"""SITL real-time factor (simulated s per wall s) at the rig's rate and at 1 kHz, two transports.
 
-Run: ``.venv/bin/python benchmarks/bench_sitl.py [CONFIG]``. Today this measures the in-process
-lockstep (plant in Python, generated core through ctypes) — the reference loop that the
-MAVLink lockstep of issue 4 will be compared with in the same run.
+Run: ``.venv/bin/python benchmarks/bench_sitl.py [CONFIG]``. In one run: the MAVLink lockstep
+(firmware process, TCP simulator link, UDP ground-station link) and the in-process reference
+loop (same plant, generated core called through ctypes); their ratio is what the lockstep costs.
 """
 
 import sys
+import tempfile
 import time
+import tomllib
 
-from codegen.spec import load_spec
+from codegen.spec import load_spec, parse_spec
+from hil.firmware import build_firmware
 from hil.loop import build_core, run
+from hil.mavsim import MavlinkSitl
 from hil.plant import PlantOptions
 from hil.scenarios import build
 
+SECONDS = 10.0
 
-def rtf(spec, seconds=10.0):
-    core = build_core(spec)
+
+def rtf(spec):
     sc = build(spec)["level"]
+    opts = PlantOptions(seed=1)
+    core = build_core(spec)
     t0 = time.perf_counter()
-    run(spec, core, seconds, sc.reference, PlantOptions(seed=1), sc.x0)
-    wall = time.perf_counter() - t0
-    return seconds / wall, wall / round(seconds / spec.control.Ts) * 1e6
+    run(spec, core, SECONDS, sc.reference, opts, sc.x0)
+    inproc = SECONDS / (time.perf_counter() - t0)
+    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_bench_"))
+    with MavlinkSitl(exe) as sim:
+        t0 = time.perf_counter()
+        sim.run(spec, SECONDS, sc.reference, opts, sc.x0)
+        mav = SECONDS / (time.perf_counter() - t0)
+    return inproc, mav
 
 
 def main(config="configs/default.toml"):
     spec = load_spec(config)
     text = open(config).read().replace(f"Ts = {spec.control.Ts:g}", "Ts = 0.001")
-    import tomllib
-
-    from codegen.spec import parse_spec
-
     fast = parse_spec(tomllib.loads(text), config + " @1kHz")
+    print(f"SITL real-time factor ({SECONDS:g} s of the level scenario, 2 cores):")
     for s in (spec, fast):
-        f, us = rtf(s)
-        print(f"in-process lockstep at {1 / s.control.Ts:.0f} Hz: real-time factor {f:.1f}x ({us:.0f} µs per period)")
+        inproc, mav = rtf(s)
+        print(f"  {1 / s.control.Ts:>5.0f} Hz: MAVLink lockstep {mav:5.1f}x   in-process reference {inproc:5.1f}x   "
+              f"lockstep/in-process = {mav / inproc:.2f}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ def _cmd_sitl(args):
         for f in res["failures"]:
             print(f"      {f}", file=sys.stderr)
 
-    results = run_scenarios(spec, names, args.numeric, progress=progress)
+    results = run_scenarios(spec, names, args.numeric, progress=progress, transport=args.transport)
     html = write_report(spec, results, args.out)
     failed = [n for n, r in results.items() if r["failures"]]
     if args.json:
@@ -77,11 +77,13 @@ def build_parser():
     g.add_argument("--controller", choices=("game", "lqr"), default="game",
                    help="the game gains (default) or the LQR baseline with the same Q and R")  # fmt: skip
     g.set_defaults(func=_cmd_generate)
-    s = sub.add_parser("sitl", help="run the paper's scenarios against the generated core (in-process lockstep)")
+    s = sub.add_parser("sitl", help="fly the paper's scenarios: generated firmware against the nonlinear rig")
     s.add_argument("config", help="rig spec (TOML) with a [codegen] table")
     s.add_argument("--scenario", default="all",
                    choices=("all", "level", "square", "disturbance", "added_mass", "lqr_compare"))  # fmt: skip
     s.add_argument("--numeric", choices=("fixed", "float"), default="fixed")
+    s.add_argument("--transport", choices=("mavlink", "inprocess"), default="mavlink",
+                   help="firmware process in MAVLink lockstep (default), or the core called in-process")  # fmt: skip
     s.add_argument("--out", default="out/sitl", help="report directory (PNG, metrics.json, index.html)")
     s.add_argument("--json", action="store_true", help="print the metrics as JSON")
     s.set_defaults(func=_cmd_sitl)

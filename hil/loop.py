@@ -77,7 +77,8 @@ def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
         gy, ac, mg, enc = plant.sensors()
         ref = reference(t)
         out = lib.step(gy.tolist(), ac.tolist(), mg.tolist() if heading_mag else [enc], core.ref_in(ref), True)
-        cmd = np.array(out["cmd"], dtype=float) / 65535.0
+        # rotor commands cross the simulator link as float32 in MAVLink; quantise the same way here
+        cmd = (np.array(out["cmd"], dtype=np.float32) / np.float32(65535.0)).astype(float)
         rows["t"].append(t)
         rows["truth"].append(plant.x.copy())
         rows["estimate"].append(np.array(out["x"]) * sx)

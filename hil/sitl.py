@@ -1,22 +1,26 @@
-"""Run the paper's scenarios against the generated core and write the report.
+"""Run the paper's scenarios against the generated firmware and write the report.
 
-Transport today: in-process lockstep (:mod:`hil.loop`, the compiled core called through
-ctypes). The MAVLink lockstep over TCP 4560 with the firmware shell is issue 4's next step.
+Transports: ``mavlink`` (default) runs the SITL firmware as its own process in MAVLink
+lockstep (:mod:`hil.mavsim`); ``inprocess`` calls the compiled core directly through ctypes
+(:mod:`hil.loop`), the reference loop. Both give the same trajectory (tested).
 """
 
 import json
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .firmware import build_firmware
 from .loop import build_core, run
+from .mavsim import MavlinkSitl
 from .scenarios import SCENARIOS, build, evaluate, metrics
 
 __all__ = ["run_scenarios", "write_report"]
 
 
-def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None):
+def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transport="mavlink"):
     """Run ``names``; returns ``{name: {"scenario", "traces", "metrics", "failures"}}``."""
     scs = build(spec)
     cores = {}
@@ -26,8 +30,16 @@ def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None):
         traces, mets = {}, {}
         for ctl in sc.controllers:
             if ctl not in cores:
-                cores[ctl] = build_core(spec, numeric, ctl)
-            tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0)
+                if transport == "mavlink":
+                    cores[ctl] = build_firmware(spec, tempfile.mkdtemp(prefix=f"lqigdg_fw_{ctl}_"), numeric=numeric,
+                                                controller=ctl)  # fmt: skip
+                else:
+                    cores[ctl] = build_core(spec, numeric, ctl)
+            if transport == "mavlink":
+                with MavlinkSitl(cores[ctl]) as sim:
+                    tr = sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0)
+            else:
+                tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0)
             traces[ctl], mets[ctl] = tr, metrics(sc, tr, spec.control.Ts)
         out[name] = {"scenario": sc, "traces": traces, "metrics": mets, "failures": evaluate(sc, mets)}
         if progress:

@@ -1,0 +1,35 @@
+"""Parameters a user may tune live over MAVLink, declared once (PX4 style).
+
+The firmware shell's table, its defaults and limits, and the ground station's view of them
+are all rendered from :func:`parameters`.
+"""
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["Param", "parameters"]
+
+
+@dataclass(frozen=True)
+class Param:
+    """One live-tunable parameter (MAVLink name at most 16 characters)."""
+
+    name: str
+    unit: str
+    minimum: float
+    maximum: float
+    default: float
+    description: str
+
+
+def parameters(spec):
+    """The parameter table of a rig."""
+    tilt = math.degrees(spec.codegen.tilt_limit)
+    rate = 1.0 / spec.control.Ts
+    return [
+        Param("ATT_LIM_ROLL", "deg", 0.0, tilt, tilt, "largest roll set-point accepted; larger ones are clamped"),
+        Param("ATT_LIM_PITCH", "deg", 0.0, tilt, tilt, "largest pitch set-point accepted; larger ones are clamped"),
+        Param("SR_ATTITUDE", "Hz", 0.0, rate, 50.0, "ATTITUDE and ATTITUDE_TARGET stream rate (0: off)"),
+        Param("SR_IMU", "Hz", 0.0, rate, 50.0, "HIGHRES_IMU stream rate (0: off)"),
+        Param("SR_SERVO", "Hz", 0.0, rate, 10.0, "SERVO_OUTPUT_RAW stream rate (0: off)"),
+    ]

@@ -1,0 +1,203 @@
+"""MAVLink lockstep SITL: the simulator owns the clock, the firmware runs as its own process.
+
+The simulator listens on TCP (PX4's port 4560 by default), sends HIL_SENSOR, waits for the
+HIL_ACTUATOR_CONTROLS carrying the same ``time_usec``, steps the plant, repeats. Set-points
+and arming travel on the ground-station UDP link, and each waits for its echo
+(ATTITUDE_TARGET, COMMAND_ACK), so a run is deterministic. Teardown closes the sockets and
+ends the firmware process even on an error or Ctrl-C.
+"""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink 2 framing
+
+import socket
+import subprocess
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from .loop import Trace
+from .plant import Plant
+
+__all__ = ["LockstepError", "MavlinkSitl"]
+
+
+class LockstepError(RuntimeError):
+    """The firmware did not answer in time, or answered out of step."""
+
+
+def _free_port(kind):
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class MavlinkSitl:
+    """One firmware process and its two links, usable as a context manager.
+
+    Parameters
+    ----------
+    exe : path
+        The SITL firmware built by :func:`hil.firmware.build_firmware`.
+    timeout : float
+        Seconds to wait for any answer of the firmware.
+    """
+
+    def __init__(self, exe, *, sim_port=None, gcs_port=None, timeout=5.0):
+        self.timeout = timeout
+        self.sim_port = sim_port or _free_port(socket.SOCK_STREAM)
+        self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", self.sim_port))
+        self.server.listen(1)
+        self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.gcs.bind(("127.0.0.1", self.gcs_port))
+        self.gcs.settimeout(timeout)
+        self.proc = subprocess.Popen(
+            [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"127.0.0.1:{self.gcs_port}"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        )  # fmt: skip
+        self.server.settimeout(timeout)
+        try:
+            self.sim, _ = self.server.accept()
+        except TimeoutError:
+            self.close()
+            raise LockstepError("the firmware did not connect to the simulator") from None
+        self.sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sim.settimeout(timeout)
+        self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
+        self.mav_gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=mavlink2.MAV_COMP_ID_MISSIONPLANNER)
+        self.fw_addr = None
+        self.telemetry = []  # every message the firmware sent to the ground station, in order
+        self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # learn the firmware's UDP address
+
+    # ---- links --------------------------------------------------------------------------
+    def await_gcs(self, want):
+        deadline = time.monotonic() + self.timeout
+        while time.monotonic() < deadline:
+            try:
+                data, addr = self.gcs.recvfrom(65536)
+            except TimeoutError:
+                break
+            self.fw_addr = addr
+            for m in self.mav_gcs.parse_buffer(data) or []:
+                self.telemetry.append(m)
+                if want(m):
+                    return m
+        raise LockstepError("no answer from the firmware on the ground-station link")
+
+    def send_gcs(self, msg):
+        self.gcs.sendto(msg.pack(self.mav_gcs), self.fw_addr)
+
+    def drain(self):
+        """Collect the ground-station telemetry that has arrived (non-blocking)."""
+        self.gcs.setblocking(False)
+        try:
+            while True:
+                data, _ = self.gcs.recvfrom(65536)
+                self.telemetry.extend(self.mav_gcs.parse_buffer(data) or [])
+        except BlockingIOError:
+            pass
+        finally:
+            self.gcs.settimeout(self.timeout)
+
+    def arm(self, arm=True):
+        self.send_gcs(mavlink2.MAVLink_command_long_message(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                             1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+        ack = self.await_gcs(lambda m: m.get_type() == "COMMAND_ACK")
+        if ack.result != mavlink2.MAV_RESULT_ACCEPTED:
+            raise LockstepError(f"arm refused: result {ack.result}")
+
+    def set_attitude(self, roll, pitch, yaw):
+        """SET_ATTITUDE_TARGET (quaternion, ZYX); waits for the firmware's ATTITUDE_TARGET echo."""
+        cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+        cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+        cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+        q = [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+        self.send_gcs(mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [float(v) for v in q], 0, 0, 0, 0.0))
+        return self.await_gcs(lambda m: m.get_type() == "ATTITUDE_TARGET")
+
+    def step(self, time_usec, gyro, accel, mag):
+        """One lockstep exchange; returns the four rotor commands (0..1)."""
+        msg = mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
+                                                  *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
+        self.sim.sendall(msg.pack(self.mav_sim))
+        while True:
+            try:
+                data = self.sim.recv(4096)
+            except TimeoutError:
+                raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}") from None
+            if not data:
+                raise LockstepError("the firmware closed the simulator link")
+            for m in self.mav_sim.parse_buffer(data) or []:
+                if m.get_type() == "HIL_ACTUATOR_CONTROLS":
+                    if m.time_usec != int(time_usec) or not (m.flags & 1):
+                        raise LockstepError(f"out of step: got time_usec {m.time_usec}, flags {m.flags}")
+                    return np.array(m.controls[:4], dtype=float)
+
+    def close(self):
+        for s in ("sim", "gcs", "server"):
+            if hasattr(self, s):
+                getattr(self, s).close()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---- a whole run --------------------------------------------------------------------
+    def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
+        """Lockstep run of a scenario; the same :class:`Trace` as the in-process loop."""
+        plant = Plant(spec, plant_opts, x0)
+        s = spec.sensors
+        Ts = spec.control.Ts
+        self.arm(True)
+        last_ref = None
+        rows = {k: [] for k in ("t", "truth", "estimate", "reference", "rotor", "u", "integ", "disturbance")}
+        est, integ = np.zeros(9), np.zeros(3)
+        m = plant.model
+        for k in range(round(duration / Ts)):
+            t = plant.t
+            ref = np.asarray(reference(t), dtype=float)
+            if last_ref is None or np.any(ref != last_ref):
+                self.set_attitude(*ref)
+                last_ref = ref
+            gy, ac, mg, _ = plant.sensors()
+            cmd = self.step(round(t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution)
+            if k % 5 == 0:  # telemetry streams at 50 Hz: sample and hold
+                n0 = len(self.telemetry)
+                self.drain()
+                for msg in self.telemetry[n0:]:
+                    if msg.get_type() == "ATTITUDE":
+                        est[:6] = [msg.rollspeed, msg.pitchspeed, msg.yawspeed, msg.roll, msg.pitch, msg.yaw]
+                    elif msg.get_type() == "DEBUG_VECT" and msg.name == "INTEG":
+                        integ = np.array([msg.x, msg.y, msg.z])
+            rows["t"].append(t)
+            rows["truth"].append(plant.x.copy())
+            rows["estimate"].append(est.copy())
+            rows["reference"].append(ref)
+            rows["rotor"].append(cmd)
+            rows["u"].append(m.moments(m.omega_min + cmd * (m.omega_max - m.omega_min)))  # commanded, N·m
+            rows["integ"].append(integ.copy())
+            rows["disturbance"].append(sum((d.at(t) for d in plant_opts.disturbances), np.zeros(3)))
+            plant.step(cmd)
+        self.drain()
+        return Trace(**{kk: np.array(v) for kk, v in rows.items()})

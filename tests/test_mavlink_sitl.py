@@ -1,0 +1,139 @@
+"""The SITL firmware over real sockets: lockstep, streams, commands and the parameter protocol."""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from hil.firmware import build_firmware
+from hil.loop import build_core, run
+from hil.mavsim import MavlinkSitl
+from hil.plant import PlantOptions
+from hil.scenarios import build
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def firmware(default_spec, tmp_path_factory):
+    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"))
+
+
+@pytest.fixture()
+def sim(firmware):
+    with MavlinkSitl(firmware) as s:
+        yield s
+
+
+def test_mavlink_headers_are_generated_not_vendored(firmware):
+    assert (firmware.parent / "mavlink" / "common" / "mavlink_msg_hil_sensor.h").exists()
+    tracked = [p for p in ROOT.rglob("mavlink_msg_*.h") if ".venv" not in p.parts and "out" not in p.parts]
+    assert tracked == []
+
+
+def test_mavlink_lockstep_flies_exactly_like_the_in_process_loop(default_spec, firmware):
+    sc = build(default_spec)["level"]
+    with MavlinkSitl(firmware) as s:
+        a = s.run(default_spec, 3.0, sc.reference, sc.plant, sc.x0)
+        telemetry = list(s.telemetry)
+    b = run(default_spec, build_core(default_spec), 3.0, sc.reference, sc.plant, sc.x0)
+    np.testing.assert_array_equal(a.truth, b.truth)
+    np.testing.assert_array_equal(a.rotor, b.rotor)
+    counts = {}
+    for m in telemetry:
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    assert counts["HEARTBEAT"] in (3, 4)  # 1 Hz of firmware time over 3 s
+    assert 140 <= counts["ATTITUDE"] <= 151 and 140 <= counts["HIGHRES_IMU"] <= 151  # 50 Hz
+    assert 28 <= counts["SERVO_OUTPUT_RAW"] <= 31  # 10 Hz
+    assert counts["SYS_STATUS"] >= 3
+    assert any(m.get_type() == "STATUSTEXT" and m.text == "armed" for m in telemetry)
+    hb = [m for m in telemetry if m.get_type() == "HEARTBEAT"][-1]
+    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.type == mav.MAV_TYPE_QUADROTOR
+
+
+def test_disarmed_rotors_idle_and_arm_validation(sim, default_spec):
+    p = default_spec.sensors
+    g = np.array([0, 0, -p.gravity])
+    for k in range(5):
+        cmd = sim.step(1 + k * 4000, np.zeros(3), g, np.array(p.mag.field_ned))
+        assert np.all(cmd == 0.0)  # disarmed: idle
+    sim.send_gcs(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.5, 0, 0, 0, 0, 0, 0))
+    ack = sim.await_gcs(lambda m: m.get_type() == "COMMAND_ACK")
+    assert ack.result == mav.MAV_RESULT_DENIED
+    sim.arm(True)
+    cmd = sim.step(1 + 5 * 4000, np.zeros(3), g, np.array(p.mag.field_ned))
+    assert np.all(cmd > 0.2)
+
+
+def _params(sim):
+    sim.send_gcs(mav.MAVLink_param_request_list_message(1, 1))
+    got = {}
+    while len(got) < 5:
+        m = sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
+        got[m.param_id] = m
+    return got
+
+
+def test_parameter_protocol_lists_sets_and_refuses(sim):
+    params = _params(sim)
+    assert set(params) == {"ATT_LIM_ROLL", "ATT_LIM_PITCH", "SR_ATTITUDE", "SR_IMU", "SR_SERVO"}
+    assert all(m.param_count == 5 for m in params.values())
+    sim.send_gcs(mav.MAVLink_param_set_message(1, 1, b"ATT_LIM_ROLL", 30.0, mav.MAV_PARAM_TYPE_REAL32))
+    echo = sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
+    assert echo.param_id == "ATT_LIM_ROLL" and echo.param_value == 30.0
+    sim.send_gcs(mav.MAVLink_param_set_message(1, 1, b"ATT_LIM_ROLL", 500.0, mav.MAV_PARAM_TYPE_REAL32))
+    refusal = sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT")
+    assert "refused" in refusal.text
+    echo = sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
+    assert echo.param_value == 30.0  # the old value is still in force
+    sim.send_gcs(mav.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, mav.MAV_PARAM_TYPE_REAL32))
+    assert "unknown" in sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT").text
+    sim.send_gcs(mav.MAVLink_param_request_read_message(1, 1, b"SR_IMU", -1))
+    assert sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE").param_id == "SR_IMU"
+
+
+def test_set_points_are_clamped_to_the_rig_and_reported(sim):
+    sim.send_gcs(mav.MAVLink_param_set_message(1, 1, b"ATT_LIM_PITCH", 20.0, mav.MAV_PARAM_TYPE_REAL32))
+    sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
+    echo = sim.set_attitude(0.0, np.deg2rad(45.0), 0.0)
+    q = echo.q
+    pitch = np.arcsin(2 * (q[0] * q[2] - q[3] * q[1]))
+    assert np.rad2deg(pitch) == pytest.approx(20.0, abs=1e-3)
+    assert any(m.get_type() == "STATUSTEXT" and "clamped" in m.text for m in sim.telemetry)
+    sim.send_gcs(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.0))
+    assert "not unit" in sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT").text
+
+
+def test_message_interval_switches_a_stream_off(sim, default_spec):
+    sim.arm(True)
+    p = default_spec.sensors
+    g, field = np.array([0, 0, -p.gravity]), np.array(p.mag.field_ned)
+    sim.send_gcs(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                  mav.MAVLINK_MSG_ID_HIGHRES_IMU, -1, 0, 0, 0, 0, 0))  # fmt: skip
+    assert sim.await_gcs(lambda m: m.get_type() == "COMMAND_ACK").result == mav.MAV_RESULT_ACCEPTED
+    n0 = len(sim.telemetry)
+    for k in range(100):
+        sim.step(1 + k * 4000, np.zeros(3), g, field)
+    sim.drain()
+    kinds = {m.get_type() for m in sim.telemetry[n0:]}
+    assert "ATTITUDE" in kinds and "HIGHRES_IMU" not in kinds
+
+
+def test_teardown_leaves_no_process(firmware):
+    s = MavlinkSitl(firmware)
+    pid = s.proc.pid
+    s.close()
+    assert s.proc.poll() is not None
+    assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
+
+
+def test_firmware_runs_the_lqr_baseline_too(default_spec, tmp_path):
+    exe = build_firmware(default_spec, tmp_path, controller="lqr")
+    with MavlinkSitl(exe) as s:
+        tr = s.run(default_spec, 2.0, lambda t: np.zeros(3), PlantOptions(seed=1), (0, 0, 0, 0.1, 0, 0))
+    assert abs(tr.truth[-1, 3]) < 0.1 * 0.5
