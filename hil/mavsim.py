@@ -13,10 +13,12 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink
 
 import socket
 import subprocess
-import time
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
+
+from groundstation import commands
+from groundstation.link import Link, LinkLostError
 
 from .loop import Trace
 from .plant import Plant
@@ -47,7 +49,7 @@ class MavlinkSitl:
         Seconds to wait for any answer of the firmware.
     """
 
-    def __init__(self, exe, *, sim_port=None, gcs_port=None, timeout=5.0):
+    def __init__(self, exe, *, sim_port=None, gcs_port=None, timeout=5.0, tlog=None):
         self.timeout = timeout
         self.sim_port = sim_port or _free_port(socket.SOCK_STREAM)
         self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
@@ -55,9 +57,10 @@ class MavlinkSitl:
         self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.server.bind(("127.0.0.1", self.sim_port))
         self.server.listen(1)
-        self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.gcs.bind(("127.0.0.1", self.gcs_port))
-        self.gcs.settimeout(timeout)
+        # the ground-station side is the ground-station library: one code path for scripts and people
+        self.link = Link(f"udpin:127.0.0.1:{self.gcs_port}", tlog=tlog)
+        self.telemetry = []  # every message the firmware sent to the ground station, in order
+        self.link.listeners.append(self.telemetry.append)
         self.proc = subprocess.Popen(
             [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"127.0.0.1:{self.gcs_port}"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -71,60 +74,32 @@ class MavlinkSitl:
         self.sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sim.settimeout(timeout)
         self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
-        self.mav_gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=mavlink2.MAV_COMP_ID_MISSIONPLANNER)
-        self.fw_addr = None
-        self.telemetry = []  # every message the firmware sent to the ground station, in order
-        self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # learn the firmware's UDP address
+        self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word: its UDP address
 
     # ---- links --------------------------------------------------------------------------
     def await_gcs(self, want):
-        deadline = time.monotonic() + self.timeout
-        while time.monotonic() < deadline:
-            try:
-                data, addr = self.gcs.recvfrom(65536)
-            except TimeoutError:
-                break
-            self.fw_addr = addr
-            for m in self.mav_gcs.parse_buffer(data) or []:
-                self.telemetry.append(m)
-                if want(m):
-                    return m
-        raise LockstepError("no answer from the firmware on the ground-station link")
+        """Wait for a ground-station message satisfying ``want`` (everything read is kept)."""
+        try:
+            return self.link.wait_for(want, self.timeout)
+        except LinkLostError:
+            raise LockstepError("no answer from the firmware on the ground-station link") from None
 
     def send_gcs(self, msg):
-        self.gcs.sendto(msg.pack(self.mav_gcs), self.fw_addr)
+        self.link.mav.send(msg)
 
     def drain(self):
         """Collect the ground-station telemetry that has arrived (non-blocking)."""
-        self.gcs.setblocking(False)
-        try:
-            while True:
-                data, _ = self.gcs.recvfrom(65536)
-                self.telemetry.extend(self.mav_gcs.parse_buffer(data) or [])
-        except BlockingIOError:
-            pass
-        finally:
-            self.gcs.settimeout(self.timeout)
+        self.link.poll()
 
     def arm(self, arm=True):
-        self.send_gcs(mavlink2.MAVLink_command_long_message(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                             1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0))  # fmt: skip
-        ack = self.await_gcs(lambda m: m.get_type() == "COMMAND_ACK")
-        if ack.result != mavlink2.MAV_RESULT_ACCEPTED:
-            raise LockstepError(f"arm refused: result {ack.result}")
+        try:
+            commands.arm(self.link, arm, timeout=self.timeout)
+        except commands.CommandRefusedError as e:
+            raise LockstepError(str(e)) from None
 
     def set_attitude(self, roll, pitch, yaw):
-        """SET_ATTITUDE_TARGET (quaternion, ZYX); waits for the firmware's ATTITUDE_TARGET echo."""
-        cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-        cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-        cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-        q = [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-        self.send_gcs(mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [float(v) for v in q], 0, 0, 0, 0.0))
+        """SET_ATTITUDE_TARGET through the ground-station library; waits for the echo."""
+        commands.set_attitude(self.link, roll, pitch, yaw, wait_echo=False)
         return self.await_gcs(lambda m: m.get_type() == "ATTITUDE_TARGET")
 
     def step(self, time_usec, gyro, accel, mag):
@@ -146,9 +121,11 @@ class MavlinkSitl:
                     return np.array(m.controls[:4], dtype=float)
 
     def close(self):
-        for s in ("sim", "gcs", "server"):
+        for s in ("sim", "server"):
             if hasattr(self, s):
                 getattr(self, s).close()
+        if hasattr(self, "link"):
+            self.link.close()
         if self.proc.poll() is None:
             self.proc.terminate()
             try:

@@ -1,0 +1,93 @@
+"""Commands to the rig over a :class:`~groundstation.link.Link`, each verified by its answer."""
+
+import math
+
+from pymavlink import mavutil
+
+from .link import LinkLostError
+
+__all__ = [
+    "CommandRefusedError",
+    "arm",
+    "euler_to_quaternion",
+    "get_params",
+    "set_attitude",
+    "set_message_interval",
+    "set_param",
+]  # fmt: skip
+
+M = mavutil.mavlink
+
+
+class CommandRefusedError(RuntimeError):
+    """The vehicle answered, and said no."""
+
+
+def euler_to_quaternion(roll, pitch, yaw):
+    """Unit quaternion [w, x, y, z] of ZYX Euler angles (rad)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy]  # fmt: skip
+
+
+def _command(link, command, *params, timeout=3.0):
+    p = list(params) + [0.0] * (7 - len(params))
+    link.mav.command_long_send(*link.target, command, 0, *p)
+    ack = link.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, timeout)
+    if ack.result != M.MAV_RESULT_ACCEPTED:
+        raise CommandRefusedError(f"command {command} refused: result {ack.result}")
+    return ack
+
+
+def arm(link, armed=True, timeout=3.0):
+    """Arm or disarm (MAV_CMD_COMPONENT_ARM_DISARM); raises CommandRefusedError if denied."""
+    return _command(link, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if armed else 0.0, timeout=timeout)
+
+
+def set_message_interval(link, message_id, interval_us, timeout=3.0):
+    """MAV_CMD_SET_MESSAGE_INTERVAL (-1 switches the stream off, 0 restores the default)."""
+    return _command(link, M.MAV_CMD_SET_MESSAGE_INTERVAL, float(message_id), float(interval_us), timeout=timeout)
+
+
+def set_attitude(link, roll, pitch, yaw, *, wait_echo=True, timeout=3.0):
+    """SET_ATTITUDE_TARGET; with ``wait_echo`` returns the ATTITUDE_TARGET the vehicle echoes."""
+    q = euler_to_quaternion(roll, pitch, yaw)
+    link.mav.set_attitude_target_send(0, *link.target, 0x07, q, 0.0, 0.0, 0.0, 0.0)
+    if wait_echo:
+        return link.wait_for(lambda m: m.get_type() == "ATTITUDE_TARGET", timeout)
+    return None
+
+
+def get_params(link, timeout=3.0):
+    """All parameters as ``{name: value}`` (PARAM_REQUEST_LIST)."""
+    link.mav.param_request_list_send(*link.target)
+    got, count = {}, None
+    while count is None or len(got) < count:
+        m = link.wait_for(lambda m: m.get_type() == "PARAM_VALUE", timeout)
+        got[m.param_id] = m.param_value
+        count = m.param_count
+    return got
+
+
+def set_param(link, name, value, *, retries=3, timeout=1.0):
+    """PARAM_SET verified by the echoed PARAM_VALUE, retried on silence.
+
+    Raises
+    ------
+    CommandRefusedError
+        The vehicle echoed a different value (it refused this one).
+    LinkLostError
+        No echo after ``retries`` attempts.
+    """
+    for _ in range(retries):
+        link.mav.param_set_send(*link.target, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
+        try:
+            echo = link.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, timeout)
+        except LinkLostError:
+            continue
+        if abs(echo.param_value - float(value)) > 1e-6 * max(1.0, abs(float(value))):
+            raise CommandRefusedError(f"{name} = {value} refused; {echo.param_value:g} remains in force")
+        return echo.param_value
+    raise LinkLostError(f"no PARAM_VALUE echo for {name} after {retries} attempts")

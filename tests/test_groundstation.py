@@ -1,0 +1,195 @@
+"""Ground-station library against the SITL firmware and small pymavlink peers on loopback."""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import itertools
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mav
+
+import groundstation.link as gslink
+from groundstation import commands
+from groundstation.link import Link
+from groundstation.store import TelemetryStore
+from hil.firmware import build_firmware
+from hil.mavsim import MavlinkSitl
+
+
+@pytest.fixture(scope="module")
+def firmware(default_spec, tmp_path_factory):
+    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"))
+
+
+def _read_tlog(path):
+    """Records of a tlog through pymavlink's own reader (what mavlogdump uses)."""
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    out = []
+    while True:
+        m = log.recv_match()
+        if m is None:
+            return out
+        out.append(m)
+
+
+def test_tlog_records_both_directions_on_a_udp_link(default_spec, firmware, tmp_path):
+    tlog = tmp_path / "run.tlog"
+    with MavlinkSitl(firmware, tlog=tlog) as sim:
+        sim.run(default_spec, 1.0, lambda t: np.array([0.0, 0.1 if t > 0.5 else 0.0, 0.0]), _opts(), (0,) * 6)
+    msgs = _read_tlog(tlog)
+    kinds = {m.get_type() for m in msgs}
+    assert {"HEARTBEAT", "ATTITUDE", "HIGHRES_IMU", "COMMAND_ACK"} <= kinds  # received
+    assert {"COMMAND_LONG", "SET_ATTITUDE_TARGET"} <= kinds  # sent
+    stamps = [m._timestamp for m in msgs]
+    assert all(b >= a for a, b in itertools.pairwise(stamps)) and stamps[0] > 1.6e9  # µs since 1970, in order
+    dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "ATTITUDE", str(tlog)],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert dump.returncode == 0 and dump.stdout.count("ATTITUDE") >= 40
+
+
+def _opts():
+    from hil.plant import PlantOptions
+
+    return PlantOptions(seed=1)
+
+
+def _heartbeat_peer(port, n, period=0.05, gap_after=None, seq_skip=0):
+    """A vehicle on UDP that sends ``n`` heartbeats; optionally skips sequence numbers."""
+    code = f"""
+import os, socket, time
+os.environ['MAVLINK20'] = '1'
+from pymavlink.dialects.v20 import common as mav
+m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+for i in range({n}):
+    if {seq_skip} and i == 5:
+        m.seq = (m.seq + {seq_skip}) % 256
+    s.sendto(mav.MAVLink_heartbeat_message(2, 0, 0, 0, 3, 3).pack(m), ('127.0.0.1', {port}))
+    m.seq = (m.seq + 1) % 256
+    time.sleep({period})
+"""
+    return subprocess.Popen([sys.executable, "-c", code])
+
+
+def _port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def test_losses_counted_from_sequence_numbers():
+    port = _port()
+    with Link(f"udpin:127.0.0.1:{port}") as link:
+        peer = _heartbeat_peer(port, 20, period=0.01, seq_skip=3)
+        deadline = time.monotonic() + 5
+        while link.stats.per_type.get("HEARTBEAT", 0) < 20 and time.monotonic() < deadline:
+            link.poll()
+            time.sleep(0.01)
+        peer.wait()
+        assert link.stats.per_type["HEARTBEAT"] == 20
+        assert link.stats.lost == 3
+
+
+def test_link_loss_is_declared_and_recovered(monkeypatch):
+    monkeypatch.setattr(gslink, "LINK_LOSS_AFTER", 0.3)
+    port = _port()
+    with Link(f"udpin:127.0.0.1:{port}") as link:
+        _heartbeat_peer(port, 3).wait()
+        link.poll()
+        t0 = time.monotonic()
+        while not link.lost and time.monotonic() - t0 < 3:
+            link.poll()
+            time.sleep(0.02)
+        assert link.lost and link.events[-1][1] == "link lost"
+        _heartbeat_peer(port, 2).wait()
+        link.poll()
+        assert not link.lost and link.events[-1][1] == "link regained"
+
+
+def test_params_set_verified_and_refusals_raise(firmware):
+    with MavlinkSitl(firmware) as sim:
+        link = sim.link
+        assert set(commands.get_params(link)) == {"ATT_LIM_ROLL", "ATT_LIM_PITCH", "SR_ATTITUDE", "SR_IMU", "SR_SERVO"}
+        assert commands.set_param(link, "SR_SERVO", 5.0) == 5.0
+        with pytest.raises(commands.CommandRefusedError, match="remains in force"):
+            commands.set_param(link, "SR_SERVO", 1e9)
+        with pytest.raises(commands.CommandRefusedError):
+            link.target = (1, 1)
+            commands._command(link, 12345)  # unsupported command
+
+
+def test_store_is_bounded_and_stamped_by_the_messages():
+    st = TelemetryStore(capacity=5)
+    m = mav.MAVLink(None)
+    for i in range(12):
+        msg = mav.MAVLink_attitude_message(i * 10, 0.1 * i, 0, 0, 0, 0, 0)
+        msg.pack(m)
+        st.add(msg)
+    t, roll = st.series("ATTITUDE", "roll")
+    np.testing.assert_array_equal(t, [70000, 80000, 90000, 100000, 110000])
+    np.testing.assert_allclose(roll, [0.7, 0.8, 0.9, 1.0, 1.1])
+
+
+def test_a_killed_recorder_leaves_a_readable_tlog(tmp_path):
+    port = _port()
+    tlog = tmp_path / "killed.tlog"
+    code = f"""
+import time
+from groundstation.link import Link
+link = Link('udpin:127.0.0.1:{port}', tlog={str(tlog)!r})
+while True:
+    link.poll()
+    time.sleep(0.005)
+"""
+    rec = subprocess.Popen([sys.executable, "-c", code])
+    time.sleep(1.0)
+    _heartbeat_peer(port, 30, period=0.01).wait()
+    time.sleep(0.2)
+    rec.send_signal(signal.SIGKILL)
+    rec.wait()
+    msgs = _read_tlog(tlog)
+    assert sum(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 for m in msgs) == 30
+
+
+def test_tlog_on_a_tcp_link(tmp_path):
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    tlog = tmp_path / "tcp.tlog"
+    link = Link(f"tcp:127.0.0.1:{port}", tlog=tlog)
+    peer, _ = srv.accept()
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    for _ in range(5):
+        peer.sendall(mav.MAVLink_heartbeat_message(2, 0, 0, 0, 3, 3).pack(m))
+    link.wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 1)
+    time.sleep(0.1)
+    link.poll()
+    link.close()
+    peer.close()
+    srv.close()
+    msgs = _read_tlog(tlog)
+    assert sum(x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 1 for x in msgs) == 5
+    assert any(x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 255 for x in msgs)  # our own, sent
+
+
+def test_unwritable_tlog_is_reported(tmp_path):
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o500)
+    if os.geteuid() == 0:
+        target = "/proc/version"  # root ignores permission bits: use a file no one may write
+    else:
+        target = str(d / "x.tlog")
+    with pytest.raises(OSError, match="cannot open the telemetry log"):
+        Link(f"udpin:127.0.0.1:{_port()}", tlog=target)
