@@ -61,6 +61,29 @@ def _cmd_sitl(args):
     return 1 if failed else 0
 
 
+def _cmd_gcs(args):
+    if not args.no_web:
+        raise LqigdgError("gcs: the browser dashboard (--web) is not built yet (issue 5); use --no-web")
+    from groundstation.headless import run_headless
+    from groundstation.profiles import make_profile
+
+    try:
+        profile = (
+            None
+            if args.profile is None
+            else make_profile(
+                args.profile, axes=args.axes, amplitude_deg=args.amplitude, freq=args.freq, duration=args.duration
+            )
+        )
+    except (ValueError, OSError) as e:
+        raise LqigdgError(f"gcs: --profile: {e}") from None
+    try:
+        return run_headless(args.connect, baud=args.baud, log=args.log, profile=profile, duration=args.duration,
+                            arm=args.arm)  # fmt: skip
+    except OSError as e:
+        raise LqigdgError(f"gcs: {e}") from None
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="lqigdg", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -87,6 +110,20 @@ def build_parser():
     s.add_argument("--out", default="out/sitl", help="report directory (PNG, metrics.json, index.html)")
     s.add_argument("--json", action="store_true", help="print the metrics as JSON")
     s.set_defaults(func=_cmd_sitl)
+    c = sub.add_parser("gcs", help="ground station: connect, record, play set-point profiles")
+    c.add_argument(
+        "--connect", default="udpin:127.0.0.1:14550", help="udpin:HOST:PORT, tcp:HOST:PORT or a serial device"
+    )
+    c.add_argument("--baud", type=int, default=921600)
+    c.add_argument("--no-web", action="store_true", help="headless: terminal summary and progress bar")
+    c.add_argument("--log", default=None, help="record every packet to this .tlog")
+    c.add_argument("--profile", default=None, help="step, square, sine, chirp or csv:FILE")
+    c.add_argument("--axes", default="roll+pitch", choices=("roll", "pitch", "yaw", "roll+pitch"))
+    c.add_argument("--amplitude", type=float, default=20.0, help="degrees")
+    c.add_argument("--freq", type=float, default=0.02, help="Hz (square, sine; chirp start)")
+    c.add_argument("--duration", type=float, default=10.0, help="seconds")
+    c.add_argument("--arm", action="store_true", help="arm before the profile, disarm after")
+    c.set_defaults(func=_cmd_gcs)
     return p
 
 

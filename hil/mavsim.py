@@ -13,6 +13,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink
 
 import socket
 import subprocess
+import time
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -49,7 +50,7 @@ class MavlinkSitl:
         Seconds to wait for any answer of the firmware.
     """
 
-    def __init__(self, exe, *, sim_port=None, gcs_port=None, timeout=5.0, tlog=None):
+    def __init__(self, exe, *, sim_port=None, gcs_port=None, timeout=5.0, tlog=None, own_gcs=True):
         self.timeout = timeout
         self.sim_port = sim_port or _free_port(socket.SOCK_STREAM)
         self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
@@ -57,10 +58,11 @@ class MavlinkSitl:
         self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.server.bind(("127.0.0.1", self.sim_port))
         self.server.listen(1)
-        # the ground-station side is the ground-station library: one code path for scripts and people
-        self.link = Link(f"udpin:127.0.0.1:{self.gcs_port}", tlog=tlog)
         self.telemetry = []  # every message the firmware sent to the ground station, in order
-        self.link.listeners.append(self.telemetry.append)
+        if own_gcs:
+            # the ground-station side is the ground-station library: one code path for scripts and people
+            self.link = Link(f"udpin:127.0.0.1:{self.gcs_port}", tlog=tlog)
+            self.link.listeners.append(self.telemetry.append)
         self.proc = subprocess.Popen(
             [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"127.0.0.1:{self.gcs_port}"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -74,7 +76,8 @@ class MavlinkSitl:
         self.sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sim.settimeout(timeout)
         self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
-        self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word: its UDP address
+        if own_gcs:
+            self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word: its UDP address
 
     # ---- links --------------------------------------------------------------------------
     def await_gcs(self, want):
@@ -139,6 +142,26 @@ class MavlinkSitl:
 
     def __exit__(self, *exc):
         self.close()
+
+    def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
+        """Fly paced to the wall clock while an external ground station commands the firmware.
+
+        Returns the plant's true ``[t, φ, θ, ψ]`` rows.
+        """
+        plant = Plant(spec, plant_opts, x0)
+        s, Ts = spec.sensors, spec.control.Ts
+        t0 = time.monotonic()
+        rows = []
+        for _ in range(round(duration / Ts)):
+            gy, ac, mg, _ = plant.sensors()
+            cmd = self.step(round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution,
+                            mg * s.mag.resolution)  # fmt: skip
+            plant.step(cmd)
+            rows.append([plant.t, *plant.x[3:6]])
+            lag = t0 + plant.t - time.monotonic()
+            if lag > 0:
+                time.sleep(lag)
+        return np.array(rows)
 
     # ---- a whole run --------------------------------------------------------------------
     def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0)):

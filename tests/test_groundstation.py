@@ -193,3 +193,59 @@ def test_unwritable_tlog_is_reported(tmp_path):
         target = str(d / "x.tlog")
     with pytest.raises(OSError, match="cannot open the telemetry log"):
         Link(f"udpin:127.0.0.1:{_port()}", tlog=target)
+
+
+def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, tmp_path):
+    """An operator's session: `lqigdg gcs --no-web --log --profile step --arm` against the firmware
+    while the simulator flies in real time; the attitude follows the commanded step."""
+    gcs_port = _port()
+    tlog = tmp_path / "op.tlog"
+    with MavlinkSitl(firmware, gcs_port=gcs_port, own_gcs=False) as sim:
+        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
+                                "--no-web", "--log", str(tlog), "--profile", "step", "--axes", "pitch",
+                                "--amplitude", "10", "--duration", "5", "--arm"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        rows = sim.run_realtime(default_spec, 6.5, _opts(), (0,) * 6)
+        out, errs = gcs.communicate(timeout=30)
+    assert gcs.returncode == 0, errs
+    assert "packets received" in out and "ATTITUDE" in out and "event: armed" in out
+    assert "100.0%" in errs  # the progress bar completed
+    pitch = np.rad2deg(rows[:, 2])
+    t = rows[:, 0]
+    # the step went out about 1 s into the gcs session; 3 s later the rig holds ~10°
+    assert np.max(pitch) > 8.0
+    kinds = {m.get_type() for m in _read_tlog(tlog)}
+    assert {"SET_ATTITUDE_TARGET", "COMMAND_LONG", "ATTITUDE", "HEARTBEAT"} <= kinds
+    assert t[-1] > 6.0
+
+
+def test_profiles():
+    from groundstation.profiles import make_profile
+
+    sq = make_profile("square")  # the paper's: 0.02 Hz, ±20° on roll and pitch
+    assert np.allclose(np.rad2deg(sq(1.0)), [20, 20, 0]) and np.allclose(np.rad2deg(sq(26.0)), [-20, -20, 0])
+    st = make_profile("step", axes="yaw", amplitude_deg=5)
+    assert st(0.5)[2] == 0 and np.rad2deg(st(1.5)[2]) == pytest.approx(5)
+    ch = make_profile("chirp", axes="roll", amplitude_deg=1, freq=0.1, duration=10)
+    assert abs(ch(3.3)[0]) <= np.deg2rad(1) + 1e-12
+    with pytest.raises(ValueError, match="unknown profile"):
+        make_profile("triangle")
+
+
+def test_csv_profile_and_its_errors(tmp_path):
+    from groundstation.profiles import make_profile
+
+    good = tmp_path / "p.csv"
+    good.write_text("t,roll,pitch,yaw\n0,0,0,0\n2,10,-5,0\n")
+    p = make_profile(f"csv:{good}")
+    assert np.allclose(np.rad2deg(p(1.0)), 0) and np.allclose(np.rad2deg(p(3.0)), [10, -5, 0])
+    bad = tmp_path / "b.csv"
+    bad.write_text("t,roll,pitch\n0,0,0\n")
+    with pytest.raises(ValueError, match="missing columns"):
+        make_profile(f"csv:{bad}")
+    bad.write_text("t,roll,pitch,yaw\n0,x,0,0\n")
+    with pytest.raises(ValueError, match="line 2: not a number"):
+        make_profile(f"csv:{bad}")
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--profile", f"csv:{bad}"],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 2 and "not a number" in r.stderr
