@@ -137,6 +137,9 @@ def main(argv=None):
     except LqigdgError as e:
         print(f"lqigdg: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("lqigdg: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

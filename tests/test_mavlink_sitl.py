@@ -137,3 +137,37 @@ def test_firmware_runs_the_lqr_baseline_too(default_spec, tmp_path):
     with MavlinkSitl(exe) as s:
         tr = s.run(default_spec, 2.0, lambda t: np.zeros(3), PlantOptions(seed=1), (0, 0, 0, 0.1, 0, 0))
     assert abs(tr.truth[-1, 3]) < 0.1 * 0.5
+
+
+def _firmware_pids():
+    pids = set()
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if cmd and cmd[0].endswith(b"_sitl") and b"--sim" in cmd:
+                pids.add(int(d.name))
+    return pids
+
+
+def test_ctrl_c_during_sitl_leaves_no_orphan_firmware(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    before = _firmware_pids()
+    p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
+                          "--scenario", "disturbance", "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (_firmware_pids() - before) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _firmware_pids() - before, "the firmware never started"
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130 and "interrupted" in err
+    time.sleep(0.2)
+    assert not (_firmware_pids() - before)
