@@ -44,13 +44,18 @@ def _cmd_sitl(args):
     spec = load_spec(args.config)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
 
+    def bar(name, ctl, frac):
+        n = round(30 * frac)
+        print(f"\r  {name:<12} {ctl:<5} [{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}%", end="", file=sys.stderr,
+              flush=True)  # fmt: skip
+
     def progress(name, res):
         verdict = "PASS" if not res["failures"] else "FAIL"
-        print(f"[{names.index(name) + 1}/{len(names)}] {name:<12} {verdict}", file=sys.stderr, flush=True)
+        print(f"\r[{names.index(name) + 1}/{len(names)}] {name:<12} {verdict}" + " " * 40, file=sys.stderr, flush=True)
         for f in res["failures"]:
             print(f"      {f}", file=sys.stderr)
 
-    results = run_scenarios(spec, names, args.numeric, progress=progress, transport=args.transport)
+    results = run_scenarios(spec, names, args.numeric, progress=progress, transport=args.transport, on_step=bar)
     html = write_report(spec, results, args.out)
     failed = [n for n, r in results.items() if r["failures"]]
     if args.json:

@@ -59,7 +59,7 @@ class Trace:
     disturbance: np.ndarray  #: applied disturbance torque, N·m
 
 
-def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
+def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None):
     """Lockstep: sensors -> core step -> rotor commands -> plant step, for ``duration`` s.
 
     ``reference(t)`` gives the roll, pitch, yaw set-points in rad. The core is reset first
@@ -72,7 +72,9 @@ def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
     heading_mag = spec.estimator.heading == "magnetometer"
     sx, su, si = core.scale("X"), core.scale("U"), core.scale("I")
     rows = {k: [] for k in ("t", "truth", "estimate", "reference", "rotor", "u", "integ", "disturbance")}
-    for _ in range(n):
+    for k in range(n):
+        if on_progress is not None and k % 250 == 0:
+            on_progress(k / n)
         t = plant.t
         gy, ac, mg, enc = plant.sensors()
         ref = reference(t)

@@ -164,7 +164,7 @@ class MavlinkSitl:
         return np.array(rows)
 
     # ---- a whole run --------------------------------------------------------------------
-    def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
+    def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None):
         """Lockstep run of a scenario; the same :class:`Trace` as the in-process loop."""
         plant = Plant(spec, plant_opts, x0)
         s = spec.sensors
@@ -182,6 +182,8 @@ class MavlinkSitl:
                 last_ref = ref
             gy, ac, mg, _ = plant.sensors()
             cmd = self.step(round(t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution)
+            if on_progress is not None and k % 250 == 0:
+                on_progress(k * Ts / duration)
             if k % 5 == 0:  # telemetry streams at 50 Hz: sample and hold
                 n0 = len(self.telemetry)
                 self.drain()

@@ -20,7 +20,7 @@ from .scenarios import SCENARIOS, build, evaluate, metrics
 __all__ = ["run_scenarios", "write_report"]
 
 
-def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transport="mavlink"):
+def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transport="mavlink", on_step=None):
     """Run ``names``; returns ``{name: {"scenario", "traces", "metrics", "failures"}}``."""
     scs = build(spec)
     cores = {}
@@ -35,11 +35,12 @@ def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transpo
                                                 controller=ctl)  # fmt: skip
                 else:
                     cores[ctl] = build_core(spec, numeric, ctl)
+            tick = None if on_step is None else (lambda f, n=name, c=ctl: on_step(n, c, f))
             if transport == "mavlink":
                 with MavlinkSitl(cores[ctl]) as sim:
-                    tr = sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0)
+                    tr = sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
             else:
-                tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0)
+                tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
             traces[ctl], mets[ctl] = tr, metrics(sc, tr, spec.control.Ts)
         out[name] = {"scenario": sc, "traces": traces, "metrics": mets, "failures": evaluate(sc, mets)}
         if progress:
