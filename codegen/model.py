@@ -104,13 +104,16 @@ class RigModel:
     # ---- rotors: eqs (7)-(14) --------------------------------------------------------
     def moments(self, omega):
         """Body moments ``[u_roll, u_pitch, u_yaw]`` (N·m) from rotor speeds (rad/s), eqs 8-10."""
-        o1, o2, o3, o4 = (float(v) for v in omega)
+        return np.array(self._moments(*(float(v) for v in omega)))
+
+    def _moments(self, o1, o2, o3, o4):
+        """Scalar core of eqs (8)-(10): the one copy of the rotor-moment equations."""
         s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
         bd = self.b * self.d_cg
-        return np.array([bd * (s2 - s4), bd * (s1 - s3), self.d * (s1 - s2 + s3 - s4)])
+        return bd * (s2 - s4), bd * (s1 - s3), self.d * (s1 - s2 + s3 - s4)
 
     @staticmethod
-    def residual_speed(omega):
+    def residual_speed(omega):  # eq (7); rotor_driven_derivative inlines the same sum
         """Ω_r = -Ω1 + Ω2 - Ω3 + Ω4 (rad/s), eq (7)."""
         o1, o2, o3, o4 = (float(v) for v in omega)
         return -o1 + o2 - o3 + o4
@@ -161,15 +164,26 @@ class RigModel:
     def rate_derivatives(self, rates, moments, omega_r=0.0, disturbance=(0.0, 0.0, 0.0)):
         """``[ṗ, q̇, ṙ]`` (rad/s²), eqs (21)-(23) with moments in N·m."""
         p, q, r = (float(v) for v in rates)
-        bd = self.b * self.d_cg
         mx, my, mz = (float(a) + float(b) for a, b in zip(moments, disturbance, strict=True))
-        return np.array(
-            [
-                self.alpha1 * q * r + self.alpha2 * q * omega_r + self.alpha3 / bd * mx,
-                self.beta1 * p * r - self.beta2 * p * omega_r + self.beta3 / bd * my,
-                self.gamma1 * p * q + self.gamma2 / self.d * mz,
-            ]
+        return np.array(self._rates_dot(p, q, r, mx, my, mz, float(omega_r)))
+
+    def _rates_dot(self, p, q, r, mx, my, mz, omega_r):
+        """Scalar core of eqs (21)-(23): the one copy of the rate equations (moments in N·m)."""
+        bd = self.b * self.d_cg
+        return (
+            self.alpha1 * q * r + self.alpha2 * q * omega_r + self.alpha3 / bd * mx,
+            self.beta1 * p * r - self.beta2 * p * omega_r + self.beta3 / bd * my,
+            self.gamma1 * p * q + self.gamma2 / self.d * mz,
         )
+
+    def rotor_driven_derivative(self, x, omega, torque=(0.0, 0.0, 0.0)):
+        """ẋ (tuple of 6 floats) of the rig driven by rotor speeds ``omega`` (rad/s) and an
+        external ``torque`` (N·m): eqs (7)-(10) and (15)-(20) on plain floats, for simulators."""
+        o1, o2, o3, o4 = omega
+        ux, uy, uz = self._moments(o1, o2, o3, o4)
+        p, q, r, phi, th = x[0], x[1], x[2], x[3], x[4]
+        return self._rates_dot(p, q, r, ux + torque[0], uy + torque[1], uz + torque[2],
+                               -o1 + o2 - o3 + o4) + _euler(p, q, r, phi, th)  # fmt: skip
 
     def state_derivative(self, x, moments, omega_r=0.0, disturbance=(0.0, 0.0, 0.0)):
         """ẋ of the six-state model, eqs (15)-(20)."""
@@ -228,10 +242,14 @@ def rho_from_inertia(inertia, rotor):
 def euler_rates(rates, angles):
     """``[φ̇, θ̇, ψ̇]`` from body rates, eqs (18)-(20) (singular at θ = ±90°)."""
     p, q, r = (float(v) for v in rates)
-    phi, th = float(angles[0]), float(angles[1])
+    return np.array(_euler(p, q, r, float(angles[0]), float(angles[1])))
+
+
+def _euler(p, q, r, phi, th):
+    """Scalar core of eqs (18)-(20): the one copy of the Euler kinematics."""
     sp, cp, ct = math.sin(phi), math.cos(phi), math.cos(th)
     w = q * sp + r * cp
-    return np.array([p + w * math.tan(th), q * cp - r * sp, w / ct])
+    return (p + w * math.tan(th), q * cp - r * sp, w / ct)
 
 
 def _euler_rates_jacobian(rates, phi, th):

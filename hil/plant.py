@@ -122,30 +122,38 @@ class Plant:
             tau = tau + am.gravity_torque(x[3:6], self.g)
         return tau
 
-    def _deriv(self, y, omega_cmd, t):
-        x, om = y[:6], y[6:]
+    def _deriv(self, y, omega_cmd, t, torque):
         m = self.model
-        tau = self._torque(x, t) if (self.opts.disturbances or self.opts.added_masses) else (0.0, 0.0, 0.0)
-        xd = m.state_derivative(x, m.moments(om), m.residual_speed(om), tau)
-        return np.concatenate([xd, (omega_cmd - om) / m.time_constant])
+        if torque is None:  # added masses: the gravity torque depends on the attitude
+            tq = self._torque(np.array(y[:6]), t)
+            torque = (float(tq[0]), float(tq[1]), float(tq[2]))
+        tc = m.time_constant
+        return m.rotor_driven_derivative(y, y[6:], torque) + tuple(
+            (c - o) / tc for c, o in zip(omega_cmd, y[6:], strict=True)
+        )
 
     def step(self, rotor_cmd):
-        """Advance one control period with rotor commands normalised to [0, 1]."""
+        """Advance one control period with rotor commands normalised to [0, 1] (RK4 on floats)."""
         m = self.model
-        c = np.clip(np.asarray(rotor_cmd, dtype=float), 0.0, 1.0)
-        omega_cmd = m.omega_min + c * (m.omega_max - m.omega_min)
+        lo, hi = m.omega_min, m.omega_max
+        omega_cmd = [lo + min(max(float(c), 0.0), 1.0) * (hi - lo) for c in rotor_cmd]
         h = self.Ts / self.opts.substeps
-        y = np.concatenate([self.x, self.omega])
+        y = [float(v) for v in self.x] + [float(v) for v in self.omega]
         t = self.t
         for _ in range(self.opts.substeps):
-            k1 = self._deriv(y, omega_cmd, t)
-            k2 = self._deriv(y + h / 2 * k1, omega_cmd, t + h / 2)
-            k3 = self._deriv(y + h / 2 * k2, omega_cmd, t + h / 2)
-            k4 = self._deriv(y + h * k3, omega_cmd, t + h)
-            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            y[6:] = np.clip(y[6:], m.omega_min, m.omega_max)
+            # disturbance windows are constant over a step unless one starts or ends inside it
+            torque = None
+            if not self.opts.added_masses:
+                tq = sum((d.at(t) for d in self.opts.disturbances), np.zeros(3))
+                torque = (float(tq[0]), float(tq[1]), float(tq[2]))
+            k1 = self._deriv(y, omega_cmd, t, torque)
+            k2 = self._deriv([a + h / 2 * b for a, b in zip(y, k1, strict=True)], omega_cmd, t + h / 2, torque)
+            k3 = self._deriv([a + h / 2 * b for a, b in zip(y, k2, strict=True)], omega_cmd, t + h / 2, torque)
+            k4 = self._deriv([a + h * b for a, b in zip(y, k3, strict=True)], omega_cmd, t + h, torque)
+            y = [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]
+            y[6:] = [min(max(o, lo), hi) for o in y[6:]]
             t += h
-        self.x, self.omega, self.t = y[:6], y[6:], t
+        self.x, self.omega, self.t = np.array(y[:6]), np.array(y[6:]), t
         self.x[5] = (self.x[5] + math.pi) % (2 * math.pi) - math.pi
 
     # ---- sensors ------------------------------------------------------------------------
@@ -161,9 +169,8 @@ class Plant:
         acc = self.R_mis @ gravity_body(x[3:6], self.g) + np.asarray(s.accel.bias) + self._noise(s.accel.noise_density)
         mag = self.R_mis @ mag_body(x[3:6], s.mag.field_ned) + np.asarray(s.mag.bias) + self._noise(s.mag.noise_density)
 
-        def q16(v, lsb, full):
-            v = np.clip(v, -full, full)
-            return np.clip(np.round(v / lsb), -32768, 32767).astype(int)
+        def q16(v, lsb, full):  # clip to the range, quantise to the LSB, saturate to int16
+            return np.array([min(max(round(min(max(float(a), -full), full) / lsb), -32768), 32767) for a in v])
 
         enc = 0
         if s.yaw_encoder is not None:
