@@ -3,8 +3,6 @@
 No arithmetic happens in templates; everything a template prints is computed here.
 """
 
-import math
-
 from . import fixmath
 
 __all__ = ["build_context", "op_counts"]
@@ -166,5 +164,4 @@ def build_context(plan, design, ekf, numeric):
         "cordic_n": fixmath.CORDIC_N,
         "cordic_tab": ", ".join(f"INT32_C({v})" for v in fixmath.CORDIC_ATAN_Q28),
         "pi_q28": fixmath.PI_Q28,
-        "pi_real": math.pi,
     }

@@ -351,12 +351,13 @@ def quantize(design, ekf, controller="game"):
         plan.shift(f"GATE_R_{n}", plan.c["GATE2"].frac + gr["fs"] - lo)
     plan.groups = groups
     plan.shift("SD_X", plan.arrays["S"][0].frac + fd - fx)
-    plan.shift("T_H", 30 - 30)  # unit-vector Jacobians are Q1.30
     for gr in groups:
         n = gr["name"]
-        plan.shift(f"SA_H_{n}", plan.arrays["S"][0].frac + TRIG_FRAC - gr["fh"])
-        plan.shift(f"X_M_{n}", fx - gr["fm"])
-        plan.shift(f"T_M_{n}", TRIG_FRAC - gr["fm"])
+        if n in ("GYRO", "ENC"):  # predicted from the state directly
+            plan.shift(f"X_M_{n}", fx - gr["fm"])
+        if n in ("ACC", "MAG"):  # predicted and differentiated as unit vectors (Q1.30), scaled by s_angle
+            plan.shift(f"SA_H_{n}", plan.arrays["S"][0].frac + TRIG_FRAC - gr["fh"])
+            plan.shift(f"T_M_{n}", TRIG_FRAC - gr["fm"])
     # h̃ constants for the gyro rows
     plan.const("S_RATE_H", s_rate, groups[0]["fh"])
     plan.const("S_BIAS_H", s_bias, groups[0]["fh"])

@@ -9,6 +9,15 @@ def counts(value, lsb):
     return np.clip(np.round(np.asarray(value) / lsb), -32768, 32767).astype(int)
 
 
+def rk4_step(model, x, u, h):
+    """One RK4 step of the shared model's six-state equations under constant moments ``u``."""
+    k1 = model.state_derivative(x, u)
+    k2 = model.state_derivative(x + h / 2 * k1, u)
+    k3 = model.state_derivative(x + h / 2 * k2, u)
+    k4 = model.state_derivative(x + h * k3, u)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def sensor_run(spec, n, *, seed=0, x0=(0, 0, 0, 0.1, -0.05, 0.4), excite=1.0):
     """Yield ``(truth6, gyro, accel, heading)`` counts for ``n`` periods of a gently excited rig.
 
@@ -24,15 +33,7 @@ def sensor_run(spec, n, *, seed=0, x0=(0, 0, 0, 0.1, -0.05, 0.4), excite=1.0):
         t = k * Ts
         u = excite * np.array([0.05 * np.sin(t), 0.04 * np.cos(0.7 * t), 0.03 * np.sin(0.3 * t)])
         u = u - 0.3 * x[:3] - 0.3 * np.r_[x[3:5], 0.0]
-
-        def f(y, u=u):
-            return m.state_derivative(y, u)
-
-        k1 = f(x)
-        k2 = f(x + Ts / 2 * k1)
-        k3 = f(x + Ts / 2 * k2)
-        k4 = f(x + Ts * k3)
-        x = x + Ts / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(m, x, u, Ts)
         gy = x[:3] + bias + rng.normal(0, s.gyro.noise_density / np.sqrt(Ts), 3)
         ac = gravity_body(x[3:], s.gravity) + rng.normal(0, s.accel.noise_density / np.sqrt(Ts), 3)
         if spec.estimator.heading == "magnetometer":

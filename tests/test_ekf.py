@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from simdata import rk4_step
 
 from codegen.ekf import NX, Ekf, design_ekf
 from codegen.model import gravity_body, mag_body
@@ -53,15 +54,7 @@ def simulate(d, bias, n, seed, x0_true, outlier_at=None, align=False):
     for k in range(n):
         t = k * Ts
         u = 0.03 * np.array([np.sin(t), np.cos(0.7 * t), np.sin(0.3 * t)]) - 0.3 * x[:3] - 0.2 * np.r_[x[3:5], 0]
-
-        def f(y, u=u):
-            return m.state_derivative(y, u)
-
-        k1 = f(x)
-        k2 = f(x + Ts / 2 * k1)
-        k3 = f(x + Ts / 2 * k2)
-        k4 = f(x + Ts * k3)
-        x = x + Ts / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(m, x, u, Ts)
         head = mag_body(x[3:], d.field_ned) if d.heading == "magnetometer" else x[5:6]
         z = np.concatenate([x[:3] + bias, gravity_body(x[3:], d.gravity), head])
         z = z + rng.normal(0, np.sqrt(d.r_diag))
