@@ -56,7 +56,7 @@ class PlantOptions:
     disturbances: tuple = ()
     rho_scale: dict = field(default_factory=dict)  #: e.g. {"alpha3": 0.9}
     misalignment: tuple = (0.0, 0.0, 0.0)  #: IMU mounting error (roll, pitch, yaw), rad
-    substeps: int = 2  #: RK4 steps per control period (h = Ts/2)
+    substeps: int | None = None  #: RK4 steps per control period; None: the fewest with h <= 2 ms
     seed: int = 0
     noise: bool = True
 
@@ -106,6 +106,7 @@ class Plant:
         self.spec, self.opts = spec, opts
         self.model = plant_model(spec, opts)
         self.Ts = spec.control.Ts
+        self.substeps = opts.substeps or max(1, math.ceil(self.Ts / 0.002 - 1e-9))
         self.x = np.array(x0, dtype=float)
         self.omega = np.full(4, self.model.omega_min)
         self.t = 0.0
@@ -137,10 +138,10 @@ class Plant:
         m = self.model
         lo, hi = m.omega_min, m.omega_max
         omega_cmd = [lo + min(max(float(c), 0.0), 1.0) * (hi - lo) for c in rotor_cmd]
-        h = self.Ts / self.opts.substeps
+        h = self.Ts / self.substeps
         y = [float(v) for v in self.x] + [float(v) for v in self.omega]
         t = self.t
-        for _ in range(self.opts.substeps):
+        for _ in range(self.substeps):
             # disturbance windows are constant over a step unless one starts or ends inside it
             torque = None
             if not self.opts.added_masses:

@@ -173,3 +173,14 @@ def test_identified_rig_with_default_weights_holds_level():
     sc = build(spec)["level"]
     tr = run(spec, core, 6.0, sc.reference, sc.plant, (0, 0, 0, 5 * DEG, -5 * DEG, 0))
     assert np.all(np.abs(np.rad2deg(tr.truth[-250:, 3:5])) < 1.0)
+
+
+def test_default_step_size_is_converged(default_spec):
+    """h <= 2 ms (2 RK4 steps per 4 ms period) matches 8x finer integration to 1e-6 rad."""
+    runs = []
+    for sub in (None, 16):
+        p = Plant(default_spec, PlantOptions(noise=False, substeps=sub), x0=(0.5, -0.3, 0.2, 0.1, -0.1, 0.3))
+        for k in range(500):
+            p.step([0.3 + 0.1 * math.sin(0.02 * k), 0.35, 0.3, 0.32])
+        runs.append(p.x.copy())
+    assert np.abs(runs[0] - runs[1]).max() < 1e-6
