@@ -89,6 +89,28 @@ def _cmd_gcs(args):
         raise LqigdgError(f"gcs: {e}") from None
 
 
+def _cmd_identify(args):
+    from .identify import identify, load_csv, write_identified_spec
+    from .spec import load_spec
+
+    spec = load_spec(args.config)
+    logs = []
+    for path in args.logs:
+        if str(path).endswith(".tlog"):
+            raise LqigdgError(f"{path}: tlog input is not supported yet (issue 7); export a CSV log")
+        logs.append(load_csv(path))
+    start = load_spec(args.start).rho if args.start else None
+    res = identify(spec, logs, start=start)
+    out = write_identified_spec(args.config, res, logs, args.output)
+    for n, v in res["rho"].items():
+        se = res["stderr"].get(n)
+        print(f"{n:<7} {v: .6g}" + (f"  ± {se:.3g}" if se is not None else "  (not identified)"))
+    for w in res["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"wrote {out}")
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="lqigdg", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -129,6 +151,12 @@ def build_parser():
     c.add_argument("--duration", type=float, default=10.0, help="seconds")
     c.add_argument("--arm", action="store_true", help="arm before the profile, disarm after")
     c.set_defaults(func=_cmd_gcs)
+    i = sub.add_parser("identify", help="identify rho from logged runs (staged trust-region reflective LSQ)")
+    i.add_argument("logs", nargs="+", help="CSV logs: t, cmd1..cmd4, p, q, r")
+    i.add_argument("--config", required=True, help="rig spec the logs were flown with")
+    i.add_argument("--start", default=None, help="spec whose [rho] starts the fit (default: --config's)")
+    i.add_argument("-o", "--output", required=True, help="identified rig spec to write")
+    i.set_defaults(func=_cmd_identify)
     return p
 
 

@@ -57,6 +57,15 @@ class Trace:
     u: np.ndarray  #: demanded moments, N·m
     integ: np.ndarray  #: integrator states, rad·s
     disturbance: np.ndarray  #: applied disturbance torque, N·m
+    gyro: np.ndarray | None = None  #: measured rates (bias, noise, quantisation), rad/s
+
+    def write_log(self, path):
+        """CSV log for ``lqigdg identify``: t, cmd1..cmd4, p, q, r (measured)."""
+        rows = ["t,cmd1,cmd2,cmd3,cmd4,p,q,r"]
+        for t, c, g in zip(self.t, self.rotor, self.gyro, strict=True):
+            rows.append(",".join(f"{v:.9g}" for v in (t, *c, *g)))
+        Path(path).write_text("\n".join(rows) + "\n")
+        return Path(path)
 
 
 def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None):
@@ -71,7 +80,7 @@ def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_p
     n = round(duration / spec.control.Ts)
     heading_mag = spec.estimator.heading == "magnetometer"
     sx, su, si = core.scale("X"), core.scale("U"), core.scale("I")
-    rows = {k: [] for k in ("t", "truth", "estimate", "reference", "rotor", "u", "integ", "disturbance")}
+    rows = {k: [] for k in ("t", "truth", "estimate", "reference", "rotor", "u", "integ", "disturbance", "gyro")}
     for k in range(n):
         if on_progress is not None and k % 250 == 0:
             on_progress(k / n)
@@ -82,6 +91,7 @@ def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_p
         # rotor commands cross the simulator link as float32 in MAVLink; quantise the same way here
         cmd = (np.array(out["cmd"], dtype=np.float32) / np.float32(65535.0)).astype(float)
         rows["t"].append(t)
+        rows["gyro"].append(np.asarray(gy, dtype=float) * spec.sensors.gyro.resolution)
         rows["truth"].append(plant.x.copy())
         rows["estimate"].append(np.array(out["x"]) * sx)
         rows["reference"].append(np.asarray(ref, dtype=float))
