@@ -90,7 +90,7 @@ def _cmd_gcs(args):
 
 
 def _cmd_identify(args):
-    from .identify import identify, load_csv, write_identified_spec
+    from .identify import identify, load_csv, plot_fits, write_identified_spec
     from .spec import load_spec
 
     spec = load_spec(args.config)
@@ -102,6 +102,9 @@ def _cmd_identify(args):
     start = load_spec(args.start).rho if args.start else None
     res = identify(spec, logs, start=start)
     out = write_identified_spec(args.config, res, logs, args.output)
+    if args.plots:
+        for p in plot_fits(spec, res, logs, args.plots):
+            print(f"plot {p}")
     for n, v in res["rho"].items():
         se = res["stderr"].get(n)
         print(f"{n:<7} {v: .6g}" + (f"  ± {se:.3g}" if se is not None else "  (not identified)"))
@@ -156,6 +159,7 @@ def build_parser():
     i.add_argument("--config", required=True, help="rig spec the logs were flown with")
     i.add_argument("--start", default=None, help="spec whose [rho] starts the fit (default: --config's)")
     i.add_argument("-o", "--output", required=True, help="identified rig spec to write")
+    i.add_argument("--plots", default=None, help="directory for measured-against-simulated plots per log")
     i.set_defaults(func=_cmd_identify)
     return p
 

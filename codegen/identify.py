@@ -35,7 +35,7 @@ from .errors import LqigdgError
 from .model import RigModel
 from .spec import RHO_NAMES
 
-__all__ = ["IdentificationError", "Log", "identify", "load_csv", "write_identified_spec"]
+__all__ = ["IdentificationError", "Log", "identify", "load_csv", "plot_fits", "write_identified_spec"]
 
 COLUMNS = ("t", "cmd1", "cmd2", "cmd3", "cmd4", "p", "q", "r")
 STAGES = (("alpha3", "beta3", "gamma2"), ("alpha2", "beta2"), ("alpha1", "beta1", "gamma1"))
@@ -233,6 +233,40 @@ def identify(spec, logs, start=None):
     stages.append(st)
     return {"rho": {n: float(getattr(model, n)) for n in RHO_NAMES}, "stderr": stderr, "stages": stages,
             "warnings": warnings, "start": dict(rho0)}  # fmt: skip
+
+
+def plot_fits(spec, result, logs, out_dir):
+    """Measured against simulated rates per log and channel, with the start and the identified
+    ρ (the paper's Figs 4-11). Returns the PNG paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    base = RigModel.from_spec(spec)
+    before, after = replace(base, **result["start"]), replace(base, **result["rho"])
+    paths = []
+    for lg in logs:
+        fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+        om = _rotor_speeds(after, lg)
+        for ch, (ax, name) in enumerate(zip(axs, ("p (roll rate)", "q (pitch rate)", "r (yaw rate)"), strict=True)):
+            ax.plot(lg.t, np.rad2deg(lg.rates[:, ch]), "k", lw=0.8, label="measured")
+            ax.plot(lg.t, np.rad2deg(_simulate_channel(before, lg, om, ch)), "C3--", lw=1.0, label="simulated, start ρ")
+            ax.plot(
+                lg.t, np.rad2deg(_simulate_channel(after, lg, om, ch)), "C0", lw=1.0, label="simulated, identified ρ"
+            )
+            ax.set_ylabel(f"{name} (deg/s)")
+        axs[0].legend(fontsize=8)
+        axs[-1].set_xlabel("time (s)")
+        fig.suptitle(f"{Path(lg.path).name}: measured against simulated rates", fontsize=10)
+        fig.tight_layout()
+        p = out / (Path(lg.path).stem + "_fit.png")
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    return paths
 
 
 def write_identified_spec(spec_path, result, logs, out):

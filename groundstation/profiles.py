@@ -20,11 +20,17 @@ def _shape(name, amplitude, freq, duration, f1=None):
         return lambda t: amplitude if math.floor(2 * freq * t) % 2 == 0 else -amplitude
     if name == "sine":
         return lambda t: amplitude * math.sin(2 * math.pi * freq * t)
+    if name == "prbs":  # pseudo-random binary sequence, one bit per 1/freq s (15-bit LFSR, fixed seed)
+        bits, state = [], 0x5A5A
+        for _ in range(max(1, int(duration * freq) + 1)):
+            state = ((state << 1) | (((state >> 14) ^ (state >> 13)) & 1)) & 0x7FFF
+            bits.append(1.0 if state & 1 else -1.0)
+        return lambda t: amplitude * bits[min(int(t * freq), len(bits) - 1)] if t >= 0 else 0.0
     if name == "chirp":  # linear frequency sweep freq -> f1 over the duration
         f1 = f1 or 10 * freq
         k = (f1 - freq) / max(duration, 1e-9)
         return lambda t: amplitude * math.sin(2 * math.pi * (freq * t + 0.5 * k * t * t))
-    raise ValueError(f"unknown profile {name!r}: step, square, sine, chirp or csv:FILE")
+    raise ValueError(f"unknown profile {name!r}: step, square, sine, chirp, prbs or csv:FILE")
 
 
 def make_profile(name, *, axes="roll+pitch", amplitude_deg=20.0, freq=0.02, duration=60.0):

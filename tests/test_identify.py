@@ -110,3 +110,21 @@ def test_identify_cli_writes_a_loadable_identified_spec(experiments, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", "x.tlog", "--config", str(cfg), "-o",
                           str(tmp_path / "o.toml")], capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "tlog input is not supported yet" in bad.stderr
+
+
+def test_fit_plots_are_written(experiments, tmp_path):
+    from codegen.identify import plot_fits
+
+    spec, paths = experiments
+    logs = [load_csv(paths[0])]
+    res = identify(spec, logs, start=load_spec(CONFIGS / "paper.toml").rho)
+    (png,) = plot_fits(spec, res, logs, tmp_path)
+    assert png.stat().st_size > 20000
+
+
+def test_prbs_profile_is_binary_and_deterministic():
+    a = make_profile("prbs", axes="pitch", amplitude_deg=5, freq=2.0, duration=10)
+    b = make_profile("prbs", axes="pitch", amplitude_deg=5, freq=2.0, duration=10)
+    vals = {round(float(np.rad2deg(a(t)[1])), 9) for t in np.arange(0, 10, 0.01)}
+    assert vals == {5.0, -5.0}
+    assert all(np.array_equal(a(t), b(t)) for t in np.arange(0, 10, 0.1))
