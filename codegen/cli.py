@@ -90,15 +90,13 @@ def _cmd_gcs(args):
 
 
 def _cmd_identify(args):
-    from .identify import identify, load_csv, plot_fits, write_identified_spec
+    from .identify import identify, load_csv, load_tlog, plot_fits, write_identified_spec
     from .spec import load_spec
 
     spec = load_spec(args.config)
     logs = []
     for path in args.logs:
-        if str(path).endswith(".tlog"):
-            raise LqigdgError(f"{path}: tlog input is not supported yet (issue 7); export a CSV log")
-        logs.append(load_csv(path))
+        logs.append(load_tlog(path) if str(path).endswith(".tlog") else load_csv(path))
     start = load_spec(args.start).rho if args.start else None
     res = identify(spec, logs, start=start)
     out = write_identified_spec(args.config, res, logs, args.output)
@@ -155,7 +153,9 @@ def build_parser():
     c.add_argument("--arm", action="store_true", help="arm before the profile, disarm after")
     c.set_defaults(func=_cmd_gcs)
     i = sub.add_parser("identify", help="identify rho from logged runs (staged trust-region reflective LSQ)")
-    i.add_argument("logs", nargs="+", help="CSV logs: t, cmd1..cmd4, p, q, r")
+    i.add_argument(
+        "logs", nargs="+", help="tlogs (HIGHRES_IMU + ACTUATOR_OUTPUT_STATUS) or CSV logs (t, cmd1..4, p, q, r)"
+    )
     i.add_argument("--config", required=True, help="rig spec the logs were flown with")
     i.add_argument("--start", default=None, help="spec whose [rho] starts the fit (default: --config's)")
     i.add_argument("-o", "--output", required=True, help="identified rig spec to write")

@@ -35,7 +35,7 @@ from .errors import LqigdgError
 from .model import RigModel
 from .spec import RHO_NAMES
 
-__all__ = ["IdentificationError", "Log", "identify", "load_csv", "plot_fits", "write_identified_spec"]
+__all__ = ["IdentificationError", "Log", "identify", "load_csv", "load_tlog", "plot_fits", "write_identified_spec"]
 
 COLUMNS = ("t", "cmd1", "cmd2", "cmd3", "cmd4", "p", "q", "r")
 STAGES = (("alpha3", "beta3", "gamma2"), ("alpha2", "beta2"), ("alpha1", "beta1", "gamma1"))
@@ -91,6 +91,46 @@ def load_csv(path):
     if np.any(dt <= 0) or np.ptp(dt) > 1e-6 * max(dt.mean(), 1e-9) + 1e-9:
         raise IdentificationError(f"{p}: time must increase on a uniform grid")
     return Log(str(p), t, a[:, 1:5], a[:, 5:8], hashlib.sha256(raw).hexdigest())
+
+
+def load_tlog(path):
+    """A log from a ground-station tlog: HIGHRES_IMU gyro and ACTUATOR_OUTPUT_STATUS commands,
+    paired on the firmware's ``time_usec`` (stream both at the control rate to identify).
+
+    Raises
+    ------
+    IdentificationError
+        Naming the file: unreadable, or without both message types at one rate.
+    """
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+        log = mavutil.mavlink_connection(str(p), dialect="common")
+    except OSError as e:
+        raise IdentificationError(f"{p}: cannot read: {e.strerror}") from None
+    imu, act = {}, {}
+    while (m := log.recv_match(type=["HIGHRES_IMU", "ACTUATOR_OUTPUT_STATUS"])) is not None:
+        if m.get_type() == "HIGHRES_IMU":
+            imu[m.time_usec] = (m.xgyro, m.ygyro, m.zgyro)
+        else:
+            act[m.time_usec] = tuple(m.actuator[:4])
+    both = sorted(set(imu) & set(act))
+    if len(both) < 2:
+        raise IdentificationError(f"{p}: needs HIGHRES_IMU and ACTUATOR_OUTPUT_STATUS with matching time_usec "
+                                  f"(found {len(imu)} and {len(act)}): set both to the control rate")  # fmt: skip
+    t = np.array(both, dtype=float) * 1e-6
+    if t[-1] - t[0] < MIN_SECONDS:
+        raise IdentificationError(f"{p}: too short ({t[-1] - t[0]:.2f} s < {MIN_SECONDS} s)")
+    dt = np.diff(t)
+    if np.ptp(dt) > 1e-6 + 1e-3 * dt.mean():
+        raise IdentificationError(f"{p}: samples missing (irregular time_usec): stream both at the control rate")
+    return Log(str(p), t, np.array([act[k] for k in both]), np.array([imu[k] for k in both]),
+               hashlib.sha256(raw).hexdigest())  # fmt: skip
 
 
 def _rotor_speeds(model, log):

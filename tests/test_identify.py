@@ -109,7 +109,7 @@ def test_identify_cli_writes_a_loadable_identified_spec(experiments, tmp_path):
     assert "sha256" in body and "stage alpha3, beta3, gamma2: RSS" in body
     bad = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", "x.tlog", "--config", str(cfg), "-o",
                           str(tmp_path / "o.toml")], capture_output=True, text=True)  # fmt: skip
-    assert bad.returncode == 2 and "tlog input is not supported yet" in bad.stderr
+    assert bad.returncode == 2 and "x.tlog: cannot read" in bad.stderr
 
 
 def test_fit_plots_are_written(experiments, tmp_path):
@@ -128,3 +128,34 @@ def test_prbs_profile_is_binary_and_deterministic():
     vals = {round(float(np.rad2deg(a(t)[1])), 9) for t in np.arange(0, 10, 0.01)}
     assert vals == {5.0, -5.0}
     assert all(np.array_equal(a(t), b(t)) for t in np.arange(0, 10, 0.1))
+
+
+def test_identifies_from_a_ground_station_tlog(tmp_path):
+    """A SITL run recorded by the ground-station library, streams at the control rate."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mav
+
+    from codegen.identify import load_tlog
+    from groundstation import commands
+    from hil.firmware import build_firmware
+    from hil.mavsim import MavlinkSitl
+
+    spec = truth_spec()
+    exe = build_firmware(spec, tmp_path / "fw")
+    tlog = tmp_path / "roll.tlog"
+    us = round(spec.control.Ts * 1e6)
+    with MavlinkSitl(exe, tlog=tlog) as sim:
+        for msg_id in (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS):
+            commands.set_message_interval(sim.link, msg_id, us)
+        prof = make_profile("chirp", axes="roll", amplitude_deg=15, freq=0.3, duration=8)
+        sim.run(spec, 8.0, prof, PlantOptions(seed=21), (0,) * 6)
+    log = load_tlog(tlog)
+    assert len(log.t) > 1900 and np.allclose(np.diff(log.t), spec.control.Ts)
+    res = identify(spec, [log], start=load_spec(CONFIGS / "paper.toml").rho)
+    assert res["rho"]["alpha3"] == pytest.approx(spec.rho["alpha3"], rel=0.02)
+    with pytest.raises(IdentificationError, match="needs HIGHRES_IMU and ACTUATOR_OUTPUT_STATUS"):
+        empty = tmp_path / "empty.tlog"
+        empty.write_bytes(b"")
+        load_tlog(empty)
