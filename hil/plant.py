@@ -115,6 +115,14 @@ class Plant:
         self.gyro_bias = np.array(s.gyro.bias, dtype=float)
         self.R_mis = _rot(opts.misalignment).T
         self.g = s.gravity
+        # the nine IMU channels (gyro, accel, mag) as vectors, for one noise draw and one quantisation
+        self._field = np.array(s.mag.field_ned, dtype=float)
+        self._R9 = np.kron(np.eye(3), self.R_mis)
+        self._bias9 = np.concatenate([self.gyro_bias, np.asarray(s.accel.bias), np.asarray(s.mag.bias)])
+        sd = 1.0 / math.sqrt(self.Ts)
+        self._sigma9 = np.repeat([s.gyro.noise_density * sd, s.accel.noise_density * sd, s.mag.noise_density * sd], 3)
+        self._full9 = np.repeat([s.gyro.range, s.accel.range, s.mag.range], 3)
+        self._lsb9 = np.repeat([s.gyro.resolution, s.accel.resolution, s.mag.resolution], 3)
 
     # ---- dynamics -----------------------------------------------------------------------
     def _torque(self, x, t):
@@ -158,24 +166,21 @@ class Plant:
         self.x[5] = (self.x[5] + math.pi) % (2 * math.pi) - math.pi
 
     # ---- sensors ------------------------------------------------------------------------
-    def _noise(self, density, n=3):
-        if not self.opts.noise:
-            return np.zeros(n)
-        return self.rng.normal(0.0, density / math.sqrt(self.Ts), n)
-
     def sensors(self):
-        """Raw counts ``(gyro int16×3, accel int16×3, mag int16×3, encoder int32)`` now."""
-        s, x = self.spec.sensors, self.x
-        gyro = self.R_mis @ x[:3] + self.gyro_bias + self._noise(s.gyro.noise_density)
-        acc = self.R_mis @ gravity_body(x[3:6], self.g) + np.asarray(s.accel.bias) + self._noise(s.accel.noise_density)
-        mag = self.R_mis @ mag_body(x[3:6], s.mag.field_ned) + np.asarray(s.mag.bias) + self._noise(s.mag.noise_density)
+        """Raw counts ``(gyro int16×3, accel int16×3, mag int16×3, encoder int32)`` now.
 
-        def q16(v, lsb, full):  # clip to the range, quantise to the LSB, saturate to int16
-            return np.array([min(max(round(min(max(float(a), -full), full) / lsb), -32768), 32767) for a in v])
-
+        Each reading: misaligned truth + bias + white noise, clipped to the range, quantised to
+        the LSB (round half to even), saturated to int16.
+        """
+        x = self.x
+        truth = np.concatenate([x[:3], gravity_body(x[3:6], self.g), mag_body(x[3:6], self._field)])
+        v = (self._R9 @ truth) + self._bias9
+        if self.opts.noise:
+            v = v + self.rng.normal(0.0, 1.0, 9) * self._sigma9
+        counts = np.clip(np.round(np.clip(v, -self._full9, self._full9) / self._lsb9), -32768, 32767).astype(int)
         enc = 0
-        if s.yaw_encoder is not None:
-            noise = self.rng.normal(0.0, s.yaw_encoder.noise) if self.opts.noise else 0.0
-            enc = int(np.round((x[5] + noise) / s.yaw_encoder.resolution))
-        return (q16(gyro, s.gyro.resolution, s.gyro.range), q16(acc, s.accel.resolution, s.accel.range),
-                q16(mag, s.mag.resolution, s.mag.range), enc)  # fmt: skip
+        e = self.spec.sensors.yaw_encoder
+        if e is not None:
+            noise = self.rng.normal(0.0, e.noise) if self.opts.noise else 0.0
+            enc = int(np.round((x[5] + noise) / e.resolution))
+        return counts[:3], counts[3:6], counts[6:9], enc
