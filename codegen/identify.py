@@ -178,9 +178,8 @@ class StageResult:
     warnings: list = field(default_factory=list)
 
 
-def _fit(model, logs, names):
+def _fit(model, logs, omegas, names):
     chans = sorted({CHANNEL_OF[n.rstrip("0123")] for n in names})
-    omegas = [_rotor_speeds(model, lg) for lg in logs]
     x0 = np.array([getattr(model, n) for n in names])
     scale = np.abs(x0) + 1e-12
 
@@ -220,10 +219,10 @@ def _fit(model, logs, names):
     return res
 
 
-def _excited(model, logs, name):
-    """Whether the logs excite ``name``'s regressor at all."""
+def _excited(logs, omegas, name):
+    """Whether the logs excite ``name``'s regressor at all (independent of ρ)."""
     ch = CHANNEL_OF[name.rstrip("0123")]
-    om = np.vstack([_rotor_speeds(model, lg) for lg in logs])
+    om = np.vstack(omegas)
     rates = np.vstack([lg.rates for lg in logs])
     w = om**2
     if name in ("alpha3", "beta3", "gamma2"):
@@ -252,27 +251,24 @@ def identify(spec, logs, start=None):
     model = RigModel.from_spec(spec)
     rho0 = start or spec.rho or model.rho
     model = replace(model, **rho0)
-    stages, warnings, stderr = [], [], {}
+    omegas = [_rotor_speeds(model, lg) for lg in logs]  # the motor model only: the same for every ρ
+    excited = {n: _excited(logs, omegas, n) for n in RHO_NAMES}
+    stages, unexcited = [], []
     for names in STAGES:
-        dead = [n for n in names if not _excited(model, logs, n)]
-        if set(dead) == set(names):
+        live = tuple(n for n in names if excited[n])
+        if not live:
             raise IdentificationError(f"no log excites {', '.join(names)}: give an experiment that moves them")
-        live = tuple(n for n in names if n not in dead)
-        for n in dead:
-            warnings.append(f"{n} is not excited by these logs; kept at {getattr(model, n):.6g}")
-        st = _fit(model, logs, live)
+        unexcited += [f"{n} is not excited by these logs; kept at {getattr(model, n):.6g}" for n in names
+                      if not excited[n]]  # fmt: skip
+        st = _fit(model, logs, omegas, live)
         model = replace(model, **st.values)
-        stderr.update(st.stderr)
-        warnings.extend(st.warnings)
         stages.append(st)
-    joint = tuple(n for names in STAGES for n in names if _excited(model, logs, n))
-    st = _fit(model, logs, joint)
+    # the joint refinement's standard errors and warnings supersede the stages'
+    st = _fit(model, logs, omegas, tuple(n for names in STAGES for n in names if excited[n]))
     model = replace(model, **st.values)
-    stderr = dict(st.stderr)
-    warnings = [w for w in warnings if "not excited" in w] + st.warnings
     stages.append(st)
-    return {"rho": {n: float(getattr(model, n)) for n in RHO_NAMES}, "stderr": stderr, "stages": stages,
-            "warnings": warnings, "start": dict(rho0)}  # fmt: skip
+    return {"rho": {n: float(getattr(model, n)) for n in RHO_NAMES}, "stderr": dict(st.stderr), "stages": stages,
+            "warnings": unexcited + st.warnings, "start": dict(rho0)}  # fmt: skip
 
 
 def plot_fits(spec, result, logs, out_dir):

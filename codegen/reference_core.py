@@ -80,7 +80,7 @@ class ReferenceCore:
         if armed:
             self.integrate(e, u_raw, u, mix_sat)
         else:
-            cmd, ach, omega = np.zeros(4), np.zeros(3), np.full(4, 0.0)
+            cmd, ach = np.zeros(4), np.zeros(3)
             self.integ = np.zeros(3)
         self.u_ach = ach
         self.omega_r = m.residual_speed(omega) if armed else 0.0

@@ -98,6 +98,6 @@ def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_p
         rows["rotor"].append(cmd)
         rows["u"].append(np.array(out["u"]) * su)
         rows["integ"].append(np.array(out["integ"]) * si)
-        rows["disturbance"].append(sum((d.at(t) for d in plant_opts.disturbances), np.zeros(3)))
+        rows["disturbance"].append(plant.disturbance(t))
         plant.step(cmd)
     return Trace(**{k: np.array(v) for k, v in rows.items()})

@@ -143,20 +143,23 @@ class MavlinkSitl:
     def __exit__(self, *exc):
         self.close()
 
+    def _exchange(self, plant):
+        """Send the plant's sensors (counts back to SI, as HIL_SENSOR carries them); get the commands."""
+        s = plant.spec.sensors
+        gy, ac, mg, _ = plant.sensors()
+        return self.step(round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution,
+                         mg * s.mag.resolution)  # fmt: skip
+
     def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
         """Fly paced to the wall clock while an external ground station commands the firmware.
 
         Returns the plant's true ``[t, φ, θ, ψ]`` rows.
         """
         plant = Plant(spec, plant_opts, x0)
-        s, Ts = spec.sensors, spec.control.Ts
         t0 = time.monotonic()
         rows = []
-        for _ in range(round(duration / Ts)):
-            gy, ac, mg, _ = plant.sensors()
-            cmd = self.step(round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution,
-                            mg * s.mag.resolution)  # fmt: skip
-            plant.step(cmd)
+        for _ in range(round(duration / spec.control.Ts)):
+            plant.step(self._exchange(plant))
             rows.append([plant.t, *plant.x[3:6]])
             lag = t0 + plant.t - time.monotonic()
             if lag > 0:
@@ -167,7 +170,6 @@ class MavlinkSitl:
     def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None):
         """Lockstep run of a scenario; the same :class:`Trace` as the in-process loop."""
         plant = Plant(spec, plant_opts, x0)
-        s = spec.sensors
         Ts = spec.control.Ts
         self.arm(True)
         last_ref = None
@@ -180,8 +182,7 @@ class MavlinkSitl:
             if last_ref is None or np.any(ref != last_ref):
                 self.set_attitude(*ref)
                 last_ref = ref
-            gy, ac, mg, _ = plant.sensors()
-            cmd = self.step(round(t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution)
+            cmd = self._exchange(plant)
             if on_progress is not None and k % 250 == 0:
                 on_progress(k * Ts / duration)
             if k % 5 == 0:  # telemetry streams at 50 Hz: sample and hold
@@ -199,7 +200,7 @@ class MavlinkSitl:
             rows["rotor"].append(cmd)
             rows["u"].append(m.moments(m.omega_min + cmd * (m.omega_max - m.omega_min)))  # commanded, N·m
             rows["integ"].append(integ.copy())
-            rows["disturbance"].append(sum((d.at(t) for d in plant_opts.disturbances), np.zeros(3)))
+            rows["disturbance"].append(plant.disturbance(t))
             plant.step(cmd)
         self.drain()
         return Trace(**{kk: np.array(v) for kk, v in rows.items()})

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from codegen.model import RigModel, gravity_body, mag_body, rho_from_inertia
+from codegen.model import RigModel, gravity_body, mag_body, rho_from_inertia, rotation_nb
 
 __all__ = ["AddedMass", "Disturbance", "Plant", "PlantOptions", "plant_model"]
 
@@ -85,12 +85,6 @@ def plant_model(spec, opts=PlantOptions()):
     return m
 
 
-def _rot(angles):
-    from codegen.model import rotation_nb
-
-    return rotation_nb(angles)
-
-
 class Plant:
     """The simulated rig: state, rotor speeds and sensors.
 
@@ -113,7 +107,7 @@ class Plant:
         self.rng = np.random.default_rng(opts.seed)
         s = spec.sensors
         self.gyro_bias = np.array(s.gyro.bias, dtype=float)
-        self.R_mis = _rot(opts.misalignment).T
+        self.R_mis = rotation_nb(opts.misalignment).T
         self.g = s.gravity
         # the nine IMU channels (gyro, accel, mag) as vectors, for one noise draw and one quantisation
         self._field = np.array(s.mag.field_ned, dtype=float)
@@ -125,8 +119,12 @@ class Plant:
         self._lsb9 = np.repeat([s.gyro.resolution, s.accel.resolution, s.mag.resolution], 3)
 
     # ---- dynamics -----------------------------------------------------------------------
+    def disturbance(self, t):
+        """The disturbance torque acting at time ``t`` (sum of the active windows), N·m."""
+        return sum((d.at(t) for d in self.opts.disturbances), np.zeros(3))
+
     def _torque(self, x, t):
-        tau = sum((d.at(t) for d in self.opts.disturbances), np.zeros(3))
+        tau = self.disturbance(t)
         for am in self.opts.added_masses:
             tau = tau + am.gravity_torque(x[3:6], self.g)
         return tau
@@ -153,7 +151,7 @@ class Plant:
             # disturbance windows are constant over a step unless one starts or ends inside it
             torque = None
             if not self.opts.added_masses:
-                tq = sum((d.at(t) for d in self.opts.disturbances), np.zeros(3))
+                tq = self.disturbance(t)
                 torque = (float(tq[0]), float(tq[1]), float(tq[2]))
             k1 = self._deriv(y, omega_cmd, t, torque)
             k2 = self._deriv([a + h / 2 * b for a, b in zip(y, k1, strict=True)], omega_cmd, t + h / 2, torque)

@@ -21,7 +21,7 @@ from groundstation import commands
 from groundstation.link import Link
 from groundstation.store import TelemetryStore
 from hil.firmware import build_firmware
-from hil.mavsim import MavlinkSitl
+from hil.mavsim import MavlinkSitl, _free_port
 
 
 @pytest.fixture(scope="module")
@@ -80,11 +80,7 @@ for i in range({n}):
 
 
 def _port():
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
+    return _free_port(socket.SOCK_DGRAM)
 
 
 def test_losses_counted_from_sequence_numbers():
