@@ -4,9 +4,9 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
-APT_PKGS := gcc-arm-none-eabi libnewlib-arm-none-eabi
+APT_PKGS := gcc-arm-none-eabi libnewlib-arm-none-eabi chromium qemu-system-arm
 
-.PHONY: demo test lint format sysdeps venv clean
+.PHONY: demo test bench lint format sysdeps venv clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,10 +16,14 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# Debian packages the tests need (the Cortex-M cross compiler). Installed only if missing.
+# Debian packages the tests need: the Cortex-M cross compiler, QEMU's Arm boards for HIL, and
+# Chromium for the dashboard's browser tests (Playwright drives Debian's build; it never
+# downloads one). Installed only if missing.
 sysdeps:
 	@if ! command -v arm-none-eabi-gcc >/dev/null 2>&1 || \
-	    ! test -e /usr/lib/arm-none-eabi/include/stdint.h; then \
+	    ! test -e /usr/lib/arm-none-eabi/include/stdint.h || \
+	    ! test -x /usr/bin/chromium || \
+	    ! command -v qemu-system-arm >/dev/null 2>&1; then \
 	    echo "installing $(APT_PKGS)"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PKGS); \
 	fi
@@ -34,6 +38,13 @@ test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest
+
+# Benchmarks (not part of CI): the SITL real-time factor, the core's cost, ingest against MAVProxy.
+bench: $(STAMP) sysdeps
+	$(BIN)/pip install --quiet -e '.[bench]'
+	$(BIN)/python benchmarks/bench_sitl.py
+	$(BIN)/python benchmarks/bench_core.py
+	$(BIN)/python benchmarks/bench_ingest.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -42,6 +42,8 @@ def _cmd_sitl(args):
     from .spec import load_spec
 
     spec = load_spec(args.config)
+    if args.live is not None:
+        return _sitl_live(spec, args)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
 
     def bar(name, ctl, frac):
@@ -66,9 +68,165 @@ def _cmd_sitl(args):
     return 1 if failed else 0
 
 
+def _cmd_hil(args):
+    import html as _html
+
+    from hil.budget import BudgetError, check_budget, firmware_streams, format_budget, serial_budget
+    from hil.scenarios import SCENARIOS
+    from hil.sitl import run_scenarios, write_report
+
+    from .spec import load_spec
+
+    spec = load_spec(args.config)
+    links = 1 if args.port else 2
+    budget = serial_budget(firmware_streams(spec), baud=args.baud, links=links)
+    table = format_budget(budget, args.baud)
+    print(table, file=sys.stderr)
+    try:
+        check_budget(budget)
+    except BudgetError as e:
+        raise LqigdgError(f"hil: {e}; lower the stream rates (SR_* parameters) or the control rate, "
+                          "or raise --baud") from None  # fmt: skip
+    if args.budget:
+        return 0
+    if args.build:
+        if args.target is None:
+            raise LqigdgError("hil: --build needs --target")
+        return _hil_build(spec, args)
+    if args.port:
+        return _hil_serial(spec, args)
+    if args.target is None or args.target == "nucleo-f401re":
+        raise LqigdgError(
+            "hil: fly on --target qemu-mps2-an385|qemu-mps2-an386, or on a flashed board with --port DEVICE"
+        )
+    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+
+    def bar(name, ctl, frac):
+        n = round(30 * frac)
+        print(f"\r  {name:<12} {ctl:<5} [{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}%", end="", file=sys.stderr,
+              flush=True)  # fmt: skip
+
+    def progress(name, res):
+        verdict = "PASS" if not res["failures"] else "FAIL"
+        print(f"\r[{names.index(name) + 1}/{len(names)}] {name:<12} {verdict}" + " " * 40, file=sys.stderr, flush=True)
+        for f in res["failures"]:
+            print(f"      {f}", file=sys.stderr)
+
+    try:
+        results = run_scenarios(spec, names, args.numeric, progress=progress, on_step=bar, target=args.target)
+    except FileNotFoundError as e:
+        raise LqigdgError(f"hil: {e}") from None
+    extra = f"<p>target {args.target}, {args.numeric} build</p><pre>{_html.escape(table)}</pre>"
+    html = write_report(spec, results, args.out, title=f"HIL report ({args.target})", extra_html=extra)
+    failed = [n for n, r in results.items() if r["failures"]]
+    if args.json:
+        print((html.parent / "metrics.json").read_text())
+    else:
+        print(f"report: {html}")
+        print(f"{len(names) - len(failed)} passed, {len(failed)} failed")
+    return 1 if failed else 0
+
+
+def _hil_serial(spec, args):
+    import math
+
+    from hil.mavsim import LockstepError
+    from hil.plant import PlantOptions
+    from hil.serial_hil import SerialHil
+
+    host, _, port = args.gcs.rpartition(":")
+    if not port.isdigit() or not host:
+        raise LqigdgError(f"hil: --gcs wants HOST:PORT, got {args.gcs!r}")
+    try:
+        with SerialHil(args.port, args.baud, gcs=(host, int(port))) as hil:
+            where = f"udp {host}:{port} (lqigdg gcs --connect udpin:{host}:{port})"
+            print(f"HIL in real time on {args.port} at {args.baud} baud for {args.duration:g} s; telemetry to {where}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1))
+    except LockstepError as e:
+        raise LqigdgError(f"hil: {e}") from None
+    print("final attitude (true): " + ", ".join(f"{a} {math.degrees(v):.2f}°" for a, v in
+                                                zip(("roll", "pitch", "yaw"), rows[-1, 1:], strict=True)))  # fmt: skip
+    print(f"worst lag behind real time: {1000 * worst:.1f} ms")
+    return 0
+
+
+def _hil_build(spec, args):
+    from hil.firmware import build_firmware
+
+    try:
+        elf = build_firmware(spec, args.build, numeric=args.numeric, target=args.target)
+    except (RuntimeError, ValueError) as e:
+        raise LqigdgError(f"hil: {e}") from None
+    print(f"built {elf} and {elf.with_suffix('.bin')}")
+    if args.target == "nucleo-f401re":
+        print(
+            f"flash: st-flash write {elf.with_suffix('.bin')} 0x08000000   "
+            f"(or: openocd -f board/st_nucleo_f4.cfg -c 'program {elf} verify reset exit')"
+        )
+    return 0
+
+
+def _sitl_live(spec, args):
+    import tempfile
+
+    from hil.firmware import build_firmware
+    from hil.mavsim import LockstepError, MavlinkSitl
+    from hil.plant import PlantOptions
+
+    host, _, port = args.gcs.rpartition(":")
+    if not port.isdigit() or not host:
+        raise LqigdgError(f"sitl: --gcs wants HOST:PORT, got {args.gcs!r}")
+    if not args.live > 0:
+        raise LqigdgError(f"sitl: --live wants a positive duration, got {args.live:g}")
+    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_live_"), numeric=args.numeric)
+    try:
+        with MavlinkSitl(exe, gcs_host=host, gcs_port=int(port), own_gcs=False) as sim:
+            print(f"SITL in real time for {args.live:g} s; firmware telemetry to udp {host}:{port} "
+                  f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
+            rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed))
+    except LockstepError as e:
+        raise LqigdgError(f"sitl: {e}") from None
+    import math
+
+    print("final attitude (true): " + ", ".join(f"{a} {math.degrees(v):.2f}°" for a, v in
+                                                zip(("roll", "pitch", "yaw"), rows[-1, 1:], strict=True)))  # fmt: skip
+    return 0
+
+
 def _cmd_gcs(args):
-    if not args.no_web:
-        raise LqigdgError("gcs: the browser dashboard (--web) is not built yet (issue 5); use --no-web")
+    if args.replay is not None and args.no_web:
+        raise LqigdgError("gcs: --replay plays into the dashboard; drop --no-web")
+    if args.no_web:
+        return _gcs_headless(args)
+    from groundstation.backend import Backend, open_source
+    from groundstation.dashboard import serve
+
+    host, _, port = args.web.rpartition(":")
+    if not port.isdigit() or not host:
+        raise LqigdgError(f"gcs: --web wants HOST:PORT, got {args.web!r}")
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"lqigdg: warning: the dashboard listens on {host}: anyone who reaches it can command the rig",
+              file=sys.stderr)  # fmt: skip
+    try:
+        source = open_source(args.connect, baud=args.baud, log=args.log, replay=args.replay, speed=args.speed)
+    except (OSError, ValueError) as e:
+        raise LqigdgError(f"gcs: {e}") from None
+    backend = Backend(source).start()
+    what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
+    try:
+        serve(backend, host, int(port), window=args.window,
+              on_ready=lambda url: print(f"dashboard: {url} ({what})", file=sys.stderr, flush=True))  # fmt: skip
+    except OSError as e:
+        raise LqigdgError(f"gcs: cannot serve the dashboard on {args.web}: {e.strerror}") from None
+    finally:
+        backend.stop()
+    if backend.error is not None:
+        raise LqigdgError(f"gcs: the link failed: {backend.error}")
+    return 0
+
+
+def _gcs_headless(args):
     from groundstation.headless import run_headless
     from groundstation.profiles import make_profile
 
@@ -137,13 +295,37 @@ def build_parser():
                    help="firmware process in MAVLink lockstep (default), or the core called in-process")  # fmt: skip
     s.add_argument("--out", default="out/sitl", help="report directory (PNG, metrics.json, index.html)")
     s.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    s.add_argument("--live", type=float, default=None, metavar="SECONDS",
+                   help="no scenario: fly in real time for a ground station (lqigdg gcs) to command")  # fmt: skip
+    s.add_argument("--gcs", default="127.0.0.1:14550", help="with --live: where the firmware sends its telemetry")
+    s.add_argument("--seed", type=int, default=1, help="with --live: the plant's noise seed")
     s.set_defaults(func=_cmd_sitl)
+    h = sub.add_parser("hil", help="HIL: the cross-compiled firmware on QEMU's Cortex-M, or a board on a serial port")
+    h.add_argument("config", help="rig spec (TOML) with a [codegen] table")
+    h.add_argument("--target", choices=("qemu-mps2-an385", "qemu-mps2-an386", "nucleo-f401re"), default=None,
+                   help="QEMU board to fly on, or (with --build) any board to build for")  # fmt: skip
+    h.add_argument("--build", default=None, metavar="DIR", help="only build --target's firmware (.elf, .bin) into DIR")
+    h.add_argument("--scenario", default="all",
+                   choices=("all", "level", "square", "disturbance", "added_mass", "lqr_compare"))  # fmt: skip
+    h.add_argument("--numeric", choices=("fixed", "float"), default="fixed")
+    h.add_argument("--out", default="out/hil", help="report directory")
+    h.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    h.add_argument("--port", default=None, help="a real board's serial device (real time, one link for both)")
+    h.add_argument("--baud", type=int, default=921600, help="serial baud rate the budget is checked against")
+    h.add_argument("--duration", type=float, default=60.0, help="with --port: seconds to fly")
+    h.add_argument("--gcs", default="127.0.0.1:14550", help="with --port: where the board's telemetry is forwarded")
+    h.add_argument("--budget", action="store_true", help="print the serial budget and exit")
+    h.set_defaults(func=_cmd_hil)
     c = sub.add_parser("gcs", help="ground station: connect, record, play set-point profiles")
     c.add_argument(
         "--connect", default="udpin:127.0.0.1:14550", help="udpin:HOST:PORT, tcp:HOST:PORT or a serial device"
     )
     c.add_argument("--baud", type=int, default=921600)
     c.add_argument("--no-web", action="store_true", help="headless: terminal summary and progress bar")
+    c.add_argument("--web", default="127.0.0.1:5006", help="HOST:PORT of the dashboard (default: localhost only)")
+    c.add_argument("--window", type=float, default=20.0, help="seconds of history on the dashboard's plots")
+    c.add_argument("--replay", default=None, help="play this .tlog into the dashboard instead of connecting")
+    c.add_argument("--speed", type=float, default=1.0, help="replay speed (times real time)")
     c.add_argument("--log", default=None, help="record every packet to this .tlog")
     c.add_argument("--profile", default=None, help="step, square, sine, chirp or csv:FILE")
     c.add_argument("--axes", default="roll+pitch", choices=("roll", "pitch", "yaw", "roll+pitch"))

@@ -14,6 +14,7 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing (and signing later)
 
+import socket
 import struct
 import time
 from dataclasses import dataclass, field
@@ -81,6 +82,9 @@ class Link:
                                                source_component=source_component, dialect="common",
                                                autoreconnect=True)  # fmt: skip
         self.mav = self.conn.mav
+        port = getattr(self.conn, "port", None)
+        if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
+            port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts at 1 kHz wait in the kernel
         self.stats = LinkStats()
         self.store = store or TelemetryStore()
         self.target = (1, 1)

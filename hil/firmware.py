@@ -14,6 +14,8 @@ from codegen.generate import generate_files
 from codegen.params import parameters
 from codegen.render import RenderJob, render, write
 
+from .targets import TARGETS
+
 __all__ = ["build_firmware", "mavlink_headers"]
 
 SHELL_CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wshadow", "-Werror"]
@@ -40,8 +42,29 @@ def mavlink_headers(out):
     return out
 
 
-def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", cc="gcc", extra_cflags=()):
-    """Render, generate and compile the POSIX SITL firmware; returns the executable's path."""
+def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", cc=None, extra_cflags=(), target="posix",
+                   links=None, image="flight", steps=2000):  # fmt: skip
+    """Render, generate and compile the firmware for ``target``; returns the executable (or ELF).
+
+    Parameters
+    ----------
+    target : str
+        A key of :data:`hil.targets.TARGETS`: ``posix`` (SITL), ``qemu-mps2-an385``,
+        ``qemu-mps2-an386``, ``nucleo-f401re``.
+    links : int, optional
+        Override the target's link count (1: simulator and ground station share one link).
+    image : str
+        ``flight`` (the flight controller) or ``profile`` (times the control step's parts over
+        ``steps`` steps and prints the board ticks; bare-metal targets only).
+    """
+    if image not in ("flight", "profile"):
+        raise ValueError(f"unknown image {image!r}: flight or profile")
+    if target not in TARGETS:
+        raise ValueError(f"unknown target {target!r}: one of {', '.join(TARGETS)}")
+    tg = TARGETS[target]
+    links = tg.links if links is None else links
+    if links not in (1, 2) or (target == "posix" and links != 2):
+        raise ValueError(f"target {target} cannot have {links} links")
     out = Path(out_dir)
     files, plan = generate_files(spec, numeric, controller=controller)
     p = plan.prefix
@@ -58,16 +81,47 @@ def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", cc="gcc
         "gyro_lsb": repr(s.gyro.resolution),
         "acc_lsb": repr(s.accel.resolution),
         "mag_lsb": repr(s.mag.resolution),
+        "links": links,
+        "tick_hz": tg.tick_hz,
+        "tick_source": tg.tick_source,
+        "board": tg.name,
+        "baud": tg.baud,
+        "fpu": tg.fpu,
+        "irq_table": list(tg.irq_table),
+        "irq_names": [n for n in tg.irq_table if n != "Default_Handler"],
+        "stack_bytes": 8192,
+        "steps": int(steps),
+        **tg.memory,
     }
-    for name in ("board.h", "board_posix.c", "fc_main.c"):
-        files[f"shell/{p}_{name}"] = render(RenderJob(f"shell/{name}.j2", f"shell/{p}_{name}"), ctx)
+    board_c = f"{p}_board_{Path(tg.board).name.removeprefix('board_').removesuffix('.c.j2')}.c"
+    main_c = ("fc_main.c", "shell/fc_main.c.j2")
+    if image == "profile":
+        main_c = ("profile_main.c", "boards/profile_main.c.j2")
+    if image == "profile" and not tg.bare_metal:
+        raise ValueError("the profile image is for bare-metal targets")
+    jobs = {"board.h": "shell/board.h.j2", main_c[0]: main_c[1], board_c: tg.board}
+    if tg.bare_metal:
+        jobs["startup.c"] = "boards/startup_cortexm.c.j2"
+    for name, tpl in jobs.items():
+        fname = name if name.startswith(p) else f"{p}_{name}"
+        files[f"shell/{fname}"] = render(RenderJob(tpl, f"shell/{fname}"), ctx)
+    if tg.bare_metal:
+        files["shell/link.ld"] = render(RenderJob("boards/cortexm.ld.j2", "shell/link.ld"), ctx)
     write(out, files)
     mav = mavlink_headers(out / "mavlink")
-    exe = out / f"{p}_sitl"
     srcs = sorted(str(f) for f in (out / "core").glob("*.c")) + sorted(str(f) for f in (out / "shell").glob("*.c"))
-    cmd = [cc, *SHELL_CFLAGS, *extra_cflags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(mav),
-           *srcs, "-o", str(exe), "-lm"]  # fmt: skip
+    cc = cc or tg.cc
+    if tg.bare_metal:
+        exe = out / f"{p}_{target}{'_profile' if image == 'profile' else ''}.elf"
+        flags = [*SHELL_CFLAGS, *tg.cflags, *extra_cflags, *tg.ldflags, f"-T{out / 'shell' / 'link.ld'}",
+                 f"-Wl,-Map={out / (exe.stem + '.map')}"]  # fmt: skip
+    else:
+        exe = out / f"{p}_sitl"
+        flags = [*SHELL_CFLAGS, *extra_cflags]
+    cmd = [cc, *flags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(mav), *srcs, "-o", str(exe), "-lm"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"firmware build failed:\n{' '.join(cmd)}\n{r.stderr}")
+    if tg.bare_metal:
+        subprocess.run(["arm-none-eabi-objcopy", "-O", "binary", str(exe), str(exe.with_suffix(".bin"))], check=True)
     return exe

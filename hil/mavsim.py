@@ -39,6 +39,21 @@ def _free_port(kind):
     return port
 
 
+def _wait_listening(port, proc, timeout):
+    """Wait until a TCP socket listens on ``port`` (read from /proc: probing would connect)."""
+    deadline = time.monotonic() + timeout
+    want = f":{port:04X}"
+    while time.monotonic() < deadline:
+        for path in ("/proc/net/tcp", "/proc/net/tcp6"):
+            with open(path) as f:
+                if any(ln.split()[1].endswith(want) and ln.split()[3] == "0A" for ln in f.readlines()[1:]):
+                    return
+        if proc.poll() is not None:
+            raise LockstepError(f"the firmware's process exited: {proc.stderr.read().decode(errors='replace')}")
+        time.sleep(0.02)
+    raise LockstepError(f"nothing listens on the ground-station port {port}")
+
+
 class MavlinkSitl:
     """One firmware process and its two links, usable as a context manager.
 
@@ -50,34 +65,49 @@ class MavlinkSitl:
         Seconds to wait for any answer of the firmware.
     """
 
-    def __init__(self, exe, *, sim_port=None, gcs_port=None, timeout=5.0, tlog=None, own_gcs=True):
+    def __init__(self, exe, *, sim_port=None, gcs_port=None, gcs_host="127.0.0.1", timeout=5.0, tlog=None,
+                 own_gcs=True, launcher=None):  # fmt: skip
         self.timeout = timeout
         self.sim_port = sim_port or _free_port(socket.SOCK_STREAM)
-        self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
         self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.server.bind(("127.0.0.1", self.sim_port))
         self.server.listen(1)
         self.telemetry = []  # every message the firmware sent to the ground station, in order
-        if own_gcs:
+        self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag)
+        if launcher is None:  # the POSIX SITL firmware: it sends its telemetry to our UDP port
+            self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
+            argv = [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"{gcs_host}:{self.gcs_port}"]
+            gcs_device = f"udpin:127.0.0.1:{self.gcs_port}"
+        else:  # e.g. QEMU: its ground-station UART is a TCP server we connect to once it runs
+            self.gcs_port = gcs_port or _free_port(socket.SOCK_STREAM)
+            argv, gcs_device = launcher(exe, self.sim_port, self.gcs_port)
+        listen_first = gcs_device.startswith("udpin")
+        if own_gcs and listen_first:
             # the ground-station side is the ground-station library: one code path for scripts and people
-            self.link = Link(f"udpin:127.0.0.1:{self.gcs_port}", tlog=tlog)
-            self.link.listeners.append(self.telemetry.append)
-        self.proc = subprocess.Popen(
-            [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"127.0.0.1:{self.gcs_port}"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-        )  # fmt: skip
-        self.server.settimeout(timeout)
+            self._open_gcs(gcs_device, tlog)
+        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
-            self.sim, _ = self.server.accept()
-        except TimeoutError:
+            if own_gcs and not listen_first:
+                _wait_listening(self.gcs_port, self.proc, timeout)
+                self._open_gcs(gcs_device, tlog)
+            self.server.settimeout(timeout)
+            try:
+                self.sim, _ = self.server.accept()
+            except TimeoutError:
+                raise LockstepError("the firmware did not connect to the simulator") from None
+            self.sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.sim.settimeout(timeout)
+            self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
+            if own_gcs:
+                self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word
+        except BaseException:
             self.close()
-            raise LockstepError("the firmware did not connect to the simulator") from None
-        self.sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.sim.settimeout(timeout)
-        self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
-        if own_gcs:
-            self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word: its UDP address
+            raise
+
+    def _open_gcs(self, device, tlog):
+        self.link = Link(device, tlog=tlog)
+        self.link.listeners.append(self.telemetry.append)
 
     # ---- links --------------------------------------------------------------------------
     def await_gcs(self, want):
@@ -107,6 +137,9 @@ class MavlinkSitl:
 
     def step(self, time_usec, gyro, accel, mag):
         """One lockstep exchange; returns the four rotor commands (0..1)."""
+        if self.record is not None:
+            self.record.append((int(time_usec), tuple(map(float, gyro)), tuple(map(float, accel)),
+                                tuple(map(float, mag))))  # fmt: skip
         msg = mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
                                                   *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
         self.sim.sendall(msg.pack(self.mav_sim))
@@ -165,6 +198,19 @@ class MavlinkSitl:
             if lag > 0:
                 time.sleep(lag)
         return np.array(rows)
+
+    def replay(self, sensors, setpoints):
+        """Arm, then send recorded HIL_SENSOR rows; ``setpoints`` maps a row index to (φ, θ, ψ).
+
+        Returns the rotor commands answered to each row, exactly as received (float32).
+        """
+        self.arm(True)
+        out = []
+        for k, row in enumerate(sensors):
+            if k in setpoints:
+                self.set_attitude(*setpoints[k])
+            out.append(self.step(*row))
+        return np.array(out)
 
     # ---- a whole run --------------------------------------------------------------------
     def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None):

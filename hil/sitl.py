@@ -15,13 +15,22 @@ import numpy as np
 from .firmware import build_firmware
 from .loop import build_core, run
 from .mavsim import MavlinkSitl
+from .qemu import qemu_launcher
 from .scenarios import SCENARIOS, build, evaluate, metrics
 
 __all__ = ["run_scenarios", "write_report"]
 
+QEMU_SHIFT = 6  # -icount: deterministic virtual time, one instruction per 64 ns (a 15.6 MIPS MCU)
 
-def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transport="mavlink", on_step=None):
-    """Run ``names``; returns ``{name: {"scenario", "traces", "metrics", "failures"}}``."""
+
+def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transport="mavlink", on_step=None,
+                  target="posix"):  # fmt: skip
+    """Run ``names``; returns ``{name: {"scenario", "traces", "metrics", "failures"}}``.
+
+    ``target`` other than ``posix`` (a QEMU board of :data:`hil.targets.TARGETS`) runs the
+    cross-compiled firmware in QEMU, its links on the emulated UARTs: HIL.
+    """
+    launcher = None if target == "posix" else qemu_launcher(target, icount_shift=QEMU_SHIFT)
     scs = build(spec)
     cores = {}
     out = {}
@@ -32,12 +41,12 @@ def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transpo
             if ctl not in cores:
                 if transport == "mavlink":
                     cores[ctl] = build_firmware(spec, tempfile.mkdtemp(prefix=f"lqigdg_fw_{ctl}_"), numeric=numeric,
-                                                controller=ctl)  # fmt: skip
+                                                controller=ctl, target=target)  # fmt: skip
                 else:
                     cores[ctl] = build_core(spec, numeric, ctl)
             tick = None if on_step is None else (lambda f, n=name, c=ctl: on_step(n, c, f))
             if transport == "mavlink":
-                with MavlinkSitl(cores[ctl]) as sim:
+                with MavlinkSitl(cores[ctl], launcher=launcher, timeout=5.0 if launcher is None else 15.0) as sim:
                     tr = sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
             else:
                 tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
@@ -98,7 +107,7 @@ def _plot(name, res, path):
     plt.close(fig)
 
 
-def write_report(spec, results, out_dir):
+def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
     """PNG per scenario, metrics.json, and index.html; returns the HTML path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -115,8 +124,8 @@ def write_report(spec, results, out_dir):
     (out / "metrics.json").write_text(json.dumps(_clean(summary), indent=1, sort_keys=True) + "\n")
     html = out / "index.html"
     html.write_text(
-        "<!doctype html><html><head><meta charset='utf-8'><title>lqigdg SITL report</title></head><body>"
-        f"<h1>SITL report: rig {spec.name}</h1><p>spec sha256 {spec.hash}</p>"
-        f"<p>metrics: <a href='metrics.json'>metrics.json</a></p>" + "".join(rows) + "</body></html>\n"
+        f"<!doctype html><html><head><meta charset='utf-8'><title>lqigdg {title}</title></head><body>"
+        f"<h1>{title}: rig {spec.name}</h1><p>spec sha256 {spec.hash}</p>"
+        f"<p>metrics: <a href='metrics.json'>metrics.json</a></p>{extra_html}" + "".join(rows) + "</body></html>\n"
     )
     return html

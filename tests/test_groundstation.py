@@ -205,6 +205,7 @@ def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, 
         out, errs = gcs.communicate(timeout=30)
     assert gcs.returncode == 0, errs
     assert "packets received" in out and "ATTITUDE" in out and "event: armed" in out
+    assert "lost 0 " in out  # the firmware's ground-station messages have a sequence of their own
     assert "100.0%" in errs  # the progress bar completed
     pitch = np.rad2deg(rows[:, 2])
     t = rows[:, 0]

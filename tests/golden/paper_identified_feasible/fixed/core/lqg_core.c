@@ -16,7 +16,7 @@ void lqg_core_init(lqg_core_t *core)
 }
 
 /* Raw counts to measurement formats: the core's only unit conversion. */
-static void convert(const lqg_input_t *in, lqg_q_t z[LQG_N_MEAS])
+void lqg_core_convert(const lqg_input_t *in, lqg_q_t z[LQG_N_MEAS])
 {
     int i;
     for (i = 0; i < 3; ++i) {
@@ -34,7 +34,7 @@ void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out)
 {
     lqg_q_t z[LQG_N_MEAS], u_raw[3], u[3], e[3];
     lqg_mix_t mix;
-    convert(in, z);
+    lqg_core_convert(in, z);
     if (!core->ekf.aligned) {
         lqg_ekf_align(&core->ekf, z);
     } else {

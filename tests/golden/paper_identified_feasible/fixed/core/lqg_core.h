@@ -45,6 +45,8 @@ typedef struct {
 
 void lqg_core_init(lqg_core_t *core);
 void lqg_core_reset(lqg_core_t *core);
+/* Raw sensor counts to the estimator's measurement vector (formats in lqg_params.h). */
+void lqg_core_convert(const lqg_input_t *in, lqg_q_t z[LQG_N_MEAS]);
 void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out);
 
 #endif /* LQG_CORE_H */

@@ -1,0 +1,285 @@
+"""The live dashboard: a Bokeh server page over a :class:`~groundstation.backend.Backend`.
+
+Bokeh's JavaScript ships inside the ``bokeh`` wheel and the server serves it itself, so the
+page works offline. Every 100 ms each plot is streamed what arrived since the last refresh,
+reduced to min/max buckets of ``window / BUCKETS`` seconds so spikes stay visible (the store
+itself keeps every sample); a new page starts from the store's whole window.
+
+Models carry names (``src_att_roll_est``, ``btn_arm``, …) so tests and users' scripts can
+find them in the browser through ``Bokeh.documents[0].get_model_by_name``.
+"""
+
+import html
+import math
+import time
+
+import numpy as np
+from bokeh.application import Application
+from bokeh.application.handlers.function import FunctionHandler
+from bokeh.layouts import column, row
+from bokeh.models import (
+    Button,
+    ColumnDataSource,
+    Div,
+    Range1d,
+    Select,
+    Spinner,
+    TextInput,
+)
+from bokeh.plotting import figure
+from bokeh.server.server import Server
+
+from . import commands
+from .profiles import make_profile
+from .store import minmax_decimate
+
+__all__ = ["SOURCES", "serve"]
+
+UPDATE_MS = 100
+BUCKETS = 300
+AXES = ("roll", "pitch", "yaw")
+COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
+
+#: data source -> (store key, fields read); one source per key, its lines share the times
+SOURCES = {
+    "src_attitude": ("ATTITUDE", list(AXES)),
+    "src_setpoint": ("ATTITUDE_TARGET", ["q0", "q1", "q2", "q3"]),
+    "src_imu": ("HIGHRES_IMU", ["xgyro", "ygyro", "zgyro", "xacc", "yacc", "zacc"]),
+    "src_rotor": ("ACTUATOR_OUTPUT_STATUS", [f"actuator{i}" for i in range(4)]),
+    "src_integ": ("DEBUG_VECT.INTEG", ["x", "y", "z"]),
+}
+
+
+def _columns(name, v):
+    """The plotted columns of source ``name`` from the store's fields (degrees for angles)."""
+    if name == "src_attitude":
+        return {a: np.degrees(v[a]) for a in AXES}
+    if name == "src_setpoint":
+        eul = _quat_to_euler(v["q0"], v["q1"], v["q2"], v["q3"])
+        return {a: np.degrees(x) for a, x in zip(AXES, eul, strict=True)}
+    if name == "src_imu":
+        gyro = {f: np.degrees(v[f]) for f in ("xgyro", "ygyro", "zgyro")}
+        return {**gyro, **{f: v[f] for f in ("xacc", "yacc", "zacc")}}
+    return dict(v)
+
+
+#: plot -> (title, source, [(column, legend)])
+PLOTS = {
+    "gyro": ("gyro (°/s)", "src_imu", [("xgyro", "x"), ("ygyro", "y"), ("zgyro", "z")]),
+    "accel": ("accelerometer (m/s²)", "src_imu", [("xacc", "x"), ("yacc", "y"), ("zacc", "z")]),
+    "rotor": ("rotor commands (0..1)", "src_rotor", [(f"actuator{i}", f"rotor {i + 1}") for i in range(4)]),
+    "integ": ("integrator states", "src_integ", [("x", "roll"), ("y", "pitch"), ("z", "yaw")]),
+}
+
+
+def _quat_to_euler(q0, q1, q2, q3):
+    """ZYX Euler angles (rad) of unit quaternions, vectorised; the inverse of
+    :func:`groundstation.commands.euler_to_quaternion`."""
+    roll = np.arctan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2))
+    pitch = np.arcsin(np.clip(2 * (q0 * q2 - q3 * q1), -1, 1))
+    yaw = np.arctan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3))
+    return roll, pitch, yaw
+
+
+class _Page:
+    """One browser session's document."""
+
+    def __init__(self, backend, doc, window):
+        self.backend, self.doc, self.window = backend, doc, window
+        self.sources = {}
+        # one explicit x range, moved once per refresh: a shared auto-range would be recomputed
+        # over every line of every plot at each of the refresh's stream events
+        self.x_range = Range1d(0.0, window)
+        for name, (_, fields) in SOURCES.items():
+            cols = _columns(name, {f: np.array([]) for f in fields})
+            self.sources[name] = ColumnDataSource(data={"t": [], **{c: [] for c in cols}}, name=name)
+        att = [self._attitude_plot(i, a) for i, a in enumerate(AXES)]
+        other = [self._plot(*PLOTS[name]) for name in PLOTS]
+        plots = [att[0], other[0], att[1], other[1], att[2], other[2], other[3]]  # attitude left, the rest right
+        self.health = Div(name="health", width=360, height=300)
+        self.log = Div(name="events", width=360, height=240, styles={"overflow-y": "auto"})
+        self.lag = Div(name="lag", text="", width=360, height=20)
+        self.clock = ColumnDataSource(data={"wall": [0.0]}, name="src_clock")  # arrival time of the newest sample
+        grid = column(*[row(*plots[i : i + 2]) for i in range(0, len(plots), 2)])
+        doc.add_root(row(grid, column(self._controls(), self.health, self.lag, self.log)))
+        doc.add_root(self.clock)
+        doc.title = "lqigdg ground station"
+        self.seen, self.tick, self.t_end = {}, 0, {}
+        self.rollover = int(4 * BUCKETS + 2 * window / (UPDATE_MS / 1000))
+        doc.add_periodic_callback(self.update, UPDATE_MS)
+
+    # ---- layout -------------------------------------------------------------------------
+    def _figure(self, title):
+        return figure(title=title, width=520, height=200, x_range=self.x_range, tools="xpan,xwheel_zoom,reset,save",
+                      x_axis_label="vehicle time (s)")  # fmt: skip
+
+    def _attitude_plot(self, i, axis):
+        f = self._figure(f"{axis} (°): set-point and estimate")
+        f.step("t", axis, source=self.sources["src_setpoint"], color="black", legend_label="set-point", mode="after",
+               line_dash="dashed")  # fmt: skip
+        f.line("t", axis, source=self.sources["src_attitude"], color=COLORS[i], legend_label="estimate")
+        f.legend.location = "top_left"
+        return f
+
+    def _plot(self, title, source, lines):
+        f = self._figure(title)
+        for (col, label), color in zip(lines, COLORS, strict=False):
+            f.line("t", col, source=self.sources[source], color=color, legend_label=label)
+        f.legend.location = "top_left"
+        return f
+
+    def _controls(self):
+        b = self.backend
+        arm = Button(label="Arm", button_type="danger", name="btn_arm")
+        disarm = Button(label="Disarm", button_type="success", name="btn_disarm")
+        arm.on_click(lambda: b.submit("arm", lambda link: commands.arm(link, True) and None))
+        disarm.on_click(lambda: b.submit("disarm", lambda link: commands.arm(link, False) and None))
+        self.sp = {a: Spinner(title=f"{a} (°)", value=0.0, step=1.0, width=90, name=f"sp_{a}") for a in AXES}
+        send = Button(label="Send set-point", name="btn_setpoint")
+        send.on_click(self._send_setpoint)
+        self.profile = Select(title="profile", value="square", options=["step", "square", "sine", "chirp"],
+                              name="profile", width=100)  # fmt: skip
+        self.profile_axes = Select(title="axes", value="roll+pitch", options=["roll", "pitch", "yaw", "roll+pitch"],
+                                   name="profile_axes", width=100)  # fmt: skip
+        self.amplitude = Spinner(title="amplitude (°)", value=20.0, step=1.0, low=0.0, width=90, name="amplitude")
+        self.freq = Spinner(title="freq (Hz)", value=0.02, step=0.01, low=0.001, width=90, name="freq")
+        self.duration = Spinner(title="duration (s)", value=100.0, step=10.0, low=1.0, width=90, name="duration")
+        start = Button(label="Start profile", name="btn_profile_start")
+        stop = Button(label="Stop profile", name="btn_profile_stop")
+        start.on_click(self._start_profile)
+        stop.on_click(b.stop_profile)
+        self.param_name = TextInput(title="parameter", name="param_name", width=120)
+        self.param_value = TextInput(title="value", name="param_value", width=100)
+        pset = Button(label="Set", name="btn_param_set")
+        pset.on_click(self._set_param)
+        plist = Button(label="List parameters", name="btn_param_list")
+        plist.on_click(lambda: b.submit("parameters", _param_listing))
+        widgets = [row(arm, disarm), row(*self.sp.values()), send, row(self.profile, self.profile_axes),
+                   row(self.amplitude, self.freq, self.duration), row(start, stop),
+                   row(self.param_name, self.param_value), row(pset, plist)]  # fmt: skip
+        if b.replay:
+            for w in (arm, disarm, send, start, stop, pset, plist):
+                w.disabled = True
+        return column(Div(text="<b>replay</b>" if b.replay else "<b>commands</b>"), *widgets)
+
+    # ---- callbacks (Bokeh's thread; the link is only touched through the backend) --------
+    def _send_setpoint(self):
+        deg = [float(self.sp[a].value or 0.0) for a in AXES]
+        rad = [math.radians(v) for v in deg]
+        label = "set-point " + "/".join(f"{v:g}" for v in deg) + "°"
+        self.backend.submit(label, lambda link: _echoed_setpoint(link, rad))
+
+    def _start_profile(self):
+        try:
+            fn = make_profile(self.profile.value, axes=self.profile_axes.value,
+                              amplitude_deg=float(self.amplitude.value), freq=float(self.freq.value),
+                              duration=float(self.duration.value))  # fmt: skip
+        except (TypeError, ValueError) as e:
+            self.backend._note(f"profile: FAILED: {e}")
+            return
+        self.backend.start_profile(fn, self.duration.value, self.profile.value)
+
+    def _set_param(self):
+        name = (self.param_name.value or "").strip()
+        try:
+            value = float(self.param_value.value)
+        except ValueError:
+            self.backend._note(f"parameter {name}: FAILED: {self.param_value.value!r} is not a number")
+            return
+        self.backend.submit(f"parameter {name} = {value:g}", lambda link: _param_set(link, name, value))
+
+    # ---- the 100 ms refresh -------------------------------------------------------------
+    def update(self):
+        """Stream what arrived since the last refresh, in min/max buckets of ``window / BUCKETS`` s."""
+        store, width = self.backend.store, self.window / BUCKETS
+        for name, (key, fields) in SOURCES.items():
+            seen = self.seen.get(key)
+            if seen is None:  # a new page: what the store holds of the window, then only what is new
+                seen = max(0, store.count(key) - store.capacity)
+            n, t, v = store.since(key, fields, seen)
+            if n == seen or len(t) == 0:
+                continue
+            self.seen[key] = n
+            t = t / 1e6
+            self.t_end[key] = t[-1]
+            keep = t >= t[-1] - self.window
+            cols = _columns(name, {f: x[keep] for f, x in v.items()})
+            buckets = max(1, int(np.ceil((t[keep][-1] - t[keep][0]) / width)))
+            td, yd = minmax_decimate(t[keep], np.column_stack(list(cols.values())), buckets)
+            new = {"t": td, **{c: yd[:, j] for j, c in enumerate(cols)}}
+            self.sources[name].stream(new, rollover=self.rollover)
+        t_end = max(self.t_end.values(), default=None)
+        if t_end is not None and t_end != self.x_range.end:
+            self.x_range.update(start=max(0.0, t_end - self.window) if t_end > self.window else 0.0,
+                                end=max(t_end, self.window))  # fmt: skip
+        newest = store.arrived.get("ATTITUDE")
+        if newest is not None:
+            self.clock.data = {"wall": [newest]}
+        self.tick += 1
+        if self.tick % 10 == 0:  # text at 2 Hz, and only when it changed: each change re-lays out the page
+            if newest is not None:
+                _set_text(self.lag, f"display lag {1000 * (time.time() - newest):.0f} ms")
+            _set_text(self.health, _health_html(self.backend.health(), self.backend))
+            _set_text(self.log, "<br>".join(f"{time.strftime('%H:%M:%S', time.localtime(t))} {html.escape(str(text))}"
+                                            for t, text in self.backend.events()[-40:][::-1]))  # fmt: skip
+
+
+def _set_text(div, text):
+    if div.text != text:
+        div.text = text
+
+
+def _echoed_setpoint(link, rad):
+    echo = commands.set_attitude(link, *rad, wait_echo=True)
+    got = _quat_to_euler(*[np.float64(x) for x in echo.q])
+    return "echoed " + "/".join(f"{math.degrees(x):.1f}" for x in got) + "°"
+
+
+def _param_set(link, name, value):
+    return f"{commands.set_param(link, name, value):g} in force"
+
+
+def _param_listing(link):
+    params = commands.get_params(link)
+    return ", ".join(f"{k}={v:g}" for k, v in sorted(params.items()))
+
+
+def _health_html(h, backend):
+    age = "none yet" if h["heartbeat_age"] is None else f"{h['heartbeat_age']:.1f} s"
+    state = "<b style='color:#d62728'>LINK LOST</b>" if h["link_lost"] else "<b style='color:#2ca02c'>link ok</b>"
+    if backend.replay:
+        src = backend.source
+        state = f"<b>replay</b> ×{src.speed:g}" + (" (finished)" if src.done else "")
+    rates = "".join(f"<tr><td>{k}</td><td align=right>{v:.1f}</td></tr>" for k, v in sorted(h["rates"].items()))
+    return (f"{state}<br>heartbeat age {age}<br>received {h['received']}, sent {h['sent']}, lost {h['lost']}"
+            f"<table><tr><th>message</th><th>/s</th></tr>{rates}</table>")  # fmt: skip
+
+
+def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None):
+    """Serve the dashboard until interrupted (blocks; Ctrl-C returns).
+
+    Parameters
+    ----------
+    backend : Backend
+        Already started.
+    host, port : str, int
+        Where to listen; 127.0.0.1 unless the operator asks for more.
+    window : float
+        Seconds of history on the plots.
+    on_ready : callable, optional
+        Called with the page's URL once the server listens.
+    """
+    app = Application(FunctionHandler(lambda doc: _Page(backend, doc, window)))
+    origins = [f"{host}:{port}", f"localhost:{port}", f"127.0.0.1:{port}"]
+    if host in ("0.0.0.0", "::", ""):
+        origins = ["*"]
+    server = Server({"/": app}, address=host, port=port, allow_websocket_origin=origins, num_procs=1)
+    server.start()
+    if on_ready is not None:
+        on_ready(f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{port}/")
+    try:
+        server.io_loop.start()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()

@@ -1,0 +1,39 @@
+"""QEMU's Arm MPS2 boards as the HIL microcontroller.
+
+UART0 (the simulator link) connects to the simulator's TCP server, as the SITL firmware does;
+UART1 (the ground-station link) is a TCP server QEMU opens, and the boot waits until the
+ground station has connected, so nothing the firmware says is lost. With ``icount`` QEMU
+runs one instruction every 2**shift ns of virtual time: deterministic, and SysTick then
+counts instructions.
+"""
+
+import shutil
+
+from .targets import TARGETS
+
+__all__ = ["qemu_binary", "qemu_launcher"]
+
+
+def qemu_binary():
+    qemu = shutil.which("qemu-system-arm")
+    if qemu is None:
+        raise FileNotFoundError("qemu-system-arm not found: `make sysdeps` installs Debian's qemu-system-arm")
+    return qemu
+
+
+def qemu_launcher(target, *, icount_shift=None, extra=()):
+    """A ``launcher`` for :class:`hil.mavsim.MavlinkSitl` that boots ``target``'s ELF in QEMU."""
+    machine = TARGETS[target].qemu_machine
+    if machine is None:
+        raise ValueError(f"target {target} has no QEMU machine")
+    qemu = qemu_binary()
+
+    def launch(elf, sim_port, gcs_port):
+        argv = [qemu, "-M", machine, "-display", "none", "-monitor", "none", "-nodefaults", "-kernel", str(elf),
+                "-serial", f"tcp:127.0.0.1:{sim_port},nodelay=on",
+                "-serial", f"tcp:127.0.0.1:{gcs_port},server=on,wait=on,nodelay=on"]  # fmt: skip
+        if icount_shift is not None:
+            argv += ["-icount", f"shift={icount_shift},sleep=off"]
+        return argv + list(extra), f"tcp:127.0.0.1:{gcs_port}"
+
+    return launch

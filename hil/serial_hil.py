@@ -1,0 +1,124 @@
+"""HIL over one serial line: a real board (or QEMU on a pty) in real time.
+
+The board's one link carries both the simulator's and the ground station's traffic, as PX4's
+HIL over USB does. A router thread reads the line: HIL_ACTUATOR_CONTROLS go to the plant,
+everything else is forwarded as UDP datagrams to the ground station (``lqigdg gcs``,
+QGroundControl, MAVProxy), whose answers are written back to the line.
+"""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import queue
+import select
+import socket
+import threading
+import time
+
+import numpy as np
+import serial
+from pymavlink.dialects.v20 import common as mavlink2
+
+from .mavsim import LockstepError
+from .plant import Plant
+
+__all__ = ["SerialHil"]
+
+
+class SerialHil:
+    """A board on ``device`` at ``baud``, its ground-station traffic forwarded to ``gcs``.
+
+    Parameters
+    ----------
+    device : str
+        Serial device (``/dev/ttyACM0``, or a pty).
+    gcs : (host, port)
+        Where the board's telemetry goes; the ground station answers to our local port.
+    """
+
+    def __init__(self, device, baud=921600, gcs=("127.0.0.1", 14550), timeout=2.0):
+        try:
+            self.ser = serial.Serial(device, baud, timeout=0)
+        except (serial.SerialException, OSError) as e:
+            raise LockstepError(f"cannot open {device}: {e}") from None
+        self.device, self.timeout, self.gcs = device, timeout, gcs
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.udp.bind(("127.0.0.1", 0))
+        self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._controls = queue.Queue()
+        self._write_lock = threading.Lock()
+        self._stop = threading.Event()
+        self.forwarded = {"to_gcs": 0, "from_gcs": 0}
+        self._thread = threading.Thread(target=self._route, name="hil-router", daemon=True)
+        self._thread.start()
+
+    def _write(self, data):
+        with self._write_lock:
+            self.ser.write(data)
+
+    def _route(self):
+        fd = self.ser.fileno()
+        while not self._stop.is_set():
+            ready, _, _ = select.select([fd, self.udp], [], [], 0.05)
+            if fd in ready:
+                try:
+                    data = self.ser.read(4096)
+                except (serial.SerialException, OSError):
+                    return
+                for m in self._parser.parse_buffer(data) or []:
+                    if m.get_type() == "HIL_ACTUATOR_CONTROLS":
+                        self._controls.put(m)
+                    elif m.get_type() != "BAD_DATA":
+                        self.udp.sendto(m.get_msgbuf(), self.gcs)
+                        self.forwarded["to_gcs"] += 1
+            if self.udp in ready:
+                data, _ = self.udp.recvfrom(4096)
+                self._write(data)
+                self.forwarded["from_gcs"] += 1
+
+    def step(self, time_usec, gyro, accel, mag):
+        """Send one HIL_SENSOR and wait for the HIL_ACTUATOR_CONTROLS that answers it."""
+        msg = mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
+                                                  *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
+        self._write(msg.pack(self.mav_sim))
+        deadline = time.monotonic() + self.timeout
+        while True:
+            try:
+                m = self._controls.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                raise LockstepError(f"no HIL_ACTUATOR_CONTROLS from {self.device} for time_usec {time_usec}") from None
+            if m.time_usec == int(time_usec):
+                return np.array(m.controls[:4], dtype=float)
+
+    def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
+        """Fly paced to the wall clock; returns the plant's true ``[t, φ, θ, ψ]`` rows and the worst lag (s)."""
+        plant = Plant(spec, plant_opts, x0)
+        s = spec.sensors
+        t0 = time.monotonic()
+        rows, worst = [], 0.0
+        for _ in range(round(duration / spec.control.Ts)):
+            gy, ac, mg, _ = plant.sensors()
+            cmd = self.step(round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution,
+                            mg * s.mag.resolution)  # fmt: skip
+            plant.step(cmd)
+            rows.append([plant.t, *plant.x[3:6]])
+            lag = t0 + plant.t - time.monotonic()
+            worst = max(worst, -lag)
+            if lag > 0:
+                time.sleep(lag)
+        return np.array(rows), worst
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.ser.close()
+        self.udp.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

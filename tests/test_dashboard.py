@@ -1,0 +1,185 @@
+"""The browser dashboard in a real browser: Debian's Chromium driven by Playwright, against the
+SITL firmware flying in real time (`lqigdg sitl --live`) and a `lqigdg gcs --web` process."""
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hil.mavsim import _free_port
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run", "--disable-quic"]  # fmt: skip
+
+
+def _cli(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "codegen.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)  # fmt: skip
+
+
+def _wait_listening(port, proc, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"exited early: {proc.stderr.read()}")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+            return
+        except OSError:
+            time.sleep(0.1)
+    raise AssertionError(f"nothing listens on {port}")
+
+
+def _listen_addresses(port):
+    """Local addresses with a TCP socket listening on ``port`` (from /proc/net/tcp{,6})."""
+    out = set()
+    for path in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(path) as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                addr, p = local.split(":")
+                if state == "0A" and int(p, 16) == port:
+                    out.add(addr)
+    return out
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def _model(page, name, expr="d.t.length"):
+    return page.evaluate(f"() => {{ const d = Bokeh.documents[0].get_model_by_name('{name}').data; return {expr}; }}")
+
+
+def _open(browser, url):
+    page = browser.new_page(viewport={"width": 1500, "height": 1000})
+    page.goto(url)
+    page.wait_for_function(
+        "() => window.Bokeh && Bokeh.documents.length > 0 && "
+        "Bokeh.documents[0].get_model_by_name('src_attitude').data.t.length > 0",
+        timeout=20000,
+    )
+    return page
+
+
+def _div(page, name):
+    return page.evaluate(f"() => Bokeh.documents[0].get_model_by_name('{name}').text")
+
+
+def _stop(proc):
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.fixture(scope="module")
+def live_session(browser, tmp_path_factory):
+    """An operator at the page: arms, sends pitch 10°, edits a parameter; the SITL flies it."""
+    tmp = tmp_path_factory.mktemp("dash")
+    gcs_port, web_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
+    tlog = tmp / "session.tlog"
+    sitl = _cli("sitl", "configs/default.toml", "--live", "16", "--gcs", f"127.0.0.1:{gcs_port}")
+    gcs = _cli("gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}", "--web", f"127.0.0.1:{web_port}", "--log", str(tlog))
+    obs = {}
+    try:
+        _wait_listening(web_port, gcs)
+        obs["listen"] = _listen_addresses(web_port)
+        page = _open(browser, f"http://127.0.0.1:{web_port}/")
+        t_a = _model(page, "src_attitude", "d.t[d.t.length - 1]")
+        time.sleep(1.0)
+        obs["advance"] = (t_a, _model(page, "src_attitude", "d.t[d.t.length - 1]"))
+        obs["imu_points"] = _model(page, "src_imu")
+        page.get_by_role("button", name="Arm", exact=True).click()
+        page.get_by_label("pitch (°)").fill("10")
+        page.get_by_role("button", name="Send set-point").click()
+        page.get_by_label("parameter").fill("SR_SERVO")
+        page.get_by_label("value").fill("20")
+        page.get_by_role("button", name="Set", exact=True).click()
+        time.sleep(0.5)
+        page.get_by_label("value").fill("1e9")  # out of range: the firmware refuses it
+        page.get_by_role("button", name="Set", exact=True).click()
+        page.wait_for_function(
+            "() => { const d = Bokeh.documents[0].get_model_by_name('src_attitude').data;"
+            " return d.pitch[d.pitch.length - 1] > 9.0; }",
+            timeout=10000,
+        )
+        ages = []  # how old the newest plotted sample is, seen from the browser, once the page has settled
+        for _ in range(15):
+            ages.append(_model(page, "src_clock", "Date.now() / 1000 - d.wall[0]"))
+            time.sleep(0.2)
+        obs["ages"] = ages
+        obs["pitch_page"] = _model(page, "src_attitude", "d.pitch[d.pitch.length - 1]")
+        obs["setpoint_page"] = _model(page, "src_setpoint", "d.pitch[d.pitch.length - 1]")
+        obs["events"] = _div(page, "events")
+        obs["lag"] = _div(page, "lag")
+        obs["health"] = _div(page, "health")
+        page.screenshot(path=str(tmp / "dashboard.png"), full_page=True)
+        if os.environ.get("LQIGDG_SCREENSHOT"):
+            shutil.copy(tmp / "dashboard.png", os.environ["LQIGDG_SCREENSHOT"])
+        out, err = sitl.communicate(timeout=40)
+        obs["sitl"] = (sitl.returncode, out, err)
+    finally:
+        _stop(sitl)
+        _stop(gcs)
+    obs["tlog"] = tlog
+    return obs
+
+
+def test_page_binds_to_localhost_and_its_plots_advance(live_session):
+    assert live_session["listen"] == {"0100007F"}  # 127.0.0.1 only
+    t_a, t_b = live_session["advance"]
+    assert t_b > t_a + 0.5  # vehicle seconds advanced on the page within 1 s
+    assert live_session["imu_points"] > 10
+    # about 100 ms: half a refresh period, half a message period and the transit (~90 ms on an idle
+    # machine); the bound leaves room for the CI machine's load
+    assert np.median(live_session["ages"]) < 0.2
+
+
+def test_a_setpoint_from_the_page_reaches_the_firmware_and_the_rig_follows(live_session):
+    rc, out, err = live_session["sitl"]
+    assert rc == 0, err
+    assert "echoed 0.0/10.0/0.0°" in live_session["events"]
+    assert abs(live_session["setpoint_page"] - 10.0) < 0.05  # the firmware's ATTITUDE_TARGET, plotted
+    assert abs(live_session["pitch_page"] - 10.0) < 1.0  # its estimate, plotted
+    true_pitch = float(out.split("pitch ")[1].split("°")[0])  # the plant's true attitude at the end
+    assert abs(true_pitch - 10.0) < 0.5
+
+
+def test_parameters_from_the_page_are_verified_and_refusals_shown(live_session):
+    ev = live_session["events"]
+    assert "parameter SR_SERVO = 20: 20 in force" in ev
+    assert "parameter SR_SERVO = 1e+09: FAILED" in ev and "remains in force" in ev
+    assert "link ok" in live_session["health"] and "lost 0" in live_session["health"]
+
+
+def test_the_session_tlog_replays_into_the_dashboard(live_session, browser):
+    web_port = _free_port(socket.SOCK_STREAM)
+    gcs = _cli("gcs", "--replay", str(live_session["tlog"]), "--speed", "4", "--web", f"127.0.0.1:{web_port}")
+    try:
+        _wait_listening(web_port, gcs)
+        page = _open(browser, f"http://127.0.0.1:{web_port}/")
+        page.wait_for_function(
+            "() => Bokeh.documents[0].get_model_by_name('health').text.includes('finished')", timeout=20000
+        )
+        peak_sp = _model(page, "src_setpoint", "Math.max(...d.pitch)")
+        assert abs(peak_sp - 10.0) < 0.05
+        assert _model(page, "src_attitude", "d.pitch[d.pitch.length - 1]") > 9.0
+        assert page.get_by_role("button", name="Arm", exact=True).is_disabled()
+    finally:
+        _stop(gcs)

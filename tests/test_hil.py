@@ -1,0 +1,127 @@
+"""HIL on QEMU's emulated Cortex-M3 (mps2-an385) and Cortex-M4 (mps2-an386): the cross-compiled
+firmware flies over its emulated UARTs, replays bit-exactly against the host build, and is
+profiled instruction by instruction; the serial budget is checked against hand counts."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hil.budget import BudgetError, Stream, check_budget, firmware_streams, frame_bytes, serial_budget
+from hil.firmware import build_firmware
+from hil.mavsim import MavlinkSitl
+from hil.plant import PlantOptions
+from hil.profile import PARTS, profile
+from hil.qemu import qemu_launcher
+
+pytestmark = pytest.mark.cross
+
+
+def test_frame_sizes_are_mavlink2_header_payload_and_crc():
+    # payload lengths from the MAVLink common.xml definitions (with extensions)
+    assert frame_bytes("HEARTBEAT") == 10 + 9 + 2
+    assert frame_bytes("ATTITUDE") == 10 + 28 + 2
+    assert frame_bytes("HIL_SENSOR") == 10 + 65 + 2
+    assert frame_bytes("HIL_ACTUATOR_CONTROLS") == 10 + 81 + 2
+    assert frame_bytes("HEARTBEAT", signed=True) == 21 + 13
+
+
+def test_budget_sums_each_direction_and_names_what_does_not_fit(default_spec):
+    streams = [Stream("sim", "up", "HIL_SENSOR", 250.0), Stream("sim", "down", "HIL_ACTUATOR_CONTROLS", 250.0),
+               Stream("gcs", "down", "ATTITUDE", 50.0)]  # fmt: skip
+    b = serial_budget(streams, baud=921600, links=2)
+    assert b[("sim", "up")]["bytes_per_s"] == 77 * 250 and b[("gcs", "down")]["bytes_per_s"] == 40 * 50
+    assert b[("sim", "up")]["capacity"] == pytest.approx(92160 * 0.8)
+    shared = serial_budget(streams, baud=921600, links=1)
+    assert shared[("shared", "down")]["bytes_per_s"] == 93 * 250 + 40 * 50
+    check_budget(serial_budget(firmware_streams(default_spec), baud=921600))  # the default rig fits
+    with pytest.raises(BudgetError, match=r"sim link down: .*HIL_ACTUATOR_CONTROLS"):
+        check_budget(serial_budget(firmware_streams(default_spec), baud=115200))
+
+
+def test_hil_cli_refuses_a_budget_that_does_not_fit():
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--target",
+                        "qemu-mps2-an385", "--baud", "57600"], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 2 and "serial budget exceeded" in r.stderr and "DOES NOT FIT" in r.stderr
+
+
+@pytest.mark.parametrize(("target", "numeric"), [("qemu-mps2-an385", "fixed"), ("qemu-mps2-an386", "float")])
+def test_hil_level_scenario_passes_on_the_emulated_mcu(target, numeric, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--target", target,
+                        "--numeric", numeric, "--scenario", "level", "--out", str(tmp_path), "--json"],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = json.loads(r.stdout)["level"]
+    assert m["passed"] and not m["failures"]
+    assert (tmp_path / "index.html").read_text().count(target) >= 1
+
+
+@pytest.mark.parametrize(("numeric", "target"), [("fixed", "qemu-mps2-an385"), ("float", "qemu-mps2-an386")])
+def test_a_recorded_sensor_sequence_gives_identical_outputs_on_host_and_qemu(default_spec, tmp_path, numeric, target):
+    host = build_firmware(default_spec, tmp_path / "host", numeric=numeric)
+    mcu = build_firmware(default_spec, tmp_path / "mcu", numeric=numeric, target=target)
+    with MavlinkSitl(host) as sim:
+        sim.record = []
+        flown = sim.run(default_spec, 2.0, lambda t: np.array([0.1 if t > 1 else 0.0, 0.05, 0.0]), PlantOptions(seed=3))
+        recorded = sim.record
+    setpoints = {0: (0.0, 0.05, 0.0), 250: (0.1, 0.05, 0.0)}
+    with MavlinkSitl(host) as sim:
+        on_host = sim.replay(recorded, setpoints)
+    with MavlinkSitl(mcu, launcher=qemu_launcher(target, icount_shift=6), timeout=15) as sim:
+        on_mcu = sim.replay(recorded, setpoints)
+    assert len(recorded) == 500 and np.array_equal(on_host, flown.rotor)  # the replay reproduces the flight
+    assert np.ptp(on_host[:, 0]) > 0.01  # the commands move: the comparison is not of constants
+    np.testing.assert_array_equal(on_mcu, on_host)
+
+
+def test_profile_counts_instructions_with_a_known_answer(default_spec):
+    r = profile(default_spec, "qemu-mps2-an385", "fixed", steps=100)
+    assert r["nop1000"] == pytest.approx(1002.0, abs=0.5)  # BL + 1000 NOP + BX LR
+    ins = r["instructions"]
+    parts = sum(ins[p] for p in ("convert", "ekf_predict", "ekf_update", "control_law", "mixer", "integrator"))
+    assert parts == pytest.approx(ins["core_step"], rel=0.03)  # the parts add up to the whole step
+    assert all(ins[p] > 0 for p in PARTS)
+    assert r["sizes"]["flash"] < 64 * 1024 and r["sizes"]["ram"] < 16 * 1024
+
+
+def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(default_spec, tmp_path):
+    """`lqigdg hil --port` against a one-link build on QEMU's UART0 exposed as a pty (a real
+    serial line), while `lqigdg gcs --no-web` commands a pitch step through the forwarded link."""
+    import re
+    import socket
+
+    from hil.mavsim import _free_port
+    from hil.qemu import qemu_binary
+
+    elf = build_firmware(default_spec, tmp_path / "fw", target="qemu-mps2-an385", links=1)
+    qemu = subprocess.Popen([qemu_binary(), "-M", "mps2-an385", "-display", "none", "-monitor", "none", "-nodefaults",
+                             "-kernel", str(elf), "-serial", "pty", "-icount", "shift=6,sleep=off"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    gcs = None
+    try:
+        line = ""
+        while "/dev/pts" not in line:
+            line = qemu.stdout.readline()
+            assert line, "QEMU printed no pty"
+        pty = re.search(r"(/dev/pts/\d+)", line).group(1)
+        port = _free_port(socket.SOCK_DGRAM)
+        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
+                                f"udpin:127.0.0.1:{port}", "--profile", "step", "--axes", "pitch", "--amplitude", "10",
+                                "--duration", "6", "--arm"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        hil = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--port", pty,
+                              "--duration", "6", "--gcs", f"127.0.0.1:{port}"],
+                             capture_output=True, text=True, timeout=60)  # fmt: skip
+        out, _ = gcs.communicate(timeout=30)
+    finally:
+        qemu.kill()
+        qemu.wait()
+        if gcs is not None and gcs.poll() is None:
+            gcs.kill()
+    assert hil.returncode == 0, hil.stderr
+    assert "shared down" in hil.stderr  # the one-link budget was checked
+    pitch = float(hil.stdout.split("pitch ")[1].split("°")[0])
+    assert abs(pitch - 10.0) < 1.0  # the step commanded by the ground station, flown on the emulated board
+    assert "event: armed" in out and "lost 0 " in out
