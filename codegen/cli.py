@@ -57,7 +57,8 @@ def _cmd_sitl(args):
         for f in res["failures"]:
             print(f"      {f}", file=sys.stderr)
 
-    results = run_scenarios(spec, names, args.numeric, progress=progress, transport=args.transport, on_step=bar)
+    results = run_scenarios(spec, names, args.numeric, progress=progress, transport=args.transport, on_step=bar,
+                            signing_key=_key(args))  # fmt: skip
     html = write_report(spec, results, args.out)
     failed = [n for n, r in results.items() if r["failures"]]
     if args.json:
@@ -66,6 +67,18 @@ def _cmd_sitl(args):
         print(f"report: {html}")
         print(f"{len(names) - len(failed)} passed, {len(failed)} failed")
     return 1 if failed else 0
+
+
+def _key(args):
+    from .signing import load_key
+
+    return load_key(getattr(args, "key_file", None), getattr(args, "passphrase", None))
+
+
+def _signing_args(parser):
+    g = parser.add_argument_group("MAVLink 2 signing")
+    g.add_argument("--key-file", default=None, help="32-byte key (raw, or 64 hex digits)")
+    g.add_argument("--passphrase", default=None, help="hashed with SHA-256, as QGroundControl and MAVProxy do")
 
 
 def _cmd_hil(args):
@@ -113,7 +126,8 @@ def _cmd_hil(args):
             print(f"      {f}", file=sys.stderr)
 
     try:
-        results = run_scenarios(spec, names, args.numeric, progress=progress, on_step=bar, target=args.target)
+        results = run_scenarios(spec, names, args.numeric, progress=progress, on_step=bar, target=args.target,
+                                signing_key=_key(args))  # fmt: skip
     except FileNotFoundError as e:
         raise LqigdgError(f"hil: {e}") from None
     extra = f"<p>target {args.target}, {args.numeric} build</p><pre>{_html.escape(table)}</pre>"
@@ -155,7 +169,7 @@ def _hil_build(spec, args):
     from hil.firmware import build_firmware
 
     try:
-        elf = build_firmware(spec, args.build, numeric=args.numeric, target=args.target)
+        elf = build_firmware(spec, args.build, numeric=args.numeric, target=args.target, signing_key=_key(args))
     except (RuntimeError, ValueError) as e:
         raise LqigdgError(f"hil: {e}") from None
     print(f"built {elf} and {elf.with_suffix('.bin')}")
@@ -179,7 +193,7 @@ def _sitl_live(spec, args):
         raise LqigdgError(f"sitl: --gcs wants HOST:PORT, got {args.gcs!r}")
     if not args.live > 0:
         raise LqigdgError(f"sitl: --live wants a positive duration, got {args.live:g}")
-    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_live_"), numeric=args.numeric)
+    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_live_"), numeric=args.numeric, signing_key=_key(args))
     try:
         with MavlinkSitl(exe, gcs_host=host, gcs_port=int(port), own_gcs=False) as sim:
             print(f"SITL in real time for {args.live:g} s; firmware telemetry to udp {host}:{port} "
@@ -209,7 +223,8 @@ def _cmd_gcs(args):
         print(f"lqigdg: warning: the dashboard listens on {host}: anyone who reaches it can command the rig",
               file=sys.stderr)  # fmt: skip
     try:
-        source = open_source(args.connect, baud=args.baud, log=args.log, replay=args.replay, speed=args.speed)
+        source = open_source(args.connect, baud=args.baud, log=args.log, replay=args.replay, speed=args.speed,
+                             signing_key=_key(args))  # fmt: skip
     except (OSError, ValueError) as e:
         raise LqigdgError(f"gcs: {e}") from None
     backend = Backend(source).start()
@@ -242,7 +257,7 @@ def _gcs_headless(args):
         raise LqigdgError(f"gcs: --profile: {e}") from None
     try:
         return run_headless(args.connect, baud=args.baud, log=args.log, profile=profile, duration=args.duration,
-                            arm=args.arm)  # fmt: skip
+                            arm=args.arm, signing_key=_key(args))  # fmt: skip
     except OSError as e:
         raise LqigdgError(f"gcs: {e}") from None
 
@@ -299,6 +314,7 @@ def build_parser():
                    help="no scenario: fly in real time for a ground station (lqigdg gcs) to command")  # fmt: skip
     s.add_argument("--gcs", default="127.0.0.1:14550", help="with --live: where the firmware sends its telemetry")
     s.add_argument("--seed", type=int, default=1, help="with --live: the plant's noise seed")
+    _signing_args(s)
     s.set_defaults(func=_cmd_sitl)
     h = sub.add_parser("hil", help="HIL: the cross-compiled firmware on QEMU's Cortex-M, or a board on a serial port")
     h.add_argument("config", help="rig spec (TOML) with a [codegen] table")
@@ -315,6 +331,7 @@ def build_parser():
     h.add_argument("--duration", type=float, default=60.0, help="with --port: seconds to fly")
     h.add_argument("--gcs", default="127.0.0.1:14550", help="with --port: where the board's telemetry is forwarded")
     h.add_argument("--budget", action="store_true", help="print the serial budget and exit")
+    _signing_args(h)
     h.set_defaults(func=_cmd_hil)
     c = sub.add_parser("gcs", help="ground station: connect, record, play set-point profiles")
     c.add_argument(
@@ -333,6 +350,7 @@ def build_parser():
     c.add_argument("--freq", type=float, default=0.02, help="Hz (square, sine; chirp start)")
     c.add_argument("--duration", type=float, default=10.0, help="seconds")
     c.add_argument("--arm", action="store_true", help="arm before the profile, disarm after")
+    _signing_args(c)
     c.set_defaults(func=_cmd_gcs)
     i = sub.add_parser("identify", help="identify rho from logged runs (staged trust-region reflective LSQ)")
     i.add_argument(

@@ -32,4 +32,16 @@ def parameters(spec):
         Param("SR_ATTITUDE", "Hz", 0.0, rate, 50.0, "ATTITUDE and ATTITUDE_TARGET stream rate (0: off)"),
         Param("SR_IMU", "Hz", 0.0, rate, 50.0, "HIGHRES_IMU stream rate (0: off)"),
         Param("SR_SERVO", "Hz", 0.0, rate, 10.0, "SERVO_OUTPUT_RAW stream rate (0: off)"),
+        Param("FS_GCS_T", "s", 0.0, 60.0, 5.0, "ground-station heartbeat lost this long: level hold (0: off)"),
+        Param("FS_DISARM_T", "s", 0.0, 60.0, 5.0, "then, still lost this much longer: disarm"),
+        Param("FS_SENS_T", "s", 0.05, 5.0, 0.5, "no valid sensor sample this long (board clock): rotors idle"),
+        Param(
+            "FS_EKF_REJ",
+            "1/step",
+            0.0,
+            9.0,
+            3.0,
+            "mean innovations rejected per step (0.5 s) above which the "
+            "estimator counts as diverged: rotors idle (0: off)",
+        ),
     ]

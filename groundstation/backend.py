@@ -189,8 +189,8 @@ class Backend:
         self.source.close()
 
 
-def open_source(connect=None, *, baud=921600, log=None, replay=None, speed=1.0):
+def open_source(connect=None, *, baud=921600, log=None, replay=None, speed=1.0, signing_key=None):
     """A :class:`Link` to ``connect``, or a :class:`Replay` of ``replay``."""
     if replay is not None:
         return Replay(replay, speed=speed)
-    return Link(connect, baud=baud, tlog=log)
+    return Link(connect, baud=baud, tlog=log, signing_key=signing_key)

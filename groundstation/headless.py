@@ -16,10 +16,10 @@ def _bar(frac, width=30):
 
 
 def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
-                 out=sys.stdout, err=sys.stderr):  # fmt: skip
+                 out=sys.stdout, err=sys.stderr, signing_key=None):  # fmt: skip
     """Run for ``duration`` s; returns an exit status (0 ok, 1 link lost or a command refused)."""
     status = 0
-    with Link(device, baud=baud, tlog=log) as link:
+    with Link(device, baud=baud, tlog=log, signing_key=signing_key) as link:
         try:
             link.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() != 190, timeout=10.0)
         except commands.LinkLostError:
@@ -27,7 +27,11 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
             return 1
         print(f"vehicle {link.target[0]}/{link.target[1]} on {device}", file=err)
         if arm:
-            commands.arm(link, True)
+            try:
+                commands.arm(link, True)
+            except (commands.CommandRefusedError, commands.LinkLostError) as e:
+                print(f"arm failed: {e}", file=err)
+                return 1
         t0 = time.monotonic()
         period, next_sp, last = 1.0 / rate, t0, None
         next_bar = t0
@@ -53,6 +57,8 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
         now = time.monotonic()
         s = link.stats
         print(f"packets received {s.received}, sent {s.sent}, lost {s.lost} (from sequence numbers)", file=out)
+        if signing_key is not None:
+            print(f"dropped for a missing or wrong signature: {s.bad_signature}", file=out)
         for k, v in sorted(s.rates(now).items()):
             print(f"  {k:<22} {v:8.1f} /s", file=out)
         att = link.store.latest.get("ATTITUDE")

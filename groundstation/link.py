@@ -40,6 +40,7 @@ class LinkStats:
     received: int = 0
     sent: int = 0
     lost: int = 0
+    bad_signature: int = 0  #: messages dropped for a missing or wrong signature
     per_type: dict = field(default_factory=dict)  #: type -> count
     first_time: float | None = None
     last_heartbeat: float | None = None
@@ -75,9 +76,13 @@ class Link:
         For serial devices.
     tlog : path, optional
         Record every packet received and sent.
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key: everything sent is signed, and received messages that
+        are unsigned or wrongly signed are dropped (counted in ``stats.bad_signature``).
     """
 
-    def __init__(self, device, *, baud=921600, tlog=None, source_system=255, source_component=190, store=None):
+    def __init__(self, device, *, baud=921600, tlog=None, source_system=255, source_component=190, store=None,
+                 signing_key=None):  # fmt: skip
         self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=source_system,
                                                source_component=source_component, dialect="common",
                                                autoreconnect=True)  # fmt: skip
@@ -100,6 +105,10 @@ class Link:
                 raise OSError(f"cannot open the telemetry log {tlog}: {e.strerror}") from None
         # record what we send: pymavlink calls this hook with each packed buffer
         self.mav.set_send_callback(self._on_send)
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError("the signing key must be 32 bytes")
+            self.conn.setup_signing(bytes(signing_key), sign_outgoing=True, allow_unsigned_callback=None)
 
     # ---- recording ----------------------------------------------------------------------
     def _record(self, raw):
@@ -118,6 +127,8 @@ class Link:
     def _handle(self, msg):
         now = time.monotonic()
         if msg.get_type() == "BAD_DATA":
+            if "signature" in str(getattr(msg, "reason", "")).lower():
+                self.stats.bad_signature += 1
             return
         self._record(msg.get_msgbuf())
         self.stats.count(msg, now)

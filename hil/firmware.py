@@ -43,7 +43,7 @@ def mavlink_headers(out):
 
 
 def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", cc=None, extra_cflags=(), target="posix",
-                   links=None, image="flight", steps=2000):  # fmt: skip
+                   links=None, image="flight", steps=2000, signing_key=None):  # fmt: skip
     """Render, generate and compile the firmware for ``target``; returns the executable (or ELF).
 
     Parameters
@@ -53,10 +53,15 @@ def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", cc=None
         ``qemu-mps2-an386``, ``nucleo-f401re``.
     links : int, optional
         Override the target's link count (1: simulator and ground station share one link).
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key (:func:`codegen.signing.load_key`): the firmware signs what
+        it sends the ground station and refuses unsigned or wrongly signed commands.
     image : str
         ``flight`` (the flight controller) or ``profile`` (times the control step's parts over
         ``steps`` steps and prints the board ticks; bare-metal targets only).
     """
+    if signing_key is not None and len(bytes(signing_key)) != 32:
+        raise ValueError("the signing key must be 32 bytes")
     if image not in ("flight", "profile"):
         raise ValueError(f"unknown image {image!r}: flight or profile")
     if target not in TARGETS:
@@ -82,7 +87,10 @@ def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", cc=None
         "acc_lsb": repr(s.accel.resolution),
         "mag_lsb": repr(s.mag.resolution),
         "links": links,
+        "signing_key": None if signing_key is None else list(bytes(signing_key)),
+        "Ts": repr(spec.control.Ts),
         "tick_hz": tg.tick_hz,
+        "clock_real": tg.clock_real,
         "tick_source": tg.tick_source,
         "board": tg.name,
         "baud": tg.baud,

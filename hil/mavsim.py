@@ -13,6 +13,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink
 
 import socket
 import subprocess
+import tempfile
 import time
 
 import numpy as np
@@ -49,7 +50,7 @@ def _wait_listening(port, proc, timeout):
                 if any(ln.split()[1].endswith(want) and ln.split()[3] == "0A" for ln in f.readlines()[1:]):
                     return
         if proc.poll() is not None:
-            raise LockstepError(f"the firmware's process exited: {proc.stderr.read().decode(errors='replace')}")
+            raise LockstepError("the firmware's process exited before opening its ground-station port")
         time.sleep(0.02)
     raise LockstepError(f"nothing listens on the ground-station port {port}")
 
@@ -66,7 +67,8 @@ class MavlinkSitl:
     """
 
     def __init__(self, exe, *, sim_port=None, gcs_port=None, gcs_host="127.0.0.1", timeout=5.0, tlog=None,
-                 own_gcs=True, launcher=None):  # fmt: skip
+                 own_gcs=True, launcher=None, signing_key=None):  # fmt: skip
+        self.signing_key = signing_key
         self.timeout = timeout
         self.sim_port = sim_port or _free_port(socket.SOCK_STREAM)
         self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -86,7 +88,8 @@ class MavlinkSitl:
         if own_gcs and listen_first:
             # the ground-station side is the ground-station library: one code path for scripts and people
             self._open_gcs(gcs_device, tlog)
-        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        self._errlog = tempfile.TemporaryFile()  # the firmware's stderr, kept for :meth:`stderr` (a pipe could fill)
+        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=self._errlog)
         try:
             if own_gcs and not listen_first:
                 _wait_listening(self.gcs_port, self.proc, timeout)
@@ -106,7 +109,7 @@ class MavlinkSitl:
             raise
 
     def _open_gcs(self, device, tlog):
-        self.link = Link(device, tlog=tlog)
+        self.link = Link(device, tlog=tlog, signing_key=self.signing_key)
         self.link.listeners.append(self.telemetry.append)
 
     # ---- links --------------------------------------------------------------------------
@@ -162,6 +165,10 @@ class MavlinkSitl:
                 getattr(self, s).close()
         if hasattr(self, "link"):
             self.link.close()
+        try:  # the firmware ends by itself when the simulator link closes (sanitizers report then)
+            self.proc.wait(timeout=1.0)
+        except subprocess.TimeoutExpired:
+            pass
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -169,6 +176,11 @@ class MavlinkSitl:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+
+    def stderr(self):
+        """What the firmware process wrote to stderr so far (sanitizer reports, for one)."""
+        self._errlog.seek(0)
+        return self._errlog.read().decode(errors="replace")
 
     def __enter__(self):
         return self
@@ -199,6 +211,14 @@ class MavlinkSitl:
                 time.sleep(lag)
         return np.array(rows)
 
+    def firmware_gcs_port(self):
+        """The UDP port the firmware's ground-station socket sends from (and listens on)."""
+        return next(iter(self.link.conn.clients))[1]
+
+    def gcs_heartbeat(self):
+        """A ground-station HEARTBEAT now: in lockstep the link's 1 Hz wall-clock beat is not 1 Hz of firmware time."""
+        self.link.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
     def replay(self, sensors, setpoints):
         """Arm, then send recorded HIL_SENSOR rows; ``setpoints`` maps a row index to (φ, θ, ψ).
 
@@ -207,6 +227,8 @@ class MavlinkSitl:
         self.arm(True)
         out = []
         for k, row in enumerate(sensors):
+            if k % 250 == 0:
+                self.gcs_heartbeat()
             if k in setpoints:
                 self.set_attitude(*setpoints[k])
             out.append(self.step(*row))
@@ -228,6 +250,8 @@ class MavlinkSitl:
             if last_ref is None or np.any(ref != last_ref):
                 self.set_attitude(*ref)
                 last_ref = ref
+            if k % round(1.0 / Ts) == 0:  # the ground station's heartbeat, at 1 Hz of simulated time
+                self.gcs_heartbeat()
             cmd = self._exchange(plant)
             if on_progress is not None and k % 250 == 0:
                 on_progress(k * Ts / duration)

@@ -24,7 +24,7 @@ QEMU_SHIFT = 6  # -icount: deterministic virtual time, one instruction per 64 ns
 
 
 def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transport="mavlink", on_step=None,
-                  target="posix"):  # fmt: skip
+                  target="posix", signing_key=None):  # fmt: skip
     """Run ``names``; returns ``{name: {"scenario", "traces", "metrics", "failures"}}``.
 
     ``target`` other than ``posix`` (a QEMU board of :data:`hil.targets.TARGETS`) runs the
@@ -41,12 +41,13 @@ def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transpo
             if ctl not in cores:
                 if transport == "mavlink":
                     cores[ctl] = build_firmware(spec, tempfile.mkdtemp(prefix=f"lqigdg_fw_{ctl}_"), numeric=numeric,
-                                                controller=ctl, target=target)  # fmt: skip
+                                                controller=ctl, target=target, signing_key=signing_key)  # fmt: skip
                 else:
                     cores[ctl] = build_core(spec, numeric, ctl)
             tick = None if on_step is None else (lambda f, n=name, c=ctl: on_step(n, c, f))
             if transport == "mavlink":
-                with MavlinkSitl(cores[ctl], launcher=launcher, timeout=5.0 if launcher is None else 15.0) as sim:
+                with MavlinkSitl(cores[ctl], launcher=launcher, timeout=5.0 if launcher is None else 15.0,
+                                 signing_key=signing_key) as sim:  # fmt: skip
                     tr = sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
             else:
                 tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)

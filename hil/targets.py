@@ -31,6 +31,7 @@ class Target:
     memory: dict = field(default_factory=dict)  #: flash/ram origin and KiB, for the linker script
     irq_table: tuple = ()  #: external interrupt handlers in vector order
     baud: int = 921600
+    clock_real: bool = True  #: False: the board clock is virtual (QEMU -icount) and jumps while idle
 
     @property
     def bare_metal(self):
@@ -41,7 +42,8 @@ _MPS2_MEM = {"flash_origin": "0x00000000", "flash_kib": 4096, "ram_origin": "0x2
 _MPS2_IRQ = ("UART0RX_Handler", "UART0TX_Handler", "UART1RX_Handler", "UART1TX_Handler")
 
 _MPS2 = {"cc": "arm-none-eabi-gcc", "ldflags": BARE_LD, "tick_hz": 25_000_000, "memory": _MPS2_MEM,
-         "tick_source": "SysTick on the 25 MHz system clock", "irq_table": _MPS2_IRQ}  # fmt: skip
+         "tick_source": "SysTick on the 25 MHz system clock (virtual time under -icount)", "irq_table": _MPS2_IRQ,
+         "clock_real": False}  # fmt: skip
 
 TARGETS = {
     "posix": Target("posix", "shell/board_posix.c.j2", 2),

@@ -115,7 +115,17 @@ def test_link_loss_is_declared_and_recovered(monkeypatch):
 def test_params_set_verified_and_refusals_raise(firmware):
     with MavlinkSitl(firmware) as sim:
         link = sim.link
-        assert set(commands.get_params(link)) == {"ATT_LIM_ROLL", "ATT_LIM_PITCH", "SR_ATTITUDE", "SR_IMU", "SR_SERVO"}
+        assert set(commands.get_params(link)) == {
+            "ATT_LIM_ROLL",
+            "ATT_LIM_PITCH",
+            "SR_ATTITUDE",
+            "SR_IMU",
+            "SR_SERVO",
+            "FS_GCS_T",
+            "FS_DISARM_T",
+            "FS_SENS_T",
+            "FS_EKF_REJ",
+        }
         assert commands.set_param(link, "SR_SERVO", 5.0) == 5.0
         with pytest.raises(commands.CommandRefusedError, match="remains in force"):
             commands.set_param(link, "SR_SERVO", 1e9)

@@ -125,3 +125,23 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
     pitch = float(hil.stdout.split("pitch ")[1].split("°")[0])
     assert abs(pitch - 10.0) < 1.0  # the step commanded by the ground station, flown on the emulated board
     assert "event: armed" in out and "lost 0 " in out
+
+
+@pytest.mark.parametrize("numeric", ["fixed", "float"])
+def test_the_nucleo_f401re_firmware_builds_with_warnings_as_errors(default_spec, tmp_path, numeric):
+    """The real board cannot run here; it must build: .elf and .bin, vectors at the flash origin,
+    no heap, and room to spare in the F401RE's 512 KiB flash and 96 KiB RAM."""
+    from hil.profile import elf_sizes
+
+    elf = build_firmware(default_spec, tmp_path, numeric=numeric, target="nucleo-f401re")
+    assert elf.with_suffix(".bin").stat().st_size > 10_000
+    heads = subprocess.run(["arm-none-eabi-objdump", "-h", str(elf)], capture_output=True, text=True, check=True)
+    vec = next(ln.split() for ln in heads.stdout.splitlines() if ".isr_vector" in ln)
+    assert vec[3] == "08000000" and int(vec[2], 16) == 4 * (16 + 85)  # 16 exceptions + 85 STM32F401 IRQs
+    syms = subprocess.run(["arm-none-eabi-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    assert "USART2_IRQHandler" in syms and " malloc" not in syms and "_sbrk" not in syms
+    sizes = elf_sizes(elf)
+    assert sizes["flash"] < 512 * 1024 // 4 and sizes["ram"] < 96 * 1024 // 4
+    cli = [sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--target", "nucleo-f401re"]
+    r = subprocess.run([*cli, "--build", str(tmp_path / "cli"), "--numeric", numeric], capture_output=True, text=True)
+    assert r.returncode == 0 and "st-flash write" in r.stdout

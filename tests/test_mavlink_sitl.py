@@ -73,7 +73,7 @@ def test_disarmed_rotors_idle_and_arm_validation(sim, default_spec):
 def _params(sim):
     sim.send_gcs(mav.MAVLink_param_request_list_message(1, 1))
     got = {}
-    while len(got) < 5:
+    while len(got) < 9:
         m = sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
         got[m.param_id] = m
     return got
@@ -81,8 +81,18 @@ def _params(sim):
 
 def test_parameter_protocol_lists_sets_and_refuses(sim):
     params = _params(sim)
-    assert set(params) == {"ATT_LIM_ROLL", "ATT_LIM_PITCH", "SR_ATTITUDE", "SR_IMU", "SR_SERVO"}
-    assert all(m.param_count == 5 for m in params.values())
+    assert set(params) == {
+        "ATT_LIM_ROLL",
+        "ATT_LIM_PITCH",
+        "SR_ATTITUDE",
+        "SR_IMU",
+        "SR_SERVO",
+        "FS_GCS_T",
+        "FS_DISARM_T",
+        "FS_SENS_T",
+        "FS_EKF_REJ",
+    }
+    assert all(m.param_count == 9 for m in params.values())
     sim.send_gcs(mav.MAVLink_param_set_message(1, 1, b"ATT_LIM_ROLL", 30.0, mav.MAV_PARAM_TYPE_REAL32))
     echo = sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
     assert echo.param_id == "ATT_LIM_ROLL" and echo.param_value == 30.0

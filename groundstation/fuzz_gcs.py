@@ -1,0 +1,55 @@
+"""Atheris fuzz target of the ground station's parsing path (pymavlink's parser, then
+:meth:`Link._handle`: statistics, telemetry store, events, tlog recording).
+
+Run: ``python -m groundstation.fuzz_gcs -atheris_runs=200000`` (any libFuzzer flag). A clean
+run exits 0; an uncaught exception is a finding and exits non-zero with the input saved.
+"""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import socket
+import sys
+import tempfile
+
+import atheris
+
+with atheris.instrument_imports():
+    from pymavlink.dialects.v20 import common as mav
+
+    from groundstation import link as gslink
+    from groundstation.store import TelemetryStore
+
+
+def _make_link():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    tlog = tempfile.NamedTemporaryFile(suffix=".tlog", delete=False)
+    tlog.close()
+    return gslink.Link(f"udpin:127.0.0.1:{port}", tlog=tlog.name, store=TelemetryStore(capacity=64))
+
+
+LINK = _make_link()
+
+
+def target(data):
+    parser = LINK.conn.mav  # the very parser the link reads with (robust parsing, as mavutil sets it)
+    try:
+        msgs = parser.parse_buffer(bytes(data)) or []
+    except mav.MAVError:
+        return  # pymavlink's documented refusal of a malformed frame
+    for m in msgs:
+        LINK._handle(m)
+    LINK.store.window("ATTITUDE", ["roll"])
+
+
+def main():
+    atheris.Setup(sys.argv, target)
+    atheris.Fuzz()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,89 @@
+"""Fuzzing the firmware's MAVLink input path with clang's libFuzzer, ASan and UBSan.
+
+:func:`build_fuzzer` renders the shell and core of a rig with the harness
+``firmware_templates/fuzz/fuzz_mavlink.c.j2``; :func:`run_fuzzer` runs it for a time and
+returns libFuzzer's final statistics. Crashes, sanitizer reports and a stalled control loop
+(the harness aborts) end the run with a non-zero status and a reproducer file.
+"""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mav
+
+from codegen.render import RenderJob, render
+
+from .firmware import build_firmware
+
+__all__ = ["build_fuzzer", "run_fuzzer", "seed_corpus"]
+
+FUZZ_FLAGS = ["-std=c99", "-g", "-O1", "-Wall", "-Wextra", "-Werror", "-fsanitize=fuzzer,address,undefined",
+              "-fno-sanitize-recover=undefined", "-fno-omit-frame-pointer"]  # fmt: skip
+
+
+def build_fuzzer(spec, out_dir, numeric="fixed"):
+    """Build the libFuzzer executable; returns its path."""
+    clang = shutil.which("clang")
+    if clang is None:
+        raise FileNotFoundError("clang not found: `make sysdeps` installs Debian's clang and libclang-rt-14-dev")
+    out = Path(out_dir)
+    build_firmware(spec, out, numeric=numeric)  # renders core/, shell/ and the MAVLink headers (and the SITL binary)
+    p = next(out.glob("shell/*_fc_main.c")).name.split("_fc_main.c")[0]
+    ctx = {"p": p, "P": p.upper(), "spec_hash": spec.hash}
+    (out / "fuzz").mkdir(exist_ok=True)
+    harness = out / "fuzz" / f"{p}_fuzz_mavlink.c"
+    harness.write_text(render(RenderJob("fuzz/fuzz_mavlink.c.j2", harness.name), ctx))
+    exe = out / f"{p}_fuzz_mavlink"
+    cores = sorted(str(f) for f in (out / "core").glob("*.c"))
+    cmd = [clang, *FUZZ_FLAGS, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(out / "mavlink"), *cores,
+           str(harness), "-o", str(exe), "-lm"]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"fuzzer build failed:\n{' '.join(cmd)}\n{r.stderr}")
+    return exe
+
+
+def _record(msg, m):
+    """One structured record of the harness: [len][id lo][id hi][sysid][payload]."""
+    raw = msg.pack(m)
+    length = raw[1]
+    payload = raw[10 : 10 + length]
+    return bytes([length, msg.id & 0xFF, (msg.id >> 8) & 0xFF, 255]) + payload
+
+
+def seed_corpus(directory):
+    """Seeds: well-formed records of every message the firmware handles, and raw frames."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    m = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    msgs = [
+        mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),
+        mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.98, 0.2, 0.0, 0.0], 0, 0, 0, 0),
+        mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+        mav.MAVLink_command_long_message(1, 1, 511, 0, 30, 20000, 0, 0, 0, 0, 0),
+        mav.MAVLink_param_request_list_message(1, 1),
+        mav.MAVLink_param_request_read_message(1, 1, b"SR_IMU", -1),
+        mav.MAVLink_param_set_message(1, 1, b"FS_GCS_T", 3.0, 9),
+        mav.MAVLink_hil_sensor_message(8000, 0, 0, -9.8, 0, 0, 0, 0.2, 0, 0.4, 0, 0, 0, 0, 0x1FFF, 0),
+    ]
+    for i, msg in enumerate(msgs):
+        (d / f"record_{i}").write_bytes(b"\x01" + _record(msg, m))
+        (d / f"raw_gcs_{i}").write_bytes(b"\x02" + msg.pack(m))
+    (d / "records_all").write_bytes(b"\x01" + b"".join(_record(x, m) for x in msgs))
+    return d
+
+
+def run_fuzzer(exe, seconds, corpus, artifacts, extra=()):
+    """Run for ``seconds``; returns ``(returncode, {stat: value}, output tail)``."""
+    Path(artifacts).mkdir(parents=True, exist_ok=True)
+    cmd = [str(exe), f"-max_total_time={int(seconds)}", "-print_final_stats=1", "-max_len=600",
+           f"-artifact_prefix={artifacts}/", str(corpus), *extra]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 120)
+    stats = {k: int(v) for k, v in re.findall(r"stat::(\w+):\s+(\d+)", r.stderr)}
+    return r.returncode, stats, r.stderr[-3000:]

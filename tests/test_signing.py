@@ -1,0 +1,149 @@
+"""MAVLink 2 signing end to end: a signed firmware, a signed ground station, and the messages a
+wrong key, no key or a replay sends, all refused and reported."""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import hashlib
+import socket
+
+import numpy as np
+import pytest
+
+from codegen.errors import LqigdgError
+from codegen.signing import load_key
+from groundstation.link import Link
+from hil.firmware import build_firmware
+from hil.mavsim import MavlinkSitl
+from hil.plant import Plant, PlantOptions
+
+KEY = load_key(passphrase="rig bench 3")
+REFUSED = "refused, unsigned or bad signature: msg "
+
+
+def test_keys_from_a_passphrase_or_a_file(tmp_path):
+    # SHA-256 of "abc" (FIPS 180-2, appendix B.1)
+    assert load_key(passphrase="abc").hex() == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    raw = tmp_path / "k.bin"
+    raw.write_bytes(bytes(range(32)))
+    assert load_key(raw) == bytes(range(32))
+    hexf = tmp_path / "k.hex"
+    hexf.write_text(bytes(range(32)).hex().upper() + "\n")
+    assert load_key(hexf) == bytes(range(32))
+    bad = tmp_path / "short"
+    bad.write_text("abcd")
+    with pytest.raises(LqigdgError, match="neither 32 raw bytes nor 64 hex digits"):
+        load_key(bad)
+    with pytest.raises(LqigdgError, match="not both"):
+        load_key(raw, passphrase="x")
+    assert load_key() is None
+
+
+@pytest.fixture(scope="module")
+def signed_firmware(default_spec, tmp_path_factory):
+    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"), signing_key=KEY)
+
+
+def _steps(sim, plant, n):
+    for _ in range(n):
+        plant.step(sim._exchange(plant))
+    sim.drain()
+
+
+def _texts(sim):
+    return [m.text for m in sim.telemetry if m.get_type() == "STATUSTEXT"]
+
+
+def _armed(sim):
+    return bool([m for m in sim.telemetry if m.get_type() == "HEARTBEAT"][-1].base_mode & 128)
+
+
+def test_the_signed_ground_station_flies_and_the_vehicle_signs(default_spec, signed_firmware, tmp_path):
+    tlog = tmp_path / "signed.tlog"
+    with MavlinkSitl(signed_firmware, signing_key=KEY, tlog=tlog) as sim:
+        tr = sim.run(default_spec, 3.0, lambda t: np.array([0.0, 0.1, 0.0]), PlantOptions(seed=1))
+        assert sim.link.stats.bad_signature == 0
+    assert abs(tr.truth[-1, 4] - 0.1) < 0.01 and not any(REFUSED in t for t in _texts(sim))
+    raw = tlog.read_bytes()
+    frames, i = [], 0
+    while i < len(raw):  # 8-byte timestamp, then a MAVLink 2 frame: flag 0x01 in byte 2 marks it signed
+        frame = raw[i + 8 :]
+        n = 12 + frame[1] + (13 if frame[2] & 1 else 0)
+        frames.append(frame[:n])
+        i += 8 + n
+    assert len(frames) > 100 and all(f[0] == 0xFD and f[2] & 1 for f in frames)  # both directions signed
+
+
+@pytest.mark.parametrize("intruder_key", [hashlib.sha256(b"wrong").digest(), None])
+def test_a_wrong_key_or_no_key_cannot_arm_or_steer(default_spec, signed_firmware, intruder_key):
+    plant = Plant(default_spec, PlantOptions(seed=2))
+    with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:
+        sim.gcs_heartbeat()
+        _steps(sim, plant, 10)
+        intruder = Link(f"udpout:127.0.0.1:{sim.firmware_gcs_port()}", signing_key=intruder_key)
+        try:
+            intruder.mav.heartbeat_send(6, 8, 0, 0, 0)  # unsigned heartbeats are harmless: accepted silently
+            intruder.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # arm
+            intruder.mav.set_attitude_target_send(0, 1, 1, 0x07, [0.9, 0.43, 0.0, 0.0], 0, 0, 0, 0)
+            intruder.mav.param_set_send(1, 1, b"FS_GCS_T", 0.0, 9)  # switch a failsafe off
+            _steps(sim, plant, 300)
+        finally:
+            intruder.close()
+        refused = [t for t in _texts(sim) if t.startswith(REFUSED)]
+        assert sorted(refused) == [REFUSED + "23", REFUSED + "76", REFUSED + "82"]  # PARAM_SET, COMMAND_LONG, SET_ATT
+        assert not _armed(sim) and "armed" not in _texts(sim)
+        assert [m for m in sim.telemetry if m.get_type() == "SYS_STATUS"][-1].errors_count3 == 3
+        sim.arm(True)  # the owner's signed command still works
+        sim.drain()
+        assert _armed(sim) or "armed" in _texts(sim)
+
+
+def test_a_replayed_signed_set_point_is_refused(default_spec, signed_firmware):
+    plant = Plant(default_spec, PlantOptions(seed=3))
+    with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:
+        sent = []
+        sim.link.mav.set_send_callback(lambda msg, *_: sent.append(bytes(msg.get_msgbuf())))
+        sim.arm(True)
+        sim.set_attitude(0.0, 0.15, 0.0)
+        captured = next(b for b in sent if b[7:10] == bytes([82, 0, 0]))  # SET_ATTITUDE_TARGET, msg id 82
+        sim.set_attitude(0.0, 0.0, 0.0)
+        _steps(sim, plant, 100)
+        n_targets = sum(m.get_type() == "ATTITUDE_TARGET" for m in sim.telemetry)
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.sendto(captured, ("127.0.0.1", sim.firmware_gcs_port()))  # the same bytes, a second time
+        peer.close()
+        _steps(sim, plant, 250)
+        assert REFUSED + "82" in _texts(sim)
+        echoed = [m for m in sim.telemetry if m.get_type() == "ATTITUDE_TARGET"][n_targets:]
+        assert echoed and all(abs(m.q[2]) < 1e-6 for m in echoed)  # the reference stayed level
+        assert abs(plant.x[4]) < 0.02
+
+
+def test_operator_commands_with_the_passphrase_and_a_wrong_one_sees_nothing(tmp_path):
+    """`lqigdg sitl --live --passphrase` and `lqigdg gcs --no-web --passphrase`: the same passphrase
+    flies a step; a wrong one gets no vehicle at all (its signatures fail both ways)."""
+    import subprocess
+    import sys
+
+    from hil.mavsim import _free_port
+
+    def session(passphrase, seconds):
+        port = _free_port(socket.SOCK_DGRAM)
+        sitl = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live",
+                                 str(seconds), "--gcs", f"127.0.0.1:{port}", "--passphrase", "rig bench 3"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        gcs = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
+                              f"udpin:127.0.0.1:{port}", "--passphrase", passphrase, "--profile", "step", "--axes",
+                              "pitch", "--amplitude", "8", "--duration", "4", "--arm"],
+                             capture_output=True, text=True, timeout=60)  # fmt: skip
+        out, _ = sitl.communicate(timeout=60)
+        return gcs, out
+
+    gcs, sitl_out = session("rig bench 3", 7)
+    assert gcs.returncode == 0, gcs.stderr
+    assert "dropped for a missing or wrong signature: 0" in gcs.stdout and "event: armed" in gcs.stdout
+    assert abs(float(sitl_out.split("pitch ")[1].split("°")[0]) - 8.0) < 1.5
+    gcs, sitl_out = session("guess", 12)
+    assert gcs.returncode == 1 and "no vehicle heartbeat" in gcs.stderr
+    assert abs(float(sitl_out.split("pitch ")[1].split("°")[0])) < 0.5  # nothing moved
