@@ -35,16 +35,8 @@ def _cmd_generate(args):
     return 0
 
 
-def _cmd_sitl(args):
-    from hil.scenarios import SCENARIOS
-    from hil.sitl import run_scenarios, write_report
-
-    from .spec import load_spec
-
-    spec = load_spec(args.config)
-    if args.live is not None:
-        return _sitl_live(spec, args)
-    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+def _progress(names):
+    """The scenario runs' progress bar and per-scenario verdict lines, on stderr."""
 
     def bar(name, ctl, frac):
         n = round(30 * frac)
@@ -57,16 +49,37 @@ def _cmd_sitl(args):
         for f in res["failures"]:
             print(f"      {f}", file=sys.stderr)
 
-    results = run_scenarios(spec, names, args.numeric, progress=progress, transport=args.transport, on_step=bar,
-                            signing_key=_key(args))  # fmt: skip
-    html = write_report(spec, results, args.out)
+    return bar, progress
+
+
+def _verdict(results, html, as_json):
+    """Print the report's place (or the metrics) and the tally; the exit status."""
     failed = [n for n, r in results.items() if r["failures"]]
-    if args.json:
+    if as_json:
         print((html.parent / "metrics.json").read_text())
     else:
         print(f"report: {html}")
-        print(f"{len(names) - len(failed)} passed, {len(failed)} failed")
+        print(f"{len(results) - len(failed)} passed, {len(failed)} failed")
     return 1 if failed else 0
+
+
+def _cmd_sitl(args):
+    from hil.scenarios import SCENARIOS
+    from hil.sitl import run_scenarios, write_report
+
+    from .spec import load_spec
+
+    spec = load_spec(args.config)
+    if args.live is not None:
+        return _sitl_live(spec, args)
+    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+
+    bar, progress = _progress(names)
+
+    results = run_scenarios(spec, names, args.numeric, progress=progress, transport=args.transport, on_step=bar,
+                            signing_key=_key(args))  # fmt: skip
+    html = write_report(spec, results, args.out)
+    return _verdict(results, html, args.json)
 
 
 def _key(args):
@@ -114,16 +127,7 @@ def _cmd_hil(args):
         )
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
 
-    def bar(name, ctl, frac):
-        n = round(30 * frac)
-        print(f"\r  {name:<12} {ctl:<5} [{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}%", end="", file=sys.stderr,
-              flush=True)  # fmt: skip
-
-    def progress(name, res):
-        verdict = "PASS" if not res["failures"] else "FAIL"
-        print(f"\r[{names.index(name) + 1}/{len(names)}] {name:<12} {verdict}" + " " * 40, file=sys.stderr, flush=True)
-        for f in res["failures"]:
-            print(f"      {f}", file=sys.stderr)
+    bar, progress = _progress(names)
 
     try:
         results = run_scenarios(spec, names, args.numeric, progress=progress, on_step=bar, target=args.target,
@@ -132,13 +136,7 @@ def _cmd_hil(args):
         raise LqigdgError(f"hil: {e}") from None
     extra = f"<p>target {args.target}, {args.numeric} build</p><pre>{_html.escape(table)}</pre>"
     html = write_report(spec, results, args.out, title=f"HIL report ({args.target})", extra_html=extra)
-    failed = [n for n, r in results.items() if r["failures"]]
-    if args.json:
-        print((html.parent / "metrics.json").read_text())
-    else:
-        print(f"report: {html}")
-        print(f"{len(names) - len(failed)} passed, {len(failed)} failed")
-    return 1 if failed else 0
+    return _verdict(results, html, args.json)
 
 
 def _hil_serial(spec, args):

@@ -8,6 +8,7 @@ queues commands with :meth:`Backend.submit`, whose outcome is reported as an eve
 import queue
 import threading
 import time
+from collections import deque
 
 from pymavlink import mavutil
 
@@ -37,7 +38,7 @@ class Replay:
         self.path, self.speed = str(path), float(speed)
         self.stats = LinkStats()
         self.store = store or TelemetryStore()
-        self.events, self.listeners = [], []
+        self.events, self.listeners = deque(maxlen=1000), []
         self.lost, self.done, self.target = False, False, (1, 1)
         self.log_time = None  #: tlog timestamp (s) of the newest message played
         self._pending, self._origin = None, None
@@ -88,7 +89,7 @@ class Backend:
         self.store = source.store
         self.replay = isinstance(source, Replay)
         self._queue = queue.Queue()
-        self._events = []  # (wall time, text) of command outcomes and profile starts/stops
+        self._events = deque(maxlen=1000)  # (wall time, text) of command outcomes and profile starts/stops
         self._profile = None  # (function, t0, duration, label)
         self._period = 1.0 / setpoint_rate
         self._stop = threading.Event()

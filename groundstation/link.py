@@ -17,6 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing (
 import socket
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 from pymavlink import mavutil
@@ -95,7 +96,7 @@ class Link:
         self.target = (1, 1)
         self._next_hb = 0.0
         self.lost = False
-        self.events = []  # (wall time, text): link lost / regained, STATUSTEXT
+        self.events = deque(maxlen=1000)  # (wall time, text): link lost / regained, STATUSTEXT; the newest kept
         self.listeners = []  # callables given every message received
         self._tlog = None
         if tlog is not None:

@@ -68,10 +68,15 @@ class TelemetryStore:
     ----------
     capacity : int
         Samples kept per type (the oldest are dropped first).
+    max_keys : int
+        Distinct keys kept: a peer inventing DEBUG_VECT names cannot grow memory without bound;
+        messages under further keys are counted in ``dropped_keys`` and not stored.
     """
 
-    def __init__(self, capacity=60000):
+    def __init__(self, capacity=60000, max_keys=256):
         self.capacity = capacity
+        self.max_keys = max_keys
+        self.dropped_keys = 0
         self._rings = {}
         self.latest = {}  #: key -> the newest message
         self.arrived = {}  #: key -> wall time (time.time) the newest message arrived
@@ -83,6 +88,9 @@ class TelemetryStore:
         with self._lock:
             ring = self._rings.get(key)
             if ring is None:
+                if len(self._rings) >= self.max_keys:
+                    self.dropped_keys += 1
+                    return
                 ring = self._rings[key] = _Ring(names, self.capacity)
             self.latest[key] = msg
             self.arrived[key] = time.time()

@@ -17,6 +17,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
 import groundstation.link as gslink
+from codegen.params import parameters
 from groundstation import commands
 from groundstation.link import Link
 from groundstation.store import TelemetryStore
@@ -112,20 +113,10 @@ def test_link_loss_is_declared_and_recovered(monkeypatch):
         assert not link.lost and link.events[-1][1] == "link regained"
 
 
-def test_params_set_verified_and_refusals_raise(firmware):
+def test_params_set_verified_and_refusals_raise(firmware, default_spec):
     with MavlinkSitl(firmware) as sim:
         link = sim.link
-        assert set(commands.get_params(link)) == {
-            "ATT_LIM_ROLL",
-            "ATT_LIM_PITCH",
-            "SR_ATTITUDE",
-            "SR_IMU",
-            "SR_SERVO",
-            "FS_GCS_T",
-            "FS_DISARM_T",
-            "FS_SENS_T",
-            "FS_EKF_REJ",
-        }
+        assert set(commands.get_params(link)) == {q.name for q in parameters(default_spec)}
         assert commands.set_param(link, "SR_SERVO", 5.0) == 5.0
         with pytest.raises(commands.CommandRefusedError, match="remains in force"):
             commands.set_param(link, "SR_SERVO", 1e9)

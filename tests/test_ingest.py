@@ -147,3 +147,11 @@ def test_1khz_imu_and_attitude_ingested_with_recording_and_nothing_dropped(tmp_p
     t, _ = backend.store.series("HIGHRES_IMU", "xgyro")
     assert np.all(np.diff(t) == 1000)  # every millisecond, in order
     assert tlog.stat().st_size > 6000 * (8 + 12)
+
+
+def test_invented_debug_vect_names_cannot_grow_the_store_without_bound():
+    st_ = TelemetryStore(capacity=8, max_keys=4)
+    m = mav.MAVLink(None)
+    for i in range(50):
+        st_.add(_packed(mav.MAVLink_debug_vect_message(f"N{i}".encode(), i, 0.0, 0.0, 0.0), m))
+    assert len(st_.keys()) == 4 and st_.dropped_keys == 46

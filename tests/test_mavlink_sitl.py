@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from codegen.params import parameters
 from hil.firmware import build_firmware
 from hil.loop import build_core, run
 from hil.mavsim import MavlinkSitl
@@ -79,19 +80,9 @@ def _params(sim):
     return got
 
 
-def test_parameter_protocol_lists_sets_and_refuses(sim):
+def test_parameter_protocol_lists_sets_and_refuses(sim, default_spec):
     params = _params(sim)
-    assert set(params) == {
-        "ATT_LIM_ROLL",
-        "ATT_LIM_PITCH",
-        "SR_ATTITUDE",
-        "SR_IMU",
-        "SR_SERVO",
-        "FS_GCS_T",
-        "FS_DISARM_T",
-        "FS_SENS_T",
-        "FS_EKF_REJ",
-    }
+    assert set(params) == {q.name for q in parameters(default_spec)}
     assert all(m.param_count == 9 for m in params.values())
     sim.send_gcs(mav.MAVLink_param_set_message(1, 1, b"ATT_LIM_ROLL", 30.0, mav.MAV_PARAM_TYPE_REAL32))
     echo = sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
