@@ -247,3 +247,18 @@ def test_csv_profile_and_its_errors(tmp_path):
     r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--profile", f"csv:{bad}"],
                        capture_output=True, text=True)  # fmt: skip
     assert r.returncode == 2 and "not a number" in r.stderr
+
+
+def test_a_full_disk_is_reported_by_the_headless_ground_station():
+    """/dev/full accepts the open and fails every write with ENOSPC: the run stops with the reason."""
+    port = _port()
+    peer = _heartbeat_peer(port, 40, period=0.05)
+    try:
+        r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
+                            f"udpin:127.0.0.1:{port}", "--log", "/dev/full", "--duration", "2"],
+                           capture_output=True, text=True, timeout=30)  # fmt: skip
+    finally:
+        peer.kill()
+        peer.wait()
+    assert r.returncode == 2
+    assert "telemetry log write failed: No space left on device" in r.stderr
