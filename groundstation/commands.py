@@ -52,12 +52,37 @@ def set_message_interval(link, message_id, interval_us, timeout=3.0):
 
 
 def set_attitude(link, roll, pitch, yaw, *, wait_echo=True, timeout=3.0):
-    """SET_ATTITUDE_TARGET; with ``wait_echo`` returns the ATTITUDE_TARGET the vehicle echoes."""
+    """SET_ATTITUDE_TARGET; with ``wait_echo`` returns the ATTITUDE_TARGET the vehicle echoes.
+
+    The vehicle also streams ATTITUDE_TARGET, so the echo is the first one that carries the
+    requested attitude, or, once the vehicle has said it clamped the request, the next one.
+
+    Raises
+    ------
+    CommandRefusedError
+        The vehicle refused the set-point (its STATUSTEXT says why).
+    """
     q = euler_to_quaternion(roll, pitch, yaw)
     link.mav.set_attitude_target_send(0, *link.target, 0x07, q, 0.0, 0.0, 0.0, 0.0)
-    if wait_echo:
-        return link.wait_for(lambda m: m.get_type() == "ATTITUDE_TARGET", timeout)
-    return None
+    if not wait_echo:
+        return None
+    state = {"clamped": False, "refused": None}
+
+    def echo(m):
+        t = m.get_type()
+        if t == "STATUSTEXT" and m.text.startswith("set-point"):
+            state["clamped"] |= "clamped" in m.text
+            if "refused" in m.text:
+                state["refused"] = m.text
+                return True
+        if t != "ATTITUDE_TARGET":
+            return False
+        return state["clamped"] or abs(sum(a * b for a, b in zip(m.q, q, strict=True))) > 1.0 - 1e-6
+
+    got = link.wait_for(echo, timeout)
+    if state["refused"] is not None:
+        raise CommandRefusedError(state["refused"])
+    return got
 
 
 def get_params(link, timeout=3.0):

@@ -135,8 +135,12 @@ class MavlinkSitl:
 
     def set_attitude(self, roll, pitch, yaw):
         """SET_ATTITUDE_TARGET through the ground-station library; waits for the echo."""
-        commands.set_attitude(self.link, roll, pitch, yaw, wait_echo=False)
-        return self.await_gcs(lambda m: m.get_type() == "ATTITUDE_TARGET")
+        try:  # the echo, not one of the streamed ATTITUDE_TARGETs still on their way
+            return commands.set_attitude(self.link, roll, pitch, yaw, timeout=self.timeout)
+        except LinkLostError:
+            raise LockstepError("no set-point echo from the firmware") from None
+        except commands.CommandRefusedError as e:
+            raise LockstepError(str(e)) from None
 
     def step(self, time_usec, gyro, accel, mag):
         """One lockstep exchange; returns the four rotor commands (0..1)."""

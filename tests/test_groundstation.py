@@ -262,3 +262,20 @@ def test_a_full_disk_is_reported_by_the_headless_ground_station():
         peer.wait()
     assert r.returncode == 2
     assert "telemetry log write failed: No space left on device" in r.stderr
+
+
+def test_the_set_point_echo_is_told_apart_from_streamed_attitude_targets():
+    """Streamed ATTITUDE_TARGETs still in flight carry the old reference; the echo is the one with
+    the requested attitude (the race that made a live dashboard report 0° for a 10° set-point)."""
+    port = _port()
+    with Link(f"udpin:127.0.0.1:{port}") as link:
+        veh = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        level = commands.euler_to_quaternion(0, 0, 0)
+        target = commands.euler_to_quaternion(0, np.deg2rad(10), 0)
+        for q in (level, level, level, target):
+            peer.sendto(mav.MAVLink_attitude_target_message(0, 7, q, 0, 0, 0, 0).pack(veh), ("127.0.0.1", port))
+        time.sleep(0.1)
+        echo = commands.set_attitude(link, 0, np.deg2rad(10), 0, timeout=2.0)
+        peer.close()
+    assert np.allclose(echo.q, target, atol=1e-6)
