@@ -139,26 +139,37 @@ def _cmd_hil(args):
     return _verdict(results, html, args.json)
 
 
-def _hil_serial(spec, args):
+def _host_port(text, what):
+    """``(host, port)`` of a ``HOST:PORT`` option; ``what`` names it in the error."""
+    host, _, port = text.rpartition(":")
+    if not port.isdigit() or not host:
+        raise LqigdgError(f"{what} wants HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _print_final_attitude(rows):
+    """The plant's true attitude at the end of a real-time flight (rows of ``[t, φ, θ, ψ]``)."""
     import math
 
+    print("final attitude (true): " + ", ".join(f"{a} {math.degrees(v):.2f}°" for a, v in
+                                                zip(("roll", "pitch", "yaw"), rows[-1, 1:], strict=True)))  # fmt: skip
+
+
+def _hil_serial(spec, args):
     from hil.mavsim import LockstepError
     from hil.plant import PlantOptions
     from hil.serial_hil import SerialHil
 
-    host, _, port = args.gcs.rpartition(":")
-    if not port.isdigit() or not host:
-        raise LqigdgError(f"hil: --gcs wants HOST:PORT, got {args.gcs!r}")
+    host, port = _host_port(args.gcs, "hil: --gcs")
     try:
-        with SerialHil(args.port, args.baud, gcs=(host, int(port))) as hil:
+        with SerialHil(args.port, args.baud, gcs=(host, port)) as hil:
             where = f"udp {host}:{port} (lqigdg gcs --connect udpin:{host}:{port})"
             print(f"HIL in real time on {args.port} at {args.baud} baud for {args.duration:g} s; telemetry to {where}",
                   file=sys.stderr, flush=True)  # fmt: skip
             rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1))
     except LockstepError as e:
         raise LqigdgError(f"hil: {e}") from None
-    print("final attitude (true): " + ", ".join(f"{a} {math.degrees(v):.2f}°" for a, v in
-                                                zip(("roll", "pitch", "yaw"), rows[-1, 1:], strict=True)))  # fmt: skip
+    _print_final_attitude(rows)
     print(f"worst lag behind real time: {1000 * worst:.1f} ms")
     return 0
 
@@ -186,23 +197,18 @@ def _sitl_live(spec, args):
     from hil.mavsim import LockstepError, MavlinkSitl
     from hil.plant import PlantOptions
 
-    host, _, port = args.gcs.rpartition(":")
-    if not port.isdigit() or not host:
-        raise LqigdgError(f"sitl: --gcs wants HOST:PORT, got {args.gcs!r}")
+    host, port = _host_port(args.gcs, "sitl: --gcs")
     if not args.live > 0:
         raise LqigdgError(f"sitl: --live wants a positive duration, got {args.live:g}")
     exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_live_"), numeric=args.numeric, signing_key=_key(args))
     try:
-        with MavlinkSitl(exe, gcs_host=host, gcs_port=int(port), own_gcs=False) as sim:
+        with MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False) as sim:
             print(f"SITL in real time for {args.live:g} s; firmware telemetry to udp {host}:{port} "
                   f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
             rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed))
     except LockstepError as e:
         raise LqigdgError(f"sitl: {e}") from None
-    import math
-
-    print("final attitude (true): " + ", ".join(f"{a} {math.degrees(v):.2f}°" for a, v in
-                                                zip(("roll", "pitch", "yaw"), rows[-1, 1:], strict=True)))  # fmt: skip
+    _print_final_attitude(rows)
     return 0
 
 
@@ -214,9 +220,7 @@ def _cmd_gcs(args):
     from groundstation.backend import Backend, open_source
     from groundstation.dashboard import serve
 
-    host, _, port = args.web.rpartition(":")
-    if not port.isdigit() or not host:
-        raise LqigdgError(f"gcs: --web wants HOST:PORT, got {args.web!r}")
+    host, port = _host_port(args.web, "gcs: --web")
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"lqigdg: warning: the dashboard listens on {host}: anyone who reaches it can command the rig",
               file=sys.stderr)  # fmt: skip
@@ -228,7 +232,7 @@ def _cmd_gcs(args):
     backend = Backend(source).start()
     what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
     try:
-        serve(backend, host, int(port), window=args.window,
+        serve(backend, host, port, window=args.window,
               on_ready=lambda url: print(f"dashboard: {url} ({what})", file=sys.stderr, flush=True))  # fmt: skip
     except OSError as e:
         raise LqigdgError(f"gcs: cannot serve the dashboard on {args.web}: {e.strerror}") from None

@@ -112,7 +112,7 @@ class Backend:
                     fn, t0, duration, label = self._profile
                     if now - t0 > duration:
                         self._profile = None
-                        self._note(f"profile {label} finished")
+                        self.note(f"profile {label} finished")
                     else:
                         sp = fn(now - t0)
                         if last_sp is None or (sp != last_sp).any() or now - next_sp > 0.5:
@@ -122,7 +122,7 @@ class Backend:
                 time.sleep(0.001)
         except Exception as e:  # reported on the page and by stop(); the thread must not die silently
             self.error = e
-            self._note(f"link thread stopped: {e}")
+            self.note(f"link thread stopped: {e}")
 
     def _run_commands(self):
         while True:
@@ -133,32 +133,33 @@ class Backend:
             try:
                 result = fn(self.source)
             except (commands.CommandRefusedError, commands.LinkLostError, ValueError) as e:
-                self._note(f"{label}: FAILED: {e}")
+                self.note(f"{label}: FAILED: {e}")
             else:
-                self._note(f"{label}: ok" if result is None else f"{label}: {result}")
+                self.note(f"{label}: ok" if result is None else f"{label}: {result}")
 
-    def _note(self, text):
+    def note(self, text):
+        """Add an event of the page or the link thread (wall time, text)."""
         self._events.append((time.time(), text))
 
     # ---- the page's side ----------------------------------------------------------------
     def submit(self, label, fn):
         """Queue ``fn(link)`` for the link thread; its outcome becomes an event."""
         if self.replay:
-            self._note(f"{label}: refused, this is a replay")
+            self.note(f"{label}: refused, this is a replay")
             return
         self._queue.put((label, fn))
 
     def start_profile(self, fn, duration, label):
         if self.replay:
-            self._note(f"profile {label}: refused, this is a replay")
+            self.note(f"profile {label}: refused, this is a replay")
             return
         self._profile = (fn, time.monotonic(), float(duration), label)
-        self._note(f"profile {label} started ({duration:g} s)")
+        self.note(f"profile {label} started ({duration:g} s)")
 
     def stop_profile(self):
         if self._profile is not None:
             self._profile = None
-            self._note("profile stopped")
+            self.note("profile stopped")
 
     @property
     def profile_running(self):

@@ -175,7 +175,7 @@ class _Page:
                               amplitude_deg=float(self.amplitude.value), freq=float(self.freq.value),
                               duration=float(self.duration.value))  # fmt: skip
         except (TypeError, ValueError) as e:
-            self.backend._note(f"profile: FAILED: {e}")
+            self.backend.note(f"profile: FAILED: {e}")
             return
         self.backend.start_profile(fn, self.duration.value, self.profile.value)
 
@@ -184,7 +184,7 @@ class _Page:
         try:
             value = float(self.param_value.value)
         except ValueError:
-            self.backend._note(f"parameter {name}: FAILED: {self.param_value.value!r} is not a number")
+            self.backend.note(f"parameter {name}: FAILED: {self.param_value.value!r} is not a number")
             return
         self.backend.submit(f"parameter {name} = {value:g}", lambda link: _param_set(link, name, value))
 

@@ -40,19 +40,67 @@ def _free_port(kind):
     return port
 
 
+def listening_addresses(port):
+    """Local addresses (hex, as /proc/net/tcp{,6} writes them) with a TCP socket listening on ``port``.
+
+    Read from /proc rather than probed: a probe would connect, and QEMU's waiting UART server
+    would take it for the ground station.
+    """
+    out = set()
+    for path in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(path) as f:
+            for line in f.readlines()[1:]:
+                cols = line.split()
+                addr, hex_port = cols[1].split(":")
+                if cols[3] == "0A" and int(hex_port, 16) == port:
+                    out.add(addr)
+    return out
+
+
 def _wait_listening(port, proc, timeout):
-    """Wait until a TCP socket listens on ``port`` (read from /proc: probing would connect)."""
+    """Wait until a TCP socket listens on ``port``."""
     deadline = time.monotonic() + timeout
-    want = f":{port:04X}"
     while time.monotonic() < deadline:
-        for path in ("/proc/net/tcp", "/proc/net/tcp6"):
-            with open(path) as f:
-                if any(ln.split()[1].endswith(want) and ln.split()[3] == "0A" for ln in f.readlines()[1:]):
-                    return
+        if listening_addresses(port):
+            return
         if proc.poll() is not None:
             raise LockstepError("the firmware's process exited before opening its ground-station port")
         time.sleep(0.02)
     raise LockstepError(f"nothing listens on the ground-station port {port}")
+
+
+def hil_sensor_message(time_usec, gyro, accel, mag):
+    """HIL_SENSOR of SI readings (rad/s, m/s², µT; MAVLink carries gauss), all nine fields valid."""
+    return mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
+                                               *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
+
+
+def plant_reading(plant):
+    """``(time_usec, gyro, accel, mag)`` of the plant now: its raw counts back to SI, as HIL_SENSOR carries them.
+
+    ``time_usec`` is the plant's time plus 1 µs, so the first sample is not at 0.
+    """
+    s = plant.spec.sensors
+    gy, ac, mg, _ = plant.sensors()
+    return round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution
+
+
+def fly_realtime(driver, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
+    """Fly ``driver`` (anything with ``step(time_usec, gyro, accel, mag)``) paced to the wall clock.
+
+    Returns the plant's true ``[t, φ, θ, ψ]`` rows and the worst lag behind real time (s).
+    """
+    plant = Plant(spec, plant_opts, x0)
+    t0 = time.monotonic()
+    rows, worst = [], 0.0
+    for _ in range(round(duration / spec.control.Ts)):
+        plant.step(driver.step(*plant_reading(plant)))
+        rows.append([plant.t, *plant.x[3:6]])
+        lag = t0 + plant.t - time.monotonic()
+        worst = max(worst, -lag)
+        if lag > 0:
+            time.sleep(lag)
+    return np.array(rows), worst
 
 
 class MavlinkSitl:
@@ -147,9 +195,7 @@ class MavlinkSitl:
         if self.record is not None:
             self.record.append((int(time_usec), tuple(map(float, gyro)), tuple(map(float, accel)),
                                 tuple(map(float, mag))))  # fmt: skip
-        msg = mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
-                                                  *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
-        self.sim.sendall(msg.pack(self.mav_sim))
+        self.sim.sendall(hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim))
         while True:
             try:
                 data = self.sim.recv(4096)
@@ -193,27 +239,15 @@ class MavlinkSitl:
         self.close()
 
     def _exchange(self, plant):
-        """Send the plant's sensors (counts back to SI, as HIL_SENSOR carries them); get the commands."""
-        s = plant.spec.sensors
-        gy, ac, mg, _ = plant.sensors()
-        return self.step(round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution,
-                         mg * s.mag.resolution)  # fmt: skip
+        """Send the plant's sensors; get the commands."""
+        return self.step(*plant_reading(plant))
 
     def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
         """Fly paced to the wall clock while an external ground station commands the firmware.
 
         Returns the plant's true ``[t, φ, θ, ψ]`` rows.
         """
-        plant = Plant(spec, plant_opts, x0)
-        t0 = time.monotonic()
-        rows = []
-        for _ in range(round(duration / spec.control.Ts)):
-            plant.step(self._exchange(plant))
-            rows.append([plant.t, *plant.x[3:6]])
-            lag = t0 + plant.t - time.monotonic()
-            if lag > 0:
-                time.sleep(lag)
-        return np.array(rows)
+        return fly_realtime(self, spec, duration, plant_opts, x0)[0]
 
     def firmware_gcs_port(self):
         """The UDP port the firmware's ground-station socket sends from (and listens on)."""

@@ -20,8 +20,7 @@ import numpy as np
 import serial
 from pymavlink.dialects.v20 import common as mavlink2
 
-from .mavsim import LockstepError
-from .plant import Plant
+from .mavsim import LockstepError, fly_realtime, hil_sensor_message
 
 __all__ = ["SerialHil"]
 
@@ -81,9 +80,7 @@ class SerialHil:
 
     def step(self, time_usec, gyro, accel, mag):
         """Send one HIL_SENSOR and wait for the HIL_ACTUATOR_CONTROLS that answers it."""
-        msg = mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
-                                                  *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
-        self._write(msg.pack(self.mav_sim))
+        self._write(hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim))
         deadline = time.monotonic() + self.timeout
         while True:
             try:
@@ -95,21 +92,7 @@ class SerialHil:
 
     def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
         """Fly paced to the wall clock; returns the plant's true ``[t, φ, θ, ψ]`` rows and the worst lag (s)."""
-        plant = Plant(spec, plant_opts, x0)
-        s = spec.sensors
-        t0 = time.monotonic()
-        rows, worst = [], 0.0
-        for _ in range(round(duration / spec.control.Ts)):
-            gy, ac, mg, _ = plant.sensors()
-            cmd = self.step(round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution,
-                            mg * s.mag.resolution)  # fmt: skip
-            plant.step(cmd)
-            rows.append([plant.t, *plant.x[3:6]])
-            lag = t0 + plant.t - time.monotonic()
-            worst = max(worst, -lag)
-            if lag > 0:
-                time.sleep(lag)
-        return np.array(rows), worst
+        return fly_realtime(self, spec, duration, plant_opts, x0)
 
     def close(self):
         self._stop.set()

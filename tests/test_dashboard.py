@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from hil.mavsim import _free_port
+from hil.mavsim import _free_port, listening_addresses
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
@@ -34,19 +34,6 @@ def _wait_listening(port, proc, timeout=20.0):
         except OSError:
             time.sleep(0.1)
     raise AssertionError(f"nothing listens on {port}")
-
-
-def _listen_addresses(port):
-    """Local addresses with a TCP socket listening on ``port`` (from /proc/net/tcp{,6})."""
-    out = set()
-    for path in ("/proc/net/tcp", "/proc/net/tcp6"):
-        with open(path) as f:
-            for line in f.readlines()[1:]:
-                local, state = line.split()[1], line.split()[3]
-                addr, p = local.split(":")
-                if state == "0A" and int(p, 16) == port:
-                    out.add(addr)
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +86,7 @@ def live_session(browser, tmp_path_factory):
     obs = {}
     try:
         _wait_listening(web_port, gcs)
-        obs["listen"] = _listen_addresses(web_port)
+        obs["listen"] = listening_addresses(web_port)
         page = _open(browser, f"http://127.0.0.1:{web_port}/")
         t_a = _model(page, "src_attitude", "d.t[d.t.length - 1]")
         time.sleep(1.0)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hil.firmware import build_firmware
-from hil.mavsim import MavlinkSitl
+from hil.mavsim import MavlinkSitl, plant_reading
 from hil.plant import Plant, PlantOptions
 
 
@@ -27,12 +27,10 @@ def _fly(sim, plant, seconds, *, heartbeat=True, corrupt=None):
     for k in range(steps):
         if heartbeat and k % 250 == 0:
             sim.gcs_heartbeat()
-        s = plant.spec.sensors
-        gy, ac, mg, _ = plant.sensors()
-        gy, ac, mg = gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution
+        t, gy, ac, mg = plant_reading(plant)
         if corrupt is not None:
             gy, ac, mg = corrupt(gy, ac, mg)
-        cmd = sim.step(round(plant.t * 1e6) + 1, gy, ac, mg)
+        cmd = sim.step(t, gy, ac, mg)
         plant.step(cmd)
         out.append(cmd)
         if k % 25 == 0:
@@ -82,11 +80,9 @@ def test_bad_samples_are_refused_and_leave_the_estimator_untouched(default_spec,
         with MavlinkSitl(firmware) as sim:
             sim.arm(True)
             sim.set_attitude(0.05, 0.0, 0.0)
-            out, s = [], default_spec.sensors
+            out = []
             for k in range(400):
-                gy, ac, mg, _ = plant.sensors()
-                args = (round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution,
-                        mg * s.mag.resolution)  # fmt: skip
+                args = plant_reading(plant)
                 if bad and k % 40 == 7:
                     t = args[0] + 500 * ((k // 40) % 2)  # before the good one, or after it
                     gy_, ac_, mg_ = args[1:]
