@@ -191,7 +191,9 @@ def _hil_build(spec, args):
 
 
 def _sitl_live(spec, args):
+    import signal
     import tempfile
+    import threading
 
     from hil.firmware import build_firmware
     from hil.mavsim import LockstepError, MavlinkSitl
@@ -201,11 +203,13 @@ def _sitl_live(spec, args):
     if not args.live > 0:
         raise LqigdgError(f"sitl: --live wants a positive duration, got {args.live:g}")
     exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_live_"), numeric=args.numeric, signing_key=_key(args))
+    stop = threading.Event()  # SIGTERM ends the flight as its duration would
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         with MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False) as sim:
-            print(f"SITL in real time for {args.live:g} s; firmware telemetry to udp {host}:{port} "
+            print(f"SITL in real time for {args.live:g} s (or until SIGTERM); firmware telemetry to udp {host}:{port} "
                   f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
-            rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed))
+            rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed), stop=stop)
     except LockstepError as e:
         raise LqigdgError(f"sitl: {e}") from None
     _print_final_attitude(rows)

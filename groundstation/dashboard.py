@@ -115,18 +115,15 @@ class _Page:
 
     def _attitude_plot(self, i, axis):
         f = self._figure(f"{axis} (°): set-point and estimate")
-        f.step("t", axis, source=self.sources["src_setpoint"], color="black", legend_label="set-point", mode="after",
-               line_dash="dashed")  # fmt: skip
-        f.line("t", axis, source=self.sources["src_attitude"], color=COLORS[i], legend_label="estimate")
-        f.legend.location = "top_left"
-        return f
+        f.step("t", axis, source=self.sources["src_setpoint"], color="black", mode="after", line_dash="dashed")
+        f.line("t", axis, source=self.sources["src_attitude"], color=COLORS[i])
+        return column(_key([("set-point (dashed)", "black"), ("estimate", COLORS[i])]), f)
 
     def _plot(self, title, source, lines):
         f = self._figure(title)
-        for (col, label), color in zip(lines, COLORS, strict=False):
-            f.line("t", col, source=self.sources[source], color=color, legend_label=label)
-        f.legend.location = "top_left"
-        return f
+        for (col, _), color in zip(lines, COLORS, strict=False):
+            f.line("t", col, source=self.sources[source], color=color)
+        return column(_key([(label, color) for (_, label), color in zip(lines, COLORS, strict=False)]), f)
 
     def _controls(self):
         b = self.backend
@@ -222,6 +219,14 @@ class _Page:
             _set_text(self.health, _health_html(self.backend.health(), self.backend))
             _set_text(self.log, "<br>".join(f"{time.strftime('%H:%M:%S', time.localtime(t))} {html.escape(str(text))}"
                                             for t, text in self.backend.events()[-40:][::-1]))  # fmt: skip
+
+
+def _key(items):
+    """A static legend above a plot. Bokeh's own legend re-renders its items (a canvas each) at every
+    stream event of the lines it names; with seven plots streaming at 10 Hz that kept the browser's
+    main thread busy for seconds at a time."""
+    spans = " ".join(f"<span style='color:{color}'>&#9644; {html.escape(label)}</span>" for label, color in items)
+    return Div(text=spans, height=18, width=520, styles={"font-size": "11px"})
 
 
 def _set_text(div, text):
