@@ -11,21 +11,21 @@ import sys
 import tempfile
 from pathlib import Path
 
-from codegen.cbuild import CFLAGS
-from codegen.context import op_counts
 from codegen.generate import generate_files
 from codegen.render import write
+from codegen.render.context import op_counts
 from codegen.spec import load_spec
+from hil.build.toolchain import CORE_WARNINGS, TOOLCHAINS
 
 HERE = Path(__file__).resolve().parent
-M3 = ["-mcpu=cortex-m3", "-mthumb"]
+M3 = TOOLCHAINS["cortex-m3"]
 
 
 def arm_size(core, opt, out):
     objs = []
     for c in sorted(core.glob("*.c")):
         o = out / f"{c.stem}{opt}.o"
-        subprocess.run(["arm-none-eabi-gcc", *M3, *CFLAGS, opt, "-c", str(c), "-o", str(o)], check=True)
+        subprocess.run([M3.cc, *M3.cflags, *CORE_WARNINGS, opt, "-c", str(c), "-o", str(o)], check=True)
         objs.append(str(o))
     rows = subprocess.run(["arm-none-eabi-size", "-t", *objs], capture_output=True, text=True, check=True)
     text, data, bss = (int(v) for v in rows.stdout.strip().splitlines()[-1].split()[:3])

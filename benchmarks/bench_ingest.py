@@ -12,12 +12,9 @@ Needs MAVProxy (``pip install MAVProxy``; ``make bench`` installs it)::
     .venv/bin/python benchmarks/bench_ingest.py [--rates 500,1000,2000,4000,8000] [--duration 3]
 """
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 import argparse
 import json
+import os
 import shutil
 import signal
 import socket
@@ -27,11 +24,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from pymavlink import mavutil
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from groundstation.synthetic import send_stream
+from pymavlink import mavutil
+
+from groundstation.synthetic import send_stream  # first: it chooses MAVLink 2 framing for mavutil
 
 TICK = os.sysconf("SC_CLK_TCK")
 

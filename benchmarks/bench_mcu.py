@@ -17,7 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from codegen.spec import load_spec
-from hil.profile import PARTS, profile
+from hil.targets.profile import PARTS, profile
 
 VARIANTS = [("qemu-mps2-an385", "fixed"), ("qemu-mps2-an385", "float"), ("qemu-mps2-an386", "fixed"),
             ("qemu-mps2-an386", "float")]  # fmt: skip

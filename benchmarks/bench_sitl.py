@@ -11,11 +11,11 @@ import time
 import tomllib
 
 from codegen.spec import load_spec, parse_spec
-from hil.firmware import build_firmware
-from hil.loop import build_core, run
-from hil.mavsim import MavlinkSitl
-from hil.plant import PlantOptions
-from hil.scenarios import build
+from hil.build import build_firmware
+from hil.sim.inprocess import build_core, run
+from hil.sim.lockstep import MavlinkSitl
+from hil.sim.plant import PlantOptions
+from hil.sim.scenarios import build
 
 SECONDS = 10.0
 

@@ -16,11 +16,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from test_identify import truth_spec
 
-from codegen.identify import identify, load_csv
 from codegen.spec import load_spec
 from groundstation.profiles import make_profile
-from hil.loop import build_core, run
-from hil.plant import PlantOptions
+from hil.identify import identify, load_csv
+from hil.sim.inprocess import build_core, run
+from hil.sim.plant import PlantOptions
 
 
 def main():

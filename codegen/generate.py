@@ -2,12 +2,12 @@
 
 import json
 
-from .context import build_context
 from .design import design
-from .ekf import design_ekf
 from .errors import LqigdgError
-from .quantize import quantize
+from .estimator import design_ekf
+from .fixedpoint import quantize
 from .render import core_jobs, render, write
+from .render.context import build_context
 from .spec import load_spec
 
 __all__ = ["generate", "generate_files"]

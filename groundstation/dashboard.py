@@ -30,7 +30,8 @@ from bokeh.plotting import figure
 from bokeh.server.server import Server
 
 from . import commands
-from .profiles import make_profile
+from .profiles import AXES as PROFILE_AXES
+from .profiles import PROFILES, make_profile
 from .store import minmax_decimate
 
 __all__ = ["SOURCES", "serve"]
@@ -134,9 +135,9 @@ class _Page:
         self.sp = {a: Spinner(title=f"{a} (°)", value=0.0, step=1.0, width=90, name=f"sp_{a}") for a in AXES}
         send = Button(label="Send set-point", name="btn_setpoint")
         send.on_click(self._send_setpoint)
-        self.profile = Select(title="profile", value="square", options=["step", "square", "sine", "chirp"],
+        self.profile = Select(title="profile", value="square", options=list(PROFILES),
                               name="profile", width=100)  # fmt: skip
-        self.profile_axes = Select(title="axes", value="roll+pitch", options=["roll", "pitch", "yaw", "roll+pitch"],
+        self.profile_axes = Select(title="axes", value="roll+pitch", options=list(PROFILE_AXES),
                                    name="profile_axes", width=100)  # fmt: skip
         self.amplitude = Spinner(title="amplitude (°)", value=20.0, step=1.0, low=0.0, width=90, name="amplitude")
         self.freq = Spinner(title="freq (Hz)", value=0.02, step=0.01, low=0.001, width=90, name="freq")

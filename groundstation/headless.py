@@ -4,15 +4,12 @@ import math
 import sys
 import time
 
+from codegen.cli import ProgressBar
+
 from . import commands
 from .link import Link
 
 __all__ = ["run_headless"]
-
-
-def _bar(frac, width=30):
-    n = round(frac * width)
-    return "[" + "#" * n + "." * (width - n) + f"] {100 * frac:5.1f}%"
 
 
 def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
@@ -34,7 +31,7 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
                 return 1
         t0 = time.monotonic()
         period, next_sp, last = 1.0 / rate, t0, None
-        next_bar = t0
+        bar = ProgressBar(err, "profile" if profile is not None else "recording")
         while (now := time.monotonic()) - t0 < duration:
             link.poll()
             if profile is not None and now >= next_sp:
@@ -43,11 +40,9 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
                     commands.set_attitude(link, *sp, wait_echo=False)
                     last = sp
                 next_sp = now + period
-            if now >= next_bar:
-                print("\r" + _bar((now - t0) / duration), end="", file=err, flush=True)
-                next_bar = now + 0.5
+            bar.update((now - t0) / duration)
             time.sleep(0.002)
-        print("\r" + _bar(1.0), file=err)
+        bar.done(f"{duration:g} s")
         if arm:
             try:
                 commands.arm(link, False)

@@ -10,10 +10,6 @@ killed process loses at most the packet being written. This is done here rather 
 ``mavutil``'s ``setup_logfile``, which records nothing on UDP links.
 """
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing (and signing later)
-
 import socket
 import struct
 import time

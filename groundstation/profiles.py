@@ -8,9 +8,10 @@ import math
 
 import numpy as np
 
-__all__ = ["AXES", "from_csv", "make_profile"]
+__all__ = ["AXES", "PROFILES", "from_csv", "make_profile"]
 
 AXES = {"roll": (0,), "pitch": (1,), "yaw": (2,), "roll+pitch": (0, 1)}
+PROFILES = ("step", "square", "sine", "chirp", "prbs")
 
 
 def _shape(name, amplitude, freq, duration, f1=None):
@@ -30,7 +31,7 @@ def _shape(name, amplitude, freq, duration, f1=None):
         f1 = f1 or 10 * freq
         k = (f1 - freq) / max(duration, 1e-9)
         return lambda t: amplitude * math.sin(2 * math.pi * (freq * t + 0.5 * k * t * t))
-    raise ValueError(f"unknown profile {name!r}: step, square, sine, chirp, prbs or csv:FILE")
+    raise ValueError(f"unknown profile {name!r}: {', '.join(PROFILES)} or csv:FILE")
 
 
 def make_profile(name, *, axes="roll+pitch", amplitude_deg=20.0, freq=0.02, duration=60.0):

@@ -5,10 +5,6 @@ For the ingest benchmark and tests, and for trying a ground station with no rig:
     python -m groundstation.synthetic --port 14550 --rate 1000 --duration 10
 """
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 import argparse
 import math
 import socket

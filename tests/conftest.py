@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+import groundstation  # noqa: F401  (MAVLink 2 framing, chosen once there, before any test imports mavutil)
 from codegen.spec import load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,9 +59,9 @@ VARIANTS = [("ekf", "magnetometer"), ("ekf", "yaw_encoder"), ("steady_state", "m
 @pytest.fixture(scope="session")
 def built(tmp_path_factory):
     """Generated and host-compiled cores: ``built(kind, heading, numeric) -> (spec, plan, CoreLib)``."""
-    from codegen.cbuild import CoreLib, build_shared
     from codegen.generate import generate_files
     from codegen.render import write
+    from hil.build.corelib import CoreLib, build_shared
 
     cache = {}
 

@@ -7,8 +7,8 @@ import sys
 import pytest
 
 from codegen.design import design
-from codegen.ekf import design_ekf
-from codegen.quantize import QuantizationError, quantize
+from codegen.estimator import design_ekf
+from codegen.fixedpoint import QuantizationError, quantize
 
 from conftest import CONFIGS, modified
 

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from hil.mavsim import _free_port, listening_addresses
+from hil.sim.lockstep import _free_port, listening_addresses
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",

@@ -4,11 +4,11 @@ import control
 import numpy as np
 import pytest
 
-from codegen.analysis import gain_margins, hinf_norm
-from codegen.augment import augment, map_weights, uncontrollable_modes
 from codegen.design import ChannelProblem, design, design_channel
+from codegen.design.analysis import gain_margins, hinf_norm
+from codegen.design.augment import augment, map_weights, uncontrollable_modes
+from codegen.design.game import solve_continuous_lqr
 from codegen.errors import DesignError, InfeasibleDesignError
-from codegen.game import solve_continuous_lqr
 
 from conftest import modified
 
@@ -99,7 +99,7 @@ def test_continuous_rd_min_is_r_for_matched_disturbance(default_spec):
     """Continuous matched game exists iff Rd > R; the discrete one needs strictly more."""
     c = design_channel(default_spec, "roll")
     assert c.rd_min > c.problem.R
-    from codegen.game import solve_continuous_game
+    from codegen.design.game import solve_continuous_game
 
     p = c.problem
     assert solve_continuous_game(p.A, p.Bu, p.Bd, p.Q, p.R, p.R * 1.001).ok

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from simdata import rk4_step
 
-from codegen.ekf import NX, Ekf, design_ekf
+from codegen.estimator import NX, Ekf, design_ekf, steady_state
 from codegen.model import gravity_body, mag_body
 
 from conftest import modified
@@ -117,7 +117,7 @@ def test_steady_state_gain_is_the_limit_of_the_ekf_at_rest(default_spec):
         d["estimator"]["kind"] = "steady_state"
 
     d = design_ekf(modified("default", edit))
-    K = d.steady_state_gain()
+    K = steady_state(d).K
     # independent: iterate the filter's covariance recursion at level until it stops moving
     x0 = np.zeros(NX)
     F, H, R, Q = d.F(x0, 0.0), d.H(x0), np.diag(d.r_diag), np.diag(d.q_diag)

@@ -6,9 +6,9 @@ import time
 import numpy as np
 import pytest
 
-from hil.firmware import build_firmware
-from hil.mavsim import MavlinkSitl, plant_reading
-from hil.plant import Plant, PlantOptions
+from hil.build import build_firmware
+from hil.sim.lockstep import MavlinkSitl, plant_reading
+from hil.sim.plant import Plant, PlantOptions
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from codegen import fixmath as fm
-from codegen.cbuild import CFLAGS
+from codegen.fixedpoint import kernels as fm
+from hil.build.toolchain import CORE_WARNINGS
 
 i32 = st.integers(-(2**31), 2**31 - 1)
 
@@ -79,8 +79,8 @@ void s_sincos(int32_t a, int32_t *s, int32_t *c) { t_sincos(a, s, c); }
 
 @pytest.fixture(scope="module")
 def ckernel(tmp_path_factory):
-    from codegen.context import build_context  # noqa: F401 (kernel tables come from fixmath)
     from codegen.render import RenderJob, render
+    from codegen.render.context import build_context  # noqa: F401 (kernel tables come from fixmath)
 
     d = tmp_path_factory.mktemp("kernel")
     ctx = {
@@ -93,7 +93,7 @@ def ckernel(tmp_path_factory):
     (d / "t_fixmath.h").write_text(render(RenderJob("core/fixmath_fixed.h.j2", "x"), ctx))
     (d / "shim.c").write_text(SHIM)
     so = d / "shim.so"
-    subprocess.run(["gcc", *CFLAGS, "-O2", "-fPIC", "-shared", str(d / "shim.c"), "-o", str(so)], check=True)
+    subprocess.run(["gcc", *CORE_WARNINGS, "-O2", "-fPIC", "-shared", str(d / "shim.c"), "-o", str(so)], check=True)
     lib = ctypes.CDLL(str(so))
     lib.s_mul.argtypes = lib.s_div.argtypes = [ctypes.c_int32, ctypes.c_int32, ctypes.c_int]
     lib.s_mul.restype = lib.s_div.restype = ctypes.c_int32
@@ -113,7 +113,7 @@ def test_c_mul_matches_python(ckernel, a, b, n):
 @settings(max_examples=400, deadline=None)
 @given(i32, st.integers(1, 2**31 - 1), st.integers(-8, 31))
 def test_c_div_matches_python(ckernel, a, b, n):
-    from codegen.fixed_model import div_round_signed
+    from codegen.fixedpoint.bitexact import div_round_signed
 
     assert ckernel.s_div(a, b, n) == div_round_signed(a, b, n)
 

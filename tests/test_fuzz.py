@@ -6,9 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from hil.fuzz import build_fuzzer, run_fuzzer, seed_corpus
+from hil.build.fuzz import build_fuzzer, run_fuzzer, seed_corpus
 
 REGRESSIONS = Path(__file__).parent / "fuzz_regressions"
+GCS_TARGET = Path(__file__).parent / "fuzz" / "gcs_target.py"
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +18,7 @@ def fuzzer(default_spec, tmp_path_factory):
 
 
 def test_inputs_that_once_crashed_now_pass(fuzzer):
-    files = sorted(REGRESSIONS.iterdir())
+    files = sorted((REGRESSIONS / "firmware").iterdir())
     assert files  # set_message_interval_huge: a float-to-integer overflow (undefined behaviour) it found
     r = subprocess.run([str(fuzzer), *map(str, files)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -41,7 +42,23 @@ def test_the_ground_station_parsing_path_survives_a_fuzz_run(tmp_path):
     seed_corpus(seeds)  # the firmware's seeds carry whole frames after their first byte
     for f in list(seeds.iterdir()):
         (seeds / f"frame_{f.name}").write_bytes(f.read_bytes()[1:])
-    r = subprocess.run([sys.executable, "-m", "groundstation.fuzz_gcs", "-atheris_runs=30000", str(seeds)],
-                       capture_output=True, text=True, timeout=300, cwd=Path(__file__).parents[1])  # fmt: skip
+    artifacts = tmp_path / "artifacts"
+    artifacts.mkdir()
+    r = subprocess.run([sys.executable, str(GCS_TARGET), "-atheris_runs=30000", f"-artifact_prefix={artifacts}/",
+                        str(seeds)], capture_output=True, text=True, timeout=300, cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     assert "Done 30000" in r.stderr
+    assert not list(artifacts.iterdir())
+
+
+def test_the_ground_station_fuzz_regressions_replay_within_memory(tmp_path):
+    """Every input the ground-station fuzzer once failed on (an out-of-memory: invented DEBUG_VECT
+    names each took a ring buffer) runs through the target again, under a 1 GiB RSS limit."""
+    import sys
+
+    inputs = sorted((REGRESSIONS / "groundstation").iterdir())
+    assert inputs
+    r = subprocess.run([sys.executable, str(GCS_TARGET), "-rss_limit_mb=1024", f"-artifact_prefix={tmp_path}/",
+                        *map(str, inputs)], capture_output=True, text=True, timeout=300, cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert all(f"Running: {p}" in r.stderr for p in inputs)

@@ -6,8 +6,8 @@ from scipy.integrate import quad_vec
 from scipy.linalg import expm, solve_discrete_are
 
 from codegen.design import ChannelProblem
-from codegen.discretize import van_loan_cost, zoh
-from codegen.game import (
+from codegen.design.discretize import van_loan_cost, zoh
+from codegen.design.game import (
     solve_continuous_game,
     solve_continuous_lqr,
     solve_discrete_game,

@@ -11,12 +11,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from simdata import sensor_run
 
-from codegen.cbuild import CFLAGS
 from codegen.design import design
-from codegen.ekf import design_ekf
-from codegen.fixed_model import FixedCore
+from codegen.estimator import design_ekf
+from codegen.fixedpoint.bitexact import FixedCore
+from codegen.fixedpoint.reference_core import ReferenceCore
 from codegen.generate import generate_files
-from codegen.reference_core import ReferenceCore
+from hil.build.toolchain import CORE_WARNINGS, TOOLCHAINS
 
 from conftest import VARIANTS
 
@@ -192,7 +192,7 @@ def test_fixed_core_has_no_floating_point_and_compiles_strict_on_host(built, kin
         assert not re.search(r"\b(float|double)\b", code), f.name
         assert not re.search(r"\b(malloc|calloc|free|printf|fopen|time|clock)\s*\(", code), f.name
         if f.suffix == ".c":
-            subprocess.run(["gcc", *CFLAGS, "-O2", "-c", str(f), "-o", str(d / (f.stem + ".o"))], check=True)
+            subprocess.run(["gcc", *CORE_WARNINGS, "-O2", "-c", str(f), "-o", str(d / (f.stem + ".o"))], check=True)
 
 
 def _nm(obj, tool="nm"):
@@ -208,7 +208,8 @@ def test_cortex_m3_build_and_soft_float_symbols(built, numeric, tmp_path):
     undefined = set()
     for f in sorted((d / "core").glob("*.c")):
         obj = tmp_path / (f.stem + ".o")
-        subprocess.run([gcc, "-mcpu=cortex-m3", "-mthumb", *CFLAGS, "-O2", "-c", str(f), "-o", str(obj)], check=True)
+        flags = [*TOOLCHAINS["cortex-m3"].cflags, *CORE_WARNINGS, "-O2"]
+        subprocess.run([gcc, *flags, "-c", str(f), "-o", str(obj)], check=True)
         for row in _nm(obj, "arm-none-eabi-nm"):
             if row[0] == "U":
                 undefined.add(row[1])
@@ -246,7 +247,7 @@ def test_every_symbol_and_macro_carries_the_prefix(tmp_path, default_spec):
             (tmp_path / name.split("/")[1]).write_text(text)
     for c in tmp_path.glob("*.c"):
         obj = tmp_path / (c.stem + ".o")
-        subprocess.run(["gcc", *CFLAGS, "-O2", "-c", str(c), "-o", str(obj)], check=True)
+        subprocess.run(["gcc", *CORE_WARNINGS, "-O2", "-c", str(c), "-o", str(obj)], check=True)
         for row in _nm(obj):
             if row[0] != "U" and row[-2] in "TDBR":
                 assert row[-1].startswith("rig7_"), row
@@ -281,7 +282,7 @@ def test_no_saturation_is_reached_on_a_realistic_run(built, kind, heading, monke
     """
     import traceback
 
-    import codegen.fixed_model as fmod
+    import codegen.fixedpoint.bitexact as fmod
 
     spec, plan, _, _ = built(kind, heading)
     clipped = []

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from simdata import sensor_run
 
-from codegen.cbuild import CoreLib, build_shared
-from codegen.fixed_model import FixedCore
+from codegen.fixedpoint.bitexact import FixedCore
 from codegen.generate import generate_files
 from codegen.spec import load_spec
+from hil.build.corelib import CoreLib, build_shared
 
 from conftest import CONFIGS
 

@@ -1,10 +1,7 @@
 """Ground-station library against the SITL firmware and small pymavlink peers on loopback."""
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 import itertools
+import os
 import signal
 import socket
 import subprocess
@@ -21,8 +18,8 @@ from codegen.params import parameters
 from groundstation import commands
 from groundstation.link import Link
 from groundstation.store import TelemetryStore
-from hil.firmware import build_firmware
-from hil.mavsim import MavlinkSitl, _free_port
+from hil.build import build_firmware
+from hil.sim.lockstep import MavlinkSitl, _free_port
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +54,7 @@ def test_tlog_records_both_directions_on_a_udp_link(default_spec, firmware, tmp_
 
 
 def _opts():
-    from hil.plant import PlantOptions
+    from hil.sim.plant import PlantOptions
 
     return PlantOptions(seed=1)
 
@@ -66,7 +63,6 @@ def _heartbeat_peer(port, n, period=0.05, gap_after=None, seq_skip=0):
     """A vehicle on UDP that sends ``n`` heartbeats; optionally skips sequence numbers."""
     code = f"""
 import os, socket, time
-os.environ['MAVLINK20'] = '1'
 from pymavlink.dialects.v20 import common as mav
 m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -9,12 +9,12 @@ import sys
 import numpy as np
 import pytest
 
-from hil.budget import BudgetError, Stream, check_budget, firmware_streams, frame_bytes, serial_budget
-from hil.firmware import build_firmware
-from hil.mavsim import MavlinkSitl
-from hil.plant import PlantOptions
-from hil.profile import PARTS, profile
-from hil.qemu import qemu_launcher
+from hil.build import build_firmware
+from hil.sim.lockstep import MavlinkSitl
+from hil.sim.plant import PlantOptions
+from hil.targets.budget import BudgetError, Stream, check_budget, firmware_streams, frame_bytes, serial_budget
+from hil.targets.profile import PARTS, profile
+from hil.targets.qemu import qemu_launcher
 
 pytestmark = pytest.mark.cross
 
@@ -92,8 +92,8 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
     import re
     import socket
 
-    from hil.mavsim import _free_port
-    from hil.qemu import qemu_binary
+    from hil.sim.lockstep import _free_port
+    from hil.targets.qemu import qemu_binary
 
     elf = build_firmware(default_spec, tmp_path / "fw", target="qemu-mps2-an385", links=1)
     qemu = subprocess.Popen([qemu_binary(), "-M", "mps2-an385", "-display", "none", "-monitor", "none", "-nodefaults",
@@ -131,7 +131,7 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
 def test_the_nucleo_f401re_firmware_builds_with_warnings_as_errors(default_spec, tmp_path, numeric):
     """The real board cannot run here; it must build: .elf and .bin, vectors at the flash origin,
     no heap, and room to spare in the F401RE's 512 KiB flash and 96 KiB RAM."""
-    from hil.profile import elf_sizes
+    from hil.targets.profile import elf_sizes
 
     elf = build_firmware(default_spec, tmp_path, numeric=numeric, target="nucleo-f401re")
     assert elf.with_suffix(".bin").stat().st_size > 10_000

@@ -1,21 +1,15 @@
 """Hostile input: malformed MAVLink frames at the firmware's ground-station port during a lockstep
 flight, and the firmware built with AddressSanitizer and UndefinedBehaviorSanitizer."""
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 import socket
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from hil.firmware import build_firmware
-from hil.mavsim import MavlinkSitl
-from hil.plant import Plant, PlantOptions
-
-SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+from hil.build import build_firmware
+from hil.sim.lockstep import MavlinkSitl
+from hil.sim.plant import Plant, PlantOptions
 
 
 def malformed_corpus():
@@ -71,7 +65,7 @@ def _fly(sim, spec, hostile, seed=6):
 
 @pytest.mark.parametrize("sanitized", [False, True])
 def test_malformed_frames_change_nothing_and_the_loop_keeps_running(default_spec, tmp_path, sanitized):
-    exe = build_firmware(default_spec, tmp_path / "fw", extra_cflags=SANITIZE if sanitized else ())
+    exe = build_firmware(default_spec, tmp_path / "fw", toolchain="sanitizers" if sanitized else None)
     with MavlinkSitl(exe) as sim:
         clean, _ = _fly(sim, default_spec, hostile=False)
     with MavlinkSitl(exe) as sim:
@@ -88,9 +82,9 @@ def test_malformed_frames_change_nothing_and_the_loop_keeps_running(default_spec
 
 
 def test_the_sanitized_firmware_flies_a_scenario_with_zero_reports(default_spec, tmp_path):
-    from hil.scenarios import build, evaluate, metrics
+    from hil.sim.scenarios import build, evaluate, metrics
 
-    exe = build_firmware(default_spec, tmp_path / "fw", extra_cflags=SANITIZE)
+    exe = build_firmware(default_spec, tmp_path / "fw", toolchain="sanitizers")
     sc = build(default_spec)["disturbance"]
     with MavlinkSitl(exe) as sim:
         tr = sim.run(default_spec, sc.duration, sc.reference, sc.plant, sc.x0)

@@ -7,11 +7,11 @@ import tomllib
 import numpy as np
 import pytest
 
-from codegen.identify import IdentificationError, identify, load_csv
 from codegen.spec import load_spec, parse_spec
 from groundstation.profiles import make_profile
-from hil.loop import build_core, run
-from hil.plant import PlantOptions
+from hil.identify import IdentificationError, identify, load_csv
+from hil.sim.inprocess import build_core, run
+from hil.sim.plant import PlantOptions
 
 from conftest import CONFIGS
 
@@ -113,7 +113,7 @@ def test_identify_cli_writes_a_loadable_identified_spec(experiments, tmp_path):
 
 
 def test_fit_plots_are_written(experiments, tmp_path):
-    from codegen.identify import plot_fits
+    from hil.identify import plot_fits
 
     spec, paths = experiments
     logs = [load_csv(paths[0])]
@@ -132,15 +132,12 @@ def test_prbs_profile_is_binary_and_deterministic():
 
 def test_identifies_from_a_ground_station_tlog(tmp_path):
     """A SITL run recorded by the ground-station library, streams at the control rate."""
-    import os
-
-    os.environ.setdefault("MAVLINK20", "1")
     from pymavlink.dialects.v20 import common as mav
 
-    from codegen.identify import load_tlog
     from groundstation import commands
-    from hil.firmware import build_firmware
-    from hil.mavsim import MavlinkSitl
+    from hil.build import build_firmware
+    from hil.identify import load_tlog
+    from hil.sim.lockstep import MavlinkSitl
 
     spec = truth_spec()
     exe = build_firmware(spec, tmp_path / "fw")

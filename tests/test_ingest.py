@@ -1,9 +1,5 @@
 """Telemetry store, min/max decimation, tlog replay and 1 kHz ingest on a real UDP socket."""
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 import socket
 import struct
 import threading
@@ -20,7 +16,7 @@ from groundstation.backend import Backend, Replay
 from groundstation.link import Link
 from groundstation.store import TelemetryStore, minmax_decimate
 from groundstation.synthetic import send_stream
-from hil.mavsim import _free_port
+from hil.sim.lockstep import _free_port
 
 
 def _packed(msg, m):

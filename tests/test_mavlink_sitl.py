@@ -1,9 +1,5 @@
 """The SITL firmware over real sockets: lockstep, streams, commands and the parameter protocol."""
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 from pathlib import Path
 
 import numpy as np
@@ -11,11 +7,11 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from codegen.params import parameters
-from hil.firmware import build_firmware
-from hil.loop import build_core, run
-from hil.mavsim import MavlinkSitl
-from hil.plant import PlantOptions
-from hil.scenarios import build
+from hil.build import build_firmware
+from hil.sim.inprocess import build_core, run
+from hil.sim.lockstep import MavlinkSitl
+from hil.sim.plant import PlantOptions
+from hil.sim.scenarios import build
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,10 +1,6 @@
 """MAVLink 2 signing end to end: a signed firmware, a signed ground station, and the messages a
 wrong key, no key or a replay sends, all refused and reported."""
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 import hashlib
 import socket
 
@@ -12,11 +8,11 @@ import numpy as np
 import pytest
 
 from codegen.errors import LqigdgError
-from codegen.signing import load_key
 from groundstation.link import Link
-from hil.firmware import build_firmware
-from hil.mavsim import MavlinkSitl
-from hil.plant import Plant, PlantOptions
+from groundstation.signing import load_key
+from hil.build import build_firmware
+from hil.sim.lockstep import MavlinkSitl
+from hil.sim.plant import Plant, PlantOptions
 
 KEY = load_key(passphrase="rig bench 3")
 REFUSED = "refused, unsigned or bad signature: msg "
@@ -126,7 +122,7 @@ def test_operator_commands_with_the_passphrase_and_a_wrong_one_sees_nothing(tmp_
     import subprocess
     import sys
 
-    from hil.mavsim import _free_port
+    from hil.sim.lockstep import _free_port
 
     def session(passphrase, seconds):
         port = _free_port(socket.SOCK_DGRAM)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from codegen.model import RigModel
-from hil.loop import build_core, run
-from hil.plant import AddedMass, Disturbance, Plant, PlantOptions, plant_model
-from hil.scenarios import CRITERIA, build, evaluate, metrics
+from hil.sim.inprocess import build_core, run
+from hil.sim.plant import AddedMass, Disturbance, Plant, PlantOptions, plant_model
+from hil.sim.scenarios import CRITERIA, build, evaluate, metrics
 
 from conftest import CONFIGS
 

@@ -6,10 +6,6 @@ so real frames are never longer. A UART with 8N1 framing moves ``baud / 10`` byt
 the budget keeps ``headroom`` of it free for jitter and retransmitted parameters.
 """
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav

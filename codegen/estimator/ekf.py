@@ -1,4 +1,4 @@
-"""Attitude EKF: its design from the spec and the double-precision reference implementation.
+"""Attitude EKF: its design from the spec, and its steady state.
 
 State ``x = [p, q, r, φ, θ, ψ, b_x, b_y, b_z]`` (rates rad/s, ZYX Euler angles rad, gyro
 biases rad/s). Process model: eqs (15)-(20) from :mod:`codegen.model`, driven by the
@@ -24,16 +24,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .model import (
+from ..model import (
     RigModel,
     gravity_body,
     gravity_body_jacobian,
     mag_body,
     mag_body_jacobian,
-    rotation_nb,
 )
 
-__all__ = ["Ekf", "EkfDesign", "design_ekf"]
+__all__ = ["NX", "EkfDesign", "SteadyState", "design_ekf", "steady_state", "wrap_pi"]
 
 NX = 9
 
@@ -98,17 +97,32 @@ class EkfDesign:
     def r_diag(self):
         return np.concatenate([self.r_gyro, self.r_accel, self.r_heading])
 
-    def steady_state_gain(self):
-        """Constant Kalman gain (9 × m) of the model linearised at level, at rest.
 
-        Solves the filter DARE ``P = F P Fᵀ + Q - F P Hᵀ (H P Hᵀ + R)⁻¹ H P Fᵀ`` for the
-        a-priori covariance and returns ``K = P Hᵀ (H P Hᵀ + R)⁻¹``.
-        """
-        x0 = np.zeros(NX)
-        F, H, R = self.F(x0, 0.0), self.H(x0), np.diag(self.r_diag)
-        Q = np.diag(np.maximum(self.q_diag, 1e-12 * self.q_diag.max()))
-        P = solve_discrete_are(F.T, H.T, Q, R)
-        return P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+@dataclass(frozen=True)
+class SteadyState:
+    """The filter's steady state at level and at rest."""
+
+    P_prior: np.ndarray  #: a-priori covariance, the DARE's solution
+    P_post: np.ndarray  #: a-posteriori covariance, ``P - K H P``
+    K: np.ndarray  #: gain ``P Hᵀ S⁻¹`` (9 × m)
+    S: np.ndarray  #: innovation covariance ``H P Hᵀ + R`` (m × m)
+
+
+def steady_state(ekf):
+    """Solve the filter DARE of ``ekf`` linearised at level, at rest.
+
+    .. math:: P = F P F^T + Q - F P H^T (H P H^T + R)^{-1} H P F^T
+
+    The process noise is floored at 1e-12 of its largest entry so that the DARE is well posed
+    where a state (a bias) has no noise of its own.
+    """
+    x0 = np.zeros(NX)
+    F, H, R = ekf.F(x0, 0.0), ekf.H(x0), np.diag(ekf.r_diag)
+    Q = np.diag(np.maximum(ekf.q_diag, 1e-12 * ekf.q_diag.max()))
+    P = solve_discrete_are(F.T, H.T, Q, R)
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    return SteadyState(P, P - K @ H @ P, K, S)
 
 
 def design_ekf(spec):
@@ -147,81 +161,3 @@ def design_ekf(spec):
         gate=e.innovation_gate,
         kind=e.kind,
     )
-
-
-class Ekf:
-    """Double-precision reference EKF (full covariance or constant gain).
-
-    Parameters
-    ----------
-    design : EkfDesign
-    x0 : array_like, optional
-        Initial state (default zeros).
-    """
-
-    def __init__(self, design, x0=None):
-        self.d = design
-        self.K_ss = design.steady_state_gain() if design.kind == "steady_state" else None
-        self.reset(x0)
-
-    def reset(self, x0=None):
-        self.x = np.zeros(NX) if x0 is None else np.array(x0, dtype=float)
-        self.P = np.diag(self.d.p0_diag)
-        self.rejected = 0
-
-    def align(self, accel, heading):
-        """Initialise the attitude from one accelerometer and heading sample.
-
-        ``φ = atan2(-f_y, -f_z)``, ``θ = atan2(f_x, √(f_y² + f_z²))``; with a magnetometer,
-        ψ is the field's heading after de-rotating by φ and θ, relative to the local field's
-        own declination ``atan2(m_E, m_N)``. Rates and biases are left at zero.
-        """
-        fx, fy, fz = accel
-        phi = np.arctan2(-fy, -fz)
-        th = np.arctan2(fx, np.hypot(fy, fz))
-        if self.d.heading == "magnetometer":
-            m = rotation_nb([phi, th, 0.0]) @ np.asarray(heading, dtype=float)  # level frame
-            mn = self.d.field_ned
-            psi = np.arctan2(mn[1], mn[0]) - np.arctan2(m[1], m[0])
-        else:
-            psi = heading[0]
-        self.x[3:6] = [phi, th, wrap_pi(psi)]
-
-    def predict(self, moments, omega_r=0.0):
-        """Propagate state and covariance one period with the commanded moments (N·m)."""
-        F = self.d.F(self.x, omega_r)
-        self.x = self.d.f(self.x, moments, omega_r)
-        if self.K_ss is None:
-            self.P = F @ self.P @ F.T + np.diag(self.d.q_diag)
-            self.P = 0.5 * (self.P + self.P.T)
-
-    def update(self, z):
-        """Fuse one stacked measurement ``[gyro, accel, heading]``; returns innovations."""
-        z = np.asarray(z, dtype=float)
-        nu = z - self.d.h(self.x)
-        if self.d.heading == "yaw_encoder":
-            nu[-1] = wrap_pi(nu[-1])
-        if self.K_ss is not None:
-            self.x = self.x + self.K_ss @ nu
-        else:
-            H, r = self.d.H(self.x), self.d.r_diag
-            x_pred = self.x.copy()
-            for i in range(len(z)):
-                h = H[i]
-                s = h @ self.P @ h + r[i]
-                innov = nu[i] - h @ (self.x - x_pred)
-                if innov * innov > self.d.gate**2 * s:
-                    self.rejected += 1
-                    continue
-                k = self.P @ h / s
-                self.x = self.x + k * innov
-                IKH = np.eye(NX) - np.outer(k, h)
-                self.P = IKH @ self.P @ IKH.T + r[i] * np.outer(k, k)
-            self.P = 0.5 * (self.P + self.P.T)
-        self.x[5] = wrap_pi(self.x[5])
-        return nu
-
-    def step(self, moments, omega_r, z):
-        """One control period: predict with the last commanded moments, then update."""
-        self.predict(moments, omega_r)
-        return self.update(z)

@@ -7,10 +7,6 @@ and arming travel on the ground-station UDP link, and each waits for its echo
 ends the firmware process even on an error or Ctrl-C.
 """
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink 2 framing
-
 import socket
 import subprocess
 import tempfile
@@ -22,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from groundstation import commands
 from groundstation.link import Link, LinkLostError
 
-from .loop import Trace
+from .inprocess import Trace
 from .plant import Plant
 
 __all__ = ["LockstepError", "MavlinkSitl"]
@@ -112,7 +108,7 @@ class MavlinkSitl:
     Parameters
     ----------
     exe : path
-        The SITL firmware built by :func:`hil.firmware.build_firmware`.
+        The SITL firmware built by :func:`hil.build.build_firmware`.
     timeout : float
         Seconds to wait for any answer of the firmware.
     """

@@ -12,9 +12,9 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from .firmware import build_firmware
+from ..build import build_firmware
+from . import TARGETS
 from .qemu import qemu_binary
-from .targets import TARGETS
 
 __all__ = ["PARTS", "elf_sizes", "profile"]
 

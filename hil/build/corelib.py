@@ -7,15 +7,16 @@ import ctypes
 import subprocess
 from pathlib import Path
 
-__all__ = ["CFLAGS", "CoreLib", "build_shared"]
+from .toolchain import CORE_WARNINGS, TOOLCHAINS
 
-CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Wshadow", "-Werror"]
+__all__ = ["CoreLib", "build_shared"]
 
 
-def build_shared(core_dir, out, *, cc="gcc", opt="-O2", extra=()):
-    """Compile every ``.c`` of ``core_dir`` into the shared library ``out``."""
+def build_shared(core_dir, out, *, toolchain="host", opt=None):
+    """Compile every ``.c`` of ``core_dir`` with the core's warnings into the shared library ``out``."""
+    tc = TOOLCHAINS[toolchain]
     srcs = sorted(str(p) for p in Path(core_dir).glob("*.c"))
-    cmd = [cc, *CFLAGS, opt, "-fPIC", "-shared", *extra, *srcs, "-o", str(out), "-lm"]
+    cmd = [tc.cc, *CORE_WARNINGS, opt or tc.opt, *tc.cflags, "-fPIC", "-shared", *srcs, "-o", str(out), "-lm"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stderr}")

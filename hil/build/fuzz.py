@@ -6,9 +6,6 @@ returns libFuzzer's final statistics. Crashes, sanitizer reports and a stalled c
 (the harness aborts) end the run with a non-zero status and a reproducer file.
 """
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
 
 import re
 import shutil
@@ -19,18 +16,16 @@ from pymavlink.dialects.v20 import common as mav
 
 from codegen.render import RenderJob, render
 
-from .firmware import build_firmware
+from . import build_firmware
 
 __all__ = ["build_fuzzer", "run_fuzzer", "seed_corpus"]
 
-FUZZ_FLAGS = ["-std=c99", "-g", "-O1", "-Wall", "-Wextra", "-Werror", "-fsanitize=fuzzer,address,undefined",
-              "-fno-sanitize-recover=undefined", "-fno-omit-frame-pointer"]  # fmt: skip
 
 
 def build_fuzzer(spec, out_dir, numeric="fixed"):
     """Build the libFuzzer executable; returns its path."""
-    clang = shutil.which("clang")
-    if clang is None:
+    tc = TOOLCHAINS["fuzz"]
+    if shutil.which(tc.cc) is None:
         raise FileNotFoundError("clang not found: `make sysdeps` installs Debian's clang and libclang-rt-14-dev")
     out = Path(out_dir)
     build_firmware(spec, out, numeric=numeric)  # renders core/, shell/ and the MAVLink headers (and the SITL binary)
@@ -41,7 +36,7 @@ def build_fuzzer(spec, out_dir, numeric="fixed"):
     harness.write_text(render(RenderJob("fuzz/fuzz_mavlink.c.j2", harness.name), ctx))
     exe = out / f"{p}_fuzz_mavlink"
     cores = sorted(str(f) for f in (out / "core").glob("*.c"))
-    cmd = [clang, *FUZZ_FLAGS, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(out / "mavlink"), *cores,
+    cmd = [tc.cc, *SHELL_WARNINGS, tc.opt, *tc.cflags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(out / "mavlink"), *cores,
            str(harness), "-o", str(exe), "-lm"]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:

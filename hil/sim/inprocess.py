@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.cbuild import CoreLib, build_shared
 from codegen.generate import generate_files
 from codegen.render import write
 
+from ..build.corelib import CoreLib, build_shared
 from .plant import Plant
 
 __all__ = ["BuiltCore", "Trace", "build_core", "run"]

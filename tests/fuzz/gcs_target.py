@@ -1,13 +1,9 @@
 """Atheris fuzz target of the ground station's parsing path (pymavlink's parser, then
 :meth:`Link._handle`: statistics, telemetry store, events, tlog recording).
 
-Run: ``python -m groundstation.fuzz_gcs -atheris_runs=200000`` (any libFuzzer flag). A clean
+Run: ``python tests/fuzz/gcs_target.py -atheris_runs=200000`` (any libFuzzer flag). A clean
 run exits 0; an uncaught exception is a finding and exits non-zero with the input saved.
 """
-
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
 
 import socket
 import sys

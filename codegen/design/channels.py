@@ -10,18 +10,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InfeasibleDesignError
+from ..model import RigModel
+from ..spec import CHANNELS
 from . import analysis
 from .augment import augment, map_weights
 from .discretize import euler_cost, van_loan_cost, zoh
-from .errors import InfeasibleDesignError
 from .game import (
     solve_continuous_game,
     solve_continuous_lqr,
     solve_discrete_game,
     solve_discrete_lqr,
 )
-from .model import RigModel
-from .spec import CHANNELS
 
 __all__ = ["ChannelDesign", "ChannelProblem", "Design", "design"]
 

@@ -1,8 +1,8 @@
 """Run the paper's scenarios against the generated firmware and write the report.
 
 Transports: ``mavlink`` (default) runs the SITL firmware as its own process in MAVLink
-lockstep (:mod:`hil.mavsim`); ``inprocess`` calls the compiled core directly through ctypes
-(:mod:`hil.loop`), the reference loop. Both give the same trajectory (tested).
+lockstep (:mod:`hil.sim.lockstep`); ``inprocess`` calls the compiled core directly through ctypes
+(:mod:`hil.sim.inprocess`), the reference loop. Both give the same trajectory (tested).
 """
 
 import json
@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .firmware import build_firmware
-from .loop import build_core, run
-from .mavsim import MavlinkSitl
-from .qemu import qemu_launcher
+from ..build import build_firmware
+from ..targets.qemu import qemu_launcher
+from .inprocess import build_core, run
+from .lockstep import MavlinkSitl
 from .scenarios import SCENARIOS, build, evaluate, metrics
 
 __all__ = ["run_scenarios", "write_report"]

@@ -4,9 +4,9 @@ convention of QGroundControl and MAVProxy's ``signing setup``)."""
 import hashlib
 from pathlib import Path
 
-from .errors import LqigdgError
+from codegen.errors import LqigdgError
 
-__all__ = ["load_key"]
+__all__ = ["add_signing_arguments", "key_from_arguments", "load_key"]
 
 
 def load_key(key_file=None, passphrase=None):
@@ -36,3 +36,15 @@ def load_key(key_file=None, passphrase=None):
     if len(key) != 32:
         raise LqigdgError(f"signing: {key_file} holds neither 32 raw bytes nor 64 hex digits ({len(raw)} bytes)")
     return key
+
+
+def add_signing_arguments(parser):
+    """The ``--key-file`` / ``--passphrase`` options of every command that talks to a signed rig."""
+    g = parser.add_argument_group("MAVLink 2 signing")
+    g.add_argument("--key-file", default=None, help="32-byte key (raw, or 64 hex digits)")
+    g.add_argument("--passphrase", default=None, help="hashed with SHA-256, as QGroundControl and MAVProxy do")
+
+
+def key_from_arguments(args):
+    """The key that :func:`add_signing_arguments`' options give (None: unsigned)."""
+    return load_key(args.key_file, args.passphrase)

@@ -9,7 +9,7 @@ counts instructions.
 
 import shutil
 
-from .targets import TARGETS
+from . import TARGETS
 
 __all__ = ["qemu_binary", "qemu_launcher"]
 
@@ -22,7 +22,7 @@ def qemu_binary():
 
 
 def qemu_launcher(target, *, icount_shift=None, extra=()):
-    """A ``launcher`` for :class:`hil.mavsim.MavlinkSitl` that boots ``target``'s ELF in QEMU."""
+    """A ``launcher`` for :class:`hil.sim.lockstep.MavlinkSitl` that boots ``target``'s ELF in QEMU."""
     machine = TARGETS[target].qemu_machine
     if machine is None:
         raise ValueError(f"target {target} has no QEMU machine")

@@ -1,14 +1,14 @@
 """Double-precision reference of the generated core's pipeline (same steps, float64).
 
 Convert counts to SI, align on the first call, then predict and update the reference EKF
-(:class:`codegen.ekf.Ekf`), apply ``u = -K x_a``, clamp, mix with the shared model's mixer
+(:class:`codegen.estimator.Ekf`), apply ``u = -K x_a``, clamp, mix with the shared model's mixer
 (:meth:`codegen.model.RigModel.mix`) and integrate with the same anti-windup rule. The
 fixed-point and float builds are measured against this.
 """
 
 import numpy as np
 
-from .ekf import Ekf, wrap_pi
+from ..estimator import Ekf, wrap_pi
 
 __all__ = ["ReferenceCore"]
 

@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from .errors import LqigdgError
-from .model import RigModel
-from .spec import RHO_NAMES
+from codegen.errors import LqigdgError
+from codegen.model import RigModel
+from codegen.spec import RHO_NAMES
 
 __all__ = ["IdentificationError", "Log", "identify", "load_csv", "load_tlog", "plot_fits", "write_identified_spec"]
 
@@ -102,9 +102,6 @@ def load_tlog(path):
     IdentificationError
         Naming the file: unreadable, or without both message types at one rate.
     """
-    import os
-
-    os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
     p = Path(path)

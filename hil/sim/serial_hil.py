@@ -6,10 +6,6 @@ everything else is forwarded as UDP datagrams to the ground station (``lqigdg gc
 QGroundControl, MAVProxy), whose answers are written back to the line.
 """
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
 import queue
 import select
 import socket
@@ -20,7 +16,7 @@ import numpy as np
 import serial
 from pymavlink.dialects.v20 import common as mavlink2
 
-from .mavsim import LockstepError, fly_realtime, hil_sensor_message
+from .lockstep import LockstepError, fly_realtime, hil_sensor_message
 
 __all__ = ["SerialHil"]
 

@@ -6,7 +6,7 @@ constant gets the most fractional bits that fit int32. Every product, accumulati
 narrowing of the core is listed in :attr:`FixedPlan.bounds` with its worst case from
 interval analysis and the bits to spare; a negative margin raises
 :class:`QuantizationError`. The same plan drives the C templates and the bit-exact model
-(:mod:`codegen.fixed_model`), so the two cannot disagree on a format.
+(:mod:`codegen.fixedpoint.bitexact`), so the two cannot disagree on a format.
 
 Notation: ``Qi.f`` has i integer bits and f fractional bits in an int32 (i + f = 31);
 "frac" below is f. All angles in rad, rates rad/s, moments N·m.
@@ -17,9 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import LqigdgError
-from .fixmath import q
-from .model import ROLL_SIGN, YAW_SIGN
+from ..errors import LqigdgError
+from ..estimator import steady_state
+from ..model import ROLL_SIGN, YAW_SIGN
+from .kernels import q
 
 __all__ = ["FixedPlan", "QuantizationError", "frac_for", "quantize"]
 
@@ -257,7 +258,7 @@ def quantize(design, ekf, controller="game"):
     _mac_bound(plan, "E·P accumulator", 6, fe, e_max, fp, 2 * P_MAX, "covariance predict, M = P + E P")
     plan.array("Q_DIAG", ekf.q_diag / S**2, fp)
     plan.array("S", S, const_frac(S.max()))
-    post = _steady_posterior(ekf) / S**2
+    post = np.diag(steady_state(ekf).P_post) / S**2
     res_bits = math.log2(max(np.min(post) * 2.0**fp, 1.0))
     plan.resolution_bits = res_bits
     if res_bits < MIN_P_RESOLUTION_BITS:
@@ -388,20 +389,10 @@ def quantize(design, ekf, controller="game"):
     return plan
 
 
-def _steady_posterior(ekf):
-    """Diagonal of the steady-state a-posteriori covariance at level (double precision)."""
-    from scipy.linalg import solve_discrete_are
-
-    x0 = np.zeros(9)
-    F, H, Rm = ekf.F(x0, 0.0), ekf.H(x0), np.diag(ekf.r_diag)
-    Q = np.diag(np.maximum(ekf.q_diag, 1e-12 * ekf.q_diag.max()))
-    P = solve_discrete_are(F.T, H.T, Q, Rm)
-    return np.diag(P - P @ H.T @ np.linalg.solve(H @ P @ H.T + Rm, H @ P))
-
-
 def _steady_gain(plan, ekf, S, groups, mg):
     """Constant gain in scaled state units per measurement unit, one format per group."""
-    K = ekf.steady_state_gain()  # 9 x m, physical units
+    ss = steady_state(ekf)
+    K = ss.K  # 9 x m, physical units
     g = ekf.gravity
     fnorm = np.linalg.norm(ekf.field_ned)
     unit = np.concatenate(
@@ -422,13 +413,7 @@ def _steady_gain(plan, ekf, S, groups, mg):
         plan.shift(f"KSM_{n}", fks + gr["fm"] - plan.f["D"])
         col += gr["n"]
     # constant innovation variances for the gate
-    x0 = np.zeros(9)
-    from scipy.linalg import solve_discrete_are
-
-    F, H, Rm = ekf.F(x0, 0.0), ekf.H(x0), np.diag(ekf.r_diag)
-    Q = np.diag(np.maximum(ekf.q_diag, 1e-12 * ekf.q_diag.max()))
-    P = solve_discrete_are(F.T, H.T, Q, Rm)
-    Sd = np.diag(H @ P @ H.T + Rm) / unit**2
+    Sd = np.diag(ss.S) / unit**2
     col = 0
     for gr in groups:
         n = gr["name"]

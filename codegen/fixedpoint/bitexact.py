@@ -1,8 +1,8 @@
 """Bit-exact Python model of the generated fixed-point core (EKF, controller, mixer).
 
 Each method mirrors one C function of ``firmware_templates/core`` operation for operation,
-using the kernel of :mod:`codegen.fixmath` and the formats of a
-:class:`~codegen.quantize.FixedPlan`. Tests require identical outputs from the compiled C.
+using the kernel of :mod:`codegen.fixedpoint.kernels` and the formats of a
+:class:`~codegen.fixedpoint.quantize.FixedPlan`. Tests require identical outputs from the compiled C.
 
 Interface (integer units at the core's boundary):
 
@@ -12,7 +12,7 @@ Interface (integer units at the core's boundary):
   format (N·m); estimated state in the ``X`` format.
 """
 
-from .fixmath import atan2_q28, div_round, isqrt64, rmul, rshift, sat32, sincos_q30, sqrt_q30
+from .kernels import atan2_q28, div_round, isqrt64, rmul, rshift, sat32, sincos_q30, sqrt_q30
 
 __all__ = ["FixedCore"]
 

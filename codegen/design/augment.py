@@ -16,7 +16,7 @@ Two modes:
 
 import numpy as np
 
-from .errors import DesignError
+from ..errors import DesignError
 
 __all__ = ["PAPER_TO_INTEGRAL_ERROR", "augment", "map_weights", "uncontrollable_modes"]
 

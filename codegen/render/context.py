@@ -3,7 +3,7 @@
 No arithmetic happens in templates; everything a template prints is computed here.
 """
 
-from . import fixmath
+from ..fixedpoint import kernels
 
 __all__ = ["build_context", "op_counts"]
 
@@ -157,11 +157,11 @@ def build_context(plan, design, ekf, numeric):
         "omega_min": f"{design.model.omega_min:.6g}",
         "omega_max": f"{design.model.omega_max:.6g}",
         # kernel tables (same for every rig)
-        "sin_coef": ", ".join(f"INT32_C({v})" for v in fixmath.SIN_COEF),
-        "cos_coef": ", ".join(f"INT32_C({v})" for v in fixmath.COS_COEF),
-        "two_over_pi_q30": fixmath.TWO_OVER_PI_Q30,
-        "half_pi_q60": fixmath.HALF_PI_Q60,
-        "cordic_n": fixmath.CORDIC_N,
-        "cordic_tab": ", ".join(f"INT32_C({v})" for v in fixmath.CORDIC_ATAN_Q28),
-        "pi_q28": fixmath.PI_Q28,
+        "sin_coef": ", ".join(f"INT32_C({v})" for v in kernels.SIN_COEF),
+        "cos_coef": ", ".join(f"INT32_C({v})" for v in kernels.COS_COEF),
+        "two_over_pi_q30": kernels.TWO_OVER_PI_Q30,
+        "half_pi_q60": kernels.HALF_PI_Q60,
+        "cordic_n": kernels.CORDIC_N,
+        "cordic_tab": ", ".join(f"INT32_C({v})" for v in kernels.CORDIC_ATAN_Q28),
+        "pi_q28": kernels.PI_Q28,
     }

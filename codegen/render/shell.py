@@ -1,0 +1,87 @@
+"""The firmware shell's render jobs and context: the MAVLink flight controller around the core,
+the board layer of one target, its start-up code and linker script, or the profile image.
+
+What a board is (its layer's template, clock, links, memory map, interrupt table) is described
+by :class:`Board`; the builds that compile these files live in ``hil.build``.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import PurePosixPath
+
+from ..params import parameters
+from .jobs import RenderJob
+
+__all__ = ["IMAGES", "Board", "shell_context", "shell_jobs"]
+
+IMAGES = ("flight", "profile")  #: the flight controller, or the image that times the core's parts
+STACK_BYTES = 8192
+
+
+@dataclass(frozen=True)
+class Board:
+    """What the shell's templates need to know of one board."""
+
+    name: str
+    template: str  #: board-layer template under firmware_templates/
+    links: int  #: 2: simulator and ground station on their own links; 1: one link carries both
+    bare_metal: bool = False  #: linked with the start-up code and a linker script
+    tick_hz: int = 1_000_000_000
+    tick_source: str = "CLOCK_MONOTONIC nanoseconds"
+    clock_real: bool = True  #: False: the board clock is virtual (QEMU -icount) and jumps while idle
+    fpu: bool = False
+    baud: int = 921600
+    memory: dict = field(default_factory=dict)  #: flash/ram origin and KiB, for the linker script
+    irq_table: tuple = ()  #: external interrupt handlers in vector order
+
+
+def shell_jobs(prefix, board, image="flight"):
+    """The shell's files for ``board``: main (flight or profile image), board header and layer,
+    and on bare metal the start-up code and linker script."""
+    if image not in IMAGES:
+        raise ValueError(f"unknown image {image!r}: {' or '.join(IMAGES)}")
+    if image == "profile" and not board.bare_metal:
+        raise ValueError("the profile image is for bare-metal targets")
+    layer = PurePosixPath(board.template).name.removeprefix("board_").removesuffix(".c.j2")
+    main = ("fc_main.c", "shell/fc_main.c.j2") if image == "flight" else ("profile_main.c", "boards/profile_main.c.j2")
+    jobs = [
+        RenderJob("shell/board.h.j2", f"shell/{prefix}_board.h"),
+        RenderJob(main[1], f"shell/{prefix}_{main[0]}"),
+        RenderJob(board.template, f"shell/{prefix}_board_{layer}.c"),
+    ]
+    if board.bare_metal:
+        jobs += [RenderJob("boards/startup_cortexm.c.j2", f"shell/{prefix}_startup.c"),
+                 RenderJob("boards/cortexm.ld.j2", "shell/link.ld")]  # fmt: skip
+    return jobs
+
+
+def shell_context(spec, plan, board, *, numeric, links, signing_key=None, steps=2000):
+    """Everything the shell's templates print, as plain data."""
+    s = spec.sensors
+    p = plan.prefix
+    return {
+        "p": p,
+        "P": p.upper(),
+        "rig": spec.name,
+        "spec_hash": spec.hash,
+        "numeric": numeric,
+        "params": [vars(q) for q in parameters(spec)],
+        "x_scale": repr(1.0 if numeric == "float" else 2.0 ** -plan.f["X"]),
+        "i_scale": repr(1.0 if numeric == "float" else 2.0 ** -plan.f["I"]),
+        "gyro_lsb": repr(s.gyro.resolution),
+        "acc_lsb": repr(s.accel.resolution),
+        "mag_lsb": repr(s.mag.resolution),
+        "links": links,
+        "signing_key": None if signing_key is None else list(bytes(signing_key)),
+        "Ts": repr(spec.control.Ts),
+        "tick_hz": board.tick_hz,
+        "clock_real": board.clock_real,
+        "tick_source": board.tick_source,
+        "board": board.name,
+        "baud": board.baud,
+        "fpu": board.fpu,
+        "irq_table": list(board.irq_table),
+        "irq_names": [n for n in board.irq_table if n != "Default_Handler"],
+        "stack_bytes": STACK_BYTES,
+        "steps": int(steps),
+        **board.memory,
+    }

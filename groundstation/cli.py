@@ -1,0 +1,96 @@
+"""``lqigdg gcs``: the ground station's command line (dashboard, headless, replay)."""
+
+import sys
+
+from codegen.errors import LqigdgError
+
+from .signing import add_signing_arguments, key_from_arguments
+
+__all__ = ["host_port", "register"]
+
+LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+def host_port(text, what):
+    """``(host, port)`` of a ``HOST:PORT`` option; ``what`` names it in the error."""
+    host, _, port = text.rpartition(":")
+    if not port.isdigit() or not host:
+        raise LqigdgError(f"{what} wants HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _cmd_gcs(args):
+    if args.replay is not None and args.no_web:
+        raise LqigdgError("gcs: --replay plays into the dashboard; drop --no-web")
+    if args.no_web:
+        return _gcs_headless(args)
+    from .backend import Backend, open_source
+    from .dashboard import serve
+
+    host, port = host_port(args.web, "gcs: --web")
+    if host not in LOCAL_HOSTS:
+        print(f"lqigdg: warning: the dashboard listens on {host}: anyone who reaches it can command the rig",
+              file=sys.stderr)  # fmt: skip
+    try:
+        source = open_source(args.connect, baud=args.baud, log=args.log, replay=args.replay, speed=args.speed,
+                             signing_key=key_from_arguments(args))  # fmt: skip
+    except (OSError, ValueError) as e:
+        raise LqigdgError(f"gcs: {e}") from None
+    backend = Backend(source).start()
+    what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
+    try:
+        serve(backend, host, port, window=args.window,
+              on_ready=lambda url: print(f"dashboard: {url} ({what})", file=sys.stderr, flush=True))  # fmt: skip
+    except OSError as e:
+        raise LqigdgError(f"gcs: cannot serve the dashboard on {args.web}: {e.strerror}") from None
+    finally:
+        backend.stop()
+    if backend.error is not None:
+        raise LqigdgError(f"gcs: the link failed: {backend.error}")
+    return 0
+
+
+def _gcs_headless(args):
+    from .headless import run_headless
+    from .profiles import make_profile
+
+    try:
+        profile = (
+            None
+            if args.profile is None
+            else make_profile(
+                args.profile, axes=args.axes, amplitude_deg=args.amplitude, freq=args.freq, duration=args.duration
+            )
+        )
+    except (ValueError, OSError) as e:
+        raise LqigdgError(f"gcs: --profile: {e}") from None
+    try:
+        return run_headless(args.connect, baud=args.baud, log=args.log, profile=profile, duration=args.duration,
+                            arm=args.arm, signing_key=key_from_arguments(args))  # fmt: skip
+    except OSError as e:
+        raise LqigdgError(f"gcs: {e}") from None
+
+
+def register(sub):
+    """Add ``gcs`` to the ``lqigdg`` subcommands."""
+    from .profiles import AXES, PROFILES
+
+    c = sub.add_parser("gcs", help="ground station: connect, record, play set-point profiles")
+    c.add_argument(
+        "--connect", default="udpin:127.0.0.1:14550", help="udpin:HOST:PORT, tcp:HOST:PORT or a serial device"
+    )
+    c.add_argument("--baud", type=int, default=921600)
+    c.add_argument("--no-web", action="store_true", help="headless: terminal summary and progress bar")
+    c.add_argument("--web", default="127.0.0.1:5006", help="HOST:PORT of the dashboard (default: localhost only)")
+    c.add_argument("--window", type=float, default=20.0, help="seconds of history on the dashboard's plots")
+    c.add_argument("--replay", default=None, help="play this .tlog into the dashboard instead of connecting")
+    c.add_argument("--speed", type=float, default=1.0, help="replay speed (times real time)")
+    c.add_argument("--log", default=None, help="record every packet to this .tlog")
+    c.add_argument("--profile", default=None, help=f"{', '.join(PROFILES)} or csv:FILE")
+    c.add_argument("--axes", default="roll+pitch", choices=tuple(AXES))
+    c.add_argument("--amplitude", type=float, default=20.0, help="degrees")
+    c.add_argument("--freq", type=float, default=0.02, help="Hz (square, sine; chirp start)")
+    c.add_argument("--duration", type=float, default=10.0, help="seconds")
+    c.add_argument("--arm", action="store_true", help="arm before the profile, disarm after")
+    add_signing_arguments(c)
+    c.set_defaults(func=_cmd_gcs)

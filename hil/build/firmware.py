@@ -1,0 +1,94 @@
+"""Build the SITL firmware: generated core + shell templates + MAVLink headers from mavgen.
+
+The MAVLink C headers are generated at build time by pymavlink's own generator from the
+common.xml shipped in the pymavlink wheel; nothing is vendored.
+"""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pymavlink
+
+from codegen.generate import generate_files
+from codegen.render import render, write
+from codegen.render.shell import shell_context, shell_jobs
+
+from ..targets import TARGETS
+from .toolchain import SHELL_WARNINGS, TOOLCHAINS
+
+__all__ = ["build_firmware", "mavlink_headers"]
+
+def mavlink_headers(out):
+    """Generate the MAVLink 2 C headers for common.xml into ``out`` (once)."""
+    out = Path(out)
+    if (out / "common" / "mavlink.h").exists():
+        return out
+    xml = Path(pymavlink.__file__).parent / "dialects" / "v20" / "common.xml"
+    cmd = [
+        sys.executable,
+        "-m",
+        "pymavlink.tools.mavgen",
+        "--lang=C",
+        "--wire-protocol=2.0",
+        f"--output={out}",
+        str(xml),
+    ]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0 or not (out / "common" / "mavlink.h").exists():
+        raise RuntimeError(f"mavgen failed:\n{r.stdout}\n{r.stderr}")
+    return out
+
+
+def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", toolchain=None, target="posix", links=None,
+                   image="flight", steps=2000, signing_key=None):  # fmt: skip
+    """Render, generate and compile the firmware for ``target``; returns the executable (or ELF).
+
+    Parameters
+    ----------
+    target : str
+        A key of :data:`hil.targets.TARGETS`: ``posix`` (SITL), ``qemu-mps2-an385``,
+        ``qemu-mps2-an386``, ``nucleo-f401re``.
+    toolchain : str, optional
+        A key of :data:`hil.build.toolchain.TOOLCHAINS` instead of the target's own (for example
+        ``sanitizers`` for a SITL build under ASan and UBSan).
+    links : int, optional
+        Override the target's link count (1: simulator and ground station share one link).
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key (:func:`groundstation.signing.load_key`): the firmware signs what
+        it sends the ground station and refuses unsigned or wrongly signed commands.
+    image : str
+        ``flight`` (the flight controller) or ``profile`` (times the control step's parts over
+        ``steps`` steps and prints the board ticks; bare-metal targets only).
+    """
+    if signing_key is not None and len(bytes(signing_key)) != 32:
+        raise ValueError("the signing key must be 32 bytes")
+    if target not in TARGETS:
+        raise ValueError(f"unknown target {target!r}: one of {', '.join(TARGETS)}")
+    tg = TARGETS[target]
+    tc = TOOLCHAINS[toolchain or tg.toolchain]
+    links = tg.links if links is None else links
+    if links not in (1, 2) or (target == "posix" and links != 2):
+        raise ValueError(f"target {target} cannot have {links} links")
+    out = Path(out_dir)
+    files, plan = generate_files(spec, numeric, controller=controller)
+    ctx = shell_context(spec, plan, tg.board, numeric=numeric, links=links, signing_key=signing_key, steps=steps)
+    for job in shell_jobs(plan.prefix, tg.board, image):
+        files[job.output] = render(job, ctx)
+    write(out, files)
+    mav = mavlink_headers(out / "mavlink")
+    srcs = sorted(str(f) for f in (out / "core").glob("*.c")) + sorted(str(f) for f in (out / "shell").glob("*.c"))
+    flags = [*SHELL_WARNINGS, tc.opt, *tc.cflags, *tc.ldflags]
+    if tg.bare_metal:
+        exe = out / f"{plan.prefix}_{target}{'_profile' if image == 'profile' else ''}.elf"
+        flags += [f"-T{out / 'shell' / 'link.ld'}", f"-Wl,-Map={out / (exe.stem + '.map')}"]
+    else:
+        exe = out / f"{plan.prefix}_sitl"
+    cmd = [tc.cc, *flags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(mav), *srcs, "-o", str(exe),
+           "-lm"]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"firmware build failed:\n{' '.join(cmd)}\n{r.stderr}")
+    if tg.bare_metal:
+        subprocess.run(["arm-none-eabi-objcopy", "-O", "binary", str(exe), str(exe.with_suffix(".bin"))], check=True)
+    return exe

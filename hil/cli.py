@@ -1,0 +1,229 @@
+"""``lqigdg sitl``, ``lqigdg hil`` and ``lqigdg identify``: flying the generated firmware, and
+identifying a rig from its logs."""
+
+import math
+import sys
+
+from codegen.cli import EXIT_FAILED, EXIT_OK, ProgressBar
+from codegen.errors import LqigdgError
+from codegen.spec import load_spec
+from groundstation.cli import host_port
+from groundstation.signing import add_signing_arguments, key_from_arguments
+
+from .sim.scenarios import SCENARIOS
+from .targets import TARGETS
+
+__all__ = ["register"]
+
+
+class _ScenarioProgress:
+    """A bar per scenario and controller on a terminal; one verdict line per scenario everywhere."""
+
+    def __init__(self, names):
+        self.names, self.bar = list(names), None
+
+    def step(self, name, ctl, frac):
+        if self.bar is None or self.bar.label != f"{name:<12} {ctl:<5}":
+            self.bar = ProgressBar(sys.stderr, f"{name:<12} {ctl:<5}")
+        self.bar.update(frac)
+
+    def scenario(self, name, res):
+        verdict = "PASS" if not res["failures"] else "FAIL"
+        if self.bar is not None and self.bar.tty:
+            print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
+        self.bar = None
+        print(f"[{self.names.index(name) + 1}/{len(self.names)}] {name:<12} {verdict}", file=sys.stderr, flush=True)
+        for f in res["failures"]:
+            print(f"      {f}", file=sys.stderr)
+
+
+def _fly(spec, args, *, target="posix", transport="mavlink", title="SITL report", extra_html=""):
+    """The scenarios of ``args``, the report and the tally; the exit status."""
+    from .sim.runs import run_scenarios, write_report
+
+    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+    progress = _ScenarioProgress(names)
+    try:
+        results = run_scenarios(spec, names, args.numeric, progress=progress.scenario, transport=transport,
+                                on_step=progress.step, target=target, signing_key=key_from_arguments(args))  # fmt: skip
+    except FileNotFoundError as e:
+        raise LqigdgError(f"{args.command}: {e}") from None
+    html = write_report(spec, results, args.out, title=title, extra_html=extra_html)
+    failed = [n for n, r in results.items() if r["failures"]]
+    if args.json:
+        print((html.parent / "metrics.json").read_text())
+    else:
+        print(f"report: {html}")
+        print(f"{len(results) - len(failed)} passed, {len(failed)} failed")
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+def _cmd_sitl(args):
+    spec = load_spec(args.config)
+    if args.live is not None:
+        return _sitl_live(spec, args)
+    return _fly(spec, args, transport=args.transport)
+
+
+def _print_final_attitude(rows):
+    """The plant's true attitude at the end of a real-time flight (rows of ``[t, φ, θ, ψ]``)."""
+    print("final attitude (true): " + ", ".join(f"{a} {math.degrees(v):.2f}°" for a, v in
+                                                zip(("roll", "pitch", "yaw"), rows[-1, 1:], strict=True)))  # fmt: skip
+
+
+def _sitl_live(spec, args):
+    import signal
+    import tempfile
+    import threading
+
+    from .build import build_firmware
+    from .sim.lockstep import LockstepError, MavlinkSitl
+    from .sim.plant import PlantOptions
+
+    host, port = host_port(args.gcs, "sitl: --gcs")
+    if not args.live > 0:
+        raise LqigdgError(f"sitl: --live wants a positive duration, got {args.live:g}")
+    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_live_"), numeric=args.numeric,
+                         signing_key=key_from_arguments(args))  # fmt: skip
+    stop = threading.Event()  # SIGTERM ends the flight as its duration would
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        with MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False) as sim:
+            print(f"SITL in real time for {args.live:g} s (or until SIGTERM); firmware telemetry to udp {host}:{port} "
+                  f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
+            rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed), stop=stop)
+    except LockstepError as e:
+        raise LqigdgError(f"sitl: {e}") from None
+    _print_final_attitude(rows)
+    return EXIT_OK
+
+
+def _cmd_hil(args):
+    import html as _html
+
+    from .targets.budget import BudgetError, check_budget, firmware_streams, format_budget, serial_budget
+
+    spec = load_spec(args.config)
+    links = 1 if args.port else 2
+    budget = serial_budget(firmware_streams(spec), baud=args.baud, links=links)
+    table = format_budget(budget, args.baud)
+    print(table, file=sys.stderr)
+    try:
+        check_budget(budget)
+    except BudgetError as e:
+        raise LqigdgError(f"hil: {e}; lower the stream rates (SR_* parameters) or the control rate, "
+                          "or raise --baud") from None  # fmt: skip
+    if args.budget:
+        return EXIT_OK
+    if args.build:
+        if args.target is None:
+            raise LqigdgError("hil: --build needs --target")
+        return _hil_build(spec, args)
+    if args.port:
+        return _hil_serial(spec, args)
+    flyable = [n for n, t in TARGETS.items() if t.qemu_machine]
+    if args.target not in flyable:
+        raise LqigdgError(f"hil: fly on --target {'|'.join(flyable)}, or on a flashed board with --port DEVICE")
+    extra = f"<p>target {args.target}, {args.numeric} build</p><pre>{_html.escape(table)}</pre>"
+    return _fly(spec, args, target=args.target, title=f"HIL report ({args.target})", extra_html=extra)
+
+
+def _hil_serial(spec, args):
+    from .sim.lockstep import LockstepError
+    from .sim.plant import PlantOptions
+    from .sim.serial_hil import SerialHil
+
+    host, port = host_port(args.gcs, "hil: --gcs")
+    try:
+        with SerialHil(args.port, args.baud, gcs=(host, port)) as hil:
+            where = f"udp {host}:{port} (lqigdg gcs --connect udpin:{host}:{port})"
+            print(f"HIL in real time on {args.port} at {args.baud} baud for {args.duration:g} s; telemetry to {where}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1))
+    except LockstepError as e:
+        raise LqigdgError(f"hil: {e}") from None
+    _print_final_attitude(rows)
+    print(f"worst lag behind real time: {1000 * worst:.1f} ms")
+    return EXIT_OK
+
+
+def _hil_build(spec, args):
+    from .build import build_firmware
+
+    try:
+        elf = build_firmware(spec, args.build, numeric=args.numeric, target=args.target,
+                             signing_key=key_from_arguments(args))  # fmt: skip
+    except (RuntimeError, ValueError) as e:
+        raise LqigdgError(f"hil: {e}") from None
+    print(f"built {elf} and {elf.with_suffix('.bin')}")
+    flash = TARGETS[args.target].flash_hint
+    if flash:
+        print("flash: " + flash.format(bin=elf.with_suffix(".bin"), elf=elf))
+    return EXIT_OK
+
+
+def _cmd_identify(args):
+    from .identify import identify, load_csv, load_tlog, plot_fits, write_identified_spec
+
+    spec = load_spec(args.config)
+    logs = []
+    for path in args.logs:
+        logs.append(load_tlog(path) if str(path).endswith(".tlog") else load_csv(path))
+    start = load_spec(args.start).rho if args.start else None
+    res = identify(spec, logs, start=start)
+    out = write_identified_spec(args.config, res, logs, args.output)
+    if args.plots:
+        for p in plot_fits(spec, res, logs, args.plots):
+            print(f"plot {p}")
+    for n, v in res["rho"].items():
+        se = res["stderr"].get(n)
+        print(f"{n:<7} {v: .6g}" + (f"  ± {se:.3g}" if se is not None else "  (not identified)"))
+    for w in res["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"wrote {out}")
+    return EXIT_OK
+
+
+def register(sub):
+    """Add ``sitl``, ``hil`` and ``identify`` to the ``lqigdg`` subcommands."""
+    scenarios = ("all", *SCENARIOS)
+    s = sub.add_parser("sitl", help="fly the paper's scenarios: generated firmware against the nonlinear rig")
+    s.add_argument("config", help="rig spec (TOML) with a [codegen] table")
+    s.add_argument("--scenario", default="all", choices=scenarios)
+    s.add_argument("--numeric", choices=("fixed", "float"), default="fixed")
+    s.add_argument("--transport", choices=("mavlink", "inprocess"), default="mavlink",
+                   help="firmware process in MAVLink lockstep (default), or the core called in-process")  # fmt: skip
+    s.add_argument("--out", default="out/sitl", help="report directory (PNG, metrics.json, index.html)")
+    s.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    s.add_argument("--live", type=float, default=None, metavar="SECONDS",
+                   help="no scenario: fly in real time for a ground station (lqigdg gcs) to command; "
+                        "SIGTERM ends the flight early")  # fmt: skip
+    s.add_argument("--gcs", default="127.0.0.1:14550", help="with --live: where the firmware sends its telemetry")
+    s.add_argument("--seed", type=int, default=1, help="with --live: the plant's noise seed")
+    add_signing_arguments(s)
+    s.set_defaults(func=_cmd_sitl)
+    h = sub.add_parser("hil", help="HIL: the cross-compiled firmware on QEMU's Cortex-M, or a board on a serial port")
+    h.add_argument("config", help="rig spec (TOML) with a [codegen] table")
+    h.add_argument("--target", choices=[n for n, t in TARGETS.items() if t.bare_metal], default=None,
+                   help="QEMU board to fly on, or (with --build) any board to build for")  # fmt: skip
+    h.add_argument("--build", default=None, metavar="DIR", help="only build --target's firmware (.elf, .bin) into DIR")
+    h.add_argument("--scenario", default="all", choices=scenarios)
+    h.add_argument("--numeric", choices=("fixed", "float"), default="fixed")
+    h.add_argument("--out", default="out/hil", help="report directory")
+    h.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    h.add_argument("--port", default=None, help="a real board's serial device (real time, one link for both)")
+    h.add_argument("--baud", type=int, default=921600, help="serial baud rate the budget is checked against")
+    h.add_argument("--duration", type=float, default=60.0, help="with --port: seconds to fly")
+    h.add_argument("--gcs", default="127.0.0.1:14550", help="with --port: where the board's telemetry is forwarded")
+    h.add_argument("--budget", action="store_true", help="print the serial budget and exit")
+    add_signing_arguments(h)
+    h.set_defaults(func=_cmd_hil)
+    i = sub.add_parser("identify", help="identify rho from logged runs (staged trust-region reflective LSQ)")
+    i.add_argument(
+        "logs", nargs="+", help="tlogs (HIGHRES_IMU + ACTUATOR_OUTPUT_STATUS) or CSV logs (t, cmd1..4, p, q, r)"
+    )
+    i.add_argument("--config", required=True, help="rig spec the logs were flown with")
+    i.add_argument("--start", default=None, help="spec whose [rho] starts the fit (default: --config's)")
+    i.add_argument("-o", "--output", required=True, help="identified rig spec to write")
+    i.add_argument("--plots", default=None, help="directory for measured-against-simulated plots per log")
+    i.set_defaults(func=_cmd_identify)
