@@ -13,6 +13,7 @@ Interface (integer units at the core's boundary):
 """
 
 from .kernels import atan2_q28, div_round, isqrt64, rmul, rshift, sat32, sincos_q30, sqrt_q30
+from .plan import KeyTable
 
 __all__ = ["FixedCore"]
 
@@ -41,8 +42,8 @@ class FixedCore:
     def __init__(self, plan):
         self.p = plan
         c = plan.c
-        self.C = {k: v.value for k, v in c.items()}
-        self.A = {k: [x.value for x in v] for k, v in plan.arrays.items()}
+        self.C = KeyTable("constant", {k: v.value for k, v in c.items()})
+        self.A = KeyTable("table", {k: [x.value for x in v] for k, v in plan.arrays.items()})
         self.reset()
 
     # ---- life cycle -------------------------------------------------------------------

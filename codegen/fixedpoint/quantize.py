@@ -8,19 +8,20 @@ interval analysis and the bits to spare; a negative margin raises
 :class:`QuantizationError`. The same plan drives the C templates and the bit-exact model
 (:mod:`codegen.fixedpoint.bitexact`), so the two cannot disagree on a format.
 
-Notation: ``Qi.f`` has i integer bits and f fractional bits in an int32 (i + f = 31);
-"frac" below is f. All angles in rad, rates rad/s, moments N·m.
+:func:`quantize` is these steps, in order: ranges, process model, covariance scaling,
+measurement groups, sensor boundary, then the steady-state gain (if chosen), the controller
+and the mixer. All angles in rad, rates rad/s, moments N·m.
 """
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import LqigdgError
 from ..estimator import steady_state
 from ..model import ROLL_SIGN, YAW_SIGN
 from .kernels import q
+from .plan import Const, FixedPlan, QuantizationError, const_frac, frac_for
 
 __all__ = ["FixedPlan", "QuantizationError", "frac_for", "quantize"]
 
@@ -32,114 +33,13 @@ TRIG_FRAC = 30
 ANGLE_FRAC = 28  # input of sin/cos and output of atan2
 
 
-class QuantizationError(LqigdgError):
-    """A range or resolution cannot be represented in 32-bit words."""
+@dataclass(frozen=True)
+class _Ranges:
+    """The worst cases the later steps choose their formats from."""
 
-
-def frac_for(bound, margin=1.0):
-    """Fractional bits so that ``bound * margin`` fits an int32 with a bit to spare."""
-    b = float(bound) * margin
-    if not (b > 0 and math.isfinite(b)):
-        raise QuantizationError(f"cannot choose a Q format for the range {bound!r}")
-    return 30 - math.floor(math.log2(b))
-
-
-def const_frac(value):
-    """Fractional bits giving a non-zero constant ``|c|·2^f`` in ``[2^30, 2^31)``."""
-    return 30 - math.floor(math.log2(abs(value))) if value != 0 else 30
-
-
-@dataclass
-class Const:
-    """An integer constant with its format and rounding error."""
-
-    value: int
-    frac: int
-    real: float
-
-    @property
-    def error(self):
-        return abs(self.value / 2.0**self.frac - self.real)
-
-
-@dataclass
-class FixedPlan:
-    """Formats (frac bits), constants, shifts and bounds of one rig's fixed-point core."""
-
-    prefix: str
-    heading: str  #: "magnetometer" or "yaw_encoder"
-    ekf_kind: str  #: "ekf" or "steady_state"
-    f: dict = field(default_factory=dict)  #: signal name -> frac bits
-    c: dict = field(default_factory=dict)  #: constant name -> Const
-    arrays: dict = field(default_factory=dict)  #: name -> list of Const (or nested lists)
-    sh: dict = field(default_factory=dict)  #: shift name -> int (negative = left shift)
-    bounds: list = field(default_factory=list)  #: interval-analysis rows
-    groups: list = field(default_factory=list)  #: measurement groups in update order
-    resolution_bits: float = 0.0  #: steady-state scaled variance resolution, bits
-    controller: str = "game"  #: "game" (LQ differential game) or "lqr" (baseline)
-
-    # -- helpers used while building --------------------------------------------------
-    def const(self, name, value, frac=None):
-        frac = const_frac(value) if frac is None else frac
-        v = q(value, frac)
-        if not -(2**31) <= v < 2**31:
-            raise QuantizationError(f"constant {name} = {value:g} does not fit Q.{frac}")
-        self.c[name] = Const(v, frac, float(value))
-        return self.c[name]
-
-    def array(self, name, values, frac):
-        out = []
-        for x in np.ravel(values):
-            v = q(float(x), frac)
-            if not -(2**31) <= v < 2**31:
-                raise QuantizationError(f"{name} entry {x:g} does not fit Q.{frac}")
-            out.append(Const(v, frac, float(x)))
-        self.arrays[name] = out
-        return out
-
-    def bound(self, name, worst, capacity_bits, note):
-        """Record that ``|name| <= worst`` (raw integer units) fits ``2^capacity_bits``."""
-        spare = capacity_bits - math.log2(max(worst, 1.0))
-        self.bounds.append({"name": name, "worst_raw": float(worst), "capacity_bits": capacity_bits,
-                            "spare_bits": float(spare), "note": note})  # fmt: skip
-        if spare < 0:
-            raise QuantizationError(
-                f"{name} can reach {worst:.4g} (2^{math.log2(worst):.2f}) but holds only 2^{capacity_bits}: {note}"
-            )
-
-    def signal(self, name, bound, margin):
-        self.f[name] = frac_for(bound, margin)
-        return self.f[name]
-
-    def shift(self, name, value):
-        if not -62 <= value <= 62:
-            raise QuantizationError(f"shift {name} = {value} is out of range")
-        self.sh[name] = int(value)
-        return value
-
-    def rng(self, name):
-        """Largest real magnitude the format of signal ``name`` holds."""
-        return 2.0 ** (31 - self.f[name])
-
-    def as_dict(self):
-        """Plain data (formats, constants, shifts, bounds) for JSON and templates."""
-        return {
-            "prefix": self.prefix,
-            "heading": self.heading,
-            "ekf_kind": self.ekf_kind,
-            "formats": dict(self.f),
-            "constants": {k: {"value": c.value, "frac": c.frac, "real": c.real} for k, c in self.c.items()},
-            "arrays": {
-                k: [{"value": c.value, "frac": c.frac, "real": c.real} for c in v] for k, v in self.arrays.items()
-            },
-            "shifts": dict(self.sh),
-            "bounds": list(self.bounds),
-            "groups": [dict(g) for g in self.groups],
-        }
-
-
-def _mac_bound(plan, name, n, fa, ba, fb, bb, note):
-    plan.bound(name, n * ba * 2.0**fa * bb * 2.0**fb, 63, note)
+    rate: float  #: gyro range, rad/s
+    jacobian: float  #: largest entry of the process Jacobian
+    margin: float  #: the spec's range margin
 
 
 def quantize(design, ekf, controller="game"):
@@ -154,16 +54,30 @@ def quantize(design, ekf, controller="game"):
     cg = spec.codegen
     if cg is None:
         raise QuantizationError(f"{spec.path}: codegen: missing key: generating C needs a [codegen] table")
-    m = design.model
-    mg = cg.margin
-    plan = FixedPlan(prefix=cg.prefix, heading=ekf.heading, ekf_kind=ekf.kind)
-    s = spec.sensors
+    if controller not in ("game", "lqr"):
+        raise QuantizationError(f"controller must be 'game' or 'lqr', got {controller!r}")
+    plan = FixedPlan(prefix=cg.prefix, heading=ekf.heading, ekf_kind=ekf.kind, controller=controller)
+    rg = _ranges(plan, design)
+    _process_model(plan, design)
+    S = _covariance_scaling(plan, ekf, rg)
+    groups = _measurement_groups(plan, spec, ekf, S, rg)
+    _sensor_boundary(plan, spec, ekf, S, groups)
+    if ekf.kind == "steady_state":
+        _steady_gain(plan, ekf, S, groups, rg.margin)
+    _controller(plan, design, rg.margin, controller)
+    _mixer(plan, design.model, rg.margin)
+    return plan
 
-    # ---- ranges ---------------------------------------------------------------------
+
+def _ranges(plan, design):
+    """Formats of the signals from the declared ranges: the state, trig, moments, speeds, products
+    of rates, derivatives and the Jacobian."""
+    spec, m, mg = design.spec, design.model, design.spec.codegen.margin
+    s = spec.sensors
     R = s.gyro.range  # rad/s
     u_lim = m.moment_limits
     omega_r_max = 2.0 * (m.omega_max - m.omega_min)
-    tilt = cg.tilt_limit
+    tilt = spec.codegen.tilt_limit
     sec_max, tan_max = 1 / math.cos(tilt), math.tan(tilt)
     plan.f["X"] = min(frac_for(max(R, math.pi), mg), ANGLE_FRAC)
     plan.f["T"] = TRIG_FRAC
@@ -186,31 +100,29 @@ def quantize(design, ekf, controller="game"):
     j_max = max(a1 * R + a2 * omega_r_max, b1 * R + b2 * omega_r_max, g1 * R, 1.0, tan_max, sec_max,
                 w_max * tan_max, w_max * sec_max**2, w_max)  # fmt: skip
     plan.signal("J", j_max, mg)
-
-    fx, fxd, fj, fsec = plan.f["X"], plan.f["XD"], plan.f["J"], plan.f["SEC"]
+    fx = plan.f["X"]
     plan.bound("state", max(R, math.pi) * 2.0**fx, 31, "rates, angles and biases in one format")
     if 2.0**-fx > s.gyro.resolution / 16:
         raise QuantizationError(f"state LSB 2^-{fx} is coarser than 1/16 of the gyro LSB {s.gyro.resolution:g}")
+    return _Ranges(R, j_max, mg)
 
-    # ---- model constants ------------------------------------------------------------
-    Ts = spec.control.Ts
+
+def _process_model(plan, design):
+    """The model's constants, eqs (15)-(20), and the shifts of the derivatives and the Jacobian."""
+    spec, m = design.spec, design.model
+    fx, fxd, fj, fsec, fw = plan.f["X"], plan.f["XD"], plan.f["J"], plan.f["SEC"], plan.f["W"]
+    k = m.kappa
     for name, val in (("ALPHA1", m.alpha1), ("ALPHA2", m.alpha2), ("BETA1", m.beta1), ("BETA2", m.beta2),
                       ("GAMMA1", m.gamma1), ("KAPPA_X", k[0]), ("KAPPA_Y", k[1]), ("KAPPA_Z", k[2])):  # fmt: skip
         plan.const(name, val)
-    plan.const("TS", Ts)
-    plan.const("TILT", tilt, fx)
+    plan.const("TS", spec.control.Ts)
+    plan.const("TILT", spec.codegen.tilt_limit, fx)
     plan.const("PI", math.pi, fx)
     plan.const("TWO_PI", 2 * math.pi, fx)
     c = plan.c
     plan.shift("RR", 2 * fx - plan.f["RR"])
-    plan.shift("RW", fx + plan.f["W"] - plan.f["RW"])
-    for name, fin in (
-        ("ALPHA1", "RR"),
-        ("BETA1", "RR"),
-        ("GAMMA1", "RR"),
-        ("ALPHA2", "RW"),
-        ("BETA2", "RW"),
-    ):
+    plan.shift("RW", fx + fw - plan.f["RW"])
+    for name, fin in (("ALPHA1", "RR"), ("BETA1", "RR"), ("GAMMA1", "RR"), ("ALPHA2", "RW"), ("BETA2", "RW")):
         plan.shift(f"{name}_XD", c[name].frac + plan.f[fin] - fxd)
     for ax in "XYZ":
         plan.shift(f"KAPPA_{ax}_XD", c[f"KAPPA_{ax}"].frac + plan.f["U"] - fxd)
@@ -221,14 +133,7 @@ def quantize(design, ekf, controller="game"):
     plan.shift("A_TO_X", ANGLE_FRAC - fx)
     plan.shift("REF_TO_X", REF_FRAC - fx)
     plan.shift("SEC_DIV", fsec)  # sec = 2^30 << SEC_DIV / cos
-    # Jacobian entries
-    for name, fin in (
-        ("ALPHA1", fx),
-        ("BETA1", fx),
-        ("GAMMA1", fx),
-        ("ALPHA2", plan.f["W"]),
-        ("BETA2", plan.f["W"]),
-    ):
+    for name, fin in (("ALPHA1", fx), ("BETA1", fx), ("GAMMA1", fx), ("ALPHA2", fw), ("BETA2", fw)):
         plan.shift(f"{name}_J", c[name].frac + fin - fj)
     plan.shift("T_SEC_J", TRIG_FRAC + fsec - fj)
     plan.shift("XD_SEC_J", fxd + fsec - fj)
@@ -237,25 +142,29 @@ def quantize(design, ekf, controller="game"):
     plan.shift("XD_T_XD", TRIG_FRAC)  # XD * trig -> XD
     plan.shift("SEC_SEC", fsec)
 
-    # ---- estimator: scaling, covariance ---------------------------------------------
+
+def _covariance_scaling(plan, ekf, rg):
+    """The scaled covariance ``S⁻¹ P S⁻¹`` (Q2.29, S the initial standard deviations), the
+    prediction's ``E = Ts S⁻¹ J S`` with its guard bits, and the check that the steady-state
+    covariance keeps enough resolution. Returns S."""
     S = np.sqrt(ekf.p0_diag)
     plan.f["P"] = frac_for(P_MAX)  # Q2.29 with P_MAX = 2
-    fp = plan.f["P"]
+    fp, fj = plan.f["P"], plan.f["J"]
     plan.const("P_MAX", P_MAX, fp)
     plan.c["P_FLOOR"] = Const(P_FLOOR_LSB, fp, P_FLOOR_LSB / 2.0**fp)
     plan.const("P_ONE", 1.0, fp)
     # E = Ts S⁻¹ J S on the 6x6 block
-    CE = np.array([[Ts * S[kk] / S[jj] for kk in range(6)] for jj in range(6)])
+    CE = np.array([[ekf.Ts * S[kk] / S[jj] for kk in range(6)] for jj in range(6)])
     plan.f["CE"] = const_frac(CE.max())
     plan.array("CE", CE, plan.f["CE"])
-    e_max = j_max * CE.max()
-    fe = frac_for(e_max, mg)
+    e_max = rg.jacobian * CE.max()
+    fe = frac_for(e_max, rg.margin)
     # guard bits so that the 6-term sums of E·P and M·Eᵀ fit int64
     while 6 * e_max * 2.0**fe * (2 * P_MAX) * 2.0**fp >= 2.0**62:
         fe -= 1
     plan.f["E"] = fe
     plan.shift("CE_E", plan.f["CE"] + fj - fe)
-    _mac_bound(plan, "E·P accumulator", 6, fe, e_max, fp, 2 * P_MAX, "covariance predict, M = P + E P")
+    plan.mac_bound("E·P accumulator", 6, fe, e_max, fp, 2 * P_MAX, "covariance predict, M = P + E P")
     plan.array("Q_DIAG", ekf.q_diag / S**2, fp)
     plan.array("S", S, const_frac(S.max()))
     post = np.diag(steady_state(ekf).P_post) / S**2
@@ -268,12 +177,13 @@ def quantize(design, ekf, controller="game"):
             f"(needs >= 2^{MIN_P_RESOLUTION_BITS}): lower estimator.initial_std_* towards the "
             "steady-state uncertainty (the firmware aligns attitude from the first sample)"
         )
+    return S
 
-    # ---- measurement groups ---------------------------------------------------------
-    g = s.gravity
-    fnorm = np.linalg.norm(s.mag.field_ned)
-    gate = spec.estimator.innovation_gate
-    plan.const("GATE2", gate * gate)
+
+def _group_table(spec, ekf, S):
+    """The measurement groups in update order: size, range, Jacobian-row bounds and variance."""
+    s = spec.sensors
+    g, fnorm, R = s.gravity, np.linalg.norm(s.mag.field_ned), s.gyro.range
     s_rate, s_ang, s_bias = S[0], S[3], S[6]
     groups = [
         dict(name="GYRO", n=3, z_range=2 * max(R, math.pi), h_max=max(s_rate, s_bias), h_l1=s_rate + s_bias,
@@ -285,21 +195,21 @@ def quantize(design, ekf, controller="game"):
         groups.append(dict(name="MAG", n=3, z_range=s.mag.range / fnorm + 1.0, h_max=s_ang, h_l1=3 * s_ang,
                            r=float(ekf.r_heading[0]) / fnorm**2))  # fmt: skip
     else:
-        groups.append(
-            dict(
-                name="ENC",
-                n=1,
-                z_range=2 * math.pi,
-                h_max=s_ang,
-                h_l1=s_ang,
-                r=float(ekf.r_heading[0]),
-            )
-        )
+        groups.append(dict(name="ENC", n=1, z_range=2 * math.pi, h_max=s_ang, h_l1=s_ang, r=float(ekf.r_heading[0])))
+    return groups
+
+
+def _measurement_groups(plan, spec, ekf, S, rg):
+    """Formats, shifts and bounds of each group's scalar updates (innovation, ``v = P h``,
+    ``s = hᵀ v + r``, ``k = v/s``, the Joseph terms and the gate); returns the groups."""
+    mg, fp, fx = rg.margin, plan.f["P"], plan.f["X"]
+    gate = spec.estimator.innovation_gate
+    plan.const("GATE2", gate * gate)
+    groups = _group_table(spec, ekf, S)
     n_meas = sum(gr["n"] for gr in groups)
     d_max = n_meas * gate * math.sqrt(P_MAX)
     plan.signal("D", d_max, mg)
     fd = plan.f["D"]
-    k_all = []
     for gr in groups:
         n = gr["name"]
         fm = plan.signal(f"M_{n}", gr["z_range"], mg)
@@ -313,11 +223,10 @@ def quantize(design, ekf, controller="game"):
         plan.f[f"H_{n}"], plan.f[f"V_{n}"] = fh, fv
         fs = plan.signal(f"S_{n}", P_MAX * gr["h_l1"] ** 2 + gr["r"], mg)
         kmax = math.sqrt(P_MAX) / (2 * math.sqrt(gr["r"]))
-        k_all.append(kmax)
         fk = plan.signal(f"K_{n}", kmax, mg)
         plan.const(f"R_{n}", gr["r"], fs)
-        if c[f"R_{n}"].value < 256:
-            raise QuantizationError(f"measurement variance of {n} is only {c[f'R_{n}'].value} LSB in Q.{fs}")
+        if plan.c[f"R_{n}"].value < 256:
+            raise QuantizationError(f"measurement variance of {n} is only {plan.c[f'R_{n}'].value} LSB in Q.{fs}")
         plan.shift(f"HD_{n}", fh + fd - fm)
         plan.shift(f"PH_{n}", fp + fh - fv)
         plan.shift(f"HV_{n}", fh + fv - fs)
@@ -327,14 +236,10 @@ def quantize(design, ekf, controller="game"):
         plan.shift(f"KM_{n}", fk + fm - fd)
         plan.shift(f"KV_{n}", fk + fv - fp)
         plan.shift(f"SK_{n}", fs + fk - fv)
-        _mac_bound(plan, f"P·h ({n})", 9, fp, P_MAX, fh, gr["h_max"], "v = P h")
-        _mac_bound(plan, f"h·v ({n})", 9, fh, gr["h_max"], fv, P_MAX * gr["h_l1"], "s = hᵀ v")
-        plan.bound(
-            f"k y + y k ({n})",
-            2 * kmax * 2.0**fk * 1.5 * P_MAX * gr["h_l1"] * 2.0**fv,
-            63,
-            "Joseph terms, |y| <= 1.5 |v|",
-        )
+        plan.mac_bound(f"P·h ({n})", 9, fp, P_MAX, fh, gr["h_max"], "v = P h")
+        plan.mac_bound(f"h·v ({n})", 9, fh, gr["h_max"], fv, P_MAX * gr["h_l1"], "s = hᵀ v")
+        plan.bound(f"k y + y k ({n})", 2 * kmax * 2.0**fk * 1.5 * P_MAX * gr["h_l1"] * 2.0**fv, 63,
+                   "Joseph terms, |y| <= 1.5 |v|")  # fmt: skip
         plan.bound(f"h·δ ({n})", gr["h_l1"] * d_max * 2.0 ** (fh + fd), 63, "innovation correction")
         plan.bound(f"1 << INV ({n})", 2.0 ** (30 + max(plan.sh[f"INV_{n}"], 0)), 63, "numerator of 1/s")
         plan.bound(f"v·(1/s) ({n})", P_MAX * gr["h_l1"] * 2.0**fv * 2.0**31, 63, "gain product")
@@ -352,6 +257,14 @@ def quantize(design, ekf, controller="game"):
         plan.shift(f"GATE_R_{n}", plan.c["GATE2"].frac + gr["fs"] - lo)
     plan.groups = groups
     plan.shift("SD_X", plan.arrays["S"][0].frac + fd - fx)
+    return groups
+
+
+def _sensor_boundary(plan, spec, ekf, S, groups):
+    """Predicted measurements and Jacobian rows in each group's format, and the conversion of raw
+    sensor counts into them."""
+    s, fx = spec.sensors, plan.f["X"]
+    g, fnorm = s.gravity, np.linalg.norm(s.mag.field_ned)
     for gr in groups:
         n = gr["name"]
         if n in ("GYRO", "ENC"):  # predicted from the state directly
@@ -360,12 +273,13 @@ def quantize(design, ekf, controller="game"):
             plan.shift(f"SA_H_{n}", plan.arrays["S"][0].frac + TRIG_FRAC - gr["fh"])
             plan.shift(f"T_M_{n}", TRIG_FRAC - gr["fm"])
     # h̃ constants for the gyro rows
-    plan.const("S_RATE_H", s_rate, groups[0]["fh"])
-    plan.const("S_BIAS_H", s_bias, groups[0]["fh"])
-    plan.const("S_ANGLE_H", s_ang, groups[-1]["fh"])  # encoder row (or unused)
+    plan.const("S_RATE_H", S[0], groups[0]["fh"])
+    plan.const("S_BIAS_H", S[6], groups[0]["fh"])
+    plan.const("S_ANGLE_H", S[3], groups[-1]["fh"])  # encoder row (or unused)
     plan.array("MAG_N", s.mag.field_ned / fnorm, TRIG_FRAC)
     plan.const("PSI_DECL", math.atan2(s.mag.field_ned[1], s.mag.field_ned[0]), ANGLE_FRAC)
     # boundary conversions: raw counts -> measurement formats
+    c = plan.c
     plan.const("GYRO_LSB", s.gyro.resolution)
     plan.shift("GYRO_LSB", c["GYRO_LSB"].frac - groups[0]["fm"])
     plan.const("ACC_LSB", s.accel.resolution / g)
@@ -374,19 +288,11 @@ def quantize(design, ekf, controller="game"):
         plan.const("MAG_LSB", s.mag.resolution / fnorm)
         plan.shift("MAG_LSB", c["MAG_LSB"].frac - groups[2]["fm"])
     else:
-        plan.const("ENC_LSB", spec.sensors.yaw_encoder.resolution)
+        plan.const("ENC_LSB", s.yaw_encoder.resolution)
         plan.shift("ENC_LSB", c["ENC_LSB"].frac - groups[2]["fm"])
         plan.const("PI_ENC", math.pi, groups[2]["fm"])
         plan.shift("ENC_X", groups[2]["fm"] - fx)
     plan.bound("raw sensor × LSB", 2.0**15 * 2.0**31, 63, "boundary conversion product")
-
-    if ekf.kind == "steady_state":
-        _steady_gain(plan, ekf, S, groups, mg)
-
-    plan.controller = controller
-    _controller(plan, design, mg, controller)
-    _mixer(plan, m, mg)
-    return plan
 
 
 def _steady_gain(plan, ekf, S, groups, mg):
@@ -423,8 +329,6 @@ def _steady_gain(plan, ekf, S, groups, mg):
 
 def _gain(channel, controller):
     """The game gain K or the LQR baseline's gain of a channel design."""
-    if controller not in ("game", "lqr"):
-        raise QuantizationError(f"controller must be 'game' or 'lqr', got {controller!r}")
     return channel.K if controller == "game" else channel.K_lqr
 
 

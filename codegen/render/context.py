@@ -136,6 +136,10 @@ def build_context(plan, design, ekf, numeric):
             for n, c in sorted(plan.c.items())
         ],
         "shifts": [{"name": n, "value": v} for n, v in sorted(plan.sh.items())],
+        # the macros of this plan, by name: a template that names another fails at generation
+        "F": {n: f"{p.upper()}_F_{n}" for n in plan.f},
+        "C": {n: f"{p.upper()}_C_{n}" for n in plan.c},
+        "SH": {n: f"{p.upper()}_SH_{n}" for n in plan.sh},
         "ekf_arrays": arrays,
         "k_rows": k_rows,
         "gains_comment": "rows roll, pitch, yaw",

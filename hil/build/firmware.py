@@ -19,6 +19,7 @@ from .toolchain import SHELL_WARNINGS, TOOLCHAINS
 
 __all__ = ["build_firmware", "mavlink_headers"]
 
+
 def mavlink_headers(out):
     """Generate the MAVLink 2 C headers for common.xml into ``out`` (once)."""
     out = Path(out)

@@ -6,7 +6,6 @@ returns libFuzzer's final statistics. Crashes, sanitizer reports and a stalled c
 (the harness aborts) end the run with a non-zero status and a reproducer file.
 """
 
-
 import re
 import shutil
 import subprocess
@@ -16,10 +15,10 @@ from pymavlink.dialects.v20 import common as mav
 
 from codegen.render import RenderJob, render
 
-from . import build_firmware
+from .firmware import build_firmware
+from .toolchain import SHELL_WARNINGS, TOOLCHAINS
 
 __all__ = ["build_fuzzer", "run_fuzzer", "seed_corpus"]
-
 
 
 def build_fuzzer(spec, out_dir, numeric="fixed"):
@@ -36,8 +35,8 @@ def build_fuzzer(spec, out_dir, numeric="fixed"):
     harness.write_text(render(RenderJob("fuzz/fuzz_mavlink.c.j2", harness.name), ctx))
     exe = out / f"{p}_fuzz_mavlink"
     cores = sorted(str(f) for f in (out / "core").glob("*.c"))
-    cmd = [tc.cc, *SHELL_WARNINGS, tc.opt, *tc.cflags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(out / "mavlink"), *cores,
-           str(harness), "-o", str(exe), "-lm"]  # fmt: skip
+    cmd = [tc.cc, *SHELL_WARNINGS, tc.opt, *tc.cflags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem",
+           str(out / "mavlink"), *cores, str(harness), "-o", str(exe), "-lm"]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"fuzzer build failed:\n{' '.join(cmd)}\n{r.stderr}")

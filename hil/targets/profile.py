@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 
 from ..build import build_firmware
-from . import TARGETS
+from .boards import TARGETS
 from .qemu import qemu_binary
 
 __all__ = ["PARTS", "elf_sizes", "profile"]

@@ -9,7 +9,7 @@ counts instructions.
 
 import shutil
 
-from . import TARGETS
+from .boards import TARGETS
 
 __all__ = ["qemu_binary", "qemu_launcher"]
 

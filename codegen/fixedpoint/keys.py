@@ -1,0 +1,166 @@
+"""The names of the fixed-point plan, declared once: formats, constants, shifts and tables.
+
+:class:`~codegen.fixedpoint.plan.FixedPlan` refuses any other name, when it is set and when it
+is read, and the templates reach the plan's macros only through maps built from the plan, so a
+misspelt name fails at generation with a message that names it. Per-group names are the group's
+family followed by ``_GYRO``, ``_ACC``, ``_MAG`` or ``_ENC``; indexed names by ``_0`` to ``_2``
+(roll, pitch, yaw).
+"""
+
+__all__ = ["ARRAYS", "CONSTANTS", "FORMATS", "GROUPS", "SHIFTS", "declared"]
+
+GROUPS = ("GYRO", "ACC", "MAG", "ENC")  #: measurement groups, in update order (MAG or ENC)
+AXES = ("0", "1", "2")
+
+#: signal formats (fractional bits): name -> what the format holds
+FORMATS = {
+    "X": "state: rates rad/s, angles rad, biases rad/s",
+    "T": "sin, cos, unit vectors",
+    "A": "angles into sin/cos and out of atan2, rad",
+    "REF": "attitude references, rad",
+    "SEC": "1/cos(theta), tan(theta), 1/cos^2",
+    "U": "moments, N·m",
+    "W": "rotor speeds and residual speed, rad/s",
+    "RR": "product of two rates, rad²/s²",
+    "RW": "rate times residual speed, rad²/s²",
+    "XD": "state derivatives",
+    "J": "process Jacobian",
+    "P": "scaled covariance S⁻¹ P S⁻¹",
+    "CE": "Ts s_k / s_j",
+    "E": "Ts S⁻¹ J S",
+    "D": "scaled state correction",
+    "I": "integral of the angle error, rad·s",
+}
+GROUP_FORMATS = {
+    "M": "measurement",
+    "H": "scaled measurement Jacobian row",
+    "V": "v = P h",
+    "S": "innovation variance s = hᵀ v + r",
+    "K": "gain k = v / s",
+    "INV": "1/s",
+    "KS": "steady-state gain",
+}
+
+#: integer constants: name -> what it is (its value and format are printed beside it)
+CONSTANTS = {
+    **{n: "model coefficient of eqs (15)-(17)" for n in ("ALPHA1", "ALPHA2", "BETA1", "BETA2", "GAMMA1")},
+    **{f"KAPPA_{a}": "input effectiveness, per N·m" for a in "XYZ"},
+    "TS": "control period, s",
+    "TILT": "roll and pitch limit of the stand, rad",
+    "PI": "π in the state format",
+    "TWO_PI": "2π in the state format",
+    "P_MAX": "scaled covariance ceiling",
+    "P_FLOOR": "scaled covariance floor (LSB)",
+    "P_ONE": "1 in the covariance format",
+    "GATE2": "innovation gate², σ²",
+    "S_RATE_H": "gyro row entry of the rate (its scale)",
+    "S_BIAS_H": "gyro row entry of the bias (its scale)",
+    "S_ANGLE_H": "encoder row entry of the yaw angle (its scale)",
+    "PSI_DECL": "declination of the local field, rad",
+    "GYRO_LSB": "gyro LSB, rad/s",
+    "ACC_LSB": "accelerometer LSB, g",
+    "MAG_LSB": "magnetometer LSB, |field|",
+    "ENC_LSB": "yaw encoder count, rad",
+    "PI_ENC": "π in the encoder's measurement format",
+    "TS_I": "control period for the integrators, s",
+    "M2": "(Ω_mean / Ω_max)²",
+    "LO2": "(Ω_min / Ω_max)²",
+    "ONE_Q30": "largest Q1.30 value below 1",
+    "HEAD": "headroom of σ around the mean speed",
+    "C_RP": "1 / (2 b d_cg Ω_max²)",
+    "C_Y": "1 / (4 d Ω_max²)",
+    "C_RP_INV": "2 b d_cg Ω_max²",
+    "C_Y_INV": "4 d Ω_max²",
+    "W_LO": "Ω_min / Ω_max",
+    "CMD_SCALE": "65535 / (1 - Ω_min / Ω_max)",
+    "OMEGA_MAX": "Ω_max, rad/s",
+}
+GROUP_CONSTANTS = {"R": "measurement variance"}
+AXIS_CONSTANTS = {"U_LIM": "moment limit, N·m", "I_MAX": "integrator limit, rad·s"}
+
+#: shifts (signed bit counts, negative = left): name -> the conversion it makes
+SHIFTS = {
+    "RR": "rate × rate -> RR",
+    "RW": "rate × residual speed -> RW",
+    **{f"{n}_XD": f"{n} × product -> XD" for n in ("ALPHA1", "ALPHA2", "BETA1", "BETA2", "GAMMA1")},
+    **{f"KAPPA_{a}_XD": "κ × moment -> XD" for a in "XYZ"},
+    **{f"{n}_J": f"{n} × state -> J" for n in ("ALPHA1", "ALPHA2", "BETA1", "BETA2", "GAMMA1")},
+    "X_XD": "rate × trig -> XD",
+    "X_TO_XD": "X -> XD",
+    "TS_X": "XD × Ts -> X",
+    "X_TO_A": "X -> A",
+    "A_TO_X": "A -> X",
+    "REF_TO_X": "REF -> X",
+    "SEC_DIV": "1 / cos -> SEC",
+    "T_SEC_J": "trig × SEC -> J",
+    "XD_SEC_J": "XD × SEC -> J",
+    "T_J": "trig -> J",
+    "XD_J": "XD -> J",
+    "XD_T_XD": "XD × trig -> XD",
+    "SEC_SEC": "× SEC, keeping the format",
+    "CE_E": "J × CE -> E",
+    "SD_X": "S × D -> X",
+    "GYRO_LSB": "counts × LSB -> M_GYRO",
+    "ACC_LSB": "counts × LSB -> M_ACC",
+    "MAG_LSB": "counts × LSB -> M_MAG",
+    "ENC_LSB": "counts × LSB -> M_ENC",
+    "ENC_X": "M_ENC -> X",
+    "TS_I": "angle error × Ts -> I",
+    "C_RP": "moment -> σ (roll, pitch)",
+    "C_Y": "moment -> σ (yaw)",
+    "C_RP_INV": "σ -> moment (roll, pitch)",
+    "C_Y_INV": "σ -> moment (yaw)",
+    "CMD_SCALE": "speed -> rotor command",
+    "OMEGA_MAX": "speed ratio -> W",
+}
+GROUP_SHIFTS = {
+    "HD": "h · δ -> M",
+    "PH": "P h -> V",
+    "HV": "hᵀ v -> S",
+    "INV": "2^30 / s -> INV",
+    "VINV": "v × 1/s -> K",
+    "KM": "k × innovation -> D",
+    "KV": "Joseph products -> P",
+    "SK": "s × k -> V",
+    "GATE_L": "innovation² side of the gate",
+    "GATE_R": "gate² s side of the gate",
+    "X_M": "state -> M (gyro, encoder)",
+    "SA_H": "s_angle × trig -> H (accelerometer, magnetometer)",
+    "T_M": "unit vector -> M (accelerometer, magnetometer)",
+    "KSM": "steady-state gain × innovation -> D",
+}
+AXIS_SHIFTS = {"ACC_U": "controller accumulator -> U"}
+
+#: tables: name -> what they hold
+ARRAYS = {
+    "CE": "Ts s_k / s_j",
+    "Q_DIAG": "scaled process noise",
+    "S": "state scaling S (initial std)",
+    "MAG_N": "local field / |field|",
+    "K": "controller gains, rows roll, pitch, yaw",
+    "K_LS": "left shift aligning each gain product to its accumulator",
+    "KI_SIGN": "sign of each integral gain",
+    "ROLL_SIGN": "rotor signs of the roll moment",
+    "YAW_SIGN": "rotor signs of the yaw moment",
+}
+GROUP_ARRAYS = {"KSS": "steady-state gain", "SSS": "steady-state innovation variance"}
+
+
+def _expand(plain, per_group, per_axis=None):
+    names = dict(plain)
+    names.update({f"{k}_{g}": f"{v} ({g})" for k, v in per_group.items() for g in GROUPS})
+    names.update({f"{k}_{i}": v for k, v in (per_axis or {}).items() for i in AXES})
+    return names
+
+
+_DECLARED = {
+    "format": _expand(FORMATS, GROUP_FORMATS),
+    "constant": _expand(CONSTANTS, GROUP_CONSTANTS, AXIS_CONSTANTS),
+    "shift": _expand(SHIFTS, GROUP_SHIFTS, AXIS_SHIFTS),
+    "table": _expand(ARRAYS, GROUP_ARRAYS),
+}
+
+
+def declared(kind):
+    """``{name: description}`` of every declared name of ``kind`` (format, constant, shift, table)."""
+    return _DECLARED[kind]

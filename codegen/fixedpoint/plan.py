@@ -1,0 +1,151 @@
+"""The fixed-point plan: Q formats, integer constants, shifts and tables of one rig's core, with
+the interval-analysis bounds that prove each product and sum fits its word.
+
+Notation: ``Qi.f`` has i integer bits and f fractional bits in an int32 (i + f = 31); "frac"
+below is f. Every name is one of :mod:`codegen.fixedpoint.keys`.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import LqigdgError
+from . import keys
+from .kernels import q
+
+__all__ = ["Const", "FixedPlan", "KeyTable", "QuantizationError", "const_frac", "frac_for"]
+
+
+class QuantizationError(LqigdgError):
+    """A range or resolution cannot be represented in 32-bit words, or a name is not declared."""
+
+
+def frac_for(bound, margin=1.0):
+    """Fractional bits so that ``bound * margin`` fits an int32 with a bit to spare."""
+    b = float(bound) * margin
+    if not (b > 0 and math.isfinite(b)):
+        raise QuantizationError(f"cannot choose a Q format for the range {bound!r}")
+    return 30 - math.floor(math.log2(b))
+
+
+def const_frac(value):
+    """Fractional bits giving a non-zero constant ``|c|·2^f`` in ``[2^30, 2^31)``."""
+    return 30 - math.floor(math.log2(abs(value))) if value != 0 else 30
+
+
+@dataclass
+class Const:
+    """An integer constant with its format and rounding error."""
+
+    value: int
+    frac: int
+    real: float
+
+    @property
+    def error(self):
+        return abs(self.value / 2.0**self.frac - self.real)
+
+
+class KeyTable(dict):
+    """A dict of the plan that takes and gives only the declared names of one kind."""
+
+    def __init__(self, kind, items=()):
+        self.kind = kind
+        self.names = keys.declared(kind)
+        super().__init__()
+        for k, v in dict(items).items():
+            self[k] = v
+
+    def _check(self, name):
+        if name not in self.names:
+            raise QuantizationError(f"fixed-point plan: {name!r} is not a declared {self.kind} "
+                                    "(codegen/fixedpoint/keys.py)")  # fmt: skip
+
+    def __setitem__(self, name, value):
+        self._check(name)
+        super().__setitem__(name, value)
+
+    def __missing__(self, name):
+        self._check(name)
+        raise QuantizationError(f"fixed-point plan: the {self.kind} {name!r} is not part of this rig's plan")
+
+
+@dataclass
+class FixedPlan:
+    """Formats (frac bits), constants, shifts and bounds of one rig's fixed-point core."""
+
+    prefix: str
+    heading: str  #: "magnetometer" or "yaw_encoder"
+    ekf_kind: str  #: "ekf" or "steady_state"
+    f: KeyTable = field(default_factory=lambda: KeyTable("format"))  #: signal name -> frac bits
+    c: KeyTable = field(default_factory=lambda: KeyTable("constant"))  #: constant name -> Const
+    arrays: KeyTable = field(default_factory=lambda: KeyTable("table"))  #: name -> list of Const
+    sh: KeyTable = field(default_factory=lambda: KeyTable("shift"))  #: shift name -> int (negative = left shift)
+    bounds: list = field(default_factory=list)  #: interval-analysis rows
+    groups: list = field(default_factory=list)  #: measurement groups in update order
+    resolution_bits: float = 0.0  #: steady-state scaled variance resolution, bits
+    controller: str = "game"  #: "game" (LQ differential game) or "lqr" (baseline)
+
+    # -- building ---------------------------------------------------------------------
+    def const(self, name, value, frac=None):
+        frac = const_frac(value) if frac is None else frac
+        v = q(value, frac)
+        if not -(2**31) <= v < 2**31:
+            raise QuantizationError(f"constant {name} = {value:g} does not fit Q.{frac}")
+        self.c[name] = Const(v, frac, float(value))
+        return self.c[name]
+
+    def array(self, name, values, frac):
+        out = []
+        for x in np.ravel(values):
+            v = q(float(x), frac)
+            if not -(2**31) <= v < 2**31:
+                raise QuantizationError(f"{name} entry {x:g} does not fit Q.{frac}")
+            out.append(Const(v, frac, float(x)))
+        self.arrays[name] = out
+        return out
+
+    def bound(self, name, worst, capacity_bits, note):
+        """Record that ``|name| <= worst`` (raw integer units) fits ``2^capacity_bits``."""
+        spare = capacity_bits - math.log2(max(worst, 1.0))
+        self.bounds.append({"name": name, "worst_raw": float(worst), "capacity_bits": capacity_bits,
+                            "spare_bits": float(spare), "note": note})  # fmt: skip
+        if spare < 0:
+            raise QuantizationError(
+                f"{name} can reach {worst:.4g} (2^{math.log2(worst):.2f}) but holds only 2^{capacity_bits}: {note}"
+            )
+
+    def mac_bound(self, name, n, fa, ba, fb, bb, note):
+        """Bound an ``n``-term sum of products of ``|a| <= ba`` (Q.fa) and ``|b| <= bb`` (Q.fb) in int64."""
+        self.bound(name, n * ba * 2.0**fa * bb * 2.0**fb, 63, note)
+
+    def signal(self, name, bound, margin):
+        self.f[name] = frac_for(bound, margin)
+        return self.f[name]
+
+    def shift(self, name, value):
+        if not -62 <= value <= 62:
+            raise QuantizationError(f"shift {name} = {value} is out of range")
+        self.sh[name] = int(value)
+        return value
+
+    def rng(self, name):
+        """Largest real magnitude the format of signal ``name`` holds."""
+        return 2.0 ** (31 - self.f[name])
+
+    def as_dict(self):
+        """Plain data (formats, constants, shifts, bounds) for JSON and templates."""
+        return {
+            "prefix": self.prefix,
+            "heading": self.heading,
+            "ekf_kind": self.ekf_kind,
+            "formats": dict(self.f),
+            "constants": {k: {"value": c.value, "frac": c.frac, "real": c.real} for k, c in self.c.items()},
+            "arrays": {
+                k: [{"value": c.value, "frac": c.frac, "real": c.real} for c in v] for k, v in self.arrays.items()
+            },
+            "shifts": dict(self.sh),
+            "bounds": list(self.bounds),
+            "groups": [dict(g) for g in self.groups],
+        }
