@@ -1,7 +1,7 @@
 """Benchmark of the generated core: operations per step, Cortex-M3 size, host time fixed vs float.
 
 Run: ``.venv/bin/python benchmarks/bench_core.py [CONFIG]``. Times are measured in one run and
-compared as a ratio; absolute host nanoseconds say little about an MCU (issue 6 counts
+compared as a ratio; absolute host nanoseconds say little about an MCU (``benchmarks/bench_mcu.py`` counts
 instructions on an emulated Cortex-M).
 """
 
@@ -11,9 +11,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from codegen.fixedpoint.bitexact import operations_per_call
 from codegen.generate import generate_files
 from codegen.render import write
-from codegen.render.context import op_counts
+from codegen.render.context import operations_text
 from codegen.spec import load_spec
 from hil.build.toolchain import CORE_WARNINGS, TOOLCHAINS
 
@@ -57,11 +58,11 @@ def main(config="configs/default.toml"):
                 "size_O2": arm_size(core, "-O2", d),
                 "host_ns": host_ns(core, d),
             }
-        ops = op_counts(plan)
+        ops = operations_per_call(plan)
     print(f"rig {spec.name!r}: {config}")
-    print("operations per step (fixed build, from the loop structure):")
+    print("operations per call (counted by the bit-exact model; every scalar accepted):")
     for k, v in ops.items():
-        print(f"  {k:<14} {v}")
+        print(f"  {k:<8} {operations_text(v)}")
     print("Cortex-M3 (arm-none-eabi-gcc, text / data / bss bytes):")
     for numeric, r in results.items():
         print(f"  {numeric:<6} -Os {r['size_Os'][0]:>6} / {r['size_Os'][1]} / {r['size_Os'][2]}"

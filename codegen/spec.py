@@ -17,6 +17,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -50,6 +51,13 @@ def _frozen(a):
     a = np.array(a, dtype=float)
     a.flags.writeable = False
     return a
+
+
+def _numeric_nest(v):
+    """True for a list (of lists) of numbers: no booleans, strings or tables."""
+    if isinstance(v, list):
+        return all(_numeric_nest(x) for x in v)
+    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 class _Table:
@@ -99,6 +107,8 @@ class _Table:
 
     def array(self, k, shape):
         v = self.raw(k)
+        if not _numeric_nest(v):
+            self.fail(k, f"must be a numeric array of shape {shape}, got {v!r}")
         try:
             a = np.array(v, dtype=float)
         except (TypeError, ValueError):
@@ -214,7 +224,7 @@ class ControlSpec:
     Ts: float  #: control period, s
     augmentation: str  #: "integral_error" (well posed) or "paper" (eq 34, literal)
     discretization: str  #: "zoh_exact" (Van Loan) or "euler" (Ts scaling, approximate)
-    weights: dict  #: channel name -> ChannelWeights
+    weights: MappingProxyType  #: channel name -> ChannelWeights (read-only)
 
 
 @dataclass(frozen=True)
@@ -248,7 +258,7 @@ class RigSpec:
     model_form: str  #: "inertia" (eqs 15-17) or "identified" (rho form, eqs 21-23)
     inertia: InertiaSpec
     rotor: RotorSpec
-    rho: dict | None
+    rho: MappingProxyType | None  #: ρ of eqs (21)-(23) (read-only), or None
     sensors: SensorSpec
     control: ControlSpec
     estimator: EstimatorSpec
@@ -275,7 +285,9 @@ def _weights(t, augmentation):
     if augmentation == "paper" and layout != "paper":
         t.fail("Q", "augmentation = 'paper' needs Q_paper over [rate, angle, ∫rate, ∫angle]")
     v = t.raw(k)
-    shape = (n,) if v and not isinstance(v[0], list) else (n, n)
+    if not isinstance(v, list) or not v:
+        t.fail(k, f"must be a list of {n} numbers (the diagonal) or {n} rows of {n}, got {type(v).__name__} {v!r}")
+    shape = (n, n) if isinstance(v[0], list) else (n,)
     Q = t.array(k, shape)
     Q = _frozen(np.diag(Q)) if Q.ndim == 1 else Q
     _check_psd(t, k, Q)
@@ -349,7 +361,7 @@ def _control(t):
     Ts = t.number("Ts", positive=True)
     aug = t.string("augmentation", ("integral_error", "paper"))
     disc = t.string("discretization", ("zoh_exact", "euler"))
-    weights = {ch: _weights(t.sub(ch), aug) for ch in CHANNELS}
+    weights = MappingProxyType({ch: _weights(t.sub(ch), aug) for ch in CHANNELS})
     t.done()
     return ControlSpec(Ts, aug, disc, weights)
 
@@ -376,7 +388,7 @@ def _rho(t):
     for k in ("alpha3", "beta3", "gamma2"):
         if vals[k] <= 0:
             t.fail(k, f"input effectiveness must be > 0, got {vals[k]}")
-    return vals
+    return MappingProxyType(vals)
 
 
 def _codegen(t):

@@ -1,15 +1,13 @@
 """Commands to the rig over a :class:`~groundstation.link.Link`, each verified by its answer."""
 
-import math
-
 from pymavlink import mavutil
 
+from .attitude import euler_to_quaternion
 from .link import LinkLostError
 
 __all__ = [
     "CommandRefusedError",
     "arm",
-    "euler_to_quaternion",
     "get_params",
     "set_attitude",
     "set_message_interval",
@@ -21,15 +19,6 @@ M = mavutil.mavlink
 
 class CommandRefusedError(RuntimeError):
     """The vehicle answered, and said no."""
-
-
-def euler_to_quaternion(roll, pitch, yaw):
-    """Unit quaternion [w, x, y, z] of ZYX Euler angles (rad)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy]  # fmt: skip
 
 
 def _command(link, command, *params, timeout=3.0):

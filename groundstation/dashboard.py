@@ -30,6 +30,7 @@ from bokeh.plotting import figure
 from bokeh.server.server import Server
 
 from . import commands
+from .attitude import quaternion_to_euler
 from .profiles import AXES as PROFILE_AXES
 from .profiles import PROFILES, make_profile
 from .store import minmax_decimate
@@ -56,7 +57,7 @@ def _columns(name, v):
     if name == "src_attitude":
         return {a: np.degrees(v[a]) for a in AXES}
     if name == "src_setpoint":
-        eul = _quat_to_euler(v["q0"], v["q1"], v["q2"], v["q3"])
+        eul = quaternion_to_euler(v["q0"], v["q1"], v["q2"], v["q3"])
         return {a: np.degrees(x) for a, x in zip(AXES, eul, strict=True)}
     if name == "src_imu":
         gyro = {f: np.degrees(v[f]) for f in ("xgyro", "ygyro", "zgyro")}
@@ -71,15 +72,6 @@ PLOTS = {
     "rotor": ("rotor commands (0..1)", "src_rotor", [(f"actuator{i}", f"rotor {i + 1}") for i in range(4)]),
     "integ": ("integrator states", "src_integ", [("x", "roll"), ("y", "pitch"), ("z", "yaw")]),
 }
-
-
-def _quat_to_euler(q0, q1, q2, q3):
-    """ZYX Euler angles (rad) of unit quaternions, vectorised; the inverse of
-    :func:`groundstation.commands.euler_to_quaternion`."""
-    roll = np.arctan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2))
-    pitch = np.arcsin(np.clip(2 * (q0 * q2 - q3 * q1), -1, 1))
-    yaw = np.arctan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3))
-    return roll, pitch, yaw
 
 
 class _Page:
@@ -237,7 +229,7 @@ def _set_text(div, text):
 
 def _echoed_setpoint(link, rad):
     echo = commands.set_attitude(link, *rad, wait_echo=True)
-    got = _quat_to_euler(*[np.float64(x) for x in echo.q])
+    got = quaternion_to_euler(*[np.float64(x) for x in echo.q])
     return "echoed " + "/".join(f"{math.degrees(x):.1f}" for x in got) + "°"
 
 

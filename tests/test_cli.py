@@ -99,3 +99,27 @@ def test_paper_augmentation_mode_exits_2_naming_the_mode(tmp_path):
 @pytest.mark.parametrize("args", [[], ["design"], ["nope"]])
 def test_usage_errors_exit_nonzero(args):
     assert run(*args).returncode != 0
+
+
+def test_progress_is_a_bar_on_a_terminal_and_one_line_elsewhere():
+    import io
+    import os
+    import pty
+
+    from codegen.cli import ProgressBar
+
+    pipe = io.StringIO()
+    bar = ProgressBar(pipe, "level game ", every=0.0)
+    for i in range(50):
+        bar.update(i / 50)
+    bar.done("PASS")
+    assert pipe.getvalue() == "  level game  PASS\n"
+    leader, follower = pty.openpty()
+    with os.fdopen(follower, "w") as tty:
+        bar = ProgressBar(tty, "level game ", every=0.0)
+        for i in range(50):
+            bar.update(i / 50)
+        bar.done("PASS")
+    shown = os.read(leader, 65536).decode()
+    os.close(leader)
+    assert shown.count("\r") >= 50 and "[###" in shown and shown.rstrip().endswith("PASS")

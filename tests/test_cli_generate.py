@@ -23,8 +23,16 @@ def test_generate_writes_the_core_and_its_plan(tmp_path):
     names = sorted(p.name for p in (tmp_path / "out" / "core").iterdir())
     assert names == sorted(f"lqg_{n}" for n in ("fixmath.h", "params.h", "ekf.h", "ekf.c", "control.h", "control.c",
                                                "core.h", "core.c"))  # fmt: skip
-    plan = json.loads((tmp_path / "out" / "plan.json").read_text())
-    assert all(b["spare_bits"] >= 0 for b in plan["plan"]["bounds"])
+    plan = json.loads((tmp_path / "out" / "plan.json").read_text())["plan"]
+    params = (tmp_path / "out" / "core" / "lqg_params.h").read_text()
+    # the plan written beside the C is the plan the C was generated from
+    assert plan["shifts"] and plan["formats"] and plan["constants"]
+    for name, value in plan["shifts"].items():
+        assert f"#define LQG_SH_{name} ({value})\n" in params, name
+    for name, frac in plan["formats"].items():
+        assert f"#define LQG_F_{name} {frac} " in params, name
+    for name, c in plan["constants"].items():
+        assert f"#define LQG_C_{name} INT32_C({c['value']}) " in params, name
 
 
 def test_generate_float_and_prefix(tmp_path):

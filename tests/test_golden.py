@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 from simdata import sensor_run
 
+from codegen.design import design
+from codegen.estimator import design_ekf
 from codegen.fixedpoint.bitexact import FixedCore
+from codegen.fixedpoint.reference_core import ReferenceCore
 from codegen.generate import generate_files
 from codegen.spec import load_spec
 from hil.build.corelib import CoreLib, build_shared
@@ -63,7 +66,13 @@ def test_generated_c_matches_golden_and_runs(name, numeric, tmp_path):
         for k, (_x, gy, ac, hd) in enumerate(sensor_run(spec, 400, seed=11)):
             args = ([int(v) for v in gy], [int(v) for v in ac], [int(v) for v in hd], [0, 2**26, 0], k > 20)
             assert lib.step(*args) == py.step(*args), f"golden C differs from the model at step {k}"
-    else:
+    else:  # the float golden core against the double-precision reference, as the float build is tested
+        ref = ReferenceCore(design(spec).require_feasible(), design_ekf(spec))
+        worst_deg, worst_cmd = 0.0, 0.0
         for _x, gy, ac, hd in sensor_run(spec, 400, seed=11):
             out = lib.step(list(gy), list(ac), list(hd), [0.0, 0.25, 0.0], True)
-        assert np.all(np.isfinite(out["x"])) and 0 <= min(out["cmd"]) <= max(out["cmd"]) <= 65535
+            want = ref.step(gy, ac, hd, [0.0, 0.25, 0.0], True)
+            worst_deg = max(worst_deg, float(np.abs(np.rad2deg(np.array(out["x"][3:5]) - want["x"][3:5])).max()))
+            worst_cmd = max(worst_cmd, float(np.abs(np.array(out["cmd"]) - want["cmd"]).max()))
+        assert worst_deg < 1e-3, worst_deg
+        assert worst_cmd <= 2.0, worst_cmd  # of 65535: the rounding of the command, not a different law

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mav
 import groundstation.link as gslink
 from codegen.params import parameters
 from groundstation import commands
+from groundstation.attitude import euler_to_quaternion
 from groundstation.link import Link
 from groundstation.store import TelemetryStore
 from hil.build import build_firmware
@@ -203,7 +204,7 @@ def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, 
     assert gcs.returncode == 0, errs
     assert "packets received" in out and "ATTITUDE" in out and "event: armed" in out
     assert "lost 0 " in out  # the firmware's ground-station messages have a sequence of their own
-    assert "100.0%" in errs  # the progress bar completed
+    assert "\r" not in errs and "  profile 5 s" in errs.splitlines()  # a pipe: one line, no bar frames
     pitch = np.rad2deg(rows[:, 2])
     t = rows[:, 0]
     # the step went out about 1 s into the gcs session; 3 s later the rig holds ~10°
@@ -267,8 +268,8 @@ def test_the_set_point_echo_is_told_apart_from_streamed_attitude_targets():
     with Link(f"udpin:127.0.0.1:{port}") as link:
         veh = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        level = commands.euler_to_quaternion(0, 0, 0)
-        target = commands.euler_to_quaternion(0, np.deg2rad(10), 0)
+        level = euler_to_quaternion(0, 0, 0)
+        target = euler_to_quaternion(0, np.deg2rad(10), 0)
         for q in (level, level, level, target):
             peer.sendto(mav.MAVLink_attitude_target_message(0, 7, q, 0, 0, 0, 0).pack(veh), ("127.0.0.1", port))
         time.sleep(0.1)

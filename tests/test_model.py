@@ -160,3 +160,35 @@ def test_linearisation_matches_jacobian_at_level(model, channel, i):
     np.testing.assert_allclose(Bfd[[i, i + 3], i], B[:, 0], rtol=1e-8)
     off = np.delete(np.arange(6), [i, i + 3])
     np.testing.assert_allclose(J[np.ix_([i, i + 3], off)], 0.0, atol=1e-15)
+
+
+def test_hand_written_jacobians_against_sympy(model):
+    """The Jacobians written out by hand, against sympy's derivatives: of the model's own rate
+    equations (the scalar core, fed symbols), and of the paper's kinematics (eqs 18-20) and the
+    ZYX sensor models written here from their definitions."""
+    import sympy as sp
+
+    p, q, r, phi, th, psi, wr = sp.symbols("p q r phi theta psi Omega_r", real=True)
+    rates = sp.Matrix(model._rates_dot(p, q, r, 0.0, 0.0, 0.0, wr))
+    w = q * sp.sin(phi) + r * sp.cos(phi)
+    kinematics = sp.Matrix([p + w * sp.tan(th), q * sp.cos(phi) - r * sp.sin(phi), w / sp.cos(th)])
+    f = rates.col_join(kinematics)
+    state = sp.Matrix([p, q, r, phi, th, psi])
+    J = sp.lambdify((state, wr), f.jacobian(state), "numpy")
+
+    def rot(axis, a):
+        return {"x": sp.rot_axis1, "y": sp.rot_axis2, "z": sp.rot_axis3}[axis](a)  # passive: Rᵀ of each turn
+
+    r_bn = rot("x", phi) * rot("y", th) * rot("z", psi)  # Rᵀ = Rx(φ)ᵀ Ry(θ)ᵀ Rz(ψ)ᵀ
+    g, mn = 9.81, sp.Matrix([21.0, 1.5, 43.0])
+    angles = sp.Matrix([phi, th, psi])
+    accel = sp.lambdify((angles,), (-r_bn * sp.Matrix([0, 0, g])).jacobian(angles), "numpy")
+    mag = sp.lambdify((angles,), (r_bn * mn).jacobian(angles), "numpy")
+    rng = np.random.default_rng(7)
+    for _ in range(25):
+        x = np.concatenate([rng.uniform(-3, 3, 3), rng.uniform(-1.2, 1.2, 3)])
+        omega_r = rng.uniform(-200, 200)
+        np.testing.assert_allclose(model.state_jacobian(x, omega_r), J(x, omega_r), rtol=1e-12, atol=1e-12)
+        a = x[3:6]
+        np.testing.assert_allclose(gravity_body_jacobian(a, g), accel(a), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(mag_body_jacobian(a, np.array([21.0, 1.5, 43.0])), mag(a), rtol=1e-12, atol=1e-11)

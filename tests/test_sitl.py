@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.model import RigModel
 from hil.sim.inprocess import build_core, run
 from hil.sim.plant import AddedMass, Disturbance, Plant, PlantOptions, plant_model
 from hil.sim.scenarios import CRITERIA, build, evaluate, metrics
@@ -20,8 +19,30 @@ DEG = math.pi / 180
 CHANGE = Path(__file__).parent / "change_indication" / "level.csv"
 
 
-def test_plant_uses_the_shared_model(default_spec):
-    assert plant_model(default_spec) == RigModel.from_spec(default_spec)
+def test_plant_dynamics_are_euler_equations_of_the_rig(default_spec):
+    """The plant's derivative against the rigid body written here from the spec's inertias and
+    rotor constants (Euler's equations with the rotors' gyroscopic term, eqs (2) and (8)-(10) with
+    the paper's typos corrected, and the ZYX kinematics), at random states and rotor speeds."""
+    i, rt = default_spec.inertia, default_spec.rotor
+    plant = Plant(default_spec, PlantOptions(noise=False))
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        p, q, r, phi, th, psi = np.concatenate([rng.uniform(-2, 2, 3), rng.uniform(-0.6, 0.6, 3)])
+        om = rng.uniform(rt.omega_min, rt.omega_max, 4)
+        sq = om**2
+        u = (rt.b * rt.d_cg * (sq[1] - sq[3]), rt.b * rt.d_cg * (sq[0] - sq[2]), rt.d * (sq[0] - sq[1] + sq[2] - sq[3]))
+        wr = -om[0] + om[1] - om[2] + om[3]
+        want = [
+            ((i.Iyy - i.Izz) * q * r + i.Irotor * q * wr + u[0]) / i.Ixx,
+            ((i.Izz - i.Ixx) * p * r - i.Irotor * p * wr + u[1]) / i.Iyy,
+            ((i.Ixx - i.Iyy) * p * q + u[2]) / i.Izz,
+            p + (q * math.sin(phi) + r * math.cos(phi)) * math.tan(th),
+            q * math.cos(phi) - r * math.sin(phi),
+            (q * math.sin(phi) + r * math.cos(phi)) / math.cos(th),
+        ]
+        got = plant._deriv([p, q, r, phi, th, psi, *om], list(om), 0.0, (0.0, 0.0, 0.0))
+        np.testing.assert_allclose(got[:6], want, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(got[6:], 0.0, atol=1e-12)  # commanded = actual speeds: no lag
 
 
 def test_added_mass_inertia_and_gravity_torque_closed_forms():

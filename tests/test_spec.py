@@ -1,5 +1,6 @@
 """Rig spec loading: the shipped configs, and every validation error names file, key, reason."""
 
+import copy
 import dataclasses
 import math
 
@@ -165,3 +166,47 @@ def test_unreadable_and_malformed_files(tmp_path):
     bad.write_text("name = \n")
     with pytest.raises(SpecError, match=r"bad\.toml: <file>: not valid TOML"):
         load_spec(bad)
+
+
+def _leaves(d, path=()):
+    for k, v in d.items():
+        yield from _leaves(v, (*path, k)) if isinstance(v, dict) else [(*path, k)]
+
+
+WRONG_KINDS = ("text", [1.0, 2.0], {"a": 1}, True, 5.0, [[1.0]], [], -3, [True, 0.0, 1.0], ["1", "2", "3"])
+
+
+@pytest.mark.parametrize("name", ["default", "paper", "paper_identified"])
+def test_every_key_of_the_wrong_kind_is_one_spec_error(name):
+    """Each value of each shipped config, replaced by each kind it is not: a SpecError that names
+    the file and the key, never another exception (a bare 5.0 for Q once raised a TypeError)."""
+    base = raw_config(name)
+    tried = 0
+    for path in _leaves(base):
+        for wrong in WRONG_KINDS:
+            data = copy.deepcopy(base)
+            table = data
+            for k in path[:-1]:
+                table = table[k]
+            if table[path[-1]] == wrong:
+                continue
+            table[path[-1]] = wrong
+            tried += 1
+            try:
+                parse_spec(data, "rig.toml")
+            except SpecError as e:
+                assert e.path == "rig.toml" and e.key.startswith(".".join(path[:-1])), (path, wrong, e)
+    assert tried > 300
+
+
+def test_a_loaded_spec_cannot_be_changed():
+    """Frozen all the way down: its tables, arrays and per-channel weights are read-only."""
+    spec = load_spec(CONFIGS / "paper_identified.toml")
+    with pytest.raises(TypeError):
+        spec.rho["alpha1"] = 0.0
+    with pytest.raises(TypeError):
+        spec.control.weights["roll"] = None
+    with pytest.raises(ValueError):
+        spec.control.weights["roll"].Q[0, 0] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.control.Ts = 1.0

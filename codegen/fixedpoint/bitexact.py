@@ -12,10 +12,52 @@ Interface (integer units at the core's boundary):
   format (N·m); estimated state in the ``X`` format.
 """
 
-from .kernels import atan2_q28, div_round, isqrt64, rmul, rshift, sat32, sincos_q30, sqrt_q30
+from collections import Counter
+from contextlib import contextmanager
+
+from . import kernels
+from .kernels import rshift, sat32, sqrt_q30
 from .plan import KeyTable
 
-__all__ = ["FixedCore"]
+__all__ = ["FixedCore", "count_operations", "operations_per_call"]
+
+_COUNT = None  # a Counter while count_operations() is active
+
+
+@contextmanager
+def count_operations():
+    """Count, while active, the operations the model performs as the C core names them:
+    ``mul`` (a 32×32→64 product: ``<p>_prod``, ``<p>_mul``, ``<p>_mul_half``), ``div``
+    (``<p>_div``), ``sincos``, ``atan2`` and ``sqrt`` (``<p>_isqrt64``, ``<p>_hypot``,
+    ``<p>_sqrt_prod``): each kernel call once, not the products inside it."""
+    global _COUNT
+    outer, _COUNT = _COUNT, Counter()
+    try:
+        yield _COUNT
+    finally:
+        _COUNT = outer
+
+
+def _counted(name, fn):
+    def call(*args):
+        if _COUNT is not None:
+            _COUNT[name] += 1
+        return fn(*args)
+
+    return call
+
+
+sincos_q30 = _counted("sincos", kernels.sincos_q30)
+atan2_q28 = _counted("atan2", kernels.atan2_q28)
+isqrt64 = _counted("sqrt", kernels.isqrt64)
+div_round = _counted("div", kernels.div_round)
+
+
+def _prod(a, b):
+    """``<p>_prod``: the 64-bit product of two int32."""
+    if _COUNT is not None:
+        _COUNT["mul"] += 1
+    return a * b
 
 
 def _sh(x, n):
@@ -24,7 +66,11 @@ def _sh(x, n):
 
 
 def _mul(a, b, n):
-    return sat32(_sh(a * b, n))
+    """``<p>_mul``: ``sat32(sh(a*b, n))``."""
+    return sat32(_sh(_prod(a, b), n))
+
+
+rmul = _mul
 
 
 def _clamp(x, lo, hi):
@@ -156,7 +202,7 @@ class FixedCore:
             for k in range(9):
                 acc = 0
                 for n in range(6):
-                    acc += E[j * 6 + n] * P[n][k]
+                    acc += _prod(E[j * 6 + n], P[n][k])
                 M[j][k] = sat32(P[j][k] + rshift(acc, fe))
         for j in range(9):
             for k in range(j, 9):
@@ -164,7 +210,7 @@ class FixedCore:
                 if k < 6:
                     acc = 0
                     for n in range(6):
-                        acc += M[j][n] * E[k * 6 + n]
+                        acc += _prod(M[j][n], E[k * 6 + n])
                     v = sat32(v + rshift(acc, fe))
                 if j == k:
                     v = sat32(v + A["Q_DIAG"][j])
@@ -179,9 +225,8 @@ class FixedCore:
             P[j][j] = _clamp(P[j][j], C["P_FLOOR"], C["P_MAX"])
         for j in range(9):
             for k in range(j + 1, 9):
-                lim2 = P[j][j] * P[k][k]
-                if P[j][k] * P[j][k] > lim2:
-                    v = isqrt64(lim2)
+                if _prod(P[j][k], P[j][k]) > _prod(P[j][j], P[k][k]):
+                    v = isqrt64(P[j][j] * P[k][k])  # <p>_sqrt_prod
                     v = v if P[j][k] > 0 else -v
                     P[j][k] = v
                     P[k][j] = v
@@ -270,20 +315,20 @@ class FixedCore:
         sh, C, P = self.p.sh, self.C, self.P
         acc = 0
         for j in range(9):
-            acc += h[j] * delta[j]
+            acc += _prod(h[j], delta[j])
         innov = sat32(nu - _sh(acc, sh[f"HD_{gname}"]))
         v = [0] * 9
         for j in range(9):
             acc = 0
             for k in range(9):
-                acc += P[j][k] * h[k]
+                acc += _prod(P[j][k], h[k])
             v[j] = sat32(_sh(acc, sh[f"PH_{gname}"]))
         acc = 0
         for j in range(9):
-            acc += h[j] * v[j]
+            acc += _prod(h[j], v[j])
         s = sat32(_sh(acc, sh[f"HV_{gname}"]) + C[f"R_{gname}"])
-        lhs = _sh(innov * innov, sh[f"GATE_L_{gname}"])
-        rhs = _sh(C["GATE2"] * s, sh[f"GATE_R_{gname}"])
+        lhs = _sh(_prod(innov, innov), sh[f"GATE_L_{gname}"])
+        rhs = _sh(_prod(C["GATE2"], s), sh[f"GATE_R_{gname}"])
         if lhs > rhs:
             self.rejected += 1
             return
@@ -295,7 +340,7 @@ class FixedCore:
             delta[j] = sat32(delta[j] + _mul(k[j], innov, sh[f"KM_{gname}"]))
         for j in range(9):
             for m in range(j, 9):
-                val = sat32(P[j][m] - _sh(k[j] * y[m] + y[j] * k[m], sh[f"KV_{gname}"]))
+                val = sat32(P[j][m] - _sh(_prod(k[j], y[m]) + _prod(y[j], k[m]), sh[f"KV_{gname}"]))
                 P[j][m] = val
                 P[m][j] = val
 
@@ -326,7 +371,7 @@ class FixedCore:
         col = i - sum(g["n"] for g in self.p.groups[: self.p.groups.index(gr)])
         nu = nus[i]
         s = A[f"SSS_{n}"][col]
-        if _sh(nu * nu, sh[f"GATE_L_{n}"]) > _sh(self.C["GATE2"] * s, sh[f"GATE_R_{n}"]):
+        if _sh(_prod(nu, nu), sh[f"GATE_L_{n}"]) > _sh(_prod(self.C["GATE2"], s), sh[f"GATE_R_{n}"]):
             self.rejected += 1
             return
         for j in range(9):
@@ -356,6 +401,14 @@ class FixedCore:
         self.aligned = True
 
     # ---- boundary -----------------------------------------------------------------------
+    def level_measurement(self):
+        """The measurement vector (measurement formats) of the rig level and at rest, heading 0."""
+        fm = {gr["name"]: gr["fm"] for gr in self.p.groups}
+        z = [0, 0, 0, 0, 0, -(1 << fm["ACC"])]  # gyro 0; the accelerometer, in g, feels -1 on z
+        if self.p.heading == "magnetometer":
+            return z + [rshift(m, 30 - fm["MAG"]) for m in self.A["MAG_N"]]  # the local field, Q1.30 to M_MAG
+        return [*z, 0]
+
     def convert(self, gyro, accel, heading):
         """Raw counts to measurement formats (the core's only unit conversion)."""
         sh, C = self.p.sh, self.C
@@ -468,3 +521,27 @@ def div_round_signed(num, den, n):
     if n < 0:
         return div_round(rshift(num, -n), den, 0)
     return div_round(num, den, n)
+
+
+def operations_per_call(plan):
+    """Operations of one ``predict`` and one ``update`` of the core of ``plan``, counted as the model
+    runs them at level, at rest, with every scalar measurement accepted (:func:`count_operations`).
+
+    Returns
+    -------
+    dict
+        ``{"predict": Counter, "update": Counter, "scalar": Counter}``; ``scalar`` is one scalar
+        measurement's update (empty for the steady-state estimator).
+    """
+    core = FixedCore(plan)
+    z = core.level_measurement()
+    core.align(z)
+    core.update(z)
+    with count_operations() as predict:
+        core.predict()
+    with count_operations() as update:
+        core.update(z)
+    with count_operations() as scalar:
+        if plan.ekf_kind == "ekf":
+            core._scalar_update([0] * 9, 0, plan.groups[0]["name"], [0] * 9)
+    return {"predict": predict, "update": update, "scalar": scalar}

@@ -3,9 +3,10 @@
 No arithmetic happens in templates; everything a template prints is computed here.
 """
 
-from ..fixedpoint import kernels
+from ..fixedpoint import kernels, keys
+from ..fixedpoint.bitexact import operations_per_call
 
-__all__ = ["build_context", "op_counts"]
+__all__ = ["build_context", "operations_text"]
 
 
 def _qname(frac):
@@ -29,57 +30,25 @@ def _rows(consts, numeric, per_row=4):
     return [" ".join(items[i : i + per_row]) for i in range(0, len(items), per_row)]
 
 
-FORMAT_NOTES = {
-    "X": "state: rates rad/s, angles rad, biases rad/s",
-    "T": "sin, cos, unit vectors",
-    "A": "angles into sin/cos and out of atan2, rad",
-    "REF": "attitude references, rad",
-    "SEC": "1/cos(theta), tan(theta), 1/cos^2",
-    "U": "moments, N·m",
-    "W": "rotor speeds and residual speed, rad/s",
-    "RR": "product of two rates, rad²/s²",
-    "RW": "rate times residual speed, rad²/s²",
-    "XD": "state derivatives",
-    "J": "process Jacobian",
-    "P": "scaled covariance S⁻¹ P S⁻¹",
-    "CE": "Ts s_k / s_j",
-    "E": "Ts S⁻¹ J S",
-    "D": "scaled state correction",
-    "I": "integral of the angle error, rad·s",
-}
+_OPERATION_NAMES = (("mul", "multiply", "multiplies"), ("div", "division", "divisions"), ("sincos", "sincos", "sincos"),
+                    ("atan2", "atan2", "atan2"), ("sqrt", "square root", "square roots"))  # fmt: skip
 
 
-def op_counts(plan):
-    """Multiplies and divisions per step of each part of the core (from the loop structure)."""
-    n_meas = sum(g["n"] for g in plan.groups)
-    ekf = plan.ekf_kind == "ekf"
-    pred = 30 + (36 + 6 * 9 * 6 + 21 * 6 if ekf else 0)  # derivatives, E, E·P, M·Eᵀ
-    per_scalar = 9 + 81 + 9 + 9 + 9 + 9 + 45 * 2
-    upd = 40 + (n_meas * per_scalar if ekf else n_meas * 9) + 9
-    return {
-        "predict_mul": pred,
-        "update_mul": upd,
-        "update_div": 1 + (n_meas * 9 if ekf else 0),
-        "control_mul": 9 + 3,
-        "mixer_mul": 12,
-        "mixer_isqrt": 4,
-    }
+def operations_text(ops):
+    """``"602 multiplies, 1 division, 2 sincos"`` of a count of :func:`operations_per_call`."""
+    return ", ".join(f"{ops[k]} {one if ops[k] == 1 else many}" for k, one, many in _OPERATION_NAMES if ops[k])
 
 
-def build_context(plan, design, ekf, numeric):
-    """Everything the templates print, as plain data."""
-    spec = design.spec
-    p = plan.prefix
-    ops = op_counts(plan)
-    fx, fu = plan.f["X"], plan.f["U"]
-    arrays = []
+def _ekf_tables(plan, numeric):
+    """The estimator's read-only tables: the scaling S, then the covariance prediction's (or the
+    steady-state gain's), then the local field's direction."""
     names = ["S"]
     names += (
         ["CE", "Q_DIAG"] if plan.ekf_kind == "ekf" else sorted(k for k in plan.arrays if k.startswith(("KSS_", "SSS_")))
     )
     names += ["MAG_N"] if plan.heading == "magnetometer" else []
+    tables = []
     for name in names:
-        cname = "S_TAB" if name == "S" else name
         consts = plan.arrays[name]
         notes = {
             "CE": f"Ts s_k/s_j, {_qname(plan.f['CE'])}",
@@ -87,12 +56,21 @@ def build_context(plan, design, ekf, numeric):
             "S": f"state scaling S (initial std), {_qname(consts[0].frac)}",
             "MAG_N": "local field / |field|, Q1.30",
         }
-        arrays.append({
-            "name": cname,
+        tables.append({
+            "name": "S_TAB" if name == "S" else name,
             "length": len(consts),
             "rows": _rows(consts, numeric),
             "comment": notes.get(name, f"steady-state {name}, {_qname(consts[0].frac)}"),
         })  # fmt: skip
+    return tables
+
+
+def build_context(plan, design, ekf, numeric):
+    """Everything the templates print, as plain data."""
+    spec = design.spec
+    p = plan.prefix
+    ops = operations_per_call(plan)
+    fx, fu = plan.f["X"], plan.f["U"]
     k = plan.arrays["K"]
     k_rows = [
         " ".join(f"{_literal(c, numeric)}, /* {_comment(c, numeric)} */" for c in k[3 * i : 3 * i + 3])
@@ -128,7 +106,7 @@ def build_context(plan, design, ekf, numeric):
         "fi": plan.f["I"],
         "fsec": plan.f["SEC"],
         "formats": [
-            {"name": n, "frac": f, "comment": f"{_qname(f)} {FORMAT_NOTES.get(n, '')}".strip()}
+            {"name": n, "frac": f, "comment": f"{_qname(f)} {keys.FORMATS.get(n, '')}".strip()}
             for n, f in sorted(plan.f.items())
         ],
         "consts": [
@@ -140,16 +118,17 @@ def build_context(plan, design, ekf, numeric):
         "F": {n: f"{p.upper()}_F_{n}" for n in plan.f},
         "C": {n: f"{p.upper()}_C_{n}" for n in plan.c},
         "SH": {n: f"{p.upper()}_SH_{n}" for n in plan.sh},
-        "ekf_arrays": arrays,
+        "ekf_arrays": _ekf_tables(plan, numeric),
         "k_rows": k_rows,
         "gains_comment": "rows roll, pitch, yaw",
         "k_ls": ", ".join(str(c.value) for c in plan.arrays["K_LS"]),
         "ki_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["KI_SIGN"]),
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
         "groups": groups,
-        "ops": {
-            "predict_text": f"About {ops['predict_mul']} multiplies.",
-            "update_text": f"About {ops['update_mul']} multiplies and {ops['update_div']} divisions.",
+        "ops": {  # counted by the bit-exact model, the rig level and at rest, every scalar accepted
+            "predict_text": f"Per call: {operations_text(ops['predict'])}.",
+            "update_text": f"Per call, every scalar accepted: {operations_text(ops['update'])}.",
+            "scalar_text": f"Per scalar: {operations_text(ops['scalar'])}." if ops["scalar"] else "",
         },
         "gyro_lsb": f"{spec.sensors.gyro.resolution:g}",
         "acc_lsb": f"{spec.sensors.accel.resolution:g}",

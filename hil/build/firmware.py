@@ -80,6 +80,8 @@ def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", toolcha
     mav = mavlink_headers(out / "mavlink")
     srcs = sorted(str(f) for f in (out / "core").glob("*.c")) + sorted(str(f) for f in (out / "shell").glob("*.c"))
     flags = [*SHELL_WARNINGS, tc.opt, *tc.cflags, *tc.ldflags]
+    if image == "profile":  # core_step marks the end of each of its parts for the profile image
+        flags.append(f"-D{plan.prefix.upper()}_PROFILE=1")
     if tg.bare_metal:
         exe = out / f"{plan.prefix}_{target}{'_profile' if image == 'profile' else ''}.elf"
         flags += [f"-T{out / 'shell' / 'link.ld'}", f"-Wl,-Map={out / (exe.stem + '.map')}"]

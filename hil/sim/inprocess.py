@@ -1,7 +1,7 @@
 """In-process lockstep loop: the compiled generated core (ctypes) against the nonlinear plant.
 
 This is the reference loop of the SITL benchmark (same plant, generated controller called
-directly, no MAVLink) and the engine of the scenario runs until the MAVLink lockstep lands.
+directly, no MAVLink) and ``lqigdg sitl --transport inprocess``.
 """
 
 import tempfile

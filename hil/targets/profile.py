@@ -19,8 +19,10 @@ from .qemu import qemu_binary
 __all__ = ["PARTS", "elf_sizes", "profile"]
 
 SHIFT = 6
-PARTS = ("mavlink_parse", "convert", "ekf_predict", "ekf_update", "control_law", "mixer", "integrator",
-         "mavlink_pack", "telemetry", "core_step")  # fmt: skip
+#: the core's parts as core_step runs them (it marks each one's end in the profile build)
+CORE_PARTS = ("convert", "ekf_align", "ekf_predict", "ekf_update", "control_law", "mixer", "integrator", "output")
+#: what the profile reports per step: the MAVLink work around the core, the core's parts and their sum
+PARTS = ("mavlink_parse", *CORE_PARTS, "mavlink_pack", "telemetry", "core_step")
 
 
 def elf_sizes(elf):
@@ -40,7 +42,7 @@ def profile(spec, target, numeric="fixed", steps=400, timeout=300.0):
         flight image}``
     """
     tg = TARGETS[target]
-    ns_per_tick = 1e9 / tg.tick_hz
+    ns_per_tick = 1e9 / tg.board.tick_hz
     with tempfile.TemporaryDirectory(prefix="lqigdg_prof_") as tmp:
         elf = build_firmware(spec, Path(tmp) / "p", numeric=numeric, target=target, image="profile", steps=steps)
         flight = build_firmware(spec, Path(tmp) / "f", numeric=numeric, target=target)
@@ -58,10 +60,15 @@ def profile(spec, target, numeric="fixed", steps=400, timeout=300.0):
             proc.kill()
             proc.wait()
         sizes = elf_sizes(flight)
-    if "core_step" not in rows:
+    if not all(p in rows for p in CORE_PARTS):
         raise RuntimeError(f"the profile image on {target} printed no results")
     per_insn = 2.0**SHIFT / ns_per_tick  # ticks per instruction
-    over = rows["overhead"][0] / rows["overhead"][1]
-    insns = {p: (rows[p][0] / rows[p][1] - over) / per_insn for p in PARTS}
+    over = rows["overhead"][0] / rows["overhead"][1]  # a pair of tick reads
+    mark = rows["mark_overhead"][0] / rows["mark_overhead"][1]  # a mark with nothing before it
+    insns = {p: (rows[p][0] / rows[p][1] - over) / per_insn for p in ("mavlink_parse", "mavlink_pack", "telemetry")}
+    for p in CORE_PARTS:  # per call of the part (align runs once, predict on every later step)
+        ticks, calls = rows[p]
+        insns[p] = (ticks / calls - mark) / per_insn if calls else 0.0
+    insns["core_step"] = sum((rows[p][0] - rows[p][1] * mark) / steps for p in CORE_PARTS) / per_insn
     nop = (rows["nop1000"][0] / rows["nop1000"][1] - over) / per_insn
     return {"instructions": insns, "nop1000": nop, "sizes": sizes, "steps": steps}

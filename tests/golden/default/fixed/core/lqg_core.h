@@ -43,6 +43,30 @@ typedef struct {
     lqg_q_t omega_r;
 } lqg_core_t;
 
+/*
+ * The parts of lqg_core_step, in the order it runs them. A build that defines LQG_PROFILE
+ * (the profile image) supplies lqg_profile_mark(), which core_step calls as each part ends;
+ * otherwise the marks compile to nothing.
+ */
+typedef enum {
+    LQG_PART_CONVERT,
+    LQG_PART_ALIGN,
+    LQG_PART_PREDICT,
+    LQG_PART_UPDATE,
+    LQG_PART_CONTROL_LAW,
+    LQG_PART_MIXER,
+    LQG_PART_INTEGRATOR,
+    LQG_PART_OUTPUT,
+    LQG_N_PARTS
+} lqg_part_t;
+
+#ifdef LQG_PROFILE
+void lqg_profile_mark(lqg_part_t part);
+#define LQG_PROFILE_MARK(part) lqg_profile_mark(part)
+#else
+#define LQG_PROFILE_MARK(part) ((void)0)
+#endif
+
 void lqg_core_init(lqg_core_t *core);
 void lqg_core_reset(lqg_core_t *core);
 /* Raw sensor counts to the estimator's measurement vector (formats in lqg_params.h). */

@@ -143,7 +143,7 @@ static void condition(lqg_ekf_t *ekf)
 /*
  * Process model, eqs (15)-(20), one Euler step of Ts. Inputs: achieved moments u
  * (Q1.30 N·m) and residual rotor speed omega_r (Q11.20 rad/s). Derivatives in
- * Q10.21, every term saturated. About 516 multiplies.
+ * Q10.21, every term saturated. Per call: 602 multiplies, 1 division, 2 sincos.
  */
 void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 {
@@ -239,7 +239,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 /*
  * One scalar measurement: innovation corrected for the running update delta, gate,
  * gain k = P h / s, delta += k innov, and Joseph P <- P - k y' - y k' with
- * y = v - (s k)/2 (exact Joseph when s k = v). 3x9 + 9x9 + 45x2 multiplies, 1 division.
+ * y = v - (s k)/2 (exact Joseph when s k = v). Per scalar: 218 multiplies, 1 division.
  */
 static void update_scalar(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
                           const lqg_group_t *g, lqg_q_t delta[9])
@@ -288,7 +288,7 @@ static void update_scalar(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 /*
  * Measurement update with z = [gyro (rad/s, Q7.24), accel (g, Q4.27),
  * mag (Q5.26)]: predicted measurements and scaled Jacobian rows at the
- * prior, then the scalars in that order. About 1993 multiplies and 82 divisions.
+ * prior, then the scalars in that order. Per call, every scalar accepted: 2090 multiplies, 10 divisions, 3 sincos.
  */
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {

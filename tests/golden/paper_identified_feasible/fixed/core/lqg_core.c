@@ -35,20 +35,27 @@ void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out)
     lqg_q_t z[LQG_N_MEAS], u_raw[3], u[3], e[3];
     lqg_mix_t mix;
     lqg_core_convert(in, z);
+    LQG_PROFILE_MARK(LQG_PART_CONVERT);
     if (!core->ekf.aligned) {
         lqg_ekf_align(&core->ekf, z);
+        LQG_PROFILE_MARK(LQG_PART_ALIGN);
     } else {
         lqg_ekf_predict(&core->ekf, core->u_ach, core->omega_r);
+        LQG_PROFILE_MARK(LQG_PART_PREDICT);
     }
     lqg_ekf_update(&core->ekf, z);
+    LQG_PROFILE_MARK(LQG_PART_UPDATE);
     lqg_ctrl_law(&core->ctrl, core->ekf.x, in->ref, u_raw, u, e);
+    LQG_PROFILE_MARK(LQG_PART_CONTROL_LAW);
     lqg_mix(u, &mix);
+    LQG_PROFILE_MARK(LQG_PART_MIXER);
     if (in->armed) {
         lqg_ctrl_integrate(&core->ctrl, e, u_raw, u, mix.sat);
     } else {
         memset(&mix, 0, sizeof(mix));
         lqg_ctrl_reset(&core->ctrl);
     }
+    LQG_PROFILE_MARK(LQG_PART_INTEGRATOR);
     memcpy(core->u_ach, mix.u_ach, sizeof(core->u_ach));
     core->omega_r = mix.omega_r;
     memcpy(out->rotor, mix.cmd, sizeof(out->rotor));
@@ -57,4 +64,5 @@ void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out)
     memcpy(out->x, core->ekf.x, sizeof(out->x));
     memcpy(out->integ, core->ctrl.integ, sizeof(out->integ));
     out->rejected = core->ekf.rejected;
+    LQG_PROFILE_MARK(LQG_PART_OUTPUT);
 }

@@ -1,0 +1,59 @@
+"""The layout's one rule: dependencies run codegen <- groundstation <- hil, never upward."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+ORDER = ("codegen", "groundstation", "hil")
+UPWARD = {"codegen": ("groundstation", "hil"), "groundstation": ("hil",), "hil": ()}
+
+
+def _modules(package):
+    for path in sorted((ROOT / package).rglob("*.py")):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        yield path, ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.module
+
+
+@pytest.mark.parametrize("package", ORDER)
+def test_no_module_imports_a_package_above_its_own(package):
+    bad = [(str(p.relative_to(ROOT)), name) for p, _ in _modules(package) for name in _imports(p)
+           if name.split(".")[0] in UPWARD[package]]  # fmt: skip
+    assert not bad
+
+
+def test_importing_the_pipeline_loads_no_mavlink_and_no_upper_package():
+    """Every codegen module but the command line, each in a fresh interpreter: afterwards no
+    pymavlink, hil or groundstation module is loaded (python-control's matplotlib is fine)."""
+    mods = [m for _, m in _modules("codegen") if m != "codegen.cli"]
+    code = (
+        "import importlib, sys\n"
+        "for m in sys.argv[1:]:\n"
+        "    importlib.import_module(m)\n"
+        "bad = sorted(k for k in sys.modules if k.split('.')[0] in ('pymavlink', 'hil', 'groundstation'))\n"
+        "print(' '.join(bad))\n"
+    )
+    for m in mods:
+        r = subprocess.run([sys.executable, "-c", code, m], capture_output=True, text=True, cwd=ROOT, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == "", f"importing {m} loads {r.stdout.strip()}"
+    assert len(mods) > 20
+
+
+def test_each_package_registers_its_own_subcommands():
+    from codegen.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert list(sub.choices) == ["design", "generate", "gcs", "sitl", "hil", "identify"]

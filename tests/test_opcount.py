@@ -1,0 +1,105 @@
+"""The operation counts printed into the generated EKF, checked against the C code itself.
+
+The core is built with ``-O0 -finstrument-functions`` (every kernel call stays a call) and
+``tests/c/count_calls.c`` counts each (callee, call site) pair; ``nm`` names them. A kernel call
+counts where the EKF's own code makes it (the products inside sincos are sincos's), exactly as
+:func:`codegen.fixedpoint.bitexact.count_operations` defines the counts the generator prints.
+"""
+
+import ctypes
+import re
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from codegen.fixedpoint.bitexact import FixedCore, operations_per_call
+from codegen.render.context import operations_text
+from hil.build.corelib import CoreLib
+from hil.build.toolchain import CORE_WARNINGS
+
+from conftest import VARIANTS
+
+COUNTER = Path(__file__).parent / "c" / "count_calls.c"
+KIND = {"prod": "mul", "mul": "mul", "mul_half": "mul", "div": "div", "sincos": "sincos", "atan2": "atan2",
+        "isqrt64": "sqrt", "sqrt_prod": "sqrt", "sqrt_unit": "sqrt", "hypot": "sqrt"}  # fmt: skip
+KERNELS = {*KIND, "sat", "rshift", "sh", "horner", "to_cmd"}
+
+
+def _instrumented(core_dir, out):
+    """The core at -O0 with every function instrumented; -Bsymbolic binds the hooks to the counter
+    (glibc has empty ones of its own)."""
+    obj = out / "count_calls.o"
+    subprocess.run(["gcc", "-O0", "-fPIC", "-c", str(COUNTER), "-o", str(obj)], check=True)
+    srcs = sorted(str(p) for p in Path(core_dir).glob("*.c"))
+    lib = out / "counted.so"
+    subprocess.run(["gcc", *CORE_WARNINGS, "-O0", "-g", "-finstrument-functions", "-fPIC", "-shared", *srcs,
+                    str(obj), "-o", str(lib), "-lm", "-Wl,-Bsymbolic"], check=True)  # fmt: skip
+    return lib
+
+
+def _symbols(lib):
+    """``[(address, name)]`` of the library's functions, sorted (static ones included)."""
+    out = subprocess.run(["nm", "--defined-only", str(lib)], capture_output=True, text=True, check=True).stdout
+    rows = [line.split() for line in out.splitlines()]
+    return sorted((int(a, 16), n) for a, t, n in (r for r in rows if len(r) == 3) if t in "tT")
+
+
+def _count(lib_path, call, prefix, caller_is=None):
+    """Kernel calls that the core's own code (or only the function ``caller_is``) makes during
+    ``call()``, by kind, and how often ``caller_is`` itself was called."""
+    counter = ctypes.CDLL(str(lib_path))
+    syms = _symbols(lib_path)
+    by_addr = dict(syms)
+    base = ctypes.cast(getattr(counter, f"{prefix}_ekf_update"), ctypes.c_void_p).value - next(
+        a for a, n in syms if n == f"{prefix}_ekf_update"
+    )
+    counter.count_reset()
+    call()
+    n = 8192
+    fn, site, hits = (ctypes.c_void_p * n)(), (ctypes.c_void_p * n)(), (ctypes.c_ulong * n)()
+    k = counter.count_dump(fn, site, hits, n)
+    ops = Counter()
+    for i in range(k):
+        callee = by_addr.get(fn[i] - base, "?").removeprefix(f"{prefix}_")
+        caller = max((s for s in syms if s[0] <= site[i] - base), default=(0, "?"))[1].removeprefix(f"{prefix}_")
+        if callee in KIND and caller not in KERNELS and caller_is in (None, caller):
+            ops[KIND[callee]] += hits[i]
+        if callee == caller_is:
+            ops["calls"] += hits[i]
+    return ops
+
+
+@pytest.mark.parametrize("kind, heading", VARIANTS)
+def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, heading):
+    _, plan, _, d = built(kind, heading)
+    lib_path = _instrumented(d / "core", tmp_path)
+    core = CoreLib(lib_path, plan.prefix, "fixed")
+    py = FixedCore(plan)
+    z = (ctypes.c_int32 * len(py.level_measurement()))(*py.level_measurement())
+    ekf = core.core  # the EKF is the core's first member
+    lib, p = core.lib, plan.prefix
+    getattr(lib, f"{p}_ekf_align")(ekf, z)
+    getattr(lib, f"{p}_ekf_update")(ekf, z)
+    zero3 = (ctypes.c_int32 * 3)()
+    c_ops = {
+        "predict": _count(lib_path, lambda: getattr(lib, f"{p}_ekf_predict")(ekf, zero3, ctypes.c_int32(0)), p),
+        "update": _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p),
+    }
+    if kind == "ekf":  # one scalar's share: what update_scalar itself calls, per call of it
+        per = _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is="update_scalar")
+        calls = per.pop("calls")
+        assert calls == len(z)
+        c_ops["scalar"] = Counter({k: v // calls for k, v in per.items()})
+        assert all(v % calls == 0 for v in per.values())
+    else:
+        c_ops["scalar"] = Counter()
+    model = operations_per_call(plan)
+    assert c_ops == {k: +v for k, v in model.items()}, (c_ops, model)
+    assert c_ops["update"]["div"] == 1 + len(z) * (kind == "ekf")  # 1/cos θ, and one 1/s per scalar
+    text = (d / "core" / f"{p}_ekf.c").read_text()
+    assert f"Per call: {operations_text(c_ops['predict'])}." in text
+    flat = re.sub(r"\s*\n \*\s*", " ", text)
+    assert f"Per call, every scalar accepted: {operations_text(c_ops['update'])}." in flat
+    assert kind != "ekf" or f"Per scalar: {operations_text(c_ops['scalar'])}." in flat
