@@ -11,13 +11,23 @@ import sys
 import time
 from importlib.metadata import entry_points
 
-from .errors import InfeasibleDesignError, LqigdgError
+from .errors import FirmwareLostError, InfeasibleDesignError, LqigdgError
 
-__all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE", "ProgressBar", "build_parser", "main"]
+__all__ = [
+    "EXIT_FAILED",
+    "EXIT_FIRMWARE",
+    "EXIT_INTERRUPTED",
+    "EXIT_OK",
+    "EXIT_USAGE",
+    "ProgressBar",
+    "build_parser",
+    "main",
+]
 
 EXIT_OK = 0
 EXIT_FAILED = 1  #: a flight scenario failed its pass criteria, or the link was lost (sitl, hil, gcs --no-web)
 EXIT_USAGE = 2  #: a usage or input error, an infeasible design: one line on stderr names it
+EXIT_FIRMWARE = 3  #: the firmware under test died or stopped answering during a flight
 EXIT_INTERRUPTED = 130  #: Ctrl-C
 COMMAND_GROUP = "lqigdg.commands"
 
@@ -25,6 +35,7 @@ EPILOG = f"""exit status:
   {EXIT_OK}    success
   {EXIT_FAILED}    a flight scenario failed its pass criteria, or the link to the vehicle was lost
   {EXIT_USAGE}    a usage or input error, or an infeasible design (one line on stderr names it)
+  {EXIT_FIRMWARE}    the firmware under test died or stopped answering during a flight
   {EXIT_INTERRUPTED}  interrupted (Ctrl-C)"""
 
 
@@ -109,6 +120,9 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except FirmwareLostError as e:
+        print(f"lqigdg: firmware lost: {e}", file=sys.stderr)
+        return EXIT_FIRMWARE
     except InfeasibleDesignError as e:
         print(f"lqigdg: infeasible design: {e}", file=sys.stderr)
         return EXIT_USAGE

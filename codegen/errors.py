@@ -1,6 +1,6 @@
 """Named exceptions of the lqigdg pipeline; the CLI maps each to an exit status."""
 
-__all__ = ["DesignError", "InfeasibleDesignError", "LqigdgError", "SpecError"]
+__all__ = ["DesignError", "FirmwareLostError", "InfeasibleDesignError", "LqigdgError", "SpecError"]
 
 
 class LqigdgError(Exception):
@@ -48,3 +48,7 @@ class InfeasibleDesignError(DesignError):
         self.channel = channel
         self.failed = list(failed)
         super().__init__(message)
+
+
+class FirmwareLostError(LqigdgError):
+    """The firmware under test died or stopped answering during a flight (its own exit status)."""

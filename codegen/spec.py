@@ -357,8 +357,13 @@ def _sensors(t):
     return SensorSpec(gyro, accel, mag, enc, gravity)
 
 
+TS_RANGE = (1e-4, 1.0)  #: s: 10 kHz to 1 Hz, the rates a sampled-data design and its searches are posed for
+
+
 def _control(t):
     Ts = t.number("Ts", positive=True)
+    if not TS_RANGE[0] <= Ts <= TS_RANGE[1]:
+        t.fail("Ts", f"must lie between {TS_RANGE[0]:g} s and {TS_RANGE[1]:g} s (10 kHz to 1 Hz), got {Ts:g}")
     aug = t.string("augmentation", ("integral_error", "paper"))
     disc = t.string("discretization", ("zoh_exact", "euler"))
     weights = MappingProxyType({ch: _weights(t.sub(ch), aug) for ch in CHANNELS})

@@ -10,11 +10,10 @@ import threading
 import time
 from collections import deque
 
-from pymavlink import mavutil
-
 from . import commands
 from .link import Link, LinkStats
 from .store import TelemetryStore
+from .tlog import TlogError, open_tlog
 
 __all__ = ["Backend", "Replay"]
 
@@ -32,7 +31,9 @@ class Replay:
         if not speed > 0:
             raise ValueError(f"replay speed must be positive, got {speed}")
         try:
-            self.conn = mavutil.mavlink_connection(str(path), dialect="common")
+            self.conn = open_tlog(path)
+        except TlogError:
+            raise
         except OSError as e:
             raise OSError(f"cannot read the telemetry log {path}: {e.strerror}") from None
         self.path, self.speed = str(path), float(speed)

@@ -1,22 +1,33 @@
 """``lqigdg gcs``: the ground station's command line (dashboard, headless, replay)."""
 
+import socket
 import sys
 
 from codegen.errors import LqigdgError
 
 from .signing import add_signing_arguments, key_from_arguments
 
-__all__ = ["host_port", "register"]
+__all__ = ["host_port", "ipv4_host", "register"]
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
 def host_port(text, what):
-    """``(host, port)`` of a ``HOST:PORT`` option; ``what`` names it in the error."""
+    """``(host, port)`` of a ``HOST:PORT`` option (``[::1]:PORT`` for IPv6); ``what`` names it in
+    the error."""
     host, _, port = text.rpartition(":")
-    if not port.isdigit() or not host:
-        raise LqigdgError(f"{what} wants HOST:PORT, got {text!r}")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise LqigdgError(f"{what} wants HOST:PORT with a port from 1 to 65535, got {text!r}")
     return host, int(port)
+
+
+def ipv4_host(host, what):
+    """The IPv4 address of ``host`` (a name or a literal): the firmware's link speaks IPv4 only."""
+    try:
+        return socket.getaddrinfo(host, None, socket.AF_INET)[0][4][0]
+    except (socket.gaierror, UnicodeError):
+        raise LqigdgError(f"{what}: {host!r} has no IPv4 address (the firmware speaks IPv4)") from None
 
 
 def _cmd_gcs(args):

@@ -229,7 +229,7 @@ def _set_text(div, text):
 
 def _echoed_setpoint(link, rad):
     echo = commands.set_attitude(link, *rad, wait_echo=True)
-    got = quaternion_to_euler(*[np.float64(x) for x in echo.q])
+    got = [float(a[0]) for a in quaternion_to_euler(*echo.q)]
     return "echoed " + "/".join(f"{math.degrees(x):.1f}" for x in got) + "°"
 
 

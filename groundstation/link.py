@@ -10,7 +10,9 @@ killed process loses at most the packet being written. This is done here rather 
 ``mavutil``'s ``setup_logfile``, which records nothing on UDP links.
 """
 
+import os
 import socket
+import stat
 import struct
 import time
 from collections import deque
@@ -18,12 +20,39 @@ from dataclasses import dataclass, field
 
 from pymavlink import mavutil
 
+from .signature import verify_first
 from .store import TelemetryStore
 
-__all__ = ["Link", "LinkLostError", "LinkStats"]
+__all__ = ["Link", "LinkLostError", "LinkStats", "printable"]
 
 HEARTBEAT_PERIOD = 1.0
 LINK_LOSS_AFTER = 3.5  # s without a vehicle heartbeat (QGroundControl's rule)
+
+
+NETWORK_SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
+
+
+def _check_device(device):
+    """A network address, or a path that is a serial (character) device: pymavlink's connection
+    autodetection would *run* a path containing ``/bin/`` or ending in ``.elf``."""
+    if str(device).startswith(NETWORK_SCHEMES):
+        scheme, _, address = str(device).partition(":")
+        host, _, port = address.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise OSError(f"{device}: wants {scheme}:HOST:PORT with a port from 1 to 65535")
+        return
+    try:
+        mode = os.stat(device).st_mode
+    except OSError as e:
+        raise OSError(f"cannot open {device}: {e.strerror}") from None
+    if not stat.S_ISCHR(mode):
+        raise OSError(f"{device} is neither a network address (udpin:HOST:PORT, tcp:HOST:PORT) nor a serial device")
+
+
+def printable(text):
+    """A vehicle's text made safe for a terminal: every control character (an escape sequence's
+    ESC among them) shown as ``\\xNN`` instead of being sent to the operator's terminal."""
+    return "".join(c if c.isprintable() else f"\\x{ord(c):02x}" for c in str(text))
 
 
 class LinkLostError(RuntimeError):
@@ -80,6 +109,7 @@ class Link:
 
     def __init__(self, device, *, baud=921600, tlog=None, source_system=255, source_component=190, store=None,
                  signing_key=None):  # fmt: skip
+        _check_device(device)
         self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=source_system,
                                                source_component=source_component, dialect="common",
                                                autoreconnect=True)  # fmt: skip
@@ -106,6 +136,7 @@ class Link:
             if len(signing_key) != 32:
                 raise ValueError("the signing key must be 32 bytes")
             self.conn.setup_signing(bytes(signing_key), sign_outgoing=True, allow_unsigned_callback=None)
+            verify_first(self.mav)  # pymavlink's own check advances the timestamp before it verifies
 
     # ---- recording ----------------------------------------------------------------------
     def _record(self, raw):
@@ -139,7 +170,7 @@ class Link:
                 self.lost = False
                 self.events.append((now, "link regained"))
         elif t == "STATUSTEXT":
-            self.events.append((now, msg.text))
+            self.events.append((now, printable(msg.text)))
 
     def poll(self):
         """Read everything that has arrived; send the heartbeat when due; check link loss."""

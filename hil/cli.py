@@ -3,11 +3,12 @@ identifying a rig from its logs."""
 
 import math
 import sys
+from pathlib import Path
 
 from codegen.cli import EXIT_FAILED, EXIT_OK, ProgressBar
-from codegen.errors import LqigdgError
+from codegen.errors import FirmwareLostError, LqigdgError
 from codegen.spec import load_spec
-from groundstation.cli import host_port
+from groundstation.cli import host_port, ipv4_host
 from groundstation.signing import add_signing_arguments, key_from_arguments
 
 from .sim.scenarios import SCENARIOS
@@ -39,8 +40,10 @@ class _ScenarioProgress:
 
 def _fly(spec, args, *, target="posix", transport="mavlink", title="SITL report", extra_html=""):
     """The scenarios of ``args``, the report and the tally; the exit status."""
+    from .sim.lockstep import LockstepError
     from .sim.runs import run_scenarios, write_report
 
+    _check_writable(args.out, args.command)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
     progress = _ScenarioProgress(names)
     try:
@@ -48,6 +51,8 @@ def _fly(spec, args, *, target="posix", transport="mavlink", title="SITL report"
                                 on_step=progress.step, target=target, signing_key=key_from_arguments(args))  # fmt: skip
     except FileNotFoundError as e:
         raise LqigdgError(f"{args.command}: {e}") from None
+    except LockstepError as e:
+        raise FirmwareLostError(f"{args.command}: {e}") from None
     html = write_report(spec, results, args.out, title=title, extra_html=extra_html)
     failed = [n for n, r in results.items() if r["failures"]]
     if args.json:
@@ -56,6 +61,17 @@ def _fly(spec, args, *, target="posix", transport="mavlink", title="SITL report"
         print(f"report: {html}")
         print(f"{len(results) - len(failed)} passed, {len(failed)} failed")
     return EXIT_FAILED if failed else EXIT_OK
+
+
+def _check_writable(out, command):
+    """Refuse a report directory that cannot be written before anything flies."""
+    probe = Path(out) / ".lqigdg-write-test"
+    try:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise LqigdgError(f"{command}: cannot write the report to {out}: {e.strerror}") from None
 
 
 def _cmd_sitl(args):
@@ -81,8 +97,9 @@ def _sitl_live(spec, args):
     from .sim.plant import PlantOptions
 
     host, port = host_port(args.gcs, "sitl: --gcs")
-    if not args.live > 0:
-        raise LqigdgError(f"sitl: --live wants a positive duration, got {args.live:g}")
+    host = ipv4_host(host, "sitl: --gcs")
+    if not (math.isfinite(args.live) and args.live > 0):
+        raise LqigdgError(f"sitl: --live wants a positive, finite duration in seconds, got {args.live:g}")
     exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_live_"), numeric=args.numeric,
                          signing_key=key_from_arguments(args))  # fmt: skip
     stop = threading.Event()  # SIGTERM ends the flight as its duration would
@@ -134,6 +151,7 @@ def _hil_serial(spec, args):
     from .sim.serial_hil import SerialHil
 
     host, port = host_port(args.gcs, "hil: --gcs")
+    host = ipv4_host(host, "hil: --gcs")
     try:
         with SerialHil(args.port, args.baud, gcs=(host, port)) as hil:
             where = f"udp {host}:{port} (lqigdg gcs --connect udpin:{host}:{port})"
@@ -168,7 +186,7 @@ def _cmd_identify(args):
     spec = load_spec(args.config)
     logs = []
     for path in args.logs:
-        logs.append(load_tlog(path) if str(path).endswith(".tlog") else load_csv(path))
+        logs.append(load_tlog(path) if str(path).lower().endswith(".tlog") else load_csv(path))
     start = load_spec(args.start).rho if args.start else None
     res = identify(spec, logs, start=start)
     out = write_identified_spec(args.config, res, logs, args.output)

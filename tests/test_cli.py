@@ -105,6 +105,7 @@ def test_progress_is_a_bar_on_a_terminal_and_one_line_elsewhere():
     import io
     import os
     import pty
+    import select
 
     from codegen.cli import ProgressBar
 
@@ -120,6 +121,49 @@ def test_progress_is_a_bar_on_a_terminal_and_one_line_elsewhere():
         for i in range(50):
             bar.update(i / 50)
         bar.done("PASS")
-    shown = os.read(leader, 65536).decode()
+    shown = b""
+    while select.select([leader], [], [], 0.2)[0]:
+        try:
+            shown += os.read(leader, 65536)
+        except OSError:  # the terminal's other end is closed: everything has been read
+            break
+    shown = shown.decode()
     os.close(leader)
     assert shown.count("\r") >= 50 and "[###" in shown and shown.rstrip().endswith("PASS")
+
+
+@pytest.mark.parametrize("name", ["bin/run.tlog", "sitl.elf", "bin/flight.TLOG"])
+def test_a_log_path_is_read_never_run(tmp_path, name):
+    """An executable named like a log (pymavlink's autodetection runs paths with /bin/ or .elf):
+    replay, identify and --connect refuse it in one line, exit 2, and it never runs."""
+    marker = tmp_path / "ran"
+    exe = tmp_path / name
+    exe.parent.mkdir(parents=True, exist_ok=True)
+    exe.write_text(f"#!/bin/sh\ntouch {marker}\n")
+    exe.chmod(0o755)
+    for args in (["gcs", "--replay", str(exe), "--web", "127.0.0.1:1"],
+                 ["identify", str(exe), "--config", "configs/default.toml", "-o", str(tmp_path / "o.toml")],
+                 ["gcs", "--no-web", "--connect", str(exe), "--duration", "1"]):  # fmt: skip
+        r = subprocess.run([sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (args, r.stderr)
+        assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+        assert str(exe) in r.stderr
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["gcs", "--no-web", "--connect", "udpin:nonsense", "--duration", "1"], "udpin:HOST:PORT"),
+        (["gcs", "--no-web", "--connect", "udpin:127.0.0.1:99999", "--duration", "1"], "port from 1 to 65535"),
+        (["gcs", "--no-web", "--connect", "tcp:127.0.0.1:abc", "--duration", "1"], "tcp:HOST:PORT"),
+        (["gcs", "--web", "127.0.0.1:99999"], "port from 1 to 65535"),
+        (["sitl", "configs/default.toml", "--live", "inf"], "finite"),
+        (["sitl", "configs/default.toml", "--live", "5", "--gcs", "[::1]:14550"], "no IPv4 address"),
+        (["sitl", "configs/default.toml", "--live", "5", "--gcs", "no.such.host.invalid:14550"], "no IPv4 address"),
+    ],
+)
+def test_bad_addresses_and_durations_are_one_line_and_exit_2(args, message):
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr

@@ -99,3 +99,25 @@ def test_codegen_table_validation(key, value, reason):
 
     with pytest.raises(SpecError, match=reason):
         modified("default", edit)
+
+
+def test_generate_onto_a_file_or_a_full_disk_is_one_line_and_leaves_nothing(tmp_path):
+    """Onto a file: refused. Onto a 16 KiB file system (the core is larger): one line, exit 2, and
+    no file of the core, not even an empty one, in the target; no staging directory left."""
+    import os
+
+    target = tmp_path / "a_file"
+    target.write_text("keep")
+    r = run("generate", str(CONFIGS / "default.toml"), "-o", str(target))
+    assert r.returncode == 2 and "not a directory" in r.stderr and r.stderr.count("\n") == 1
+    assert target.read_text() == "keep"
+    tiny = tmp_path / "tiny"
+    tiny.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16k", "tmpfs", str(tiny)], check=True)
+    try:
+        r = run("generate", str(CONFIGS / "default.toml"), "-o", str(tiny / "out"))
+        assert r.returncode == 2, r.stderr
+        assert "No space left on device" in r.stderr and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+        assert os.listdir(tiny) == []
+    finally:
+        subprocess.run(["umount", str(tiny)], check=True)

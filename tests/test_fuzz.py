@@ -34,6 +34,19 @@ def test_a_short_fuzz_run_finds_nothing(fuzzer, tmp_path):
     assert not list((tmp_path / "artifacts").iterdir())
 
 
+def test_a_short_fuzz_run_of_the_signed_build_finds_nothing(default_spec, tmp_path):
+    """The signed shell, seeded with correctly signed frames: signature checks, refusals and the
+    eviction of signing streams under the fuzzer, each GCS record a datagram of its own."""
+    from test_signing import KEY
+
+    exe = build_fuzzer(default_spec, tmp_path / "fuzz", signing_key=KEY)
+    corpus = seed_corpus(tmp_path / "corpus", signing_key=KEY)
+    rc, stats, tail = run_fuzzer(exe, 15, corpus, tmp_path / "artifacts")
+    assert rc == 0, tail
+    assert stats["number_of_executed_units"] > 10_000 and stats["new_units_added"] > 50
+    assert not list((tmp_path / "artifacts").iterdir())
+
+
 def test_the_ground_station_parsing_path_survives_a_fuzz_run(tmp_path):
     """Atheris (libFuzzer for Python) on pymavlink's parser and Link._handle."""
     import sys

@@ -299,3 +299,29 @@ def test_no_saturation_is_reached_on_a_realistic_run(built, kind, heading, monke
     for _x, gy, ac, hd in sensor_run(spec, 1500, seed=9):
         py.step([int(v) for v in gy], [int(v) for v in ac], [int(v) for v in hd], [0, 2**26, 0], True)
     assert clipped == []
+
+
+def test_a_misspelt_plan_name_fails_at_generation_naming_it(default_spec):
+    """The plan takes and gives only declared names; a template reaching for a macro the plan
+    does not hold fails at render, naming the template and the name."""
+    import jinja2
+
+    from codegen.fixedpoint import QuantizationError, quantize
+    from codegen.render import RenderError, RenderJob, render
+    from codegen.render.context import build_context
+
+    d, ekf = design(default_spec).require_feasible(), design_ekf(default_spec)
+    plan = quantize(d, ekf)
+    with pytest.raises(QuantizationError, match="'ALPHA9' is not a declared constant"):
+        plan.const("ALPHA9", 0.5)
+    with pytest.raises(QuantizationError, match="'SH_RR' is not a declared shift"):
+        _ = plan.sh["SH_RR"]
+    with pytest.raises(QuantizationError, match="the shift 'ENC_X' is not part of this rig's plan"):
+        _ = plan.sh["ENC_X"]  # declared, but a magnetometer rig has no encoder
+    ctx = build_context(plan, d, ekf, "fixed")
+    assert ctx["SH"]["RR"] == "LQG_SH_RR" and ctx["C"]["ALPHA1"] == "LQG_C_ALPHA1"
+    typo = jinja2.Environment(loader=jinja2.DictLoader({"typo.c.j2": "x = {{ SH.ALPHA1_XDD }};"}),
+                              undefined=jinja2.StrictUndefined)  # fmt: skip
+    with pytest.raises(RenderError, match=r"firmware_templates/typo\.c\.j2: .*ALPHA1_XDD"):
+        render(RenderJob("typo.c.j2", "typo.c"), ctx, env=typo)
+    assert render(RenderJob("core/params.h.j2", "p.h"), ctx).count("#define LQG_SH_RR (") == 1

@@ -276,3 +276,41 @@ def test_the_set_point_echo_is_told_apart_from_streamed_attitude_targets():
         echo = commands.set_attitude(link, 0, np.deg2rad(10), 0, timeout=2.0)
         peer.close()
     assert np.allclose(echo.q, target, atol=1e-6)
+
+
+def test_attitude_conversions_are_the_models_zyx_rotation():
+    """The quaternion of Euler angles rotates as the model's R = Rz(ψ) Ry(θ) Rx(φ) (an independent
+    closed form), and converting back gives the angles, element-wise over arrays."""
+    from codegen.model import rotation_nb
+    from groundstation.attitude import quaternion_to_euler
+
+    rng = np.random.default_rng(4)
+    angles = np.column_stack([rng.uniform(-3, 3, 200), rng.uniform(-1.5, 1.5, 200), rng.uniform(-3, 3, 200)])
+    qs = np.array([euler_to_quaternion(*a) for a in angles])
+    for (w, x, y, z), a in zip(qs, angles, strict=True):
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+        np.testing.assert_allclose(R, rotation_nb(a), atol=1e-12)
+    back = np.column_stack(quaternion_to_euler(*qs.T))
+    np.testing.assert_allclose(back, angles, atol=1e-9)
+
+
+def test_vehicle_text_reaches_the_terminal_without_control_characters():
+    """A STATUSTEXT carrying a terminal escape (clear screen) and a bell: the event log, which the
+    headless ground station prints, shows them as escapes."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mav
+
+    from hil.sim.lockstep import _free_port
+
+    port = _free_port(socket.SOCK_DGRAM)
+    with Link(f"udpin:127.0.0.1:{port}") as link:
+        m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.sendto(mav.MAVLink_statustext_message(4, b"\x1b[2Jowned\x07", 0, 0).pack(m), ("127.0.0.1", port))
+        s.close()
+        link.wait_for(lambda msg: msg.get_type() == "STATUSTEXT", timeout=5)
+        texts = [t for _, t in link.events]
+    assert texts == ["\\x1b[2Jowned\\x07"]

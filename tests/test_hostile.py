@@ -1,7 +1,11 @@
 """Hostile input: malformed MAVLink frames at the firmware's ground-station port during a lockstep
-flight, and the firmware built with AddressSanitizer and UndefinedBehaviorSanitizer."""
+flight, the firmware built with AddressSanitizer and UndefinedBehaviorSanitizer, and what an
+attacker without the key, or with the wrong address, tries on a signed rig."""
 
+import hashlib
+import math
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -49,16 +53,14 @@ def _fly(sim, spec, hostile, seed=6):
     plant = Plant(spec, PlantOptions(seed=seed))
     sim.arm(True)
     sim.set_attitude(0.0, 0.1, 0.0)
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     corpus = list(malformed_corpus().values())
     out = []
     for k in range(500):
-        if hostile and k % 10 == 5:
-            peer.sendto(corpus[(k // 10) % len(corpus)], ("127.0.0.1", sim.firmware_gcs_port()))
+        if hostile and k % 10 == 5:  # from the ground station's own address: the firmware hears no other
+            sim.send_as_gcs(corpus[(k // 10) % len(corpus)])
         cmd = sim._exchange(plant)  # each HIL_SENSOR must still be answered
         out.append(cmd)
         plant.step(cmd)
-    peer.close()
     sim.drain()
     return np.array(out), plant
 
@@ -90,3 +92,170 @@ def test_the_sanitized_firmware_flies_a_scenario_with_zero_reports(default_spec,
         tr = sim.run(default_spec, sc.duration, sc.reference, sc.plant, sc.x0)
     assert evaluate(sc, {"game": metrics(sc, tr, default_spec.control.Ts)}) == []
     assert sim.proc.returncode == 0 and sim.stderr() == "", sim.stderr()
+
+
+def _udp_local_addresses(port):
+    """Local addresses (hex, as /proc/net/udp writes them) of the UDP sockets bound to ``port``."""
+    out = set()
+    for line in open("/proc/net/udp").readlines()[1:]:
+        addr, hex_port = line.split()[1].split(":")
+        if int(hex_port, 16) == port:
+            out.add(addr)
+    return out
+
+
+def _steps(sim, plant, n):
+    for _ in range(n):
+        plant.step(sim._exchange(plant))
+    sim.drain()
+
+
+def _texts(sim):
+    return [m.text for m in sim.telemetry if m.get_type() == "STATUSTEXT"]
+
+
+@pytest.fixture(scope="module")
+def firmware(default_spec, tmp_path_factory):
+    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"))
+
+
+@pytest.fixture(scope="module")
+def signed(default_spec, tmp_path_factory):
+    from test_signing import KEY
+
+    return build_firmware(default_spec, tmp_path_factory.mktemp("fw_signed"), signing_key=KEY)
+
+
+def test_the_firmware_hears_its_ground_station_only_and_binds_to_loopback(default_spec, firmware):
+    """An unsigned build: an ARM and a 20° set-point from another socket change nothing, and the
+    firmware's ground-station socket is bound to 127.0.0.1, not every interface."""
+    plant = Plant(default_spec, PlantOptions(seed=8))
+    with MavlinkSitl(firmware) as sim:
+        sim.gcs_heartbeat()
+        _steps(sim, plant, 20)
+        assert _udp_local_addresses(sim.firmware_gcs_port()) == {"0100007F"}
+        m = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for _ in range(5):
+                peer.sendto(mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(m),
+                            ("127.0.0.1", sim.firmware_gcs_port()))  # fmt: skip
+                peer.sendto(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.985, 0.0, 0.17, 0.0], 0, 0, 0,
+                            0).pack(m), ("127.0.0.1", sim.firmware_gcs_port()))  # fmt: skip
+                _steps(sim, plant, 50)
+        finally:
+            peer.close()
+        assert "armed" not in _texts(sim)
+        assert not any(m.get_type() == "COMMAND_ACK" for m in sim.telemetry)
+        assert all(abs(m.q[2]) < 1e-6 for m in sim.telemetry if m.get_type() == "ATTITUDE_TARGET")
+
+
+def test_three_byte_datagrams_do_not_make_a_signed_vehicle_deaf(default_spec, signed):
+    """`fd ff 00` opens a frame of 255 bytes; a datagram is a unit, so the next datagram, a signed
+    set-point or DISARM, is heard all the same (before, 1 in 10 was)."""
+    from test_signing import KEY
+
+    plant = Plant(default_spec, PlantOptions(seed=9))
+    with MavlinkSitl(signed, signing_key=KEY) as sim:
+        sim.gcs_heartbeat()
+        _steps(sim, plant, 20)
+        sim.arm(True)
+        for k in range(10):
+            sim.send_as_gcs(b"\xfd\xff\x00")
+            echo = sim.set_attitude(0.0, 0.05 * (k % 2), 0.0)  # raises if the echo never comes
+            assert abs(echo.q[2] - math.sin(0.025 * (k % 2))) < 1e-6
+            _steps(sim, plant, 25)
+        for arm in (False, True) * 5:
+            sim.send_as_gcs(b"\xfd\xff\x00")
+            sim.arm(arm)  # the COMMAND_ACK arrives: the command was heard
+
+
+def test_a_false_start_byte_on_a_stream_costs_only_itself(default_spec, firmware):
+    """On a byte stream (the simulator's TCP link, as on a serial line) a false start byte opens a
+    255-byte frame that swallows the real ones after it; when its checksum fails, the parser scans
+    again from the byte after it and finds every real frame."""
+    from hil.sim.lockstep import hil_sensor_message, plant_reading
+
+    plant = Plant(default_spec, PlantOptions(seed=10))
+    with MavlinkSitl(firmware) as sim:
+        _steps(sim, plant, 5)
+        t, gy, ac, mg = plant_reading(plant)
+        frames = [hil_sensor_message(t + 4000 * k, gy, ac, mg).pack(sim.mav_sim) for k in range(5)]
+        sim.sim.sendall(b"\xfd\xff\x00" + b"".join(frames))
+        answers, deadline = [], time.monotonic() + 5.0
+        while len(answers) < 5 and time.monotonic() < deadline:
+            for m in sim.mav_sim.parse_buffer(sim.sim.recv(4096)) or []:
+                if m.get_type() == "HIL_ACTUATOR_CONTROLS":
+                    answers.append(m.time_usec)
+        assert answers == [t + 4000 * k for k in range(5)]
+
+
+def test_unsigned_heartbeats_do_not_hold_off_the_ground_station_failsafe(default_spec, signed):
+    """The operator is gone; someone sends unsigned GCS heartbeats (even from the operator's
+    address). On a signed vehicle they do not count: level hold comes at FS_GCS_T all the same."""
+    from test_signing import KEY, packer
+
+    plant = Plant(default_spec, PlantOptions(seed=11))
+    with MavlinkSitl(signed, signing_key=KEY) as sim:
+        sim.link._next_hb = math.inf  # only the heartbeats this test sends, on simulated time
+        sim.gcs_heartbeat()
+        _steps(sim, plant, 20)
+        sim.arm(True)
+        sim.set_attitude(0.0, 0.15, 0.0)
+        m = packer(None)
+        for k in range(int(7.0 / default_spec.control.Ts)):
+            if k % 60 == 0:
+                sim.send_as_gcs(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 4).pack(m))
+            plant.step(sim._exchange(plant))
+        sim.drain()
+        assert "failsafe: ground station lost, level hold" in _texts(sim)
+
+
+@pytest.mark.parametrize("where", ["system", "component"])
+def test_messages_addressed_elsewhere_are_ignored(default_spec, firmware, where):
+    """Every addressed message, to system 42 or to component 99 of system 1: nothing is changed,
+    armed, steered or answered. Broadcast (0) is obeyed."""
+    plant = Plant(default_spec, PlantOptions(seed=12))
+    sys_id, comp = (42, 1) if where == "system" else (1, 99)
+    with MavlinkSitl(firmware) as sim:
+        sim.gcs_heartbeat()
+        _steps(sim, plant, 20)
+        m = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        n_values = sum(t.get_type() == "PARAM_VALUE" for t in sim.telemetry)
+        q = [0.985, 0.0, 0.17, 0.0]
+        for msg in (mav.MAVLink_param_set_message(sys_id, comp, b"SR_SERVO", 3.0, 9),
+                    mav.MAVLink_param_request_list_message(sys_id, comp),
+                    mav.MAVLink_param_request_read_message(sys_id, comp, b"SR_IMU", -1),
+                    mav.MAVLink_command_long_message(sys_id, comp, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+                    mav.MAVLink_set_attitude_target_message(0, sys_id, comp, 0x07, q, 0, 0, 0, 0)):  # fmt: skip
+            sim.send_as_gcs(msg.pack(m))
+            _steps(sim, plant, 30)
+        assert sum(t.get_type() == "PARAM_VALUE" for t in sim.telemetry) == n_values
+        assert not any(t.get_type() == "COMMAND_ACK" for t in sim.telemetry) and "armed" not in _texts(sim)
+        assert all(abs(t.q[2]) < 1e-6 for t in sim.telemetry if t.get_type() == "ATTITUDE_TARGET")
+        sim.send_as_gcs(mav.MAVLink_param_request_read_message(0, 0, b"SR_IMU", -1).pack(m))  # broadcast
+        _steps(sim, plant, 30)
+        assert sum(t.get_type() == "PARAM_VALUE" for t in sim.telemetry) == n_values + 1
+
+
+def test_signing_streams_are_evicted_oldest_first_and_only_by_the_key(default_spec, signed):
+    """More signed streams than the table holds (16): each new one, correctly signed, takes the
+    slot of the one seen least recently; bad signatures from new streams evict no one."""
+    from test_signing import KEY, REFUSED, packer
+
+    plant = Plant(default_spec, PlantOptions(seed=13))
+    with MavlinkSitl(signed, signing_key=KEY) as sim:
+        sim.gcs_heartbeat()
+        _steps(sim, plant, 20)
+        for link_id in range(1, 25):  # 24 new streams, each setting SR_SERVO to its link id
+            sim.send_as_gcs(mav.MAVLink_param_set_message(1, 1, b"SR_SERVO", float(link_id % 20), 9)
+                            .pack(packer(KEY, link_id=link_id)))  # fmt: skip
+            _steps(sim, plant, 5)
+        values = [t.param_value for t in sim.telemetry if t.get_type() == "PARAM_VALUE"]
+        assert values[-24:] == [float(k % 20) for k in range(1, 25)]
+        wrong = hashlib.sha256(b"guess").digest()
+        for link_id in range(100, 130):  # a flood of new streams without the key
+            sim.send_as_gcs(mav.MAVLink_param_set_message(1, 1, b"SR_SERVO", 1.0, 9).pack(packer(wrong, link_id)))
+        _steps(sim, plant, 20)
+        assert sum(t.startswith(REFUSED) for t in _texts(sim)) >= 5
+        sim.arm(True)  # the operator's own stream (link 0) was kept

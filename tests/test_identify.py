@@ -1,5 +1,6 @@
 """Identification: synthetic SITL logs with the paper's identified ρ as truth, plus bad logs."""
 
+import struct
 import subprocess
 import sys
 import tomllib
@@ -152,7 +153,12 @@ def test_identifies_from_a_ground_station_tlog(tmp_path):
     assert len(log.t) > 1900 and np.allclose(np.diff(log.t), spec.control.Ts)
     res = identify(spec, [log], start=load_spec(CONFIGS / "paper.toml").rho)
     assert res["rho"]["alpha3"] == pytest.approx(spec.rho["alpha3"], rel=0.02)
+    beats = tmp_path / "heartbeats.tlog"  # a telemetry log, but not of an identification flight
+    hb = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav.MAVLink(None, srcSystem=1, srcComponent=1))
+    beats.write_bytes(b"".join(struct.pack(">Q", 10**6 * k) + hb for k in range(5)))
     with pytest.raises(IdentificationError, match="needs HIGHRES_IMU and ACTUATOR_OUTPUT_STATUS"):
-        empty = tmp_path / "empty.tlog"
-        empty.write_bytes(b"")
+        load_tlog(beats)
+    empty = tmp_path / "empty.tlog"
+    empty.write_bytes(b"")
+    with pytest.raises(IdentificationError, match=r"empty\.tlog: empty"):
         load_tlog(empty)

@@ -168,3 +168,42 @@ def test_ctrl_c_during_sitl_leaves_no_orphan_firmware(tmp_path):
     assert p.returncode == 130 and "interrupted" in err
     time.sleep(0.2)
     assert not (_firmware_pids() - before)
+
+
+def test_a_killed_firmware_is_one_line_with_its_own_exit_status(tmp_path):
+    """kill -9 of the firmware mid-scenario: `lqigdg: firmware lost: ...killed by signal 9`, exit 3."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    before = _firmware_pids()
+    p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
+                          "--scenario", "disturbance", "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (_firmware_pids() - before) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    pids = _firmware_pids() - before
+    assert pids, "the firmware never started"
+    time.sleep(0.5)
+    for pid in pids:
+        os.kill(pid, signal.SIGKILL)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 3, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("lqigdg: firmware lost: sitl: ")
+    assert "killed by signal 9" in err
+
+
+def test_an_unwritable_report_directory_is_refused_before_flying(tmp_path):
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
+                        "--scenario", "level", "--out", str(blocker / "report")], capture_output=True, text=True,
+                       timeout=30)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "cannot write the report to" in r.stderr and "Not a directory" in r.stderr

@@ -3,12 +3,12 @@ wrong key, no key or a replay sends, all refused and reported."""
 
 import hashlib
 import socket
+import time
 
 import numpy as np
 import pytest
 
 from codegen.errors import LqigdgError
-from groundstation.link import Link
 from groundstation.signing import load_key
 from hil.build import build_firmware
 from hil.sim.lockstep import MavlinkSitl
@@ -71,21 +71,37 @@ def test_the_signed_ground_station_flies_and_the_vehicle_signs(default_spec, sig
     assert len(frames) > 100 and all(f[0] == 0xFD and f[2] & 1 for f in frames)  # both directions signed
 
 
+def packer(key=None, link_id=0, system=255, component=190, ahead=0.0):
+    """A MAVLink 2 packer that signs with ``key`` on ``link_id`` (or does not sign), its clock now
+    (or ``ahead`` seconds ahead)."""
+    from pymavlink.dialects.v20 import common as mav
+
+    m = mav.MAVLink(None, srcSystem=system, srcComponent=component)
+    if key is not None:
+        m.signing.secret_key = bytes(key)
+        m.signing.sign_outgoing = True
+        m.signing.link_id = link_id
+        m.signing.timestamp = int((time.time() + ahead - 1420070400) * 100000)
+    return m
+
+
 @pytest.mark.parametrize("intruder_key", [hashlib.sha256(b"wrong").digest(), None])
 def test_a_wrong_key_or_no_key_cannot_arm_or_steer(default_spec, signed_firmware, intruder_key):
+    """The intruder even spoofs the operator's address (the firmware hears no other): the
+    signature alone refuses it."""
+    from pymavlink.dialects.v20 import common as mav
+
     plant = Plant(default_spec, PlantOptions(seed=2))
     with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:
         sim.gcs_heartbeat()
         _steps(sim, plant, 10)
-        intruder = Link(f"udpout:127.0.0.1:{sim.firmware_gcs_port()}", signing_key=intruder_key)
-        try:
-            intruder.mav.heartbeat_send(6, 8, 0, 0, 0)  # unsigned heartbeats are harmless: accepted silently
-            intruder.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # arm
-            intruder.mav.set_attitude_target_send(0, 1, 1, 0x07, [0.9, 0.43, 0.0, 0.0], 0, 0, 0, 0)
-            intruder.mav.param_set_send(1, 1, b"FS_GCS_T", 0.0, 9)  # switch a failsafe off
-            _steps(sim, plant, 300)
-        finally:
-            intruder.close()
+        m = packer(intruder_key)
+        for msg in (mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),  # unsigned heartbeats are harmless
+                    mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),  # arm
+                    mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.9, 0.43, 0.0, 0.0], 0, 0, 0, 0),
+                    mav.MAVLink_param_set_message(1, 1, b"FS_GCS_T", 0.0, 9)):  # switch a failsafe off  # fmt: skip
+            sim.send_as_gcs(msg.pack(m))
+        _steps(sim, plant, 300)
         refused = [t for t in _texts(sim) if t.startswith(REFUSED)]
         assert sorted(refused) == [REFUSED + "23", REFUSED + "76", REFUSED + "82"]  # PARAM_SET, COMMAND_LONG, SET_ATT
         assert not _armed(sim) and "armed" not in _texts(sim)
@@ -106,9 +122,7 @@ def test_a_replayed_signed_set_point_is_refused(default_spec, signed_firmware):
         sim.set_attitude(0.0, 0.0, 0.0)
         _steps(sim, plant, 100)
         n_targets = sum(m.get_type() == "ATTITUDE_TARGET" for m in sim.telemetry)
-        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        peer.sendto(captured, ("127.0.0.1", sim.firmware_gcs_port()))  # the same bytes, a second time
-        peer.close()
+        sim.send_as_gcs(captured)  # the same bytes, a second time
         _steps(sim, plant, 250)
         assert REFUSED + "82" in _texts(sim)
         echoed = [m for m in sim.telemetry if m.get_type() == "ATTITUDE_TARGET"][n_targets:]
@@ -143,3 +157,24 @@ def test_operator_commands_with_the_passphrase_and_a_wrong_one_sees_nothing(tmp_
     gcs, sitl_out = session("guess", 12)
     assert gcs.returncode == 1 and "no vehicle heartbeat" in gcs.stderr
     assert abs(float(sitl_out.split("pitch ")[1].split("°")[0])) < 0.5  # nothing moved
+
+
+def test_one_forged_frame_does_not_blind_the_signed_ground_station(default_spec, signed_firmware):
+    """A frame with the vehicle's ids, a bad signature and a timestamp a year ahead: the ground
+    station verifies before it advances the stream's clock, so the vehicle's frames keep coming
+    (with pymavlink 2.4.50's own check, none did for 20 s, then "link lost")."""
+    from pymavlink.dialects.v20 import common as mav
+
+    plant = Plant(default_spec, PlantOptions(seed=4))
+    with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:
+        sim.gcs_heartbeat()
+        _steps(sim, plant, 50)
+        forger = packer(hashlib.sha256(b"forger").digest(), system=1, component=1, ahead=365 * 86400.0)
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.sendto(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(forger), ("127.0.0.1", sim.gcs_port))
+        peer.close()
+        _steps(sim, plant, 10)
+        n = len(sim.telemetry)
+        _steps(sim, plant, 500)  # 2 s of vehicle time: about 100 ATTITUDE and 2 HEARTBEAT
+        assert sim.link.stats.bad_signature >= 1
+        assert sum(m.get_type() == "ATTITUDE" for m in sim.telemetry[n:]) > 80

@@ -140,6 +140,8 @@ def _del(path):
             "horizontal component",
         ),
         (_set("control.Ts", float("nan")), "control.Ts", "finite"),
+        (_set("control.Ts", 1e6), "control.Ts", "between 0.0001 s and 1 s"),
+        (_set("control.Ts", 1e-9), "control.Ts", "between 0.0001 s and 1 s"),
         (_set("name", "my rig"), "name", "identifier"),
     ],
 )

@@ -32,6 +32,7 @@ class Board:
     baud: int = 921600
     memory: dict = field(default_factory=dict)  #: flash/ram origin and KiB, for the linker script
     irq_table: tuple = ()  #: external interrupt handlers in vector order
+    datagram_gcs: bool = False  #: the ground-station link reads datagrams (UDP), not a byte stream
 
 
 def shell_jobs(prefix, board, image="flight"):
@@ -73,6 +74,7 @@ def shell_context(spec, plan, board, *, numeric, links, signing_key=None, steps=
         "links": links,
         "signing_key": None if signing_key is None else list(bytes(signing_key)),
         "Ts": repr(spec.control.Ts),
+        "datagram_gcs": board.datagram_gcs,
         "tick_hz": board.tick_hz,
         "clock_real": board.clock_real,
         "tick_source": board.tick_source,

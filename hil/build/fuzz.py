@@ -21,13 +21,14 @@ from .toolchain import SHELL_WARNINGS, TOOLCHAINS
 __all__ = ["build_fuzzer", "run_fuzzer", "seed_corpus"]
 
 
-def build_fuzzer(spec, out_dir, numeric="fixed"):
-    """Build the libFuzzer executable; returns its path."""
+def build_fuzzer(spec, out_dir, numeric="fixed", signing_key=None):
+    """Build the libFuzzer executable (of the signed shell with ``signing_key``); returns its path."""
     tc = TOOLCHAINS["fuzz"]
     if shutil.which(tc.cc) is None:
         raise FileNotFoundError("clang not found: `make sysdeps` installs Debian's clang and libclang-rt-14-dev")
     out = Path(out_dir)
-    build_firmware(spec, out, numeric=numeric)  # renders core/, shell/ and the MAVLink headers (and the SITL binary)
+    # renders core/, shell/ and the MAVLink headers (and the SITL binary)
+    build_firmware(spec, out, numeric=numeric, signing_key=signing_key)
     p = next(out.glob("shell/*_fc_main.c")).name.split("_fc_main.c")[0]
     ctx = {"p": p, "P": p.upper(), "spec_hash": spec.hash}
     (out / "fuzz").mkdir(exist_ok=True)
@@ -51,8 +52,9 @@ def _record(msg, m):
     return bytes([length, msg.id & 0xFF, (msg.id >> 8) & 0xFF, 255]) + payload
 
 
-def seed_corpus(directory):
-    """Seeds: well-formed records of every message the firmware handles, and raw frames."""
+def seed_corpus(directory, signing_key=None):
+    """Seeds: well-formed records of every message the firmware handles, and raw frames (signed
+    with ``signing_key`` too, when given, so the fuzzer starts inside the signed path)."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     m = mav.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -70,6 +72,13 @@ def seed_corpus(directory):
         (d / f"record_{i}").write_bytes(b"\x01" + _record(msg, m))
         (d / f"raw_gcs_{i}").write_bytes(b"\x02" + msg.pack(m))
     (d / "records_all").write_bytes(b"\x01" + b"".join(_record(x, m) for x in msgs))
+    if signing_key is not None:
+        signer = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        signer.signing.secret_key = bytes(signing_key)
+        signer.signing.sign_outgoing = True
+        signer.signing.timestamp = 1  # the harness's board has no clock: any later timestamp is new
+        for i, msg in enumerate(msgs):
+            (d / f"signed_gcs_{i}").write_bytes(b"\x02" + msg.pack(signer))
     return d
 
 

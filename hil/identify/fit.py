@@ -102,12 +102,14 @@ def load_tlog(path):
     IdentificationError
         Naming the file: unreadable, or without both message types at one rate.
     """
-    from pymavlink import mavutil
+    from groundstation.tlog import TlogError, open_tlog
 
     p = Path(path)
     try:
+        log = open_tlog(p)
         raw = p.read_bytes()
-        log = mavutil.mavlink_connection(str(p), dialect="common")
+    except TlogError as e:
+        raise IdentificationError(str(e)) from None
     except OSError as e:
         raise IdentificationError(f"{p}: cannot read: {e.strerror}") from None
     imu, act = {}, {}

@@ -170,6 +170,11 @@ class MavlinkSitl:
     def send_gcs(self, msg):
         self.link.mav.send(msg)
 
+    def send_as_gcs(self, data):
+        """Raw bytes to the firmware's ground-station port from the ground station's own address:
+        what an attacker who spoofs that address can send (the firmware hears no other address)."""
+        self.link.conn.port.sendto(bytes(data), next(iter(self.link.conn.clients)))
+
     def drain(self):
         """Collect the ground-station telemetry that has arrived (non-blocking)."""
         self.link.poll()
@@ -194,19 +199,37 @@ class MavlinkSitl:
         if self.record is not None:
             self.record.append((int(time_usec), tuple(map(float, gyro)), tuple(map(float, accel)),
                                 tuple(map(float, mag))))  # fmt: skip
-        self.sim.sendall(hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim))
+        try:
+            self.sim.sendall(hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim))
+        except OSError as e:
+            raise LockstepError(f"the firmware closed the simulator link ({e.strerror}){self._exit_note()}") from None
         while True:
             try:
                 data = self.sim.recv(4096)
             except TimeoutError:
-                raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}") from None
+                raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self._exit_note()}") from None
+            except OSError as e:
+                raise LockstepError(
+                    f"the firmware closed the simulator link ({e.strerror}){self._exit_note()}"
+                ) from None
             if not data:
-                raise LockstepError("the firmware closed the simulator link")
+                raise LockstepError(f"the firmware closed the simulator link{self._exit_note()}")
             for m in self.mav_sim.parse_buffer(data) or []:
                 if m.get_type() == "HIL_ACTUATOR_CONTROLS":
                     if m.time_usec != int(time_usec) or not (m.flags & 1):
                         raise LockstepError(f"out of step: got time_usec {m.time_usec}, flags {m.flags}")
                     return np.array(m.controls[:4], dtype=float)
+
+    def _closed(self, err):
+        return f"the firmware closed the simulator link ({err.strerror}){self._exit_note()}"
+
+    def _exit_note(self):
+        """``: the firmware process was killed by signal 9`` and the like, once it has ended."""
+        try:
+            rc = self.proc.wait(timeout=0.5)
+        except subprocess.TimeoutExpired:
+            return ""
+        return f": the firmware process was killed by signal {-rc}" if rc < 0 else f": the firmware exited with {rc}"
 
     def close(self):
         for s in ("sim", "server"):

@@ -54,7 +54,7 @@ _ST_FLASH = (
 )
 
 TARGETS = {
-    "posix": Target("posix", Board("posix", "shell/board_posix.c.j2", links=2), "host"),
+    "posix": Target("posix", Board("posix", "shell/board_posix.c.j2", links=2, datagram_gcs=True), "host"),
     "qemu-mps2-an385": Target("qemu-mps2-an385", Board("qemu-mps2-an385", **_MPS2), "cortex-m3", "mps2-an385"),
     "qemu-mps2-an386": Target(
         "qemu-mps2-an386", Board("qemu-mps2-an386", **_MPS2, fpu=True), "cortex-m4f", "mps2-an386"
