@@ -1,5 +1,6 @@
 """``lqigdg gcs``: the ground station's command line (dashboard, headless, replay)."""
 
+import secrets
 import socket
 import sys
 
@@ -39,8 +40,10 @@ def _cmd_gcs(args):
     from .dashboard import serve
 
     host, port = host_port(args.web, "gcs: --web")
-    if host not in LOCAL_HOSTS:
-        print(f"lqigdg: warning: the dashboard listens on {host}: anyone who reaches it can command the rig",
+    token = None
+    if host not in LOCAL_HOSTS:  # beyond this machine: the page wants the token printed here
+        token = secrets.token_urlsafe(18)
+        print(f"lqigdg: the dashboard listens on {host}: only the address below, with its token, opens it",
               file=sys.stderr)  # fmt: skip
     try:
         source = open_source(args.connect, baud=args.baud, log=args.log, replay=args.replay, speed=args.speed,
@@ -50,7 +53,7 @@ def _cmd_gcs(args):
     backend = Backend(source).start()
     what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
     try:
-        serve(backend, host, port, window=args.window,
+        serve(backend, host, port, window=args.window, token=token,
               on_ready=lambda url: print(f"dashboard: {url} ({what})", file=sys.stderr, flush=True))  # fmt: skip
     except OSError as e:
         raise LqigdgError(f"gcs: cannot serve the dashboard on {args.web}: {e.strerror}") from None

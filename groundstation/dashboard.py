@@ -9,8 +9,10 @@ Models carry names (``src_att_roll_est``, ``btn_arm``, …) so tests and users' 
 find them in the browser through ``Bokeh.documents[0].get_model_by_name``.
 """
 
+import hmac
 import html
 import math
+import socket
 import time
 
 import numpy as np
@@ -253,7 +255,27 @@ def _health_html(h, backend):
             f"<table><tr><th>message</th><th>/s</th></tr>{rates}</table>")  # fmt: skip
 
 
-def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None):
+def _origins(host, port):
+    """The page's own origins: the address it listens on, or every address of this machine when
+    it listens on all of them (never ``*``: a page of another site must not drive the rig)."""
+    names = {host, "127.0.0.1", "localhost"}
+    if host in ("0.0.0.0", "::", ""):
+        names.discard(host)
+        names.add(socket.gethostname())
+        try:
+            names.update(a[4][0] for a in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET))
+        except socket.gaierror:
+            pass
+    return sorted(f"{n}:{port}" for n in names)
+
+
+def _denied(doc):
+    doc.add_root(Div(text="<b>access denied</b>: open the address the ground station printed, with its token",
+                     name="denied"))  # fmt: skip
+    doc.title = "lqigdg ground station"
+
+
+def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, token=None):
     """Serve the dashboard until interrupted (blocks; Ctrl-C returns).
 
     Parameters
@@ -266,15 +288,25 @@ def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None):
         Seconds of history on the plots.
     on_ready : callable, optional
         Called with the page's URL once the server listens.
+    token : str, optional
+        Required as ``?token=…`` in the page's address (as Jupyter does); a page opened without
+        it shows no plots and no controls. Websockets are accepted from the page's own origins only.
     """
-    app = Application(FunctionHandler(lambda doc: _Page(backend, doc, window)))
-    origins = [f"{host}:{port}", f"localhost:{port}", f"127.0.0.1:{port}"]
-    if host in ("0.0.0.0", "::", ""):
-        origins = ["*"]
-    server = Server({"/": app}, address=host, port=port, allow_websocket_origin=origins, num_procs=1)
+
+    def page(doc):
+        if token is not None:
+            given = doc.session_context.request.arguments.get("token", [b""])[0]
+            if not hmac.compare_digest(given, token.encode()):
+                _denied(doc)
+                return
+        _Page(backend, doc, window)
+
+    server = Server({"/": Application(FunctionHandler(page))}, address=host, port=port,
+                    allow_websocket_origin=_origins(host, port), num_procs=1)  # fmt: skip
     server.start()
     if on_ready is not None:
-        on_ready(f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{port}/")
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+        on_ready(f"http://{shown}:{port}/" + ("" if token is None else f"?token={token}"))
     try:
         server.io_loop.start()
     except KeyboardInterrupt:

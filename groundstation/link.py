@@ -10,10 +10,13 @@ killed process loses at most the packet being written. This is done here rather 
 ``mavutil``'s ``setup_logfile``, which records nothing on UDP links.
 """
 
+import ctypes
+import errno
 import os
 import socket
 import stat
 import struct
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -27,6 +30,8 @@ __all__ = ["Link", "LinkLostError", "LinkStats", "printable"]
 
 HEARTBEAT_PERIOD = 1.0
 LINK_LOSS_AFTER = 3.5  # s without a vehicle heartbeat (QGroundControl's rule)
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux: SO_RCVBUF past rmem_max, for root
+DECODE_BACKLOG = 50_000  # datagrams waiting to be decoded, at most (about 5 s at 10 000 a second)
 
 
 NETWORK_SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
@@ -49,6 +54,29 @@ def _check_device(device):
         raise OSError(f"{device} is neither a network address (udpin:HOST:PORT, tcp:HOST:PORT) nor a serial device")
 
 
+def _disconnect(sock):
+    """Dissolve a UDP socket's association (connect to AF_UNSPEC): it hears every sender again."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    unspec = (ctypes.c_ubyte * 16)()  # a sockaddr whose family is AF_UNSPEC (0)
+    if libc.connect(sock.fileno(), unspec, ctypes.c_uint(16)) != 0 and ctypes.get_errno() != errno.EAFNOSUPPORT:
+        raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
+
+
+def _refuse_if_bound(device):
+    """Refuse a UDP port another program holds: pymavlink binds with SO_REUSEADDR, which would
+    share it silently and split the vehicle's stream between two ground stations."""
+    host, _, port = str(device).partition(":")[2].rpartition(":")
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host, int(port)))
+    except OSError as e:
+        if e.errno == errno.EADDRINUSE:
+            raise OSError(f"{device}: address in use (another ground station holds the port?)") from None
+        raise OSError(f"{device}: {e.strerror}") from None
+    finally:
+        probe.close()
+
+
 def printable(text):
     """A vehicle's text made safe for a terminal: every control character (an escape sequence's
     ESC among them) shown as ``\\xNN`` instead of being sent to the operator's terminal."""
@@ -67,6 +95,8 @@ class LinkStats:
     sent: int = 0
     lost: int = 0
     bad_signature: int = 0  #: messages dropped for a missing or wrong signature
+    foreign: int = 0  #: udpin: datagrams dropped for coming from another address than the vehicle's
+    undecoded: int = 0  #: udpin: datagrams recorded but dropped undecoded (decoding fell behind)
     per_type: dict = field(default_factory=dict)  #: type -> count
     first_time: float | None = None
     last_heartbeat: float | None = None
@@ -110,13 +140,22 @@ class Link:
     def __init__(self, device, *, baud=921600, tlog=None, source_system=255, source_component=190, store=None,
                  signing_key=None):  # fmt: skip
         _check_device(device)
+        if str(device).startswith("udpin:"):
+            _refuse_if_bound(device)
         self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=source_system,
                                                source_component=source_component, dialect="common",
                                                autoreconnect=True)  # fmt: skip
         self.mav = self.conn.mav
+        self.vehicle_address = None  #: udpin: the address the vehicle's first message came from
+        self._datagram_from = None
+        self._reader = None
+        self._tlog_lock = threading.Lock()
         port = getattr(self.conn, "port", None)
         if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
-            port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts at 1 kHz wait in the kernel
+            try:  # bursts (and floods) wait in the kernel; past rmem_max where the process may
+                port.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 1 << 24)
+            except OSError:
+                port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
         self.stats = LinkStats()
         self.store = store or TelemetryStore()
         self.target = (1, 1)
@@ -137,13 +176,96 @@ class Link:
                 raise ValueError("the signing key must be 32 bytes")
             self.conn.setup_signing(bytes(signing_key), sign_outgoing=True, allow_unsigned_callback=None)
             verify_first(self.mav)  # pymavlink's own check advances the timestamp before it verifies
+        if getattr(self.conn, "udp_server", False):
+            self._start_reader()
+
+    # ---- udpin: a reader thread records every datagram, the parser decodes at its own pace ------
+    def _start_reader(self):
+        """Raw recording apart from decoding: a thread reads the socket as fast as datagrams come,
+        writes each of the vehicle's to the tlog, and queues it; pymavlink's parser takes them from
+        the queue. Decoding may fall behind (the oldest undecoded are dropped, ``stats.undecoded``);
+        the recording does not."""
+        self._datagrams = deque(maxlen=DECODE_BACKLOG)
+        self._arrived = threading.Event()
+        self._closing = False
+        self._reader_error = None
+        self.conn.recv = self._next_datagram
+        self.conn.select = self._arrived.wait
+        self._reader = threading.Thread(target=self._read_datagrams, name="lqigdg-udp-reader", daemon=True)
+        self._reader.start()
+
+    def _read_datagrams(self):
+        port = self.conn.port
+        port.settimeout(0.2)
+        while not self._closing:
+            try:
+                data, addr = port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+            except TimeoutError:
+                continue
+            except OSError as e:
+                if self._closing:
+                    return
+                if e.errno == errno.ECONNREFUSED:
+                    continue
+                self._reader_error = f"the link's socket failed: {e.strerror}"
+                self._arrived.set()
+                return
+            if addr != self.vehicle_address and self.vehicle_address is not None and not self.lost:
+                self.stats.foreign += 1  # answered by no one, recorded by no one
+                continue
+            try:
+                self._record_datagram(data)
+            except OSError as e:  # "telemetry log write failed: No space left on device"
+                self._reader_error = str(e)
+                self._arrived.set()
+                return
+            if len(self._datagrams) == self._datagrams.maxlen:
+                self.stats.undecoded += 1
+            self._datagrams.append((data, addr))
+            self._arrived.set()
+
+    def _next_datagram(self, n=None):
+        """pymavlink's ``recv`` on udpin: the next queued datagram (b"" when none is waiting).
+
+        Until the vehicle's first message the ground station talks to no one, then to that
+        address alone; datagrams from any other address are dropped by the reader (pymavlink
+        answers every address that ever sent one). Once the link is lost, the next vehicle to
+        speak (a restarted one) is taken instead."""
+        if self._reader_error is not None:
+            raise OSError(self._reader_error)
+        try:
+            data, addr = self._datagrams.popleft()
+        except IndexError:
+            self._arrived.clear()
+            if self._datagrams:  # one arrived between the pop and the clear
+                self._arrived.set()
+            return b""
+        self._datagram_from = addr
+        return data
+
+    def _record_datagram(self, data):
+        """Each MAVLink frame of a datagram, whole, behind one timestamp (the tlog's format)."""
+        i, frames = 0, []
+        while i + 1 < len(data):
+            if data[i] == 0xFD and i + 2 < len(data):
+                n = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            elif data[i] == 0xFE:
+                n = 8 + data[i + 1]
+            else:
+                i += 1
+                continue
+            frames.append(data[i : i + n])
+            i += n
+        for frame in frames:
+            self._record(frame)
 
     # ---- recording ----------------------------------------------------------------------
     def _record(self, raw):
         if self._tlog is not None:
             usec = int(time.time() * 1e6)
             try:
-                self._tlog.write(struct.pack(">Q", usec) + bytes(raw))
+                with self._tlog_lock:
+                    self._tlog.write(struct.pack(">Q", usec) + bytes(raw))
             except OSError as e:  # disk full, permissions: reported, not swallowed
                 raise OSError(f"telemetry log write failed: {e.strerror}") from None
 
@@ -158,12 +280,23 @@ class Link:
             if "signature" in str(getattr(msg, "reason", "")).lower():
                 self.stats.bad_signature += 1
             return
-        self._record(msg.get_msgbuf())
+        if self._reader is None:  # on udpin the reader recorded the datagram already
+            self._record(msg.get_msgbuf())
         self.stats.count(msg, now)
         self.store.add(msg)
         for fn in self.listeners:
             fn(msg)
         t = msg.get_type()
+        if (
+            (self.vehicle_address is None or self.lost)
+            and self._datagram_from is not None
+            and msg.get_srcComponent() != 190
+        ):  # the vehicle's first word (correctly signed, if signing)
+            self.vehicle_address = self._datagram_from
+            self.conn.clients = {self._datagram_from}
+            self.conn.clients_last_alive = {self._datagram_from: time.time()}
+            if self._reader is not None:  # the kernel now drops every other sender's datagrams
+                self.conn.port.connect(self.vehicle_address)
         if t == "HEARTBEAT" and msg.get_srcComponent() != 190:
             self.target = (msg.get_srcSystem(), msg.get_srcComponent())
             if self.lost:
@@ -193,6 +326,8 @@ class Link:
         if hb is not None and not self.lost and now - hb > LINK_LOSS_AFTER:
             self.lost = True
             self.events.append((now, "link lost"))
+            if self._reader is not None:
+                _disconnect(self.conn.port)  # hear whoever speaks next: a restarted vehicle
 
     def wait_for(self, predicate, timeout=5.0):
         """Block until a message satisfying ``predicate`` arrives; returns it.
@@ -214,6 +349,9 @@ class Link:
         raise LinkLostError(f"no matching message within {timeout:g} s")
 
     def close(self):
+        if self._reader is not None:
+            self._closing = True
+            self._reader.join(timeout=1.0)
         self.conn.close()
         if self._tlog is not None:
             self._tlog.close()

@@ -42,12 +42,35 @@ def _key(msg):
 
 
 class _Ring:
-    """``capacity`` rows of ``[t, field…]`` in one float64 array; the newest row at ``n - 1``."""
+    """Up to ``capacity`` rows of ``[t, field…]`` in one float64 array, the newest at ``n - 1``.
+
+    It starts small and doubles while it has not wrapped, as far as its store's byte budget
+    allows; from then on the oldest rows give way.
+    """
+
+    START_ROWS = 64
 
     def __init__(self, names, capacity):
         self.col = {"t": 0, **{f: i + 1 for i, f in enumerate(names)}}
-        self.data = np.full((capacity, len(names) + 1), np.nan)
+        self.capacity = capacity
+        self.data = np.full((min(self.START_ROWS, capacity), len(names) + 1), np.nan)
         self.n = 0  # rows ever written
+
+    @property
+    def nbytes(self):
+        return self.data.nbytes
+
+    def growth(self):
+        """Bytes the next doubling would add (0: full size, or wrapped already)."""
+        rows = len(self.data)
+        if self.n < rows or rows >= self.capacity:
+            return 0
+        return (min(2 * rows, self.capacity) - rows) * self.data.shape[1] * self.data.itemsize
+
+    def grow(self):
+        rows = len(self.data)
+        more = np.full((min(2 * rows, self.capacity) - rows, self.data.shape[1]), np.nan)
+        self.data = np.concatenate([self.data, more])
 
     def append(self, row):
         self.data[self.n % len(self.data)] = row
@@ -62,20 +85,26 @@ class _Ring:
 
 
 class TelemetryStore:
-    """Per message type, the last ``capacity`` samples of every numeric field.
+    """Per message type, the last samples of every numeric field, within a byte budget.
 
     Parameters
     ----------
     capacity : int
-        Samples kept per type (the oldest are dropped first).
+        Samples kept per type at most (the oldest are dropped first).
     max_keys : int
         Distinct keys kept: a peer inventing DEBUG_VECT names cannot grow memory without bound;
         messages under further keys are counted in ``dropped_keys`` and not stored.
+    max_bytes : int
+        Memory of all the rings together. A ring starts at 64 rows and doubles as its samples
+        arrive, up to ``capacity``, while the budget allows; one that cannot grow keeps its
+        newest rows. A flood of new message types therefore costs kilobytes, not gigabytes.
     """
 
-    def __init__(self, capacity=60000, max_keys=256):
+    def __init__(self, capacity=60000, max_keys=256, max_bytes=256 << 20):
         self.capacity = capacity
         self.max_keys = max_keys
+        self.max_bytes = max_bytes
+        self.nbytes = 0  #: bytes held by the rings
         self.dropped_keys = 0
         self._rings = {}
         self.latest = {}  #: key -> the newest message
@@ -88,10 +117,16 @@ class TelemetryStore:
         with self._lock:
             ring = self._rings.get(key)
             if ring is None:
-                if len(self._rings) >= self.max_keys:
+                ring = _Ring(names, self.capacity)
+                if len(self._rings) >= self.max_keys or self.nbytes + ring.nbytes > self.max_bytes:
                     self.dropped_keys += 1
                     return
-                ring = self._rings[key] = _Ring(names, self.capacity)
+                self._rings[key] = ring
+                self.nbytes += ring.nbytes
+            extra = ring.growth()
+            if extra and self.nbytes + extra <= self.max_bytes:
+                ring.grow()
+                self.nbytes += extra
             self.latest[key] = msg
             self.arrived[key] = time.time()
             ring.append([_stamp(msg.__dict__), *values])
@@ -137,7 +172,7 @@ class TelemetryStore:
 
     def __len__(self):
         with self._lock:
-            return sum(min(r.n, self.capacity) for r in self._rings.values())
+            return sum(min(r.n, len(r.data)) for r in self._rings.values())
 
 
 def minmax_decimate(t, y, buckets):

@@ -89,10 +89,9 @@ def _print_final_attitude(rows):
 
 def _sitl_live(spec, args):
     import signal
-    import tempfile
     import threading
 
-    from .build import build_firmware
+    from .build.cache import firmware
     from .sim.lockstep import LockstepError, MavlinkSitl
     from .sim.plant import PlantOptions
 
@@ -100,12 +99,11 @@ def _sitl_live(spec, args):
     host = ipv4_host(host, "sitl: --gcs")
     if not (math.isfinite(args.live) and args.live > 0):
         raise LqigdgError(f"sitl: --live wants a positive, finite duration in seconds, got {args.live:g}")
-    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_live_"), numeric=args.numeric,
-                         signing_key=key_from_arguments(args))  # fmt: skip
     stop = threading.Event()  # SIGTERM ends the flight as its duration would
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        with MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False) as sim:
+        with firmware(spec, numeric=args.numeric, signing_key=key_from_arguments(args)) as exe, \
+                MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False) as sim:  # fmt: skip
             print(f"SITL in real time for {args.live:g} s (or until SIGTERM); firmware telemetry to udp {host}:{port} "
                   f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
             rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed), stop=stop)

@@ -167,3 +167,14 @@ def test_bad_addresses_and_durations_are_one_line_and_exit_2(args, message):
     r = subprocess.run([sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     assert message in r.stderr and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_replay_of_an_empty_or_foreign_file_is_one_line(tmp_path):
+    empty = tmp_path / "empty.tlog"
+    empty.write_bytes(b"")
+    text = tmp_path / "notes.tlog"
+    text.write_text("these are not MAVLink packets\n")
+    for path, reason in ((empty, "empty"), (text, "not a telemetry log")):
+        r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--replay", str(path), "--web", "127.0.0.1:1"],
+                           capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert r.returncode == 2 and reason in r.stderr and r.stderr.count("\n") == 1, r.stderr

@@ -194,3 +194,48 @@ def test_the_session_tlog_replays_into_the_dashboard(live_session, browser):
         assert page.get_by_role("button", name="Arm", exact=True).is_disabled()
     finally:
         _stop(gcs)
+
+
+def test_beyond_localhost_the_page_wants_its_token_and_its_own_origin(browser, live_session):
+    """Listening on another address than localhost (127.0.0.2 here): the page opens only with the
+    token printed at start, and a websocket from another site's page is refused."""
+    import asyncio
+    import concurrent.futures
+
+    from tornado.httpclient import HTTPClientError, HTTPRequest
+    from tornado.websocket import websocket_connect
+
+    web_port = _free_port(socket.SOCK_STREAM)
+    gcs = _cli("gcs", "--replay", str(live_session["tlog"]), "--speed", "4", "--web", f"127.0.0.2:{web_port}")
+    try:
+        url = None
+        while url is None:
+            line = gcs.stderr.readline()
+            assert line, "the ground station ended before it served the page"
+            if line.startswith("dashboard: "):
+                url = line.split()[1]
+        assert url.startswith(f"http://127.0.0.2:{web_port}/?token=") and len(url.split("token=")[1]) >= 20
+        page = browser.new_page()
+        page.goto(f"http://127.0.0.2:{web_port}/")
+        page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=20000)
+        assert page.evaluate(
+            "() => Bokeh.documents[0].get_model_by_name('denied') !== null"
+            " && Bokeh.documents[0].get_model_by_name('btn_arm') === null"
+        )
+        page.close()
+        page = _open(browser, url)
+        assert page.evaluate("() => Bokeh.documents[0].get_model_by_name('btn_arm') !== null")
+        page.close()
+
+        async def foreign():
+            request = HTTPRequest(f"ws://127.0.0.2:{web_port}/ws", headers={"Origin": "http://evil.example"})
+            try:
+                await websocket_connect(request)
+            except HTTPClientError as e:
+                return e.code
+            return None
+
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:  # Playwright's loop owns this thread
+            assert pool.submit(lambda: asyncio.run(foreign())).result(timeout=30) == 403
+    finally:
+        _stop(gcs)

@@ -314,3 +314,45 @@ def test_vehicle_text_reaches_the_terminal_without_control_characters():
         link.wait_for(lambda msg: msg.get_type() == "STATUSTEXT", timeout=5)
         texts = [t for _, t in link.events]
     assert texts == ["\\x1b[2Jowned\\x07"]
+
+
+def test_the_ground_station_talks_to_the_vehicle_only_and_refuses_a_held_port():
+    """pymavlink's udpin answers every address that ever sent it a datagram; the link answers the
+    vehicle's (its first word's) only, drops the rest, and a second ground station on the same
+    port is refused rather than sharing it silently (SO_REUSEADDR)."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mav
+
+    port = _port()
+    with Link(f"udpin:127.0.0.1:{port}") as link:
+        m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        vehicle, attacker = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        for s in (vehicle, attacker):
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+        hb = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
+        vehicle.sendto(hb.pack(m), ("127.0.0.1", port))
+        link.wait_for(lambda msg: msg.get_type() == "HEARTBEAT", timeout=5)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.5:
+            attacker.sendto(hb.pack(m), ("127.0.0.1", port))
+            vehicle.sendto(hb.pack(m), ("127.0.0.1", port))
+            link.poll()
+            time.sleep(0.05)
+
+        def heard(s):
+            n = 0
+            while True:
+                try:
+                    s.recv(4096)
+                except BlockingIOError:
+                    return n
+                n += 1
+
+        assert heard(vehicle) >= 2 and heard(attacker) == 0
+        assert link.vehicle_address == vehicle.getsockname() == link.conn.port.getpeername()
+        with pytest.raises(OSError, match="address in use"):
+            Link(f"udpin:127.0.0.1:{port}")
+        vehicle.close()
+        attacker.close()

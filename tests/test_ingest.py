@@ -2,6 +2,8 @@
 
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 
@@ -151,3 +153,90 @@ def test_invented_debug_vect_names_cannot_grow_the_store_without_bound():
     for i in range(50):
         st_.add(_packed(mav.MAVLink_debug_vect_message(f"N{i}".encode(), i, 0.0, 0.0, 0.0), m))
     assert len(st_.keys()) == 4 and st_.dropped_keys == 46
+
+
+def _zero_frames():
+    """One 12-byte MAVLink 2 frame (empty payload, which MAVLink 2 zero-extends) of every message
+    type of common.xml, as a flood of new types would send them."""
+    from pymavlink.dialects.v20 import common as mav
+    from pymavlink.generator.mavcrc import x25crc
+
+    frames = []
+    for seq, (msgid, cls) in enumerate(sorted(mav.mavlink_map.items())):
+        header = bytes([0, 0, 0, seq % 256, 7, 1, msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16])
+        crc = x25crc(header)
+        crc.accumulate(bytes([cls.crc_extra]))
+        frames.append(b"\xfd" + header + crc.crc.to_bytes(2, "little"))
+    return frames
+
+
+def test_the_store_grows_with_the_data_within_a_byte_budget():
+    """One frame of each of the ~220 message types costs kilobytes (a ring per type starts at 64
+    rows; at 60 000 rows each they took 2.5 GB), and a flood never takes more than the budget,
+    keeping the newest samples."""
+    from pymavlink.dialects.v20 import common as mav
+
+    parser = mav.MAVLink(None)
+    st_ = TelemetryStore()
+    for frame in _zero_frames():
+        for msg in parser.parse_buffer(frame) or []:
+            st_.add(msg)
+    assert len(st_.keys()) > 200
+    assert st_.nbytes < 8 << 20
+    budget = TelemetryStore(max_bytes=1 << 20)
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    for k in range(100_000):
+        msg = mav.MAVLink_debug_vect_message(b"V%d" % (k % 3), k, float(k), 0.0, 0.0)
+        budget.add(parser.decode(bytearray(msg.pack(m))))
+    assert budget.nbytes <= 1 << 20
+    t, v = budget.window("DEBUG_VECT.V0", ["x"])
+    assert v["x"][-1] == 99_999.0 and len(t) >= 8192  # it grew as far as the budget allowed, then kept the newest
+    assert np.all(np.diff(v["x"]) == 3.0)
+
+
+def test_under_a_flood_every_datagram_of_the_vehicle_is_recorded(tmp_path):
+    """A vehicle sends 3000 numbered messages at 1 kHz while another process floods the port as
+    fast as it can and the ground station's own thread decodes nothing: the tlog still holds all
+    3000, in order (a reader thread records; decoding may fall behind)."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mav
+
+    from groundstation.link import Link
+    from groundstation.tlog import open_tlog
+    from hil.sim.lockstep import _free_port
+
+    port = _free_port(socket.SOCK_DGRAM)
+    tlog = tmp_path / "flood.tlog"
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    flooder = (
+        "import socket, time\n"
+        "from pymavlink.dialects.v20 import common as mav\n"
+        "f = mav.MAVLink_debug_vect_message(b'X', 0, 1.0, 2.0, 3.0).pack(mav.MAVLink(None, 1, 1))\n"
+        "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
+        "end, n = time.monotonic() + 4.0, 0\n"
+        "while time.monotonic() < end:\n"
+        "    for _ in range(100):\n"
+        f"        s.sendto(f, ('127.0.0.1', {port}))\n"
+        "    n += 100\n"
+        "print(n)\n"
+    )
+    with Link(f"udpin:127.0.0.1:{port}", tlog=tlog) as link:
+        vehicle.sendto(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(m), ("127.0.0.1", port))
+        link.wait_for(lambda msg: msg.get_type() == "HEARTBEAT", timeout=5)
+        flood = subprocess.Popen([sys.executable, "-c", flooder], stdout=subprocess.PIPE, text=True)
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        for k in range(3000):
+            vehicle.sendto(mav.MAVLink_system_time_message(k, k).pack(m), ("127.0.0.1", port))
+            time.sleep(max(0.0, t0 + 0.001 * (k + 1) - time.monotonic()))
+        flooded = int(flood.communicate(timeout=30)[0])
+        time.sleep(0.5)
+    vehicle.close()
+    log = open_tlog(tlog)
+    seen = []
+    while (msg := log.recv_match(type="SYSTEM_TIME")) is not None:
+        seen.append(msg.time_boot_ms)
+    assert seen == list(range(3000))
+    assert flooded > 100_000  # the flood really came (the kernel dropped it: the socket hears the vehicle only)

@@ -170,11 +170,14 @@ def test_one_forged_frame_does_not_blind_the_signed_ground_station(default_spec,
         sim.gcs_heartbeat()
         _steps(sim, plant, 50)
         forger = packer(hashlib.sha256(b"forger").digest(), system=1, component=1, ahead=365 * 86400.0)
-        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        peer.sendto(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(forger), ("127.0.0.1", sim.gcs_port))
+        forged = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(forger)
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # off the path: the kernel drops it
+        peer.sendto(forged, ("127.0.0.1", sim.gcs_port))
         peer.close()
+        # on the path (the frame arrives as if from the vehicle's address): the parser itself
+        bad = sim.link.mav.parse_buffer(bytearray(forged)) or []
+        assert [m.get_type() for m in bad] == ["BAD_DATA"]
         _steps(sim, plant, 10)
         n = len(sim.telemetry)
         _steps(sim, plant, 500)  # 2 s of vehicle time: about 100 ATTITUDE and 2 HEARTBEAT
-        assert sim.link.stats.bad_signature >= 1
         assert sum(m.get_type() == "ATTITUDE" for m in sim.telemetry[n:]) > 80

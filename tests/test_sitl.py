@@ -205,3 +205,17 @@ def test_default_step_size_is_converged(default_spec):
             p.step([0.3 + 0.1 * math.sin(0.02 * k), 0.35, 0.3, 0.32])
         runs.append(p.x.copy())
     assert np.abs(runs[0] - runs[1]).max() < 1e-6
+
+
+def test_builds_are_cached_in_one_place_and_nothing_is_left_in_tmp(tmp_path):
+    """Two runs of the same spec build once, into $LQIGDG_CACHE; neither leaves a directory in
+    the system's temporary directory."""
+    env = {**os.environ, "LQIGDG_CACHE": str(tmp_path / "cache"), "TMPDIR": str(tmp_path / "tmp")}
+    (tmp_path / "tmp").mkdir()
+    for k in range(2):
+        r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(CONFIGS / "default.toml"), "--scenario",
+                            "level", "--out", str(tmp_path / f"report{k}")], capture_output=True, text=True,
+                           timeout=300, env=env)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        assert len(list((tmp_path / "cache" / "firmware").iterdir())) == 1
+    assert list((tmp_path / "tmp").iterdir()) == []

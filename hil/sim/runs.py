@@ -5,6 +5,7 @@ lockstep (:mod:`hil.sim.lockstep`); ``inprocess`` calls the compiled core direct
 (:mod:`hil.sim.inprocess`), the reference loop. Both give the same trajectory (tested).
 """
 
+import contextlib
 import json
 import math
 import tempfile
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..build import build_firmware
+from ..build.cache import firmware
 from ..targets.qemu import qemu_launcher
 from .inprocess import build_core, run
 from .lockstep import MavlinkSitl
@@ -34,27 +35,29 @@ def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transpo
     scs = build(spec)
     cores = {}
     out = {}
-    for name in names:
-        sc = scs[name]
-        traces, mets = {}, {}
-        for ctl in sc.controllers:
-            if ctl not in cores:
+    with contextlib.ExitStack() as builds:  # temporary builds are removed when the runs end
+        for name in names:
+            sc = scs[name]
+            traces, mets = {}, {}
+            for ctl in sc.controllers:
+                if ctl not in cores:
+                    if transport == "mavlink":
+                        cores[ctl] = builds.enter_context(firmware(spec, numeric=numeric, controller=ctl, target=target,
+                                                                   signing_key=signing_key))  # fmt: skip
+                    else:
+                        tmp = builds.enter_context(tempfile.TemporaryDirectory(prefix="lqigdg_core_"))
+                        cores[ctl] = build_core(spec, numeric, ctl, directory=tmp)
+                tick = None if on_step is None else (lambda f, n=name, c=ctl: on_step(n, c, f))
                 if transport == "mavlink":
-                    cores[ctl] = build_firmware(spec, tempfile.mkdtemp(prefix=f"lqigdg_fw_{ctl}_"), numeric=numeric,
-                                                controller=ctl, target=target, signing_key=signing_key)  # fmt: skip
+                    with MavlinkSitl(cores[ctl], launcher=launcher, timeout=5.0 if launcher is None else 15.0,
+                                     signing_key=signing_key) as sim:  # fmt: skip
+                        tr = sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
                 else:
-                    cores[ctl] = build_core(spec, numeric, ctl)
-            tick = None if on_step is None else (lambda f, n=name, c=ctl: on_step(n, c, f))
-            if transport == "mavlink":
-                with MavlinkSitl(cores[ctl], launcher=launcher, timeout=5.0 if launcher is None else 15.0,
-                                 signing_key=signing_key) as sim:  # fmt: skip
-                    tr = sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
-            else:
-                tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
-            traces[ctl], mets[ctl] = tr, metrics(sc, tr, spec.control.Ts)
-        out[name] = {"scenario": sc, "traces": traces, "metrics": mets, "failures": evaluate(sc, mets)}
-        if progress:
-            progress(name, out[name])
+                    tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
+                traces[ctl], mets[ctl] = tr, metrics(sc, tr, spec.control.Ts)
+            out[name] = {"scenario": sc, "traces": traces, "metrics": mets, "failures": evaluate(sc, mets)}
+            if progress:
+                progress(name, out[name])
     return out
 
 

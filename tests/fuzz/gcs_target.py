@@ -25,7 +25,7 @@ def _make_link():
     s.close()
     tlog = tempfile.NamedTemporaryFile(suffix=".tlog", delete=False)
     tlog.close()
-    return gslink.Link(f"udpin:127.0.0.1:{port}", tlog=tlog.name, store=TelemetryStore(capacity=64))
+    return gslink.Link(f"udpin:127.0.0.1:{port}", tlog=tlog.name, store=TelemetryStore())  # the real sizes
 
 
 LINK = _make_link()

@@ -1,0 +1,79 @@
+"""Built firmware, cached by what determines it, in one place.
+
+A build is keyed by the spec's hash, the build's options and the hash of the code that
+generates and builds it (codegen, hil/build, firmware_templates, pymavlink's version), and kept
+under ``$LQIGDG_CACHE`` (default ``~/.cache/lqigdg``) in ``firmware/<key>/``. A build lands
+there whole (built in a directory beside it, then renamed) or not at all. Builds with a
+signing key are never cached: the key is compiled in. :func:`firmware` gives those a
+temporary directory that is removed when the caller's ``with`` block ends.
+"""
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+
+import pymavlink
+
+from .firmware import build_firmware
+
+__all__ = ["KEEP", "cache_root", "firmware"]
+
+KEEP = 32  #: builds the cache keeps; the least recently used beyond that are removed
+
+_ROOT = Path(__file__).resolve().parents[2]
+
+
+def cache_root():
+    """The firmware cache: ``$LQIGDG_CACHE/firmware`` (default ``~/.cache/lqigdg/firmware``)."""
+    return Path(os.environ.get("LQIGDG_CACHE", Path.home() / ".cache" / "lqigdg")) / "firmware"
+
+
+@lru_cache(maxsize=1)
+def _code_hash():
+    h = hashlib.sha256(pymavlink.__version__.encode())
+    for top in ("codegen", "hil/build", "firmware_templates"):
+        for path in sorted((_ROOT / top).rglob("*")):
+            if path.is_file() and path.suffix in (".py", ".j2", ".c", ".h"):
+                h.update(path.relative_to(_ROOT).as_posix().encode())
+                h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+@contextlib.contextmanager
+def firmware(spec, **options):
+    """The firmware of ``spec`` built with ``options`` (those of :func:`build_firmware`), from the
+    cache when it holds it; a context manager that yields the executable (or ELF)."""
+    if options.get("signing_key") is not None:
+        with tempfile.TemporaryDirectory(prefix="lqigdg_fw_") as tmp:
+            yield build_firmware(spec, tmp, **options)
+        return
+    key = hashlib.sha256(json.dumps({"spec": spec.hash, "code": _code_hash(), **options}, sort_keys=True,
+                                    default=str).encode()).hexdigest()[:24]  # fmt: skip
+    done = cache_root() / key
+    marker = done / "executable"
+    if not marker.exists():
+        cache_root().mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=cache_root()))
+        try:
+            exe = build_firmware(spec, staging, **options)
+            (staging / "executable").write_text(exe.name)
+            try:
+                staging.rename(done)
+            except OSError:  # another process built it meanwhile
+                pass
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+        _prune()
+    os.utime(done)  # recently used
+    yield done / marker.read_text()
+
+
+def _prune():
+    builds = sorted((d for d in cache_root().iterdir() if not d.name.startswith(".")), key=lambda d: d.stat().st_mtime)
+    for old in builds[:-KEEP]:
+        shutil.rmtree(old, ignore_errors=True)
