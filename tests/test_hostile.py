@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
+from test_signing import _steps, _texts
 
 from hil.build import build_firmware
 from hil.sim.lockstep import MavlinkSitl
@@ -102,16 +103,6 @@ def _udp_local_addresses(port):
         if int(hex_port, 16) == port:
             out.add(addr)
     return out
-
-
-def _steps(sim, plant, n):
-    for _ in range(n):
-        plant.step(sim._exchange(plant))
-    sim.drain()
-
-
-def _texts(sim):
-    return [m.text for m in sim.telemetry if m.get_type() == "STATUSTEXT"]
 
 
 @pytest.fixture(scope="module")

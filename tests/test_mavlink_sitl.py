@@ -149,31 +149,9 @@ def _firmware_pids():
     return pids
 
 
-def test_ctrl_c_during_sitl_leaves_no_orphan_firmware(tmp_path):
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    before = _firmware_pids()
-    p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
-                          "--scenario", "disturbance", "--out", str(tmp_path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    deadline = time.monotonic() + 60
-    while not (_firmware_pids() - before) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert _firmware_pids() - before, "the firmware never started"
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=30)
-    assert p.returncode == 130 and "interrupted" in err
-    time.sleep(0.2)
-    assert not (_firmware_pids() - before)
-
-
-def test_a_killed_firmware_is_one_line_with_its_own_exit_status(tmp_path):
-    """kill -9 of the firmware mid-scenario: `lqigdg: firmware lost: ...killed by signal 9`, exit 3."""
-    import os
-    import signal
+def _sitl_with_its_firmware(tmp_path):
+    """``lqigdg sitl --scenario disturbance`` started, once its firmware runs: ``(process, pids
+    already running before it, the firmware's pids)``."""
     import subprocess
     import sys
     import time
@@ -187,6 +165,28 @@ def test_a_killed_firmware_is_one_line_with_its_own_exit_status(tmp_path):
         time.sleep(0.1)
     pids = _firmware_pids() - before
     assert pids, "the firmware never started"
+    return p, before, pids
+
+
+def test_ctrl_c_during_sitl_leaves_no_orphan_firmware(tmp_path):
+    import signal
+    import time
+
+    p, before, _ = _sitl_with_its_firmware(tmp_path)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130 and "interrupted" in err
+    time.sleep(0.2)
+    assert not (_firmware_pids() - before)
+
+
+def test_a_killed_firmware_is_one_line_with_its_own_exit_status(tmp_path):
+    """kill -9 of the firmware mid-scenario: `lqigdg: firmware lost: ...killed by signal 9`, exit 3."""
+    import os
+    import signal
+    import time
+
+    p, _, pids = _sitl_with_its_firmware(tmp_path)
     time.sleep(0.5)
     for pid in pids:
         os.kill(pid, signal.SIGKILL)

@@ -6,6 +6,7 @@ by :class:`Board`; the builds that compile these files live in ``hil.build``.
 """
 
 from dataclasses import dataclass, field
+from importlib import metadata
 from pathlib import PurePosixPath
 
 from ..params import parameters
@@ -33,6 +34,16 @@ class Board:
     memory: dict = field(default_factory=dict)  #: flash/ram origin and KiB, for the linker script
     irq_table: tuple = ()  #: external interrupt handlers in vector order
     datagram_gcs: bool = False  #: the ground-station link reads datagrams (UDP), not a byte stream
+
+
+def _version():
+    """``(major, minor, patch)`` of the installed lqigdg, as AUTOPILOT_VERSION carries it."""
+    try:
+        text = metadata.version("lqigdg")
+    except metadata.PackageNotFoundError:
+        return (0, 0, 0)
+    parts = [int(p) if p.isdigit() else 0 for p in text.split(".")[:3]]
+    return tuple(parts + [0] * (3 - len(parts)))
 
 
 def shell_jobs(prefix, board, image="flight"):
@@ -64,6 +75,9 @@ def shell_context(spec, plan, board, *, numeric, links, signing_key=None, steps=
         "P": p.upper(),
         "rig": spec.name,
         "spec_hash": spec.hash,
+        "spec_hash8": [spec.hash[2 * i : 2 * i + 2] for i in range(8)],
+        **dict(zip(("version_major", "version_minor", "version_patch"), _version(), strict=True)),
+        "heading": spec.estimator.heading,
         "numeric": numeric,
         "params": [vars(q) for q in parameters(spec)],
         "x_scale": repr(1.0 if numeric == "float" else 2.0 ** -plan.f["X"]),
