@@ -178,3 +178,16 @@ def test_replay_of_an_empty_or_foreign_file_is_one_line(tmp_path):
         r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--replay", str(path), "--web", "127.0.0.1:1"],
                            capture_output=True, text=True, timeout=60)  # fmt: skip
         assert r.returncode == 2 and reason in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_sitl_live_resolves_localhost_for_the_firmware():
+    """`--gcs localhost:P` once waited 11 s for "the firmware did not connect"; it is 127.0.0.1."""
+    import socket
+
+    from hil.sim.lockstep import _free_port
+
+    port = _free_port(socket.SOCK_DGRAM)
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", "1", "--gcs",
+                        f"localhost:{port}"], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "final attitude (true)" in r.stdout and "udp 127.0.0.1:" in r.stderr

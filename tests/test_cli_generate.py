@@ -101,9 +101,10 @@ def test_codegen_table_validation(key, value, reason):
         modified("default", edit)
 
 
-def test_generate_onto_a_file_or_a_full_disk_is_one_line_and_leaves_nothing(tmp_path):
+def test_generate_onto_a_file_a_full_disk_or_a_read_only_one_is_one_line_and_leaves_nothing(tmp_path):
     """Onto a file: refused. Onto a 16 KiB file system (the core is larger): one line, exit 2, and
-    no file of the core, not even an empty one, in the target; no staging directory left."""
+    no file of the core, not even an empty one, in the target; no staging directory left. Onto a
+    read-only file system: one line, exit 2."""
     import os
 
     target = tmp_path / "a_file"
@@ -119,5 +120,11 @@ def test_generate_onto_a_file_or_a_full_disk_is_one_line_and_leaves_nothing(tmp_
         assert r.returncode == 2, r.stderr
         assert "No space left on device" in r.stderr and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
         assert os.listdir(tiny) == []
+    finally:
+        subprocess.run(["umount", str(tiny)], check=True)
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(tiny)], check=True)
+    try:  # a read-only file system
+        r = run("generate", str(CONFIGS / "default.toml"), "-o", str(tiny / "out"))
+        assert r.returncode == 2 and "Read-only file system" in r.stderr and r.stderr.count("\n") == 1, r.stderr
     finally:
         subprocess.run(["umount", str(tiny)], check=True)
