@@ -37,14 +37,20 @@ DECODE_BACKLOG = 50_000  # datagrams waiting to be decoded, at most (about 5 s a
 NETWORK_SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
 
 
+def _network_address(device):
+    """``(host, port)`` of ``scheme:HOST:PORT``."""
+    scheme, _, address = str(device).partition(":")
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise OSError(f"{device}: wants {scheme}:HOST:PORT with a port from 1 to 65535")
+    return host, int(port)
+
+
 def _check_device(device):
     """A network address, or a path that is a serial (character) device: pymavlink's connection
     autodetection would *run* a path containing ``/bin/`` or ending in ``.elf``."""
     if str(device).startswith(NETWORK_SCHEMES):
-        scheme, _, address = str(device).partition(":")
-        host, _, port = address.rpartition(":")
-        if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise OSError(f"{device}: wants {scheme}:HOST:PORT with a port from 1 to 65535")
+        _network_address(device)
         return
     try:
         mode = os.stat(device).st_mode
@@ -65,10 +71,9 @@ def _disconnect(sock):
 def _refuse_if_bound(device):
     """Refuse a UDP port another program holds: pymavlink binds with SO_REUSEADDR, which would
     share it silently and split the vehicle's stream between two ground stations."""
-    host, _, port = str(device).partition(":")[2].rpartition(":")
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        probe.bind((host, int(port)))
+        probe.bind(_network_address(device))
     except OSError as e:
         if e.errno == errno.EADDRINUSE:
             raise OSError(f"{device}: address in use (another ground station holds the port?)") from None
