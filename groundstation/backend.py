@@ -13,7 +13,7 @@ from collections import deque
 from . import commands
 from .link import Link, LinkStats
 from .store import TelemetryStore
-from .tlog import TlogError, open_tlog
+from .tlog import open_tlog
 
 __all__ = ["Backend", "Replay"]
 
@@ -30,12 +30,7 @@ class Replay:
     def __init__(self, path, *, speed=1.0, store=None):
         if not speed > 0:
             raise ValueError(f"replay speed must be positive, got {speed}")
-        try:
-            self.conn = open_tlog(path)
-        except TlogError:
-            raise
-        except OSError as e:
-            raise OSError(f"cannot read the telemetry log {path}: {e.strerror}") from None
+        self.conn = open_tlog(path)  # TlogError (an OSError) names the path and the reason
         self.path, self.speed = str(path), float(speed)
         self.stats = LinkStats()
         self.store = store or TelemetryStore()

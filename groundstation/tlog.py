@@ -39,4 +39,7 @@ def open_tlog(path):
     if len(head) < 10 or head[8] not in (0xFD, 0xFE):
         raise TlogError(f"{p}: not a telemetry log (an 8-byte timestamp, then a MAVLink packet)")
     mavutil.set_dialect("common")
-    return mavutil.mavlogfile(p, notimestamps=False)
+    try:
+        return mavutil.mavlogfile(p, notimestamps=False)
+    except OSError as e:
+        raise TlogError(f"{p}: cannot read: {e.strerror}") from None

@@ -37,7 +37,6 @@ ANGLE_FRAC = 28  # input of sin/cos and output of atan2
 class _Ranges:
     """The worst cases the later steps choose their formats from."""
 
-    rate: float  #: gyro range, rad/s
     jacobian: float  #: largest entry of the process Jacobian
     margin: float  #: the spec's range margin
 
@@ -104,7 +103,7 @@ def _ranges(plan, design):
     plan.bound("state", max(R, math.pi) * 2.0**fx, 31, "rates, angles and biases in one format")
     if 2.0**-fx > s.gyro.resolution / 16:
         raise QuantizationError(f"state LSB 2^-{fx} is coarser than 1/16 of the gyro LSB {s.gyro.resolution:g}")
-    return _Ranges(R, j_max, mg)
+    return _Ranges(j_max, mg)
 
 
 def _process_model(plan, design):
