@@ -155,6 +155,7 @@ class Link:
         self._datagram_from = None
         self._reader = None
         self._tlog_lock = threading.Lock()
+        self._tlog_usec = 0  # the last stamp written: a log's stamps never go back, even if the clock does
         port = getattr(self.conn, "port", None)
         if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
             try:  # bursts (and floods) wait in the kernel; past rmem_max where the process may
@@ -267,9 +268,9 @@ class Link:
     # ---- recording ----------------------------------------------------------------------
     def _record(self, raw):
         if self._tlog is not None:
-            usec = int(time.time() * 1e6)
             try:
-                with self._tlog_lock:
+                with self._tlog_lock:  # stamped under the lock: the reader and the sender write in turn, in order
+                    usec = self._tlog_usec = max(int(time.time() * 1e6), self._tlog_usec)
                     self._tlog.write(struct.pack(">Q", usec) + bytes(raw))
             except OSError as e:  # disk full, permissions: reported, not swallowed
                 raise OSError(f"telemetry log write failed: {e.strerror}") from None
