@@ -7,6 +7,7 @@ module of codegen imports a package above it.
 
 import argparse
 import json
+import os
 import sys
 import time
 from importlib.metadata import entry_points
@@ -132,6 +133,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("lqigdg: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `lqigdg … | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the interpreter's final flush goes nowhere
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

@@ -34,7 +34,14 @@ def parameters(spec):
         Param("SR_SERVO", "Hz", 0.0, rate, 10.0, "SERVO_OUTPUT_RAW stream rate (0: off)"),
         Param("FS_GCS_T", "s", 0.0, 60.0, 5.0, "ground-station heartbeat lost this long: level hold (0: off)"),
         Param("FS_DISARM_T", "s", 0.0, 60.0, 5.0, "then, still lost this much longer: disarm"),
-        Param("FS_SENS_T", "s", 0.05, 5.0, 0.5, "no valid sensor sample this long (board clock): rotors idle"),
+        Param(
+            "FS_SENS_T",
+            "s",
+            0.05,
+            5.0,
+            0.5,
+            "no valid sensor sample this long (the simulator's clock in lockstep, else the board's): rotors idle",
+        ),
         Param(
             "FS_EKF_REJ",
             "1/step",
@@ -43,5 +50,28 @@ def parameters(spec):
             3.0,
             "mean innovations rejected per step (0.5 s) above which the "
             "estimator counts as diverged: rotors idle (0: off)",
+        ),
+        *(
+            Param(
+                f"CAL_GYRO_{a}",
+                "rad/s",
+                -0.5,
+                0.5,
+                0.0,
+                f"gyro {a} offset, subtracted before the estimator (set by MAV_CMD_PREFLIGHT_CALIBRATION, gyro)",
+            )
+            for a in "XYZ"
+        ),
+        *(
+            Param(
+                f"CAL_ACC_{a}",
+                "m/s^2",
+                -2.0,
+                2.0,
+                0.0,
+                f"accelerometer {a} offset, subtracted before the estimator "
+                "(set by MAV_CMD_PREFLIGHT_CALIBRATION, level: the rig at rest and level)",
+            )
+            for a in "XYZ"
         ),
     ]

@@ -1,16 +1,21 @@
 """``lqigdg gcs``: the ground station's command line (dashboard, headless, replay)."""
 
+import json
 import secrets
 import socket
 import sys
 
 from codegen.errors import LqigdgError
+from codegen.modes import SELECTABLE
 
+from .forward import Forwarder
 from .signing import add_signing_arguments, key_from_arguments
+from .vehicle import mavproxy_mode_map
 
 __all__ = ["host_port", "ipv4_host", "register"]
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+CALIBRATIONS = {"gyro": ("gyro",), "level": ("level",), "both": ("gyro", "level")}
 
 
 def host_port(text, what):
@@ -34,8 +39,14 @@ def ipv4_host(host, what):
 def _cmd_gcs(args):
     if args.replay is not None and args.no_web:
         raise LqigdgError("gcs: --replay plays into the dashboard; drop --no-web")
+    if not args.no_web and (args.calibrate or args.mode):
+        raise LqigdgError("gcs: --calibrate and --mode are headless options (the dashboard has buttons for both); "
+                          "add --no-web")  # fmt: skip
+    if args.replay is not None and args.out:
+        raise LqigdgError("gcs: --out forwards a live link; a replay has none")
+    peers = _peers(args)
     if args.no_web:
-        return _gcs_headless(args)
+        return _gcs_headless(args, peers)
     from .backend import Backend, open_source
     from .dashboard import serve
 
@@ -50,6 +61,11 @@ def _cmd_gcs(args):
                              signing_key=key_from_arguments(args))  # fmt: skip
     except (OSError, ValueError) as e:
         raise LqigdgError(f"gcs: {e}") from None
+    try:
+        fwd = Forwarder(source, peers) if peers else None
+    except OSError as e:
+        source.close()
+        raise LqigdgError(f"gcs: {e}") from None
     backend = Backend(source).start()
     what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
     try:
@@ -58,13 +74,25 @@ def _cmd_gcs(args):
     except OSError as e:
         raise LqigdgError(f"gcs: cannot serve the dashboard on {args.web}: {e.strerror}") from None
     finally:
+        if fwd is not None:
+            fwd.close()
         backend.stop()
     if backend.error is not None:
         raise LqigdgError(f"gcs: the link failed: {backend.error}")
     return 0
 
 
-def _gcs_headless(args):
+def _peers(args):
+    """The ``--out`` peers as IPv4 ``(host, port)``."""
+    return [(ipv4_host(h, "gcs: --out"), p) for h, p in (host_port(o, "gcs: --out") for o in args.out)]
+
+
+def _cmd_mavproxy_modes(args):
+    print(json.dumps(mavproxy_mode_map(), indent=2))
+    return 0
+
+
+def _gcs_headless(args, peers):
     from .headless import run_headless
     from .profiles import make_profile
 
@@ -80,7 +108,9 @@ def _gcs_headless(args):
         raise LqigdgError(f"gcs: --profile: {e}") from None
     try:
         return run_headless(args.connect, baud=args.baud, log=args.log, profile=profile, duration=args.duration,
-                            arm=args.arm, signing_key=key_from_arguments(args))  # fmt: skip
+                            arm=args.arm, signing_key=key_from_arguments(args), mode=args.mode,
+                            calibrate=() if args.calibrate is None else CALIBRATIONS[args.calibrate],
+                            forward=peers)  # fmt: skip
     except OSError as e:
         raise LqigdgError(f"gcs: {e}") from None
 
@@ -106,5 +136,14 @@ def register(sub):
     c.add_argument("--freq", type=float, default=0.02, help="Hz (square, sine; chirp start)")
     c.add_argument("--duration", type=float, default=10.0, help="seconds")
     c.add_argument("--arm", action="store_true", help="arm before the profile, disarm after")
+    c.add_argument("--calibrate", choices=tuple(CALIBRATIONS), default=None,
+                   help="headless: preflight calibration of the resting, disarmed rig first")  # fmt: skip
+    c.add_argument("--mode", choices=[m.name for m in SELECTABLE], default=None,
+                   help="headless: select this flight mode before arming")  # fmt: skip
+    c.add_argument("--out", action="append", default=[], metavar="HOST:PORT",
+                   help="also pass the link on to a ground station on UDP HOST:PORT (repeatable)")  # fmt: skip
     add_signing_arguments(c)
     c.set_defaults(func=_cmd_gcs)
+    m = sub.add_parser("mavproxy-modes", help="print the custom_mode_map.json that lets pymavlink and MAVProxy "
+                       "name the rig's modes (save it as ~/.pymavlink/custom_mode_map.json)")  # fmt: skip
+    m.set_defaults(func=_cmd_mavproxy_modes)

@@ -2,15 +2,19 @@
 
 from pymavlink import mavutil
 
+from codegen.modes import MODES
+
 from .attitude import euler_to_quaternion
 from .link import LinkLostError
 
 __all__ = [
     "CommandRefusedError",
     "arm",
+    "calibrate",
     "get_params",
     "set_attitude",
     "set_message_interval",
+    "set_mode",
     "set_param",
 ]  # fmt: skip
 
@@ -33,6 +37,52 @@ def _command(link, command, *params, timeout=3.0):
 def arm(link, armed=True, timeout=3.0):
     """Arm or disarm (MAV_CMD_COMPONENT_ARM_DISARM); raises CommandRefusedError if denied."""
     return _command(link, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if armed else 0.0, timeout=timeout)
+
+
+def set_mode(link, name, timeout=3.0):
+    """MAV_CMD_DO_SET_MODE to the mode ``name`` of :data:`codegen.modes.MODES` (ATTITUDE, LEVEL_HOLD)."""
+    mode = next((m for m in MODES if m.name == name.upper()), None)
+    if mode is None:
+        raise ValueError(f"no mode {name!r}; the rig's are {', '.join(m.name for m in MODES)}")
+    return _command(link, M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode.custom_mode),
+                    timeout=timeout)  # fmt: skip
+
+
+def calibrate(link, *, gyro=True, level=True, timeout=10.0, on_progress=None):
+    """MAV_CMD_PREFLIGHT_CALIBRATION of the resting, disarmed rig: gyro offsets and/or level.
+
+    Waits for the final COMMAND_ACK; ``on_progress(percent)`` is called for each progress report.
+    Returns the offsets the vehicle now uses, ``{CAL_…: value}``.
+
+    Raises
+    ------
+    CommandRefusedError
+        Refused (armed, say) or failed (the rig moved, or is not level); the vehicle's STATUSTEXT says why.
+    """
+    if not (gyro or level):
+        raise ValueError("calibrate what? gyro, level or both")
+    n0 = len(link.events)
+    offsets = {}
+
+    def final(m):
+        t = m.get_type()
+        if t == "PARAM_VALUE" and m.param_id.startswith("CAL_"):
+            offsets[m.param_id] = m.param_value
+        if t != "COMMAND_ACK" or m.command != M.MAV_CMD_PREFLIGHT_CALIBRATION:
+            return False
+        if m.result == M.MAV_RESULT_IN_PROGRESS:
+            if on_progress is not None:
+                on_progress(m.progress)
+            return False
+        return True
+
+    link.mav.command_long_send(*link.target, M.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 1.0 if gyro else 0.0, 0, 0, 0,
+                               2.0 if level else 0.0, 0, 0)  # fmt: skip
+    ack = link.wait_for(final, timeout)
+    if ack.result != M.MAV_RESULT_ACCEPTED:
+        why = [text for _, text in list(link.events)[n0:] if "calibration" in text]
+        raise CommandRefusedError(why[-1] if why else f"calibration refused: result {ack.result}")
+    return offsets
 
 
 def set_message_interval(link, message_id, interval_us, timeout=3.0):

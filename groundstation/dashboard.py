@@ -31,11 +31,14 @@ from bokeh.models import (
 from bokeh.plotting import figure
 from bokeh.server.server import Server
 
+from codegen.modes import SELECTABLE
+
 from . import commands
 from .attitude import quaternion_to_euler
 from .profiles import AXES as PROFILE_AXES
 from .profiles import PROFILES, make_profile
 from .store import minmax_decimate
+from .vehicle import vehicle_state
 
 __all__ = ["SOURCES", "serve"]
 
@@ -91,12 +94,13 @@ class _Page:
         att = [self._attitude_plot(i, a) for i, a in enumerate(AXES)]
         other = [self._plot(*PLOTS[name]) for name in PLOTS]
         plots = [att[0], other[0], att[1], other[1], att[2], other[2], other[3]]  # attitude left, the rest right
-        self.health = Div(name="health", width=360, height=300)
+        self.vehicle = Div(name="vehicle", width=360, height=70)  # armed, mode, status and sensors at a glance
+        self.health = Div(name="health", width=360, height=380, styles={"overflow-y": "auto"})
         self.log = Div(name="events", width=360, height=240, styles={"overflow-y": "auto"})
         self.lag = Div(name="lag", text="", width=360, height=20)
         self.clock = ColumnDataSource(data={"wall": [0.0]}, name="src_clock")  # arrival time of the newest sample
         grid = column(*[row(*plots[i : i + 2]) for i in range(0, len(plots), 2)])
-        doc.add_root(row(grid, column(self._controls(), self.health, self.lag, self.log)))
+        doc.add_root(row(grid, column(self.vehicle, self._controls(), self.health, self.lag, self.log)))
         doc.add_root(self.clock)
         doc.title = "lqigdg ground station"
         self.seen, self.tick, self.t_end = {}, 0, {}
@@ -146,11 +150,20 @@ class _Page:
         pset.on_click(self._set_param)
         plist = Button(label="List parameters", name="btn_param_list")
         plist.on_click(lambda: b.submit("parameters", _param_listing))
+        self.mode = Select(title="mode", value=SELECTABLE[0].name, options=[m.name for m in SELECTABLE],
+                           name="mode", width=120)  # fmt: skip
+        set_mode = Button(label="Set mode", name="btn_mode")
+        set_mode.on_click(lambda: b.submit(f"mode {self.mode.value}", lambda link: _mode_set(link, self.mode.value)))
+        cal_gyro = Button(label="Calibrate gyro", name="btn_cal_gyro")
+        cal_level = Button(label="Calibrate level", name="btn_cal_level")
+        cal_gyro.on_click(lambda: b.submit("calibration (gyro)", lambda link: _calibration(link, gyro=True)))
+        cal_level.on_click(lambda: b.submit("calibration (level)", lambda link: _calibration(link, level=True)))
         widgets = [row(arm, disarm), row(*self.sp.values()), send, row(self.profile, self.profile_axes),
                    row(self.amplitude, self.freq, self.duration), row(start, stop),
-                   row(self.param_name, self.param_value), row(pset, plist)]  # fmt: skip
+                   row(self.param_name, self.param_value), row(pset, plist), row(self.mode, set_mode),
+                   row(cal_gyro, cal_level)]  # fmt: skip
         if b.replay:
-            for w in (arm, disarm, send, start, stop, pset, plist):
+            for w in (arm, disarm, send, start, stop, pset, plist, set_mode, cal_gyro, cal_level):
                 w.disabled = True
         return column(Div(text="<b>replay</b>" if b.replay else "<b>commands</b>"), *widgets)
 
@@ -212,6 +225,7 @@ class _Page:
             if newest is not None:
                 _set_text(self.lag, f"display lag {1000 * (time.time() - newest):.0f} ms")
             _set_text(self.health, _health_html(self.backend.health(), self.backend))
+            _set_text(self.vehicle, _vehicle_html(vehicle_state(self.backend.store.latest)))
             _set_text(self.log, "<br>".join(f"{time.strftime('%H:%M:%S', time.localtime(t))} {html.escape(str(text))}"
                                             for t, text in self.backend.events()[-40:][::-1]))  # fmt: skip
 
@@ -237,6 +251,31 @@ def _echoed_setpoint(link, rad):
 
 def _param_set(link, name, value):
     return f"{commands.set_param(link, name, value):g} in force"
+
+
+def _mode_set(link, name):
+    commands.set_mode(link, name)
+    return "accepted"
+
+
+def _calibration(link, *, gyro=False, level=False):
+    offsets = commands.calibrate(link, gyro=gyro, level=level)
+    return "done: " + ", ".join(f"{k} {v:+.4f}" for k, v in sorted(offsets.items()))
+
+
+def _vehicle_html(v):
+    """QGroundControl's toolbar in a line or two: armed state, mode, system status, sensor health."""
+    if v.armed is None:
+        return "<b>vehicle</b>: no heartbeat yet"
+    armed = "<b style='color:#d62728'>ARMED</b>" if v.armed else "<b style='color:#2ca02c'>disarmed</b>"
+    status_color = {"ACTIVE": "#2ca02c", "STANDBY": "#555", "CALIBRATING": "#ff7f0e"}.get(v.status, "#d62728")
+    sensors = " ".join(
+        f"<span style='color:{'#2ca02c' if state == 'ok' else '#d62728'}'>{'&#10004;' if state == 'ok' else '&#10008;'}"
+        f" {html.escape(name)}</span>"
+        for name, state in v.sensors.items()
+    )
+    status = f"<b style='color:{status_color}'>{html.escape(v.status)}</b>"
+    return f"{armed} &nbsp; mode <b>{html.escape(v.mode)}</b> &nbsp; {status}<br>{sensors or 'no SYS_STATUS yet'}"
 
 
 def _param_listing(link):

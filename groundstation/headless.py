@@ -1,5 +1,6 @@
 """Headless ground station: connect, optionally arm, play a profile, record, summarise."""
 
+import contextlib
 import math
 import sys
 import time
@@ -7,22 +8,55 @@ import time
 from codegen.cli import ProgressBar
 
 from . import commands
+from .forward import Forwarder
 from .link import Link
+from .vehicle import vehicle_state
 
 __all__ = ["run_headless"]
 
 
+@contextlib.contextmanager
+def _forwarding(link, peers):
+    fwd = Forwarder(link, peers) if peers else None
+    try:
+        yield fwd
+    finally:
+        if fwd is not None:
+            fwd.close()
+
+
 def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
-                 out=sys.stdout, err=sys.stderr, signing_key=None):  # fmt: skip
-    """Run for ``duration`` s; returns an exit status (0 ok, 1 link lost or a command refused)."""
+                 out=sys.stdout, err=sys.stderr, signing_key=None, calibrate=(), mode=None, forward=()):  # fmt: skip
+    """Run for ``duration`` s; returns an exit status (0 ok, 1 link lost or a command refused).
+
+    ``calibrate`` (any of ``"gyro"``, ``"level"``) runs a preflight calibration first; ``mode``
+    (a name of :data:`codegen.modes.MODES`) is selected before arming; ``forward`` lists UDP
+    ``(host, port)`` peers the link is passed on to (:class:`~groundstation.forward.Forwarder`).
+    """
     status = 0
-    with Link(device, baud=baud, tlog=log, signing_key=signing_key) as link:
+    with Link(device, baud=baud, tlog=log, signing_key=signing_key) as link, _forwarding(link, forward):
         try:
             link.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() != 190, timeout=10.0)
         except commands.LinkLostError:
             print(f"no vehicle heartbeat on {device} within 10 s", file=err)
             return 1
         print(f"vehicle {link.target[0]}/{link.target[1]} on {device}", file=err)
+        if calibrate:
+            bar = ProgressBar(err, "calibration")
+            try:
+                offsets = commands.calibrate(link, gyro="gyro" in calibrate, level="level" in calibrate,
+                                             on_progress=lambda p: bar.update(p / 100.0))  # fmt: skip
+            except (commands.CommandRefusedError, commands.LinkLostError) as e:
+                bar.done("failed")
+                print(f"calibration failed: {e}", file=err)
+                return 1
+            bar.done(", ".join(f"{k} {v:+.4f}" for k, v in sorted(offsets.items())))
+        if mode is not None:
+            try:
+                commands.set_mode(link, mode)
+            except (commands.CommandRefusedError, commands.LinkLostError) as e:
+                print(f"mode {mode} refused: {e}", file=err)
+                return 1
         if arm:
             try:
                 commands.arm(link, True)
@@ -60,6 +94,8 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
         if att is not None:
             deg = [math.degrees(x) for x in (att.roll, att.pitch, att.yaw)]
             print(f"last attitude: roll {deg[0]:.2f}° pitch {deg[1]:.2f}° yaw {deg[2]:.2f}°", file=out)
+        link.poll()
+        print(f"vehicle: {vehicle_state(link.store.latest).summary()}", file=out)
         for _, text in link.events:
             print(f"event: {text}", file=out)
         if link.lost:

@@ -177,6 +177,14 @@ class Link:
                 raise OSError(f"cannot open the telemetry log {tlog}: {e.strerror}") from None
         # record what we send: pymavlink calls this hook with each packed buffer
         self.mav.set_send_callback(self._on_send)
+        self._write_lock = threading.Lock()  # the link's own sends and forwarded ones never interleave
+        raw_write = self.conn.write
+
+        def write(buf):
+            with self._write_lock:
+                return raw_write(buf)
+
+        self.conn.write = write
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError("the signing key must be 32 bytes")
@@ -274,6 +282,11 @@ class Link:
                     self._tlog.write(struct.pack(">Q", usec) + bytes(raw))
             except OSError as e:  # disk full, permissions: reported, not swallowed
                 raise OSError(f"telemetry log write failed: {e.strerror}") from None
+
+    def send_raw(self, data):
+        """Whole MAVLink frames (a forwarded peer's datagram) to the vehicle, recorded as sent."""
+        self._record_datagram(data)
+        self.conn.write(bytes(data))
 
     def _on_send(self, msg, *_):
         self.stats.sent += 1

@@ -76,6 +76,10 @@ def _check_writable(out, command):
 
 def _cmd_sitl(args):
     spec = load_spec(args.config)
+    if args.build is not None:
+        if args.live is not None:
+            raise LqigdgError("sitl: --build only builds; drop --live")
+        return _sitl_build(spec, args)
     if args.live is not None:
         return _sitl_live(spec, args)
     return _fly(spec, args, transport=args.transport)
@@ -103,7 +107,7 @@ def _sitl_live(spec, args):
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         with firmware(spec, numeric=args.numeric, signing_key=key_from_arguments(args)) as exe, \
-                MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False) as sim:  # fmt: skip
+                MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False, clock="wall") as sim:  # fmt: skip
             print(f"SITL in real time for {args.live:g} s (or until SIGTERM); firmware telemetry to udp {host}:{port} "
                   f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
             rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed), stop=stop)
@@ -163,6 +167,22 @@ def _hil_serial(spec, args):
     return EXIT_OK
 
 
+def _sitl_build(spec, args):
+    from .build import build_firmware
+
+    try:
+        exe = build_firmware(spec, args.build, numeric=args.numeric, signing_key=key_from_arguments(args))
+    except (RuntimeError, ValueError, OSError) as e:
+        raise LqigdgError(f"sitl: {e}") from None
+    print(f"built {exe}")
+    print(f"run: {exe} --sim HOST:PORT --gcs HOST:PORT [--clock sim|wall]")
+    print("  --sim: a simulator that speaks the PX4 simulator protocol (HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out)")
+    print("         and listens on TCP (PX4's default 127.0.0.1:4560); the firmware connects to it")
+    print("  --gcs: where the ground station listens for UDP telemetry (default 127.0.0.1:14550)")
+    print("  --clock sim: the simulator runs in lockstep (the default); wall: it runs in real time")
+    return EXIT_OK
+
+
 def _hil_build(spec, args):
     from .build import build_firmware
 
@@ -216,6 +236,8 @@ def register(sub):
                         "SIGTERM ends the flight early")  # fmt: skip
     s.add_argument("--gcs", default="127.0.0.1:14550", help="with --live: where the firmware sends its telemetry")
     s.add_argument("--seed", type=int, default=1, help="with --live: the plant's noise seed")
+    s.add_argument("--build", default=None, metavar="DIR",
+                   help="only build the POSIX SITL firmware into DIR; print how to run it")  # fmt: skip
     add_signing_arguments(s)
     s.set_defaults(func=_cmd_sitl)
     h = sub.add_parser("hil", help="HIL: the cross-compiled firmware on QEMU's Cortex-M, or a board on a serial port")

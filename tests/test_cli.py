@@ -161,6 +161,11 @@ def test_a_log_path_is_read_never_run(tmp_path, name):
         (["sitl", "configs/default.toml", "--live", "inf"], "finite"),
         (["sitl", "configs/default.toml", "--live", "5", "--gcs", "[::1]:14550"], "no IPv4 address"),
         (["sitl", "configs/default.toml", "--live", "5", "--gcs", "no.such.host.invalid:14550"], "no IPv4 address"),
+        (["gcs", "--no-web", "--out", "nope", "--duration", "1"], "--out wants HOST:PORT"),
+        (["gcs", "--no-web", "--out", "no.such.host.invalid:14551", "--duration", "1"], "no IPv4 address"),
+        (["gcs", "--replay", "x.tlog", "--out", "127.0.0.1:14551"], "a replay has none"),
+        (["gcs", "--calibrate", "gyro"], "headless options"),
+        (["sitl", "configs/default.toml", "--build", "out/x", "--live", "5"], "only builds"),
     ],
 )
 def test_bad_addresses_and_durations_are_one_line_and_exit_2(args, message):

@@ -65,6 +65,16 @@ def _div(page, name):
     return page.evaluate(f"() => Bokeh.documents[0].get_model_by_name('{name}').text")
 
 
+def _wait_div(page, name, *texts, timeout=15000):
+    """Wait until the div ``name`` shows every one of ``texts``."""
+    page.wait_for_function(
+        "([n, ts]) => { const t = Bokeh.documents[0].get_model_by_name(n).text;"
+        " return ts.every((x) => t.includes(x)); }",
+        arg=[name, list(texts)],
+        timeout=timeout,
+    )
+
+
 def _stop(proc):
     if proc.poll() is None:
         proc.terminate()
@@ -110,8 +120,16 @@ def live_session(browser, tmp_path_factory):
             timeout=10000,
         )
         obs["imu_points"] = _model(page, "src_imu")
+        _wait_div(page, "vehicle", "disarmed", "STANDBY", "pre-arm")
+        obs["vehicle_disarmed"] = _div(page, "vehicle")
+        page.get_by_role("button", name="Calibrate gyro").click()
+        _wait_event(page, "calibration (gyro): done")
+        page.get_by_role("button", name="Calibrate level").click()
+        _wait_event(page, "calibration (level): done")
         page.get_by_role("button", name="Arm", exact=True).click()
         _wait_event(page, "arm: ok")
+        _wait_div(page, "vehicle", "ARMED", "ATTITUDE", "ACTIVE")
+        obs["vehicle_armed"] = _div(page, "vehicle")
         page.get_by_label("pitch (°)").fill("10")
         page.get_by_role("button", name="Send set-point").click()
         _wait_event(page, "echoed")
@@ -140,6 +158,17 @@ def live_session(browser, tmp_path_factory):
         obs["events"] = _div(page, "events")
         obs["lag"] = _div(page, "lag")
         obs["health"] = _div(page, "health")
+        page.get_by_label("mode").select_option("LEVEL_HOLD")
+        page.get_by_role("button", name="Set mode").click()
+        _wait_event(page, "mode LEVEL_HOLD: accepted")
+        _wait_div(page, "vehicle", "ARMED", "LEVEL_HOLD")
+        obs["vehicle_level_hold"] = _div(page, "vehicle")
+        page.wait_for_function(  # level hold brings the rig back to level, and it stays there
+            "() => { const d = Bokeh.documents[0].get_model_by_name('src_attitude').data;"
+            " return d.pitch.length > 60 && d.pitch.slice(-60).every((p) => Math.abs(p) < 0.4); }",
+            timeout=20000,
+        )
+        obs["events"] = _div(page, "events")
         page.screenshot(path=str(tmp / "dashboard.png"), full_page=True)
         if os.environ.get("LQIGDG_SCREENSHOT"):
             shutil.copy(tmp / "dashboard.png", os.environ["LQIGDG_SCREENSHOT"])
@@ -169,7 +198,30 @@ def test_a_setpoint_from_the_page_reaches_the_firmware_and_the_rig_follows(live_
     assert abs(live_session["setpoint_page"] - 10.0) < 0.05  # the firmware's ATTITUDE_TARGET, plotted
     assert abs(live_session["pitch_page"] - 10.0) < 1.0  # its estimate, plotted
     true_pitch = float(out.split("pitch ")[1].split("°")[0])  # the plant's true attitude at the end
-    assert abs(true_pitch - 10.0) < 0.5
+    assert abs(true_pitch) < 0.5  # level hold, chosen on the page last, took the rig back to level
+
+
+def test_the_page_shows_armed_state_mode_status_and_sensor_health(live_session):
+    sensors = ("gyro", "accel", "mag", "estimate", "motors", "pre-arm")
+    before, armed, held = (
+        live_session["vehicle_disarmed"],
+        live_session["vehicle_armed"],
+        live_session["vehicle_level_hold"],
+    )
+    assert "disarmed" in before and "STANDBY" in before
+    assert "ARMED" in armed and "mode <b>ATTITUDE</b>" in armed and "ACTIVE" in armed
+    assert all(f"&#10004; {s}" in armed for s in sensors) and "&#10008;" not in armed  # every sensor healthy
+    assert "mode <b>LEVEL_HOLD</b>" in held
+
+
+def test_calibration_from_the_page_reports_the_offsets(live_session):
+    ev = live_session["events"]
+    gyro = ev.split("calibration (gyro): done: ")[1].split("<br>")[0]
+    level = ev.split("calibration (level): done: ")[1].split("<br>")[0]
+    assert gyro.count("CAL_GYRO_") == 3 and "CAL_ACC" not in gyro
+    offsets = dict(item.split() for item in level.split(", "))
+    bias = (0.05, -0.04, 0.03)  # configs/default.toml's true accelerometer bias
+    assert all(abs(float(offsets[f"CAL_ACC_{a}"]) - b) < 0.01 for a, b in zip("XYZ", bias, strict=True)), level
 
 
 def test_parameters_from_the_page_are_verified_and_refusals_shown(live_session):
@@ -190,8 +242,11 @@ def test_the_session_tlog_replays_into_the_dashboard(live_session, browser):
         )
         peak_sp = _model(page, "src_setpoint", "Math.max(...d.pitch)")
         assert abs(peak_sp - 10.0) < 0.05
-        assert _model(page, "src_attitude", "d.pitch[d.pitch.length - 1]") > 9.0
+        assert _model(page, "src_attitude", "Math.max(...d.pitch)") > 9.0  # the flight to 10°
+        assert abs(_model(page, "src_attitude", "d.pitch[d.pitch.length - 1]")) < 1.0  # then level hold
+        _wait_div(page, "vehicle", "ARMED", "LEVEL_HOLD")  # the recording's last word on the vehicle
         assert page.get_by_role("button", name="Arm", exact=True).is_disabled()
+        assert page.get_by_role("button", name="Calibrate gyro").is_disabled()
     finally:
         _stop(gcs)
 

@@ -60,15 +60,30 @@ def test_ground_station_loss_levels_then_disarms(default_spec, firmware):
         assert np.all(cmds[-10:] == 0.0)
 
 
-def test_sensor_stream_lost_sets_the_rotors_to_idle(default_spec, firmware):
+@pytest.mark.parametrize(
+    ("clock", "gap", "fires"),
+    [
+        ("wall", "pause", True),  # a real-time simulator silent for 0.8 s on the wall clock
+        ("sim", "pause", False),  # a lockstep simulator paused 0.8 s: the vehicle's time paused with it
+        ("sim", "time", True),  # a lockstep simulator whose next sample comes 0.8 s of its time later
+    ],
+)
+def test_sensor_stream_loss_is_judged_on_the_clock_the_vehicle_runs_on(default_spec, firmware, clock, gap, fires):
     plant = Plant(default_spec, PlantOptions(seed=2))
-    with MavlinkSitl(firmware) as sim:
+    with MavlinkSitl(firmware, clock=clock) as sim:
         sim.arm(True)
         cmds = _fly(sim, plant, 1.0)
         assert np.all(cmds[-1] > 0.05)
-        time.sleep(0.8)  # no HIL_SENSOR for longer than FS_SENS_T = 0.5 s on the board clock
+        if gap == "pause":
+            time.sleep(0.8)  # longer than FS_SENS_T = 0.5 s
+        else:
+            t, gy, ac, mg = plant_reading(plant)
+            sim.step(t + 800_000, gy, ac, mg)
+            plant.t += 0.8
         cmds = _fly(sim, plant, 0.1)
-        assert "failsafe: sensor stream lost" in _texts(sim) and np.all(cmds == 0.0)
+        assert ("failsafe: sensor stream lost" in _texts(sim)) is fires
+        assert bool(np.all(cmds == 0.0)) is fires
+        assert bool(np.all(cmds > 0.0)) is not fires
 
 
 def test_bad_samples_are_refused_and_leave_the_estimator_untouched(default_spec, firmware):

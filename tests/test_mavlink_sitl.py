@@ -67,19 +67,20 @@ def test_disarmed_rotors_idle_and_arm_validation(sim, default_spec):
     assert np.all(cmd > 0.2)
 
 
-def _params(sim):
+def _params(sim, n):
     sim.send_gcs(mav.MAVLink_param_request_list_message(1, 1))
     got = {}
-    while len(got) < 9:
+    while len(got) < n:
         m = sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
         got[m.param_id] = m
     return got
 
 
 def test_parameter_protocol_lists_sets_and_refuses(sim, default_spec):
-    params = _params(sim)
-    assert set(params) == {q.name for q in parameters(default_spec)}
-    assert all(m.param_count == 9 for m in params.values())
+    table = parameters(default_spec)
+    params = _params(sim, len(table))
+    assert set(params) == {q.name for q in table}
+    assert all(m.param_count == len(table) for m in params.values())
     sim.send_gcs(mav.MAVLink_param_set_message(1, 1, b"ATT_LIM_ROLL", 30.0, mav.MAV_PARAM_TYPE_REAL32))
     echo = sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
     assert echo.param_id == "ATT_LIM_ROLL" and echo.param_value == 30.0
@@ -95,6 +96,7 @@ def test_parameter_protocol_lists_sets_and_refuses(sim, default_spec):
 
 
 def test_set_points_are_clamped_to_the_rig_and_reported(sim):
+    sim.arm(True)  # set-points are taken in attitude mode only
     sim.send_gcs(mav.MAVLink_param_set_message(1, 1, b"ATT_LIM_PITCH", 20.0, mav.MAV_PARAM_TYPE_REAL32))
     sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")
     echo = sim.set_attitude(0.0, np.deg2rad(45.0), 0.0)
@@ -207,3 +209,22 @@ def test_an_unwritable_report_directory_is_refused_before_flying(tmp_path):
                        timeout=30)  # fmt: skip
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert "cannot write the report to" in r.stderr and "Not a directory" in r.stderr
+
+
+def test_sitl_build_makes_a_firmware_any_px4_simulator_can_drive(tmp_path):
+    """``lqigdg sitl --build DIR`` alone, then the built program against a simulator of our own
+    that listens where the printed command line says."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
+                        "--build", str(tmp_path)], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    exe = tmp_path / "lqg_sitl"
+    assert f"built {exe}" in r.stdout and "--sim HOST:PORT --gcs HOST:PORT [--clock sim|wall]" in r.stdout
+    with MavlinkSitl(exe) as s:
+        s.arm(True)
+        g = np.array([0.0, 0.0, -9.81])
+        assert np.all(s.step(1000, np.zeros(3), g, np.array([21.0, 1.5, 43.0])) > 0.0)
+    bad = subprocess.run([str(exe), "--clock", "fast"], capture_output=True, text=True, timeout=10)
+    assert bad.returncode != 0 and "--clock sim|wall" in bad.stderr

@@ -9,10 +9,11 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import PurePosixPath
 
+from ..modes import MODES
 from ..params import parameters
 from .jobs import RenderJob
 
-__all__ = ["IMAGES", "Board", "shell_context", "shell_jobs"]
+__all__ = ["CAL_SECONDS", "IMAGES", "Board", "shell_context", "shell_jobs"]
 
 IMAGES = ("flight", "profile")  #: the flight controller, or the image that times the core's parts
 STACK_BYTES = 8192
@@ -66,6 +67,9 @@ def shell_jobs(prefix, board, image="flight"):
     return jobs
 
 
+CAL_SECONDS = 2.0  #: how long a preflight calibration averages the resting rig's samples
+
+
 def shell_context(spec, plan, board, *, numeric, links, signing_key=None, steps=2000):
     """Everything the shell's templates print, as plain data."""
     s = spec.sensors
@@ -80,6 +84,10 @@ def shell_context(spec, plan, board, *, numeric, links, signing_key=None, steps=
         "heading": spec.estimator.heading,
         "numeric": numeric,
         "params": [vars(q) for q in parameters(spec)],
+        "modes": [vars(m) | {"custom_mode": m.custom_mode} for m in MODES],
+        "gravity": repr(spec.sensors.gravity),
+        "cal_seconds": CAL_SECONDS,
+        "cal_samples": round(CAL_SECONDS / spec.control.Ts),
         "x_scale": repr(1.0 if numeric == "float" else 2.0 ** -plan.f["X"]),
         "i_scale": repr(1.0 if numeric == "float" else 2.0 ** -plan.f["I"]),
         "gyro_lsb": repr(s.gyro.resolution),

@@ -111,10 +111,13 @@ class MavlinkSitl:
         The SITL firmware built by :func:`hil.build.build_firmware`.
     timeout : float
         Seconds to wait for any answer of the firmware.
+    clock : {"sim", "wall"}
+        The POSIX firmware's clock for the sensor-loss failsafe: ``sim`` in lockstep (a paused
+        simulator pauses the vehicle), ``wall`` when the simulator runs in real time.
     """
 
     def __init__(self, exe, *, sim_port=None, gcs_port=None, gcs_host="127.0.0.1", timeout=5.0, tlog=None,
-                 own_gcs=True, launcher=None, signing_key=None):  # fmt: skip
+                 own_gcs=True, launcher=None, signing_key=None, clock="sim"):  # fmt: skip
         self.signing_key = signing_key
         self.timeout = timeout
         self.sim_port = sim_port or _free_port(socket.SOCK_STREAM)
@@ -126,7 +129,8 @@ class MavlinkSitl:
         self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag)
         if launcher is None:  # the POSIX SITL firmware: it sends its telemetry to our UDP port
             self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
-            argv = [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"{gcs_host}:{self.gcs_port}"]
+            argv = [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
+                    "--clock", clock]  # fmt: skip
             gcs_device = f"udpin:127.0.0.1:{self.gcs_port}"
         else:  # e.g. QEMU: its ground-station UART is a TCP server we connect to once it runs
             self.gcs_port = gcs_port or _free_port(socket.SOCK_STREAM)

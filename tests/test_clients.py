@@ -1,0 +1,126 @@
+"""The real clients people use, against the SITL firmware flying in real time (``lqigdg sitl --live``):
+MAVSDK (its C++ core, from the PyPI wheel) and MAVProxy, each in its own process, as a user runs them."""
+
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from codegen.params import parameters
+from groundstation.vehicle import mavproxy_mode_map
+from hil.sim.lockstep import _free_port
+
+HERE = Path(__file__).parent
+
+
+@pytest.fixture
+def live_sitl():
+    """A SITL firmware flying in real time; yields the UDP port its telemetry goes to."""
+    port = _free_port(socket.SOCK_DGRAM)
+    sitl = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", "120",
+                             "--gcs", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    try:
+        yield port
+    finally:
+        sitl.terminate()
+        sitl.communicate(timeout=30)
+
+
+def test_mavsdk_knows_the_vehicle_its_health_mode_and_parameters(live_sitl, default_spec):
+    r = subprocess.run([sys.executable, str(HERE / "clients" / "mavsdk_session.py"), str(live_sitl)],
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["discovered"] and s["armable"]
+    h = s["health"]
+    assert h["is_gyrometer_calibration_ok"] and h["is_accelerometer_calibration_ok"]
+    assert h["is_magnetometer_calibration_ok"] and h["is_armable"]
+    # a test stand has no position: MAVSDK's position and home flags stay false (docs/groundstation.md)
+    assert not (h["is_local_position_ok"] or h["is_global_position_ok"] or h["is_home_position_ok"])
+    assert s["version"] == [0, 1, 0] and s["uid"] == int(default_spec.hash[:16], 16)
+    assert s["params"] == sorted(q.name for q in parameters(default_spec))
+    assert s["set_in_range"]["error"] is None and s["read_back"] == 20.0
+    assert s["set_out_of_range"]["error"] == "VALUE_OUT_OF_RANGE"  # a refusal, not a TIMEOUT after retries
+    assert s["set_unknown"]["error"] == "DOES_NOT_EXIST"
+    assert s["mode_disarmed"] == "READY" and s["mode_armed"] == "OFFBOARD"  # STANDBY, ATTITUDE
+    assert s["offboard_start"]["error"] is None and s["mode_offboard"] == "OFFBOARD"
+    assert abs(s["pitch_offboard"] - 10.0) < 1.5  # MAVSDK's attitude set-point, flown
+    assert s["offboard_stop"]["error"] is None and s["mode_after_stop"] == "HOLD"  # LEVEL_HOLD
+    assert s["disarm"]["error"] is None and not s["armed_after_disarm"] and s["mode_after_disarm"] == "READY"
+
+
+def _mavproxy(port, home, commands, pause=2.0):
+    """MAVProxy with its default modules, fed ``commands`` on stdin ``pause`` s apart; its output
+    lines, each with the seconds since start at which it came."""
+    env = {**os.environ, "HOME": str(home)}
+    p = subprocess.Popen([str(Path(sys.executable).parent / "mavproxy.py"), f"--master=udpin:127.0.0.1:{port}",
+                          f"--state-basedir={home}"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, env=env, cwd=home)  # fmt: skip
+    t0, lines = time.monotonic(), []
+    reader = threading.Thread(target=lambda: lines.extend((time.monotonic() - t0, ln) for ln in p.stdout))
+    reader.start()
+    try:
+        time.sleep(6.0)  # connect and fetch the parameters
+        for c in commands:
+            p.stdin.write(c + "\n")
+            p.stdin.flush()
+            time.sleep(pause)
+        p.stdin.close()
+        p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        reader.join(timeout=10)
+    return lines
+
+
+def _when(lines, text):
+    return next(t for t, ln in lines if text in ln)
+
+
+def test_mavproxy_fetches_the_parameters_shows_mode_and_version_arms_and_disarms(live_sitl, tmp_path, default_spec):
+    (tmp_path / ".pymavlink").mkdir()  # what `lqigdg mavproxy-modes` prints, where pymavlink reads it
+    (tmp_path / ".pymavlink" / "custom_mode_map.json").write_text(json.dumps(mavproxy_mode_map()))
+    lines = _mavproxy(live_sitl, tmp_path, ["version", "arm throttle", "mode LEVEL_HOLD", "mode ATTITUDE", "disarm"])
+    out = "".join(ln for _, ln in lines)
+    n = len(parameters(default_spec))
+    assert f"Received {n} parameters" in out, out
+    # over the parameter protocol, at once: the FTP download MAVProxy tries first was refused with a NAK
+    assert _when(lines, "Received") - _when(lines, "Detected vehicle") < 4.0
+    assert "Mode STANDBY" in out and "Mode ATTITUDE" in out and "Mode LEVEL_HOLD" in out
+    assert f"AP: lqigdg 0.1.0 default {default_spec.hash[:16]}" in out  # `version`
+    assert "COMPONENT_ARM_DISARM: ACCEPTED" in out and re.search(r"\bARMED\b", out) and "DISARMED" in out
+    assert out.count("DO_SET_MODE: ACCEPTED") == 2
+    assert "fence breach" not in out  # SYS_STATUS no longer reads as a breached fence
+
+
+def test_the_ground_station_passes_the_link_on_to_mavsdk_while_it_watches(live_sitl):
+    """Two ground stations at once: ``lqigdg gcs --out`` forwards the vehicle to a MAVSDK script,
+    which flies it through the forward while the headless ground station records and summarises."""
+    port = _free_port(socket.SOCK_DGRAM)
+    gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
+                            f"udpin:127.0.0.1:{live_sitl}", "--out", f"127.0.0.1:{port}", "--duration", "35"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        r = subprocess.run([sys.executable, str(HERE / "clients" / "mavsdk_session.py"), str(port)],
+                           capture_output=True, text=True, timeout=120)  # fmt: skip
+        out, err = gcs.communicate(timeout=60)
+    finally:
+        if gcs.poll() is None:
+            gcs.kill()
+            gcs.wait()
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["discovered"] and s["arm"]["error"] is None and s["mode_offboard"] == "OFFBOARD"
+    assert abs(s["pitch_offboard"] - 10.0) < 1.5
+    assert gcs.returncode == 0, err
+    assert "vehicle: disarmed STANDBY STANDBY | gyro ok, accel ok, mag ok, estimate ok, motors ok, pre-arm ok" in out
+    assert "event: armed" in out and "event: disarmed" in out  # MAVSDK's commands, seen by the watcher too
