@@ -8,6 +8,7 @@ import sys
 from codegen.errors import LqigdgError
 from codegen.modes import SELECTABLE
 
+from . import commands
 from .forward import Forwarder
 from .signing import add_signing_arguments, key_from_arguments
 from .vehicle import mavproxy_mode_map
@@ -44,9 +45,11 @@ def _cmd_gcs(args):
                           "add --no-web")  # fmt: skip
     if args.replay is not None and args.out:
         raise LqigdgError("gcs: --out forwards a live link; a replay has none")
-    peers = _peers(args)
+    peers, streams = _peers(args), _streams(args)
+    if args.replay is not None and streams:
+        raise LqigdgError("gcs: --stream asks a live vehicle; a replay has none")
     if args.no_web:
-        return _gcs_headless(args, peers)
+        return _gcs_headless(args, peers, streams)
     from .backend import Backend, open_source
     from .dashboard import serve
 
@@ -67,6 +70,9 @@ def _cmd_gcs(args):
         source.close()
         raise LqigdgError(f"gcs: {e}") from None
     backend = Backend(source).start()
+    for msg_id, interval in streams:
+        ask = lambda link, m=msg_id, i=interval: commands.set_message_interval(link, m, i) and None  # noqa: E731
+        backend.submit(f"stream {msg_id} every {interval:.0f} µs", ask)
     what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
     try:
         serve(backend, host, port, window=args.window, token=token,
@@ -82,6 +88,25 @@ def _cmd_gcs(args):
     return 0
 
 
+def _streams(args):
+    """The ``--stream NAME=HZ`` options as ``[(message id, interval µs)]``."""
+    from pymavlink import mavutil
+
+    out = []
+    for text in args.stream:
+        name, _, hz = text.partition("=")
+        msg_id = getattr(mavutil.mavlink, f"MAVLINK_MSG_ID_{name.strip().upper()}", None)
+        try:
+            rate = float(hz)
+        except ValueError:
+            rate = float("nan")
+        if msg_id is None or not (0 < rate < 1e6):
+            raise LqigdgError(f"gcs: --stream wants MESSAGE=HZ with a MAVLink message name and a rate above 0, "
+                              f"got {text!r}")  # fmt: skip
+        out.append((msg_id, 1e6 / rate))
+    return out
+
+
 def _peers(args):
     """The ``--out`` peers as IPv4 ``(host, port)``."""
     return [(ipv4_host(h, "gcs: --out"), p) for h, p in (host_port(o, "gcs: --out") for o in args.out)]
@@ -92,7 +117,7 @@ def _cmd_mavproxy_modes(args):
     return 0
 
 
-def _gcs_headless(args, peers):
+def _gcs_headless(args, peers, streams):
     from .headless import run_headless
     from .profiles import make_profile
 
@@ -110,7 +135,7 @@ def _gcs_headless(args, peers):
         return run_headless(args.connect, baud=args.baud, log=args.log, profile=profile, duration=args.duration,
                             arm=args.arm, signing_key=key_from_arguments(args), mode=args.mode,
                             calibrate=() if args.calibrate is None else CALIBRATIONS[args.calibrate],
-                            forward=peers)  # fmt: skip
+                            forward=peers, streams=streams)  # fmt: skip
     except OSError as e:
         raise LqigdgError(f"gcs: {e}") from None
 
@@ -142,6 +167,9 @@ def register(sub):
                    help="headless: select this flight mode before arming")  # fmt: skip
     c.add_argument("--out", action="append", default=[], metavar="HOST:PORT",
                    help="also pass the link on to a ground station on UDP HOST:PORT (repeatable)")  # fmt: skip
+    c.add_argument("--stream", action="append", default=[], metavar="MESSAGE=HZ",
+                   help="ask the vehicle to stream MESSAGE at HZ (MAV_CMD_SET_MESSAGE_INTERVAL; repeatable), "
+                   "e.g. HIGHRES_IMU=250 ACTUATOR_OUTPUT_STATUS=250 to record for identification")  # fmt: skip
     add_signing_arguments(c)
     c.set_defaults(func=_cmd_gcs)
     m = sub.add_parser("mavproxy-modes", help="print the custom_mode_map.json that lets pymavlink and MAVProxy "

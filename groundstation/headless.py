@@ -26,12 +26,14 @@ def _forwarding(link, peers):
 
 
 def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
-                 out=sys.stdout, err=sys.stderr, signing_key=None, calibrate=(), mode=None, forward=()):  # fmt: skip
+                 out=sys.stdout, err=sys.stderr, signing_key=None, calibrate=(), mode=None, forward=(),
+                 streams=()):  # fmt: skip
     """Run for ``duration`` s; returns an exit status (0 ok, 1 link lost or a command refused).
 
     ``calibrate`` (any of ``"gyro"``, ``"level"``) runs a preflight calibration first; ``mode``
     (a name of :data:`codegen.modes.MODES`) is selected before arming; ``forward`` lists UDP
-    ``(host, port)`` peers the link is passed on to (:class:`~groundstation.forward.Forwarder`).
+    ``(host, port)`` peers the link is passed on to (:class:`~groundstation.forward.Forwarder`);
+    ``streams`` is ``[(message id, interval µs)]`` asked of the vehicle first.
     """
     status = 0
     with Link(device, baud=baud, tlog=log, signing_key=signing_key) as link, _forwarding(link, forward):
@@ -41,6 +43,12 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
             print(f"no vehicle heartbeat on {device} within 10 s", file=err)
             return 1
         print(f"vehicle {link.target[0]}/{link.target[1]} on {device}", file=err)
+        for msg_id, interval in streams:
+            try:
+                commands.set_message_interval(link, msg_id, interval)
+            except (commands.CommandRefusedError, commands.LinkLostError) as e:
+                print(f"stream {msg_id} at {1e6 / interval:g} Hz refused: {e}", file=err)
+                return 1
         if calibrate:
             bar = ProgressBar(err, "calibration")
             try:

@@ -171,6 +171,10 @@ class Link:
         self.listeners = []  # callables given every message received
         self._tlog = None
         if tlog is not None:
+            if os.path.isfile(tlog) and os.path.getsize(tlog) > 0:
+                self.conn.close()
+                raise OSError(f"the telemetry log {tlog} already holds a recording: a new one never goes into it "
+                              "(choose another name)")  # fmt: skip
             try:
                 self._tlog = open(tlog, "ab", buffering=0)
             except OSError as e:

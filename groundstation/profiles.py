@@ -10,8 +10,13 @@ import numpy as np
 
 __all__ = ["AXES", "PROFILES", "from_csv", "make_profile"]
 
-AXES = {"roll": (0,), "pitch": (1,), "yaw": (2,), "roll+pitch": (0, 1)}
-PROFILES = ("step", "square", "sine", "chirp", "prbs")
+AXES = {"roll": (0,), "pitch": (1,), "yaw": (2,), "roll+pitch": (0, 1), "all": (0, 1, 2)}
+PROFILES = ("step", "square", "sine", "chirp", "prbs", "multisine")
+#: multisine: each axis at ``freq`` times its ratio, ``amplitude`` times its gain (the rig's yaw
+#: input gain is the smallest, so yaw swings twice as far); distinct frequencies keep the axes'
+#: inertial and gyroscopic couplings apart
+MULTISINE_RATIO = (1.0, 1.5, 2.0 / 3.0)
+MULTISINE_GAIN = (1.0, 1.0, 2.0)
 
 
 def _shape(name, amplitude, freq, duration, f1=None):
@@ -40,8 +45,18 @@ def make_profile(name, *, axes="roll+pitch", amplitude_deg=20.0, freq=0.02, dura
         return from_csv(name[4:])
     if axes not in AXES:
         raise ValueError(f"unknown axes {axes!r}: {', '.join(AXES)}")
-    f = _shape(name, math.radians(amplitude_deg), freq, duration)
     idx = AXES[axes]
+    if name == "multisine":
+        amp = math.radians(amplitude_deg)
+
+        def multisine(t):
+            v = np.zeros(3)
+            for i in idx:
+                v[i] = amp * MULTISINE_GAIN[i] * math.sin(2 * math.pi * freq * MULTISINE_RATIO[i] * t)
+            return v
+
+        return multisine
+    f = _shape(name, math.radians(amplitude_deg), freq, duration)
 
     def profile(t):
         v = np.zeros(3)

@@ -76,6 +76,8 @@ def _check_writable(out, command):
 
 def _cmd_sitl(args):
     spec = load_spec(args.config)
+    if args.scenario == "identify":
+        return _sitl_identify(spec, args)
     if args.build is not None:
         if args.live is not None:
             raise LqigdgError("sitl: --build only builds; drop --live")
@@ -167,6 +169,29 @@ def _hil_serial(spec, args):
     return EXIT_OK
 
 
+def _sitl_identify(spec, args):
+    """The identification plan flown on the SITL firmware; its tlogs into ``--out``."""
+    from .build.cache import firmware
+    from .identify.record import IDENTIFICATION_STREAMS, record_plan
+    from .sim.lockstep import LockstepError
+
+    _check_writable(args.out, "sitl")
+    rate = 1 / spec.control.Ts
+    try:
+        with firmware(spec, numeric=args.numeric, signing_key=key_from_arguments(args)) as exe:
+            paths = record_plan(spec, exe, args.out, seed=args.seed,
+                                on_experiment=lambda e: print(f"experiment {e.number}: {e.gcs_arguments()}",
+                                                              file=sys.stderr, flush=True))  # fmt: skip
+    except LockstepError as e:
+        raise FirmwareLostError(f"sitl: {e}") from None
+    for p in paths:
+        print(f"wrote {p}")
+    streams = " ".join(f"--stream {n}={rate:g}" for n in IDENTIFICATION_STREAMS)
+    print(f"on the rig: lqigdg gcs --no-web --arm {streams} --log expN.tlog plus each experiment's options above")
+    print(f"then: lqigdg identify {' '.join(str(p) for p in paths)} --config {args.config} -o RIG_ID.toml")
+    return EXIT_OK
+
+
 def _sitl_build(spec, args):
     from .build import build_firmware
 
@@ -199,23 +224,30 @@ def _hil_build(spec, args):
 
 
 def _cmd_identify(args):
-    from .identify import identify, load_csv, load_tlog, plot_fits, write_identified_spec
+    from .identify import MAX_RELATIVE_SE, format_table, identify, load_log, plot_fits, write_identified_spec
+    from .identify.fit import EXPERIMENT_FOR
+    from .identify.plan import PLAN
 
     spec = load_spec(args.config)
-    logs = []
-    for path in args.logs:
-        logs.append(load_tlog(path) if str(path).lower().endswith(".tlog") else load_csv(path))
+    logs = [load_log(path) for path in args.logs]
+    _check_writable(Path(args.output).resolve().parent, "identify")
     start = load_spec(args.start).rho if args.start else None
-    res = identify(spec, logs, start=start)
-    out = write_identified_spec(args.config, res, logs, args.output)
-    if args.plots:
-        for p in plot_fits(spec, res, logs, args.plots):
-            print(f"plot {p}")
-    for n, v in res["rho"].items():
-        se = res["stderr"].get(n)
-        print(f"{n:<7} {v: .6g}" + (f"  ± {se:.3g}" if se is not None else "  (not identified)"))
-    for w in res["warnings"]:
+    fit = identify(spec, logs, start=start, estimate_tau=not args.fixed_tau)
+    print(format_table(fit))
+    for w in fit.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    missing = fit.not_identified
+    if missing and not args.partial:
+        plan = {e.number: e for e in PLAN}
+        fly = sorted({EXPERIMENT_FOR[n] for n in missing})
+        how = "; ".join(f"experiment {k} (lqigdg gcs --no-web --arm {plan[k].gcs_arguments()})" for k in fly)
+        raise LqigdgError(f"identify: not identified: {', '.join(missing)} (relative standard error above "
+                          f"{MAX_RELATIVE_SE:.0%}); nothing written. Fly {how}, or pass --partial to keep their "
+                          "start values")  # fmt: skip
+    out = write_identified_spec(args.config, fit, logs, args.output)
+    if args.plots:
+        for p in plot_fits(spec, fit, logs, args.plots):
+            print(f"plot {p}")
     print(f"wrote {out}")
     return EXIT_OK
 
@@ -225,7 +257,9 @@ def register(sub):
     scenarios = ("all", *SCENARIOS)
     s = sub.add_parser("sitl", help="fly the paper's scenarios: generated firmware against the nonlinear rig")
     s.add_argument("config", help="rig spec (TOML) with a [codegen] table")
-    s.add_argument("--scenario", default="all", choices=scenarios)
+    s.add_argument("--scenario", default="all", choices=(*scenarios, "identify"),
+                   help="a paper scenario, all of them, or identify: fly the identification plan and write "
+                   "its tlogs into --out")  # fmt: skip
     s.add_argument("--numeric", choices=("fixed", "float"), default="fixed")
     s.add_argument("--transport", choices=("mavlink", "inprocess"), default="mavlink",
                    help="firmware process in MAVLink lockstep (default), or the core called in-process")  # fmt: skip
@@ -235,7 +269,7 @@ def register(sub):
                    help="no scenario: fly in real time for a ground station (lqigdg gcs) to command; "
                         "SIGTERM ends the flight early")  # fmt: skip
     s.add_argument("--gcs", default="127.0.0.1:14550", help="with --live: where the firmware sends its telemetry")
-    s.add_argument("--seed", type=int, default=1, help="with --live: the plant's noise seed")
+    s.add_argument("--seed", type=int, default=1, help="with --live or --scenario identify: the plant's noise seed")
     s.add_argument("--build", default=None, metavar="DIR",
                    help="only build the POSIX SITL firmware into DIR; print how to run it")  # fmt: skip
     add_signing_arguments(s)
@@ -256,12 +290,17 @@ def register(sub):
     h.add_argument("--budget", action="store_true", help="print the serial budget and exit")
     add_signing_arguments(h)
     h.set_defaults(func=_cmd_hil)
-    i = sub.add_parser("identify", help="identify rho from logged runs (staged trust-region reflective LSQ)")
+    i = sub.add_parser("identify", help="identify rho and the rotor time constant from logged runs "
+                       "(linear output-error least squares, cluster-robust error bars)")  # fmt: skip
     i.add_argument(
         "logs", nargs="+", help="tlogs (HIGHRES_IMU + ACTUATOR_OUTPUT_STATUS) or CSV logs (t, cmd1..4, p, q, r)"
     )
     i.add_argument("--config", required=True, help="rig spec the logs were flown with")
-    i.add_argument("--start", default=None, help="spec whose [rho] starts the fit (default: --config's)")
+    i.add_argument("--start", default=None,
+                   help="spec whose [rho] is kept where the logs identify nothing (default: --config's)")  # fmt: skip
+    i.add_argument("--partial", action="store_true",
+                   help="write the spec even if some parameters are not identified (kept at --start)")  # fmt: skip
+    i.add_argument("--fixed-tau", action="store_true", help="take the rotor time constant from --config, do not fit it")
     i.add_argument("-o", "--output", required=True, help="identified rig spec to write")
     i.add_argument("--plots", default=None, help="directory for measured-against-simulated plots per log")
     i.set_defaults(func=_cmd_identify)

@@ -165,6 +165,9 @@ def test_a_log_path_is_read_never_run(tmp_path, name):
         (["gcs", "--no-web", "--out", "no.such.host.invalid:14551", "--duration", "1"], "no IPv4 address"),
         (["gcs", "--replay", "x.tlog", "--out", "127.0.0.1:14551"], "a replay has none"),
         (["gcs", "--calibrate", "gyro"], "headless options"),
+        (["gcs", "--no-web", "--stream", "NO_SUCH_MESSAGE=5", "--duration", "1"], "--stream wants MESSAGE=HZ"),
+        (["gcs", "--no-web", "--stream", "HIGHRES_IMU=0", "--duration", "1"], "--stream wants MESSAGE=HZ"),
+        (["gcs", "--replay", "x.tlog", "--stream", "HIGHRES_IMU=250"], "a replay has none"),
         (["sitl", "configs/default.toml", "--build", "out/x", "--live", "5"], "only builds"),
     ],
 )

@@ -189,6 +189,18 @@ def test_unwritable_tlog_is_reported(tmp_path):
         Link(f"udpin:127.0.0.1:{_port()}", tlog=target)
 
 
+def test_a_new_recording_never_goes_into_an_old_tlog(tmp_path):
+    old = tmp_path / "run.tlog"
+    old.write_bytes(b"an earlier flight")
+    with pytest.raises(OSError, match="already holds a recording"):
+        Link(f"udpin:127.0.0.1:{_port()}", tlog=old)
+    assert old.read_bytes() == b"an earlier flight"
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
+                        f"udpin:127.0.0.1:{_port()}", "--log", str(old), "--duration", "1"],
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and "already holds a recording" in r.stderr and r.stderr.count("\n") == 1
+
+
 def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, tmp_path):
     """An operator's session: `lqigdg gcs --no-web --log --profile step --arm` against the firmware
     while the simulator flies in real time; the attitude follows the commanded step."""

@@ -1,158 +1,232 @@
-"""Identification: synthetic SITL logs with the paper's identified ρ as truth, plus bad logs."""
+"""Identification against a known truth (the paper's identified ρ on the default rig): unbiased
+without noise, error bars that cover the truth with it, refusals where the data cannot tell,
+the documented recording path end to end, and bad logs."""
 
 import struct
 import subprocess
 import sys
-import tomllib
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from codegen.spec import load_spec, parse_spec
+from codegen.spec import RHO_NAMES, load_spec
 from groundstation.profiles import make_profile
-from hil.identify import IdentificationError, identify, load_csv
-from hil.sim.inprocess import build_core, run
-from hil.sim.plant import PlantOptions
+from hil.identify import IdentificationError, identify, load_csv, load_log, load_tlog
 
 from conftest import CONFIGS
-
-
-def truth_spec():
-    text = (CONFIGS / "paper_identified.toml").read_text()
-    d = (CONFIGS / "default.toml").read_text()
-    return parse_spec(tomllib.loads(text[: text.index("[control]")] + d[d.index("[control]") :]), "truth.toml")
+from identify_data import fly_plan, truth_spec
 
 
 @pytest.fixture(scope="module")
-def experiments(tmp_path_factory):
-    """Four 15 s closed-loop experiments with chirp set-points (the recommended plan)."""
+def clean_logs(tmp_path_factory):
+    """The plan without sensor noise or gyro bias (quantisation kept)."""
+    spec = truth_spec(gyro_bias=False)
+    return spec, fly_plan(spec, tmp_path_factory.mktemp("clean"), 10, noise=False)
+
+
+@pytest.fixture(scope="module")
+def noisy_runs(tmp_path_factory):
+    """The plan with the declared sensor noise and gyro bias, three seeds."""
     spec = truth_spec()
-    core = build_core(spec)
-    d = tmp_path_factory.mktemp("logs")
-    deg = np.deg2rad
-    plans = [
-        make_profile("chirp", axes="roll", amplitude_deg=15, freq=0.3, duration=15),
-        make_profile("chirp", axes="pitch", amplitude_deg=15, freq=0.3, duration=15),
-        make_profile("chirp", axes="yaw", amplitude_deg=30, freq=0.3, duration=15),
-        lambda t: np.array(
-            [
-                deg(15) * np.sin(2 * np.pi * 0.3 * t),
-                deg(15) * np.sin(2 * np.pi * 0.45 * t),
-                deg(30) * np.sin(2 * np.pi * 0.2 * t),
-            ]
-        ),
-    ]
-    paths = []
-    for i, prof in enumerate(plans):
-        tr = run(spec, core, 15.0, prof, PlantOptions(seed=10 + i))
-        paths.append(tr.write_log(d / f"exp{i}.csv"))
-    return spec, paths
+    return spec, [fly_plan(spec, tmp_path_factory.mktemp(f"noisy{k}"), 100 + 10 * k) for k in range(3)]
 
 
-def test_recovers_every_parameter_from_the_nominal_start(experiments):
-    spec, paths = experiments
-    res = identify(spec, [load_csv(p) for p in paths], start=load_spec(CONFIGS / "paper.toml").rho)
-    for name, true in spec.rho.items():
-        assert res["rho"][name] == pytest.approx(true, rel=0.05), name  # within 5 %
-    gains = ("alpha3", "beta3", "gamma2")
-    for name in gains:
-        assert res["rho"][name] == pytest.approx(spec.rho[name], rel=0.01), name  # input gains within 1 %
-    for name, v in res["rho"].items():  # every parameter identified, with a small standard error
-        assert res["stderr"][name] < 0.1 * abs(v), name
+def test_without_noise_every_parameter_is_within_a_tenth_of_a_percent(clean_logs):
+    spec, logs = clean_logs
+    fit = identify(spec, logs, start=load_spec(CONFIGS / "paper.toml").rho)
+    for n in RHO_NAMES:
+        assert fit.rho[n] == pytest.approx(spec.rho[n], rel=1e-3), n
+        assert fit.identified[n]
+    assert fit.tau == pytest.approx(spec.rotor.time_constant, rel=1e-3)
 
 
-def test_a_single_channel_experiment_reports_what_it_cannot_identify(experiments):
-    spec, paths = experiments
-    res = identify(spec, [load_csv(paths[0])], start=load_spec(CONFIGS / "paper.toml").rho)
-    assert res["rho"]["alpha3"] == pytest.approx(spec.rho["alpha3"], rel=0.02)
-    assert res["warnings"], "a roll-only experiment must warn about the other channels"
+def test_with_noise_the_reported_errors_cover_the_truth(noisy_runs):
+    """Three seeds (benchmarks/bench_identify.py runs eight): the truth within 3 reported standard
+    errors for every parameter, and the errors neither far too small nor inflated."""
+    spec, runs = noisy_runs
+    z = []
+    for logs in runs:
+        fit = identify(spec, logs)
+        assert all(fit.identified.values())
+        z.append([abs(fit.rho[n] - spec.rho[n]) / fit.stderr[n] for n in RHO_NAMES])
+        # estimated too: roll and pitch rate biases (the yaw rate's enters only the small inertial couplings)
+        np.testing.assert_allclose(np.median(fit.gyro_bias, axis=0)[:2], spec.sensors.gyro.bias[:2], atol=2e-3)
+    z = np.array(z)
+    assert np.all(z < 3.0), z
+    assert 0.3 < np.median(z) < 1.5, z  # honest normal errors give a median of 0.67
 
 
-def _write(tmp_path, text, name="bad.csv"):
-    p = tmp_path / name
-    p.write_text(text)
-    return p
+def test_a_wrong_rotor_time_constant_is_found_not_absorbed(tmp_path):
+    rig = truth_spec(tau=0.07)  # the rig's rotors; the spec says 0.05 s
+    logs = fly_plan(rig, tmp_path, 7)
+    fit = identify(truth_spec(), logs)
+    assert abs(fit.tau - 0.07) < 3 * fit.tau_stderr + 1e-4
+    for n in RHO_NAMES:
+        assert abs(fit.rho[n] - rig.rho[n]) < 3 * fit.stderr[n] + 1e-12, n
 
 
-def test_bad_logs_get_clear_errors(tmp_path, experiments):
-    spec, _paths = experiments
-    header = "t,cmd1,cmd2,cmd3,cmd4,p,q,r\n"
-    with pytest.raises(IdentificationError, match="missing columns"):
-        load_csv(_write(tmp_path, "t,cmd1\n0,0\n"))
-    with pytest.raises(IdentificationError, match="too short"):
-        load_csv(_write(tmp_path, header + "".join(f"{k * 0.004},0.3,0.3,0.3,0.3,0,0,0\n" for k in range(100))))
-    rows = [f"{k * 0.004},0.3,0.3,0.3,0.3,0,0,0\n" for k in range(1000)]
-    rows[500] = "2.0,0.3,nan,0.3,0.3,0,0,0\n"
-    with pytest.raises(IdentificationError, match="NaN or Inf at line 502"):
-        load_csv(_write(tmp_path, header + "".join(rows)))
-    hover = load_csv(_write(tmp_path, header + "".join(f"{k * 0.004},0.3,0.3,0.3,0.3,0,0,0\n" for k in range(1000))))
-    with pytest.raises(IdentificationError, match="no log excites"):
-        identify(spec, [hover])
-    with pytest.raises(IdentificationError, match="cannot read"):
-        load_csv(tmp_path / "absent.csv")
+@pytest.mark.parametrize("case", ["noise", "rotor range"])
+def test_a_model_or_noise_the_spec_does_not_describe_is_flagged(tmp_path, case):
+    """The residual check: 10x the declared gyro noise, or Ω_max 10 % above the spec's."""
+    spec = truth_spec()
+    if case == "noise":
+        rig = truth_spec(noise_scale=10.0)
+    else:
+        rig = replace(spec, rotor=replace(spec.rotor, omega_max=1.1 * spec.rotor.omega_max))
+    fit = identify(spec, fly_plan(rig, tmp_path, 100))
+    flagged = [w for w in fit.warnings if "the declared gyro noise" in w]
+    assert flagged
+    assert max(fit.residual_ratio.values()) > (5.0 if case == "noise" else 2.0)
+    clean = identify(spec, fly_plan(spec, tmp_path, 100))
+    assert max(clean.residual_ratio.values()) < 1.1 and not any("gyro noise" in w for w in clean.warnings)
 
 
-def test_identify_cli_writes_a_loadable_identified_spec(experiments, tmp_path):
-    spec, paths = experiments
+def test_a_hover_log_is_refused_naming_what_to_fly(tmp_path):
+    from hil.identify.plan import PLAN
+
+    rig = truth_spec()
+    (log,) = fly_plan(rig, tmp_path, 7, plan=[replace(PLAN[0], amplitude_deg=0.0)])
+    fit = identify(rig, [log])
+    assert set(fit.not_identified) >= {"alpha1", "alpha2", "beta1", "beta2", "gamma1"}
+    for n in RHO_NAMES:  # what is still called identified is within its error bar
+        if fit.identified[n]:
+            assert abs(fit.rho[n] - rig.rho[n]) < 3 * fit.stderr[n], n
     cfg = tmp_path / "truth.toml"
-    text = (CONFIGS / "paper_identified.toml").read_text()
-    d = (CONFIGS / "default.toml").read_text()
+    text, d = (CONFIGS / "paper_identified.toml").read_text(), (CONFIGS / "default.toml").read_text()
     cfg.write_text(text[: text.index("[control]")] + d[d.index("[control]") :])
     out = tmp_path / "rig_id.toml"
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", *map(str, paths), "--config", str(cfg),
-                        "--start", str(CONFIGS / "paper.toml"), "-o", str(out)],
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", log.path, "--config", str(cfg), "-o",
+                        str(out)], capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 2 and not out.exists()
+    last = r.stderr.strip().splitlines()[-1]
+    assert "not identified: alpha1, alpha2, beta1, beta2, gamma1" in last and "experiment 4" in last
+    assert "--profile multisine --axes all" in last
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", log.path, "--config", str(cfg), "-o",
+                        str(out), "--partial"], capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0 and "not identified here: the start value" in out.read_text()
+
+
+def test_a_log_not_at_the_control_rate_is_refused(clean_logs):
+    spec, logs = clean_logs
+    slow = [replace(lg, t=lg.t[::25], cmd=lg.cmd[::25], rates=lg.rates[::25]) for lg in logs]
+    with pytest.raises(IdentificationError, match="sampled at 10 Hz, the control rate is 250 Hz"):
+        identify(spec, slow)
+
+
+def test_the_documented_path_sitl_plan_then_identify_from_its_tlogs(tmp_path):
+    """``lqigdg sitl --scenario identify`` records the plan through the MAVLink firmware and the
+    ground-station library (streams at the control rate); ``lqigdg identify`` reads the tlogs."""
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(CONFIGS / "default.toml"), "--scenario",
+                        "identify", "--out", str(tmp_path / "logs")],
                        capture_output=True, text=True, timeout=600)  # fmt: skip
     assert r.returncode == 0, r.stderr
+    tlogs = sorted((tmp_path / "logs").glob("exp*.tlog"))
+    assert len(tlogs) == 4 and "--stream HIGHRES_IMU=250 --stream ACTUATOR_OUTPUT_STATUS=250" in r.stdout
+    out = tmp_path / "rig_id.toml"
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", *map(str, tlogs), "--config",
+                        str(CONFIGS / "default.toml"), "-o", str(out)],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "cluster-robust" in r.stdout and "held-out" in r.stdout
+    from codegen.model import RigModel
+
+    truth = RigModel.from_spec(load_spec(CONFIGS / "default.toml")).rho
     got = load_spec(out)
     assert got.model_form == "identified"
-    assert got.rho["alpha3"] == pytest.approx(spec.rho["alpha3"], rel=0.01)
-    body = out.read_text()
-    assert "sha256" in body and "stage alpha3, beta3, gamma2: RSS" in body
-    bad = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", "x.tlog", "--config", str(cfg), "-o",
-                          str(tmp_path / "o.toml")], capture_output=True, text=True)  # fmt: skip
-    assert bad.returncode == 2 and "x.tlog: cannot read" in bad.stderr
+    for line in r.stdout.splitlines():
+        name = line.split(" ")[0]
+        if name in truth:
+            se = float(line.split("± ")[1].split(" ")[0])
+            assert abs(got.rho[name] - truth[name]) < 3 * se, line
 
 
-def test_fit_plots_are_written(experiments, tmp_path):
-    from hil.identify import plot_fits
-
-    spec, paths = experiments
-    logs = [load_csv(paths[0])]
-    res = identify(spec, logs, start=load_spec(CONFIGS / "paper.toml").rho)
-    (png,) = plot_fits(spec, res, logs, tmp_path)
-    assert png.stat().st_size > 20000
-
-
-def test_prbs_profile_is_binary_and_deterministic():
-    a = make_profile("prbs", axes="pitch", amplitude_deg=5, freq=2.0, duration=10)
-    b = make_profile("prbs", axes="pitch", amplitude_deg=5, freq=2.0, duration=10)
-    vals = {round(float(np.rad2deg(a(t)[1])), 9) for t in np.arange(0, 10, 0.01)}
-    assert vals == {5.0, -5.0}
-    assert all(np.array_equal(a(t), b(t)) for t in np.arange(0, 10, 0.1))
-
-
-def test_identifies_from_a_ground_station_tlog(tmp_path):
-    """A SITL run recorded by the ground-station library, streams at the control rate."""
+def test_a_tlog_whose_streams_changed_uses_its_steady_part_and_says_so(tmp_path):
     from pymavlink.dialects.v20 import common as mav
 
     from groundstation import commands
     from hil.build import build_firmware
-    from hil.identify import load_tlog
     from hil.sim.lockstep import MavlinkSitl
+    from hil.sim.plant import Plant, PlantOptions
 
     spec = truth_spec()
     exe = build_firmware(spec, tmp_path / "fw")
     tlog = tmp_path / "roll.tlog"
-    us = round(spec.control.Ts * 1e6)
+    prof = make_profile("chirp", axes="roll", amplitude_deg=15, freq=0.3, duration=8)
+    plant = Plant(spec, PlantOptions(seed=21))
     with MavlinkSitl(exe, tlog=tlog) as sim:
-        for msg_id in (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS):
-            commands.set_message_interval(sim.link, msg_id, us)
-        prof = make_profile("chirp", axes="roll", amplitude_deg=15, freq=0.3, duration=8)
-        sim.run(spec, 8.0, prof, PlantOptions(seed=21), (0,) * 6)
+        sim.arm(True)
+        for k in range(round(8.0 / spec.control.Ts)):  # 2 s at the default rates, then 6 s at the control rate
+            if k == round(2.0 / spec.control.Ts):
+                for msg_id in (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS):
+                    commands.set_message_interval(sim.link, msg_id, round(spec.control.Ts * 1e6))
+            if k % 250 == 0:
+                sim.gcs_heartbeat()
+            sim.set_attitude(*prof(plant.t))
+            plant.step(sim._exchange(plant))
     log = load_tlog(tlog)
-    assert len(log.t) > 1900 and np.allclose(np.diff(log.t), spec.control.Ts)
-    res = identify(spec, [log], start=load_spec(CONFIGS / "paper.toml").rho)
-    assert res["rho"]["alpha3"] == pytest.approx(spec.rho["alpha3"], rel=0.02)
+    assert np.allclose(np.diff(log.t), spec.control.Ts) and len(log.t) > 1400
+    assert any("the longest stretch at one rate (250 Hz)" in n for n in log.notes)
+    fit = identify(spec, [log], start=load_spec(CONFIGS / "paper.toml").rho)
+    assert abs(fit.rho["alpha3"] - spec.rho["alpha3"]) < 3 * fit.stderr["alpha3"]
+    assert any("longest stretch" in w for w in fit.warnings)  # said again with the result
+    truncated = tmp_path / "cut.TLOG"  # a recording cut mid-packet, upper-case extension
+    truncated.write_bytes(tlog.read_bytes()[:-7])
+    cut = load_log(truncated)
+    assert any("truncated packet" in n for n in cut.notes) and len(cut.t) > 1400
+
+
+def _write(tmp_path, data, name="bad.csv"):
+    p = tmp_path / name
+    p.write_bytes(data if isinstance(data, bytes) else data.encode())
+    return p
+
+
+HEADER = "t,cmd1,cmd2,cmd3,cmd4,p,q,r\n"
+ROWS = [f"{k * 0.004:.3f},0.3,0.3,0.3,0.3,0,0,0\n" for k in range(1000)]
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("t,cmd1\n0,0\n", "missing columns"),
+        (HEADER + "".join(ROWS[:100]), "too short"),
+        (HEADER + "".join(ROWS[:500]) + "2.0,0.3,nan,0.3,0.3,0,0,0\n" + "".join(ROWS[501:]), "line 502: NaN or Inf"),
+        (HEADER + "".join(ROWS[:300]) + "1.2,0.3,0.3\n" + "".join(ROWS[301:]), "line 302: 3 values, the header has 8"),
+        (
+            HEADER.encode() + b"".join(r.encode() for r in ROWS[:10]) + b"0.04,0.3,\xff,0.3,0.3,0,0,0\n",
+            "line 12: not UTF-8",
+        ),
+        (HEADER + "".join(ROWS[:10]) + "0.04,30,30,30,30,0,0,0\n" + "".join(ROWS[11:]), "line 12: rotor command 30"),
+        (HEADER + "".join(ROWS[:10]) + "0.04,0.3,x,0.3,0.3,0,0,0\n", "line 12: a value is not a number"),
+    ],
+    ids=["columns", "short", "nan", "short-row", "utf8", "percent", "text"],
+)
+def test_bad_csv_logs_name_the_file_and_line(tmp_path, content, message):
+    with pytest.raises(IdentificationError, match=message):
+        load_csv(_write(tmp_path, content))
+
+
+def test_a_csv_with_a_byte_order_mark_and_odd_extensions(tmp_path):
+    p = _write(tmp_path, "\ufeff" + HEADER + "".join(ROWS), name="log.CSV")
+    assert len(load_log(p).t) == 1000  # the BOM is not part of the first column's name
+    with pytest.raises(IdentificationError, match=r"notes\.txt: not a log"):
+        load_log(_write(tmp_path, HEADER, name="notes.txt"))
+
+
+def test_the_identify_command_refuses_bad_input_in_one_line(tmp_path):
+    bad = _write(tmp_path, HEADER + "".join(ROWS[:10]) + "0.04,30,30,30,30,0,0,0\n" + "".join(ROWS[11:]))
+    for args, message in [([str(bad)], "outside 0..1"), (["x.tlog"], "x.tlog: cannot read")]:
+        r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", *args, "--config",
+                            str(CONFIGS / "default.toml"), "-o", str(tmp_path / "o.toml")],
+                           capture_output=True, text=True, timeout=120)  # fmt: skip
+        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.count("\n") == 1
+
+
+def test_tlogs_without_the_streams_or_empty_are_refused(tmp_path):
+    from pymavlink.dialects.v20 import common as mav
+
     beats = tmp_path / "heartbeats.tlog"  # a telemetry log, but not of an identification flight
     hb = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav.MAVLink(None, srcSystem=1, srcComponent=1))
     beats.write_bytes(b"".join(struct.pack(">Q", 10**6 * k) + hb for k in range(5)))
@@ -162,3 +236,24 @@ def test_identifies_from_a_ground_station_tlog(tmp_path):
     empty.write_bytes(b"")
     with pytest.raises(IdentificationError, match=r"empty\.tlog: empty"):
         load_tlog(empty)
+
+
+def test_fit_plots_are_written(clean_logs, tmp_path):
+    from hil.identify import plot_fits
+
+    spec, logs = clean_logs
+    fit = identify(spec, logs)
+    pngs = plot_fits(spec, fit, logs[:1], tmp_path)
+    assert len(pngs) == 1 and pngs[0].stat().st_size > 20000
+
+
+def test_profiles_prbs_is_binary_and_multisine_moves_every_axis_at_its_own_frequency():
+    a = make_profile("prbs", axes="pitch", amplitude_deg=5, freq=2.0, duration=10)
+    vals = {round(float(np.rad2deg(a(t)[1])), 9) for t in np.arange(0, 10, 0.01)}
+    assert vals == {5.0, -5.0}
+    m = make_profile("multisine", axes="all", amplitude_deg=15, freq=0.3, duration=15)
+    t = np.arange(0, 60, 0.004)
+    x = np.array([m(tt) for tt in t])
+    peaks = [np.fft.rfftfreq(len(t), 0.004)[np.argmax(np.abs(np.fft.rfft(x[:, i])))] for i in range(3)]
+    np.testing.assert_allclose(peaks, [0.3, 0.45, 0.2], atol=0.02)
+    np.testing.assert_allclose(np.degrees(np.abs(x).max(axis=0)), [15, 15, 30], rtol=1e-3)

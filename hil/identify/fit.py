@@ -1,335 +1,321 @@
-"""System identification of ρ from logged runs (section 3.6): staged trust-region reflective LSQ.
+"""Identification of ρ, the rotor time constant and the gyro biases from logged runs, with
+error bars that hold (docs/identification.md).
 
-Each log gives rotor commands and gyro rates at a fixed rate. Rotor speeds are rebuilt from
-the commands through the spec's first-order motor lag. Each channel's rate is simulated with
-the shared model's equations (:meth:`codegen.model.RigModel._rates_dot`), the other two rates
-taken from the log (output error per channel, so stages decouple). The residual is simulated
-minus measured rate. Stages follow the paper:
-
-1. α3, β3, γ2 — each channel's input gain;
-2. α2, β2 — the gyroscopic roll-pitch coupling through Ω_r;
-3. α1, β1, γ1 — the inertial coupling;
-
-each with the earlier stages' estimates held, then (beyond the paper) a joint refinement of
-all excited parameters from the staged estimate: the staged fits are biased where a stage's
-parameters absorb the effect of a later stage's still-nominal ones (the gyroscopic and
-inertial couplings both act on the cross-axis rates). ``scipy.optimize.least_squares(method="trf")``
-with bounds (positive input gains). Standard errors and correlations come from the
-Jacobian at the solution. A parameter is flagged poorly identified when its relative
-standard error exceeds 10 % or it correlates above 0.95 with another.
-
-CSV columns (header row, SI units): ``t`` (s), ``cmd1..cmd4`` (rotor commands 0..1 over
-[Ω_min, Ω_max]), ``p, q, r`` (gyro, rad/s).
+1. Output error per channel, the other two rates taken from the log, is linear in ρ
+   (:mod:`hil.identify.regressors`): the eight parameters come from one linear least-squares
+   solve per channel. No starting point, no stages, no local minima.
+2. The output error restarts every :data:`SEGMENT_SECONDS` with a free initial rate (multiple
+   shooting). The gyro noise that the regressors integrate then stays a short random walk.
+3. The rotor time constant τ and a constant gyro bias per log and axis enter non-linearly. They
+   are fitted by variable projection: ``least_squares`` over them, with ρ solved linearly inside.
+   So neither a wrong τ in the spec nor an uncalibrated gyro biases ρ.
+4. Uncertainty: a cluster-robust sandwich ``B⁻¹ S B⁻¹`` over the segments, on the joint Jacobian of
+   ρ, τ and the biases. It holds for any correlation of the residuals inside a segment.
+5. Identifiability is judged from that covariance. A parameter whose relative standard error
+   exceeds :data:`MAX_RELATIVE_SE` is not identified. Correlations above 0.95 are reported.
+6. Model errors surface twice. The residual check: with the right model, each segment's residual
+   is the gyro's white noise, so its RMS over the spec's gyro noise is about 1; above
+   :data:`MAX_RESIDUAL_RATIO` the model (rotor range, friction) or the declared noise is wrong.
+   The held-out check: the first 70 % of every log is fitted and the last 30 % of each predicted,
+   with MATLAB ``compare``'s fit %, ``100 (1 - ‖y - ŷ‖ / ‖y - ȳ‖)``.
 """
 
-import csv
-import hashlib
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from codegen.errors import LqigdgError
 from codegen.model import RigModel
 from codegen.spec import RHO_NAMES
 
-__all__ = ["IdentificationError", "Log", "identify", "load_csv", "load_tlog", "plot_fits", "write_identified_spec"]
+from .logs import IdentificationError
+from .regressors import CHANNEL_PARAMS, channel_regressors
 
-COLUMNS = ("t", "cmd1", "cmd2", "cmd3", "cmd4", "p", "q", "r")
-STAGES = (("alpha3", "beta3", "gamma2"), ("alpha2", "beta2"), ("alpha1", "beta1", "gamma1"))
-CHANNEL_OF = {"alpha": 0, "beta": 1, "gamma": 2}
-MIN_SECONDS = 2.0
+__all__ = ["EXPERIMENT_FOR", "MAX_RELATIVE_SE", "Fit", "identify", "predict"]
 
-
-class IdentificationError(LqigdgError):
-    """A log that cannot be used, or a fit that cannot be made."""
-
-
-@dataclass
-class Log:
-    """One experiment: commands and gyro rates on a uniform time grid."""
-
-    path: str
-    t: np.ndarray
-    cmd: np.ndarray  #: (n, 4), 0..1
-    rates: np.ndarray  #: (n, 3), rad/s
-    sha256: str = ""
-
-
-def load_csv(path):
-    """Read and check one CSV log.
-
-    Raises
-    ------
-    IdentificationError
-        Naming the file and what is wrong: missing columns, NaNs, too short, irregular time.
-    """
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as e:
-        raise IdentificationError(f"{p}: cannot read: {e.strerror}") from None
-    rows = list(csv.DictReader(raw.decode("utf-8").splitlines()))
-    if not rows:
-        raise IdentificationError(f"{p}: no data rows")
-    missing = [c for c in COLUMNS if c not in rows[0]]
-    if missing:
-        raise IdentificationError(f"{p}: missing columns {missing} (need {', '.join(COLUMNS)})")
-    try:
-        a = np.array([[float(r[c]) for c in COLUMNS] for r in rows])
-    except ValueError:
-        raise IdentificationError(f"{p}: a value is not a number") from None
-    if not np.all(np.isfinite(a)):
-        row = int(np.nonzero(~np.all(np.isfinite(a), axis=1))[0][0]) + 2
-        raise IdentificationError(f"{p}: NaN or Inf at line {row}")
-    t = a[:, 0]
-    if t[-1] - t[0] < MIN_SECONDS:
-        raise IdentificationError(f"{p}: too short ({t[-1] - t[0]:.2f} s < {MIN_SECONDS} s)")
-    dt = np.diff(t)
-    if np.any(dt <= 0) or np.ptp(dt) > 1e-6 * max(dt.mean(), 1e-9) + 1e-9:
-        raise IdentificationError(f"{p}: time must increase on a uniform grid")
-    return Log(str(p), t, a[:, 1:5], a[:, 5:8], hashlib.sha256(raw).hexdigest())
-
-
-def load_tlog(path):
-    """A log from a ground-station tlog: HIGHRES_IMU gyro and ACTUATOR_OUTPUT_STATUS commands,
-    paired on the firmware's ``time_usec`` (stream both at the control rate to identify).
-
-    Raises
-    ------
-    IdentificationError
-        Naming the file: unreadable, or without both message types at one rate.
-    """
-    from groundstation.tlog import TlogError, open_tlog
-
-    p = Path(path)
-    try:
-        log = open_tlog(p)
-        raw = p.read_bytes()
-    except TlogError as e:
-        raise IdentificationError(str(e)) from None
-    except OSError as e:
-        raise IdentificationError(f"{p}: cannot read: {e.strerror}") from None
-    imu, act = {}, {}
-    while (m := log.recv_match(type=["HIGHRES_IMU", "ACTUATOR_OUTPUT_STATUS"])) is not None:
-        if m.get_type() == "HIGHRES_IMU":
-            imu[m.time_usec] = (m.xgyro, m.ygyro, m.zgyro)
-        else:
-            act[m.time_usec] = tuple(m.actuator[:4])
-    both = sorted(set(imu) & set(act))
-    if len(both) < 2:
-        raise IdentificationError(f"{p}: needs HIGHRES_IMU and ACTUATOR_OUTPUT_STATUS with matching time_usec "
-                                  f"(found {len(imu)} and {len(act)}): set both to the control rate")  # fmt: skip
-    t = np.array(both, dtype=float) * 1e-6
-    if t[-1] - t[0] < MIN_SECONDS:
-        raise IdentificationError(f"{p}: too short ({t[-1] - t[0]:.2f} s < {MIN_SECONDS} s)")
-    dt = np.diff(t)
-    if np.ptp(dt) > 1e-6 + 1e-3 * dt.mean():
-        raise IdentificationError(f"{p}: samples missing (irregular time_usec): stream both at the control rate")
-    return Log(str(p), t, np.array([act[k] for k in both]), np.array([imu[k] for k in both]),
-               hashlib.sha256(raw).hexdigest())  # fmt: skip
-
-
-def _rotor_speeds(model, log):
-    """Ω(t) from the commands through the first-order motor lag (exact for a ZOH input)."""
-    lo, hi, tau = model.omega_min, model.omega_max, model.time_constant
-    cmd = lo + np.clip(log.cmd, 0, 1) * (hi - lo)
-    dt = log.t[1] - log.t[0]
-    a = math.exp(-dt / tau)
-    om = np.empty_like(cmd)
-    om[0] = cmd[0]
-    for k in range(1, len(cmd)):
-        om[k] = a * om[k - 1] + (1 - a) * cmd[k - 1]
-    return om
-
-
-def _simulate_channel(model, log, omega, ch):
-    """Rate of channel ``ch`` simulated from the log's first sample, others from the log (RK2)."""
-    dt = log.t[1] - log.t[0]
-    m = log.rates
-    y = np.empty(len(log.t))
-    y[0] = m[0, ch]
-    for k in range(len(log.t) - 1):
-        o = omega[k]
-        ux, uy, uz = model._moments(o[0], o[1], o[2], o[3])
-        wr = -o[0] + o[1] - o[2] + o[3]
-
-        def f(v, k=k, ux=ux, uy=uy, uz=uz, wr=wr):
-            p, q, r = m[k]
-            p, q, r = (v if ch == 0 else p), (v if ch == 1 else q), (v if ch == 2 else r)
-            return model._rates_dot(p, q, r, ux, uy, uz, wr)[ch]
-
-        k1 = f(y[k])
-        y[k + 1] = y[k] + dt * f(y[k] + 0.5 * dt * k1)
-    return y
+MAX_RELATIVE_SE = 0.10  #: above this relative standard error a parameter counts as not identified
+MAX_CORRELATION = 0.95
+SETTLE_TAUS = 5.0  #: each log's first 5 τ are skipped: the rotor speeds there rest on a guess
+ESTIMATION_SHARE = 0.7  #: the held-out check fits this share of each log and predicts the rest
+EXCITED_NOISE_RATIO = 20.0  #: an axis counts as excited in a log when its rate's spread is 20 gyro noise sigmas
+MAX_RESIDUAL_RATIO = 1.25  #: residual RMS over the declared gyro noise above which the model does not fit
+HELD_OUT_DROP = 5.0  #: fit % points the held-out prediction may lose against the full fit
+CHANNELS = ("roll", "pitch", "yaw")
+#: the experiment of docs/identification.md's plan that excites each parameter best
+EXPERIMENT_FOR = {"alpha3": 1, "beta3": 2, "gamma2": 3, "alpha1": 4, "beta1": 4, "gamma1": 4, "alpha2": 4, "beta2": 4}
+SEGMENT_SECONDS = 1.0  #: output error restarts (a free initial rate) every this many seconds
+SE_METHOD = f"cluster-robust sandwich over {SEGMENT_SECONDS:g} s segments"
 
 
 @dataclass
-class StageResult:
-    names: tuple
-    values: dict
-    stderr: dict
-    correlation: np.ndarray
-    rss_before: float
-    rss_after: float
-    warnings: list = field(default_factory=list)
+class Fit:
+    """The result of :func:`identify`."""
+
+    rho: dict  #: name -> value (start value where not identified)
+    stderr: dict  #: name -> standard error (HAC)
+    white_stderr: dict  #: name -> the standard error white residuals would give (for comparison)
+    tau: float  #: rotor time constant, s
+    tau_stderr: float
+    identified: dict  #: name -> bool
+    correlation: np.ndarray  #: over RHO_NAMES + ("tau",)
+    fit_percent: dict  #: (log path, channel) -> estimation fit %
+    validation_percent: dict  #: (log path, channel) -> fit % of its last 30 %, predicted from the first 70 % of all
+    residual_ratio: dict  #: (log path, channel) -> residual RMS / the spec's gyro noise (about 1 if the model fits)
+    warnings: list
+    start: dict
+    rss: float
+    segments: int  #: the clusters of the covariance (SEGMENT_SECONDS each)
+    gyro_bias: np.ndarray  #: (logs, 3) rad/s, estimated
+
+    @property
+    def not_identified(self):
+        return [n for n in RHO_NAMES if not self.identified[n]]
 
 
-def _fit(model, logs, omegas, names):
-    chans = sorted({CHANNEL_OF[n.rstrip("0123")] for n in names})
-    x0 = np.array([getattr(model, n) for n in names])
-    scale = np.abs(x0) + 1e-12
+def _check_rates(spec, logs):
+    Ts = spec.control.Ts
+    for lg in logs:
+        h = lg.period
+        if abs(h - Ts) > 1e-3 * Ts:
+            raise IdentificationError(f"{lg.path}: sampled at {1 / h:.4g} Hz, the control rate is {1 / Ts:.4g} Hz: "
+                                      "the fit integrates between samples, so log at the control rate (lqigdg gcs "
+                                      "--stream HIGHRES_IMU=RATE --stream ACTUATOR_OUTPUT_STATUS=RATE)")  # fmt: skip
 
-    def residual(z):
-        mdl = replace(model, **{n: float(v) for n, v in zip(names, z * scale, strict=True)})
-        res = []
-        for lg, om in zip(logs, omegas, strict=True):
-            for ch in chans:
-                res.append(_simulate_channel(mdl, lg, om, ch) - lg.rates[:, ch])
-        return np.concatenate(res)
 
-    lower = np.array([0.0 if n in ("alpha3", "beta3", "gamma2") else -np.inf for n in names])
-    lower = np.where(np.isfinite(lower), lower / scale, lower)
-    r0 = residual(np.ones(len(names)))
-    sol = least_squares(residual, np.ones(len(names)), method="trf", bounds=(lower, np.inf), x_scale="jac")
-    z = sol.x
-    J = sol.jac * scale[None, :] ** -1  # d r / d θ in parameter units
-    n, k = len(sol.fun), len(names)
-    sigma2 = float(sol.fun @ sol.fun) / max(n - k, 1)
+class _Problem:
+    """The stacked regression of every log and channel at one τ and one gyro bias per log."""
+
+    def __init__(self, model, logs, tau, biases=None, skip=None):
+        self.model, self.logs, self.tau = model, logs, tau
+        self.biases = np.zeros((len(logs), 3)) if biases is None else np.asarray(biases, dtype=float)
+        self.rows = []  # per log: per channel (y, Φ cumulative, nuisance columns)
+        self.skip = skip = skip or max(1, math.ceil(SETTLE_TAUS * tau / logs[0].period))
+        for lg, b in zip(logs, self.biases, strict=True):
+            lg = replace(lg, rates=lg.rates - b)  # the true rates, if b is the gyro's bias
+            regs = channel_regressors(lg, model.omega_min, model.omega_max, tau)
+            k0 = min(skip, len(lg.t) // 2)
+            per = []
+            for ch in range(3):
+                phi = np.vstack([np.zeros((1, regs[ch].shape[1])), np.cumsum(regs[ch][k0:], axis=0)])
+                t = lg.t[k0:] - lg.t[k0]
+                per.append((lg.rates[k0:, ch], phi, np.column_stack([np.ones_like(t), t])))
+            self.rows.append(per)
+
+    def design(self, ch):
+        """``(y, X, segment)`` of channel ``ch``, every log stacked; ``y`` and ``X`` (the ρ columns)
+        less their mean over each segment, the segment's free initial rate; ``segment`` numbers them."""
+        ys, xs, gs = [], [], []
+        g0 = 0
+        for per in self.rows:
+            y, phi, nuis = per[ch]
+            seg = (nuis[:, 1] // SEGMENT_SECONDS).astype(int)
+            n_seg = seg[-1] + 1
+            count = np.bincount(seg, minlength=n_seg)[:, None]
+            ym = np.bincount(seg, weights=y, minlength=n_seg) / count[:, 0]
+            pm = np.column_stack([np.bincount(seg, weights=c, minlength=n_seg) for c in phi.T]) / count
+            ys.append(y - ym[seg])
+            xs.append(phi - pm[seg])
+            gs.append(seg + g0)
+            g0 += n_seg
+        return np.concatenate(ys), np.vstack(xs), np.concatenate(gs)
+
+    def solve(self):
+        """Per channel: ``(θ, residuals, X, segment)``; θ the channel's ρ."""
+        out = []
+        for ch in range(3):
+            y, X, seg = self.design(ch)
+            scale = np.linalg.norm(X, axis=0)
+            scale[scale == 0] = 1.0
+            th, *_ = np.linalg.lstsq(X / scale, y, rcond=None)
+            th = th / scale
+            out.append((th, y - X @ th, X, seg))
+        return out
+
+    def residuals(self):
+        return np.concatenate([e for _, e, _, _ in self.solve()])
+
+
+def _nonlinear(model, logs, eta, skip):
+    """The problem at the non-linear parameters ``eta`` = (log τ, the gyro biases of each log)."""
+    return _Problem(model, logs, math.exp(eta[0]), np.reshape(eta[1:], (len(logs), 3)), skip)
+
+
+def _covariance(problem, sols, eta, skip):
+    """Joint covariance of (ρ in RHO_NAMES order, τ, the biases), cluster-robust and white.
+
+    The Jacobian's linear columns are the regressors; the non-linear parameters' (τ, the biases)
+    are central differences of the prediction at fixed θ. The sandwich ``B⁻¹ S B⁻¹`` takes ``S``
+    over segments (``S = G/(G-1) Σ_g s_g s_gᵀ``, ``s_g`` the segment's summed score), which is right
+    whatever the correlation of the residuals inside a segment: the sensor noise that the
+    regressors integrate makes them a random walk there, and it restarts with each segment's
+    free initial rate."""
+    model, logs = problem.model, problem.logs
+    names = [n for ch in range(3) for n in CHANNEL_PARAMS[ch]]
+    p_rho, n_eta = len(names), len(eta)
+    n_par = p_rho + n_eta
+    steps = np.r_[1e-4, np.full(n_eta - 1, 1e-5)]
+    shifted = []
+    for j in range(n_eta):
+        d = np.zeros(n_eta)
+        d[j] = steps[j]
+        shifted.append((_nonlinear(model, logs, eta - d, skip), _nonlinear(model, logs, eta + d, skip)))
+    B = np.zeros((n_par, n_par))
+    n_seg = max(int(sol[3].max()) + 1 for sol in sols)
+    seg_scores = np.zeros((n_seg, n_par))
+    rss = n_obs = 0
+    col0 = 0
+    for ch in range(3):
+        th, e, X, seg = sols[ch]
+        k = len(CHANNEL_PARAMS[ch])
+        J = np.zeros((len(e), n_par))
+        J[:, col0 : col0 + k] = X
+        for j, (lo, hi) in enumerate(shifted):
+            J[:, p_rho + j] = (hi.design(ch)[1] - lo.design(ch)[1]) @ th / (2 * steps[j])
+        B += J.T @ J
+        np.add.at(seg_scores, seg, J * e[:, None])
+        rss += float(e @ e)
+        n_obs += len(e)
+        col0 += k
+    S = n_seg / max(n_seg - 1, 1) * seg_scores.T @ seg_scores
     try:
-        cov = sigma2 * np.linalg.inv(J.T @ J)
+        Binv = np.linalg.inv(B)
     except np.linalg.LinAlgError:
-        cov = np.full((k, k), np.inf)
-    se = np.sqrt(np.abs(np.diag(cov)))
-    d = np.sqrt(np.abs(np.diag(cov)))
-    corr = cov / np.outer(d, d) if np.all(d > 0) and np.all(np.isfinite(d)) else np.full((k, k), np.nan)
-    values = {nm: float(v * s) for nm, v, s in zip(names, z, scale, strict=True)}
-    res = StageResult(names, values, {nm: float(e) for nm, e in zip(names, se, strict=True)}, corr,
-                      float(r0 @ r0), float(sol.fun @ sol.fun))  # fmt: skip
-    for i, nm in enumerate(names):
-        rel = se[i] / max(abs(values[nm]), 1e-300)
-        if not np.isfinite(rel) or rel > 0.10:
-            res.warnings.append(f"{nm} is poorly identified (relative standard error {rel:.1%}): excite it more")
-        for j in range(i + 1, k):
-            if abs(corr[i, j]) > 0.95:
-                res.warnings.append(f"{nm} and {names[j]} are correlated ({corr[i, j]:+.3f}): not separable here")
-    return res
+        Binv = np.full_like(B, np.inf)
+    cov = Binv @ S @ Binv
+    white = Binv * rss / max(n_obs - n_par - 3 * n_seg, 1)
+    order = [names.index(n) for n in RHO_NAMES] + list(range(p_rho, n_par))
+    cov, white = cov[np.ix_(order, order)], white[np.ix_(order, order)]
+    tau = math.exp(eta[0])  # τ is searched on a log scale: its standard error in seconds
+    for m in (cov, white):
+        m[p_rho, :] *= tau
+        m[:, p_rho] *= tau
+    return cov, white, n_seg
 
 
-def _excited(logs, omegas, name):
-    """Whether the logs excite ``name``'s regressor at all (independent of ρ)."""
-    ch = CHANNEL_OF[name.rstrip("0123")]
-    om = np.vstack(omegas)
-    rates = np.vstack([lg.rates for lg in logs])
-    w = om**2
-    if name in ("alpha3", "beta3", "gamma2"):
-        reg = [w[:, 1] - w[:, 3], w[:, 0] - w[:, 2], w[:, 0] - w[:, 1] + w[:, 2] - w[:, 3]][ch]
-        return np.std(reg) > 1e-3 * np.mean(w)
-    if name in ("alpha2", "beta2"):
-        wr = -om[:, 0] + om[:, 1] - om[:, 2] + om[:, 3]
-        reg = rates[:, 1 - ch] * wr if ch < 2 else rates[:, 0]
-        return np.std(reg) > 1e-4
-    others = [i for i in range(3) if i != ch]
-    return np.std(rates[:, others[0]] * rates[:, others[1]]) > 1e-5
+def _split(lg, share):
+    """``lg`` cut in two at ``share`` of its samples."""
+    n = int(len(lg.t) * share)
+    return (replace(lg, t=lg.t[:n], cmd=lg.cmd[:n], rates=lg.rates[:n]),
+            replace(lg, t=lg.t[n:], cmd=lg.cmd[n:], rates=lg.rates[n:]))  # fmt: skip
 
 
-def identify(spec, logs, start=None):
-    """Staged identification; returns ``{"rho", "stderr", "stages", "warnings"}``.
+def _fit_percent(y, yhat):
+    den = np.linalg.norm(y - y.mean())
+    return float(100 * (1 - np.linalg.norm(y - yhat) / den)) if den > 0 else float("nan")
 
-    ``start`` is the initial ρ (default: the spec's ``[rho]``, else its inertia form).
+
+def predict(model, log, rho, tau, bias=(0.0, 0.0, 0.0)):
+    """Each channel's rate simulated over ``log`` with ``rho``, ``tau`` and the gyro ``bias``
+    (others from the log), its initial rate and drift fitted as MATLAB's ``compare`` estimates
+    initial conditions; ``(t, y, ŷ)`` with ``y`` and ``ŷ`` of shape (n, 3), from the first sample after
+    the rotor transient."""
+    pr = _Problem(model, [log], tau, [bias])
+    ys, yh = [], []
+    for ch in range(3):
+        y, phi, nuis = pr.rows[0][ch]
+        sim = phi @ np.array([rho[n] for n in CHANNEL_PARAMS[ch]])
+        c, *_ = np.linalg.lstsq(nuis, y - sim, rcond=None)  # the initial rate and the gyro's drift
+        ys.append(y)
+        yh.append(sim + nuis @ c)
+    k0 = len(log.t) - len(ys[0])
+    return log.t[k0:], np.column_stack(ys), np.column_stack(yh)
+
+
+def identify(spec, logs, start=None, *, estimate_tau=True):
+    """Identify ρ (and τ) from ``logs``; returns a :class:`Fit`.
+
+    ``start`` only supplies the values kept for parameters the logs do not identify (default:
+    the spec's ``[rho]``, else its inertia form): the fit itself needs no starting point.
 
     Raises
     ------
     IdentificationError
-        When no log excites a stage's parameters at all.
+        No logs, or a log not at the control rate.
     """
     if not logs:
         raise IdentificationError("no logs given")
+    _check_rates(spec, logs)
     model = RigModel.from_spec(spec)
-    rho0 = start or spec.rho or model.rho
-    model = replace(model, **rho0)
-    omegas = [_rotor_speeds(model, lg) for lg in logs]  # the motor model only: the same for every ρ
-    excited = {n: _excited(logs, omegas, n) for n in RHO_NAMES}
-    stages, unexcited = [], []
-    for names in STAGES:
-        live = tuple(n for n in names if excited[n])
-        if not live:
-            raise IdentificationError(f"no log excites {', '.join(names)}: give an experiment that moves them")
-        unexcited += [f"{n} is not excited by these logs; kept at {getattr(model, n):.6g}" for n in names
-                      if not excited[n]]  # fmt: skip
-        st = _fit(model, logs, omegas, live)
-        model = replace(model, **st.values)
-        stages.append(st)
-    # the joint refinement's standard errors and warnings supersede the stages'
-    st = _fit(model, logs, omegas, tuple(n for names in STAGES for n in names if excited[n]))
-    model = replace(model, **st.values)
-    stages.append(st)
-    return {"rho": {n: float(getattr(model, n)) for n in RHO_NAMES}, "stderr": dict(st.stderr), "stages": stages,
-            "warnings": unexcited + st.warnings, "start": dict(rho0)}  # fmt: skip
+    rho0 = dict(start or spec.rho or model.rho)
+    tau0 = model.time_constant
+    skip = max(1, math.ceil(SETTLE_TAUS * tau0 / logs[0].period))
+    eta0 = np.r_[math.log(tau0), np.zeros(3 * len(logs))]
+    if estimate_tau:
+        sol = least_squares(lambda eta: _nonlinear(model, logs, eta, skip).residuals(), eta0, method="trf",
+                            x_scale=np.r_[0.1, np.full(3 * len(logs), 0.01)],
+                            bounds=(np.r_[math.log(0.2 * tau0), np.full(3 * len(logs), -0.5)],
+                                    np.r_[math.log(5 * tau0), np.full(3 * len(logs), 0.5)]))  # fmt: skip
+        eta = sol.x
+    else:
+        eta = eta0
+    tau = math.exp(eta[0])
+    problem = _nonlinear(model, logs, eta, skip)
+    sols = problem.solve()
+    est = {n: float(v) for ch in range(3) for n, v in zip(CHANNEL_PARAMS[ch], sols[ch][0], strict=False)}
+    # the residual check: with the right model, the segments' residual is the gyro's white noise
+    sigma = spec.sensors.gyro.noise_density / math.sqrt(logs[0].period)
+    edges = np.cumsum([0, *(len(per[0][0]) for per in problem.rows)])
+    ratio = {}
+    for lg, a, b in zip(logs, edges[:-1], edges[1:], strict=True):
+        for ch, c in enumerate(CHANNELS):
+            ratio[(lg.path, c)] = float(np.sqrt(np.mean(sols[ch][1][a:b] ** 2)) / sigma)
+    model_warnings = [f"{Path(p).name} {c}: residual RMS {r:.2f}x the declared gyro noise: the model does not "
+                      "describe this rig (rotor range, friction, an unmodelled torque?), or the gyro is noisier than "
+                      "the spec says" for (p, c), r in ratio.items() if r > MAX_RESIDUAL_RATIO]  # fmt: skip
+    cov, white, n_seg = _covariance(problem, sols, eta, skip)
+    se = np.sqrt(np.abs(np.diag(cov)))
+    white_se = np.sqrt(np.abs(np.diag(white)))
+    names = [*RHO_NAMES, "tau", *(f"gyro bias {c} of log {i + 1}" for i in range(len(logs)) for c in "pqr")]
+    d = np.where(se > 0, se, np.inf)
+    corr = cov / np.outer(d, d)
+    warnings = [note for lg in logs for note in lg.notes] + model_warnings
+    identified = {}
+    for i, n in enumerate(RHO_NAMES):
+        rel = se[i] / max(abs(est[n]), 1e-300)
+        identified[n] = bool(np.isfinite(rel) and rel <= MAX_RELATIVE_SE)
+        for j in range(i + 1, len(names)):
+            if abs(corr[i, j]) > MAX_CORRELATION:
+                warnings.append(f"{n} and {names[j]} are correlated ({corr[i, j]:+.3f}) in these logs")
+    i_tau = len(RHO_NAMES)
+    if not estimate_tau:
+        se[i_tau:] = 0.0
+    if estimate_tau and se[i_tau] > 0.1 * tau:
+        warnings.append(
+            f"the rotor time constant is poorly determined (τ = {tau * 1e3:.1f} ± {se[i_tau] * 1e3:.1f} ms)"
+        )
+    rho = {n: (est[n] if identified[n] else float(rho0[n])) for n in RHO_NAMES}
+    fit_pct, val_pct = {}, {}
+    biases = np.reshape(eta[1:], (len(logs), 3))
+    for lg, b in zip(logs, biases, strict=True):
+        _, y, yh = predict(model, lg, est, tau, b)
+        for ch, c in enumerate(CHANNELS):
+            fit_pct[(lg.path, c)] = _fit_percent(y[:, ch], yh[:, ch])
+    # held-out check: fit the first 70 % of every log, predict the last 30 % of each
+    parts = [_split(lg, ESTIMATION_SHARE) for lg in logs]
+    early = _Problem(model, [a for a, _ in parts], tau, biases, skip).solve()
+    held = {n: float(v) for ch in range(3) for n, v in zip(CHANNEL_PARAMS[ch], early[ch][0], strict=False)}
+    for (_, late), lg, b in zip(parts, logs, biases, strict=True):
+        _, y, yh = predict(model, late, held, tau, b)
+        _, _, yfull = predict(model, late, est, tau, b)
+        noise = spec.sensors.gyro.noise_density / math.sqrt(lg.period)
+        for ch, c in enumerate(CHANNELS):
+            key = (lg.path, c)
+            val_pct[key] = _fit_percent(y[:, ch], yh[:, ch])
+            same = _fit_percent(y[:, ch], yfull[:, ch])
+            if np.std(y[:, ch]) < EXCITED_NOISE_RATIO * noise:
+                continue  # this log barely moves this axis: its fit % says nothing
+            name = Path(lg.path).name
+            if val_pct[key] < same - HELD_OUT_DROP:
+                warnings.append(f"{name} {c}: predicted {val_pct[key]:.1f} % from the first 70 % of the logs, "
+                                f"{same:.1f} % from all: the estimate depends on which data it saw")  # fmt: skip
+    return Fit(rho, {n: float(se[i]) for i, n in enumerate(RHO_NAMES)},
+               {n: float(white_se[i]) for i, n in enumerate(RHO_NAMES)}, float(tau), float(se[i_tau]), identified,
+               corr, fit_pct, val_pct, ratio, warnings, rho0, float(problem.residuals() @ problem.residuals()), n_seg,
+               np.reshape(eta[1:], (len(logs), 3)))  # fmt: skip
 
 
-def plot_fits(spec, result, logs, out_dir):
-    """Measured against simulated rates per log and channel, with the start and the identified
-    ρ (the paper's Figs 4-11). Returns the PNG paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    base = RigModel.from_spec(spec)
-    before, after = replace(base, **result["start"]), replace(base, **result["rho"])
-    paths = []
-    for lg in logs:
-        fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
-        om = _rotor_speeds(after, lg)
-        for ch, (ax, name) in enumerate(zip(axs, ("p (roll rate)", "q (pitch rate)", "r (yaw rate)"), strict=True)):
-            ax.plot(lg.t, np.rad2deg(lg.rates[:, ch]), "k", lw=0.8, label="measured")
-            ax.plot(lg.t, np.rad2deg(_simulate_channel(before, lg, om, ch)), "C3--", lw=1.0, label="simulated, start ρ")
-            ax.plot(
-                lg.t, np.rad2deg(_simulate_channel(after, lg, om, ch)), "C0", lw=1.0, label="simulated, identified ρ"
-            )
-            ax.set_ylabel(f"{name} (deg/s)")
-        axs[0].legend(fontsize=8)
-        axs[-1].set_xlabel("time (s)")
-        fig.suptitle(f"{Path(lg.path).name}: measured against simulated rates", fontsize=10)
-        fig.tight_layout()
-        p = out / (Path(lg.path).stem + "_fit.png")
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
-    return paths
-
-
-def write_identified_spec(spec_path, result, logs, out):
-    """Copy the spec with ``model.form = "identified"``, the new ``[rho]`` and provenance comments."""
-    text = Path(spec_path).read_text()
-    lines = text.splitlines()
-    out_lines, skip = [], False
-    for ln in lines:
-        s = ln.strip()
-        if s.startswith("[") and not s.startswith("[["):  # a table header
-            skip = s.startswith("[rho]")
-            if skip:
-                continue
-        if skip:
-            continue
-        if s.startswith("form ="):
-            ln = 'form = "identified"'
-        out_lines.append(ln)
-    prov = ["", "[rho]", "# identified by `lqigdg identify` (staged trust-region reflective least squares)"]
-    for lg in logs:
-        prov.append(f"# log {Path(lg.path).name} sha256 {lg.sha256}")
-    for st in result["stages"]:
-        prov.append(f"# stage {', '.join(st.names)}: RSS {st.rss_before:.4g} -> {st.rss_after:.4g}")
-    for w in result["warnings"]:
-        prov.append(f"# warning: {w}")
-    for n in RHO_NAMES:
-        se = result["stderr"].get(n)
-        note = f"  # ± {se:.3g}" if se is not None else "  # not identified here"
-        prov.append(f"{n} = {result['rho'][n]:.6g}{note}")
-    Path(out).write_text("\n".join(out_lines).rstrip() + "\n" + "\n".join(prov) + "\n")
-    return Path(out)
+def model_with(spec, fit):
+    """The spec's :class:`RigModel` with the fit's ρ and τ."""
+    return replace(RigModel.from_spec(spec), **fit.rho, time_constant=fit.tau)
