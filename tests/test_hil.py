@@ -1,6 +1,7 @@
-"""HIL on QEMU's emulated Cortex-M3 (mps2-an385) and Cortex-M4 (mps2-an386): the cross-compiled
-firmware flies over its emulated UARTs, replays bit-exactly against the host build, and is
-profiled instruction by instruction; the serial budget is checked against hand counts."""
+"""HIL on QEMU's emulated Cortex-M3 (mps2-an385, netduino2's STM32F205) and Cortex-M4 (mps2-an386,
+netduinoplus2's STM32F405): the cross-compiled firmware flies over its emulated UARTs, replays
+bit-exactly against the host build, and is profiled instruction by instruction; the serial
+budget is checked against hand counts."""
 
 import json
 import subprocess
@@ -47,7 +48,13 @@ def test_hil_cli_refuses_a_budget_that_does_not_fit():
     assert r.returncode == 2 and "serial budget exceeded" in r.stderr and "DOES NOT FIT" in r.stderr
 
 
-@pytest.mark.parametrize(("target", "numeric"), [("qemu-mps2-an385", "fixed"), ("qemu-mps2-an386", "float")])
+LEVEL_RUNS = [("qemu-mps2-an385", "fixed"), ("qemu-mps2-an386", "float"), ("qemu-netduinoplus2", "fixed"),
+              ("qemu-netduino2", "fixed")]  # fmt: skip
+REPLAYS = [("fixed", "qemu-mps2-an385"), ("float", "qemu-mps2-an386"), ("float", "qemu-netduinoplus2"),
+           ("fixed", "qemu-netduino2")]  # fmt: skip
+
+
+@pytest.mark.parametrize(("target", "numeric"), LEVEL_RUNS)
 def test_hil_level_scenario_passes_on_the_emulated_mcu(target, numeric, tmp_path):
     r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--target", target,
                         "--numeric", numeric, "--scenario", "level", "--out", str(tmp_path), "--json"],
@@ -58,7 +65,7 @@ def test_hil_level_scenario_passes_on_the_emulated_mcu(target, numeric, tmp_path
     assert (tmp_path / "index.html").read_text().count(target) >= 1
 
 
-@pytest.mark.parametrize(("numeric", "target"), [("fixed", "qemu-mps2-an385"), ("float", "qemu-mps2-an386")])
+@pytest.mark.parametrize(("numeric", "target"), REPLAYS)
 def test_a_recorded_sensor_sequence_gives_identical_outputs_on_host_and_qemu(default_spec, tmp_path, numeric, target):
     host = build_firmware(default_spec, tmp_path / "host", numeric=numeric)
     mcu = build_firmware(default_spec, tmp_path / "mcu", numeric=numeric, target=target)
@@ -74,6 +81,30 @@ def test_a_recorded_sensor_sequence_gives_identical_outputs_on_host_and_qemu(def
     assert len(recorded) == 500 and np.array_equal(on_host, flown.rotor)  # the replay reproduces the flight
     assert np.ptp(on_host[:, 0]) > 0.01  # the commands move: the comparison is not of constants
     np.testing.assert_array_equal(on_mcu, on_host)
+
+
+@pytest.mark.parametrize("target", ["qemu-netduinoplus2", "qemu-netduino2"])
+def test_an_stm32_whose_pll_does_not_lock_boots_on_hsi_and_says_so(default_spec, tmp_path, target):
+    """QEMU 7.2 models no RCC, so the PLL never reports lock: the board layer's bounded wait gives
+    up, the chip stays on HSI, and the vehicle says so at boot, again to the first ground-station
+    heartbeat, and in SYS_STATUS (the attitude control loop unhealthy); it flies all the same."""
+    from pymavlink.dialects.v20 import common as mav
+
+    elf = build_firmware(default_spec, tmp_path, target=target)
+    with MavlinkSitl(elf, launcher=qemu_launcher(target, icount_shift=6), timeout=15) as sim:
+        sim.arm(True)
+        g, m = np.array([0.0, 0.0, -default_spec.sensors.gravity]), np.array(default_spec.sensors.mag.field_ned)
+        for k in range(300):
+            if k % 250 == 0:
+                sim.gcs_heartbeat()
+            cmd = sim.step(1 + 4000 * k, np.zeros(3), g, m)
+        sim.drain()
+        texts = [x.text for x in sim.telemetry if x.get_type() == "STATUSTEXT"]
+        status = [x for x in sim.telemetry if x.get_type() == "SYS_STATUS"][-1]
+    assert texts.count("clock: PLL did not lock; running on HSI 16 MHz") == 2, texts
+    bit = mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    assert status.onboard_control_sensors_present & bit and not status.onboard_control_sensors_health & bit
+    assert np.all(cmd > 0.0)  # armed and flying on the fallback clock
 
 
 def test_profile_counts_instructions_with_a_known_answer(default_spec):

@@ -84,7 +84,7 @@ def test_sys_status_says_which_sensors_are_there_and_healthy(default_spec, firmw
         s = _last(sim, "SYS_STATUS")
     want = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
             | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | mav.MAV_SYS_STATUS_PREARM_CHECK)  # fmt: skip
+            | mav.MAV_SYS_STATUS_PREARM_CHECK | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION)  # fmt: skip
     assert s.onboard_control_sensors_present == want
     assert s.onboard_control_sensors_enabled == want
     assert s.onboard_control_sensors_health == want | mav.MAV_SYS_STATUS_GEOFENCE  # no fence: none breached

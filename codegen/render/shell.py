@@ -35,6 +35,7 @@ class Board:
     memory: dict = field(default_factory=dict)  #: flash/ram origin and KiB, for the linker script
     irq_table: tuple = ()  #: external interrupt handlers in vector order
     datagram_gcs: bool = False  #: the ground-station link reads datagrams (UDP), not a byte stream
+    chip: dict = field(default_factory=dict)  #: what a board layer shared by several parts needs of this one
 
 
 def _version():
@@ -107,5 +108,6 @@ def shell_context(spec, plan, board, *, numeric, links, signing_key=None, steps=
         "irq_names": [n for n in board.irq_table if n != "Default_Handler"],
         "stack_bytes": STACK_BYTES,
         "steps": int(steps),
+        "chip": dict(board.chip),
         **board.memory,
     }

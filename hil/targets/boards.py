@@ -1,4 +1,4 @@
-"""Firmware targets: the POSIX SITL build, QEMU's Arm MPS2 boards, and a real STM32F4 board.
+"""Firmware targets: the POSIX SITL build, QEMU's Arm MPS2 and STM32 boards, and a real STM32F4 board.
 
 Each target is a board (its layer's template, links, clock and memory map, as the shell's
 templates see it), the toolchain that builds it (:data:`hil.build.toolchain.TOOLCHAINS`) and,
@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from codegen.render.shell import Board
 
-__all__ = ["TARGETS", "Target"]
+__all__ = ["STM32_CHIPS", "TARGETS", "Target"]
 
 
 @dataclass(frozen=True)
@@ -22,6 +22,7 @@ class Target:
     toolchain: str  #: key of :data:`hil.build.toolchain.TOOLCHAINS`
     qemu_machine: str | None = None  #: None: not emulated (build only, or the host)
     flash_hint: str = ""  #: how to flash the image, with ``{bin}`` and ``{elf}``
+    serial_order: tuple = ("sim", "gcs")  #: the links in QEMU's ``-serial`` order (its UARTs' order)
 
     @property
     def bare_metal(self):
@@ -37,17 +38,47 @@ _MPS2 = {"template": "boards/board_mps2.c.j2", "links": 2, "bare_metal": True, "
          "memory": {"flash_origin": "0x00000000", "flash_kib": 4096, "ram_origin": "0x20000000", "ram_kib": 4096},
          "irq_table": ("UART0RX_Handler", "UART0TX_Handler", "UART1RX_Handler", "UART1TX_Handler")}  # fmt: skip
 
+#: What differs between the STM32 parts that share boards/board_stm32.c.j2, and nothing else:
+#: the PLL (HSI 16 MHz / M 16 * N / P), the APB dividers (RCC_CFGR PPRE codes), the flash wait
+#: states (FLASH_ACR: prefetch, caches, latency) and the time base.
+STM32_CHIPS = {
+    "f401": {"part": "STM32F401RE, Cortex-M4F", "sysclk_hz": 84_000_000, "pll_n": 336, "pll_p": 4, "pll_q": 7,
+             "ppre1": 4, "apb1_div": 2, "ppre2": 0, "apb2_div": 1, "flash_acr": 0x702, "time_base": "dwt"},
+    "f405": {"part": "STM32F405RG, Cortex-M4F", "sysclk_hz": 168_000_000, "pll_n": 336, "pll_p": 2, "pll_q": 7,
+             "ppre1": 5, "apb1_div": 4, "ppre2": 4, "apb2_div": 2, "flash_acr": 0x705, "time_base": "systick"},
+    "f205": {"part": "STM32F205RF, Cortex-M3", "sysclk_hz": 120_000_000, "pll_n": 240, "pll_p": 2, "pll_q": 5,
+             "ppre1": 5, "apb1_div": 4, "ppre2": 4, "apb2_div": 2, "flash_acr": 0x703, "time_base": "systick"},
+}  # fmt: skip
+
+
+def _stm32_irqs(n):
+    """The vector table's external interrupts: USART1 (37) and USART2 (38), the rest unused."""
+    return tuple({37: "USART1_IRQHandler", 38: "USART2_IRQHandler"}.get(i, "Default_Handler") for i in range(n))
+
+
 _F401 = Board(
     "nucleo-f401re",
-    "boards/board_stm32f4.c.j2",
+    "boards/board_stm32.c.j2",
     links=1,
     bare_metal=True,
     tick_hz=84_000_000,
     tick_source="the DWT cycle counter at 84 MHz",
     fpu=True,
     memory={"flash_origin": "0x08000000", "flash_kib": 512, "ram_origin": "0x20000000", "ram_kib": 96},
-    irq_table=tuple("USART2_IRQHandler" if i == 38 else "Default_Handler" for i in range(85)),
+    irq_table=_stm32_irqs(85),
+    chip=STM32_CHIPS["f401"],
 )
+
+
+def _qemu_stm32(name, chip, fpu):
+    """An STM32 part as QEMU emulates it: no RCC (the clock falls back to HSI), no DWT cycle
+    counter (SysTick is the time base), -icount time; two links (USART2 the simulator, USART1
+    the ground station)."""
+    return Board(name, "boards/board_stm32.c.j2", links=2, bare_metal=True, tick_hz=16_000_000, fpu=fpu,
+                 tick_source="SysTick at the system clock (virtual time under -icount)", clock_real=False,
+                 memory={"flash_origin": "0x08000000", "flash_kib": 1024, "ram_origin": "0x20000000", "ram_kib": 128},
+                 irq_table=_stm32_irqs(39), chip=STM32_CHIPS[chip])  # fmt: skip
+
 
 _ST_FLASH = (
     "st-flash write {bin} 0x08000000   (or: openocd -f board/st_nucleo_f4.cfg -c 'program {elf} verify reset exit')"
@@ -60,4 +91,8 @@ TARGETS = {
         "qemu-mps2-an386", Board("qemu-mps2-an386", **_MPS2, fpu=True), "cortex-m4f", "mps2-an386"
     ),
     "nucleo-f401re": Target("nucleo-f401re", _F401, "cortex-m4f", flash_hint=_ST_FLASH),
-}
+    "qemu-netduinoplus2": Target("qemu-netduinoplus2", _qemu_stm32("qemu-netduinoplus2", "f405", True), "cortex-m4f",
+                                 "netduinoplus2", serial_order=("gcs", "sim")),
+    "qemu-netduino2": Target("qemu-netduino2", _qemu_stm32("qemu-netduino2", "f205", False), "cortex-m3",
+                             "netduino2", serial_order=("gcs", "sim")),
+}  # fmt: skip

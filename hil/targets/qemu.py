@@ -1,7 +1,8 @@
-"""QEMU's Arm MPS2 boards as the HIL microcontroller.
+"""QEMU's Arm boards (MPS2, STM32) as the HIL microcontroller.
 
-UART0 (the simulator link) connects to the simulator's TCP server, as the SITL firmware does;
-UART1 (the ground-station link) is a TCP server QEMU opens, and the boot waits until the
+The simulator's UART connects to the simulator's TCP server, as the SITL firmware does; the
+ground station's is a TCP server QEMU opens (the target's ``serial_order`` says which of the
+board's UARTs is which), and the boot waits until the
 ground station has connected, so nothing the firmware says is lost. With ``icount`` QEMU
 runs one instruction every 2**shift ns of virtual time: deterministic, and SysTick then
 counts instructions.
@@ -28,10 +29,14 @@ def qemu_launcher(target, *, icount_shift=None, extra=()):
         raise ValueError(f"target {target} has no QEMU machine")
     qemu = qemu_binary()
 
+    order = TARGETS[target].serial_order
+
     def launch(elf, sim_port, gcs_port):
-        argv = [qemu, "-M", machine, "-display", "none", "-monitor", "none", "-nodefaults", "-kernel", str(elf),
-                "-serial", f"tcp:127.0.0.1:{sim_port},nodelay=on",
-                "-serial", f"tcp:127.0.0.1:{gcs_port},server=on,wait=on,nodelay=on"]  # fmt: skip
+        serial = {"sim": f"tcp:127.0.0.1:{sim_port},nodelay=on",
+                  "gcs": f"tcp:127.0.0.1:{gcs_port},server=on,wait=on,nodelay=on"}  # fmt: skip
+        argv = [qemu, "-M", machine, "-display", "none", "-monitor", "none", "-nodefaults", "-kernel", str(elf)]
+        for link in order:
+            argv += ["-serial", serial[link]]
         if icount_shift is not None:
             argv += ["-icount", f"shift={icount_shift},sleep=off"]
         return argv + list(extra), f"tcp:127.0.0.1:{gcs_port}"
