@@ -6,12 +6,17 @@ one. The last column is the share of a control period the step would take on a 1
 ``--mhz`` (84 by default, the STM32F401's clock): a lower bound, since real Cortex-M cores
 need more than one cycle for loads, branches and divides.
 
+The STM32F405/F205 and the Cortex-M0 (micro:bit) follow: the M0 with the full EKF and with the
+steady-state estimator at 250 Hz, and with the full EKF at 50 Hz (``configs/microbit.toml``),
+each as a share of a 16 MHz nRF51 and a 48 MHz STM32F0 period.
+
 Run: ``.venv/bin/python benchmarks/bench_mcu.py [CONFIG] [--steps N] [--mhz F] [--json FILE]``
 """
 
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -49,8 +54,40 @@ def main():
     m3 = step["qemu-mps2-an385/float"] / step["qemu-mps2-an385/fixed"]
     m4 = step["qemu-mps2-an386/float"] / step["qemu-mps2-an386/fixed"]
     print(f"core_step float / fixed: M3 (soft-float) {m3:.2f}, M4 (FPU) {m4:.2f}")
+    others = _other_parts(a.steps, a.config)
     if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=1))
+        Path(a.json).write_text(json.dumps({**res, **others}, indent=1))
+
+
+#: the other emulated parts: (target, numeric, config) and the clocks whose period share is printed
+M0_CLOCKS = {"nRF51 16 MHz": 16, "STM32F0 48 MHz": 48}
+OTHER_PARTS = [("qemu-netduinoplus2", "fixed", None, None, {"STM32F405 168 MHz": 168}),
+               ("qemu-netduinoplus2", "float", None, None, {"STM32F405 168 MHz": 168}),
+               ("qemu-netduino2", "fixed", None, None, {"STM32F205 120 MHz": 120}),
+               ("qemu-microbit", "fixed", None, None, M0_CLOCKS),
+               ("qemu-microbit", "fixed", None, "steady_state", M0_CLOCKS),
+               ("qemu-microbit", "fixed", "configs/microbit.toml", None, M0_CLOCKS)]  # fmt: skip
+
+
+def _other_parts(steps, config):
+    """The STM32 parts and the Cortex-M0: the step with its MAVLink work, and its share of a
+    control period on the named parts' clocks at one instruction per cycle (a lower bound)."""
+    print("\nthe other emulated parts: core step + MAVLink parse, pack and telemetry per control step")
+    out = {}
+    for target, numeric, cfg, estimator, clocks in OTHER_PARTS:
+        spec = load_spec(cfg or config)
+        if estimator is not None:
+            spec = replace(spec, estimator=replace(spec.estimator, kind=estimator))
+        r = profile(spec, target, numeric, steps=steps)
+        ins = r["instructions"]
+        total = ins["core_step"] + ins["mavlink_parse"] + ins["mavlink_pack"] + ins["telemetry"]
+        rate = 1.0 / spec.control.Ts
+        shares = ", ".join(f"{name} {100 * total * rate / (mhz * 1e6):.0f} %" for name, mhz in clocks.items())
+        label = f"{target}/{numeric} {spec.estimator.kind} {rate:.0f} Hz"
+        print(f"  {label:<44} core {ins['core_step']:>7.0f}  all {total:>7.0f}  at {rate:.0f} Hz: {shares}")
+        print(f"  {'':<44} flash {r['sizes']['flash']} B, RAM {r['sizes']['ram']} B; known answer {r['nop1000']:.1f}")
+        out[label] = r
+    return out
 
 
 if __name__ == "__main__":

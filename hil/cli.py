@@ -125,9 +125,11 @@ def _cmd_hil(args):
     from .targets.budget import BudgetError, check_budget, firmware_streams, format_budget, serial_budget
 
     spec = load_spec(args.config)
-    links = 1 if args.port else 2
-    budget = serial_budget(firmware_streams(spec), baud=args.baud, links=links)
-    table = format_budget(budget, args.baud)
+    board = TARGETS[args.target].board if args.target else None
+    links = 1 if args.port else board.links if board else 2
+    baud = args.baud if args.baud is not None else board.baud if board else 921600
+    budget = serial_budget(firmware_streams(spec), baud=baud, links=links)
+    table = format_budget(budget, baud)
     print(table, file=sys.stderr)
     try:
         check_budget(budget)
@@ -141,7 +143,7 @@ def _cmd_hil(args):
             raise LqigdgError("hil: --build needs --target")
         return _hil_build(spec, args)
     if args.port:
-        return _hil_serial(spec, args)
+        return _hil_serial(spec, args, baud)
     flyable = [n for n, t in TARGETS.items() if t.qemu_machine]
     if args.target not in flyable:
         raise LqigdgError(f"hil: fly on --target {'|'.join(flyable)}, or on a flashed board with --port DEVICE")
@@ -149,7 +151,7 @@ def _cmd_hil(args):
     return _fly(spec, args, target=args.target, title=f"HIL report ({args.target})", extra_html=extra)
 
 
-def _hil_serial(spec, args):
+def _hil_serial(spec, args, baud):
     from .sim.lockstep import LockstepError
     from .sim.plant import PlantOptions
     from .sim.serial_hil import SerialHil
@@ -157,9 +159,9 @@ def _hil_serial(spec, args):
     host, port = host_port(args.gcs, "hil: --gcs")
     host = ipv4_host(host, "hil: --gcs")
     try:
-        with SerialHil(args.port, args.baud, gcs=(host, port)) as hil:
+        with SerialHil(args.port, baud, gcs=(host, port)) as hil:
             where = f"udp {host}:{port} (lqigdg gcs --connect udpin:{host}:{port})"
-            print(f"HIL in real time on {args.port} at {args.baud} baud for {args.duration:g} s; telemetry to {where}",
+            print(f"HIL in real time on {args.port} at {baud} baud for {args.duration:g} s; telemetry to {where}",
                   file=sys.stderr, flush=True)  # fmt: skip
             rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1))
     except LockstepError as e:
@@ -284,7 +286,8 @@ def register(sub):
     h.add_argument("--out", default="out/hil", help="report directory")
     h.add_argument("--json", action="store_true", help="print the metrics as JSON")
     h.add_argument("--port", default=None, help="a real board's serial device (real time, one link for both)")
-    h.add_argument("--baud", type=int, default=921600, help="serial baud rate the budget is checked against")
+    h.add_argument("--baud", type=int, default=None,
+                   help="baud rate the serial budget is checked at (default: the target's, else 921600)")  # fmt: skip
     h.add_argument("--duration", type=float, default=60.0, help="with --port: seconds to fly")
     h.add_argument("--gcs", default="127.0.0.1:14550", help="with --port: where the board's telemetry is forwarded")
     h.add_argument("--budget", action="store_true", help="print the serial budget and exit")

@@ -48,15 +48,17 @@ def test_hil_cli_refuses_a_budget_that_does_not_fit():
     assert r.returncode == 2 and "serial budget exceeded" in r.stderr and "DOES NOT FIT" in r.stderr
 
 
-LEVEL_RUNS = [("qemu-mps2-an385", "fixed"), ("qemu-mps2-an386", "float"), ("qemu-netduinoplus2", "fixed"),
-              ("qemu-netduino2", "fixed")]  # fmt: skip
-REPLAYS = [("fixed", "qemu-mps2-an385"), ("float", "qemu-mps2-an386"), ("float", "qemu-netduinoplus2"),
-           ("fixed", "qemu-netduino2")]  # fmt: skip
+LEVEL_RUNS = [("qemu-mps2-an385", "fixed", "default"), ("qemu-mps2-an386", "float", "default"),
+              ("qemu-netduinoplus2", "fixed", "default"), ("qemu-netduino2", "fixed", "default"),
+              ("qemu-microbit", "fixed", "microbit")]  # fmt: skip
+REPLAYS = [("fixed", "qemu-mps2-an385", "default"), ("float", "qemu-mps2-an386", "default"),
+           ("float", "qemu-netduinoplus2", "default"), ("fixed", "qemu-netduino2", "default"),
+           ("fixed", "qemu-microbit", "microbit")]  # fmt: skip
 
 
-@pytest.mark.parametrize(("target", "numeric"), LEVEL_RUNS)
-def test_hil_level_scenario_passes_on_the_emulated_mcu(target, numeric, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--target", target,
+@pytest.mark.parametrize(("target", "numeric", "config"), LEVEL_RUNS)
+def test_hil_level_scenario_passes_on_the_emulated_mcu(target, numeric, config, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", f"configs/{config}.toml", "--target", target,
                         "--numeric", numeric, "--scenario", "level", "--out", str(tmp_path), "--json"],
                        capture_output=True, text=True, timeout=300)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
@@ -65,20 +67,24 @@ def test_hil_level_scenario_passes_on_the_emulated_mcu(target, numeric, tmp_path
     assert (tmp_path / "index.html").read_text().count(target) >= 1
 
 
-@pytest.mark.parametrize(("numeric", "target"), REPLAYS)
-def test_a_recorded_sensor_sequence_gives_identical_outputs_on_host_and_qemu(default_spec, tmp_path, numeric, target):
-    host = build_firmware(default_spec, tmp_path / "host", numeric=numeric)
-    mcu = build_firmware(default_spec, tmp_path / "mcu", numeric=numeric, target=target)
+@pytest.mark.parametrize(("numeric", "target", "config"), REPLAYS)
+def test_a_recorded_sensor_sequence_gives_identical_outputs_on_host_and_qemu(tmp_path, numeric, target, config):
+    from codegen.spec import load_spec
+
+    spec = load_spec(f"configs/{config}.toml")
+    host = build_firmware(spec, tmp_path / "host", numeric=numeric)
+    mcu = build_firmware(spec, tmp_path / "mcu", numeric=numeric, target=target)
+    n = round(2.0 / spec.control.Ts)
     with MavlinkSitl(host) as sim:
         sim.record = []
-        flown = sim.run(default_spec, 2.0, lambda t: np.array([0.1 if t > 1 else 0.0, 0.05, 0.0]), PlantOptions(seed=3))
+        flown = sim.run(spec, 2.0, lambda t: np.array([0.1 if t > 1 else 0.0, 0.05, 0.0]), PlantOptions(seed=3))
         recorded = sim.record
-    setpoints = {0: (0.0, 0.05, 0.0), 250: (0.1, 0.05, 0.0)}
+    setpoints = {0: (0.0, 0.05, 0.0), n // 2: (0.1, 0.05, 0.0)}
     with MavlinkSitl(host) as sim:
         on_host = sim.replay(recorded, setpoints)
     with MavlinkSitl(mcu, launcher=qemu_launcher(target, icount_shift=6), timeout=15) as sim:
         on_mcu = sim.replay(recorded, setpoints)
-    assert len(recorded) == 500 and np.array_equal(on_host, flown.rotor)  # the replay reproduces the flight
+    assert len(recorded) == n and np.array_equal(on_host, flown.rotor)  # the replay reproduces the flight
     assert np.ptp(on_host[:, 0]) > 0.01  # the commands move: the comparison is not of constants
     np.testing.assert_array_equal(on_mcu, on_host)
 

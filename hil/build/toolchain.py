@@ -33,12 +33,15 @@ class Toolchain:
         return self.cc.startswith("arm-none-eabi-")
 
 
+#: the M0 faults on an unaligned access: MAVLink then packs and unpacks fields byte by byte
+M0 = ("-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft", "-DMAVLINK_ALIGNED_FIELDS=0")
 M3 = ("-mcpu=cortex-m3", "-mthumb", "-mfloat-abi=soft")
 M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
 FUZZ = ("-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=undefined", "-fno-omit-frame-pointer", "-g")
 
 TOOLCHAINS = {
     "host": Toolchain("host", "gcc"),
+    "cortex-m0": Toolchain("cortex-m0", "arm-none-eabi-gcc", (*M0, *BARE_METAL), BARE_METAL_LD),
     "cortex-m3": Toolchain("cortex-m3", "arm-none-eabi-gcc", (*M3, *BARE_METAL), BARE_METAL_LD),
     "cortex-m4f": Toolchain("cortex-m4f", "arm-none-eabi-gcc", (*M4F, *BARE_METAL), BARE_METAL_LD),
     "sanitizers": Toolchain("sanitizers", "gcc", SANITIZERS, opt="-O1"),

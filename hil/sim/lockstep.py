@@ -7,6 +7,7 @@ and arming travel on the ground-station UDP link, and each waits for its echo
 ends the firmware process even on an error or Ctrl-C.
 """
 
+import queue
 import socket
 import subprocess
 import tempfile
@@ -20,6 +21,7 @@ from groundstation.link import Link, LinkLostError
 
 from .inprocess import Trace
 from .plant import Plant
+from .shared_link import SharedLinkRelay
 
 __all__ = ["LockstepError", "MavlinkSitl"]
 
@@ -135,6 +137,13 @@ class MavlinkSitl:
         else:  # e.g. QEMU: its ground-station UART is a TCP server we connect to once it runs
             self.gcs_port = gcs_port or _free_port(socket.SOCK_STREAM)
             argv, gcs_device = launcher(exe, self.sim_port, self.gcs_port)
+        self.relay = None
+        if gcs_device == "shared":  # one UART for both: the ground station hears it through a relay
+            self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
+            gcs_device = f"udpin:127.0.0.1:{self.gcs_port}"
+            self._shared = True
+        else:
+            self._shared = False
         listen_first = gcs_device.startswith("udpin")
         if own_gcs and listen_first:
             # the ground-station side is the ground-station library: one code path for scripts and people
@@ -152,6 +161,8 @@ class MavlinkSitl:
                 raise LockstepError("the firmware did not connect to the simulator") from None
             self.sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.sim.settimeout(timeout)
+            if self._shared:
+                self.relay = SharedLinkRelay(self.sim, self.gcs_port)
             self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
             if own_gcs:
                 self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word
@@ -203,8 +214,11 @@ class MavlinkSitl:
         if self.record is not None:
             self.record.append((int(time_usec), tuple(map(float, gyro)), tuple(map(float, accel)),
                                 tuple(map(float, mag))))  # fmt: skip
+        frame = hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim)
+        if self.relay is not None:
+            return self._shared_step(time_usec, frame)
         try:
-            self.sim.sendall(hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim))
+            self.sim.sendall(frame)
         except OSError as e:
             raise LockstepError(f"the firmware closed the simulator link ({e.strerror}){self._exit_note()}") from None
         while True:
@@ -224,6 +238,20 @@ class MavlinkSitl:
                         raise LockstepError(f"out of step: got time_usec {m.time_usec}, flags {m.flags}")
                     return np.array(m.controls[:4], dtype=float)
 
+    def _shared_step(self, time_usec, frame):
+        try:
+            self.relay.send(frame)
+            m = self.relay.controls.get(timeout=self.timeout)
+        except OSError as e:
+            raise LockstepError(f"the firmware closed its link ({e.strerror}){self._exit_note()}") from None
+        except queue.Empty:
+            raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self._exit_note()}") from None
+        if m is None:
+            raise LockstepError(f"{self.relay.error}{self._exit_note()}")
+        if m.time_usec != int(time_usec) or not (m.flags & 1):
+            raise LockstepError(f"out of step: got time_usec {m.time_usec}, flags {m.flags}")
+        return np.array(m.controls[:4], dtype=float)
+
     def _closed(self, err):
         return f"the firmware closed the simulator link ({err.strerror}){self._exit_note()}"
 
@@ -236,6 +264,8 @@ class MavlinkSitl:
         return f": the firmware process was killed by signal {-rc}" if rc < 0 else f": the firmware exited with {rc}"
 
     def close(self):
+        if getattr(self, "relay", None) is not None:
+            self.relay.close()
         for s in ("sim", "server"):
             if hasattr(self, s):
                 getattr(self, s).close()

@@ -70,15 +70,29 @@ _F401 = Board(
 )
 
 
-def _qemu_stm32(name, chip, fpu):
+def _qemu_stm32(name, chip, fpu, qemu_hz):
     """An STM32 part as QEMU emulates it: no RCC (the clock falls back to HSI), no DWT cycle
-    counter (SysTick is the time base), -icount time; two links (USART2 the simulator, USART1
-    the ground station)."""
-    return Board(name, "boards/board_stm32.c.j2", links=2, bare_metal=True, tick_hz=16_000_000, fpu=fpu,
-                 tick_source="SysTick at the system clock (virtual time under -icount)", clock_real=False,
+    counter (SysTick is the time base, counting at QEMU's fixed system clock ``qemu_hz``),
+    -icount time; two links (USART2 the simulator, USART1 the ground station)."""
+    return Board(name, "boards/board_stm32.c.j2", links=2, bare_metal=True, tick_hz=qemu_hz, fpu=fpu,
+                 tick_source=f"SysTick, which QEMU counts at {qemu_hz // 1_000_000} MHz of virtual time (-icount)",
+                 clock_real=False,
                  memory={"flash_origin": "0x08000000", "flash_kib": 1024, "ram_origin": "0x20000000", "ram_kib": 128},
                  irq_table=_stm32_irqs(39), chip=STM32_CHIPS[chip])  # fmt: skip
 
+
+_MICROBIT = Board(
+    "qemu-microbit",
+    "boards/board_nrf51.c.j2",
+    links=1,
+    bare_metal=True,
+    tick_hz=16_000_000,
+    tick_source="TIMER0 at 16 MHz (virtual time under -icount)",
+    clock_real=False,
+    baud=1_000_000,
+    memory={"flash_origin": "0x00000000", "flash_kib": 256, "ram_origin": "0x20000000", "ram_kib": 16},
+    irq_table=tuple("UART0_IRQHandler" if i == 2 else "Default_Handler" for i in range(26)),
+)
 
 _ST_FLASH = (
     "st-flash write {bin} 0x08000000   (or: openocd -f board/st_nucleo_f4.cfg -c 'program {elf} verify reset exit')"
@@ -91,8 +105,9 @@ TARGETS = {
         "qemu-mps2-an386", Board("qemu-mps2-an386", **_MPS2, fpu=True), "cortex-m4f", "mps2-an386"
     ),
     "nucleo-f401re": Target("nucleo-f401re", _F401, "cortex-m4f", flash_hint=_ST_FLASH),
-    "qemu-netduinoplus2": Target("qemu-netduinoplus2", _qemu_stm32("qemu-netduinoplus2", "f405", True), "cortex-m4f",
-                                 "netduinoplus2", serial_order=("gcs", "sim")),
-    "qemu-netduino2": Target("qemu-netduino2", _qemu_stm32("qemu-netduino2", "f205", False), "cortex-m3",
-                             "netduino2", serial_order=("gcs", "sim")),
+    "qemu-netduinoplus2": Target("qemu-netduinoplus2", _qemu_stm32("qemu-netduinoplus2", "f405", True, 168_000_000),
+                                 "cortex-m4f", "netduinoplus2", serial_order=("gcs", "sim")),
+    "qemu-netduino2": Target("qemu-netduino2", _qemu_stm32("qemu-netduino2", "f205", False, 120_000_000),
+                             "cortex-m3", "netduino2", serial_order=("gcs", "sim")),
+    "qemu-microbit": Target("qemu-microbit", _MICROBIT, "cortex-m0", "microbit", serial_order=("sim",)),
 }  # fmt: skip

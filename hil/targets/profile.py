@@ -2,7 +2,8 @@
 
 The profile image (``boards/profile_main.c.j2``) times each part with SysTick; under
 ``-icount shift=S`` QEMU executes one instruction every 2**S ns of virtual time and SysTick
-ticks every 40 ns (25 MHz), so ``instructions = ticks * 40 / 2**S``. The measurement's own
+ticks at the board's ``tick_hz`` of virtual time (25 MHz on MPS2, QEMU's system clock on the
+STM32 parts), so ``instructions = ticks * 1e9 / tick_hz / 2**S``. The measurement's own
 cost (two SysTick reads) is subtracted; a call of a function of exactly 1000 ``nop`` (1002
 instructions with its BL and BX LR) is measured as a known answer. Instructions are not
 cycles: on a real M3/M4, loads, branches and divides take more than one.
@@ -46,8 +47,9 @@ def profile(spec, target, numeric="fixed", steps=400, timeout=300.0):
     with tempfile.TemporaryDirectory(prefix="lqigdg_prof_") as tmp:
         elf = build_firmware(spec, Path(tmp) / "p", numeric=numeric, target=target, image="profile", steps=steps)
         flight = build_firmware(spec, Path(tmp) / "f", numeric=numeric, target=target)
+        serial = [a for link in tg.serial_order for a in ("-serial", "stdio" if link == "sim" else "null")]
         argv = [qemu_binary(), "-M", tg.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults",
-                "-kernel", str(elf), "-serial", "stdio", "-icount", f"shift={SHIFT},sleep=off"]  # fmt: skip
+                "-kernel", str(elf), *serial, "-icount", f"shift={SHIFT},sleep=off"]  # fmt: skip
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         rows = {}
         try:

@@ -39,6 +39,7 @@ def qemu_launcher(target, *, icount_shift=None, extra=()):
             argv += ["-serial", serial[link]]
         if icount_shift is not None:
             argv += ["-icount", f"shift={icount_shift},sleep=off"]
-        return argv + list(extra), f"tcp:127.0.0.1:{gcs_port}"
+        # one UART for both: the ground station is relayed (hil.sim.shared_link)
+        return argv + list(extra), "shared" if order == ("sim",) else f"tcp:127.0.0.1:{gcs_port}"
 
     return launch
