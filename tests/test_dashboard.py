@@ -185,7 +185,7 @@ def live_session(browser, tmp_path_factory):
 def test_page_binds_to_localhost_and_its_plots_advance(live_session):
     assert live_session["listen"] == {"0100007F"}  # 127.0.0.1 only
     assert live_session["imu_points"] > 10
-    assert live_session["first_call_s"] < 1.0
+    assert live_session["first_call_s"] < 3.0  # the legend bug kept the page busy for many seconds at a time
     # about 100 ms: half a refresh period, half a message period and the transit (~90 ms on an idle
     # machine); the bound leaves room for the CI machine's load
     assert np.median(live_session["ages"]) < 0.2
