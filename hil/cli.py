@@ -125,6 +125,9 @@ def _cmd_hil(args):
     from .targets.budget import BudgetError, check_budget, firmware_streams, format_budget, serial_budget
 
     spec = load_spec(args.config)
+    if args.target and args.numeric not in TARGETS[args.target].numerics:
+        raise LqigdgError(f"hil: --target {args.target} builds the {' or '.join(TARGETS[args.target].numerics)} "
+                          f"core only, not --numeric {args.numeric}")  # fmt: skip
     board = TARGETS[args.target].board if args.target else None
     links = 1 if args.port else board.links if board else 2
     baud = args.baud if args.baud is not None else board.baud if board else 921600

@@ -169,6 +169,7 @@ def test_a_log_path_is_read_never_run(tmp_path, name):
         (["gcs", "--no-web", "--stream", "HIGHRES_IMU=0", "--duration", "1"], "--stream wants MESSAGE=HZ"),
         (["gcs", "--replay", "x.tlog", "--stream", "HIGHRES_IMU=250"], "a replay has none"),
         (["sitl", "configs/default.toml", "--build", "out/x", "--live", "5"], "only builds"),
+        (["hil", "configs/microbit.toml", "--target", "qemu-microbit", "--numeric", "float"], "fixed core only"),
     ],
 )
 def test_bad_addresses_and_durations_are_one_line_and_exit_2(args, message):

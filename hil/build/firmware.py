@@ -67,6 +67,8 @@ def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", toolcha
     if target not in TARGETS:
         raise ValueError(f"unknown target {target!r}: one of {', '.join(TARGETS)}")
     tg = TARGETS[target]
+    if numeric not in tg.numerics:
+        raise ValueError(f"target {target} builds the {' or '.join(tg.numerics)} core only, not {numeric}")
     tc = TOOLCHAINS[toolchain or tg.toolchain]
     links = tg.links if links is None else links
     if links not in (1, 2) or (target == "posix" and links != 2):

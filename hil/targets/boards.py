@@ -23,6 +23,7 @@ class Target:
     qemu_machine: str | None = None  #: None: not emulated (build only, or the host)
     flash_hint: str = ""  #: how to flash the image, with ``{bin}`` and ``{elf}``
     serial_order: tuple = ("sim", "gcs")  #: the links in QEMU's ``-serial`` order (its UARTs' order)
+    numerics: tuple = ("fixed", "float")  #: the cores it builds
 
     @property
     def bare_metal(self):
@@ -109,5 +110,6 @@ TARGETS = {
                                  "cortex-m4f", "netduinoplus2", serial_order=("gcs", "sim")),
     "qemu-netduino2": Target("qemu-netduino2", _qemu_stm32("qemu-netduino2", "f205", False, 120_000_000),
                              "cortex-m3", "netduino2", serial_order=("gcs", "sim")),
-    "qemu-microbit": Target("qemu-microbit", _MICROBIT, "cortex-m0", "microbit", serial_order=("sim",)),
+    "qemu-microbit": Target("qemu-microbit", _MICROBIT, "cortex-m0", "microbit", serial_order=("sim",),
+                            numerics=("fixed",)),  # no FPU, 16 KiB of RAM: fixed point is what the M0 is for
 }  # fmt: skip
