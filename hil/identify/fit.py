@@ -314,8 +314,3 @@ def identify(spec, logs, start=None, *, estimate_tau=True):
                {n: float(white_se[i]) for i, n in enumerate(RHO_NAMES)}, float(tau), float(se[i_tau]), identified,
                corr, fit_pct, val_pct, ratio, warnings, rho0, float(problem.residuals() @ problem.residuals()), n_seg,
                np.reshape(eta[1:], (len(logs), 3)))  # fmt: skip
-
-
-def model_with(spec, fit):
-    """The spec's :class:`RigModel` with the fit's ρ and τ."""
-    return replace(RigModel.from_spec(spec), **fit.rho, time_constant=fit.tau)
