@@ -193,7 +193,9 @@ def _sitl_identify(spec, args):
         print(f"wrote {p}")
     streams = " ".join(f"--stream {n}={rate:g}" for n in IDENTIFICATION_STREAMS)
     print(f"on the rig: lqigdg gcs --no-web --arm {streams} --log expN.tlog plus each experiment's options above")
-    print(f"then: lqigdg identify {' '.join(str(p) for p in paths)} --config {args.config} -o RIG_ID.toml")
+    fitted, check = paths[:-1], paths[-1]
+    print(f"then: lqigdg identify {' '.join(str(p) for p in fitted)} --validate {check} --config {args.config} "
+          "-o RIG_ID.toml")  # fmt: skip
     return EXIT_OK
 
 
@@ -237,7 +239,8 @@ def _cmd_identify(args):
     logs = [load_log(path) for path in args.logs]
     _check_writable(Path(args.output).resolve().parent, "identify")
     start = load_spec(args.start).rho if args.start else None
-    fit = identify(spec, logs, start=start, estimate_tau=not args.fixed_tau)
+    checks = [load_log(path) for path in args.validate]
+    fit = identify(spec, logs, start=start, estimate_tau=not args.fixed_tau, validation=checks)
     print(format_table(fit))
     for w in fit.warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -307,6 +310,8 @@ def register(sub):
     i.add_argument("--partial", action="store_true",
                    help="write the spec even if some parameters are not identified (kept at --start)")  # fmt: skip
     i.add_argument("--fixed-tau", action="store_true", help="take the rotor time constant from --config, do not fit it")
+    i.add_argument("--validate", nargs="+", default=[], metavar="LOG",
+                   help="logs never fitted, only predicted by the result (the plan's validation flight)")  # fmt: skip
     i.add_argument("-o", "--output", required=True, help="identified rig spec to write")
     i.add_argument("--plots", default=None, help="directory for measured-against-simulated plots per log")
     i.set_defaults(func=_cmd_identify)

@@ -122,13 +122,18 @@ def test_the_documented_path_sitl_plan_then_identify_from_its_tlogs(tmp_path):
                        capture_output=True, text=True, timeout=600)  # fmt: skip
     assert r.returncode == 0, r.stderr
     tlogs = sorted((tmp_path / "logs").glob("exp*.tlog"))
-    assert len(tlogs) == 4 and "--stream HIGHRES_IMU=250 --stream ACTUATOR_OUTPUT_STATUS=250" in r.stdout
+    assert len(tlogs) == 5 and "--stream HIGHRES_IMU=250 --stream ACTUATOR_OUTPUT_STATUS=250" in r.stdout
+    fitted, check = tlogs[:4], tlogs[4]  # experiments 1-4; 5 is the validation flight
+    assert check.name.startswith("exp5") and f"--validate {check}" in r.stdout
     out = tmp_path / "rig_id.toml"
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", *map(str, tlogs), "--config",
-                        str(CONFIGS / "default.toml"), "-o", str(out)],
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", *map(str, fitted), "--validate", str(check),
+                        "--config", str(CONFIGS / "default.toml"), "-o", str(out)],
                        capture_output=True, text=True, timeout=300)  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert "cluster-robust" in r.stdout and "held-out" in r.stdout
+    line = r.stdout.split("never fitted (fit %):")[1].splitlines()[1]
+    fit_pct = [float(x.split()[-1]) for x in line.split(": ", 1)[1].split(", ")]
+    assert len(fit_pct) == 3 and min(fit_pct) > 95.0, line  # the flight no fit saw, predicted
     from codegen.model import RigModel
 
     truth = RigModel.from_spec(load_spec(CONFIGS / "default.toml")).rho

@@ -68,6 +68,7 @@ class Fit:
     rss: float
     segments: int  #: the clusters of the covariance (SEGMENT_SECONDS each)
     gyro_bias: np.ndarray  #: (logs, 3) rad/s, estimated
+    validation: dict = None  #: (validation log path, channel) -> fit % predicted by this fit, never fitted
 
     @property
     def not_identified(self):
@@ -223,11 +224,14 @@ def predict(model, log, rho, tau, bias=(0.0, 0.0, 0.0)):
     return log.t[k0:], np.column_stack(ys), np.column_stack(yh)
 
 
-def identify(spec, logs, start=None, *, estimate_tau=True):
+def identify(spec, logs, start=None, *, estimate_tau=True, validation=()):
     """Identify ρ (and τ) from ``logs``; returns a :class:`Fit`.
 
     ``start`` only supplies the values kept for parameters the logs do not identify (default:
     the spec's ``[rho]``, else its inertia form): the fit itself needs no starting point.
+    ``validation`` logs are never fitted: the result predicts them (:attr:`Fit.validation`), with
+    the gyro bias of the fitted logs (their mean) and each axis's initial rate and drift fitted,
+    as MATLAB's ``compare`` does.
 
     Raises
     ------
@@ -236,7 +240,7 @@ def identify(spec, logs, start=None, *, estimate_tau=True):
     """
     if not logs:
         raise IdentificationError("no logs given")
-    _check_rates(spec, logs)
+    _check_rates(spec, [*logs, *validation])
     model = RigModel.from_spec(spec)
     rho0 = dict(start or spec.rho or model.rho)
     tau0 = model.time_constant
@@ -310,7 +314,12 @@ def identify(spec, logs, start=None, *, estimate_tau=True):
             if val_pct[key] < same - HELD_OUT_DROP:
                 warnings.append(f"{name} {c}: predicted {val_pct[key]:.1f} % from the first 70 % of the logs, "
                                 f"{same:.1f} % from all: the estimate depends on which data it saw")  # fmt: skip
+    checked = {}
+    for lg in validation:
+        _, y, yh = predict(model, lg, est, tau, biases.mean(axis=0))
+        for ch, c in enumerate(CHANNELS):
+            checked[(lg.path, c)] = _fit_percent(y[:, ch], yh[:, ch])
     return Fit(rho, {n: float(se[i]) for i, n in enumerate(RHO_NAMES)},
                {n: float(white_se[i]) for i, n in enumerate(RHO_NAMES)}, float(tau), float(se[i_tau]), identified,
                corr, fit_pct, val_pct, ratio, warnings, rho0, float(problem.residuals() @ problem.residuals()), n_seg,
-               np.reshape(eta[1:], (len(logs), 3)))  # fmt: skip
+               np.reshape(eta[1:], (len(logs), 3)), checked)  # fmt: skip

@@ -33,6 +33,12 @@ def format_table(fit):
             cells.append(f"{c} {est:5.1f}" + ("" if val is None else f" / {val:5.1f}")
                          + f" (residual {fit.residual_ratio[(path, c)]:.2f}x noise)")  # fmt: skip
         lines.append(f"  {Path(path).name}: " + ", ".join(cells))
+    if fit.validation:
+        lines.append("validation flights, predicted by the fit and never fitted (fit %):")
+        for path in dict.fromkeys(p for p, _ in fit.validation):
+            lines.append(
+                f"  {Path(path).name}: " + ", ".join(f"{c} {fit.validation[(path, c)]:5.1f}" for c in CHANNELS)
+            )
     return "\n".join(lines)
 
 

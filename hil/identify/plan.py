@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 from groundstation.profiles import make_profile
 
-__all__ = ["DURATION", "PLAN", "Experiment"]
+__all__ = ["DURATION", "PLAN", "VALIDATION", "Experiment"]
 
 DURATION = 15.0  #: s per experiment
 
@@ -38,3 +38,6 @@ PLAN = (
     Experiment(3, "chirp", "yaw", 30.0, 0.3, "γ2 (and Ω_r for α2, β2)"),
     Experiment(4, "multisine", "all", 15.0, 0.3, "α1, β1, γ1, α2, β2"),
 )
+
+#: flown after the plan and never fitted: the fit predicts it (``lqigdg identify --validate``)
+VALIDATION = Experiment(5, "prbs", "all", 10.0, 1.0, "nothing: the validation flight, predicted, never fitted")

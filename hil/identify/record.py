@@ -10,15 +10,17 @@ from groundstation import commands
 
 from ..sim.lockstep import MavlinkSitl
 from ..sim.plant import PlantOptions
-from .plan import DURATION, PLAN
+from .plan import DURATION, PLAN, VALIDATION
 
 __all__ = ["IDENTIFICATION_STREAMS", "record_plan"]
 
 IDENTIFICATION_STREAMS = ("HIGHRES_IMU", "ACTUATOR_OUTPUT_STATUS")
 
 
-def record_plan(spec, exe, out_dir, *, seed=1, plant_opts=None, plan=PLAN, duration=DURATION, on_experiment=None):
-    """Fly ``plan`` on the SITL firmware ``exe`` against the nonlinear plant; returns the tlog paths.
+def record_plan(spec, exe, out_dir, *, seed=1, plant_opts=None, plan=(*PLAN, VALIDATION), duration=DURATION,
+                on_experiment=None):  # fmt: skip
+    """Fly ``plan`` (the identification plan and its validation flight) on the SITL firmware
+    ``exe`` against the nonlinear plant; returns the tlog paths.
 
     ``plant_opts`` (default: the spec's sensors, noise seeded per experiment) models the rig;
     ``on_experiment(experiment)`` is called before each flight.
