@@ -21,7 +21,7 @@ from groundstation.link import Link, LinkLostError
 
 from .inprocess import Trace
 from .plant import Plant
-from .shared_link import SharedLinkRelay
+from .shared_link import SharedLinkRelay, socket_reader
 
 __all__ = ["LockstepError", "MavlinkSitl"]
 
@@ -162,7 +162,8 @@ class MavlinkSitl:
             self.sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.sim.settimeout(timeout)
             if self._shared:
-                self.relay = SharedLinkRelay(self.sim, self.gcs_port)
+                self.relay = SharedLinkRelay(self.sim, socket_reader(self.sim), self.sim.sendall,
+                                             ("127.0.0.1", self.gcs_port))  # fmt: skip
             self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
             if own_gcs:
                 self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word

@@ -1,15 +1,12 @@
 """HIL over one serial line: a real board (or QEMU on a pty) in real time.
 
 The board's one link carries both the simulator's and the ground station's traffic, as PX4's
-HIL over USB does. A router thread reads the line: HIL_ACTUATOR_CONTROLS go to the plant,
-everything else is forwarded as UDP datagrams to the ground station (``lqigdg gcs``,
+HIL over USB does. :class:`~hil.sim.shared_link.SharedLinkRelay` reads the line: HIL_ACTUATOR_CONTROLS
+go to the plant, everything else is forwarded as UDP datagrams to the ground station (``lqigdg gcs``,
 QGroundControl, MAVProxy), whose answers are written back to the line.
 """
 
 import queue
-import select
-import socket
-import threading
 import time
 
 import numpy as np
@@ -17,6 +14,7 @@ import serial
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .lockstep import LockstepError, fly_realtime, hil_sensor_message
+from .shared_link import SharedLinkRelay
 
 __all__ = ["SerialHil"]
 
@@ -38,51 +36,21 @@ class SerialHil:
         except (serial.SerialException, OSError) as e:
             raise LockstepError(f"cannot open {device}: {e}") from None
         self.device, self.timeout, self.gcs = device, timeout, gcs
-        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.udp.bind(("127.0.0.1", 0))
         self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
-        self._parser = mavlink2.MAVLink(None)
-        self._parser.robust_parsing = True
-        self._controls = queue.Queue()
-        self._write_lock = threading.Lock()
-        self._stop = threading.Event()
-        self.forwarded = {"to_gcs": 0, "from_gcs": 0}
-        self._thread = threading.Thread(target=self._route, name="hil-router", daemon=True)
-        self._thread.start()
-
-    def _write(self, data):
-        with self._write_lock:
-            self.ser.write(data)
-
-    def _route(self):
-        fd = self.ser.fileno()
-        while not self._stop.is_set():
-            ready, _, _ = select.select([fd, self.udp], [], [], 0.05)
-            if fd in ready:
-                try:
-                    data = self.ser.read(4096)
-                except (serial.SerialException, OSError):
-                    return
-                for m in self._parser.parse_buffer(data) or []:
-                    if m.get_type() == "HIL_ACTUATOR_CONTROLS":
-                        self._controls.put(m)
-                    elif m.get_type() != "BAD_DATA":
-                        self.udp.sendto(m.get_msgbuf(), self.gcs)
-                        self.forwarded["to_gcs"] += 1
-            if self.udp in ready:
-                data, _ = self.udp.recvfrom(4096)
-                self._write(data)
-                self.forwarded["from_gcs"] += 1
+        self.relay = SharedLinkRelay(self.ser.fileno(), lambda: self.ser.read(4096), self.ser.write, gcs)
 
     def step(self, time_usec, gyro, accel, mag):
         """Send one HIL_SENSOR and wait for the HIL_ACTUATOR_CONTROLS that answers it."""
-        self._write(hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim))
+        self.relay.send(hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim))
         deadline = time.monotonic() + self.timeout
         while True:
             try:
-                m = self._controls.get(timeout=max(0.0, deadline - time.monotonic()))
+                m = self.relay.controls.get(timeout=max(0.0, deadline - time.monotonic()))
             except queue.Empty:
                 raise LockstepError(f"no HIL_ACTUATOR_CONTROLS from {self.device} for time_usec {time_usec}") from None
+            if m is None:
+                raise LockstepError(f"no HIL_ACTUATOR_CONTROLS from {self.device} for time_usec {time_usec}: "
+                                    f"{self.relay.error}")  # fmt: skip
             if m.time_usec == int(time_usec):
                 return np.array(m.controls[:4], dtype=float)
 
@@ -91,10 +59,8 @@ class SerialHil:
         return fly_realtime(self, spec, duration, plant_opts, x0)
 
     def close(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
+        self.relay.close()
         self.ser.close()
-        self.udp.close()
 
     def __enter__(self):
         return self
