@@ -54,19 +54,16 @@ class Fit:
     """The result of :func:`identify`."""
 
     rho: dict  #: name -> value (start value where not identified)
-    stderr: dict  #: name -> standard error (HAC)
-    white_stderr: dict  #: name -> the standard error white residuals would give (for comparison)
+    stderr: dict  #: name -> standard error (cluster-robust, SE_METHOD)
     tau: float  #: rotor time constant, s
     tau_stderr: float
     identified: dict  #: name -> bool
-    correlation: np.ndarray  #: over RHO_NAMES + ("tau",)
+    correlation: np.ndarray  #: over RHO_NAMES, then τ, then each log's three gyro biases
     fit_percent: dict  #: (log path, channel) -> estimation fit %
     validation_percent: dict  #: (log path, channel) -> fit % of its last 30 %, predicted from the first 70 % of all
     residual_ratio: dict  #: (log path, channel) -> residual RMS / the spec's gyro noise (about 1 if the model fits)
     warnings: list
     start: dict
-    rss: float
-    segments: int  #: the clusters of the covariance (SEGMENT_SECONDS each)
     gyro_bias: np.ndarray  #: (logs, 3) rad/s, estimated
     validation: dict = None  #: (validation log path, channel) -> fit % predicted by this fit, never fitted
 
@@ -144,7 +141,7 @@ def _nonlinear(model, logs, eta, skip):
 
 
 def _covariance(problem, sols, eta, skip):
-    """Joint covariance of (ρ in RHO_NAMES order, τ, the biases), cluster-robust and white.
+    """Joint covariance of (ρ in RHO_NAMES order, τ, the biases), cluster-robust.
 
     The Jacobian's linear columns are the regressors; the non-linear parameters' (τ, the biases)
     are central differences of the prediction at fixed θ. The sandwich ``B⁻¹ S B⁻¹`` takes ``S``
@@ -165,7 +162,6 @@ def _covariance(problem, sols, eta, skip):
     B = np.zeros((n_par, n_par))
     n_seg = max(int(sol[3].max()) + 1 for sol in sols)
     seg_scores = np.zeros((n_seg, n_par))
-    rss = n_obs = 0
     col0 = 0
     for ch in range(3):
         th, e, X, seg = sols[ch]
@@ -176,8 +172,6 @@ def _covariance(problem, sols, eta, skip):
             J[:, p_rho + j] = (hi.design(ch)[1] - lo.design(ch)[1]) @ th / (2 * steps[j])
         B += J.T @ J
         np.add.at(seg_scores, seg, J * e[:, None])
-        rss += float(e @ e)
-        n_obs += len(e)
         col0 += k
     S = n_seg / max(n_seg - 1, 1) * seg_scores.T @ seg_scores
     try:
@@ -185,14 +179,12 @@ def _covariance(problem, sols, eta, skip):
     except np.linalg.LinAlgError:
         Binv = np.full_like(B, np.inf)
     cov = Binv @ S @ Binv
-    white = Binv * rss / max(n_obs - n_par - 3 * n_seg, 1)
     order = [names.index(n) for n in RHO_NAMES] + list(range(p_rho, n_par))
-    cov, white = cov[np.ix_(order, order)], white[np.ix_(order, order)]
+    cov = cov[np.ix_(order, order)]
     tau = math.exp(eta[0])  # τ is searched on a log scale: its standard error in seconds
-    for m in (cov, white):
-        m[p_rho, :] *= tau
-        m[:, p_rho] *= tau
-    return cov, white, n_seg
+    cov[p_rho, :] *= tau
+    cov[:, p_rho] *= tau
+    return cov
 
 
 def _split(lg, share):
@@ -268,9 +260,8 @@ def identify(spec, logs, start=None, *, estimate_tau=True, validation=()):
     model_warnings = [f"{Path(p).name} {c}: residual RMS {r:.2f}x the declared gyro noise: the model does not "
                       "describe this rig (rotor range, friction, an unmodelled torque?), or the gyro is noisier than "
                       "the spec says" for (p, c), r in ratio.items() if r > MAX_RESIDUAL_RATIO]  # fmt: skip
-    cov, white, n_seg = _covariance(problem, sols, eta, skip)
+    cov = _covariance(problem, sols, eta, skip)
     se = np.sqrt(np.abs(np.diag(cov)))
-    white_se = np.sqrt(np.abs(np.diag(white)))
     names = [*RHO_NAMES, "tau", *(f"gyro bias {c} of log {i + 1}" for i in range(len(logs)) for c in "pqr")]
     d = np.where(se > 0, se, np.inf)
     corr = cov / np.outer(d, d)
@@ -320,6 +311,5 @@ def identify(spec, logs, start=None, *, estimate_tau=True, validation=()):
         for ch, c in enumerate(CHANNELS):
             checked[(lg.path, c)] = _fit_percent(y[:, ch], yh[:, ch])
     return Fit(rho, {n: float(se[i]) for i, n in enumerate(RHO_NAMES)},
-               {n: float(white_se[i]) for i, n in enumerate(RHO_NAMES)}, float(tau), float(se[i_tau]), identified,
-               corr, fit_pct, val_pct, ratio, warnings, rho0, float(problem.residuals() @ problem.residuals()), n_seg,
-               np.reshape(eta[1:], (len(logs), 3)), checked)  # fmt: skip
+               float(tau), float(se[i_tau]), identified, corr, fit_pct, val_pct, ratio, warnings, rho0,
+               biases, checked)  # fmt: skip
