@@ -71,8 +71,7 @@ def _cmd_gcs(args):
         raise LqigdgError(f"gcs: {e}") from None
     backend = Backend(source).start()
     for msg_id, interval in streams:
-        ask = lambda link, m=msg_id, i=interval: commands.set_message_interval(link, m, i) and None  # noqa: E731
-        backend.submit(f"stream {msg_id} every {interval:.0f} µs", ask)
+        backend.submit(f"stream {msg_id} every {interval:.0f} µs", _stream_request(msg_id, interval))
     what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
     try:
         serve(backend, host, port, window=args.window, token=token,
@@ -105,6 +104,15 @@ def _streams(args):
                               f"got {text!r}")  # fmt: skip
         out.append((msg_id, 1e6 / rate))
     return out
+
+
+def _stream_request(msg_id, interval):
+    """The backend job that asks for one stream (its outcome: ok, or the refusal)."""
+
+    def ask(link):
+        commands.set_message_interval(link, msg_id, interval)
+
+    return ask
 
 
 def _peers(args):

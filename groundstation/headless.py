@@ -25,6 +25,17 @@ def _forwarding(link, peers):
             fwd.close()
 
 
+def _verified(err, failure, command, *args, **kw):
+    """``command(*args, **kw)``'s answer (True when it has none), or None, with ``failure: why``
+    on ``err``, when the vehicle refused it or did not answer."""
+    try:
+        answer = command(*args, **kw)
+    except (commands.CommandRefusedError, commands.LinkLostError) as e:
+        print(f"{failure}: {e}", file=err)
+        return None
+    return True if answer is None else answer
+
+
 def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
                  out=sys.stdout, err=sys.stderr, signing_key=None, calibrate=(), mode=None, forward=(),
                  streams=()):  # fmt: skip
@@ -44,33 +55,21 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
             return 1
         print(f"vehicle {link.target[0]}/{link.target[1]} on {device}", file=err)
         for msg_id, interval in streams:
-            try:
-                commands.set_message_interval(link, msg_id, interval)
-            except (commands.CommandRefusedError, commands.LinkLostError) as e:
-                print(f"stream {msg_id} at {1e6 / interval:g} Hz refused: {e}", file=err)
+            if not _verified(err, f"stream {msg_id} at {1e6 / interval:g} Hz refused",
+                             commands.set_message_interval, link, msg_id, interval):  # fmt: skip
                 return 1
         if calibrate:
             bar = ProgressBar(err, "calibration")
-            try:
-                offsets = commands.calibrate(link, gyro="gyro" in calibrate, level="level" in calibrate,
-                                             on_progress=lambda p: bar.update(p / 100.0))  # fmt: skip
-            except (commands.CommandRefusedError, commands.LinkLostError) as e:
+            offsets = _verified(err, "calibration failed", commands.calibrate, link, gyro="gyro" in calibrate,
+                                level="level" in calibrate, on_progress=lambda p: bar.update(p / 100.0))  # fmt: skip
+            if offsets is None:
                 bar.done("failed")
-                print(f"calibration failed: {e}", file=err)
                 return 1
             bar.done(", ".join(f"{k} {v:+.4f}" for k, v in sorted(offsets.items())))
-        if mode is not None:
-            try:
-                commands.set_mode(link, mode)
-            except (commands.CommandRefusedError, commands.LinkLostError) as e:
-                print(f"mode {mode} refused: {e}", file=err)
-                return 1
-        if arm:
-            try:
-                commands.arm(link, True)
-            except (commands.CommandRefusedError, commands.LinkLostError) as e:
-                print(f"arm failed: {e}", file=err)
-                return 1
+        if mode is not None and not _verified(err, f"mode {mode} refused", commands.set_mode, link, mode):
+            return 1
+        if arm and not _verified(err, "arm failed", commands.arm, link, True):
+            return 1
         t0 = time.monotonic()
         period, next_sp, last = 1.0 / rate, t0, None
         bar = ProgressBar(err, "profile" if profile is not None else "recording")
@@ -85,12 +84,8 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
             bar.update((now - t0) / duration)
             time.sleep(0.002)
         bar.done(f"{duration:g} s")
-        if arm:
-            try:
-                commands.arm(link, False)
-            except (commands.CommandRefusedError, commands.LinkLostError) as e:
-                print(f"disarm failed: {e}", file=err)
-                status = 1
+        if arm and not _verified(err, "disarm failed", commands.arm, link, False):
+            status = 1
         now = time.monotonic()
         s = link.stats
         print(f"packets received {s.received}, sent {s.sent}, lost {s.lost} (from sequence numbers)", file=out)
