@@ -104,6 +104,13 @@ def fly_realtime(driver, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop
     return np.array(rows), worst
 
 
+def _rotor_commands(m, time_usec):
+    """The four rotor commands (0..1) of the HIL_ACTUATOR_CONTROLS ``m`` that answers ``time_usec``."""
+    if m.time_usec != int(time_usec) or not (m.flags & 1):
+        raise LockstepError(f"out of step: got time_usec {m.time_usec}, flags {m.flags}")
+    return np.array(m.controls[:4], dtype=float)
+
+
 class MavlinkSitl:
     """One firmware process and its two links, usable as a context manager.
 
@@ -221,23 +228,19 @@ class MavlinkSitl:
         try:
             self.sim.sendall(frame)
         except OSError as e:
-            raise LockstepError(f"the firmware closed the simulator link ({e.strerror}){self._exit_note()}") from None
+            raise LockstepError(self._closed(e)) from None
         while True:
             try:
                 data = self.sim.recv(4096)
             except TimeoutError:
                 raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self._exit_note()}") from None
             except OSError as e:
-                raise LockstepError(
-                    f"the firmware closed the simulator link ({e.strerror}){self._exit_note()}"
-                ) from None
+                raise LockstepError(self._closed(e)) from None
             if not data:
                 raise LockstepError(f"the firmware closed the simulator link{self._exit_note()}")
             for m in self.mav_sim.parse_buffer(data) or []:
                 if m.get_type() == "HIL_ACTUATOR_CONTROLS":
-                    if m.time_usec != int(time_usec) or not (m.flags & 1):
-                        raise LockstepError(f"out of step: got time_usec {m.time_usec}, flags {m.flags}")
-                    return np.array(m.controls[:4], dtype=float)
+                    return _rotor_commands(m, time_usec)
 
     def _shared_step(self, time_usec, frame):
         try:
@@ -249,9 +252,7 @@ class MavlinkSitl:
             raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self._exit_note()}") from None
         if m is None:
             raise LockstepError(f"{self.relay.error}{self._exit_note()}")
-        if m.time_usec != int(time_usec) or not (m.flags & 1):
-            raise LockstepError(f"out of step: got time_usec {m.time_usec}, flags {m.flags}")
-        return np.array(m.controls[:4], dtype=float)
+        return _rotor_commands(m, time_usec)
 
     def _closed(self, err):
         return f"the firmware closed the simulator link ({err.strerror}){self._exit_note()}"
