@@ -2,7 +2,9 @@
 
 Run: ``.venv/bin/python benchmarks/bench_sitl.py [CONFIG]``. In one run: the MAVLink lockstep
 (firmware process, TCP simulator link, UDP ground-station link) and the in-process reference
-loop (same plant, generated core called through ctypes); their ratio is what the lockstep costs.
+loop (same compiled plant, the generated core called from the compiled loop through its C entry
+point); their ratio is what the lockstep costs. The lockstep's simulator and firmware share one
+CPU (:meth:`hil.sim.lockstep.MavlinkSitl._share_one_cpu`).
 """
 
 import sys
@@ -24,6 +26,7 @@ def rtf(spec):
     sc = build(spec)["level"]
     opts = PlantOptions(seed=1)
     core = build_core(spec)
+    run(spec, core, 1.0, sc.reference, opts, sc.x0)  # the compiled plant's first call loads its cache
     t0 = time.perf_counter()
     run(spec, core, SECONDS, sc.reference, opts, sc.x0)
     inproc = SECONDS / (time.perf_counter() - t0)

@@ -33,13 +33,20 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "PARAMETERS",
     "RigModel",
+    "body_rates_dot",
+    "euler_kinematics",
     "euler_rates",
+    "friction_moment",
     "gravity_body",
     "gravity_body_jacobian",
     "mag_body",
     "mag_body_jacobian",
+    "ned_to_body",
     "rotation_nb",
+    "rotor_moments",
+    "specific_force",
 ]
 
 # Mixer signs (eqs 8-14): rotor i contributes sign * Ω_i² to each squared-speed differential.
@@ -107,10 +114,7 @@ class RigModel:
         return np.array(self._moments(*(float(v) for v in omega)))
 
     def _moments(self, o1, o2, o3, o4):
-        """Scalar core of eqs (8)-(10): the one copy of the rotor-moment equations."""
-        s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
-        bd = self.b * self.d_cg
-        return bd * (s2 - s4), bd * (s1 - s3), self.d * (s1 - s2 + s3 - s4)
+        return rotor_moments(self.b * self.d_cg, self.d, o1, o2, o3, o4)
 
     @staticmethod
     def residual_speed(omega):  # eq (7); rotor_driven_derivative inlines the same sum
@@ -168,13 +172,14 @@ class RigModel:
         return np.array(self._rates_dot(p, q, r, mx, my, mz, float(omega_r)))
 
     def _rates_dot(self, p, q, r, mx, my, mz, omega_r):
-        """Scalar core of eqs (21)-(23): the one copy of the rate equations (moments in N·m)."""
-        bd = self.b * self.d_cg
-        return (
-            self.alpha1 * q * r + self.alpha2 * q * omega_r + self.alpha3 / bd * mx,
-            self.beta1 * p * r - self.beta2 * p * omega_r + self.beta3 / bd * my,
-            self.gamma1 * p * q + self.gamma2 / self.d * mz,
-        )
+        return body_rates_dot(self.alpha1, self.alpha2, self.alpha3, self.beta1, self.beta2, self.beta3,
+                              self.gamma1, self.gamma2, self.b * self.d_cg, self.d,
+                              p, q, r, mx, my, mz, omega_r)  # fmt: skip
+
+    @property
+    def parameters(self):
+        """The numbers the scalar cores take, in :data:`PARAMETERS` order (for compiled simulators)."""
+        return np.array([getattr(self, k) for k in PARAMETERS], dtype=float)
 
     def rotor_driven_derivative(self, x, omega, torque=(0.0, 0.0, 0.0)):
         """ẋ (tuple of 6 floats) of the rig driven by rotor speeds ``omega`` (rad/s) and an
@@ -183,7 +188,7 @@ class RigModel:
         ux, uy, uz = self._moments(o1, o2, o3, o4)
         p, q, r, phi, th = x[0], x[1], x[2], x[3], x[4]
         return self._rates_dot(p, q, r, ux + torque[0], uy + torque[1], uz + torque[2],
-                               -o1 + o2 - o3 + o4) + _euler(p, q, r, phi, th)  # fmt: skip
+                               -o1 + o2 - o3 + o4) + euler_kinematics(p, q, r, phi, th)  # fmt: skip
 
     def state_derivative(self, x, moments, omega_r=0.0, disturbance=(0.0, 0.0, 0.0)):
         """ẋ of the six-state model, eqs (15)-(20)."""
@@ -242,14 +247,63 @@ def rho_from_inertia(inertia, rotor):
 def euler_rates(rates, angles):
     """``[φ̇, θ̇, ψ̇]`` from body rates, eqs (18)-(20) (singular at θ = ±90°)."""
     p, q, r = (float(v) for v in rates)
-    return np.array(_euler(p, q, r, float(angles[0]), float(angles[1])))
+    return np.array(euler_kinematics(p, q, r, float(angles[0]), float(angles[1])))
 
 
-def _euler(p, q, r, phi, th):
-    """Scalar core of eqs (18)-(20): the one copy of the Euler kinematics."""
+# ---- scalar cores --------------------------------------------------------------------------
+# The one copy of each equation, on plain floats and ``math`` only, so that the simulator can
+# run them compiled (numba) as well as interpreted. The methods and array functions call them.
+
+#: the RigModel fields a compiled simulator receives, in this order
+PARAMETERS = ("alpha1", "alpha2", "alpha3", "beta1", "beta2", "beta3", "gamma1", "gamma2",
+              "b", "d", "d_cg", "omega_min", "omega_max", "time_constant")  # fmt: skip
+
+
+def rotor_moments(bd, d, o1, o2, o3, o4):
+    """Eqs (8)-(10): body moments (N·m) of rotor speeds (rad/s), ``bd = b d_cg``."""
+    s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    return bd * (s2 - s4), bd * (s1 - s3), d * (s1 - s2 + s3 - s4)
+
+
+def body_rates_dot(a1, a2, a3, b1, b2, b3, g1, g2, bd, d, p, q, r, mx, my, mz, omega_r):
+    """Eqs (21)-(23): ``(ṗ, q̇, ṙ)`` (rad/s²) of ρ, moments in N·m and Ω_r (rad/s)."""
+    return (
+        a1 * q * r + a2 * q * omega_r + a3 / bd * mx,
+        b1 * p * r - b2 * p * omega_r + b3 / bd * my,
+        g1 * p * q + g2 / d * mz,
+    )
+
+
+def euler_kinematics(p, q, r, phi, th):
+    """Eqs (18)-(20): ``(φ̇, θ̇, ψ̇)`` of body rates (singular at θ = ±90°)."""
     sp, cp, ct = math.sin(phi), math.cos(phi), math.cos(th)
     w = q * sp + r * cp
     return (p + w * math.tan(th), q * cp - r * sp, w / ct)
+
+
+def friction_moment(rate, viscous, coulomb, width):
+    """Bearing friction about one axis (N·m): viscous ``-c_v ω`` and Coulomb ``-c_c tanh(ω / w)``.
+
+    The Coulomb term's sign function is smoothed over ``width`` rad/s so that a fixed-step
+    integrator does not chatter at rest; the paper's model has neither term (both 0).
+    """
+    return -viscous * rate - coulomb * math.tanh(rate / width)
+
+
+def specific_force(phi, th, g):
+    """The accelerometer's ideal reading at the pivot, ``-Rᵀ [0, 0, g]`` in body axes (m/s²)."""
+    ct = math.cos(th)
+    return g * math.sin(th), -g * math.sin(phi) * ct, -g * math.cos(phi) * ct
+
+
+def ned_to_body(phi, th, psi, n, e, d):
+    """``Rᵀ v`` of a NED vector ``v = (n, e, d)`` with ``R = Rz(ψ) Ry(θ) Rx(φ)`` (ZYX)."""
+    sf, cf, st, ct, ss, cs = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+    h = cs * n + ss * e  # the vector turned by -ψ about down: its north component in the heading frame
+    y = -ss * n + cs * e
+    x = ct * h - st * d  # then by -θ about the heading frame's east axis
+    z = st * h + ct * d
+    return x, cf * y + sf * z, -sf * y + cf * z  # then by -φ about body x
 
 
 def _euler_rates_jacobian(rates, phi, th):
@@ -308,8 +362,7 @@ def gravity_body(angles, g):
 
     ``f_b = -Rᵀ [0, 0, g] = g [sin θ, -sin φ cos θ, -cos φ cos θ]``.
     """
-    phi, th = angles[0], angles[1]
-    return g * np.array([np.sin(th), -np.sin(phi) * np.cos(th), -np.cos(phi) * np.cos(th)])
+    return np.array(specific_force(float(angles[0]), float(angles[1]), g))
 
 
 def gravity_body_jacobian(angles, g):
@@ -321,7 +374,8 @@ def gravity_body_jacobian(angles, g):
 
 def mag_body(angles, field_ned):
     """Magnetometer's ideal reading: ``m_b = Rᵀ m_n`` (same unit as ``field_ned``)."""
-    return rotation_nb(angles).T @ np.asarray(field_ned, dtype=float)
+    n, e, d = (float(v) for v in field_ned)
+    return np.array(ned_to_body(float(angles[0]), float(angles[1]), float(angles[2]), n, e, d))
 
 
 def mag_body_jacobian(angles, field_ned):

@@ -31,6 +31,7 @@ __all__ = [
     "CodegenSpec",
     "ControlSpec",
     "EstimatorSpec",
+    "FrictionSpec",
     "GyroSpec",
     "InertiaSpec",
     "MagSpec",
@@ -200,6 +201,21 @@ class SensorSpec:
     mag: MagSpec
     yaw_encoder: YawEncoderSpec | None
     gravity: float  #: local gravity, m/s²
+    #: the IMU's mounting rotation on the airframe (roll, pitch, yaw), rad: simulator truth
+    misalignment: np.ndarray = field(default_factory=lambda: _frozen([0.0, 0.0, 0.0]), repr=False)
+
+
+@dataclass(frozen=True)
+class FrictionSpec:
+    """Bearing friction of the stand per body axis (roll, pitch, yaw): simulator truth.
+
+    The paper's model has none, and the design ignores it; all zero when the file has no
+    ``[friction]``.
+    """
+
+    viscous: np.ndarray = field(default_factory=lambda: _frozen([0.0, 0.0, 0.0]))  #: N·m·s/rad
+    coulomb: np.ndarray = field(default_factory=lambda: _frozen([0.0, 0.0, 0.0]))  #: N·m
+    coulomb_width: float = 0.01  #: rad/s over which the Coulomb term's sign is smoothed (tanh)
 
 
 @dataclass(frozen=True)
@@ -264,6 +280,7 @@ class RigSpec:
     estimator: EstimatorSpec
     codegen: CodegenSpec | None  #: ``None`` when the file has no [codegen] (design only)
     hash: str  #: sha256 of the canonical JSON of the file's contents
+    friction: FrictionSpec = field(default_factory=FrictionSpec)  #: the stand's bearings (simulator truth)
 
     def weights(self, channel):
         """Return the :class:`ChannelWeights` of ``channel``."""
@@ -353,8 +370,21 @@ def _sensors(t):
         enc = YawEncoderSpec(e.number("resolution", positive=True), e.number("noise", nonneg=True))
         e.done()
     gravity = t.number("gravity", positive=True)
+    mis = t.array("misalignment", (3,)) if t.has("misalignment") else _frozen([0.0, 0.0, 0.0])
+    if np.any(np.abs(mis) > math.pi / 2):
+        t.fail("misalignment", f"must be within ±π/2 rad per axis, got {mis.tolist()}")
     t.done()
-    return SensorSpec(gyro, accel, mag, enc, gravity)
+    return SensorSpec(gyro, accel, mag, enc, gravity, mis)
+
+
+def _friction(t):
+    width = t.number("coulomb_width", positive=True) if t.has("coulomb_width") else FrictionSpec.coulomb_width
+    f = FrictionSpec(viscous=t.array("viscous", (3,)), coulomb=t.array("coulomb", (3,)), coulomb_width=width)
+    for k in ("viscous", "coulomb"):
+        if np.any(getattr(f, k) < 0):
+            t.fail(k, f"must be >= 0 per axis, got {getattr(f, k).tolist()}")
+    t.done()
+    return f
 
 
 TS_RANGE = (1e-4, 1.0)  #: s: 10 kHz to 1 Hz, the rates a sampled-data design and its searches are posed for
@@ -434,9 +464,10 @@ def parse_spec(data, path="<string>"):
     control = _control(root.sub("control"))
     estimator = _estimator(root.sub("estimator"), sensors)
     cg = _codegen(root.sub("codegen")) if root.has("codegen") else None
+    friction = _friction(root.sub("friction")) if root.has("friction") else FrictionSpec()
     root.done()
     digest = hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
-    return RigSpec(str(path), name, form, inertia, rotor, rho, sensors, control, estimator, cg, digest)
+    return RigSpec(str(path), name, form, inertia, rotor, rho, sensors, control, estimator, cg, digest, friction)
 
 
 def load_spec(path):

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hil.sim import kernel
 from hil.sim.inprocess import build_core, run
 from hil.sim.plant import AddedMass, Disturbance, Plant, PlantOptions, plant_model
 from hil.sim.scenarios import CRITERIA, build, evaluate, metrics
@@ -40,19 +41,36 @@ def test_plant_dynamics_are_euler_equations_of_the_rig(default_spec):
             q * math.cos(phi) - r * math.sin(phi),
             (q * math.sin(phi) + r * math.cos(phi)) / math.cos(th),
         ]
-        got = plant._deriv([p, q, r, phi, th, psi, *om], list(om), 0.0, (0.0, 0.0, 0.0))
+        got = np.empty(10)
+        kernel.derivative(np.array([p, q, r, phi, th, psi, *om]), om, plant.prm, plant.fr, np.zeros(3),
+                          plant.masses, plant.g, got)  # fmt: skip
         np.testing.assert_allclose(got[:6], want, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(got[6:], 0.0, atol=1e-12)  # commanded = actual speeds: no lag
 
 
-def test_added_mass_inertia_and_gravity_torque_closed_forms():
+def _gravity_torque(spec, mass, angles):
+    """The moment (N·m) the plant's derivative attributes to one added mass at rest at ``angles``."""
+    plant = Plant(spec, PlantOptions(added_masses=(mass,), noise=False))
+    y = np.array([0, 0, 0, *angles, *[plant.model.omega_mean] * 4], dtype=float)
+    out = np.empty(10)
+    kernel.derivative(y, y[6:], plant.prm, plant.fr, np.zeros(3), plant.masses, 9.81, out)
+    return out[:3] / plant.model.kappa
+
+
+def test_added_mass_inertia_and_gravity_torque_closed_forms(default_spec):
     am = AddedMass(0.1, (0.0, 0.2, 0.05))
     np.testing.assert_allclose(am.inertia(), 0.1 * np.array([0.2**2 + 0.05**2, 0.05**2, 0.2**2]))
     # level: weight m g down (+z body); torque p x F = (0.2, 0.05 offsets): [y*Fz, -x*Fz, 0]
-    np.testing.assert_allclose(am.gravity_torque([0, 0, 0], 9.81), [0.2 * 0.1 * 9.81, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(_gravity_torque(default_spec, am, (0, 0, 0)), [0.2 * 0.1 * 9.81, 0.0, 0.0],
+                               atol=1e-12)  # fmt: skip
+    # a mass ahead of the pivot pitches the nose down, by x times the weight's body-z part: τ_y = -x m g cos θ
+    ahead = AddedMass(0.1, (0.2, 0.0, 0.0))
+    th = 0.3
+    want = [0, -0.2 * 0.1 * 9.81 * math.cos(th), 0]
+    np.testing.assert_allclose(_gravity_torque(default_spec, ahead, (0, th, 0)), want, atol=1e-12)
     # a mass below the pivot restores a roll: torque opposes φ
     below = AddedMass(0.1, (0.0, 0.0, 0.1))
-    assert below.gravity_torque([0.2, 0, 0], 9.81)[0] < 0
+    assert _gravity_torque(default_spec, below, (0.2, 0, 0))[0] < 0
 
 
 def test_added_mass_slows_the_axis(default_spec):

@@ -45,6 +45,11 @@ class CoreLib:
         self._reset = getattr(self.lib, f"{prefix}_core_reset")
         self._reset(self.core)
         self.inp, self.out = Input(), Output()
+        #: the step as a C function of three addresses (state, input, output), for compiled loops
+        self.step_function = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)(
+            ctypes.cast(self._step, ctypes.c_void_p).value
+        )
+        self.state_address = ctypes.addressof(self.core)
 
     def reset(self):
         self._reset(self.core)

@@ -14,6 +14,7 @@ from codegen.generate import generate_files
 from codegen.render import write
 
 from ..build.corelib import CoreLib, build_shared
+from . import kernel
 from .plant import Plant
 
 __all__ = ["BuiltCore", "Trace", "build_core", "run"]
@@ -33,7 +34,9 @@ class BuiltCore:
         return 1.0 if self.numeric == "float" else 2.0 ** -self.plan.f[fmt]
 
     def ref_in(self, ref):
-        return [float(v) for v in ref] if self.numeric == "float" else [round(v * 2**28) for v in ref]
+        """Set-points (rad, an array of any shape) in the core's units: float, or Q3.28 rounded half to even."""
+        ref = np.asarray(ref, dtype=float)
+        return ref if self.numeric == "float" else np.round(ref * 2**28).astype(np.int64)
 
 
 def build_core(spec, numeric="fixed", controller="game", directory=None):
@@ -68,36 +71,37 @@ class Trace:
         return Path(path)
 
 
+#: what :func:`hil.sim.kernel.fly` logs per period, in its argument order, and the width of each
+LOGGED = {"truth": 6, "rotor": 4, "gyro": 3, "estimate": 9, "u": 3, "integ": 3}
+
+
 def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None):
     """Lockstep: sensors -> core step -> rotor commands -> plant step, for ``duration`` s.
 
     ``reference(t)`` gives the roll, pitch, yaw set-points in rad. The core is reset first
-    and armed throughout (it aligns on the first sample).
+    and armed throughout (it aligns on the first sample). The loop runs compiled
+    (:func:`hil.sim.kernel.fly`), in chunks of 250 periods between progress reports.
     """
     plant = Plant(spec, plant_opts, x0)
     lib = core.lib
     lib.reset()
     n = round(duration / spec.control.Ts)
+    t = kernel.step_times(n, plant.Ts / plant.substeps, plant.substeps)
+    ref = np.array([reference(tk) for tk in t], dtype=float).reshape(n, 3)
+    ref_core = core.ref_in(ref)
+    log = {k: np.zeros((n, w)) for k, w in LOGGED.items()}
+    inp, out = np.zeros(1, np.dtype(lib.Input)), np.zeros(1, np.dtype(lib.Output))
+    noise = plant.draw_noise(n)
     heading_mag = spec.estimator.heading == "magnetometer"
-    sx, su, si = core.scale("X"), core.scale("U"), core.scale("I")
-    rows = {k: [] for k in ("t", "truth", "estimate", "reference", "rotor", "u", "integ", "disturbance", "gyro")}
-    for k in range(n):
-        if on_progress is not None and k % 250 == 0:
-            on_progress(k / n)
-        t = plant.t
-        gy, ac, mg, enc = plant.sensors()
-        ref = reference(t)
-        out = lib.step(gy.tolist(), ac.tolist(), mg.tolist() if heading_mag else [enc], core.ref_in(ref), True)
-        # rotor commands cross the simulator link as float32 in MAVLink; quantise the same way here
-        cmd = (np.array(out["cmd"], dtype=np.float32) / np.float32(65535.0)).astype(float)
-        rows["t"].append(t)
-        rows["gyro"].append(np.asarray(gy, dtype=float) * spec.sensors.gyro.resolution)
-        rows["truth"].append(plant.x.copy())
-        rows["estimate"].append(np.array(out["x"]) * sx)
-        rows["reference"].append(np.asarray(ref, dtype=float))
-        rows["rotor"].append(cmd)
-        rows["u"].append(np.array(out["u"]) * su)
-        rows["integ"].append(np.array(out["integ"]) * si)
-        rows["disturbance"].append(plant.disturbance(t))
-        plant.step(cmd)
-    return Trace(**{k: np.array(v) for k, v in rows.items()})
+    chunk = 250 if on_progress is not None else max(n, 1)
+    for k0 in range(0, n, chunk):
+        if on_progress is not None:
+            on_progress(k0 / n)
+        k1 = min(n, k0 + chunk)
+        plant.t = kernel.fly(lib.step_function, lib.state_address, inp, out, plant.y, plant.t, ref_core[k0:k1],
+                   noise[k0:k1], heading_mag, plant.enc, plant.Ts, plant.substeps, plant.prm, plant.fr, plant.dist,
+                   plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9, plant.full9, plant.lsb9,
+                   plant.field, *(log[k][k0:k1] for k in LOGGED))  # fmt: skip
+    return Trace(t=t, truth=log["truth"], estimate=log["estimate"] * core.scale("X"), reference=ref,
+                 rotor=log["rotor"], u=log["u"] * core.scale("U"), integ=log["integ"] * core.scale("I"),
+                 disturbance=plant.disturbances(t), gyro=log["gyro"])  # fmt: skip

@@ -7,6 +7,7 @@ and arming travel on the ground-station UDP link, and each waits for its echo
 ends the firmware process even on an error or Ctrl-C.
 """
 
+import os
 import queue
 import socket
 import subprocess
@@ -19,11 +20,14 @@ from pymavlink.dialects.v20 import common as mavlink2
 from groundstation import commands
 from groundstation.link import Link, LinkLostError
 
+from .codec import ControlsReader, hil_sensor_frame
 from .inprocess import Trace
 from .plant import Plant
 from .shared_link import SharedLinkRelay, socket_reader
 
 __all__ = ["LockstepError", "MavlinkSitl"]
+
+SIM_SYSID, SIM_COMPID = 200, mavlink2.MAV_COMP_ID_USER1  # the simulator's identity on its link
 
 
 class LockstepError(RuntimeError):
@@ -104,11 +108,11 @@ def fly_realtime(driver, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop
     return np.array(rows), worst
 
 
-def _rotor_commands(m, time_usec):
-    """The four rotor commands (0..1) of the HIL_ACTUATOR_CONTROLS ``m`` that answers ``time_usec``."""
-    if m.time_usec != int(time_usec) or not (m.flags & 1):
-        raise LockstepError(f"out of step: got time_usec {m.time_usec}, flags {m.flags}")
-    return np.array(m.controls[:4], dtype=float)
+def _rotor_commands(answer_usec, flags, controls, time_usec):
+    """The four rotor commands (0..1) of a HIL_ACTUATOR_CONTROLS that must answer ``time_usec``."""
+    if answer_usec != int(time_usec) or not (flags & 1):
+        raise LockstepError(f"out of step: got time_usec {answer_usec}, flags {flags}")
+    return np.array(controls[:4], dtype=float)
 
 
 class MavlinkSitl:
@@ -136,7 +140,9 @@ class MavlinkSitl:
         self.server.listen(1)
         self.telemetry = []  # every message the firmware sent to the ground station, in order
         self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag)
+        self._affinity = None
         if launcher is None:  # the POSIX SITL firmware: it sends its telemetry to our UDP port
+            self._share_one_cpu()
             self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
             argv = [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
                     "--clock", clock]  # fmt: skip
@@ -156,7 +162,7 @@ class MavlinkSitl:
             # the ground-station side is the ground-station library: one code path for scripts and people
             self._open_gcs(gcs_device, tlog)
         self._errlog = tempfile.TemporaryFile()  # the firmware's stderr, kept for :meth:`stderr` (a pipe could fill)
-        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=self._errlog)
+        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=self._errlog)  # inherits the CPU
         try:
             if own_gcs and not listen_first:
                 _wait_listening(self.gcs_port, self.proc, timeout)
@@ -171,12 +177,28 @@ class MavlinkSitl:
             if self._shared:
                 self.relay = SharedLinkRelay(self.sim, socket_reader(self.sim), self.sim.sendall,
                                              ("127.0.0.1", self.gcs_port))  # fmt: skip
-            self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
+            self.mav_sim = mavlink2.MAVLink(None, srcSystem=SIM_SYSID, srcComponent=SIM_COMPID)
+            self._seq, self._controls = -1, ControlsReader()
             if own_gcs:
                 self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word
         except BaseException:
             self.close()
             raise
+
+    def _share_one_cpu(self):
+        """Run this thread, the ground-station reader it starts and the firmware it launches on one CPU.
+
+        Lockstep is a strict hand-over: one side computes while the other waits. On one CPU a
+        hand-over is a context switch; across two it is a cross-CPU wake-up, which on this
+        project's virtual machines costs about three times the whole exchange
+        (``benchmarks/bench_sitl.py``). The CPU is chosen by process id among those allowed,
+        so parallel workers spread out; :meth:`close` restores the thread's affinity.
+        """
+        if not hasattr(os, "sched_setaffinity"):
+            return
+        allowed = sorted(os.sched_getaffinity(0))
+        self._affinity = set(allowed)
+        os.sched_setaffinity(0, {allowed[os.getpid() % len(allowed)]})
 
     def _open_gcs(self, device, tlog):
         self.link = Link(device, tlog=tlog, signing_key=self.signing_key)
@@ -222,7 +244,8 @@ class MavlinkSitl:
         if self.record is not None:
             self.record.append((int(time_usec), tuple(map(float, gyro)), tuple(map(float, accel)),
                                 tuple(map(float, mag))))  # fmt: skip
-        frame = hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim)
+        self._seq += 1
+        frame = hil_sensor_frame(self._seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag)
         if self.relay is not None:
             return self._shared_step(time_usec, frame)
         try:
@@ -238,9 +261,8 @@ class MavlinkSitl:
                 raise LockstepError(self._closed(e)) from None
             if not data:
                 raise LockstepError(f"the firmware closed the simulator link{self._exit_note()}")
-            for m in self.mav_sim.parse_buffer(data) or []:
-                if m.get_type() == "HIL_ACTUATOR_CONTROLS":
-                    return _rotor_commands(m, time_usec)
+            for answer in self._controls.feed(data):
+                return _rotor_commands(*answer, time_usec)
 
     def _shared_step(self, time_usec, frame):
         try:
@@ -252,7 +274,7 @@ class MavlinkSitl:
             raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self._exit_note()}") from None
         if m is None:
             raise LockstepError(f"{self.relay.error}{self._exit_note()}")
-        return _rotor_commands(m, time_usec)
+        return _rotor_commands(m.time_usec, m.flags, m.controls, time_usec)
 
     def _closed(self, err):
         return f"the firmware closed the simulator link ({err.strerror}){self._exit_note()}"
@@ -266,6 +288,9 @@ class MavlinkSitl:
         return f": the firmware process was killed by signal {-rc}" if rc < 0 else f": the firmware exited with {rc}"
 
     def close(self):
+        if getattr(self, "_affinity", None):
+            os.sched_setaffinity(0, self._affinity)
+            self._affinity = None
         if getattr(self, "relay", None) is not None:
             self.relay.close()
         for s in ("sim", "server"):

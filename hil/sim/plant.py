@@ -4,8 +4,8 @@ Rigid-body and kinematic equations come from :class:`codegen.model.RigModel`; th
 adds what a simulator needs around them: first-order rotor dynamics with speed limits, a
 disturbance torque, added masses (inertia and gravity torque), scaled parameters, and the
 sensors (gyro, accelerometer, magnetometer, yaw encoder) with noise, bias, quantisation and
-optional misalignment. Fixed-step RK4 at ``substeps`` per control period; deterministic
-for a given seed.
+the spec's mounting rotation, and the stand's friction. Fixed-step RK4 at ``substeps`` per
+control period, compiled (:mod:`hil.sim.kernel`); deterministic for a given seed.
 """
 
 import math
@@ -13,7 +13,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from codegen.model import RigModel, gravity_body, mag_body, rho_from_inertia, rotation_nb
+from codegen.model import RigModel, rho_from_inertia, rotation_nb
+
+from . import kernel
 
 __all__ = ["AddedMass", "Disturbance", "Plant", "PlantOptions", "plant_model"]
 
@@ -29,11 +31,6 @@ class AddedMass:
         """Added principal inertia ``m(|p|² - p_i²)`` about x, y, z (kg·m²)."""
         p = np.asarray(self.position, dtype=float)
         return self.mass * (p @ p - p**2)
-
-    def gravity_torque(self, angles, g):
-        """``p × (m g_b)`` with the gravity force in body axes, N·m."""
-        f_b = -self.mass * gravity_body(angles, g)  # gravity force = -m × specific force at rest
-        return np.cross(np.asarray(self.position, dtype=float), f_b)
 
 
 @dataclass(frozen=True)
@@ -55,7 +52,6 @@ class PlantOptions:
     added_masses: tuple = ()
     disturbances: tuple = ()
     rho_scale: dict = field(default_factory=dict)  #: e.g. {"alpha3": 0.9}
-    misalignment: tuple = (0.0, 0.0, 0.0)  #: IMU mounting error (roll, pitch, yaw), rad
     substeps: int | None = None  #: RK4 steps per control period; None: the fewest with h <= 2 ms
     seed: int = 0
     noise: bool = True
@@ -86,11 +82,12 @@ def plant_model(spec, opts=PlantOptions()):
 
 
 class Plant:
-    """The simulated rig: state, rotor speeds and sensors.
+    """The simulated rig: state, rotor speeds and sensors, stepped by :mod:`hil.sim.kernel`.
 
     Parameters
     ----------
     spec : RigSpec
+        Its model, friction and sensors (with their biases and mounting rotation) are the truth.
     opts : PlantOptions
     x0 : array_like, shape (6,)
         Initial ``[p, q, r, φ, θ, ψ]``.
@@ -101,84 +98,73 @@ class Plant:
         self.model = plant_model(spec, opts)
         self.Ts = spec.control.Ts
         self.substeps = opts.substeps or max(1, math.ceil(self.Ts / 0.002 - 1e-9))
-        self.x = np.array(x0, dtype=float)
-        self.omega = np.full(4, self.model.omega_min)
+        self.y = np.concatenate([np.array(x0, dtype=float), np.full(4, self.model.omega_min)])
         self.t = 0.0
         self.rng = np.random.default_rng(opts.seed)
         s = spec.sensors
-        self.gyro_bias = np.array(s.gyro.bias, dtype=float)
-        self.R_mis = rotation_nb(opts.misalignment).T
         self.g = s.gravity
+        self.prm = self.model.parameters
+        f = spec.friction
+        self.fr = np.concatenate([f.viscous, f.coulomb, [f.coulomb_width]])
+        self.dist = np.array([[*d.torque, d.t_on, d.t_off] for d in opts.disturbances], dtype=float).reshape(-1, 5)
+        self.masses = np.array([[m.mass, *m.position] for m in opts.added_masses], dtype=float).reshape(-1, 4)
         # the nine IMU channels (gyro, accel, mag) as vectors, for one noise draw and one quantisation
-        self._field = np.array(s.mag.field_ned, dtype=float)
-        self._R9 = np.kron(np.eye(3), self.R_mis)
-        self._bias9 = np.concatenate([self.gyro_bias, np.asarray(s.accel.bias), np.asarray(s.mag.bias)])
+        self.mis = np.ascontiguousarray(rotation_nb(s.misalignment).T)
+        self.field = np.array(s.mag.field_ned, dtype=float)
+        self.bias9 = np.concatenate([s.gyro.bias, s.accel.bias, s.mag.bias])
         sd = 1.0 / math.sqrt(self.Ts)
-        self._sigma9 = np.repeat([s.gyro.noise_density * sd, s.accel.noise_density * sd, s.mag.noise_density * sd], 3)
-        self._full9 = np.repeat([s.gyro.range, s.accel.range, s.mag.range], 3)
-        self._lsb9 = np.repeat([s.gyro.resolution, s.accel.resolution, s.mag.resolution], 3)
+        self.sigma9 = np.repeat([s.gyro.noise_density * sd, s.accel.noise_density * sd, s.mag.noise_density * sd], 3)
+        if not opts.noise:
+            self.sigma9[:] = 0.0
+        self.full9 = np.repeat([s.gyro.range, s.accel.range, s.mag.range], 3)
+        self.lsb9 = np.repeat([s.gyro.resolution, s.accel.resolution, s.mag.resolution], 3)
+        e = s.yaw_encoder
+        self.enc = np.array([e.resolution, e.noise if opts.noise else 0.0] if e is not None else [1.0, 0.0])
+        self._counts = np.empty(9, dtype=np.int64)
+
+    @property
+    def x(self):
+        """``[p, q, r, φ, θ, ψ]`` now: a view of the state, which each step updates in place."""
+        return self.y[:6]
+
+    @property
+    def omega(self):
+        """Rotor speeds now, rad/s: a view of the state, which each step updates in place."""
+        return self.y[6:]
 
     # ---- dynamics -----------------------------------------------------------------------
     def disturbance(self, t):
         """The disturbance torque acting at time ``t`` (sum of the active windows), N·m."""
-        return sum((d.at(t) for d in self.opts.disturbances), np.zeros(3))
+        return np.array(kernel.disturbance(self.dist, float(t)))
 
-    def _torque(self, x, t):
-        tau = self.disturbance(t)
-        for am in self.opts.added_masses:
-            tau = tau + am.gravity_torque(x[3:6], self.g)
-        return tau
-
-    def _deriv(self, y, omega_cmd, t, torque):
-        m = self.model
-        if torque is None:  # added masses: the gravity torque depends on the attitude
-            tq = self._torque(np.array(y[:6]), t)
-            torque = (float(tq[0]), float(tq[1]), float(tq[2]))
-        tc = m.time_constant
-        return m.rotor_driven_derivative(y, y[6:], torque) + tuple(
-            (c - o) / tc for c, o in zip(omega_cmd, y[6:], strict=True)
-        )
+    def disturbances(self, t):
+        """The disturbance torque at each of the times ``t`` (n,), as an (n, 3) array, N·m."""
+        t = np.asarray(t, dtype=float)[:, None]
+        on = (self.dist[:, 3] <= t) & (t < self.dist[:, 4])  # (n, windows)
+        return on.astype(float) @ self.dist[:, :3]
 
     def step(self, rotor_cmd):
-        """Advance one control period with rotor commands normalised to [0, 1] (RK4 on floats)."""
-        m = self.model
-        lo, hi = m.omega_min, m.omega_max
-        omega_cmd = [lo + min(max(float(c), 0.0), 1.0) * (hi - lo) for c in rotor_cmd]
-        h = self.Ts / self.substeps
-        y = [float(v) for v in self.x] + [float(v) for v in self.omega]
-        t = self.t
-        for _ in range(self.substeps):
-            # disturbance windows are constant over a step unless one starts or ends inside it
-            torque = None
-            if not self.opts.added_masses:
-                tq = self.disturbance(t)
-                torque = (float(tq[0]), float(tq[1]), float(tq[2]))
-            k1 = self._deriv(y, omega_cmd, t, torque)
-            k2 = self._deriv([a + h / 2 * b for a, b in zip(y, k1, strict=True)], omega_cmd, t + h / 2, torque)
-            k3 = self._deriv([a + h / 2 * b for a, b in zip(y, k2, strict=True)], omega_cmd, t + h / 2, torque)
-            k4 = self._deriv([a + h * b for a, b in zip(y, k3, strict=True)], omega_cmd, t + h, torque)
-            y = [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]
-            y[6:] = [min(max(o, lo), hi) for o in y[6:]]
-            t += h
-        self.x, self.omega, self.t = np.array(y[:6]), np.array(y[6:]), t
-        self.x[5] = (self.x[5] + math.pi) % (2 * math.pi) - math.pi
+        """Advance one control period with rotor commands normalised to [0, 1] (RK4)."""
+        cmd = np.asarray(rotor_cmd, dtype=float)
+        self.t = kernel.step(self.y, cmd, self.t, self.Ts / self.substeps, self.substeps, self.prm, self.fr,
+                             self.dist, self.masses, self.g)  # fmt: skip
 
     # ---- sensors ------------------------------------------------------------------------
+    def draw_noise(self, n=None):
+        """Standard normal draws for one reading (10: nine IMU channels, the encoder), or ``n`` rows."""
+        return self.rng.standard_normal(10 if n is None else (n, 10))
+
     def sensors(self):
         """Raw counts ``(gyro int16×3, accel int16×3, mag int16×3, encoder int32)`` now.
 
         Each reading: misaligned truth + bias + white noise, clipped to the range, quantised to
         the LSB (round half to even), saturated to int16.
         """
-        x = self.x
-        truth = np.concatenate([x[:3], gravity_body(x[3:6], self.g), mag_body(x[3:6], self._field)])
-        v = (self._R9 @ truth) + self._bias9
-        if self.opts.noise:
-            v = v + self.rng.normal(0.0, 1.0, 9) * self._sigma9
-        counts = np.clip(np.round(np.clip(v, -self._full9, self._full9) / self._lsb9), -32768, 32767).astype(int)
+        noise = self.draw_noise()
+        c = self._counts
+        kernel.sensor_counts(self.y, noise, self.mis, self.bias9, self.sigma9, self.full9, self.lsb9, self.field,
+                             self.g, c)  # fmt: skip
         enc = 0
-        e = self.spec.sensors.yaw_encoder
-        if e is not None:
-            noise = self.rng.normal(0.0, e.noise) if self.opts.noise else 0.0
-            enc = int(np.round((x[5] + noise) / e.resolution))
-        return counts[:3], counts[3:6], counts[6:9], enc
+        if self.spec.sensors.yaw_encoder is not None:
+            enc = int(np.rint((self.y[5] + noise[9] * self.enc[1]) / self.enc[0]))
+        return c[:3].copy(), c[3:6].copy(), c[6:9].copy(), enc

@@ -1,0 +1,68 @@
+"""The simulator's HIL codec against pymavlink, the reference: byte for byte out, message for message in."""
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from hil.sim.codec import ControlsReader, hil_sensor_frame
+from hil.sim.lockstep import hil_sensor_message
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_hil_sensor_frames_are_pymavlinks_byte_for_byte(seed):
+    rng = np.random.default_rng(seed)
+    mav = mavlink2.MAVLink(None, srcSystem=200, srcComponent=25)
+    for seq in range(300):  # past the 8-bit sequence's wrap
+        t = int(rng.integers(0, 2**63))
+        gy, ac, mg = rng.normal(0, 5, 3), rng.normal(0, 10, 3), rng.normal(0, 50, 3)
+        if seq % 7 == 0:
+            gy[:] = 0.0  # zeros in the middle of the payload are kept, trailing ones cut
+        mav.seq = seq % 256  # pymavlink counts in send(); pack() takes the sequence as it stands
+        assert hil_sensor_frame(seq, 200, 25, t, gy, ac, mg) == hil_sensor_message(t, gy, ac, mg).pack(mav)
+
+
+def _controls(mav, t, values, flags=1):
+    return mavlink2.MAVLink_hil_actuator_controls_message(t, [*values, *[0.0] * (16 - len(values))], 0,
+                                                          flags).pack(mav)  # fmt: skip
+
+
+def test_controls_are_found_in_a_stream_cut_anywhere_among_other_frames_and_noise():
+    rng = np.random.default_rng(1)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    want, stream = [], b""
+    for k in range(200):
+        vals = rng.uniform(0, 1, 4).astype(np.float32).tolist()
+        frame = _controls(mav, 4000 * k + 1, vals)
+        want.append((4000 * k + 1, 1, vals))
+        stream += frame
+        kind = k % 4
+        if kind == 1:
+            stream += mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)  # another message
+        elif kind == 2:
+            stream += bytes(rng.integers(0, 256, 17, dtype=np.uint8))  # noise, maybe holding 0xFD / 0xFE
+        elif kind == 3:
+            bad = bytearray(_controls(mav, 99, [0.5] * 4))
+            bad[-1] ^= 0xFF  # a frame whose CRC fails is never taken
+            stream += bytes(bad)
+    reader, got = ControlsReader(), []
+    i = 0
+    while i < len(stream):
+        n = int(rng.integers(1, 60))
+        got += reader.feed(stream[i : i + n])
+        i += n
+    assert [(t, f, list(c[:4])) for t, f, c in got] == [(t, f, v) for t, f, v in want]
+    assert reader.bad_crc >= 50
+
+
+def test_a_mavlink1_frame_and_a_signed_frame_are_stepped_over():
+    mav1 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav1.WIRE_PROTOCOL_VERSION = "1.0"
+    v1 = mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav1, force_mavlink1=True)
+    signer = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key = bytes(range(32))
+    signer.signing.link_id = 1
+    signer.signing.sign_outgoing = True
+    signed = _controls(signer, 7, [0.25] * 4)
+    plain = _controls(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1), 8, [0.75] * 4)
+    got = ControlsReader().feed(v1 + signed + plain)
+    assert [(t, c[0]) for t, _, c in got] == [(7, 0.25), (8, 0.75)]
