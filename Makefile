@@ -44,6 +44,7 @@ test: $(STAMP) sysdeps
 # Benchmarks (not part of CI): the SITL real-time factor, the core's cost, ingest against MAVProxy.
 bench: $(STAMP) sysdeps
 	$(BIN)/python benchmarks/bench_sitl.py
+	$(BIN)/python benchmarks/bench_campaign.py
 	$(BIN)/python benchmarks/bench_core.py
 	$(BIN)/python benchmarks/bench_ingest.py
 

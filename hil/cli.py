@@ -11,6 +11,8 @@ from codegen.spec import load_spec
 from groundstation.cli import host_port, ipv4_host
 from groundstation.signing import add_signing_arguments, key_from_arguments
 
+from .campaign.cli import refuse_replay_options, replay_sample
+from .campaign.cli import register as register_campaign
 from .sim.scenarios import SCENARIOS
 from .targets import TARGETS
 
@@ -38,17 +40,19 @@ class _ScenarioProgress:
             print(f"      {f}", file=sys.stderr)
 
 
-def _fly(spec, args, *, target="posix", transport="mavlink", title="SITL report", extra_html=""):
+def _fly(spec, args, *, target="posix", transport="mavlink", title="SITL report", extra_html="", plant_spec=None,
+         scenarios=None, names=None):  # fmt: skip
     """The scenarios of ``args``, the report and the tally; the exit status."""
     from .sim.lockstep import LockstepError
     from .sim.runs import run_scenarios, write_report
 
     _check_writable(args.out, args.command)
-    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+    names = names or (SCENARIOS if args.scenario == "all" else (args.scenario,))
     progress = _ScenarioProgress(names)
     try:
         results = run_scenarios(spec, names, args.numeric, progress=progress.scenario, transport=transport,
-                                on_step=progress.step, target=target, signing_key=key_from_arguments(args))  # fmt: skip
+                                on_step=progress.step, target=target, signing_key=key_from_arguments(args),
+                                plant_spec=plant_spec, scenarios=scenarios)  # fmt: skip
     except FileNotFoundError as e:
         raise LqigdgError(f"{args.command}: {e}") from None
     except LockstepError as e:
@@ -75,6 +79,9 @@ def _check_writable(out, command):
 
 
 def _cmd_sitl(args):
+    refuse_replay_options(args)
+    if args.campaign is not None:
+        return _sitl_replay(args)
     spec = load_spec(args.config)
     if args.scenario == "identify":
         return _sitl_identify(spec, args)
@@ -85,6 +92,16 @@ def _cmd_sitl(args):
     if args.live is not None:
         return _sitl_live(spec, args)
     return _fly(spec, args, transport=args.transport)
+
+
+def _sitl_replay(args):
+    """One sample of a campaign flown again as a single run, its report with both controllers."""
+    design, plant, sc, values = replay_sample(args.config, args.campaign, args.sample)
+    note = "<p>Sample {} of the campaign in {}: {}.</p>".format(
+        args.sample, args.campaign, ", ".join(f"{k} = {v:.6g}" for k, v in values.items()) or "nominal"
+    )
+    return _fly(design, args, transport=args.transport, title=f"campaign sample {args.sample}", extra_html=note,
+                plant_spec=plant, scenarios={sc.name: sc}, names=(sc.name,))  # fmt: skip
 
 
 def _print_final_attitude(rows):
@@ -261,7 +278,7 @@ def _cmd_identify(args):
 
 
 def register(sub):
-    """Add ``sitl``, ``hil`` and ``identify`` to the ``lqigdg`` subcommands."""
+    """Add ``sitl``, ``hil``, ``campaign`` and ``identify`` to the ``lqigdg`` subcommands."""
     scenarios = ("all", *SCENARIOS)
     s = sub.add_parser("sitl", help="fly the paper's scenarios: generated firmware against the nonlinear rig")
     s.add_argument("config", help="rig spec (TOML) with a [codegen] table")
@@ -280,6 +297,9 @@ def register(sub):
     s.add_argument("--seed", type=int, default=1, help="with --live or --scenario identify: the plant's noise seed")
     s.add_argument("--build", default=None, metavar="DIR",
                    help="only build the POSIX SITL firmware into DIR; print how to run it")  # fmt: skip
+    s.add_argument("--campaign", default=None, metavar="DIR",
+                   help="fly one sample of the campaign in DIR again (its rig, scenario and controllers)")  # fmt: skip
+    s.add_argument("--sample", type=int, default=None, metavar="I", help="with --campaign: the sample to fly")
     add_signing_arguments(s)
     s.set_defaults(func=_cmd_sitl)
     h = sub.add_parser("hil", help="HIL: the cross-compiled firmware on QEMU's Cortex-M, or a board on a serial port")
@@ -315,3 +335,4 @@ def register(sub):
     i.add_argument("-o", "--output", required=True, help="identified rig spec to write")
     i.add_argument("--plots", default=None, help="directory for measured-against-simulated plots per log")
     i.set_defaults(func=_cmd_identify)
+    register_campaign(sub)

@@ -58,12 +58,18 @@ def test_with_noise_the_reported_errors_cover_the_truth(noisy_runs):
 
 
 def test_a_wrong_rotor_time_constant_is_found_not_absorbed(tmp_path):
+    """τ is fitted, and the input gains, where a wrong τ would be absorbed, keep the truth within 3σ;
+    with τ held at the spec's wrong value they do not (the test can fail). The couplings' coverage
+    is the noise test's."""
     rig = truth_spec(tau=0.07)  # the rig's rotors; the spec says 0.05 s
     logs = fly_plan(rig, tmp_path, 7)
     fit = identify(truth_spec(), logs)
     assert abs(fit.tau - 0.07) < 3 * fit.tau_stderr + 1e-4
-    for n in RHO_NAMES:
-        assert abs(fit.rho[n] - rig.rho[n]) < 3 * fit.stderr[n] + 1e-12, n
+    gains = ("alpha3", "beta3", "gamma2")
+    for n in gains:
+        assert abs(fit.rho[n] - rig.rho[n]) < 3 * fit.stderr[n], n
+    held = identify(truth_spec(), logs, estimate_tau=False)
+    assert max(abs(held.rho[n] - rig.rho[n]) / held.stderr[n] for n in gains) > 4.0
 
 
 @pytest.mark.parametrize("case", ["noise", "rotor range"])

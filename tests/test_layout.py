@@ -56,4 +56,4 @@ def test_each_package_registers_its_own_subcommands():
     from codegen.cli import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert list(sub.choices) == ["design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify"]
+    assert list(sub.choices) == ["design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify", "campaign"]

@@ -237,3 +237,31 @@ def test_builds_are_cached_in_one_place_and_nothing_is_left_in_tmp(tmp_path):
         assert r.returncode == 0, r.stderr
         assert len(list((tmp_path / "cache" / "firmware").iterdir())) == 1
     assert list((tmp_path / "tmp").iterdir()) == []
+
+
+def test_the_report_opens_each_scenario_with_its_criteria_measured(tmp_path, default_spec):
+    """Each criterion is a row (limit, measured value, verdict) that agrees with the metrics; a
+    scenario flown by both controllers shows their plots side by side."""
+    import html
+    import re
+
+    from hil.sim.runs import run_scenarios, write_report
+    from hil.sim.scenarios import checks
+
+    res = run_scenarios(default_spec, ("level", "lqr_compare"), transport="inprocess")
+    page = write_report(default_spec, res, tmp_path).read_text()
+    for name, r in res.items():
+        ks = checks(r["scenario"], r["metrics"])
+        assert ks and [k.failure for k in ks if not k.passed] == r["failures"]
+        section = page.split(f"<h2>{name} ")[1].split("<h2>")[0]
+        for k in ks:
+            cells = r"<td>≤ ([^ ]+) [^<]*</td><td>([^ ]+) [^<]*</td><td[^>]*>(.*?)</td></tr>"
+            row = re.search(re.escape(f"<tr><td>{html.escape(k.what)}</td>") + cells, section)
+            assert row, k.what
+            assert float(row.group(1)) == pytest.approx(k.limit, rel=1e-3)
+            assert float(row.group(2)) == pytest.approx(k.value, rel=1e-3, abs=1e-9)
+            assert ("pass" in row.group(3)) == k.passed
+    lqr = page.split("<h2>lqr_compare ")[1]
+    assert "<img src='lqr_compare.png'" in lqr and "<img src='lqr_compare-lqr.png'" in lqr
+    assert (tmp_path / "lqr_compare-lqr.png").stat().st_size > 10000
+    assert html.escape("pitch: game's peak deviation, at most LQR's") in lqr

@@ -25,13 +25,13 @@ class BuiltCore:
     """A generated and compiled core with the scales to convert its integers to SI."""
 
     lib: CoreLib
-    plan: object
+    scales: dict  #: SI per unit of the core's state ``X``, moments ``U`` and integrators ``I``
     numeric: str
     controller: str
     directory: Path
 
     def scale(self, fmt):
-        return 1.0 if self.numeric == "float" else 2.0 ** -self.plan.f[fmt]
+        return self.scales[fmt]
 
     def ref_in(self, ref):
         """Set-points (rad, an array of any shape) in the core's units: float, or Q3.28 rounded half to even."""
@@ -45,7 +45,8 @@ def build_core(spec, numeric="fixed", controller="game", directory=None):
     files, plan = generate_files(spec, numeric, controller=controller)
     write(d, files)
     lib = CoreLib(build_shared(d / "core", d / "libcore.so"), plan.prefix, numeric)
-    return BuiltCore(lib, plan, numeric, controller, d)
+    scales = {k: 1.0 if numeric == "float" else 2.0 ** -plan.f[k] for k in ("X", "U", "I")}
+    return BuiltCore(lib, scales, numeric, controller, d)
 
 
 @dataclass

@@ -6,6 +6,7 @@ lockstep (:mod:`hil.sim.lockstep`); ``inprocess`` calls the compiled core direct
 """
 
 import contextlib
+import html
 import json
 import math
 import tempfile
@@ -17,7 +18,7 @@ from ..build.cache import firmware
 from ..targets.qemu import qemu_launcher
 from .inprocess import build_core, run
 from .lockstep import MavlinkSitl
-from .scenarios import SCENARIOS, build, evaluate, metrics
+from .scenarios import SCENARIOS, build, checks, evaluate, metrics
 
 __all__ = ["run_scenarios", "write_report"]
 
@@ -25,14 +26,17 @@ QEMU_SHIFT = 6  # -icount: deterministic virtual time, one instruction per 64 ns
 
 
 def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transport="mavlink", on_step=None,
-                  target="posix", signing_key=None):  # fmt: skip
+                  target="posix", signing_key=None, plant_spec=None, scenarios=None):  # fmt: skip
     """Run ``names``; returns ``{name: {"scenario", "traces", "metrics", "failures"}}``.
 
     ``target`` other than ``posix`` (a QEMU board of :data:`hil.targets.TARGETS`) runs the
-    cross-compiled firmware in QEMU, its links on the emulated UARTs: HIL.
+    cross-compiled firmware in QEMU, its links on the emulated UARTs: HIL. The firmware is
+    built from ``spec``; the plant is ``plant_spec`` (default: the same rig), the scenarios those
+    of ``scenarios`` (default: :func:`~hil.sim.scenarios.build` of ``spec``).
     """
     launcher = None if target == "posix" else qemu_launcher(target, icount_shift=QEMU_SHIFT)
-    scs = build(spec)
+    scs = scenarios or build(spec)
+    plant_spec = plant_spec or spec
     cores = {}
     out = {}
     with contextlib.ExitStack() as builds:  # temporary builds are removed when the runs end
@@ -51,9 +55,9 @@ def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transpo
                 if transport == "mavlink":
                     with MavlinkSitl(cores[ctl], launcher=launcher, timeout=5.0 if launcher is None else 15.0,
                                      signing_key=signing_key) as sim:  # fmt: skip
-                        tr = sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
+                        tr = sim.run(plant_spec, sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
                 else:
-                    tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
+                    tr = run(plant_spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
                 traces[ctl], mets[ctl] = tr, metrics(sc, tr, spec.control.Ts)
             out[name] = {"scenario": sc, "traces": traces, "metrics": mets, "failures": evaluate(sc, mets)}
             if progress:
@@ -71,30 +75,24 @@ def _clean(o):
     return o
 
 
-def _plot(name, res, path):
+def _plot(name, res, ctl, path):
+    """The run of controller ``ctl``: attitude, estimation error, rotors, integrators, moments."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(5, 1, figsize=(9, 13), sharex=True)
-    for ctl, tr in res["traces"].items():
-        style = "-" if ctl == "game" else "--"
-        for i, (ax_name, color) in enumerate(zip(("roll", "pitch", "yaw"), ("C0", "C1", "C2"), strict=True)):
-            axs[0].plot(
-                tr.t, np.rad2deg(tr.truth[:, 3 + i]), style, color=color, lw=1.2, label=f"{ax_name} true ({ctl})"
-            )
-            if ctl == "game":
-                axs[0].plot(
-                    tr.t, np.rad2deg(tr.estimate[:, 3 + i]), ":", color=color, lw=1.0, label=f"{ax_name} estimate"
-                )
-                axs[0].plot(tr.t, np.rad2deg(tr.reference[:, i]), color="k", lw=0.6, alpha=0.5)
-        if ctl == "game":
-            err = np.rad2deg((tr.estimate[:, 3:6] - tr.truth[:, 3:6] + np.pi) % (2 * np.pi) - np.pi)
-            axs[1].plot(tr.t, err, lw=0.8)
-            axs[2].plot(tr.t, tr.rotor, lw=0.8)
-            axs[3].plot(tr.t, tr.integ, lw=0.8)
-            axs[4].plot(tr.t, tr.u, lw=0.8)
+    tr = res["traces"][ctl]
+    fig, axs = plt.subplots(5, 1, figsize=(7, 12), sharex=True)
+    for i, (ax_name, color) in enumerate(zip(("roll", "pitch", "yaw"), ("C0", "C1", "C2"), strict=True)):
+        axs[0].plot(tr.t, np.rad2deg(tr.truth[:, 3 + i]), "-", color=color, lw=1.2, label=f"{ax_name} true")
+        axs[0].plot(tr.t, np.rad2deg(tr.estimate[:, 3 + i]), ":", color=color, lw=1.0, label=f"{ax_name} estimate")
+        axs[0].plot(tr.t, np.rad2deg(tr.reference[:, i]), color="k", lw=0.6, alpha=0.5)
+    err = np.rad2deg((tr.estimate[:, 3:6] - tr.truth[:, 3:6] + np.pi) % (2 * np.pi) - np.pi)
+    axs[1].plot(tr.t, err, lw=0.8)
+    axs[2].plot(tr.t, tr.rotor, lw=0.8)
+    axs[3].plot(tr.t, tr.integ, lw=0.8)
+    axs[4].plot(tr.t, tr.u, lw=0.8)
     axs[0].set_ylabel("attitude (deg)")
     axs[0].legend(fontsize=7, ncol=3)
     axs[1].set_ylabel("estimation error (deg)")
@@ -104,32 +102,46 @@ def _plot(name, res, path):
     axs[3].set_ylabel("integrator (rad·s)")
     axs[4].set_ylabel("moment demand (N·m)")
     axs[4].set_xlabel("time (s)")
-    sc = res["scenario"]
-    fig.suptitle(f"{name} ({sc.figure}): {sc.notes}", fontsize=10)
+    fig.suptitle(f"{name}: {ctl.upper() if ctl == 'lqr' else ctl}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
 
 
+def _check_table(res):
+    """The scenario's criteria as an HTML table: what, limit, measured, verdict."""
+    rows = []
+    for k in checks(res["scenario"], res["metrics"]):
+        verdict = "<td style='color:green'>pass</td>" if k.passed else "<td style='color:red'><b>FAIL</b></td>"
+        rows.append(f"<tr><td>{html.escape(k.what)}</td><td>≤ {k.limit:.4g} {k.unit}</td>"
+                    f"<td>{k.value:.4g} {k.unit}</td>{verdict}</tr>")  # fmt: skip
+    return ("<table border=1 cellpadding=3><tr><th>criterion</th><th>limit</th><th>measured</th><th></th></tr>"
+            + "".join(rows) + "</table>")  # fmt: skip
+
+
 def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
-    """PNG per scenario, metrics.json, and index.html; returns the HTML path."""
+    """A table of the pass criteria and the plots per scenario (controllers side by side),
+    metrics.json and index.html; returns the HTML path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = {}
     rows = []
     for name, res in results.items():
-        png = out / f"{name}.png"
-        _plot(name, res, png)
+        imgs = []
+        for ctl in res["traces"]:
+            png = out / (f"{name}.png" if ctl == "game" else f"{name}-{ctl}.png")
+            _plot(name, res, ctl, png)
+            imgs.append(f"<img src='{png.name}' width='{800 if len(res['traces']) == 1 else 560}'>")
         summary[name] = {"passed": not res["failures"], "failures": res["failures"], "metrics": res["metrics"],
                          "figure": res["scenario"].figure, "notes": res["scenario"].notes}  # fmt: skip
-        verdict = "PASS" if not res["failures"] else "FAIL: " + "; ".join(res["failures"])
-        rows.append(f"<h2>{name} ({res['scenario'].figure})</h2><p>{res['scenario'].notes}</p>"
-                    f"<p><b>{verdict}</b></p><img src='{png.name}' width='800'>")  # fmt: skip
+        verdict = "PASS" if not res["failures"] else f"FAIL ({len(res['failures'])} of the criteria)"
+        rows.append(f"<h2>{name} ({res['scenario'].figure}): {verdict}</h2><p>{html.escape(res['scenario'].notes)}</p>"
+                    f"{_check_table(res)}<div style='display:flex;gap:8px'>{''.join(imgs)}</div>")  # fmt: skip
     (out / "metrics.json").write_text(json.dumps(_clean(summary), indent=1, sort_keys=True) + "\n")
-    html = out / "index.html"
-    html.write_text(
+    html_path = out / "index.html"
+    html_path.write_text(
         f"<!doctype html><html><head><meta charset='utf-8'><title>lqigdg {title}</title></head><body>"
         f"<h1>{title}: rig {spec.name}</h1><p>spec sha256 {spec.hash}</p>"
         f"<p>metrics: <a href='metrics.json'>metrics.json</a></p>{extra_html}" + "".join(rows) + "</body></html>\n"
     )
-    return html
+    return html_path

@@ -14,7 +14,7 @@ import numpy as np
 
 from .plant import AddedMass, Disturbance, PlantOptions
 
-__all__ = ["CRITERIA", "SCENARIOS", "Scenario", "evaluate", "metrics"]
+__all__ = ["CRITERIA", "SCENARIOS", "Check", "Scenario", "checks", "evaluate", "metrics"]
 
 DEG = math.pi / 180.0
 AXES = ("roll", "pitch", "yaw")
@@ -204,47 +204,69 @@ def _recovery(t, e_deg, t0, band):
     return math.inf
 
 
-def evaluate(sc, results):
-    """Check the scenario's criteria. ``results`` maps controller -> metrics. Returns failures."""
+@dataclass(frozen=True)
+class Check:
+    """One pass criterion of a scenario, measured: what, its limit, the value, and the verdict."""
+
+    what: str  #: e.g. ``roll: time to within ±1° of level``
+    limit: float
+    value: float
+    unit: str  #: of ``limit`` and ``value``
+    passed: bool
+    failure: str  #: the sentence reported when it fails
+
+
+def _at_most(what, value, limit, unit, failure):
+    return Check(what, float(limit), float(value), unit, bool(value <= limit), failure)
+
+
+def checks(sc, results):
+    """Every pass criterion of ``sc`` against ``results`` (controller -> metrics), in report order."""
     c = CRITERIA[sc.name]
     m = results["game"]
-    fail = []
+    out = []
     if sc.name == "level":
         for ax in sc.axes:
             band = c["yaw_band"] if ax == "yaw" else c["band"]
-            ok = m["axes"][ax]["converge_time"] <= c["converge_within"] if "converge_time" in m["axes"][ax] else False
-            if not ok:
-                fail.append(f"{ax}: not within ±{band}° of level by {c['converge_within']} s "
-                            f"(at {m['axes'][ax].get('converge_time')} s)")  # fmt: skip
+            t = m["axes"][ax].get("converge_time", math.inf)
+            out.append(_at_most(f"{ax}: time to stay within ±{band}° of level", t, c["converge_within"], "s",
+                                f"{ax}: not within ±{band}° of level by {c['converge_within']} s "
+                                f"(at {m['axes'][ax].get('converge_time')} s)"))  # fmt: skip
     if sc.name in ("square", "added_mass"):
         for ax in sc.axes:
             ssmax = c.get("yaw_ss_error_max", c["ss_error_max"]) if ax == "yaw" else c["ss_error_max"]
             for s in m["axes"][ax]["steps"]:
-                if s["settling_time"] > c["settling_max"]:
-                    fail.append(
-                        f"{ax} step at {s['t']:g} s: settling {s['settling_time']:.2f} s > {c['settling_max']} s"
-                    )
-                if "overshoot_max_pct" in c and s["overshoot_pct"] > c["overshoot_max_pct"]:
-                    fail.append(
-                        f"{ax} step at {s['t']:g} s: overshoot {s['overshoot_pct']:.1f}% > {c['overshoot_max_pct']}%"
-                    )
-                if s["ss_error"] > ssmax:
-                    fail.append(f"{ax} step at {s['t']:g} s: steady-state error {s['ss_error']:.3f}° > {ssmax}°")
+                at = f"{ax} step at {s['t']:g} s"
+                out.append(_at_most(f"{at}: settling time", s["settling_time"], c["settling_max"], "s",
+                                    f"{at}: settling {s['settling_time']:.2f} s > {c['settling_max']} s"))  # fmt: skip
+                if "overshoot_max_pct" in c:
+                    cap = c["overshoot_max_pct"]
+                    out.append(_at_most(f"{at}: overshoot", s["overshoot_pct"], cap, "%",
+                                        f"{at}: overshoot {s['overshoot_pct']:.1f}% > {cap}%"))  # fmt: skip
+                out.append(_at_most(f"{at}: steady-state error", s["ss_error"], ssmax, "°",
+                                    f"{at}: steady-state error {s['ss_error']:.3f}° > {ssmax}°"))  # fmt: skip
     if sc.name == "disturbance":
         for ax in sc.axes:
             a = m["axes"][ax]
-            if a["dist_peak"] > c["peak_max"]:
-                fail.append(f"{ax}: peak deviation {a['dist_peak']:.2f}° > {c['peak_max']}°")
-            for k in ("dist_recovery", "release_recovery"):
-                if a[k] > c["recovery_max"]:
-                    fail.append(f"{ax}: {k} {a[k]:.2f} s > {c['recovery_max']} s")
-            if a["dist_ss_error"] > c["ss_error_max"]:
-                fail.append(f"{ax}: error under disturbance {a['dist_ss_error']:.3f}° > {c['ss_error_max']}°")
+            out.append(_at_most(f"{ax}: peak deviation under the disturbance", a["dist_peak"], c["peak_max"], "°",
+                                f"{ax}: peak deviation {a['dist_peak']:.2f}° > {c['peak_max']}°"))  # fmt: skip
+            for k, what in (("dist_recovery", "recovery after its onset"), ("release_recovery", "after its release")):
+                out.append(_at_most(f"{ax}: {what}", a[k], c["recovery_max"], "s",
+                                    f"{ax}: {k} {a[k]:.2f} s > {c['recovery_max']} s"))  # fmt: skip
+            e, cap = a["dist_ss_error"], c["ss_error_max"]
+            out.append(_at_most(f"{ax}: error under the disturbance", e, cap, "°",
+                                f"{ax}: error under disturbance {e:.3f}° > {cap}°"))  # fmt: skip
     if sc.name == "lqr_compare":
         g, lq = results["game"]["axes"]["pitch"], results["lqr"]["axes"]["pitch"]
-        if g["dist_peak"] > lq["dist_peak"]:
-            fail.append(f"pitch: game peak deviation {g['dist_peak']:.3f}° > LQR's {lq['dist_peak']:.3f}°")
-    return fail
+        gp, lp = g["dist_peak"], lq["dist_peak"]
+        out.append(_at_most("pitch: game's peak deviation, at most LQR's", gp, lp, "°",
+                            f"pitch: game peak deviation {gp:.3f}° > LQR's {lp:.3f}°"))  # fmt: skip
+    return out
+
+
+def evaluate(sc, results):
+    """The failures of :func:`checks`, one sentence each (empty: the scenario passed)."""
+    return [k.failure for k in checks(sc, results) if not k.passed]
 
 
 def converge_time(t, y_deg, band):

@@ -1,0 +1,175 @@
+"""``lqigdg campaign``: fly a scenario over a rig's uncertainty with both controllers, on Dask."""
+
+import json
+import logging
+import math
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from codegen.cli import EXIT_OK, ProgressBar
+from codegen.errors import LqigdgError
+from codegen.spec import load_spec
+
+from ..sim.scenarios import SCENARIOS
+from .engine import MANIFEST, Campaign, CampaignError
+
+__all__ = ["load_campaign", "register", "replay_sample"]
+
+CONTROLLERS = ("game", "lqr")
+
+
+def _controllers(text):
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    bad = [c for c in names if c not in CONTROLLERS]
+    if not names or bad or len(set(names)) != len(names):
+        raise CampaignError(f"campaign: --controllers {text!r}: a comma-separated list of {', '.join(CONTROLLERS)}, "
+                            "each once")  # fmt: skip
+    return tuple(names)
+
+
+def _campaign(args):
+    from .uncertainty import parse_vary
+
+    spec = load_spec(args.config)
+    if spec.codegen is None:
+        raise CampaignError(f"campaign: {args.config} has no [codegen] table: there is no firmware to fly")
+    if args.runs < 1:
+        raise CampaignError(f"campaign: --runs must be at least 1, got {args.runs}")
+    if args.workers is not None and args.workers < 1:
+        raise CampaignError(f"campaign: --workers must be at least 1, got {args.workers}")
+    if args.workers is not None and args.scheduler:
+        raise CampaignError("campaign: --workers sizes the local cluster; an existing --scheduler has its own")
+    data = tomllib.loads(Path(args.config).read_text())
+    factors = parse_vary(args.vary, data, args.config)
+    return Campaign(args.config, spec.hash, args.scenario, args.runs, _controllers(args.controllers), factors,
+                    args.seed), data  # fmt: skip
+
+
+def _check_out(out):
+    """Refuse an output directory that cannot be written, before any worker starts."""
+    p = Path(out)
+    probe = p.parent if not p.exists() else p
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe, os.W_OK):
+        raise CampaignError(f"campaign: cannot write to {out}: permission denied")
+    if p.exists() and not p.is_dir():
+        raise CampaignError(f"campaign: --out {out} is a file, not a directory")
+
+
+def _cmd_campaign(args):
+    from .engine import connect, read_results, run_campaign
+    from .report import write_report
+
+    campaign, data = _campaign(args)
+    _check_out(args.out)
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    client, cluster = connect(args.scheduler, args.workers)
+    bar = ProgressBar(sys.stderr, "campaign")
+    t0 = time.monotonic()
+    flown = 0
+    try:
+        n_workers = len(client.scheduler_info()["workers"])
+        print(f"campaign: {campaign.runs} samples × {len(campaign.controllers)} controllers on {n_workers} workers; "
+              f"Dask dashboard: {client.dashboard_link}", file=sys.stderr, flush=True)  # fmt: skip
+
+        def on_result(row, done, total):
+            nonlocal flown
+            flown += 1
+            bar.update(done / total)
+
+        try:
+            run_campaign(campaign, data, args.out, client, on_result=on_result)
+        except KeyboardInterrupt:
+            done = len(list((Path(args.out) / "runs").glob("*.parquet")))
+            print(f"\ncampaign: interrupted: {done} of {campaign.runs * len(campaign.controllers)} runs are in "
+                  f"{args.out}; the same command resumes", file=sys.stderr)  # fmt: skip
+            raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    bar.done(f"{flown} runs flown in {time.monotonic() - t0:.0f} s")
+    table = read_results(args.out, campaign.runs)
+    import pyarrow.parquet as pq
+
+    tmp = Path(args.out) / ".results.parquet.tmp"
+    pq.write_table(table, tmp)
+    os.replace(tmp, Path(args.out) / "results.parquet")
+    page = write_report(table, campaign, args.out)
+    summary = json.loads((Path(args.out) / "summary.json").read_text())
+    for ctl, p in summary["controllers"].items():
+        print(f"{ctl}: {p['runs']} runs, failure rate {100 * p['failure_rate']:.1f} %, outcomes {p['status']}")
+    for m, p in summary["paired"].items():
+        rel = f", {100 * p['relative_mean']:+.1f} %" if math.isfinite(p["relative_mean"]) else ""
+        print(f"{m}: game − LQR {p['mean_difference']:+.4g} (95 % CI [{p['ci'][0]:+.4g}, {p['ci'][1]:+.4g}]{rel}), "
+              f"game better in {p['game_better']} of {p['n']}, {p['ties']} ties")  # fmt: skip
+    print(f"report: {page}")
+    return EXIT_OK
+
+
+def load_campaign(directory):
+    """The :class:`Campaign` recorded in ``directory`` and its rig spec's TOML data."""
+    path = Path(directory) / MANIFEST
+    try:
+        campaign = Campaign.from_json(json.loads(path.read_text()))
+    except OSError as e:
+        raise CampaignError(f"--campaign {directory}: cannot read {path}: {e.strerror}") from None
+    except (ValueError, TypeError, KeyError):
+        raise CampaignError(f"--campaign {directory}: {path} is not a campaign manifest") from None
+    return campaign
+
+
+def replay_sample(config, directory, index):
+    """``(design spec, plant spec, scenario, values)`` of sample ``index`` of the campaign in ``directory``.
+
+    Raises :class:`CampaignError` if the campaign was flown with another rig spec than ``config``.
+    """
+    from dataclasses import replace
+
+    from .flight import scenario_of
+    from .uncertainty import apply_to_spec
+
+    campaign = load_campaign(directory)
+    spec = load_spec(config)
+    if spec.hash != campaign.config_sha256:
+        raise CampaignError(f"--campaign {directory}: flown with another rig spec than {config} "
+                            f"(sha256 {campaign.config_sha256[:12]}, this one {spec.hash[:12]})")  # fmt: skip
+    if not 0 <= index < campaign.runs:
+        raise CampaignError(f"--sample {index}: the campaign has samples 0 to {campaign.runs - 1}")
+    data = tomllib.loads(Path(config).read_text())
+    values, noise = campaign.sample(index, data)
+    design = apply_to_spec(data, values, config, design=True)
+    plant = apply_to_spec(data, values, config, design=False)
+    sc = scenario_of(apply_to_spec(data, {}, config, design=False), campaign.scenario, values)
+    sc = replace(sc, plant=replace(sc.plant, seed=noise), controllers=campaign.controllers)
+    return design, plant, sc, values
+
+
+def register(sub):
+    """Add ``campaign`` to the ``lqigdg`` subcommands."""
+    c = sub.add_parser("campaign", help="fly a scenario many times over the rig's uncertainty, game and LQR paired, "
+                       "on Dask; write the results (Parquet) and a report")  # fmt: skip
+    c.add_argument("config", help="rig spec (TOML) with a [codegen] table")
+    c.add_argument("--scenario", required=True, choices=SCENARIOS)
+    c.add_argument("--runs", type=int, required=True, help="samples; each is flown by every controller")
+    c.add_argument("--controllers", default="game,lqr", help="comma-separated: game, lqr (default both)")
+    c.add_argument("--vary", action="append", default=[], metavar="SPEC",
+                   help="a TOML file with a [vary] table, or NAME=DIST(a,b) with DIST uniform, normal or "
+                        "lognormal (NAME=*DIST(…) multiplies the nominal value); repeatable")  # fmt: skip
+    c.add_argument("--out", required=True, help="campaign directory; an interrupted campaign resumes from it")
+    c.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing Dask scheduler (tcp://host:8786); default: a local cluster")  # fmt: skip
+    c.add_argument("--workers", type=int, default=None, help="local cluster size (default: one per CPU)")
+    c.add_argument("--seed", type=int, default=0, help="the campaign's seed: sample i depends on (seed, i) alone")
+    c.set_defaults(func=_cmd_campaign)
+    return c
+
+
+def refuse_replay_options(args):
+    """``--sample`` needs ``--campaign`` and the other way round."""
+    if (args.campaign is None) != (args.sample is None):
+        raise LqigdgError("sitl: --campaign DIR and --sample I go together")
