@@ -48,6 +48,7 @@ def main():
             for n, r in res.items()}  # fmt: skip
     print(f"{'step+MAVLink':<14}" + "".join(f"{full[n]:>15.0f}" for n in names))
     print(f"{'% of period':<14}" + "".join(f"{100 * full[n] / a.mhz / step_us:>14.1f}%" for n in names))
+    print(f"{'% of 72 MHz':<14}" + "".join(f"{100 * full[n] / 72.0 / step_us:>14.1f}%" for n in names))
     print(f"{'flash B':<14}" + "".join(f"{r['sizes']['flash']:>15}" for r in res.values()))
     print(f"{'RAM B':<14}" + "".join(f"{r['sizes']['ram']:>15}" for r in res.values()))
     step = {n: r["instructions"]["core_step"] for n, r in res.items()}
@@ -55,8 +56,27 @@ def main():
     m4 = step["qemu-mps2-an386/float"] / step["qemu-mps2-an386/fixed"]
     print(f"core_step float / fixed: M3 (soft-float) {m3:.2f}, M4 (FPU) {m4:.2f}")
     others = _other_parts(a.steps, a.config)
+    others["1khz"] = _one_khz(a.steps, a.config)
     if a.json:
         Path(a.json).write_text(json.dumps({**res, **others}, indent=1))
+
+
+def _one_khz(steps, config):
+    """The default rig's 1 kHz variant (Ts = 1 ms) on the M3, fixed: its share of a 72 MHz
+    Cortex-M3 and an 84 MHz STM32F401 at one instruction per cycle."""
+    import tomllib
+
+    from codegen.spec import parse_spec
+
+    text = Path(config).read_text()
+    fast = parse_spec(tomllib.loads(text.replace("Ts = 0.004", "Ts = 0.001")), config + " @1kHz")
+    r = profile(fast, "qemu-mps2-an385", "fixed", steps=steps)
+    ins = r["instructions"]
+    total = ins["core_step"] + ins["mavlink_parse"] + ins["mavlink_pack"]
+    print(f"\n1 kHz variant, M3 fixed: core step {ins['core_step']:.0f}, with MAVLink {total:.0f} instructions: "
+          f"{100 * total / 72e3:.1f} % of a 72 MHz Cortex-M3, {100 * total / 84e3:.1f} % of an 84 MHz STM32F401 "
+          f"(flash {r['sizes']['flash']} B)")  # fmt: skip
+    return r
 
 
 #: the other emulated parts: (target, numeric, config) and the clocks whose period share is printed

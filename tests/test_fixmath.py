@@ -80,17 +80,12 @@ void s_sincos(int32_t a, int32_t *s, int32_t *c) { t_sincos(a, s, c); }
 @pytest.fixture(scope="module")
 def ckernel(tmp_path_factory):
     from codegen.render import RenderJob, render
-    from codegen.render.context import build_context  # noqa: F401 (kernel tables come from fixmath)
+    from codegen.render.context import kernel_tables
 
     d = tmp_path_factory.mktemp("kernel")
-    ctx = {
-        "p": "t", "P": "T", "spec_hash": "0" * 64,
-        "sin_coef": ", ".join(f"INT32_C({v})" for v in fm.SIN_COEF),
-        "cos_coef": ", ".join(f"INT32_C({v})" for v in fm.COS_COEF),
-        "two_over_pi_q30": fm.TWO_OVER_PI_Q30, "half_pi_q60": fm.HALF_PI_Q60, "cordic_n": fm.CORDIC_N,
-        "cordic_tab": ", ".join(f"INT32_C({v})" for v in fm.CORDIC_ATAN_Q28), "pi_q28": fm.PI_Q28,
-    }  # fmt: skip
-    (d / "t_fixmath.h").write_text(render(RenderJob("core/fixmath_fixed.h.j2", "x"), ctx))
+    ctx = {"p": "t", "P": "T", "spec_hash": "0" * 64, **kernel_tables()}
+    header = render(RenderJob("core/fixmath_fixed.h.j2", "x"), ctx)
+    (d / "t_fixmath.h").write_text(header)
     (d / "shim.c").write_text(SHIM)
     so = d / "shim.so"
     subprocess.run(["gcc", *CORE_WARNINGS, "-O2", "-fPIC", "-shared", str(d / "shim.c"), "-o", str(so)], check=True)
@@ -99,6 +94,7 @@ def ckernel(tmp_path_factory):
     lib.s_mul.restype = lib.s_div.restype = ctypes.c_int32
     lib.s_isqrt.argtypes, lib.s_isqrt.restype = [ctypes.c_uint64], ctypes.c_uint32
     lib.s_atan2.argtypes, lib.s_atan2.restype = [ctypes.c_int32, ctypes.c_int32], ctypes.c_int32
+    lib.header = header
     return lib
 
 
@@ -132,3 +128,45 @@ def test_c_atan2_and_sincos_match_python(ckernel, y, x):
     s, c = ctypes.c_int32(), ctypes.c_int32()
     ckernel.s_sincos(ctypes.c_int32(a), ctypes.byref(s), ctypes.byref(c))
     assert (s.value, c.value) == fm.sincos_q30(a)
+
+
+EXHAUSTIVE = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "t_fixmath.h"
+/* Every x in [lo, hi]: r = t_sqrt_unit(x) must be the floor of sqrt(x 2^30), by definition. */
+int main(int argc, char **argv)
+{
+    uint64_t lo, hi, x;
+    if (argc != 3) {
+        return 2;
+    }
+    lo = strtoull(argv[1], NULL, 0);
+    hi = strtoull(argv[2], NULL, 0);
+    for (x = lo; x <= hi; ++x) {
+        uint64_t r = (uint64_t)t_sqrt_unit((int32_t)x), n = x << 30;
+        if (r * r > n || (r + 1u) * (r + 1u) <= n) {
+            printf("x=%llu r=%llu\n", (unsigned long long)x, (unsigned long long)r);
+            return 1;
+        }
+    }
+    printf("%llu values\n", (unsigned long long)(hi - lo + 1u));
+    return 0;
+}
+"""
+
+
+def test_the_mixers_square_root_is_the_exact_floor_over_every_input(ckernel, tmp_path):
+    """``<p>_sqrt_unit`` (seed, Newton on 1/√, correction) against the definition of the floor
+    square root, r² ≤ x·2³⁰ < (r+1)², for every non-negative int32: 2³¹ values in two processes."""
+    d = tmp_path
+    (d / "t_fixmath.h").write_text(ckernel.header)
+    (d / "exhaustive.c").write_text(EXHAUSTIVE)
+    exe = d / "exhaustive"
+    subprocess.run(["gcc", *CORE_WARNINGS, "-O2", str(d / "exhaustive.c"), "-o", str(exe)], check=True)
+    halves = [(0, 2**30 - 1), (2**30, 2**31 - 1)]
+    procs = [subprocess.Popen([str(exe), str(a), str(b)], stdout=subprocess.PIPE, text=True) for a, b in halves]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    assert sum(int(o.split()[0]) for o in outs) == 2**31
+    assert fm.sqrt_q30(2**30) == 2**30 and fm.sqrt_q30(2**31 - 1) == math.isqrt((2**31 - 1) << 30)

@@ -17,6 +17,8 @@ from hil.targets.budget import BudgetError, Stream, check_budget, firmware_strea
 from hil.targets.profile import PARTS, profile
 from hil.targets.qemu import qemu_launcher
 
+from conftest import CONFIGS
+
 pytestmark = pytest.mark.cross
 
 
@@ -65,6 +67,22 @@ def test_hil_level_scenario_passes_on_the_emulated_mcu(target, numeric, config, 
     m = json.loads(r.stdout)["level"]
     assert m["passed"] and not m["failures"]
     assert (tmp_path / "index.html").read_text().count(target) >= 1
+
+
+def test_the_default_rig_at_1_khz_levels_on_the_emulated_m3(tmp_path):
+    """The 1 kHz variant of the default rig (Ts = 1 ms): its design, fixed-point plan and firmware,
+    flown through the level scenario on the emulated Cortex-M3. Its simulator link needs more
+    than 921 600 baud (HIL_SENSOR and HIL_ACTUATOR_CONTROLS at 1 kHz: 93 kB/s one way)."""
+    text = (CONFIGS / "default.toml").read_text()
+    assert "Ts = 0.004" in text
+    config = tmp_path / "default_1khz.toml"
+    config.write_text(text.replace("Ts = 0.004", "Ts = 0.001").replace('name = "default"', 'name = "default_1khz"'))
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", str(config), "--target", "qemu-mps2-an385",
+                        "--scenario", "level", "--baud", "2000000", "--out", str(tmp_path / "out"), "--json"],
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = json.loads(r.stdout)["level"]
+    assert m["passed"] and not m["failures"]
 
 
 @pytest.mark.parametrize(("numeric", "target", "config"), REPLAYS)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from codegen.fixedpoint.bitexact import FixedCore, operations_per_call
+from codegen.fixedpoint.bitexact import FixedCore, count_operations, operations_per_call
 from codegen.render.context import operations_text
 from hil.build.corelib import CoreLib
 from hil.build.toolchain import CORE_WARNINGS
@@ -87,19 +87,27 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         "predict": _count(lib_path, lambda: getattr(lib, f"{p}_ekf_predict")(ekf, zero3, ctypes.c_int32(0)), p),
         "update": _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p),
     }
-    if kind == "ekf":  # one scalar's share: what update_scalar itself calls, per call of it
-        per = _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is="update_scalar")
-        calls = per.pop("calls")
-        assert calls == len(z)
-        c_ops["scalar"] = Counter({k: v // calls for k, v in per.items()})
-        assert all(v % calls == 0 for v in per.values())
-    else:
-        c_ops["scalar"] = Counter()
     model = operations_per_call(plan)
+    if kind == "ekf":  # what update_scalar itself calls over the nine scalars, each row as sparse as it is
+        per = Counter()  # each group's scalar update is its own function, its shifts constants
+        for g in plan.groups:
+            per += _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p,
+                          caller_is=f"update_{g['name'].lower()}")  # fmt: skip
+        assert per.pop("calls") == len(z) == len(plan.h_nz)
+        rows = []
+        for cols in plan.h_nz:
+            with count_operations() as one:
+                FixedCore(plan)._scalar_update([0] * 9, 0, plan.groups[0]["name"], [0] * 9, cols)
+            rows.append(+one)
+        assert per == sum(rows, Counter())
+        densest = max(rows, key=lambda c: c["mul"])
+        assert +model["scalar"] == densest  # the printed one: the row touching the most states
+    scalar = +model.pop("scalar")
     assert c_ops == {k: +v for k, v in model.items()}, (c_ops, model)
     assert c_ops["update"]["div"] == 1 + len(z) * (kind == "ekf")  # 1/cos θ, and one 1/s per scalar
     text = (d / "core" / f"{p}_ekf.c").read_text()
     assert f"Per call: {operations_text(c_ops['predict'])}." in text
     flat = re.sub(r"\s*\n \*\s*", " ", text)
     assert f"Per call, every scalar accepted: {operations_text(c_ops['update'])}." in flat
-    assert kind != "ekf" or f"Per scalar: {operations_text(c_ops['scalar'])}." in flat
+    most = "Per scalar, at most (the row touching the most states)"
+    assert kind != "ekf" or f"{most}: {operations_text(scalar)}." in flat

@@ -194,14 +194,18 @@ class FixedCore:
             self.x[i] = self._wrap(self.x[i])
         if self.p.ekf_kind != "ekf":
             return
-        E = [_mul(J[i], A["CE"][i], sh["CE_E"]) for i in range(36)]
+        nz = self.p.jacobian_nz  # the structural zeros of E are never formed nor summed
+        E = [0] * 36
+        for j, cols in enumerate(nz):
+            for n in cols:
+                E[j * 6 + n] = _mul(J[j * 6 + n], A["CE"][j * 6 + n], sh["CE_E"])
         fe = self.p.f["E"]
         P = self.P
         M = [row[:] for row in P]
         for j in range(6):
             for k in range(9):
                 acc = 0
-                for n in range(6):
+                for n in nz[j]:
                     acc += _prod(E[j * 6 + n], P[n][k])
                 M[j][k] = sat32(P[j][k] + rshift(acc, fe))
         for j in range(9):
@@ -209,7 +213,7 @@ class FixedCore:
                 v = M[j][k]
                 if k < 6:
                     acc = 0
-                    for n in range(6):
+                    for n in nz[k]:
                         acc += _prod(M[j][n], E[k * 6 + n])
                     v = sat32(v + rshift(acc, fe))
                 if j == k:
@@ -311,20 +315,21 @@ class FixedCore:
             nu += two
         return nu
 
-    def _scalar_update(self, h, nu, gname, delta):
+    def _scalar_update(self, h, nu, gname, delta, cols):
+        """One scalar: ``cols`` are the states ``h`` touches; its zeros are never summed."""
         sh, C, P = self.p.sh, self.C, self.P
         acc = 0
-        for j in range(9):
+        for j in cols:
             acc += _prod(h[j], delta[j])
         innov = sat32(nu - _sh(acc, sh[f"HD_{gname}"]))
         v = [0] * 9
         for j in range(9):
             acc = 0
-            for k in range(9):
+            for k in cols:
                 acc += _prod(P[j][k], h[k])
             v[j] = sat32(_sh(acc, sh[f"PH_{gname}"]))
         acc = 0
-        for j in range(9):
+        for j in cols:
             acc += _prod(h[j], v[j])
         s = sat32(_sh(acc, sh[f"HV_{gname}"]) + C[f"R_{gname}"])
         lhs = _sh(_prod(innov, innov), sh[f"GATE_L_{gname}"])
@@ -353,7 +358,7 @@ class FixedCore:
         for gr in self.p.groups:
             for _ in range(gr["n"]):
                 if self.p.ekf_kind == "ekf":
-                    self._scalar_update(rows[i], nus[i], gr["name"], delta)
+                    self._scalar_update(rows[i], nus[i], gr["name"], delta, self.p.h_nz[i])
                 else:
                     self._steady_update(nus, i, gr, delta)
                 i += 1
@@ -530,8 +535,9 @@ def operations_per_call(plan):
     Returns
     -------
     dict
-        ``{"predict": Counter, "update": Counter, "scalar": Counter}``; ``scalar`` is one scalar
-        measurement's update (empty for the steady-state estimator).
+        ``{"predict": Counter, "update": Counter, "scalar": Counter}``; ``scalar`` is the update of
+        the scalar measurement whose row touches the most states (empty for the steady-state
+        estimator).
     """
     core = FixedCore(plan)
     z = core.level_measurement()
@@ -542,6 +548,16 @@ def operations_per_call(plan):
     with count_operations() as update:
         core.update(z)
     with count_operations() as scalar:
-        if plan.ekf_kind == "ekf":
-            core._scalar_update([0] * 9, 0, plan.groups[0]["name"], [0] * 9)
+        if plan.ekf_kind == "ekf":  # the row touching the most states
+            i = max(range(len(plan.h_nz)), key=lambda k: len(plan.h_nz[k]))
+            group = next(g["name"] for g, first in _group_starts(plan) if first <= i < first + g["n"])
+            core._scalar_update([0] * 9, 0, group, [0] * 9, plan.h_nz[i])
     return {"predict": predict, "update": update, "scalar": scalar}
+
+
+def _group_starts(plan):
+    """Each measurement group with the index of its first scalar."""
+    first = 0
+    for g in plan.groups:
+        yield g, first
+        first += g["n"]

@@ -78,8 +78,17 @@ def isqrt64(x):
 
 
 def sqrt_q30(x):
-    """Square root of a non-negative Q1.30 value, Q1.30 result (floor)."""
+    """Square root of a non-negative Q1.30 value, Q1.30 result (floor).
+
+    The C (``<p>_sqrt_unit``) gets there by three Newton steps on 1/√ from :data:`RSQRT_SEED`
+    and a final correction to the exact floor, so both return ``isqrt(x << 30)``.
+    """
     return isqrt64(max(x, 0) << 30)
+
+
+#: ``<p>_sqrt_unit``'s seed: 1/√((i + 8.5)/32) in Q2.30 for a normalised input whose top five
+#: bits are i + 8 (i = 0..23), good to 5 bits; three Newton steps take it past 30
+RSQRT_SEED = [q(1 / math.sqrt((i + 8.5) / 32), 30) for i in range(24)]
 
 
 # sin/cos: reduction by π/2 in Q3.60, then Horner polynomials in Q1.30 on |r| <= π/4.

@@ -86,6 +86,10 @@ class FixedPlan:
     groups: list = field(default_factory=list)  #: measurement groups in update order
     resolution_bits: float = 0.0  #: steady-state scaled variance resolution, bits
     controller: str = "game"  #: "game" (LQ differential game) or "lqr" (baseline)
+    #: per dynamic state, the states its process-Jacobian row touches (codegen.estimator.structure)
+    jacobian_nz: list = field(default_factory=list)
+    #: per scalar measurement in update order, the states its Jacobian row touches
+    h_nz: list = field(default_factory=list)
 
     # -- building ---------------------------------------------------------------------
     def const(self, name, value, frac=None):
@@ -148,4 +152,6 @@ class FixedPlan:
             "shifts": dict(self.sh),
             "bounds": list(self.bounds),
             "groups": [dict(g) for g in self.groups],
+            "jacobian_nz": [list(r) for r in self.jacobian_nz],
+            "h_nz": [list(r) for r in self.h_nz],
         }

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..estimator import steady_state
+from ..estimator.structure import jacobian_pattern, measurement_pattern
 from ..model import ROLL_SIGN, YAW_SIGN
 from .kernels import q
 from .plan import Const, FixedPlan, QuantizationError, const_frac, frac_for
@@ -56,6 +57,8 @@ def quantize(design, ekf, controller="game"):
     if controller not in ("game", "lqr"):
         raise QuantizationError(f"controller must be 'game' or 'lqr', got {controller!r}")
     plan = FixedPlan(prefix=cg.prefix, heading=ekf.heading, ekf_kind=ekf.kind, controller=controller)
+    plan.jacobian_nz = [list(r) for r in jacobian_pattern(design.model)]
+    plan.h_nz = [list(r) for r in measurement_pattern(ekf.heading, spec.sensors.mag.field_ned)]
     rg = _ranges(plan, design)
     _process_model(plan, design)
     S = _covariance_scaling(plan, ekf, rg)

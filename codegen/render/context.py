@@ -125,10 +125,16 @@ def build_context(plan, design, ekf, numeric):
         "ki_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["KI_SIGN"]),
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
         "groups": groups,
+        "e_cols": plan.jacobian_nz,
+        "e_nz": [6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r],
+        "h_row": _offsets(plan.h_nz),
+        "h_col": [c for r in plan.h_nz for c in r],
         "ops": {  # counted by the bit-exact model, the rig level and at rest, every scalar accepted
             "predict_text": f"Per call: {operations_text(ops['predict'])}.",
             "update_text": f"Per call, every scalar accepted: {operations_text(ops['update'])}.",
-            "scalar_text": f"Per scalar: {operations_text(ops['scalar'])}." if ops["scalar"] else "",
+            "scalar_text": f"Per scalar, at most (the row touching the most states): {operations_text(ops['scalar'])}."
+            if ops["scalar"]
+            else "",
         },
         "gyro_lsb": f"{spec.sensors.gyro.resolution:g}",
         "acc_lsb": f"{spec.sensors.accel.resolution:g}",
@@ -139,7 +145,13 @@ def build_context(plan, design, ekf, numeric):
         "u_unit": "float N·m" if numeric == "float" else f"{_qname(fu)} N·m",
         "omega_min": f"{design.model.omega_min:.6g}",
         "omega_max": f"{design.model.omega_max:.6g}",
-        # kernel tables (same for every rig)
+        **kernel_tables(),
+    }
+
+
+def kernel_tables():
+    """The fixed-point kernel's tables and constants (the same for every rig), as the template takes them."""
+    return {
         "sin_coef": ", ".join(f"INT32_C({v})" for v in kernels.SIN_COEF),
         "cos_coef": ", ".join(f"INT32_C({v})" for v in kernels.COS_COEF),
         "two_over_pi_q30": kernels.TWO_OVER_PI_Q30,
@@ -147,4 +159,14 @@ def build_context(plan, design, ekf, numeric):
         "cordic_n": kernels.CORDIC_N,
         "cordic_tab": ", ".join(f"INT32_C({v})" for v in kernels.CORDIC_ATAN_Q28),
         "pi_q28": kernels.PI_Q28,
+        "rsqrt_seed": ", ".join(f"UINT32_C({v})" for v in kernels.RSQRT_SEED),
+        "rsqrt_seed_range": f"{kernels.RSQRT_SEED[0] / 2**30:.6f} to {kernels.RSQRT_SEED[-1] / 2**30:.6f}",
     }
+
+
+def _offsets(rows):
+    """Start of each row's entries in the rows laid end to end, and the end: CSR row offsets."""
+    out = [0]
+    for r in rows:
+        out.append(out[-1] + len(r))
+    return out

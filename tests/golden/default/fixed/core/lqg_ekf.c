@@ -29,26 +29,15 @@ static const lqg_q_t mag_n[3] = { /* local field / |field|, Q1.30 */
     INT32_C(470964502), INT32_C(33640322), INT32_C(964355884),
 };
 
-typedef struct {
-    int hd, ph, hv, inv, vinv, km, sk, kv, gate_l, gate_r;
-    lqg_q_t r;
-} lqg_group_t;
+/*
+ * The structural non-zeros of each scalar measurement's Jacobian row: row i touches the states
+ * h_col[h_row[i]] .. h_col[h_row[i + 1] - 1]. They, and the process Jacobian's (written into
+ * the predict below), are derived from the model at generation time
+ * (codegen/estimator/structure.py): no product with a structural zero is formed or summed.
+ */
+static const uint8_t h_row[10] = { 0, 2, 4, 6, 7, 9, 11, 13, 16, 19 };
+static const uint8_t h_col[19] = { 0, 6, 1, 7, 2, 8, 4, 3, 4, 3, 4, 4, 5, 3, 4, 5, 3, 4, 5 };
 
-static const lqg_group_t group_gyro = {
-    LQG_SH_HD_GYRO, LQG_SH_PH_GYRO, LQG_SH_HV_GYRO, LQG_SH_INV_GYRO, LQG_SH_VINV_GYRO,
-    LQG_SH_KM_GYRO, LQG_SH_SK_GYRO, LQG_SH_KV_GYRO,
-    LQG_SH_GATE_L_GYRO, LQG_SH_GATE_R_GYRO, LQG_C_R_GYRO
-};
-static const lqg_group_t group_acc = {
-    LQG_SH_HD_ACC, LQG_SH_PH_ACC, LQG_SH_HV_ACC, LQG_SH_INV_ACC, LQG_SH_VINV_ACC,
-    LQG_SH_KM_ACC, LQG_SH_SK_ACC, LQG_SH_KV_ACC,
-    LQG_SH_GATE_L_ACC, LQG_SH_GATE_R_ACC, LQG_C_R_ACC
-};
-static const lqg_group_t group_mag = {
-    LQG_SH_HD_MAG, LQG_SH_PH_MAG, LQG_SH_HV_MAG, LQG_SH_INV_MAG, LQG_SH_VINV_MAG,
-    LQG_SH_KM_MAG, LQG_SH_SK_MAG, LQG_SH_KV_MAG,
-    LQG_SH_GATE_L_MAG, LQG_SH_GATE_R_MAG, LQG_C_R_MAG
-};
 
 static lqg_q_t wrap_pi(lqg_q_t a)
 {
@@ -143,7 +132,7 @@ static void condition(lqg_ekf_t *ekf)
 /*
  * Process model, eqs (15)-(20), one Euler step of Ts. Inputs: achieved moments u
  * (Q1.30 N·m) and residual rotor speed omega_r (Q11.20 rad/s). Derivatives in
- * Q10.21, every term saturated. Per call: 602 multiplies, 1 division, 2 sincos.
+ * Q10.21, every term saturated. Per call: 367 multiplies, 1 division, 2 sincos.
  */
 void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 {
@@ -153,7 +142,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     trig_t t;
     int i;
     lqg_q_t J[36], E[36], M[9][9], sec2, wsth;
-    int j, k, l;
+    int j, k;
     lqg_acc_t acc;
     compute_trig(x, &t);
     qr = lqg_mul(q, r, LQG_SH_RR);
@@ -202,30 +191,137 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     for (i = 3; i < 6; ++i) {
         x[i] = wrap_pi(x[i]);
     }
-    /* E = Ts S^-1 J S (Q6.25); P <- (I + E) P (I + E)' + Q, 64-bit sums */
-    for (i = 0; i < 36; ++i) {
-        E[i] = lqg_mul(J[i], ce[i], LQG_SH_CE_E);
-    }
+    /* E = Ts S^-1 J S (Q6.25) at its non-zeros; P <- (I + E) P (I + E)' + Q, 64-bit sums */
+    E[1] = lqg_mul(J[1], ce[1], LQG_SH_CE_E);
+    E[2] = lqg_mul(J[2], ce[2], LQG_SH_CE_E);
+    E[6] = lqg_mul(J[6], ce[6], LQG_SH_CE_E);
+    E[8] = lqg_mul(J[8], ce[8], LQG_SH_CE_E);
+    E[12] = lqg_mul(J[12], ce[12], LQG_SH_CE_E);
+    E[13] = lqg_mul(J[13], ce[13], LQG_SH_CE_E);
+    E[18] = lqg_mul(J[18], ce[18], LQG_SH_CE_E);
+    E[19] = lqg_mul(J[19], ce[19], LQG_SH_CE_E);
+    E[20] = lqg_mul(J[20], ce[20], LQG_SH_CE_E);
+    E[21] = lqg_mul(J[21], ce[21], LQG_SH_CE_E);
+    E[22] = lqg_mul(J[22], ce[22], LQG_SH_CE_E);
+    E[25] = lqg_mul(J[25], ce[25], LQG_SH_CE_E);
+    E[26] = lqg_mul(J[26], ce[26], LQG_SH_CE_E);
+    E[27] = lqg_mul(J[27], ce[27], LQG_SH_CE_E);
+    E[31] = lqg_mul(J[31], ce[31], LQG_SH_CE_E);
+    E[32] = lqg_mul(J[32], ce[32], LQG_SH_CE_E);
+    E[33] = lqg_mul(J[33], ce[33], LQG_SH_CE_E);
+    E[34] = lqg_mul(J[34], ce[34], LQG_SH_CE_E);
     memcpy(M, ekf->P, sizeof(M));
-    for (j = 0; j < 6; ++j) {
-        for (k = 0; k < 9; ++k) {
-            acc = 0;
-            for (l = 0; l < 6; ++l) {
-                acc += lqg_prod(E[j * 6 + l], ekf->P[l][k]);
-            }
-            M[j][k] = lqg_sat((lqg_acc_t)ekf->P[j][k] + lqg_rshift(acc, LQG_F_E));
-        }
+    for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
+        acc = lqg_prod(E[1], ekf->P[1][k])
+            + lqg_prod(E[2], ekf->P[2][k]);
+        M[0][k] = lqg_sat((lqg_acc_t)ekf->P[0][k] + lqg_rshift(acc, LQG_F_E));
     }
-    for (j = 0; j < 9; ++j) {
-        for (k = j; k < 9; ++k) {
+    for (k = 0; k < 9; ++k) { /* row 1 of E touches states 0, 2 */
+        acc = lqg_prod(E[6], ekf->P[0][k])
+            + lqg_prod(E[8], ekf->P[2][k]);
+        M[1][k] = lqg_sat((lqg_acc_t)ekf->P[1][k] + lqg_rshift(acc, LQG_F_E));
+    }
+    for (k = 0; k < 9; ++k) { /* row 2 of E touches states 0, 1 */
+        acc = lqg_prod(E[12], ekf->P[0][k])
+            + lqg_prod(E[13], ekf->P[1][k]);
+        M[2][k] = lqg_sat((lqg_acc_t)ekf->P[2][k] + lqg_rshift(acc, LQG_F_E));
+    }
+    for (k = 0; k < 9; ++k) { /* row 3 of E touches states 0, 1, 2, 3, 4 */
+        acc = lqg_prod(E[18], ekf->P[0][k])
+            + lqg_prod(E[19], ekf->P[1][k])
+            + lqg_prod(E[20], ekf->P[2][k])
+            + lqg_prod(E[21], ekf->P[3][k])
+            + lqg_prod(E[22], ekf->P[4][k]);
+        M[3][k] = lqg_sat((lqg_acc_t)ekf->P[3][k] + lqg_rshift(acc, LQG_F_E));
+    }
+    for (k = 0; k < 9; ++k) { /* row 4 of E touches states 1, 2, 3 */
+        acc = lqg_prod(E[25], ekf->P[1][k])
+            + lqg_prod(E[26], ekf->P[2][k])
+            + lqg_prod(E[27], ekf->P[3][k]);
+        M[4][k] = lqg_sat((lqg_acc_t)ekf->P[4][k] + lqg_rshift(acc, LQG_F_E));
+    }
+    for (k = 0; k < 9; ++k) { /* row 5 of E touches states 1, 2, 3, 4 */
+        acc = lqg_prod(E[31], ekf->P[1][k])
+            + lqg_prod(E[32], ekf->P[2][k])
+            + lqg_prod(E[33], ekf->P[3][k])
+            + lqg_prod(E[34], ekf->P[4][k]);
+        M[5][k] = lqg_sat((lqg_acc_t)ekf->P[5][k] + lqg_rshift(acc, LQG_F_E));
+    }
+    for (j = 0; j <= 0; ++j) {
+        lqg_q_t v;
+        acc = lqg_prod(M[j][1], E[1])
+            + lqg_prod(M[j][2], E[2]);
+        v = lqg_sat((lqg_acc_t)M[j][0] + lqg_rshift(acc, LQG_F_E));
+        if (j == 0) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
+        }
+        ekf->P[j][0] = v;
+        ekf->P[0][j] = v;
+    }
+    for (j = 0; j <= 1; ++j) {
+        lqg_q_t v;
+        acc = lqg_prod(M[j][0], E[6])
+            + lqg_prod(M[j][2], E[8]);
+        v = lqg_sat((lqg_acc_t)M[j][1] + lqg_rshift(acc, LQG_F_E));
+        if (j == 1) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
+        }
+        ekf->P[j][1] = v;
+        ekf->P[1][j] = v;
+    }
+    for (j = 0; j <= 2; ++j) {
+        lqg_q_t v;
+        acc = lqg_prod(M[j][0], E[12])
+            + lqg_prod(M[j][1], E[13]);
+        v = lqg_sat((lqg_acc_t)M[j][2] + lqg_rshift(acc, LQG_F_E));
+        if (j == 2) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
+        }
+        ekf->P[j][2] = v;
+        ekf->P[2][j] = v;
+    }
+    for (j = 0; j <= 3; ++j) {
+        lqg_q_t v;
+        acc = lqg_prod(M[j][0], E[18])
+            + lqg_prod(M[j][1], E[19])
+            + lqg_prod(M[j][2], E[20])
+            + lqg_prod(M[j][3], E[21])
+            + lqg_prod(M[j][4], E[22]);
+        v = lqg_sat((lqg_acc_t)M[j][3] + lqg_rshift(acc, LQG_F_E));
+        if (j == 3) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
+        }
+        ekf->P[j][3] = v;
+        ekf->P[3][j] = v;
+    }
+    for (j = 0; j <= 4; ++j) {
+        lqg_q_t v;
+        acc = lqg_prod(M[j][1], E[25])
+            + lqg_prod(M[j][2], E[26])
+            + lqg_prod(M[j][3], E[27]);
+        v = lqg_sat((lqg_acc_t)M[j][4] + lqg_rshift(acc, LQG_F_E));
+        if (j == 4) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
+        }
+        ekf->P[j][4] = v;
+        ekf->P[4][j] = v;
+    }
+    for (j = 0; j <= 5; ++j) {
+        lqg_q_t v;
+        acc = lqg_prod(M[j][1], E[31])
+            + lqg_prod(M[j][2], E[32])
+            + lqg_prod(M[j][3], E[33])
+            + lqg_prod(M[j][4], E[34]);
+        v = lqg_sat((lqg_acc_t)M[j][5] + lqg_rshift(acc, LQG_F_E));
+        if (j == 5) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
+        }
+        ekf->P[j][5] = v;
+        ekf->P[5][j] = v;
+    }
+    for (k = 6; k < 9; ++k) { /* the biases: no dynamics */
+        for (j = 0; j <= k; ++j) {
             lqg_q_t v = M[j][k];
-            if (k < 6) {
-                acc = 0;
-                for (l = 0; l < 6; ++l) {
-                    acc += lqg_prod(M[j][l], E[k * 6 + l]);
-                }
-                v = lqg_sat((lqg_acc_t)v + lqg_rshift(acc, LQG_F_E));
-            }
             if (j == k) {
                 v = lqg_sat((lqg_acc_t)v + q_diag[j]);
             }
@@ -237,48 +333,144 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 }
 
 /*
- * One scalar measurement: innovation corrected for the running update delta, gate,
+ * One scalar gyro measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
  * gain k = P h / s, delta += k innov, and Joseph P <- P - k y' - y k' with
- * y = v - (s k)/2 (exact Joseph when s k = v). Per scalar: 218 multiplies, 1 division.
+ * y = v - (s k)/2 (exact Joseph when s k = v). Per scalar, at most (the row touching the most states): 152 multiplies, 1 division.
  */
-static void update_scalar(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-                          const lqg_group_t *g, lqg_q_t delta[9])
+static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
+    lqg_q_t delta[9], const uint8_t *cols, int n)
 {
     lqg_q_t v[9], kk[9], y[9], innov, s, inv_s;
     lqg_acc_t acc = 0;
-    int j, m;
-    for (j = 0; j < 9; ++j) {
-        acc += lqg_prod(h[j], delta[j]);
+    int j, m, t;
+    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
+        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
-    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, g->hd));
+    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_GYRO));
     for (j = 0; j < 9; ++j) {
         acc = 0;
-        for (m = 0; m < 9; ++m) {
-            acc += lqg_prod(ekf->P[j][m], h[m]);
+        for (t = 0; t < n; ++t) {
+            acc += lqg_prod(ekf->P[j][cols[t]], h[cols[t]]);
         }
-        v[j] = lqg_sat(lqg_sh(acc, g->ph));
+        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_GYRO));
     }
     acc = 0;
-    for (j = 0; j < 9; ++j) {
-        acc += lqg_prod(h[j], v[j]);
+    for (t = 0; t < n; ++t) {
+        acc += lqg_prod(h[cols[t]], v[cols[t]]);
     }
-    s = lqg_sat(lqg_sh(acc, g->hv) + g->r);
-    if (lqg_sh(lqg_prod(innov, innov), g->gate_l) > lqg_sh(lqg_prod(LQG_C_GATE2, s), g->gate_r)) {
+    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
+    if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_GYRO) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_GYRO)) {
         ekf->rejected++;
         return;
     }
-    inv_s = lqg_div(LQG_ONE_T, s, g->inv); /* 1/s: the only division of the update */
+    inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
     for (j = 0; j < 9; ++j) {
-        kk[j] = lqg_mul(v[j], inv_s, g->vinv);
-        y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], g->sk));
+        kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
+        y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_GYRO));
     }
     for (j = 0; j < 9; ++j) {
-        delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, g->km));
+        delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
     }
     for (j = 0; j < 9; ++j) {
         for (m = j; m < 9; ++m) {
             lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
-                                  - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), g->kv));
+                                  - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_GYRO));
+            ekf->P[j][m] = val;
+            ekf->P[m][j] = val;
+        }
+    }
+}
+/*
+ * One scalar acc measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
+ * gain k = P h / s, delta += k innov, and Joseph P <- P - k y' - y k' with
+ * y = v - (s k)/2 (exact Joseph when s k = v). Per scalar, at most (the row touching the most states): 152 multiplies, 1 division.
+ */
+static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
+    lqg_q_t delta[9], const uint8_t *cols, int n)
+{
+    lqg_q_t v[9], kk[9], y[9], innov, s, inv_s;
+    lqg_acc_t acc = 0;
+    int j, m, t;
+    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
+        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
+    }
+    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_ACC));
+    for (j = 0; j < 9; ++j) {
+        acc = 0;
+        for (t = 0; t < n; ++t) {
+            acc += lqg_prod(ekf->P[j][cols[t]], h[cols[t]]);
+        }
+        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_ACC));
+    }
+    acc = 0;
+    for (t = 0; t < n; ++t) {
+        acc += lqg_prod(h[cols[t]], v[cols[t]]);
+    }
+    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_ACC) + LQG_C_R_ACC);
+    if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_ACC) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_ACC)) {
+        ekf->rejected++;
+        return;
+    }
+    inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
+    for (j = 0; j < 9; ++j) {
+        kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
+        y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_ACC));
+    }
+    for (j = 0; j < 9; ++j) {
+        delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
+    }
+    for (j = 0; j < 9; ++j) {
+        for (m = j; m < 9; ++m) {
+            lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
+                                  - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_ACC));
+            ekf->P[j][m] = val;
+            ekf->P[m][j] = val;
+        }
+    }
+}
+/*
+ * One scalar mag measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
+ * gain k = P h / s, delta += k innov, and Joseph P <- P - k y' - y k' with
+ * y = v - (s k)/2 (exact Joseph when s k = v). Per scalar, at most (the row touching the most states): 152 multiplies, 1 division.
+ */
+static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
+    lqg_q_t delta[9], const uint8_t *cols, int n)
+{
+    lqg_q_t v[9], kk[9], y[9], innov, s, inv_s;
+    lqg_acc_t acc = 0;
+    int j, m, t;
+    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
+        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
+    }
+    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_MAG));
+    for (j = 0; j < 9; ++j) {
+        acc = 0;
+        for (t = 0; t < n; ++t) {
+            acc += lqg_prod(ekf->P[j][cols[t]], h[cols[t]]);
+        }
+        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_MAG));
+    }
+    acc = 0;
+    for (t = 0; t < n; ++t) {
+        acc += lqg_prod(h[cols[t]], v[cols[t]]);
+    }
+    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_MAG) + LQG_C_R_MAG);
+    if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_MAG) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_MAG)) {
+        ekf->rejected++;
+        return;
+    }
+    inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
+    for (j = 0; j < 9; ++j) {
+        kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
+        y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_MAG));
+    }
+    for (j = 0; j < 9; ++j) {
+        delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
+    }
+    for (j = 0; j < 9; ++j) {
+        for (m = j; m < 9; ++m) {
+            lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
+                                  - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_MAG));
             ekf->P[j][m] = val;
             ekf->P[m][j] = val;
         }
@@ -288,7 +480,7 @@ static void update_scalar(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 /*
  * Measurement update with z = [gyro (rad/s, Q7.24), accel (g, Q4.27),
  * mag (Q5.26)]: predicted measurements and scaled Jacobian rows at the
- * prior, then the scalars in that order. Per call, every scalar accepted: 2090 multiplies, 10 divisions, 3 sincos.
+ * prior, then the scalars in that order. Per call, every scalar accepted: 1408 multiplies, 10 divisions, 3 sincos.
  */
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
@@ -358,13 +550,13 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         }
     }
     for (i = 0; i < 3; ++i) {
-        update_scalar(ekf, H[i], nu[i], &group_gyro, delta);
+        update_gyro(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i]);
     }
     for (i = 3; i < 6; ++i) {
-        update_scalar(ekf, H[i], nu[i], &group_acc, delta);
+        update_acc(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i]);
     }
     for (i = 6; i < 9; ++i) {
-        update_scalar(ekf, H[i], nu[i], &group_mag, delta);
+        update_mag(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i]);
     }
     condition(ekf);
     for (i = 0; i < 9; ++i) {

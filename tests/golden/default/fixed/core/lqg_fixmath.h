@@ -79,10 +79,54 @@ static inline uint32_t lqg_isqrt64(uint64_t x)
     return (uint32_t)r;
 }
 
-/* sqrt of a non-negative Q1.30 value, Q1.30 result (floor, error < 1 LSB). */
+/* Count of leading zeros of x > 0 (the instruction CLZ where the compiler has it). */
+static inline int lqg_clz(uint32_t x)
+{
+#if defined(__GNUC__)
+    return __builtin_clz(x);
+#else
+    int n = 0;
+    while ((x & UINT32_C(0x80000000)) == 0u) {
+        x <<= 1;
+        ++n;
+    }
+    return n;
+#endif
+}
+
+/*
+ * sqrt of a non-negative Q1.30 value, Q1.30 result: floor(sqrt(x 2^30)) exactly, as
+ * lqg_isqrt64 gives it, in 32x32->64 multiplies. x is normalised by an even shift to
+ * m in [1/4, 1) (Q0.32); y ~ 1/sqrt(m) (Q2.30) from a 24-entry seed (5 bits), three Newton
+ * steps y <- y (3 - m y^2) / 2, then r = m y scaled back, corrected to the exact floor.
+ */
 static inline int32_t lqg_sqrt_unit(int32_t x)
 {
-    return (int32_t)lqg_isqrt64((uint64_t)(x > 0 ? x : 0) << 30);
+    /* 1/sqrt((i + 8.5) / 32), Q2.30, i = 0..23: 1.940285 to 1.007905 */
+    static const uint32_t seed[24] = { UINT32_C(2083365155), UINT32_C(1970666148), UINT32_C(1874477404), UINT32_C(1791125178), UINT32_C(1717986918), UINT32_C(1653133683), UINT32_C(1595110809), UINT32_C(1542797797), UINT32_C(1495315679), UINT32_C(1451963954), UINT32_C(1412176548), UINT32_C(1375490368), UINT32_C(1341522400), UINT32_C(1309952745), UINT32_C(1280511845), UINT32_C(1252970736), UINT32_C(1227133513), UINT32_C(1202831433), UINT32_C(1179918260), UINT32_C(1158266544), UINT32_C(1137764631), UINT32_C(1118314230), UINT32_C(1099828424), UINT32_C(1082230034) };
+    uint32_t m, y, y2, t;
+    uint64_t n, r;
+    int s, i;
+    if (x <= 0) {
+        return 0;
+    }
+    n = (uint64_t)x << 30;
+    s = lqg_clz((uint32_t)x) & ~1;
+    m = (uint32_t)x << s;
+    y = seed[(m >> 27) - 8u];
+    for (i = 0; i < 3; ++i) {
+        y2 = (uint32_t)(((uint64_t)y * y) >> 31);                          /* Q3.29 */
+        t = (uint32_t)(((uint64_t)m * y2) >> 31);                          /* Q2.30, near 1 */
+        y = (uint32_t)(((uint64_t)y * ((UINT32_C(3) << 30) - t)) >> 31); /* Q2.30 */
+    }
+    r = ((uint64_t)m * y) >> (46 - (30 - s) / 2); /* sqrt(m) 2^16 2^((30 - s) / 2) */
+    while (r * r > n) {
+        --r;
+    }
+    while ((r + 1u) * (r + 1u) <= n) {
+        ++r;
+    }
+    return (int32_t)r;
 }
 
 /* floor(sqrt(a * b)) for a, b >= 0. */
