@@ -57,8 +57,52 @@ def main():
     print(f"core_step float / fixed: M3 (soft-float) {m3:.2f}, M4 (FPU) {m4:.2f}")
     others = _other_parts(a.steps, a.config)
     others["1khz"] = _one_khz(a.steps, a.config)
+    others["stack"] = _stack(spec)
     if a.json:
         Path(a.json).write_text(json.dumps({**res, **others}, indent=1))
+
+
+def _stack(spec):
+    """The core's worst stack depth from ``<p>_core_step`` on the M3, fixed: each function's frame
+    from GCC's ``-fcallgraph-info=su`` and the deepest path through the call graph (the core has
+    no recursion: a cycle would raise)."""
+    import re
+    import subprocess
+    import tempfile
+
+    from codegen.generate import generate_files
+    from codegen.render import write
+    from hil.build.toolchain import CORE_WARNINGS, TOOLCHAINS
+
+    tc = TOOLCHAINS["cortex-m3"]
+    frames, calls = {}, {}
+    with tempfile.TemporaryDirectory() as d:
+        files, plan = generate_files(spec, "fixed")
+        write(d, files)
+        core = Path(d) / "core"
+        for c in sorted(core.glob("*.c")):
+            subprocess.run([tc.cc, *CORE_WARNINGS, tc.opt, *tc.cflags, "-fstack-usage", "-fcallgraph-info=su", "-c",
+                            str(c), "-o", str(c.with_suffix(".o"))], check=True, cwd=core)  # fmt: skip
+            text = c.with_suffix(".ci").read_text()
+            for name, size in re.findall(r'node: \{ title: "([^"]+)" label: "[^"]*\\n(\d+) bytes', text):
+                frames[name] = int(size)
+            for a, b in re.findall(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', text):
+                calls.setdefault(a, set()).add(b)
+
+    def depth(f, path=()):
+        if f in path:
+            raise RuntimeError(f"recursion in the core: {' -> '.join((*path, f))}")
+        below = [depth(g, (*path, f)) for g in calls.get(f, ())]
+        worst = max(below, key=lambda x: x[0], default=(0, ()))
+        return frames.get(f, 0) + worst[0], (f, *worst[1])
+
+    total, chain = depth(f"{plan.prefix}_core_step")
+    chain = [f.rsplit(":", 1)[-1] for f in chain]  # a static function's title carries its file
+    print(
+        f"\ncore stack, M3 fixed: {total} B worst, along {' -> '.join(chain)} "
+        "(library helpers such as memset, memcpy and __aeabi_ldivmod not counted)"
+    )
+    return {"bytes": total, "path": list(chain)}
 
 
 def _one_khz(steps, config):

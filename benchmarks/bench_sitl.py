@@ -47,6 +47,12 @@ def main(config="configs/default.toml"):
         inproc, mav = rtf(s)
         print(f"  {1 / s.control.Ts:>5.0f} Hz: MAVLink lockstep {mav:5.1f}x   in-process reference {inproc:5.1f}x   "
               f"lockstep/in-process = {mav / inproc:.2f}")  # fmt: skip
+    sc = build(spec)["disturbance"]
+    core = build_core(spec)
+    t0 = time.perf_counter()
+    run(spec, core, sc.duration, sc.reference, sc.plant, sc.x0)
+    print(f"  in-process, the {sc.duration:g} s disturbance scenario a campaign flies: "
+          f"{sc.duration / (time.perf_counter() - t0):.0f}x")  # fmt: skip
 
 
 if __name__ == "__main__":
