@@ -57,6 +57,7 @@ def main():
     print(f"core_step float / fixed: M3 (soft-float) {m3:.2f}, M4 (FPU) {m4:.2f}")
     others = _other_parts(a.steps, a.config)
     others["1khz"] = _one_khz(a.steps, a.config)
+    others["steady_state"] = _steady_state(a.steps, a.config)
     others["stack"] = _stack(spec)
     if a.json:
         Path(a.json).write_text(json.dumps({**res, **others}, indent=1))
@@ -103,6 +104,21 @@ def _stack(spec):
         "(library helpers such as memset, memcpy and __aeabi_ldivmod not counted)"
     )
     return {"bytes": total, "path": list(chain)}
+
+
+def _steady_state(steps, config):
+    """The default rig with the steady-state estimator (a constant gain) on the M3, fixed."""
+    import tomllib
+
+    from codegen.spec import parse_spec
+
+    text = Path(config).read_text()
+    spec = parse_spec(tomllib.loads(text.replace('kind = "ekf"', 'kind = "steady_state"')), config + " steady")
+    r = profile(spec, "qemu-mps2-an385", "fixed", steps=steps)
+    ins = r["instructions"]
+    print(f"\nsteady-state estimator, M3 fixed: core step {ins['core_step']:.0f} (predict {ins['ekf_predict']:.0f}, "
+          f"update {ins['ekf_update']:.0f}, mixer {ins['mixer']:.0f}), flash {r['sizes']['flash']} B")  # fmt: skip
+    return r
 
 
 def _one_khz(steps, config):
