@@ -12,10 +12,8 @@ import time
 import tomllib
 from pathlib import Path
 
-from distributed import Client, LocalCluster
-
 from codegen.spec import load_spec
-from hil.campaign.engine import Campaign, run_campaign
+from hil.campaign.engine import Campaign, connect, run_campaign
 from hil.campaign.uncertainty import parse_vary
 
 CONFIG = "configs/default.toml"
@@ -28,9 +26,7 @@ def main(runs=40):
     spec = load_spec(CONFIG)
     rate = {}
     for workers in (1, 2):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None)  # fmt: skip
-        client = Client(cluster)
+        client, cluster = connect(None, workers)
         try:
             with tempfile.TemporaryDirectory() as warm, tempfile.TemporaryDirectory() as out:
                 run_campaign(Campaign(CONFIG, spec.hash, "disturbance", 2 * workers, ("game", "lqr"), factors, 99),

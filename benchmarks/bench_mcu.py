@@ -106,14 +106,21 @@ def _stack(spec):
     return {"bytes": total, "path": list(chain)}
 
 
-def _steady_state(steps, config):
-    """The default rig with the steady-state estimator (a constant gain) on the M3, fixed."""
+def _variant(config, old, new, label):
+    """The rig of ``config`` with the text ``old`` replaced by ``new`` (which must be there)."""
     import tomllib
 
     from codegen.spec import parse_spec
 
     text = Path(config).read_text()
-    spec = parse_spec(tomllib.loads(text.replace('kind = "ekf"', 'kind = "steady_state"')), config + " steady")
+    if old not in text:
+        raise SystemExit(f"{config}: no {old!r} to make the {label} variant from")
+    return parse_spec(tomllib.loads(text.replace(old, new)), f"{config} ({label})")
+
+
+def _steady_state(steps, config):
+    """The default rig with the steady-state estimator (a constant gain) on the M3, fixed."""
+    spec = _variant(config, 'kind = "ekf"', 'kind = "steady_state"', "steady-state estimator")
     r = profile(spec, "qemu-mps2-an385", "fixed", steps=steps)
     ins = r["instructions"]
     print(f"\nsteady-state estimator, M3 fixed: core step {ins['core_step']:.0f} (predict {ins['ekf_predict']:.0f}, "
@@ -124,12 +131,7 @@ def _steady_state(steps, config):
 def _one_khz(steps, config):
     """The default rig's 1 kHz variant (Ts = 1 ms) on the M3, fixed: its share of a 72 MHz
     Cortex-M3 and an 84 MHz STM32F401 at one instruction per cycle."""
-    import tomllib
-
-    from codegen.spec import parse_spec
-
-    text = Path(config).read_text()
-    fast = parse_spec(tomllib.loads(text.replace("Ts = 0.004", "Ts = 0.001")), config + " @1kHz")
+    fast = _variant(config, "Ts = 0.004", "Ts = 0.001", "1 kHz")
     r = profile(fast, "qemu-mps2-an385", "fixed", steps=steps)
     ins = r["instructions"]
     total = ins["core_step"] + ins["mavlink_parse"] + ins["mavlink_pack"]

@@ -44,6 +44,7 @@ __all__ = [
     "mag_body",
     "mag_body_jacobian",
     "ned_to_body",
+    "residual_rotor_speed",
     "rotation_nb",
     "rotor_moments",
     "specific_force",
@@ -117,10 +118,9 @@ class RigModel:
         return rotor_moments(self.b * self.d_cg, self.d, o1, o2, o3, o4)
 
     @staticmethod
-    def residual_speed(omega):  # eq (7); rotor_driven_derivative inlines the same sum
+    def residual_speed(omega):
         """Ω_r = -Ω1 + Ω2 - Ω3 + Ω4 (rad/s), eq (7)."""
-        o1, o2, o3, o4 = (float(v) for v in omega)
-        return -o1 + o2 - o3 + o4
+        return residual_rotor_speed(*(float(v) for v in omega))
 
     @property
     def moment_limits(self):
@@ -180,15 +180,6 @@ class RigModel:
     def parameters(self):
         """The numbers the scalar cores take, in :data:`PARAMETERS` order (for compiled simulators)."""
         return np.array([getattr(self, k) for k in PARAMETERS], dtype=float)
-
-    def rotor_driven_derivative(self, x, omega, torque=(0.0, 0.0, 0.0)):
-        """ẋ (tuple of 6 floats) of the rig driven by rotor speeds ``omega`` (rad/s) and an
-        external ``torque`` (N·m): eqs (7)-(10) and (15)-(20) on plain floats, for simulators."""
-        o1, o2, o3, o4 = omega
-        ux, uy, uz = self._moments(o1, o2, o3, o4)
-        p, q, r, phi, th = x[0], x[1], x[2], x[3], x[4]
-        return self._rates_dot(p, q, r, ux + torque[0], uy + torque[1], uz + torque[2],
-                               -o1 + o2 - o3 + o4) + euler_kinematics(p, q, r, phi, th)  # fmt: skip
 
     def state_derivative(self, x, moments, omega_r=0.0, disturbance=(0.0, 0.0, 0.0)):
         """ẋ of the six-state model, eqs (15)-(20)."""
@@ -263,6 +254,11 @@ def rotor_moments(bd, d, o1, o2, o3, o4):
     """Eqs (8)-(10): body moments (N·m) of rotor speeds (rad/s), ``bd = b d_cg``."""
     s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
     return bd * (s2 - s4), bd * (s1 - s3), d * (s1 - s2 + s3 - s4)
+
+
+def residual_rotor_speed(o1, o2, o3, o4):
+    """Eq (7): the residual rotor speed Ω_r = -Ω1 + Ω2 - Ω3 + Ω4 (rad/s)."""
+    return -o1 + o2 - o3 + o4
 
 
 def body_rates_dot(a1, a2, a3, b1, b2, b3, g1, g2, bd, d, p, q, r, mx, my, mz, omega_r):

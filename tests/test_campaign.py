@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from hil.campaign.engine import Campaign, read_results, run_campaign
+from hil.campaign.engine import Campaign, connect, read_results, run_campaign
 from hil.campaign.report import bootstrap_mean, wilson
 from hil.campaign.uncertainty import VaryError, draw, parse_vary
 
@@ -36,11 +36,7 @@ def _campaign(runs=RUNS, vary=VARY, scenario="disturbance", seed=11):
 
 
 def _cluster(n):
-    from distributed import Client, LocalCluster
-
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None)  # fmt: skip
-    return Client(cluster), cluster
+    return connect(None, n)  # the local cluster lqigdg campaign starts
 
 
 def _rows(out):

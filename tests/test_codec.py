@@ -5,7 +5,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from hil.sim.codec import ControlsReader, hil_sensor_frame
-from hil.sim.lockstep import hil_sensor_message
+
+
+def hil_sensor_message(time_usec, gyro, accel, mag):
+    """The reference: pymavlink's HIL_SENSOR of SI readings (MAVLink carries gauss), all fields valid."""
+    return mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
+                                               *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
 
 
 @pytest.mark.parametrize("seed", range(5))

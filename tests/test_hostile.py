@@ -165,19 +165,18 @@ def test_a_false_start_byte_on_a_stream_costs_only_itself(default_spec, firmware
     """On a byte stream (the simulator's TCP link, as on a serial line) a false start byte opens a
     255-byte frame that swallows the real ones after it; when its checksum fails, the parser scans
     again from the byte after it and finds every real frame."""
-    from hil.sim.lockstep import hil_sensor_message, plant_reading
+    from hil.sim.codec import ControlsReader, hil_sensor_frame
+    from hil.sim.lockstep import SIM_COMPID, SIM_SYSID, plant_reading
 
     plant = Plant(default_spec, PlantOptions(seed=10))
     with MavlinkSitl(firmware) as sim:
         _steps(sim, plant, 5)
         t, gy, ac, mg = plant_reading(plant)
-        frames = [hil_sensor_message(t + 4000 * k, gy, ac, mg).pack(sim.mav_sim) for k in range(5)]
+        frames = [hil_sensor_frame(100 + k, SIM_SYSID, SIM_COMPID, t + 4000 * k, gy, ac, mg) for k in range(5)]
         sim.sim.sendall(b"\xfd\xff\x00" + b"".join(frames))
-        answers, deadline = [], time.monotonic() + 5.0
+        answers, deadline, reader = [], time.monotonic() + 5.0, ControlsReader()
         while len(answers) < 5 and time.monotonic() < deadline:
-            for m in sim.mav_sim.parse_buffer(sim.sim.recv(4096)) or []:
-                if m.get_type() == "HIL_ACTUATOR_CONTROLS":
-                    answers.append(m.time_usec)
+            answers += [time_usec for time_usec, _, _ in reader.feed(sim.sim.recv(4096))]
         assert answers == [t + 4000 * k for k in range(5)]
 
 

@@ -93,8 +93,9 @@ def test_rotor_first_order_response(default_spec):
 
 def test_disturbance_acts_only_in_its_window(default_spec):
     d = Disturbance((0.1, 0, 0), 0.1, 0.2)
-    assert d.at(0.05)[0] == 0 and d.at(0.15)[0] == 0.1 and d.at(0.2)[0] == 0
     p = Plant(default_spec, PlantOptions(disturbances=(d,), noise=False))
+    assert p.disturbance(0.05)[0] == 0 and p.disturbance(0.15)[0] == 0.1 and p.disturbance(0.2)[0] == 0
+    np.testing.assert_array_equal(p.disturbances(np.array([0.05, 0.15, 0.2]))[:, 0], [0.0, 0.1, 0.0])
     hover = (p.model.omega_mean - p.model.omega_min) / (p.model.omega_max - p.model.omega_min)
     p.omega[:] = p.model.omega_mean
     for _ in range(100):  # 0.4 s

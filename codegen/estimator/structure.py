@@ -34,9 +34,7 @@ def jacobian_pattern(rig):
 
     x = _states(sympy)
     mx, my, mz, wr = sympy.symbols("m_x m_y m_z Omega_r", real=True)
-    rates = _symbolic(model.body_rates_dot, sympy)(rig.alpha1, rig.alpha2, rig.alpha3, rig.beta1, rig.beta2,
-                                                   rig.beta3, rig.gamma1, rig.gamma2, rig.b * rig.d_cg, rig.d,
-                                                   *x[:3], mx, my, mz, wr)  # fmt: skip
+    rates = rig._rates_dot(*x[:3], mx, my, mz, wr)  # eqs (21)-(23) are arithmetic only: symbols go in as they are
     kin = _symbolic(model.euler_kinematics, sympy)(*x[:5])
     f = [*rates, *kin]
     return [tuple(j for j in range(6) if sympy.diff(fi, x[j]) != 0) for fi in f]

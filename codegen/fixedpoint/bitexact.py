@@ -550,14 +550,6 @@ def operations_per_call(plan):
     with count_operations() as scalar:
         if plan.ekf_kind == "ekf":  # the row touching the most states
             i = max(range(len(plan.h_nz)), key=lambda k: len(plan.h_nz[k]))
-            group = next(g["name"] for g, first in _group_starts(plan) if first <= i < first + g["n"])
+            group = next(g["name"] for g, first in plan.group_starts() if first <= i < first + g["n"])
             core._scalar_update([0] * 9, 0, group, [0] * 9, plan.h_nz[i])
     return {"predict": predict, "update": update, "scalar": scalar}
-
-
-def _group_starts(plan):
-    """Each measurement group with the index of its first scalar."""
-    first = 0
-    for g in plan.groups:
-        yield g, first
-        first += g["n"]

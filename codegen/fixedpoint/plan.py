@@ -138,6 +138,13 @@ class FixedPlan:
         """Largest real magnitude the format of signal ``name`` holds."""
         return 2.0 ** (31 - self.f[name])
 
+    def group_starts(self):
+        """Each measurement group with the index of its first scalar, in update order."""
+        first = 0
+        for g in self.groups:
+            yield g, first
+            first += g["n"]
+
     def as_dict(self):
         """Plain data (formats, constants, shifts, bounds) for JSON and templates."""
         return {

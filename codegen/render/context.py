@@ -76,10 +76,7 @@ def build_context(plan, design, ekf, numeric):
         " ".join(f"{_literal(c, numeric)}, /* {_comment(c, numeric)} */" for c in k[3 * i : 3 * i + 3])
         for i in range(3)
     ]
-    groups, first = [], 0
-    for g in plan.groups:
-        groups.append({"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"]})
-        first += g["n"]
+    groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"]} for g, first in plan.group_starts()]
     fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
     return {
         "p": p,
@@ -96,7 +93,7 @@ def build_context(plan, design, ekf, numeric):
         "heading": plan.heading,
         "controller": plan.controller,
         "ekf_kind": plan.ekf_kind,
-        "n_meas": first,
+        "n_meas": sum(g["n"] for g in plan.groups),
         "fx": fx,
         "fu": fu,
         "fw": plan.f["W"],

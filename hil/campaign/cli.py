@@ -14,7 +14,7 @@ from codegen.errors import LqigdgError
 from codegen.spec import load_spec
 
 from ..sim.scenarios import SCENARIOS
-from .engine import MANIFEST, Campaign, CampaignError
+from .engine import MANIFEST, RUNS, Campaign, CampaignError
 
 __all__ = ["load_campaign", "register", "replay_sample"]
 
@@ -61,7 +61,9 @@ def _check_out(out):
 
 
 def _cmd_campaign(args):
-    from .engine import connect, read_results, run_campaign
+    import pyarrow.parquet as pq
+
+    from .engine import connect, read_results, run_campaign, write_atomic
     from .report import write_report
 
     campaign, data = _campaign(args)
@@ -84,7 +86,7 @@ def _cmd_campaign(args):
         try:
             run_campaign(campaign, data, args.out, client, on_result=on_result)
         except KeyboardInterrupt:
-            done = len(list((Path(args.out) / "runs").glob("*.parquet")))
+            done = len(list((Path(args.out) / RUNS).glob("*.parquet")))
             print(f"\ncampaign: interrupted: {done} of {campaign.runs * len(campaign.controllers)} runs are in "
                   f"{args.out}; the same command resumes", file=sys.stderr)  # fmt: skip
             raise
@@ -94,13 +96,8 @@ def _cmd_campaign(args):
             cluster.close()
     bar.done(f"{flown} runs flown in {time.monotonic() - t0:.0f} s")
     table = read_results(args.out, campaign.runs)
-    import pyarrow.parquet as pq
-
-    tmp = Path(args.out) / ".results.parquet.tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, Path(args.out) / "results.parquet")
-    page = write_report(table, campaign, args.out)
-    summary = json.loads((Path(args.out) / "summary.json").read_text())
+    write_atomic(Path(args.out) / "results.parquet", lambda tmp: pq.write_table(table, tmp))
+    page, summary = write_report(table, campaign, args.out)
     for ctl, p in summary["controllers"].items():
         print(f"{ctl}: {p['runs']} runs, failure rate {100 * p['failure_rate']:.1f} %, outcomes {p['status']}")
     for m, p in summary["paired"].items():
@@ -112,7 +109,7 @@ def _cmd_campaign(args):
 
 
 def load_campaign(directory):
-    """The :class:`Campaign` recorded in ``directory`` and its rig spec's TOML data."""
+    """The :class:`Campaign` recorded in ``directory``."""
     path = Path(directory) / MANIFEST
     try:
         campaign = Campaign.from_json(json.loads(path.read_text()))
@@ -130,7 +127,7 @@ def replay_sample(config, directory, index):
     """
     from dataclasses import replace
 
-    from .flight import scenario_of
+    from .flight import sample_scenario
     from .uncertainty import apply_to_spec
 
     campaign = load_campaign(directory)
@@ -143,10 +140,8 @@ def replay_sample(config, directory, index):
     data = tomllib.loads(Path(config).read_text())
     values, noise = campaign.sample(index, data)
     design = apply_to_spec(data, values, config, design=True)
-    plant = apply_to_spec(data, values, config, design=False)
-    sc = scenario_of(apply_to_spec(data, {}, config, design=False), campaign.scenario, values)
-    sc = replace(sc, plant=replace(sc.plant, seed=noise), controllers=campaign.controllers)
-    return design, plant, sc, values
+    _, plant, sc = sample_scenario(data, config, campaign.scenario, values, noise)
+    return design, plant, replace(sc, controllers=campaign.controllers), values
 
 
 def register(sub):

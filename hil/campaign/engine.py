@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 
 from codegen.errors import LqigdgError
 
-from .flight import CoreImage, Task, base_row, fly
+from .flight import CoreImage, Task, error_row, fly
 from .uncertainty import Factor, apply_to_spec, draw
 
 __all__ = ["Campaign", "CampaignError", "read_results", "run_campaign"]
@@ -100,26 +100,31 @@ def prepare(campaign, out):
         if not old.same_question(campaign):
             what = f"{old.scenario}, seed {old.seed}, {len(old.factors)} factors, spec {old.config_sha256[:12]}"
             raise CampaignError(f"campaign: {out} holds another campaign ({what}); choose another --out")
-    _write_atomic(manifest, (json.dumps(campaign.to_json(), indent=1) + "\n").encode())
+    write_atomic(manifest, lambda tmp: tmp.write_text(json.dumps(campaign.to_json(), indent=1) + "\n"))
     return {p.stem for p in runs.glob("*.parquet")}
 
 
 def run_key(task):
-    return f"{task.index:06d}-{task.controller}"
+    """The name of ``task``'s result file: sample and controller."""
+    return _key(task.index, task.controller)
 
 
-def _write_atomic(path, data):
+def _key(sample, controller):
+    return f"{sample:06d}-{controller}"
+
+
+def write_atomic(path, write):
+    """``write(tmp)`` into a temporary file beside ``path``, then rename it into place: whole or not at all."""
+    path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
+    write(tmp)
     os.replace(tmp, path)
 
 
 def write_row(out, row):
     """One finished run as ``runs/<sample>-<controller>.parquet``, renamed into place once whole."""
-    path = Path(out) / RUNS / f"{row['sample']:06d}-{row['controller']}.parquet"
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pq.write_table(pa.Table.from_pylist([row]), tmp)
-    os.replace(tmp, path)
+    path = Path(out) / RUNS / f"{_key(row['sample'], row['controller'])}.parquet"
+    write_atomic(path, lambda tmp: pq.write_table(pa.Table.from_pylist([row]), tmp))
 
 
 def read_results(out, runs=None):
@@ -176,7 +181,7 @@ def run_campaign(campaign, data, out, client, *, on_result=None):
             try:
                 row = fut.result()
             except Exception as e:  # the run raised: recorded as what it is, with the reason
-                row = base_row(task, campaign.seed, "error", f"{type(e).__name__}: {e}".splitlines()[0])
+                row = error_row(task, campaign.seed, e)
             write_row(out, row)
             n_done += 1
             if on_result is not None:

@@ -19,7 +19,7 @@ from ..sim.plant import AddedMass, Disturbance
 from ..sim.scenarios import AXES, build, evaluate, metrics
 from .uncertainty import SCENARIO_FACTORS, apply_to_spec
 
-__all__ = ["METRICS", "CoreImage", "Task", "base_row", "fly", "scenario_of"]
+__all__ = ["METRICS", "CoreImage", "Task", "base_row", "error_row", "fly", "sample_scenario", "scenario_of"]
 
 DEG = math.pi / 180.0
 ESTIMATE_DIVERGED_DEG = 10.0  #: a run whose roll or pitch estimate ends this far from the truth has failed
@@ -117,6 +117,23 @@ def base_row(task, seed, status="ok", reason=""):
     return row
 
 
+def error_row(task, seed, exc):
+    """The row of a run that raised ``exc``: status ``error``, the exception's first line as the reason."""
+    return base_row(task, seed, "error", f"{type(exc).__name__}: {exc}".splitlines()[0])
+
+
+def sample_scenario(config_data, config_path, scenario, values, noise_seed):
+    """``(nominal spec, plant spec, scenario)`` of one sample: the rig the controller was designed for,
+    the rig it flies, and ``scenario`` with the sample's quantities and plant noise seed.
+
+    Raises :class:`~codegen.errors.SpecError` if the sample is not a valid rig.
+    """
+    nominal = apply_to_spec(config_data, {}, config_path, design=False)
+    plant_spec = apply_to_spec(config_data, values, config_path, design=False)
+    sc = scenario_of(nominal, scenario, values)
+    return nominal, plant_spec, replace(sc, plant=replace(sc.plant, seed=noise_seed))
+
+
 def fly(config_data, config_path, scenario, task, image, seed):
     """Fly ``task`` and return its row: status, reason, metrics, pass/fail and the factor values.
 
@@ -127,14 +144,13 @@ def fly(config_data, config_path, scenario, task, image, seed):
     try:
         return _fly(config_data, config_path, scenario, task, image, seed)
     except Exception as e:  # recorded, with its reason, as the result of this sample
-        return base_row(task, seed, "error", f"{type(e).__name__}: {e}".splitlines()[0])
+        return error_row(task, seed, e)
 
 
 def _fly(config_data, config_path, scenario, task, image, seed):
     row = base_row(task, seed)
     try:
-        nominal = apply_to_spec(config_data, {}, config_path, design=False)
-        plant_spec = apply_to_spec(config_data, task.values, config_path, design=False)
+        nominal, plant_spec, sc = sample_scenario(config_data, config_path, scenario, task.values, task.noise_seed)
     except SpecError as e:
         return {**row, "status": "invalid", "reason": f"the sample is not a physical rig: {e.key}: {e.reason}"}
     if image is None:
@@ -146,8 +162,6 @@ def _fly(config_data, config_path, scenario, task, image, seed):
         except InfeasibleDesignError as e:
             return {**row, "status": "infeasible", "reason": str(e)}
     core = image.load()
-    sc = scenario_of(nominal, scenario, task.values)
-    sc = replace(sc, plant=replace(sc.plant, seed=task.noise_seed))
     tr = run(plant_spec, core, sc.duration, sc.reference, sc.plant, sc.x0)
     Ts = plant_spec.control.Ts
     bad = _divergence(tr, nominal)

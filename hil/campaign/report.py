@@ -83,15 +83,21 @@ def summarize(table, campaign):
     return out
 
 
-def _paired(c, metric):
-    """Game's and LQR's value of ``metric`` on the samples where both flew and both are finite."""
+def _paired(c, metric, beside=None):
+    """Game's and LQR's value of ``metric`` on the samples where both flew and both are finite, and
+    (with ``beside``) that column's game value on the same samples."""
     vals = {}
     for ctl in ("game", "lqr"):
         sel = (c["controller"] == ctl) & (c["status"] == "ok")
         vals[ctl] = dict(zip(c["sample"][sel].tolist(), c[metric][sel].astype(float).tolist(), strict=True))
     both = sorted(k for k in vals["game"].keys() & vals["lqr"].keys()
                   if math.isfinite(vals["game"][k]) and math.isfinite(vals["lqr"][k]))  # fmt: skip
-    return np.array([vals["game"][k] for k in both]), np.array([vals["lqr"][k] for k in both])
+    g, lq = np.array([vals["game"][k] for k in both]), np.array([vals["lqr"][k] for k in both])
+    if beside is None:
+        return g, lq
+    sel = (c["controller"] == "game") & (c["status"] == "ok")
+    col = dict(zip(c["sample"][sel].tolist(), c[beside][sel].astype(float).tolist(), strict=True))
+    return g, lq, np.array([col[k] for k in both])
 
 
 def _primary(summary):
@@ -137,6 +143,7 @@ def _plots(table, campaign, out, primary):
         plt.close(fig)
         pngs["paired"] = "paired.png"
     varied = [f.name for f in campaign.factors]
+    paired = {"game", "lqr"} <= set(campaign.controllers)
     if varied:
         fig, axs = plt.subplots(len(varied), 2, figsize=(10, 2.6 * len(varied)), squeeze=False)
         for row, name in zip(axs, varied, strict=True):
@@ -146,9 +153,8 @@ def _plots(table, campaign, out, primary):
             row[0].set_xlabel(name)
             row[0].set_ylabel(primary)
             row[0].legend(fontsize=7)
-            if {"game", "lqr"} <= set(campaign.controllers):
-                g, lq = _paired(c, primary)
-                xs = _paired(c, f"v:{name}")[0]
+            if paired:
+                g, lq, xs = _paired(c, primary, beside=f"v:{name}")
                 row[1].plot(xs, g - lq, ".", ms=3, color="C2")
                 row[1].axhline(0.0, color="k", lw=0.8)
                 row[1].set_xlabel(name)
@@ -188,7 +194,7 @@ def _fmt(v):
 
 
 def write_report(table, campaign, out):
-    """``report.html``, its plots and ``summary.json`` in ``out``; returns the HTML's path."""
+    """``report.html``, its plots and ``summary.json`` in ``out``; returns the HTML's path and the summary."""
     out = Path(out)
     summary = summarize(table, campaign)
     primary = _primary(summary)
@@ -238,4 +244,4 @@ def write_report(table, campaign, out):
     page = out / "report.html"
     page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>lqigdg campaign</title></head><body>"
                     + "".join(parts) + "</body></html>\n")  # fmt: skip
-    return page
+    return page, summary

@@ -22,7 +22,7 @@ import numpy as np
 
 from codegen import model
 
-__all__ = ["derivative", "disturbance", "fly", "sensor_counts", "step", "step_times"]
+__all__ = ["derivative", "disturbance", "disturbances", "encoder_count", "fly", "sensor_counts", "step", "step_times"]
 
 _jit = numba.njit(cache=True, nogil=True)
 _moments = _jit(model.rotor_moments)
@@ -31,6 +31,7 @@ _euler = _jit(model.euler_kinematics)
 _friction = _jit(model.friction_moment)
 _specific_force = _jit(model.specific_force)
 _ned_to_body = _jit(model.ned_to_body)
+_residual_speed = _jit(model.residual_rotor_speed)
 
 A1, A2, A3, B1, B2, B3, G1, G2, B, D, DCG, OMIN, OMAX, TAU = range(len(model.PARAMETERS))
 
@@ -45,6 +46,21 @@ def disturbance(dist, t):
             ty += dist[i, 1]
             tz += dist[i, 2]
     return tx, ty, tz
+
+
+@_jit
+def disturbances(dist, ts):
+    """:func:`disturbance` at each of the times ``ts``: an (n, 3) array, N·m."""
+    out = np.empty((ts.shape[0], 3))
+    for k in range(ts.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = disturbance(dist, ts[k])
+    return out
+
+
+@_jit
+def encoder_count(psi, draw, enc):
+    """The yaw encoder's count of ψ with the standard normal ``draw``; ``enc`` = (resolution, noise σ)."""
+    return int(np.rint((psi + draw * enc[1]) / enc[0]))
 
 
 @_jit
@@ -65,7 +81,7 @@ def derivative(y, cmd, prm, fr, tq, masses, g, out):
             my += -m * (pz * fx - px * fz)
             mz += -m * (px * fy - py * fx)
     out[0], out[1], out[2] = _rates(prm[A1], prm[A2], prm[A3], prm[B1], prm[B2], prm[B3], prm[G1], prm[G2],
-                                    bd, prm[D], p, q, r, mx, my, mz, -o1 + o2 - o3 + o4)  # fmt: skip
+                                    bd, prm[D], p, q, r, mx, my, mz, _residual_speed(o1, o2, o3, o4))  # fmt: skip
     out[3], out[4], out[5] = _euler(p, q, r, phi, th)
     for i in range(4):
         out[6 + i] = (cmd[i] - y[6 + i]) / prm[TAU]
@@ -165,7 +181,7 @@ def fly(core_step, core, inp, out, y, t, refs, noise, heading_mag, enc, Ts, subs
             for i in range(3):
                 rec["mag"][i] = counts[6 + i]
         else:
-            rec["yaw_counts"] = int(np.rint((y[5] + noise[k, 9] * enc[1]) / enc[0]))
+            rec["yaw_counts"] = encoder_count(y[5], noise[k, 9], enc)
         rec["armed"] = 1
         core_step(core, inp.ctypes.data, out.ctypes.data)
         o = out[0]

@@ -71,12 +71,6 @@ def _wait_listening(port, proc, timeout):
     raise LockstepError(f"nothing listens on the ground-station port {port}")
 
 
-def hil_sensor_message(time_usec, gyro, accel, mag):
-    """HIL_SENSOR of SI readings (rad/s, m/s², µT; MAVLink carries gauss), all nine fields valid."""
-    return mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
-                                               *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
-
-
 def plant_reading(plant):
     """``(time_usec, gyro, accel, mag)`` of the plant now: its raw counts back to SI, as HIL_SENSOR carries them.
 
@@ -177,7 +171,6 @@ class MavlinkSitl:
             if self._shared:
                 self.relay = SharedLinkRelay(self.sim, socket_reader(self.sim), self.sim.sendall,
                                              ("127.0.0.1", self.gcs_port))  # fmt: skip
-            self.mav_sim = mavlink2.MAVLink(None, srcSystem=SIM_SYSID, srcComponent=SIM_COMPID)
             self._seq, self._controls = -1, ControlsReader()
             if own_gcs:
                 self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word

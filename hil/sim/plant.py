@@ -41,9 +41,6 @@ class Disturbance:
     t_on: float
     t_off: float
 
-    def at(self, t):
-        return np.asarray(self.torque, dtype=float) if self.t_on <= t < self.t_off else np.zeros(3)
-
 
 @dataclass(frozen=True)
 class PlantOptions:
@@ -139,9 +136,7 @@ class Plant:
 
     def disturbances(self, t):
         """The disturbance torque at each of the times ``t`` (n,), as an (n, 3) array, N·m."""
-        t = np.asarray(t, dtype=float)[:, None]
-        on = (self.dist[:, 3] <= t) & (t < self.dist[:, 4])  # (n, windows)
-        return on.astype(float) @ self.dist[:, :3]
+        return kernel.disturbances(self.dist, np.asarray(t, dtype=float))
 
     def step(self, rotor_cmd):
         """Advance one control period with rotor commands normalised to [0, 1] (RK4)."""
@@ -166,5 +161,5 @@ class Plant:
                              self.g, c)  # fmt: skip
         enc = 0
         if self.spec.sensors.yaw_encoder is not None:
-            enc = int(np.rint((self.y[5] + noise[9] * self.enc[1]) / self.enc[0]))
+            enc = kernel.encoder_count(self.y[5], noise[9], self.enc)
         return c[:3].copy(), c[3:6].copy(), c[6:9].copy(), enc

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 import serial
-from pymavlink.dialects.v20 import common as mavlink2
 
-from .lockstep import LockstepError, fly_realtime, hil_sensor_message
+from .codec import hil_sensor_frame
+from .lockstep import SIM_COMPID, SIM_SYSID, LockstepError, fly_realtime
 from .shared_link import SharedLinkRelay
 
 __all__ = ["SerialHil"]
@@ -36,12 +36,13 @@ class SerialHil:
         except (serial.SerialException, OSError) as e:
             raise LockstepError(f"cannot open {device}: {e}") from None
         self.device, self.timeout, self.gcs = device, timeout, gcs
-        self.mav_sim = mavlink2.MAVLink(None, srcSystem=200, srcComponent=mavlink2.MAV_COMP_ID_USER1)
+        self.seq = -1
         self.relay = SharedLinkRelay(self.ser.fileno(), lambda: self.ser.read(4096), self.ser.write, gcs)
 
     def step(self, time_usec, gyro, accel, mag):
         """Send one HIL_SENSOR and wait for the HIL_ACTUATOR_CONTROLS that answers it."""
-        self.relay.send(hil_sensor_message(time_usec, gyro, accel, mag).pack(self.mav_sim))
+        self.seq += 1
+        self.relay.send(hil_sensor_frame(self.seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag))
         deadline = time.monotonic() + self.timeout
         while True:
             try:
