@@ -237,8 +237,12 @@ class FixedCore:
 
     # ---- EKF: measurements -------------------------------------------------------------
     def _h_and_H(self, trig, z):
-        """Innovations ν and scaled Jacobian rows h̃ for every scalar, in group formats."""
+        """Innovations ν and scaled Jacobian rows h̃ for every scalar, in group formats.
+
+        The steady-state filter's gains are constant: it forms no rows (``rows`` is then empty).
+        """
         x, C, sh, A = self.x, self.C, self.p.sh, self.A
+        full = self.p.ekf_kind == "ekf"
         sphi, cphi, sth, cth, _sec, _tan = trig
         rows, nus = [], []
         g0 = self.p.groups[0]["name"]
@@ -247,20 +251,18 @@ class FixedCore:
             h[i] = C["S_RATE_H"]
             h[6 + i] = C["S_BIAS_H"]
             pred = sat32(_sh(x[i], sh[f"X_M_{g0}"]) + _sh(x[6 + i], sh[f"X_M_{g0}"]))
-            rows.append(h)
+            rows += [h] if full else []
             nus.append(sat32(z[i] - pred))
         # accelerometer in g: [sθ, -sφ cθ, -cφ cθ]
         ga = self.p.groups[1]["name"]
         sphi_cth = rmul(sphi, cth, 30)
         cphi_cth = rmul(cphi, cth, 30)
         pred = [sth, -sphi_cth, -cphi_cth]
-        jac = [[0, cth, 0], [-cphi_cth, rmul(sphi, sth, 30), 0], [sphi_cth, rmul(cphi, sth, 30), 0]]
         sa = A["S"][3]
+        if full:
+            jac = [[0, cth, 0], [-cphi_cth, rmul(sphi, sth, 30), 0], [sphi_cth, rmul(cphi, sth, 30), 0]]
+            rows += [[0] * 3 + [_mul(jac[i][k], sa, sh[f"SA_H_{ga}"]) for k in range(3)] + [0] * 3 for i in range(3)]
         for i in range(3):
-            h = [0] * 9
-            for k in range(3):
-                h[3 + k] = _mul(jac[i][k], sa, sh[f"SA_H_{ga}"])
-            rows.append(h)
             nus.append(sat32(z[3 + i] - _sh(pred[i], sh[f"T_M_{ga}"])))
         gh = self.p.groups[2]["name"]
         if self.p.heading == "magnetometer":
@@ -275,6 +277,10 @@ class FixedCore:
             c1 = sat32(rmul(cphi, b1, 30) + rmul(sphi, b2, 30))
             c2 = sat32(rmul(cphi, b2, 30) - rmul(sphi, b1, 30))
             pred = [b0, c1, c2]
+            for i in range(3):
+                nus.append(sat32(z[6 + i] - _sh(pred[i], sh[f"T_M_{gh}"])))
+            if not full:
+                return rows, nus
             # ∂/∂φ = [0, c2, -c1]
             dphi = [0, c2, -c1]
             # ∂/∂θ: b_θ = [-sθ a0 - cθ a2, 0, cθ a0 - sθ a2]
@@ -296,11 +302,10 @@ class FixedCore:
                 h[4] = _mul(dth[i], sa, sh[f"SA_H_{gh}"])
                 h[5] = _mul(dpsi[i], sa, sh[f"SA_H_{gh}"])
                 rows.append(h)
-                nus.append(sat32(z[6 + i] - _sh(pred[i], sh[f"T_M_{gh}"])))
         else:
             h = [0] * 9
             h[5] = C["S_ANGLE_H"]
-            rows.append(h)
+            rows += [h] if full else []
             nu = sat32(z[6] - _sh(x[5], sh[f"X_M_{gh}"]))
             nus.append(self._wrap_m(nu))
         return rows, nus

@@ -58,6 +58,7 @@ def _ekf_tables(plan, numeric):
         }
         tables.append({
             "name": "S_TAB" if name == "S" else name,
+            "scope": "predict" if name in ("CE", "Q_DIAG") else "update",  # the one function that reads it
             "length": len(consts),
             "rows": _rows(consts, numeric),
             "comment": notes.get(name, f"steady-state {name}, {_qname(consts[0].frac)}"),
@@ -116,6 +117,7 @@ def build_context(plan, design, ekf, numeric):
         "C": {n: f"{p.upper()}_C_{n}" for n in plan.c},
         "SH": {n: f"{p.upper()}_SH_{n}" for n in plan.sh},
         "ekf_arrays": _ekf_tables(plan, numeric),
+        "zero": "0.0f" if numeric == "float" else "0",
         "k_rows": k_rows,
         "gains_comment": "rows roll, pitch, yaw",
         "k_ls": ", ".join(str(c.value) for c in plan.arrays["K_LS"]),

@@ -42,7 +42,7 @@ class CoreLib:
         self.Input, self.Output = Input, Output
         self.core = ctypes.create_string_buffer(8192)
         self._step = getattr(self.lib, f"{prefix}_core_step")
-        self._reset = getattr(self.lib, f"{prefix}_core_reset")
+        self._reset = getattr(self.lib, f"{prefix}_core_init")
         self._reset(self.core)
         self.inp, self.out = Input(), Output()
         #: the step as a C function of three addresses (state, input, output), for compiled loops

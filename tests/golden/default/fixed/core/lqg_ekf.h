@@ -19,7 +19,6 @@ typedef struct {
     uint8_t aligned;    /* attitude initialised from a measurement */
 } lqg_ekf_t;
 
-void lqg_ekf_init(lqg_ekf_t *ekf);
 void lqg_ekf_reset(lqg_ekf_t *ekf);
 void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS]);
 void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r);

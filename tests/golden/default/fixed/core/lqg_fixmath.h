@@ -7,25 +7,38 @@
  * Products are formed in 64 bits, rounded half up by (x + 2^(n-1)) >> n, and saturated
  * on every narrowing to 32 bits. A negative shift count shifts left.
  * Requires arithmetic right shift of negative values (GCC, Clang and arm-none-eabi-gcc
- * guarantee it; checked at compile time below). No floating point anywhere.
+ * guarantee it; checked by the preprocessor below). No floating point anywhere.
+ * MISRA C:2012 deviation: Rule 10.1 for these shifts of signed values (docs/misra.md).
  */
 #include <stdint.h>
 
 typedef int32_t lqg_q_t;   /* a fixed-point value (format in each comment) */
 typedef int64_t lqg_acc_t; /* 64-bit accumulator */
 
-typedef char lqg_arith_shift_check[((-1) >> 1) == -1 ? 1 : -1];
+#if ((-1) >> 1) != -1
+#error "lqg_fixmath.h needs an arithmetic right shift of negative values"
+#endif
 
-#define LQG_ONE_T (INT32_C(1) << 30) /* 1.0 in Q1.30 */
+#define LQG_ONE_T INT32_C(1073741824) /* 1.0 in Q1.30 */
 
 static inline int32_t lqg_sat(int64_t x)
 {
-    return (int32_t)(x > INT32_MAX ? INT32_MAX : (x < INT32_MIN ? INT32_MIN : x));
+    return (int32_t)((x > INT32_MAX) ? INT32_MAX : ((x < INT32_MIN) ? INT32_MIN : x));
 }
 
+static inline int32_t lqg_clamp(int32_t x, int32_t lo, int32_t hi)
+{
+    return (x < lo) ? lo : ((x > hi) ? hi : x);
+}
+
+/* round(x 2^-n), half up, for n >= 0 */
 static inline int64_t lqg_rshift(int64_t x, int n)
 {
-    return n == 0 ? x : ((x + ((int64_t)1 << (n - 1))) >> n);
+    int64_t r = x;
+    if (n > 0) {
+        r = (x + ((int64_t)1 << (n - 1))) >> n;
+    }
+    return r;
 }
 
 /* Signed shift: right with rounding for n >= 0, left (by multiplication) for n < 0. */
@@ -56,20 +69,26 @@ static inline int32_t lqg_div(int32_t num, int32_t den, int n)
 {
     int64_t x = n >= 0 ? (int64_t)num * ((int64_t)1 << n) : lqg_rshift(num, -n);
     int64_t h = (int64_t)(den >> 1);
-    return lqg_sat((x >= 0 ? x + h : x - h) / (int64_t)den);
+    int64_t d = den;
+    int64_t xh = x - h;
+    if (x >= 0) {
+        xh = x + h;
+    }
+    return lqg_sat(xh / d);
 }
 
 /* floor(sqrt(x)), bit by bit: at most 32 iterations. */
 static inline uint32_t lqg_isqrt64(uint64_t x)
 {
-    uint64_t r = 0;
+    uint64_t v = x;
+    uint64_t r = 0u;
     uint64_t bit = (uint64_t)1 << 62;
-    while (bit > x) {
+    while (bit > v) {
         bit >>= 2;
     }
-    while (bit != 0) {
-        if (x >= r + bit) {
-            x -= r + bit;
+    while (bit != 0u) {
+        if (v >= (r + bit)) {
+            v -= r + bit;
             r = (r >> 1) + bit;
         } else {
             r >>= 1;
@@ -85,9 +104,10 @@ static inline int lqg_clz(uint32_t x)
 #if defined(__GNUC__)
     return __builtin_clz(x);
 #else
+    uint32_t v = x;
     int n = 0;
-    while ((x & UINT32_C(0x80000000)) == 0u) {
-        x <<= 1;
+    while ((v & 0x80000000u) == 0u) {
+        v <<= 1;
         ++n;
     }
     return n;
@@ -104,27 +124,29 @@ static inline int32_t lqg_sqrt_unit(int32_t x)
 {
     /* 1/sqrt((i + 8.5) / 32), Q2.30, i = 0..23: 1.940285 to 1.007905 */
     static const uint32_t seed[24] = { UINT32_C(2083365155), UINT32_C(1970666148), UINT32_C(1874477404), UINT32_C(1791125178), UINT32_C(1717986918), UINT32_C(1653133683), UINT32_C(1595110809), UINT32_C(1542797797), UINT32_C(1495315679), UINT32_C(1451963954), UINT32_C(1412176548), UINT32_C(1375490368), UINT32_C(1341522400), UINT32_C(1309952745), UINT32_C(1280511845), UINT32_C(1252970736), UINT32_C(1227133513), UINT32_C(1202831433), UINT32_C(1179918260), UINT32_C(1158266544), UINT32_C(1137764631), UINT32_C(1118314230), UINT32_C(1099828424), UINT32_C(1082230034) };
-    uint32_t m, y, y2, t;
-    uint64_t n, r;
-    int s, i;
-    if (x <= 0) {
-        return 0;
-    }
-    n = (uint64_t)x << 30;
-    s = lqg_clz((uint32_t)x) & ~1;
-    m = (uint32_t)x << s;
-    y = seed[(m >> 27) - 8u];
-    for (i = 0; i < 3; ++i) {
-        y2 = (uint32_t)(((uint64_t)y * y) >> 31);                          /* Q3.29 */
-        t = (uint32_t)(((uint64_t)m * y2) >> 31);                          /* Q2.30, near 1 */
-        y = (uint32_t)(((uint64_t)y * ((UINT32_C(3) << 30) - t)) >> 31); /* Q2.30 */
-    }
-    r = ((uint64_t)m * y) >> (46 - (30 - s) / 2); /* sqrt(m) 2^16 2^((30 - s) / 2) */
-    while (r * r > n) {
-        --r;
-    }
-    while ((r + 1u) * (r + 1u) <= n) {
-        ++r;
+    uint64_t r = 0u;
+    if (x > 0) {
+        uint64_t n = (uint64_t)x << 30;
+        uint32_t s = (uint32_t)lqg_clz((uint32_t)x) & ~1u; /* even, <= 30 */
+        uint32_t m = (uint32_t)x << s;
+        uint32_t y = seed[(m >> 27) - 8u];
+        int i;
+        for (i = 0; i < 3; ++i) {
+            uint32_t y2 = (uint32_t)(((uint64_t)y * y) >> 31); /* Q3.29 */
+            uint32_t t = (uint32_t)(((uint64_t)m * y2) >> 31); /* Q2.30, near 1 */
+            uint32_t d = 0xC0000000u - t;                       /* 3 - t, Q2.30 */
+            y = (uint32_t)(((uint64_t)y * d) >> 31);            /* Q2.30 */
+        }
+        {
+            uint32_t back = 46u - ((30u - s) / 2u); /* sqrt(m) 2^16 2^((30 - s) / 2) */
+            r = ((uint64_t)m * y) >> back;
+        }
+        while ((r * r) > n) {
+            --r;
+        }
+        while (((r + 1u) * (r + 1u)) <= n) {
+            ++r;
+        }
     }
     return (int32_t)r;
 }
@@ -132,13 +154,16 @@ static inline int32_t lqg_sqrt_unit(int32_t x)
 /* floor(sqrt(a * b)) for a, b >= 0. */
 static inline int32_t lqg_sqrt_prod(int32_t a, int32_t b)
 {
-    return lqg_sat((int64_t)lqg_isqrt64((uint64_t)((int64_t)a * b)));
+    int64_t ab = (int64_t)a * b;
+    return lqg_sat((int64_t)lqg_isqrt64((uint64_t)ab));
 }
 
 /* sqrt(a^2 + b^2) for |a|, |b| < 2^31 (floor). */
 static inline int32_t lqg_hypot(int32_t a, int32_t b)
 {
-    uint64_t s = (uint64_t)((int64_t)a * a) + (uint64_t)((int64_t)b * b);
+    int64_t a2 = (int64_t)a * a;
+    int64_t b2 = (int64_t)b * b;
+    uint64_t s = (uint64_t)a2 + (uint64_t)b2;
     return lqg_sat((int64_t)lqg_isqrt64(s));
 }
 
@@ -162,7 +187,7 @@ static inline void lqg_sincos(int32_t a, int32_t *s, int32_t *c)
     static const int32_t sin_coef[5] = { INT32_C(2959), INT32_C(-213044), INT32_C(8947849), INT32_C(-178956971), INT32_C(1073741824) };
     static const int32_t cos_coef[6] = { INT32_C(-296), INT32_C(26631), INT32_C(-1491308), INT32_C(44739243), INT32_C(-536870912), INT32_C(1073741824) };
     int64_t n = lqg_rshift((int64_t)a * INT64_C(683565276), 58);
-    int64_t r60 = (int64_t)a * ((int64_t)1 << 32) - n * INT64_C(1811004864519280640);
+    int64_t r60 = ((int64_t)a * INT64_C(4294967296)) - (n * INT64_C(1811004864519280640));
     int32_t r = lqg_sat(lqg_rshift(r60, 30));
     int32_t x2 = lqg_mul(r, r, 30);
     int32_t sv = lqg_mul(lqg_horner(sin_coef, 5, x2), r, 30);
@@ -182,44 +207,49 @@ static inline void lqg_sincos(int32_t a, int32_t *s, int32_t *c)
 static inline int32_t lqg_atan2(int32_t yi, int32_t xi)
 {
     static const int32_t atan_tab[30] = { INT32_C(210828714), INT32_C(124459457), INT32_C(65760959), INT32_C(33381290), INT32_C(16755422), INT32_C(8385879), INT32_C(4193963), INT32_C(2097109), INT32_C(1048571), INT32_C(524287), INT32_C(262144), INT32_C(131072), INT32_C(65536), INT32_C(32768), INT32_C(16384), INT32_C(8192), INT32_C(4096), INT32_C(2048), INT32_C(1024), INT32_C(512), INT32_C(256), INT32_C(128), INT32_C(64), INT32_C(32), INT32_C(16), INT32_C(8), INT32_C(4), INT32_C(2), INT32_C(1), INT32_C(1) };
-    int64_t x = xi, y = yi, m, t;
     int32_t z = 0;
-    int i;
-    if (xi == 0 && yi == 0) {
-        return 0;
-    }
-    if (x < 0) {
-        z = y >= 0 ? INT32_C(843314857) : -INT32_C(843314857);
-        x = -x;
-        y = -y;
-    }
-    m = x > (y < 0 ? -y : y) ? x : (y < 0 ? -y : y);
-    while (m < ((int64_t)1 << 28)) {
-        x *= 2;
-        y *= 2;
-        m *= 2;
-    }
-    while (m >= ((int64_t)1 << 29)) {
-        x >>= 1;
-        y >>= 1;
-        m >>= 1;
-    }
-    for (i = 0; i < 30; ++i) {
-        t = x;
-        if (y > 0) {
-            x += y >> i;
-            y -= t >> i;
-            z += atan_tab[i];
-        } else {
-            x -= y >> i;
-            y += t >> i;
-            z -= atan_tab[i];
+    if ((xi != 0) || (yi != 0)) {
+        int64_t x = xi;
+        int64_t y = yi;
+        int64_t ay;
+        int64_t m;
+        int i;
+        if (x < 0) {
+            z = (y >= 0) ? INT32_C(843314857) : -INT32_C(843314857);
+            x = -x;
+            y = -y;
         }
-    }
-    if (z > INT32_C(843314857)) {
-        z -= 2 * INT32_C(843314857);
-    } else if (z < -INT32_C(843314857)) {
-        z += 2 * INT32_C(843314857);
+        ay = (y < 0) ? -y : y;
+        m = (x > ay) ? x : ay;
+        while (m < INT64_C(268435456)) { /* 2^28 */
+            x *= 2;
+            y *= 2;
+            m *= 2;
+        }
+        while (m >= INT64_C(536870912)) { /* 2^29 */
+            x >>= 1;
+            y >>= 1;
+            m >>= 1;
+        }
+        for (i = 0; i < 30; ++i) {
+            int64_t t = x;
+            if (y > 0) {
+                x += y >> i;
+                y -= t >> i;
+                z += atan_tab[i];
+            } else {
+                x -= y >> i;
+                y += t >> i;
+                z -= atan_tab[i];
+            }
+        }
+        if (z > INT32_C(843314857)) {
+            z -= 2 * INT32_C(843314857);
+        } else if (z < -INT32_C(843314857)) {
+            z += 2 * INT32_C(843314857);
+        } else {
+            /* already in [-pi, pi] */
+        }
     }
     return z;
 }
@@ -228,7 +258,7 @@ static inline int32_t lqg_atan2(int32_t yi, int32_t xi)
 static inline uint16_t lqg_to_cmd(int64_t acc, int n)
 {
     int64_t v = lqg_sh(acc, n);
-    return (uint16_t)(v < 0 ? 0 : (v > 65535 ? 65535 : v));
+    return (uint16_t)((v < 0) ? 0 : ((v > 65535) ? 65535 : v));
 }
 
 #endif /* LQG_FIXMATH_H */

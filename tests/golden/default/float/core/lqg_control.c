@@ -3,32 +3,23 @@
 
 #include <string.h>
 
-/* Gains K per channel over [rate, angle - ref, integral], each in its own Q format: rows roll, pitch, yaw */
-static const lqg_q_t k_gain[9] = {
-    5.360535310e-01f, /* 0.536053531 */ 2.543812169e+00f, /* 2.54381217 */ 3.376798067e+00f, /* 3.37679807 */
-    5.542427710e-01f, /* 0.554242771 */ 2.569875247e+00f, /* 2.56987525 */ 3.380527995e+00f, /* 3.38052799 */
-    6.538582375e-01f, /* 0.653858238 */ 2.705921827e+00f, /* 2.70592183 */ 3.395269275e+00f, /* 3.39526928 */
-};
-static const int k_ls[9] = { 0, 2, 0, 0, 1, 0, 0, 1, 0 }; /* left shifts aligning each product */
-static const lqg_q_t ki_sign[3] = { 1.000000000e+00f, 1.000000000e+00f, 1.000000000e+00f };
-static const lqg_q_t yaw_sign[4] = { 1.000000000e+00f, -1.000000000e+00f, 1.000000000e+00f, -1.000000000e+00f };
-static const lqg_q_t u_lim[3] = { LQG_C_U_LIM_0, LQG_C_U_LIM_1, LQG_C_U_LIM_2 };
-static const lqg_q_t i_max[3] = { LQG_C_I_MAX_0, LQG_C_I_MAX_1, LQG_C_I_MAX_2 };
-static const int acc_u[3] = { LQG_SH_ACC_U_0, LQG_SH_ACC_U_1, LQG_SH_ACC_U_2 };
-
-static lqg_q_t clamp(lqg_q_t x, lqg_q_t lo, lqg_q_t hi)
+/* The sign of a - b: 1, 0 or -1. */
+static int8_t sign_of_difference(lqg_q_t a, lqg_q_t b)
 {
-    return x < lo ? lo : (x > hi ? hi : x);
+    int8_t sg = 0;
+    if (a > b) {
+        sg = 1;
+    } else if (a < b) {
+        sg = -1;
+    } else {
+        /* equal */
+    }
+    return sg;
 }
 
 void lqg_ctrl_reset(lqg_ctrl_t *c)
 {
-    memset(c, 0, sizeof(*c));
-}
-
-void lqg_ctrl_init(lqg_ctrl_t *c)
-{
-    lqg_ctrl_reset(c);
+    (void)memset(c, 0, sizeof(*c));
 }
 
 /*
@@ -39,6 +30,15 @@ void lqg_ctrl_init(lqg_ctrl_t *c)
 void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
                    lqg_q_t u_raw[3], lqg_q_t u[3], lqg_q_t e[3])
 {
+    /* Gains K per channel over [rate, angle - ref, integral], each in its own Q format: rows roll, pitch, yaw */
+    static const lqg_q_t k_gain[9] = {
+        5.360535310e-01f, /* 0.536053531 */ 2.543812169e+00f, /* 2.54381217 */ 3.376798067e+00f, /* 3.37679807 */
+        5.542427710e-01f, /* 0.554242771 */ 2.569875247e+00f, /* 2.56987525 */ 3.380527995e+00f, /* 3.38052799 */
+        6.538582375e-01f, /* 0.653858238 */ 2.705921827e+00f, /* 2.70592183 */ 3.395269275e+00f, /* 3.39526928 */
+    };
+    static const int k_ls[9] = { 0, 2, 0, 0, 1, 0, 0, 1, 0 }; /* left shifts aligning each product */
+    static const lqg_q_t u_lim[3] = { LQG_C_U_LIM_0, LQG_C_U_LIM_1, LQG_C_U_LIM_2 };
+    static const int acc_u[3] = { LQG_SH_ACC_U_0, LQG_SH_ACC_U_1, LQG_SH_ACC_U_2 };
     int i;
     for (i = 0; i < 3; ++i) {
         lqg_q_t err = lqg_sat((lqg_acc_t)x[3 + i] - lqg_sh(ref[i], LQG_SH_REF_TO_X));
@@ -48,13 +48,15 @@ void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
                 err -= LQG_C_TWO_PI;
             } else if (err < -LQG_C_PI) {
                 err += LQG_C_TWO_PI;
+            } else {
+                /* within [-pi, pi) */
             }
         }
         acc = lqg_sh(lqg_prod(k_gain[3 * i], x[i]), -k_ls[3 * i])
-              + lqg_sh(lqg_prod(k_gain[3 * i + 1], err), -k_ls[3 * i + 1])
-              + lqg_sh(lqg_prod(k_gain[3 * i + 2], c->integ[i]), -k_ls[3 * i + 2]);
+              + lqg_sh(lqg_prod(k_gain[(3 * i) + 1], err), -k_ls[(3 * i) + 1])
+              + lqg_sh(lqg_prod(k_gain[(3 * i) + 2], c->integ[i]), -k_ls[(3 * i) + 2]);
         u_raw[i] = lqg_sat(-lqg_sh(acc, acc_u[i]));
-        u[i] = clamp(u_raw[i], -u_lim[i], u_lim[i]);
+        u[i] = lqg_clamp(u_raw[i], -u_lim[i], u_lim[i]);
         e[i] = err;
     }
 }
@@ -67,31 +69,40 @@ void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
  */
 void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
 {
-    lqg_q_t raw[3], hr, hp, yw, s[4], om[4], up = LQG_C_ONE_Q30, down = LQG_C_ONE_Q30;
+    static const lqg_q_t yaw_sign[4] = { 1.000000000e+00f, -1.000000000e+00f, 1.000000000e+00f, -1.000000000e+00f };
+    lqg_q_t raw[3];
+    lqg_q_t s[4];
+    lqg_q_t om[4];
+    lqg_q_t hr;
+    lqg_q_t hp;
+    lqg_q_t yw;
+    lqg_q_t up = LQG_C_ONE_Q30;
+    lqg_q_t down = LQG_C_ONE_Q30;
     int i;
     raw[0] = lqg_mul(u[0], LQG_C_C_RP, LQG_SH_C_RP);
     raw[1] = lqg_mul(u[1], LQG_C_C_RP, LQG_SH_C_RP);
     raw[2] = lqg_mul(u[2], LQG_C_C_Y, LQG_SH_C_Y);
-    hr = clamp(raw[0], -LQG_C_HEAD, LQG_C_HEAD);
-    hp = clamp(raw[1], -LQG_C_HEAD, LQG_C_HEAD);
+    hr = lqg_clamp(raw[0], -LQG_C_HEAD, LQG_C_HEAD);
+    hp = lqg_clamp(raw[1], -LQG_C_HEAD, LQG_C_HEAD);
     yw = raw[2];
     s[0] = LQG_C_M2 + hp;
     s[1] = LQG_C_M2 + hr;
     s[2] = LQG_C_M2 - hp;
     s[3] = LQG_C_M2 - hr;
     for (i = 0; i < 4; ++i) {
-        lqg_q_t to_hi = LQG_C_ONE_Q30 - s[i], to_lo = s[i] - LQG_C_LO2;
-        if (yaw_sign[i] > 0) {
-            up = to_hi < up ? to_hi : up;
-            down = to_lo < down ? to_lo : down;
+        lqg_q_t to_hi = LQG_C_ONE_Q30 - s[i];
+        lqg_q_t to_lo = s[i] - LQG_C_LO2;
+        if (yaw_sign[i] > 0.0f) {
+            up = (to_hi < up) ? to_hi : up;
+            down = (to_lo < down) ? to_lo : down;
         } else {
-            up = to_lo < up ? to_lo : up;
-            down = to_hi < down ? to_hi : down;
+            up = (to_lo < up) ? to_lo : up;
+            down = (to_hi < down) ? to_hi : down;
         }
     }
-    yw = clamp(yw, -down, up);
+    yw = lqg_clamp(yw, -down, up);
     for (i = 0; i < 4; ++i) {
-        lqg_q_t si = clamp(s[i] + yaw_sign[i] * yw, LQG_C_LO2, LQG_C_ONE_Q30);
+        lqg_q_t si = lqg_clamp(s[i] + (yaw_sign[i] * yw), LQG_C_LO2, LQG_C_ONE_Q30);
         om[i] = lqg_sqrt_unit(si);
         out->cmd[i] = lqg_to_cmd(lqg_prod(om[i] - LQG_C_W_LO, LQG_C_CMD_SCALE), LQG_SH_CMD_SCALE);
     }
@@ -99,26 +110,27 @@ void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
     out->u_ach[1] = lqg_mul(hp, LQG_C_C_RP_INV, LQG_SH_C_RP_INV);
     out->u_ach[2] = lqg_mul(yw, LQG_C_C_Y_INV, LQG_SH_C_Y_INV);
     out->omega_r = lqg_mul(-om[0] + om[1] - om[2] + om[3], LQG_C_OMEGA_MAX, LQG_SH_OMEGA_MAX);
-    out->sat[0] = (int8_t)((raw[0] > hr) - (raw[0] < hr));
-    out->sat[1] = (int8_t)((raw[1] > hp) - (raw[1] < hp));
-    out->sat[2] = (int8_t)((raw[2] > yw) - (raw[2] < yw));
+    out->sat[0] = sign_of_difference(raw[0], hr);
+    out->sat[1] = sign_of_difference(raw[1], hp);
+    out->sat[2] = sign_of_difference(raw[2], yw);
 }
 
 /* Integrator update after the mixer (conditional integration, then clamp). 3 multiplies. */
 void lqg_ctrl_integrate(lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3],
                          const lqg_q_t u[3], const int8_t mix_sat[3])
 {
+    static const lqg_q_t ki_sign[3] = { 1.000000000e+00f, 1.000000000e+00f, 1.000000000e+00f };
+    static const lqg_q_t i_max[3] = { LQG_C_I_MAX_0, LQG_C_I_MAX_1, LQG_C_I_MAX_2 };
     int i;
     for (i = 0; i < 3; ++i) {
         lqg_q_t inc = lqg_mul(e[i], LQG_C_TS_I, LQG_SH_TS_I);
-        int sat = (u_raw[i] > u[i]) - (u_raw[i] < u[i]);
+        lqg_q_t push = -ki_sign[i] * inc;
+        int8_t sat = sign_of_difference(u_raw[i], u[i]);
         if (sat == 0) {
             sat = mix_sat[i];
         }
-        lqg_q_t push = -ki_sign[i] * inc;
-        if ((sat > 0 && push > 0) || (sat < 0 && push < 0)) {
-            continue;
+        if (((sat <= 0) || (push <= 0.0f)) && ((sat >= 0) || (push >= 0.0f))) {
+            c->integ[i] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[i] + inc), -i_max[i], i_max[i]);
         }
-        c->integ[i] = clamp(lqg_sat((lqg_acc_t)c->integ[i] + inc), -i_max[i], i_max[i]);
     }
 }

@@ -3,20 +3,15 @@
 
 #include <string.h>
 
-void lqg_core_reset(lqg_core_t *core)
+void lqg_core_init(lqg_core_t *core)
 {
-    memset(core, 0, sizeof(*core));
+    (void)memset(core, 0, sizeof(*core));
     lqg_ekf_reset(&core->ekf);
     lqg_ctrl_reset(&core->ctrl);
 }
 
-void lqg_core_init(lqg_core_t *core)
-{
-    lqg_core_reset(core);
-}
-
 /* Raw counts to measurement formats: the core's only unit conversion. */
-void lqg_core_convert(const lqg_input_t *in, lqg_q_t z[LQG_N_MEAS])
+static void convert(const lqg_input_t *in, lqg_q_t z[LQG_N_MEAS])
 {
     int i;
     for (i = 0; i < 3; ++i) {
@@ -32,11 +27,14 @@ void lqg_core_convert(const lqg_input_t *in, lqg_q_t z[LQG_N_MEAS])
  */
 void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out)
 {
-    lqg_q_t z[LQG_N_MEAS], u_raw[3], u[3], e[3];
+    lqg_q_t z[LQG_N_MEAS];
+    lqg_q_t u_raw[3];
+    lqg_q_t u[3];
+    lqg_q_t e[3];
     lqg_mix_t mix;
-    lqg_core_convert(in, z);
+    convert(in, z);
     LQG_PROFILE_MARK(LQG_PART_CONVERT);
-    if (!core->ekf.aligned) {
+    if (core->ekf.aligned == 0u) {
         lqg_ekf_align(&core->ekf, z);
         LQG_PROFILE_MARK(LQG_PART_ALIGN);
     } else {
@@ -49,20 +47,20 @@ void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out)
     LQG_PROFILE_MARK(LQG_PART_CONTROL_LAW);
     lqg_mix(u, &mix);
     LQG_PROFILE_MARK(LQG_PART_MIXER);
-    if (in->armed) {
+    if (in->armed != 0u) {
         lqg_ctrl_integrate(&core->ctrl, e, u_raw, u, mix.sat);
     } else {
-        memset(&mix, 0, sizeof(mix));
+        (void)memset(&mix, 0, sizeof(mix));
         lqg_ctrl_reset(&core->ctrl);
     }
     LQG_PROFILE_MARK(LQG_PART_INTEGRATOR);
-    memcpy(core->u_ach, mix.u_ach, sizeof(core->u_ach));
+    (void)memcpy(core->u_ach, mix.u_ach, sizeof(core->u_ach));
     core->omega_r = mix.omega_r;
-    memcpy(out->rotor, mix.cmd, sizeof(out->rotor));
-    memcpy(out->u, u, sizeof(out->u));
-    memcpy(out->u_ach, mix.u_ach, sizeof(out->u_ach));
-    memcpy(out->x, core->ekf.x, sizeof(out->x));
-    memcpy(out->integ, core->ctrl.integ, sizeof(out->integ));
+    (void)memcpy(out->rotor, mix.cmd, sizeof(out->rotor));
+    (void)memcpy(out->u, u, sizeof(out->u));
+    (void)memcpy(out->u_ach, mix.u_ach, sizeof(out->u_ach));
+    (void)memcpy(out->x, core->ekf.x, sizeof(out->x));
+    (void)memcpy(out->integ, core->ctrl.integ, sizeof(out->integ));
     out->rejected = core->ekf.rejected;
     LQG_PROFILE_MARK(LQG_PART_OUTPUT);
 }

@@ -48,6 +48,7 @@ typedef struct {
  * (the profile image) supplies lqg_profile_mark(), which core_step calls as each part ends;
  * otherwise the marks compile to nothing.
  */
+#ifdef LQG_PROFILE
 typedef enum {
     LQG_PART_CONVERT,
     LQG_PART_ALIGN,
@@ -60,17 +61,14 @@ typedef enum {
     LQG_N_PARTS
 } lqg_part_t;
 
-#ifdef LQG_PROFILE
 void lqg_profile_mark(lqg_part_t part);
 #define LQG_PROFILE_MARK(part) lqg_profile_mark(part)
 #else
 #define LQG_PROFILE_MARK(part) ((void)0)
 #endif
 
+/* Zero state: estimator unaligned, P = I (scaled), integrators zero. */
 void lqg_core_init(lqg_core_t *core);
-void lqg_core_reset(lqg_core_t *core);
-/* Raw sensor counts to the estimator's measurement vector (formats in lqg_params.h). */
-void lqg_core_convert(const lqg_input_t *in, lqg_q_t z[LQG_N_MEAS]);
 void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out);
 
 #endif /* LQG_CORE_H */

@@ -14,22 +14,23 @@ typedef float lqg_acc_t;
 #define LQG_ONE_T 1.0f
 
 static inline float lqg_sat(float x) { return x; }
+static inline float lqg_clamp(float x, float lo, float hi) { return (x < lo) ? lo : ((x > hi) ? hi : x); }
 static inline float lqg_rshift(float x, int n) { (void)n; return x; }
 static inline float lqg_sh(float x, int n) { (void)n; return x; }
 static inline float lqg_prod(float a, float b) { return a * b; }
 static inline float lqg_mul(float a, float b, int n) { (void)n; return a * b; }
 static inline float lqg_mul_half(float a, float b, int n) { (void)n; return 0.5f * a * b; }
 static inline float lqg_div(float num, float den, int n) { (void)n; return num / den; }
-static inline float lqg_sqrt_unit(float x) { return sqrtf(x > 0.0f ? x : 0.0f); }
+static inline float lqg_sqrt_unit(float x) { return sqrtf((x > 0.0f) ? x : 0.0f); }
 static inline float lqg_sqrt_prod(float a, float b) { return sqrtf(a * b); }
-static inline float lqg_hypot(float a, float b) { return sqrtf(a * a + b * b); }
+static inline float lqg_hypot(float a, float b) { return sqrtf((a * a) + (b * b)); }
 static inline void lqg_sincos(float a, float *s, float *c) { *s = sinf(a); *c = cosf(a); }
 static inline float lqg_atan2(float y, float x) { return atan2f(y, x); }
 
 static inline uint16_t lqg_to_cmd(float acc, int n)
 {
     (void)n;
-    return (uint16_t)(acc < 0.0f ? 0.0f : (acc > 65535.0f ? 65535.0f : acc + 0.5f));
+    return (uint16_t)((acc < 0.0f) ? 0.0f : ((acc > 65535.0f) ? 65535.0f : (acc + 0.5f)));
 }
 
 #endif /* LQG_FIXMATH_H */

@@ -22,7 +22,6 @@ typedef struct {
     int8_t sat[3];         /* +1 / -1: the mixer cut this channel's demand from above / below */
 } lqg_mix_t;
 
-void lqg_ctrl_init(lqg_ctrl_t *c);
 void lqg_ctrl_reset(lqg_ctrl_t *c);
 void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
                    lqg_q_t u_raw[3], lqg_q_t u[3], lqg_q_t e[3]);

@@ -2,67 +2,32 @@
 #include "lqg_ekf.h"
 
 #include <string.h>
-
-/* Tables (read-only). */
-static const lqg_q_t s_tab[9] = { /* state scaling S (initial std), Q-2.33 */
-    INT32_C(1717986918), INT32_C(1717986918), INT32_C(1717986918), INT32_C(171798692),
-    INT32_C(171798692), INT32_C(171798692), INT32_C(171798692), INT32_C(171798692),
-    INT32_C(171798692),
-};
-static const lqg_q_t ce[36] = { /* Ts s_k/s_j, Q-4.35 */
-    INT32_C(137438953), INT32_C(137438953), INT32_C(137438953), INT32_C(13743895),
-    INT32_C(13743895), INT32_C(13743895), INT32_C(137438953), INT32_C(137438953),
-    INT32_C(137438953), INT32_C(13743895), INT32_C(13743895), INT32_C(13743895),
-    INT32_C(137438953), INT32_C(137438953), INT32_C(137438953), INT32_C(13743895),
-    INT32_C(13743895), INT32_C(13743895), INT32_C(1374389535), INT32_C(1374389535),
-    INT32_C(1374389535), INT32_C(137438953), INT32_C(137438953), INT32_C(137438953),
-    INT32_C(1374389535), INT32_C(1374389535), INT32_C(1374389535), INT32_C(137438953),
-    INT32_C(137438953), INT32_C(137438953), INT32_C(1374389535), INT32_C(1374389535),
-    INT32_C(1374389535), INT32_C(137438953), INT32_C(137438953), INT32_C(137438953),
-};
-static const lqg_q_t q_diag[9] = { /* scaled process noise, Q2.29 */
-    INT32_C(214748365), INT32_C(214748365), INT32_C(214748365), INT32_C(0),
-    INT32_C(0), INT32_C(0), INT32_C(2), INT32_C(2),
-    INT32_C(2),
-};
-static const lqg_q_t mag_n[3] = { /* local field / |field|, Q1.30 */
-    INT32_C(470964502), INT32_C(33640322), INT32_C(964355884),
-};
-
-/*
- * The structural non-zeros of each scalar measurement's Jacobian row: row i touches the states
- * h_col[h_row[i]] .. h_col[h_row[i + 1] - 1]. They, and the process Jacobian's (written into
- * the predict below), are derived from the model at generation time
- * (codegen/estimator/structure.py): no product with a structural zero is formed or summed.
- */
-static const uint8_t h_row[10] = { 0, 2, 4, 6, 7, 9, 11, 13, 16, 19 };
-static const uint8_t h_col[19] = { 0, 6, 1, 7, 2, 8, 4, 3, 4, 3, 4, 4, 5, 3, 4, 5, 3, 4, 5 };
-
-
 static lqg_q_t wrap_pi(lqg_q_t a)
 {
-    if (a >= LQG_C_PI) {
-        a -= LQG_C_TWO_PI;
-    } else if (a < -LQG_C_PI) {
-        a += LQG_C_TWO_PI;
+    lqg_q_t w = a;
+    if (w >= LQG_C_PI) {
+        w -= LQG_C_TWO_PI;
+    } else if (w < -LQG_C_PI) {
+        w += LQG_C_TWO_PI;
+    } else {
+        /* within [-pi, pi) */
     }
-    return a;
-}
-
-static lqg_q_t clamp(lqg_q_t x, lqg_q_t lo, lqg_q_t hi)
-{
-    return x < lo ? lo : (x > hi ? hi : x);
+    return w;
 }
 
 typedef struct {
-    lqg_q_t sphi, cphi, sth, cth; /* Q1.30 */
-    lqg_q_t sec, tan;             /* Q3.28, theta clamped to the tilt limit */
+    lqg_q_t sphi; /* Q1.30 */
+    lqg_q_t cphi;
+    lqg_q_t sth;
+    lqg_q_t cth;
+    lqg_q_t sec; /* Q3.28, theta clamped to the tilt limit */
+    lqg_q_t tan;
 } trig_t;
 
 /* sin/cos of roll and the clamped pitch; 1/cos and tan. 4 sincos-halves, 1 division. */
 static void compute_trig(const lqg_q_t x[9], trig_t *t)
 {
-    lqg_q_t th = clamp(x[4], -LQG_C_TILT, LQG_C_TILT);
+    lqg_q_t th = lqg_clamp(x[4], -LQG_C_TILT, LQG_C_TILT);
     lqg_sincos(lqg_sat(lqg_sh(x[3], LQG_SH_X_TO_A)), &t->sphi, &t->cphi);
     lqg_sincos(lqg_sat(lqg_sh(th, LQG_SH_X_TO_A)), &t->sth, &t->cth);
     t->sec = lqg_div(LQG_ONE_T, t->cth, LQG_SH_SEC_DIV);
@@ -71,18 +36,13 @@ static void compute_trig(const lqg_q_t x[9], trig_t *t)
 
 void lqg_ekf_reset(lqg_ekf_t *ekf)
 {
-    memset(ekf, 0, sizeof(*ekf));
+    (void)memset(ekf, 0, sizeof(*ekf));
     {
         int i;
         for (i = 0; i < 9; ++i) {
             ekf->P[i][i] = LQG_C_P_ONE;
         }
     }
-}
-
-void lqg_ekf_init(lqg_ekf_t *ekf)
-{
-    lqg_ekf_reset(ekf);
 }
 
 /*
@@ -95,7 +55,13 @@ void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     lqg_q_t phi = lqg_atan2(-z[4], -z[5]);
     lqg_q_t th = lqg_atan2(z[3], lqg_hypot(z[4], z[5]));
     lqg_q_t psi;
-    lqg_q_t sphi, cphi, sth, cth, v1, v2, l0;
+    lqg_q_t sphi;
+    lqg_q_t cphi;
+    lqg_q_t sth;
+    lqg_q_t cth;
+    lqg_q_t v1;
+    lqg_q_t v2;
+    lqg_q_t l0;
     lqg_sincos(phi, &sphi, &cphi);
     lqg_sincos(th, &sth, &cth);
     v1 = lqg_sat((lqg_acc_t)lqg_mul(cphi, z[7], 30) - lqg_mul(sphi, z[8], 30));
@@ -112,15 +78,16 @@ void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 /* Diagonal into [P_FLOOR, P_MAX], off-diagonals into Cauchy-Schwarz: keeps P~ symmetric PSD-bounded. */
 static void condition(lqg_ekf_t *ekf)
 {
-    int j, k;
+    int j;
+    int k;
     for (j = 0; j < 9; ++j) {
-        ekf->P[j][j] = clamp(ekf->P[j][j], LQG_C_P_FLOOR, LQG_C_P_MAX);
+        ekf->P[j][j] = lqg_clamp(ekf->P[j][j], LQG_C_P_FLOOR, LQG_C_P_MAX);
     }
     for (j = 0; j < 9; ++j) {
         for (k = j + 1; k < 9; ++k) {
             if (lqg_prod(ekf->P[j][k], ekf->P[j][k]) > lqg_prod(ekf->P[j][j], ekf->P[k][k])) {
                 lqg_q_t v = lqg_sqrt_prod(ekf->P[j][j], ekf->P[k][k]);
-                v = ekf->P[j][k] > 0 ? v : -v;
+                v = (ekf->P[j][k] > 0) ? v : -v;
                 ekf->P[j][k] = v;
                 ekf->P[k][j] = v;
             }
@@ -137,12 +104,43 @@ static void condition(lqg_ekf_t *ekf)
 void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 {
     lqg_q_t *x = ekf->x;
-    lqg_q_t p = x[0], q = x[1], r = x[2];
-    lqg_q_t xd[6], qr, pr, pq, qw, pw, w, dw;
+    lqg_q_t p = x[0];
+    lqg_q_t q = x[1];
+    lqg_q_t r = x[2];
+    lqg_q_t xd[6];
+    lqg_q_t qr;
+    lqg_q_t pr;
+    lqg_q_t pq;
+    lqg_q_t qw;
+    lqg_q_t pw;
+    lqg_q_t w;
+    lqg_q_t dw;
     trig_t t;
     int i;
-    lqg_q_t J[36], E[36], M[9][9], sec2, wsth;
-    int j, k;
+    static const lqg_q_t ce[36] = { /* Ts s_k/s_j, Q-4.35 */
+        INT32_C(137438953), INT32_C(137438953), INT32_C(137438953), INT32_C(13743895),
+        INT32_C(13743895), INT32_C(13743895), INT32_C(137438953), INT32_C(137438953),
+        INT32_C(137438953), INT32_C(13743895), INT32_C(13743895), INT32_C(13743895),
+        INT32_C(137438953), INT32_C(137438953), INT32_C(137438953), INT32_C(13743895),
+        INT32_C(13743895), INT32_C(13743895), INT32_C(1374389535), INT32_C(1374389535),
+        INT32_C(1374389535), INT32_C(137438953), INT32_C(137438953), INT32_C(137438953),
+        INT32_C(1374389535), INT32_C(1374389535), INT32_C(1374389535), INT32_C(137438953),
+        INT32_C(137438953), INT32_C(137438953), INT32_C(1374389535), INT32_C(1374389535),
+        INT32_C(1374389535), INT32_C(137438953), INT32_C(137438953), INT32_C(137438953),
+    };
+    static const lqg_q_t q_diag[9] = { /* scaled process noise, Q2.29 */
+        INT32_C(214748365), INT32_C(214748365), INT32_C(214748365), INT32_C(0),
+        INT32_C(0), INT32_C(0), INT32_C(2), INT32_C(2),
+        INT32_C(2),
+    };
+
+    lqg_q_t J[36];
+    lqg_q_t E[36];
+    lqg_q_t M[9][9];
+    lqg_q_t sec2;
+    lqg_q_t wsth;
+    int j;
+    int k;
     lqg_acc_t acc;
     compute_trig(x, &t);
     qr = lqg_mul(q, r, LQG_SH_RR);
@@ -165,7 +163,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     xd[5] = lqg_mul(w, t.sec, LQG_SH_SEC_SEC);
     /* Jacobian of the 6 dynamic states, Q8.23 */
     sec2 = lqg_mul(t.sec, t.sec, LQG_SH_SEC_SEC);
-    memset(J, 0, sizeof(J));
+    (void)memset(J, 0, sizeof(J));
     J[1] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_ALPHA1, r, LQG_SH_ALPHA1_J) + lqg_mul(LQG_C_ALPHA2, omega_r, LQG_SH_ALPHA2_J));
     J[2] = lqg_mul(LQG_C_ALPHA1, q, LQG_SH_ALPHA1_J);
     J[6] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_BETA1, r, LQG_SH_BETA1_J) - lqg_mul(LQG_C_BETA2, omega_r, LQG_SH_BETA2_J));
@@ -210,7 +208,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     E[32] = lqg_mul(J[32], ce[32], LQG_SH_CE_E);
     E[33] = lqg_mul(J[33], ce[33], LQG_SH_CE_E);
     E[34] = lqg_mul(J[34], ce[34], LQG_SH_CE_E);
-    memcpy(M, ekf->P, sizeof(M));
+    (void)memcpy(M, ekf->P, sizeof(M));
     for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
         acc = lqg_prod(E[1], ekf->P[1][k])
             + lqg_prod(E[2], ekf->P[2][k]);
@@ -247,40 +245,32 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
             + lqg_prod(E[34], ekf->P[4][k]);
         M[5][k] = lqg_sat((lqg_acc_t)ekf->P[5][k] + lqg_rshift(acc, LQG_F_E));
     }
-    for (j = 0; j <= 0; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][1], E[1])
-            + lqg_prod(M[j][2], E[2]);
-        v = lqg_sat((lqg_acc_t)M[j][0] + lqg_rshift(acc, LQG_F_E));
-        if (j == 0) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
-        }
-        ekf->P[j][0] = v;
-        ekf->P[0][j] = v;
-    }
-    for (j = 0; j <= 1; ++j) {
+    acc = lqg_prod(M[0][1], E[1])
+        + lqg_prod(M[0][2], E[2]);
+    ekf->P[0][0] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[0][0] + lqg_rshift(acc, LQG_F_E)) + q_diag[0]);
+    for (j = 0; j < 1; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[6])
             + lqg_prod(M[j][2], E[8]);
         v = lqg_sat((lqg_acc_t)M[j][1] + lqg_rshift(acc, LQG_F_E));
-        if (j == 1) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
-        }
         ekf->P[j][1] = v;
         ekf->P[1][j] = v;
     }
-    for (j = 0; j <= 2; ++j) {
+    acc = lqg_prod(M[1][0], E[6])
+        + lqg_prod(M[1][2], E[8]);
+    ekf->P[1][1] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[1][1] + lqg_rshift(acc, LQG_F_E)) + q_diag[1]);
+    for (j = 0; j < 2; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[12])
             + lqg_prod(M[j][1], E[13]);
         v = lqg_sat((lqg_acc_t)M[j][2] + lqg_rshift(acc, LQG_F_E));
-        if (j == 2) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
-        }
         ekf->P[j][2] = v;
         ekf->P[2][j] = v;
     }
-    for (j = 0; j <= 3; ++j) {
+    acc = lqg_prod(M[2][0], E[12])
+        + lqg_prod(M[2][1], E[13]);
+    ekf->P[2][2] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[2][2] + lqg_rshift(acc, LQG_F_E)) + q_diag[2]);
+    for (j = 0; j < 3; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[18])
             + lqg_prod(M[j][1], E[19])
@@ -288,37 +278,43 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
             + lqg_prod(M[j][3], E[21])
             + lqg_prod(M[j][4], E[22]);
         v = lqg_sat((lqg_acc_t)M[j][3] + lqg_rshift(acc, LQG_F_E));
-        if (j == 3) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
-        }
         ekf->P[j][3] = v;
         ekf->P[3][j] = v;
     }
-    for (j = 0; j <= 4; ++j) {
+    acc = lqg_prod(M[3][0], E[18])
+        + lqg_prod(M[3][1], E[19])
+        + lqg_prod(M[3][2], E[20])
+        + lqg_prod(M[3][3], E[21])
+        + lqg_prod(M[3][4], E[22]);
+    ekf->P[3][3] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[3][3] + lqg_rshift(acc, LQG_F_E)) + q_diag[3]);
+    for (j = 0; j < 4; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][1], E[25])
             + lqg_prod(M[j][2], E[26])
             + lqg_prod(M[j][3], E[27]);
         v = lqg_sat((lqg_acc_t)M[j][4] + lqg_rshift(acc, LQG_F_E));
-        if (j == 4) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
-        }
         ekf->P[j][4] = v;
         ekf->P[4][j] = v;
     }
-    for (j = 0; j <= 5; ++j) {
+    acc = lqg_prod(M[4][1], E[25])
+        + lqg_prod(M[4][2], E[26])
+        + lqg_prod(M[4][3], E[27]);
+    ekf->P[4][4] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[4][4] + lqg_rshift(acc, LQG_F_E)) + q_diag[4]);
+    for (j = 0; j < 5; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][1], E[31])
             + lqg_prod(M[j][2], E[32])
             + lqg_prod(M[j][3], E[33])
             + lqg_prod(M[j][4], E[34]);
         v = lqg_sat((lqg_acc_t)M[j][5] + lqg_rshift(acc, LQG_F_E));
-        if (j == 5) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[j]);
-        }
         ekf->P[j][5] = v;
         ekf->P[5][j] = v;
     }
+    acc = lqg_prod(M[5][1], E[31])
+        + lqg_prod(M[5][2], E[32])
+        + lqg_prod(M[5][3], E[33])
+        + lqg_prod(M[5][4], E[34]);
+    ekf->P[5][5] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[5][5] + lqg_rshift(acc, LQG_F_E)) + q_diag[5]);
     for (k = 6; k < 9; ++k) { /* the biases: no dynamics */
         for (j = 0; j <= k; ++j) {
             lqg_q_t v = M[j][k];
@@ -340,9 +336,12 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     lqg_q_t delta[9], const uint8_t *cols, int n)
 {
-    lqg_q_t v[9], kk[9], y[9], innov, s, inv_s;
+    lqg_q_t v[9];
+    lqg_q_t innov;
+    lqg_q_t s;
     lqg_acc_t acc = 0;
-    int j, m, t;
+    int j;
+    int t;
     for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
@@ -361,22 +360,26 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     s = lqg_sat(lqg_sh(acc, LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_GYRO) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_GYRO)) {
         ekf->rejected++;
-        return;
-    }
-    inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
-    for (j = 0; j < 9; ++j) {
-        kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
-        y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_GYRO));
-    }
-    for (j = 0; j < 9; ++j) {
-        delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
-    }
-    for (j = 0; j < 9; ++j) {
-        for (m = j; m < 9; ++m) {
-            lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
-                                  - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_GYRO));
-            ekf->P[j][m] = val;
-            ekf->P[m][j] = val;
+    } else {
+        lqg_q_t kk[9];
+        lqg_q_t y[9];
+        lqg_q_t inv_s;
+        int m;
+        inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
+        for (j = 0; j < 9; ++j) {
+            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
+            y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_GYRO));
+        }
+        for (j = 0; j < 9; ++j) {
+            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
+        }
+        for (j = 0; j < 9; ++j) {
+            for (m = j; m < 9; ++m) {
+                lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
+                                      - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_GYRO));
+                ekf->P[j][m] = val;
+                ekf->P[m][j] = val;
+            }
         }
     }
 }
@@ -388,9 +391,12 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     lqg_q_t delta[9], const uint8_t *cols, int n)
 {
-    lqg_q_t v[9], kk[9], y[9], innov, s, inv_s;
+    lqg_q_t v[9];
+    lqg_q_t innov;
+    lqg_q_t s;
     lqg_acc_t acc = 0;
-    int j, m, t;
+    int j;
+    int t;
     for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
@@ -409,22 +415,26 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     s = lqg_sat(lqg_sh(acc, LQG_SH_HV_ACC) + LQG_C_R_ACC);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_ACC) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_ACC)) {
         ekf->rejected++;
-        return;
-    }
-    inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
-    for (j = 0; j < 9; ++j) {
-        kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
-        y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_ACC));
-    }
-    for (j = 0; j < 9; ++j) {
-        delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
-    }
-    for (j = 0; j < 9; ++j) {
-        for (m = j; m < 9; ++m) {
-            lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
-                                  - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_ACC));
-            ekf->P[j][m] = val;
-            ekf->P[m][j] = val;
+    } else {
+        lqg_q_t kk[9];
+        lqg_q_t y[9];
+        lqg_q_t inv_s;
+        int m;
+        inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
+        for (j = 0; j < 9; ++j) {
+            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
+            y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_ACC));
+        }
+        for (j = 0; j < 9; ++j) {
+            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
+        }
+        for (j = 0; j < 9; ++j) {
+            for (m = j; m < 9; ++m) {
+                lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
+                                      - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_ACC));
+                ekf->P[j][m] = val;
+                ekf->P[m][j] = val;
+            }
         }
     }
 }
@@ -436,9 +446,12 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     lqg_q_t delta[9], const uint8_t *cols, int n)
 {
-    lqg_q_t v[9], kk[9], y[9], innov, s, inv_s;
+    lqg_q_t v[9];
+    lqg_q_t innov;
+    lqg_q_t s;
     lqg_acc_t acc = 0;
-    int j, m, t;
+    int j;
+    int t;
     for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
@@ -457,22 +470,26 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     s = lqg_sat(lqg_sh(acc, LQG_SH_HV_MAG) + LQG_C_R_MAG);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_MAG) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_MAG)) {
         ekf->rejected++;
-        return;
-    }
-    inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
-    for (j = 0; j < 9; ++j) {
-        kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
-        y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_MAG));
-    }
-    for (j = 0; j < 9; ++j) {
-        delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
-    }
-    for (j = 0; j < 9; ++j) {
-        for (m = j; m < 9; ++m) {
-            lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
-                                  - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_MAG));
-            ekf->P[j][m] = val;
-            ekf->P[m][j] = val;
+    } else {
+        lqg_q_t kk[9];
+        lqg_q_t y[9];
+        lqg_q_t inv_s;
+        int m;
+        inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
+        for (j = 0; j < 9; ++j) {
+            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
+            y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_MAG));
+        }
+        for (j = 0; j < 9; ++j) {
+            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
+        }
+        for (j = 0; j < 9; ++j) {
+            for (m = j; m < 9; ++m) {
+                lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
+                                      - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_MAG));
+                ekf->P[j][m] = val;
+                ekf->P[m][j] = val;
+            }
         }
     }
 }
@@ -485,13 +502,36 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
     lqg_q_t *x = ekf->x;
-    lqg_q_t H[LQG_N_MEAS][9], nu[LQG_N_MEAS], delta[9], pred[3];
-    lqg_q_t sphi_cth, cphi_cth, jac[3][3];
+    /*
+     * The structural non-zeros of each scalar measurement's Jacobian row: row i touches the states
+     * h_col[h_row[i]] .. h_col[h_row[i + 1] - 1]. They, and the process Jacobian's (written into
+     * the predict), are derived from the model at generation time
+     * (codegen/estimator/structure.py): no product with a structural zero is formed or summed.
+     */
+    static const uint8_t h_row[10] = { 0, 2, 4, 6, 7, 9, 11, 13, 16, 19 };
+    static const uint8_t h_col[19] = { 0, 6, 1, 7, 2, 8, 4, 3, 4, 3, 4, 4, 5, 3, 4, 5, 3, 4, 5 };
+    static const lqg_q_t s_tab[9] = { /* state scaling S (initial std), Q-2.33 */
+        INT32_C(1717986918), INT32_C(1717986918), INT32_C(1717986918), INT32_C(171798692),
+        INT32_C(171798692), INT32_C(171798692), INT32_C(171798692), INT32_C(171798692),
+        INT32_C(171798692),
+    };
+    static const lqg_q_t mag_n[3] = { /* local field / |field|, Q1.30 */
+        INT32_C(470964502), INT32_C(33640322), INT32_C(964355884),
+    };
+
+    lqg_q_t H[LQG_N_MEAS][9];
+    lqg_q_t jac[3][3];
+    int k;
+    lqg_q_t nu[LQG_N_MEAS];
+    lqg_q_t delta[9];
+    lqg_q_t pred[3];
+    lqg_q_t sphi_cth;
+    lqg_q_t cphi_cth;
     trig_t t;
-    int i, k;
+    int i;
     compute_trig(x, &t);
-    memset(H, 0, sizeof(H));
-    memset(delta, 0, sizeof(delta));
+    (void)memset(H, 0, sizeof(H));
+    (void)memset(delta, 0, sizeof(delta));
     for (i = 0; i < 3; ++i) { /* gyro: omega + b */
         H[i][i] = LQG_C_S_RATE_H;
         H[i][6 + i] = LQG_C_S_BIAS_H;
@@ -503,9 +543,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     pred[0] = t.sth;
     pred[1] = -sphi_cth;
     pred[2] = -cphi_cth;
-    jac[0][0] = 0; jac[0][1] = t.cth; jac[0][2] = 0;
-    jac[1][0] = -cphi_cth; jac[1][1] = lqg_mul(t.sphi, t.sth, 30); jac[1][2] = 0;
-    jac[2][0] = sphi_cth; jac[2][1] = lqg_mul(t.cphi, t.sth, 30); jac[2][2] = 0;
+    jac[0][0] = 0;
+    jac[0][1] = t.cth;
+    jac[0][2] = 0;
+    jac[1][0] = -cphi_cth;
+    jac[1][1] = lqg_mul(t.sphi, t.sth, 30);
+    jac[1][2] = 0;
+    jac[2][0] = sphi_cth;
+    jac[2][1] = lqg_mul(t.cphi, t.sth, 30);
+    jac[2][2] = 0;
     for (i = 0; i < 3; ++i) {
         for (k = 0; k < 3; ++k) {
             H[3 + i][3 + k] = lqg_mul(jac[i][k], s_tab[3], LQG_SH_SA_H_ACC);
@@ -514,8 +560,24 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     }
     {
         /* magnetometer, in units of |m_n|: R' m_n and its derivatives */
-        lqg_q_t spsi, cpsi, a0, a1, a2, b0, b1, b2, c1, c2, bt0, bt2, bp0, bp1, bp2;
-        lqg_q_t dphi[3], dth[3], dpsi[3];
+        lqg_q_t spsi;
+        lqg_q_t cpsi;
+        lqg_q_t a0;
+        lqg_q_t a1;
+        lqg_q_t a2;
+        lqg_q_t b0;
+        lqg_q_t b1;
+        lqg_q_t b2;
+        lqg_q_t c1;
+        lqg_q_t c2;
+        lqg_q_t bt0;
+        lqg_q_t bt2;
+        lqg_q_t bp0;
+        lqg_q_t bp1;
+        lqg_q_t bp2;
+        lqg_q_t dphi[3];
+        lqg_q_t dth[3];
+        lqg_q_t dpsi[3];
         lqg_sincos(lqg_sat(lqg_sh(x[5], LQG_SH_X_TO_A)), &spsi, &cpsi);
         a0 = lqg_sat((lqg_acc_t)lqg_mul(cpsi, mag_n[0], 30) + lqg_mul(spsi, mag_n[1], 30));
         a1 = lqg_sat((lqg_acc_t)lqg_mul(cpsi, mag_n[1], 30) - lqg_mul(spsi, mag_n[0], 30));
