@@ -170,3 +170,67 @@ def test_the_mixers_square_root_is_the_exact_floor_over_every_input(ckernel, tmp
     assert [p.returncode for p in procs] == [0, 0], outs
     assert sum(int(o.split()[0]) for o in outs) == 2**31
     assert fm.sqrt_q30(2**30) == 2**30 and fm.sqrt_q30(2**31 - 1) == math.isqrt((2**31 - 1) << 30)
+
+
+DIVISION = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "t_fixmath.h"
+/* The definition of t_div: sat32(trunc((x +- den/2) / den)), x = num 2^n, by C's 64-bit division. */
+static int32_t by_definition(int32_t num, int32_t den, int n)
+{
+    int64_t x = n >= 0 ? (int64_t)num * ((int64_t)1 << n) : t_rshift(num, -n);
+    int64_t h = den / 2;
+    return t_sat((x >= 0 ? x + h : x - h) / den);
+}
+static uint64_t next(uint64_t *s)
+{
+    *s ^= *s << 13;
+    *s ^= *s >> 7;
+    *s ^= *s << 17;
+    return *s;
+}
+/* argv: seed, count. Operands of every bit length, shifts -8..31, and quotients next to the limits. */
+int main(int argc, char **argv)
+{
+    uint64_t s, i, count;
+    if (argc != 3) {
+        return 2;
+    }
+    s = strtoull(argv[1], NULL, 0);
+    count = strtoull(argv[2], NULL, 0);
+    for (i = 0; i < count; ++i) {
+        uint64_t r = next(&s);
+        int32_t den = (int32_t)(1u + ((uint32_t)r >> (1u + (uint32_t)(r >> 32) % 31u)));
+        int n = (int)((r >> 40) % 40u) - 8;
+        int32_t num = (int32_t)(uint32_t)next(&s) >> ((r >> 48) % 32u);
+        int32_t got, want;
+        if ((r >> 56) % 4u == 0u && n >= 0 && n < 31) { /* a quotient near +-2^31 */
+            int64_t q = (((int64_t)1 << 31) - 2 + (int64_t)((r >> 58) % 4u)) * den;
+            num = (int32_t)(q >> n);
+            num = (r >> 60) % 2u ? num : -num;
+        }
+        got = t_div(num, den, n);
+        want = by_definition(num, den, n);
+        if (got != want) {
+            printf("num=%ld den=%ld n=%d: %ld, by definition %ld\n", (long)num, (long)den, n, (long)got, (long)want);
+            return 1;
+        }
+    }
+    printf("%llu divisions\n", (unsigned long long)count);
+    return 0;
+}
+"""
+
+
+def test_the_division_is_its_definition_over_fifty_million_operands(ckernel, tmp_path):
+    """``<p>_div`` (normalised divisor, two UDIV digits) against the 64-bit division it replaces."""
+    (tmp_path / "t_fixmath.h").write_text(ckernel.header)
+    (tmp_path / "division.c").write_text(DIVISION)
+    exe = tmp_path / "division"
+    subprocess.run(
+        ["gcc", "-std=c99", "-O2", "-Wall", "-Werror", str(tmp_path / "division.c"), "-o", str(exe)], check=True
+    )
+    run = subprocess.run([str(exe), "88172645463325252", "50000000"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout
+    assert run.stdout.split()[0] == "50000000"

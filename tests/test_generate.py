@@ -167,9 +167,10 @@ def test_covariance_stays_healthy_for_ten_minutes(built):
     ac, mg = ac.astype(int), mg.astype(int)
     for k in range(n):
         out = lib.step(gy[k].tolist(), ac[k].tolist(), mg[k].tolist(), [0, 0, 0], False)
-    words = np.frombuffer(lib.core.raw, dtype=np.int32, count=90)
-    P = words[9:90].reshape(9, 9).astype(float) / 2 ** plan.f["P"]
-    np.testing.assert_array_equal(P, P.T)
+    words = np.frombuffer(lib.core.raw, dtype=np.int32, count=9 + 45)  # x, then P~'s upper triangle by rows
+    P = np.zeros((9, 9))
+    P[np.triu_indices(9)] = words[9:] / 2 ** plan.f["P"]
+    P = P + np.triu(P, 1).T
     assert np.linalg.eigvalsh(P).min() > 0
     assert np.all(np.diag(P) <= 2.0) and np.all(np.diag(P) > 0)
     assert max(abs(v) for v in out["x"][3:5]) / 2 ** plan.f["X"] < np.deg2rad(0.1)

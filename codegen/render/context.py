@@ -39,6 +39,11 @@ def operations_text(ops):
     return ", ".join(f"{ops[k]} {one if ops[k] == 1 else many}" for k, one, many in _OPERATION_NAMES if ops[k])
 
 
+def _packed(j, k):
+    """Index of P~(j, k), j <= k, in the covariance's symmetric storage (upper triangle by rows)."""
+    return 9 * j - j * (j - 1) // 2 + k - j
+
+
 def _ekf_tables(plan, numeric):
     """The estimator's read-only tables: the scaling S, then the covariance prediction's (or the
     steady-state gain's), then the local field's direction."""
@@ -128,6 +133,7 @@ def build_context(plan, design, ekf, numeric):
         "e_nz": [6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r],
         "h_row": _offsets(plan.h_nz),
         "h_col": [c for r in plan.h_nz for c in r],
+        "sym": [_packed(min(j, k), max(j, k)) for j in range(9) for k in range(9)],
         "ops": {  # counted by the bit-exact model, the rig level and at rest, every scalar accepted
             "predict_text": f"Per call: {operations_text(ops['predict'])}.",
             "update_text": f"Per call, every scalar accepted: {operations_text(ops['update'])}.",

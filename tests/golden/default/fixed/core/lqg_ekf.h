@@ -6,7 +6,7 @@
  * (rates rad/s, ZYX Euler angles rad, gyro biases rad/s), all in Q6.25
  * (fixed build) or float rad (float build).
  * Full covariance, scaled by S = diag(initial std): P~ = S^-1 P S^-1 in Q2.29, stored
- * as a full 9x9 matrix written symmetrically, diagonal kept in [P_FLOOR, P_MAX] and
+ * symmetrically (its 45 distinct entries), diagonal kept in [P_FLOOR, P_MAX] and
  * off-diagonals within Cauchy-Schwarz. Sequential scalar Joseph updates; the only
  * division is by s = h P h' + r >= r > 0.
  */
@@ -14,7 +14,7 @@
 
 typedef struct {
     lqg_q_t x[9];   /* state, Q6.25 */
-    lqg_q_t P[9][9]; /* scaled covariance, Q2.29 */
+    lqg_q_t P[45]; /* scaled covariance, Q2.29: P~(j, k), j <= k, at 9 j - j (j - 1) / 2 + k - j */
     uint32_t rejected;  /* scalar measurements refused by the innovation gate */
     uint8_t aligned;    /* attitude initialised from a measurement */
 } lqg_ekf_t;

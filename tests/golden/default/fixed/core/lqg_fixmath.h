@@ -64,19 +64,6 @@ static inline int32_t lqg_mul_half(int32_t a, int32_t b, int n)
     return lqg_sat(lqg_sh((int64_t)a * (int64_t)b, n + 1));
 }
 
-/* round(num * 2^n / den) for den > 0, half away from zero; saturated. One 64/32 division. */
-static inline int32_t lqg_div(int32_t num, int32_t den, int n)
-{
-    int64_t x = n >= 0 ? (int64_t)num * ((int64_t)1 << n) : lqg_rshift(num, -n);
-    int64_t h = (int64_t)(den >> 1);
-    int64_t d = den;
-    int64_t xh = x - h;
-    if (x >= 0) {
-        xh = x + h;
-    }
-    return lqg_sat(xh / d);
-}
-
 /* floor(sqrt(x)), bit by bit: at most 32 iterations. */
 static inline uint32_t lqg_isqrt64(uint64_t x)
 {
@@ -112,6 +99,62 @@ static inline int lqg_clz(uint32_t x)
     }
     return n;
 #endif
+}
+
+/*
+ * floor((u1 2^32 + u0) / v) for v >= 2^31 and u1 < v: two 16-bit quotient digits, each from one
+ * 32/32 division (UDIV) and at most two corrections (Knuth's algorithm D; Hacker's Delight, divlu).
+ */
+static inline uint32_t lqg_divlu(uint32_t u1, uint32_t u0, uint32_t v)
+{
+    uint32_t vn1 = v >> 16;
+    uint32_t vn0 = v & 0xFFFFu;
+    uint32_t un1 = u0 >> 16;
+    uint32_t un0 = u0 & 0xFFFFu;
+    uint32_t q1 = u1 / vn1;
+    uint32_t rhat = u1 - (q1 * vn1);
+    uint32_t un21;
+    uint32_t q0;
+    while ((rhat < 0x10000u) && ((q1 >= 0x10000u) || ((q1 * vn0) > ((rhat << 16) + un1)))) {
+        --q1;
+        rhat += vn1;
+    }
+    un21 = ((u1 << 16) + un1) - (q1 * v); /* the remainder, < v: exact modulo 2^32 */
+    q0 = un21 / vn1;
+    rhat = un21 - (q0 * vn1);
+    while ((rhat < 0x10000u) && ((q0 >= 0x10000u) || ((q0 * vn0) > ((rhat << 16) + un0)))) {
+        --q0;
+        rhat += vn1;
+    }
+    return (q1 << 16) + q0;
+}
+
+/*
+ * round(num * 2^n / den) for den > 0, half away from zero; saturated: sat32(trunc((x +- den/2) / den))
+ * with x = num 2^n. A quotient of 2^31 or more saturates; any other is |x +- den/2| / den on the
+ * divisor normalised to [2^31, 2^32): 2 UDIV, no 64-bit division.
+ */
+static inline int32_t lqg_div(int32_t num, int32_t den, int n)
+{
+    int64_t x = (n >= 0) ? ((int64_t)num * ((int64_t)1 << n)) : lqg_rshift(num, -n);
+    int64_t h = (int64_t)(den >> 1);
+    int64_t xh = x - h;
+    uint64_t mag;
+    uint32_t d = (uint32_t)den;
+    int32_t q;
+    if (x >= 0) {
+        xh = x + h;
+    }
+    mag = (xh >= 0) ? (uint64_t)xh : (0u - (uint64_t)xh);
+    if ((mag >> 31) >= d) {
+        q = (int32_t)((xh >= 0) ? INT32_MAX : INT32_MIN);
+    } else {
+        uint32_t s = (uint32_t)lqg_clz(d);
+        uint64_t un = mag << s; /* < (d << s) 2^31 < 2^63 */
+        uint32_t m = lqg_divlu((uint32_t)(un >> 32), (uint32_t)un, d << s);
+        q = (xh >= 0) ? (int32_t)m : -(int32_t)m;
+    }
+    return q;
 }
 
 /*

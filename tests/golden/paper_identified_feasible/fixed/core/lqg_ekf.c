@@ -2,6 +2,19 @@
 #include "lqg_ekf.h"
 
 #include <string.h>
+/* Where P~(j, k) is stored: sym[9 j + k], the upper triangle by rows (the covariance is symmetric). */
+static const uint8_t sym[81] = {
+    0, 1, 2, 3, 4, 5, 6, 7, 8,
+    1, 9, 10, 11, 12, 13, 14, 15, 16,
+    2, 10, 17, 18, 19, 20, 21, 22, 23,
+    3, 11, 18, 24, 25, 26, 27, 28, 29,
+    4, 12, 19, 25, 30, 31, 32, 33, 34,
+    5, 13, 20, 26, 31, 35, 36, 37, 38,
+    6, 14, 21, 27, 32, 36, 39, 40, 41,
+    7, 15, 22, 28, 33, 37, 40, 42, 43,
+    8, 16, 23, 29, 34, 38, 41, 43, 44,
+};
+
 static lqg_q_t wrap_pi(lqg_q_t a)
 {
     lqg_q_t w = a;
@@ -40,7 +53,7 @@ void lqg_ekf_reset(lqg_ekf_t *ekf)
     {
         int i;
         for (i = 0; i < 9; ++i) {
-            ekf->P[i][i] = LQG_C_P_ONE;
+            ekf->P[sym[10 * i]] = LQG_C_P_ONE;
         }
     }
 }
@@ -80,16 +93,18 @@ static void condition(lqg_ekf_t *ekf)
 {
     int j;
     int k;
+    lqg_q_t *P = ekf->P;
     for (j = 0; j < 9; ++j) {
-        ekf->P[j][j] = lqg_clamp(ekf->P[j][j], LQG_C_P_FLOOR, LQG_C_P_MAX);
+        P[sym[10 * j]] = lqg_clamp(P[sym[10 * j]], LQG_C_P_FLOOR, LQG_C_P_MAX);
     }
     for (j = 0; j < 9; ++j) {
         for (k = j + 1; k < 9; ++k) {
-            if (lqg_prod(ekf->P[j][k], ekf->P[j][k]) > lqg_prod(ekf->P[j][j], ekf->P[k][k])) {
-                lqg_q_t v = lqg_sqrt_prod(ekf->P[j][j], ekf->P[k][k]);
-                v = (ekf->P[j][k] > 0) ? v : -v;
-                ekf->P[j][k] = v;
-                ekf->P[k][j] = v;
+            lqg_q_t pjj = P[sym[10 * j]];
+            lqg_q_t pkk = P[sym[10 * k]];
+            lqg_q_t pjk = P[sym[(9 * j) + k]];
+            if (lqg_prod(pjk, pjk) > lqg_prod(pjj, pkk)) {
+                lqg_q_t v = lqg_sqrt_prod(pjj, pkk);
+                P[sym[(9 * j) + k]] = (pjk > 0) ? v : -v;
             }
         }
     }
@@ -136,7 +151,8 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 
     lqg_q_t J[36];
     lqg_q_t E[36];
-    lqg_q_t M[9][9];
+    lqg_q_t M[6][9]; /* rows 0..5 of (I + E) P~ (the bias rows of E are zero) */
+    lqg_q_t *P = ekf->P;
     lqg_q_t sec2;
     lqg_q_t wsth;
     int j;
@@ -208,68 +224,65 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     E[32] = lqg_mul(J[32], ce[32], LQG_SH_CE_E);
     E[33] = lqg_mul(J[33], ce[33], LQG_SH_CE_E);
     E[34] = lqg_mul(J[34], ce[34], LQG_SH_CE_E);
-    (void)memcpy(M, ekf->P, sizeof(M));
     for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
-        acc = lqg_prod(E[1], ekf->P[1][k])
-            + lqg_prod(E[2], ekf->P[2][k]);
-        M[0][k] = lqg_sat((lqg_acc_t)ekf->P[0][k] + lqg_rshift(acc, LQG_F_E));
+        acc = lqg_prod(E[1], P[sym[9 + k]])
+            + lqg_prod(E[2], P[sym[18 + k]]);
+        M[0][k] = lqg_sat((lqg_acc_t)P[sym[k]] + lqg_rshift(acc, LQG_F_E));
     }
     for (k = 0; k < 9; ++k) { /* row 1 of E touches states 0, 2 */
-        acc = lqg_prod(E[6], ekf->P[0][k])
-            + lqg_prod(E[8], ekf->P[2][k]);
-        M[1][k] = lqg_sat((lqg_acc_t)ekf->P[1][k] + lqg_rshift(acc, LQG_F_E));
+        acc = lqg_prod(E[6], P[sym[k]])
+            + lqg_prod(E[8], P[sym[18 + k]]);
+        M[1][k] = lqg_sat((lqg_acc_t)P[sym[9 + k]] + lqg_rshift(acc, LQG_F_E));
     }
     for (k = 0; k < 9; ++k) { /* row 2 of E touches states 0, 1 */
-        acc = lqg_prod(E[12], ekf->P[0][k])
-            + lqg_prod(E[13], ekf->P[1][k]);
-        M[2][k] = lqg_sat((lqg_acc_t)ekf->P[2][k] + lqg_rshift(acc, LQG_F_E));
+        acc = lqg_prod(E[12], P[sym[k]])
+            + lqg_prod(E[13], P[sym[9 + k]]);
+        M[2][k] = lqg_sat((lqg_acc_t)P[sym[18 + k]] + lqg_rshift(acc, LQG_F_E));
     }
     for (k = 0; k < 9; ++k) { /* row 3 of E touches states 0, 1, 2, 3, 4 */
-        acc = lqg_prod(E[18], ekf->P[0][k])
-            + lqg_prod(E[19], ekf->P[1][k])
-            + lqg_prod(E[20], ekf->P[2][k])
-            + lqg_prod(E[21], ekf->P[3][k])
-            + lqg_prod(E[22], ekf->P[4][k]);
-        M[3][k] = lqg_sat((lqg_acc_t)ekf->P[3][k] + lqg_rshift(acc, LQG_F_E));
+        acc = lqg_prod(E[18], P[sym[k]])
+            + lqg_prod(E[19], P[sym[9 + k]])
+            + lqg_prod(E[20], P[sym[18 + k]])
+            + lqg_prod(E[21], P[sym[27 + k]])
+            + lqg_prod(E[22], P[sym[36 + k]]);
+        M[3][k] = lqg_sat((lqg_acc_t)P[sym[27 + k]] + lqg_rshift(acc, LQG_F_E));
     }
     for (k = 0; k < 9; ++k) { /* row 4 of E touches states 1, 2, 3 */
-        acc = lqg_prod(E[25], ekf->P[1][k])
-            + lqg_prod(E[26], ekf->P[2][k])
-            + lqg_prod(E[27], ekf->P[3][k]);
-        M[4][k] = lqg_sat((lqg_acc_t)ekf->P[4][k] + lqg_rshift(acc, LQG_F_E));
+        acc = lqg_prod(E[25], P[sym[9 + k]])
+            + lqg_prod(E[26], P[sym[18 + k]])
+            + lqg_prod(E[27], P[sym[27 + k]]);
+        M[4][k] = lqg_sat((lqg_acc_t)P[sym[36 + k]] + lqg_rshift(acc, LQG_F_E));
     }
     for (k = 0; k < 9; ++k) { /* row 5 of E touches states 1, 2, 3, 4 */
-        acc = lqg_prod(E[31], ekf->P[1][k])
-            + lqg_prod(E[32], ekf->P[2][k])
-            + lqg_prod(E[33], ekf->P[3][k])
-            + lqg_prod(E[34], ekf->P[4][k]);
-        M[5][k] = lqg_sat((lqg_acc_t)ekf->P[5][k] + lqg_rshift(acc, LQG_F_E));
+        acc = lqg_prod(E[31], P[sym[9 + k]])
+            + lqg_prod(E[32], P[sym[18 + k]])
+            + lqg_prod(E[33], P[sym[27 + k]])
+            + lqg_prod(E[34], P[sym[36 + k]]);
+        M[5][k] = lqg_sat((lqg_acc_t)P[sym[45 + k]] + lqg_rshift(acc, LQG_F_E));
     }
     acc = lqg_prod(M[0][1], E[1])
         + lqg_prod(M[0][2], E[2]);
-    ekf->P[0][0] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[0][0] + lqg_rshift(acc, LQG_F_E)) + q_diag[0]);
+    P[0] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[0][0] + lqg_rshift(acc, LQG_F_E)) + q_diag[0]);
     for (j = 0; j < 1; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[6])
             + lqg_prod(M[j][2], E[8]);
         v = lqg_sat((lqg_acc_t)M[j][1] + lqg_rshift(acc, LQG_F_E));
-        ekf->P[j][1] = v;
-        ekf->P[1][j] = v;
+        P[sym[(9 * j) + 1]] = v;
     }
     acc = lqg_prod(M[1][0], E[6])
         + lqg_prod(M[1][2], E[8]);
-    ekf->P[1][1] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[1][1] + lqg_rshift(acc, LQG_F_E)) + q_diag[1]);
+    P[9] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[1][1] + lqg_rshift(acc, LQG_F_E)) + q_diag[1]);
     for (j = 0; j < 2; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[12])
             + lqg_prod(M[j][1], E[13]);
         v = lqg_sat((lqg_acc_t)M[j][2] + lqg_rshift(acc, LQG_F_E));
-        ekf->P[j][2] = v;
-        ekf->P[2][j] = v;
+        P[sym[(9 * j) + 2]] = v;
     }
     acc = lqg_prod(M[2][0], E[12])
         + lqg_prod(M[2][1], E[13]);
-    ekf->P[2][2] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[2][2] + lqg_rshift(acc, LQG_F_E)) + q_diag[2]);
+    P[17] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[2][2] + lqg_rshift(acc, LQG_F_E)) + q_diag[2]);
     for (j = 0; j < 3; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[18])
@@ -278,28 +291,26 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
             + lqg_prod(M[j][3], E[21])
             + lqg_prod(M[j][4], E[22]);
         v = lqg_sat((lqg_acc_t)M[j][3] + lqg_rshift(acc, LQG_F_E));
-        ekf->P[j][3] = v;
-        ekf->P[3][j] = v;
+        P[sym[(9 * j) + 3]] = v;
     }
     acc = lqg_prod(M[3][0], E[18])
         + lqg_prod(M[3][1], E[19])
         + lqg_prod(M[3][2], E[20])
         + lqg_prod(M[3][3], E[21])
         + lqg_prod(M[3][4], E[22]);
-    ekf->P[3][3] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[3][3] + lqg_rshift(acc, LQG_F_E)) + q_diag[3]);
+    P[24] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[3][3] + lqg_rshift(acc, LQG_F_E)) + q_diag[3]);
     for (j = 0; j < 4; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][1], E[25])
             + lqg_prod(M[j][2], E[26])
             + lqg_prod(M[j][3], E[27]);
         v = lqg_sat((lqg_acc_t)M[j][4] + lqg_rshift(acc, LQG_F_E));
-        ekf->P[j][4] = v;
-        ekf->P[4][j] = v;
+        P[sym[(9 * j) + 4]] = v;
     }
     acc = lqg_prod(M[4][1], E[25])
         + lqg_prod(M[4][2], E[26])
         + lqg_prod(M[4][3], E[27]);
-    ekf->P[4][4] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[4][4] + lqg_rshift(acc, LQG_F_E)) + q_diag[4]);
+    P[30] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[4][4] + lqg_rshift(acc, LQG_F_E)) + q_diag[4]);
     for (j = 0; j < 5; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][1], E[31])
@@ -307,23 +318,18 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
             + lqg_prod(M[j][3], E[33])
             + lqg_prod(M[j][4], E[34]);
         v = lqg_sat((lqg_acc_t)M[j][5] + lqg_rshift(acc, LQG_F_E));
-        ekf->P[j][5] = v;
-        ekf->P[5][j] = v;
+        P[sym[(9 * j) + 5]] = v;
     }
     acc = lqg_prod(M[5][1], E[31])
         + lqg_prod(M[5][2], E[32])
         + lqg_prod(M[5][3], E[33])
         + lqg_prod(M[5][4], E[34]);
-    ekf->P[5][5] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[5][5] + lqg_rshift(acc, LQG_F_E)) + q_diag[5]);
-    for (k = 6; k < 9; ++k) { /* the biases: no dynamics */
-        for (j = 0; j <= k; ++j) {
-            lqg_q_t v = M[j][k];
-            if (j == k) {
-                v = lqg_sat((lqg_acc_t)v + q_diag[j]);
-            }
-            ekf->P[j][k] = v;
-            ekf->P[k][j] = v;
+    P[35] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[5][5] + lqg_rshift(acc, LQG_F_E)) + q_diag[5]);
+    for (k = 6; k < 9; ++k) { /* the biases: no dynamics, their own block unchanged but for Q */
+        for (j = 0; j < 6; ++j) {
+            P[sym[(9 * j) + k]] = M[j][k];
         }
+        P[sym[10 * k]] = lqg_sat((lqg_acc_t)P[sym[10 * k]] + q_diag[k]);
     }
     condition(ekf);
 }
@@ -349,7 +355,7 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     for (j = 0; j < 9; ++j) {
         acc = 0;
         for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[j][cols[t]], h[cols[t]]);
+            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
         }
         v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_GYRO));
     }
@@ -365,6 +371,7 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         lqg_q_t y[9];
         lqg_q_t inv_s;
         int m;
+        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
@@ -375,10 +382,9 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         }
         for (j = 0; j < 9; ++j) {
             for (m = j; m < 9; ++m) {
-                lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
-                                      - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_GYRO));
-                ekf->P[j][m] = val;
-                ekf->P[m][j] = val;
+                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e]
+                                    - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_GYRO));
+                ++e;
             }
         }
     }
@@ -404,7 +410,7 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     for (j = 0; j < 9; ++j) {
         acc = 0;
         for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[j][cols[t]], h[cols[t]]);
+            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
         }
         v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_ACC));
     }
@@ -420,6 +426,7 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         lqg_q_t y[9];
         lqg_q_t inv_s;
         int m;
+        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
@@ -430,10 +437,9 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         }
         for (j = 0; j < 9; ++j) {
             for (m = j; m < 9; ++m) {
-                lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
-                                      - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_ACC));
-                ekf->P[j][m] = val;
-                ekf->P[m][j] = val;
+                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e]
+                                    - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_ACC));
+                ++e;
             }
         }
     }
@@ -459,7 +465,7 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     for (j = 0; j < 9; ++j) {
         acc = 0;
         for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[j][cols[t]], h[cols[t]]);
+            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
         }
         v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_MAG));
     }
@@ -475,6 +481,7 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         lqg_q_t y[9];
         lqg_q_t inv_s;
         int m;
+        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
@@ -485,10 +492,9 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         }
         for (j = 0; j < 9; ++j) {
             for (m = j; m < 9; ++m) {
-                lqg_q_t val = lqg_sat((lqg_acc_t)ekf->P[j][m]
-                                      - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_MAG));
-                ekf->P[j][m] = val;
-                ekf->P[m][j] = val;
+                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e]
+                                    - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_MAG));
+                ++e;
             }
         }
     }
