@@ -16,6 +16,7 @@ from codegen.estimator import design_ekf
 from codegen.fixedpoint.bitexact import FixedCore
 from codegen.fixedpoint.reference_core import ReferenceCore
 from codegen.generate import generate_files
+from codegen.render import RenderJob, render
 from hil.build.toolchain import CORE_WARNINGS, TOOLCHAINS
 
 from conftest import VARIANTS
@@ -326,3 +327,43 @@ def test_a_misspelt_plan_name_fails_at_generation_naming_it(default_spec):
     with pytest.raises(RenderError, match=r"firmware_templates/typo\.c\.j2: .*ALPHA1_XDD"):
         render(RenderJob("typo.c.j2", "typo.c"), ctx, env=typo)
     assert render(RenderJob("core/params.h.j2", "p.h"), ctx).count("#define LQG_SH_RR (") == 1
+
+
+CLOCK_DIVISION = r"""
+#include <stdio.h>
+#include "t_board.h"
+int main(void)
+{
+    uint64_t s = 88172645463325252u, i;
+    for (i = 0; i < 20000000u; ++i) {
+        uint64_t n;
+        uint32_t d;
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        n = s >> (s % 64u);
+        d = 1u + (uint32_t)((s >> 20) % 65535u);
+        if (i % 4u == 0u) {
+            d = (uint32_t[]){1000u, 25u, 16u, 168u}[(s >> 40) % 4u];
+        }
+        if (t_div_small(n, d) != n / d) {
+            printf("n=%llu d=%lu\n", (unsigned long long)n, (unsigned long)d);
+            return 1;
+        }
+    }
+    printf("ok\n");
+    return 0;
+}
+"""
+
+
+def test_the_shells_clock_division_is_the_64_bit_division(tmp_path):
+    """``<p>_div_small`` (16-bit digits, no libgcc 64-bit division) against C's ``/``, 20 million times."""
+    ctx = {"p": "t", "P": "T", "spec_hash": "0" * 64, "links": 2, "datagram_gcs": False, "tick_hz": 1, "tick_source": "-",
+           "clock_real": True}  # fmt: skip
+    (tmp_path / "t_board.h").write_text(render(RenderJob("shell/board.h.j2", "t_board.h"), ctx))
+    (tmp_path / "clock.c").write_text(CLOCK_DIVISION)
+    exe = tmp_path / "clock"
+    subprocess.run(["gcc", *CORE_WARNINGS, "-O2", str(tmp_path / "clock.c"), "-o", str(exe)], check=True)
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
+    assert (run.returncode, run.stdout.strip()) == (0, "ok"), run.stdout

@@ -263,27 +263,27 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     acc = lqg_prod(M[0][1], E[1])
         + lqg_prod(M[0][2], E[2]);
     P[0] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[0][0] + lqg_rshift(acc, LQG_F_E)) + q_diag[0]);
-    for (j = 0; j < 1; ++j) {
+    for (j = 0; j <= 1; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[6])
             + lqg_prod(M[j][2], E[8]);
         v = lqg_sat((lqg_acc_t)M[j][1] + lqg_rshift(acc, LQG_F_E));
+        if (j == 1) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[1]);
+        }
         P[sym[(9 * j) + 1]] = v;
     }
-    acc = lqg_prod(M[1][0], E[6])
-        + lqg_prod(M[1][2], E[8]);
-    P[9] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[1][1] + lqg_rshift(acc, LQG_F_E)) + q_diag[1]);
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j <= 2; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[12])
             + lqg_prod(M[j][1], E[13]);
         v = lqg_sat((lqg_acc_t)M[j][2] + lqg_rshift(acc, LQG_F_E));
+        if (j == 2) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[2]);
+        }
         P[sym[(9 * j) + 2]] = v;
     }
-    acc = lqg_prod(M[2][0], E[12])
-        + lqg_prod(M[2][1], E[13]);
-    P[17] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[2][2] + lqg_rshift(acc, LQG_F_E)) + q_diag[2]);
-    for (j = 0; j < 3; ++j) {
+    for (j = 0; j <= 3; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][0], E[18])
             + lqg_prod(M[j][1], E[19])
@@ -291,40 +291,34 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
             + lqg_prod(M[j][3], E[21])
             + lqg_prod(M[j][4], E[22]);
         v = lqg_sat((lqg_acc_t)M[j][3] + lqg_rshift(acc, LQG_F_E));
+        if (j == 3) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[3]);
+        }
         P[sym[(9 * j) + 3]] = v;
     }
-    acc = lqg_prod(M[3][0], E[18])
-        + lqg_prod(M[3][1], E[19])
-        + lqg_prod(M[3][2], E[20])
-        + lqg_prod(M[3][3], E[21])
-        + lqg_prod(M[3][4], E[22]);
-    P[24] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[3][3] + lqg_rshift(acc, LQG_F_E)) + q_diag[3]);
-    for (j = 0; j < 4; ++j) {
+    for (j = 0; j <= 4; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][1], E[25])
             + lqg_prod(M[j][2], E[26])
             + lqg_prod(M[j][3], E[27]);
         v = lqg_sat((lqg_acc_t)M[j][4] + lqg_rshift(acc, LQG_F_E));
+        if (j == 4) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[4]);
+        }
         P[sym[(9 * j) + 4]] = v;
     }
-    acc = lqg_prod(M[4][1], E[25])
-        + lqg_prod(M[4][2], E[26])
-        + lqg_prod(M[4][3], E[27]);
-    P[30] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[4][4] + lqg_rshift(acc, LQG_F_E)) + q_diag[4]);
-    for (j = 0; j < 5; ++j) {
+    for (j = 0; j <= 5; ++j) {
         lqg_q_t v;
         acc = lqg_prod(M[j][1], E[31])
             + lqg_prod(M[j][2], E[32])
             + lqg_prod(M[j][3], E[33])
             + lqg_prod(M[j][4], E[34]);
         v = lqg_sat((lqg_acc_t)M[j][5] + lqg_rshift(acc, LQG_F_E));
+        if (j == 5) {
+            v = lqg_sat((lqg_acc_t)v + q_diag[5]);
+        }
         P[sym[(9 * j) + 5]] = v;
     }
-    acc = lqg_prod(M[5][1], E[31])
-        + lqg_prod(M[5][2], E[32])
-        + lqg_prod(M[5][3], E[33])
-        + lqg_prod(M[5][4], E[34]);
-    P[35] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[5][5] + lqg_rshift(acc, LQG_F_E)) + q_diag[5]);
     for (k = 6; k < 9; ++k) { /* the biases: no dynamics, their own block unchanged but for Q */
         for (j = 0; j < 6; ++j) {
             P[sym[(9 * j) + k]] = M[j][k];
