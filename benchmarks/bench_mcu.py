@@ -59,6 +59,7 @@ def main():
     others["1khz"] = _one_khz(a.steps, a.config)
     others["steady_state"] = _steady_state(a.steps, a.config)
     others["stack"] = _stack(spec)
+    others["cycles"] = _cycles(spec, a.config)
     if a.json:
         Path(a.json).write_text(json.dumps({**res, **others}, indent=1))
 
@@ -139,6 +140,32 @@ def _one_khz(steps, config):
           f"{100 * total / 72e3:.1f} % of a 72 MHz Cortex-M3, {100 * total / 84e3:.1f} % of an 84 MHz STM32F401 "
           f"(flash {r['sizes']['flash']} B)")  # fmt: skip
     return r
+
+
+def _cycles(spec, config):
+    """Cycles of the core step on a Cortex-M3, best and worst case (:mod:`hil.targets.cycles`), at the
+    rig's rate and for its 1 kHz variant, as a share of a 72 MHz Cortex-M3 and an 84 MHz STM32F401."""
+    from statistics import mean
+
+    from hil.targets.cycles import call_costs, trace_profile_image
+
+    p = spec.codegen.prefix
+    out = {}
+    print("\ncycle estimate, M3 fixed: Cortex-M3 timings on QEMU's executed instructions, zero-wait-state memory")
+    for label, s in (("default", spec), ("1 kHz", _variant(config, "Ts = 0.004", "Ts = 0.001", "1 kHz"))):
+        blocks, runs = trace_profile_image(s, "qemu-mps2-an385", "fixed", steps=12)
+        nop = call_costs(blocks, runs, "nop1000", "main")[0]
+        calls = call_costs(blocks, runs, f"{p}_core_step", "main", exclude=(f"{p}_profile_mark", f"{p}_board_ticks"))
+        steady = calls[1:]  # the first step aligns instead of predicting
+        n, best, worst = (mean(getattr(c, k) for c in steady) for k in ("instructions", "best", "worst"))
+        rate = 1.0 / s.control.Ts
+        share = ", ".join(f"{100 * best * rate / (mhz * 1e6):.1f}-{100 * worst * rate / (mhz * 1e6):.1f} % of {mhz} MHz"
+                          for mhz in (72, 84))  # fmt: skip
+        print(f"  {label} ({rate:.0f} Hz): core step {n:.0f} instructions, {best:.0f}-{worst:.0f} cycles "
+              f"({best / n:.2f}-{worst / n:.2f} per instruction): {share}; known answer {nop.instructions} "
+              f"instructions, {nop.best}-{nop.worst} cycles (1001, 1002-1004)")  # fmt: skip
+        out[label] = {"instructions": n, "best": best, "worst": worst}
+    return out
 
 
 #: the other emulated parts: (target, numeric, config) and the clocks whose period share is printed

@@ -359,8 +359,8 @@ int main(void)
 
 def test_the_shells_clock_division_is_the_64_bit_division(tmp_path):
     """``<p>_div_small`` (16-bit digits, no libgcc 64-bit division) against C's ``/``, 20 million times."""
-    ctx = {"p": "t", "P": "T", "spec_hash": "0" * 64, "links": 2, "datagram_gcs": False, "tick_hz": 1, "tick_source": "-",
-           "clock_real": True}  # fmt: skip
+    ctx = {"p": "t", "P": "T", "spec_hash": "0" * 64, "links": 2, "datagram_gcs": False, "tick_hz": 1,
+           "tick_source": "-", "clock_real": True}  # fmt: skip
     (tmp_path / "t_board.h").write_text(render(RenderJob("shell/board.h.j2", "t_board.h"), ctx))
     (tmp_path / "clock.c").write_text(CLOCK_DIVISION)
     exe = tmp_path / "clock"
