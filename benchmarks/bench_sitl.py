@@ -1,10 +1,12 @@
 """SITL real-time factor (simulated s per wall s) at the rig's rate and at 1 kHz, two transports.
 
 Run: ``.venv/bin/python benchmarks/bench_sitl.py [CONFIG]``. In one run: the MAVLink lockstep
-(firmware process, TCP simulator link, UDP ground-station link) and the in-process reference
-loop (same compiled plant, the generated core called from the compiled loop through its C entry
-point); their ratio is what the lockstep costs. The lockstep's simulator and firmware share one
-CPU (:meth:`hil.sim.lockstep.MavlinkSitl._share_one_cpu`).
+(firmware process, TCP simulator link, UDP ground-station link) with its simulator side compiled
+(:mod:`hil.sim.lockstep_kernel`) and exchange by exchange from Python, and the in-process
+reference loop (same compiled plant, the generated core called from the compiled loop through
+its C entry point); the ratio is what the lockstep costs. The lockstep's simulator and firmware
+share one CPU (:meth:`hil.sim.lockstep.MavlinkSitl._share_one_cpu`). In the compiled lockstep the
+ground station records its telemetry as it arrives and decodes it when next read, after the run.
 """
 
 import sys
@@ -31,11 +33,14 @@ def rtf(spec):
     run(spec, core, SECONDS, sc.reference, opts, sc.x0)
     inproc = SECONDS / (time.perf_counter() - t0)
     exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_bench_"))
-    with MavlinkSitl(exe) as sim:
-        t0 = time.perf_counter()
-        sim.run(spec, SECONDS, sc.reference, opts, sc.x0)
-        mav = SECONDS / (time.perf_counter() - t0)
-    return inproc, mav
+    mav = {}
+    for compiled in (True, False):
+        with MavlinkSitl(exe) as sim:
+            sim.run(spec, 1.0, sc.reference, opts, sc.x0, compiled=compiled)  # armed, the kernels loaded
+            t0 = time.perf_counter()
+            sim.run(spec, SECONDS, sc.reference, opts, sc.x0, compiled=compiled)
+            mav[compiled] = SECONDS / (time.perf_counter() - t0)
+    return inproc, mav[True], mav[False]
 
 
 def main(config="configs/default.toml"):
@@ -44,9 +49,9 @@ def main(config="configs/default.toml"):
     fast = parse_spec(tomllib.loads(text), config + " @1kHz")
     print(f"SITL real-time factor ({SECONDS:g} s of the level scenario, 2 cores):")
     for s in (spec, fast):
-        inproc, mav = rtf(s)
-        print(f"  {1 / s.control.Ts:>5.0f} Hz: MAVLink lockstep {mav:5.1f}x   in-process reference {inproc:5.1f}x   "
-              f"lockstep/in-process = {mav / inproc:.2f}")  # fmt: skip
+        inproc, mav, loop = rtf(s)
+        print(f"  {1 / s.control.Ts:>5.0f} Hz: MAVLink lockstep {mav:6.1f}x (exchange by exchange {loop:5.1f}x)   "
+              f"in-process reference {inproc:6.1f}x   lockstep/in-process = {mav / inproc:.2f}")  # fmt: skip
     sc = build(spec)["disturbance"]
     core = build_core(spec)
     t0 = time.perf_counter()

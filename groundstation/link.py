@@ -242,6 +242,15 @@ class Link:
             self._datagrams.append((data, addr))
             self._arrived.set()
 
+    def pending(self):
+        """The datagrams received and recorded but not decoded yet, oldest first (raw bytes).
+
+        Empty unless the link reads datagrams (udpin). :meth:`poll` decodes them in this order.
+        """
+        if self._reader is None:
+            return []
+        return [data for data, _ in list(self._datagrams)]
+
     def _next_datagram(self, n=None):
         """pymavlink's ``recv`` on udpin: the next queued datagram (b"" when none is waiting).
 

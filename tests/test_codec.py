@@ -71,3 +71,90 @@ def test_a_mavlink1_frame_and_a_signed_frame_are_stepped_over():
     plain = _controls(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1), 8, [0.75] * 4)
     got = ControlsReader().feed(v1 + signed + plain)
     assert [(t, c[0]) for t, _, c in got] == [(7, 0.25), (8, 0.75)]
+
+
+# ---- the compiled codec (hil.sim.lockstep_kernel) against the same references ----------------
+
+
+def _compiled_reader(stream_chunks):
+    """Feed chunks to the compiled search as the lockstep does: one buffer, consumed bytes dropped."""
+    from hil.sim.lockstep_kernel import CRC_EXTRA, next_controls
+
+    buf, length, out = np.zeros(4096, dtype=np.uint8), 0, []
+    controls = np.zeros(16, dtype=np.float32)
+    for chunk in stream_chunks:
+        buf[length : length + len(chunk)] = np.frombuffer(chunk, dtype=np.uint8)
+        length += len(chunk)
+        while True:
+            used, found, t, flags = next_controls(buf, length, CRC_EXTRA, controls)
+            buf[: length - used] = buf[used:length].copy()
+            length -= used
+            if not found:
+                break
+            out.append((int(t), int(flags), controls.tolist()))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_hil_sensor_frames_are_pymavlinks_byte_for_byte(seed):
+    from hil.sim.lockstep_kernel import hil_sensor_into
+
+    rng = np.random.default_rng(seed)
+    mav = mavlink2.MAVLink(None, srcSystem=200, srcComponent=25)
+    out = np.zeros(300, dtype=np.uint8)
+    for seq in range(300):
+        t = int(rng.integers(0, 2**62))
+        gy, ac, mg = rng.normal(0, 5, 3), rng.normal(0, 10, 3), rng.normal(0, 50, 3)
+        if seq % 7 == 0:
+            gy[:] = 0.0
+        mav.seq = seq % 256
+        n = hil_sensor_into(out, seq, 200, 25, t, gy, ac, mg)
+        assert bytes(out[:n]) == hil_sensor_message(t, gy, ac, mg).pack(mav)
+
+
+def test_the_compiled_search_finds_what_the_reader_finds_in_a_stream_cut_anywhere():
+    rng = np.random.default_rng(2)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    stream = b""
+    for k in range(200):
+        stream += _controls(mav, 4000 * k + 1, rng.uniform(0, 1, 4).astype(np.float32).tolist(), flags=k % 3)
+        if k % 3 == 1:
+            stream += mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)
+        elif k % 3 == 2:
+            bad = bytearray(_controls(mav, 99, [0.5] * 4))
+            bad[5] ^= 0x01  # CRC fails: never taken
+            stream += bytes(bad) + bytes(rng.integers(0, 256, 11, dtype=np.uint8))
+    cuts = np.cumsum(rng.integers(1, 70, 400))
+    chunks = [stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=False) if a < len(stream)]
+    want = [(t, f, list(c)) for t, f, c in ControlsReader().feed(stream)]
+    got = _compiled_reader(chunks)
+    assert len(got) == 200
+    assert [(t, f, c) for t, f, c in got] == [(t, f, [float(np.float32(v)) for v in c]) for t, f, c in want]
+
+
+def test_the_compiled_search_steps_over_mavlink1_and_reads_signed_frames():
+    mav1 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    v1 = mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav1, force_mavlink1=True)
+    signer = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key = bytes(range(32))
+    signer.signing.link_id = 1
+    signer.signing.sign_outgoing = True
+    signed = _controls(signer, 7, [0.25] * 4)
+    plain = _controls(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1), 8, [0.75] * 4)
+    assert [(t, c[0]) for t, _, c in _compiled_reader([v1 + signed + plain])] == [(7, 0.25), (8, 0.75)]
+
+
+def test_frames_are_the_messages_pymavlink_parses():
+    from hil.sim.codec import frames
+
+    rng = np.random.default_rng(3)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    msgs = [mavlink2.MAVLink_attitude_message(k, *rng.normal(size=6)) for k in range(30)]
+    msgs += [mavlink2.MAVLink_debug_vect_message(b"INTEG", k, *rng.normal(size=3)) for k in range(30)]
+    data = b"".join(m.pack(mav) + bytes(rng.integers(0, 256, 3, dtype=np.uint8)) for m in msgs)
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    parsed = [m for m in parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+    want = [(m.get_msgId(), bytes(m.get_msgbuf()[10 : 10 + m.get_msgbuf()[1]])) for m in parsed]
+    assert [(i, p) for i, p in frames(data)] == want
+    assert len(want) == 60

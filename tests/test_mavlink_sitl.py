@@ -53,6 +53,34 @@ def test_mavlink_lockstep_flies_exactly_like_the_in_process_loop(default_spec, f
     assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.type == mav.MAV_TYPE_QUADROTOR
 
 
+def test_the_compiled_lockstep_flies_exactly_like_the_exchange_by_exchange_loop(default_spec, firmware):
+    """The square scenario (set-point changes mid-run): truth, commands and moments bit-identical;
+    the compiled run's estimate is the telemetry the firmware sent, held by its timestamps."""
+    from hil.sim.lockstep import _held
+
+    sc = build(default_spec)["square"]
+    runs = {}
+    for compiled in (False, True):
+        with MavlinkSitl(firmware) as s:
+            first = len(s.telemetry)
+            runs[compiled] = s.run(default_spec, 6.0, sc.reference, sc.plant, sc.x0, compiled=compiled)
+            decoded = s.telemetry[first:]
+    a, b = runs[False], runs[True]
+    assert len(np.unique(b.reference, axis=0)) >= 2  # the run crossed a set-point change
+    for k in ("t", "truth", "rotor", "u", "disturbance", "reference"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    att = [(m.time_boot_ms * 1000, (m.rollspeed, m.pitchspeed, m.yawspeed, m.roll, m.pitch, m.yaw))
+           for m in decoded if m.get_type() == "ATTITUDE"]  # fmt: skip
+    itg = [(m.time_usec, (m.x, m.y, m.z)) for m in decoded if m.get_type() == "DEBUG_VECT" and m.name == "INTEG"]
+    est, integ = _held(att, itg, np.rint(b.t * 1e6).astype(np.int64) + 1)
+    np.testing.assert_array_equal(b.estimate, est)
+    np.testing.assert_array_equal(b.integ, integ)
+    assert np.abs(b.estimate[50:, 3:6] - b.truth[50:, 3:6]).max() < np.deg2rad(2)  # the estimate is the attitude
+    # the exchange-by-exchange loop samples the same telemetry every 5 periods, so at most 5 periods late
+    late = [np.abs(a.estimate[k, 3:6] - b.estimate[max(0, k - 5) : k + 1, 3:6]).min() for k in range(50, len(a.t))]
+    assert max(late) < 1e-6
+
+
 def test_disarmed_rotors_idle_and_arm_validation(sim, default_spec):
     p = default_spec.sensors
     g = np.array([0, 0, -p.gravity])
@@ -188,14 +216,39 @@ def test_a_killed_firmware_is_one_line_with_its_own_exit_status(tmp_path):
     import signal
     import time
 
-    p, _, pids = _sitl_with_its_firmware(tmp_path)
-    time.sleep(0.5)
-    for pid in pids:
-        os.kill(pid, signal.SIGKILL)
+    p, before, _ = _sitl_with_its_firmware(tmp_path)
+    deadline = time.monotonic() + 60
+    while p.poll() is None and time.monotonic() < deadline:  # whichever firmware flies (game, then LQR) dies
+        for pid in _firmware_pids() - before:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.02)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 3, err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("lqigdg: firmware lost: sitl: ")
     assert "killed by signal 9" in err
+
+
+def test_a_firmware_killed_mid_flight_ends_the_compiled_run_with_its_exit_status(default_spec, firmware):
+    import os
+    import signal
+    import threading
+
+    from hil.sim.lockstep import LockstepError
+
+    sc = build(default_spec)["level"]
+    with MavlinkSitl(firmware) as s:
+        s.run(default_spec, 1.0, sc.reference, sc.plant, sc.x0)  # armed, flying
+        timer = threading.Timer(1.5, os.kill, (s.proc.pid, signal.SIGKILL))
+        timer.start()
+        try:
+            with pytest.raises(LockstepError, match="killed by signal 9") as e:
+                s.run(default_spec, 1200.0, sc.reference, sc.plant, sc.x0)  # seconds of wall time, unless cut
+        finally:
+            timer.cancel()
+    assert "closed the simulator link" in str(e.value) or "no HIL_ACTUATOR_CONTROLS" in str(e.value)
 
 
 def test_an_unwritable_report_directory_is_refused_before_flying(tmp_path):

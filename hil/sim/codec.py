@@ -12,7 +12,7 @@ import struct
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
-__all__ = ["ControlsReader", "hil_sensor_frame"]
+__all__ = ["ControlsReader", "frames", "hil_sensor_frame"]
 
 SENSOR = mavlink2.MAVLink_hil_sensor_message
 CONTROLS = mavlink2.MAVLink_hil_actuator_controls_message
@@ -110,3 +110,29 @@ def _next_start(buf, i):
     if a < 0:
         return b
     return a if b < 0 else min(a, b)
+
+
+def frames(data):
+    """``(msgid, payload)`` of each whole MAVLink frame in ``data`` whose CRC holds (v1 or v2, signed or not)."""
+    i, n = 0, len(data)
+    while i < n:
+        j = _next_start(data, i)
+        if j < 0:
+            return
+        i = j
+        if data[i] == STX_V1:
+            crc_at, msgid, start = i + 6 + (data[i + 1] if i + 1 < n else 0), data[i + 5] if i + 5 < n else -1, i + 6
+            end = crc_at + 2
+        else:
+            if n - i < HEADER:
+                return
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            crc_at, start = i + HEADER + data[i + 1], i + HEADER
+            end = crc_at + 2 + (SIGNATURE if data[i + 2] & SIGNED else 0)
+        if end > n:
+            return
+        if _crc_holds(data, i, crc_at, msgid):
+            yield msgid, bytes(data[start:crc_at])
+            i = end
+        else:
+            i += 1

@@ -25,7 +25,7 @@ from codegen import model
 __all__ = ["derivative", "disturbance", "disturbances", "encoder_count", "fly", "sensor_counts", "step", "step_times"]
 
 _jit = numba.njit(cache=True, nogil=True)
-_moments = _jit(model.rotor_moments)
+rotor_moments = _jit(model.rotor_moments)
 _rates = _jit(model.body_rates_dot)
 _euler = _jit(model.euler_kinematics)
 _friction = _jit(model.friction_moment)
@@ -69,7 +69,7 @@ def derivative(y, cmd, prm, fr, tq, masses, g, out):
     p, q, r, phi, th = y[0], y[1], y[2], y[3], y[4]
     o1, o2, o3, o4 = y[6], y[7], y[8], y[9]
     bd = prm[B] * prm[DCG]
-    ux, uy, uz = _moments(bd, prm[D], o1, o2, o3, o4)
+    ux, uy, uz = rotor_moments(bd, prm[D], o1, o2, o3, o4)
     mx = ux + tq[0] + _friction(p, fr[0], fr[3], fr[6])
     my = uy + tq[1] + _friction(q, fr[1], fr[4], fr[6])
     mz = uz + tq[2] + _friction(r, fr[2], fr[5], fr[6])

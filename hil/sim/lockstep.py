@@ -20,7 +20,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from groundstation import commands
 from groundstation.link import Link, LinkLostError
 
-from .codec import ControlsReader, hil_sensor_frame
+from . import kernel, lockstep_kernel
+from .codec import ControlsReader, frames, hil_sensor_frame
 from .inprocess import Trace
 from .plant import Plant
 from .shared_link import SharedLinkRelay, socket_reader
@@ -28,6 +29,7 @@ from .shared_link import SharedLinkRelay, socket_reader
 __all__ = ["LockstepError", "MavlinkSitl"]
 
 SIM_SYSID, SIM_COMPID = 200, mavlink2.MAV_COMP_ID_USER1  # the simulator's identity on its link
+ATTITUDE, DEBUG_VECT = mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_debug_vect_message
 
 
 class LockstepError(RuntimeError):
@@ -132,7 +134,7 @@ class MavlinkSitl:
         self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.server.bind(("127.0.0.1", self.sim_port))
         self.server.listen(1)
-        self.telemetry = []  # every message the firmware sent to the ground station, in order
+        self._telemetry = []  # every message the firmware sent to the ground station, in order
         self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag)
         self._affinity = None
         if launcher is None:  # the POSIX SITL firmware: it sends its telemetry to our UDP port
@@ -195,7 +197,18 @@ class MavlinkSitl:
 
     def _open_gcs(self, device, tlog):
         self.link = Link(device, tlog=tlog, signing_key=self.signing_key)
-        self.link.listeners.append(self.telemetry.append)
+        self.link.listeners.append(self._telemetry.append)
+
+    @property
+    def telemetry(self):
+        """Every message the firmware sent to the ground station, in order, up to now.
+
+        Reading it decodes what has arrived: a compiled lockstep run leaves the decoding to the
+        next reader (the link's reader thread records every datagram as it comes).
+        """
+        if hasattr(self, "link"):
+            self.drain()
+        return self._telemetry
 
     # ---- links --------------------------------------------------------------------------
     def await_gcs(self, want):
@@ -203,7 +216,7 @@ class MavlinkSitl:
         try:
             return self.link.wait_for(want, self.timeout)
         except LinkLostError:
-            raise LockstepError("no answer from the firmware on the ground-station link") from None
+            raise LockstepError(f"no answer from the firmware on the ground-station link{self._exit_note()}") from None
 
     def send_gcs(self, msg):
         self.link.mav.send(msg)
@@ -222,13 +235,15 @@ class MavlinkSitl:
             commands.arm(self.link, arm, timeout=self.timeout)
         except commands.CommandRefusedError as e:
             raise LockstepError(str(e)) from None
+        except LinkLostError:
+            raise LockstepError(f"no answer to the arming command{self._exit_note()}") from None
 
     def set_attitude(self, roll, pitch, yaw):
         """SET_ATTITUDE_TARGET through the ground-station library; waits for the echo."""
         try:  # the echo, not one of the streamed ATTITUDE_TARGETs still on their way
             return commands.set_attitude(self.link, roll, pitch, yaw, timeout=self.timeout)
         except LinkLostError:
-            raise LockstepError("no set-point echo from the firmware") from None
+            raise LockstepError(f"no set-point echo from the firmware{self._exit_note()}") from None
         except commands.CommandRefusedError as e:
             raise LockstepError(str(e)) from None
 
@@ -349,8 +364,17 @@ class MavlinkSitl:
         return np.array(out)
 
     # ---- a whole run --------------------------------------------------------------------
-    def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None):
-        """Lockstep run of a scenario; the same :class:`Trace` as the in-process loop."""
+    def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None, compiled=True):
+        """Lockstep run of a scenario; the same :class:`Trace` as the in-process loop.
+
+        ``compiled`` (the default where the simulator link is this process's own socket): the
+        periods between ground-station events run in :func:`hil.sim.lockstep_kernel.fly_link`,
+        and the estimate and integrators are read from the telemetry by its timestamps after
+        the run. Otherwise each period is an exchange of :meth:`step` from Python and the
+        telemetry is sampled as it arrives (every 5 periods), as before.
+        """
+        if compiled and self.relay is None and self.record is None:
+            return self._run_compiled(spec, duration, reference, plant_opts, x0, on_progress)
         plant = Plant(spec, plant_opts, x0)
         Ts = spec.control.Ts
         self.arm(True)
@@ -370,9 +394,9 @@ class MavlinkSitl:
             if on_progress is not None and k % 250 == 0:
                 on_progress(k * Ts / duration)
             if k % 5 == 0:  # telemetry streams at 50 Hz: sample and hold
-                n0 = len(self.telemetry)
+                n0 = len(self._telemetry)
                 self.drain()
-                for msg in self.telemetry[n0:]:
+                for msg in self._telemetry[n0:]:
                     if msg.get_type() == "ATTITUDE":
                         est[:6] = [msg.rollspeed, msg.pitchspeed, msg.yawspeed, msg.roll, msg.pitch, msg.yaw]
                     elif msg.get_type() == "DEBUG_VECT" and msg.name == "INTEG":
@@ -388,3 +412,92 @@ class MavlinkSitl:
             plant.step(cmd)
         self.drain()
         return Trace(**{kk: np.array(v) for kk, v in rows.items()})
+
+    def _run_compiled(self, spec, duration, reference, plant_opts, x0, on_progress):
+        plant = Plant(spec, plant_opts, x0)
+        Ts = spec.control.Ts
+        n = round(duration / Ts)
+        self.arm(True)
+        first = len(self._telemetry)
+        times = kernel.step_times(n, plant.Ts / plant.substeps, plant.substeps)
+        refs = np.array([reference(tk) for tk in times], dtype=float).reshape(n, 3)
+        beat = round(1.0 / Ts)  # the ground station's heartbeat, at 1 Hz of simulated time
+        starts = {*range(0, n, beat), *(1 + np.flatnonzero(np.any(refs[1:] != refs[:-1], axis=1))).tolist()}
+        starts = sorted(k for k in starts if k < n)
+        noise = plant.draw_noise(n)
+        log_t, log_x, log_cmd, log_gyro = np.zeros(n), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, 3))
+        rx = np.zeros(65536, dtype=np.uint8)
+        rx_len = np.array([len(self._controls.buf)], dtype=np.int64)
+        rx[: rx_len[0]] = np.frombuffer(bytes(self._controls.buf), dtype=np.uint8)
+        calls = _link_calls()
+        fd, timeout_ms = self.sim.fileno(), max(1, round(1000 * self.timeout))
+        for k0, k1 in zip(starts, [*starts[1:], n], strict=True):
+            if k0 == 0 or np.any(refs[k0] != refs[k0 - 1]):
+                self.set_attitude(*refs[k0])
+            if k0 % beat == 0:
+                self.gcs_heartbeat()
+            status, _, plant.t, self._seq = lockstep_kernel.fly_link(
+                calls.send, calls.recv, calls.poll, fd, timeout_ms, self._seq, SIM_SYSID, SIM_COMPID,
+                lockstep_kernel.CRC_EXTRA, rx, rx_len, plant.y, plant.t, noise[k0:k1], plant.Ts, plant.substeps,
+                plant.prm, plant.fr, plant.dist, plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9,
+                plant.full9, plant.lsb9, plant.field, log_t[k0:k1], log_x[k0:k1], log_cmd[k0:k1], log_gyro[k0:k1],
+            )  # fmt: skip
+            if status != lockstep_kernel.OK:
+                usec = round(plant.t * 1e6) + 1
+                raise LockstepError({lockstep_kernel.TIMEOUT: f"no HIL_ACTUATOR_CONTROLS for time_usec {usec}",
+                                     lockstep_kernel.CLOSED: "the firmware closed the simulator link",
+                                     lockstep_kernel.OUT_OF_STEP: f"out of step at time_usec {usec}"}[status]
+                                    + self._exit_note())  # fmt: skip
+            if on_progress is not None:
+                on_progress(k1 / n)
+        self._controls.buf = bytearray(rx[: rx_len[0]].tobytes())
+        att, itg = _estimate_messages(self._telemetry[first:], self.link.pending())
+        est, integ = _held(att, itg, np.rint(log_t * 1e6).astype(np.int64) + 1)
+        return Trace(t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd,
+                     u=lockstep_kernel.moments_of(log_cmd, plant.prm), integ=integ,
+                     disturbance=plant.disturbances(log_t))  # fmt: skip
+
+
+def _link_calls():
+    global _LINK_CALLS
+    if _LINK_CALLS is None:
+        _LINK_CALLS = lockstep_kernel.LinkCalls()
+    return _LINK_CALLS
+
+
+_LINK_CALLS = None
+
+
+def _estimate_messages(decoded, pending):
+    """``(attitude, integrators)``: ``[(µs, values)]`` of the ATTITUDE and DEBUG_VECT "INTEG"
+    messages among the ``decoded`` messages and the raw ``pending`` datagrams (frames whose CRC
+    holds; the decoded ones came before the pending ones)."""
+    att = [(m.time_boot_ms * 1000, (m.rollspeed, m.pitchspeed, m.yawspeed, m.roll, m.pitch, m.yaw))
+           for m in decoded if m.get_type() == "ATTITUDE"]  # fmt: skip
+    itg = [(m.time_usec, (m.x, m.y, m.z)) for m in decoded if m.get_type() == "DEBUG_VECT" and m.name == "INTEG"]
+    for data in pending:
+        for msgid, payload in frames(data):
+            if msgid == ATTITUDE.id:
+                f = ATTITUDE.unpacker.unpack(payload.ljust(ATTITUDE.unpacker.size, b"\0"))
+                att.append((f[0] * 1000, (f[4], f[5], f[6], f[1], f[2], f[3])))
+            elif msgid == DEBUG_VECT.id:
+                f = DEBUG_VECT.unpacker.unpack(payload.ljust(DEBUG_VECT.unpacker.size, b"\0"))
+                if f[4].rstrip(b"\0") == b"INTEG":
+                    itg.append((f[0], (f[1], f[2], f[3])))
+    return att, itg
+
+
+def _held(att, itg, time_usec):
+    """The estimate ``[p q r φ θ ψ 0 0 0]`` and integrators at each period: each period holds the
+    last ATTITUDE and DEBUG_VECT "INTEG" stamped at or before its HIL_SENSOR time (ATTITUDE
+    carries milliseconds, DEBUG_VECT microseconds)."""
+    est, integ = np.zeros((len(time_usec), 9)), np.zeros((len(time_usec), 3))
+    for rows, series, width, unit in ((est, att, 6, 1000), (integ, itg, 3, 1)):
+        if not series:
+            continue
+        stamps = np.array([s for s, _ in series], dtype=np.int64)
+        values = np.array([v for _, v in series], dtype=float)
+        idx = np.searchsorted(stamps, time_usec // unit * unit, side="right") - 1
+        ok = idx >= 0
+        rows[ok, :width] = values[idx[ok]]
+    return est, integ

@@ -1,0 +1,220 @@
+"""The lockstep's simulator side compiled: plant, HIL_SENSOR out, HIL_ACTUATOR_CONTROLS in, over the socket.
+
+:func:`fly_link` runs a stretch of lockstep periods without returning to Python: the plant and
+its sensors (:mod:`hil.sim.kernel`), the HIL_SENSOR frame, the C library's ``send``, ``poll`` and
+``recv`` on the simulator link's socket, and the search of the byte stream for the answer. The
+frames are those of :mod:`hil.sim.codec`, whose Python functions stay the reference: the test
+suite checks this module's bytes against them, and a compiled run against a Python one period by
+period. The message ids, CRC extras and wire layouts come from pymavlink.
+"""
+
+import ctypes
+
+import numba
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from . import kernel
+from .codec import ALL_FIELDS, CONTROLS, SENSOR
+
+__all__ = ["CRC_EXTRA", "LinkCalls", "fly_link", "hil_sensor_into", "moments_of", "next_controls"]
+
+_jit = numba.njit(cache=True, nogil=True)
+
+#: CRC extra of every message id pymavlink knows (-1: unknown), for checking frames of any message
+CRC_EXTRA = np.full(max(mavlink2.mavlink_map) + 1, -1, dtype=np.int16)
+for _id, _cls in mavlink2.mavlink_map.items():
+    CRC_EXTRA[_id] = _cls.crc_extra
+
+SENSOR_ID, SENSOR_EXTRA, SENSOR_SIZE = SENSOR.id, SENSOR.crc_extra, SENSOR.unpacker.size
+CONTROLS_ID, CONTROLS_EXTRA, CONTROLS_SIZE = CONTROLS.id, CONTROLS.crc_extra, CONTROLS.unpacker.size
+POLLIN, POLLOUT = 0x001, 0x004
+#: what :func:`fly_link` returns as its status
+OK, TIMEOUT, CLOSED, OUT_OF_STEP = 0, 1, 2, 3
+
+
+class LinkCalls:
+    """The C library's ``send``, ``recv`` and ``poll``, typed for calls from compiled code."""
+
+    def __init__(self):
+        libc = ctypes.CDLL(None, use_errno=True)
+        self.send, self.recv, self.poll = libc.send, libc.recv, libc.poll
+        for f in (self.send, self.recv):
+            f.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+            f.restype = ctypes.c_ssize_t
+        self.poll.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_int]
+        self.poll.restype = ctypes.c_int
+
+
+@_jit
+def _crc(buf, start, end, extra):
+    """MAVLink's X.25 CRC (CRC-16/MCRF4XX) of ``buf[start:end]`` and the CRC extra."""
+    crc = 0xFFFF
+    for i in range(start, end + 1):
+        b = np.int64(buf[i]) if i < end else np.int64(extra)
+        tmp = (b ^ (crc & 0xFF)) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+@_jit
+def hil_sensor_into(out, seq, sysid, compid, time_usec, gyro, accel, mag):
+    """The HIL_SENSOR frame of :func:`hil.sim.codec.hil_sensor_frame` into ``out`` (uint8); returns its length."""
+    pay = np.zeros(SENSOR_SIZE, dtype=np.uint8)
+    pay[0:8] = np.array([time_usec], dtype=np.uint64).view(np.uint8)
+    f = np.zeros(13, dtype=np.float32)
+    for i in range(3):
+        f[i] = accel[i]
+        f[3 + i] = gyro[i]
+        f[6 + i] = mag[i] / 100.0
+    pay[8:60] = f.view(np.uint8)
+    pay[60:64] = np.array([ALL_FIELDS], dtype=np.uint32).view(np.uint8)
+    n = SENSOR_SIZE
+    while n > 1 and pay[n - 1] == 0:
+        n -= 1
+    out[0] = 0xFD
+    out[1] = n
+    out[2] = 0
+    out[3] = 0
+    out[4] = seq & 0xFF
+    out[5] = sysid
+    out[6] = compid
+    out[7] = SENSOR_ID & 0xFF
+    out[8] = (SENSOR_ID >> 8) & 0xFF
+    out[9] = SENSOR_ID >> 16
+    out[10 : 10 + n] = pay[:n]
+    crc = _crc(out, 1, 10 + n, SENSOR_EXTRA)
+    out[10 + n] = crc & 0xFF
+    out[11 + n] = crc >> 8
+    return 12 + n
+
+
+@_jit
+def next_controls(buf, length, crc_extra, controls):
+    """The first HIL_ACTUATOR_CONTROLS in ``buf[:length]``, as :class:`hil.sim.codec.ControlsReader` finds it.
+
+    Returns ``(consumed, found, time_usec, flags)``; ``controls`` (16) receives its controls.
+    Bytes up to ``consumed`` are done with; an incomplete frame at the end is left.
+    """
+    i = 0
+    while i < length:
+        b = buf[i]
+        if b != 0xFD and b != 0xFE:
+            i += 1
+            continue
+        if b == 0xFE:  # MAVLink 1: never ours, stepped over once its CRC holds
+            if length - i < 8 or length - i < 8 + buf[i + 1]:
+                return i, False, np.uint64(0), np.uint64(0)
+            crc_at = i + 6 + buf[i + 1]
+            msgid = np.int64(buf[i + 5])
+            good = crc_extra[msgid] >= 0 and (buf[crc_at] | (np.int64(buf[crc_at + 1]) << 8)) == _crc(
+                buf, i + 1, crc_at, crc_extra[msgid]
+            )
+            i = crc_at + 2 if good else i + 1
+            continue
+        if length - i < 10:
+            return i, False, np.uint64(0), np.uint64(0)
+        n, incompat = np.int64(buf[i + 1]), buf[i + 2]
+        end = i + 10 + n + 2 + (13 if incompat & 1 else 0)
+        if end > length:
+            return i, False, np.uint64(0), np.uint64(0)
+        msgid = np.int64(buf[i + 7]) | (np.int64(buf[i + 8]) << 8) | (np.int64(buf[i + 9]) << 16)
+        crc_at = i + 10 + n
+        known = msgid < crc_extra.shape[0] and crc_extra[msgid] >= 0
+        if not known or (buf[crc_at] | (np.int64(buf[crc_at + 1]) << 8)) != _crc(buf, i + 1, crc_at, crc_extra[msgid]):
+            i += 1
+            continue
+        if msgid != CONTROLS_ID:
+            i = end
+            continue
+        pay = np.zeros(CONTROLS_SIZE, dtype=np.uint8)
+        pay[: min(n, CONTROLS_SIZE)] = buf[i + 10 : i + 10 + min(n, CONTROLS_SIZE)]
+        t = pay[0:8].copy().view(np.uint64)[0]
+        flags = pay[8:16].copy().view(np.uint64)[0]
+        controls[:] = pay[16:80].copy().view(np.float32)
+        return end, True, t, flags
+    return length, False, np.uint64(0), np.uint64(0)
+
+
+@_jit
+def moments_of(cmd, prm):
+    """The commanded moments (n, 3), N·m, of normalised rotor commands (n, 4): eqs (8)-(10) of the model."""
+    lo, hi = prm[kernel.OMIN], prm[kernel.OMAX]
+    out = np.empty((cmd.shape[0], 3))
+    for k in range(cmd.shape[0]):
+        o = lo + cmd[k] * (hi - lo)
+        out[k, 0], out[k, 1], out[k, 2] = kernel.rotor_moments(prm[kernel.B] * prm[kernel.DCG], prm[kernel.D],
+                                                               o[0], o[1], o[2], o[3])  # fmt: skip
+    return out
+
+
+@_jit
+def _wait(poll, pfd, fd, events, timeout_ms):
+    pfd[0] = fd
+    pfd[1] = events
+    return poll(pfd.ctypes.data, 1, timeout_ms) > 0
+
+
+@_jit
+def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx_len, y, t, noise, Ts,
+             substeps, prm, fr, dist, masses, g, mis, bias, sigma, full, lsb, field, log_t, log_x, log_cmd,
+             log_gyro):  # fmt: skip
+    """``len(noise)`` lockstep periods over the simulator link's socket ``fd``, from time ``t``.
+
+    Each period: the plant's sensors (``noise``: (n, 10) standard normal draws), their HIL_SENSOR
+    (sequence ``seq`` on), the answering HIL_ACTUATOR_CONTROLS with the same ``time_usec``, the
+    plant's step. ``rx`` (uint8) and ``rx_len`` (one int64) carry the bytes received past an answer
+    from one call to the next. Returns ``(status, periods done, t, seq)``; status is :data:`OK`,
+    or :data:`TIMEOUT` (no answer within ``timeout_ms``), :data:`CLOSED` or :data:`OUT_OF_STEP`.
+    """
+    counts = np.empty(9, dtype=np.int64)
+    gy, ac, mg = np.empty(3), np.empty(3), np.empty(3)
+    tx = np.empty(300, dtype=np.uint8)
+    pfd = np.zeros(2, dtype=np.int32)
+    controls = np.zeros(16, dtype=np.float32)
+    cmd = np.empty(4)
+    h = Ts / substeps
+    for k in range(noise.shape[0]):
+        kernel.sensor_counts(y, noise[k], mis, bias, sigma, full, lsb, field, g, counts)
+        for i in range(3):
+            gy[i] = counts[i] * lsb[i]
+            ac[i] = counts[3 + i] * lsb[3 + i]
+            mg[i] = counts[6 + i] * lsb[6 + i]
+            log_gyro[k, i] = gy[i]
+        time_usec = np.int64(np.rint(t * 1e6)) + 1
+        seq += 1
+        n = hil_sensor_into(tx, seq, sysid, compid, time_usec, gy, ac, mg)
+        sent = 0
+        while sent < n:
+            if not _wait(poll, pfd, fd, POLLOUT, timeout_ms):
+                return TIMEOUT, k, t, seq
+            w = send(fd, tx.ctypes.data + np.uint64(sent), n - sent, 0)
+            if w <= 0:
+                return CLOSED, k, t, seq
+            sent += w
+        while True:
+            used, found, answer, flags = next_controls(rx, rx_len[0], crc_extra, controls)
+            rest = rx_len[0] - used
+            rx[:rest] = rx[used : rx_len[0]].copy()
+            rx_len[0] = rest
+            if found:
+                break
+            if rx_len[0] == rx.shape[0]:
+                rx_len[0] = 0  # a full buffer with no frame in it: noise
+            if not _wait(poll, pfd, fd, POLLIN, timeout_ms):
+                return TIMEOUT, k, t, seq
+            got = recv(fd, rx.ctypes.data + np.uint64(rx_len[0]), rx.shape[0] - rx_len[0], 0)
+            if got <= 0:
+                return CLOSED, k, t, seq
+            rx_len[0] += got
+        if np.int64(answer) != time_usec or (flags & np.uint64(1)) == 0:
+            return OUT_OF_STEP, k, t, seq
+        log_t[k] = t
+        for i in range(4):
+            cmd[i] = controls[i]
+            log_cmd[k, i] = controls[i]
+        for i in range(6):
+            log_x[k, i] = y[i]
+        t = kernel.step(y, cmd, t, h, substeps, prm, fr, dist, masses, g)
+    return OK, noise.shape[0], t, seq
