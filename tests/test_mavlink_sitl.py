@@ -166,15 +166,17 @@ def test_firmware_runs_the_lqr_baseline_too(default_spec, tmp_path):
     assert abs(tr.truth[-1, 3]) < 0.1 * 0.5
 
 
-def _firmware_pids():
+def _firmware_pids(parent=None):
+    """Pids of the SITL firmware processes running (those of ``parent`` only, if given)."""
     pids = set()
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
                 cmd = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
                 continue
-            if cmd and cmd[0].endswith(b"_sitl") and b"--sim" in cmd:
+            if cmd and cmd[0].endswith(b"_sitl") and b"--sim" in cmd and parent in (None, ppid):
                 pids.add(int(d.name))
     return pids
 
@@ -219,7 +221,7 @@ def test_a_killed_firmware_is_one_line_with_its_own_exit_status(tmp_path):
     p, before, _ = _sitl_with_its_firmware(tmp_path)
     deadline = time.monotonic() + 60
     while p.poll() is None and time.monotonic() < deadline:  # whichever firmware flies (game, then LQR) dies
-        for pid in _firmware_pids() - before:
+        for pid in _firmware_pids(parent=p.pid) - before:  # this CLI's firmware only, not another test run's
             try:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:

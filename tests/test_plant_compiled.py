@@ -121,3 +121,21 @@ def test_the_imu_mounting_rotates_every_reading():
 def test_bad_friction_and_mounting_are_refused(extra, sensors_extra, message):
     with pytest.raises(SpecError, match=message.replace("[", r"\[")):
         _spec(extra, sensors_extra)
+
+
+def test_an_interrupt_during_compiled_calls_is_raised_once_they_end():
+    """numba loads cached machine code through a ctypes callback, which would drop a KeyboardInterrupt."""
+    import os
+    import signal
+    import time
+
+    from hil.sim import kernel
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with kernel.interrupts_held():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            done.append(kernel.step_times(3, 0.002, 2)[-1])
+    assert done == [pytest.approx(0.008)]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

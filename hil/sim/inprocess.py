@@ -83,6 +83,11 @@ def run(spec, core, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_p
     and armed throughout (it aligns on the first sample). The loop runs compiled
     (:func:`hil.sim.kernel.fly`), in chunks of 250 periods between progress reports.
     """
+    with kernel.interrupts_held():  # its compiled calls: see interrupts_held
+        return _run(spec, core, duration, reference, plant_opts, x0, on_progress)
+
+
+def _run(spec, core, duration, reference, plant_opts, x0, on_progress):
     plant = Plant(spec, plant_opts, x0)
     lib = core.lib
     lib.reset()

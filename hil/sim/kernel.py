@@ -17,12 +17,26 @@ Array layouts (all float64 unless stated):
 * ``masses`` (k, 4): ``[m, x, y, z]`` per added point mass.
 """
 
+import signal
+import threading
+from contextlib import contextmanager
+
 import numba
 import numpy as np
 
 from codegen import model
 
-__all__ = ["derivative", "disturbance", "disturbances", "encoder_count", "fly", "sensor_counts", "step", "step_times"]
+__all__ = [
+    "derivative",
+    "disturbance",
+    "disturbances",
+    "encoder_count",
+    "fly",
+    "interrupts_held",
+    "sensor_counts",
+    "step",
+    "step_times",
+]
 
 _jit = numba.njit(cache=True, nogil=True)
 rotor_moments = _jit(model.rotor_moments)
@@ -34,6 +48,28 @@ _ned_to_body = _jit(model.ned_to_body)
 _residual_speed = _jit(model.residual_rotor_speed)
 
 A1, A2, A3, B1, B2, B3, G1, G2, B, D, DCG, OMIN, OMAX, TAU = range(len(model.PARAMETERS))
+
+
+@contextmanager
+def interrupts_held():
+    """Ctrl-C (SIGINT) noted during the block and raised at its end.
+
+    A compiled function's first call in a process loads its machine code from numba's cache
+    through a ctypes callback of LLVM, and a KeyboardInterrupt raised inside a ctypes callback is
+    printed and dropped: an interrupt then would be lost. Outside the main thread (a Dask
+    worker's) signals are not this thread's to handle, and the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
 
 
 @_jit

@@ -419,7 +419,8 @@ class MavlinkSitl:
         n = round(duration / Ts)
         self.arm(True)
         first = len(self._telemetry)
-        times = kernel.step_times(n, plant.Ts / plant.substeps, plant.substeps)
+        with kernel.interrupts_held():  # compiled calls: see interrupts_held
+            times = kernel.step_times(n, plant.Ts / plant.substeps, plant.substeps)
         refs = np.array([reference(tk) for tk in times], dtype=float).reshape(n, 3)
         beat = round(1.0 / Ts)  # the ground station's heartbeat, at 1 Hz of simulated time
         starts = {*range(0, n, beat), *(1 + np.flatnonzero(np.any(refs[1:] != refs[:-1], axis=1))).tolist()}
@@ -436,12 +437,14 @@ class MavlinkSitl:
                 self.set_attitude(*refs[k0])
             if k0 % beat == 0:
                 self.gcs_heartbeat()
-            status, _, plant.t, self._seq = lockstep_kernel.fly_link(
-                calls.send, calls.recv, calls.poll, fd, timeout_ms, self._seq, SIM_SYSID, SIM_COMPID,
-                lockstep_kernel.CRC_EXTRA, rx, rx_len, plant.y, plant.t, noise[k0:k1], plant.Ts, plant.substeps,
-                plant.prm, plant.fr, plant.dist, plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9,
-                plant.full9, plant.lsb9, plant.field, log_t[k0:k1], log_x[k0:k1], log_cmd[k0:k1], log_gyro[k0:k1],
-            )  # fmt: skip
+            with kernel.interrupts_held():
+                status, _, plant.t, self._seq = lockstep_kernel.fly_link(
+                    calls.send, calls.recv, calls.poll, fd, timeout_ms, self._seq, SIM_SYSID, SIM_COMPID,
+                    lockstep_kernel.CRC_EXTRA, rx, rx_len, plant.y, plant.t, noise[k0:k1], plant.Ts, plant.substeps,
+                    plant.prm, plant.fr, plant.dist, plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9,
+                    plant.full9, plant.lsb9, plant.field, log_t[k0:k1], log_x[k0:k1], log_cmd[k0:k1],
+                    log_gyro[k0:k1],
+                )  # fmt: skip
             if status != lockstep_kernel.OK:
                 usec = round(plant.t * 1e6) + 1
                 raise LockstepError({lockstep_kernel.TIMEOUT: f"no HIL_ACTUATOR_CONTROLS for time_usec {usec}",
@@ -453,9 +456,10 @@ class MavlinkSitl:
         self._controls.buf = bytearray(rx[: rx_len[0]].tobytes())
         att, itg = _estimate_messages(self._telemetry[first:], self.link.pending())
         est, integ = _held(att, itg, np.rint(log_t * 1e6).astype(np.int64) + 1)
-        return Trace(t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd,
-                     u=lockstep_kernel.moments_of(log_cmd, plant.prm), integ=integ,
-                     disturbance=plant.disturbances(log_t))  # fmt: skip
+        with kernel.interrupts_held():
+            u, dist = lockstep_kernel.moments_of(log_cmd, plant.prm), plant.disturbances(log_t)
+        return Trace(t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd, u=u, integ=integ,
+                     disturbance=dist)  # fmt: skip
 
 
 def _link_calls():
