@@ -102,7 +102,7 @@ def _stack(spec):
     chain = [f.rsplit(":", 1)[-1] for f in chain]  # a static function's title carries its file
     print(
         f"\ncore stack, M3 fixed: {total} B worst, along {' -> '.join(chain)} "
-        "(library helpers such as memset, memcpy and __aeabi_ldivmod not counted)"
+        "(library helpers such as memset and memcpy not counted)"
     )
     return {"bytes": total, "path": list(chain)}
 

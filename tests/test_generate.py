@@ -220,7 +220,7 @@ def test_cortex_m3_build_and_soft_float_symbols(built, numeric, tmp_path):
     soft = {u for u in undefined if u.startswith(("__aeabi_f", "__aeabi_d"))}
     if numeric == "fixed":
         assert soft == set(), soft
-        assert undefined <= {"memset", "memcpy", "__aeabi_ldivmod"} | {
+        assert undefined <= {"memset", "memcpy"} | {  # no 64-bit division routine either
             f"{plan.prefix}_{n}"
             for n in (
                 "ekf_reset",

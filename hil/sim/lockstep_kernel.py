@@ -186,10 +186,12 @@ def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx
         seq += 1
         n = hil_sensor_into(tx, seq, sysid, compid, time_usec, gy, ac, mg)
         sent = 0
-        while sent < n:
-            if not _wait(poll, pfd, fd, POLLOUT, timeout_ms):
-                return TIMEOUT, k, t, seq
+        while sent < n:  # a full socket buffer (-1, EAGAIN) waits once for room
             w = send(fd, tx.ctypes.data + np.uint64(sent), n - sent, 0)
+            if w < 0:
+                if not _wait(poll, pfd, fd, POLLOUT, timeout_ms):
+                    return TIMEOUT, k, t, seq
+                w = send(fd, tx.ctypes.data + np.uint64(sent), n - sent, 0)
             if w <= 0:
                 return CLOSED, k, t, seq
             sent += w
