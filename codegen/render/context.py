@@ -128,6 +128,7 @@ def build_context(plan, design, ekf, numeric):
         "k_ls": ", ".join(str(c.value) for c in plan.arrays["K_LS"]),
         "ki_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["KI_SIGN"]),
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
+        "yaw_signs": [int(c.value) for c in plan.arrays["YAW_SIGN"]],
         "groups": groups,
         "e_cols": plan.jacobian_nz,
         "e_nz": [6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r],

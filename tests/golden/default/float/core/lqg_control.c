@@ -89,16 +89,31 @@ void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
     s[1] = LQG_C_M2 + hr;
     s[2] = LQG_C_M2 - hp;
     s[3] = LQG_C_M2 - hr;
-    for (i = 0; i < 4; ++i) {
-        lqg_q_t to_hi = LQG_C_ONE_Q30 - s[i];
-        lqg_q_t to_lo = s[i] - LQG_C_LO2;
-        if (yaw_sign[i] > 0.0f) {
-            up = (to_hi < up) ? to_hi : up;
-            down = (to_lo < down) ? to_lo : down;
-        } else {
-            up = (to_lo < up) ? to_lo : up;
-            down = (to_hi < down) ? to_hi : down;
-        }
+    /* the yaw moment's room: a rotor whose yaw sign is + limits up by its headroom to 1 and down by
+       its margin above lo, a rotor of sign - the other way round */
+    {
+        lqg_q_t to_hi = LQG_C_ONE_Q30 - s[0];
+        lqg_q_t to_lo = s[0] - LQG_C_LO2;
+        up = (to_hi < up) ? to_hi : up; /* rotor 1, yaw sign +1 */
+        down = (to_lo < down) ? to_lo : down;
+    }
+    {
+        lqg_q_t to_hi = LQG_C_ONE_Q30 - s[1];
+        lqg_q_t to_lo = s[1] - LQG_C_LO2;
+        down = (to_hi < down) ? to_hi : down; /* rotor 2, yaw sign -1 */
+        up = (to_lo < up) ? to_lo : up;
+    }
+    {
+        lqg_q_t to_hi = LQG_C_ONE_Q30 - s[2];
+        lqg_q_t to_lo = s[2] - LQG_C_LO2;
+        up = (to_hi < up) ? to_hi : up; /* rotor 3, yaw sign +1 */
+        down = (to_lo < down) ? to_lo : down;
+    }
+    {
+        lqg_q_t to_hi = LQG_C_ONE_Q30 - s[3];
+        lqg_q_t to_lo = s[3] - LQG_C_LO2;
+        down = (to_hi < down) ? to_hi : down; /* rotor 4, yaw sign -1 */
+        up = (to_lo < up) ? to_lo : up;
     }
     yw = lqg_clamp(yw, -down, up);
     for (i = 0; i < 4; ++i) {
