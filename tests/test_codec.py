@@ -59,7 +59,8 @@ def test_controls_are_found_in_a_stream_cut_anywhere_among_other_frames_and_nois
     assert reader.bad_crc >= 50
 
 
-def test_a_mavlink1_frame_and_a_signed_frame_are_stepped_over():
+def _mavlink1_signed_plain():
+    """A MAVLink 1 HEARTBEAT, then a signed HIL_ACTUATOR_CONTROLS (7, 0.25), then a plain one (8, 0.75)."""
     mav1 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     mav1.WIRE_PROTOCOL_VERSION = "1.0"
     v1 = mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav1, force_mavlink1=True)
@@ -69,7 +70,11 @@ def test_a_mavlink1_frame_and_a_signed_frame_are_stepped_over():
     signer.signing.sign_outgoing = True
     signed = _controls(signer, 7, [0.25] * 4)
     plain = _controls(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1), 8, [0.75] * 4)
-    got = ControlsReader().feed(v1 + signed + plain)
+    return v1 + signed + plain
+
+
+def test_a_mavlink1_frame_and_a_signed_frame_are_stepped_over():
+    got = ControlsReader().feed(_mavlink1_signed_plain())
     assert [(t, c[0]) for t, _, c in got] == [(7, 0.25), (8, 0.75)]
 
 
@@ -133,15 +138,7 @@ def test_the_compiled_search_finds_what_the_reader_finds_in_a_stream_cut_anywher
 
 
 def test_the_compiled_search_steps_over_mavlink1_and_reads_signed_frames():
-    mav1 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-    v1 = mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav1, force_mavlink1=True)
-    signer = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-    signer.signing.secret_key = bytes(range(32))
-    signer.signing.link_id = 1
-    signer.signing.sign_outgoing = True
-    signed = _controls(signer, 7, [0.25] * 4)
-    plain = _controls(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1), 8, [0.75] * 4)
-    assert [(t, c[0]) for t, _, c in _compiled_reader([v1 + signed + plain])] == [(7, 0.25), (8, 0.75)]
+    assert [(t, c[0]) for t, _, c in _compiled_reader([_mavlink1_signed_plain()])] == [(7, 0.25), (8, 0.75)]
 
 
 def test_frames_are_the_messages_pymavlink_parses():

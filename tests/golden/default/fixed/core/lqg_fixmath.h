@@ -21,9 +21,18 @@ typedef int64_t lqg_acc_t; /* 64-bit accumulator */
 
 #define LQG_ONE_T INT32_C(1073741824) /* 1.0 in Q1.30 */
 
+/*
+ * x saturated to int32. The narrowed value is compared with x: equal exactly when x fits (whatever
+ * value the narrowing gives otherwise), which is one compare of the high word with the low word's
+ * sign on a 32-bit core, against two 64-bit compares for the limits.
+ */
 static inline int32_t lqg_sat(int64_t x)
 {
-    return (int32_t)((x > INT32_MAX) ? INT32_MAX : ((x < INT32_MIN) ? INT32_MIN : x));
+    int32_t r = (int32_t)x;
+    if ((int64_t)r != x) {
+        r = (int32_t)((x > 0) ? INT32_MAX : INT32_MIN);
+    }
+    return r;
 }
 
 static inline int32_t lqg_clamp(int32_t x, int32_t lo, int32_t hi)
