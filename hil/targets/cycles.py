@@ -29,7 +29,7 @@ from ..build import build_firmware
 from .boards import TARGETS
 from .qemu import qemu_binary
 
-__all__ = ["M3_CYCLES", "CallCost", "call_costs", "parse_trace", "trace_profile_image"]
+__all__ = ["M3_CYCLES", "CallCost", "call_costs", "classify", "parse_trace", "trace_profile_image"]
 
 #: (best, worst) cycles of each instruction class on a Cortex-M3; branches add P when taken
 M3_CYCLES = {
