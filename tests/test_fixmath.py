@@ -130,6 +130,15 @@ def test_c_atan2_and_sincos_match_python(ckernel, y, x):
     assert (s.value, c.value) == fm.sincos_q30(a)
 
 
+def _program(ckernel, directory, name, source, flags=CORE_WARNINGS):
+    """A host program of ``source`` that includes the kernel as ``t_fixmath.h``, built with ``flags``."""
+    (directory / "t_fixmath.h").write_text(ckernel.header)
+    (directory / f"{name}.c").write_text(source)
+    exe = directory / name
+    subprocess.run(["gcc", *flags, "-O2", str(directory / f"{name}.c"), "-o", str(exe)], check=True)
+    return exe
+
+
 EXHAUSTIVE = r"""
 #include <stdio.h>
 #include <stdlib.h>
@@ -159,11 +168,7 @@ int main(int argc, char **argv)
 def test_the_mixers_square_root_is_the_exact_floor_over_every_input(ckernel, tmp_path):
     """``<p>_sqrt_unit`` (seed, Newton on 1/√, correction) against the definition of the floor
     square root, r² ≤ x·2³⁰ < (r+1)², for every non-negative int32: 2³¹ values in two processes."""
-    d = tmp_path
-    (d / "t_fixmath.h").write_text(ckernel.header)
-    (d / "exhaustive.c").write_text(EXHAUSTIVE)
-    exe = d / "exhaustive"
-    subprocess.run(["gcc", *CORE_WARNINGS, "-O2", str(d / "exhaustive.c"), "-o", str(exe)], check=True)
+    exe = _program(ckernel, tmp_path, "exhaustive", EXHAUSTIVE)
     halves = [(0, 2**30 - 1), (2**30, 2**31 - 1)]
     procs = [subprocess.Popen([str(exe), str(a), str(b)], stdout=subprocess.PIPE, text=True) for a, b in halves]
     outs = [p.communicate(timeout=600)[0] for p in procs]
@@ -225,12 +230,7 @@ int main(int argc, char **argv)
 
 def test_the_division_is_its_definition_over_fifty_million_operands(ckernel, tmp_path):
     """``<p>_div`` (normalised divisor, two UDIV digits) against the 64-bit division it replaces."""
-    (tmp_path / "t_fixmath.h").write_text(ckernel.header)
-    (tmp_path / "division.c").write_text(DIVISION)
-    exe = tmp_path / "division"
-    subprocess.run(
-        ["gcc", "-std=c99", "-O2", "-Wall", "-Werror", str(tmp_path / "division.c"), "-o", str(exe)], check=True
-    )
+    exe = _program(ckernel, tmp_path, "division", DIVISION, flags=("-std=c99", "-Wall", "-Werror"))
     run = subprocess.run([str(exe), "88172645463325252", "50000000"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout
     assert run.stdout.split()[0] == "50000000"

@@ -62,40 +62,47 @@ class ControlsReader:
         buf += data
         out = []
         i = 0
-        n = len(buf)
         while True:
             j = _next_start(buf, i)
             if j < 0:
-                i = n
+                i = len(buf)
                 break
             i = j
-            if buf[i] == STX_V1:  # a MAVLink 1 frame is never ours: stepped over once its CRC holds
-                if n - i < 8 or n - i < 8 + buf[i + 1]:
-                    break
-                crc_at = i + 6 + buf[i + 1]
-                i = crc_at + 2 if _crc_holds(buf, i, crc_at, buf[i + 5]) else i + 1
-                continue
-            if n - i < HEADER:
+            frame = _frame_at(buf, i)
+            if frame is None:  # not all there yet
                 break
-            length, incompat = buf[i + 1], buf[i + 2]
-            end = i + HEADER + length + 2 + (SIGNATURE if incompat & SIGNED else 0)
-            if end > n:
-                break
-            msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
-            crc_at = i + HEADER + length
-            if not _crc_holds(buf, i, crc_at, msgid):
-                self.bad_crc += 1
+            msgid, start, crc_at, end, holds = frame
+            if not holds:
+                self.bad_crc += buf[i] == STX
                 i += 1
                 continue
-            if msgid != CONTROLS.id:
-                i = end
-                continue
-            payload = bytes(buf[i + HEADER : crc_at]).ljust(CONTROLS.unpacker.size, b"\0")
-            f = CONTROLS.unpacker.unpack(payload)  # wire order: time_usec, flags, controls[16], mode
-            out.append((f[0], f[1], f[2:18]))
+            if buf[i] == STX and msgid == CONTROLS.id:  # a MAVLink 1 frame is never ours
+                payload = bytes(buf[start:crc_at]).ljust(CONTROLS.unpacker.size, b"\0")
+                f = CONTROLS.unpacker.unpack(payload)  # wire order: time_usec, flags, controls[16], mode
+                out.append((f[0], f[1], f[2:18]))
             i = end
         del buf[:i]
         return out
+
+
+def _frame_at(buf, i):
+    """The MAVLink 1 or 2 frame whose STX is ``buf[i]``: ``(msgid, payload start, CRC offset, end,
+    CRC holds)``, or None while it is not all in ``buf``."""
+    n = len(buf)
+    if buf[i] == STX_V1:
+        if n - i < 8 or n - i < 8 + buf[i + 1]:
+            return None
+        crc_at = i + 6 + buf[i + 1]
+        msgid, start, end = buf[i + 5], i + 6, crc_at + 2
+    else:
+        if n - i < HEADER:
+            return None
+        crc_at, start = i + HEADER + buf[i + 1], i + HEADER
+        end = crc_at + 2 + (SIGNATURE if buf[i + 2] & SIGNED else 0)
+        if end > n:
+            return None
+        msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+    return msgid, start, crc_at, end, _crc_holds(buf, i, crc_at, msgid)
 
 
 def _crc_holds(buf, start, crc_at, msgid):
@@ -114,25 +121,12 @@ def _next_start(buf, i):
 
 def frames(data):
     """``(msgid, payload)`` of each whole MAVLink frame in ``data`` whose CRC holds (v1 or v2, signed or not)."""
-    i, n = 0, len(data)
-    while i < n:
-        j = _next_start(data, i)
-        if j < 0:
+    i = 0
+    while (j := _next_start(data, i)) >= 0:
+        frame = _frame_at(data, j)
+        if frame is None:
             return
-        i = j
-        if data[i] == STX_V1:
-            crc_at, msgid, start = i + 6 + (data[i + 1] if i + 1 < n else 0), data[i + 5] if i + 5 < n else -1, i + 6
-            end = crc_at + 2
-        else:
-            if n - i < HEADER:
-                return
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-            crc_at, start = i + HEADER + data[i + 1], i + HEADER
-            end = crc_at + 2 + (SIGNATURE if data[i + 2] & SIGNED else 0)
-        if end > n:
-            return
-        if _crc_holds(data, i, crc_at, msgid):
+        msgid, start, crc_at, end, holds = frame
+        if holds:
             yield msgid, bytes(data[start:crc_at])
-            i = end
-        else:
-            i += 1
+        i = end if holds else j + 1

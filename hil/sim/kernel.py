@@ -27,6 +27,7 @@ import numpy as np
 from codegen import model
 
 __all__ = [
+    "commanded_moments",
     "derivative",
     "disturbance",
     "disturbances",
@@ -155,6 +156,18 @@ def step(y, rotor_cmd, t, h, substeps, prm, fr, dist, masses, g):
         t += h
     y[5] = (y[5] + np.pi) % (2 * np.pi) - np.pi
     return t
+
+
+@_jit
+def commanded_moments(cmd, prm):
+    """The moments (n, 3), N·m, that normalised rotor commands (n, 4) ask for: eqs (8)-(10) at the
+    commanded speeds, as :func:`step` maps commands to speeds."""
+    lo, hi = prm[OMIN], prm[OMAX]
+    out = np.empty((cmd.shape[0], 3))
+    for k in range(cmd.shape[0]):
+        o = lo + cmd[k] * (hi - lo)
+        out[k, 0], out[k, 1], out[k, 2] = rotor_moments(prm[B] * prm[DCG], prm[D], o[0], o[1], o[2], o[3])
+    return out
 
 
 @_jit

@@ -7,6 +7,7 @@ and arming travel on the ground-station UDP link, and each waits for its echo
 ends the firmware process even on an error or Ctrl-C.
 """
 
+import functools
 import os
 import queue
 import socket
@@ -396,11 +397,11 @@ class MavlinkSitl:
             if k % 5 == 0:  # telemetry streams at 50 Hz: sample and hold
                 n0 = len(self._telemetry)
                 self.drain()
-                for msg in self._telemetry[n0:]:
-                    if msg.get_type() == "ATTITUDE":
-                        est[:6] = [msg.rollspeed, msg.pitchspeed, msg.yawspeed, msg.roll, msg.pitch, msg.yaw]
-                    elif msg.get_type() == "DEBUG_VECT" and msg.name == "INTEG":
-                        integ = np.array([msg.x, msg.y, msg.z])
+                att, itg = _estimate_messages(self._telemetry[n0:], [])
+                if att:
+                    est[:6] = att[-1][1]
+                if itg:
+                    integ = np.array(itg[-1][1])
             rows["t"].append(t)
             rows["truth"].append(plant.x.copy())
             rows["estimate"].append(est.copy())
@@ -457,19 +458,14 @@ class MavlinkSitl:
         att, itg = _estimate_messages(self._telemetry[first:], self.link.pending())
         est, integ = _held(att, itg, np.rint(log_t * 1e6).astype(np.int64) + 1)
         with kernel.interrupts_held():
-            u, dist = lockstep_kernel.moments_of(log_cmd, plant.prm), plant.disturbances(log_t)
+            u, dist = kernel.commanded_moments(log_cmd, plant.prm), plant.disturbances(log_t)
         return Trace(t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd, u=u, integ=integ,
                      disturbance=dist)  # fmt: skip
 
 
+@functools.cache
 def _link_calls():
-    global _LINK_CALLS
-    if _LINK_CALLS is None:
-        _LINK_CALLS = lockstep_kernel.LinkCalls()
-    return _LINK_CALLS
-
-
-_LINK_CALLS = None
+    return lockstep_kernel.LinkCalls()
 
 
 def _estimate_messages(decoded, pending):

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from . import kernel
 from .codec import ALL_FIELDS, CONTROLS, SENSOR
 
-__all__ = ["CRC_EXTRA", "LinkCalls", "fly_link", "hil_sensor_into", "moments_of", "next_controls"]
+__all__ = ["CRC_EXTRA", "LinkCalls", "fly_link", "hil_sensor_into", "next_controls"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -27,7 +27,7 @@ for _id, _cls in mavlink2.mavlink_map.items():
     CRC_EXTRA[_id] = _cls.crc_extra
 
 SENSOR_ID, SENSOR_EXTRA, SENSOR_SIZE = SENSOR.id, SENSOR.crc_extra, SENSOR.unpacker.size
-CONTROLS_ID, CONTROLS_EXTRA, CONTROLS_SIZE = CONTROLS.id, CONTROLS.crc_extra, CONTROLS.unpacker.size
+CONTROLS_ID, CONTROLS_SIZE = CONTROLS.id, CONTROLS.unpacker.size
 POLLIN, POLLOUT = 0x001, 0x004
 #: what :func:`fly_link` returns as its status
 OK, TIMEOUT, CLOSED, OUT_OF_STEP = 0, 1, 2, 3
@@ -37,7 +37,7 @@ class LinkCalls:
     """The C library's ``send``, ``recv`` and ``poll``, typed for calls from compiled code."""
 
     def __init__(self):
-        libc = ctypes.CDLL(None, use_errno=True)
+        libc = ctypes.CDLL(None)
         self.send, self.recv, self.poll = libc.send, libc.recv, libc.poll
         for f in (self.send, self.recv):
             f.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
@@ -135,18 +135,6 @@ def next_controls(buf, length, crc_extra, controls):
         controls[:] = pay[16:80].copy().view(np.float32)
         return end, True, t, flags
     return length, False, np.uint64(0), np.uint64(0)
-
-
-@_jit
-def moments_of(cmd, prm):
-    """The commanded moments (n, 3), N·m, of normalised rotor commands (n, 4): eqs (8)-(10) of the model."""
-    lo, hi = prm[kernel.OMIN], prm[kernel.OMAX]
-    out = np.empty((cmd.shape[0], 3))
-    for k in range(cmd.shape[0]):
-        o = lo + cmd[k] * (hi - lo)
-        out[k, 0], out[k, 1], out[k, 2] = kernel.rotor_moments(prm[kernel.B] * prm[kernel.DCG], prm[kernel.D],
-                                                               o[0], o[1], o[2], o[3])  # fmt: skip
-    return out
 
 
 @_jit
