@@ -137,7 +137,8 @@ def test_a_worker_killed_mid_campaign_loses_nothing_and_changes_nothing(tmp_path
         cluster.close()
     assert killed["tasks"] >= 1  # it died with work on it, which was flown again elsewhere
     rows = json.loads(_rows(tmp_path))
-    assert len(rows) == 2 * RUNS and all(r["status"] == "ok" for r in rows)
+    failed = [(r["status"], r.get("reason")) for r in rows if r["status"] != "ok"]
+    assert len(rows) == 2 * RUNS and not failed, failed
     assert _rows(tmp_path) == one_worker
 
 

@@ -155,6 +155,12 @@ def connect(scheduler, workers):
     return Client(cluster), cluster
 
 
+def _shipped(image):
+    """The core image, as a task of the graph rather than scattered data: the scheduler can compute
+    it again if every worker holding it dies, where lost scattered data cannot be recovered."""
+    return image
+
+
 def run_campaign(campaign, data, out, client, *, on_result=None):
     """Fly every run of ``campaign`` not yet in ``out`` on ``client``; returns (flown now, found done).
 
@@ -166,10 +172,11 @@ def run_campaign(campaign, data, out, client, *, on_result=None):
     tasks = campaign.tasks(data)
     todo = [t for t in tasks if run_key(t) not in done]
     images = {}
-    if todo and not campaign.redesigns:  # one core per controller, built here, shipped once to every worker
+    if todo and not campaign.redesigns:  # one core per controller, built here, shipped to the workers
         nominal = apply_to_spec(data, {}, campaign.config, design=True)
         for ctl in campaign.controllers:
-            images[ctl] = client.scatter(CoreImage.build(nominal, campaign.numeric, ctl), broadcast=True)
+            image = CoreImage.build(nominal, campaign.numeric, ctl)
+            images[ctl] = client.submit(_shipped, image, key=f"core-{image.key}")
     futures = [client.submit(fly, data, campaign.config, campaign.scenario, t, images.get(t.controller),
                              campaign.seed, key=f"run-{run_key(t)}-{campaign.config_sha256[:8]}",
                              pure=False) for t in todo]  # fmt: skip
