@@ -76,10 +76,18 @@ def test_c_is_bit_exact_with_python_model_on_extreme_inputs(built, kind, heading
 
 @pytest.mark.parametrize("heading, tol_rp, tol_yaw", [("magnetometer", 0.002, 0.02), ("yaw_encoder", 0.002, 0.002)])
 def test_fixed_ekf_tracks_the_double_reference_over_a_long_run(built, heading, tol_rp, tol_yaw):
-    """80 s at 250 Hz, disarmed (estimator only): attitude difference in degrees."""
+    """80 s at 250 Hz, disarmed (estimator only): attitude difference in degrees, and the covariance.
+
+    The double reference updates with the Joseph form; the core with the rank-one ``P - k vᵀ``
+    in symmetric storage. The same filter, so P~ must agree with the reference's S⁻¹ P S⁻¹: the
+    variances within 10 % and the correlations within 0.1. The bias entries set both margins
+    (6 % and 0.065 here, with the Joseph form as with the rank-one one): their random walk's
+    variance per period is 2 LSB of Q2.29.
+    """
     spec, plan, lib, _ = built("ekf", heading)
     lib.reset()
-    ref = ReferenceCore(design(spec).require_feasible(), design_ekf(spec))
+    ekf = design_ekf(spec)
+    ref = ReferenceCore(design(spec).require_feasible(), ekf)
     fx = plan.f["X"]
     worst = np.zeros(3)
     for _x, gy, ac, hd in sensor_run(spec, 20000, seed=5):
@@ -90,6 +98,20 @@ def test_fixed_ekf_tracks_the_double_reference_over_a_long_run(built, heading, t
         worst = np.maximum(worst, np.abs(np.rad2deg(d)))
     assert np.all(worst[:2] < tol_rp), worst
     assert worst[2] < tol_yaw, worst
+    scale = np.sqrt(ekf.p0_diag)
+    want = ref.ekf.P / np.outer(scale, scale)
+    got = _covariance(lib, plan)
+    np.testing.assert_allclose(np.diag(got), np.diag(want), rtol=0.1)
+    corr = got / np.sqrt(np.outer(np.diag(got), np.diag(got)))
+    np.testing.assert_allclose(corr, want / np.sqrt(np.outer(np.diag(want), np.diag(want))), atol=0.1)
+
+
+def _covariance(lib, plan):
+    """P~ as the core holds it: x, then the upper triangle of P~ by rows."""
+    words = np.frombuffer(lib.core.raw, dtype=np.int32, count=9 + 45)
+    P = np.zeros((9, 9))
+    P[np.triu_indices(9)] = words[9:] / 2 ** plan.f["P"]
+    return P + np.triu(P, 1).T
 
 
 def test_float_build_tracks_the_double_reference(built):
@@ -168,10 +190,7 @@ def test_covariance_stays_healthy_for_ten_minutes(built):
     ac, mg = ac.astype(int), mg.astype(int)
     for k in range(n):
         out = lib.step(gy[k].tolist(), ac[k].tolist(), mg[k].tolist(), [0, 0, 0], False)
-    words = np.frombuffer(lib.core.raw, dtype=np.int32, count=9 + 45)  # x, then P~'s upper triangle by rows
-    P = np.zeros((9, 9))
-    P[np.triu_indices(9)] = words[9:] / 2 ** plan.f["P"]
-    P = P + np.triu(P, 1).T
+    P = _covariance(lib, plan)
     assert np.linalg.eigvalsh(P).min() > 0
     assert np.all(np.diag(P) <= 2.0) and np.all(np.diag(P) > 0)
     assert max(abs(v) for v in out["x"][3:5]) / 2 ** plan.f["X"] < np.deg2rad(0.1)

@@ -12,7 +12,9 @@ Measurements, all through their nonlinear functions:
 
 The update processes the scalar measurements one at a time with the Joseph form,
 ``P ← (I - k h) P (I - k h)ᵀ + k r kᵀ``, linearised once at the predicted state, which is
-algebraically the batch EKF for a diagonal R. The fixed-point core runs the same sequence.
+algebraically the batch EKF for a diagonal R. The fixed-point core runs the same sequence,
+each scalar as ``P ← P - k vᵀ`` (``v = P h``) on its symmetric storage, which is the same
+update for the optimal ``k = v/s`` (``docs/fixed-point.md``).
 A scalar whose innovation exceeds ``innovation_gate`` σ is rejected and counted.
 
 Covariances at Ts from the sensor spec: a white noise of density N sampled at 1/Ts has

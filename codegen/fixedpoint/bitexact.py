@@ -27,7 +27,7 @@ _COUNT = None  # a Counter while count_operations() is active
 @contextmanager
 def count_operations():
     """Count, while active, the operations the model performs as the C core names them:
-    ``mul`` (a 32×32→64 product: ``<p>_prod``, ``<p>_mul``, ``<p>_mul_half``), ``div``
+    ``mul`` (a 32×32→64 product: ``<p>_prod``, ``<p>_mul``), ``div``
     (``<p>_div``), ``sincos``, ``atan2`` and ``sqrt`` (``<p>_isqrt64``, ``<p>_hypot``,
     ``<p>_sqrt_prod``): each kernel call once, not the products inside it."""
     global _COUNT
@@ -344,18 +344,16 @@ class FixedCore:
             return
         inv_s = div_round_signed(1 << 30, s, sh[f"INV_{gname}"])  # 1/s, one division per scalar
         k = [_mul(v[j], inv_s, sh[f"VINV_{gname}"]) for j in range(9)]
-        # Joseph form P - k vᵀ - v kᵀ + s k kᵀ written as P - k yᵀ - y kᵀ with y = v - (s k)/2
-        y = [sat32(v[j] - _mul(s, k[j], sh[f"SK_{gname}"] + 1)) for j in range(9)]
         for j in range(9):
             delta[j] = sat32(delta[j] + _mul(k[j], innov, sh[f"KM_{gname}"]))
         for j in range(9):
             for m in range(j, 9):
-                val = sat32(P[j][m] - _sh(_prod(k[j], y[m]) + _prod(y[j], k[m]), sh[f"KV_{gname}"]))
+                val = sat32(P[j][m] - _sh(_prod(k[j], v[m]), sh[f"KV_{gname}"]))  # P - k vᵀ, upper triangle
                 P[j][m] = val
                 P[m][j] = val
 
     def update(self, z):
-        """Fuse one measurement vector (measurement formats); sequential scalar Joseph."""
+        """Fuse one measurement vector (measurement formats); sequential scalar rank-one updates."""
         trig = self._trig()
         rows, nus = self._h_and_H(trig, z)
         delta = [0] * 9

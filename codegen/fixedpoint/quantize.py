@@ -203,7 +203,7 @@ def _group_table(spec, ekf, S):
 
 def _measurement_groups(plan, spec, ekf, S, rg):
     """Formats, shifts and bounds of each group's scalar updates (innovation, ``v = P h``,
-    ``s = hᵀ v + r``, ``k = v/s``, the Joseph terms and the gate); returns the groups."""
+    ``s = hᵀ v + r``, ``k = v/s``, the rank-one products ``k vᵀ`` and the gate); returns the groups."""
     mg, fp, fx = rg.margin, plan.f["P"], plan.f["X"]
     gate = spec.estimator.innovation_gate
     plan.const("GATE2", gate * gate)
@@ -237,11 +237,9 @@ def _measurement_groups(plan, spec, ekf, S, rg):
         plan.shift(f"VINV_{n}", fv + finv - fk)
         plan.shift(f"KM_{n}", fk + fm - fd)
         plan.shift(f"KV_{n}", fk + fv - fp)
-        plan.shift(f"SK_{n}", fs + fk - fv)
         plan.mac_bound(f"P·h ({n})", 9, fp, P_MAX, fh, gr["h_max"], "v = P h")
         plan.mac_bound(f"h·v ({n})", 9, fh, gr["h_max"], fv, P_MAX * gr["h_l1"], "s = hᵀ v")
-        plan.bound(f"k y + y k ({n})", 2 * kmax * 2.0**fk * 1.5 * P_MAX * gr["h_l1"] * 2.0**fv, 63,
-                   "Joseph terms, |y| <= 1.5 |v|")  # fmt: skip
+        plan.bound(f"k v ({n})", kmax * 2.0**fk * P_MAX * gr["h_l1"] * 2.0**fv, 63, "rank-one products P - k vᵀ")
         plan.bound(f"h·δ ({n})", gr["h_l1"] * d_max * 2.0 ** (fh + fd), 63, "innovation correction")
         plan.bound(f"1 << INV ({n})", 2.0 ** (30 + max(plan.sh[f"INV_{n}"], 0)), 63, "numerator of 1/s")
         plan.bound(f"v·(1/s) ({n})", P_MAX * gr["h_l1"] * 2.0**fv * 2.0**31, 63, "gain product")
@@ -249,10 +247,6 @@ def _measurement_groups(plan, spec, ekf, S, rg):
         gr.update(fm=fm, fh=fh, fv=fv, fs=fs, fk=fk)
     for gr in groups:
         n = gr["name"]
-        # s·k_j = v_j up to the rounding of k (half an LSB of k times s)
-        s_max = P_MAX * gr["h_l1"] ** 2 + gr["r"]
-        sk = P_MAX * gr["h_l1"] * 2.0 ** (gr["fs"] + gr["fk"]) + s_max * 2.0 ** gr["fs"]
-        plan.bound(f"s·k ({n})", sk, 63, "w = s k (Joseph), |s k| = |v| + s/2 LSB")
         fm = gr["fm"]
         lo = min(2 * fm, plan.c["GATE2"].frac + gr["fs"])
         plan.shift(f"GATE_L_{n}", 2 * fm - lo)

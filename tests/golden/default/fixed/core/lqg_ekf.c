@@ -91,21 +91,23 @@ void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 /* Diagonal into [P_FLOOR, P_MAX], off-diagonals into Cauchy-Schwarz: keeps P~ symmetric PSD-bounded. */
 static void condition(lqg_ekf_t *ekf)
 {
+    lqg_q_t d[9]; /* the clamped diagonal */
+    lqg_q_t *P = ekf->P;
     int j;
     int k;
-    lqg_q_t *P = ekf->P;
+    int e = 0; /* P~(j, k) at e: the upper triangle in storage order */
     for (j = 0; j < 9; ++j) {
-        P[sym[10 * j]] = lqg_clamp(P[sym[10 * j]], LQG_C_P_FLOOR, LQG_C_P_MAX);
+        d[j] = lqg_clamp(P[sym[10 * j]], LQG_C_P_FLOOR, LQG_C_P_MAX);
+        P[sym[10 * j]] = d[j];
     }
     for (j = 0; j < 9; ++j) {
+        ++e; /* past P~(j, j) */
         for (k = j + 1; k < 9; ++k) {
-            lqg_q_t pjj = P[sym[10 * j]];
-            lqg_q_t pkk = P[sym[10 * k]];
-            lqg_q_t pjk = P[sym[(9 * j) + k]];
-            if (lqg_prod(pjk, pjk) > lqg_prod(pjj, pkk)) {
-                lqg_q_t v = lqg_sqrt_prod(pjj, pkk);
-                P[sym[(9 * j) + k]] = (pjk > 0) ? v : -v;
+            if (lqg_prod(P[e], P[e]) > lqg_prod(d[j], d[k])) {
+                lqg_q_t v = lqg_sqrt_prod(d[j], d[k]);
+                P[e] = (P[e] > 0) ? v : -v;
             }
+            ++e;
         }
     }
 }
@@ -330,8 +332,8 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 
 /*
  * One scalar gyro measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
- * gain k = P h / s, delta += k innov, and Joseph P <- P - k y' - y k' with
- * y = v - (s k)/2 (exact Joseph when s k = v). Per scalar, at most (the row touching the most states): 152 multiplies, 1 division.
+ * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
+ * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     lqg_q_t delta[9], const uint8_t *cols, int n)
@@ -362,22 +364,17 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         ekf->rejected++;
     } else {
         lqg_q_t kk[9];
-        lqg_q_t y[9];
         lqg_q_t inv_s;
         int m;
         int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
-            y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_GYRO));
-        }
-        for (j = 0; j < 9; ++j) {
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
         }
         for (j = 0; j < 9; ++j) {
             for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e]
-                                    - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_GYRO));
+                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_GYRO));
                 ++e;
             }
         }
@@ -385,8 +382,8 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 }
 /*
  * One scalar acc measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
- * gain k = P h / s, delta += k innov, and Joseph P <- P - k y' - y k' with
- * y = v - (s k)/2 (exact Joseph when s k = v). Per scalar, at most (the row touching the most states): 152 multiplies, 1 division.
+ * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
+ * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     lqg_q_t delta[9], const uint8_t *cols, int n)
@@ -417,22 +414,17 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         ekf->rejected++;
     } else {
         lqg_q_t kk[9];
-        lqg_q_t y[9];
         lqg_q_t inv_s;
         int m;
         int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
-            y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_ACC));
-        }
-        for (j = 0; j < 9; ++j) {
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
         }
         for (j = 0; j < 9; ++j) {
             for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e]
-                                    - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_ACC));
+                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_ACC));
                 ++e;
             }
         }
@@ -440,8 +432,8 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 }
 /*
  * One scalar mag measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
- * gain k = P h / s, delta += k innov, and Joseph P <- P - k y' - y k' with
- * y = v - (s k)/2 (exact Joseph when s k = v). Per scalar, at most (the row touching the most states): 152 multiplies, 1 division.
+ * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
+ * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     lqg_q_t delta[9], const uint8_t *cols, int n)
@@ -472,22 +464,17 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         ekf->rejected++;
     } else {
         lqg_q_t kk[9];
-        lqg_q_t y[9];
         lqg_q_t inv_s;
         int m;
         int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
-            y[j] = lqg_sat((lqg_acc_t)v[j] - lqg_mul_half(s, kk[j], LQG_SH_SK_MAG));
-        }
-        for (j = 0; j < 9; ++j) {
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
         }
         for (j = 0; j < 9; ++j) {
             for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e]
-                                    - lqg_sh(lqg_prod(kk[j], y[m]) + lqg_prod(y[j], kk[m]), LQG_SH_KV_MAG));
+                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_MAG));
                 ++e;
             }
         }
@@ -497,7 +484,7 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 /*
  * Measurement update with z = [gyro (rad/s, Q7.24), accel (g, Q4.27),
  * mag (Q5.26)]: predicted measurements and scaled Jacobian rows at the
- * prior, then the scalars in that order. Per call, every scalar accepted: 1408 multiplies, 10 divisions, 3 sincos.
+ * prior, then the scalars in that order. Per call, every scalar accepted: 922 multiplies, 10 divisions, 3 sincos.
  */
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {

@@ -67,12 +67,6 @@ static inline int32_t lqg_mul(int32_t a, int32_t b, int n)
     return lqg_sat(lqg_sh((int64_t)a * (int64_t)b, n));
 }
 
-/* a*b/2: sat32(sh(a*b, n + 1)). */
-static inline int32_t lqg_mul_half(int32_t a, int32_t b, int n)
-{
-    return lqg_sat(lqg_sh((int64_t)a * (int64_t)b, n + 1));
-}
-
 /* floor(sqrt(x)), bit by bit: at most 32 iterations. */
 static inline uint32_t lqg_isqrt64(uint64_t x)
 {
