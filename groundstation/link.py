@@ -251,6 +251,10 @@ class Link:
             return []
         return [data for data, _ in list(self._datagrams)]
 
+    def backlog(self):
+        """How many recorded datagrams wait to be decoded (0 unless the link reads datagrams)."""
+        return 0 if self._reader is None else len(self._datagrams)
+
     def _next_datagram(self, n=None):
         """pymavlink's ``recv`` on udpin: the next queued datagram (b"" when none is waiting).
 

@@ -283,3 +283,23 @@ def test_sitl_build_makes_a_firmware_any_px4_simulator_can_drive(tmp_path):
         assert np.all(s.step(1000, np.zeros(3), g, np.array([21.0, 1.5, 43.0])) > 0.0)
     bad = subprocess.run([str(exe), "--clock", "fast"], capture_output=True, text=True, timeout=10)
     assert bad.returncode != 0 and "--clock sim|wall" in bad.stderr
+
+
+def test_a_long_compiled_run_decodes_all_its_telemetry(default_spec, firmware):
+    """300 s with no set-point change: more telemetry than the link's decode backlog holds.
+
+    The compiled run decodes between its segments once the backlog is half full, so none of it
+    is dropped undecoded and the estimate still comes from the firmware's own ATTITUDE stream.
+    """
+    from groundstation.link import DECODE_BACKLOG
+
+    sc = build(default_spec)["level"]
+    with MavlinkSitl(firmware) as s:
+        tr = s.run(default_spec, 300.0, lambda t: (0.0, 0.0, 0.0), sc.plant, sc.x0)
+        att = [m for m in s.telemetry if m.get_type() == "ATTITUDE"]
+        total = len(s.telemetry)
+        assert s.link.stats.undecoded == 0
+    assert total > DECODE_BACKLOG
+    stamps = np.array([m.time_boot_ms for m in att])
+    assert np.all(np.diff(stamps) > 0) and stamps[-1] - stamps[0] > 299_000
+    assert np.abs(np.rad2deg(tr.estimate[-1, 3:5] - tr.truth[-1, 3:5])).max() < 0.5

@@ -19,7 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from groundstation import commands
-from groundstation.link import Link, LinkLostError
+from groundstation.link import DECODE_BACKLOG, Link, LinkLostError
 
 from . import kernel, lockstep_kernel
 from .codec import ControlsReader, frames, hil_sensor_frame
@@ -452,6 +452,8 @@ class MavlinkSitl:
                                      lockstep_kernel.CLOSED: "the firmware closed the simulator link",
                                      lockstep_kernel.OUT_OF_STEP: f"out of step at time_usec {usec}"}[status]
                                     + self._exit_note())  # fmt: skip
+            if self.link.backlog() > DECODE_BACKLOG // 2:  # decoded before the oldest undecoded would be dropped
+                self.drain()
             if on_progress is not None:
                 on_progress(k1 / n)
         self._controls.buf = bytearray(rx[: rx_len[0]].tobytes())
