@@ -303,3 +303,44 @@ def test_a_long_compiled_run_decodes_all_its_telemetry(default_spec, firmware):
     stamps = np.array([m.time_boot_ms for m in att])
     assert np.all(np.diff(stamps) > 0) and stamps[-1] - stamps[0] > 299_000
     assert np.abs(np.rad2deg(tr.estimate[-1, 3:5] - tr.truth[-1, 3:5])).max() < 0.5
+
+
+@pytest.mark.parametrize("shift, flags, status, done", [(0, 1, "OK", 6), (7, 1, "OUT_OF_STEP", 2),
+                                                        (0, 0, "OUT_OF_STEP", 2)])  # fmt: skip
+def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, flags, status, done):
+    """A peer on a real socket pair answers each HIL_SENSOR; its third answer carries another
+    ``time_usec`` (``shift``) or lacks the lockstep flag. The compiled loop stops right there."""
+    import socket
+    import threading
+
+    from hil.sim import lockstep_kernel
+    from hil.sim.lockstep import _link_calls, fly_segment
+    from hil.sim.plant import Plant
+
+    ours, theirs = socket.socketpair()
+
+    def peer():
+        m, n = mav.MAVLink(None, srcSystem=1, srcComponent=1), 0
+        while data := theirs.recv(4096):
+            for msg in m.parse_buffer(data) or []:
+                n += 1
+                third = n == 3
+                answer = mav.MAVLink_hil_actuator_controls_message(msg.time_usec + (shift if third else 0),
+                                                                   [0.3] * 16, 0, flags if third else 1)  # fmt: skip
+                theirs.sendall(answer.pack(m))
+
+    thread = threading.Thread(target=peer, daemon=True)
+    thread.start()
+    plant = Plant(default_spec, PlantOptions(seed=1))
+    n = 6
+    logs = (np.zeros(n), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, 3)))
+    rx, rx_len = np.zeros(65536, dtype=np.uint8), np.zeros(1, dtype=np.int64)
+    got, periods, seq = fly_segment(
+        _link_calls(), ours.fileno(), 2000, -1, rx, rx_len, plant, plant.draw_noise(n), logs
+    )
+    ours.close()
+    thread.join(timeout=5)
+    theirs.close()
+    assert (got, periods) == (getattr(lockstep_kernel, status), done)
+    assert seq == done + (0 if status == "OK" else 1) - 1  # the frames sent: one per period tried
+    np.testing.assert_allclose(logs[2][:done], 0.3)  # the answered commands, as float32 carried them

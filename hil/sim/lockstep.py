@@ -438,14 +438,8 @@ class MavlinkSitl:
                 self.set_attitude(*refs[k0])
             if k0 % beat == 0:
                 self.gcs_heartbeat()
-            with kernel.interrupts_held():
-                status, _, plant.t, self._seq = lockstep_kernel.fly_link(
-                    calls.send, calls.recv, calls.poll, fd, timeout_ms, self._seq, SIM_SYSID, SIM_COMPID,
-                    lockstep_kernel.CRC_EXTRA, rx, rx_len, plant.y, plant.t, noise[k0:k1], plant.Ts, plant.substeps,
-                    plant.prm, plant.fr, plant.dist, plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9,
-                    plant.full9, plant.lsb9, plant.field, log_t[k0:k1], log_x[k0:k1], log_cmd[k0:k1],
-                    log_gyro[k0:k1],
-                )  # fmt: skip
+            logs = (log_t[k0:k1], log_x[k0:k1], log_cmd[k0:k1], log_gyro[k0:k1])
+            status, _, self._seq = fly_segment(calls, fd, timeout_ms, self._seq, rx, rx_len, plant, noise[k0:k1], logs)
             if status != lockstep_kernel.OK:
                 usec = round(plant.t * 1e6) + 1
                 raise LockstepError({lockstep_kernel.TIMEOUT: f"no HIL_ACTUATOR_CONTROLS for time_usec {usec}",
@@ -463,6 +457,24 @@ class MavlinkSitl:
             u, dist = kernel.commanded_moments(log_cmd, plant.prm), plant.disturbances(log_t)
         return Trace(t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd, u=u, integ=integ,
                      disturbance=dist)  # fmt: skip
+
+
+def fly_segment(calls, fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
+    """``len(noise)`` lockstep periods of ``plant`` over the simulator link's socket ``fd``, compiled.
+
+    ``rx`` and ``rx_len`` carry the bytes received past the last answer; ``logs`` are the
+    ``(t, truth, rotor commands, gyro)`` rows to fill. Advances ``plant.t``; returns ``(status,
+    periods done, seq)`` with a status of :mod:`hil.sim.lockstep_kernel`.
+    """
+    log_t, log_x, log_cmd, log_gyro = logs
+    with kernel.interrupts_held():  # compiled calls: see interrupts_held
+        status, done, plant.t, seq = lockstep_kernel.fly_link(
+            calls.send, calls.recv, calls.poll, fd, timeout_ms, seq, SIM_SYSID, SIM_COMPID, lockstep_kernel.CRC_EXTRA,
+            rx, rx_len, plant.y, plant.t, noise, plant.Ts, plant.substeps, plant.prm, plant.fr, plant.dist,
+            plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9, plant.full9, plant.lsb9, plant.field, log_t,
+            log_x, log_cmd, log_gyro,
+        )  # fmt: skip
+    return status, done, seq
 
 
 @functools.cache
