@@ -116,6 +116,25 @@ def test_bad_campaign_input_is_one_line_and_exit_2_and_nothing_starts(tmp_path, 
     assert not out.exists()
 
 
+@pytest.mark.parametrize("text", ["{not json", '{"scenario": "level"}'])
+def test_a_directory_whose_manifest_is_not_one_is_refused_both_ways(tmp_path, text):
+    """As ``--out`` of a new campaign and as ``--campaign`` of a replay: exit 2, one line, and the
+    file left as it was."""
+    out = tmp_path / "c"
+    out.mkdir()
+    (out / "campaign.json").write_text(text)
+    fly = subprocess.run([*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "2", "--out", str(out)],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    replay = subprocess.run([*LQIGDG, "sitl", CONFIG, "--campaign", str(out), "--sample", "0"],
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    for r, lead in ((fly, "campaign: "), (replay, f"--campaign {out}: ")):
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr  # no cluster was started
+        assert lead in lines[0] and "is not a campaign manifest" in lines[0], lines[0]
+    assert "choose another --out" in fly.stderr
+    assert (out / "campaign.json").read_text() == text
+
+
 # ---- Dask: a worker killed, a campaign interrupted ----------------------------------------------
 def test_a_worker_killed_mid_campaign_loses_nothing_and_changes_nothing(tmp_path, one_worker):
     client, cluster = _cluster(2)
@@ -184,6 +203,7 @@ def test_an_interrupted_campaign_resumes_on_an_existing_cluster_and_the_sample_r
     other = [*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "3", "--out", str(out)]
     again = subprocess.run(other, capture_output=True, text=True, timeout=120)
     assert again.returncode == 2 and "holds another campaign" in again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1  # refused before any cluster started
 
 
 def test_an_infeasible_design_is_a_result_not_a_crash(tmp_path):

@@ -1,9 +1,7 @@
 """``lqigdg campaign``: fly a scenario over a rig's uncertainty with both controllers, on Dask."""
 
-import json
 import logging
 import math
-import os
 import sys
 import time
 import tomllib
@@ -14,7 +12,7 @@ from codegen.errors import LqigdgError
 from codegen.spec import load_spec
 
 from ..sim.scenarios import SCENARIOS
-from .engine import MANIFEST, RUNS, Campaign, CampaignError
+from .engine import RUNS, Campaign, CampaignError, read_manifest
 
 __all__ = ["load_campaign", "register", "replay_sample"]
 
@@ -48,26 +46,14 @@ def _campaign(args):
                     args.seed), data  # fmt: skip
 
 
-def _check_out(out):
-    """Refuse an output directory that cannot be written, before any worker starts."""
-    p = Path(out)
-    probe = p.parent if not p.exists() else p
-    while not probe.exists():
-        probe = probe.parent
-    if not os.access(probe, os.W_OK):
-        raise CampaignError(f"campaign: cannot write to {out}: permission denied")
-    if p.exists() and not p.is_dir():
-        raise CampaignError(f"campaign: --out {out} is a file, not a directory")
-
-
 def _cmd_campaign(args):
     import pyarrow.parquet as pq
 
-    from .engine import connect, read_results, run_campaign, write_atomic
+    from .engine import check_out, connect, read_results, run_campaign, write_atomic
     from .report import write_report
 
     campaign, data = _campaign(args)
-    _check_out(args.out)
+    check_out(campaign, args.out)
     logging.getLogger("distributed").setLevel(logging.ERROR)
     client, cluster = connect(args.scheduler, args.workers)
     bar = ProgressBar(sys.stderr, "campaign")
@@ -110,14 +96,7 @@ def _cmd_campaign(args):
 
 def load_campaign(directory):
     """The :class:`Campaign` recorded in ``directory``."""
-    path = Path(directory) / MANIFEST
-    try:
-        campaign = Campaign.from_json(json.loads(path.read_text()))
-    except OSError as e:
-        raise CampaignError(f"--campaign {directory}: cannot read {path}: {e.strerror}") from None
-    except (ValueError, TypeError, KeyError):
-        raise CampaignError(f"--campaign {directory}: {path} is not a campaign manifest") from None
-    return campaign
+    return read_manifest(directory, f"--campaign {directory}")
 
 
 def replay_sample(config, directory, index):

@@ -20,7 +20,7 @@ from codegen.errors import LqigdgError
 from .flight import CoreImage, Task, error_row, fly
 from .uncertainty import Factor, apply_to_spec, draw
 
-__all__ = ["Campaign", "CampaignError", "read_results", "run_campaign"]
+__all__ = ["Campaign", "CampaignError", "check_out", "read_manifest", "read_results", "run_campaign"]
 
 MANIFEST = "campaign.json"
 RUNS = "runs"
@@ -78,8 +78,48 @@ class Campaign:
         return any(f.name.startswith("design.") for f in self.factors)
 
 
+def read_manifest(directory, context):
+    """The :class:`Campaign` recorded in ``directory``.
+
+    Raises :class:`CampaignError`, its line led by ``context``, if the manifest cannot be read or
+    is not one.
+    """
+    path = Path(directory) / MANIFEST
+    try:
+        return Campaign.from_json(json.loads(path.read_text()))
+    except OSError as e:
+        raise CampaignError(f"{context}: cannot read {path}: {e.strerror}") from None
+    except (ValueError, TypeError, KeyError) as e:
+        raise CampaignError(f"{context}: {path} is not a campaign manifest ({e})") from None
+
+
+def check_out(campaign, out):
+    """Refuse ``out`` before anything starts (no file is written).
+
+    ``out`` must be a directory that can be written, or be creatable; if it holds a manifest, it
+    must be this campaign's. Raises :class:`CampaignError`.
+    """
+    p = Path(out)
+    probe = p
+    while not probe.exists():
+        probe = probe.parent
+    if p.exists() and not p.is_dir():
+        raise CampaignError(f"campaign: --out {out} is a file, not a directory")
+    if not os.access(probe, os.W_OK):
+        raise CampaignError(f"campaign: cannot write to {out}: permission denied")
+    if (p / MANIFEST).exists():
+        try:
+            old = read_manifest(p, "campaign")
+        except CampaignError as e:
+            raise CampaignError(f"{e}; choose another --out") from None
+        if not old.same_question(campaign):
+            what = f"{old.scenario}, seed {old.seed}, {len(old.factors)} factors, spec {old.config_sha256[:12]}"
+            raise CampaignError(f"campaign: {out} holds another campaign ({what}); choose another --out")
+
+
 def prepare(campaign, out):
     """Check ``out`` and write the manifest; returns the keys of the runs already finished there."""
+    check_out(campaign, out)
     out = Path(out)
     runs = out / RUNS
     try:
@@ -89,18 +129,7 @@ def prepare(campaign, out):
         probe.unlink()
     except OSError as e:
         raise CampaignError(f"campaign: cannot write to {out}: {e.strerror}") from None
-    manifest = out / MANIFEST
-    if manifest.exists():
-        try:
-            old = Campaign.from_json(json.loads(manifest.read_text()))
-        except (ValueError, TypeError, KeyError) as e:
-            raise CampaignError(
-                f"campaign: {manifest} is not a campaign manifest ({e}); choose another --out"
-            ) from None
-        if not old.same_question(campaign):
-            what = f"{old.scenario}, seed {old.seed}, {len(old.factors)} factors, spec {old.config_sha256[:12]}"
-            raise CampaignError(f"campaign: {out} holds another campaign ({what}); choose another --out")
-    write_atomic(manifest, lambda tmp: tmp.write_text(json.dumps(campaign.to_json(), indent=1) + "\n"))
+    write_atomic(out / MANIFEST, lambda tmp: tmp.write_text(json.dumps(campaign.to_json(), indent=1) + "\n"))
     return {p.stem for p in runs.glob("*.parquet")}
 
 
