@@ -234,3 +234,62 @@ def test_the_division_is_its_definition_over_fifty_million_operands(ckernel, tmp
     run = subprocess.run([str(exe), "88172645463325252", "50000000"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout
     assert run.stdout.split()[0] == "50000000"
+
+
+PROOFS = r"""
+#include <stdio.h>
+#include "lqg_fixmath.h"
+/* Each proof of the plan, at the operand's extremes (|a c| grows with |a|, and the rounding shift
+ * is monotone, so the extremes are the worst case): lqg_mul_c must equal the saturating lqg_mul
+ * and stay within the proof's worst magnitude. */
+static const struct { int64_t c; int n; int bits; double worst; } proof[] = {
+@PROOFS@
+};
+int main(void)
+{
+    size_t i;
+    int bad = 0;
+    for (i = 0; i < sizeof(proof) / sizeof(proof[0]); ++i) {
+        int64_t lim = (int64_t)1 << proof[i].bits;
+        int64_t as[2] = { -lim, lim - 1 };
+        int j, s;
+        for (j = 0; j < 2; ++j) {
+            for (s = -1; s <= 1; s += 2) {
+                int32_t a = (int32_t)as[j], c = (int32_t)(s * proof[i].c);
+                int32_t u = lqg_mul_c(a, c, proof[i].n), v = lqg_mul(a, c, proof[i].n);
+                if (u != v || (double)(u < 0 ? -(int64_t)u : (int64_t)u) > proof[i].worst) {
+                    printf("proof %zu: a=%ld c=%ld n=%d: %ld, saturating %ld\n", i, (long)a, (long)c, proof[i].n,
+                           (long)u, (long)v);
+                    bad = 1;
+                }
+            }
+        }
+    }
+    return bad;
+}
+"""
+
+
+@pytest.mark.parametrize("kind, heading", [("ekf", "magnetometer"), ("ekf", "yaw_encoder"),
+                                           ("steady_state", "magnetometer")])  # fmt: skip
+def test_the_saturations_the_plan_drops_cannot_trigger(built, tmp_path, kind, heading):
+    """Every product the plan proves unsaturated: the C without saturation equals the saturating C
+    at the worst operands; the generated core skips the saturation at exactly those shifts."""
+    import re
+
+    _, plan, _, d = built(kind, heading)
+    proofs = plan.unsaturated
+    assert len(proofs) >= 10  # the process model, the Jacobian, the conversions, the mixer
+    rows = ",\n".join(f"    {{ {p['constant']}, {p['shift']}, {p['operand_bits']}, {p['worst']!r} }}"
+                      for p in proofs.values())  # fmt: skip
+    (tmp_path / "proofs.c").write_text(PROOFS.replace("@PROOFS@", rows))
+    exe = tmp_path / "proofs"
+    subprocess.run(["gcc", *CORE_WARNINGS, "-O2", f"-I{d / 'core'}", str(tmp_path / "proofs.c"), "-o", str(exe)],
+                   check=True)  # fmt: skip
+    r = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout
+    code = "".join(f.read_text() for f in (d / "core").glob("*.c"))
+    unsat = set(re.findall(r"lqg_mul_c\([^;]*?LQG_SH_(\w+)\)", code))
+    sat = set(re.findall(r"lqg_mul\([^;()]*(?:\([^;()]*\)[^;()]*)*, LQG_SH_(\w+)\)", code))
+    assert unsat and unsat <= set(proofs), unsat - set(proofs)
+    assert not sat & set(proofs), sat & set(proofs)  # a proven product still saturated

@@ -22,7 +22,7 @@ from hil.build.toolchain import CORE_WARNINGS
 from conftest import VARIANTS
 
 COUNTER = Path(__file__).parent / "c" / "count_calls.c"
-KIND = {"prod": "mul", "mul": "mul", "div": "div", "sincos": "sincos", "atan2": "atan2",
+KIND = {"prod": "mul", "mul": "mul", "mul_c": "mul", "div": "div", "sincos": "sincos", "atan2": "atan2",
         "isqrt64": "sqrt", "sqrt_prod": "sqrt", "sqrt_unit": "sqrt", "hypot": "sqrt"}  # fmt: skip
 KERNELS = {*KIND, "sat", "rshift", "sh", "horner", "to_cmd"}
 

@@ -90,6 +90,8 @@ class FixedPlan:
     jacobian_nz: list = field(default_factory=list)
     #: per scalar measurement in update order, the states its Jacobian row touches
     h_nz: list = field(default_factory=list)
+    #: shift name -> the proof that its product by a constant never saturates (see :meth:`shift`)
+    unsaturated: dict = field(default_factory=dict)
 
     # -- building ---------------------------------------------------------------------
     def const(self, name, value, frac=None):
@@ -128,10 +130,24 @@ class FixedPlan:
         self.f[name] = frac_for(bound, margin)
         return self.f[name]
 
-    def shift(self, name, value):
+    def shift(self, name, value, by=None, operand_bits=31):
+        """Declare a shift; ``by``: the constant (:class:`Const`, or the table of them) it scales.
+
+        For a product ``round(a c 2^-n)`` of an operand ``|a| <= 2^operand_bits`` (31: any int32;
+        15: an int16 sensor count) by a constant ``c``, the result's magnitude is at most
+        ``2^operand_bits |c| 2^-n + 1/2``. When that is below ``2^31 - 1`` the product cannot
+        saturate, whatever the operand: the proof is recorded in :attr:`unsaturated` and the
+        generated C skips the saturation there (``<p>_mul_c``).
+        """
         if not -62 <= value <= 62:
             raise QuantizationError(f"shift {name} = {value} is out of range")
         self.sh[name] = int(value)
+        if by is not None and value >= 0:
+            c = max(abs(k.value) for k in (by if isinstance(by, list) else [by]))
+            worst = 2.0**operand_bits * c / 2.0**value + 0.5
+            if worst <= 2**31 - 1:
+                self.unsaturated[name] = {"constant": c, "shift": int(value), "operand_bits": operand_bits,
+                                          "worst": worst, "capacity": 2**31 - 1}  # fmt: skip
         return value
 
     def rng(self, name):
@@ -161,4 +177,5 @@ class FixedPlan:
             "groups": [dict(g) for g in self.groups],
             "jacobian_nz": [list(r) for r in self.jacobian_nz],
             "h_nz": [list(r) for r in self.h_nz],
+            "unsaturated": {k: dict(v) for k, v in self.unsaturated.items()},
         }

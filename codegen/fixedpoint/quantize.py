@@ -125,18 +125,18 @@ def _process_model(plan, design):
     plan.shift("RR", 2 * fx - plan.f["RR"])
     plan.shift("RW", fx + fw - plan.f["RW"])
     for name, fin in (("ALPHA1", "RR"), ("BETA1", "RR"), ("GAMMA1", "RR"), ("ALPHA2", "RW"), ("BETA2", "RW")):
-        plan.shift(f"{name}_XD", c[name].frac + plan.f[fin] - fxd)
+        plan.shift(f"{name}_XD", c[name].frac + plan.f[fin] - fxd, by=c[name])
     for ax in "XYZ":
-        plan.shift(f"KAPPA_{ax}_XD", c[f"KAPPA_{ax}"].frac + plan.f["U"] - fxd)
+        plan.shift(f"KAPPA_{ax}_XD", c[f"KAPPA_{ax}"].frac + plan.f["U"] - fxd, by=c[f"KAPPA_{ax}"])
     plan.shift("X_XD", fx + TRIG_FRAC - fxd)  # rate * trig -> XD
     plan.shift("X_TO_XD", fx - fxd)
-    plan.shift("TS_X", c["TS"].frac + fxd - fx)
+    plan.shift("TS_X", c["TS"].frac + fxd - fx, by=c["TS"])
     plan.shift("X_TO_A", fx - ANGLE_FRAC)  # <= 0: left shift
     plan.shift("A_TO_X", ANGLE_FRAC - fx)
     plan.shift("REF_TO_X", REF_FRAC - fx)
     plan.shift("SEC_DIV", fsec)  # sec = 2^30 << SEC_DIV / cos
     for name, fin in (("ALPHA1", fx), ("BETA1", fx), ("GAMMA1", fx), ("ALPHA2", fw), ("BETA2", fw)):
-        plan.shift(f"{name}_J", c[name].frac + fin - fj)
+        plan.shift(f"{name}_J", c[name].frac + fin - fj, by=c[name])
     plan.shift("T_SEC_J", TRIG_FRAC + fsec - fj)
     plan.shift("XD_SEC_J", fxd + fsec - fj)
     plan.shift("T_J", TRIG_FRAC - fj)
@@ -165,7 +165,7 @@ def _covariance_scaling(plan, ekf, rg):
     while 6 * e_max * 2.0**fe * (2 * P_MAX) * 2.0**fp >= 2.0**62:
         fe -= 1
     plan.f["E"] = fe
-    plan.shift("CE_E", plan.f["CE"] + fj - fe)
+    plan.shift("CE_E", plan.f["CE"] + fj - fe, by=plan.arrays["CE"])
     plan.mac_bound("E·P accumulator", 6, fe, e_max, fp, 2 * P_MAX, "covariance predict, M = P + E P")
     plan.array("Q_DIAG", ekf.q_diag / S**2, fp)
     plan.array("S", S, const_frac(S.max()))
@@ -252,7 +252,7 @@ def _measurement_groups(plan, spec, ekf, S, rg):
         plan.shift(f"GATE_L_{n}", 2 * fm - lo)
         plan.shift(f"GATE_R_{n}", plan.c["GATE2"].frac + gr["fs"] - lo)
     plan.groups = groups
-    plan.shift("SD_X", plan.arrays["S"][0].frac + fd - fx)
+    plan.shift("SD_X", plan.arrays["S"][0].frac + fd - fx, by=plan.arrays["S"])
     return groups
 
 
@@ -266,7 +266,7 @@ def _sensor_boundary(plan, spec, ekf, S, groups):
         if n in ("GYRO", "ENC"):  # predicted from the state directly
             plan.shift(f"X_M_{n}", fx - gr["fm"])
         if n in ("ACC", "MAG"):  # predicted and differentiated as unit vectors (Q1.30), scaled by s_angle
-            plan.shift(f"SA_H_{n}", plan.arrays["S"][0].frac + TRIG_FRAC - gr["fh"])
+            plan.shift(f"SA_H_{n}", plan.arrays["S"][0].frac + TRIG_FRAC - gr["fh"], by=plan.arrays["S"][3])
             plan.shift(f"T_M_{n}", TRIG_FRAC - gr["fm"])
     # h̃ constants for the gyro rows
     plan.const("S_RATE_H", S[0], groups[0]["fh"])
@@ -277,15 +277,15 @@ def _sensor_boundary(plan, spec, ekf, S, groups):
     # boundary conversions: raw counts -> measurement formats
     c = plan.c
     plan.const("GYRO_LSB", s.gyro.resolution)
-    plan.shift("GYRO_LSB", c["GYRO_LSB"].frac - groups[0]["fm"])
+    plan.shift("GYRO_LSB", c["GYRO_LSB"].frac - groups[0]["fm"], by=c["GYRO_LSB"], operand_bits=15)  # int16 counts
     plan.const("ACC_LSB", s.accel.resolution / g)
-    plan.shift("ACC_LSB", c["ACC_LSB"].frac - groups[1]["fm"])
+    plan.shift("ACC_LSB", c["ACC_LSB"].frac - groups[1]["fm"], by=c["ACC_LSB"], operand_bits=15)
     if ekf.heading == "magnetometer":
         plan.const("MAG_LSB", s.mag.resolution / fnorm)
-        plan.shift("MAG_LSB", c["MAG_LSB"].frac - groups[2]["fm"])
+        plan.shift("MAG_LSB", c["MAG_LSB"].frac - groups[2]["fm"], by=c["MAG_LSB"], operand_bits=15)
     else:
         plan.const("ENC_LSB", s.yaw_encoder.resolution)
-        plan.shift("ENC_LSB", c["ENC_LSB"].frac - groups[2]["fm"])
+        plan.shift("ENC_LSB", c["ENC_LSB"].frac - groups[2]["fm"], by=c["ENC_LSB"])
         plan.const("PI_ENC", math.pi, groups[2]["fm"])
         plan.shift("ENC_X", groups[2]["fm"] - fx)
     plan.bound("raw sensor × LSB", 2.0**15 * 2.0**31, 63, "boundary conversion product")
@@ -338,7 +338,7 @@ def _controller(plan, design, mg, controller="game"):
     plan.signal("I", max(i_max), mg)
     fi = plan.f["I"]
     plan.const("TS_I", design.spec.control.Ts)
-    plan.shift("TS_I", plan.c["TS_I"].frac + fx - fi)
+    plan.shift("TS_I", plan.c["TS_I"].frac + fx - fi, by=plan.c["TS_I"])
     gains, signs, lshift = [], [], []
     for i, ch in enumerate(("roll", "pitch", "yaw")):
         K = _gain(design.channels[ch], controller)[0]
@@ -378,15 +378,15 @@ def _mixer(plan, m, mg):
     plan.const("C_RP_INV", 2 * bd * wmax2)
     plan.const("C_Y_INV", 4 * m.d * wmax2)
     fu = plan.f["U"]
-    plan.shift("C_RP", plan.c["C_RP"].frac + fu - 30)
-    plan.shift("C_Y", plan.c["C_Y"].frac + fu - 30)
-    plan.shift("C_RP_INV", plan.c["C_RP_INV"].frac + 30 - fu)
-    plan.shift("C_Y_INV", plan.c["C_Y_INV"].frac + 30 - fu)
+    plan.shift("C_RP", plan.c["C_RP"].frac + fu - 30, by=plan.c["C_RP"])
+    plan.shift("C_Y", plan.c["C_Y"].frac + fu - 30, by=plan.c["C_Y"])
+    plan.shift("C_RP_INV", plan.c["C_RP_INV"].frac + 30 - fu, by=plan.c["C_RP_INV"])
+    plan.shift("C_Y_INV", plan.c["C_Y_INV"].frac + 30 - fu, by=plan.c["C_Y_INV"])
     w_lo = m.omega_min / m.omega_max
     plan.const("W_LO", w_lo, 30)
     plan.const("CMD_SCALE", 65535.0 / (1 - w_lo))
     plan.shift("CMD_SCALE", plan.c["CMD_SCALE"].frac + 30)
     plan.const("OMEGA_MAX", m.omega_max)
-    plan.shift("OMEGA_MAX", plan.c["OMEGA_MAX"].frac + 30 - plan.f["W"])
+    plan.shift("OMEGA_MAX", plan.c["OMEGA_MAX"].frac + 30 - plan.f["W"], by=plan.c["OMEGA_MAX"])
     plan.arrays["ROLL_SIGN"] = [Const(int(v), 0, float(v)) for v in ROLL_SIGN]
     plan.arrays["YAW_SIGN"] = [Const(int(v), 0, float(v)) for v in YAW_SIGN]

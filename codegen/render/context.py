@@ -121,6 +121,8 @@ def build_context(plan, design, ekf, numeric):
         "F": {n: f"{p.upper()}_F_{n}" for n in plan.f},
         "C": {n: f"{p.upper()}_C_{n}" for n in plan.c},
         "SH": {n: f"{p.upper()}_SH_{n}" for n in plan.sh},
+        # the product kernel of each shift: unsaturated where the plan proves it cannot saturate
+        "MUL": {n: f"{p}_mul_c" if numeric == "fixed" and n in plan.unsaturated else f"{p}_mul" for n in plan.sh},
         "ekf_arrays": _ekf_tables(plan, numeric),
         "zero": "0.0f" if numeric == "float" else "0",
         "k_rows": k_rows,

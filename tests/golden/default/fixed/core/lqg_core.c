@@ -15,8 +15,8 @@ static void convert(const lqg_input_t *in, lqg_q_t z[LQG_N_MEAS])
 {
     int i;
     for (i = 0; i < 3; ++i) {
-        z[i] = lqg_mul((lqg_q_t)in->gyro[i], LQG_C_GYRO_LSB, LQG_SH_GYRO_LSB);
-        z[3 + i] = lqg_mul((lqg_q_t)in->accel[i], LQG_C_ACC_LSB, LQG_SH_ACC_LSB);
+        z[i] = lqg_mul_c((lqg_q_t)in->gyro[i], LQG_C_GYRO_LSB, LQG_SH_GYRO_LSB);
+        z[3 + i] = lqg_mul_c((lqg_q_t)in->accel[i], LQG_C_ACC_LSB, LQG_SH_ACC_LSB);
         z[6 + i] = lqg_mul((lqg_q_t)in->mag[i], LQG_C_MAG_LSB, LQG_SH_MAG_LSB);
     }
 }

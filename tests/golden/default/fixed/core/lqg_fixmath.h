@@ -67,6 +67,15 @@ static inline int32_t lqg_mul(int32_t a, int32_t b, int n)
     return lqg_sat(lqg_sh((int64_t)a * (int64_t)b, n));
 }
 
+/*
+ * sh(a*c, n) for a constant c the plan proves can never saturate here: for every operand of the
+ * site's type, |a c 2^-n| + 1/2 < 2^31 (the plan's "unsaturated" proofs). 1 multiply, 1 shift.
+ */
+static inline int32_t lqg_mul_c(int32_t a, int32_t c, int n)
+{
+    return (int32_t)lqg_sh((int64_t)a * (int64_t)c, n);
+}
+
 /* floor(sqrt(x)), bit by bit: at most 32 iterations. */
 static inline uint32_t lqg_isqrt64(uint64_t x)
 {

@@ -79,9 +79,9 @@ void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
     lqg_q_t up = LQG_C_ONE_Q30;
     lqg_q_t down = LQG_C_ONE_Q30;
     int i;
-    raw[0] = lqg_mul(u[0], LQG_C_C_RP, LQG_SH_C_RP);
-    raw[1] = lqg_mul(u[1], LQG_C_C_RP, LQG_SH_C_RP);
-    raw[2] = lqg_mul(u[2], LQG_C_C_Y, LQG_SH_C_Y);
+    raw[0] = lqg_mul_c(u[0], LQG_C_C_RP, LQG_SH_C_RP);
+    raw[1] = lqg_mul_c(u[1], LQG_C_C_RP, LQG_SH_C_RP);
+    raw[2] = lqg_mul_c(u[2], LQG_C_C_Y, LQG_SH_C_Y);
     hr = lqg_clamp(raw[0], -LQG_C_HEAD, LQG_C_HEAD);
     hp = lqg_clamp(raw[1], -LQG_C_HEAD, LQG_C_HEAD);
     yw = raw[2];
@@ -124,7 +124,7 @@ void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
     out->u_ach[0] = lqg_mul(hr, LQG_C_C_RP_INV, LQG_SH_C_RP_INV);
     out->u_ach[1] = lqg_mul(hp, LQG_C_C_RP_INV, LQG_SH_C_RP_INV);
     out->u_ach[2] = lqg_mul(yw, LQG_C_C_Y_INV, LQG_SH_C_Y_INV);
-    out->omega_r = lqg_mul(-om[0] + om[1] - om[2] + om[3], LQG_C_OMEGA_MAX, LQG_SH_OMEGA_MAX);
+    out->omega_r = lqg_mul_c(-om[0] + om[1] - om[2] + om[3], LQG_C_OMEGA_MAX, LQG_SH_OMEGA_MAX);
     out->sat[0] = sign_of_difference(raw[0], hr);
     out->sat[1] = sign_of_difference(raw[1], hp);
     out->sat[2] = sign_of_difference(raw[2], yw);
@@ -138,7 +138,7 @@ void lqg_ctrl_integrate(lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3
     static const lqg_q_t i_max[3] = { LQG_C_I_MAX_0, LQG_C_I_MAX_1, LQG_C_I_MAX_2 };
     int i;
     for (i = 0; i < 3; ++i) {
-        lqg_q_t inc = lqg_mul(e[i], LQG_C_TS_I, LQG_SH_TS_I);
+        lqg_q_t inc = lqg_mul_c(e[i], LQG_C_TS_I, LQG_SH_TS_I);
         lqg_q_t push = -ki_sign[i] * inc;
         int8_t sat = sign_of_difference(u_raw[i], u[i]);
         if (sat == 0) {

@@ -166,14 +166,14 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     pq = lqg_mul(p, q, LQG_SH_RR);
     qw = lqg_mul(q, omega_r, LQG_SH_RW);
     pw = lqg_mul(p, omega_r, LQG_SH_RW);
-    xd[0] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_ALPHA1, qr, LQG_SH_ALPHA1_XD)
-                  + lqg_mul(LQG_C_ALPHA2, qw, LQG_SH_ALPHA2_XD)
-                  + lqg_mul(LQG_C_KAPPA_X, u[0], LQG_SH_KAPPA_X_XD));
-    xd[1] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_BETA1, pr, LQG_SH_BETA1_XD)
-                  - lqg_mul(LQG_C_BETA2, pw, LQG_SH_BETA2_XD)
-                  + lqg_mul(LQG_C_KAPPA_Y, u[1], LQG_SH_KAPPA_Y_XD));
-    xd[2] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_GAMMA1, pq, LQG_SH_GAMMA1_XD)
-                  + lqg_mul(LQG_C_KAPPA_Z, u[2], LQG_SH_KAPPA_Z_XD));
+    xd[0] = lqg_sat((lqg_acc_t)lqg_mul_c(LQG_C_ALPHA1, qr, LQG_SH_ALPHA1_XD)
+                  + lqg_mul_c(LQG_C_ALPHA2, qw, LQG_SH_ALPHA2_XD)
+                  + lqg_mul_c(LQG_C_KAPPA_X, u[0], LQG_SH_KAPPA_X_XD));
+    xd[1] = lqg_sat((lqg_acc_t)lqg_mul_c(LQG_C_BETA1, pr, LQG_SH_BETA1_XD)
+                  - lqg_mul_c(LQG_C_BETA2, pw, LQG_SH_BETA2_XD)
+                  + lqg_mul_c(LQG_C_KAPPA_Y, u[1], LQG_SH_KAPPA_Y_XD));
+    xd[2] = lqg_sat((lqg_acc_t)lqg_mul_c(LQG_C_GAMMA1, pq, LQG_SH_GAMMA1_XD)
+                  + lqg_mul_c(LQG_C_KAPPA_Z, u[2], LQG_SH_KAPPA_Z_XD));
     w = lqg_sat((lqg_acc_t)lqg_mul(q, t.sphi, LQG_SH_X_XD) + lqg_mul(r, t.cphi, LQG_SH_X_XD));
     dw = lqg_sat((lqg_acc_t)lqg_mul(q, t.cphi, LQG_SH_X_XD) - lqg_mul(r, t.sphi, LQG_SH_X_XD));
     xd[3] = lqg_sat(lqg_sh(p, LQG_SH_X_TO_XD) + lqg_mul(w, t.tan, LQG_SH_SEC_SEC));
@@ -182,12 +182,12 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     /* Jacobian of the 6 dynamic states, Q8.23 */
     sec2 = lqg_mul(t.sec, t.sec, LQG_SH_SEC_SEC);
     (void)memset(J, 0, sizeof(J));
-    J[1] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_ALPHA1, r, LQG_SH_ALPHA1_J) + lqg_mul(LQG_C_ALPHA2, omega_r, LQG_SH_ALPHA2_J));
-    J[2] = lqg_mul(LQG_C_ALPHA1, q, LQG_SH_ALPHA1_J);
-    J[6] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_BETA1, r, LQG_SH_BETA1_J) - lqg_mul(LQG_C_BETA2, omega_r, LQG_SH_BETA2_J));
-    J[8] = lqg_mul(LQG_C_BETA1, p, LQG_SH_BETA1_J);
-    J[12] = lqg_mul(LQG_C_GAMMA1, q, LQG_SH_GAMMA1_J);
-    J[13] = lqg_mul(LQG_C_GAMMA1, p, LQG_SH_GAMMA1_J);
+    J[1] = lqg_sat((lqg_acc_t)lqg_mul_c(LQG_C_ALPHA1, r, LQG_SH_ALPHA1_J) + lqg_mul_c(LQG_C_ALPHA2, omega_r, LQG_SH_ALPHA2_J));
+    J[2] = lqg_mul_c(LQG_C_ALPHA1, q, LQG_SH_ALPHA1_J);
+    J[6] = lqg_sat((lqg_acc_t)lqg_mul_c(LQG_C_BETA1, r, LQG_SH_BETA1_J) - lqg_mul_c(LQG_C_BETA2, omega_r, LQG_SH_BETA2_J));
+    J[8] = lqg_mul_c(LQG_C_BETA1, p, LQG_SH_BETA1_J);
+    J[12] = lqg_mul_c(LQG_C_GAMMA1, q, LQG_SH_GAMMA1_J);
+    J[13] = lqg_mul_c(LQG_C_GAMMA1, p, LQG_SH_GAMMA1_J);
     J[18] = lqg_sat(lqg_sh(LQG_ONE_T, LQG_SH_T_J));
     J[19] = lqg_mul(t.sphi, t.tan, LQG_SH_T_SEC_J);
     J[20] = lqg_mul(t.cphi, t.tan, LQG_SH_T_SEC_J);
@@ -202,30 +202,30 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     wsth = lqg_mul(w, t.sth, LQG_SH_XD_T_XD);
     J[34] = lqg_mul(wsth, sec2, LQG_SH_XD_SEC_J);
     for (i = 0; i < 6; ++i) {
-        x[i] = lqg_sat((lqg_acc_t)x[i] + lqg_mul(xd[i], LQG_C_TS, LQG_SH_TS_X));
+        x[i] = lqg_sat((lqg_acc_t)x[i] + lqg_mul_c(xd[i], LQG_C_TS, LQG_SH_TS_X));
     }
     for (i = 3; i < 6; ++i) {
         x[i] = wrap_pi(x[i]);
     }
     /* E = Ts S^-1 J S (Q6.25) at its non-zeros; P <- (I + E) P (I + E)' + Q, 64-bit sums */
-    E[1] = lqg_mul(J[1], ce[1], LQG_SH_CE_E);
-    E[2] = lqg_mul(J[2], ce[2], LQG_SH_CE_E);
-    E[6] = lqg_mul(J[6], ce[6], LQG_SH_CE_E);
-    E[8] = lqg_mul(J[8], ce[8], LQG_SH_CE_E);
-    E[12] = lqg_mul(J[12], ce[12], LQG_SH_CE_E);
-    E[13] = lqg_mul(J[13], ce[13], LQG_SH_CE_E);
-    E[18] = lqg_mul(J[18], ce[18], LQG_SH_CE_E);
-    E[19] = lqg_mul(J[19], ce[19], LQG_SH_CE_E);
-    E[20] = lqg_mul(J[20], ce[20], LQG_SH_CE_E);
-    E[21] = lqg_mul(J[21], ce[21], LQG_SH_CE_E);
-    E[22] = lqg_mul(J[22], ce[22], LQG_SH_CE_E);
-    E[25] = lqg_mul(J[25], ce[25], LQG_SH_CE_E);
-    E[26] = lqg_mul(J[26], ce[26], LQG_SH_CE_E);
-    E[27] = lqg_mul(J[27], ce[27], LQG_SH_CE_E);
-    E[31] = lqg_mul(J[31], ce[31], LQG_SH_CE_E);
-    E[32] = lqg_mul(J[32], ce[32], LQG_SH_CE_E);
-    E[33] = lqg_mul(J[33], ce[33], LQG_SH_CE_E);
-    E[34] = lqg_mul(J[34], ce[34], LQG_SH_CE_E);
+    E[1] = lqg_mul_c(J[1], ce[1], LQG_SH_CE_E);
+    E[2] = lqg_mul_c(J[2], ce[2], LQG_SH_CE_E);
+    E[6] = lqg_mul_c(J[6], ce[6], LQG_SH_CE_E);
+    E[8] = lqg_mul_c(J[8], ce[8], LQG_SH_CE_E);
+    E[12] = lqg_mul_c(J[12], ce[12], LQG_SH_CE_E);
+    E[13] = lqg_mul_c(J[13], ce[13], LQG_SH_CE_E);
+    E[18] = lqg_mul_c(J[18], ce[18], LQG_SH_CE_E);
+    E[19] = lqg_mul_c(J[19], ce[19], LQG_SH_CE_E);
+    E[20] = lqg_mul_c(J[20], ce[20], LQG_SH_CE_E);
+    E[21] = lqg_mul_c(J[21], ce[21], LQG_SH_CE_E);
+    E[22] = lqg_mul_c(J[22], ce[22], LQG_SH_CE_E);
+    E[25] = lqg_mul_c(J[25], ce[25], LQG_SH_CE_E);
+    E[26] = lqg_mul_c(J[26], ce[26], LQG_SH_CE_E);
+    E[27] = lqg_mul_c(J[27], ce[27], LQG_SH_CE_E);
+    E[31] = lqg_mul_c(J[31], ce[31], LQG_SH_CE_E);
+    E[32] = lqg_mul_c(J[32], ce[32], LQG_SH_CE_E);
+    E[33] = lqg_mul_c(J[33], ce[33], LQG_SH_CE_E);
+    E[34] = lqg_mul_c(J[34], ce[34], LQG_SH_CE_E);
     for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
         acc = lqg_prod(E[1], P[sym[9 + k]])
             + lqg_prod(E[2], P[sym[18 + k]]);
@@ -541,7 +541,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     jac[2][2] = 0;
     for (i = 0; i < 3; ++i) {
         for (k = 0; k < 3; ++k) {
-            H[3 + i][3 + k] = lqg_mul(jac[i][k], s_tab[3], LQG_SH_SA_H_ACC);
+            H[3 + i][3 + k] = lqg_mul_c(jac[i][k], s_tab[3], LQG_SH_SA_H_ACC);
         }
         nu[3 + i] = lqg_sat((lqg_acc_t)z[3 + i] - lqg_sh(pred[i], LQG_SH_T_M_ACC));
     }
@@ -592,9 +592,9 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         dpsi[1] = lqg_sat((lqg_acc_t)lqg_mul(t.cphi, bp1, 30) + lqg_mul(t.sphi, bp2, 30));
         dpsi[2] = lqg_sat((lqg_acc_t)lqg_mul(t.cphi, bp2, 30) - lqg_mul(t.sphi, bp1, 30));
         for (i = 0; i < 3; ++i) {
-            H[6 + i][3] = lqg_mul(dphi[i], s_tab[3], LQG_SH_SA_H_MAG);
-            H[6 + i][4] = lqg_mul(dth[i], s_tab[3], LQG_SH_SA_H_MAG);
-            H[6 + i][5] = lqg_mul(dpsi[i], s_tab[3], LQG_SH_SA_H_MAG);
+            H[6 + i][3] = lqg_mul_c(dphi[i], s_tab[3], LQG_SH_SA_H_MAG);
+            H[6 + i][4] = lqg_mul_c(dth[i], s_tab[3], LQG_SH_SA_H_MAG);
+            H[6 + i][5] = lqg_mul_c(dpsi[i], s_tab[3], LQG_SH_SA_H_MAG);
             nu[6 + i] = lqg_sat((lqg_acc_t)z[6 + i] - lqg_sh(pred[i], LQG_SH_T_M_MAG));
         }
     }
@@ -609,7 +609,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     }
     condition(ekf);
     for (i = 0; i < 9; ++i) {
-        x[i] = lqg_sat((lqg_acc_t)x[i] + lqg_mul(s_tab[i], delta[i], LQG_SH_SD_X));
+        x[i] = lqg_sat((lqg_acc_t)x[i] + lqg_mul_c(s_tab[i], delta[i], LQG_SH_SD_X));
     }
     for (i = 3; i < 6; ++i) {
         x[i] = wrap_pi(x[i]);
