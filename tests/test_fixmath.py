@@ -236,6 +236,28 @@ def test_the_division_is_its_definition_over_fifty_million_operands(ckernel, tmp
     assert run.stdout.split()[0] == "50000000"
 
 
+def test_no_step_of_sincos_can_saturate(ckernel):
+    """The C's sincos forms its products and sums without saturation, on the strength of
+    ``kernels.sincos_bounds``. The bounds hold with room, and they bound what the reduction
+    actually leaves: at every quadrant edge in range (where |r| is largest), within ±64 LSB, the
+    C and the saturating Python model agree and r² stays under the bound."""
+    x2_max, partial = fm.sincos_bounds()
+    assert x2_max < 0.62 * 2**30 and partial < 0.7 * 2**31
+    worst = 0
+    s, c = ctypes.c_int32(), ctypes.c_int32()
+    for k in range(-20, 21):  # the odd multiples of π/4 in |a| < 8, and around them
+        centre = round((2 * k + 1) * math.pi / 4 * 2**28)
+        for a in range(centre - 64, centre + 65):
+            if not -(2**31) <= a < 2**31:
+                continue
+            n = fm.rshift(a * fm.TWO_OVER_PI_Q30, 58)
+            r = fm.rshift((a << 32) - n * fm.HALF_PI_Q60, 30)
+            worst = max(worst, fm.rshift(r * r, 30))
+            ckernel.s_sincos(ctypes.c_int32(a), ctypes.byref(s), ctypes.byref(c))
+            assert (s.value, c.value) == fm.sincos_q30(a), a
+    assert 0.61 * 2**30 < worst <= x2_max
+
+
 PROOFS = r"""
 #include <stdio.h>
 #include "lqg_fixmath.h"

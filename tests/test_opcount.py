@@ -104,7 +104,7 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         assert +model["scalar"] == densest  # the printed one: the row touching the most states
     scalar = +model.pop("scalar")
     assert c_ops == {k: +v for k, v in model.items()}, (c_ops, model)
-    assert c_ops["update"]["div"] == 1 + len(z) * (kind == "ekf")  # 1/cos θ, and one 1/s per scalar
+    assert c_ops["update"]["div"] == len(z) * (kind == "ekf")  # one 1/s per scalar (1/cos θ is the predict's)
     text = (d / "core" / f"{p}_ekf.c").read_text()
     assert f"Per call: {operations_text(c_ops['predict'])}." in text
     flat = re.sub(r"\s*\n \*\s*", " ", text)

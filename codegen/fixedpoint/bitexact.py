@@ -116,13 +116,15 @@ class FixedCore:
         return _sh(x, self.p.sh["X_TO_A"])
 
     # ---- EKF: process model ------------------------------------------------------------
-    def _trig(self):
+    def _trig(self, kinematics=False):
+        """sin and cos of roll and the clamped pitch; with ``kinematics``, 1/cos and tan too
+        (else 0: the measurement model does not need them, and the C leaves them out)."""
         x, C, sh = self.x, self.C, self.p.sh
         sphi, cphi = sincos_q30(self._to_angle(x[3]))
         th = _clamp(x[4], -C["TILT"], C["TILT"])
         sth, cth = sincos_q30(self._to_angle(th))
-        sec = div_round(1 << 30, cth, sh["SEC_DIV"])
-        tan = rmul(sth, sec, 30)
+        sec = div_round(1 << 30, cth, sh["SEC_DIV"]) if kinematics else 0
+        tan = rmul(sth, sec, 30) if kinematics else 0
         return sphi, cphi, sth, cth, sec, tan
 
     def _derivatives(self, trig):
@@ -184,7 +186,7 @@ class FixedCore:
     def predict(self):
         """Propagate state (Euler step) and scaled covariance ``P ← F P Fᵀ + Q``."""
         sh, C, A = self.p.sh, self.C, self.A
-        trig = self._trig()
+        trig = self._trig(kinematics=True)
         xd, w, dw = self._derivatives(trig)
         if self.p.ekf_kind == "ekf":
             J = self._jacobian(trig, w, dw)
@@ -384,7 +386,8 @@ class FixedCore:
             return
         for j in range(9):
             kk = A[f"KSS_{n}"][j * gr["n"] + col]
-            delta[j] = sat32(delta[j] + _mul(kk, nu, sh[f"KSM_{n}"]))
+            if kk != 0:  # a gain quantised to zero adds nothing: the C forms no product for it
+                delta[j] = sat32(delta[j] + _mul(kk, nu, sh[f"KSM_{n}"]))
 
     def align(self, z):
         """Attitude from one accelerometer (and magnetometer) sample; atan2 by CORDIC."""

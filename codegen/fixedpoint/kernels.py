@@ -105,6 +105,25 @@ def _horner(coef, x2):
     return p
 
 
+def sincos_bounds():
+    """``(x2_max, partial_max)``: the largest ``r²`` (Q1.30) the reduction can leave and the
+    largest magnitude any partial Horner sum can reach from it, by interval arithmetic.
+
+    The reduction leaves ``|r| <= π/4 + 2^-26``: the quadrant is rounded from ``a 2/π`` with
+    ``2/π`` in Q1.30, an error under ``8 · 2^-31`` for ``|a| < 8``, which moves ``r`` by less
+    than ``π/2`` times that. Both bounds are below ``2^31``, so no product or sum of
+    ``<p>_sincos`` can saturate, and the C forms them without saturation.
+    """
+    x2_max = math.ceil((math.pi / 4 + 2.0**-26) ** 2 * 2**30) + 1
+    worst = 0
+    for coef in (SIN_COEF, COS_COEF):
+        b = abs(coef[0])
+        for c in coef[1:]:
+            b = b * x2_max // 2**30 + 1 + abs(c)
+            worst = max(worst, b)
+    return x2_max, worst
+
+
 def sincos_q30(a):
     """``(sin a, cos a)`` in Q1.30 for ``a`` in Q3.28 rad (|a| < 8) (``<p>_sincos``)."""
     n = rshift(a * TWO_OVER_PI_Q30, 58)  # nearest quadrant

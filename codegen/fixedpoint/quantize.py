@@ -312,7 +312,7 @@ def _steady_gain(plan, ekf, S, groups, mg):
         fks = frac_for(np.abs(blk).max(), mg)
         plan.f[f"KS_{n}"] = fks
         plan.array(f"KSS_{n}", blk, fks)
-        plan.shift(f"KSM_{n}", fks + gr["fm"] - plan.f["D"])
+        plan.shift(f"KSM_{n}", fks + gr["fm"] - plan.f["D"], by=plan.arrays[f"KSS_{n}"])
         col += gr["n"]
     # constant innovation variances for the gate
     Sd = np.diag(ss.S) / unit**2

@@ -82,7 +82,8 @@ def build_context(plan, design, ekf, numeric):
         " ".join(f"{_literal(c, numeric)}, /* {_comment(c, numeric)} */" for c in k[3 * i : 3 * i + 3])
         for i in range(3)
     ]
-    groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"]} for g, first in plan.group_starts()]
+    groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"],
+               "gains": _steady_gains(plan, g, numeric)} for g, first in plan.group_starts()]  # fmt: skip
     fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
     return {
         "p": p,
@@ -160,8 +161,10 @@ def build_context(plan, design, ekf, numeric):
 def kernel_tables():
     """The fixed-point kernel's tables and constants (the same for every rig), as the template takes them."""
     return {
-        "sin_coef": ", ".join(f"INT32_C({v})" for v in kernels.SIN_COEF),
-        "cos_coef": ", ".join(f"INT32_C({v})" for v in kernels.COS_COEF),
+        "sin_coefs": list(kernels.SIN_COEF),
+        "cos_coefs": list(kernels.COS_COEF),
+        "sincos_x2_max": kernels.sincos_bounds()[0],
+        "sincos_partial_max": kernels.sincos_bounds()[1],
         "two_over_pi_q30": kernels.TWO_OVER_PI_Q30,
         "half_pi_q60": kernels.HALF_PI_Q60,
         "cordic_n": kernels.CORDIC_N,
@@ -170,6 +173,17 @@ def kernel_tables():
         "rsqrt_seed": ", ".join(f"UINT32_C({v})" for v in kernels.RSQRT_SEED),
         "rsqrt_seed_range": f"{kernels.RSQRT_SEED[0] / 2**30:.6f} to {kernels.RSQRT_SEED[-1] / 2**30:.6f}",
     }
+
+
+def _steady_gains(plan, group, numeric):
+    """Per scalar of a steady-state group, ``[(state j, index in KSS_<group>)]`` of its gains that
+    are not zero in the build's numbers (the quantised table holds exact zeros): no product is
+    formed for the others."""
+    if plan.ekf_kind != "steady_state":
+        return []
+    table, n = plan.arrays[f"KSS_{group['name']}"], group["n"]
+    nonzero = (lambda c: c.value != 0) if numeric == "fixed" else (lambda c: c.real != 0.0)
+    return [[(j, j * n + i) for j in range(9) if nonzero(table[j * n + i])] for i in range(n)]
 
 
 def _offsets(rows):

@@ -222,36 +222,37 @@ static inline int32_t lqg_hypot(int32_t a, int32_t b)
     return lqg_sat((int64_t)lqg_isqrt64(s));
 }
 
-static inline int32_t lqg_horner(const int32_t *coef, int n, int32_t x2)
-{
-    int32_t acc = coef[0];
-    int i;
-    for (i = 1; i < n; ++i) {
-        acc = lqg_sat((int64_t)lqg_mul(acc, x2, 30) + coef[i]);
-    }
-    return acc;
-}
-
 /*
  * sin and cos of a in Q3.28 rad (|a| < 8); results Q1.30, |error| <= 4e-9.
- * Reduction by pi/2 in Q3.60, then degree-9/10 polynomials on |r| <= pi/4.
- * About 12 multiplies.
+ * Reduction by pi/2 in Q3.60, then degree-9/10 polynomials on |r| <= pi/4, by Horner, unrolled.
+ * No step can saturate, so none is saturated: |r| <= pi/4 + 2^-26, so r*r <= 662337966 (Q1.30),
+ * and every partial sum of either polynomial stays within 1422288196, below 2^31
+ * (codegen.fixedpoint.kernels.sincos_bounds, tested). 11 multiplies.
  */
 static inline void lqg_sincos(int32_t a, int32_t *s, int32_t *c)
 {
-    static const int32_t sin_coef[5] = { INT32_C(2959), INT32_C(-213044), INT32_C(8947849), INT32_C(-178956971), INT32_C(1073741824) };
-    static const int32_t cos_coef[6] = { INT32_C(-296), INT32_C(26631), INT32_C(-1491308), INT32_C(44739243), INT32_C(-536870912), INT32_C(1073741824) };
     int64_t n = lqg_rshift((int64_t)a * INT64_C(683565276), 58);
     int64_t r60 = ((int64_t)a * INT64_C(4294967296)) - (n * INT64_C(1811004864519280640));
-    int32_t r = lqg_sat(lqg_rshift(r60, 30));
-    int32_t x2 = lqg_mul(r, r, 30);
-    int32_t sv = lqg_mul(lqg_horner(sin_coef, 5, x2), r, 30);
-    int32_t cv = lqg_horner(cos_coef, 6, x2);
+    int32_t r = (int32_t)lqg_rshift(r60, 30);
+    int32_t x2 = (int32_t)lqg_rshift((int64_t)r * r, 30);
+    int32_t sp = INT32_C(2959);
+    int32_t cp = INT32_C(-296);
+    int32_t sv;
+    sp = (int32_t)lqg_rshift((int64_t)sp * x2, 30) + INT32_C(-213044);
+    sp = (int32_t)lqg_rshift((int64_t)sp * x2, 30) + INT32_C(8947849);
+    sp = (int32_t)lqg_rshift((int64_t)sp * x2, 30) + INT32_C(-178956971);
+    sp = (int32_t)lqg_rshift((int64_t)sp * x2, 30) + INT32_C(1073741824);
+    cp = (int32_t)lqg_rshift((int64_t)cp * x2, 30) + INT32_C(26631);
+    cp = (int32_t)lqg_rshift((int64_t)cp * x2, 30) + INT32_C(-1491308);
+    cp = (int32_t)lqg_rshift((int64_t)cp * x2, 30) + INT32_C(44739243);
+    cp = (int32_t)lqg_rshift((int64_t)cp * x2, 30) + INT32_C(-536870912);
+    cp = (int32_t)lqg_rshift((int64_t)cp * x2, 30) + INT32_C(1073741824);
+    sv = (int32_t)lqg_rshift((int64_t)sp * r, 30);
     switch ((int)(n & 3)) {
-    case 0: *s = sv; *c = cv; break;
-    case 1: *s = cv; *c = -sv; break;
-    case 2: *s = -sv; *c = -cv; break;
-    default: *s = -cv; *c = sv; break;
+    case 0: *s = sv; *c = cp; break;
+    case 1: *s = cp; *c = -sv; break;
+    case 2: *s = -sv; *c = -cp; break;
+    default: *s = -cp; *c = sv; break;
     }
 }
 

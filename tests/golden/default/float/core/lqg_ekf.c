@@ -28,6 +28,18 @@ static lqg_q_t wrap_pi(lqg_q_t a)
     return w;
 }
 
+/* The kernel's sin and cos, one copy for this file's five calls: inlined (it is unrolled), it
+ * would cost about 300 bytes of flash at each. */
+#if defined(__GNUC__)
+#define LQG_ONE_COPY __attribute__((noinline))
+#else
+#define LQG_ONE_COPY
+#endif
+static LQG_ONE_COPY void angle_sincos(lqg_q_t a, lqg_q_t *s, lqg_q_t *c)
+{
+    lqg_sincos(a, s, c);
+}
+
 typedef struct {
     lqg_q_t sphi; /* Q1.30 */
     lqg_q_t cphi;
@@ -37,12 +49,20 @@ typedef struct {
     lqg_q_t tan;
 } trig_t;
 
-/* sin/cos of roll and the clamped pitch; 1/cos and tan. 4 sincos-halves, 1 division. */
+/* sin/cos of roll and the clamped pitch (what the measurement model needs): 4 sincos-halves. */
 static void compute_trig(const lqg_q_t x[9], trig_t *t)
 {
     lqg_q_t th = lqg_clamp(x[4], -LQG_C_TILT, LQG_C_TILT);
-    lqg_sincos(lqg_sat(lqg_sh(x[3], LQG_SH_X_TO_A)), &t->sphi, &t->cphi);
-    lqg_sincos(lqg_sat(lqg_sh(th, LQG_SH_X_TO_A)), &t->sth, &t->cth);
+    angle_sincos(lqg_sat(lqg_sh(x[3], LQG_SH_X_TO_A)), &t->sphi, &t->cphi);
+    angle_sincos(lqg_sat(lqg_sh(th, LQG_SH_X_TO_A)), &t->sth, &t->cth);
+    t->sec = 0.0f;
+    t->tan = 0.0f;
+}
+
+/* and 1/cos and tan of the clamped pitch, which only the kinematics need: 1 division. */
+static void compute_trig_sec(const lqg_q_t x[9], trig_t *t)
+{
+    compute_trig(x, t);
     t->sec = lqg_div(LQG_ONE_T, t->cth, LQG_SH_SEC_DIV);
     t->tan = lqg_mul(t->sth, t->sec, 30);
 }
@@ -75,8 +95,8 @@ void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     lqg_q_t v1;
     lqg_q_t v2;
     lqg_q_t l0;
-    lqg_sincos(phi, &sphi, &cphi);
-    lqg_sincos(th, &sth, &cth);
+    angle_sincos(phi, &sphi, &cphi);
+    angle_sincos(th, &sth, &cth);
     v1 = lqg_sat((lqg_acc_t)lqg_mul(cphi, z[7], 30) - lqg_mul(sphi, z[8], 30));
     v2 = lqg_sat((lqg_acc_t)lqg_mul(sphi, z[7], 30) + lqg_mul(cphi, z[8], 30));
     l0 = lqg_sat((lqg_acc_t)lqg_mul(cth, z[6], 30) + lqg_mul(sth, v2, 30));
@@ -160,7 +180,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     int j;
     int k;
     lqg_acc_t acc;
-    compute_trig(x, &t);
+    compute_trig_sec(x, &t);
     qr = lqg_mul(q, r, LQG_SH_RR);
     pr = lqg_mul(p, r, LQG_SH_RR);
     pq = lqg_mul(p, q, LQG_SH_RR);
@@ -484,7 +504,7 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 /*
  * Measurement update with z = [gyro (rad/s, Q7.24), accel (g, Q4.27),
  * mag (Q5.26)]: predicted measurements and scaled Jacobian rows at the
- * prior, then the scalars in that order. Per call, every scalar accepted: 922 multiplies, 10 divisions, 3 sincos.
+ * prior, then the scalars in that order. Per call, every scalar accepted: 921 multiplies, 9 divisions, 3 sincos.
  */
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
@@ -565,7 +585,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t dphi[3];
         lqg_q_t dth[3];
         lqg_q_t dpsi[3];
-        lqg_sincos(lqg_sat(lqg_sh(x[5], LQG_SH_X_TO_A)), &spsi, &cpsi);
+        angle_sincos(lqg_sat(lqg_sh(x[5], LQG_SH_X_TO_A)), &spsi, &cpsi);
         a0 = lqg_sat((lqg_acc_t)lqg_mul(cpsi, mag_n[0], 30) + lqg_mul(spsi, mag_n[1], 30));
         a1 = lqg_sat((lqg_acc_t)lqg_mul(cpsi, mag_n[1], 30) - lqg_mul(spsi, mag_n[0], 30));
         a2 = mag_n[2];
