@@ -314,7 +314,7 @@ def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, f
     import threading
 
     from hil.sim import lockstep_kernel
-    from hil.sim.lockstep import _link_calls, fly_segment
+    from hil.sim.lockstep import fly_segment
     from hil.sim.plant import Plant
 
     ours, theirs = socket.socketpair()
@@ -335,9 +335,7 @@ def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, f
     n = 6
     logs = (np.zeros(n), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, 3)))
     rx, rx_len = np.zeros(65536, dtype=np.uint8), np.zeros(1, dtype=np.int64)
-    got, periods, seq = fly_segment(
-        _link_calls(), ours.fileno(), 2000, -1, rx, rx_len, plant, plant.draw_noise(n), logs
-    )
+    got, periods, seq = fly_segment(ours.fileno(), 2000, -1, rx, rx_len, plant, plant.draw_noise(n), logs)
     ours.close()
     thread.join(timeout=5)
     theirs.close()

@@ -27,7 +27,7 @@ from .inprocess import Trace
 from .plant import Plant
 from .shared_link import SharedLinkRelay, socket_reader
 
-__all__ = ["LockstepError", "MavlinkSitl"]
+__all__ = ["LockstepError", "MavlinkSitl", "fly_segment"]
 
 SIM_SYSID, SIM_COMPID = 200, mavlink2.MAV_COMP_ID_USER1  # the simulator's identity on its link
 ATTITUDE, DEBUG_VECT = mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_debug_vect_message
@@ -431,7 +431,6 @@ class MavlinkSitl:
         rx = np.zeros(65536, dtype=np.uint8)
         rx_len = np.array([len(self._controls.buf)], dtype=np.int64)
         rx[: rx_len[0]] = np.frombuffer(bytes(self._controls.buf), dtype=np.uint8)
-        calls = _link_calls()
         fd, timeout_ms = self.sim.fileno(), max(1, round(1000 * self.timeout))
         for k0, k1 in zip(starts, [*starts[1:], n], strict=True):
             if k0 == 0 or np.any(refs[k0] != refs[k0 - 1]):
@@ -439,7 +438,7 @@ class MavlinkSitl:
             if k0 % beat == 0:
                 self.gcs_heartbeat()
             logs = (log_t[k0:k1], log_x[k0:k1], log_cmd[k0:k1], log_gyro[k0:k1])
-            status, _, self._seq = fly_segment(calls, fd, timeout_ms, self._seq, rx, rx_len, plant, noise[k0:k1], logs)
+            status, _, self._seq = fly_segment(fd, timeout_ms, self._seq, rx, rx_len, plant, noise[k0:k1], logs)
             if status != lockstep_kernel.OK:
                 usec = round(plant.t * 1e6) + 1
                 raise LockstepError({lockstep_kernel.TIMEOUT: f"no HIL_ACTUATOR_CONTROLS for time_usec {usec}",
@@ -459,7 +458,7 @@ class MavlinkSitl:
                      disturbance=dist)  # fmt: skip
 
 
-def fly_segment(calls, fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
+def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
     """``len(noise)`` lockstep periods of ``plant`` over the simulator link's socket ``fd``, compiled.
 
     ``rx`` and ``rx_len`` carry the bytes received past the last answer; ``logs`` are the
@@ -467,6 +466,7 @@ def fly_segment(calls, fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
     periods done, seq)`` with a status of :mod:`hil.sim.lockstep_kernel`.
     """
     log_t, log_x, log_cmd, log_gyro = logs
+    calls = _link_calls()
     with kernel.interrupts_held():  # compiled calls: see interrupts_held
         status, done, plant.t, seq = lockstep_kernel.fly_link(
             calls.send, calls.recv, calls.poll, fd, timeout_ms, seq, SIM_SYSID, SIM_COMPID, lockstep_kernel.CRC_EXTRA,
