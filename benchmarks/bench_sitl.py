@@ -9,9 +9,11 @@ share one CPU (:meth:`hil.sim.lockstep.MavlinkSitl._share_one_cpu`). In the comp
 ground station records its telemetry as it arrives and decodes it when next read, after the run.
 
 Last, the floor of any lockstep here: ``socket_round_trip.c`` hands the two messages of one
-exchange back and forth between two processes on one CPU with nothing computed. A lockstep period
-is at least the in-process period (the same plant and core) plus that floor, so the ratio can
-never exceed ``P / (P + floor)`` for the in-process period ``P``; the benchmark prints it.
+exchange back and forth between two processes on one CPU with nothing computed, over TCP and over
+a Unix-domain socket pair, and times one telemetry datagram's send. A lockstep period is at least
+the in-process period ``P`` (the same plant and core), plus one exchange, plus the sends of the
+telemetry the firmware emits in a period, so the ratio can never pass
+``P / (P + exchange + telemetry · send)``; the benchmark prints it for both sockets.
 """
 
 import os
@@ -33,17 +35,18 @@ SECONDS = 10.0
 HERE = Path(__file__).resolve().parent
 
 
-def round_trip_floor_us(exchanges=200000, repeats=3):
-    """Microseconds per lockstep exchange with nothing computed: the best of ``repeats`` runs."""
+def link_floors_us(repeats=3):
+    """``socket_round_trip.c``'s figures, the best of ``repeats`` runs each, in microseconds: one
+    exchange over TCP and over a Unix-domain socket pair, and one telemetry datagram sent."""
     with tempfile.TemporaryDirectory() as d:
         exe = Path(d) / "socket_round_trip"
         subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", str(HERE / "socket_round_trip.c"),
                         "-o", str(exe)], check=True)  # fmt: skip
-        cpu = min(os.sched_getaffinity(0))
-        runs = [float(subprocess.run([str(exe), str(exchanges), str(cpu)], capture_output=True, text=True,
-                                     check=True).stdout)
-                for _ in range(repeats)]  # fmt: skip
-    return min(runs)
+        cpu = str(min(os.sched_getaffinity(0)))
+        n = {"tcp": 200000, "unix": 200000, "udp": 100000}
+        return {mode: min(float(subprocess.run([str(exe), mode, str(n[mode]), cpu], capture_output=True, text=True,
+                                               check=True).stdout) for _ in range(repeats))
+                for mode in n}  # fmt: skip
 
 
 def rtf(spec):
@@ -59,10 +62,12 @@ def rtf(spec):
     for compiled in (True, False):
         with MavlinkSitl(exe) as sim:
             sim.run(spec, 1.0, sc.reference, opts, sc.x0, compiled=compiled)  # armed, the kernels loaded
+            before = len(sim.telemetry)
             t0 = time.perf_counter()
             sim.run(spec, SECONDS, sc.reference, opts, sc.x0, compiled=compiled)
             mav[compiled] = SECONDS / (time.perf_counter() - t0)
-    return inproc, mav[True], mav[False]
+            sent = len(sim.telemetry) - before  # messages the firmware sent the ground station
+    return inproc, mav[True], mav[False], sent * spec.control.Ts / SECONDS
 
 
 def main(config="configs/default.toml"):
@@ -72,15 +77,19 @@ def main(config="configs/default.toml"):
     print(f"SITL real-time factor ({SECONDS:g} s of the level scenario, 2 cores):")
     periods = {}
     for s in (spec, fast):
-        inproc, mav, loop = rtf(s)
-        periods[s.control.Ts] = (1e6 * s.control.Ts / inproc, 1e6 * s.control.Ts / mav)
+        inproc, mav, loop, telemetry = rtf(s)
+        periods[s.control.Ts] = (1e6 * s.control.Ts / inproc, 1e6 * s.control.Ts / mav, telemetry)
         print(f"  {1 / s.control.Ts:>5.0f} Hz: MAVLink lockstep {mav:6.1f}x (exchange by exchange {loop:5.1f}x)   "
               f"in-process reference {inproc:6.1f}x   lockstep/in-process = {mav / inproc:.2f}")  # fmt: skip
-    floor = round_trip_floor_us()
-    print(f"  one exchange with nothing computed (socket_round_trip.c, one CPU): {floor:.2f} us")
-    for Ts, (p_in, p_mav) in periods.items():
-        print(f"  {1 / Ts:>5.0f} Hz: period in-process {p_in:.2f} us, lockstep {p_mav:.2f} us; no lockstep "
-              f"can pass {p_in / (p_in + floor):.2f} of the in-process speed here")  # fmt: skip
+    floor = link_floors_us()
+    print(f"  with nothing computed (socket_round_trip.c, one CPU): one exchange {floor['tcp']:.2f} us over TCP, "
+          f"{floor['unix']:.2f} us over a Unix socket pair; one telemetry datagram sent "
+          f"{floor['udp']:.2f} us")  # fmt: skip
+    for Ts, (p_in, p_mav, telemetry) in periods.items():
+        least = {m: p_in + floor[m] + telemetry * floor["udp"] for m in ("tcp", "unix")}
+        print(f"  {1 / Ts:>5.0f} Hz: a period in-process {p_in:.2f} us, in lockstep {p_mav:.2f} us; with "
+              f"{telemetry:.2f} telemetry messages a period, no lockstep can pass {p_in / least['tcp']:.2f} (TCP) "
+              f"or {p_in / least['unix']:.2f} (Unix socket) of the in-process speed")  # fmt: skip
     sc = build(spec)["disturbance"]
     core = build_core(spec)
     t0 = time.perf_counter()
