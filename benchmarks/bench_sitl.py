@@ -66,7 +66,8 @@ def rtf(spec):
             t0 = time.perf_counter()
             sim.run(spec, SECONDS, sc.reference, opts, sc.x0, compiled=compiled)
             mav[compiled] = SECONDS / (time.perf_counter() - t0)
-            sent = len(sim.telemetry) - before  # messages the firmware sent the ground station
+            if compiled:  # the messages the firmware sent the ground station, in the run the ceiling bounds
+                sent = len(sim.telemetry) - before
     return inproc, mav[True], mav[False], sent * spec.control.Ts / SECONDS
 
 

@@ -160,11 +160,12 @@ def build_context(plan, design, ekf, numeric):
 
 def kernel_tables():
     """The fixed-point kernel's tables and constants (the same for every rig), as the template takes them."""
+    x2_max, partial_max = kernels.sincos_bounds()
     return {
         "sin_coefs": list(kernels.SIN_COEF),
         "cos_coefs": list(kernels.COS_COEF),
-        "sincos_x2_max": kernels.sincos_bounds()[0],
-        "sincos_partial_max": kernels.sincos_bounds()[1],
+        "sincos_x2_max": x2_max,
+        "sincos_partial_max": partial_max,
         "two_over_pi_q30": kernels.TWO_OVER_PI_Q30,
         "half_pi_q60": kernels.HALF_PI_Q60,
         "cordic_n": kernels.CORDIC_N,
