@@ -79,8 +79,7 @@ def test_the_trace_counts_the_instructions_icount_counts(traced):
     calls = call_costs(blocks, runs, f"{p}_core_step", "main", exclude=(f"{p}_profile_mark", f"{p}_board_ticks"))
     assert len(calls) == 4
     icount = profile(spec, "qemu-mps2-an385", "fixed", steps=4)["instructions"]
-    steady = icount["ekf_predict"] + icount["ekf_update"] + icount["control_law"] + icount["mixer"]
-    steady += icount["convert"] + icount["integrator"] + icount["output"]
-    for c in calls[1:]:
-        assert c.instructions == pytest.approx(steady, rel=0.01)
+    # the steps differ (the first aligns; a scalar update's cost depends on what it proves), so the means
+    assert sum(c.instructions for c in calls) / len(calls) == pytest.approx(icount["core_step"], rel=0.01)
+    for c in calls:
         assert c.instructions < c.best < c.worst < 2 * c.instructions

@@ -7,6 +7,7 @@ counts where the EKF's own code makes it (the products inside sincos are sincos'
 """
 
 import ctypes
+import functools
 import re
 import subprocess
 from collections import Counter
@@ -22,7 +23,8 @@ from hil.build.toolchain import CORE_WARNINGS
 from conftest import VARIANTS
 
 COUNTER = Path(__file__).parent / "c" / "count_calls.c"
-KIND = {"prod": "mul", "mul": "mul", "mul_c": "mul", "div": "div", "sincos": "sincos", "atan2": "atan2",
+KIND = {"prod": "mul", "mul": "mul", "mul_c": "mul", "add_hi": "mul", "sub_hi": "mul", "div": "div",
+        "sincos": "sincos", "atan2": "atan2",
         "isqrt64": "sqrt", "sqrt_prod": "sqrt", "sqrt_unit": "sqrt", "hypot": "sqrt"}  # fmt: skip
 KERNELS = {*KIND, "sat", "rshift", "sh", "horner", "to_cmd"}
 
@@ -46,9 +48,8 @@ def _symbols(lib):
     return sorted((int(a, 16), n) for a, t, n in (r for r in rows if len(r) == 3) if t in "tT")
 
 
-def _count(lib_path, call, prefix, caller_is=None):
-    """Kernel calls that the core's own code (or only the function ``caller_is``) makes during
-    ``call()``, by kind, and how often ``caller_is`` itself was called."""
+def _calls(lib_path, call, prefix):
+    """``[(callee, caller, hits)]``, names without the prefix, of every call made during ``call()``."""
     counter = ctypes.CDLL(str(lib_path))
     syms = _symbols(lib_path)
     by_addr = dict(syms)
@@ -60,14 +61,23 @@ def _count(lib_path, call, prefix, caller_is=None):
     n = 8192
     fn, site, hits = (ctypes.c_void_p * n)(), (ctypes.c_void_p * n)(), (ctypes.c_ulong * n)()
     k = counter.count_dump(fn, site, hits, n)
+
+    def name(address):
+        return max((s for s in syms if s[0] <= address), default=(0, "?"))[1].removeprefix(f"{prefix}_")
+
+    return [(by_addr.get(fn[i] - base, "?").removeprefix(f"{prefix}_"), name(site[i] - base), hits[i])
+            for i in range(k)]  # fmt: skip
+
+
+def _count(lib_path, call, prefix, caller_is=None):
+    """Kernel calls that the core's own code (or only the function ``caller_is``) makes during
+    ``call()``, by kind, and how often ``caller_is`` itself was called."""
     ops = Counter()
-    for i in range(k):
-        callee = by_addr.get(fn[i] - base, "?").removeprefix(f"{prefix}_")
-        caller = max((s for s in syms if s[0] <= site[i] - base), default=(0, "?"))[1].removeprefix(f"{prefix}_")
+    for callee, caller, hits in _calls(lib_path, call, prefix):
         if callee in KIND and caller not in KERNELS and caller_is in (None, caller):
-            ops[KIND[callee]] += hits[i]
+            ops[KIND[callee]] += hits
         if callee == caller_is:
-            ops["calls"] += hits[i]
+            ops["calls"] += hits
     return ops
 
 
@@ -94,6 +104,10 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
             per += _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p,
                           caller_is=f"update_{g['name'].lower()}")  # fmt: skip
         assert per.pop("calls") == len(z) == len(plan.h_nz)
+        # the scalars' rank-one updates proven not to saturate are one shared function's products
+        shared = _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is="rank_one")
+        assert shared.pop("calls") == len(z)  # at level every scalar's update is proven to fit
+        per += shared
         rows = []
         for cols in plan.h_nz:
             with count_operations() as one:
@@ -111,3 +125,52 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
     assert f"Per call, every scalar accepted: {operations_text(c_ops['update'])}." in flat
     most = "Per scalar, at most (the row touching the most states)"
     assert kind != "ekf" or f"{most}: {operations_text(scalar)}." in flat
+
+
+@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
+def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_integers(built, tmp_path, heading):
+    """Covariances anywhere ``condition()`` leaves them (diagonal in [P_FLOOR, P_MAX], correlations
+    in [-1, 1], not always PSD) and measurements from level to full scale: the C update (-O2) is the
+    saturating model's, integer for integer. The unsaturated forms (the gains, the corrections and the
+    shared rank-one update) are taken for some scalars and refused for others, as the instrumented
+    build counts them."""
+    import numpy as np
+
+    _, plan, core, d = built("ekf", heading)
+    counted = CoreLib(_instrumented(d / "core", tmp_path), plan.prefix, "fixed")
+    p, C = plan.prefix, plan.c
+    floor, top = C["P_FLOOR"].value, C["P_MAX"].value
+    level = FixedCore(plan).level_measurement()
+    rng = np.random.default_rng(5)
+    paths, accepted = Counter(), 0
+    for trial in range(300):
+        diag = np.exp(rng.uniform(np.log(floor), np.log(top), 9)).astype(np.int64)
+        if trial % 3 == 0:
+            diag[rng.integers(0, 9, 3)] = top
+        rho = rng.uniform(-1, 1, (9, 9)) * (rng.random((9, 9)) < 0.7)
+        P = [[int(diag[j]) if j == k else int(rho[min(j, k), max(j, k)] * np.sqrt(diag[j] * diag[k]))
+              for k in range(9)] for j in range(9)]  # fmt: skip
+        x = [int(v) for v in rng.normal(0, 2**23, 9)]
+        spread = 2.0 ** rng.uniform(4, 30)
+        z = [int(np.clip(z0 + rng.normal(0, spread), -(2**31), 2**31 - 1)) for z0 in level]
+        py = FixedCore(plan)
+        py.x, py.P, py.aligned = list(x), [row[:] for row in P], True
+        py.update(z)
+        packed = [P[j][k] for j in range(9) for k in range(j, 9)]
+        zc = (ctypes.c_int32 * len(z))(*z)
+        for lib in (core, counted):
+            state = (ctypes.c_int32 * 54).from_buffer(lib.core)  # x[9], then P~'s 45 stored entries
+            state[:] = x + packed
+            run = functools.partial(getattr(lib.lib, f"{p}_ekf_update"), lib.core, zc)
+            if lib is core:
+                run()
+                assert list(state[:9]) == py.x, trial
+                assert list(state[9:]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
+            else:
+                for callee, caller, hits in _calls(lib.lib._name, run, p):
+                    paths[callee, caller.startswith("update_")] += hits
+        accepted += len(z) - py.rejected
+    taken = paths["rank_one", True]
+    # each scalar's gains and corrections: nine products rounded by their high word, or nine saturated
+    assert paths["add_hi", True] > 0 and paths["mul", True] > 0, paths
+    assert 0.2 * accepted < taken < 0.9 * accepted, (taken, accepted)

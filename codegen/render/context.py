@@ -83,7 +83,9 @@ def build_context(plan, design, ekf, numeric):
         for i in range(3)
     ]
     groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"],
-               "gains": _steady_gains(plan, g, numeric)} for g, first in plan.group_starts()]  # fmt: skip
+               "gains": _steady_gains(plan, g, numeric),
+               "widths": sorted({len(plan.h_nz[i]) for i in range(first, first + g["n"])})}
+              for g, first in plan.group_starts()]  # fmt: skip
     fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
     return {
         "p": p,

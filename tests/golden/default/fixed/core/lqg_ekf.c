@@ -351,14 +351,130 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 }
 
 /*
+ * Factors 2^sa and 2^sb, sa + sb = 32 - n, that keep operands bounded by |a| <= ab and |b| <= bb
+ * (ab, bb >= 1) within 32 bits, if there are any. The product of the scaled operands, rounded
+ * by taking its high word, is then round(a b 2^-n), and no larger than 2^30 in magnitude
+ * (ab bb < 2^(62 - 32 + n)): such a product cannot saturate.
+ */
+static int split(uint32_t ab, uint32_t bb, int n, lqg_q_t *ma, lqg_q_t *mb)
+{
+    int ha = lqg_clz(ab) - 1; /* a 2^ha still fits in 32 bits */
+    int hb = lqg_clz(bb) - 1;
+    int s = 32 - n;
+    int fits = 0;
+    if ((s >= 0) && ((ha + hb) >= s)) {
+        int sb = (hb < s) ? hb : s;
+        int sa = s - sb;
+        uint32_t fa = (uint32_t)1u << (uint32_t)sa;
+        uint32_t fb = (uint32_t)1u << (uint32_t)sb;
+        *ma = (int32_t)fa;
+        *mb = (int32_t)fb;
+        fits = 1;
+    }
+    return fits;
+}
+
+/*
+ * Whether x + round(a b 2^-n), |a| <= ab, |b| <= bb, provably fits in 32 bits for every x within
+ * the room left (what INT32_MAX leaves above the bound on |x|), with split()'s factors: the room
+ * is then spent by floor(ab bb 2^-n) + 1, the most the sum can move.
+ */
+static int split_within(uint32_t ab, uint32_t bb, int n, uint32_t *room, lqg_q_t *ma, lqg_q_t *mb)
+{
+    int fits = split(ab, bb, n, ma, mb);
+    if (fits != 0) {
+        uint64_t d = (((uint64_t)ab * bb) >> (uint32_t)n) + 1u;
+        if (d <= (uint64_t)*room) {
+            *room -= (uint32_t)d;
+        } else {
+            fits = 0;
+        }
+    }
+    return fits;
+}
+
+/*
+ * P~ <- P~ - round(k v' 2^-n) on the upper triangle, where split_within() proves no entry saturates,
+ * from nks = -k 2^sk and vs = v 2^sv: 45 SMLAL, straight-line, shared by every scalar.
+ */
+static void rank_one(lqg_q_t P[45], const lqg_q_t nks[9], const lqg_q_t vs[9])
+{
+    lqg_q_t v0 = vs[0];
+    lqg_q_t v1 = vs[1];
+    lqg_q_t v2 = vs[2];
+    lqg_q_t v3 = vs[3];
+    lqg_q_t v4 = vs[4];
+    lqg_q_t v5 = vs[5];
+    lqg_q_t v6 = vs[6];
+    lqg_q_t v7 = vs[7];
+    lqg_q_t v8 = vs[8];
+    lqg_q_t k;
+    k = nks[0];
+    P[0] = lqg_sub_hi(P[0], k, v0);
+    P[1] = lqg_sub_hi(P[1], k, v1);
+    P[2] = lqg_sub_hi(P[2], k, v2);
+    P[3] = lqg_sub_hi(P[3], k, v3);
+    P[4] = lqg_sub_hi(P[4], k, v4);
+    P[5] = lqg_sub_hi(P[5], k, v5);
+    P[6] = lqg_sub_hi(P[6], k, v6);
+    P[7] = lqg_sub_hi(P[7], k, v7);
+    P[8] = lqg_sub_hi(P[8], k, v8);
+    k = nks[1];
+    P[9] = lqg_sub_hi(P[9], k, v1);
+    P[10] = lqg_sub_hi(P[10], k, v2);
+    P[11] = lqg_sub_hi(P[11], k, v3);
+    P[12] = lqg_sub_hi(P[12], k, v4);
+    P[13] = lqg_sub_hi(P[13], k, v5);
+    P[14] = lqg_sub_hi(P[14], k, v6);
+    P[15] = lqg_sub_hi(P[15], k, v7);
+    P[16] = lqg_sub_hi(P[16], k, v8);
+    k = nks[2];
+    P[17] = lqg_sub_hi(P[17], k, v2);
+    P[18] = lqg_sub_hi(P[18], k, v3);
+    P[19] = lqg_sub_hi(P[19], k, v4);
+    P[20] = lqg_sub_hi(P[20], k, v5);
+    P[21] = lqg_sub_hi(P[21], k, v6);
+    P[22] = lqg_sub_hi(P[22], k, v7);
+    P[23] = lqg_sub_hi(P[23], k, v8);
+    k = nks[3];
+    P[24] = lqg_sub_hi(P[24], k, v3);
+    P[25] = lqg_sub_hi(P[25], k, v4);
+    P[26] = lqg_sub_hi(P[26], k, v5);
+    P[27] = lqg_sub_hi(P[27], k, v6);
+    P[28] = lqg_sub_hi(P[28], k, v7);
+    P[29] = lqg_sub_hi(P[29], k, v8);
+    k = nks[4];
+    P[30] = lqg_sub_hi(P[30], k, v4);
+    P[31] = lqg_sub_hi(P[31], k, v5);
+    P[32] = lqg_sub_hi(P[32], k, v6);
+    P[33] = lqg_sub_hi(P[33], k, v7);
+    P[34] = lqg_sub_hi(P[34], k, v8);
+    k = nks[5];
+    P[35] = lqg_sub_hi(P[35], k, v5);
+    P[36] = lqg_sub_hi(P[36], k, v6);
+    P[37] = lqg_sub_hi(P[37], k, v7);
+    P[38] = lqg_sub_hi(P[38], k, v8);
+    k = nks[6];
+    P[39] = lqg_sub_hi(P[39], k, v6);
+    P[40] = lqg_sub_hi(P[40], k, v7);
+    P[41] = lqg_sub_hi(P[41], k, v8);
+    k = nks[7];
+    P[42] = lqg_sub_hi(P[42], k, v7);
+    P[43] = lqg_sub_hi(P[43], k, v8);
+    k = nks[8];
+    P[44] = lqg_sub_hi(P[44], k, v8);
+}
+
+/*
  * One scalar gyro measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
  * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const uint8_t *cols, int n)
+    lqg_q_t delta[9], const uint8_t *cols, int n, uint32_t *droom, uint32_t *room)
 {
     lqg_q_t v[9];
+    uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
     lqg_q_t innov;
     lqg_q_t s;
     lqg_acc_t acc = 0;
@@ -368,12 +484,15 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_GYRO));
-    for (j = 0; j < 9; ++j) {
-        acc = 0;
-        for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
+    { /* h touches 2 states in every row of the group */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        lqg_q_t h1 = h[cols[1]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_GYRO));
+            vb |= lqg_mag(v[j]);
         }
-        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_GYRO));
     }
     acc = 0;
     for (t = 0; t < n; ++t) {
@@ -385,18 +504,51 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        int m;
-        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+        lqg_q_t ma;
+        lqg_q_t mb;
+        uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
-        for (j = 0; j < 9; ++j) {
-            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
-            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
-        }
-        for (j = 0; j < 9; ++j) {
-            for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_GYRO));
-                ++e;
+        if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_GYRO, &ma, &mb) != 0) {
+            lqg_q_t inv_sc = inv_s * mb;
+            for (j = 0; j < 9; ++j) {
+                kk[j] = lqg_add_hi(0, v[j] * ma, inv_sc);
+                kb |= lqg_mag(kk[j]);
             }
+        } else {
+            for (j = 0; j < 9; ++j) {
+                kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
+                kb |= lqg_mag(kk[j]);
+            }
+        }
+        if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_GYRO, droom, &ma, &mb) != 0) {
+            lqg_q_t innov_sc = innov * mb;
+            for (j = 0; j < 9; ++j) {
+                delta[j] = lqg_add_hi(delta[j], kk[j] * ma, innov_sc);
+            }
+        } else { /* saturating; the room is then unknown */
+            *droom = 0u;
+            for (j = 0; j < 9; ++j) {
+                delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
+            }
+        }
+        if (split_within(kb + 1u, vb + 1u, LQG_SH_KV_GYRO, room, &ma, &mb) != 0) {
+            lqg_q_t nks[9];
+            lqg_q_t vs[9];
+            for (j = 0; j < 9; ++j) {
+                nks[j] = -(kk[j] * ma);
+                vs[j] = v[j] * mb;
+            }
+            rank_one(ekf->P, nks, vs);
+        } else { /* saturating, entry by entry; the room is then unknown */
+            int m;
+            int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+            for (j = 0; j < 9; ++j) {
+                for (m = j; m < 9; ++m) {
+                    ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_GYRO));
+                    ++e;
+                }
+            }
+            *room = 0u;
         }
     }
 }
@@ -406,9 +558,10 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const uint8_t *cols, int n)
+    lqg_q_t delta[9], const uint8_t *cols, int n, uint32_t *droom, uint32_t *room)
 {
     lqg_q_t v[9];
+    uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
     lqg_q_t innov;
     lqg_q_t s;
     lqg_acc_t acc = 0;
@@ -418,12 +571,22 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_ACC));
-    for (j = 0; j < 9; ++j) {
-        acc = 0;
-        for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
+    if (n == 1) { /* h touches 1 state */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0), LQG_SH_PH_ACC));
+            vb |= lqg_mag(v[j]);
         }
-        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_ACC));
+    } else { /* h touches 2 states (n == 2) */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        lqg_q_t h1 = h[cols[1]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_ACC));
+            vb |= lqg_mag(v[j]);
+        }
     }
     acc = 0;
     for (t = 0; t < n; ++t) {
@@ -435,18 +598,51 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        int m;
-        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+        lqg_q_t ma;
+        lqg_q_t mb;
+        uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
-        for (j = 0; j < 9; ++j) {
-            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
-            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
-        }
-        for (j = 0; j < 9; ++j) {
-            for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_ACC));
-                ++e;
+        if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_ACC, &ma, &mb) != 0) {
+            lqg_q_t inv_sc = inv_s * mb;
+            for (j = 0; j < 9; ++j) {
+                kk[j] = lqg_add_hi(0, v[j] * ma, inv_sc);
+                kb |= lqg_mag(kk[j]);
             }
+        } else {
+            for (j = 0; j < 9; ++j) {
+                kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
+                kb |= lqg_mag(kk[j]);
+            }
+        }
+        if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_ACC, droom, &ma, &mb) != 0) {
+            lqg_q_t innov_sc = innov * mb;
+            for (j = 0; j < 9; ++j) {
+                delta[j] = lqg_add_hi(delta[j], kk[j] * ma, innov_sc);
+            }
+        } else { /* saturating; the room is then unknown */
+            *droom = 0u;
+            for (j = 0; j < 9; ++j) {
+                delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
+            }
+        }
+        if (split_within(kb + 1u, vb + 1u, LQG_SH_KV_ACC, room, &ma, &mb) != 0) {
+            lqg_q_t nks[9];
+            lqg_q_t vs[9];
+            for (j = 0; j < 9; ++j) {
+                nks[j] = -(kk[j] * ma);
+                vs[j] = v[j] * mb;
+            }
+            rank_one(ekf->P, nks, vs);
+        } else { /* saturating, entry by entry; the room is then unknown */
+            int m;
+            int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+            for (j = 0; j < 9; ++j) {
+                for (m = j; m < 9; ++m) {
+                    ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_ACC));
+                    ++e;
+                }
+            }
+            *room = 0u;
         }
     }
 }
@@ -456,9 +652,10 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const uint8_t *cols, int n)
+    lqg_q_t delta[9], const uint8_t *cols, int n, uint32_t *droom, uint32_t *room)
 {
     lqg_q_t v[9];
+    uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
     lqg_q_t innov;
     lqg_q_t s;
     lqg_acc_t acc = 0;
@@ -468,12 +665,26 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_MAG));
-    for (j = 0; j < 9; ++j) {
-        acc = 0;
-        for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
+    if (n == 2) { /* h touches 2 states */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        lqg_q_t h1 = h[cols[1]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_MAG));
+            vb |= lqg_mag(v[j]);
         }
-        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_MAG));
+    } else { /* h touches 3 states (n == 3) */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
+        const uint8_t *c2 = &sym[9 * (int)cols[2]]; /* column cols[2] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        lqg_q_t h1 = h[cols[1]];
+        lqg_q_t h2 = h[cols[2]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1) + lqg_prod(ekf->P[c2[j]], h2), LQG_SH_PH_MAG));
+            vb |= lqg_mag(v[j]);
+        }
     }
     acc = 0;
     for (t = 0; t < n; ++t) {
@@ -485,18 +696,51 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        int m;
-        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+        lqg_q_t ma;
+        lqg_q_t mb;
+        uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
-        for (j = 0; j < 9; ++j) {
-            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
-            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
-        }
-        for (j = 0; j < 9; ++j) {
-            for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_MAG));
-                ++e;
+        if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_MAG, &ma, &mb) != 0) {
+            lqg_q_t inv_sc = inv_s * mb;
+            for (j = 0; j < 9; ++j) {
+                kk[j] = lqg_add_hi(0, v[j] * ma, inv_sc);
+                kb |= lqg_mag(kk[j]);
             }
+        } else {
+            for (j = 0; j < 9; ++j) {
+                kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
+                kb |= lqg_mag(kk[j]);
+            }
+        }
+        if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_MAG, droom, &ma, &mb) != 0) {
+            lqg_q_t innov_sc = innov * mb;
+            for (j = 0; j < 9; ++j) {
+                delta[j] = lqg_add_hi(delta[j], kk[j] * ma, innov_sc);
+            }
+        } else { /* saturating; the room is then unknown */
+            *droom = 0u;
+            for (j = 0; j < 9; ++j) {
+                delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
+            }
+        }
+        if (split_within(kb + 1u, vb + 1u, LQG_SH_KV_MAG, room, &ma, &mb) != 0) {
+            lqg_q_t nks[9];
+            lqg_q_t vs[9];
+            for (j = 0; j < 9; ++j) {
+                nks[j] = -(kk[j] * ma);
+                vs[j] = v[j] * mb;
+            }
+            rank_one(ekf->P, nks, vs);
+        } else { /* saturating, entry by entry; the room is then unknown */
+            int m;
+            int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+            for (j = 0; j < 9; ++j) {
+                for (m = j; m < 9; ++m) {
+                    ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_MAG));
+                    ++e;
+                }
+            }
+            *room = 0u;
         }
     }
 }
@@ -529,6 +773,8 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     lqg_q_t H[LQG_N_MEAS][9];
     lqg_q_t jac[3][3];
     int k;
+    uint32_t room = (uint32_t)INT32_MAX - (uint32_t)LQG_C_P_MAX; /* every |P~(j, k)| <= P_MAX after condition() */
+    uint32_t droom = (uint32_t)INT32_MAX; /* delta starts at zero */
     lqg_q_t nu[LQG_N_MEAS];
     lqg_q_t delta[9];
     lqg_q_t pred[3];
@@ -619,13 +865,13 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         }
     }
     for (i = 0; i < 3; ++i) {
-        update_gyro(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i]);
+        update_gyro(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i], &droom, &room);
     }
     for (i = 3; i < 6; ++i) {
-        update_acc(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i]);
+        update_acc(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i], &droom, &room);
     }
     for (i = 6; i < 9; ++i) {
-        update_mag(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i]);
+        update_mag(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i], &droom, &room);
     }
     condition(ekf);
     for (i = 0; i < 9; ++i) {

@@ -351,6 +351,78 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 }
 
 /*
+ * P~ <- P~ - k v' on the upper triangle, from nks = -k and vs = v: 45 multiply-adds, straight-line,
+ * shared by every scalar.
+ */
+static void rank_one(lqg_q_t P[45], const lqg_q_t nks[9], const lqg_q_t vs[9])
+{
+    lqg_q_t v0 = vs[0];
+    lqg_q_t v1 = vs[1];
+    lqg_q_t v2 = vs[2];
+    lqg_q_t v3 = vs[3];
+    lqg_q_t v4 = vs[4];
+    lqg_q_t v5 = vs[5];
+    lqg_q_t v6 = vs[6];
+    lqg_q_t v7 = vs[7];
+    lqg_q_t v8 = vs[8];
+    lqg_q_t k;
+    k = nks[0];
+    P[0] = lqg_sub_hi(P[0], k, v0);
+    P[1] = lqg_sub_hi(P[1], k, v1);
+    P[2] = lqg_sub_hi(P[2], k, v2);
+    P[3] = lqg_sub_hi(P[3], k, v3);
+    P[4] = lqg_sub_hi(P[4], k, v4);
+    P[5] = lqg_sub_hi(P[5], k, v5);
+    P[6] = lqg_sub_hi(P[6], k, v6);
+    P[7] = lqg_sub_hi(P[7], k, v7);
+    P[8] = lqg_sub_hi(P[8], k, v8);
+    k = nks[1];
+    P[9] = lqg_sub_hi(P[9], k, v1);
+    P[10] = lqg_sub_hi(P[10], k, v2);
+    P[11] = lqg_sub_hi(P[11], k, v3);
+    P[12] = lqg_sub_hi(P[12], k, v4);
+    P[13] = lqg_sub_hi(P[13], k, v5);
+    P[14] = lqg_sub_hi(P[14], k, v6);
+    P[15] = lqg_sub_hi(P[15], k, v7);
+    P[16] = lqg_sub_hi(P[16], k, v8);
+    k = nks[2];
+    P[17] = lqg_sub_hi(P[17], k, v2);
+    P[18] = lqg_sub_hi(P[18], k, v3);
+    P[19] = lqg_sub_hi(P[19], k, v4);
+    P[20] = lqg_sub_hi(P[20], k, v5);
+    P[21] = lqg_sub_hi(P[21], k, v6);
+    P[22] = lqg_sub_hi(P[22], k, v7);
+    P[23] = lqg_sub_hi(P[23], k, v8);
+    k = nks[3];
+    P[24] = lqg_sub_hi(P[24], k, v3);
+    P[25] = lqg_sub_hi(P[25], k, v4);
+    P[26] = lqg_sub_hi(P[26], k, v5);
+    P[27] = lqg_sub_hi(P[27], k, v6);
+    P[28] = lqg_sub_hi(P[28], k, v7);
+    P[29] = lqg_sub_hi(P[29], k, v8);
+    k = nks[4];
+    P[30] = lqg_sub_hi(P[30], k, v4);
+    P[31] = lqg_sub_hi(P[31], k, v5);
+    P[32] = lqg_sub_hi(P[32], k, v6);
+    P[33] = lqg_sub_hi(P[33], k, v7);
+    P[34] = lqg_sub_hi(P[34], k, v8);
+    k = nks[5];
+    P[35] = lqg_sub_hi(P[35], k, v5);
+    P[36] = lqg_sub_hi(P[36], k, v6);
+    P[37] = lqg_sub_hi(P[37], k, v7);
+    P[38] = lqg_sub_hi(P[38], k, v8);
+    k = nks[6];
+    P[39] = lqg_sub_hi(P[39], k, v6);
+    P[40] = lqg_sub_hi(P[40], k, v7);
+    P[41] = lqg_sub_hi(P[41], k, v8);
+    k = nks[7];
+    P[42] = lqg_sub_hi(P[42], k, v7);
+    P[43] = lqg_sub_hi(P[43], k, v8);
+    k = nks[8];
+    P[44] = lqg_sub_hi(P[44], k, v8);
+}
+
+/*
  * One scalar gyro measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
  * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
@@ -368,12 +440,14 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_GYRO));
-    for (j = 0; j < 9; ++j) {
-        acc = 0.0f;
-        for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
+    { /* h touches 2 states in every row of the group */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        lqg_q_t h1 = h[cols[1]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_GYRO));
         }
-        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_GYRO));
     }
     acc = 0.0f;
     for (t = 0; t < n; ++t) {
@@ -385,19 +459,14 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        int m;
-        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+        lqg_q_t nks[9];
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
+            nks[j] = -kk[j];
         }
-        for (j = 0; j < 9; ++j) {
-            for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_GYRO));
-                ++e;
-            }
-        }
+        rank_one(ekf->P, nks, v);
     }
 }
 /*
@@ -418,12 +487,20 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_ACC));
-    for (j = 0; j < 9; ++j) {
-        acc = 0.0f;
-        for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
+    if (n == 1) { /* h touches 1 state */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0), LQG_SH_PH_ACC));
         }
-        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_ACC));
+    } else { /* h touches 2 states (n == 2) */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        lqg_q_t h1 = h[cols[1]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_ACC));
+        }
     }
     acc = 0.0f;
     for (t = 0; t < n; ++t) {
@@ -435,19 +512,14 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        int m;
-        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+        lqg_q_t nks[9];
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
+            nks[j] = -kk[j];
         }
-        for (j = 0; j < 9; ++j) {
-            for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_ACC));
-                ++e;
-            }
-        }
+        rank_one(ekf->P, nks, v);
     }
 }
 /*
@@ -468,12 +540,24 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_MAG));
-    for (j = 0; j < 9; ++j) {
-        acc = 0.0f;
-        for (t = 0; t < n; ++t) {
-            acc += lqg_prod(ekf->P[sym[(9 * j) + (int)cols[t]]], h[cols[t]]);
+    if (n == 2) { /* h touches 2 states */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        lqg_q_t h1 = h[cols[1]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_MAG));
         }
-        v[j] = lqg_sat(lqg_sh(acc, LQG_SH_PH_MAG));
+    } else { /* h touches 3 states (n == 3) */
+        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
+        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
+        const uint8_t *c2 = &sym[9 * (int)cols[2]]; /* column cols[2] of P~ */
+        lqg_q_t h0 = h[cols[0]];
+        lqg_q_t h1 = h[cols[1]];
+        lqg_q_t h2 = h[cols[2]];
+        for (j = 0; j < 9; ++j) {
+            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1) + lqg_prod(ekf->P[c2[j]], h2), LQG_SH_PH_MAG));
+        }
     }
     acc = 0.0f;
     for (t = 0; t < n; ++t) {
@@ -485,19 +569,14 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        int m;
-        int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
+        lqg_q_t nks[9];
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
+            nks[j] = -kk[j];
         }
-        for (j = 0; j < 9; ++j) {
-            for (m = j; m < 9; ++m) {
-                ekf->P[e] = lqg_sat((lqg_acc_t)ekf->P[e] - lqg_sh(lqg_prod(kk[j], v[m]), LQG_SH_KV_MAG));
-                ++e;
-            }
-        }
+        rank_one(ekf->P, nks, v);
     }
 }
 

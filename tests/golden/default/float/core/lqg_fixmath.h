@@ -20,6 +20,7 @@ static inline float lqg_sh(float x, int n) { (void)n; return x; }
 static inline float lqg_prod(float a, float b) { return a * b; }
 static inline float lqg_mul(float a, float b, int n) { (void)n; return a * b; }
 static inline float lqg_div(float num, float den, int n) { (void)n; return num / den; }
+static inline float lqg_sub_hi(float hi, float na, float b) { return hi + (na * b); }
 static inline float lqg_sqrt_unit(float x) { return sqrtf((x > 0.0f) ? x : 0.0f); }
 static inline float lqg_sqrt_prod(float a, float b) { return sqrtf(a * b); }
 static inline float lqg_hypot(float a, float b) { return sqrtf((a * a) + (b * b)); }

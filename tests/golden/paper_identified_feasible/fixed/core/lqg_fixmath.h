@@ -76,6 +76,31 @@ static inline int32_t lqg_mul_c(int32_t a, int32_t c, int n)
     return (int32_t)lqg_sh((int64_t)a * (int64_t)c, n);
 }
 
+/*
+ * hi + round(a b 2^-32), half up: the high word of one multiply-accumulate (SMLAL) onto the 64-bit
+ * (hi, 2^31). With a = c 2^s and b = d 2^t, s + t = 32 - n, it is hi + round(c d 2^-n), rounded
+ * and added with no shift; the caller proves that it fits in 32 bits.
+ */
+static inline int32_t lqg_add_hi(int32_t hi, int32_t a, int32_t b)
+{
+    return (int32_t)((((int64_t)hi * INT64_C(4294967296)) + INT64_C(2147483648) + ((int64_t)a * b)) >> 32);
+}
+
+/*
+ * hi - round(-na b 2^-32), half up, for na the negated first factor: the high word of one
+ * multiply-accumulate onto (hi, 2^31 - 1), as add_hi, for a product to subtract.
+ */
+static inline int32_t lqg_sub_hi(int32_t hi, int32_t na, int32_t b)
+{
+    return (int32_t)((((int64_t)hi * INT64_C(4294967296)) + INT64_C(2147483647) + ((int64_t)na * b)) >> 32);
+}
+
+/* |x| - 1 for x < 0, |x| otherwise (one EOR with the sign): the bits of a bound on |x|, which an OR collects. */
+static inline uint32_t lqg_mag(int32_t x)
+{
+    return (x < 0) ? ~(uint32_t)x : (uint32_t)x;
+}
+
 /* floor(sqrt(x)), bit by bit: at most 32 iterations. */
 static inline uint32_t lqg_isqrt64(uint64_t x)
 {
