@@ -136,6 +136,17 @@ def test_set_points_are_clamped_to_the_rig_and_reported(sim):
     assert "not unit" in sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT").text
 
 
+def test_a_set_point_comes_back_as_it_was_sent(sim):
+    """The firmware's attitude conversions, quaternion to Euler angles and back (by the core's sin,
+    cos and atan2 in the fixed build): set-points across the rig's range echo within 1e-6 rad."""
+    from groundstation.attitude import quaternion_to_euler
+
+    sim.arm(True)
+    for att in [(0.3, -0.2, 2.5), (-0.45, 0.1, -3.1), (0.0, 0.0, 0.0), (0.12, 0.45, -1.0), (-0.2, -0.4, 3.1)]:
+        echo = sim.set_attitude(*att)
+        assert np.ravel(quaternion_to_euler(*echo.q)).tolist() == pytest.approx(att, abs=1e-6)
+
+
 def test_message_interval_switches_a_stream_off(sim, default_spec):
     sim.arm(True)
     p = default_spec.sensors
