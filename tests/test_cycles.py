@@ -82,4 +82,4 @@ def test_the_trace_counts_the_instructions_icount_counts(traced):
     # the steps differ (the first aligns; a scalar update's cost depends on what it proves), so the means
     assert sum(c.instructions for c in calls) / len(calls) == pytest.approx(icount["core_step"], rel=0.01)
     for c in calls:
-        assert c.instructions < c.best < c.worst < 2 * c.instructions
+        assert c.instructions < c.best < c.worst < 3 * c.instructions  # SMLAL (7) and UDIV (12) are a small share

@@ -315,3 +315,29 @@ def test_the_saturations_the_plan_drops_cannot_trigger(built, tmp_path, kind, he
     sat = set(re.findall(r"lqg_mul\([^;()]*(?:\([^;()]*\)[^;()]*)*, LQG_SH_(\w+)\)", code))
     assert unsat and unsat <= set(proofs), unsat - set(proofs)
     assert not sat & set(proofs), sat & set(proofs)  # a proven product still saturated
+
+
+def test_the_float_kernels_sincos_against_libm_in_double(tmp_path):
+    """The float build's sin and cos (reduction by π/2, Taylor polynomials of degree 9 and 8),
+    compiled as the float core compiles it, against double-precision sin and cos over the angles
+    the core gives it (|a| < 8) and past them: within 1.5e-7, a few float roundings."""
+    from codegen.render import RenderJob, render
+
+    header = render(RenderJob("core/fixmath_float.h.j2", "x"), {"p": "t", "P": "T", "spec_hash": "0" * 64})
+    (tmp_path / "t_fixmath.h").write_text(header)
+    shim = '#include "t_fixmath.h"\nvoid s_sincos(float a, float *s, float *c) { t_sincos(a, s, c); }\n'
+    (tmp_path / "shim.c").write_text(shim)
+    so = tmp_path / "shim.so"
+    subprocess.run(["gcc", *CORE_WARNINGS, "-O2", "-fPIC", "-shared", str(tmp_path / "shim.c"), "-o", str(so), "-lm"],
+                   check=True)  # fmt: skip
+    lib = ctypes.CDLL(str(so))
+    lib.s_sincos.argtypes = [ctypes.c_float, ctypes.POINTER(ctypes.c_float), ctypes.POINTER(ctypes.c_float)]
+    s, c = ctypes.c_float(), ctypes.c_float()
+    rng = np.random.default_rng(8)
+    quadrant_edges = [k * math.pi / 4 + d for k in range(-40, 41) for d in (-1e-6, 0.0, 1e-6)]
+    worst = 0.0
+    for a in [*rng.uniform(-8, 8, 20000), *rng.uniform(-100, 100, 2000), *quadrant_edges]:
+        a = float(np.float32(a))
+        lib.s_sincos(a, ctypes.byref(s), ctypes.byref(c))
+        worst = max(worst, abs(s.value - math.sin(a)), abs(c.value - math.cos(a)))
+    assert worst < 1.5e-7, worst

@@ -13,8 +13,10 @@ import subprocess
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+import codegen.fixedpoint.bitexact as fmod
 from codegen.fixedpoint.bitexact import FixedCore, count_operations, operations_per_call
 from codegen.render.context import operations_text
 from hil.build.corelib import CoreLib
@@ -23,7 +25,7 @@ from hil.build.toolchain import CORE_WARNINGS
 from conftest import VARIANTS
 
 COUNTER = Path(__file__).parent / "c" / "count_calls.c"
-KIND = {"prod": "mul", "mul": "mul", "mul_c": "mul", "add_hi": "mul", "sub_hi": "mul", "div": "div",
+KIND = {"prod": "mul", "mul": "mul", "mul_c": "mul", "sub_hi": "mul", "div": "div",
         "sincos": "sincos", "atan2": "atan2",
         "isqrt64": "sqrt", "sqrt_prod": "sqrt", "sqrt_unit": "sqrt", "hypot": "sqrt"}  # fmt: skip
 KERNELS = {*KIND, "sat", "rshift", "sh", "horner", "to_cmd"}
@@ -127,15 +129,24 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
     assert kind != "ekf" or f"{most}: {operations_text(scalar)}." in flat
 
 
+def _conditioned(rng, floor, top):
+    """A covariance ``condition()`` can leave: diagonal in [floor, top] (log-uniform, a third of the
+    time three entries at top), correlations in [-1, 1] or 0, not always PSD; and its 45 stored entries."""
+    diag = np.exp(rng.uniform(np.log(floor), np.log(top), 9)).astype(np.int64)
+    if rng.random() < 1 / 3:
+        diag[rng.integers(0, 9, 3)] = top
+    rho = rng.uniform(-1, 1, (9, 9)) * (rng.random((9, 9)) < 0.7)
+    P = [[int(diag[j]) if j == k else int(rho[min(j, k), max(j, k)] * np.sqrt(diag[j] * diag[k]))
+          for k in range(9)] for j in range(9)]  # fmt: skip
+    return P, [P[j][k] for j in range(9) for k in range(j, 9)]
+
+
 @pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
 def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_integers(built, tmp_path, heading):
-    """Covariances anywhere ``condition()`` leaves them (diagonal in [P_FLOOR, P_MAX], correlations
-    in [-1, 1], not always PSD) and measurements from level to full scale: the C update (-O2) is the
-    saturating model's, integer for integer. The unsaturated forms (the gains, the corrections and the
-    shared rank-one update) are taken for some scalars and refused for others, as the instrumented
-    build counts them."""
-    import numpy as np
-
+    """Covariances anywhere ``condition()`` leaves them and measurements from level to full scale:
+    the C update (-O2) is the saturating model's, integer for integer. The unsaturated forms (the
+    gains, the corrections and the shared rank-one update) are taken for some scalars and refused
+    for others, as the instrumented build counts them."""
     _, plan, core, d = built("ekf", heading)
     counted = CoreLib(_instrumented(d / "core", tmp_path), plan.prefix, "fixed")
     p, C = plan.prefix, plan.c
@@ -144,19 +155,13 @@ def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_inte
     rng = np.random.default_rng(5)
     paths, accepted = Counter(), 0
     for trial in range(300):
-        diag = np.exp(rng.uniform(np.log(floor), np.log(top), 9)).astype(np.int64)
-        if trial % 3 == 0:
-            diag[rng.integers(0, 9, 3)] = top
-        rho = rng.uniform(-1, 1, (9, 9)) * (rng.random((9, 9)) < 0.7)
-        P = [[int(diag[j]) if j == k else int(rho[min(j, k), max(j, k)] * np.sqrt(diag[j] * diag[k]))
-              for k in range(9)] for j in range(9)]  # fmt: skip
+        P, packed = _conditioned(rng, floor, top)
         x = [int(v) for v in rng.normal(0, 2**23, 9)]
         spread = 2.0 ** rng.uniform(4, 30)
         z = [int(np.clip(z0 + rng.normal(0, spread), -(2**31), 2**31 - 1)) for z0 in level]
         py = FixedCore(plan)
         py.x, py.P, py.aligned = list(x), [row[:] for row in P], True
         py.update(z)
-        packed = [P[j][k] for j in range(9) for k in range(j, 9)]
         zc = (ctypes.c_int32 * len(z))(*z)
         for lib in (core, counted):
             state = (ctypes.c_int32 * 54).from_buffer(lib.core)  # x[9], then P~'s 45 stored entries
@@ -172,5 +177,80 @@ def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_inte
         accepted += len(z) - py.rejected
     taken = paths["rank_one", True]
     # each scalar's gains and corrections: nine products rounded by their high word, or nine saturated
-    assert paths["add_hi", True] > 0 and paths["mul", True] > 0, paths
+    assert paths["round_hi", True] > 0 and paths["mul", True] > 0, paths
     assert 0.2 * accepted < taken < 0.9 * accepted, (taken, accepted)
+
+
+def _process_jacobian_bound(py):
+    """``|E| <= eo + 1`` for the model's state: the OR of the predict's E entries' bounds, as the C forms them."""
+    trig = py._trig(kinematics=True)
+    _, w, dw = py._derivatives(trig)
+    J = py._jacobian(trig, w, dw)
+    ce, n = py.A["CE"], py.p.sh["CE_E"]
+    eo = 0
+    for j, cols in enumerate(py.p.jacobian_nz):
+        for c in cols:
+            e = fmod.rmul(J[6 * j + c], ce[6 * j + c], n)
+            eo |= ~e if e < 0 else e
+    return eo
+
+
+def test_the_unsaturated_covariance_predict_is_taken_only_where_it_gives_the_saturating_integers(
+    built, tmp_path, monkeypatch
+):
+    """The predict's covariance sums, rounded by their high word where ``predict_fits()`` proves they
+    fit. From covariances anywhere ``condition()`` leaves them, with rates, moments and rotor speeds
+    from rest to full scale, and from states where only the room check can refuse (E within its
+    headroom, P~ at the ceiling and correlated in full, a sum the model saturates), the C predict
+    (-O2) is the saturating model's, integer for integer; both forms ran, as the instrumented build
+    counts them."""
+    _, plan, core, d = built("ekf", "magnetometer")
+    counted = CoreLib(_instrumented(d / "core", tmp_path), plan.prefix, "fixed")
+    p, C = plan.prefix, plan.c
+    top, headroom = C["P_MAX"].value, 2 ** (plan.f["E"] - 1) - 1
+    rng = np.random.default_rng(6)
+
+    def inputs():
+        x = [int(np.clip(v, -(2**31), 2**31 - 1)) for v in rng.normal(0, 2.0 ** rng.uniform(10, 31), 9)]
+        x[3:6] = [int(a) for a in rng.integers(-C["PI"].value, C["PI"].value, 3)]  # wrapped, as the core keeps them
+        u = [int(v) for v in rng.integers(-(2**31), 2**31, 3) >> int(rng.integers(0, 24))]
+        return x, u, int(rng.integers(-(2**31), 2**31) >> int(rng.integers(0, 24)))
+
+    def model(P, x, u, w):
+        py = FixedCore(plan)
+        py.x, py.P, py.u_ach, py.omega_r = list(x), [row[:] for row in P], list(u), w
+        return py
+
+    cases = [(_conditioned(rng, C["P_FLOOR"].value, top)[0], *inputs()) for _ in range(300)]
+    clipped, real_sat = [], fmod.sat32
+    monkeypatch.setattr(fmod, "sat32", lambda v: clipped.append(v != real_sat(v)) or real_sat(v))
+    found = 0
+    while found < 10:
+        x, u, w = inputs()
+        sigma = rng.choice([-1, 1], 9)
+        P = [[int(top * sigma[j] * sigma[k]) for k in range(9)] for j in range(9)]
+        py = model(P, x, u, w)
+        if _process_jacobian_bound(py) < headroom:
+            clipped.clear()
+            py.predict()
+            if any(clipped):
+                cases.append((P, x, u, w))
+                found += 1
+    monkeypatch.setattr(fmod, "sat32", real_sat)
+    paths = Counter()
+    for trial, (P, x, u, w) in enumerate(cases):
+        py = model(P, x, u, w)
+        py.predict()
+        uc = (ctypes.c_int32 * 3)(*u)
+        for lib in (core, counted):
+            state = (ctypes.c_int32 * 54).from_buffer(lib.core)  # x[9], then P~'s 45 stored entries
+            state[:] = x + [P[j][k] for j in range(9) for k in range(j, 9)]
+            run = functools.partial(getattr(lib.lib, f"{p}_ekf_predict"), lib.core, uc, ctypes.c_int32(w))
+            if lib is core:
+                run()
+                assert list(state[:9]) == py.x, trial
+                assert list(state[9:]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
+            else:
+                for callee, caller, hits in _calls(lib.lib._name, run, p):
+                    paths[callee, caller] += hits
+    assert paths["round_hi", "ekf_predict"] > 0 and paths["rshift", "ekf_predict"] > 0, paths

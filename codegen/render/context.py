@@ -136,6 +136,8 @@ def build_context(plan, design, ekf, numeric):
         "yaw_signs": [int(c.value) for c in plan.arrays["YAW_SIGN"]],
         "groups": groups,
         "e_cols": plan.jacobian_nz,
+        "wmax": max((len(r) for r in plan.jacobian_nz), default=0),
+        "q_diag_max": max((c.value for c in plan.arrays.get("Q_DIAG", [])), default=0) if numeric == "fixed" else 0,
         "e_nz": [6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r],
         "h_row": _offsets(plan.h_nz),
         "h_col": [c for r in plan.h_nz for c in r],

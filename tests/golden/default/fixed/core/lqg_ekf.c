@@ -134,6 +134,47 @@ static void condition(lqg_ekf_t *ekf)
 
 
 /*
+ * Whether the covariance predict provably fits in 32 bits with no saturation. Every |E| < 2^24,
+ * so E 2^7 fits and each sum is rounded by its high word (with P_MAX = 2 the room check below
+ * implies this one, which keeps the scaling defined whatever the plan). A row of E has at most 5 non-zeros, so
+ * its |E| sum is at most es = 5 (eo + 1); with every |P~| <= P_MAX after condition(), every
+ * |M| <= b1 = P_MAX + floor(es P_MAX 2^-25) + 1, and every entry of M (I + E)' + Q is at most
+ * b1 + floor(es b1 2^-25) + 1 + max Q.
+ */
+static int predict_fits(const lqg_q_t E[36])
+{
+    uint32_t eo = 0u; /* the OR of |E|'s bounds: |E| <= eo + 1 */
+    int fits = 0;
+    eo |= lqg_mag(E[1]);
+    eo |= lqg_mag(E[2]);
+    eo |= lqg_mag(E[6]);
+    eo |= lqg_mag(E[8]);
+    eo |= lqg_mag(E[12]);
+    eo |= lqg_mag(E[13]);
+    eo |= lqg_mag(E[18]);
+    eo |= lqg_mag(E[19]);
+    eo |= lqg_mag(E[20]);
+    eo |= lqg_mag(E[21]);
+    eo |= lqg_mag(E[22]);
+    eo |= lqg_mag(E[25]);
+    eo |= lqg_mag(E[26]);
+    eo |= lqg_mag(E[27]);
+    eo |= lqg_mag(E[31]);
+    eo |= lqg_mag(E[32]);
+    eo |= lqg_mag(E[33]);
+    eo |= lqg_mag(E[34]);
+    if (eo < 16777215u) {
+        uint64_t es = (uint64_t)5u * ((uint64_t)eo + 1u);
+        uint64_t b1 = (uint64_t)LQG_C_P_MAX + ((es * (uint64_t)LQG_C_P_MAX) >> 25u) + 1u;
+        uint64_t b2 = b1 + ((es * b1) >> 25u) + 1u + (uint64_t)214748365u;
+        if (b2 <= (uint64_t)INT32_MAX) {
+            fits = 1;
+        }
+    }
+    return fits;
+}
+
+/*
  * Process model, eqs (15)-(20), one Euler step of Ts. Inputs: achieved moments u
  * (Q1.30 N·m) and residual rotor speed omega_r (Q11.20 rad/s). Derivatives in
  * Q10.21, every term saturated. Per call: 367 multiplies, 1 division, 2 sincos.
@@ -179,7 +220,6 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     lqg_q_t wsth;
     int j;
     int k;
-    lqg_acc_t acc;
     compute_trig_sec(x, &t);
     qr = lqg_mul(q, r, LQG_SH_RR);
     pr = lqg_mul(p, r, LQG_SH_RR);
@@ -246,100 +286,186 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     E[32] = lqg_mul_c(J[32], ce[32], LQG_SH_CE_E);
     E[33] = lqg_mul_c(J[33], ce[33], LQG_SH_CE_E);
     E[34] = lqg_mul_c(J[34], ce[34], LQG_SH_CE_E);
-    for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
-        acc = lqg_prod(E[1], P[sym[9 + k]])
-            + lqg_prod(E[2], P[sym[18 + k]]);
-        M[0][k] = lqg_sat((lqg_acc_t)P[sym[k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 1 of E touches states 0, 2 */
-        acc = lqg_prod(E[6], P[sym[k]])
-            + lqg_prod(E[8], P[sym[18 + k]]);
-        M[1][k] = lqg_sat((lqg_acc_t)P[sym[9 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 2 of E touches states 0, 1 */
-        acc = lqg_prod(E[12], P[sym[k]])
-            + lqg_prod(E[13], P[sym[9 + k]]);
-        M[2][k] = lqg_sat((lqg_acc_t)P[sym[18 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 3 of E touches states 0, 1, 2, 3, 4 */
-        acc = lqg_prod(E[18], P[sym[k]])
-            + lqg_prod(E[19], P[sym[9 + k]])
-            + lqg_prod(E[20], P[sym[18 + k]])
-            + lqg_prod(E[21], P[sym[27 + k]])
-            + lqg_prod(E[22], P[sym[36 + k]]);
-        M[3][k] = lqg_sat((lqg_acc_t)P[sym[27 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 4 of E touches states 1, 2, 3 */
-        acc = lqg_prod(E[25], P[sym[9 + k]])
-            + lqg_prod(E[26], P[sym[18 + k]])
-            + lqg_prod(E[27], P[sym[27 + k]]);
-        M[4][k] = lqg_sat((lqg_acc_t)P[sym[36 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 5 of E touches states 1, 2, 3, 4 */
-        acc = lqg_prod(E[31], P[sym[9 + k]])
-            + lqg_prod(E[32], P[sym[18 + k]])
-            + lqg_prod(E[33], P[sym[27 + k]])
-            + lqg_prod(E[34], P[sym[36 + k]]);
-        M[5][k] = lqg_sat((lqg_acc_t)P[sym[45 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    acc = lqg_prod(M[0][1], E[1])
-        + lqg_prod(M[0][2], E[2]);
-    P[0] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[0][0] + lqg_rshift(acc, LQG_F_E)) + q_diag[0]);
-    for (j = 0; j <= 1; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][0], E[6])
-            + lqg_prod(M[j][2], E[8]);
-        v = lqg_sat((lqg_acc_t)M[j][1] + lqg_rshift(acc, LQG_F_E));
-        if (j == 1) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[1]);
+    if (predict_fits(E) != 0) { /* every sum provably fits: rounded by the high word, unsaturated */
+        E[1] *= 128;
+        E[2] *= 128;
+        E[6] *= 128;
+        E[8] *= 128;
+        E[12] *= 128;
+        E[13] *= 128;
+        E[18] *= 128;
+        E[19] *= 128;
+        E[20] *= 128;
+        E[21] *= 128;
+        E[22] *= 128;
+        E[25] *= 128;
+        E[26] *= 128;
+        E[27] *= 128;
+        E[31] *= 128;
+        E[32] *= 128;
+        E[33] *= 128;
+        E[34] *= 128;
+        for (k = 0; k < 9; ++k) {
+            M[0][k] = lqg_round_hi(P[sym[k]], lqg_prod(E[1], P[sym[9 + k]])
+                + lqg_prod(E[2], P[sym[18 + k]]));
         }
-        P[sym[(9 * j) + 1]] = v;
-    }
-    for (j = 0; j <= 2; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][0], E[12])
-            + lqg_prod(M[j][1], E[13]);
-        v = lqg_sat((lqg_acc_t)M[j][2] + lqg_rshift(acc, LQG_F_E));
-        if (j == 2) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[2]);
+        for (k = 0; k < 9; ++k) {
+            M[1][k] = lqg_round_hi(P[sym[9 + k]], lqg_prod(E[6], P[sym[k]])
+                + lqg_prod(E[8], P[sym[18 + k]]));
         }
-        P[sym[(9 * j) + 2]] = v;
-    }
-    for (j = 0; j <= 3; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][0], E[18])
-            + lqg_prod(M[j][1], E[19])
-            + lqg_prod(M[j][2], E[20])
-            + lqg_prod(M[j][3], E[21])
-            + lqg_prod(M[j][4], E[22]);
-        v = lqg_sat((lqg_acc_t)M[j][3] + lqg_rshift(acc, LQG_F_E));
-        if (j == 3) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[3]);
+        for (k = 0; k < 9; ++k) {
+            M[2][k] = lqg_round_hi(P[sym[18 + k]], lqg_prod(E[12], P[sym[k]])
+                + lqg_prod(E[13], P[sym[9 + k]]));
         }
-        P[sym[(9 * j) + 3]] = v;
-    }
-    for (j = 0; j <= 4; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][1], E[25])
-            + lqg_prod(M[j][2], E[26])
-            + lqg_prod(M[j][3], E[27]);
-        v = lqg_sat((lqg_acc_t)M[j][4] + lqg_rshift(acc, LQG_F_E));
-        if (j == 4) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[4]);
+        for (k = 0; k < 9; ++k) {
+            M[3][k] = lqg_round_hi(P[sym[27 + k]], lqg_prod(E[18], P[sym[k]])
+                + lqg_prod(E[19], P[sym[9 + k]])
+                + lqg_prod(E[20], P[sym[18 + k]])
+                + lqg_prod(E[21], P[sym[27 + k]])
+                + lqg_prod(E[22], P[sym[36 + k]]));
         }
-        P[sym[(9 * j) + 4]] = v;
-    }
-    for (j = 0; j <= 5; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][1], E[31])
-            + lqg_prod(M[j][2], E[32])
-            + lqg_prod(M[j][3], E[33])
-            + lqg_prod(M[j][4], E[34]);
-        v = lqg_sat((lqg_acc_t)M[j][5] + lqg_rshift(acc, LQG_F_E));
-        if (j == 5) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[5]);
+        for (k = 0; k < 9; ++k) {
+            M[4][k] = lqg_round_hi(P[sym[36 + k]], lqg_prod(E[25], P[sym[9 + k]])
+                + lqg_prod(E[26], P[sym[18 + k]])
+                + lqg_prod(E[27], P[sym[27 + k]]));
         }
-        P[sym[(9 * j) + 5]] = v;
+        for (k = 0; k < 9; ++k) {
+            M[5][k] = lqg_round_hi(P[sym[45 + k]], lqg_prod(E[31], P[sym[9 + k]])
+                + lqg_prod(E[32], P[sym[18 + k]])
+                + lqg_prod(E[33], P[sym[27 + k]])
+                + lqg_prod(E[34], P[sym[36 + k]]));
+        }
+        P[0] = lqg_round_hi(M[0][0], lqg_prod(M[0][1], E[1])
+            + lqg_prod(M[0][2], E[2])) + q_diag[0];
+        for (j = 0; j <= 1; ++j) {
+            lqg_q_t v = lqg_round_hi(M[j][1], lqg_prod(M[j][0], E[6])
+                + lqg_prod(M[j][2], E[8]));
+            P[sym[(9 * j) + 1]] = (j == 1) ? (v + q_diag[1]) : v;
+        }
+        for (j = 0; j <= 2; ++j) {
+            lqg_q_t v = lqg_round_hi(M[j][2], lqg_prod(M[j][0], E[12])
+                + lqg_prod(M[j][1], E[13]));
+            P[sym[(9 * j) + 2]] = (j == 2) ? (v + q_diag[2]) : v;
+        }
+        for (j = 0; j <= 3; ++j) {
+            lqg_q_t v = lqg_round_hi(M[j][3], lqg_prod(M[j][0], E[18])
+                + lqg_prod(M[j][1], E[19])
+                + lqg_prod(M[j][2], E[20])
+                + lqg_prod(M[j][3], E[21])
+                + lqg_prod(M[j][4], E[22]));
+            P[sym[(9 * j) + 3]] = (j == 3) ? (v + q_diag[3]) : v;
+        }
+        for (j = 0; j <= 4; ++j) {
+            lqg_q_t v = lqg_round_hi(M[j][4], lqg_prod(M[j][1], E[25])
+                + lqg_prod(M[j][2], E[26])
+                + lqg_prod(M[j][3], E[27]));
+            P[sym[(9 * j) + 4]] = (j == 4) ? (v + q_diag[4]) : v;
+        }
+        for (j = 0; j <= 5; ++j) {
+            lqg_q_t v = lqg_round_hi(M[j][5], lqg_prod(M[j][1], E[31])
+                + lqg_prod(M[j][2], E[32])
+                + lqg_prod(M[j][3], E[33])
+                + lqg_prod(M[j][4], E[34]));
+            P[sym[(9 * j) + 5]] = (j == 5) ? (v + q_diag[5]) : v;
+        }
+    } else {
+        lqg_acc_t acc;
+        for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
+            acc = lqg_prod(E[1], P[sym[9 + k]])
+                + lqg_prod(E[2], P[sym[18 + k]]);
+            M[0][k] = lqg_sat((lqg_acc_t)P[sym[k]] + lqg_rshift(acc, LQG_F_E));
+        }
+        for (k = 0; k < 9; ++k) { /* row 1 of E touches states 0, 2 */
+            acc = lqg_prod(E[6], P[sym[k]])
+                + lqg_prod(E[8], P[sym[18 + k]]);
+            M[1][k] = lqg_sat((lqg_acc_t)P[sym[9 + k]] + lqg_rshift(acc, LQG_F_E));
+        }
+        for (k = 0; k < 9; ++k) { /* row 2 of E touches states 0, 1 */
+            acc = lqg_prod(E[12], P[sym[k]])
+                + lqg_prod(E[13], P[sym[9 + k]]);
+            M[2][k] = lqg_sat((lqg_acc_t)P[sym[18 + k]] + lqg_rshift(acc, LQG_F_E));
+        }
+        for (k = 0; k < 9; ++k) { /* row 3 of E touches states 0, 1, 2, 3, 4 */
+            acc = lqg_prod(E[18], P[sym[k]])
+                + lqg_prod(E[19], P[sym[9 + k]])
+                + lqg_prod(E[20], P[sym[18 + k]])
+                + lqg_prod(E[21], P[sym[27 + k]])
+                + lqg_prod(E[22], P[sym[36 + k]]);
+            M[3][k] = lqg_sat((lqg_acc_t)P[sym[27 + k]] + lqg_rshift(acc, LQG_F_E));
+        }
+        for (k = 0; k < 9; ++k) { /* row 4 of E touches states 1, 2, 3 */
+            acc = lqg_prod(E[25], P[sym[9 + k]])
+                + lqg_prod(E[26], P[sym[18 + k]])
+                + lqg_prod(E[27], P[sym[27 + k]]);
+            M[4][k] = lqg_sat((lqg_acc_t)P[sym[36 + k]] + lqg_rshift(acc, LQG_F_E));
+        }
+        for (k = 0; k < 9; ++k) { /* row 5 of E touches states 1, 2, 3, 4 */
+            acc = lqg_prod(E[31], P[sym[9 + k]])
+                + lqg_prod(E[32], P[sym[18 + k]])
+                + lqg_prod(E[33], P[sym[27 + k]])
+                + lqg_prod(E[34], P[sym[36 + k]]);
+            M[5][k] = lqg_sat((lqg_acc_t)P[sym[45 + k]] + lqg_rshift(acc, LQG_F_E));
+        }
+        acc = lqg_prod(M[0][1], E[1])
+            + lqg_prod(M[0][2], E[2]);
+        P[0] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[0][0] + lqg_rshift(acc, LQG_F_E)) + q_diag[0]);
+        for (j = 0; j <= 1; ++j) {
+            lqg_q_t v;
+            acc = lqg_prod(M[j][0], E[6])
+                + lqg_prod(M[j][2], E[8]);
+            v = lqg_sat((lqg_acc_t)M[j][1] + lqg_rshift(acc, LQG_F_E));
+            if (j == 1) {
+                v = lqg_sat((lqg_acc_t)v + q_diag[1]);
+            }
+            P[sym[(9 * j) + 1]] = v;
+        }
+        for (j = 0; j <= 2; ++j) {
+            lqg_q_t v;
+            acc = lqg_prod(M[j][0], E[12])
+                + lqg_prod(M[j][1], E[13]);
+            v = lqg_sat((lqg_acc_t)M[j][2] + lqg_rshift(acc, LQG_F_E));
+            if (j == 2) {
+                v = lqg_sat((lqg_acc_t)v + q_diag[2]);
+            }
+            P[sym[(9 * j) + 2]] = v;
+        }
+        for (j = 0; j <= 3; ++j) {
+            lqg_q_t v;
+            acc = lqg_prod(M[j][0], E[18])
+                + lqg_prod(M[j][1], E[19])
+                + lqg_prod(M[j][2], E[20])
+                + lqg_prod(M[j][3], E[21])
+                + lqg_prod(M[j][4], E[22]);
+            v = lqg_sat((lqg_acc_t)M[j][3] + lqg_rshift(acc, LQG_F_E));
+            if (j == 3) {
+                v = lqg_sat((lqg_acc_t)v + q_diag[3]);
+            }
+            P[sym[(9 * j) + 3]] = v;
+        }
+        for (j = 0; j <= 4; ++j) {
+            lqg_q_t v;
+            acc = lqg_prod(M[j][1], E[25])
+                + lqg_prod(M[j][2], E[26])
+                + lqg_prod(M[j][3], E[27]);
+            v = lqg_sat((lqg_acc_t)M[j][4] + lqg_rshift(acc, LQG_F_E));
+            if (j == 4) {
+                v = lqg_sat((lqg_acc_t)v + q_diag[4]);
+            }
+            P[sym[(9 * j) + 4]] = v;
+        }
+        for (j = 0; j <= 5; ++j) {
+            lqg_q_t v;
+            acc = lqg_prod(M[j][1], E[31])
+                + lqg_prod(M[j][2], E[32])
+                + lqg_prod(M[j][3], E[33])
+                + lqg_prod(M[j][4], E[34]);
+            v = lqg_sat((lqg_acc_t)M[j][5] + lqg_rshift(acc, LQG_F_E));
+            if (j == 5) {
+                v = lqg_sat((lqg_acc_t)v + q_diag[5]);
+            }
+            P[sym[(9 * j) + 5]] = v;
+        }
+
     }
     for (k = 6; k < 9; ++k) { /* the biases: no dynamics, their own block unchanged but for Q */
         for (j = 0; j < 6; ++j) {
@@ -511,7 +637,7 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_GYRO, &ma, &mb) != 0) {
             lqg_q_t inv_sc = inv_s * mb;
             for (j = 0; j < 9; ++j) {
-                kk[j] = lqg_add_hi(0, v[j] * ma, inv_sc);
+                kk[j] = lqg_round_hi(0, lqg_prod(v[j] * ma, inv_sc));
                 kb |= lqg_mag(kk[j]);
             }
         } else {
@@ -523,7 +649,7 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_GYRO, droom, &ma, &mb) != 0) {
             lqg_q_t innov_sc = innov * mb;
             for (j = 0; j < 9; ++j) {
-                delta[j] = lqg_add_hi(delta[j], kk[j] * ma, innov_sc);
+                delta[j] = lqg_round_hi(delta[j], lqg_prod(kk[j] * ma, innov_sc));
             }
         } else { /* saturating; the room is then unknown */
             *droom = 0u;
@@ -605,7 +731,7 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_ACC, &ma, &mb) != 0) {
             lqg_q_t inv_sc = inv_s * mb;
             for (j = 0; j < 9; ++j) {
-                kk[j] = lqg_add_hi(0, v[j] * ma, inv_sc);
+                kk[j] = lqg_round_hi(0, lqg_prod(v[j] * ma, inv_sc));
                 kb |= lqg_mag(kk[j]);
             }
         } else {
@@ -617,7 +743,7 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_ACC, droom, &ma, &mb) != 0) {
             lqg_q_t innov_sc = innov * mb;
             for (j = 0; j < 9; ++j) {
-                delta[j] = lqg_add_hi(delta[j], kk[j] * ma, innov_sc);
+                delta[j] = lqg_round_hi(delta[j], lqg_prod(kk[j] * ma, innov_sc));
             }
         } else { /* saturating; the room is then unknown */
             *droom = 0u;
@@ -703,7 +829,7 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_MAG, &ma, &mb) != 0) {
             lqg_q_t inv_sc = inv_s * mb;
             for (j = 0; j < 9; ++j) {
-                kk[j] = lqg_add_hi(0, v[j] * ma, inv_sc);
+                kk[j] = lqg_round_hi(0, lqg_prod(v[j] * ma, inv_sc));
                 kb |= lqg_mag(kk[j]);
             }
         } else {
@@ -715,7 +841,7 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_MAG, droom, &ma, &mb) != 0) {
             lqg_q_t innov_sc = innov * mb;
             for (j = 0; j < 9; ++j) {
-                delta[j] = lqg_add_hi(delta[j], kk[j] * ma, innov_sc);
+                delta[j] = lqg_round_hi(delta[j], lqg_prod(kk[j] * ma, innov_sc));
             }
         } else { /* saturating; the room is then unknown */
             *droom = 0u;

@@ -179,7 +179,6 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     lqg_q_t wsth;
     int j;
     int k;
-    lqg_acc_t acc;
     compute_trig_sec(x, &t);
     qr = lqg_mul(q, r, LQG_SH_RR);
     pr = lqg_mul(p, r, LQG_SH_RR);
@@ -246,6 +245,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     E[32] = lqg_mul(J[32], ce[32], LQG_SH_CE_E);
     E[33] = lqg_mul(J[33], ce[33], LQG_SH_CE_E);
     E[34] = lqg_mul(J[34], ce[34], LQG_SH_CE_E);
+    lqg_acc_t acc;
     for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
         acc = lqg_prod(E[1], P[sym[9 + k]])
             + lqg_prod(E[2], P[sym[18 + k]]);
@@ -341,6 +341,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
         }
         P[sym[(9 * j) + 5]] = v;
     }
+
     for (k = 6; k < 9; ++k) { /* the biases: no dynamics, their own block unchanged but for Q */
         for (j = 0; j < 6; ++j) {
             P[sym[(9 * j) + k]] = M[j][k];

@@ -24,7 +24,30 @@ static inline float lqg_sub_hi(float hi, float na, float b) { return hi + (na * 
 static inline float lqg_sqrt_unit(float x) { return sqrtf((x > 0.0f) ? x : 0.0f); }
 static inline float lqg_sqrt_prod(float a, float b) { return sqrtf(a * b); }
 static inline float lqg_hypot(float a, float b) { return sqrtf((a * a) + (b * b)); }
-static inline void lqg_sincos(float a, float *s, float *c) { *s = sinf(a); *c = cosf(a); }
+
+/*
+ * sin and cos of a (rad, |a| < 2^22), as the fixed kernel forms them: a = q pi/2 + r with
+ * |r| <= pi/4 (pi/2 in two parts, Cody and Waite), then Taylor polynomials of degree 9 and 8 in
+ * r, whose truncation is below 2e-9 and 3e-8 there. About 30 instructions on an FPU, where
+ * libm's sinf and cosf reduce their argument twice.
+ */
+static inline void lqg_sincos(float a, float *s, float *c)
+{
+    float qr = (a * 0.636619772f) + ((a >= 0.0f) ? 0.5f : -0.5f); /* a 2/pi, to be rounded half away */
+    int32_t q = (int32_t)qr;
+    float fq = (float)q;
+    float r = (a - (fq * 1.5703125f)) - (fq * 4.83826794897e-4f);
+    float r2 = r * r;
+    float sv = r + ((r * r2) * (-1.66666667e-1f + (r2 * (8.33333333e-3f + (r2 * (-1.98412698e-4f + (r2 * 2.75573192e-6f)))))));
+    float cv = 1.0f + (r2 * (-0.5f + (r2 * (4.16666667e-2f + (r2 * (-1.38888889e-3f + (r2 * 2.48015873e-5f)))))));
+    switch (q & 3) {
+    case 0: *s = sv; *c = cv; break;
+    case 1: *s = cv; *c = -sv; break;
+    case 2: *s = -sv; *c = -cv; break;
+    default: *s = -cv; *c = sv; break;
+    }
+}
+
 static inline float lqg_atan2(float y, float x) { return atan2f(y, x); }
 
 static inline uint16_t lqg_to_cmd(float acc, int n)

@@ -77,18 +77,18 @@ static inline int32_t lqg_mul_c(int32_t a, int32_t c, int n)
 }
 
 /*
- * hi + round(a b 2^-32), half up: the high word of one multiply-accumulate (SMLAL) onto the 64-bit
- * (hi, 2^31). With a = c 2^s and b = d 2^t, s + t = 32 - n, it is hi + round(c d 2^-n), rounded
- * and added with no shift; the caller proves that it fits in 32 bits.
+ * hi + round(x 2^-32), half up: floor((hi 2^32 + 2^31 + x) 2^-32), the high word of a 64-bit sum.
+ * For x a sum of products (a 2^s)(b 2^t) with s + t = 32 - n, it is hi + round(a b 2^-n), rounded
+ * and added with no shift: one SMULL or SMLAL a product. The caller proves that it fits in 32 bits.
  */
-static inline int32_t lqg_add_hi(int32_t hi, int32_t a, int32_t b)
+static inline int32_t lqg_round_hi(int32_t hi, int64_t x)
 {
-    return (int32_t)((((int64_t)hi * INT64_C(4294967296)) + INT64_C(2147483648) + ((int64_t)a * b)) >> 32);
+    return (int32_t)((((int64_t)hi * INT64_C(4294967296)) + INT64_C(2147483648) + x) >> 32);
 }
 
 /*
  * hi - round(-na b 2^-32), half up, for na the negated first factor: the high word of one
- * multiply-accumulate onto (hi, 2^31 - 1), as add_hi, for a product to subtract.
+ * multiply-accumulate onto (hi, 2^31 - 1), as round_hi, for a product to subtract.
  */
 static inline int32_t lqg_sub_hi(int32_t hi, int32_t na, int32_t b)
 {
