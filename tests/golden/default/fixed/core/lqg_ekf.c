@@ -521,74 +521,76 @@ static int split_within(uint32_t ab, uint32_t bb, int n, uint32_t *room, lqg_q_t
 
 /*
  * P~ <- P~ - round(k v' 2^-n) on the upper triangle, where split_within() proves no entry saturates,
- * from nks = -k 2^sk and vs = v 2^sv: 45 SMLAL, straight-line, shared by every scalar.
+ * with the factors mk = 2^sk and mv = 2^sv it chose: 45 SMLAL of -k 2^sk and v 2^sv, straight-line,
+ * shared by every scalar.
  */
-static void rank_one(lqg_q_t P[45], const lqg_q_t nks[9], const lqg_q_t vs[9])
+static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_q_t mk, lqg_q_t mv)
 {
-    lqg_q_t v0 = vs[0];
-    lqg_q_t v1 = vs[1];
-    lqg_q_t v2 = vs[2];
-    lqg_q_t v3 = vs[3];
-    lqg_q_t v4 = vs[4];
-    lqg_q_t v5 = vs[5];
-    lqg_q_t v6 = vs[6];
-    lqg_q_t v7 = vs[7];
-    lqg_q_t v8 = vs[8];
-    lqg_q_t k;
-    k = nks[0];
-    P[0] = lqg_sub_hi(P[0], k, v0);
-    P[1] = lqg_sub_hi(P[1], k, v1);
-    P[2] = lqg_sub_hi(P[2], k, v2);
-    P[3] = lqg_sub_hi(P[3], k, v3);
-    P[4] = lqg_sub_hi(P[4], k, v4);
-    P[5] = lqg_sub_hi(P[5], k, v5);
-    P[6] = lqg_sub_hi(P[6], k, v6);
-    P[7] = lqg_sub_hi(P[7], k, v7);
-    P[8] = lqg_sub_hi(P[8], k, v8);
-    k = nks[1];
-    P[9] = lqg_sub_hi(P[9], k, v1);
-    P[10] = lqg_sub_hi(P[10], k, v2);
-    P[11] = lqg_sub_hi(P[11], k, v3);
-    P[12] = lqg_sub_hi(P[12], k, v4);
-    P[13] = lqg_sub_hi(P[13], k, v5);
-    P[14] = lqg_sub_hi(P[14], k, v6);
-    P[15] = lqg_sub_hi(P[15], k, v7);
-    P[16] = lqg_sub_hi(P[16], k, v8);
-    k = nks[2];
-    P[17] = lqg_sub_hi(P[17], k, v2);
-    P[18] = lqg_sub_hi(P[18], k, v3);
-    P[19] = lqg_sub_hi(P[19], k, v4);
-    P[20] = lqg_sub_hi(P[20], k, v5);
-    P[21] = lqg_sub_hi(P[21], k, v6);
-    P[22] = lqg_sub_hi(P[22], k, v7);
-    P[23] = lqg_sub_hi(P[23], k, v8);
-    k = nks[3];
-    P[24] = lqg_sub_hi(P[24], k, v3);
-    P[25] = lqg_sub_hi(P[25], k, v4);
-    P[26] = lqg_sub_hi(P[26], k, v5);
-    P[27] = lqg_sub_hi(P[27], k, v6);
-    P[28] = lqg_sub_hi(P[28], k, v7);
-    P[29] = lqg_sub_hi(P[29], k, v8);
-    k = nks[4];
-    P[30] = lqg_sub_hi(P[30], k, v4);
-    P[31] = lqg_sub_hi(P[31], k, v5);
-    P[32] = lqg_sub_hi(P[32], k, v6);
-    P[33] = lqg_sub_hi(P[33], k, v7);
-    P[34] = lqg_sub_hi(P[34], k, v8);
-    k = nks[5];
-    P[35] = lqg_sub_hi(P[35], k, v5);
-    P[36] = lqg_sub_hi(P[36], k, v6);
-    P[37] = lqg_sub_hi(P[37], k, v7);
-    P[38] = lqg_sub_hi(P[38], k, v8);
-    k = nks[6];
-    P[39] = lqg_sub_hi(P[39], k, v6);
-    P[40] = lqg_sub_hi(P[40], k, v7);
-    P[41] = lqg_sub_hi(P[41], k, v8);
-    k = nks[7];
-    P[42] = lqg_sub_hi(P[42], k, v7);
-    P[43] = lqg_sub_hi(P[43], k, v8);
-    k = nks[8];
-    P[44] = lqg_sub_hi(P[44], k, v8);
+    lqg_q_t nmk = -mk;
+    lqg_q_t v0 = v[0] * mv;
+    lqg_q_t v1 = v[1] * mv;
+    lqg_q_t v2 = v[2] * mv;
+    lqg_q_t v3 = v[3] * mv;
+    lqg_q_t v4 = v[4] * mv;
+    lqg_q_t v5 = v[5] * mv;
+    lqg_q_t v6 = v[6] * mv;
+    lqg_q_t v7 = v[7] * mv;
+    lqg_q_t v8 = v[8] * mv;
+    lqg_q_t nk;
+    nk = k[0] * nmk;
+    P[0] = lqg_sub_hi(P[0], nk, v0);
+    P[1] = lqg_sub_hi(P[1], nk, v1);
+    P[2] = lqg_sub_hi(P[2], nk, v2);
+    P[3] = lqg_sub_hi(P[3], nk, v3);
+    P[4] = lqg_sub_hi(P[4], nk, v4);
+    P[5] = lqg_sub_hi(P[5], nk, v5);
+    P[6] = lqg_sub_hi(P[6], nk, v6);
+    P[7] = lqg_sub_hi(P[7], nk, v7);
+    P[8] = lqg_sub_hi(P[8], nk, v8);
+    nk = k[1] * nmk;
+    P[9] = lqg_sub_hi(P[9], nk, v1);
+    P[10] = lqg_sub_hi(P[10], nk, v2);
+    P[11] = lqg_sub_hi(P[11], nk, v3);
+    P[12] = lqg_sub_hi(P[12], nk, v4);
+    P[13] = lqg_sub_hi(P[13], nk, v5);
+    P[14] = lqg_sub_hi(P[14], nk, v6);
+    P[15] = lqg_sub_hi(P[15], nk, v7);
+    P[16] = lqg_sub_hi(P[16], nk, v8);
+    nk = k[2] * nmk;
+    P[17] = lqg_sub_hi(P[17], nk, v2);
+    P[18] = lqg_sub_hi(P[18], nk, v3);
+    P[19] = lqg_sub_hi(P[19], nk, v4);
+    P[20] = lqg_sub_hi(P[20], nk, v5);
+    P[21] = lqg_sub_hi(P[21], nk, v6);
+    P[22] = lqg_sub_hi(P[22], nk, v7);
+    P[23] = lqg_sub_hi(P[23], nk, v8);
+    nk = k[3] * nmk;
+    P[24] = lqg_sub_hi(P[24], nk, v3);
+    P[25] = lqg_sub_hi(P[25], nk, v4);
+    P[26] = lqg_sub_hi(P[26], nk, v5);
+    P[27] = lqg_sub_hi(P[27], nk, v6);
+    P[28] = lqg_sub_hi(P[28], nk, v7);
+    P[29] = lqg_sub_hi(P[29], nk, v8);
+    nk = k[4] * nmk;
+    P[30] = lqg_sub_hi(P[30], nk, v4);
+    P[31] = lqg_sub_hi(P[31], nk, v5);
+    P[32] = lqg_sub_hi(P[32], nk, v6);
+    P[33] = lqg_sub_hi(P[33], nk, v7);
+    P[34] = lqg_sub_hi(P[34], nk, v8);
+    nk = k[5] * nmk;
+    P[35] = lqg_sub_hi(P[35], nk, v5);
+    P[36] = lqg_sub_hi(P[36], nk, v6);
+    P[37] = lqg_sub_hi(P[37], nk, v7);
+    P[38] = lqg_sub_hi(P[38], nk, v8);
+    nk = k[6] * nmk;
+    P[39] = lqg_sub_hi(P[39], nk, v6);
+    P[40] = lqg_sub_hi(P[40], nk, v7);
+    P[41] = lqg_sub_hi(P[41], nk, v8);
+    nk = k[7] * nmk;
+    P[42] = lqg_sub_hi(P[42], nk, v7);
+    P[43] = lqg_sub_hi(P[43], nk, v8);
+    nk = k[8] * nmk;
+    P[44] = lqg_sub_hi(P[44], nk, v8);
 }
 
 /*
@@ -658,13 +660,7 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
             }
         }
         if (split_within(kb + 1u, vb + 1u, LQG_SH_KV_GYRO, room, &ma, &mb) != 0) {
-            lqg_q_t nks[9];
-            lqg_q_t vs[9];
-            for (j = 0; j < 9; ++j) {
-                nks[j] = -(kk[j] * ma);
-                vs[j] = v[j] * mb;
-            }
-            rank_one(ekf->P, nks, vs);
+            rank_one(ekf->P, kk, v, ma, mb);
         } else { /* saturating, entry by entry; the room is then unknown */
             int m;
             int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
@@ -752,13 +748,7 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
             }
         }
         if (split_within(kb + 1u, vb + 1u, LQG_SH_KV_ACC, room, &ma, &mb) != 0) {
-            lqg_q_t nks[9];
-            lqg_q_t vs[9];
-            for (j = 0; j < 9; ++j) {
-                nks[j] = -(kk[j] * ma);
-                vs[j] = v[j] * mb;
-            }
-            rank_one(ekf->P, nks, vs);
+            rank_one(ekf->P, kk, v, ma, mb);
         } else { /* saturating, entry by entry; the room is then unknown */
             int m;
             int e = 0; /* P~(j, m) at e: the upper triangle in storage order */
@@ -850,13 +840,7 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
             }
         }
         if (split_within(kb + 1u, vb + 1u, LQG_SH_KV_MAG, room, &ma, &mb) != 0) {
-            lqg_q_t nks[9];
-            lqg_q_t vs[9];
-            for (j = 0; j < 9; ++j) {
-                nks[j] = -(kk[j] * ma);
-                vs[j] = v[j] * mb;
-            }
-            rank_one(ekf->P, nks, vs);
+            rank_one(ekf->P, kk, v, ma, mb);
         } else { /* saturating, entry by entry; the room is then unknown */
             int m;
             int e = 0; /* P~(j, m) at e: the upper triangle in storage order */

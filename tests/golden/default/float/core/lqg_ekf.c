@@ -351,76 +351,73 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     condition(ekf);
 }
 
-/*
- * P~ <- P~ - k v' on the upper triangle, from nks = -k and vs = v: 45 multiply-adds, straight-line,
- * shared by every scalar.
- */
-static void rank_one(lqg_q_t P[45], const lqg_q_t nks[9], const lqg_q_t vs[9])
+/* P~ <- P~ - k v' on the upper triangle: 45 multiply-adds, straight-line, shared by every scalar. */
+static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9])
 {
-    lqg_q_t v0 = vs[0];
-    lqg_q_t v1 = vs[1];
-    lqg_q_t v2 = vs[2];
-    lqg_q_t v3 = vs[3];
-    lqg_q_t v4 = vs[4];
-    lqg_q_t v5 = vs[5];
-    lqg_q_t v6 = vs[6];
-    lqg_q_t v7 = vs[7];
-    lqg_q_t v8 = vs[8];
-    lqg_q_t k;
-    k = nks[0];
-    P[0] = lqg_sub_hi(P[0], k, v0);
-    P[1] = lqg_sub_hi(P[1], k, v1);
-    P[2] = lqg_sub_hi(P[2], k, v2);
-    P[3] = lqg_sub_hi(P[3], k, v3);
-    P[4] = lqg_sub_hi(P[4], k, v4);
-    P[5] = lqg_sub_hi(P[5], k, v5);
-    P[6] = lqg_sub_hi(P[6], k, v6);
-    P[7] = lqg_sub_hi(P[7], k, v7);
-    P[8] = lqg_sub_hi(P[8], k, v8);
-    k = nks[1];
-    P[9] = lqg_sub_hi(P[9], k, v1);
-    P[10] = lqg_sub_hi(P[10], k, v2);
-    P[11] = lqg_sub_hi(P[11], k, v3);
-    P[12] = lqg_sub_hi(P[12], k, v4);
-    P[13] = lqg_sub_hi(P[13], k, v5);
-    P[14] = lqg_sub_hi(P[14], k, v6);
-    P[15] = lqg_sub_hi(P[15], k, v7);
-    P[16] = lqg_sub_hi(P[16], k, v8);
-    k = nks[2];
-    P[17] = lqg_sub_hi(P[17], k, v2);
-    P[18] = lqg_sub_hi(P[18], k, v3);
-    P[19] = lqg_sub_hi(P[19], k, v4);
-    P[20] = lqg_sub_hi(P[20], k, v5);
-    P[21] = lqg_sub_hi(P[21], k, v6);
-    P[22] = lqg_sub_hi(P[22], k, v7);
-    P[23] = lqg_sub_hi(P[23], k, v8);
-    k = nks[3];
-    P[24] = lqg_sub_hi(P[24], k, v3);
-    P[25] = lqg_sub_hi(P[25], k, v4);
-    P[26] = lqg_sub_hi(P[26], k, v5);
-    P[27] = lqg_sub_hi(P[27], k, v6);
-    P[28] = lqg_sub_hi(P[28], k, v7);
-    P[29] = lqg_sub_hi(P[29], k, v8);
-    k = nks[4];
-    P[30] = lqg_sub_hi(P[30], k, v4);
-    P[31] = lqg_sub_hi(P[31], k, v5);
-    P[32] = lqg_sub_hi(P[32], k, v6);
-    P[33] = lqg_sub_hi(P[33], k, v7);
-    P[34] = lqg_sub_hi(P[34], k, v8);
-    k = nks[5];
-    P[35] = lqg_sub_hi(P[35], k, v5);
-    P[36] = lqg_sub_hi(P[36], k, v6);
-    P[37] = lqg_sub_hi(P[37], k, v7);
-    P[38] = lqg_sub_hi(P[38], k, v8);
-    k = nks[6];
-    P[39] = lqg_sub_hi(P[39], k, v6);
-    P[40] = lqg_sub_hi(P[40], k, v7);
-    P[41] = lqg_sub_hi(P[41], k, v8);
-    k = nks[7];
-    P[42] = lqg_sub_hi(P[42], k, v7);
-    P[43] = lqg_sub_hi(P[43], k, v8);
-    k = nks[8];
-    P[44] = lqg_sub_hi(P[44], k, v8);
+    lqg_q_t v0 = v[0];
+    lqg_q_t v1 = v[1];
+    lqg_q_t v2 = v[2];
+    lqg_q_t v3 = v[3];
+    lqg_q_t v4 = v[4];
+    lqg_q_t v5 = v[5];
+    lqg_q_t v6 = v[6];
+    lqg_q_t v7 = v[7];
+    lqg_q_t v8 = v[8];
+    lqg_q_t nk;
+    nk = -k[0];
+    P[0] = lqg_sub_hi(P[0], nk, v0);
+    P[1] = lqg_sub_hi(P[1], nk, v1);
+    P[2] = lqg_sub_hi(P[2], nk, v2);
+    P[3] = lqg_sub_hi(P[3], nk, v3);
+    P[4] = lqg_sub_hi(P[4], nk, v4);
+    P[5] = lqg_sub_hi(P[5], nk, v5);
+    P[6] = lqg_sub_hi(P[6], nk, v6);
+    P[7] = lqg_sub_hi(P[7], nk, v7);
+    P[8] = lqg_sub_hi(P[8], nk, v8);
+    nk = -k[1];
+    P[9] = lqg_sub_hi(P[9], nk, v1);
+    P[10] = lqg_sub_hi(P[10], nk, v2);
+    P[11] = lqg_sub_hi(P[11], nk, v3);
+    P[12] = lqg_sub_hi(P[12], nk, v4);
+    P[13] = lqg_sub_hi(P[13], nk, v5);
+    P[14] = lqg_sub_hi(P[14], nk, v6);
+    P[15] = lqg_sub_hi(P[15], nk, v7);
+    P[16] = lqg_sub_hi(P[16], nk, v8);
+    nk = -k[2];
+    P[17] = lqg_sub_hi(P[17], nk, v2);
+    P[18] = lqg_sub_hi(P[18], nk, v3);
+    P[19] = lqg_sub_hi(P[19], nk, v4);
+    P[20] = lqg_sub_hi(P[20], nk, v5);
+    P[21] = lqg_sub_hi(P[21], nk, v6);
+    P[22] = lqg_sub_hi(P[22], nk, v7);
+    P[23] = lqg_sub_hi(P[23], nk, v8);
+    nk = -k[3];
+    P[24] = lqg_sub_hi(P[24], nk, v3);
+    P[25] = lqg_sub_hi(P[25], nk, v4);
+    P[26] = lqg_sub_hi(P[26], nk, v5);
+    P[27] = lqg_sub_hi(P[27], nk, v6);
+    P[28] = lqg_sub_hi(P[28], nk, v7);
+    P[29] = lqg_sub_hi(P[29], nk, v8);
+    nk = -k[4];
+    P[30] = lqg_sub_hi(P[30], nk, v4);
+    P[31] = lqg_sub_hi(P[31], nk, v5);
+    P[32] = lqg_sub_hi(P[32], nk, v6);
+    P[33] = lqg_sub_hi(P[33], nk, v7);
+    P[34] = lqg_sub_hi(P[34], nk, v8);
+    nk = -k[5];
+    P[35] = lqg_sub_hi(P[35], nk, v5);
+    P[36] = lqg_sub_hi(P[36], nk, v6);
+    P[37] = lqg_sub_hi(P[37], nk, v7);
+    P[38] = lqg_sub_hi(P[38], nk, v8);
+    nk = -k[6];
+    P[39] = lqg_sub_hi(P[39], nk, v6);
+    P[40] = lqg_sub_hi(P[40], nk, v7);
+    P[41] = lqg_sub_hi(P[41], nk, v8);
+    nk = -k[7];
+    P[42] = lqg_sub_hi(P[42], nk, v7);
+    P[43] = lqg_sub_hi(P[43], nk, v8);
+    nk = -k[8];
+    P[44] = lqg_sub_hi(P[44], nk, v8);
 }
 
 /*
@@ -460,14 +457,12 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        lqg_q_t nks[9];
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
-            nks[j] = -kk[j];
         }
-        rank_one(ekf->P, nks, v);
+        rank_one(ekf->P, kk, v);
     }
 }
 /*
@@ -513,14 +508,12 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        lqg_q_t nks[9];
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
-            nks[j] = -kk[j];
         }
-        rank_one(ekf->P, nks, v);
+        rank_one(ekf->P, kk, v);
     }
 }
 /*
@@ -570,14 +563,12 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
-        lqg_q_t nks[9];
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
         for (j = 0; j < 9; ++j) {
             kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
             delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
-            nks[j] = -kk[j];
         }
-        rank_one(ekf->P, nks, v);
+        rank_one(ekf->P, kk, v);
     }
 }
 
