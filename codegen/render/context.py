@@ -25,6 +25,12 @@ def _comment(c, numeric):
     return f"{c.real:.9g}, {_qname(c.frac)}"
 
 
+def _max_const(consts):
+    """The largest of ``consts`` as the templates print it: its integer and its value with format."""
+    c = max(consts, key=lambda c: c.value, default=None)
+    return None if c is None else {"value": c.value, "comment": _comment(c, "fixed")}
+
+
 def _rows(consts, numeric, per_row=4):
     items = [f"{_literal(c, numeric)}," for c in consts]
     return [" ".join(items[i : i + per_row]) for i in range(0, len(items), per_row)]
@@ -137,7 +143,7 @@ def build_context(plan, design, ekf, numeric):
         "groups": groups,
         "e_cols": plan.jacobian_nz,
         "wmax": max((len(r) for r in plan.jacobian_nz), default=0),
-        "q_diag_max": max((c.value for c in plan.arrays.get("Q_DIAG", [])), default=0) if numeric == "fixed" else 0,
+        "q_max": _max_const(plan.arrays.get("Q_DIAG", [])),
         "e_nz": [6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r],
         "h_row": _offsets(plan.h_nz),
         "h_col": [c for r in plan.h_nz for c in r],

@@ -163,10 +163,11 @@ static int predict_fits(const lqg_q_t E[36])
     eo |= lqg_mag(E[32]);
     eo |= lqg_mag(E[33]);
     eo |= lqg_mag(E[34]);
-    if (eo < 16777215u) {
+    if (eo < 16777215u) { /* |E| <= eo + 1 < 2^24: 0.5 in Q6.25 */
         uint64_t es = (uint64_t)5u * ((uint64_t)eo + 1u);
-        uint64_t b1 = (uint64_t)LQG_C_P_MAX + ((es * (uint64_t)LQG_C_P_MAX) >> 25u) + 1u;
-        uint64_t b2 = b1 + ((es * b1) >> 25u) + 1u + (uint64_t)214748365u;
+        uint64_t b1 = (uint64_t)LQG_C_P_MAX + ((es * (uint64_t)LQG_C_P_MAX) >> (uint32_t)LQG_F_E) + 1u;
+        uint64_t b2 = b1 + ((es * b1) >> (uint32_t)LQG_F_E) + 1u
+                      + (uint64_t)214748365u; /* the largest Q~: 0.4, Q2.29 */
         if (b2 <= (uint64_t)INT32_MAX) {
             fits = 1;
         }
@@ -287,6 +288,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     E[33] = lqg_mul_c(J[33], ce[33], LQG_SH_CE_E);
     E[34] = lqg_mul_c(J[34], ce[34], LQG_SH_CE_E);
     if (predict_fits(E) != 0) { /* every sum provably fits: rounded by the high word, unsaturated */
+        /* E times 2^7, to: a product with P~ is then P~'s format in its high word */
         E[1] *= 128;
         E[2] *= 128;
         E[6] *= 128;
