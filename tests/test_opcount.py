@@ -129,16 +129,31 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
     assert kind != "ekf" or f"{most}: {operations_text(scalar)}." in flat
 
 
+def _against_model(core, counted, prefix, part, args, x, P, py, trial):
+    """``<prefix>_ekf_<part>(ekf, *args)`` from the state (x, P~): in the -O2 core, where it must give
+    the model ``py``'s state (already run), integer for integer; then in the instrumented build,
+    whose calls it returns (:func:`_calls`)."""
+    for lib in (core, counted):
+        state = (ctypes.c_int32 * 54).from_buffer(lib.core)  # x[9], then P~'s 45 stored entries
+        state[:] = x + [P[j][k] for j in range(9) for k in range(j, 9)]
+        run = functools.partial(getattr(lib.lib, f"{prefix}_ekf_{part}"), lib.core, *args)
+        if lib is core:
+            run()
+            assert list(state[:9]) == py.x, trial
+            assert list(state[9:]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
+    return _calls(counted.lib._name, run, prefix)
+
+
 def _conditioned(rng, floor, top):
     """A covariance ``condition()`` can leave: diagonal in [floor, top] (log-uniform, a third of the
-    time three entries at top), correlations in [-1, 1] or 0, not always PSD; and its 45 stored entries."""
+    time three entries at top), correlations in [-1, 1] or 0, not always PSD."""
     diag = np.exp(rng.uniform(np.log(floor), np.log(top), 9)).astype(np.int64)
     if rng.random() < 1 / 3:
         diag[rng.integers(0, 9, 3)] = top
     rho = rng.uniform(-1, 1, (9, 9)) * (rng.random((9, 9)) < 0.7)
     P = [[int(diag[j]) if j == k else int(rho[min(j, k), max(j, k)] * np.sqrt(diag[j] * diag[k]))
           for k in range(9)] for j in range(9)]  # fmt: skip
-    return P, [P[j][k] for j in range(9) for k in range(j, 9)]
+    return P
 
 
 @pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
@@ -155,7 +170,7 @@ def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_inte
     rng = np.random.default_rng(5)
     paths, accepted = Counter(), 0
     for trial in range(300):
-        P, packed = _conditioned(rng, floor, top)
+        P = _conditioned(rng, floor, top)
         x = [int(v) for v in rng.normal(0, 2**23, 9)]
         spread = 2.0 ** rng.uniform(4, 30)
         z = [int(np.clip(z0 + rng.normal(0, spread), -(2**31), 2**31 - 1)) for z0 in level]
@@ -163,17 +178,8 @@ def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_inte
         py.x, py.P, py.aligned = list(x), [row[:] for row in P], True
         py.update(z)
         zc = (ctypes.c_int32 * len(z))(*z)
-        for lib in (core, counted):
-            state = (ctypes.c_int32 * 54).from_buffer(lib.core)  # x[9], then P~'s 45 stored entries
-            state[:] = x + packed
-            run = functools.partial(getattr(lib.lib, f"{p}_ekf_update"), lib.core, zc)
-            if lib is core:
-                run()
-                assert list(state[:9]) == py.x, trial
-                assert list(state[9:]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
-            else:
-                for callee, caller, hits in _calls(lib.lib._name, run, p):
-                    paths[callee, caller.startswith("update_")] += hits
+        for callee, caller, hits in _against_model(core, counted, p, "update", (zc,), x, P, py, trial):
+            paths[callee, caller.startswith("update_")] += hits
         accepted += len(z) - py.rejected
     taken = paths["rank_one", True]
     # each scalar's gains and corrections: nine products rounded by their high word, or nine saturated
@@ -221,7 +227,7 @@ def test_the_unsaturated_covariance_predict_is_taken_only_where_it_gives_the_sat
         py.x, py.P, py.u_ach, py.omega_r = list(x), [row[:] for row in P], list(u), w
         return py
 
-    cases = [(_conditioned(rng, C["P_FLOOR"].value, top)[0], *inputs()) for _ in range(300)]
+    cases = [(_conditioned(rng, C["P_FLOOR"].value, top), *inputs()) for _ in range(300)]
     clipped, real_sat = [], fmod.sat32
     monkeypatch.setattr(fmod, "sat32", lambda v: clipped.append(v != real_sat(v)) or real_sat(v))
     found = 0
@@ -242,15 +248,8 @@ def test_the_unsaturated_covariance_predict_is_taken_only_where_it_gives_the_sat
         py = model(P, x, u, w)
         py.predict()
         uc = (ctypes.c_int32 * 3)(*u)
-        for lib in (core, counted):
-            state = (ctypes.c_int32 * 54).from_buffer(lib.core)  # x[9], then P~'s 45 stored entries
-            state[:] = x + [P[j][k] for j in range(9) for k in range(j, 9)]
-            run = functools.partial(getattr(lib.lib, f"{p}_ekf_predict"), lib.core, uc, ctypes.c_int32(w))
-            if lib is core:
-                run()
-                assert list(state[:9]) == py.x, trial
-                assert list(state[9:]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
-            else:
-                for callee, caller, hits in _calls(lib.lib._name, run, p):
-                    paths[callee, caller] += hits
+        for callee, caller, hits in _against_model(
+            core, counted, p, "predict", (uc, ctypes.c_int32(w)), x, P, py, trial
+        ):
+            paths[callee, caller] += hits
     assert paths["round_hi", "ekf_predict"] > 0 and paths["rshift", "ekf_predict"] > 0, paths
