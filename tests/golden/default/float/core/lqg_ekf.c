@@ -351,7 +351,9 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     condition(ekf);
 }
 
-/* P~ <- P~ - k v' on the upper triangle: 45 multiply-adds, straight-line, shared by every scalar. */
+/*
+ * P~ <- P~ - k v' on the upper triangle: 45 multiply-adds, straight-line, shared by every scalar.
+ */
 static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9])
 {
     lqg_q_t v0 = v[0];
