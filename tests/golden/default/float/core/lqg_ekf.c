@@ -108,27 +108,144 @@ void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     ekf->aligned = 1u;
 }
 
-/* Diagonal into [P_FLOOR, P_MAX], off-diagonals into Cauchy-Schwarz: keeps P~ symmetric PSD-bounded. */
-static void condition(lqg_ekf_t *ekf)
+/* P~(j, k) at e, |P~(j, k)| above sqrt(dj dk): clipped to it, its sign kept. */
+static LQG_ONE_COPY void clip_to_bound(lqg_q_t *e, lqg_q_t dj, lqg_q_t dk)
 {
-    lqg_q_t d[9]; /* the clamped diagonal */
-    lqg_q_t *P = ekf->P;
-    int j;
-    int k;
-    int e = 0; /* P~(j, k) at e: the upper triangle in storage order */
-    for (j = 0; j < 9; ++j) {
-        d[j] = lqg_clamp(P[sym[10 * j]], LQG_C_P_FLOOR, LQG_C_P_MAX);
-        P[sym[10 * j]] = d[j];
+    lqg_q_t v = lqg_sqrt_prod(dj, dk);
+    *e = (*e > 0.0f) ? v : -v;
+}
+
+/*
+ * Diagonal into [P_FLOOR, P_MAX], off-diagonals into Cauchy-Schwarz (|P~(j, k)|^2 <= P~(j, j) P~(k, k)
+ * of the clamped diagonal): keeps P~ symmetric and bounded. Straight-line, at the stored offsets.
+ */
+static void condition(lqg_q_t P[45])
+{
+    lqg_q_t d0 = lqg_clamp(P[0], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    lqg_q_t d1 = lqg_clamp(P[9], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    lqg_q_t d2 = lqg_clamp(P[17], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    lqg_q_t d3 = lqg_clamp(P[24], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    lqg_q_t d4 = lqg_clamp(P[30], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    lqg_q_t d5 = lqg_clamp(P[35], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    lqg_q_t d6 = lqg_clamp(P[39], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    lqg_q_t d7 = lqg_clamp(P[42], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    lqg_q_t d8 = lqg_clamp(P[44], LQG_C_P_FLOOR, LQG_C_P_MAX);
+    P[0] = d0;
+    P[9] = d1;
+    P[17] = d2;
+    P[24] = d3;
+    P[30] = d4;
+    P[35] = d5;
+    P[39] = d6;
+    P[42] = d7;
+    P[44] = d8;
+    if (lqg_prod(P[1], P[1]) > lqg_prod(d0, d1)) {
+        clip_to_bound(&P[1], d0, d1);
     }
-    for (j = 0; j < 9; ++j) {
-        ++e; /* past P~(j, j) */
-        for (k = j + 1; k < 9; ++k) {
-            if (lqg_prod(P[e], P[e]) > lqg_prod(d[j], d[k])) {
-                lqg_q_t v = lqg_sqrt_prod(d[j], d[k]);
-                P[e] = (P[e] > 0.0f) ? v : -v;
-            }
-            ++e;
-        }
+    if (lqg_prod(P[2], P[2]) > lqg_prod(d0, d2)) {
+        clip_to_bound(&P[2], d0, d2);
+    }
+    if (lqg_prod(P[3], P[3]) > lqg_prod(d0, d3)) {
+        clip_to_bound(&P[3], d0, d3);
+    }
+    if (lqg_prod(P[4], P[4]) > lqg_prod(d0, d4)) {
+        clip_to_bound(&P[4], d0, d4);
+    }
+    if (lqg_prod(P[5], P[5]) > lqg_prod(d0, d5)) {
+        clip_to_bound(&P[5], d0, d5);
+    }
+    if (lqg_prod(P[6], P[6]) > lqg_prod(d0, d6)) {
+        clip_to_bound(&P[6], d0, d6);
+    }
+    if (lqg_prod(P[7], P[7]) > lqg_prod(d0, d7)) {
+        clip_to_bound(&P[7], d0, d7);
+    }
+    if (lqg_prod(P[8], P[8]) > lqg_prod(d0, d8)) {
+        clip_to_bound(&P[8], d0, d8);
+    }
+    if (lqg_prod(P[10], P[10]) > lqg_prod(d1, d2)) {
+        clip_to_bound(&P[10], d1, d2);
+    }
+    if (lqg_prod(P[11], P[11]) > lqg_prod(d1, d3)) {
+        clip_to_bound(&P[11], d1, d3);
+    }
+    if (lqg_prod(P[12], P[12]) > lqg_prod(d1, d4)) {
+        clip_to_bound(&P[12], d1, d4);
+    }
+    if (lqg_prod(P[13], P[13]) > lqg_prod(d1, d5)) {
+        clip_to_bound(&P[13], d1, d5);
+    }
+    if (lqg_prod(P[14], P[14]) > lqg_prod(d1, d6)) {
+        clip_to_bound(&P[14], d1, d6);
+    }
+    if (lqg_prod(P[15], P[15]) > lqg_prod(d1, d7)) {
+        clip_to_bound(&P[15], d1, d7);
+    }
+    if (lqg_prod(P[16], P[16]) > lqg_prod(d1, d8)) {
+        clip_to_bound(&P[16], d1, d8);
+    }
+    if (lqg_prod(P[18], P[18]) > lqg_prod(d2, d3)) {
+        clip_to_bound(&P[18], d2, d3);
+    }
+    if (lqg_prod(P[19], P[19]) > lqg_prod(d2, d4)) {
+        clip_to_bound(&P[19], d2, d4);
+    }
+    if (lqg_prod(P[20], P[20]) > lqg_prod(d2, d5)) {
+        clip_to_bound(&P[20], d2, d5);
+    }
+    if (lqg_prod(P[21], P[21]) > lqg_prod(d2, d6)) {
+        clip_to_bound(&P[21], d2, d6);
+    }
+    if (lqg_prod(P[22], P[22]) > lqg_prod(d2, d7)) {
+        clip_to_bound(&P[22], d2, d7);
+    }
+    if (lqg_prod(P[23], P[23]) > lqg_prod(d2, d8)) {
+        clip_to_bound(&P[23], d2, d8);
+    }
+    if (lqg_prod(P[25], P[25]) > lqg_prod(d3, d4)) {
+        clip_to_bound(&P[25], d3, d4);
+    }
+    if (lqg_prod(P[26], P[26]) > lqg_prod(d3, d5)) {
+        clip_to_bound(&P[26], d3, d5);
+    }
+    if (lqg_prod(P[27], P[27]) > lqg_prod(d3, d6)) {
+        clip_to_bound(&P[27], d3, d6);
+    }
+    if (lqg_prod(P[28], P[28]) > lqg_prod(d3, d7)) {
+        clip_to_bound(&P[28], d3, d7);
+    }
+    if (lqg_prod(P[29], P[29]) > lqg_prod(d3, d8)) {
+        clip_to_bound(&P[29], d3, d8);
+    }
+    if (lqg_prod(P[31], P[31]) > lqg_prod(d4, d5)) {
+        clip_to_bound(&P[31], d4, d5);
+    }
+    if (lqg_prod(P[32], P[32]) > lqg_prod(d4, d6)) {
+        clip_to_bound(&P[32], d4, d6);
+    }
+    if (lqg_prod(P[33], P[33]) > lqg_prod(d4, d7)) {
+        clip_to_bound(&P[33], d4, d7);
+    }
+    if (lqg_prod(P[34], P[34]) > lqg_prod(d4, d8)) {
+        clip_to_bound(&P[34], d4, d8);
+    }
+    if (lqg_prod(P[36], P[36]) > lqg_prod(d5, d6)) {
+        clip_to_bound(&P[36], d5, d6);
+    }
+    if (lqg_prod(P[37], P[37]) > lqg_prod(d5, d7)) {
+        clip_to_bound(&P[37], d5, d7);
+    }
+    if (lqg_prod(P[38], P[38]) > lqg_prod(d5, d8)) {
+        clip_to_bound(&P[38], d5, d8);
+    }
+    if (lqg_prod(P[40], P[40]) > lqg_prod(d6, d7)) {
+        clip_to_bound(&P[40], d6, d7);
+    }
+    if (lqg_prod(P[41], P[41]) > lqg_prod(d6, d8)) {
+        clip_to_bound(&P[41], d6, d8);
+    }
+    if (lqg_prod(P[43], P[43]) > lqg_prod(d7, d8)) {
+        clip_to_bound(&P[43], d7, d8);
     }
 }
 
@@ -177,8 +294,6 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     lqg_q_t *P = ekf->P;
     lqg_q_t sec2;
     lqg_q_t wsth;
-    int j;
-    int k;
     compute_trig_sec(x, &t);
     qr = lqg_mul(q, r, LQG_SH_RR);
     pr = lqg_mul(p, r, LQG_SH_RR);
@@ -245,110 +360,262 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     E[32] = lqg_mul(J[32], ce[32], LQG_SH_CE_E);
     E[33] = lqg_mul(J[33], ce[33], LQG_SH_CE_E);
     E[34] = lqg_mul(J[34], ce[34], LQG_SH_CE_E);
-    lqg_acc_t acc;
-    for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
-        acc = lqg_prod(E[1], P[sym[9 + k]])
-            + lqg_prod(E[2], P[sym[18 + k]]);
-        M[0][k] = lqg_sat((lqg_acc_t)P[sym[k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 1 of E touches states 0, 2 */
-        acc = lqg_prod(E[6], P[sym[k]])
-            + lqg_prod(E[8], P[sym[18 + k]]);
-        M[1][k] = lqg_sat((lqg_acc_t)P[sym[9 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 2 of E touches states 0, 1 */
-        acc = lqg_prod(E[12], P[sym[k]])
-            + lqg_prod(E[13], P[sym[9 + k]]);
-        M[2][k] = lqg_sat((lqg_acc_t)P[sym[18 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 3 of E touches states 0, 1, 2, 3, 4 */
-        acc = lqg_prod(E[18], P[sym[k]])
-            + lqg_prod(E[19], P[sym[9 + k]])
-            + lqg_prod(E[20], P[sym[18 + k]])
-            + lqg_prod(E[21], P[sym[27 + k]])
-            + lqg_prod(E[22], P[sym[36 + k]]);
-        M[3][k] = lqg_sat((lqg_acc_t)P[sym[27 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 4 of E touches states 1, 2, 3 */
-        acc = lqg_prod(E[25], P[sym[9 + k]])
-            + lqg_prod(E[26], P[sym[18 + k]])
-            + lqg_prod(E[27], P[sym[27 + k]]);
-        M[4][k] = lqg_sat((lqg_acc_t)P[sym[36 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    for (k = 0; k < 9; ++k) { /* row 5 of E touches states 1, 2, 3, 4 */
-        acc = lqg_prod(E[31], P[sym[9 + k]])
-            + lqg_prod(E[32], P[sym[18 + k]])
-            + lqg_prod(E[33], P[sym[27 + k]])
-            + lqg_prod(E[34], P[sym[36 + k]]);
-        M[5][k] = lqg_sat((lqg_acc_t)P[sym[45 + k]] + lqg_rshift(acc, LQG_F_E));
-    }
-    acc = lqg_prod(M[0][1], E[1])
-        + lqg_prod(M[0][2], E[2]);
-    P[0] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[0][0] + lqg_rshift(acc, LQG_F_E)) + q_diag[0]);
-    for (j = 0; j <= 1; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][0], E[6])
-            + lqg_prod(M[j][2], E[8]);
-        v = lqg_sat((lqg_acc_t)M[j][1] + lqg_rshift(acc, LQG_F_E));
-        if (j == 1) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[1]);
-        }
-        P[sym[(9 * j) + 1]] = v;
-    }
-    for (j = 0; j <= 2; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][0], E[12])
-            + lqg_prod(M[j][1], E[13]);
-        v = lqg_sat((lqg_acc_t)M[j][2] + lqg_rshift(acc, LQG_F_E));
-        if (j == 2) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[2]);
-        }
-        P[sym[(9 * j) + 2]] = v;
-    }
-    for (j = 0; j <= 3; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][0], E[18])
-            + lqg_prod(M[j][1], E[19])
-            + lqg_prod(M[j][2], E[20])
-            + lqg_prod(M[j][3], E[21])
-            + lqg_prod(M[j][4], E[22]);
-        v = lqg_sat((lqg_acc_t)M[j][3] + lqg_rshift(acc, LQG_F_E));
-        if (j == 3) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[3]);
-        }
-        P[sym[(9 * j) + 3]] = v;
-    }
-    for (j = 0; j <= 4; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][1], E[25])
-            + lqg_prod(M[j][2], E[26])
-            + lqg_prod(M[j][3], E[27]);
-        v = lqg_sat((lqg_acc_t)M[j][4] + lqg_rshift(acc, LQG_F_E));
-        if (j == 4) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[4]);
-        }
-        P[sym[(9 * j) + 4]] = v;
-    }
-    for (j = 0; j <= 5; ++j) {
-        lqg_q_t v;
-        acc = lqg_prod(M[j][1], E[31])
-            + lqg_prod(M[j][2], E[32])
-            + lqg_prod(M[j][3], E[33])
-            + lqg_prod(M[j][4], E[34]);
-        v = lqg_sat((lqg_acc_t)M[j][5] + lqg_rshift(acc, LQG_F_E));
-        if (j == 5) {
-            v = lqg_sat((lqg_acc_t)v + q_diag[5]);
-        }
-        P[sym[(9 * j) + 5]] = v;
-    }
+    M[0][0] = P[0] + (lqg_prod(E[1], P[1])
+        + lqg_prod(E[2], P[2]));
+    M[0][1] = P[1] + (lqg_prod(E[1], P[9])
+        + lqg_prod(E[2], P[10]));
+    M[0][2] = P[2] + (lqg_prod(E[1], P[10])
+        + lqg_prod(E[2], P[17]));
+    M[0][3] = P[3] + (lqg_prod(E[1], P[11])
+        + lqg_prod(E[2], P[18]));
+    M[0][4] = P[4] + (lqg_prod(E[1], P[12])
+        + lqg_prod(E[2], P[19]));
+    M[0][5] = P[5] + (lqg_prod(E[1], P[13])
+        + lqg_prod(E[2], P[20]));
+    M[0][6] = P[6] + (lqg_prod(E[1], P[14])
+        + lqg_prod(E[2], P[21]));
+    M[0][7] = P[7] + (lqg_prod(E[1], P[15])
+        + lqg_prod(E[2], P[22]));
+    M[0][8] = P[8] + (lqg_prod(E[1], P[16])
+        + lqg_prod(E[2], P[23]));
+    M[1][0] = P[1] + (lqg_prod(E[6], P[0])
+        + lqg_prod(E[8], P[2]));
+    M[1][1] = P[9] + (lqg_prod(E[6], P[1])
+        + lqg_prod(E[8], P[10]));
+    M[1][2] = P[10] + (lqg_prod(E[6], P[2])
+        + lqg_prod(E[8], P[17]));
+    M[1][3] = P[11] + (lqg_prod(E[6], P[3])
+        + lqg_prod(E[8], P[18]));
+    M[1][4] = P[12] + (lqg_prod(E[6], P[4])
+        + lqg_prod(E[8], P[19]));
+    M[1][5] = P[13] + (lqg_prod(E[6], P[5])
+        + lqg_prod(E[8], P[20]));
+    M[1][6] = P[14] + (lqg_prod(E[6], P[6])
+        + lqg_prod(E[8], P[21]));
+    M[1][7] = P[15] + (lqg_prod(E[6], P[7])
+        + lqg_prod(E[8], P[22]));
+    M[1][8] = P[16] + (lqg_prod(E[6], P[8])
+        + lqg_prod(E[8], P[23]));
+    M[2][0] = P[2] + (lqg_prod(E[12], P[0])
+        + lqg_prod(E[13], P[1]));
+    M[2][1] = P[10] + (lqg_prod(E[12], P[1])
+        + lqg_prod(E[13], P[9]));
+    M[2][2] = P[17] + (lqg_prod(E[12], P[2])
+        + lqg_prod(E[13], P[10]));
+    M[2][3] = P[18] + (lqg_prod(E[12], P[3])
+        + lqg_prod(E[13], P[11]));
+    M[2][4] = P[19] + (lqg_prod(E[12], P[4])
+        + lqg_prod(E[13], P[12]));
+    M[2][5] = P[20] + (lqg_prod(E[12], P[5])
+        + lqg_prod(E[13], P[13]));
+    M[2][6] = P[21] + (lqg_prod(E[12], P[6])
+        + lqg_prod(E[13], P[14]));
+    M[2][7] = P[22] + (lqg_prod(E[12], P[7])
+        + lqg_prod(E[13], P[15]));
+    M[2][8] = P[23] + (lqg_prod(E[12], P[8])
+        + lqg_prod(E[13], P[16]));
+    M[3][0] = P[3] + (lqg_prod(E[18], P[0])
+        + lqg_prod(E[19], P[1])
+        + lqg_prod(E[20], P[2])
+        + lqg_prod(E[21], P[3])
+        + lqg_prod(E[22], P[4]));
+    M[3][1] = P[11] + (lqg_prod(E[18], P[1])
+        + lqg_prod(E[19], P[9])
+        + lqg_prod(E[20], P[10])
+        + lqg_prod(E[21], P[11])
+        + lqg_prod(E[22], P[12]));
+    M[3][2] = P[18] + (lqg_prod(E[18], P[2])
+        + lqg_prod(E[19], P[10])
+        + lqg_prod(E[20], P[17])
+        + lqg_prod(E[21], P[18])
+        + lqg_prod(E[22], P[19]));
+    M[3][3] = P[24] + (lqg_prod(E[18], P[3])
+        + lqg_prod(E[19], P[11])
+        + lqg_prod(E[20], P[18])
+        + lqg_prod(E[21], P[24])
+        + lqg_prod(E[22], P[25]));
+    M[3][4] = P[25] + (lqg_prod(E[18], P[4])
+        + lqg_prod(E[19], P[12])
+        + lqg_prod(E[20], P[19])
+        + lqg_prod(E[21], P[25])
+        + lqg_prod(E[22], P[30]));
+    M[3][5] = P[26] + (lqg_prod(E[18], P[5])
+        + lqg_prod(E[19], P[13])
+        + lqg_prod(E[20], P[20])
+        + lqg_prod(E[21], P[26])
+        + lqg_prod(E[22], P[31]));
+    M[3][6] = P[27] + (lqg_prod(E[18], P[6])
+        + lqg_prod(E[19], P[14])
+        + lqg_prod(E[20], P[21])
+        + lqg_prod(E[21], P[27])
+        + lqg_prod(E[22], P[32]));
+    M[3][7] = P[28] + (lqg_prod(E[18], P[7])
+        + lqg_prod(E[19], P[15])
+        + lqg_prod(E[20], P[22])
+        + lqg_prod(E[21], P[28])
+        + lqg_prod(E[22], P[33]));
+    M[3][8] = P[29] + (lqg_prod(E[18], P[8])
+        + lqg_prod(E[19], P[16])
+        + lqg_prod(E[20], P[23])
+        + lqg_prod(E[21], P[29])
+        + lqg_prod(E[22], P[34]));
+    M[4][0] = P[4] + (lqg_prod(E[25], P[1])
+        + lqg_prod(E[26], P[2])
+        + lqg_prod(E[27], P[3]));
+    M[4][1] = P[12] + (lqg_prod(E[25], P[9])
+        + lqg_prod(E[26], P[10])
+        + lqg_prod(E[27], P[11]));
+    M[4][2] = P[19] + (lqg_prod(E[25], P[10])
+        + lqg_prod(E[26], P[17])
+        + lqg_prod(E[27], P[18]));
+    M[4][3] = P[25] + (lqg_prod(E[25], P[11])
+        + lqg_prod(E[26], P[18])
+        + lqg_prod(E[27], P[24]));
+    M[4][4] = P[30] + (lqg_prod(E[25], P[12])
+        + lqg_prod(E[26], P[19])
+        + lqg_prod(E[27], P[25]));
+    M[4][5] = P[31] + (lqg_prod(E[25], P[13])
+        + lqg_prod(E[26], P[20])
+        + lqg_prod(E[27], P[26]));
+    M[4][6] = P[32] + (lqg_prod(E[25], P[14])
+        + lqg_prod(E[26], P[21])
+        + lqg_prod(E[27], P[27]));
+    M[4][7] = P[33] + (lqg_prod(E[25], P[15])
+        + lqg_prod(E[26], P[22])
+        + lqg_prod(E[27], P[28]));
+    M[4][8] = P[34] + (lqg_prod(E[25], P[16])
+        + lqg_prod(E[26], P[23])
+        + lqg_prod(E[27], P[29]));
+    M[5][0] = P[5] + (lqg_prod(E[31], P[1])
+        + lqg_prod(E[32], P[2])
+        + lqg_prod(E[33], P[3])
+        + lqg_prod(E[34], P[4]));
+    M[5][1] = P[13] + (lqg_prod(E[31], P[9])
+        + lqg_prod(E[32], P[10])
+        + lqg_prod(E[33], P[11])
+        + lqg_prod(E[34], P[12]));
+    M[5][2] = P[20] + (lqg_prod(E[31], P[10])
+        + lqg_prod(E[32], P[17])
+        + lqg_prod(E[33], P[18])
+        + lqg_prod(E[34], P[19]));
+    M[5][3] = P[26] + (lqg_prod(E[31], P[11])
+        + lqg_prod(E[32], P[18])
+        + lqg_prod(E[33], P[24])
+        + lqg_prod(E[34], P[25]));
+    M[5][4] = P[31] + (lqg_prod(E[31], P[12])
+        + lqg_prod(E[32], P[19])
+        + lqg_prod(E[33], P[25])
+        + lqg_prod(E[34], P[30]));
+    M[5][5] = P[35] + (lqg_prod(E[31], P[13])
+        + lqg_prod(E[32], P[20])
+        + lqg_prod(E[33], P[26])
+        + lqg_prod(E[34], P[31]));
+    M[5][6] = P[36] + (lqg_prod(E[31], P[14])
+        + lqg_prod(E[32], P[21])
+        + lqg_prod(E[33], P[27])
+        + lqg_prod(E[34], P[32]));
+    M[5][7] = P[37] + (lqg_prod(E[31], P[15])
+        + lqg_prod(E[32], P[22])
+        + lqg_prod(E[33], P[28])
+        + lqg_prod(E[34], P[33]));
+    M[5][8] = P[38] + (lqg_prod(E[31], P[16])
+        + lqg_prod(E[32], P[23])
+        + lqg_prod(E[33], P[29])
+        + lqg_prod(E[34], P[34]));
+    P[0] = M[0][0] + (lqg_prod(M[0][1], E[1])
+        + lqg_prod(M[0][2], E[2])) + q_diag[0];
+    P[1] = M[0][1] + (lqg_prod(M[0][0], E[6])
+        + lqg_prod(M[0][2], E[8]));
+    P[9] = M[1][1] + (lqg_prod(M[1][0], E[6])
+        + lqg_prod(M[1][2], E[8])) + q_diag[1];
+    P[2] = M[0][2] + (lqg_prod(M[0][0], E[12])
+        + lqg_prod(M[0][1], E[13]));
+    P[10] = M[1][2] + (lqg_prod(M[1][0], E[12])
+        + lqg_prod(M[1][1], E[13]));
+    P[17] = M[2][2] + (lqg_prod(M[2][0], E[12])
+        + lqg_prod(M[2][1], E[13])) + q_diag[2];
+    P[3] = M[0][3] + (lqg_prod(M[0][0], E[18])
+        + lqg_prod(M[0][1], E[19])
+        + lqg_prod(M[0][2], E[20])
+        + lqg_prod(M[0][3], E[21])
+        + lqg_prod(M[0][4], E[22]));
+    P[11] = M[1][3] + (lqg_prod(M[1][0], E[18])
+        + lqg_prod(M[1][1], E[19])
+        + lqg_prod(M[1][2], E[20])
+        + lqg_prod(M[1][3], E[21])
+        + lqg_prod(M[1][4], E[22]));
+    P[18] = M[2][3] + (lqg_prod(M[2][0], E[18])
+        + lqg_prod(M[2][1], E[19])
+        + lqg_prod(M[2][2], E[20])
+        + lqg_prod(M[2][3], E[21])
+        + lqg_prod(M[2][4], E[22]));
+    P[24] = M[3][3] + (lqg_prod(M[3][0], E[18])
+        + lqg_prod(M[3][1], E[19])
+        + lqg_prod(M[3][2], E[20])
+        + lqg_prod(M[3][3], E[21])
+        + lqg_prod(M[3][4], E[22])) + q_diag[3];
+    P[4] = M[0][4] + (lqg_prod(M[0][1], E[25])
+        + lqg_prod(M[0][2], E[26])
+        + lqg_prod(M[0][3], E[27]));
+    P[12] = M[1][4] + (lqg_prod(M[1][1], E[25])
+        + lqg_prod(M[1][2], E[26])
+        + lqg_prod(M[1][3], E[27]));
+    P[19] = M[2][4] + (lqg_prod(M[2][1], E[25])
+        + lqg_prod(M[2][2], E[26])
+        + lqg_prod(M[2][3], E[27]));
+    P[25] = M[3][4] + (lqg_prod(M[3][1], E[25])
+        + lqg_prod(M[3][2], E[26])
+        + lqg_prod(M[3][3], E[27]));
+    P[30] = M[4][4] + (lqg_prod(M[4][1], E[25])
+        + lqg_prod(M[4][2], E[26])
+        + lqg_prod(M[4][3], E[27])) + q_diag[4];
+    P[5] = M[0][5] + (lqg_prod(M[0][1], E[31])
+        + lqg_prod(M[0][2], E[32])
+        + lqg_prod(M[0][3], E[33])
+        + lqg_prod(M[0][4], E[34]));
+    P[13] = M[1][5] + (lqg_prod(M[1][1], E[31])
+        + lqg_prod(M[1][2], E[32])
+        + lqg_prod(M[1][3], E[33])
+        + lqg_prod(M[1][4], E[34]));
+    P[20] = M[2][5] + (lqg_prod(M[2][1], E[31])
+        + lqg_prod(M[2][2], E[32])
+        + lqg_prod(M[2][3], E[33])
+        + lqg_prod(M[2][4], E[34]));
+    P[26] = M[3][5] + (lqg_prod(M[3][1], E[31])
+        + lqg_prod(M[3][2], E[32])
+        + lqg_prod(M[3][3], E[33])
+        + lqg_prod(M[3][4], E[34]));
+    P[31] = M[4][5] + (lqg_prod(M[4][1], E[31])
+        + lqg_prod(M[4][2], E[32])
+        + lqg_prod(M[4][3], E[33])
+        + lqg_prod(M[4][4], E[34]));
+    P[35] = M[5][5] + (lqg_prod(M[5][1], E[31])
+        + lqg_prod(M[5][2], E[32])
+        + lqg_prod(M[5][3], E[33])
+        + lqg_prod(M[5][4], E[34])) + q_diag[5];
 
-    for (k = 6; k < 9; ++k) { /* the biases: no dynamics, their own block unchanged but for Q */
-        for (j = 0; j < 6; ++j) {
-            P[sym[(9 * j) + k]] = M[j][k];
-        }
-        P[sym[10 * k]] = lqg_sat((lqg_acc_t)P[sym[10 * k]] + q_diag[k]);
-    }
-    condition(ekf);
+    /* the biases: no dynamics, their own block unchanged but for Q */
+    P[6] = M[0][6];
+    P[14] = M[1][6];
+    P[21] = M[2][6];
+    P[27] = M[3][6];
+    P[32] = M[4][6];
+    P[36] = M[5][6];
+    P[39] = lqg_sat((lqg_acc_t)P[39] + q_diag[6]);
+    P[7] = M[0][7];
+    P[15] = M[1][7];
+    P[22] = M[2][7];
+    P[28] = M[3][7];
+    P[33] = M[4][7];
+    P[37] = M[5][7];
+    P[42] = lqg_sat((lqg_acc_t)P[42] + q_diag[7]);
+    P[8] = M[0][8];
+    P[16] = M[1][8];
+    P[23] = M[2][8];
+    P[29] = M[3][8];
+    P[34] = M[4][8];
+    P[38] = M[5][8];
+    P[44] = lqg_sat((lqg_acc_t)P[44] + q_diag[8]);
 }
 
 /*
@@ -700,7 +967,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     for (i = 6; i < 9; ++i) {
         update_mag(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i]);
     }
-    condition(ekf);
+    condition(ekf->P);
     for (i = 0; i < 9; ++i) {
         x[i] = lqg_sat((lqg_acc_t)x[i] + lqg_mul(s_tab[i], delta[i], LQG_SH_SD_X));
     }
