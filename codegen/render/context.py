@@ -89,8 +89,7 @@ def build_context(plan, design, ekf, numeric):
         for i in range(3)
     ]
     groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"],
-               "gains": _steady_gains(plan, g, numeric),
-               "widths": sorted({len(plan.h_nz[i]) for i in range(first, first + g["n"])})}
+               "gains": _steady_gains(plan, g, numeric)}
               for g, first in plan.group_starts()]  # fmt: skip
     fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
     return {
@@ -145,6 +144,8 @@ def build_context(plan, design, ekf, numeric):
         "wmax": max((len(r) for r in plan.jacobian_nz), default=0),
         "q_max": _max_const(plan.arrays.get("Q_DIAG", [])),
         "e_nz": [6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r],
+        "e_row": _offsets(plan.jacobian_nz),
+        "e_col": [c for r in plan.jacobian_nz for c in r],
         "h_row": _offsets(plan.h_nz),
         "h_col": [c for r in plan.h_nz for c in r],
         "sym": [_packed(min(j, k), max(j, k)) for j in range(9) for k in range(9)],

@@ -20,7 +20,20 @@ static inline float lqg_sh(float x, int n) { (void)n; return x; }
 static inline float lqg_prod(float a, float b) { return a * b; }
 static inline float lqg_mul(float a, float b, int n) { (void)n; return a * b; }
 static inline float lqg_div(float num, float den, int n) { (void)n; return num / den; }
-static inline float lqg_sub_hi(float hi, float na, float b) { return hi + (na * b); }
+/*
+ * hi + na b. On a core with a fused multiply-add (the M4F's VFMA) and on the host, fmaf, rounded
+ * once, so that both give the same bits; a core without one (soft float) rounds the product too.
+ */
+static inline float lqg_sub_hi(float hi, float na, float b)
+{
+#if defined(__ARM_FEATURE_FMA) && defined(__GNUC__)
+    return __builtin_fmaf(na, b, hi); /* one VFMA: -ffreestanding keeps fmaf itself a library call */
+#elif !defined(__arm__)
+    return fmaf(na, b, hi);
+#else
+    return hi + (na * b);
+#endif
+}
 static inline float lqg_sqrt_unit(float x) { return sqrtf((x > 0.0f) ? x : 0.0f); }
 static inline float lqg_sqrt_prod(float a, float b) { return sqrtf(a * b); }
 static inline float lqg_hypot(float a, float b) { return sqrtf((a * a) + (b * b)); }

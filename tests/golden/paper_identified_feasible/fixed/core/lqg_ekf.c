@@ -40,6 +40,12 @@ static LQG_ONE_COPY void angle_sincos(lqg_q_t a, lqg_q_t *s, lqg_q_t *c)
     lqg_sincos(a, s, c);
 }
 
+/* And of the kernel's atan2, which only the alignment calls (three times). */
+static LQG_ONE_COPY lqg_q_t angle_atan2(lqg_q_t y, lqg_q_t x)
+{
+    return lqg_atan2(y, x);
+}
+
 typedef struct {
     lqg_q_t sphi; /* Q1.30 */
     lqg_q_t cphi;
@@ -85,8 +91,8 @@ void lqg_ekf_reset(lqg_ekf_t *ekf)
  */
 void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
-    lqg_q_t phi = lqg_atan2(-z[4], -z[5]);
-    lqg_q_t th = lqg_atan2(z[3], lqg_hypot(z[4], z[5]));
+    lqg_q_t phi = angle_atan2(-z[4], -z[5]);
+    lqg_q_t th = angle_atan2(z[3], lqg_hypot(z[4], z[5]));
     lqg_q_t psi;
     lqg_q_t sphi;
     lqg_q_t cphi;
@@ -100,7 +106,7 @@ void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     v1 = lqg_sat((lqg_acc_t)lqg_mul(cphi, z[7], 30) - lqg_mul(sphi, z[8], 30));
     v2 = lqg_sat((lqg_acc_t)lqg_mul(sphi, z[7], 30) + lqg_mul(cphi, z[8], 30));
     l0 = lqg_sat((lqg_acc_t)lqg_mul(cth, z[6], 30) + lqg_mul(sth, v2, 30));
-    psi = lqg_sat((lqg_acc_t)LQG_C_PSI_DECL - lqg_atan2(v1, l0));
+    psi = lqg_sat((lqg_acc_t)LQG_C_PSI_DECL - angle_atan2(v1, l0));
     psi = lqg_sat(lqg_sh(psi, LQG_SH_A_TO_X));
     ekf->x[3] = lqg_sat(lqg_sh(phi, LQG_SH_A_TO_X));
     ekf->x[4] = lqg_sat(lqg_sh(th, LQG_SH_A_TO_X));
@@ -488,103 +494,35 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
             P[sym[(9 * j) + 5]] = (j == 5) ? (v + q_diag[5]) : v;
         }
     } else {
+        static const uint8_t e_row[7] = { 0, 2, 4, 6, 11, 14, 18 };
+        static const uint8_t e_col[18] = { 1, 2, 0, 2, 0, 1, 0, 1, 2, 3, 4, 1, 2, 3, 1, 2, 3, 4 };
         lqg_acc_t acc;
-        for (k = 0; k < 9; ++k) { /* row 0 of E touches states 1, 2 */
-            acc = lqg_prod(E[1], P[sym[9 + k]])
-                + lqg_prod(E[2], P[sym[18 + k]]);
-            M[0][k] = lqg_sat((lqg_acc_t)P[sym[k]] + lqg_rshift(acc, LQG_F_E));
-        }
-        for (k = 0; k < 9; ++k) { /* row 1 of E touches states 0, 2 */
-            acc = lqg_prod(E[6], P[sym[k]])
-                + lqg_prod(E[8], P[sym[18 + k]]);
-            M[1][k] = lqg_sat((lqg_acc_t)P[sym[9 + k]] + lqg_rshift(acc, LQG_F_E));
-        }
-        for (k = 0; k < 9; ++k) { /* row 2 of E touches states 0, 1 */
-            acc = lqg_prod(E[12], P[sym[k]])
-                + lqg_prod(E[13], P[sym[9 + k]]);
-            M[2][k] = lqg_sat((lqg_acc_t)P[sym[18 + k]] + lqg_rshift(acc, LQG_F_E));
-        }
-        for (k = 0; k < 9; ++k) { /* row 3 of E touches states 0, 1, 2, 3, 4 */
-            acc = lqg_prod(E[18], P[sym[k]])
-                + lqg_prod(E[19], P[sym[9 + k]])
-                + lqg_prod(E[20], P[sym[18 + k]])
-                + lqg_prod(E[21], P[sym[27 + k]])
-                + lqg_prod(E[22], P[sym[36 + k]]);
-            M[3][k] = lqg_sat((lqg_acc_t)P[sym[27 + k]] + lqg_rshift(acc, LQG_F_E));
-        }
-        for (k = 0; k < 9; ++k) { /* row 4 of E touches states 1, 2, 3 */
-            acc = lqg_prod(E[25], P[sym[9 + k]])
-                + lqg_prod(E[26], P[sym[18 + k]])
-                + lqg_prod(E[27], P[sym[27 + k]]);
-            M[4][k] = lqg_sat((lqg_acc_t)P[sym[36 + k]] + lqg_rshift(acc, LQG_F_E));
-        }
-        for (k = 0; k < 9; ++k) { /* row 5 of E touches states 1, 2, 3, 4 */
-            acc = lqg_prod(E[31], P[sym[9 + k]])
-                + lqg_prod(E[32], P[sym[18 + k]])
-                + lqg_prod(E[33], P[sym[27 + k]])
-                + lqg_prod(E[34], P[sym[36 + k]]);
-            M[5][k] = lqg_sat((lqg_acc_t)P[sym[45 + k]] + lqg_rshift(acc, LQG_F_E));
-        }
-        acc = lqg_prod(M[0][1], E[1])
-            + lqg_prod(M[0][2], E[2]);
-        P[0] = lqg_sat((lqg_acc_t)lqg_sat((lqg_acc_t)M[0][0] + lqg_rshift(acc, LQG_F_E)) + q_diag[0]);
-        for (j = 0; j <= 1; ++j) {
-            lqg_q_t v;
-            acc = lqg_prod(M[j][0], E[6])
-                + lqg_prod(M[j][2], E[8]);
-            v = lqg_sat((lqg_acc_t)M[j][1] + lqg_rshift(acc, LQG_F_E));
-            if (j == 1) {
-                v = lqg_sat((lqg_acc_t)v + q_diag[1]);
+        int nz; /* index into e_col */
+        for (j = 0; j < 6; ++j) {
+            for (k = 0; k < 9; ++k) {
+                acc = 0;
+                for (nz = (int)e_row[j]; nz < (int)e_row[j + 1]; ++nz) {
+                    int l = (int)e_col[nz];
+                    acc += lqg_prod(E[(6 * j) + l], P[sym[(9 * l) + k]]);
+                }
+                M[j][k] = lqg_sat((lqg_acc_t)P[sym[(9 * j) + k]] + lqg_rshift(acc, LQG_F_E));
             }
-            P[sym[(9 * j) + 1]] = v;
         }
-        for (j = 0; j <= 2; ++j) {
-            lqg_q_t v;
-            acc = lqg_prod(M[j][0], E[12])
-                + lqg_prod(M[j][1], E[13]);
-            v = lqg_sat((lqg_acc_t)M[j][2] + lqg_rshift(acc, LQG_F_E));
-            if (j == 2) {
-                v = lqg_sat((lqg_acc_t)v + q_diag[2]);
+        for (k = 0; k < 6; ++k) {
+            for (j = 0; j <= k; ++j) {
+                lqg_q_t v;
+                acc = 0;
+                for (nz = (int)e_row[k]; nz < (int)e_row[k + 1]; ++nz) {
+                    int l = (int)e_col[nz];
+                    acc += lqg_prod(M[j][l], E[(6 * k) + l]);
+                }
+                v = lqg_sat((lqg_acc_t)M[j][k] + lqg_rshift(acc, LQG_F_E));
+                if (j == k) {
+                    v = lqg_sat((lqg_acc_t)v + q_diag[k]);
+                }
+                P[sym[(9 * j) + k]] = v;
             }
-            P[sym[(9 * j) + 2]] = v;
         }
-        for (j = 0; j <= 3; ++j) {
-            lqg_q_t v;
-            acc = lqg_prod(M[j][0], E[18])
-                + lqg_prod(M[j][1], E[19])
-                + lqg_prod(M[j][2], E[20])
-                + lqg_prod(M[j][3], E[21])
-                + lqg_prod(M[j][4], E[22]);
-            v = lqg_sat((lqg_acc_t)M[j][3] + lqg_rshift(acc, LQG_F_E));
-            if (j == 3) {
-                v = lqg_sat((lqg_acc_t)v + q_diag[3]);
-            }
-            P[sym[(9 * j) + 3]] = v;
-        }
-        for (j = 0; j <= 4; ++j) {
-            lqg_q_t v;
-            acc = lqg_prod(M[j][1], E[25])
-                + lqg_prod(M[j][2], E[26])
-                + lqg_prod(M[j][3], E[27]);
-            v = lqg_sat((lqg_acc_t)M[j][4] + lqg_rshift(acc, LQG_F_E));
-            if (j == 4) {
-                v = lqg_sat((lqg_acc_t)v + q_diag[4]);
-            }
-            P[sym[(9 * j) + 4]] = v;
-        }
-        for (j = 0; j <= 5; ++j) {
-            lqg_q_t v;
-            acc = lqg_prod(M[j][1], E[31])
-                + lqg_prod(M[j][2], E[32])
-                + lqg_prod(M[j][3], E[33])
-                + lqg_prod(M[j][4], E[34]);
-            v = lqg_sat((lqg_acc_t)M[j][5] + lqg_rshift(acc, LQG_F_E));
-            if (j == 5) {
-                v = lqg_sat((lqg_acc_t)v + q_diag[5]);
-            }
-            P[sym[(9 * j) + 5]] = v;
-        }
-
     }
     /* the biases: no dynamics, their own block unchanged but for Q */
     P[6] = M[0][6];
@@ -734,10 +672,8 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const uint8_t *cols, int n, uint32_t *droom, uint32_t *room)
+    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n, uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    lqg_q_t v[9];
-    uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
     lqg_q_t innov;
     lqg_q_t s;
     lqg_acc_t acc = 0;
@@ -747,16 +683,6 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_GYRO));
-    { /* h touches 2 states in every row of the group */
-        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
-        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
-        lqg_q_t h0 = h[cols[0]];
-        lqg_q_t h1 = h[cols[1]];
-        for (j = 0; j < 9; ++j) {
-            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_GYRO));
-            vb |= lqg_mag(v[j]);
-        }
-    }
     acc = 0;
     for (t = 0; t < n; ++t) {
         acc += lqg_prod(h[cols[t]], v[cols[t]]);
@@ -815,10 +741,8 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const uint8_t *cols, int n, uint32_t *droom, uint32_t *room)
+    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n, uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    lqg_q_t v[9];
-    uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
     lqg_q_t innov;
     lqg_q_t s;
     lqg_acc_t acc = 0;
@@ -828,23 +752,6 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_ACC));
-    if (n == 1) { /* h touches 1 state */
-        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
-        lqg_q_t h0 = h[cols[0]];
-        for (j = 0; j < 9; ++j) {
-            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0), LQG_SH_PH_ACC));
-            vb |= lqg_mag(v[j]);
-        }
-    } else { /* h touches 2 states (n == 2) */
-        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
-        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
-        lqg_q_t h0 = h[cols[0]];
-        lqg_q_t h1 = h[cols[1]];
-        for (j = 0; j < 9; ++j) {
-            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_ACC));
-            vb |= lqg_mag(v[j]);
-        }
-    }
     acc = 0;
     for (t = 0; t < n; ++t) {
         acc += lqg_prod(h[cols[t]], v[cols[t]]);
@@ -903,10 +810,8 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const uint8_t *cols, int n, uint32_t *droom, uint32_t *room)
+    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n, uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    lqg_q_t v[9];
-    uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
     lqg_q_t innov;
     lqg_q_t s;
     lqg_acc_t acc = 0;
@@ -916,27 +821,6 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
         acc += lqg_prod(h[cols[t]], delta[cols[t]]);
     }
     innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_MAG));
-    if (n == 2) { /* h touches 2 states */
-        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
-        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
-        lqg_q_t h0 = h[cols[0]];
-        lqg_q_t h1 = h[cols[1]];
-        for (j = 0; j < 9; ++j) {
-            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1), LQG_SH_PH_MAG));
-            vb |= lqg_mag(v[j]);
-        }
-    } else { /* h touches 3 states (n == 3) */
-        const uint8_t *c0 = &sym[9 * (int)cols[0]]; /* column cols[0] of P~ */
-        const uint8_t *c1 = &sym[9 * (int)cols[1]]; /* column cols[1] of P~ */
-        const uint8_t *c2 = &sym[9 * (int)cols[2]]; /* column cols[2] of P~ */
-        lqg_q_t h0 = h[cols[0]];
-        lqg_q_t h1 = h[cols[1]];
-        lqg_q_t h2 = h[cols[2]];
-        for (j = 0; j < 9; ++j) {
-            v[j] = lqg_sat(lqg_sh(lqg_prod(ekf->P[c0[j]], h0) + lqg_prod(ekf->P[c1[j]], h1) + lqg_prod(ekf->P[c2[j]], h2), LQG_SH_PH_MAG));
-            vb |= lqg_mag(v[j]);
-        }
-    }
     acc = 0;
     for (t = 0; t < n; ++t) {
         acc += lqg_prod(h[cols[t]], v[cols[t]]);
@@ -999,12 +883,11 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
     lqg_q_t *x = ekf->x;
     /*
-     * The structural non-zeros of each scalar measurement's Jacobian row: row i touches the states
-     * h_col[h_row[i]] .. h_col[h_row[i + 1] - 1]. They, and the process Jacobian's (written into
-     * the predict), are derived from the model at generation time
-     * (codegen/estimator/structure.py): no product with a structural zero is formed or summed.
+     * The structural non-zeros of each scalar measurement's Jacobian row, row after row (each
+     * scalar below names its own). They, and the process Jacobian's (written into the predict),
+     * are derived from the model at generation time (codegen/estimator/structure.py): no product
+     * with a structural zero is formed or summed.
      */
-    static const uint8_t h_row[10] = { 0, 2, 4, 6, 7, 9, 11, 13, 16, 19 };
     static const uint8_t h_col[19] = { 0, 6, 1, 7, 2, 8, 4, 3, 4, 3, 4, 4, 5, 3, 4, 5, 3, 4, 5 };
     static const lqg_q_t s_tab[9] = { /* state scaling S (initial std), Q-2.33 */
         INT32_C(1717986918), INT32_C(1717986918), INT32_C(1717986918), INT32_C(171798692),
@@ -1109,14 +992,231 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
             nu[6 + i] = lqg_sat((lqg_acc_t)z[6 + i] - lqg_sh(pred[i], LQG_SH_T_M_MAG));
         }
     }
-    for (i = 0; i < 3; ++i) {
-        update_gyro(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i], &droom, &room);
+    { /* gyro, scalar 0: v = P~ h, h touching states 0, 6 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[0][0];
+        lqg_q_t h1 = H[0][6];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[0], h0) + lqg_prod(ekf->P[6], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[1], h0) + lqg_prod(ekf->P[14], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[2], h0) + lqg_prod(ekf->P[21], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[27], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[5], h0) + lqg_prod(ekf->P[36], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[6], h0) + lqg_prod(ekf->P[39], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[7], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[8], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[8]);
+        update_gyro(ekf, H[0], nu[0], delta, v, &h_col[0], 2, vb, &droom, &room);
     }
-    for (i = 3; i < 6; ++i) {
-        update_acc(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i], &droom, &room);
+    { /* gyro, scalar 1: v = P~ h, h touching states 1, 7 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[1][1];
+        lqg_q_t h1 = H[1][7];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[1], h0) + lqg_prod(ekf->P[7], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[9], h0) + lqg_prod(ekf->P[15], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[10], h0) + lqg_prod(ekf->P[22], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[28], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[13], h0) + lqg_prod(ekf->P[37], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[14], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[15], h0) + lqg_prod(ekf->P[42], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[16], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[8]);
+        update_gyro(ekf, H[1], nu[1], delta, v, &h_col[2], 2, vb, &droom, &room);
     }
-    for (i = 6; i < 9; ++i) {
-        update_mag(ekf, H[i], nu[i], delta, &h_col[h_row[i]], h_row[i + 1] - h_row[i], &droom, &room);
+    { /* gyro, scalar 2: v = P~ h, h touching states 2, 8 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[2][2];
+        lqg_q_t h1 = H[2][8];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[2], h0) + lqg_prod(ekf->P[8], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[10], h0) + lqg_prod(ekf->P[16], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[17], h0) + lqg_prod(ekf->P[23], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[29], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[19], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[20], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[21], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[22], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[23], h0) + lqg_prod(ekf->P[44], h1), LQG_SH_PH_GYRO));
+        vb |= lqg_mag(v[8]);
+        update_gyro(ekf, H[2], nu[2], delta, v, &h_col[4], 2, vb, &droom, &room);
+    }
+    { /* acc, scalar 0: v = P~ h, h touching states 4 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[3][4];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[19], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[30], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[31], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[32], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[33], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[8]);
+        update_acc(ekf, H[3], nu[3], delta, v, &h_col[6], 1, vb, &droom, &room);
+    }
+    { /* acc, scalar 1: v = P~ h, h touching states 3, 4 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[4][3];
+        lqg_q_t h1 = H[4][4];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[8]);
+        update_acc(ekf, H[4], nu[4], delta, v, &h_col[7], 2, vb, &droom, &room);
+    }
+    { /* acc, scalar 2: v = P~ h, h touching states 3, 4 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[5][3];
+        lqg_q_t h1 = H[5][4];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[8]);
+        update_acc(ekf, H[5], nu[5], delta, v, &h_col[9], 2, vb, &droom, &room);
+    }
+    { /* mag, scalar 0: v = P~ h, h touching states 4, 5 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[6][4];
+        lqg_q_t h1 = H[6][5];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0) + lqg_prod(ekf->P[5], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0) + lqg_prod(ekf->P[13], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[19], h0) + lqg_prod(ekf->P[20], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[26], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[30], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[31], h0) + lqg_prod(ekf->P[35], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[32], h0) + lqg_prod(ekf->P[36], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[33], h0) + lqg_prod(ekf->P[37], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[8]);
+        update_mag(ekf, H[6], nu[6], delta, v, &h_col[11], 2, vb, &droom, &room);
+    }
+    { /* mag, scalar 1: v = P~ h, h touching states 3, 4, 5 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[7][3];
+        lqg_q_t h1 = H[7][4];
+        lqg_q_t h2 = H[7][5];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[8]);
+        update_mag(ekf, H[7], nu[7], delta, v, &h_col[13], 3, vb, &droom, &room);
+    }
+    { /* mag, scalar 2: v = P~ h, h touching states 3, 4, 5 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[8][3];
+        lqg_q_t h1 = H[8][4];
+        lqg_q_t h2 = H[8][5];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[8]);
+        update_mag(ekf, H[8], nu[8], delta, v, &h_col[16], 3, vb, &droom, &room);
     }
     condition(ekf->P);
     for (i = 0; i < 9; ++i) {
