@@ -317,6 +317,36 @@ def test_the_saturations_the_plan_drops_cannot_trigger(built, tmp_path, kind, he
     assert not sat & set(proofs), sat & set(proofs)  # a proven product still saturated
 
 
+@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
+def test_the_rows_of_constants_whose_v_the_plan_leaves_unsaturated_cannot_saturate(built, heading):
+    """``v = P~ h`` of the gyro's rows, whose h are constants: at the int32 operands that
+    make the sum largest either way, the rounded sum fits 32 bits, so the model's saturation does
+    nothing there; the generated core leaves it out at exactly those rows, and a row 20 % larger
+    than the gyro's is refused."""
+    import copy
+    import re
+
+    from codegen.fixedpoint.bitexact import _sh
+    from codegen.fixedpoint.plan import Const
+
+    _, plan, _, d = built("ekf", heading)
+    proofs = plan.unsaturated_sums
+    assert set(proofs) == {"PH_GYRO"}
+    for pr in proofs.values():
+        cs = pr["constants"]
+        most = sum(c * (2**31 - 1 if c > 0 else -(2**31)) for c in cs)
+        least = sum(c * (-(2**31) if c > 0 else 2**31 - 1) for c in cs)
+        for acc in (most, least):
+            assert fm.sat32(_sh(acc, pr["shift"])) == _sh(acc, pr["shift"]), (pr, acc)
+    larger = [Const(round(1.2 * c), 0, 0.0) for c in proofs["PH_GYRO"]["constants"]]
+    assert not copy.deepcopy(plan).sum_by_constants("PH_GYRO", larger)
+    code = (d / "core" / f"{plan.prefix}_ekf.c").read_text()
+    p, P = plan.prefix, plan.prefix.upper()
+    unsat = set(re.findall(rf"\({p}_q_t\)\({p}_sh\([^;]*{P}_SH_(PH_\w+)\)\)", code))
+    sat = set(re.findall(rf"{p}_sat\({p}_sh\([^;]*{P}_SH_(PH_\w+)\)\)", code))
+    assert unsat == set(proofs) and sat and not sat & set(proofs), (unsat, sat)
+
+
 def test_the_float_kernels_sincos_against_libm_in_double(tmp_path):
     """The float build's sin and cos (reduction by π/2, Taylor polynomials of degree 9 and 8),
     compiled as the float core compiles it, against double-precision sin and cos over the angles

@@ -100,7 +100,7 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         "update": _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p),
     }
     model = operations_per_call(plan)
-    if kind == "ekf":  # what update_scalar itself calls over the nine scalars, each row as sparse as it is
+    if kind == "ekf":  # what the groups' updates call over the nine scalars, each row as sparse as it is
         per = Counter()  # each group's scalar update is its own function, its shifts constants
         for g in plan.groups:
             per += _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p,
@@ -110,12 +110,16 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         shared = _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is="rank_one")
         assert shared.pop("calls") == len(z)  # at level every scalar's update is proven to fit
         per += shared
-        rows = []
+        rows, gains = [], []  # a scalar's whole count; the part its group's update forms (v, innov and s are the row's)
         for cols in plan.h_nz:
-            with count_operations() as one:
-                FixedCore(plan)._scalar_update([0] * 9, 0, plan.groups[0]["name"], [0] * 9, cols)
-            rows.append(+one)
-        assert per == sum(rows, Counter())
+            one_core, g = FixedCore(plan), plan.groups[0]["name"]
+            with count_operations() as row:
+                innov, v, s = one_core._scalar_row([0] * 9, 0, g, [0] * 9, cols)
+            with count_operations() as gain:
+                one_core._scalar_gain(innov, v, s, g, [0] * 9)
+            rows.append(+row + +gain)
+            gains.append(+gain)
+        assert per == sum(gains, Counter())
         densest = max(rows, key=lambda c: c["mul"])
         assert +model["scalar"] == densest  # the printed one: the row touching the most states
     scalar = +model.pop("scalar")

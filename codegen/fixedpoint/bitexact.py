@@ -324,11 +324,13 @@ class FixedCore:
 
     def _scalar_update(self, h, nu, gname, delta, cols):
         """One scalar: ``cols`` are the states ``h`` touches; its zeros are never summed."""
+        innov, v, s = self._scalar_row(h, nu, gname, delta, cols)
+        self._scalar_gain(innov, v, s, gname, delta)
+
+    def _scalar_row(self, h, nu, gname, delta, cols):
+        """A scalar's innovation (corrected for ``delta``), ``v = P~ h`` and ``s = hᵀ v + r``: what the
+        C forms for each row where it is written out, before the group's update."""
         sh, C, P = self.p.sh, self.C, self.P
-        acc = 0
-        for j in cols:
-            acc += _prod(h[j], delta[j])
-        innov = sat32(nu - _sh(acc, sh[f"HD_{gname}"]))
         v = [0] * 9
         for j in range(9):
             acc = 0
@@ -337,8 +339,17 @@ class FixedCore:
             v[j] = sat32(_sh(acc, sh[f"PH_{gname}"]))
         acc = 0
         for j in cols:
+            acc += _prod(h[j], delta[j])
+        innov = sat32(nu - _sh(acc, sh[f"HD_{gname}"]))
+        acc = 0
+        for j in cols:
             acc += _prod(h[j], v[j])
         s = sat32(_sh(acc, sh[f"HV_{gname}"]) + C[f"R_{gname}"])
+        return innov, v, s
+
+    def _scalar_gain(self, innov, v, s, gname, delta):
+        """The group's update of one scalar: the gate, ``k = v / s``, ``delta += k innov`` and ``P~ -= k vᵀ``."""
+        sh, C, P = self.p.sh, self.C, self.P
         lhs = _sh(_prod(innov, innov), sh[f"GATE_L_{gname}"])
         rhs = _sh(_prod(C["GATE2"], s), sh[f"GATE_R_{gname}"])
         if lhs > rhs:

@@ -92,6 +92,8 @@ class FixedPlan:
     h_nz: list = field(default_factory=list)
     #: shift name -> the proof that its product by a constant never saturates (see :meth:`shift`)
     unsaturated: dict = field(default_factory=dict)
+    #: shift name -> the proof that a sum of products by constants, at that shift, never saturates
+    unsaturated_sums: dict = field(default_factory=dict)
 
     # -- building ---------------------------------------------------------------------
     def const(self, name, value, frac=None):
@@ -150,6 +152,24 @@ class FixedPlan:
                                           "worst": worst, "capacity": 2**31 - 1}  # fmt: skip
         return value
 
+    def sum_by_constants(self, name, constants, operand_bits=31):
+        """Record, where it holds, that ``round(Σ a_t c_t 2^-n)`` cannot saturate.
+
+        ``n`` is shift ``name``, each ``c_t`` a :class:`Const` and each operand ``|a_t| <= 2^operand_bits``
+        (31: any int32). The sum's magnitude is at most ``2^operand_bits Σ|c_t|``, so the rounded result's
+        is at most ``2^operand_bits Σ|c_t| 2^-n + 1/2``; at or below ``2^31 - 1`` the generated C skips the
+        saturation. Returns whether the proof holds.
+        """
+        n = self.sh[name]
+        total = sum(abs(c.value) for c in constants)
+        worst = 2.0**operand_bits * total / 2.0**n + 0.5
+        holds = n >= 0 and worst <= 2**31 - 1
+        if holds:
+            self.unsaturated_sums[name] = {"constants": [c.value for c in constants], "shift": n,
+                                           "operand_bits": operand_bits, "worst": worst,
+                                           "capacity": 2**31 - 1}  # fmt: skip
+        return holds
+
     def rng(self, name):
         """Largest real magnitude the format of signal ``name`` holds."""
         return 2.0 ** (31 - self.f[name])
@@ -178,4 +198,5 @@ class FixedPlan:
             "jacobian_nz": [list(r) for r in self.jacobian_nz],
             "h_nz": [list(r) for r in self.h_nz],
             "unsaturated": {k: dict(v) for k, v in self.unsaturated.items()},
+            "unsaturated_sums": {k: dict(v) for k, v in self.unsaturated_sums.items()},
         }

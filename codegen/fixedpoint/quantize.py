@@ -272,6 +272,8 @@ def _sensor_boundary(plan, spec, ekf, S, groups):
     plan.const("S_RATE_H", S[0], groups[0]["fh"])
     plan.const("S_BIAS_H", S[6], groups[0]["fh"])
     plan.const("S_ANGLE_H", S[3], groups[-1]["fh"])  # encoder row (or unused)
+    # the gyro rows' v = P~ h, h = (S_RATE_H, S_BIAS_H): bounded whatever P~ holds
+    plan.sum_by_constants("PH_GYRO", [plan.c["S_RATE_H"], plan.c["S_BIAS_H"]])
     plan.array("MAG_N", s.mag.field_ned / fnorm, TRIG_FRAC)
     plan.const("PSI_DECL", math.atan2(s.mag.field_ned[1], s.mag.field_ned[0]), ANGLE_FRAC)
     # boundary conversions: raw counts -> measurement formats

@@ -131,6 +131,8 @@ def build_context(plan, design, ekf, numeric):
         "SH": {n: f"{p.upper()}_SH_{n}" for n in plan.sh},
         # the product kernel of each shift: unsaturated where the plan proves it cannot saturate
         "MUL": {n: f"{p}_mul_c" if numeric == "fixed" and n in plan.unsaturated else f"{p}_mul" for n in plan.sh},
+        # the shifts of the sums by constants (v = P~ h of a constant row) the plan proves cannot saturate
+        "unsaturated_sums": sorted(plan.unsaturated_sums) if numeric == "fixed" else [],
         "ekf_arrays": _ekf_tables(plan, numeric),
         "zero": "0.0f" if numeric == "float" else "0",
         "k_rows": k_rows,

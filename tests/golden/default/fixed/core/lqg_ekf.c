@@ -671,23 +671,10 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_
  * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
-static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n, uint32_t vb, uint32_t *droom, uint32_t *room)
+static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
+    const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    lqg_q_t innov;
-    lqg_q_t s;
-    lqg_acc_t acc = 0;
     int j;
-    int t;
-    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
-        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
-    }
-    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_GYRO));
-    acc = 0;
-    for (t = 0; t < n; ++t) {
-        acc += lqg_prod(h[cols[t]], v[cols[t]]);
-    }
-    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_GYRO) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_GYRO)) {
         ekf->rejected++;
     } else {
@@ -740,23 +727,10 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
  * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
-static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n, uint32_t vb, uint32_t *droom, uint32_t *room)
+static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
+    const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    lqg_q_t innov;
-    lqg_q_t s;
-    lqg_acc_t acc = 0;
     int j;
-    int t;
-    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
-        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
-    }
-    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_ACC));
-    acc = 0;
-    for (t = 0; t < n; ++t) {
-        acc += lqg_prod(h[cols[t]], v[cols[t]]);
-    }
-    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_ACC) + LQG_C_R_ACC);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_ACC) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_ACC)) {
         ekf->rejected++;
     } else {
@@ -809,23 +783,10 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
  * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
-static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n, uint32_t vb, uint32_t *droom, uint32_t *room)
+static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
+    const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    lqg_q_t innov;
-    lqg_q_t s;
-    lqg_acc_t acc = 0;
     int j;
-    int t;
-    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
-        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
-    }
-    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_MAG));
-    acc = 0;
-    for (t = 0; t < n; ++t) {
-        acc += lqg_prod(h[cols[t]], v[cols[t]]);
-    }
-    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_MAG) + LQG_C_R_MAG);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_MAG) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_MAG)) {
         ekf->rejected++;
     } else {
@@ -882,13 +843,6 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
     lqg_q_t *x = ekf->x;
-    /*
-     * The structural non-zeros of each scalar measurement's Jacobian row, row after row (each
-     * scalar below names its own). They, and the process Jacobian's (written into the predict),
-     * are derived from the model at generation time (codegen/estimator/structure.py): no product
-     * with a structural zero is formed or summed.
-     */
-    static const uint8_t h_col[19] = { 0, 6, 1, 7, 2, 8, 4, 3, 4, 3, 4, 4, 5, 3, 4, 5, 3, 4, 5 };
     static const lqg_q_t s_tab[9] = { /* state scaling S (initial std), Q-2.33 */
         INT32_C(1717986918), INT32_C(1717986918), INT32_C(1717986918), INT32_C(171798692),
         INT32_C(171798692), INT32_C(171798692), INT32_C(171798692), INT32_C(171798692),
@@ -898,8 +852,16 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         INT32_C(470964502), INT32_C(33640322), INT32_C(964355884),
     };
 
+    /*
+     * Each scalar below names the states its Jacobian row touches: the row's structural non-zeros.
+     * They, and the process Jacobian's (written into the predict), are derived from the model at
+     * generation time (codegen/estimator/structure.py): no product with a structural zero is
+     * formed or summed.
+     */
     lqg_q_t H[LQG_N_MEAS][9];
     lqg_q_t jac[3][3];
+    lqg_q_t innov;
+    lqg_q_t s;
     int k;
     uint32_t room = (uint32_t)INT32_MAX - (uint32_t)LQG_C_P_MAX; /* every |P~(j, k)| <= P_MAX after condition() */
     uint32_t droom = (uint32_t)INT32_MAX; /* delta starts at zero */
@@ -995,77 +957,89 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     { /* gyro, scalar 0: v = P~ h, h touching states 0, 6 */
         lqg_q_t v[9];
         uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        /* h = (S_RATE_H, S_BIAS_H), constants: |v_m| < 2^31 whatever P~ holds (the plan's proof), unsaturated */
         lqg_q_t h0 = H[0][0];
         lqg_q_t h1 = H[0][6];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[0], h0) + lqg_prod(ekf->P[6], h1), LQG_SH_PH_GYRO));
+        v[0] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[0], h0) + lqg_prod(ekf->P[6], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[1], h0) + lqg_prod(ekf->P[14], h1), LQG_SH_PH_GYRO));
+        v[1] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[1], h0) + lqg_prod(ekf->P[14], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[2], h0) + lqg_prod(ekf->P[21], h1), LQG_SH_PH_GYRO));
+        v[2] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[2], h0) + lqg_prod(ekf->P[21], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[27], h1), LQG_SH_PH_GYRO));
+        v[3] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[27], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_GYRO));
+        v[4] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[4], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[5], h0) + lqg_prod(ekf->P[36], h1), LQG_SH_PH_GYRO));
+        v[5] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[5], h0) + lqg_prod(ekf->P[36], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[6], h0) + lqg_prod(ekf->P[39], h1), LQG_SH_PH_GYRO));
+        v[6] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[6], h0) + lqg_prod(ekf->P[39], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[7], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
+        v[7] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[7], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[8], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
+        v[8] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[8], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[8]);
-        update_gyro(ekf, H[0], nu[0], delta, v, &h_col[0], 2, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[0] - lqg_sh(lqg_prod(h0, delta[0]) + lqg_prod(h1, delta[6]), LQG_SH_HD_GYRO));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[0]) + lqg_prod(h1, v[6]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
+        update_gyro(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* gyro, scalar 1: v = P~ h, h touching states 1, 7 */
         lqg_q_t v[9];
         uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        /* h = (S_RATE_H, S_BIAS_H), constants: |v_m| < 2^31 whatever P~ holds (the plan's proof), unsaturated */
         lqg_q_t h0 = H[1][1];
         lqg_q_t h1 = H[1][7];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[1], h0) + lqg_prod(ekf->P[7], h1), LQG_SH_PH_GYRO));
+        v[0] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[1], h0) + lqg_prod(ekf->P[7], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[9], h0) + lqg_prod(ekf->P[15], h1), LQG_SH_PH_GYRO));
+        v[1] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[9], h0) + lqg_prod(ekf->P[15], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[10], h0) + lqg_prod(ekf->P[22], h1), LQG_SH_PH_GYRO));
+        v[2] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[10], h0) + lqg_prod(ekf->P[22], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[28], h1), LQG_SH_PH_GYRO));
+        v[3] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[28], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_GYRO));
+        v[4] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[12], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[13], h0) + lqg_prod(ekf->P[37], h1), LQG_SH_PH_GYRO));
+        v[5] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[13], h0) + lqg_prod(ekf->P[37], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[14], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
+        v[6] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[14], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[15], h0) + lqg_prod(ekf->P[42], h1), LQG_SH_PH_GYRO));
+        v[7] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[15], h0) + lqg_prod(ekf->P[42], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[16], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
+        v[8] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[16], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[8]);
-        update_gyro(ekf, H[1], nu[1], delta, v, &h_col[2], 2, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[1] - lqg_sh(lqg_prod(h0, delta[1]) + lqg_prod(h1, delta[7]), LQG_SH_HD_GYRO));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[1]) + lqg_prod(h1, v[7]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
+        update_gyro(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* gyro, scalar 2: v = P~ h, h touching states 2, 8 */
         lqg_q_t v[9];
         uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        /* h = (S_RATE_H, S_BIAS_H), constants: |v_m| < 2^31 whatever P~ holds (the plan's proof), unsaturated */
         lqg_q_t h0 = H[2][2];
         lqg_q_t h1 = H[2][8];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[2], h0) + lqg_prod(ekf->P[8], h1), LQG_SH_PH_GYRO));
+        v[0] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[2], h0) + lqg_prod(ekf->P[8], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[10], h0) + lqg_prod(ekf->P[16], h1), LQG_SH_PH_GYRO));
+        v[1] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[10], h0) + lqg_prod(ekf->P[16], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[17], h0) + lqg_prod(ekf->P[23], h1), LQG_SH_PH_GYRO));
+        v[2] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[17], h0) + lqg_prod(ekf->P[23], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[29], h1), LQG_SH_PH_GYRO));
+        v[3] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[29], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[19], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_GYRO));
+        v[4] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[19], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[20], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_GYRO));
+        v[5] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[20], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[21], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
+        v[6] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[21], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[22], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
+        v[7] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[22], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[23], h0) + lqg_prod(ekf->P[44], h1), LQG_SH_PH_GYRO));
+        v[8] = (lqg_q_t)(lqg_sh(lqg_prod(ekf->P[23], h0) + lqg_prod(ekf->P[44], h1), LQG_SH_PH_GYRO));
         vb |= lqg_mag(v[8]);
-        update_gyro(ekf, H[2], nu[2], delta, v, &h_col[4], 2, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[2] - lqg_sh(lqg_prod(h0, delta[2]) + lqg_prod(h1, delta[8]), LQG_SH_HD_GYRO));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[2]) + lqg_prod(h1, v[8]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
+        update_gyro(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* acc, scalar 0: v = P~ h, h touching states 4 */
         lqg_q_t v[9];
@@ -1089,7 +1063,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         vb |= lqg_mag(v[7]);
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0), LQG_SH_PH_ACC));
         vb |= lqg_mag(v[8]);
-        update_acc(ekf, H[3], nu[3], delta, v, &h_col[6], 1, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[3] - lqg_sh(lqg_prod(h0, delta[4]), LQG_SH_HD_ACC));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
+        update_acc(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* acc, scalar 1: v = P~ h, h touching states 3, 4 */
         lqg_q_t v[9];
@@ -1114,7 +1091,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         vb |= lqg_mag(v[7]);
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
         vb |= lqg_mag(v[8]);
-        update_acc(ekf, H[4], nu[4], delta, v, &h_col[7], 2, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[4] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_ACC));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
+        update_acc(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* acc, scalar 2: v = P~ h, h touching states 3, 4 */
         lqg_q_t v[9];
@@ -1139,7 +1119,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         vb |= lqg_mag(v[7]);
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
         vb |= lqg_mag(v[8]);
-        update_acc(ekf, H[5], nu[5], delta, v, &h_col[9], 2, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_ACC));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
+        update_acc(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* mag, scalar 0: v = P~ h, h touching states 4, 5 */
         lqg_q_t v[9];
@@ -1164,7 +1147,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         vb |= lqg_mag(v[7]);
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[8]);
-        update_mag(ekf, H[6], nu[6], delta, v, &h_col[11], 2, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[6] - lqg_sh(lqg_prod(h0, delta[4]) + lqg_prod(h1, delta[5]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]) + lqg_prod(h1, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* mag, scalar 1: v = P~ h, h touching states 3, 4, 5 */
         lqg_q_t v[9];
@@ -1190,7 +1176,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         vb |= lqg_mag(v[7]);
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[8]);
-        update_mag(ekf, H[7], nu[7], delta, v, &h_col[13], 3, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[7] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* mag, scalar 2: v = P~ h, h touching states 3, 4, 5 */
         lqg_q_t v[9];
@@ -1216,7 +1205,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         vb |= lqg_mag(v[7]);
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[8]);
-        update_mag(ekf, H[8], nu[8], delta, v, &h_col[16], 3, vb, &droom, &room);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[8] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     condition(ekf->P);
     for (i = 0; i < 9; ++i) {

@@ -700,33 +700,33 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9])
  * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
-static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n)
+static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
+    const lqg_q_t v[9])
 {
-    lqg_q_t innov;
-    lqg_q_t s;
-    lqg_acc_t acc = 0.0f;
-    int j;
-    int t;
-    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
-        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
-    }
-    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_GYRO));
-    acc = 0.0f;
-    for (t = 0; t < n; ++t) {
-        acc += lqg_prod(h[cols[t]], v[cols[t]]);
-    }
-    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_GYRO) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_GYRO)) {
         ekf->rejected++;
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
-        for (j = 0; j < 9; ++j) {
-            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
-            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_GYRO));
-        }
+        kk[0] = v[0] * inv_s;
+        delta[0] = lqg_fma(kk[0], innov, delta[0]);
+        kk[1] = v[1] * inv_s;
+        delta[1] = lqg_fma(kk[1], innov, delta[1]);
+        kk[2] = v[2] * inv_s;
+        delta[2] = lqg_fma(kk[2], innov, delta[2]);
+        kk[3] = v[3] * inv_s;
+        delta[3] = lqg_fma(kk[3], innov, delta[3]);
+        kk[4] = v[4] * inv_s;
+        delta[4] = lqg_fma(kk[4], innov, delta[4]);
+        kk[5] = v[5] * inv_s;
+        delta[5] = lqg_fma(kk[5], innov, delta[5]);
+        kk[6] = v[6] * inv_s;
+        delta[6] = lqg_fma(kk[6], innov, delta[6]);
+        kk[7] = v[7] * inv_s;
+        delta[7] = lqg_fma(kk[7], innov, delta[7]);
+        kk[8] = v[8] * inv_s;
+        delta[8] = lqg_fma(kk[8], innov, delta[8]);
         rank_one(ekf->P, kk, v);
     }
 }
@@ -735,33 +735,33 @@ static void update_gyro(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
  * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
-static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n)
+static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
+    const lqg_q_t v[9])
 {
-    lqg_q_t innov;
-    lqg_q_t s;
-    lqg_acc_t acc = 0.0f;
-    int j;
-    int t;
-    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
-        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
-    }
-    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_ACC));
-    acc = 0.0f;
-    for (t = 0; t < n; ++t) {
-        acc += lqg_prod(h[cols[t]], v[cols[t]]);
-    }
-    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_ACC) + LQG_C_R_ACC);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_ACC) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_ACC)) {
         ekf->rejected++;
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
-        for (j = 0; j < 9; ++j) {
-            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
-            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_ACC));
-        }
+        kk[0] = v[0] * inv_s;
+        delta[0] = lqg_fma(kk[0], innov, delta[0]);
+        kk[1] = v[1] * inv_s;
+        delta[1] = lqg_fma(kk[1], innov, delta[1]);
+        kk[2] = v[2] * inv_s;
+        delta[2] = lqg_fma(kk[2], innov, delta[2]);
+        kk[3] = v[3] * inv_s;
+        delta[3] = lqg_fma(kk[3], innov, delta[3]);
+        kk[4] = v[4] * inv_s;
+        delta[4] = lqg_fma(kk[4], innov, delta[4]);
+        kk[5] = v[5] * inv_s;
+        delta[5] = lqg_fma(kk[5], innov, delta[5]);
+        kk[6] = v[6] * inv_s;
+        delta[6] = lqg_fma(kk[6], innov, delta[6]);
+        kk[7] = v[7] * inv_s;
+        delta[7] = lqg_fma(kk[7], innov, delta[7]);
+        kk[8] = v[8] * inv_s;
+        delta[8] = lqg_fma(kk[8], innov, delta[8]);
         rank_one(ekf->P, kk, v);
     }
 }
@@ -770,33 +770,33 @@ static void update_acc(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
  * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
  * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
-static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
-    lqg_q_t delta[9], const lqg_q_t v[9], const uint8_t *cols, int n)
+static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
+    const lqg_q_t v[9])
 {
-    lqg_q_t innov;
-    lqg_q_t s;
-    lqg_acc_t acc = 0.0f;
-    int j;
-    int t;
-    for (t = 0; t < n; ++t) { /* h's non-zeros only: cols[0 .. n - 1] */
-        acc += lqg_prod(h[cols[t]], delta[cols[t]]);
-    }
-    innov = lqg_sat((lqg_acc_t)nu - lqg_sh(acc, LQG_SH_HD_MAG));
-    acc = 0.0f;
-    for (t = 0; t < n; ++t) {
-        acc += lqg_prod(h[cols[t]], v[cols[t]]);
-    }
-    s = lqg_sat(lqg_sh(acc, LQG_SH_HV_MAG) + LQG_C_R_MAG);
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_MAG) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_MAG)) {
         ekf->rejected++;
     } else {
         lqg_q_t kk[9];
         lqg_q_t inv_s;
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
-        for (j = 0; j < 9; ++j) {
-            kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
-            delta[j] = lqg_sat((lqg_acc_t)delta[j] + lqg_mul(kk[j], innov, LQG_SH_KM_MAG));
-        }
+        kk[0] = v[0] * inv_s;
+        delta[0] = lqg_fma(kk[0], innov, delta[0]);
+        kk[1] = v[1] * inv_s;
+        delta[1] = lqg_fma(kk[1], innov, delta[1]);
+        kk[2] = v[2] * inv_s;
+        delta[2] = lqg_fma(kk[2], innov, delta[2]);
+        kk[3] = v[3] * inv_s;
+        delta[3] = lqg_fma(kk[3], innov, delta[3]);
+        kk[4] = v[4] * inv_s;
+        delta[4] = lqg_fma(kk[4], innov, delta[4]);
+        kk[5] = v[5] * inv_s;
+        delta[5] = lqg_fma(kk[5], innov, delta[5]);
+        kk[6] = v[6] * inv_s;
+        delta[6] = lqg_fma(kk[6], innov, delta[6]);
+        kk[7] = v[7] * inv_s;
+        delta[7] = lqg_fma(kk[7], innov, delta[7]);
+        kk[8] = v[8] * inv_s;
+        delta[8] = lqg_fma(kk[8], innov, delta[8]);
         rank_one(ekf->P, kk, v);
     }
 }
@@ -809,13 +809,6 @@ static void update_mag(lqg_ekf_t *ekf, const lqg_q_t h[9], lqg_q_t nu,
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
     lqg_q_t *x = ekf->x;
-    /*
-     * The structural non-zeros of each scalar measurement's Jacobian row, row after row (each
-     * scalar below names its own). They, and the process Jacobian's (written into the predict),
-     * are derived from the model at generation time (codegen/estimator/structure.py): no product
-     * with a structural zero is formed or summed.
-     */
-    static const uint8_t h_col[19] = { 0, 6, 1, 7, 2, 8, 4, 3, 4, 3, 4, 4, 5, 3, 4, 5, 3, 4, 5 };
     static const lqg_q_t s_tab[9] = { /* state scaling S (initial std), Q-2.33 */
         2.000000000e-01f, 2.000000000e-01f, 2.000000000e-01f, 2.000000000e-02f,
         2.000000000e-02f, 2.000000000e-02f, 2.000000000e-02f, 2.000000000e-02f,
@@ -825,8 +818,16 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         4.386198722e-01f, 3.132999087e-02f, 8.981264050e-01f,
     };
 
+    /*
+     * Each scalar below names the states its Jacobian row touches: the row's structural non-zeros.
+     * They, and the process Jacobian's (written into the predict), are derived from the model at
+     * generation time (codegen/estimator/structure.py): no product with a structural zero is
+     * formed or summed.
+     */
     lqg_q_t H[LQG_N_MEAS][9];
     lqg_q_t jac[3][3];
+    lqg_q_t innov;
+    lqg_q_t s;
     int k;
     lqg_q_t nu[LQG_N_MEAS];
     lqg_q_t delta[9];
@@ -930,7 +931,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[6], h0) + lqg_prod(ekf->P[39], h1), LQG_SH_PH_GYRO));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[7], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[8], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
-        update_gyro(ekf, H[0], nu[0], delta, v, &h_col[0], 2);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[0] - lqg_sh(lqg_prod(h0, delta[0]) + lqg_prod(h1, delta[6]), LQG_SH_HD_GYRO));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[0]) + lqg_prod(h1, v[6]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
+        update_gyro(ekf, innov, s, delta, v);
     }
     { /* gyro, scalar 1: v = P~ h, h touching states 1, 7 */
         lqg_q_t v[9];
@@ -945,7 +949,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[14], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[15], h0) + lqg_prod(ekf->P[42], h1), LQG_SH_PH_GYRO));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[16], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
-        update_gyro(ekf, H[1], nu[1], delta, v, &h_col[2], 2);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[1] - lqg_sh(lqg_prod(h0, delta[1]) + lqg_prod(h1, delta[7]), LQG_SH_HD_GYRO));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[1]) + lqg_prod(h1, v[7]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
+        update_gyro(ekf, innov, s, delta, v);
     }
     { /* gyro, scalar 2: v = P~ h, h touching states 2, 8 */
         lqg_q_t v[9];
@@ -960,7 +967,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[21], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[22], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[23], h0) + lqg_prod(ekf->P[44], h1), LQG_SH_PH_GYRO));
-        update_gyro(ekf, H[2], nu[2], delta, v, &h_col[4], 2);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[2] - lqg_sh(lqg_prod(h0, delta[2]) + lqg_prod(h1, delta[8]), LQG_SH_HD_GYRO));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[2]) + lqg_prod(h1, v[8]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
+        update_gyro(ekf, innov, s, delta, v);
     }
     { /* acc, scalar 0: v = P~ h, h touching states 4 */
         lqg_q_t v[9];
@@ -974,7 +984,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[32], h0), LQG_SH_PH_ACC));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[33], h0), LQG_SH_PH_ACC));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0), LQG_SH_PH_ACC));
-        update_acc(ekf, H[3], nu[3], delta, v, &h_col[6], 1);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[3] - lqg_sh(lqg_prod(h0, delta[4]), LQG_SH_HD_ACC));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
+        update_acc(ekf, innov, s, delta, v);
     }
     { /* acc, scalar 1: v = P~ h, h touching states 3, 4 */
         lqg_q_t v[9];
@@ -989,7 +1002,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_ACC));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_ACC));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
-        update_acc(ekf, H[4], nu[4], delta, v, &h_col[7], 2);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[4] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_ACC));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
+        update_acc(ekf, innov, s, delta, v);
     }
     { /* acc, scalar 2: v = P~ h, h touching states 3, 4 */
         lqg_q_t v[9];
@@ -1004,7 +1020,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_ACC));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_ACC));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
-        update_acc(ekf, H[5], nu[5], delta, v, &h_col[9], 2);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_ACC));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
+        update_acc(ekf, innov, s, delta, v);
     }
     { /* mag, scalar 0: v = P~ h, h touching states 4, 5 */
         lqg_q_t v[9];
@@ -1019,7 +1038,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[32], h0) + lqg_prod(ekf->P[36], h1), LQG_SH_PH_MAG));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[33], h0) + lqg_prod(ekf->P[37], h1), LQG_SH_PH_MAG));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_MAG));
-        update_mag(ekf, H[6], nu[6], delta, v, &h_col[11], 2);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[6] - lqg_sh(lqg_prod(h0, delta[4]) + lqg_prod(h1, delta[5]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]) + lqg_prod(h1, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        update_mag(ekf, innov, s, delta, v);
     }
     { /* mag, scalar 1: v = P~ h, h touching states 3, 4, 5 */
         lqg_q_t v[9];
@@ -1035,7 +1057,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
-        update_mag(ekf, H[7], nu[7], delta, v, &h_col[13], 3);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[7] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        update_mag(ekf, innov, s, delta, v);
     }
     { /* mag, scalar 2: v = P~ h, h touching states 3, 4, 5 */
         lqg_q_t v[9];
@@ -1051,7 +1076,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
         v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
-        update_mag(ekf, H[8], nu[8], delta, v, &h_col[16], 3);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[8] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        update_mag(ekf, innov, s, delta, v);
     }
     condition(ekf->P);
     for (i = 0; i < 9; ++i) {

@@ -21,19 +21,20 @@ static inline float lqg_prod(float a, float b) { return a * b; }
 static inline float lqg_mul(float a, float b, int n) { (void)n; return a * b; }
 static inline float lqg_div(float num, float den, int n) { (void)n; return num / den; }
 /*
- * hi + na b. On a core with a fused multiply-add (the M4F's VFMA) and on the host, fmaf, rounded
- * once, so that both give the same bits; a core without one (soft float) rounds the product too.
+ * a b + c. On a core with a fused multiply-add (the M4F's VFMA) and on the host, rounded once
+ * (fmaf), so that both give the same bits; a core without one (soft float) rounds the product too.
  */
-static inline float lqg_sub_hi(float hi, float na, float b)
+static inline float lqg_fma(float a, float b, float c)
 {
 #if defined(__ARM_FEATURE_FMA) && defined(__GNUC__)
-    return __builtin_fmaf(na, b, hi); /* one VFMA: -ffreestanding keeps fmaf itself a library call */
+    return __builtin_fmaf(a, b, c); /* one VFMA: -ffreestanding keeps fmaf itself a library call */
 #elif !defined(__arm__)
-    return fmaf(na, b, hi);
+    return fmaf(a, b, c);
 #else
-    return hi + (na * b);
+    return (a * b) + c;
 #endif
 }
+static inline float lqg_sub_hi(float hi, float na, float b) { return lqg_fma(na, b, hi); }
 static inline float lqg_sqrt_unit(float x) { return sqrtf((x > 0.0f) ? x : 0.0f); }
 static inline float lqg_sqrt_prod(float a, float b) { return sqrtf(a * b); }
 static inline float lqg_hypot(float a, float b) { return sqrtf((a * a) + (b * b)); }
