@@ -2,19 +2,6 @@
 #include "lqg_ekf.h"
 
 #include <string.h>
-/* Where P~(j, k) is stored: sym[9 j + k], the upper triangle by rows (the covariance is symmetric). */
-static const uint8_t sym[81] = {
-    0, 1, 2, 3, 4, 5, 6, 7, 8,
-    1, 9, 10, 11, 12, 13, 14, 15, 16,
-    2, 10, 17, 18, 19, 20, 21, 22, 23,
-    3, 11, 18, 24, 25, 26, 27, 28, 29,
-    4, 12, 19, 25, 30, 31, 32, 33, 34,
-    5, 13, 20, 26, 31, 35, 36, 37, 38,
-    6, 14, 21, 27, 32, 36, 39, 40, 41,
-    7, 15, 22, 28, 33, 37, 40, 42, 43,
-    8, 16, 23, 29, 34, 38, 41, 43, 44,
-};
-
 static lqg_q_t wrap_pi(lqg_q_t a)
 {
     lqg_q_t w = a;
@@ -76,12 +63,15 @@ static void compute_trig_sec(const lqg_q_t x[9], trig_t *t)
 void lqg_ekf_reset(lqg_ekf_t *ekf)
 {
     (void)memset(ekf, 0, sizeof(*ekf));
-    {
-        int i;
-        for (i = 0; i < 9; ++i) {
-            ekf->P[sym[10 * i]] = LQG_C_P_ONE;
-        }
-    }
+    ekf->P[0] = LQG_C_P_ONE; /* P~(0, 0) */
+    ekf->P[9] = LQG_C_P_ONE; /* P~(1, 1) */
+    ekf->P[17] = LQG_C_P_ONE; /* P~(2, 2) */
+    ekf->P[24] = LQG_C_P_ONE; /* P~(3, 3) */
+    ekf->P[30] = LQG_C_P_ONE; /* P~(4, 4) */
+    ekf->P[35] = LQG_C_P_ONE; /* P~(5, 5) */
+    ekf->P[39] = LQG_C_P_ONE; /* P~(6, 6) */
+    ekf->P[42] = LQG_C_P_ONE; /* P~(7, 7) */
+    ekf->P[44] = LQG_C_P_ONE; /* P~(8, 8) */
 }
 
 /*
@@ -336,6 +326,18 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
         INT32_C(2),
     };
 
+    /* where P~(j, k) is stored: sym[9 j + k], the upper triangle by rows (the straight-line code has its offsets written in) */
+    static const uint8_t sym[81] = {
+        0, 1, 2, 3, 4, 5, 6, 7, 8,
+        1, 9, 10, 11, 12, 13, 14, 15, 16,
+        2, 10, 17, 18, 19, 20, 21, 22, 23,
+        3, 11, 18, 24, 25, 26, 27, 28, 29,
+        4, 12, 19, 25, 30, 31, 32, 33, 34,
+        5, 13, 20, 26, 31, 35, 36, 37, 38,
+        6, 14, 21, 27, 32, 36, 39, 40, 41,
+        7, 15, 22, 28, 33, 37, 40, 42, 43,
+        8, 16, 23, 29, 34, 38, 41, 43, 44,
+    };
     lqg_q_t J[36];
     lqg_q_t E[36];
     lqg_q_t M[6][9]; /* rows 0..5 of (I + E) P~ (the bias rows of E are zero) */
@@ -674,12 +676,12 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_
 static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
     const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    int j;
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_GYRO) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_GYRO)) {
         ekf->rejected++;
     } else {
-        lqg_q_t kk[9];
         lqg_q_t inv_s;
+        lqg_q_t kk[9];
+        int j;
         lqg_q_t ma;
         lqg_q_t mb;
         uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
@@ -730,12 +732,12 @@ static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[
 static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
     const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    int j;
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_ACC) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_ACC)) {
         ekf->rejected++;
     } else {
-        lqg_q_t kk[9];
         lqg_q_t inv_s;
+        lqg_q_t kk[9];
+        int j;
         lqg_q_t ma;
         lqg_q_t mb;
         uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
@@ -786,12 +788,12 @@ static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
 static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
     const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
 {
-    int j;
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_MAG) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_MAG)) {
         ekf->rejected++;
     } else {
-        lqg_q_t kk[9];
         lqg_q_t inv_s;
+        lqg_q_t kk[9];
+        int j;
         lqg_q_t ma;
         lqg_q_t mb;
         uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
@@ -873,8 +875,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     trig_t t;
     int i;
     compute_trig(x, &t);
-    (void)memset(H, 0, sizeof(H));
-    (void)memset(delta, 0, sizeof(delta));
+    (void)memset(delta, 0, sizeof(delta)); /* H is written where its rows touch states, and read only there */
     for (i = 0; i < 3; ++i) { /* gyro: omega + b */
         H[i][i] = LQG_C_S_RATE_H;
         H[i][6 + i] = LQG_C_S_BIAS_H;

@@ -2,19 +2,6 @@
 #include "lqg_ekf.h"
 
 #include <string.h>
-/* Where P~(j, k) is stored: sym[9 j + k], the upper triangle by rows (the covariance is symmetric). */
-static const uint8_t sym[81] = {
-    0, 1, 2, 3, 4, 5, 6, 7, 8,
-    1, 9, 10, 11, 12, 13, 14, 15, 16,
-    2, 10, 17, 18, 19, 20, 21, 22, 23,
-    3, 11, 18, 24, 25, 26, 27, 28, 29,
-    4, 12, 19, 25, 30, 31, 32, 33, 34,
-    5, 13, 20, 26, 31, 35, 36, 37, 38,
-    6, 14, 21, 27, 32, 36, 39, 40, 41,
-    7, 15, 22, 28, 33, 37, 40, 42, 43,
-    8, 16, 23, 29, 34, 38, 41, 43, 44,
-};
-
 static lqg_q_t wrap_pi(lqg_q_t a)
 {
     lqg_q_t w = a;
@@ -76,12 +63,15 @@ static void compute_trig_sec(const lqg_q_t x[9], trig_t *t)
 void lqg_ekf_reset(lqg_ekf_t *ekf)
 {
     (void)memset(ekf, 0, sizeof(*ekf));
-    {
-        int i;
-        for (i = 0; i < 9; ++i) {
-            ekf->P[sym[10 * i]] = LQG_C_P_ONE;
-        }
-    }
+    ekf->P[0] = LQG_C_P_ONE; /* P~(0, 0) */
+    ekf->P[9] = LQG_C_P_ONE; /* P~(1, 1) */
+    ekf->P[17] = LQG_C_P_ONE; /* P~(2, 2) */
+    ekf->P[24] = LQG_C_P_ONE; /* P~(3, 3) */
+    ekf->P[30] = LQG_C_P_ONE; /* P~(4, 4) */
+    ekf->P[35] = LQG_C_P_ONE; /* P~(5, 5) */
+    ekf->P[39] = LQG_C_P_ONE; /* P~(6, 6) */
+    ekf->P[42] = LQG_C_P_ONE; /* P~(7, 7) */
+    ekf->P[44] = LQG_C_P_ONE; /* P~(8, 8) */
 }
 
 /*
@@ -366,239 +356,81 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     E[32] = lqg_mul(J[32], ce[32], LQG_SH_CE_E);
     E[33] = lqg_mul(J[33], ce[33], LQG_SH_CE_E);
     E[34] = lqg_mul(J[34], ce[34], LQG_SH_CE_E);
-    M[0][0] = P[0] + (lqg_prod(E[1], P[1])
-        + lqg_prod(E[2], P[2]));
-    M[0][1] = P[1] + (lqg_prod(E[1], P[9])
-        + lqg_prod(E[2], P[10]));
-    M[0][2] = P[2] + (lqg_prod(E[1], P[10])
-        + lqg_prod(E[2], P[17]));
-    M[0][3] = P[3] + (lqg_prod(E[1], P[11])
-        + lqg_prod(E[2], P[18]));
-    M[0][4] = P[4] + (lqg_prod(E[1], P[12])
-        + lqg_prod(E[2], P[19]));
-    M[0][5] = P[5] + (lqg_prod(E[1], P[13])
-        + lqg_prod(E[2], P[20]));
-    M[0][6] = P[6] + (lqg_prod(E[1], P[14])
-        + lqg_prod(E[2], P[21]));
-    M[0][7] = P[7] + (lqg_prod(E[1], P[15])
-        + lqg_prod(E[2], P[22]));
-    M[0][8] = P[8] + (lqg_prod(E[1], P[16])
-        + lqg_prod(E[2], P[23]));
-    M[1][0] = P[1] + (lqg_prod(E[6], P[0])
-        + lqg_prod(E[8], P[2]));
-    M[1][1] = P[9] + (lqg_prod(E[6], P[1])
-        + lqg_prod(E[8], P[10]));
-    M[1][2] = P[10] + (lqg_prod(E[6], P[2])
-        + lqg_prod(E[8], P[17]));
-    M[1][3] = P[11] + (lqg_prod(E[6], P[3])
-        + lqg_prod(E[8], P[18]));
-    M[1][4] = P[12] + (lqg_prod(E[6], P[4])
-        + lqg_prod(E[8], P[19]));
-    M[1][5] = P[13] + (lqg_prod(E[6], P[5])
-        + lqg_prod(E[8], P[20]));
-    M[1][6] = P[14] + (lqg_prod(E[6], P[6])
-        + lqg_prod(E[8], P[21]));
-    M[1][7] = P[15] + (lqg_prod(E[6], P[7])
-        + lqg_prod(E[8], P[22]));
-    M[1][8] = P[16] + (lqg_prod(E[6], P[8])
-        + lqg_prod(E[8], P[23]));
-    M[2][0] = P[2] + (lqg_prod(E[12], P[0])
-        + lqg_prod(E[13], P[1]));
-    M[2][1] = P[10] + (lqg_prod(E[12], P[1])
-        + lqg_prod(E[13], P[9]));
-    M[2][2] = P[17] + (lqg_prod(E[12], P[2])
-        + lqg_prod(E[13], P[10]));
-    M[2][3] = P[18] + (lqg_prod(E[12], P[3])
-        + lqg_prod(E[13], P[11]));
-    M[2][4] = P[19] + (lqg_prod(E[12], P[4])
-        + lqg_prod(E[13], P[12]));
-    M[2][5] = P[20] + (lqg_prod(E[12], P[5])
-        + lqg_prod(E[13], P[13]));
-    M[2][6] = P[21] + (lqg_prod(E[12], P[6])
-        + lqg_prod(E[13], P[14]));
-    M[2][7] = P[22] + (lqg_prod(E[12], P[7])
-        + lqg_prod(E[13], P[15]));
-    M[2][8] = P[23] + (lqg_prod(E[12], P[8])
-        + lqg_prod(E[13], P[16]));
-    M[3][0] = P[3] + (lqg_prod(E[18], P[0])
-        + lqg_prod(E[19], P[1])
-        + lqg_prod(E[20], P[2])
-        + lqg_prod(E[21], P[3])
-        + lqg_prod(E[22], P[4]));
-    M[3][1] = P[11] + (lqg_prod(E[18], P[1])
-        + lqg_prod(E[19], P[9])
-        + lqg_prod(E[20], P[10])
-        + lqg_prod(E[21], P[11])
-        + lqg_prod(E[22], P[12]));
-    M[3][2] = P[18] + (lqg_prod(E[18], P[2])
-        + lqg_prod(E[19], P[10])
-        + lqg_prod(E[20], P[17])
-        + lqg_prod(E[21], P[18])
-        + lqg_prod(E[22], P[19]));
-    M[3][3] = P[24] + (lqg_prod(E[18], P[3])
-        + lqg_prod(E[19], P[11])
-        + lqg_prod(E[20], P[18])
-        + lqg_prod(E[21], P[24])
-        + lqg_prod(E[22], P[25]));
-    M[3][4] = P[25] + (lqg_prod(E[18], P[4])
-        + lqg_prod(E[19], P[12])
-        + lqg_prod(E[20], P[19])
-        + lqg_prod(E[21], P[25])
-        + lqg_prod(E[22], P[30]));
-    M[3][5] = P[26] + (lqg_prod(E[18], P[5])
-        + lqg_prod(E[19], P[13])
-        + lqg_prod(E[20], P[20])
-        + lqg_prod(E[21], P[26])
-        + lqg_prod(E[22], P[31]));
-    M[3][6] = P[27] + (lqg_prod(E[18], P[6])
-        + lqg_prod(E[19], P[14])
-        + lqg_prod(E[20], P[21])
-        + lqg_prod(E[21], P[27])
-        + lqg_prod(E[22], P[32]));
-    M[3][7] = P[28] + (lqg_prod(E[18], P[7])
-        + lqg_prod(E[19], P[15])
-        + lqg_prod(E[20], P[22])
-        + lqg_prod(E[21], P[28])
-        + lqg_prod(E[22], P[33]));
-    M[3][8] = P[29] + (lqg_prod(E[18], P[8])
-        + lqg_prod(E[19], P[16])
-        + lqg_prod(E[20], P[23])
-        + lqg_prod(E[21], P[29])
-        + lqg_prod(E[22], P[34]));
-    M[4][0] = P[4] + (lqg_prod(E[25], P[1])
-        + lqg_prod(E[26], P[2])
-        + lqg_prod(E[27], P[3]));
-    M[4][1] = P[12] + (lqg_prod(E[25], P[9])
-        + lqg_prod(E[26], P[10])
-        + lqg_prod(E[27], P[11]));
-    M[4][2] = P[19] + (lqg_prod(E[25], P[10])
-        + lqg_prod(E[26], P[17])
-        + lqg_prod(E[27], P[18]));
-    M[4][3] = P[25] + (lqg_prod(E[25], P[11])
-        + lqg_prod(E[26], P[18])
-        + lqg_prod(E[27], P[24]));
-    M[4][4] = P[30] + (lqg_prod(E[25], P[12])
-        + lqg_prod(E[26], P[19])
-        + lqg_prod(E[27], P[25]));
-    M[4][5] = P[31] + (lqg_prod(E[25], P[13])
-        + lqg_prod(E[26], P[20])
-        + lqg_prod(E[27], P[26]));
-    M[4][6] = P[32] + (lqg_prod(E[25], P[14])
-        + lqg_prod(E[26], P[21])
-        + lqg_prod(E[27], P[27]));
-    M[4][7] = P[33] + (lqg_prod(E[25], P[15])
-        + lqg_prod(E[26], P[22])
-        + lqg_prod(E[27], P[28]));
-    M[4][8] = P[34] + (lqg_prod(E[25], P[16])
-        + lqg_prod(E[26], P[23])
-        + lqg_prod(E[27], P[29]));
-    M[5][0] = P[5] + (lqg_prod(E[31], P[1])
-        + lqg_prod(E[32], P[2])
-        + lqg_prod(E[33], P[3])
-        + lqg_prod(E[34], P[4]));
-    M[5][1] = P[13] + (lqg_prod(E[31], P[9])
-        + lqg_prod(E[32], P[10])
-        + lqg_prod(E[33], P[11])
-        + lqg_prod(E[34], P[12]));
-    M[5][2] = P[20] + (lqg_prod(E[31], P[10])
-        + lqg_prod(E[32], P[17])
-        + lqg_prod(E[33], P[18])
-        + lqg_prod(E[34], P[19]));
-    M[5][3] = P[26] + (lqg_prod(E[31], P[11])
-        + lqg_prod(E[32], P[18])
-        + lqg_prod(E[33], P[24])
-        + lqg_prod(E[34], P[25]));
-    M[5][4] = P[31] + (lqg_prod(E[31], P[12])
-        + lqg_prod(E[32], P[19])
-        + lqg_prod(E[33], P[25])
-        + lqg_prod(E[34], P[30]));
-    M[5][5] = P[35] + (lqg_prod(E[31], P[13])
-        + lqg_prod(E[32], P[20])
-        + lqg_prod(E[33], P[26])
-        + lqg_prod(E[34], P[31]));
-    M[5][6] = P[36] + (lqg_prod(E[31], P[14])
-        + lqg_prod(E[32], P[21])
-        + lqg_prod(E[33], P[27])
-        + lqg_prod(E[34], P[32]));
-    M[5][7] = P[37] + (lqg_prod(E[31], P[15])
-        + lqg_prod(E[32], P[22])
-        + lqg_prod(E[33], P[28])
-        + lqg_prod(E[34], P[33]));
-    M[5][8] = P[38] + (lqg_prod(E[31], P[16])
-        + lqg_prod(E[32], P[23])
-        + lqg_prod(E[33], P[29])
-        + lqg_prod(E[34], P[34]));
-    P[0] = M[0][0] + (lqg_prod(M[0][1], E[1])
-        + lqg_prod(M[0][2], E[2])) + q_diag[0];
-    P[1] = M[0][1] + (lqg_prod(M[0][0], E[6])
-        + lqg_prod(M[0][2], E[8]));
-    P[9] = M[1][1] + (lqg_prod(M[1][0], E[6])
-        + lqg_prod(M[1][2], E[8])) + q_diag[1];
-    P[2] = M[0][2] + (lqg_prod(M[0][0], E[12])
-        + lqg_prod(M[0][1], E[13]));
-    P[10] = M[1][2] + (lqg_prod(M[1][0], E[12])
-        + lqg_prod(M[1][1], E[13]));
-    P[17] = M[2][2] + (lqg_prod(M[2][0], E[12])
-        + lqg_prod(M[2][1], E[13])) + q_diag[2];
-    P[3] = M[0][3] + (lqg_prod(M[0][0], E[18])
-        + lqg_prod(M[0][1], E[19])
-        + lqg_prod(M[0][2], E[20])
-        + lqg_prod(M[0][3], E[21])
-        + lqg_prod(M[0][4], E[22]));
-    P[11] = M[1][3] + (lqg_prod(M[1][0], E[18])
-        + lqg_prod(M[1][1], E[19])
-        + lqg_prod(M[1][2], E[20])
-        + lqg_prod(M[1][3], E[21])
-        + lqg_prod(M[1][4], E[22]));
-    P[18] = M[2][3] + (lqg_prod(M[2][0], E[18])
-        + lqg_prod(M[2][1], E[19])
-        + lqg_prod(M[2][2], E[20])
-        + lqg_prod(M[2][3], E[21])
-        + lqg_prod(M[2][4], E[22]));
-    P[24] = M[3][3] + (lqg_prod(M[3][0], E[18])
-        + lqg_prod(M[3][1], E[19])
-        + lqg_prod(M[3][2], E[20])
-        + lqg_prod(M[3][3], E[21])
-        + lqg_prod(M[3][4], E[22])) + q_diag[3];
-    P[4] = M[0][4] + (lqg_prod(M[0][1], E[25])
-        + lqg_prod(M[0][2], E[26])
-        + lqg_prod(M[0][3], E[27]));
-    P[12] = M[1][4] + (lqg_prod(M[1][1], E[25])
-        + lqg_prod(M[1][2], E[26])
-        + lqg_prod(M[1][3], E[27]));
-    P[19] = M[2][4] + (lqg_prod(M[2][1], E[25])
-        + lqg_prod(M[2][2], E[26])
-        + lqg_prod(M[2][3], E[27]));
-    P[25] = M[3][4] + (lqg_prod(M[3][1], E[25])
-        + lqg_prod(M[3][2], E[26])
-        + lqg_prod(M[3][3], E[27]));
-    P[30] = M[4][4] + (lqg_prod(M[4][1], E[25])
-        + lqg_prod(M[4][2], E[26])
-        + lqg_prod(M[4][3], E[27])) + q_diag[4];
-    P[5] = M[0][5] + (lqg_prod(M[0][1], E[31])
-        + lqg_prod(M[0][2], E[32])
-        + lqg_prod(M[0][3], E[33])
-        + lqg_prod(M[0][4], E[34]));
-    P[13] = M[1][5] + (lqg_prod(M[1][1], E[31])
-        + lqg_prod(M[1][2], E[32])
-        + lqg_prod(M[1][3], E[33])
-        + lqg_prod(M[1][4], E[34]));
-    P[20] = M[2][5] + (lqg_prod(M[2][1], E[31])
-        + lqg_prod(M[2][2], E[32])
-        + lqg_prod(M[2][3], E[33])
-        + lqg_prod(M[2][4], E[34]));
-    P[26] = M[3][5] + (lqg_prod(M[3][1], E[31])
-        + lqg_prod(M[3][2], E[32])
-        + lqg_prod(M[3][3], E[33])
-        + lqg_prod(M[3][4], E[34]));
-    P[31] = M[4][5] + (lqg_prod(M[4][1], E[31])
-        + lqg_prod(M[4][2], E[32])
-        + lqg_prod(M[4][3], E[33])
-        + lqg_prod(M[4][4], E[34]));
-    P[35] = M[5][5] + (lqg_prod(M[5][1], E[31])
-        + lqg_prod(M[5][2], E[32])
-        + lqg_prod(M[5][3], E[33])
-        + lqg_prod(M[5][4], E[34])) + q_diag[5];
+    M[0][0] = lqg_fma(E[2], P[2], lqg_fma(E[1], P[1], P[0]));
+    M[0][1] = lqg_fma(E[2], P[10], lqg_fma(E[1], P[9], P[1]));
+    M[0][2] = lqg_fma(E[2], P[17], lqg_fma(E[1], P[10], P[2]));
+    M[0][3] = lqg_fma(E[2], P[18], lqg_fma(E[1], P[11], P[3]));
+    M[0][4] = lqg_fma(E[2], P[19], lqg_fma(E[1], P[12], P[4]));
+    M[0][5] = lqg_fma(E[2], P[20], lqg_fma(E[1], P[13], P[5]));
+    M[0][6] = lqg_fma(E[2], P[21], lqg_fma(E[1], P[14], P[6]));
+    M[0][7] = lqg_fma(E[2], P[22], lqg_fma(E[1], P[15], P[7]));
+    M[0][8] = lqg_fma(E[2], P[23], lqg_fma(E[1], P[16], P[8]));
+    M[1][0] = lqg_fma(E[8], P[2], lqg_fma(E[6], P[0], P[1]));
+    M[1][1] = lqg_fma(E[8], P[10], lqg_fma(E[6], P[1], P[9]));
+    M[1][2] = lqg_fma(E[8], P[17], lqg_fma(E[6], P[2], P[10]));
+    M[1][3] = lqg_fma(E[8], P[18], lqg_fma(E[6], P[3], P[11]));
+    M[1][4] = lqg_fma(E[8], P[19], lqg_fma(E[6], P[4], P[12]));
+    M[1][5] = lqg_fma(E[8], P[20], lqg_fma(E[6], P[5], P[13]));
+    M[1][6] = lqg_fma(E[8], P[21], lqg_fma(E[6], P[6], P[14]));
+    M[1][7] = lqg_fma(E[8], P[22], lqg_fma(E[6], P[7], P[15]));
+    M[1][8] = lqg_fma(E[8], P[23], lqg_fma(E[6], P[8], P[16]));
+    M[2][0] = lqg_fma(E[13], P[1], lqg_fma(E[12], P[0], P[2]));
+    M[2][1] = lqg_fma(E[13], P[9], lqg_fma(E[12], P[1], P[10]));
+    M[2][2] = lqg_fma(E[13], P[10], lqg_fma(E[12], P[2], P[17]));
+    M[2][3] = lqg_fma(E[13], P[11], lqg_fma(E[12], P[3], P[18]));
+    M[2][4] = lqg_fma(E[13], P[12], lqg_fma(E[12], P[4], P[19]));
+    M[2][5] = lqg_fma(E[13], P[13], lqg_fma(E[12], P[5], P[20]));
+    M[2][6] = lqg_fma(E[13], P[14], lqg_fma(E[12], P[6], P[21]));
+    M[2][7] = lqg_fma(E[13], P[15], lqg_fma(E[12], P[7], P[22]));
+    M[2][8] = lqg_fma(E[13], P[16], lqg_fma(E[12], P[8], P[23]));
+    M[3][0] = lqg_fma(E[22], P[4], lqg_fma(E[21], P[3], lqg_fma(E[20], P[2], lqg_fma(E[19], P[1], lqg_fma(E[18], P[0], P[3])))));
+    M[3][1] = lqg_fma(E[22], P[12], lqg_fma(E[21], P[11], lqg_fma(E[20], P[10], lqg_fma(E[19], P[9], lqg_fma(E[18], P[1], P[11])))));
+    M[3][2] = lqg_fma(E[22], P[19], lqg_fma(E[21], P[18], lqg_fma(E[20], P[17], lqg_fma(E[19], P[10], lqg_fma(E[18], P[2], P[18])))));
+    M[3][3] = lqg_fma(E[22], P[25], lqg_fma(E[21], P[24], lqg_fma(E[20], P[18], lqg_fma(E[19], P[11], lqg_fma(E[18], P[3], P[24])))));
+    M[3][4] = lqg_fma(E[22], P[30], lqg_fma(E[21], P[25], lqg_fma(E[20], P[19], lqg_fma(E[19], P[12], lqg_fma(E[18], P[4], P[25])))));
+    M[3][5] = lqg_fma(E[22], P[31], lqg_fma(E[21], P[26], lqg_fma(E[20], P[20], lqg_fma(E[19], P[13], lqg_fma(E[18], P[5], P[26])))));
+    M[3][6] = lqg_fma(E[22], P[32], lqg_fma(E[21], P[27], lqg_fma(E[20], P[21], lqg_fma(E[19], P[14], lqg_fma(E[18], P[6], P[27])))));
+    M[3][7] = lqg_fma(E[22], P[33], lqg_fma(E[21], P[28], lqg_fma(E[20], P[22], lqg_fma(E[19], P[15], lqg_fma(E[18], P[7], P[28])))));
+    M[3][8] = lqg_fma(E[22], P[34], lqg_fma(E[21], P[29], lqg_fma(E[20], P[23], lqg_fma(E[19], P[16], lqg_fma(E[18], P[8], P[29])))));
+    M[4][0] = lqg_fma(E[27], P[3], lqg_fma(E[26], P[2], lqg_fma(E[25], P[1], P[4])));
+    M[4][1] = lqg_fma(E[27], P[11], lqg_fma(E[26], P[10], lqg_fma(E[25], P[9], P[12])));
+    M[4][2] = lqg_fma(E[27], P[18], lqg_fma(E[26], P[17], lqg_fma(E[25], P[10], P[19])));
+    M[4][3] = lqg_fma(E[27], P[24], lqg_fma(E[26], P[18], lqg_fma(E[25], P[11], P[25])));
+    M[4][4] = lqg_fma(E[27], P[25], lqg_fma(E[26], P[19], lqg_fma(E[25], P[12], P[30])));
+    M[4][5] = lqg_fma(E[27], P[26], lqg_fma(E[26], P[20], lqg_fma(E[25], P[13], P[31])));
+    M[4][6] = lqg_fma(E[27], P[27], lqg_fma(E[26], P[21], lqg_fma(E[25], P[14], P[32])));
+    M[4][7] = lqg_fma(E[27], P[28], lqg_fma(E[26], P[22], lqg_fma(E[25], P[15], P[33])));
+    M[4][8] = lqg_fma(E[27], P[29], lqg_fma(E[26], P[23], lqg_fma(E[25], P[16], P[34])));
+    M[5][0] = lqg_fma(E[34], P[4], lqg_fma(E[33], P[3], lqg_fma(E[32], P[2], lqg_fma(E[31], P[1], P[5]))));
+    M[5][1] = lqg_fma(E[34], P[12], lqg_fma(E[33], P[11], lqg_fma(E[32], P[10], lqg_fma(E[31], P[9], P[13]))));
+    M[5][2] = lqg_fma(E[34], P[19], lqg_fma(E[33], P[18], lqg_fma(E[32], P[17], lqg_fma(E[31], P[10], P[20]))));
+    M[5][3] = lqg_fma(E[34], P[25], lqg_fma(E[33], P[24], lqg_fma(E[32], P[18], lqg_fma(E[31], P[11], P[26]))));
+    M[5][4] = lqg_fma(E[34], P[30], lqg_fma(E[33], P[25], lqg_fma(E[32], P[19], lqg_fma(E[31], P[12], P[31]))));
+    M[5][5] = lqg_fma(E[34], P[31], lqg_fma(E[33], P[26], lqg_fma(E[32], P[20], lqg_fma(E[31], P[13], P[35]))));
+    M[5][6] = lqg_fma(E[34], P[32], lqg_fma(E[33], P[27], lqg_fma(E[32], P[21], lqg_fma(E[31], P[14], P[36]))));
+    M[5][7] = lqg_fma(E[34], P[33], lqg_fma(E[33], P[28], lqg_fma(E[32], P[22], lqg_fma(E[31], P[15], P[37]))));
+    M[5][8] = lqg_fma(E[34], P[34], lqg_fma(E[33], P[29], lqg_fma(E[32], P[23], lqg_fma(E[31], P[16], P[38]))));
+    P[0] = lqg_fma(M[0][2], E[2], lqg_fma(M[0][1], E[1], M[0][0])) + q_diag[0];
+    P[1] = lqg_fma(M[0][2], E[8], lqg_fma(M[0][0], E[6], M[0][1]));
+    P[9] = lqg_fma(M[1][2], E[8], lqg_fma(M[1][0], E[6], M[1][1])) + q_diag[1];
+    P[2] = lqg_fma(M[0][1], E[13], lqg_fma(M[0][0], E[12], M[0][2]));
+    P[10] = lqg_fma(M[1][1], E[13], lqg_fma(M[1][0], E[12], M[1][2]));
+    P[17] = lqg_fma(M[2][1], E[13], lqg_fma(M[2][0], E[12], M[2][2])) + q_diag[2];
+    P[3] = lqg_fma(M[0][4], E[22], lqg_fma(M[0][3], E[21], lqg_fma(M[0][2], E[20], lqg_fma(M[0][1], E[19], lqg_fma(M[0][0], E[18], M[0][3])))));
+    P[11] = lqg_fma(M[1][4], E[22], lqg_fma(M[1][3], E[21], lqg_fma(M[1][2], E[20], lqg_fma(M[1][1], E[19], lqg_fma(M[1][0], E[18], M[1][3])))));
+    P[18] = lqg_fma(M[2][4], E[22], lqg_fma(M[2][3], E[21], lqg_fma(M[2][2], E[20], lqg_fma(M[2][1], E[19], lqg_fma(M[2][0], E[18], M[2][3])))));
+    P[24] = lqg_fma(M[3][4], E[22], lqg_fma(M[3][3], E[21], lqg_fma(M[3][2], E[20], lqg_fma(M[3][1], E[19], lqg_fma(M[3][0], E[18], M[3][3]))))) + q_diag[3];
+    P[4] = lqg_fma(M[0][3], E[27], lqg_fma(M[0][2], E[26], lqg_fma(M[0][1], E[25], M[0][4])));
+    P[12] = lqg_fma(M[1][3], E[27], lqg_fma(M[1][2], E[26], lqg_fma(M[1][1], E[25], M[1][4])));
+    P[19] = lqg_fma(M[2][3], E[27], lqg_fma(M[2][2], E[26], lqg_fma(M[2][1], E[25], M[2][4])));
+    P[25] = lqg_fma(M[3][3], E[27], lqg_fma(M[3][2], E[26], lqg_fma(M[3][1], E[25], M[3][4])));
+    P[30] = lqg_fma(M[4][3], E[27], lqg_fma(M[4][2], E[26], lqg_fma(M[4][1], E[25], M[4][4]))) + q_diag[4];
+    P[5] = lqg_fma(M[0][4], E[34], lqg_fma(M[0][3], E[33], lqg_fma(M[0][2], E[32], lqg_fma(M[0][1], E[31], M[0][5]))));
+    P[13] = lqg_fma(M[1][4], E[34], lqg_fma(M[1][3], E[33], lqg_fma(M[1][2], E[32], lqg_fma(M[1][1], E[31], M[1][5]))));
+    P[20] = lqg_fma(M[2][4], E[34], lqg_fma(M[2][3], E[33], lqg_fma(M[2][2], E[32], lqg_fma(M[2][1], E[31], M[2][5]))));
+    P[26] = lqg_fma(M[3][4], E[34], lqg_fma(M[3][3], E[33], lqg_fma(M[3][2], E[32], lqg_fma(M[3][1], E[31], M[3][5]))));
+    P[31] = lqg_fma(M[4][4], E[34], lqg_fma(M[4][3], E[33], lqg_fma(M[4][2], E[32], lqg_fma(M[4][1], E[31], M[4][5]))));
+    P[35] = lqg_fma(M[5][4], E[34], lqg_fma(M[5][3], E[33], lqg_fma(M[5][2], E[32], lqg_fma(M[5][1], E[31], M[5][5])))) + q_diag[5];
 
     /* the biases: no dynamics, their own block unchanged but for Q */
     P[6] = M[0][6];
@@ -625,9 +457,10 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 }
 
 /*
- * P~ <- P~ - k v' on the upper triangle: 45 multiply-adds, straight-line, shared by every scalar.
+ * delta <- delta + v gain and P~ <- P~ - k v' on the upper triangle, k = v / s, from v, gain = innov / s
+ * and nis = -1/s: 54 fused multiply-adds with v loaded once, straight-line, shared by every scalar.
  */
-static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9])
+static void rank_one(lqg_q_t P[45], const lqg_q_t v[9], lqg_q_t nis, lqg_q_t delta[9], lqg_q_t gain)
 {
     lqg_q_t v0 = v[0];
     lqg_q_t v1 = v[1];
@@ -639,7 +472,16 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9])
     lqg_q_t v7 = v[7];
     lqg_q_t v8 = v[8];
     lqg_q_t nk;
-    nk = -k[0];
+    delta[0] = lqg_fma(v0, gain, delta[0]);
+    delta[1] = lqg_fma(v1, gain, delta[1]);
+    delta[2] = lqg_fma(v2, gain, delta[2]);
+    delta[3] = lqg_fma(v3, gain, delta[3]);
+    delta[4] = lqg_fma(v4, gain, delta[4]);
+    delta[5] = lqg_fma(v5, gain, delta[5]);
+    delta[6] = lqg_fma(v6, gain, delta[6]);
+    delta[7] = lqg_fma(v7, gain, delta[7]);
+    delta[8] = lqg_fma(v8, gain, delta[8]);
+    nk = v0 * nis;
     P[0] = lqg_sub_hi(P[0], nk, v0);
     P[1] = lqg_sub_hi(P[1], nk, v1);
     P[2] = lqg_sub_hi(P[2], nk, v2);
@@ -649,7 +491,7 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9])
     P[6] = lqg_sub_hi(P[6], nk, v6);
     P[7] = lqg_sub_hi(P[7], nk, v7);
     P[8] = lqg_sub_hi(P[8], nk, v8);
-    nk = -k[1];
+    nk = v1 * nis;
     P[9] = lqg_sub_hi(P[9], nk, v1);
     P[10] = lqg_sub_hi(P[10], nk, v2);
     P[11] = lqg_sub_hi(P[11], nk, v3);
@@ -658,7 +500,7 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9])
     P[14] = lqg_sub_hi(P[14], nk, v6);
     P[15] = lqg_sub_hi(P[15], nk, v7);
     P[16] = lqg_sub_hi(P[16], nk, v8);
-    nk = -k[2];
+    nk = v2 * nis;
     P[17] = lqg_sub_hi(P[17], nk, v2);
     P[18] = lqg_sub_hi(P[18], nk, v3);
     P[19] = lqg_sub_hi(P[19], nk, v4);
@@ -666,32 +508,32 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9])
     P[21] = lqg_sub_hi(P[21], nk, v6);
     P[22] = lqg_sub_hi(P[22], nk, v7);
     P[23] = lqg_sub_hi(P[23], nk, v8);
-    nk = -k[3];
+    nk = v3 * nis;
     P[24] = lqg_sub_hi(P[24], nk, v3);
     P[25] = lqg_sub_hi(P[25], nk, v4);
     P[26] = lqg_sub_hi(P[26], nk, v5);
     P[27] = lqg_sub_hi(P[27], nk, v6);
     P[28] = lqg_sub_hi(P[28], nk, v7);
     P[29] = lqg_sub_hi(P[29], nk, v8);
-    nk = -k[4];
+    nk = v4 * nis;
     P[30] = lqg_sub_hi(P[30], nk, v4);
     P[31] = lqg_sub_hi(P[31], nk, v5);
     P[32] = lqg_sub_hi(P[32], nk, v6);
     P[33] = lqg_sub_hi(P[33], nk, v7);
     P[34] = lqg_sub_hi(P[34], nk, v8);
-    nk = -k[5];
+    nk = v5 * nis;
     P[35] = lqg_sub_hi(P[35], nk, v5);
     P[36] = lqg_sub_hi(P[36], nk, v6);
     P[37] = lqg_sub_hi(P[37], nk, v7);
     P[38] = lqg_sub_hi(P[38], nk, v8);
-    nk = -k[6];
+    nk = v6 * nis;
     P[39] = lqg_sub_hi(P[39], nk, v6);
     P[40] = lqg_sub_hi(P[40], nk, v7);
     P[41] = lqg_sub_hi(P[41], nk, v8);
-    nk = -k[7];
+    nk = v7 * nis;
     P[42] = lqg_sub_hi(P[42], nk, v7);
     P[43] = lqg_sub_hi(P[43], nk, v8);
-    nk = -k[8];
+    nk = v8 * nis;
     P[44] = lqg_sub_hi(P[44], nk, v8);
 }
 
@@ -706,28 +548,11 @@ static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_GYRO) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_GYRO)) {
         ekf->rejected++;
     } else {
-        lqg_q_t kk[9];
         lqg_q_t inv_s;
+        lqg_q_t gain;
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
-        kk[0] = v[0] * inv_s;
-        delta[0] = lqg_fma(kk[0], innov, delta[0]);
-        kk[1] = v[1] * inv_s;
-        delta[1] = lqg_fma(kk[1], innov, delta[1]);
-        kk[2] = v[2] * inv_s;
-        delta[2] = lqg_fma(kk[2], innov, delta[2]);
-        kk[3] = v[3] * inv_s;
-        delta[3] = lqg_fma(kk[3], innov, delta[3]);
-        kk[4] = v[4] * inv_s;
-        delta[4] = lqg_fma(kk[4], innov, delta[4]);
-        kk[5] = v[5] * inv_s;
-        delta[5] = lqg_fma(kk[5], innov, delta[5]);
-        kk[6] = v[6] * inv_s;
-        delta[6] = lqg_fma(kk[6], innov, delta[6]);
-        kk[7] = v[7] * inv_s;
-        delta[7] = lqg_fma(kk[7], innov, delta[7]);
-        kk[8] = v[8] * inv_s;
-        delta[8] = lqg_fma(kk[8], innov, delta[8]);
-        rank_one(ekf->P, kk, v);
+        gain = inv_s * innov; /* delta += v (innov / s) */
+        rank_one(ekf->P, v, -inv_s, delta, gain);
     }
 }
 /*
@@ -741,28 +566,11 @@ static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_ACC) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_ACC)) {
         ekf->rejected++;
     } else {
-        lqg_q_t kk[9];
         lqg_q_t inv_s;
+        lqg_q_t gain;
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
-        kk[0] = v[0] * inv_s;
-        delta[0] = lqg_fma(kk[0], innov, delta[0]);
-        kk[1] = v[1] * inv_s;
-        delta[1] = lqg_fma(kk[1], innov, delta[1]);
-        kk[2] = v[2] * inv_s;
-        delta[2] = lqg_fma(kk[2], innov, delta[2]);
-        kk[3] = v[3] * inv_s;
-        delta[3] = lqg_fma(kk[3], innov, delta[3]);
-        kk[4] = v[4] * inv_s;
-        delta[4] = lqg_fma(kk[4], innov, delta[4]);
-        kk[5] = v[5] * inv_s;
-        delta[5] = lqg_fma(kk[5], innov, delta[5]);
-        kk[6] = v[6] * inv_s;
-        delta[6] = lqg_fma(kk[6], innov, delta[6]);
-        kk[7] = v[7] * inv_s;
-        delta[7] = lqg_fma(kk[7], innov, delta[7]);
-        kk[8] = v[8] * inv_s;
-        delta[8] = lqg_fma(kk[8], innov, delta[8]);
-        rank_one(ekf->P, kk, v);
+        gain = inv_s * innov; /* delta += v (innov / s) */
+        rank_one(ekf->P, v, -inv_s, delta, gain);
     }
 }
 /*
@@ -776,28 +584,11 @@ static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
     if (lqg_sh(lqg_prod(innov, innov), LQG_SH_GATE_L_MAG) > lqg_sh(lqg_prod(LQG_C_GATE2, s), LQG_SH_GATE_R_MAG)) {
         ekf->rejected++;
     } else {
-        lqg_q_t kk[9];
         lqg_q_t inv_s;
+        lqg_q_t gain;
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
-        kk[0] = v[0] * inv_s;
-        delta[0] = lqg_fma(kk[0], innov, delta[0]);
-        kk[1] = v[1] * inv_s;
-        delta[1] = lqg_fma(kk[1], innov, delta[1]);
-        kk[2] = v[2] * inv_s;
-        delta[2] = lqg_fma(kk[2], innov, delta[2]);
-        kk[3] = v[3] * inv_s;
-        delta[3] = lqg_fma(kk[3], innov, delta[3]);
-        kk[4] = v[4] * inv_s;
-        delta[4] = lqg_fma(kk[4], innov, delta[4]);
-        kk[5] = v[5] * inv_s;
-        delta[5] = lqg_fma(kk[5], innov, delta[5]);
-        kk[6] = v[6] * inv_s;
-        delta[6] = lqg_fma(kk[6], innov, delta[6]);
-        kk[7] = v[7] * inv_s;
-        delta[7] = lqg_fma(kk[7], innov, delta[7]);
-        kk[8] = v[8] * inv_s;
-        delta[8] = lqg_fma(kk[8], innov, delta[8]);
-        rank_one(ekf->P, kk, v);
+        gain = inv_s * innov; /* delta += v (innov / s) */
+        rank_one(ekf->P, v, -inv_s, delta, gain);
     }
 }
 
@@ -837,8 +628,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     trig_t t;
     int i;
     compute_trig(x, &t);
-    (void)memset(H, 0, sizeof(H));
-    (void)memset(delta, 0, sizeof(delta));
+    (void)memset(delta, 0, sizeof(delta)); /* H is written where its rows touch states, and read only there */
     for (i = 0; i < 3; ++i) { /* gyro: omega + b */
         H[i][i] = LQG_C_S_RATE_H;
         H[i][6 + i] = LQG_C_S_BIAS_H;
@@ -922,15 +712,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t v[9];
         lqg_q_t h0 = H[0][0];
         lqg_q_t h1 = H[0][6];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[0], h0) + lqg_prod(ekf->P[6], h1), LQG_SH_PH_GYRO));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[1], h0) + lqg_prod(ekf->P[14], h1), LQG_SH_PH_GYRO));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[2], h0) + lqg_prod(ekf->P[21], h1), LQG_SH_PH_GYRO));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[27], h1), LQG_SH_PH_GYRO));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_GYRO));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[5], h0) + lqg_prod(ekf->P[36], h1), LQG_SH_PH_GYRO));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[6], h0) + lqg_prod(ekf->P[39], h1), LQG_SH_PH_GYRO));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[7], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[8], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
+        v[0] = lqg_fma(ekf->P[6], h1, ekf->P[0] * h0);
+        v[1] = lqg_fma(ekf->P[14], h1, ekf->P[1] * h0);
+        v[2] = lqg_fma(ekf->P[21], h1, ekf->P[2] * h0);
+        v[3] = lqg_fma(ekf->P[27], h1, ekf->P[3] * h0);
+        v[4] = lqg_fma(ekf->P[32], h1, ekf->P[4] * h0);
+        v[5] = lqg_fma(ekf->P[36], h1, ekf->P[5] * h0);
+        v[6] = lqg_fma(ekf->P[39], h1, ekf->P[6] * h0);
+        v[7] = lqg_fma(ekf->P[40], h1, ekf->P[7] * h0);
+        v[8] = lqg_fma(ekf->P[41], h1, ekf->P[8] * h0);
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[0] - lqg_sh(lqg_prod(h0, delta[0]) + lqg_prod(h1, delta[6]), LQG_SH_HD_GYRO));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[0]) + lqg_prod(h1, v[6]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
@@ -940,15 +730,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t v[9];
         lqg_q_t h0 = H[1][1];
         lqg_q_t h1 = H[1][7];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[1], h0) + lqg_prod(ekf->P[7], h1), LQG_SH_PH_GYRO));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[9], h0) + lqg_prod(ekf->P[15], h1), LQG_SH_PH_GYRO));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[10], h0) + lqg_prod(ekf->P[22], h1), LQG_SH_PH_GYRO));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[28], h1), LQG_SH_PH_GYRO));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_GYRO));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[13], h0) + lqg_prod(ekf->P[37], h1), LQG_SH_PH_GYRO));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[14], h0) + lqg_prod(ekf->P[40], h1), LQG_SH_PH_GYRO));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[15], h0) + lqg_prod(ekf->P[42], h1), LQG_SH_PH_GYRO));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[16], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
+        v[0] = lqg_fma(ekf->P[7], h1, ekf->P[1] * h0);
+        v[1] = lqg_fma(ekf->P[15], h1, ekf->P[9] * h0);
+        v[2] = lqg_fma(ekf->P[22], h1, ekf->P[10] * h0);
+        v[3] = lqg_fma(ekf->P[28], h1, ekf->P[11] * h0);
+        v[4] = lqg_fma(ekf->P[33], h1, ekf->P[12] * h0);
+        v[5] = lqg_fma(ekf->P[37], h1, ekf->P[13] * h0);
+        v[6] = lqg_fma(ekf->P[40], h1, ekf->P[14] * h0);
+        v[7] = lqg_fma(ekf->P[42], h1, ekf->P[15] * h0);
+        v[8] = lqg_fma(ekf->P[43], h1, ekf->P[16] * h0);
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[1] - lqg_sh(lqg_prod(h0, delta[1]) + lqg_prod(h1, delta[7]), LQG_SH_HD_GYRO));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[1]) + lqg_prod(h1, v[7]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
@@ -958,15 +748,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t v[9];
         lqg_q_t h0 = H[2][2];
         lqg_q_t h1 = H[2][8];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[2], h0) + lqg_prod(ekf->P[8], h1), LQG_SH_PH_GYRO));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[10], h0) + lqg_prod(ekf->P[16], h1), LQG_SH_PH_GYRO));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[17], h0) + lqg_prod(ekf->P[23], h1), LQG_SH_PH_GYRO));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[29], h1), LQG_SH_PH_GYRO));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[19], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_GYRO));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[20], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_GYRO));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[21], h0) + lqg_prod(ekf->P[41], h1), LQG_SH_PH_GYRO));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[22], h0) + lqg_prod(ekf->P[43], h1), LQG_SH_PH_GYRO));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[23], h0) + lqg_prod(ekf->P[44], h1), LQG_SH_PH_GYRO));
+        v[0] = lqg_fma(ekf->P[8], h1, ekf->P[2] * h0);
+        v[1] = lqg_fma(ekf->P[16], h1, ekf->P[10] * h0);
+        v[2] = lqg_fma(ekf->P[23], h1, ekf->P[17] * h0);
+        v[3] = lqg_fma(ekf->P[29], h1, ekf->P[18] * h0);
+        v[4] = lqg_fma(ekf->P[34], h1, ekf->P[19] * h0);
+        v[5] = lqg_fma(ekf->P[38], h1, ekf->P[20] * h0);
+        v[6] = lqg_fma(ekf->P[41], h1, ekf->P[21] * h0);
+        v[7] = lqg_fma(ekf->P[43], h1, ekf->P[22] * h0);
+        v[8] = lqg_fma(ekf->P[44], h1, ekf->P[23] * h0);
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[2] - lqg_sh(lqg_prod(h0, delta[2]) + lqg_prod(h1, delta[8]), LQG_SH_HD_GYRO));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[2]) + lqg_prod(h1, v[8]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
@@ -975,15 +765,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     { /* acc, scalar 0: v = P~ h, h touching states 4 */
         lqg_q_t v[9];
         lqg_q_t h0 = H[3][4];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0), LQG_SH_PH_ACC));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0), LQG_SH_PH_ACC));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[19], h0), LQG_SH_PH_ACC));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0), LQG_SH_PH_ACC));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[30], h0), LQG_SH_PH_ACC));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[31], h0), LQG_SH_PH_ACC));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[32], h0), LQG_SH_PH_ACC));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[33], h0), LQG_SH_PH_ACC));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0), LQG_SH_PH_ACC));
+        v[0] = ekf->P[4] * h0;
+        v[1] = ekf->P[12] * h0;
+        v[2] = ekf->P[19] * h0;
+        v[3] = ekf->P[25] * h0;
+        v[4] = ekf->P[30] * h0;
+        v[5] = ekf->P[31] * h0;
+        v[6] = ekf->P[32] * h0;
+        v[7] = ekf->P[33] * h0;
+        v[8] = ekf->P[34] * h0;
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[3] - lqg_sh(lqg_prod(h0, delta[4]), LQG_SH_HD_ACC));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
@@ -993,15 +783,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t v[9];
         lqg_q_t h0 = H[4][3];
         lqg_q_t h1 = H[4][4];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1), LQG_SH_PH_ACC));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1), LQG_SH_PH_ACC));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1), LQG_SH_PH_ACC));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1), LQG_SH_PH_ACC));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1), LQG_SH_PH_ACC));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_ACC));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_ACC));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_ACC));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
+        v[0] = lqg_fma(ekf->P[4], h1, ekf->P[3] * h0);
+        v[1] = lqg_fma(ekf->P[12], h1, ekf->P[11] * h0);
+        v[2] = lqg_fma(ekf->P[19], h1, ekf->P[18] * h0);
+        v[3] = lqg_fma(ekf->P[25], h1, ekf->P[24] * h0);
+        v[4] = lqg_fma(ekf->P[30], h1, ekf->P[25] * h0);
+        v[5] = lqg_fma(ekf->P[31], h1, ekf->P[26] * h0);
+        v[6] = lqg_fma(ekf->P[32], h1, ekf->P[27] * h0);
+        v[7] = lqg_fma(ekf->P[33], h1, ekf->P[28] * h0);
+        v[8] = lqg_fma(ekf->P[34], h1, ekf->P[29] * h0);
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[4] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_ACC));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
@@ -1011,15 +801,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t v[9];
         lqg_q_t h0 = H[5][3];
         lqg_q_t h1 = H[5][4];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1), LQG_SH_PH_ACC));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1), LQG_SH_PH_ACC));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1), LQG_SH_PH_ACC));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1), LQG_SH_PH_ACC));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1), LQG_SH_PH_ACC));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_ACC));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_ACC));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_ACC));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
+        v[0] = lqg_fma(ekf->P[4], h1, ekf->P[3] * h0);
+        v[1] = lqg_fma(ekf->P[12], h1, ekf->P[11] * h0);
+        v[2] = lqg_fma(ekf->P[19], h1, ekf->P[18] * h0);
+        v[3] = lqg_fma(ekf->P[25], h1, ekf->P[24] * h0);
+        v[4] = lqg_fma(ekf->P[30], h1, ekf->P[25] * h0);
+        v[5] = lqg_fma(ekf->P[31], h1, ekf->P[26] * h0);
+        v[6] = lqg_fma(ekf->P[32], h1, ekf->P[27] * h0);
+        v[7] = lqg_fma(ekf->P[33], h1, ekf->P[28] * h0);
+        v[8] = lqg_fma(ekf->P[34], h1, ekf->P[29] * h0);
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_ACC));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
@@ -1029,15 +819,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t v[9];
         lqg_q_t h0 = H[6][4];
         lqg_q_t h1 = H[6][5];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0) + lqg_prod(ekf->P[5], h1), LQG_SH_PH_MAG));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0) + lqg_prod(ekf->P[13], h1), LQG_SH_PH_MAG));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[19], h0) + lqg_prod(ekf->P[20], h1), LQG_SH_PH_MAG));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[26], h1), LQG_SH_PH_MAG));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[30], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_MAG));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[31], h0) + lqg_prod(ekf->P[35], h1), LQG_SH_PH_MAG));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[32], h0) + lqg_prod(ekf->P[36], h1), LQG_SH_PH_MAG));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[33], h0) + lqg_prod(ekf->P[37], h1), LQG_SH_PH_MAG));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_MAG));
+        v[0] = lqg_fma(ekf->P[5], h1, ekf->P[4] * h0);
+        v[1] = lqg_fma(ekf->P[13], h1, ekf->P[12] * h0);
+        v[2] = lqg_fma(ekf->P[20], h1, ekf->P[19] * h0);
+        v[3] = lqg_fma(ekf->P[26], h1, ekf->P[25] * h0);
+        v[4] = lqg_fma(ekf->P[31], h1, ekf->P[30] * h0);
+        v[5] = lqg_fma(ekf->P[35], h1, ekf->P[31] * h0);
+        v[6] = lqg_fma(ekf->P[36], h1, ekf->P[32] * h0);
+        v[7] = lqg_fma(ekf->P[37], h1, ekf->P[33] * h0);
+        v[8] = lqg_fma(ekf->P[38], h1, ekf->P[34] * h0);
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[6] - lqg_sh(lqg_prod(h0, delta[4]) + lqg_prod(h1, delta[5]), LQG_SH_HD_MAG));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]) + lqg_prod(h1, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
@@ -1048,15 +838,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t h0 = H[7][3];
         lqg_q_t h1 = H[7][4];
         lqg_q_t h2 = H[7][5];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
+        v[0] = lqg_fma(ekf->P[5], h2, lqg_fma(ekf->P[4], h1, ekf->P[3] * h0));
+        v[1] = lqg_fma(ekf->P[13], h2, lqg_fma(ekf->P[12], h1, ekf->P[11] * h0));
+        v[2] = lqg_fma(ekf->P[20], h2, lqg_fma(ekf->P[19], h1, ekf->P[18] * h0));
+        v[3] = lqg_fma(ekf->P[26], h2, lqg_fma(ekf->P[25], h1, ekf->P[24] * h0));
+        v[4] = lqg_fma(ekf->P[31], h2, lqg_fma(ekf->P[30], h1, ekf->P[25] * h0));
+        v[5] = lqg_fma(ekf->P[35], h2, lqg_fma(ekf->P[31], h1, ekf->P[26] * h0));
+        v[6] = lqg_fma(ekf->P[36], h2, lqg_fma(ekf->P[32], h1, ekf->P[27] * h0));
+        v[7] = lqg_fma(ekf->P[37], h2, lqg_fma(ekf->P[33], h1, ekf->P[28] * h0));
+        v[8] = lqg_fma(ekf->P[38], h2, lqg_fma(ekf->P[34], h1, ekf->P[29] * h0));
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[7] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
@@ -1067,24 +857,30 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t h0 = H[8][3];
         lqg_q_t h1 = H[8][4];
         lqg_q_t h2 = H[8][5];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
+        v[0] = lqg_fma(ekf->P[5], h2, lqg_fma(ekf->P[4], h1, ekf->P[3] * h0));
+        v[1] = lqg_fma(ekf->P[13], h2, lqg_fma(ekf->P[12], h1, ekf->P[11] * h0));
+        v[2] = lqg_fma(ekf->P[20], h2, lqg_fma(ekf->P[19], h1, ekf->P[18] * h0));
+        v[3] = lqg_fma(ekf->P[26], h2, lqg_fma(ekf->P[25], h1, ekf->P[24] * h0));
+        v[4] = lqg_fma(ekf->P[31], h2, lqg_fma(ekf->P[30], h1, ekf->P[25] * h0));
+        v[5] = lqg_fma(ekf->P[35], h2, lqg_fma(ekf->P[31], h1, ekf->P[26] * h0));
+        v[6] = lqg_fma(ekf->P[36], h2, lqg_fma(ekf->P[32], h1, ekf->P[27] * h0));
+        v[7] = lqg_fma(ekf->P[37], h2, lqg_fma(ekf->P[33], h1, ekf->P[28] * h0));
+        v[8] = lqg_fma(ekf->P[38], h2, lqg_fma(ekf->P[34], h1, ekf->P[29] * h0));
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[8] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
         update_mag(ekf, innov, s, delta, v);
     }
     condition(ekf->P);
-    for (i = 0; i < 9; ++i) {
-        x[i] = lqg_sat((lqg_acc_t)x[i] + lqg_mul(s_tab[i], delta[i], LQG_SH_SD_X));
-    }
+    x[0] = lqg_fma(s_tab[0], delta[0], x[0]);
+    x[1] = lqg_fma(s_tab[1], delta[1], x[1]);
+    x[2] = lqg_fma(s_tab[2], delta[2], x[2]);
+    x[3] = lqg_fma(s_tab[3], delta[3], x[3]);
+    x[4] = lqg_fma(s_tab[4], delta[4], x[4]);
+    x[5] = lqg_fma(s_tab[5], delta[5], x[5]);
+    x[6] = lqg_fma(s_tab[6], delta[6], x[6]);
+    x[7] = lqg_fma(s_tab[7], delta[7], x[7]);
+    x[8] = lqg_fma(s_tab[8], delta[8], x[8]);
     for (i = 3; i < 6; ++i) {
         x[i] = wrap_pi(x[i]);
     }
