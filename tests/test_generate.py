@@ -386,3 +386,24 @@ def test_the_shells_clock_division_is_the_64_bit_division(tmp_path):
     subprocess.run(["gcc", *CORE_WARNINGS, "-O2", str(tmp_path / "clock.c"), "-o", str(exe)], check=True)
     run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
     assert (run.returncode, run.stdout.strip()) == (0, "ok"), run.stdout
+
+
+@pytest.mark.parametrize("rig", ["default", "Ixx = Iyy"])
+def test_the_predict_reads_only_jacobian_entries_it_writes(rig):
+    """J is not cleared before the predict writes it: every entry E is formed from is one the predict
+    wrote, and E is formed at the process Jacobian's structural non-zeros only, for the default rig
+    and for one with Ixx = Iyy (γ1 = 0, so ṙ does not depend on p or q)."""
+    from conftest import modified
+
+    def edit(d):
+        if rig != "default":
+            d["inertia"]["Iyy"] = d["inertia"]["Ixx"]
+
+    files, plan = generate_files(modified("default", edit), "fixed")
+    code = files["core/lqg_ekf.c"]
+    body = code[code.index("void lqg_ekf_predict(") : code.index("\n}\n", code.index("void lqg_ekf_predict("))]
+    written = {int(i) for i in re.findall(r"\bJ\[(\d+)\] = ", body)}
+    read = {int(i) for i in re.findall(r"\(J\[(\d+)\], ce\[", body)}
+    assert read == {6 * j + c for j, row in enumerate(plan.jacobian_nz) for c in row}
+    assert read and read <= written, read - written
+    assert (12 in read) == (rig == "default")  # ∂ṙ/∂p is γ1 q

@@ -309,9 +309,8 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     xd[3] = lqg_sat(lqg_sh(p, LQG_SH_X_TO_XD) + lqg_mul(w, t.tan, LQG_SH_SEC_SEC));
     xd[4] = dw;
     xd[5] = lqg_mul(w, t.sec, LQG_SH_SEC_SEC);
-    /* Jacobian of the 6 dynamic states, Q8.23 */
+    /* Jacobian of the 6 dynamic states, Q8.23: its analytic non-zeros (the only entries E reads) */
     sec2 = lqg_mul(t.sec, t.sec, LQG_SH_SEC_SEC);
-    (void)memset(J, 0, sizeof(J));
     J[1] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_ALPHA1, r, LQG_SH_ALPHA1_J) + lqg_mul(LQG_C_ALPHA2, omega_r, LQG_SH_ALPHA2_J));
     J[2] = lqg_mul(LQG_C_ALPHA1, q, LQG_SH_ALPHA1_J);
     J[6] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_BETA1, r, LQG_SH_BETA1_J) - lqg_mul(LQG_C_BETA2, omega_r, LQG_SH_BETA2_J));
