@@ -668,9 +668,11 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_
 }
 
 /*
- * One scalar gyro measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
- * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
- * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
+ * One scalar gyro measurement, its shifts and noise those of its group. The update writes out
+ * each scalar's row (v = P~ h, the innovation corrected for the running delta, and s = h' v + r);
+ * this is the rest: the gate, the gain k = v / s, delta += k innov, and P <- P - k v' on the upper
+ * triangle (the rank-one update in symmetric storage: each entry one product). The whole scalar,
+ * row and update: Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
     const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
@@ -724,9 +726,11 @@ static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[
     }
 }
 /*
- * One scalar acc measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
- * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
- * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
+ * One scalar acc measurement, its shifts and noise those of its group. The update writes out
+ * each scalar's row (v = P~ h, the innovation corrected for the running delta, and s = h' v + r);
+ * this is the rest: the gate, the gain k = v / s, delta += k innov, and P <- P - k v' on the upper
+ * triangle (the rank-one update in symmetric storage: each entry one product). The whole scalar,
+ * row and update: Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
     const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
@@ -780,9 +784,11 @@ static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
     }
 }
 /*
- * One scalar mag measurement, its shifts and noise those of its group: innovation corrected for the running update delta, gate,
- * gain k = P h / s, delta += k innov, and P <- P - k v' on the upper triangle (the rank-one update
- * in symmetric storage: each entry one product). Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
+ * One scalar mag measurement, its shifts and noise those of its group. The update writes out
+ * each scalar's row (v = P~ h, the innovation corrected for the running delta, and s = h' v + r);
+ * this is the rest: the gate, the gain k = v / s, delta += k innov, and P <- P - k v' on the upper
+ * triangle (the rank-one update in symmetric storage: each entry one product). The whole scalar,
+ * row and update: Per scalar, at most (the row touching the most states): 98 multiplies, 1 division.
  */
 static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9],
     const lqg_q_t v[9], uint32_t vb, uint32_t *droom, uint32_t *room)
