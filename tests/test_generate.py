@@ -106,11 +106,11 @@ def test_fixed_ekf_tracks_the_double_reference_over_a_long_run(built, heading, t
     np.testing.assert_allclose(corr, want / np.sqrt(np.outer(np.diag(want), np.diag(want))), atol=0.1)
 
 
-def _covariance(lib, plan):
-    """P~ as the core holds it: x, then the upper triangle of P~ by rows."""
-    words = np.frombuffer(lib.core.raw, dtype=np.int32, count=9 + 45)
+def _covariance(lib, plan, numeric="fixed"):
+    """P~ as the core holds it: x, then the upper triangle of P~ by rows (Q2.29, or float)."""
+    words = np.frombuffer(lib.core.raw, dtype=np.int32 if numeric == "fixed" else np.float32, count=9 + 45)
     P = np.zeros((9, 9))
-    P[np.triu_indices(9)] = words[9:] / 2 ** plan.f["P"]
+    P[np.triu_indices(9)] = words[9:] / (2 ** plan.f["P"] if numeric == "fixed" else 1.0)
     return P + np.triu(P, 1).T
 
 
@@ -172,9 +172,11 @@ def test_mixer_matches_the_model_mixer(built):
                 assert sat[i] == sat_d[i]
 
 
-def test_covariance_stays_healthy_for_ten_minutes(built):
-    """150 000 periods at rest: P~ symmetric, diagonal within its clamps, positive definite."""
-    spec, plan, lib, _ = built()
+@pytest.mark.parametrize("numeric", ["fixed", "float"])
+def test_covariance_stays_healthy_for_ten_minutes(built, numeric):
+    """150 000 periods at rest: P~ symmetric, diagonal within its clamps, positive definite (the
+    float build conditions it once a step, after the update; the fixed build after the predict too)."""
+    spec, plan, lib, _ = built("ekf", "magnetometer", numeric)
     lib.reset()
     s = spec.sensors
     rng = np.random.default_rng(7)
@@ -190,10 +192,10 @@ def test_covariance_stays_healthy_for_ten_minutes(built):
     ac, mg = ac.astype(int), mg.astype(int)
     for k in range(n):
         out = lib.step(gy[k].tolist(), ac[k].tolist(), mg[k].tolist(), [0, 0, 0], False)
-    P = _covariance(lib, plan)
+    P = _covariance(lib, plan, numeric)
     assert np.linalg.eigvalsh(P).min() > 0
     assert np.all(np.diag(P) <= 2.0) and np.all(np.diag(P) > 0)
-    assert max(abs(v) for v in out["x"][3:5]) / 2 ** plan.f["X"] < np.deg2rad(0.1)
+    assert max(abs(v) for v in out["x"][3:5]) / (2 ** plan.f["X"] if numeric == "fixed" else 1.0) < np.deg2rad(0.1)
     assert out["rejected"] < n * 9 * 1e-3
 
 
