@@ -689,10 +689,24 @@ static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_GYRO, &ma, &mb) != 0) {
             lqg_q_t inv_sc = inv_s * mb;
-            for (j = 0; j < 9; ++j) {
-                kk[j] = lqg_round_hi(0, lqg_prod(v[j] * ma, inv_sc));
-                kb |= lqg_mag(kk[j]);
-            }
+            kk[0] = lqg_round_hi(0, lqg_prod(v[0] * ma, inv_sc));
+            kb |= lqg_mag(kk[0]);
+            kk[1] = lqg_round_hi(0, lqg_prod(v[1] * ma, inv_sc));
+            kb |= lqg_mag(kk[1]);
+            kk[2] = lqg_round_hi(0, lqg_prod(v[2] * ma, inv_sc));
+            kb |= lqg_mag(kk[2]);
+            kk[3] = lqg_round_hi(0, lqg_prod(v[3] * ma, inv_sc));
+            kb |= lqg_mag(kk[3]);
+            kk[4] = lqg_round_hi(0, lqg_prod(v[4] * ma, inv_sc));
+            kb |= lqg_mag(kk[4]);
+            kk[5] = lqg_round_hi(0, lqg_prod(v[5] * ma, inv_sc));
+            kb |= lqg_mag(kk[5]);
+            kk[6] = lqg_round_hi(0, lqg_prod(v[6] * ma, inv_sc));
+            kb |= lqg_mag(kk[6]);
+            kk[7] = lqg_round_hi(0, lqg_prod(v[7] * ma, inv_sc));
+            kb |= lqg_mag(kk[7]);
+            kk[8] = lqg_round_hi(0, lqg_prod(v[8] * ma, inv_sc));
+            kb |= lqg_mag(kk[8]);
         } else {
             for (j = 0; j < 9; ++j) {
                 kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_GYRO);
@@ -701,9 +715,15 @@ static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[
         }
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_GYRO, droom, &ma, &mb) != 0) {
             lqg_q_t innov_sc = innov * mb;
-            for (j = 0; j < 9; ++j) {
-                delta[j] = lqg_round_hi(delta[j], lqg_prod(kk[j] * ma, innov_sc));
-            }
+            delta[0] = lqg_round_hi(delta[0], lqg_prod(kk[0] * ma, innov_sc));
+            delta[1] = lqg_round_hi(delta[1], lqg_prod(kk[1] * ma, innov_sc));
+            delta[2] = lqg_round_hi(delta[2], lqg_prod(kk[2] * ma, innov_sc));
+            delta[3] = lqg_round_hi(delta[3], lqg_prod(kk[3] * ma, innov_sc));
+            delta[4] = lqg_round_hi(delta[4], lqg_prod(kk[4] * ma, innov_sc));
+            delta[5] = lqg_round_hi(delta[5], lqg_prod(kk[5] * ma, innov_sc));
+            delta[6] = lqg_round_hi(delta[6], lqg_prod(kk[6] * ma, innov_sc));
+            delta[7] = lqg_round_hi(delta[7], lqg_prod(kk[7] * ma, innov_sc));
+            delta[8] = lqg_round_hi(delta[8], lqg_prod(kk[8] * ma, innov_sc));
         } else { /* saturating; the room is then unknown */
             *droom = 0u;
             for (j = 0; j < 9; ++j) {
@@ -747,10 +767,24 @@ static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_ACC, &ma, &mb) != 0) {
             lqg_q_t inv_sc = inv_s * mb;
-            for (j = 0; j < 9; ++j) {
-                kk[j] = lqg_round_hi(0, lqg_prod(v[j] * ma, inv_sc));
-                kb |= lqg_mag(kk[j]);
-            }
+            kk[0] = lqg_round_hi(0, lqg_prod(v[0] * ma, inv_sc));
+            kb |= lqg_mag(kk[0]);
+            kk[1] = lqg_round_hi(0, lqg_prod(v[1] * ma, inv_sc));
+            kb |= lqg_mag(kk[1]);
+            kk[2] = lqg_round_hi(0, lqg_prod(v[2] * ma, inv_sc));
+            kb |= lqg_mag(kk[2]);
+            kk[3] = lqg_round_hi(0, lqg_prod(v[3] * ma, inv_sc));
+            kb |= lqg_mag(kk[3]);
+            kk[4] = lqg_round_hi(0, lqg_prod(v[4] * ma, inv_sc));
+            kb |= lqg_mag(kk[4]);
+            kk[5] = lqg_round_hi(0, lqg_prod(v[5] * ma, inv_sc));
+            kb |= lqg_mag(kk[5]);
+            kk[6] = lqg_round_hi(0, lqg_prod(v[6] * ma, inv_sc));
+            kb |= lqg_mag(kk[6]);
+            kk[7] = lqg_round_hi(0, lqg_prod(v[7] * ma, inv_sc));
+            kb |= lqg_mag(kk[7]);
+            kk[8] = lqg_round_hi(0, lqg_prod(v[8] * ma, inv_sc));
+            kb |= lqg_mag(kk[8]);
         } else {
             for (j = 0; j < 9; ++j) {
                 kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_ACC);
@@ -759,9 +793,15 @@ static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
         }
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_ACC, droom, &ma, &mb) != 0) {
             lqg_q_t innov_sc = innov * mb;
-            for (j = 0; j < 9; ++j) {
-                delta[j] = lqg_round_hi(delta[j], lqg_prod(kk[j] * ma, innov_sc));
-            }
+            delta[0] = lqg_round_hi(delta[0], lqg_prod(kk[0] * ma, innov_sc));
+            delta[1] = lqg_round_hi(delta[1], lqg_prod(kk[1] * ma, innov_sc));
+            delta[2] = lqg_round_hi(delta[2], lqg_prod(kk[2] * ma, innov_sc));
+            delta[3] = lqg_round_hi(delta[3], lqg_prod(kk[3] * ma, innov_sc));
+            delta[4] = lqg_round_hi(delta[4], lqg_prod(kk[4] * ma, innov_sc));
+            delta[5] = lqg_round_hi(delta[5], lqg_prod(kk[5] * ma, innov_sc));
+            delta[6] = lqg_round_hi(delta[6], lqg_prod(kk[6] * ma, innov_sc));
+            delta[7] = lqg_round_hi(delta[7], lqg_prod(kk[7] * ma, innov_sc));
+            delta[8] = lqg_round_hi(delta[8], lqg_prod(kk[8] * ma, innov_sc));
         } else { /* saturating; the room is then unknown */
             *droom = 0u;
             for (j = 0; j < 9; ++j) {
@@ -805,10 +845,24 @@ static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_MAG, &ma, &mb) != 0) {
             lqg_q_t inv_sc = inv_s * mb;
-            for (j = 0; j < 9; ++j) {
-                kk[j] = lqg_round_hi(0, lqg_prod(v[j] * ma, inv_sc));
-                kb |= lqg_mag(kk[j]);
-            }
+            kk[0] = lqg_round_hi(0, lqg_prod(v[0] * ma, inv_sc));
+            kb |= lqg_mag(kk[0]);
+            kk[1] = lqg_round_hi(0, lqg_prod(v[1] * ma, inv_sc));
+            kb |= lqg_mag(kk[1]);
+            kk[2] = lqg_round_hi(0, lqg_prod(v[2] * ma, inv_sc));
+            kb |= lqg_mag(kk[2]);
+            kk[3] = lqg_round_hi(0, lqg_prod(v[3] * ma, inv_sc));
+            kb |= lqg_mag(kk[3]);
+            kk[4] = lqg_round_hi(0, lqg_prod(v[4] * ma, inv_sc));
+            kb |= lqg_mag(kk[4]);
+            kk[5] = lqg_round_hi(0, lqg_prod(v[5] * ma, inv_sc));
+            kb |= lqg_mag(kk[5]);
+            kk[6] = lqg_round_hi(0, lqg_prod(v[6] * ma, inv_sc));
+            kb |= lqg_mag(kk[6]);
+            kk[7] = lqg_round_hi(0, lqg_prod(v[7] * ma, inv_sc));
+            kb |= lqg_mag(kk[7]);
+            kk[8] = lqg_round_hi(0, lqg_prod(v[8] * ma, inv_sc));
+            kb |= lqg_mag(kk[8]);
         } else {
             for (j = 0; j < 9; ++j) {
                 kk[j] = lqg_mul(v[j], inv_s, LQG_SH_VINV_MAG);
@@ -817,9 +871,15 @@ static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
         }
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_MAG, droom, &ma, &mb) != 0) {
             lqg_q_t innov_sc = innov * mb;
-            for (j = 0; j < 9; ++j) {
-                delta[j] = lqg_round_hi(delta[j], lqg_prod(kk[j] * ma, innov_sc));
-            }
+            delta[0] = lqg_round_hi(delta[0], lqg_prod(kk[0] * ma, innov_sc));
+            delta[1] = lqg_round_hi(delta[1], lqg_prod(kk[1] * ma, innov_sc));
+            delta[2] = lqg_round_hi(delta[2], lqg_prod(kk[2] * ma, innov_sc));
+            delta[3] = lqg_round_hi(delta[3], lqg_prod(kk[3] * ma, innov_sc));
+            delta[4] = lqg_round_hi(delta[4], lqg_prod(kk[4] * ma, innov_sc));
+            delta[5] = lqg_round_hi(delta[5], lqg_prod(kk[5] * ma, innov_sc));
+            delta[6] = lqg_round_hi(delta[6], lqg_prod(kk[6] * ma, innov_sc));
+            delta[7] = lqg_round_hi(delta[7], lqg_prod(kk[7] * ma, innov_sc));
+            delta[8] = lqg_round_hi(delta[8], lqg_prod(kk[8] * ma, innov_sc));
         } else { /* saturating; the room is then unknown */
             *droom = 0u;
             for (j = 0; j < 9; ++j) {

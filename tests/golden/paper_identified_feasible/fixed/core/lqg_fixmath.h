@@ -30,7 +30,7 @@ static inline int32_t lqg_sat(int64_t x)
 {
     int32_t r = (int32_t)x;
     if ((int64_t)r != x) {
-        r = (int32_t)((x > 0) ? INT32_MAX : INT32_MIN);
+        r = (int32_t)((((uint64_t)x >> 63) != 0u) ? INT32_MIN : INT32_MAX); /* the sign bit alone */
     }
     return r;
 }
