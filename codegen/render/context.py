@@ -148,8 +148,7 @@ def build_context(plan, design, ekf, numeric):
         "e_nz": [6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r],
         "e_row": _offsets(plan.jacobian_nz),
         "e_col": [c for r in plan.jacobian_nz for c in r],
-        "h_row": _offsets(plan.h_nz),
-        "h_col": [c for r in plan.h_nz for c in r],
+        "h_nz": plan.h_nz,
         "sym": [_packed(min(j, k), max(j, k)) for j in range(9) for k in range(9)],
         "ops": {  # counted by the bit-exact model, the rig level and at rest, every scalar accepted
             "predict_text": f"Per call: {operations_text(ops['predict'])}.",
