@@ -174,8 +174,8 @@ def test_mixer_matches_the_model_mixer(built):
 
 @pytest.mark.parametrize("numeric", ["fixed", "float"])
 def test_covariance_stays_healthy_for_ten_minutes(built, numeric):
-    """150 000 periods at rest: P~ symmetric, diagonal within its clamps, positive definite (the
-    float build conditions it once a step, after the update; the fixed build after the predict too)."""
+    """150 000 periods at rest: P~ symmetric, diagonal within its clamps, positive definite (both
+    builds condition it once a step, after the update)."""
     spec, plan, lib, _ = built("ekf", "magnetometer", numeric)
     lib.reset()
     s = spec.sensors

@@ -134,17 +134,17 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
 
 
 def _against_model(core, counted, prefix, part, args, x, P, py, trial):
-    """``<prefix>_ekf_<part>(ekf, *args)`` from the state (x, P~): in the -O2 core, where it must give
-    the model ``py``'s state (already run), integer for integer; then in the instrumented build,
-    whose calls it returns (:func:`_calls`)."""
+    """``<prefix>_ekf_<part>(ekf, *args)`` from the state (x, P~), P~ within ``P_MAX``: in the -O2 core,
+    where it must give the model ``py``'s state (already run), integer for integer; then in the
+    instrumented build, whose calls it returns (:func:`_calls`)."""
     for lib in (core, counted):
-        state = (ctypes.c_int32 * 54).from_buffer(lib.core)  # x[9], then P~'s 45 stored entries
-        state[:] = x + [P[j][k] for j in range(9) for k in range(j, 9)]
+        state = (ctypes.c_int32 * 55).from_buffer(lib.core)  # x[9], P~'s 45 stored entries, their bound
+        state[:] = x + [P[j][k] for j in range(9) for k in range(j, 9)] + [py.C["P_MAX"]]
         run = functools.partial(getattr(lib.lib, f"{prefix}_ekf_{part}"), lib.core, *args)
         if lib is core:
             run()
             assert list(state[:9]) == py.x, trial
-            assert list(state[9:]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
+            assert list(state[9:54]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
     return _calls(counted.lib._name, run, prefix)
 
 
@@ -208,7 +208,7 @@ def _process_jacobian_bound(py):
 def test_the_unsaturated_covariance_predict_is_taken_only_where_it_gives_the_saturating_integers(
     built, tmp_path, monkeypatch
 ):
-    """The predict's covariance sums, rounded by their high word where ``predict_fits()`` proves they
+    """The predict's covariance sums, rounded by their high word where ``predict_bound()`` proves they
     fit. From covariances anywhere ``condition()`` leaves them, with rates, moments and rotor speeds
     from rest to full scale, and from states where only the room check can refuse (E within its
     headroom, P~ at the ceiling and correlated in full, a sum the model saturates), the C predict
@@ -257,3 +257,50 @@ def test_the_unsaturated_covariance_predict_is_taken_only_where_it_gives_the_sat
         ):
             paths[callee, caller] += hits
     assert paths["round_hi", "ekf_predict"] > 0 and paths["rshift", "ekf_predict"] > 0, paths
+
+
+def test_the_update_after_a_predict_starts_from_the_bound_the_predict_proved(built, tmp_path):
+    """The bound on ``|P~|`` each part leaves in ``p_bound`` for the next: the update's
+    ``condition()`` the OR of its clamped diagonal, the predict (which does not condition) its proven
+    ``b2`` from it, or ``INT32_MAX`` where it saturated. From covariances anywhere ``condition()``
+    leaves them, with rates from rest to full scale, every ``|P~|`` is within the bound stored after
+    each part, and the C predict and the update after it are the saturating model's, integer for
+    integer, with the unsaturated rank-one taken."""
+    _, plan, core, d = built("ekf", "magnetometer")
+    counted = CoreLib(_instrumented(d / "core", tmp_path), plan.prefix, "fixed")
+    p, C = plan.prefix, plan.c
+    top = C["P_MAX"].value
+    level = FixedCore(plan).level_measurement()
+    rng = np.random.default_rng(8)
+    bounds, paths = Counter(), Counter()
+    for trial in range(150):
+        P = _conditioned(rng, C["P_FLOOR"].value, top)
+        x = [int(np.clip(v, -(2**31), 2**31 - 1)) for v in rng.normal(0, 2.0 ** rng.uniform(10, 31), 9)]
+        x[3:6] = [int(a) for a in rng.integers(-C["PI"].value // 3, C["PI"].value // 3, 3)]
+        u = [int(v) for v in rng.integers(-(2**31), 2**31, 3) >> int(rng.integers(8, 24))]
+        z = [int(np.clip(z0 + rng.normal(0, 2.0 ** rng.uniform(4, 24)), -(2**31), 2**31 - 1)) for z0 in level]
+        py = FixedCore(plan)
+        py.x, py.P, py.u_ach, py.aligned = list(x), [row[:] for row in P], list(u), True
+        py.predict()
+        predicted = [py.P[j][k] for j in range(9) for k in range(j, 9)]
+        py.update(z)
+        uc, zc = (ctypes.c_int32 * 3)(*u), (ctypes.c_int32 * len(z))(*z)
+        for lib in (core, counted):
+            state = (ctypes.c_int32 * 55).from_buffer(lib.core)  # x[9], P~'s 45 stored entries, p_bound
+            state[:] = x + [P[j][k] for j in range(9) for k in range(j, 9)] + [top]
+            getattr(lib.lib, f"{p}_ekf_predict")(lib.core, uc, ctypes.c_int32(0))
+            bound = state[54] & 0xFFFFFFFF
+            assert list(state[9:54]) == predicted, trial
+            assert max(abs(v) for v in predicted) <= bound, (trial, bound)
+            bounds[bound == 2**31 - 1, bound > top] += 1
+            run = functools.partial(getattr(lib.lib, f"{p}_ekf_update"), lib.core, zc)
+            if lib is core:
+                run()
+                assert list(state[:9]) == py.x, trial
+                assert list(state[9:54]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
+                assert max(abs(v) for v in state[9:54]) <= state[54] <= top, trial  # condition()'s bound
+            else:
+                for callee, caller, hits in _calls(counted.lib._name, run, p):
+                    paths[callee, caller.startswith("update_")] += hits
+    assert bounds[False, True] > 0 and bounds[True, True] > 0, bounds  # proven bounds above P_MAX, and none
+    assert paths["rank_one", True] > 0, paths

@@ -184,7 +184,7 @@ class FixedCore:
         return J
 
     def predict(self):
-        """Propagate state (Euler step) and scaled covariance ``P ← F P Fᵀ + Q``."""
+        """Propagate state (Euler step) and scaled covariance ``P ← F P Fᵀ + Q``; the update conditions it."""
         sh, C, A = self.p.sh, self.C, self.A
         trig = self._trig(kinematics=True)
         xd, w, dw = self._derivatives(trig)
@@ -222,7 +222,6 @@ class FixedCore:
                     v = sat32(v + A["Q_DIAG"][j])
                 P[j][k] = v
                 P[k][j] = v
-        self._condition()
 
     def _condition(self):
         """Diagonal into [P_FLOOR, P_MAX]; off-diagonals within Cauchy-Schwarz."""

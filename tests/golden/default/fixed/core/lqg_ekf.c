@@ -72,6 +72,7 @@ void lqg_ekf_reset(lqg_ekf_t *ekf)
     ekf->P[39] = LQG_C_P_ONE; /* P~(6, 6) */
     ekf->P[42] = LQG_C_P_ONE; /* P~(7, 7) */
     ekf->P[44] = LQG_C_P_ONE; /* P~(8, 8) */
+    ekf->p_bound = (uint32_t)LQG_C_P_ONE; /* a diagonal P~, its entries P_ONE */
 }
 
 /*
@@ -114,9 +115,12 @@ static LQG_ONE_COPY void clip_to_bound(lqg_q_t *e, lqg_q_t dj, lqg_q_t dk)
 /*
  * Diagonal into [P_FLOOR, P_MAX], off-diagonals into Cauchy-Schwarz (|P~(j, k)|^2 <= P~(j, j) P~(k, k)
  * of the clamped diagonal): keeps P~ symmetric and bounded. Straight-line, at the stored offsets.
+ * Returns a bound on every |P~| after it, the OR of the clamped diagonal or P_MAX, whichever is
+ * less: |P~(j, k)| <= sqrt(dj dk) <= max d.
  */
-static void condition(lqg_q_t P[45])
+static uint32_t condition(lqg_q_t P[45])
 {
+    uint32_t bound;
     lqg_q_t d0 = lqg_clamp(P[0], LQG_C_P_FLOOR, LQG_C_P_MAX);
     lqg_q_t d1 = lqg_clamp(P[9], LQG_C_P_FLOOR, LQG_C_P_MAX);
     lqg_q_t d2 = lqg_clamp(P[17], LQG_C_P_FLOOR, LQG_C_P_MAX);
@@ -243,21 +247,25 @@ static void condition(lqg_q_t P[45])
     if (lqg_prod(P[43], P[43]) > lqg_prod(d7, d8)) {
         clip_to_bound(&P[43], d7, d8);
     }
+    bound = (uint32_t)d0 | (uint32_t)d1 | (uint32_t)d2 | (uint32_t)d3 | (uint32_t)d4 | (uint32_t)d5 | (uint32_t)d6 | (uint32_t)d7 | (uint32_t)d8;
+    return (bound < (uint32_t)LQG_C_P_MAX) ? bound : (uint32_t)LQG_C_P_MAX;
 }
 
 
 /*
- * Whether the covariance predict provably fits in 32 bits with no saturation. Every |E| < 2^24,
- * so E 2^7 fits and each sum is rounded by its high word (with P_MAX = 2 the room check below
- * implies this one, which keeps the scaling defined whatever the plan). A row of E has at most 5 non-zeros, so
- * its |E| sum is at most es = 5 (eo + 1); with every |P~| <= P_MAX after condition(), every
- * |M| <= b1 = P_MAX + floor(es P_MAX 2^-25) + 1, and every entry of M (I + E)' + Q is at most
- * b1 + floor(es b1 2^-25) + 1 + max Q.
+ * A bound on every |P~| after the covariance predict if it provably fits in 32 bits with no
+ * saturation, 0 if it does not, from pb >= every |P~| before it (the update's condition() bound,
+ * at most P_MAX). Every |E| < 2^24, so E 2^7 fits and each sum is rounded by its high word
+ * (with pb = P_MAX = 2 the room check below would imply this one; it keeps the scaling defined
+ * whatever the bound). A row of E has at most 5 non-zeros, so its |E| sum is at most
+ * es = 5 (eo + 1); every |M| <= b1 = pb + floor(es pb 2^-25) + 1, and every entry of
+ * M (I + E)' + Q is at most b2 = b1 + floor(es b1 2^-25) + 1 + max Q: the bound returned, from
+ * which the update's room starts.
  */
-static int predict_fits(const lqg_q_t E[36])
+static uint32_t predict_bound(const lqg_q_t E[36], uint32_t pb)
 {
     uint32_t eo = 0u; /* the OR of |E|'s bounds: |E| <= eo + 1 */
-    int fits = 0;
+    uint32_t bound = 0u;
     eo |= lqg_mag(E[1]);
     eo |= lqg_mag(E[2]);
     eo |= lqg_mag(E[6]);
@@ -278,20 +286,20 @@ static int predict_fits(const lqg_q_t E[36])
     eo |= lqg_mag(E[34]);
     if (eo < 16777215u) { /* |E| <= eo + 1 < 2^24: 0.5 in Q6.25 */
         uint64_t es = (uint64_t)5u * ((uint64_t)eo + 1u);
-        uint64_t b1 = (uint64_t)LQG_C_P_MAX + ((es * (uint64_t)LQG_C_P_MAX) >> (uint32_t)LQG_F_E) + 1u;
+        uint64_t b1 = (uint64_t)pb + ((es * (uint64_t)pb) >> (uint32_t)LQG_F_E) + 1u;
         uint64_t b2 = b1 + ((es * b1) >> (uint32_t)LQG_F_E) + 1u
                       + (uint64_t)214748365u; /* the largest Q~: 0.4, Q2.29 */
         if (b2 <= (uint64_t)INT32_MAX) {
-            fits = 1;
+            bound = (uint32_t)b2;
         }
     }
-    return fits;
+    return bound;
 }
 
 /*
  * Process model, eqs (15)-(20), one Euler step of Ts. Inputs: achieved moments u
  * (Q1.30 N·m) and residual rotor speed omega_r (Q11.20 rad/s). Derivatives in
- * Q10.21, every term saturated. Per call: 367 multiplies, 1 division, 2 sincos.
+ * Q10.21, every term saturated. Per call: 295 multiplies, 1 division, 2 sincos.
  */
 void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 {
@@ -411,7 +419,8 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     E[32] = lqg_mul_c(J[32], ce[32], LQG_SH_CE_E);
     E[33] = lqg_mul_c(J[33], ce[33], LQG_SH_CE_E);
     E[34] = lqg_mul_c(J[34], ce[34], LQG_SH_CE_E);
-    if (predict_fits(E) != 0) { /* every sum provably fits: rounded by the high word, unsaturated */
+    ekf->p_bound = predict_bound(E, ekf->p_bound);
+    if (ekf->p_bound != 0u) { /* every sum provably fits: rounded by the high word, unsaturated */
         /* E times 2^7, to: a product with P~ is then P~'s format in its high word */
         E[1] *= 128;
         E[2] *= 128;
@@ -524,6 +533,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
                 P[sym[(9 * j) + k]] = v;
             }
         }
+        ekf->p_bound = (uint32_t)INT32_MAX; /* no bound but 32 bits: the update's proofs have no room */
     }
     /* the biases: no dynamics, their own block unchanged but for Q */
     P[6] = M[0][6];
@@ -547,7 +557,6 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     P[34] = M[4][8];
     P[38] = M[5][8];
     P[44] = lqg_sat((lqg_acc_t)P[44] + q_diag[8]);
-    condition(P); /* the update's proofs start from |P~| <= P_MAX */
 }
 
 /*
@@ -930,7 +939,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     lqg_q_t innov;
     lqg_q_t s;
     int k;
-    uint32_t room = (uint32_t)INT32_MAX - (uint32_t)LQG_C_P_MAX; /* every |P~(j, k)| <= P_MAX after condition() */
+    uint32_t room = (uint32_t)INT32_MAX - ekf->p_bound; /* every |P~(j, k)| <= p_bound */
     uint32_t droom = (uint32_t)INT32_MAX; /* delta starts at zero */
     lqg_q_t nu[LQG_N_MEAS];
     lqg_q_t delta[9];
@@ -1276,7 +1285,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
         update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }
-    condition(ekf->P);
+    ekf->p_bound = condition(ekf->P); /* the next predict's proofs start from it */
     for (i = 0; i < 9; ++i) {
         x[i] = lqg_sat((lqg_acc_t)x[i] + lqg_mul_c(s_tab[i], delta[i], LQG_SH_SD_X));
     }

@@ -249,7 +249,7 @@ static void condition(lqg_q_t P[45])
 /*
  * Process model, eqs (15)-(20), one Euler step of Ts. Inputs: achieved moments u
  * (Q1.30 N·m) and residual rotor speed omega_r (Q11.20 rad/s). Derivatives in
- * Q10.21, every term saturated. Per call: 367 multiplies, 1 division, 2 sincos.
+ * Q10.21, every term saturated. Per call: 295 multiplies, 1 division, 2 sincos.
  */
 void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
 {
