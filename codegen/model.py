@@ -48,6 +48,7 @@ __all__ = [
     "rotation_nb",
     "rotor_moments",
     "specific_force",
+    "tilt_axes",
 ]
 
 # Mixer signs (eqs 8-14): rotor i contributes sign * Ω_i² to each squared-speed differential.
@@ -290,6 +291,17 @@ def specific_force(phi, th, g):
     """The accelerometer's ideal reading at the pivot, ``-Rᵀ [0, 0, g]`` in body axes (m/s²)."""
     ct = math.cos(th)
     return g * math.sin(th), -g * math.sin(phi) * ct, -g * math.cos(phi) * ct
+
+
+def tilt_axes(phi, th):
+    """The level frame's horizontal axes in body axes, ``u_φ`` and ``u_θ``: the unit directions in which
+    the accelerometer's reading moves with roll and with pitch.
+
+    ``∂f_b/∂φ = g cos θ u_φ`` and ``∂f_b/∂θ = g u_θ``, with ``u_φ = -Rx(φ)ᵀ e_y`` and
+    ``u_θ = Rx(φ)ᵀ Ry(θ)ᵀ e_x``; both are orthogonal to each other and to the specific force.
+    """
+    sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
+    return (0.0, -cf, sf), (ct, sf * st, cf * st)
 
 
 def ned_to_body(phi, th, psi, n, e, d):

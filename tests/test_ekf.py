@@ -5,6 +5,7 @@ import pytest
 from simdata import rk4_step
 
 from codegen.estimator import NX, Ekf, design_ekf, steady_state
+from codegen.estimator.structure import measurement_pattern
 from codegen.model import gravity_body, mag_body
 
 from conftest import modified
@@ -134,3 +135,49 @@ def test_steady_state_gain_is_the_limit_of_the_ekf_at_rest(default_spec):
     # the constant gain learns gyro biases slowly (~30 s); judge its steady state over the last 12 s of 48 s
     e, _, _ = simulate(d, bias, 12000, seed=4, x0_true=[0, 0, 0, 0.2, -0.1, 0.5], align=True)
     assert np.rad2deg(np.sqrt((e[9000:, 3:5] ** 2).mean())) < 0.05
+
+
+def _sequential(P, rows, nus, r):
+    """Scalars fused in turn against one linearisation (Joseph form), as the reference runs them."""
+    P, dx = P.copy(), np.zeros(NX)
+    for h, nu, ri in zip(rows, nus, r, strict=True):
+        s = h @ P @ h + ri
+        k = P @ h / s
+        dx = dx + k * (nu - h @ dx)
+        ikh = np.eye(NX) - np.outer(k, h)
+        P = ikh @ P @ ikh.T + ri * np.outer(k, k)
+    return dx, P
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_accelerometer_as_two_level_frame_scalars_is_the_batch_update_of_its_three_axes(ekf_design, seed):
+    """Against the batch EKF of the three raw axes, ``K = P Hᵀ (H P Hᵀ + r I)⁻¹`` by a matrix
+    inverse: the two turned residuals give the same correction and covariance, at any attitude
+    and for any prior; the third turned residual (along the specific force) is weighted by zero."""
+    d, rng = ekf_design, np.random.default_rng(seed)
+    x = np.concatenate([rng.normal(0, 1, 3), rng.uniform(-1.2, 1.2, 2), rng.uniform(-3, 3, 1), rng.normal(0, 0.01, 3)])
+    A = rng.normal(0, 1, (NX, NX))
+    P = A @ A.T * 10.0 ** rng.uniform(-4, -1) + 1e-6 * np.eye(NX)
+    nu = rng.normal(0, 0.3, 9)
+    Ha, r = d.H(x)[3:6], d.r_accel[0]
+    K = P @ Ha.T @ np.linalg.inv(Ha @ P @ Ha.T + r * np.eye(3))
+    rows, nus, rs = d.fused(x, nu)
+    dx, P_seq = _sequential(P, rows[3:5], nus[3:5], rs[3:5])
+    np.testing.assert_allclose(dx, K @ nu[3:6], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(P_seq, P - K @ Ha @ P, rtol=1e-8, atol=1e-14)
+    along = gravity_body(x[3:6], 1.0)  # the specific force's direction: no gain
+    np.testing.assert_allclose(K @ along, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
+def test_the_fused_rows_touch_exactly_the_states_the_structure_names(default_spec, heading):
+    """The structural non-zeros the generator reads off the model are the fused rows' non-zeros at
+    random states: the level-frame rows' cross terms cancel, every other entry is non-zero."""
+    d = design_ekf(default_spec if heading == "magnetometer" else encoder_spec())
+    pattern = measurement_pattern(heading, d.field_ned)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        x = np.concatenate([rng.normal(0, 1, 3), rng.uniform(-1.2, 1.2, 3), rng.normal(0, 0.01, 3)])
+        rows, _, r = d.fused(x, np.zeros(len(d.r_diag)))
+        assert len(rows) == len(r) == len(pattern)
+        assert [tuple(np.flatnonzero(np.abs(h) > 1e-12)) for h in rows] == pattern

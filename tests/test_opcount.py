@@ -105,10 +105,10 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         for g in plan.groups:
             per += _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p,
                           caller_is=f"update_{g['name'].lower()}")  # fmt: skip
-        assert per.pop("calls") == len(z) == len(plan.h_nz)
+        assert per.pop("calls") == len(plan.h_nz)  # the scalars fused (the accelerometer: two of its three axes)
         # the scalars' rank-one updates proven not to saturate are one shared function's products
         shared = _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is="rank_one")
-        assert shared.pop("calls") == len(z)  # at level every scalar's update is proven to fit
+        assert shared.pop("calls") == len(plan.h_nz)  # at level every scalar's update is proven to fit
         per += shared
         rows, gains = [], []  # a scalar's whole count; the part its group's update forms (v, innov and s are the row's)
         for cols in plan.h_nz:
@@ -124,7 +124,7 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         assert +model["scalar"] == densest  # the printed one: the row touching the most states
     scalar = +model.pop("scalar")
     assert c_ops == {k: +v for k, v in model.items()}, (c_ops, model)
-    assert c_ops["update"]["div"] == len(z) * (kind == "ekf")  # one 1/s per scalar (1/cos θ is the predict's)
+    assert c_ops["update"]["div"] == len(plan.h_nz) * (kind == "ekf")  # one 1/s per scalar (1/cos θ is the predict's)
     text = (d / "core" / f"{p}_ekf.c").read_text()
     assert f"Per call: {operations_text(c_ops['predict'])}." in text
     flat = re.sub(r"\s*\n \*\s*", " ", text)
@@ -184,7 +184,7 @@ def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_inte
         zc = (ctypes.c_int32 * len(z))(*z)
         for callee, caller, hits in _against_model(core, counted, p, "update", (zc,), x, P, py, trial):
             paths[callee, caller.startswith("update_")] += hits
-        accepted += len(z) - py.rejected
+        accepted += len(plan.h_nz) - py.rejected
     taken = paths["rank_one", True]
     # each scalar's gains and corrections: nine products rounded by their high word, or nine saturated
     assert paths["round_hi", True] > 0 and paths["mul", True] > 0, paths

@@ -10,9 +10,17 @@ Measurements, all through their nonlinear functions:
   direction itself, not angles computed beforehand,
 * heading: magnetometer ``Rᵀ m_n`` (3), or a yaw encoder ``ψ`` (1, wrapped innovation).
 
-The update processes the scalar measurements one at a time with the Joseph form,
+The update processes scalar measurements one at a time with the Joseph form,
 ``P ← (I - k h) P (I - k h)ᵀ + k r kᵀ``, linearised once at the predicted state, which is
-algebraically the batch EKF for a diagonal R. The fixed-point core runs the same sequence,
+algebraically the batch EKF for a diagonal R. The accelerometer's three residuals fuse as two
+scalars (:meth:`EkfDesign.fused`): the residual turned into the predicted level frame by the
+orthonormal :func:`~codegen.model.tilt_axes`, ``u_φ·ν`` with row ``g cos θ`` on φ and ``u_θ·ν``
+with row ``g`` on θ. The accelerometer's noise is isotropic, so the turned residuals keep its
+variance and stay independent; the third, along the specific force, is the magnitude error, which
+no state explains and the batch update gives no weight. The two scalars are therefore the batch
+update of the three, exactly, with one rank-one update fewer. The gate tests the two scalars, not
+the raw axes: an error along the specific force alone (a vertical acceleration at level, or the
+sensor upside down) moves no state and is not counted as rejected. The fixed-point core runs the same sequence,
 each scalar as ``P ← P - k vᵀ`` (``v = P h``) on its symmetric storage, which is the same
 update for the optimal ``k = v/s`` (``docs/fixed-point.md``).
 A scalar whose innovation exceeds ``innovation_gate`` σ is rejected and counted.
@@ -32,6 +40,7 @@ from ..model import (
     gravity_body_jacobian,
     mag_body,
     mag_body_jacobian,
+    tilt_axes,
 )
 
 __all__ = ["NX", "EkfDesign", "SteadyState", "design_ekf", "steady_state", "wrap_pi"]
@@ -98,6 +107,23 @@ class EkfDesign:
     @property
     def r_diag(self):
         return np.concatenate([self.r_gyro, self.r_accel, self.r_heading])
+
+    def fused(self, x, nu):
+        """The scalars the full filter fuses, in order: rows, innovations and variances.
+
+        Gyro (3), the accelerometer's residual ``ν_a`` turned into the level frame (2: ``u_φ·ν_a``,
+        ``u_θ·ν_a``, their rows ``u·∂f_b/∂x``), then the heading (3 or 1).
+        """
+        if np.ptp(self.r_accel) != 0.0:
+            raise ValueError("the accelerometer's variance must be the same on its three axes")
+        H = self.H(x)
+        u = np.array(tilt_axes(float(x[3]), float(x[4])))
+        rows = np.vstack([H[:3], u @ H[3:6], H[6:]])
+        return (
+            rows,
+            np.concatenate([nu[:3], u @ nu[3:6], nu[6:]]),
+            np.concatenate([self.r_gyro, self.r_accel[:2], self.r_heading]),
+        )
 
 
 @dataclass(frozen=True)

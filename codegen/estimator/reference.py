@@ -55,7 +55,8 @@ class Ekf:
             self.P = 0.5 * (self.P + self.P.T)
 
     def update(self, z):
-        """Fuse one stacked measurement ``[gyro, accel, heading]``; returns innovations."""
+        """Fuse one stacked measurement ``[gyro, accel, heading]`` (its scalars as
+        :meth:`~codegen.estimator.ekf.EkfDesign.fused` forms them); returns its innovations."""
         z = np.asarray(z, dtype=float)
         nu = z - self.d.h(self.x)
         if self.d.heading == "yaw_encoder":
@@ -63,12 +64,12 @@ class Ekf:
         if self.K_ss is not None:
             self.x = self.x + self.K_ss @ nu
         else:
-            H, r = self.d.H(self.x), self.d.r_diag
+            H, nu_f, r = self.d.fused(self.x, nu)
             x_pred = self.x.copy()
-            for i in range(len(z)):
+            for i in range(len(r)):
                 h = H[i]
                 s = h @ self.P @ h + r[i]
-                innov = nu[i] - h @ (self.x - x_pred)
+                innov = nu_f[i] - h @ (self.x - x_pred)
                 if innov * innov > self.d.gate**2 * s:
                     self.rejected += 1
                     continue

@@ -8,8 +8,10 @@ sums skip it; any other entry is kept. Integer sums without their zero terms are
 integers, so the sparse filter is bit-exact with the dense one.
 
 State ``[p, q, r, φ, θ, ψ, b_p, b_q, b_r]``; the process Jacobian is over the six dynamic states
-(the biases are constant), the measurement rows are gyro (3), accelerometer (3) and magnetometer
-(3) or yaw encoder (1).
+(the biases are constant), the measurement rows are those the filter fuses
+(:meth:`~codegen.estimator.ekf.EkfDesign.fused`): gyro (3), the accelerometer turned into the level
+frame (2), and magnetometer (3) or yaw encoder (1). An entry counts as zero where its derivative
+simplifies to zero (the level-frame rows' cross terms cancel that way).
 """
 
 import types
@@ -41,14 +43,18 @@ def jacobian_pattern(rig):
 
 
 def measurement_pattern(heading, field_ned=(1.0, 1.0, 1.0)):
-    """Per scalar measurement, in update order, the states its Jacobian row touches."""
+    """Per scalar the filter fuses, in update order, the states its Jacobian row touches."""
     import sympy
 
     x = _states(sympy)
     gyro = [x[i] + x[6 + i] for i in range(3)]
-    accel = list(_symbolic(model.specific_force, sympy)(x[3], x[4], sympy.Symbol("g", positive=True)))
+    accel = _symbolic(model.specific_force, sympy)(x[3], x[4], sympy.Symbol("g", positive=True))
     if heading == "magnetometer":
         head = list(_symbolic(model.ned_to_body, sympy)(x[3], x[4], x[5], *field_ned))
     else:
         head = [x[5]]
-    return [tuple(j for j in range(9) if sympy.diff(h, x[j]) != 0) for h in (*gyro, *accel, *head)]
+    rows = [[sympy.diff(h, xj) for xj in x] for h in gyro]
+    for u in _symbolic(model.tilt_axes, sympy)(x[3], x[4]):  # the level-frame axes, held at the prior
+        rows.append([sympy.simplify(sum(uk * sympy.diff(fk, xj) for uk, fk in zip(u, accel, strict=True))) for xj in x])
+    rows += [[sympy.diff(h, xj) for xj in x] for h in head]
+    return [tuple(j for j in range(9) if row[j] != 0) for row in rows]

@@ -259,12 +259,17 @@ class FixedCore:
         sphi_cth = rmul(sphi, cth, 30)
         cphi_cth = rmul(cphi, cth, 30)
         pred = [sth, -sphi_cth, -cphi_cth]
+        nu_a = [sat32(z[3 + i] - _sh(pred[i], sh[f"T_M_{ga}"])) for i in range(3)]
+        if full:  # turned into the level frame: u_φ = [0, -cφ, sφ], u_θ = [cθ, sφ sθ, cφ sθ]
+            nus.append(sat32(_sh(_prod(sphi, nu_a[2]) - _prod(cphi, nu_a[1]), 30)))
+            nus.append(sat32(_sh(_prod(cth, nu_a[0]) + _prod(rmul(sphi, sth, 30), nu_a[1])
+                                 + _prod(rmul(cphi, sth, 30), nu_a[2]), 30)))  # fmt: skip
+            tilt = C["S_TILT_H"]
+            rows.append([0, 0, 0, rmul(cth, tilt, 30), 0, 0, 0, 0, 0])
+            rows.append([0, 0, 0, 0, tilt, 0, 0, 0, 0])
+        else:
+            nus += nu_a
         sa = A["S"][3]
-        if full:
-            jac = [[0, cth, 0], [-cphi_cth, rmul(sphi, sth, 30), 0], [sphi_cth, rmul(cphi, sth, 30), 0]]
-            rows += [[0] * 3 + [_mul(jac[i][k], sa, sh[f"SA_H_{ga}"]) for k in range(3)] + [0] * 3 for i in range(3)]
-        for i in range(3):
-            nus.append(sat32(z[3 + i] - _sh(pred[i], sh[f"T_M_{ga}"])))
         gh = self.p.groups[2]["name"]
         if self.p.heading == "magnetometer":
             spsi, cpsi = sincos_q30(self._to_angle(x[5]))
@@ -369,16 +374,15 @@ class FixedCore:
         trig = self._trig()
         rows, nus = self._h_and_H(trig, z)
         delta = [0] * 9
-        i = 0
-        for gr in self.p.groups:
-            for _ in range(gr["n"]):
-                if self.p.ekf_kind == "ekf":
-                    self._scalar_update(rows[i], nus[i], gr["name"], delta, self.p.h_nz[i])
-                else:
-                    self._steady_update(nus, i, gr, delta)
-                i += 1
         if self.p.ekf_kind == "ekf":
+            for gr, first in self.p.scalar_starts():
+                for i in range(first, first + gr["scalars"]):
+                    self._scalar_update(rows[i], nus[i], gr["name"], delta, self.p.h_nz[i])
             self._condition()
+        else:
+            for gr, first in self.p.group_starts():
+                for i in range(first, first + gr["n"]):
+                    self._steady_update(nus, i, gr, delta)
         sh, A = self.p.sh, self.A
         for j in range(9):
             self.x[j] = sat32(self.x[j] + _mul(A["S"][j], delta[j], sh["SD_X"]))
@@ -566,6 +570,6 @@ def operations_per_call(plan):
     with count_operations() as scalar:
         if plan.ekf_kind == "ekf":  # the row touching the most states
             i = max(range(len(plan.h_nz)), key=lambda k: len(plan.h_nz[k]))
-            group = next(g["name"] for g, first in plan.group_starts() if first <= i < first + g["n"])
+            group = next(g["name"] for g, first in plan.scalar_starts() if first <= i < first + g["scalars"])
             core._scalar_update([0] * 9, 0, group, [0] * 9, plan.h_nz[i])
     return {"predict": predict, "update": update, "scalar": scalar}

@@ -56,6 +56,7 @@ CONSTANTS = {
     "S_RATE_H": "gyro row entry of the rate (its scale)",
     "S_BIAS_H": "gyro row entry of the bias (its scale)",
     "S_ANGLE_H": "encoder row entry of the yaw angle (its scale)",
+    "S_TILT_H": "level-frame accelerometer row entry of pitch (its scale; roll's is cos θ times it)",
     "PSI_DECL": "declination of the local field, rad",
     "GYRO_LSB": "gyro LSB, rad/s",
     "ACC_LSB": "accelerometer LSB, g",
@@ -124,7 +125,7 @@ GROUP_SHIFTS = {
     "GATE_L": "innovation² side of the gate",
     "GATE_R": "gate² s side of the gate",
     "X_M": "state -> M (gyro, encoder)",
-    "SA_H": "s_angle × trig -> H (accelerometer, magnetometer)",
+    "SA_H": "s_angle × trig -> H (magnetometer)",
     "T_M": "unit vector -> M (accelerometer, magnetometer)",
     "KSM": "steady-state gain × innovation -> D",
 }

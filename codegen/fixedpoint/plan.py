@@ -175,11 +175,18 @@ class FixedPlan:
         return 2.0 ** (31 - self.f[name])
 
     def group_starts(self):
-        """Each measurement group with the index of its first scalar, in update order."""
+        """Each measurement group with the index of its first measurement, in update order."""
         first = 0
         for g in self.groups:
             yield g, first
             first += g["n"]
+
+    def scalar_starts(self):
+        """Each measurement group with the index of the first scalar the full filter fuses of it."""
+        first = 0
+        for g in self.groups:
+            yield g, first
+            first += g["scalars"]
 
     def as_dict(self):
         """Plain data (formats, constants, shifts, bounds) for JSON and templates."""

@@ -88,8 +88,9 @@ def build_context(plan, design, ekf, numeric):
         " ".join(f"{_literal(c, numeric)}, /* {_comment(c, numeric)} */" for c in k[3 * i : 3 * i + 3])
         for i in range(3)
     ]
-    groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"],
-               "gains": _steady_gains(plan, g, numeric)}
+    fused = dict((g["name"], first) for g, first in plan.scalar_starts())
+    groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"], "scalars": g["scalars"],
+               "sfirst": fused[g["name"]], "gains": _steady_gains(plan, g, numeric)}
               for g, first in plan.group_starts()]  # fmt: skip
     fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
     return {

@@ -912,9 +912,9 @@ static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
 }
 
 /*
- * Measurement update with z = [gyro (rad/s, Q7.24), accel (g, Q4.27),
+ * Measurement update with z = [gyro (rad/s, Q7.24), accel (g, Q5.26),
  * mag (Q5.26)]: predicted measurements and scaled Jacobian rows at the
- * prior, then the scalars in that order. Per call, every scalar accepted: 921 multiplies, 9 divisions, 3 sincos.
+ * prior, then the scalars in that order. Per call, every scalar accepted: 820 multiplies, 8 divisions, 3 sincos.
  */
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
@@ -934,11 +934,9 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
      * generation time (codegen/estimator/structure.py): no product with a structural zero is
      * formed or summed.
      */
-    lqg_q_t H[LQG_N_MEAS][9];
-    lqg_q_t jac[3][3];
+    lqg_q_t H[LQG_N_MEAS][9]; /* by fused scalar: gyro, the level-frame accelerometer, heading */
     lqg_q_t innov;
     lqg_q_t s;
-    int k;
     uint32_t room = (uint32_t)INT32_MAX - ekf->p_bound; /* every |P~(j, k)| <= p_bound */
     uint32_t droom = (uint32_t)INT32_MAX; /* delta starts at zero */
     lqg_q_t nu[LQG_N_MEAS];
@@ -961,20 +959,23 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     pred[0] = t.sth;
     pred[1] = -sphi_cth;
     pred[2] = -cphi_cth;
-    jac[0][0] = 0;
-    jac[0][1] = t.cth;
-    jac[0][2] = 0;
-    jac[1][0] = -cphi_cth;
-    jac[1][1] = lqg_mul(t.sphi, t.sth, 30);
-    jac[1][2] = 0;
-    jac[2][0] = sphi_cth;
-    jac[2][1] = lqg_mul(t.cphi, t.sth, 30);
-    jac[2][2] = 0;
     for (i = 0; i < 3; ++i) {
-        for (k = 0; k < 3; ++k) {
-            H[3 + i][3 + k] = lqg_mul_c(jac[i][k], s_tab[3], LQG_SH_SA_H_ACC);
-        }
         nu[3 + i] = lqg_sat((lqg_acc_t)z[3 + i] - lqg_sh(pred[i], LQG_SH_T_M_ACC));
+    }
+    {
+        /*
+         * The residual turned into the level frame, u_phi = [0, -cos phi, sin phi] and
+         * u_theta = [cos th, sin phi sin th, cos phi sin th] (orthonormal, and orthogonal to the
+         * specific force, whose residual no state explains): two scalars, rows cos th S_TILT_H on
+         * phi and S_TILT_H on theta, the batch update of the three axes exactly.
+         */
+        lqg_q_t sphi_sth = lqg_mul(t.sphi, t.sth, 30);
+        lqg_q_t cphi_sth = lqg_mul(t.cphi, t.sth, 30);
+        lqg_q_t nu_phi = lqg_sat(lqg_sh(lqg_prod(t.sphi, nu[5]) - lqg_prod(t.cphi, nu[4]), 30));
+        nu[4] = lqg_sat(lqg_sh(lqg_prod(t.cth, nu[3]) + lqg_prod(sphi_sth, nu[4]) + lqg_prod(cphi_sth, nu[5]), 30));
+        nu[3] = nu_phi;
+        H[3][3] = lqg_mul(t.cth, LQG_C_S_TILT_H, 30);
+        H[4][4] = LQG_C_S_TILT_H;
     }
     {
         /* magnetometer, in units of |m_n|: R' m_n and its derivatives */
@@ -1023,10 +1024,10 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         dpsi[1] = lqg_sat((lqg_acc_t)lqg_mul(t.cphi, bp1, 30) + lqg_mul(t.sphi, bp2, 30));
         dpsi[2] = lqg_sat((lqg_acc_t)lqg_mul(t.cphi, bp2, 30) - lqg_mul(t.sphi, bp1, 30));
         for (i = 0; i < 3; ++i) {
-            H[6 + i][3] = lqg_mul_c(dphi[i], s_tab[3], LQG_SH_SA_H_MAG);
-            H[6 + i][4] = lqg_mul_c(dth[i], s_tab[3], LQG_SH_SA_H_MAG);
-            H[6 + i][5] = lqg_mul_c(dpsi[i], s_tab[3], LQG_SH_SA_H_MAG);
-            nu[6 + i] = lqg_sat((lqg_acc_t)z[6 + i] - lqg_sh(pred[i], LQG_SH_T_M_MAG));
+            H[5 + i][3] = lqg_mul_c(dphi[i], s_tab[3], LQG_SH_SA_H_MAG);
+            H[5 + i][4] = lqg_mul_c(dth[i], s_tab[3], LQG_SH_SA_H_MAG);
+            H[5 + i][5] = lqg_mul_c(dpsi[i], s_tab[3], LQG_SH_SA_H_MAG);
+            nu[5 + i] = lqg_sat((lqg_acc_t)z[6 + i] - lqg_sh(pred[i], LQG_SH_T_M_MAG));
         }
     }
     { /* gyro, scalar 0: v = P~ h, h touching states 0, 6 */
@@ -1116,10 +1117,37 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[2]) + lqg_prod(h1, v[8]), LQG_SH_HV_GYRO) + LQG_C_R_GYRO);
         update_gyro(ekf, innov, s, delta, v, vb, &droom, &room);
     }
-    { /* acc, scalar 0: v = P~ h, h touching states 4 */
+    { /* acc, scalar 0: v = P~ h, h touching states 3 */
         lqg_q_t v[9];
         uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
-        lqg_q_t h0 = H[3][4];
+        lqg_q_t h0 = H[3][3];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0), LQG_SH_PH_ACC));
+        vb |= lqg_mag(v[8]);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[3] - lqg_sh(lqg_prod(h0, delta[3]), LQG_SH_HD_ACC));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
+        update_acc(ekf, innov, s, delta, v, vb, &droom, &room);
+    }
+    { /* acc, scalar 1: v = P~ h, h touching states 4 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[4][4];
         v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0), LQG_SH_PH_ACC));
         vb |= lqg_mag(v[0]);
         v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0), LQG_SH_PH_ACC));
@@ -1139,71 +1167,15 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0), LQG_SH_PH_ACC));
         vb |= lqg_mag(v[8]);
         /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[3] - lqg_sh(lqg_prod(h0, delta[4]), LQG_SH_HD_ACC));
+        innov = lqg_sat((lqg_acc_t)nu[4] - lqg_sh(lqg_prod(h0, delta[4]), LQG_SH_HD_ACC));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
-        update_acc(ekf, innov, s, delta, v, vb, &droom, &room);
-    }
-    { /* acc, scalar 1: v = P~ h, h touching states 3, 4 */
-        lqg_q_t v[9];
-        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
-        lqg_q_t h0 = H[4][3];
-        lqg_q_t h1 = H[4][4];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[8]);
-        /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[4] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_ACC));
-        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
-        update_acc(ekf, innov, s, delta, v, vb, &droom, &room);
-    }
-    { /* acc, scalar 2: v = P~ h, h touching states 3, 4 */
-        lqg_q_t v[9];
-        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
-        lqg_q_t h0 = H[5][3];
-        lqg_q_t h1 = H[5][4];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_ACC));
-        vb |= lqg_mag(v[8]);
-        /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_ACC));
-        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
         update_acc(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* mag, scalar 0: v = P~ h, h touching states 4, 5 */
         lqg_q_t v[9];
         uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
-        lqg_q_t h0 = H[6][4];
-        lqg_q_t h1 = H[6][5];
+        lqg_q_t h0 = H[5][4];
+        lqg_q_t h1 = H[5][5];
         v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0) + lqg_prod(ekf->P[5], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[0]);
         v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0) + lqg_prod(ekf->P[13], h1), LQG_SH_PH_MAG));
@@ -1223,11 +1195,40 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[8]);
         /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[6] - lqg_sh(lqg_prod(h0, delta[4]) + lqg_prod(h1, delta[5]), LQG_SH_HD_MAG));
+        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[4]) + lqg_prod(h1, delta[5]), LQG_SH_HD_MAG));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]) + lqg_prod(h1, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
         update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     { /* mag, scalar 1: v = P~ h, h touching states 3, 4, 5 */
+        lqg_q_t v[9];
+        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
+        lqg_q_t h0 = H[6][3];
+        lqg_q_t h1 = H[6][4];
+        lqg_q_t h2 = H[6][5];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[0]);
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[1]);
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[2]);
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[3]);
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[4]);
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[5]);
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[6]);
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[7]);
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
+        vb |= lqg_mag(v[8]);
+        /* the innovation, corrected for the update so far, and s = h' v + r */
+        innov = lqg_sat((lqg_acc_t)nu[6] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
+    }
+    { /* mag, scalar 2: v = P~ h, h touching states 3, 4, 5 */
         lqg_q_t v[9];
         uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
         lqg_q_t h0 = H[7][3];
@@ -1253,35 +1254,6 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         vb |= lqg_mag(v[8]);
         /* the innovation, corrected for the update so far, and s = h' v + r */
         innov = lqg_sat((lqg_acc_t)nu[7] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
-        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
-        update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
-    }
-    { /* mag, scalar 2: v = P~ h, h touching states 3, 4, 5 */
-        lqg_q_t v[9];
-        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
-        lqg_q_t h0 = H[8][3];
-        lqg_q_t h1 = H[8][4];
-        lqg_q_t h2 = H[8][5];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[8]);
-        /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[8] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
         update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }

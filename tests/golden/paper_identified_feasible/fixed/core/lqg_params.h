@@ -29,7 +29,7 @@
 #define LQG_F_K_ACC 22 /* Q9.22 */
 #define LQG_F_K_GYRO 22 /* Q9.22 */
 #define LQG_F_K_MAG 24 /* Q7.24 */
-#define LQG_F_M_ACC 27 /* Q4.27 */
+#define LQG_F_M_ACC 26 /* Q5.26 */
 #define LQG_F_M_GYRO 24 /* Q7.24 */
 #define LQG_F_M_MAG 26 /* Q5.26 */
 #define LQG_F_P 29 /* Q2.29 scaled covariance S⁻¹ P S⁻¹ */
@@ -37,12 +37,12 @@
 #define LQG_F_RR 20 /* Q11.20 product of two rates, rad²/s² */
 #define LQG_F_RW 15 /* Q16.15 rate times residual speed, rad²/s² */
 #define LQG_F_SEC 28 /* Q3.28 1/cos(theta), tan(theta), 1/cos^2 */
-#define LQG_F_S_ACC 38 /* */
+#define LQG_F_S_ACC 40 /* */
 #define LQG_F_S_GYRO 34 /* */
 #define LQG_F_S_MAG 37 /* */
 #define LQG_F_T 30 /* Q1.30 sin, cos, unit vectors */
 #define LQG_F_U 30 /* Q1.30 moments, N·m */
-#define LQG_F_V_ACC 34 /* */
+#define LQG_F_V_ACC 35 /* */
 #define LQG_F_V_GYRO 31 /* Q0.31 */
 #define LQG_F_V_MAG 33 /* */
 #define LQG_F_W 20 /* Q11.20 rotor speeds and residual speed, rad/s */
@@ -80,12 +80,13 @@
 #define LQG_C_P_FLOOR INT32_C(16) /* 2.98023224e-08, Q2.29 */
 #define LQG_C_P_MAX INT32_C(1073741824) /* 2, Q2.29 */
 #define LQG_C_P_ONE INT32_C(536870912) /* 1, Q2.29 */
-#define LQG_C_R_ACC INT32_C(2859605) /* 1.04031819e-05, Q-7.38 */
+#define LQG_C_R_ACC INT32_C(11438419) /* 1.04031819e-05, Q-9.40 */
 #define LQG_C_R_GYRO INT32_C(133157) /* 7.75076875e-06, Q-3.34 */
 #define LQG_C_R_MAG INT32_C(13940258) /* 0.000101428727, Q-6.37 */
 #define LQG_C_S_ANGLE_H INT32_C(343597384) /* 0.02, Q-3.34 */
 #define LQG_C_S_BIAS_H INT32_C(42949673) /* 0.02, Q0.31 */
 #define LQG_C_S_RATE_H INT32_C(429496730) /* 0.2, Q0.31 */
+#define LQG_C_S_TILT_H INT32_C(343597384) /* 0.02, Q-3.34 */
 #define LQG_C_TILT INT32_C(35138119) /* 1.04719755, Q6.25 */
 #define LQG_C_TS INT32_C(1099511628) /* 0.004, Q-7.38 */
 #define LQG_C_TS_I INT32_C(1099511628) /* 0.004, Q-7.38 */
@@ -96,7 +97,7 @@
 #define LQG_C_W_LO INT32_C(268435456) /* 0.25, Q1.30 */
 
 /* Shifts. */
-#define LQG_SH_ACC_LSB (15)
+#define LQG_SH_ACC_LSB (16)
 #define LQG_SH_ACC_U_0 (25)
 #define LQG_SH_ACC_U_1 (25)
 #define LQG_SH_ACC_U_2 (22)
@@ -120,37 +121,36 @@
 #define LQG_SH_GATE_L_ACC (0)
 #define LQG_SH_GATE_L_GYRO (0)
 #define LQG_SH_GATE_L_MAG (0)
-#define LQG_SH_GATE_R_ACC (10)
+#define LQG_SH_GATE_R_ACC (14)
 #define LQG_SH_GATE_R_GYRO (12)
 #define LQG_SH_GATE_R_MAG (11)
 #define LQG_SH_GYRO_LSB (16)
-#define LQG_SH_HD_ACC (31)
+#define LQG_SH_HD_ACC (32)
 #define LQG_SH_HD_GYRO (31)
 #define LQG_SH_HD_MAG (32)
-#define LQG_SH_HV_ACC (30)
+#define LQG_SH_HV_ACC (29)
 #define LQG_SH_HV_GYRO (28)
 #define LQG_SH_HV_MAG (30)
-#define LQG_SH_INV_ACC (22)
+#define LQG_SH_INV_ACC (24)
 #define LQG_SH_INV_GYRO (17)
 #define LQG_SH_INV_MAG (24)
 #define LQG_SH_KAPPA_X_XD (38)
 #define LQG_SH_KAPPA_Y_XD (38)
 #define LQG_SH_KAPPA_Z_XD (43)
-#define LQG_SH_KM_ACC (25)
+#define LQG_SH_KM_ACC (24)
 #define LQG_SH_KM_GYRO (22)
 #define LQG_SH_KM_MAG (26)
-#define LQG_SH_KV_ACC (27)
+#define LQG_SH_KV_ACC (28)
 #define LQG_SH_KV_GYRO (24)
 #define LQG_SH_KV_MAG (28)
 #define LQG_SH_MAG_LSB (12)
 #define LQG_SH_OMEGA_MAX (31)
-#define LQG_SH_PH_ACC (29)
+#define LQG_SH_PH_ACC (28)
 #define LQG_SH_PH_GYRO (29)
 #define LQG_SH_PH_MAG (30)
 #define LQG_SH_REF_TO_X (3)
 #define LQG_SH_RR (30)
 #define LQG_SH_RW (30)
-#define LQG_SH_SA_H_ACC (29)
 #define LQG_SH_SA_H_MAG (29)
 #define LQG_SH_SD_X (32)
 #define LQG_SH_SEC_DIV (28)
@@ -158,10 +158,10 @@
 #define LQG_SH_TS_I (31)
 #define LQG_SH_TS_X (32)
 #define LQG_SH_T_J (7)
-#define LQG_SH_T_M_ACC (3)
+#define LQG_SH_T_M_ACC (4)
 #define LQG_SH_T_M_MAG (4)
 #define LQG_SH_T_SEC_J (35)
-#define LQG_SH_VINV_ACC (26)
+#define LQG_SH_VINV_ACC (27)
 #define LQG_SH_VINV_GYRO (22)
 #define LQG_SH_VINV_MAG (26)
 #define LQG_SH_XD_J (-4)
