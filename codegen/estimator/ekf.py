@@ -20,9 +20,9 @@ variance and stay independent; the third, along the specific force, is the magni
 no state explains and the batch update gives no weight. The two scalars are therefore the batch
 update of the three, exactly, with one rank-one update fewer. The gate tests the two scalars, not
 the raw axes: an error along the specific force alone (a vertical acceleration at level, or the
-sensor upside down) moves no state and is not counted as rejected. The fixed-point core runs the same sequence,
-each scalar as ``P ← P - k vᵀ`` (``v = P h``) on its symmetric storage, which is the same
-update for the optimal ``k = v/s`` (``docs/fixed-point.md``).
+sensor upside down) moves no state and is not counted as rejected. The fixed-point core runs the
+same sequence, each scalar as ``P ← P - k vᵀ`` (``v = P h``) on its symmetric storage, which is
+the same update for the optimal ``k = v/s`` (``docs/fixed-point.md``).
 A scalar whose innovation exceeds ``innovation_gate`` σ is rejected and counted.
 
 Covariances at Ts from the sensor spec: a white noise of density N sampled at 1/Ts has
