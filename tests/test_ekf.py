@@ -1,5 +1,7 @@
 """EKF: Jacobians against finite differences, covariances from the spec, convergence."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from simdata import rk4_step
@@ -181,3 +183,9 @@ def test_the_fused_rows_touch_exactly_the_states_the_structure_names(default_spe
         rows, _, r = d.fused(x, np.zeros(len(d.r_diag)))
         assert len(rows) == len(r) == len(pattern)
         assert [tuple(np.flatnonzero(np.abs(h) > 1e-12)) for h in rows] == pattern
+
+
+def test_an_accelerometer_whose_axes_differ_in_noise_is_refused(ekf_design):
+    """The level-frame scalars need the same variance on the three axes; a design without it is refused."""
+    with pytest.raises(ValueError, match="the same on its three axes"):
+        replace(ekf_design, r_accel=ekf_design.r_accel * [1.0, 1.0, 2.0])

@@ -133,18 +133,30 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
     assert kind != "ekf" or f"{most}: {operations_text(scalar)}." in flat
 
 
+def _upper(P):
+    """The 45 stored entries of a 9 × 9 covariance, the upper triangle by rows."""
+    return [P[j][k] for j in range(9) for k in range(j, 9)]
+
+
+def _set_state(lib, x, P, bound):
+    """The EKF state in ``lib``'s core set to x, P~ and the bound on ``|P~|``: ``x[9]``, the 45 stored
+    entries, ``p_bound``, as the C lays them out. Returns the 55 words, to read back."""
+    state = (ctypes.c_int32 * 55).from_buffer(lib.core)
+    state[:] = x + _upper(P) + [bound]
+    return state
+
+
 def _against_model(core, counted, prefix, part, args, x, P, py, trial):
     """``<prefix>_ekf_<part>(ekf, *args)`` from the state (x, P~), P~ within ``P_MAX``: in the -O2 core,
     where it must give the model ``py``'s state (already run), integer for integer; then in the
     instrumented build, whose calls it returns (:func:`_calls`)."""
     for lib in (core, counted):
-        state = (ctypes.c_int32 * 55).from_buffer(lib.core)  # x[9], P~'s 45 stored entries, their bound
-        state[:] = x + [P[j][k] for j in range(9) for k in range(j, 9)] + [py.C["P_MAX"]]
+        state = _set_state(lib, x, P, py.C["P_MAX"])
         run = functools.partial(getattr(lib.lib, f"{prefix}_ekf_{part}"), lib.core, *args)
         if lib is core:
             run()
             assert list(state[:9]) == py.x, trial
-            assert list(state[9:54]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
+            assert list(state[9:54]) == _upper(py.P), trial
     return _calls(counted.lib._name, run, prefix)
 
 
@@ -282,12 +294,11 @@ def test_the_update_after_a_predict_starts_from_the_bound_the_predict_proved(bui
         py = FixedCore(plan)
         py.x, py.P, py.u_ach, py.aligned = list(x), [row[:] for row in P], list(u), True
         py.predict()
-        predicted = [py.P[j][k] for j in range(9) for k in range(j, 9)]
+        predicted = _upper(py.P)
         py.update(z)
         uc, zc = (ctypes.c_int32 * 3)(*u), (ctypes.c_int32 * len(z))(*z)
         for lib in (core, counted):
-            state = (ctypes.c_int32 * 55).from_buffer(lib.core)  # x[9], P~'s 45 stored entries, p_bound
-            state[:] = x + [P[j][k] for j in range(9) for k in range(j, 9)] + [top]
+            state = _set_state(lib, x, P, top)
             getattr(lib.lib, f"{p}_ekf_predict")(lib.core, uc, ctypes.c_int32(0))
             bound = state[54] & 0xFFFFFFFF
             assert list(state[9:54]) == predicted, trial
@@ -297,7 +308,7 @@ def test_the_update_after_a_predict_starts_from_the_bound_the_predict_proved(bui
             if lib is core:
                 run()
                 assert list(state[:9]) == py.x, trial
-                assert list(state[9:54]) == [py.P[j][k] for j in range(9) for k in range(j, 9)], trial
+                assert list(state[9:54]) == _upper(py.P), trial
                 assert max(abs(v) for v in state[9:54]) <= state[54] <= top, trial  # condition()'s bound
             else:
                 for callee, caller, hits in _calls(counted.lib._name, run, p):

@@ -70,6 +70,10 @@ class EkfDesign:
     gate: float  #: innovation gate, σ
     kind: str  #: "ekf" or "steady_state"
 
+    def __post_init__(self):
+        if np.ptp(self.r_accel) != 0.0:  # fused() turns the residual: only isotropic noise keeps its variance
+            raise ValueError("the accelerometer's variance must be the same on its three axes")
+
     # ---- models -----------------------------------------------------------------------
     def f(self, x, moments, omega_r):
         """Discrete process model: one Euler step of eqs (15)-(20); biases held."""
@@ -114,8 +118,6 @@ class EkfDesign:
         Gyro (3), the accelerometer's residual ``ν_a`` turned into the level frame (2: ``u_φ·ν_a``,
         ``u_θ·ν_a``, their rows ``u·∂f_b/∂x``), then the heading (3 or 1).
         """
-        if np.ptp(self.r_accel) != 0.0:
-            raise ValueError("the accelerometer's variance must be the same on its three axes")
         H = self.H(x)
         u = np.array(tilt_axes(float(x[3]), float(x[4])))
         rows = np.vstack([H[:3], u @ H[3:6], H[6:]])

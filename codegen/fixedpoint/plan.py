@@ -174,19 +174,17 @@ class FixedPlan:
         """Largest real magnitude the format of signal ``name`` holds."""
         return 2.0 ** (31 - self.f[name])
 
-    def group_starts(self):
-        """Each measurement group with the index of its first measurement, in update order."""
+    def group_starts(self, count="n"):
+        """Each measurement group with the index of its first measurement (``count="n"``) or of the
+        first scalar the full filter fuses of it (``count="scalars"``), in update order."""
         first = 0
         for g in self.groups:
             yield g, first
-            first += g["n"]
+            first += g[count]
 
     def scalar_starts(self):
-        """Each measurement group with the index of the first scalar the full filter fuses of it."""
-        first = 0
-        for g in self.groups:
-            yield g, first
-            first += g["scalars"]
+        """:meth:`group_starts` by the scalars the full filter fuses."""
+        return self.group_starts("scalars")
 
     def as_dict(self):
         """Plain data (formats, constants, shifts, bounds) for JSON and templates."""

@@ -7,15 +7,16 @@
  * (fixed build) or float rad (float build).
  * Full covariance, scaled by S = diag(initial std): P~ = S^-1 P S^-1 in Q2.29, stored
  * symmetrically (its 45 distinct entries); after each update its diagonal is put into
- * [P_FLOOR, P_MAX] and its off-diagonals within Cauchy-Schwarz. Sequential scalar rank-one updates P <- P - k v'
- * (v = P h) on the stored triangle; the only division is by s = h P h' + r >= r > 0.
+ * [P_FLOOR, P_MAX] and its off-diagonals within Cauchy-Schwarz. Sequential scalar rank-one
+ * updates P <- P - k v' (v = P h) on the stored triangle; the only division is by
+ * s = h P h' + r >= r > 0.
  */
 #include "lqg_params.h"
 
 typedef struct {
     lqg_q_t x[9];   /* state, Q6.25 */
     lqg_q_t P[45]; /* scaled covariance, Q2.29: P~(j, k), j <= k, at 9 j - j (j - 1) / 2 + k - j */
-    uint32_t p_bound;   /* every |P~(j, k)| <= p_bound (at most P_MAX after the update), proven by the last part to write P~ */
+    uint32_t p_bound;   /* every |P~(j, k)| <= p_bound, proven by the part that last wrote P~ (<= P_MAX after the update) */
     uint32_t rejected;  /* scalar measurements refused by the innovation gate */
     uint8_t aligned;    /* attitude initialised from a measurement */
 } lqg_ekf_t;

@@ -7,8 +7,9 @@
  * (fixed build) or float rad (float build).
  * Full covariance, scaled by S = diag(initial std): P~ = S^-1 P S^-1 in Q2.29, stored
  * symmetrically (its 45 distinct entries); after each update its diagonal is put into
- * [P_FLOOR, P_MAX] and its off-diagonals within Cauchy-Schwarz. Sequential scalar rank-one updates P <- P - k v'
- * (v = P h) on the stored triangle; the only division is by s = h P h' + r >= r > 0.
+ * [P_FLOOR, P_MAX] and its off-diagonals within Cauchy-Schwarz. Sequential scalar rank-one
+ * updates P <- P - k v' (v = P h) on the stored triangle; the only division is by
+ * s = h P h' + r >= r > 0.
  */
 #include "lqg_params.h"
 
