@@ -304,6 +304,30 @@ def tilt_axes(phi, th):
     return (0.0, -cf, sf), (ct, sf * st, cf * st)
 
 
+def field_axes(phi, th, psi, n, e, d):
+    """Three orthonormal directions in body axes: the two in which the magnetometer's reading moves
+    with the attitude, and the predicted field's own, ``(u_1, u_2, û)``, of the field ``(n, e, d)``.
+
+    In the level frame turned by ψ, with ``m_h`` and ``m_v`` the field's horizontal and down parts
+    over its norm and ``(c, s)`` the cosine and sine of ψ less the declination, the field is
+    ``û = (m_h c, -m_h s, m_v)``, ``u_1 = (-s, -c, 0)`` is horizontal and ``u_2 = û × u_1``. Their
+    rows: ``u_1`` on φ, θ and ψ (``m_h`` on ψ), ``u_2`` on φ and θ only. A residual along ``û`` is a
+    change of the field's magnitude, which no attitude explains. Each vector is turned into body
+    axes by ``Rx(φ)ᵀ Ry(θ)ᵀ``.
+    """
+    norm = math.sqrt(n * n + e * e + d * d)
+    mh, mv = math.sqrt(n * n + e * e) / norm, d / norm
+    heading = psi - math.atan2(e, n)
+    c, s = math.cos(heading), math.sin(heading)
+    sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
+
+    def to_body(v0, v1, v2):
+        x, z = ct * v0 - st * v2, st * v0 + ct * v2
+        return x, cf * v1 + sf * z, -sf * v1 + cf * z
+
+    return to_body(-s, -c, 0.0), to_body(mv * c, -mv * s, -mh), to_body(mh * c, -mh * s, mv)
+
+
 def ned_to_body(phi, th, psi, n, e, d):
     """``Rᵀ v`` of a NED vector ``v = (n, e, d)`` with ``R = Rz(ψ) Ry(θ) Rx(φ)`` (ZYX)."""
     sf, cf, st, ct, ss, cs = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)

@@ -47,7 +47,7 @@ def parameters(spec):
             "1/step",
             0.0,
             9.0,
-            2.0,
+            1.5,
             "mean innovations rejected per step (0.5 s) above which the "
             "estimator counts as diverged: rotors idle (0: off)",
         ),

@@ -99,7 +99,9 @@ def test_innovation_gate_rejects_an_outlier_without_corrupting_the_state(default
     bias = np.array(default_spec.sensors.gyro.bias)
     e_clean, _, ekf_clean = simulate(d, bias, 1200, seed=5, x0_true=np.zeros(6))
     e_spike, _, ekf_spike = simulate(d, bias, 1200, seed=5, x0_true=np.zeros(6), outlier_at=1000)
-    assert ekf_spike.rejected == ekf_clean.rejected + 1
+    # the spike fails the gate of the level-frame pitch scalar; the part of it the small tilt leaves
+    # along the specific force may fail its gate too: the accelerometer's three gated scalars at most
+    assert 1 <= ekf_spike.rejected - ekf_clean.rejected <= 3
     # a 5 g spike accepted would tilt the estimate by degrees; rejected, it leaves the run as it was
     assert np.abs(e_spike[1000:, 3:6] - e_clean[1000:, 3:6]).max() < 1e-4  # rad
 
@@ -152,23 +154,35 @@ def _sequential(P, rows, nus, r):
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_the_accelerometer_as_two_level_frame_scalars_is_the_batch_update_of_its_three_axes(ekf_design, seed):
+@pytest.mark.parametrize("sensor", ["accelerometer", "magnetometer"])
+def test_a_vector_sensor_as_two_turned_scalars_is_the_batch_update_of_its_three_axes(ekf_design, sensor, seed):
     """Against the batch EKF of the three raw axes, ``K = P Hᵀ (H P Hᵀ + r I)⁻¹`` by a matrix
     inverse: the two turned residuals give the same correction and covariance, at any attitude
-    and for any prior; the third turned residual (along the specific force) is weighted by zero."""
+    and for any prior; the third, along the predicted vector, is weighted by zero, and is what
+    ``unexplained`` gates."""
     d, rng = ekf_design, np.random.default_rng(seed)
     x = np.concatenate([rng.normal(0, 1, 3), rng.uniform(-1.2, 1.2, 2), rng.uniform(-3, 3, 1), rng.normal(0, 0.01, 3)])
     A = rng.normal(0, 1, (NX, NX))
     P = A @ A.T * 10.0 ** rng.uniform(-4, -1) + 1e-6 * np.eye(NX)
     nu = rng.normal(0, 0.3, 9)
-    Ha, r = d.H(x)[3:6], d.r_accel[0]
-    K = P @ Ha.T @ np.linalg.inv(Ha @ P @ Ha.T + r * np.eye(3))
+    axes, fused, r = (slice(3, 6), slice(3, 5), d.r_accel[0]) if sensor == "accelerometer" else (
+        slice(6, 9), slice(5, 7), d.r_heading[0])  # fmt: skip
+    Hs = d.H(x)[axes]
+    K = P @ Hs.T @ np.linalg.inv(Hs @ P @ Hs.T + r * np.eye(3))
     rows, nus, rs = d.fused(x, nu)
-    dx, P_seq = _sequential(P, rows[3:5], nus[3:5], rs[3:5])
-    np.testing.assert_allclose(dx, K @ nu[3:6], rtol=1e-8, atol=1e-12)
-    np.testing.assert_allclose(P_seq, P - K @ Ha @ P, rtol=1e-8, atol=1e-14)
-    along = gravity_body(x[3:6], 1.0)  # the specific force's direction: no gain
-    np.testing.assert_allclose(K @ along, 0.0, atol=1e-12)
+    assert len(rows) == 7
+    dx, P_seq = _sequential(P, rows[fused], nus[fused], rs[fused])
+    np.testing.assert_allclose(dx, K @ nu[axes], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(P_seq, P - K @ Hs @ P, rtol=1e-8, atol=1e-14)
+    if sensor == "accelerometer":  # the predicted vector's direction: no gain
+        along = gravity_body(x[3:6], 1.0)
+    else:
+        along = mag_body(x[3:6], d.field_ned) / np.linalg.norm(d.field_ned)
+    np.testing.assert_allclose(K @ along, 0.0, atol=1e-10)
+    nu_u, r_u = d.unexplained(x, nu)
+    k = 0 if sensor == "accelerometer" else 1
+    np.testing.assert_allclose(nu_u[k], along @ nu[axes], rtol=1e-12)
+    assert r_u[k] == r
 
 
 @pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
@@ -185,7 +199,8 @@ def test_the_fused_rows_touch_exactly_the_states_the_structure_names(default_spe
         assert [tuple(np.flatnonzero(np.abs(h) > 1e-12)) for h in rows] == pattern
 
 
-def test_an_accelerometer_whose_axes_differ_in_noise_is_refused(ekf_design):
-    """The level-frame scalars need the same variance on the three axes; a design without it is refused."""
+@pytest.mark.parametrize("field", ["r_accel", "r_heading"])
+def test_a_vector_sensor_whose_axes_differ_in_noise_is_refused(ekf_design, field):
+    """The turned scalars need the same variance on the three axes; a design without it is refused."""
     with pytest.raises(ValueError, match="the same on its three axes"):
-        replace(ekf_design, r_accel=ekf_design.r_accel * [1.0, 1.0, 2.0])
+        replace(ekf_design, **{field: getattr(ekf_design, field) * [1.0, 1.0, 2.0]})

@@ -196,7 +196,10 @@ def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_inte
         zc = (ctypes.c_int32 * len(z))(*z)
         for callee, caller, hits in _against_model(core, counted, p, "update", (zc,), x, P, py, trial):
             paths[callee, caller.startswith("update_")] += hits
-        accepted += len(plan.h_nz) - py.rejected
+        gating = FixedCore(plan)  # the components along the predicted vectors are gated, never fused
+        gating.x = list(x)
+        gated_only = sum(gating._gated(nu, gating.C[f"R_{g}"], g) for g, nu in gating._h_and_H(gating._trig(), z)[2])
+        accepted += len(plan.h_nz) - (py.rejected - gated_only)
     taken = paths["rank_one", True]
     # each scalar's gains and corrections: nine products rounded by their high word, or nine saturated
     assert paths["round_hi", True] > 0 and paths["mul", True] > 0, paths

@@ -12,15 +12,16 @@ Measurements, all through their nonlinear functions:
 
 The update processes scalar measurements one at a time with the Joseph form,
 ``P ← (I - k h) P (I - k h)ᵀ + k r kᵀ``, linearised once at the predicted state, which is
-algebraically the batch EKF for a diagonal R. The accelerometer's three residuals fuse as two
-scalars (:meth:`EkfDesign.fused`): the residual turned into the predicted level frame by the
-orthonormal :func:`~codegen.model.tilt_axes`, ``u_φ·ν`` with row ``g cos θ`` on φ and ``u_θ·ν``
-with row ``g`` on θ. The accelerometer's noise is isotropic, so the turned residuals keep its
-variance and stay independent; the third, along the specific force, is the magnitude error, which
-no state explains and the batch update gives no weight. The two scalars are therefore the batch
-update of the three, exactly, with one rank-one update fewer. The gate tests the two scalars, not
-the raw axes: an error along the specific force alone (a vertical acceleration at level, or the
-sensor upside down) moves no state and is not counted as rejected. The fixed-point core runs the
+algebraically the batch EKF for a diagonal R. The accelerometer and the magnetometer each fuse as
+two scalars (:meth:`EkfDesign.fused`): the residual's components along two orthonormal directions
+orthogonal to the predicted vector, :func:`~codegen.model.tilt_axes` (the level frame's, rows
+``g cos θ`` on φ and ``g`` on θ) and :func:`~codegen.model.field_axes` (rows on φ, θ, ψ and on φ, θ).
+Each sensor's noise is isotropic, so the turned residuals keep its variance and stay independent.
+The third component, along the predicted vector, is the vector's magnitude error: no state
+explains it (its row is zero), and the batch update gives it no weight. The two scalars are
+therefore the batch update of the three, exactly, with one rank-one update fewer. The third is
+still gated, with ``s = r`` (:meth:`EkfDesign.unexplained`): it counts as rejected as the batch
+filter's would, and moves nothing. The fixed-point core runs the
 same sequence, each scalar as ``P ← P - k vᵀ`` (``v = P h``) on its symmetric storage, which is
 the same update for the optimal ``k = v/s`` (``docs/fixed-point.md``).
 A scalar whose innovation exceeds ``innovation_gate`` σ is rejected and counted.
@@ -36,10 +37,12 @@ from scipy.linalg import solve_discrete_are
 
 from ..model import (
     RigModel,
+    field_axes,
     gravity_body,
     gravity_body_jacobian,
     mag_body,
     mag_body_jacobian,
+    specific_force,
     tilt_axes,
 )
 
@@ -73,6 +76,8 @@ class EkfDesign:
     def __post_init__(self):
         if np.ptp(self.r_accel) != 0.0:  # fused() turns the residual: only isotropic noise keeps its variance
             raise ValueError("the accelerometer's variance must be the same on its three axes")
+        if self.heading == "magnetometer" and np.ptp(self.r_heading) != 0.0:
+            raise ValueError("the magnetometer's variance must be the same on its three axes")
 
     # ---- models -----------------------------------------------------------------------
     def f(self, x, moments, omega_r):
@@ -112,20 +117,44 @@ class EkfDesign:
     def r_diag(self):
         return np.concatenate([self.r_gyro, self.r_accel, self.r_heading])
 
+    def _axes(self, x):
+        """Per vector sensor, its two fused directions and the predicted vector's own (body axes)."""
+        phi, th, psi = (float(v) for v in x[3:6])
+        acc = (*tilt_axes(phi, th), specific_force(phi, th, 1.0))
+        if self.heading != "magnetometer":
+            return [acc]
+        return [acc, field_axes(phi, th, psi, *(float(v) for v in self.field_ned))]
+
     def fused(self, x, nu):
         """The scalars the full filter fuses, in order: rows, innovations and variances.
 
-        Gyro (3), the accelerometer's residual ``ν_a`` turned into the level frame (2: ``u_φ·ν_a``,
-        ``u_θ·ν_a``, their rows ``u·∂f_b/∂x``), then the heading (3 or 1).
+        Gyro (3); the accelerometer's residual ``ν_a`` along the level frame's axes (2:
+        ``u_φ·ν_a``, ``u_θ·ν_a``, their rows ``u·∂f_b/∂x``); the magnetometer's along the field's
+        (2, :func:`~codegen.model.field_axes`) or the yaw encoder (1).
         """
         H = self.H(x)
-        u = np.array(tilt_axes(float(x[3]), float(x[4])))
-        rows = np.vstack([H[:3], u @ H[3:6], H[6:]])
-        return (
-            rows,
-            np.concatenate([nu[:3], u @ nu[3:6], nu[6:]]),
-            np.concatenate([self.r_gyro, self.r_accel[:2], self.r_heading]),
-        )
+        rows, nus, rs = [H[:3]], [nu[:3]], [self.r_gyro]
+        for k, axes in enumerate(self._axes(x)):
+            u, sl = np.array(axes[:2]), slice(3 + 3 * k, 6 + 3 * k)
+            rows.append(u @ H[sl])
+            nus.append(u @ nu[sl])
+            rs.append((self.r_accel if k == 0 else self.r_heading)[:2])
+        if self.heading != "magnetometer":
+            rows.append(H[6:])
+            nus.append(nu[6:])
+            rs.append(self.r_heading)
+        return np.vstack(rows), np.concatenate(nus), np.concatenate(rs)
+
+    def unexplained(self, x, nu):
+        """Each vector sensor's residual along its predicted vector, and its variance.
+
+        No state moves it (its row is zero), so it is gated with ``s = r`` and fuses nothing:
+        the accelerometer's along the specific force, then the magnetometer's along the field.
+        """
+        axes = self._axes(x)
+        nus = [np.dot(a[2], nu[3 + 3 * k : 6 + 3 * k]) for k, a in enumerate(axes)]
+        rs = [self.r_accel[0], self.r_heading[0]][: len(axes)]
+        return np.array(nus), np.array(rs)
 
 
 @dataclass(frozen=True)

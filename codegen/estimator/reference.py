@@ -65,6 +65,8 @@ class Ekf:
             self.x = self.x + self.K_ss @ nu
         else:
             H, nu_f, r = self.d.fused(self.x, nu)
+            nu_u, r_u = self.d.unexplained(self.x, nu)
+            self.rejected += int(np.sum(nu_u * nu_u > self.d.gate**2 * r_u))
             x_pred = self.x.copy()
             for i in range(len(r)):
                 h = H[i]

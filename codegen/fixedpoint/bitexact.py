@@ -238,9 +238,11 @@ class FixedCore:
 
     # ---- EKF: measurements -------------------------------------------------------------
     def _h_and_H(self, trig, z):
-        """Innovations ν and scaled Jacobian rows h̃ for every scalar, in group formats.
+        """Innovations ν and scaled Jacobian rows h̃ for every scalar, in group formats, and the
+        vector sensors' components along their predicted vectors (group, ν), gated and not fused.
 
-        The steady-state filter's gains are constant: it forms no rows (``rows`` is then empty).
+        The steady-state filter's gains are constant: it forms no rows (``rows`` is then empty) and
+        gates the raw axes.
         """
         x, C, sh, A = self.x, self.C, self.p.sh, self.A
         full = self.p.ekf_kind == "ekf"
@@ -260,61 +262,58 @@ class FixedCore:
         cphi_cth = rmul(cphi, cth, 30)
         pred = [sth, -sphi_cth, -cphi_cth]
         nu_a = [sat32(z[3 + i] - _sh(pred[i], sh[f"T_M_{ga}"])) for i in range(3)]
+        unexplained = []
         if full:  # turned into the level frame: u_φ = [0, -cφ, sφ], u_θ = [cθ, sφ sθ, cφ sθ]
+            sphi_sth, cphi_sth = rmul(sphi, sth, 30), rmul(cphi, sth, 30)
             nus.append(sat32(_sh(_prod(sphi, nu_a[2]) - _prod(cphi, nu_a[1]), 30)))
-            nus.append(sat32(_sh(_prod(cth, nu_a[0]) + _prod(rmul(sphi, sth, 30), nu_a[1])
-                                 + _prod(rmul(cphi, sth, 30), nu_a[2]), 30)))  # fmt: skip
+            nus.append(sat32(_sh(_prod(cth, nu_a[0]) + _prod(sphi_sth, nu_a[1]) + _prod(cphi_sth, nu_a[2]), 30)))
             tilt = C["S_TILT_H"]
             rows.append([0, 0, 0, rmul(cth, tilt, 30), 0, 0, 0, 0, 0])
             rows.append([0, 0, 0, 0, tilt, 0, 0, 0, 0])
+            # along the specific force [sθ, -sφ cθ, -cφ cθ]: gated, not fused
+            along = _prod(sth, nu_a[0]) - _prod(sphi_cth, nu_a[1]) - _prod(cphi_cth, nu_a[2])
+            unexplained.append((ga, sat32(_sh(along, 30))))
         else:
             nus += nu_a
-        sa = A["S"][3]
         gh = self.p.groups[2]["name"]
-        if self.p.heading == "magnetometer":
+        if self.p.heading == "magnetometer" and full:
+            # z turned into the level frame: t = Ry(θ) Rx(φ) z
+            zm = z[6:9]
+            t0 = sat32(_sh(_prod(cth, zm[0]) + _prod(sphi_sth, zm[1]) + _prod(cphi_sth, zm[2]), 30))
+            t1 = sat32(_sh(_prod(cphi, zm[1]) - _prod(sphi, zm[2]), 30))
+            t2 = sat32(_sh(_prod(sphi_cth, zm[1]) + _prod(cphi_cth, zm[2]) - _prod(sth, zm[0]), 30))
+            # the field's axes at ψ less the declination, (c, s): u_1 = (-s, -c, 0), u_2 = (m_v c, -m_v s, -m_h)
+            s_, c_ = sincos_q30(sat32(self._to_angle(x[5]) - C["PSI_DECL"]))
+            mh, mv = C["MAG_H"], C["MAG_V"]
+            w = sat32(_sh(_prod(c_, t0) - _prod(s_, t1), 30))  # the horizontal reading along the field
+            nus.append(sat32(_sh(-_prod(s_, t0) - _prod(c_, t1), 30)))
+            nus.append(sat32(_sh(_prod(mv, w) - _prod(mh, t2), 30)))
+            one = _sh(1 << 30, sh[f"T_M_{gh}"])
+            unexplained.append((gh, sat32(_sh(_prod(mh, w) + _prod(mv, t2), 30) - one)))
+            cth_c, cth_s = rmul(cth, c_, 30), rmul(cth, s_, 30)
+            sf = C["S_FIELD_H"]
+            rows.append([0, 0, 0, sat32(-rmul(sth, C["MH_H"], 30) - rmul(cth_c, C["MV_H"], 30)),
+                         rmul(s_, C["MV_H"], 30), C["MH_H"], 0, 0, 0])  # fmt: skip
+            rows.append([0, 0, 0, -rmul(cth_s, sf, 30), -rmul(c_, sf, 30), 0, 0, 0, 0])
+        elif self.p.heading == "magnetometer":
             spsi, cpsi = sincos_q30(self._to_angle(x[5]))
             mn = A["MAG_N"]
             a0 = sat32(rmul(cpsi, mn[0], 30) + rmul(spsi, mn[1], 30))
             a1 = sat32(rmul(cpsi, mn[1], 30) - rmul(spsi, mn[0], 30))
             a2 = mn[2]
             b0 = sat32(rmul(cth, a0, 30) - rmul(sth, a2, 30))
-            b1 = a1
             b2 = sat32(rmul(sth, a0, 30) + rmul(cth, a2, 30))
-            c1 = sat32(rmul(cphi, b1, 30) + rmul(sphi, b2, 30))
-            c2 = sat32(rmul(cphi, b2, 30) - rmul(sphi, b1, 30))
-            pred = [b0, c1, c2]
-            for i in range(3):
-                nus.append(sat32(z[6 + i] - _sh(pred[i], sh[f"T_M_{gh}"])))
-            if not full:
-                return rows, nus
-            # ∂/∂φ = [0, c2, -c1]
-            dphi = [0, c2, -c1]
-            # ∂/∂θ: b_θ = [-sθ a0 - cθ a2, 0, cθ a0 - sθ a2]
-            bt0 = sat32(-rmul(sth, a0, 30) - rmul(cth, a2, 30))
-            bt2 = sat32(rmul(cth, a0, 30) - rmul(sth, a2, 30))
-            dth = [bt0, rmul(sphi, bt2, 30), rmul(cphi, bt2, 30)]
-            # ∂/∂ψ: a_ψ = [a1, -a0, 0]; b_ψ = [cθ a1, -a0, sθ a1]
-            bp0 = rmul(cth, a1, 30)
-            bp1 = -a0
-            bp2 = rmul(sth, a1, 30)
-            dpsi = [
-                bp0,
-                sat32(rmul(cphi, bp1, 30) + rmul(sphi, bp2, 30)),
-                sat32(rmul(cphi, bp2, 30) - rmul(sphi, bp1, 30)),
-            ]
-            for i in range(3):
-                h = [0] * 9
-                h[3] = _mul(dphi[i], sa, sh[f"SA_H_{gh}"])
-                h[4] = _mul(dth[i], sa, sh[f"SA_H_{gh}"])
-                h[5] = _mul(dpsi[i], sa, sh[f"SA_H_{gh}"])
-                rows.append(h)
+            c1 = sat32(rmul(cphi, a1, 30) + rmul(sphi, b2, 30))
+            c2 = sat32(rmul(cphi, b2, 30) - rmul(sphi, a1, 30))
+            for i, pred in enumerate((b0, c1, c2)):
+                nus.append(sat32(z[6 + i] - _sh(pred, sh[f"T_M_{gh}"])))
         else:
             h = [0] * 9
             h[5] = C["S_ANGLE_H"]
             rows += [h] if full else []
             nu = sat32(z[6] - _sh(x[5], sh[f"X_M_{gh}"]))
             nus.append(self._wrap_m(nu))
-        return rows, nus
+        return rows, nus, unexplained
 
     def _wrap_m(self, nu):
         """Wrap an encoder innovation (ENC format) to [-π, π)."""
@@ -353,11 +352,8 @@ class FixedCore:
 
     def _scalar_gain(self, innov, v, s, gname, delta):
         """The group's update of one scalar: the gate, ``k = v / s``, ``delta += k innov`` and ``P~ -= k vᵀ``."""
-        sh, C, P = self.p.sh, self.C, self.P
-        lhs = _sh(_prod(innov, innov), sh[f"GATE_L_{gname}"])
-        rhs = _sh(_prod(C["GATE2"], s), sh[f"GATE_R_{gname}"])
-        if lhs > rhs:
-            self.rejected += 1
+        sh, P = self.p.sh, self.P
+        if self._gated(innov, s, gname):
             return
         inv_s = div_round_signed(1 << 30, s, sh[f"INV_{gname}"])  # 1/s, one division per scalar
         k = [_mul(v[j], inv_s, sh[f"VINV_{gname}"]) for j in range(9)]
@@ -369,10 +365,21 @@ class FixedCore:
                 P[j][m] = val
                 P[m][j] = val
 
+    def _gated(self, innov, s, gname):
+        """Whether ``innov² > gate² s`` (the group's formats): the scalar is then counted as rejected."""
+        sh = self.p.sh
+        rejected = _sh(_prod(innov, innov), sh[f"GATE_L_{gname}"]) > _sh(
+            _prod(self.C["GATE2"], s), sh[f"GATE_R_{gname}"]
+        )
+        self.rejected += int(rejected)
+        return rejected
+
     def update(self, z):
         """Fuse one measurement vector (measurement formats); sequential scalar rank-one updates."""
         trig = self._trig()
-        rows, nus = self._h_and_H(trig, z)
+        rows, nus, unexplained = self._h_and_H(trig, z)
+        for gname, nu in unexplained:  # no state moves them: s = r
+            self._gated(nu, self.C[f"R_{gname}"], gname)
         delta = [0] * 9
         if self.p.ekf_kind == "ekf":
             for gr, first in self.p.scalar_starts():
@@ -395,8 +402,7 @@ class FixedCore:
         col = i - sum(g["n"] for g in self.p.groups[: self.p.groups.index(gr)])
         nu = nus[i]
         s = A[f"SSS_{n}"][col]
-        if _sh(_prod(nu, nu), sh[f"GATE_L_{n}"]) > _sh(_prod(self.C["GATE2"], s), sh[f"GATE_R_{n}"]):
-            self.rejected += 1
+        if self._gated(nu, s, n):
             return
         for j in range(9):
             kk = A[f"KSS_{n}"][j * gr["n"] + col]

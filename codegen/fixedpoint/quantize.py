@@ -186,23 +186,25 @@ def _group_table(spec, ekf, S):
     """The measurement groups in update order: size (``n`` measurements, of which the full filter
     fuses ``scalars``), range, Jacobian-row bounds and variance.
 
-    The full filter fuses the accelerometer's residual turned into the level frame
-    (:meth:`~codegen.estimator.ekf.EkfDesign.fused`): two scalars, each row one state, each
-    innovation a unit vector's product with the residual, within √3 of the axes' range.
+    The full filter fuses the accelerometer's residual turned into the level frame, and the
+    magnetometer's turned into the field's axes (:meth:`~codegen.estimator.ekf.EkfDesign.fused`):
+    two scalars each, each innovation a unit vector's product with the residual, within √3 of the
+    axes' range, as is the component along the predicted vector that is gated and not fused.
     """
     s = spec.sensors
     g, fnorm, R = s.gravity, np.linalg.norm(s.mag.field_ned), s.gyro.range
     s_rate, s_ang, s_bias = S[0], S[3], S[6]
     full = ekf.kind == "ekf"
-    acc_range = s.accel.range / g + 1.0
+    acc_range, mag_range = s.accel.range / g + 1.0, s.mag.range / fnorm + 1.0
+    turned = math.sqrt(3) if full else 1.0
     groups = [
         dict(name="GYRO", n=3, scalars=3, z_range=2 * max(R, math.pi), h_max=max(s_rate, s_bias),
              h_l1=s_rate + s_bias, r=float(ekf.r_gyro[0])),
-        dict(name="ACC", n=3, scalars=2 if full else 3, z_range=math.sqrt(3) * acc_range if full else acc_range,
-             h_max=s_ang, h_l1=s_ang if full else 2 * s_ang, r=float(ekf.r_accel[0]) / g**2),
+        dict(name="ACC", n=3, scalars=2 if full else 3, z_range=turned * acc_range, h_max=s_ang,
+             h_l1=s_ang if full else 2 * s_ang, r=float(ekf.r_accel[0]) / g**2),
     ]  # fmt: skip
     if ekf.heading == "magnetometer":
-        groups.append(dict(name="MAG", n=3, scalars=3, z_range=s.mag.range / fnorm + 1.0, h_max=s_ang,
+        groups.append(dict(name="MAG", n=3, scalars=2 if full else 3, z_range=turned * mag_range, h_max=s_ang,
                            h_l1=3 * s_ang, r=float(ekf.r_heading[0]) / fnorm**2))  # fmt: skip
     else:
         groups.append(dict(name="ENC", n=1, scalars=1, z_range=2 * math.pi, h_max=s_ang, h_l1=s_ang,
@@ -276,14 +278,19 @@ def _sensor_boundary(plan, spec, ekf, S, groups):
             plan.shift(f"X_M_{n}", fx - gr["fm"])
         if n in ("ACC", "MAG"):  # predicted as unit vectors (Q1.30)
             plan.shift(f"T_M_{n}", TRIG_FRAC - gr["fm"])
-        if n == "MAG":  # differentiated as unit vectors, scaled by s_angle
-            plan.shift(f"SA_H_{n}", plan.arrays["S"][0].frac + TRIG_FRAC - gr["fh"], by=plan.arrays["S"][3])
     # h̃ constants for the gyro rows
     plan.const("S_RATE_H", S[0], groups[0]["fh"])
     plan.const("S_BIAS_H", S[6], groups[0]["fh"])
     plan.const("S_ANGLE_H", S[3], groups[-1]["fh"])  # encoder row (or unused)
     # the level-frame accelerometer rows: S_TILT_H on theta, cos(theta) S_TILT_H on phi
     plan.const("S_TILT_H", S[3], groups[1]["fh"])
+    if ekf.heading == "magnetometer":  # the field's axes: its horizontal and down parts, and the rows' scales
+        mh, mv = math.hypot(*s.mag.field_ned[:2]) / fnorm, s.mag.field_ned[2] / fnorm
+        plan.const("MAG_H", mh, TRIG_FRAC)
+        plan.const("MAG_V", mv, TRIG_FRAC)
+        plan.const("S_FIELD_H", S[3], groups[2]["fh"])
+        plan.const("MH_H", mh * S[3], groups[2]["fh"])
+        plan.const("MV_H", mv * S[3], groups[2]["fh"])
     # the gyro rows' v = P~ h, h = (S_RATE_H, S_BIAS_H): bounded whatever P~ holds
     plan.sum_by_constants("PH_GYRO", [plan.c["S_RATE_H"], plan.c["S_BIAS_H"]])
     plan.array("MAG_N", s.mag.field_ned / fnorm, TRIG_FRAC)

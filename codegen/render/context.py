@@ -52,12 +52,12 @@ def _packed(j, k):
 
 def _ekf_tables(plan, numeric):
     """The estimator's read-only tables: the scaling S, then the covariance prediction's (or the
-    steady-state gain's), then the local field's direction."""
+    steady-state gain's and the local field's direction)."""
     names = ["S"]
     names += (
         ["CE", "Q_DIAG"] if plan.ekf_kind == "ekf" else sorted(k for k in plan.arrays if k.startswith(("KSS_", "SSS_")))
     )
-    names += ["MAG_N"] if plan.heading == "magnetometer" else []
+    names += ["MAG_N"] if plan.heading == "magnetometer" and plan.ekf_kind != "ekf" else []  # the full filter turns z
     tables = []
     for name in names:
         consts = plan.arrays[name]

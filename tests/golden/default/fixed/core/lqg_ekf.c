@@ -913,8 +913,8 @@ static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
 
 /*
  * Measurement update with z = [gyro (rad/s, Q7.24), accel (g, Q5.26),
- * mag (Q5.26)]: predicted measurements and scaled Jacobian rows at the
- * prior, then the scalars in that order. Per call, every scalar accepted: 820 multiplies, 8 divisions, 3 sincos.
+ * mag (Q6.25)]: predicted measurements and scaled Jacobian rows at the
+ * prior, then the scalars in that order. Per call, every scalar accepted: 719 multiplies, 7 divisions, 3 sincos.
  */
 void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
 {
@@ -923,9 +923,6 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         INT32_C(1717986918), INT32_C(1717986918), INT32_C(1717986918), INT32_C(171798692),
         INT32_C(171798692), INT32_C(171798692), INT32_C(171798692), INT32_C(171798692),
         INT32_C(171798692),
-    };
-    static const lqg_q_t mag_n[3] = { /* local field / |field|, Q1.30 */
-        INT32_C(470964502), INT32_C(33640322), INT32_C(964355884),
     };
 
     /*
@@ -944,6 +941,8 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     lqg_q_t pred[3];
     lqg_q_t sphi_cth;
     lqg_q_t cphi_cth;
+    lqg_q_t sphi_sth;
+    lqg_q_t cphi_sth;
     trig_t t;
     int i;
     compute_trig(x, &t);
@@ -967,68 +966,54 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
          * The residual turned into the level frame, u_phi = [0, -cos phi, sin phi] and
          * u_theta = [cos th, sin phi sin th, cos phi sin th] (orthonormal, and orthogonal to the
          * specific force, whose residual no state explains): two scalars, rows cos th S_TILT_H on
-         * phi and S_TILT_H on theta, the batch update of the three axes exactly.
+         * phi and S_TILT_H on theta, the batch update of the three axes exactly, and the gate of
+         * the third.
          */
-        lqg_q_t sphi_sth = lqg_mul(t.sphi, t.sth, 30);
-        lqg_q_t cphi_sth = lqg_mul(t.cphi, t.sth, 30);
         lqg_q_t nu_phi = lqg_sat(lqg_sh(lqg_prod(t.sphi, nu[5]) - lqg_prod(t.cphi, nu[4]), 30));
+        lqg_q_t nu_f = lqg_sat(lqg_sh(lqg_prod(t.sth, nu[3]) - lqg_prod(sphi_cth, nu[4]) - lqg_prod(cphi_cth, nu[5]), 30));
+        sphi_sth = lqg_mul(t.sphi, t.sth, 30);
+        cphi_sth = lqg_mul(t.cphi, t.sth, 30);
         nu[4] = lqg_sat(lqg_sh(lqg_prod(t.cth, nu[3]) + lqg_prod(sphi_sth, nu[4]) + lqg_prod(cphi_sth, nu[5]), 30));
         nu[3] = nu_phi;
         H[3][3] = lqg_mul(t.cth, LQG_C_S_TILT_H, 30);
         H[4][4] = LQG_C_S_TILT_H;
+        /* along the specific force: no state moves it (s = r); gated, not fused */
+        if (lqg_sh(lqg_prod(nu_f, nu_f), LQG_SH_GATE_L_ACC) > lqg_sh(lqg_prod(LQG_C_GATE2, LQG_C_R_ACC), LQG_SH_GATE_R_ACC)) {
+            ekf->rejected++;
+        }
     }
     {
-        /* magnetometer, in units of |m_n|: R' m_n and its derivatives */
-        lqg_q_t spsi;
-        lqg_q_t cpsi;
-        lqg_q_t a0;
-        lqg_q_t a1;
-        lqg_q_t a2;
-        lqg_q_t b0;
-        lqg_q_t b1;
-        lqg_q_t b2;
-        lqg_q_t c1;
-        lqg_q_t c2;
-        lqg_q_t bt0;
-        lqg_q_t bt2;
-        lqg_q_t bp0;
-        lqg_q_t bp1;
-        lqg_q_t bp2;
-        lqg_q_t dphi[3];
-        lqg_q_t dth[3];
-        lqg_q_t dpsi[3];
-        angle_sincos(lqg_sat(lqg_sh(x[5], LQG_SH_X_TO_A)), &spsi, &cpsi);
-        a0 = lqg_sat((lqg_acc_t)lqg_mul(cpsi, mag_n[0], 30) + lqg_mul(spsi, mag_n[1], 30));
-        a1 = lqg_sat((lqg_acc_t)lqg_mul(cpsi, mag_n[1], 30) - lqg_mul(spsi, mag_n[0], 30));
-        a2 = mag_n[2];
-        b0 = lqg_sat((lqg_acc_t)lqg_mul(t.cth, a0, 30) - lqg_mul(t.sth, a2, 30));
-        b1 = a1;
-        b2 = lqg_sat((lqg_acc_t)lqg_mul(t.sth, a0, 30) + lqg_mul(t.cth, a2, 30));
-        c1 = lqg_sat((lqg_acc_t)lqg_mul(t.cphi, b1, 30) + lqg_mul(t.sphi, b2, 30));
-        c2 = lqg_sat((lqg_acc_t)lqg_mul(t.cphi, b2, 30) - lqg_mul(t.sphi, b1, 30));
-        pred[0] = b0;
-        pred[1] = c1;
-        pred[2] = c2;
-        dphi[0] = 0;
-        dphi[1] = c2;
-        dphi[2] = -c1;
-        bt0 = lqg_sat(-(lqg_acc_t)lqg_mul(t.sth, a0, 30) - lqg_mul(t.cth, a2, 30));
-        bt2 = lqg_sat((lqg_acc_t)lqg_mul(t.cth, a0, 30) - lqg_mul(t.sth, a2, 30));
-        dth[0] = bt0;
-        dth[1] = lqg_mul(t.sphi, bt2, 30);
-        dth[2] = lqg_mul(t.cphi, bt2, 30);
-        bp0 = lqg_mul(t.cth, a1, 30);
-        bp1 = -a0;
-        bp2 = lqg_mul(t.sth, a1, 30);
-        dpsi[0] = bp0;
-        dpsi[1] = lqg_sat((lqg_acc_t)lqg_mul(t.cphi, bp1, 30) + lqg_mul(t.sphi, bp2, 30));
-        dpsi[2] = lqg_sat((lqg_acc_t)lqg_mul(t.cphi, bp2, 30) - lqg_mul(t.sphi, bp1, 30));
-        for (i = 0; i < 3; ++i) {
-            H[5 + i][3] = lqg_mul_c(dphi[i], s_tab[3], LQG_SH_SA_H_MAG);
-            H[5 + i][4] = lqg_mul_c(dth[i], s_tab[3], LQG_SH_SA_H_MAG);
-            H[5 + i][5] = lqg_mul_c(dpsi[i], s_tab[3], LQG_SH_SA_H_MAG);
-            nu[5 + i] = lqg_sat((lqg_acc_t)z[6 + i] - lqg_sh(pred[i], LQG_SH_T_M_MAG));
+        /*
+         * magnetometer, in units of |m_n|: z turned into the level frame, t = Ry(th) Rx(phi) z, then
+         * along the field's axes at psi less the declination, (c, s): u1 = (-s, -c, 0) and
+         * u2 = (MAG_V c, -MAG_V s, -MAG_H), both orthogonal to the predicted field
+         * (MAG_H c, -MAG_H s, MAG_V). Two scalars, the batch update of the three axes exactly:
+         * u1's row on phi, theta and psi (MH_H on psi), u2's on phi and theta; the third, along the
+         * field, is gated.
+         */
+        lqg_q_t smag;
+        lqg_q_t cmag;
+        lqg_q_t t0;
+        lqg_q_t t1;
+        lqg_q_t t2;
+        lqg_q_t w;
+        lqg_q_t nu_f;
+        t0 = lqg_sat(lqg_sh(lqg_prod(t.cth, z[6]) + lqg_prod(sphi_sth, z[7]) + lqg_prod(cphi_sth, z[8]), 30));
+        t1 = lqg_sat(lqg_sh(lqg_prod(t.cphi, z[7]) - lqg_prod(t.sphi, z[8]), 30));
+        t2 = lqg_sat(lqg_sh(lqg_prod(sphi_cth, z[7]) + lqg_prod(cphi_cth, z[8]) - lqg_prod(t.sth, z[6]), 30));
+        angle_sincos(lqg_sat((lqg_acc_t)lqg_sh(x[5], LQG_SH_X_TO_A) - LQG_C_PSI_DECL), &smag, &cmag);
+        w = lqg_sat(lqg_sh(lqg_prod(cmag, t0) - lqg_prod(smag, t1), 30)); /* the horizontal reading along the field */
+        nu[5] = lqg_sat(lqg_sh(-lqg_prod(smag, t0) - lqg_prod(cmag, t1), 30));
+        nu[6] = lqg_sat(lqg_sh(lqg_prod(LQG_C_MAG_V, w) - lqg_prod(LQG_C_MAG_H, t2), 30));
+        nu_f = lqg_sat(lqg_sh(lqg_prod(LQG_C_MAG_H, w) + lqg_prod(LQG_C_MAG_V, t2), 30) - lqg_sh(LQG_ONE_T, LQG_SH_T_M_MAG));
+        if (lqg_sh(lqg_prod(nu_f, nu_f), LQG_SH_GATE_L_MAG) > lqg_sh(lqg_prod(LQG_C_GATE2, LQG_C_R_MAG), LQG_SH_GATE_R_MAG)) {
+            ekf->rejected++;
         }
+        H[5][3] = lqg_sat(-(lqg_acc_t)lqg_mul(t.sth, LQG_C_MH_H, 30) - lqg_mul(lqg_mul(t.cth, cmag, 30), LQG_C_MV_H, 30));
+        H[5][4] = lqg_mul(smag, LQG_C_MV_H, 30);
+        H[5][5] = LQG_C_MH_H;
+        H[6][3] = -lqg_mul(lqg_mul(t.cth, smag, 30), LQG_C_S_FIELD_H, 30);
+        H[6][4] = -lqg_mul(cmag, LQG_C_S_FIELD_H, 30);
     }
     { /* gyro, scalar 0: v = P~ h, h touching states 0, 6 */
         lqg_q_t v[9];
@@ -1171,90 +1156,61 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]), LQG_SH_HV_ACC) + LQG_C_R_ACC);
         update_acc(ekf, innov, s, delta, v, vb, &droom, &room);
     }
-    { /* mag, scalar 0: v = P~ h, h touching states 4, 5 */
+    { /* mag, scalar 0: v = P~ h, h touching states 3, 4, 5 */
         lqg_q_t v[9];
         uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
-        lqg_q_t h0 = H[5][4];
-        lqg_q_t h1 = H[5][5];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[4], h0) + lqg_prod(ekf->P[5], h1), LQG_SH_PH_MAG));
+        lqg_q_t h0 = H[5][3];
+        lqg_q_t h1 = H[5][4];
+        lqg_q_t h2 = H[5][5];
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[12], h0) + lqg_prod(ekf->P[13], h1), LQG_SH_PH_MAG));
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[19], h0) + lqg_prod(ekf->P[20], h1), LQG_SH_PH_MAG));
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[26], h1), LQG_SH_PH_MAG));
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[30], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_MAG));
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[31], h0) + lqg_prod(ekf->P[35], h1), LQG_SH_PH_MAG));
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[32], h0) + lqg_prod(ekf->P[36], h1), LQG_SH_PH_MAG));
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[33], h0) + lqg_prod(ekf->P[37], h1), LQG_SH_PH_MAG));
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[34], h0) + lqg_prod(ekf->P[38], h1), LQG_SH_PH_MAG));
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[8]);
         /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[4]) + lqg_prod(h1, delta[5]), LQG_SH_HD_MAG));
-        s = lqg_sat(lqg_sh(lqg_prod(h0, v[4]) + lqg_prod(h1, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
         update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }
-    { /* mag, scalar 1: v = P~ h, h touching states 3, 4, 5 */
+    { /* mag, scalar 1: v = P~ h, h touching states 3, 4 */
         lqg_q_t v[9];
         uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
         lqg_q_t h0 = H[6][3];
         lqg_q_t h1 = H[6][4];
-        lqg_q_t h2 = H[6][5];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[8]);
         /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[6] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
-        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
-        update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
-    }
-    { /* mag, scalar 2: v = P~ h, h touching states 3, 4, 5 */
-        lqg_q_t v[9];
-        uint32_t vb = 0u; /* the OR of |v_m|'s bounds: |v_m| <= vb + 1 */
-        lqg_q_t h0 = H[7][3];
-        lqg_q_t h1 = H[7][4];
-        lqg_q_t h2 = H[7][5];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
-        vb |= lqg_mag(v[8]);
-        /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[7] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
-        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
+        innov = lqg_sat((lqg_acc_t)nu[6] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]), LQG_SH_HD_MAG));
+        s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
         update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }
     ekf->p_bound = condition(ekf->P); /* the next predict's proofs start from it */

@@ -16,7 +16,7 @@
 /* Formats (fractional bits) of the signals. */
 #define LQG_F_A 28 /* Q3.28 angles into sin/cos and out of atan2, rad */
 #define LQG_F_CE 35 /* Ts s_k / s_j */
-#define LQG_F_D 24 /* Q7.24 scaled state correction */
+#define LQG_F_D 25 /* Q6.25 scaled state correction */
 #define LQG_F_E 25 /* Q6.25 Ts S⁻¹ J S */
 #define LQG_F_H_ACC 34 /* */
 #define LQG_F_H_GYRO 31 /* Q0.31 */
@@ -31,7 +31,7 @@
 #define LQG_F_K_MAG 24 /* Q7.24 */
 #define LQG_F_M_ACC 26 /* Q5.26 */
 #define LQG_F_M_GYRO 24 /* Q7.24 */
-#define LQG_F_M_MAG 26 /* Q5.26 */
+#define LQG_F_M_MAG 25 /* Q6.25 */
 #define LQG_F_P 29 /* Q2.29 scaled covariance S⁻¹ P S⁻¹ */
 #define LQG_F_REF 28 /* Q3.28 attitude references, rad */
 #define LQG_F_RR 20 /* Q11.20 product of two rates, rad²/s² */
@@ -72,7 +72,11 @@
 #define LQG_C_KAPPA_Z INT32_C(1528675718) /* 22.7790433, Q5.26 */
 #define LQG_C_LO2 INT32_C(67108864) /* 0.0625, Q1.30 */
 #define LQG_C_M2 INT32_C(268435456) /* 0.25, Q1.30 */
+#define LQG_C_MAG_H INT32_C(472164413) /* 0.439737377, Q1.30 */
 #define LQG_C_MAG_LSB INT32_C(1722384463) /* 0.00626599817, Q-7.38 */
+#define LQG_C_MAG_V INT32_C(964355884) /* 0.898126405, Q1.30 */
+#define LQG_C_MH_H INT32_C(151092612) /* 0.00879474754, Q-3.34 */
+#define LQG_C_MV_H INT32_C(308593883) /* 0.0179625281, Q-3.34 */
 #define LQG_C_OMEGA_MAX INT32_C(1317679463) /* 628.318531, Q10.21 */
 #define LQG_C_ONE_Q30 INT32_C(1073741823) /* 0.999999999, Q1.30 */
 #define LQG_C_PI INT32_C(105414357) /* 3.14159265, Q6.25 */
@@ -85,6 +89,7 @@
 #define LQG_C_R_MAG INT32_C(13940258) /* 0.000101428727, Q-6.37 */
 #define LQG_C_S_ANGLE_H INT32_C(343597384) /* 0.02, Q-3.34 */
 #define LQG_C_S_BIAS_H INT32_C(42949673) /* 0.02, Q0.31 */
+#define LQG_C_S_FIELD_H INT32_C(343597384) /* 0.02, Q-3.34 */
 #define LQG_C_S_RATE_H INT32_C(429496730) /* 0.2, Q0.31 */
 #define LQG_C_S_TILT_H INT32_C(343597384) /* 0.02, Q-3.34 */
 #define LQG_C_TILT INT32_C(35138119) /* 1.04719755, Q6.25 */
@@ -123,11 +128,11 @@
 #define LQG_SH_GATE_L_MAG (0)
 #define LQG_SH_GATE_R_ACC (14)
 #define LQG_SH_GATE_R_GYRO (12)
-#define LQG_SH_GATE_R_MAG (11)
+#define LQG_SH_GATE_R_MAG (13)
 #define LQG_SH_GYRO_LSB (16)
-#define LQG_SH_HD_ACC (32)
-#define LQG_SH_HD_GYRO (31)
-#define LQG_SH_HD_MAG (32)
+#define LQG_SH_HD_ACC (33)
+#define LQG_SH_HD_GYRO (32)
+#define LQG_SH_HD_MAG (34)
 #define LQG_SH_HV_ACC (29)
 #define LQG_SH_HV_GYRO (28)
 #define LQG_SH_HV_MAG (30)
@@ -137,13 +142,13 @@
 #define LQG_SH_KAPPA_X_XD (34)
 #define LQG_SH_KAPPA_Y_XD (34)
 #define LQG_SH_KAPPA_Z_XD (35)
-#define LQG_SH_KM_ACC (24)
-#define LQG_SH_KM_GYRO (22)
-#define LQG_SH_KM_MAG (26)
+#define LQG_SH_KM_ACC (23)
+#define LQG_SH_KM_GYRO (21)
+#define LQG_SH_KM_MAG (24)
 #define LQG_SH_KV_ACC (28)
 #define LQG_SH_KV_GYRO (24)
 #define LQG_SH_KV_MAG (28)
-#define LQG_SH_MAG_LSB (12)
+#define LQG_SH_MAG_LSB (13)
 #define LQG_SH_OMEGA_MAX (31)
 #define LQG_SH_PH_ACC (28)
 #define LQG_SH_PH_GYRO (29)
@@ -151,15 +156,14 @@
 #define LQG_SH_REF_TO_X (3)
 #define LQG_SH_RR (30)
 #define LQG_SH_RW (30)
-#define LQG_SH_SA_H_MAG (29)
-#define LQG_SH_SD_X (32)
+#define LQG_SH_SD_X (33)
 #define LQG_SH_SEC_DIV (28)
 #define LQG_SH_SEC_SEC (28)
 #define LQG_SH_TS_I (31)
 #define LQG_SH_TS_X (34)
 #define LQG_SH_T_J (7)
 #define LQG_SH_T_M_ACC (4)
-#define LQG_SH_T_M_MAG (4)
+#define LQG_SH_T_M_MAG (5)
 #define LQG_SH_T_SEC_J (35)
 #define LQG_SH_VINV_ACC (27)
 #define LQG_SH_VINV_GYRO (22)
