@@ -77,6 +77,23 @@ def _ekf_tables(plan, numeric):
     return tables
 
 
+def _control_terms(plan):
+    """Per channel, its three products ``K x`` as the control law sums them: the gain's index, the
+    operand, the left shift aligning the product to the channel's sum, and a note of the formats."""
+    k, ls = plan.arrays["K"], plan.arrays["K_LS"]
+    channels = []
+    for i in range(3):
+        terms = []
+        operands = ((f"x[{i}]", "rate", plan.f["X"]), ("err", "error", plan.f["X"]),
+                    (f"c->integ[{i}]", "integral", plan.f["I"]))  # fmt: skip
+        for j, (operand, name, f) in enumerate(operands):
+            g, shift = k[3 * i + j], ls[3 * i + j].value
+            note = f"{_qname(g.frac)} x {_qname(f)} ({name}), << {shift}: 2^-{g.frac + f + shift} units"
+            terms.append({"k": 3 * i + j, "operand": operand, "shift": shift, "note": note})
+        channels.append(terms)
+    return channels
+
+
 def build_context(plan, design, ekf, numeric):
     """Everything the templates print, as plain data."""
     spec = design.spec
@@ -138,8 +155,8 @@ def build_context(plan, design, ekf, numeric):
         "zero": "0.0f" if numeric == "float" else "0",
         "k_rows": k_rows,
         "gains_comment": "rows roll, pitch, yaw",
-        "k_ls": ", ".join(str(c.value) for c in plan.arrays["K_LS"]),
-        "ki_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["KI_SIGN"]),
+        "ctrl_terms": _control_terms(plan),
+        "ki_signs": [int(c.value) for c in plan.arrays["KI_SIGN"]],
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
         "yaw_signs": [int(c.value) for c in plan.arrays["YAW_SIGN"]],
         "groups": groups,

@@ -36,28 +36,42 @@ void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
         INT32_C(595113644), /* 0.554242771, Q1.30 */ INT32_C(1379691268), /* 2.56987525, Q2.29 */ INT32_C(28357924), /* 3.38052799, Q8.23 */
         INT32_C(702074937), /* 0.653858238, Q1.30 */ INT32_C(1452730719), /* 2.70592183, Q2.29 */ INT32_C(28481583), /* 3.39526928, Q8.23 */
     };
-    static const int k_ls[9] = { 0, 2, 0, 0, 1, 0, 0, 1, 0 }; /* left shifts aligning each product */
-    static const lqg_q_t u_lim[3] = { LQG_C_U_LIM_0, LQG_C_U_LIM_1, LQG_C_U_LIM_2 };
-    static const int acc_u[3] = { LQG_SH_ACC_U_0, LQG_SH_ACC_U_1, LQG_SH_ACC_U_2 };
-    int i;
-    for (i = 0; i < 3; ++i) {
-        lqg_q_t err = lqg_sat((lqg_acc_t)x[3 + i] - lqg_sh(ref[i], LQG_SH_REF_TO_X));
+    { /* roll */
+        lqg_q_t err = lqg_sat((lqg_acc_t)x[3] - lqg_sh(ref[0], LQG_SH_REF_TO_X));
         lqg_acc_t acc;
-        if (i == 2) {
-            if (err >= LQG_C_PI) {
-                err -= LQG_C_TWO_PI;
-            } else if (err < -LQG_C_PI) {
-                err += LQG_C_TWO_PI;
-            } else {
-                /* within [-pi, pi) */
-            }
+        acc = lqg_sh(lqg_prod(k_gain[0], x[0]), 0); /* Q0.31 x Q6.25 (rate), << 0: 2^-56 units */
+        acc += lqg_sh(lqg_prod(k_gain[1], err), -2); /* Q2.29 x Q6.25 (error), << 2: 2^-56 units */
+        acc += lqg_sh(lqg_prod(k_gain[2], c->integ[0]), 0); /* Q7.24 x Q-1.32 (integral), << 0: 2^-56 units */
+        u_raw[0] = lqg_sat(-lqg_sh(acc, LQG_SH_ACC_U_0));
+        u[0] = lqg_clamp(u_raw[0], -LQG_C_U_LIM_0, LQG_C_U_LIM_0);
+        e[0] = err;
+    }
+    { /* pitch */
+        lqg_q_t err = lqg_sat((lqg_acc_t)x[4] - lqg_sh(ref[1], LQG_SH_REF_TO_X));
+        lqg_acc_t acc;
+        acc = lqg_sh(lqg_prod(k_gain[3], x[1]), 0); /* Q1.30 x Q6.25 (rate), << 0: 2^-55 units */
+        acc += lqg_sh(lqg_prod(k_gain[4], err), -1); /* Q2.29 x Q6.25 (error), << 1: 2^-55 units */
+        acc += lqg_sh(lqg_prod(k_gain[5], c->integ[1]), 0); /* Q8.23 x Q-1.32 (integral), << 0: 2^-55 units */
+        u_raw[1] = lqg_sat(-lqg_sh(acc, LQG_SH_ACC_U_1));
+        u[1] = lqg_clamp(u_raw[1], -LQG_C_U_LIM_1, LQG_C_U_LIM_1);
+        e[1] = err;
+    }
+    { /* yaw */
+        lqg_q_t err = lqg_sat((lqg_acc_t)x[5] - lqg_sh(ref[2], LQG_SH_REF_TO_X));
+        lqg_acc_t acc;
+        if (err >= LQG_C_PI) {
+            err -= LQG_C_TWO_PI;
+        } else if (err < -LQG_C_PI) {
+            err += LQG_C_TWO_PI;
+        } else {
+            /* within [-pi, pi) */
         }
-        acc = lqg_sh(lqg_prod(k_gain[3 * i], x[i]), -k_ls[3 * i])
-              + lqg_sh(lqg_prod(k_gain[(3 * i) + 1], err), -k_ls[(3 * i) + 1])
-              + lqg_sh(lqg_prod(k_gain[(3 * i) + 2], c->integ[i]), -k_ls[(3 * i) + 2]);
-        u_raw[i] = lqg_sat(-lqg_sh(acc, acc_u[i]));
-        u[i] = lqg_clamp(u_raw[i], -u_lim[i], u_lim[i]);
-        e[i] = err;
+        acc = lqg_sh(lqg_prod(k_gain[6], x[2]), 0); /* Q1.30 x Q6.25 (rate), << 0: 2^-55 units */
+        acc += lqg_sh(lqg_prod(k_gain[7], err), -1); /* Q2.29 x Q6.25 (error), << 1: 2^-55 units */
+        acc += lqg_sh(lqg_prod(k_gain[8], c->integ[2]), 0); /* Q8.23 x Q-1.32 (integral), << 0: 2^-55 units */
+        u_raw[2] = lqg_sat(-lqg_sh(acc, LQG_SH_ACC_U_2));
+        u[2] = lqg_clamp(u_raw[2], -LQG_C_U_LIM_2, LQG_C_U_LIM_2);
+        e[2] = err;
     }
 }
 
@@ -134,18 +148,37 @@ void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
 void lqg_ctrl_integrate(lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3],
                          const lqg_q_t u[3], const int8_t mix_sat[3])
 {
-    static const lqg_q_t ki_sign[3] = { INT32_C(1), INT32_C(1), INT32_C(1) };
-    static const lqg_q_t i_max[3] = { LQG_C_I_MAX_0, LQG_C_I_MAX_1, LQG_C_I_MAX_2 };
-    int i;
-    for (i = 0; i < 3; ++i) {
-        lqg_q_t inc = lqg_mul_c(e[i], LQG_C_TS_I, LQG_SH_TS_I);
-        lqg_q_t push = -ki_sign[i] * inc;
-        int8_t sat = sign_of_difference(u_raw[i], u[i]);
+    {
+        lqg_q_t inc = lqg_mul_c(e[0], LQG_C_TS_I, LQG_SH_TS_I);
+        int8_t sat = sign_of_difference(u_raw[0], u[0]);
         if (sat == 0) {
-            sat = mix_sat[i];
+            sat = mix_sat[0];
         }
-        if (((sat <= 0) || (push <= 0)) && ((sat >= 0) || (push >= 0))) {
-            c->integ[i] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[i] + inc), -i_max[i], i_max[i]);
+        /* integral gain > 0: the increment moves u by -inc; held while that pushes further into saturation */
+        if (((sat <= 0) || (inc >= 0)) && ((sat >= 0) || (inc <= 0))) {
+            c->integ[0] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[0] + inc), -LQG_C_I_MAX_0, LQG_C_I_MAX_0);
+        }
+    }
+    {
+        lqg_q_t inc = lqg_mul_c(e[1], LQG_C_TS_I, LQG_SH_TS_I);
+        int8_t sat = sign_of_difference(u_raw[1], u[1]);
+        if (sat == 0) {
+            sat = mix_sat[1];
+        }
+        /* integral gain > 0: the increment moves u by -inc; held while that pushes further into saturation */
+        if (((sat <= 0) || (inc >= 0)) && ((sat >= 0) || (inc <= 0))) {
+            c->integ[1] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[1] + inc), -LQG_C_I_MAX_1, LQG_C_I_MAX_1);
+        }
+    }
+    {
+        lqg_q_t inc = lqg_mul_c(e[2], LQG_C_TS_I, LQG_SH_TS_I);
+        int8_t sat = sign_of_difference(u_raw[2], u[2]);
+        if (sat == 0) {
+            sat = mix_sat[2];
+        }
+        /* integral gain > 0: the increment moves u by -inc; held while that pushes further into saturation */
+        if (((sat <= 0) || (inc >= 0)) && ((sat >= 0) || (inc <= 0))) {
+            c->integ[2] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[2] + inc), -LQG_C_I_MAX_2, LQG_C_I_MAX_2);
         }
     }
 }

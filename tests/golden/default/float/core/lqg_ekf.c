@@ -625,12 +625,21 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     lqg_q_t pred[3];
     lqg_q_t sphi_cth;
     lqg_q_t cphi_cth;
-    lqg_q_t sphi_sth;
+    lqg_q_t sphi_sth; /* shared by the accelerometer and the magnetometer */
     lqg_q_t cphi_sth;
     trig_t t;
     int i;
     compute_trig(x, &t);
-    (void)memset(delta, 0, sizeof(delta)); /* H is written where its rows touch states, and read only there */
+    delta[0] = 0.0f;
+    delta[1] = 0.0f;
+    delta[2] = 0.0f;
+    delta[3] = 0.0f;
+    delta[4] = 0.0f;
+    delta[5] = 0.0f;
+    delta[6] = 0.0f;
+    delta[7] = 0.0f;
+    delta[8] = 0.0f;
+    /* H is written where its rows touch states, and read only there */
     for (i = 0; i < 3; ++i) { /* gyro: omega + b */
         H[i][i] = LQG_C_S_RATE_H;
         H[i][6 + i] = LQG_C_S_BIAS_H;

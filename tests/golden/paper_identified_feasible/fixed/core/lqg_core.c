@@ -54,13 +54,33 @@ void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out)
         lqg_ctrl_reset(&core->ctrl);
     }
     LQG_PROFILE_MARK(LQG_PART_INTEGRATOR);
-    (void)memcpy(core->u_ach, mix.u_ach, sizeof(core->u_ach));
+    /* element by element: a library memcpy of so few words costs more than the copy */
+    core->u_ach[0] = mix.u_ach[0];
+    core->u_ach[1] = mix.u_ach[1];
+    core->u_ach[2] = mix.u_ach[2];
     core->omega_r = mix.omega_r;
-    (void)memcpy(out->rotor, mix.cmd, sizeof(out->rotor));
-    (void)memcpy(out->u, u, sizeof(out->u));
-    (void)memcpy(out->u_ach, mix.u_ach, sizeof(out->u_ach));
-    (void)memcpy(out->x, core->ekf.x, sizeof(out->x));
-    (void)memcpy(out->integ, core->ctrl.integ, sizeof(out->integ));
+    out->rotor[0] = mix.cmd[0];
+    out->rotor[1] = mix.cmd[1];
+    out->rotor[2] = mix.cmd[2];
+    out->rotor[3] = mix.cmd[3];
+    out->u[0] = u[0];
+    out->u_ach[0] = mix.u_ach[0];
+    out->integ[0] = core->ctrl.integ[0];
+    out->u[1] = u[1];
+    out->u_ach[1] = mix.u_ach[1];
+    out->integ[1] = core->ctrl.integ[1];
+    out->u[2] = u[2];
+    out->u_ach[2] = mix.u_ach[2];
+    out->integ[2] = core->ctrl.integ[2];
+    out->x[0] = core->ekf.x[0];
+    out->x[1] = core->ekf.x[1];
+    out->x[2] = core->ekf.x[2];
+    out->x[3] = core->ekf.x[3];
+    out->x[4] = core->ekf.x[4];
+    out->x[5] = core->ekf.x[5];
+    out->x[6] = core->ekf.x[6];
+    out->x[7] = core->ekf.x[7];
+    out->x[8] = core->ekf.x[8];
     out->rejected = core->ekf.rejected;
     LQG_PROFILE_MARK(LQG_PART_OUTPUT);
 }
