@@ -38,6 +38,7 @@ __all__ = [
     "body_rates_dot",
     "euler_kinematics",
     "euler_rates",
+    "field_axes",
     "friction_moment",
     "gravity_body",
     "gravity_body_jacobian",

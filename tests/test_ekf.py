@@ -185,12 +185,21 @@ def test_a_vector_sensor_as_two_turned_scalars_is_the_batch_update_of_its_three_
     assert r_u[k] == r
 
 
-@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
-def test_the_fused_rows_touch_exactly_the_states_the_structure_names(default_spec, heading):
+@pytest.mark.parametrize(
+    "heading, field",
+    [("magnetometer", None), ("magnetometer", (24.0, -3.0, 0.0)), ("magnetometer", (0.5, 0.0, 48.0)),
+     ("yaw_encoder", None)],
+)  # fmt: skip
+def test_the_fused_rows_touch_exactly_the_states_the_structure_names(default_spec, heading, field):
     """The structural non-zeros the generator reads off the model are the fused rows' non-zeros at
-    random states: the level-frame rows' cross terms cancel, every other entry is non-zero."""
+    random states: the turned rows' cross terms cancel, every other entry is non-zero. A field
+    with no down part (at the magnetic equator) loses the horizontal axis' pitch entry too."""
     d = design_ekf(default_spec if heading == "magnetometer" else encoder_spec())
+    if field is not None:
+        d = replace(d, field_ned=np.array(field))
     pattern = measurement_pattern(heading, d.field_ned)
+    if field == (24.0, -3.0, 0.0):
+        assert pattern[5] == (3, 5)
     rng = np.random.default_rng(1)
     for _ in range(20):
         x = np.concatenate([rng.normal(0, 1, 3), rng.uniform(-1.2, 1.2, 3), rng.normal(0, 0.01, 3)])
