@@ -58,6 +58,7 @@ def main():
     others = _other_parts(a.steps, a.config)
     others["1khz"] = _one_khz(a.steps, a.config)
     others["steady_state"] = _steady_state(a.steps, a.config)
+    others["unproven"] = _unproven(spec, a.steps, res["qemu-mps2-an385/fixed"])
     others["stack"] = _stack(spec)
     others["cycles"] = _cycles(spec, a.config)
     if a.json:
@@ -126,6 +127,17 @@ def _steady_state(steps, config):
     ins = r["instructions"]
     print(f"\nsteady-state estimator, M3 fixed: core step {ins['core_step']:.0f} (predict {ins['ekf_predict']:.0f}, "
           f"update {ins['ekf_update']:.0f}, mixer {ins['mixer']:.0f}), flash {r['sizes']['flash']} B")  # fmt: skip
+    return r
+
+
+def _unproven(spec, steps, proven):
+    """The M3 fixed step when no covariance proof holds: the predict and every rank-one update
+    saturating, entry by entry (each step starts with no bound on P~)."""
+    r = profile(spec, "qemu-mps2-an385", "fixed", steps=steps, unproven=True)
+    ins, was = r["instructions"], proven["instructions"]
+    print(f"\nworst step, M3 fixed (no covariance proof holds): core step {ins['core_step']:.0f} "
+          f"(predict {ins['ekf_predict']:.0f}, update {ins['ekf_update']:.0f}), against {was['core_step']:.0f} "
+          f"with the proofs")  # fmt: skip
     return r
 
 

@@ -141,6 +141,19 @@ def test_profile_counts_instructions_with_a_known_answer(default_spec):
     assert r["sizes"]["flash"] < 64 * 1024 and r["sizes"]["ram"] < 16 * 1024
 
 
+def test_the_worst_step_takes_the_saturating_forms_and_gives_the_same_integers(default_spec):
+    """With no bound on the covariance at each step, the predict and every rank-one update take
+    their saturating forms, which the benchmark times as the worst step; on the emulated M3 the
+    core answers what it answers with the proofs, integer for integer."""
+    proven = profile(default_spec, "qemu-mps2-an385", "fixed", steps=50)
+    worst = profile(default_spec, "qemu-mps2-an385", "fixed", steps=50, unproven=True)
+    assert worst["check"] == proven["check"]
+    for part in ("ekf_predict", "ekf_update"):
+        assert worst["instructions"][part] > 1.2 * proven["instructions"][part], part
+    with pytest.raises(ValueError, match="fixed full EKF"):
+        profile(default_spec, "qemu-mps2-an386", "float", steps=50, unproven=True)
+
+
 def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(default_spec, tmp_path):
     """`lqigdg hil --port` against a one-link build on QEMU's UART0 exposed as a pty (a real
     serial line), while `lqigdg gcs --no-web` commands a pitch step through the forwarded link."""

@@ -42,7 +42,7 @@ def mavlink_headers(out):
 
 
 def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", toolchain=None, target="posix", links=None,
-                   image="flight", steps=2000, signing_key=None):  # fmt: skip
+                   image="flight", steps=2000, signing_key=None, unproven=False):  # fmt: skip
     """Render, generate and compile the firmware for ``target``; returns the executable (or ELF).
 
     Parameters
@@ -61,7 +61,13 @@ def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", toolcha
     image : str
         ``flight`` (the flight controller) or ``profile`` (times the control step's parts over
         ``steps`` steps and prints the board ticks; bare-metal targets only).
+    unproven : bool
+        Profile image of the fixed full EKF only: each step starts with no bound on the covariance
+        (``p_bound = INT32_MAX``), so the predict's and every rank-one update's proofs fail and
+        their saturating forms run: the worst step.
     """
+    if unproven and (image != "profile" or numeric != "fixed" or spec.estimator.kind != "ekf"):
+        raise ValueError("an unproven profile is of the fixed full EKF's profile image")
     if signing_key is not None and len(bytes(signing_key)) != 32:
         raise ValueError("the signing key must be 32 bytes")
     if target not in TARGETS:
@@ -84,6 +90,7 @@ def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", toolcha
     flags = [*SHELL_WARNINGS, tc.opt, *tc.cflags, *tc.ldflags]
     if image == "profile":  # core_step marks the end of each of its parts for the profile image
         flags.append(f"-D{plan.prefix.upper()}_PROFILE=1")
+        flags += [f"-D{plan.prefix.upper()}_PROFILE_UNPROVEN=1"] if unproven else []
     if tg.bare_metal:
         exe = out / f"{plan.prefix}_{target}{'_profile' if image == 'profile' else ''}.elf"
         flags += [f"-T{out / 'shell' / 'link.ld'}", f"-Wl,-Map={out / (exe.stem + '.map')}"]

@@ -33,19 +33,22 @@ def elf_sizes(elf):
     return {"text": text, "data": data, "bss": bss, "flash": text + data, "ram": data + bss}
 
 
-def profile(spec, target, numeric="fixed", steps=400, timeout=300.0):
-    """Run the profile image of ``spec`` on ``target`` in QEMU.
+def profile(spec, target, numeric="fixed", steps=400, timeout=300.0, unproven=False):
+    """Run the profile image of ``spec`` on ``target`` in QEMU (``unproven``: every step without a
+    bound on the covariance, :func:`~hil.build.build_firmware`'s worst step).
 
     Returns
     -------
     dict
         ``{"instructions": {part: per step}, "nop1000": measured (1002 expected), "sizes": ELF sizes of the
-        flight image}``
+        flight image, "check": a sum of what the core answered (rotor commands, and the fixed build's
+        state)}``
     """
     tg = TARGETS[target]
     ns_per_tick = 1e9 / tg.board.tick_hz
     with tempfile.TemporaryDirectory(prefix="lqigdg_prof_") as tmp:
-        elf = build_firmware(spec, Path(tmp) / "p", numeric=numeric, target=target, image="profile", steps=steps)
+        elf = build_firmware(spec, Path(tmp) / "p", numeric=numeric, target=target, image="profile", steps=steps,
+                             unproven=unproven)  # fmt: skip
         flight = build_firmware(spec, Path(tmp) / "f", numeric=numeric, target=target)
         serial = [a for link in tg.serial_order for a in ("-serial", "stdio" if link == "sim" else "null")]
         argv = [qemu_binary(), "-M", tg.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults",
@@ -73,4 +76,4 @@ def profile(spec, target, numeric="fixed", steps=400, timeout=300.0):
         insns[p] = (ticks / calls - mark) / per_insn if calls else 0.0
     insns["core_step"] = sum((rows[p][0] - rows[p][1] * mark) / steps for p in CORE_PARTS) / per_insn
     nop = (rows["nop1000"][0] / rows["nop1000"][1] - over) / per_insn
-    return {"instructions": insns, "nop1000": nop, "sizes": sizes, "steps": steps}
+    return {"instructions": insns, "nop1000": nop, "sizes": sizes, "steps": steps, "check": rows["check"][0]}
