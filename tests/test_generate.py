@@ -199,6 +199,36 @@ def test_covariance_stays_healthy_for_ten_minutes(built, numeric):
     assert out["rejected"] < n * 9 * 1e-3
 
 
+def test_the_float_build_conditions_a_hostile_covariance_into_its_clamps(built):
+    """Covariances no filter reaches: variances a thousand times beyond P_MAX and below P_FLOOR,
+    covariances up to ten times beyond Cauchy-Schwarz, either sign. After one update of the float
+    core (level, at rest) every variance is within [P_FLOOR, P_MAX], every covariance within
+    sqrt(d_j d_k) of its clamped diagonal, and all are finite."""
+    import ctypes
+
+    spec, plan, lib, _ = built("ekf", "magnetometer", "float")
+    floor, top = plan.c["P_FLOOR"].real, plan.c["P_MAX"].real
+    update = getattr(lib.lib, f"{plan.prefix}_ekf_update")
+    field = np.asarray(spec.sensors.mag.field_ned, dtype=float)
+    z = (ctypes.c_float * 9)(0, 0, 0, 0, 0, -1, *(field / np.linalg.norm(field)))
+    upper = [(j, k) for j in range(9) for k in range(j, 9)]  # the stored order
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        lib.reset()
+        d = 10.0 ** rng.uniform(np.log10(floor) - 3, np.log10(top) + 3, 9)
+        state = (ctypes.c_float * 54).from_buffer(lib.core)
+        state[:9] = [0.0] * 9
+        state[9:] = [d[j] if j == k else rng.uniform(-10, 10) * math.sqrt(d[j] * d[k]) for j, k in upper]
+        update(lib.core, z)
+        P = np.zeros((9, 9))
+        for (j, k), v in zip(upper, state[9:], strict=True):
+            P[j, k] = P[k, j] = v
+        diag = np.diag(P)
+        assert np.all(np.isfinite(P)), trial
+        assert np.all((diag >= np.float32(floor)) & (diag <= np.float32(top))), (trial, diag)
+        assert np.all(np.abs(P) <= np.sqrt(np.outer(diag, diag)) * (1 + 1e-6)), trial
+
+
 # ---- strictness of the generated C ---------------------------------------------------
 
 
