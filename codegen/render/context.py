@@ -126,6 +126,7 @@ def build_context(plan, design, ekf, numeric):
         "controller": plan.controller,
         "ekf_kind": plan.ekf_kind,
         "n_meas": sum(g["n"] for g in plan.groups),
+        "n_fused": sum(g["scalars"] for g in plan.groups),
         "fx": fx,
         "fu": fu,
         "fw": plan.f["W"],

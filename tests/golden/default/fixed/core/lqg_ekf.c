@@ -931,7 +931,7 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
      * generation time (codegen/estimator/structure.py): no product with a structural zero is
      * formed or summed.
      */
-    lqg_q_t H[LQG_N_MEAS][9]; /* by fused scalar: gyro, the level-frame accelerometer, heading */
+    lqg_q_t H[7][9]; /* by fused scalar: gyro, the turned accelerometer, the heading */
     lqg_q_t innov;
     lqg_q_t s;
     uint32_t room = (uint32_t)INT32_MAX - ekf->p_bound; /* every |P~(j, k)| <= p_bound */
