@@ -117,13 +117,15 @@ class EkfDesign:
     def r_diag(self):
         return np.concatenate([self.r_gyro, self.r_accel, self.r_heading])
 
-    def _axes(self, x):
-        """Per vector sensor, its two fused directions and the predicted vector's own (body axes)."""
+    def _vectors(self, x):
+        """Per vector sensor: its measurements' place in ``z``, its two fused directions and the
+        predicted vector's own (body axes), and its variance on each axis."""
         phi, th, psi = (float(v) for v in x[3:6])
-        acc = (*tilt_axes(phi, th), specific_force(phi, th, 1.0))
-        if self.heading != "magnetometer":
-            return [acc]
-        return [acc, field_axes(phi, th, psi, *(float(v) for v in self.field_ned))]
+        out = [(slice(3, 6), (*tilt_axes(phi, th), specific_force(phi, th, 1.0)), self.r_accel[0])]
+        if self.heading == "magnetometer":
+            field = field_axes(phi, th, psi, *(float(v) for v in self.field_ned))
+            out.append((slice(6, 9), field, self.r_heading[0]))
+        return out
 
     def fused(self, x, nu):
         """The scalars the full filter fuses, in order: rows, innovations and variances.
@@ -134,11 +136,11 @@ class EkfDesign:
         """
         H = self.H(x)
         rows, nus, rs = [H[:3]], [nu[:3]], [self.r_gyro]
-        for k, axes in enumerate(self._axes(x)):
-            u, sl = np.array(axes[:2]), slice(3 + 3 * k, 6 + 3 * k)
+        for sl, axes, r in self._vectors(x):
+            u = np.array(axes[:2])
             rows.append(u @ H[sl])
             nus.append(u @ nu[sl])
-            rs.append((self.r_accel if k == 0 else self.r_heading)[:2])
+            rs.append([r, r])
         if self.heading != "magnetometer":
             rows.append(H[6:])
             nus.append(nu[6:])
@@ -151,10 +153,8 @@ class EkfDesign:
         No state moves it (its row is zero), so it is gated with ``s = r`` and fuses nothing:
         the accelerometer's along the specific force, then the magnetometer's along the field.
         """
-        axes = self._axes(x)
-        nus = [np.dot(a[2], nu[3 + 3 * k : 6 + 3 * k]) for k, a in enumerate(axes)]
-        rs = [self.r_accel[0], self.r_heading[0]][: len(axes)]
-        return np.array(nus), np.array(rs)
+        vectors = self._vectors(x)
+        return np.array([np.dot(axes[2], nu[sl]) for sl, axes, _ in vectors]), np.array([r for *_, r in vectors])
 
 
 @dataclass(frozen=True)
