@@ -14,6 +14,10 @@ from importlib.metadata import entry_points
 
 from .errors import FirmwareLostError, InfeasibleDesignError, LqigdgError
 
+# Every matrix of the design is a few states wide: OpenBLAS's threads cost more than they give
+# there (a 3-state discrete Riccati solve takes 0.6 ms on one thread, 1 to 2.5 ms on two).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 __all__ = [
     "EXIT_FAILED",
     "EXIT_FIRMWARE",

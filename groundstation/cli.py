@@ -8,10 +8,7 @@ import sys
 from codegen.errors import LqigdgError
 from codegen.modes import SELECTABLE
 
-from . import commands
-from .forward import Forwarder
 from .signing import add_signing_arguments, key_from_arguments
-from .vehicle import mavproxy_mode_map
 
 __all__ = ["host_port", "ipv4_host", "register"]
 
@@ -52,6 +49,7 @@ def _cmd_gcs(args):
         return _gcs_headless(args, peers, streams)
     from .backend import Backend, open_source
     from .dashboard import serve
+    from .forward import Forwarder
 
     host, port = host_port(args.web, "gcs: --web")
     token = None
@@ -109,6 +107,8 @@ def _streams(args):
 def _stream_request(msg_id, interval):
     """The backend job that asks for one stream (its outcome: ok, or the refusal)."""
 
+    from . import commands
+
     def ask(link):
         commands.set_message_interval(link, msg_id, interval)
 
@@ -121,6 +121,8 @@ def _peers(args):
 
 
 def _cmd_mavproxy_modes(args):
+    from .vehicle import mavproxy_mode_map
+
     print(json.dumps(mavproxy_mode_map(), indent=2))
     return 0
 

@@ -38,10 +38,11 @@ NETWORK_SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
 
 
 def _network_address(device):
-    """``(host, port)`` of ``scheme:HOST:PORT``."""
+    """``(host, port)`` of ``scheme:HOST:PORT``; ``udpin:HOST:0`` listens on a port the kernel picks."""
     scheme, _, address = str(device).partition(":")
     host, _, port = address.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+    lowest = 0 if scheme == "udpin" else 1
+    if not host or not port.isdigit() or not lowest <= int(port) < 65536:
         raise OSError(f"{device}: wants {scheme}:HOST:PORT with a port from 1 to 65535")
     return host, int(port)
 
@@ -196,6 +197,11 @@ class Link:
             verify_first(self.mav)  # pymavlink's own check advances the timestamp before it verifies
         if getattr(self.conn, "udp_server", False):
             self._start_reader()
+
+    @property
+    def local_port(self):
+        """The local port of a network link (the one the kernel picked for ``udpin:HOST:0``)."""
+        return self.conn.port.getsockname()[1]
 
     # ---- udpin: a reader thread records every datagram, the parser decodes at its own pace ------
     def _start_reader(self):

@@ -6,8 +6,6 @@
 import csv
 import math
 
-import numpy as np
-
 __all__ = ["AXES", "PROFILES", "from_csv", "make_profile"]
 
 AXES = {"roll": (0,), "pitch": (1,), "yaw": (2,), "roll+pitch": (0, 1), "all": (0, 1, 2)}
@@ -41,6 +39,8 @@ def _shape(name, amplitude, freq, duration, f1=None):
 
 def make_profile(name, *, axes="roll+pitch", amplitude_deg=20.0, freq=0.02, duration=60.0):
     """A profile by name; ``csv:FILE`` reads columns ``t, roll, pitch, yaw`` (s, degrees)."""
+    import numpy as np
+
     if name.startswith("csv:"):
         return from_csv(name[4:])
     if axes not in AXES:
@@ -68,6 +68,8 @@ def make_profile(name, *, axes="roll+pitch", amplitude_deg=20.0, freq=0.02, dura
 
 def from_csv(path):
     """Piecewise-constant profile from a CSV with a header ``t,roll,pitch,yaw`` (s, degrees)."""
+    import numpy as np
+
     rows = []
     with open(path, newline="") as fh:
         reader = csv.DictReader(fh)

@@ -7,13 +7,12 @@ from pathlib import Path
 
 from codegen.cli import EXIT_FAILED, EXIT_OK, ProgressBar
 from codegen.errors import FirmwareLostError, LqigdgError
-from codegen.spec import load_spec
 from groundstation.cli import host_port, ipv4_host
 from groundstation.signing import add_signing_arguments, key_from_arguments
 
-from .campaign.cli import refuse_replay_options, replay_sample
+from .campaign.cli import refuse_replay_options
 from .campaign.cli import register as register_campaign
-from .sim.scenarios import SCENARIOS
+from .sim.criteria import SCENARIOS
 from .targets import TARGETS
 
 __all__ = ["register"]
@@ -79,6 +78,8 @@ def _check_writable(out, command):
 
 
 def _cmd_sitl(args):
+    from codegen.spec import load_spec
+
     refuse_replay_options(args)
     if args.campaign is not None:
         return _sitl_replay(args)
@@ -96,6 +97,8 @@ def _cmd_sitl(args):
 
 def _sitl_replay(args):
     """One sample of a campaign flown again as a single run, its report with both controllers."""
+    from .campaign.cli import replay_sample
+
     design, plant, sc, values = replay_sample(args.config, args.campaign, args.sample)
     note = "<p>Sample {} of the campaign in {}: {}.</p>".format(
         args.sample, args.campaign, ", ".join(f"{k} = {v:.6g}" for k, v in values.items()) or "nominal"
@@ -138,6 +141,8 @@ def _sitl_live(spec, args):
 
 def _cmd_hil(args):
     import html as _html
+
+    from codegen.spec import load_spec
 
     from .targets.budget import BudgetError, check_budget, firmware_streams, format_budget, serial_budget
 
@@ -248,6 +253,8 @@ def _hil_build(spec, args):
 
 
 def _cmd_identify(args):
+    from codegen.spec import load_spec
+
     from .identify import MAX_RELATIVE_SE, format_table, identify, load_log, plot_fits, write_identified_spec
     from .identify.fit import EXPERIMENT_FOR
     from .identify.plan import PLAN

@@ -1,6 +1,18 @@
-"""Shared fixtures: the shipped configs and a helper to build modified specs."""
+"""Shared fixtures: the shipped configs, a helper to build modified specs, ports no other test
+holds, a session-wide firmware cache in a temporary directory, and SIGINT set as a test needs it."""
+
+import os
+
+# Every matrix here is a few states wide, and xdist runs one worker per core: OpenBLAS's own
+# threads would only contend (set before numpy is first imported).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import copy
+import itertools
+import shutil
+import signal
+import socket
+import tempfile
 import tomllib
 from pathlib import Path
 
@@ -11,6 +23,79 @@ from codegen.spec import load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
+WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])  #: this xdist worker's index (0 without xdist)
+PORTS_PER_WORKER = 2000
+_ports = itertools.count(20000 + PORTS_PER_WORKER * WORKER)  # below Linux's ephemeral range (32768-60999)
+
+
+def free_port(kind=socket.SOCK_DGRAM):
+    """A loopback port for a program a test starts with a port on its command line.
+
+    Each xdist worker takes ports from a block of its own below the kernel's ephemeral range and
+    never hands one out twice, so no other test (nor any ``bind(0)``) can be given it meanwhile;
+    a port some other program holds is passed over.
+    """
+    for port in _ports:
+        assert port < 20000 + PORTS_PER_WORKER * (WORKER + 1), "this worker's block of test ports is used up"
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        return port
+    raise AssertionError("unreachable")
+
+
+def listening_addresses(port):
+    """Local addresses (hex, as /proc/net/tcp{,6} writes them) with a TCP socket listening on ``port``.
+
+    Read from /proc rather than probed: a probe would connect, and a server that waits for one
+    client would take it for that client.
+    """
+    out = set()
+    for path in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(path) as f:
+            for line in f.readlines()[1:]:
+                cols = line.split()
+                addr, hex_port = cols[1].split(":")
+                if cols[3] == "0A" and int(hex_port, 16) == port:
+                    out.add(addr)
+    return out
+
+
+def pytest_configure(config):
+    """One firmware cache for the whole run (every xdist worker shares it), never ``~/.cache``;
+    each xdist worker on a CPU of its own, which the lockstep SITL it starts then shares."""
+    if not hasattr(config, "workerinput"):
+        config._lqigdg_cache = tempfile.mkdtemp(prefix="lqigdg-test-cache-")
+        os.environ["LQIGDG_CACHE"] = config._lqigdg_cache
+    elif hasattr(os, "sched_setaffinity"):
+        cpus = sorted(os.sched_getaffinity(0))
+        count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+        if count <= len(cpus):
+            os.sched_setaffinity(0, {cpus[WORKER % len(cpus)]})
+
+
+def pytest_unconfigure(config):
+    cache = getattr(config, "_lqigdg_cache", None)
+    if cache is not None:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+@pytest.fixture
+def sigint_default():
+    """SIGINT raises KeyboardInterrupt during the test, whatever the suite was started with (a
+    background job of a non-interactive shell inherits it ignored)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def interruptible():
+    """``preexec_fn`` for a child that a test interrupts: SIGINT at its default, not as inherited."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def raw_config(name):

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, raw_config
+from conftest import CONFIGS, free_port, raw_config
 from test_game import value_iteration
 
 
@@ -97,8 +97,34 @@ def test_paper_augmentation_mode_exits_2_naming_the_mode(tmp_path):
 
 
 @pytest.mark.parametrize("args", [[], ["design"], ["nope"]])
-def test_usage_errors_exit_nonzero(args):
-    assert run(*args).returncode != 0
+def test_usage_errors_exit_2_with_a_usage_line_and_no_traceback(args):
+    r = run(*args)
+    assert r.returncode == 2
+    assert r.stderr.startswith("usage: lqigdg") and "Traceback" not in r.stderr
+
+
+HEAVY = ("numba", "pyarrow", "dask", "distributed", "bokeh", "matplotlib", "scipy", "control", "sympy", "jinja2")
+
+
+@pytest.mark.parametrize("command", [None, "design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify",
+                                     "campaign"])  # fmt: skip
+def test_help_loads_no_heavy_module(command):
+    """``lqigdg [COMMAND] --help`` builds every subcommand's parser and prints, importing none of the
+    numerical, distributed or plotting packages: each subcommand imports what it uses when it runs."""
+    argv = ["--help"] if command is None else [command, "--help"]
+    code = (
+        "import sys\n"
+        "from codegen.cli import main\n"
+        "try:\n"
+        f"    main({argv!r})\n"
+        "except SystemExit as e:\n"
+        "    assert e.code == 0, e.code\n"
+        f"print(' '.join(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))), file=sys.stderr)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "usage: lqigdg" in r.stdout
+    assert r.stderr.strip() == "", f"--help loaded {r.stderr.strip()}"
 
 
 def test_progress_is_a_bar_on_a_terminal_and_one_line_elsewhere():
@@ -193,9 +219,7 @@ def test_sitl_live_resolves_localhost_for_the_firmware():
     """`--gcs localhost:P` once waited 11 s for "the firmware did not connect"; it is 127.0.0.1."""
     import socket
 
-    from hil.sim.lockstep import _free_port
-
-    port = _free_port(socket.SOCK_DGRAM)
+    port = free_port(socket.SOCK_DGRAM)
     r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", "1", "--gcs",
                         f"localhost:{port}"], capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr

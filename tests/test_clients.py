@@ -15,7 +15,8 @@ import pytest
 
 from codegen.params import parameters
 from groundstation.vehicle import mavproxy_mode_map
-from hil.sim.lockstep import _free_port
+
+from conftest import free_port
 
 HERE = Path(__file__).parent
 
@@ -23,7 +24,7 @@ HERE = Path(__file__).parent
 @pytest.fixture
 def live_sitl():
     """A SITL firmware flying in real time; yields the UDP port its telemetry goes to."""
-    port = _free_port(socket.SOCK_DGRAM)
+    port = free_port(socket.SOCK_DGRAM)
     sitl = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", "120",
                              "--gcs", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
@@ -106,7 +107,7 @@ def test_mavproxy_fetches_the_parameters_shows_mode_and_version_arms_and_disarms
 def test_the_ground_station_passes_the_link_on_to_mavsdk_while_it_watches(live_sitl):
     """Two ground stations at once: ``lqigdg gcs --out`` forwards the vehicle to a MAVSDK script,
     which flies it through the forward while the headless ground station records and summarises."""
-    port = _free_port(socket.SOCK_DGRAM)
+    port = free_port(socket.SOCK_DGRAM)
     gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
                             f"udpin:127.0.0.1:{live_sitl}", "--out", f"127.0.0.1:{port}", "--duration", "35"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from hil.sim.lockstep import _free_port, listening_addresses
+from conftest import free_port, listening_addresses
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
@@ -100,7 +100,7 @@ def live_session(browser, tmp_path_factory):
     the SITL flies until the test ends its flight with SIGTERM, so no step races a wall-clock window.
     """
     tmp = tmp_path_factory.mktemp("dash")
-    gcs_port, web_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
+    gcs_port, web_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
     tlog = tmp / "session.tlog"
     sitl = _cli("sitl", "configs/default.toml", "--live", "300", "--gcs", f"127.0.0.1:{gcs_port}")
     gcs = _cli("gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}", "--web", f"127.0.0.1:{web_port}", "--log", str(tlog))
@@ -232,7 +232,7 @@ def test_parameters_from_the_page_are_verified_and_refusals_shown(live_session):
 
 
 def test_the_session_tlog_replays_into_the_dashboard(live_session, browser):
-    web_port = _free_port(socket.SOCK_STREAM)
+    web_port = free_port(socket.SOCK_STREAM)
     gcs = _cli("gcs", "--replay", str(live_session["tlog"]), "--speed", "4", "--web", f"127.0.0.1:{web_port}")
     try:
         _wait_listening(web_port, gcs)
@@ -260,7 +260,7 @@ def test_beyond_localhost_the_page_wants_its_token_and_its_own_origin(browser, l
     from tornado.httpclient import HTTPClientError, HTTPRequest
     from tornado.websocket import websocket_connect
 
-    web_port = _free_port(socket.SOCK_STREAM)
+    web_port = free_port(socket.SOCK_STREAM)
     gcs = _cli("gcs", "--replay", str(live_session["tlog"]), "--speed", "4", "--web", f"127.0.0.2:{web_port}")
     try:
         url = None

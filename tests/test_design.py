@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from codegen.design import ChannelProblem, design, design_channel
-from codegen.design.analysis import gain_margins, hinf_norm
+from codegen.design.analysis import gain_margins, hinf_norm, phase_margin
 from codegen.design.augment import augment, map_weights, uncontrollable_modes
 from codegen.design.game import solve_continuous_lqr
 from codegen.errors import DesignError, InfeasibleDesignError
@@ -131,6 +131,28 @@ def test_continuous_lqr_has_classic_margins(default_spec):
     _, K = solve_continuous_lqr(p.A, p.Bu, p.Q, p.R)
     _, pm, *_ = control.stability_margins(control.ss(p.A, p.Bu, K, 0))
     assert pm >= 60.0
+    for k in (1.0, 10.0, 1e3, 1e6):  # u = -kKx stays stable for every k >= 1/2 (the upward margin is infinite)
+        assert np.linalg.eigvals(p.A - k * p.Bu @ K).real.max() < 0
+
+
+@pytest.mark.parametrize("k", [0.1, 0.5, 1.0, 1.9])
+def test_phase_margin_of_a_discrete_integrator_is_its_closed_form(k):
+    """L(z) = k/(z - 1): |L| = 1 at ωT = 2 asin(k/2), where ∠L = -90° - ωT/2, so PM = 90° - asin(k/2)."""
+    Ts = 0.01
+    pm, wc = phase_margin(np.array([[1.0]]), np.array([[1.0]]), np.array([[k]]), Ts)
+    assert wc * Ts == pytest.approx(2 * np.arcsin(k / 2), rel=1e-9)
+    assert pm == pytest.approx(90.0 - np.degrees(np.arcsin(k / 2)), abs=1e-7)
+
+
+def test_phase_margin_agrees_with_python_control_on_every_channel(default_spec):
+    """The design's own sweep and python-control's ``stability_margins``, on the game and LQR loops."""
+    for ch in ("roll", "pitch", "yaw"):
+        c = design_channel(default_spec, ch)
+        for K in (c.K, c.K_lqr):
+            _, pm_ref, _, _, wgc_ref, _ = control.stability_margins(control.ss(c.A, c.Bu, K, 0, c.Ts))
+            pm, wgc = phase_margin(c.A, c.Bu, K, c.Ts)
+            assert pm == pytest.approx(pm_ref, abs=1e-3)
+            assert wgc == pytest.approx(wgc_ref, rel=1e-4)
 
 
 def test_gain_margin_matches_nyquist_point(default_spec):

@@ -27,9 +27,9 @@ def test_inputs_that_once_crashed_now_pass(fuzzer):
 
 def test_a_short_fuzz_run_finds_nothing(fuzzer, tmp_path):
     corpus = seed_corpus(tmp_path / "corpus")
-    rc, stats, tail = run_fuzzer(fuzzer, 20, corpus, tmp_path / "artifacts")
+    rc, stats, tail = run_fuzzer(fuzzer, None, corpus, tmp_path / "artifacts", runs=40_000)
     assert rc == 0, tail
-    assert stats["number_of_executed_units"] > 20_000  # it really ran
+    assert stats["number_of_executed_units"] >= 40_000  # it really ran
     assert stats["new_units_added"] > 50  # and explored: coverage grew beyond the seeds
     assert not list((tmp_path / "artifacts").iterdir())
 
@@ -41,9 +41,9 @@ def test_a_short_fuzz_run_of_the_signed_build_finds_nothing(default_spec, tmp_pa
 
     exe = build_fuzzer(default_spec, tmp_path / "fuzz", signing_key=KEY)
     corpus = seed_corpus(tmp_path / "corpus", signing_key=KEY)
-    rc, stats, tail = run_fuzzer(exe, 15, corpus, tmp_path / "artifacts")
+    rc, stats, tail = run_fuzzer(exe, None, corpus, tmp_path / "artifacts", runs=20_000)
     assert rc == 0, tail
-    assert stats["number_of_executed_units"] > 10_000 and stats["new_units_added"] > 50
+    assert stats["number_of_executed_units"] >= 20_000 and stats["new_units_added"] > 50
     assert not list((tmp_path / "artifacts").iterdir())
 
 

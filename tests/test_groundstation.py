@@ -20,7 +20,9 @@ from groundstation.attitude import euler_to_quaternion
 from groundstation.link import Link
 from groundstation.store import TelemetryStore
 from hil.build import build_firmware
-from hil.sim.lockstep import MavlinkSitl, _free_port
+from hil.sim.lockstep import MavlinkSitl
+
+from conftest import free_port
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +80,7 @@ for i in range({n}):
 
 
 def _port():
-    return _free_port(socket.SOCK_DGRAM)
+    return free_port(socket.SOCK_DGRAM)
 
 
 def test_losses_counted_from_sequence_numbers():
@@ -140,6 +142,7 @@ def test_a_killed_recorder_leaves_a_readable_tlog(tmp_path):
     code = f"""
 import time
 from groundstation.link import Link
+
 link = Link('udpin:127.0.0.1:{port}', tlog={str(tlog)!r})
 while True:
     link.poll()
@@ -315,9 +318,7 @@ def test_vehicle_text_reaches_the_terminal_without_control_characters():
 
     from pymavlink.dialects.v20 import common as mav
 
-    from hil.sim.lockstep import _free_port
-
-    port = _free_port(socket.SOCK_DGRAM)
+    port = free_port(socket.SOCK_DGRAM)
     with Link(f"udpin:127.0.0.1:{port}") as link:
         m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

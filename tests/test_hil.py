@@ -17,7 +17,7 @@ from hil.targets.budget import BudgetError, Stream, check_budget, firmware_strea
 from hil.targets.profile import PARTS, profile
 from hil.targets.qemu import qemu_launcher
 
-from conftest import CONFIGS
+from conftest import CONFIGS, free_port
 
 pytestmark = pytest.mark.cross
 
@@ -160,7 +160,6 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
     import re
     import socket
 
-    from hil.sim.lockstep import _free_port
     from hil.targets.qemu import qemu_binary
 
     elf = build_firmware(default_spec, tmp_path / "fw", target="qemu-mps2-an385", links=1)
@@ -174,7 +173,7 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
             line = qemu.stdout.readline()
             assert line, "QEMU printed no pty"
         pty = re.search(r"(/dev/pts/\d+)", line).group(1)
-        port = _free_port(socket.SOCK_DGRAM)
+        port = free_port(socket.SOCK_DGRAM)
         gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
                                 f"udpin:127.0.0.1:{port}", "--profile", "step", "--axes", "pitch", "--amplitude", "10",
                                 "--duration", "6", "--arm"],

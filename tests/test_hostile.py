@@ -4,6 +4,7 @@ attacker without the key, or with the wrong address, tries on a signed rig."""
 
 import hashlib
 import math
+import os
 import socket
 import time
 
@@ -180,25 +181,33 @@ def test_a_false_start_byte_on_a_stream_costs_only_itself(default_spec, firmware
         assert answers == [t + 4000 * k for k in range(5)]
 
 
-def test_unsigned_heartbeats_do_not_hold_off_the_ground_station_failsafe(default_spec, signed):
-    """The operator is gone; someone sends unsigned GCS heartbeats (even from the operator's
-    address). On a signed vehicle they do not count: level hold comes at FS_GCS_T all the same."""
-    from test_signing import KEY, packer
+@pytest.mark.parametrize("forgery", ["unsigned", "wrong key", "operator's stream, forged signature"])
+def test_heartbeats_that_do_not_verify_do_not_hold_off_the_ground_station_failsafe(default_spec, signed, forgery):
+    """The operator is gone; someone without the key sends GCS heartbeats from the operator's
+    address: unsigned, signed with another key, or carrying the operator's own stream (system,
+    component, link id) and timestamp with forged signature bytes. On a signed vehicle none counts:
+    level hold comes at FS_GCS_T all the same, and the signed forgeries are refused and reported."""
+    from test_signing import KEY, REFUSED, packer
 
     plant = Plant(default_spec, PlantOptions(seed=11))
+    m = packer(None if forgery == "unsigned" else hashlib.sha256(b"guess").digest(), ahead=1.0)
     with MavlinkSitl(signed, signing_key=KEY) as sim:
         sim.link._next_hb = math.inf  # only the heartbeats this test sends, on simulated time
         sim.gcs_heartbeat()
         _steps(sim, plant, 20)
         sim.arm(True)
         sim.set_attitude(0.0, 0.15, 0.0)
-        m = packer(None)
         for k in range(int(7.0 / default_spec.control.Ts)):
             if k % 60 == 0:
-                sim.send_as_gcs(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 4).pack(m))
+                frame = bytearray(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 4).pack(m))
+                if forgery == "operator's stream, forged signature":
+                    frame[-6:] = os.urandom(6)  # the 48-bit signature: anything but the key's
+                sim.send_as_gcs(bytes(frame))
             plant.step(sim._exchange(plant))
         sim.drain()
-        assert "failsafe: ground station lost, level hold" in _texts(sim)
+        texts = _texts(sim)
+        assert "failsafe: ground station lost, level hold" in texts
+        assert (REFUSED + "0" in texts) == (forgery != "unsigned")
 
 
 @pytest.mark.parametrize("where", ["system", "component"])

@@ -18,7 +18,8 @@ from groundstation.backend import Backend, Replay
 from groundstation.link import Link
 from groundstation.store import TelemetryStore, minmax_decimate
 from groundstation.synthetic import send_stream
-from hil.sim.lockstep import _free_port
+
+from conftest import free_port
 
 
 def _packed(msg, m):
@@ -128,7 +129,7 @@ def test_replay_refuses_commands(tmp_path):
 
 def test_1khz_imu_and_attitude_ingested_with_recording_and_nothing_dropped(tmp_path):
     """2000 messages/s for 3 s into the backend's link thread: every one in the store and the tlog."""
-    port = _free_port(socket.SOCK_DGRAM)
+    port = free_port(socket.SOCK_DGRAM)
     tlog = tmp_path / "ingest.tlog"
     backend = Backend(Link(f"udpin:127.0.0.1:{port}", tlog=tlog)).start()
     try:
@@ -204,9 +205,8 @@ def test_under_a_flood_every_datagram_of_the_vehicle_is_recorded(tmp_path):
 
     from groundstation.link import Link
     from groundstation.tlog import open_tlog
-    from hil.sim.lockstep import _free_port
 
-    port = _free_port(socket.SOCK_DGRAM)
+    port = free_port(socket.SOCK_DGRAM)
     tlog = tmp_path / "flood.tlog"
     m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -35,20 +35,22 @@ def test_no_module_imports_a_package_above_its_own(package):
 
 
 def test_importing_the_pipeline_loads_no_mavlink_and_no_upper_package():
-    """Every codegen module but the command line, each in a fresh interpreter: afterwards no
-    pymavlink, hil or groundstation module is loaded (python-control's matplotlib is fine)."""
+    """Every codegen module but the command line, in one fresh interpreter: after each import no
+    pymavlink, hil or groundstation module is loaded. What importing one module loads is a subset of
+    what importing all of them loads, so one interpreter proves it of each module alone."""
     mods = [m for _, m in _modules("codegen") if m != "codegen.cli"]
     code = (
         "import importlib, sys\n"
         "for m in sys.argv[1:]:\n"
         "    importlib.import_module(m)\n"
-        "bad = sorted(k for k in sys.modules if k.split('.')[0] in ('pymavlink', 'hil', 'groundstation'))\n"
-        "print(' '.join(bad))\n"
+        "    bad = sorted(k for k in sys.modules if k.split('.')[0] in ('pymavlink', 'hil', 'groundstation'))\n"
+        "    if bad:\n"
+        "        print(m, 'loads', ' '.join(bad))\n"
+        "        break\n"
     )
-    for m in mods:
-        r = subprocess.run([sys.executable, "-c", code, m], capture_output=True, text=True, cwd=ROOT, timeout=120)
-        assert r.returncode == 0, r.stderr
-        assert r.stdout.strip() == "", f"importing {m} loads {r.stdout.strip()}"
+    r = subprocess.run([sys.executable, "-c", code, *mods], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == ""
     assert len(mods) > 20
 
 

@@ -123,19 +123,35 @@ def test_bad_friction_and_mounting_are_refused(extra, sensors_extra, message):
         _spec(extra, sensors_extra)
 
 
-def test_an_interrupt_during_compiled_calls_is_raised_once_they_end():
+def test_an_interrupt_during_compiled_calls_is_raised_once_they_end(sigint_default):
     """numba loads cached machine code through a ctypes callback, which would drop a KeyboardInterrupt."""
     import os
     import signal
-    import time
 
     from hil.sim import kernel
 
     done = []
     with pytest.raises(KeyboardInterrupt):
         with kernel.interrupts_held():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
+            os.kill(os.getpid(), signal.SIGINT)  # delivered to this thread before kill returns
             done.append(kernel.step_times(3, 0.002, 2)[-1])
     assert done == [pytest.approx(0.008)]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_process_that_ignores_interrupts_keeps_ignoring_them_in_compiled_calls():
+    """Started under ``nohup`` (SIGINT ignored), a SIGINT during the block raises nothing."""
+    import os
+    import signal
+
+    from hil.sim import kernel
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with kernel.interrupts_held():
+            os.kill(os.getpid(), signal.SIGINT)
+            t = kernel.step_times(3, 0.002, 2)[-1]
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert t == pytest.approx(0.008)

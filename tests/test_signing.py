@@ -14,6 +14,8 @@ from hil.build import build_firmware
 from hil.sim.lockstep import MavlinkSitl
 from hil.sim.plant import Plant, PlantOptions
 
+from conftest import free_port
+
 KEY = load_key(passphrase="rig bench 3")
 REFUSED = "refused, unsigned or bad signature: msg "
 
@@ -96,16 +98,18 @@ def test_a_wrong_key_or_no_key_cannot_arm_or_steer(default_spec, signed_firmware
         sim.gcs_heartbeat()
         _steps(sim, plant, 10)
         m = packer(intruder_key)
-        for msg in (mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),  # unsigned heartbeats are harmless
+        for msg in (mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),  # refused when signed wrongly, dropped if unsigned
                     mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),  # arm
                     mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.9, 0.43, 0.0, 0.0], 0, 0, 0, 0),
                     mav.MAVLink_param_set_message(1, 1, b"FS_GCS_T", 0.0, 9)):  # switch a failsafe off  # fmt: skip
             sim.send_as_gcs(msg.pack(m))
         _steps(sim, plant, 300)
         refused = [t for t in _texts(sim) if t.startswith(REFUSED)]
-        assert sorted(refused) == [REFUSED + "23", REFUSED + "76", REFUSED + "82"]  # PARAM_SET, COMMAND_LONG, SET_ATT
+        heartbeat = [REFUSED + "0"] if intruder_key is not None else []
+        # HEARTBEAT, PARAM_SET, COMMAND_LONG, SET_ATTITUDE_TARGET
+        assert sorted(refused) == sorted([*heartbeat, REFUSED + "23", REFUSED + "76", REFUSED + "82"])
         assert not _armed(sim) and "armed" not in _texts(sim)
-        assert [m for m in sim.telemetry if m.get_type() == "SYS_STATUS"][-1].errors_count3 == 3
+        assert [m for m in sim.telemetry if m.get_type() == "SYS_STATUS"][-1].errors_count3 == 3 + len(heartbeat)
         sim.arm(True)  # the owner's signed command still works
         sim.drain()
         assert _armed(sim) or "armed" in _texts(sim)
@@ -136,10 +140,8 @@ def test_operator_commands_with_the_passphrase_and_a_wrong_one_sees_nothing(tmp_
     import subprocess
     import sys
 
-    from hil.sim.lockstep import _free_port
-
     def session(passphrase, seconds):
-        port = _free_port(socket.SOCK_DGRAM)
+        port = free_port(socket.SOCK_DGRAM)
         sitl = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live",
                                  str(seconds), "--gcs", f"127.0.0.1:{port}", "--passphrase", "rig bench 3"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip

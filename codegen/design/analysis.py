@@ -1,19 +1,21 @@
 """Per-channel analysis of a verified design: poles, margins, attenuation, step metrics."""
 
-import warnings
-
-import control
 import numpy as np
 from scipy.linalg import sqrtm
-from scipy.optimize import minimize_scalar
+from scipy.optimize import brentq, minimize_scalar
 
-__all__ = ["analyse", "gain_margins", "hinf_norm", "step_metrics"]
+__all__ = ["analyse", "frequency_response", "gain_margins", "hinf_norm", "phase_margin", "step_metrics"]
+
+
+def frequency_response(A, B, C, D, points):
+    """``C (sI - A)⁻¹ B + D`` at every complex ``s`` of ``points``: an array ``(len(points), p, m)``."""
+    points = np.atleast_1d(np.asarray(points, dtype=complex))
+    M = points[:, None, None] * np.eye(A.shape[0]) - A
+    return C @ np.linalg.solve(M, np.broadcast_to(B, (len(points), *B.shape))) + D
 
 
 def _sigma_max(A, B, C, D, s):
-    n = A.shape[0]
-    G = C @ np.linalg.solve(s * np.eye(n) - A, B) + D
-    return float(np.linalg.svd(G, compute_uv=False)[0])
+    return float(np.linalg.svd(frequency_response(A, B, C, D, s)[0], compute_uv=False)[0])
 
 
 def hinf_norm(A, B, C, D=None, *, dt=None, n_grid=1500):
@@ -34,13 +36,38 @@ def hinf_norm(A, B, C, D=None, *, dt=None, n_grid=1500):
         def point(w):
             return np.exp(1j * w * dt)
 
-    vals = np.array([_sigma_max(A, B, C, D, point(w)) for w in ws])
+    vals = np.linalg.svd(frequency_response(A, B, C, D, point(ws)), compute_uv=False)[:, 0]
     i = int(np.argmax(vals))
     lo, hi = ws[max(i - 1, 0)], ws[min(i + 1, len(ws) - 1)]
     if hi > lo:
         r = minimize_scalar(lambda w: -_sigma_max(A, B, C, D, point(w)), bounds=(lo, hi), method="bounded")
         return max(vals[i], -r.fun), (r.x if -r.fun > vals[i] else ws[i])
     return vals[i], ws[i]
+
+
+def phase_margin(A, B, K, dt, *, n_grid=2000):
+    """Phase margin (degrees) of ``L(z) = K (zI - A)⁻¹ B`` broken at the plant input, and its frequency.
+
+    Every gain crossover ``|L(e^{jωT})| = 1`` on ``0 < ω ≤ π/T`` is bracketed on a log grid and
+    solved by Brent's method; the margin at a crossover is ``∠L + 180°`` wrapped to [-180°, 180°),
+    and the one of smallest magnitude is returned, as python-control's ``stability_margins``
+    chooses. ``(inf, nan)`` when the loop gain never crosses 1.
+    """
+    D = np.zeros((1, 1))
+
+    def loop(w):
+        return frequency_response(A, B, K, D, np.exp(1j * np.atleast_1d(w) * dt))[:, 0, 0]
+
+    ws = np.logspace(-5, np.log10(np.pi / dt), n_grid)
+    excess = np.abs(loop(ws)) - 1.0
+    cross = np.nonzero(np.sign(excess[:-1]) * np.sign(excess[1:]) < 0)[0]
+    if cross.size == 0:
+        return float("inf"), float("nan")
+    wc = np.array([brentq(lambda w: abs(loop(w)[0]) - 1.0, ws[i], ws[i + 1], xtol=1e-12, rtol=1e-12)
+                   for i in cross])  # fmt: skip
+    pm = np.remainder(np.angle(loop(wc), deg=True), 360.0) - 180.0
+    j = int(np.argmin(np.abs(pm)))
+    return float(pm[j]), float(wc[j])
 
 
 def step_metrics(Acl, Ts, *, angle_index=1, t_end=10.0):
@@ -113,10 +140,7 @@ def _margins(A, B, K, dt):
     how far the loop gain may rise (``gm_up_db``) and fall (``gm_down_db``, <= 0 dB).
     """
     up, down = gain_margins(A, B, K)
-    L = control.ss(A, B, K, np.zeros((1, 1)), dt)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        _gm, pm, _sm, _wpc, wgc, _ = control.stability_margins(L)
+    pm, wgc = phase_margin(A, B, K, dt)
     return {
         "gm_up_db": float(20 * np.log10(up)) if np.isfinite(up) else float("inf"),
         "gm_down_db": float(20 * np.log10(down)) if down > 0 else float("-inf"),

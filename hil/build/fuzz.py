@@ -82,11 +82,13 @@ def seed_corpus(directory, signing_key=None):
     return d
 
 
-def run_fuzzer(exe, seconds, corpus, artifacts, extra=()):
-    """Run for ``seconds``; returns ``(returncode, {stat: value}, output tail)``."""
+def run_fuzzer(exe, seconds, corpus, artifacts, extra=(), *, runs=None):
+    """Run for ``seconds``, or for ``runs`` inputs when that is given (the same work on any machine,
+    as a test wants); returns ``(returncode, {stat: value}, output tail)``."""
     Path(artifacts).mkdir(parents=True, exist_ok=True)
-    cmd = [str(exe), f"-max_total_time={int(seconds)}", "-print_final_stats=1", "-max_len=600",
-           f"-artifact_prefix={artifacts}/", str(corpus), *extra]  # fmt: skip
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 120)
+    budget = f"-runs={int(runs)}" if runs is not None else f"-max_total_time={int(seconds)}"
+    cmd = [str(exe), budget, "-print_final_stats=1", "-max_len=600", f"-artifact_prefix={artifacts}/", str(corpus),
+           *extra]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=None if seconds is None else seconds + 120)
     stats = {k: int(v) for k, v in re.findall(r"stat::(\w+):\s+(\d+)", r.stderr)}
     return r.returncode, stats, r.stderr[-3000:]

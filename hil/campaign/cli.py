@@ -9,10 +9,9 @@ from pathlib import Path
 
 from codegen.cli import EXIT_OK, ProgressBar
 from codegen.errors import LqigdgError
-from codegen.spec import load_spec
 
-from ..sim.scenarios import SCENARIOS
-from .engine import RUNS, Campaign, CampaignError, read_manifest
+from ..sim.criteria import SCENARIOS
+from .errors import CampaignError
 
 __all__ = ["load_campaign", "register", "replay_sample"]
 
@@ -29,6 +28,9 @@ def _controllers(text):
 
 
 def _campaign(args):
+    from codegen.spec import load_spec
+
+    from .engine import Campaign
     from .uncertainty import parse_vary
 
     spec = load_spec(args.config)
@@ -49,7 +51,7 @@ def _campaign(args):
 def _cmd_campaign(args):
     import pyarrow.parquet as pq
 
-    from .engine import check_out, connect, read_results, run_campaign, write_atomic
+    from .engine import RUNS, check_out, connect, read_results, run_campaign, write_atomic
     from .report import write_report
 
     campaign, data = _campaign(args)
@@ -96,6 +98,8 @@ def _cmd_campaign(args):
 
 def load_campaign(directory):
     """The :class:`Campaign` recorded in ``directory``."""
+    from .engine import read_manifest
+
     return read_manifest(directory, f"--campaign {directory}")
 
 
@@ -105,6 +109,8 @@ def replay_sample(config, directory, index):
     Raises :class:`CampaignError` if the campaign was flown with another rig spec than ``config``.
     """
     from dataclasses import replace
+
+    from codegen.spec import load_spec
 
     from .flight import sample_scenario
     from .uncertainty import apply_to_spec

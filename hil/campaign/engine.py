@@ -15,8 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from codegen.errors import LqigdgError
-
+from .errors import CampaignError
 from .flight import CoreImage, Task, error_row, fly
 from .uncertainty import Factor, apply_to_spec, draw
 
@@ -24,10 +23,6 @@ __all__ = ["Campaign", "CampaignError", "check_out", "read_manifest", "read_resu
 
 MANIFEST = "campaign.json"
 RUNS = "runs"
-
-
-class CampaignError(LqigdgError):
-    """A campaign that cannot start: bad arguments, an unreachable scheduler, another campaign's directory."""
 
 
 @dataclass(frozen=True)

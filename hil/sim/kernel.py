@@ -58,9 +58,11 @@ def interrupts_held():
     A compiled function's first call in a process loads its machine code from numba's cache
     through a ctypes callback of LLVM, and a KeyboardInterrupt raised inside a ctypes callback is
     printed and dropped: an interrupt then would be lost. Outside the main thread (a Dask
-    worker's) signals are not this thread's to handle, and the block runs as it is.
+    worker's) signals are not this thread's to handle, and a process that ignores SIGINT (started
+    by ``nohup``, or in the background of a non-interactive shell) keeps ignoring it: in both the
+    block runs as it is.
     """
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         yield
         return
     caught = []

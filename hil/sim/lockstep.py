@@ -37,43 +37,6 @@ class LockstepError(RuntimeError):
     """The firmware did not answer in time, or answered out of step."""
 
 
-def _free_port(kind):
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-def listening_addresses(port):
-    """Local addresses (hex, as /proc/net/tcp{,6} writes them) with a TCP socket listening on ``port``.
-
-    Read from /proc rather than probed: a probe would connect, and QEMU's waiting UART server
-    would take it for the ground station.
-    """
-    out = set()
-    for path in ("/proc/net/tcp", "/proc/net/tcp6"):
-        with open(path) as f:
-            for line in f.readlines()[1:]:
-                cols = line.split()
-                addr, hex_port = cols[1].split(":")
-                if cols[3] == "0A" and int(hex_port, 16) == port:
-                    out.add(addr)
-    return out
-
-
-def _wait_listening(port, proc, timeout):
-    """Wait until a TCP socket listens on ``port``."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if listening_addresses(port):
-            return
-        if proc.poll() is not None:
-            raise LockstepError("the firmware's process exited before opening its ground-station port")
-        time.sleep(0.02)
-    raise LockstepError(f"nothing listens on the ground-station port {port}")
-
-
 def plant_reading(plant):
     """``(time_usec, gyro, accel, mag)`` of the plant now: its raw counts back to SI, as HIL_SENSOR carries them.
 
@@ -130,40 +93,18 @@ class MavlinkSitl:
                  own_gcs=True, launcher=None, signing_key=None, clock="sim"):  # fmt: skip
         self.signing_key = signing_key
         self.timeout = timeout
-        self.sim_port = sim_port or _free_port(socket.SOCK_STREAM)
         self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.server.bind(("127.0.0.1", self.sim_port))
+        self.server.bind(("127.0.0.1", sim_port or 0))  # 0: the kernel's pick, held from here on
+        self.sim_port = self.server.getsockname()[1]
         self.server.listen(1)
         self._telemetry = []  # every message the firmware sent to the ground station, in order
         self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag)
         self._affinity = None
-        if launcher is None:  # the POSIX SITL firmware: it sends its telemetry to our UDP port
-            self._share_one_cpu()
-            self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
-            argv = [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
-                    "--clock", clock]  # fmt: skip
-            gcs_device = f"udpin:127.0.0.1:{self.gcs_port}"
-        else:  # e.g. QEMU: its ground-station UART is a TCP server we connect to once it runs
-            self.gcs_port = gcs_port or _free_port(socket.SOCK_STREAM)
-            argv, gcs_device = launcher(exe, self.sim_port, self.gcs_port)
+        self._shared = False
         self.relay = None
-        if gcs_device == "shared":  # one UART for both: the ground station hears it through a relay
-            self.gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
-            gcs_device = f"udpin:127.0.0.1:{self.gcs_port}"
-            self._shared = True
-        else:
-            self._shared = False
-        listen_first = gcs_device.startswith("udpin")
-        if own_gcs and listen_first:
-            # the ground-station side is the ground-station library: one code path for scripts and people
-            self._open_gcs(gcs_device, tlog)
-        self._errlog = tempfile.TemporaryFile()  # the firmware's stderr, kept for :meth:`stderr` (a pipe could fill)
-        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=self._errlog)  # inherits the CPU
         try:
-            if own_gcs and not listen_first:
-                _wait_listening(self.gcs_port, self.proc, timeout)
-                self._open_gcs(gcs_device, tlog)
+            self._launch(exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock)
             self.server.settimeout(timeout)
             try:
                 self.sim, _ = self.server.accept()
@@ -180,6 +121,41 @@ class MavlinkSitl:
         except BaseException:
             self.close()
             raise
+
+    def _launch(self, exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock):
+        """Open the ground-station side and start the firmware; every port is bound before it is named."""
+        pass_fds, gcs_listener, gcs_device, argv = (), None, None, None
+        if launcher is None:  # the POSIX SITL firmware: it sends its telemetry to our UDP port
+            self._share_one_cpu()
+        else:  # e.g. QEMU: its ground-station UART listens on a socket bound here and handed over
+            gcs_listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            gcs_listener.bind(("127.0.0.1", 0))
+            gcs_listener.listen(1)
+            pass_fds = (gcs_listener.fileno(),)
+            argv, gcs_device = launcher(exe, self.sim_port, gcs_listener.fileno())
+            self._shared = gcs_device == "shared"  # one UART for both: the ground station hears it through a relay
+            if self._shared:
+                gcs_device = None
+            else:
+                self.gcs_port = gcs_listener.getsockname()[1]
+        if gcs_device is None:  # the ground station listens on UDP
+            if own_gcs:  # the ground-station library: one code path for scripts and people
+                self._open_gcs(f"udpin:127.0.0.1:{gcs_port or 0}", tlog)
+                gcs_port = self.link.local_port
+            elif gcs_port is None:
+                raise ValueError("MavlinkSitl: own_gcs=False needs the gcs_port an outside ground station listens on")
+            self.gcs_port = gcs_port
+        if argv is None:
+            argv = [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
+                    "--clock", clock]  # fmt: skip
+        self._errlog = tempfile.TemporaryFile()  # the firmware's stderr, kept for :meth:`stderr` (a pipe could fill)
+        try:
+            self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=self._errlog, pass_fds=pass_fds)
+        finally:
+            if gcs_listener is not None:
+                gcs_listener.close()  # QEMU's copy listens on
+        if own_gcs and gcs_device is not None:  # connects at once: the listening socket queues it for QEMU
+            self._open_gcs(gcs_device, tlog)
 
     def _share_one_cpu(self):
         """Run this thread, the ground-station reader it starts and the firmware it launches on one CPU.
@@ -307,6 +283,8 @@ class MavlinkSitl:
                 getattr(self, s).close()
         if hasattr(self, "link"):
             self.link.close()
+        if getattr(self, "proc", None) is None:
+            return
         try:  # the firmware ends by itself when the simulator link closes (sanitizers report then)
             self.proc.wait(timeout=1.0)
         except subprocess.TimeoutExpired:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .criteria import CRITERIA, SCENARIOS
 from .plant import AddedMass, Disturbance, PlantOptions
 
 __all__ = ["CRITERIA", "SCENARIOS", "Check", "Scenario", "checks", "evaluate", "metrics"]
@@ -99,24 +100,6 @@ def build(spec):
                                 PlantOptions(disturbances=dist, seed=5), ("pitch",), controllers=("game", "lqr"),
                                 notes="pitch square wave plus the disturbance, game against LQR"),
     }  # fmt: skip
-
-
-SCENARIOS = ("level", "square", "disturbance", "added_mass", "lqr_compare")
-
-#: pass criteria (angles in degrees, times in s)
-CRITERIA = {
-    "level": {"converge_within": 3.0, "band": 1.0, "yaw_band": 1.5},
-    "square": {"settling_max": 5.0, "overshoot_max_pct": 30.0, "ss_error_max": 0.5, "band_frac": 0.02, "band_deg": 0.5},
-    "disturbance": {"peak_max": 5.0, "recovery_max": 5.0, "ss_error_max": 0.5, "band": 0.5},
-    "added_mass": {
-        "settling_max": 5.0,
-        "ss_error_max": 0.5,
-        "yaw_ss_error_max": 1.5,
-        "band_frac": 0.05,
-        "band_deg": 1.0,
-    },
-    "lqr_compare": {"game_peak_not_worse": True},
-}
 
 
 def _axis_metrics(t, y, r, u, Ts, band_frac=0.02, band_deg=0.5, cuts=()):

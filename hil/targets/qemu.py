@@ -1,13 +1,15 @@
 """QEMU's Arm boards (MPS2, STM32) as the HIL microcontroller.
 
 The simulator's UART connects to the simulator's TCP server, as the SITL firmware does; the
-ground station's is a TCP server QEMU opens (the target's ``serial_order`` says which of the
-board's UARTs is which), and the boot waits until the
+ground station's is a TCP server on a listening socket the caller binds and hands to QEMU by
+its file descriptor (so no port is chosen, closed and hoped free again); the target's
+``serial_order`` says which of the board's UARTs is which, and the boot waits until the
 ground station has connected, so nothing the firmware says is lost. With ``icount`` QEMU
 runs one instruction every 2**shift ns of virtual time: deterministic, and SysTick then
 counts instructions.
 """
 
+import os
 import shutil
 
 from .boards import TARGETS
@@ -31,15 +33,22 @@ def qemu_launcher(target, *, icount_shift=None, extra=()):
 
     order = TARGETS[target].serial_order
 
-    def launch(elf, sim_port, gcs_port):
-        serial = {"sim": f"tcp:127.0.0.1:{sim_port},nodelay=on",
-                  "gcs": f"tcp:127.0.0.1:{gcs_port},server=on,wait=on,nodelay=on"}  # fmt: skip
+    def launch(elf, sim_port, gcs_fd):
+        """QEMU's argv, and the ground station's device: ``gcs_fd`` is a listening TCP socket that
+        QEMU inherits (``pass_fds``) and serves the ground station's UART on."""
+        import socket
+
+        chardevs = {"sim": f"socket,id=sim,host=127.0.0.1,port={sim_port},nodelay=on",
+                    "gcs": f"socket,id=gcs,fd={gcs_fd},server=on,wait=on,nodelay=on"}  # fmt: skip
         argv = [qemu, "-M", machine, "-display", "none", "-monitor", "none", "-nodefaults", "-kernel", str(elf)]
         for link in order:
-            argv += ["-serial", serial[link]]
+            argv += ["-chardev", chardevs[link], "-serial", f"chardev:{link}"]
         if icount_shift is not None:
             argv += ["-icount", f"shift={icount_shift},sleep=off"]
-        # one UART for both: the ground station is relayed (hil.sim.shared_link)
-        return argv + list(extra), "shared" if order == ("sim",) else f"tcp:127.0.0.1:{gcs_port}"
+        if order == ("sim",):  # one UART for both: the ground station is relayed (hil.sim.shared_link)
+            return argv + list(extra), "shared"
+        with socket.socket(fileno=os.dup(gcs_fd)) as listener:
+            gcs_port = listener.getsockname()[1]
+        return argv + list(extra), f"tcp:127.0.0.1:{gcs_port}"
 
     return launch

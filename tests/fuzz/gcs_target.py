@@ -10,8 +10,13 @@ import sys
 import tempfile
 
 import atheris
+import numpy  # noqa: F401  (the store's arrays: loaded before the hook, so not instrumented)
 
-with atheris.instrument_imports():
+# What the path runs through: the MAVLink 2 dialect's parser, mavutil and the ground station.
+# mavutil's other dialects (v10.all, v20.all) and numpy would take most of the start-up to
+# instrument and guide nothing here.
+EXCLUDED = ["pymavlink.dialects.v10", "pymavlink.dialects.v10.all", "pymavlink.dialects.v20.all"]
+with atheris.instrument_imports(include=["pymavlink", "groundstation"], exclude=EXCLUDED):
     from pymavlink.dialects.v20 import common as mav
 
     from groundstation import link as gslink

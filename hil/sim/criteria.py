@@ -1,0 +1,21 @@
+"""The paper's scenarios by name and their pass criteria: plain data, read by the command line
+without loading the simulator."""
+
+__all__ = ["CRITERIA", "SCENARIOS"]
+
+SCENARIOS = ("level", "square", "disturbance", "added_mass", "lqr_compare")
+
+#: pass criteria (angles in degrees, times in s)
+CRITERIA = {
+    "level": {"converge_within": 3.0, "band": 1.0, "yaw_band": 1.5},
+    "square": {"settling_max": 5.0, "overshoot_max_pct": 30.0, "ss_error_max": 0.5, "band_frac": 0.02, "band_deg": 0.5},
+    "disturbance": {"peak_max": 5.0, "recovery_max": 5.0, "ss_error_max": 0.5, "band": 0.5},
+    "added_mass": {
+        "settling_max": 5.0,
+        "ss_error_max": 0.5,
+        "yaw_ss_error_max": 1.5,
+        "band_frac": 0.05,
+        "band_deg": 1.0,
+    },
+    "lqr_compare": {"game_peak_not_worse": True},
+}
