@@ -37,10 +37,11 @@ demo: $(STAMP)
 	@echo "generated C core: out/default/core (plan: out/default/plan.json)"
 	$(BIN)/lqigdg sitl configs/default.toml --scenario all --out out/sitl
 
+# On every core (pytest-xdist); a module whose fixtures are costly stays on one worker (loadgroup).
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/pytest
+	$(BIN)/pytest -n auto --dist loadgroup
 
 # Benchmarks (not part of CI): the SITL real-time factor, the core's cost, ingest against MAVProxy.
 bench: $(STAMP) sysdeps

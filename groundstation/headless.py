@@ -2,7 +2,9 @@
 
 import contextlib
 import math
+import signal
 import sys
+import threading
 import time
 
 from codegen.cli import ProgressBar
@@ -34,6 +36,39 @@ def _verified(err, failure, command, *args, **kw):
         print(f"{failure}: {e}", file=err)
         return None
     return True if answer is None else answer
+
+
+@contextlib.contextmanager
+def _ends_on_sigterm():
+    """An event set by SIGTERM while the block runs (main thread only): the session then ends as
+    its ``--duration`` would, with its summary."""
+    ended = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield ended
+        return
+    previous = signal.signal(signal.SIGTERM, lambda *_: ended.set())
+    try:
+        yield ended
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _summary(link, out, signing_key):
+    now = time.monotonic()
+    s = link.stats
+    print(f"packets received {s.received}, sent {s.sent}, lost {s.lost} (from sequence numbers)", file=out)
+    if signing_key is not None:
+        print(f"dropped for a missing or wrong signature: {s.bad_signature}", file=out)
+    for k, v in sorted(s.rates(now).items()):
+        print(f"  {k:<22} {v:8.1f} /s", file=out)
+    att = link.store.latest.get("ATTITUDE")
+    if att is not None:
+        deg = [math.degrees(x) for x in (att.roll, att.pitch, att.yaw)]
+        print(f"last attitude: roll {deg[0]:.2f}° pitch {deg[1]:.2f}° yaw {deg[2]:.2f}°", file=out)
+    link.poll()
+    print(f"vehicle: {vehicle_state(link.store.latest).summary()}", file=out)
+    for _, text in link.events:
+        print(f"event: {text}", file=out)
 
 
 def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
@@ -73,34 +108,26 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
         t0 = time.monotonic()
         period, next_sp, last = 1.0 / rate, t0, None
         bar = ProgressBar(err, "profile" if profile is not None else "recording")
-        while (now := time.monotonic()) - t0 < duration:
-            link.poll()
-            if profile is not None and now >= next_sp:
-                sp = profile(now - t0)
-                if last is None or (sp != last).any() or now - next_sp > 0.5:
-                    commands.set_attitude(link, *sp, wait_echo=False)
-                    last = sp
-                next_sp = now + period
-            bar.update((now - t0) / duration)
-            time.sleep(0.002)
-        bar.done(f"{duration:g} s")
+        with _ends_on_sigterm() as ended:
+            try:
+                while (now := time.monotonic()) - t0 < duration and not ended.is_set():
+                    link.poll()
+                    if profile is not None and now >= next_sp:
+                        sp = profile(now - t0)
+                        if last is None or (sp != last).any() or now - next_sp > 0.5:
+                            commands.set_attitude(link, *sp, wait_echo=False)
+                            last = sp
+                        next_sp = now + period
+                    bar.update((now - t0) / duration)
+                    time.sleep(0.002)
+            except KeyboardInterrupt:
+                bar.done(f"interrupted after {time.monotonic() - t0:.1f} s")
+                _summary(link, out, signing_key)
+                raise
+        bar.done(f"{duration:g} s" if not ended.is_set() else f"ended by SIGTERM after {time.monotonic() - t0:.1f} s")
         if arm and not _verified(err, "disarm failed", commands.arm, link, False):
             status = 1
-        now = time.monotonic()
-        s = link.stats
-        print(f"packets received {s.received}, sent {s.sent}, lost {s.lost} (from sequence numbers)", file=out)
-        if signing_key is not None:
-            print(f"dropped for a missing or wrong signature: {s.bad_signature}", file=out)
-        for k, v in sorted(s.rates(now).items()):
-            print(f"  {k:<22} {v:8.1f} /s", file=out)
-        att = link.store.latest.get("ATTITUDE")
-        if att is not None:
-            deg = [math.degrees(x) for x in (att.roll, att.pitch, att.yaw)]
-            print(f"last attitude: roll {deg[0]:.2f}° pitch {deg[1]:.2f}° yaw {deg[2]:.2f}°", file=out)
-        link.poll()
-        print(f"vehicle: {vehicle_state(link.store.latest).summary()}", file=out)
-        for _, text in link.events:
-            print(f"event: {text}", file=out)
+        _summary(link, out, signing_key)
         if link.lost:
             status = 1
     return status

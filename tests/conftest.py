@@ -1,5 +1,6 @@
 """Shared fixtures: the shipped configs, a helper to build modified specs, ports no other test
-holds, a session-wide firmware cache in a temporary directory, and SIGINT set as a test needs it."""
+holds, firmware built once a session (its cache in a temporary directory), the working
+directory, and SIGINT set as a test needs it."""
 
 import os
 
@@ -20,12 +21,14 @@ import pytest
 
 import groundstation  # noqa: F401  (MAVLink 2 framing, chosen once there, before any test imports mavutil)
 from codegen.spec import load_spec, parse_spec
+from groundstation.signing import load_key
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
 WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])  #: this xdist worker's index (0 without xdist)
-PORTS_PER_WORKER = 2000
-_ports = itertools.count(20000 + PORTS_PER_WORKER * WORKER)  # below Linux's ephemeral range (32768-60999)
+#: test ports 20000-31999, below Linux's ephemeral range (32768-60999), a block to each worker
+PORTS_PER_WORKER = 12000 // int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+_ports = itertools.count(20000 + PORTS_PER_WORKER * WORKER)
 
 
 def free_port(kind=socket.SOCK_DGRAM):
@@ -64,22 +67,23 @@ def listening_addresses(port):
 
 
 def pytest_configure(config):
-    """One firmware cache for the whole run (every xdist worker shares it), never ``~/.cache``;
-    each xdist worker on a CPU of its own, which the lockstep SITL it starts then shares."""
+    """One firmware cache for the whole run, which every xdist worker shares, never ``~/.cache``."""
     if not hasattr(config, "workerinput"):
         config._lqigdg_cache = tempfile.mkdtemp(prefix="lqigdg-test-cache-")
         os.environ["LQIGDG_CACHE"] = config._lqigdg_cache
-    elif hasattr(os, "sched_setaffinity"):
-        cpus = sorted(os.sched_getaffinity(0))
-        count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-        if count <= len(cpus):
-            os.sched_setaffinity(0, {cpus[WORKER % len(cpus)]})
 
 
 def pytest_unconfigure(config):
     cache = getattr(config, "_lqigdg_cache", None)
     if cache is not None:
         shutil.rmtree(cache, ignore_errors=True)
+
+
+@pytest.fixture(autouse=True)
+def in_the_repository(monkeypatch):
+    """Every test runs in the repository's root, whatever directory pytest was started from: the
+    commands a test runs name the shipped configs as a user in a checkout does (``configs/…``)."""
+    monkeypatch.chdir(ROOT)
 
 
 @pytest.fixture
@@ -137,8 +141,51 @@ def variant_text(kind="ekf", heading="magnetometer"):
     return text.replace('kind = "ekf"', f'kind = "{kind}"')
 
 
+SIGNING_KEY = load_key(passphrase="rig bench 3")  #: the signed builds' key (``--passphrase "rig bench 3"``)
+
+
 VARIANTS = [("ekf", "magnetometer"), ("ekf", "yaw_encoder"), ("steady_state", "magnetometer"),
             ("steady_state", "yaw_encoder")]  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def built_firmware(tmp_path_factory):
+    """Firmware built once a session for each spec and options: ``built_firmware(spec, **options)``.
+
+    Unsigned builds come from :func:`hil.build.cache.firmware`, whose cache this session keeps in a
+    temporary directory that every xdist worker shares; signed ones (their key is compiled in, so
+    that cache refuses them) once per worker.
+    """
+    import contextlib
+
+    from hil.build import build_firmware
+    from hil.build.cache import firmware
+
+    builds, held = {}, contextlib.ExitStack()
+
+    def get(spec, **options):
+        key = (spec.hash, tuple(sorted((k, repr(v)) for k, v in options.items())))
+        if key not in builds:
+            if options.get("signing_key") is None:
+                builds[key] = held.enter_context(firmware(spec, **options))
+            else:
+                builds[key] = build_firmware(spec, tmp_path_factory.mktemp("fw_signed"), **options)
+        return builds[key]
+
+    with held:
+        yield get
+
+
+@pytest.fixture(scope="session")
+def firmware(built_firmware, default_spec):
+    """The default rig's SITL firmware."""
+    return built_firmware(default_spec)
+
+
+@pytest.fixture(scope="session")
+def signed_firmware(built_firmware, default_spec):
+    """The default rig's SITL firmware signed with :data:`SIGNING_KEY`."""
+    return built_firmware(default_spec, signing_key=SIGNING_KEY)
 
 
 @pytest.fixture(scope="session")

@@ -18,7 +18,9 @@ from hil.campaign.engine import Campaign, connect, read_results, run_campaign
 from hil.campaign.report import bootstrap_mean, wilson
 from hil.campaign.uncertainty import VaryError, draw, parse_vary
 
-from conftest import CONFIGS
+from conftest import CONFIGS, interruptible
+
+pytestmark = pytest.mark.xdist_group("campaign")  # its module fixtures are built once, on one worker
 
 CONFIG = str(CONFIGS / "default.toml")
 DATA = tomllib.loads((CONFIGS / "default.toml").read_text())
@@ -168,8 +170,9 @@ def _cli_campaign(out, *extra):
 
 def test_an_interrupted_campaign_resumes_on_an_existing_cluster_and_the_sample_replays(tmp_path, one_worker):
     out = tmp_path / "c"
+    # Ctrl-C reaches it, whatever the suite inherited
     p = subprocess.Popen(_cli_campaign(out, "--workers", "1"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)  # fmt: skip
+                         text=True, preexec_fn=interruptible)  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list((out / "runs").glob("*.parquet"))) < 3:
         time.sleep(0.05)

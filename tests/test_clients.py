@@ -58,22 +58,36 @@ def test_mavsdk_knows_the_vehicle_its_health_mode_and_parameters(live_sitl, defa
     assert s["disarm"]["error"] is None and not s["armed_after_disarm"] and s["mode_after_disarm"] == "READY"
 
 
-def _mavproxy(port, home, commands, pause=2.0):
-    """MAVProxy with its default modules, fed ``commands`` on stdin ``pause`` s apart; its output
+def _mavproxy(port, home, steps, timeout=30.0):
+    """MAVProxy with its default modules: after the parameters arrive, each ``(command, answer)``
+    of ``steps`` is typed once the answer to the one before has been printed. Returns its output
     lines, each with the seconds since start at which it came."""
     env = {**os.environ, "HOME": str(home)}
     p = subprocess.Popen([str(Path(sys.executable).parent / "mavproxy.py"), f"--master=udpin:127.0.0.1:{port}",
                           f"--state-basedir={home}"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True, env=env, cwd=home)  # fmt: skip
-    t0, lines = time.monotonic(), []
-    reader = threading.Thread(target=lambda: lines.extend((time.monotonic() - t0, ln) for ln in p.stdout))
+    t0, lines, arrived = time.monotonic(), [], threading.Condition()
+
+    def read():
+        for ln in p.stdout:
+            with arrived:
+                lines.append((time.monotonic() - t0, ln))
+                arrived.notify_all()
+
+    def await_text(text, after):
+        with arrived:
+            ok = arrived.wait_for(lambda: any(text in ln for _, ln in lines[after:]), timeout=timeout)
+        assert ok, f"MAVProxy printed no {text!r} within {timeout:g} s: {''.join(ln for _, ln in lines)}"
+
+    reader = threading.Thread(target=read)
     reader.start()
     try:
-        time.sleep(6.0)  # connect and fetch the parameters
-        for c in commands:
-            p.stdin.write(c + "\n")
+        await_text("Received", 0)  # connected, and the parameters fetched
+        for command, answer in steps:
+            mark = len(lines)
+            p.stdin.write(command + "\n")
             p.stdin.flush()
-            time.sleep(pause)
+            await_text(answer, mark)
         p.stdin.close()
         p.wait(timeout=30)
     finally:
@@ -91,7 +105,10 @@ def _when(lines, text):
 def test_mavproxy_fetches_the_parameters_shows_mode_and_version_arms_and_disarms(live_sitl, tmp_path, default_spec):
     (tmp_path / ".pymavlink").mkdir()  # what `lqigdg mavproxy-modes` prints, where pymavlink reads it
     (tmp_path / ".pymavlink" / "custom_mode_map.json").write_text(json.dumps(mavproxy_mode_map()))
-    lines = _mavproxy(live_sitl, tmp_path, ["version", "arm throttle", "mode LEVEL_HOLD", "mode ATTITUDE", "disarm"])
+    # each answer as MAVProxy prints it once the vehicle's next heartbeat shows the change
+    steps = [("version", "AP: lqigdg"), ("arm throttle", "ARMED"), ("mode LEVEL_HOLD", "Mode LEVEL_HOLD"),
+             ("mode ATTITUDE", "Mode ATTITUDE"), ("disarm", "DISARMED")]  # fmt: skip
+    lines = _mavproxy(live_sitl, tmp_path, steps)
     out = "".join(ln for _, ln in lines)
     n = len(parameters(default_spec))
     assert f"Received {n} parameters" in out, out
@@ -109,11 +126,12 @@ def test_the_ground_station_passes_the_link_on_to_mavsdk_while_it_watches(live_s
     which flies it through the forward while the headless ground station records and summarises."""
     port = free_port(socket.SOCK_DGRAM)
     gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
-                            f"udpin:127.0.0.1:{live_sitl}", "--out", f"127.0.0.1:{port}", "--duration", "35"],
+                            f"udpin:127.0.0.1:{live_sitl}", "--out", f"127.0.0.1:{port}", "--duration", "600"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         r = subprocess.run([sys.executable, str(HERE / "clients" / "mavsdk_session.py"), str(port)],
                            capture_output=True, text=True, timeout=120)  # fmt: skip
+        gcs.terminate()  # MAVSDK is done: SIGTERM ends the session as its duration would, with its summary
         out, err = gcs.communicate(timeout=60)
     finally:
         if gcs.poll() is None:
@@ -123,5 +141,6 @@ def test_the_ground_station_passes_the_link_on_to_mavsdk_while_it_watches(live_s
     assert s["discovered"] and s["arm"]["error"] is None and s["mode_offboard"] == "OFFBOARD"
     assert abs(s["pitch_offboard"] - 10.0) < 1.5
     assert gcs.returncode == 0, err
+    assert "recording ended by SIGTERM after" in err
     assert "vehicle: disarmed STANDBY STANDBY | gyro ok, accel ok, mag ok, estimate ok, motors ok, pre-arm ok" in out
     assert "event: armed" in out and "event: disarmed" in out  # MAVSDK's commands, seen by the watcher too

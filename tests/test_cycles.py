@@ -6,6 +6,8 @@ from codegen.spec import load_spec
 from hil.targets.cycles import call_costs, classify, parse_trace, trace_profile_image
 from hil.targets.profile import profile
 
+pytestmark = pytest.mark.xdist_group("cycles")  # its module fixtures are built once, on one worker
+
 CONFIG = "configs/default.toml"
 
 

@@ -13,6 +13,8 @@ import pytest
 
 from conftest import free_port, listening_addresses
 
+pytestmark = pytest.mark.xdist_group("dashboard")  # its module fixtures are built once, on one worker
+
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run", "--disable-quic"]  # fmt: skip

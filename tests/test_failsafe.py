@@ -6,14 +6,8 @@ import time
 import numpy as np
 import pytest
 
-from hil.build import build_firmware
 from hil.sim.lockstep import MavlinkSitl, plant_reading
 from hil.sim.plant import Plant, PlantOptions
-
-
-@pytest.fixture(scope="module")
-def firmware(default_spec, tmp_path_factory):
-    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"))
 
 
 def _texts(sim):

@@ -8,6 +8,8 @@ import pytest
 
 from hil.build.fuzz import build_fuzzer, run_fuzzer, seed_corpus
 
+pytestmark = pytest.mark.xdist_group("fuzz")  # its module fixtures are built once, on one worker
+
 REGRESSIONS = Path(__file__).parent / "fuzz_regressions"
 GCS_TARGET = Path(__file__).parent / "fuzz" / "gcs_target.py"
 

@@ -19,15 +19,9 @@ from groundstation import commands
 from groundstation.attitude import euler_to_quaternion
 from groundstation.link import Link
 from groundstation.store import TelemetryStore
-from hil.build import build_firmware
 from hil.sim.lockstep import MavlinkSitl
 
 from conftest import free_port
-
-
-@pytest.fixture(scope="module")
-def firmware(default_spec, tmp_path_factory):
-    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"))
 
 
 def _read_tlog(path):

@@ -106,18 +106,6 @@ def _udp_local_addresses(port):
     return out
 
 
-@pytest.fixture(scope="module")
-def firmware(default_spec, tmp_path_factory):
-    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"))
-
-
-@pytest.fixture(scope="module")
-def signed(default_spec, tmp_path_factory):
-    from test_signing import KEY
-
-    return build_firmware(default_spec, tmp_path_factory.mktemp("fw_signed"), signing_key=KEY)
-
-
 def test_the_firmware_hears_its_ground_station_only_and_binds_to_loopback(default_spec, firmware):
     """An unsigned build: an ARM and a 20° set-point from another socket change nothing, and the
     firmware's ground-station socket is bound to 127.0.0.1, not every interface."""
@@ -142,13 +130,13 @@ def test_the_firmware_hears_its_ground_station_only_and_binds_to_loopback(defaul
         assert all(abs(m.q[2]) < 1e-6 for m in sim.telemetry if m.get_type() == "ATTITUDE_TARGET")
 
 
-def test_three_byte_datagrams_do_not_make_a_signed_vehicle_deaf(default_spec, signed):
+def test_three_byte_datagrams_do_not_make_a_signed_vehicle_deaf(default_spec, signed_firmware):
     """`fd ff 00` opens a frame of 255 bytes; a datagram is a unit, so the next datagram, a signed
     set-point or DISARM, is heard all the same (before, 1 in 10 was)."""
     from test_signing import KEY
 
     plant = Plant(default_spec, PlantOptions(seed=9))
-    with MavlinkSitl(signed, signing_key=KEY) as sim:
+    with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:
         sim.gcs_heartbeat()
         _steps(sim, plant, 20)
         sim.arm(True)
@@ -182,7 +170,9 @@ def test_a_false_start_byte_on_a_stream_costs_only_itself(default_spec, firmware
 
 
 @pytest.mark.parametrize("forgery", ["unsigned", "wrong key", "operator's stream, forged signature"])
-def test_heartbeats_that_do_not_verify_do_not_hold_off_the_ground_station_failsafe(default_spec, signed, forgery):
+def test_heartbeats_that_do_not_verify_do_not_hold_off_the_ground_station_failsafe(
+    default_spec, signed_firmware, forgery
+):
     """The operator is gone; someone without the key sends GCS heartbeats from the operator's
     address: unsigned, signed with another key, or carrying the operator's own stream (system,
     component, link id) and timestamp with forged signature bytes. On a signed vehicle none counts:
@@ -191,7 +181,7 @@ def test_heartbeats_that_do_not_verify_do_not_hold_off_the_ground_station_failsa
 
     plant = Plant(default_spec, PlantOptions(seed=11))
     m = packer(None if forgery == "unsigned" else hashlib.sha256(b"guess").digest(), ahead=1.0)
-    with MavlinkSitl(signed, signing_key=KEY) as sim:
+    with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:
         sim.link._next_hb = math.inf  # only the heartbeats this test sends, on simulated time
         sim.gcs_heartbeat()
         _steps(sim, plant, 20)
@@ -237,13 +227,13 @@ def test_messages_addressed_elsewhere_are_ignored(default_spec, firmware, where)
         assert sum(t.get_type() == "PARAM_VALUE" for t in sim.telemetry) == n_values + 1
 
 
-def test_signing_streams_are_evicted_oldest_first_and_only_by_the_key(default_spec, signed):
-    """More signed streams than the table holds (16): each new one, correctly signed, takes the
+def test_signing_streams_are_evicted_oldest_first_and_only_by_the_key(default_spec, signed_firmware):
+    """More signed streams than the table holds (16): each new one, correctly signed_firmware, takes the
     slot of the one seen least recently; bad signatures from new streams evict no one."""
     from test_signing import KEY, REFUSED, packer
 
     plant = Plant(default_spec, PlantOptions(seed=13))
-    with MavlinkSitl(signed, signing_key=KEY) as sim:
+    with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:
         sim.gcs_heartbeat()
         _steps(sim, plant, 20)
         for link_id in range(1, 25):  # 24 new streams, each setting SR_SERVO to its link id

@@ -17,6 +17,8 @@ from hil.identify import IdentificationError, identify, load_csv, load_log, load
 from conftest import CONFIGS
 from identify_data import fly_plan, truth_spec
 
+pytestmark = pytest.mark.xdist_group("identify")  # its module fixtures are built once, on one worker
+
 
 @pytest.fixture(scope="module")
 def clean_logs(tmp_path_factory):

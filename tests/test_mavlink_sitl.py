@@ -16,11 +16,6 @@ from hil.sim.scenarios import build
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.fixture(scope="module")
-def firmware(default_spec, tmp_path_factory):
-    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"))
-
-
 @pytest.fixture()
 def sim(firmware):
     with MavlinkSitl(firmware) as s:
@@ -199,14 +194,16 @@ def _sitl_with_its_firmware(tmp_path):
     import sys
     import time
 
+    from conftest import interruptible
+
     before = _firmware_pids()
     p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
-                          "--scenario", "disturbance", "--out", str(tmp_path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                          "--scenario", "disturbance", "--out", str(tmp_path)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, preexec_fn=interruptible)  # fmt: skip
     deadline = time.monotonic() + 60
-    while not (_firmware_pids() - before) and time.monotonic() < deadline:
+    while not _firmware_pids(parent=p.pid) and time.monotonic() < deadline:  # its own, not another test's
         time.sleep(0.1)
-    pids = _firmware_pids() - before
+    pids = _firmware_pids(parent=p.pid)
     assert pids, "the firmware never started"
     return p, before, pids
 
@@ -215,12 +212,14 @@ def test_ctrl_c_during_sitl_leaves_no_orphan_firmware(tmp_path):
     import signal
     import time
 
-    p, before, _ = _sitl_with_its_firmware(tmp_path)
+    p, _, pids = _sitl_with_its_firmware(tmp_path)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=30)
     assert p.returncode == 130 and "interrupted" in err
-    time.sleep(0.2)
-    assert not (_firmware_pids() - before)
+    deadline = time.monotonic() + 5  # the firmware's end, reaped by its parent before it exited
+    while any(Path(f"/proc/{pid}").exists() for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not any(Path(f"/proc/{pid}").exists() for pid in pids)
 
 
 def test_a_killed_firmware_is_one_line_with_its_own_exit_status(tmp_path):

@@ -10,6 +10,8 @@ from hil.build.misra import DEVIATIONS, analyse, covering, main, undeviated
 
 from conftest import VARIANTS
 
+pytestmark = pytest.mark.xdist_group("misra")  # its module fixtures are built once, on one worker
+
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "misra.md"
 CORES = [(*v, "fixed") for v in VARIANTS] + [("ekf", "magnetometer", "float"), ("steady_state", "yaw_encoder", "float")]
 

@@ -10,13 +10,12 @@ import pytest
 
 from codegen.errors import LqigdgError
 from groundstation.signing import load_key
-from hil.build import build_firmware
 from hil.sim.lockstep import MavlinkSitl
 from hil.sim.plant import Plant, PlantOptions
 
-from conftest import free_port
+from conftest import SIGNING_KEY, free_port
 
-KEY = load_key(passphrase="rig bench 3")
+KEY = SIGNING_KEY
 REFUSED = "refused, unsigned or bad signature: msg "
 
 
@@ -36,11 +35,6 @@ def test_keys_from_a_passphrase_or_a_file(tmp_path):
     with pytest.raises(LqigdgError, match="not both"):
         load_key(raw, passphrase="x")
     assert load_key() is None
-
-
-@pytest.fixture(scope="module")
-def signed_firmware(default_spec, tmp_path_factory):
-    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"), signing_key=KEY)
 
 
 def _steps(sim, plant, n):

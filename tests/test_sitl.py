@@ -16,6 +16,8 @@ from hil.sim.scenarios import CRITERIA, build, evaluate, metrics
 
 from conftest import CONFIGS
 
+pytestmark = pytest.mark.xdist_group("sitl")  # its module fixtures are built once, on one worker
+
 DEG = math.pi / 180
 CHANGE = Path(__file__).parent / "change_indication" / "level.csv"
 

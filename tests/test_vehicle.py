@@ -10,16 +10,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from codegen.modes import MODES, mode_of
-from hil.build import build_firmware
 from hil.sim.lockstep import MavlinkSitl
 from hil.sim.plant import Plant, PlantOptions
 
 STANDBY, ATTITUDE, LEVEL_HOLD, FAILSAFE = (m.custom_mode for m in MODES)
-
-
-@pytest.fixture(scope="module")
-def firmware(default_spec, tmp_path_factory):
-    return build_firmware(default_spec, tmp_path_factory.mktemp("fw"))
 
 
 def _steps(sim, plant, n, heartbeat_every=None):

@@ -60,7 +60,7 @@ def main(port):
     out["mode_armed"] = FlightMode(tel.flight_mode()).name
     offboard.set_attitude(Attitude(0.0, 10.0, 0.0, 0.5))
     out["offboard_start"] = _error(offboard.start)
-    time.sleep(4.0)
+    _until(lambda: abs(tel.attitude_euler().pitch_deg - 10.0) < 1.0, 10.0)  # the rig at the set-point
     out["mode_offboard"] = FlightMode(tel.flight_mode()).name
     out["pitch_offboard"] = tel.attitude_euler().pitch_deg
     out["offboard_stop"] = _error(offboard.stop)
