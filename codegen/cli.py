@@ -38,7 +38,8 @@ COMMAND_GROUP = "lqigdg.commands"
 
 EPILOG = f"""exit status:
   {EXIT_OK}    success
-  {EXIT_FAILED}    a flight scenario failed its pass criteria, or the link to the vehicle was lost
+  {EXIT_FAILED}    a flight scenario failed its pass criteria, or the link to the vehicle was lost, or
+       (gcs --no-web) the vehicle failed safe, disarmed itself or refused the profile's set-points
   {EXIT_USAGE}    a usage or input error, or an infeasible design (one line on stderr names it)
   {EXIT_FIRMWARE}    the firmware under test died or stopped answering during a flight
   {EXIT_INTERRUPTED}  interrupted (Ctrl-C)"""

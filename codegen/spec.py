@@ -14,7 +14,6 @@ magnetometer µT, noise densities per √Hz.
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -22,6 +21,7 @@ from types import MappingProxyType
 import numpy as np
 
 from .errors import SpecError
+from .tomlfile import read_toml
 
 __all__ = [
     "CHANNELS",
@@ -476,15 +476,7 @@ def load_spec(path):
     Raises
     ------
     SpecError
-        If the file cannot be read, is not TOML, or fails validation.
+        If the file cannot be read, is not a regular file, exceeds the input budget of
+        :mod:`codegen.tomlfile`, is not TOML, or fails validation.
     """
-    p = Path(path)
-    try:
-        text = p.read_bytes()
-    except OSError as e:
-        raise SpecError(p, "<file>", f"cannot read: {e.strerror}") from None
-    try:
-        data = tomllib.loads(text.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise SpecError(p, "<file>", f"not valid TOML: {e}") from None
-    return parse_spec(data, p)
+    return parse_spec(read_toml(path), Path(path))

@@ -16,6 +16,7 @@ __all__ = [
     "set_message_interval",
     "set_mode",
     "set_param",
+    "storage",
 ]  # fmt: skip
 
 M = mavutil.mavlink
@@ -122,6 +123,21 @@ def set_attitude(link, roll, pitch, yaw, *, wait_echo=True, timeout=3.0):
     if state["refused"] is not None:
         raise CommandRefusedError(state["refused"])
     return got
+
+
+STORAGE_ACTIONS = {"read": 0.0, "write": 1.0, "reset": 2.0}
+
+
+def storage(link, action, timeout=3.0):
+    """MAV_CMD_PREFLIGHT_STORAGE: ``read`` the stored parameters, ``write`` those in force, or
+    ``reset`` them to the defaults (and store them), as PX4 and ArduPilot take it.
+
+    Raises
+    ------
+    CommandRefusedError
+        Refused: no storage on the board (UNSUPPORTED), armed (TEMPORARILY_REJECTED), or failed.
+    """
+    return _command(link, M.MAV_CMD_PREFLIGHT_STORAGE, STORAGE_ACTIONS[action], timeout=timeout)
 
 
 def get_params(link, timeout=3.0):

@@ -7,11 +7,13 @@ import sys
 import threading
 import time
 
+from pymavlink import mavutil
+
 from codegen.cli import ProgressBar
 
 from . import commands
 from .forward import Forwarder
-from .link import Link
+from .link import Link, printable
 from .vehicle import vehicle_state
 
 __all__ = ["run_headless"]
@@ -53,6 +55,48 @@ def _ends_on_sigterm():
         signal.signal(signal.SIGTERM, previous)
 
 
+class _Watch:
+    """What the vehicle says during the session, printed as it comes, and what makes it a failure:
+    a failsafe, a disarm the session did not ask for, a refused set-point of its profile, a lost link.
+
+    A link listener: every message the link decodes passes through :meth:`__call__`.
+    """
+
+    def __init__(self, link, err, t0, *, armed_by_us, sends_setpoints):
+        self.link, self.err, self.t0 = link, err, t0
+        self.armed_by_us, self.sends_setpoints = armed_by_us, sends_setpoints
+        self.failures, self.armed, self.lost, self.disarming = [], None, False, False
+
+    def _event(self, text):
+        print(f"[{time.monotonic() - self.t0:7.1f} s] {text}", file=self.err, flush=True)
+
+    def _fail(self, why):
+        if why not in self.failures:
+            self.failures.append(why)
+
+    def __call__(self, msg):
+        t = msg.get_type()
+        if t == "STATUSTEXT":
+            text = printable(msg.text)
+            self._event(text)
+            if text.startswith("failsafe:"):
+                self._fail(f"the vehicle failsafed ({text})")
+            elif text.startswith("set-point refused") and self.sends_setpoints:
+                self._fail(f"the vehicle refused the profile's set-points ({text})")
+        elif t == "HEARTBEAT" and msg.get_srcComponent() != 190:
+            armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            if self.armed and not armed and self.armed_by_us and not self.disarming:
+                self._fail("the vehicle disarmed itself")
+            self.armed = armed
+
+    def check_link(self):
+        if self.link.lost != self.lost:
+            self.lost = self.link.lost
+            self._event("link lost" if self.lost else "link regained")
+            if self.lost:
+                self._fail("the link to the vehicle was lost")
+
+
 def _summary(link, out, signing_key):
     now = time.monotonic()
     s = link.stats
@@ -74,7 +118,10 @@ def _summary(link, out, signing_key):
 def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
                  out=sys.stdout, err=sys.stderr, signing_key=None, calibrate=(), mode=None, forward=(),
                  streams=()):  # fmt: skip
-    """Run for ``duration`` s; returns an exit status (0 ok, 1 link lost or a command refused).
+    """Run for ``duration`` s; returns an exit status: 0, or 1 when a command was refused, the link
+    was lost, the vehicle failsafed or disarmed itself after the session armed it, or it refused
+    the profile's set-points. Each failure is named on ``err`` at the end; what the vehicle says
+    (STATUSTEXT) and the link's losses are printed on ``err`` as they happen.
 
     ``calibrate`` (any of ``"gyro"``, ``"level"``) runs a preflight calibration first; ``mode``
     (a name of :data:`codegen.modes.MODES`) is selected before arming; ``forward`` lists UDP
@@ -89,6 +136,8 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
             print(f"no vehicle heartbeat on {device} within 10 s", file=err)
             return 1
         print(f"vehicle {link.target[0]}/{link.target[1]} on {device}", file=err)
+        watch = _Watch(link, err, time.monotonic(), armed_by_us=arm, sends_setpoints=profile is not None)
+        link.listeners.append(watch)
         for msg_id, interval in streams:
             if not _verified(err, f"stream {msg_id} at {1e6 / interval:g} Hz refused",
                              commands.set_message_interval, link, msg_id, interval):  # fmt: skip
@@ -105,6 +154,7 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
             return 1
         if arm and not _verified(err, "arm failed", commands.arm, link, True):
             return 1
+        watch.armed = True if arm else watch.armed  # acknowledged: a later heartbeat that says disarmed is news
         t0 = time.monotonic()
         period, next_sp, last = 1.0 / rate, t0, None
         bar = ProgressBar(err, "profile" if profile is not None else "recording")
@@ -112,6 +162,7 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
             try:
                 while (now := time.monotonic()) - t0 < duration and not ended.is_set():
                     link.poll()
+                    watch.check_link()
                     if profile is not None and now >= next_sp:
                         sp = profile(now - t0)
                         if last is None or (sp != last).any() or now - next_sp > 0.5:
@@ -125,9 +176,13 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
                 _summary(link, out, signing_key)
                 raise
         bar.done(f"{duration:g} s" if not ended.is_set() else f"ended by SIGTERM after {time.monotonic() - t0:.1f} s")
-        if arm and not _verified(err, "disarm failed", commands.arm, link, False):
+        watch.disarming = True
+        if arm and watch.armed is not False and not _verified(err, "disarm failed", commands.arm, link, False):
             status = 1
         _summary(link, out, signing_key)
-        if link.lost:
+        watch.check_link()
+        for why in watch.failures:
+            print(f"failed: {why}", file=err)
+        if watch.failures:
             status = 1
     return status

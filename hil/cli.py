@@ -129,12 +129,13 @@ def _sitl_live(spec, args):
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         with firmware(spec, numeric=args.numeric, signing_key=key_from_arguments(args)) as exe, \
-                MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False, clock="wall") as sim:  # fmt: skip
+                MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False, clock="wall",
+                            store=args.store) as sim:  # fmt: skip
             print(f"SITL in real time for {args.live:g} s (or until SIGTERM); firmware telemetry to udp {host}:{port} "
                   f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
             rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed), stop=stop)
     except LockstepError as e:
-        raise LqigdgError(f"sitl: {e}") from None
+        raise FirmwareLostError(f"sitl: {e}") from None
     _print_final_attitude(rows)
     return EXIT_OK
 
@@ -229,11 +230,13 @@ def _sitl_build(spec, args):
     except (RuntimeError, ValueError, OSError) as e:
         raise LqigdgError(f"sitl: {e}") from None
     print(f"built {exe}")
-    print(f"run: {exe} --sim HOST:PORT --gcs HOST:PORT [--clock sim|wall]")
+    print(f"run: {exe} --sim HOST:PORT --gcs HOST:PORT [--clock sim|wall] [--store PATH|none]")
     print("  --sim: a simulator that speaks the PX4 simulator protocol (HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out)")
     print("         and listens on TCP (PX4's default 127.0.0.1:4560); the firmware connects to it")
     print("  --gcs: where the ground station listens for UDP telemetry (default 127.0.0.1:14550)")
     print("  --clock sim: the simulator runs in lockstep (the default); wall: it runs in real time")
+    print(f"  --store: parameters and the signing clock kept in PATH.0 and PATH.1 (default {exe}.store);")
+    print("           none: not kept")
     return EXIT_OK
 
 
@@ -302,6 +305,9 @@ def register(sub):
                         "SIGTERM ends the flight early")  # fmt: skip
     s.add_argument("--gcs", default="127.0.0.1:14550", help="with --live: where the firmware sends its telemetry")
     s.add_argument("--seed", type=int, default=1, help="with --live or --scenario identify: the plant's noise seed")
+    s.add_argument("--store", default=None, metavar="FILE",
+                   help="with --live: the vehicle's persistent storage (parameters, calibration, the signing "
+                        "clock) in FILE.0 and FILE.1, kept across runs; default: none, a fresh vehicle")  # fmt: skip
     s.add_argument("--build", default=None, metavar="DIR",
                    help="only build the POSIX SITL firmware into DIR; print how to run it")  # fmt: skip
     s.add_argument("--campaign", default=None, metavar="DIR",

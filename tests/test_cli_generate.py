@@ -101,6 +101,26 @@ def test_codegen_table_validation(key, value, reason):
         modified("default", edit)
 
 
+def test_generate_onto_a_blocked_path_leaves_the_earlier_generation_as_it_was(tmp_path):
+    """A directory where one of the core's files goes: one line, exit 2, and every file already
+    there is as it was: none replaced, none added (the renames before the blocked one are undone)."""
+    out = tmp_path / "out"
+    first = run("generate", str(CONFIGS / "default.toml"), "-o", str(out))
+    assert first.returncode == 0, first.stderr
+    for p in out.rglob("*.c"):
+        p.write_text("/* an earlier generation */\n")
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    blocked = sorted(p for p in out.rglob("*") if p.is_file())[3]  # renames before it are undone
+    blocked.unlink()
+    blocked.mkdir()
+    del before[blocked.relative_to(out)]
+    r = run("generate", str(CONFIGS / "default.toml"), "-o", str(out))
+    assert r.returncode == 2 and "is a directory" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no staging directory left
+
+
 def test_generate_onto_a_file_a_full_disk_or_a_read_only_one_is_one_line_and_leaves_nothing(tmp_path):
     """Onto a file: refused. Onto a 16 KiB file system (the core is larger): one line, exit 2, and
     no file of the core, not even an empty one, in the target; no staging directory left. Onto a

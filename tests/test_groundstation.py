@@ -223,6 +223,58 @@ def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, 
     assert t[-1] > 6.0
 
 
+def test_headless_gcs_exits_1_naming_the_failsafe_that_disarmed_the_vehicle(default_spec, firmware):
+    """Once the ground station has armed the vehicle, the simulator pauses for 1 s (longer than
+    FS_SENS_T, on the vehicle's wall clock): the vehicle fails safe and disarms. The ground station
+    prints each event as it comes, names the failures at the end, and exits 1."""
+    import threading
+
+    from hil.sim.lockstep import fly_realtime
+
+    class PausingOnce:
+        """The simulator, paused for 1 s once the vehicle says it is armed; done 2 s after."""
+
+        def __init__(self, sim, armed):
+            self.sim, self.armed, self.resumed, self.done = sim, armed, None, threading.Event()
+
+        def step(self, time_usec, *sensors):
+            if self.resumed is None and self.armed.is_set():
+                time.sleep(1.0)
+                self.resumed = time_usec
+            elif self.resumed is not None and time_usec - self.resumed > 2_000_000:
+                self.done.set()
+            return self.sim.step(time_usec, *sensors)
+
+    gcs_port = _port()
+    lines, armed = [], threading.Event()
+
+    def read(stream):
+        for line in stream:
+            lines.append(line)
+            if line.rstrip().endswith("] armed"):
+                armed.set()
+
+    with MavlinkSitl(firmware, gcs_port=gcs_port, own_gcs=False, clock="wall") as sim:
+        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
+                                "--no-web", "--profile", "step", "--axes", "pitch", "--amplitude", "5", "--duration",
+                                "60", "--arm"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        reader = threading.Thread(target=read, args=(gcs.stderr,))
+        reader.start()
+        driver = PausingOnce(sim, armed)
+        fly_realtime(driver, default_spec, 30.0, _opts(), stop=driver.done)
+        gcs.terminate()
+        out = gcs.stdout.read()
+        gcs.wait(timeout=30)
+        reader.join(timeout=10)
+    errs = "".join(lines)
+    assert driver.done.is_set(), errs  # it armed, paused and flew on
+    assert gcs.returncode == 1, errs
+    assert "] failsafe: sensor stream lost" in errs.split("failed:")[0]  # printed as it happened
+    assert "failed: the vehicle failsafed (failsafe: sensor stream lost)" in errs
+    assert "failed: the vehicle disarmed itself" in errs
+    assert "event: failsafe: sensor stream lost" in out  # and in the summary
+
+
 def test_profiles():
     from groundstation.profiles import make_profile
 

@@ -13,6 +13,8 @@ from hil.sim.lockstep import MavlinkSitl
 from hil.sim.plant import PlantOptions
 from hil.sim.scenarios import build
 
+from conftest import free_port
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -241,6 +243,30 @@ def test_a_killed_firmware_is_one_line_with_its_own_exit_status(tmp_path):
     assert p.returncode == 3, err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("lqigdg: firmware lost: sitl: ")
     assert "killed by signal 9" in err
+
+
+def test_a_firmware_killed_under_sitl_live_is_exit_3_as_documented(tmp_path):
+    """``sitl --live``: kill -9 of its firmware is "firmware lost", exit 3, like a scenario's."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", "60",
+                          "--gcs", f"127.0.0.1:{free_port()}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)  # fmt: skip
+    try:
+        assert "SITL in real time" in p.stderr.readline()  # flying
+        pids = _firmware_pids(parent=p.pid)
+        assert len(pids) == 1
+        os.kill(pids.pop(), signal.SIGKILL)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 3, err
+    assert err.strip().startswith("lqigdg: firmware lost: sitl: ") and err.count("\n") == 1, err
 
 
 def test_a_firmware_killed_mid_flight_ends_the_compiled_run_with_its_exit_status(default_spec, firmware):

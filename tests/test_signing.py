@@ -109,6 +109,28 @@ def test_a_wrong_key_or_no_key_cannot_arm_or_steer(default_spec, signed_firmware
         assert _armed(sim) or "armed" in _texts(sim)
 
 
+@pytest.mark.parametrize("intruder_key", [hashlib.sha256(b"wrong").digest(), None])
+def test_a_key_less_parameter_request_is_refused_not_answered(default_spec, signed_firmware, intruder_key):
+    """PARAM_REQUEST_LIST and _READ without the key: 14 bytes in would have drawn every parameter
+    out (about 54 times the bytes); on a signed build they are refused like any other message."""
+    from pymavlink.dialects.v20 import common as mav
+
+    plant = Plant(default_spec, PlantOptions(seed=2))
+    with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:
+        sim.gcs_heartbeat()
+        _steps(sim, plant, 10)
+        n_values = sum(m.get_type() == "PARAM_VALUE" for m in sim.telemetry)
+        m = packer(intruder_key)
+        sim.send_as_gcs(mav.MAVLink_param_request_list_message(1, 1).pack(m))
+        sim.send_as_gcs(mav.MAVLink_param_request_read_message(1, 1, b"SR_IMU", -1).pack(m))
+        _steps(sim, plant, 100)
+        assert sum(m.get_type() == "PARAM_VALUE" for m in sim.telemetry) == n_values
+        assert {REFUSED + "21", REFUSED + "20"} <= set(_texts(sim))
+        sim.link.mav.param_request_read_send(1, 1, b"SR_IMU", -1)  # the operator's signed request is answered
+        _steps(sim, plant, 20)
+        assert sum(m.get_type() == "PARAM_VALUE" for m in sim.telemetry) == n_values + 1
+
+
 def test_a_replayed_signed_set_point_is_refused(default_spec, signed_firmware):
     plant = Plant(default_spec, PlantOptions(seed=3))
     with MavlinkSitl(signed_firmware, signing_key=KEY) as sim:

@@ -170,6 +170,70 @@ def test_unreadable_and_malformed_files(tmp_path):
         load_spec(bad)
 
 
+HOSTILE_SPECS = {
+    # one key of 100 000 parts (a 200 kB line): tomllib's memory is quadratic in it (24 GB seen)
+    "deep dotted key": ("a." * 100_000 + "b = 1\n", "a dotted key of more than 16 parts"),
+    "many keys": ("".join(f"k{i} = {i}\n" for i in range(20_000)), "more than 10000 keys"),
+    "deep header": ("[" + ".".join(["t"] * 40) + "]\nx = 1\n", "a table header of more than 16 parts"),
+    "deep array": ("x = " + "[" * 5000 + "]" * 5000 + "\n", "brackets nested more than 16 deep"),
+    "deep inline table": ("x = " + "{a = " * 300 + "1" + "}" * 300 + "\n", "brackets nested more than 16 deep"),
+    "large": ("# " + "x" * (1 << 20) + "\n", "larger than 1048576 bytes"),
+}
+
+
+@pytest.mark.parametrize("case", HOSTILE_SPECS)
+def test_a_hostile_spec_is_refused_in_one_line_before_it_is_parsed(tmp_path, case):
+    """Each would have cost the parser gigabytes or a RecursionError; through the command line
+    each is one line and exit 2, within a bounded memory (ulimit 1 GiB) and a few seconds."""
+    import resource
+    import subprocess
+    import sys
+
+    text, reason = HOSTILE_SPECS[case]
+    p = tmp_path / "hostile.toml"
+    p.write_text(text)
+    with pytest.raises(SpecError, match=reason):
+        load_spec(p)
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
+
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "design", str(p)], capture_output=True, text=True,
+                       timeout=60, preexec_fn=limit)  # fmt: skip
+    assert r.returncode == 2 and reason in r.stderr and r.stderr.count("\n") == 1, r.stderr[-500:]
+
+
+def test_strings_and_comments_do_not_count_against_the_limits(tmp_path):
+    """Dots and brackets inside strings and comments, and a quoted dotted key, are not nesting."""
+    from codegen.tomlfile import read_toml
+
+    p = tmp_path / "fine.toml"
+    p.write_text('"a.b.c.d.e.f.g.h.i.j.k.l.m.n.o.p.q.r" = "[[[[[[[[[[[[[[[[[[[[{{{{"  # ' + "." * 100 + "[" * 40
+                 + '\nx = """\n' + "[" * 40 + '\n"""\ny = [[1, 2], [3.5, 4.25]]\n')  # fmt: skip
+    d = read_toml(p)
+    assert d["y"] == [[1, 2], [3.5, 4.25]] and d["x"].strip() == "[" * 40
+
+
+@pytest.mark.parametrize("special", ["/dev/zero", "fifo", "directory"])
+def test_a_special_file_as_a_spec_is_refused_not_read(tmp_path, special):
+    import os
+
+    path = {"/dev/zero": "/dev/zero", "fifo": str(tmp_path / "fifo"), "directory": str(tmp_path)}[special]
+    if special == "fifo":
+        os.mkfifo(path)  # no writer: reading it would block forever
+    with pytest.raises(SpecError, match="not a regular file"):
+        load_spec(path)
+
+
+def test_the_shipped_specs_are_far_inside_the_limits():
+    from codegen.tomlfile import MAX_BYTES, MAX_KEYS, check_shape
+
+    for path in CONFIGS.rglob("*.toml"):
+        text = path.read_text()
+        check_shape(text, path)
+        assert len(text.encode()) < MAX_BYTES / 100 and text.count("=") < MAX_KEYS / 50
+
+
 def _leaves(d, path=()):
     for k, v in d.items():
         yield from _leaves(v, (*path, k)) if isinstance(v, dict) else [(*path, k)]

@@ -1,5 +1,7 @@
 """Render: one strict Jinja environment and small render jobs. No arithmetic here."""
 
+import contextlib
+import errno
 import os
 import shutil
 import tempfile
@@ -75,9 +77,11 @@ class OutputError(LqigdgError):
 def write(out_dir, files):
     """Write ``{relative path: text}`` under ``out_dir``, all or nothing; returns the paths written.
 
-    Every file is written into a temporary directory beside ``out_dir`` first and renamed into
-    place only when all of them are complete, so a full disk or a read-only target leaves the
-    target as it was.
+    Every file is written into a temporary directory beside ``out_dir`` first. Then each is
+    renamed into place, the file it replaces kept aside; if any rename fails (a directory where a
+    file goes, a read-only subdirectory), the ones already made are undone and the files they
+    replaced put back. A full disk, a read-only target or a blocked path leaves the target as it
+    was.
 
     Raises
     ------
@@ -92,18 +96,37 @@ def write(out_dir, files):
         staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     except OSError as e:
         raise OutputError(f"cannot write into {out}: {e.strerror}") from None
+    done, made_dirs = [], []  # (destination, where the file it replaced was kept, or None)
     try:
         for rel, text in files.items():
-            (staging / rel).parent.mkdir(parents=True, exist_ok=True)
-            (staging / rel).write_text(text)
-        paths = []
+            (staging / "new" / rel).parent.mkdir(parents=True, exist_ok=True)
+            (staging / "new" / rel).write_text(text)
         for rel in sorted(files):
             dest = out / rel
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(staging / rel, dest)
-            paths.append(dest)
-        return paths
+            for d in reversed([*dest.parents][: len(Path(rel).parts)]):
+                if not d.exists():
+                    d.mkdir()
+                    made_dirs.append(d)
+            kept = None
+            if dest.is_dir():
+                raise OSError(errno.EISDIR, f"{dest} is a directory")
+            if dest.exists():
+                kept = staging / "old" / rel
+                kept.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(dest, kept)
+            done.append((dest, kept))
+            os.replace(staging / "new" / rel, dest)
+        return [dest for dest, _ in done]
     except OSError as e:
+        for dest, kept in reversed(done):
+            with contextlib.suppress(OSError):
+                if kept is not None:
+                    os.replace(kept, dest)
+                else:
+                    dest.unlink(missing_ok=True)
+        for d in reversed(made_dirs):
+            with contextlib.suppress(OSError):
+                d.rmdir()
         raise OutputError(f"cannot write into {out}: {e.strerror}") from None
     finally:
         shutil.rmtree(staging, ignore_errors=True)

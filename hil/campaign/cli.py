@@ -4,11 +4,11 @@ import logging
 import math
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 from codegen.cli import EXIT_OK, ProgressBar
 from codegen.errors import LqigdgError
+from codegen.tomlfile import read_toml
 
 from ..sim.criteria import SCENARIOS
 from .errors import CampaignError
@@ -42,7 +42,7 @@ def _campaign(args):
         raise CampaignError(f"campaign: --workers must be at least 1, got {args.workers}")
     if args.workers is not None and args.scheduler:
         raise CampaignError("campaign: --workers sizes the local cluster; an existing --scheduler has its own")
-    data = tomllib.loads(Path(args.config).read_text())
+    data = read_toml(args.config)
     factors = parse_vary(args.vary, data, args.config)
     return Campaign(args.config, spec.hash, args.scenario, args.runs, _controllers(args.controllers), factors,
                     args.seed), data  # fmt: skip
@@ -122,7 +122,7 @@ def replay_sample(config, directory, index):
                             f"(sha256 {campaign.config_sha256[:12]}, this one {spec.hash[:12]})")  # fmt: skip
     if not 0 <= index < campaign.runs:
         raise CampaignError(f"--sample {index}: the campaign has samples 0 to {campaign.runs - 1}")
-    data = tomllib.loads(Path(config).read_text())
+    data = read_toml(config)
     values, noise = campaign.sample(index, data)
     design = apply_to_spec(data, values, config, design=True)
     _, plant, sc = sample_scenario(data, config, campaign.scenario, values, noise)

@@ -26,7 +26,6 @@ the same whatever the order, the worker or the number of samples around it.
 import copy
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +33,7 @@ import numpy as np
 
 from codegen.errors import LqigdgError, SpecError
 from codegen.spec import CHANNELS, parse_spec
+from codegen.tomlfile import read_toml
 
 __all__ = ["SCENARIO_FACTORS", "Factor", "VaryError", "apply_to_spec", "draw", "parse_vary"]
 
@@ -128,11 +128,9 @@ def _factors_of(item):
     if "=" in item and not p.exists():
         raise VaryError(f"--vary {item!r}: not NAME=DIST(a,b) with DIST uniform, normal or lognormal")
     try:
-        data = tomllib.loads(p.read_text())
-    except OSError as e:
-        raise VaryError(f"--vary {item}: cannot read: {e.strerror}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise VaryError(f"--vary {item}: not valid TOML: {e}") from None
+        data = read_toml(p)
+    except SpecError as e:
+        raise VaryError(f"--vary {item}: {e.reason}") from None
     table = data.get("vary")
     if not isinstance(table, dict) or set(data) != {"vary"}:
         raise VaryError(f"--vary {item}: needs exactly one table, [vary]")

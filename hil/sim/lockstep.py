@@ -87,10 +87,13 @@ class MavlinkSitl:
     clock : {"sim", "wall"}
         The POSIX firmware's clock for the sensor-loss failsafe: ``sim`` in lockstep (a paused
         simulator pauses the vehicle), ``wall`` when the simulator runs in real time.
+    store : path, optional
+        The POSIX firmware's persistent storage (parameters, the newest signing timestamp: its
+        files ``STORE.0`` and ``STORE.1``); None, the default, flies a fresh vehicle with none.
     """
 
     def __init__(self, exe, *, sim_port=None, gcs_port=None, gcs_host="127.0.0.1", timeout=5.0, tlog=None,
-                 own_gcs=True, launcher=None, signing_key=None, clock="sim"):  # fmt: skip
+                 own_gcs=True, launcher=None, signing_key=None, clock="sim", store=None):  # fmt: skip
         self.signing_key = signing_key
         self.timeout = timeout
         self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -104,7 +107,7 @@ class MavlinkSitl:
         self._shared = False
         self.relay = None
         try:
-            self._launch(exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock)
+            self._launch(exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock, store)
             self.server.settimeout(timeout)
             try:
                 self.sim, _ = self.server.accept()
@@ -122,7 +125,7 @@ class MavlinkSitl:
             self.close()
             raise
 
-    def _launch(self, exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock):
+    def _launch(self, exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock, store):
         """Open the ground-station side and start the firmware; every port is bound before it is named."""
         pass_fds, gcs_listener, gcs_device, argv = (), None, None, None
         if launcher is None:  # the POSIX SITL firmware: it sends its telemetry to our UDP port
@@ -147,7 +150,7 @@ class MavlinkSitl:
             self.gcs_port = gcs_port
         if argv is None:
             argv = [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
-                    "--clock", clock]  # fmt: skip
+                    "--clock", clock, "--store", "none" if store is None else str(store)]  # fmt: skip
         self._errlog = tempfile.TemporaryFile()  # the firmware's stderr, kept for :meth:`stderr` (a pipe could fill)
         try:
             self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=self._errlog, pass_fds=pass_fds)
