@@ -13,7 +13,7 @@ from codegen.cli import ProgressBar
 
 from . import commands
 from .forward import Forwarder
-from .link import Link, printable
+from .link import Link, is_autopilot_heartbeat, printable
 from .vehicle import vehicle_state
 
 __all__ = ["run_headless"]
@@ -83,7 +83,7 @@ class _Watch:
                 self._fail(f"the vehicle failsafed ({text})")
             elif text.startswith("set-point refused") and self.sends_setpoints:
                 self._fail(f"the vehicle refused the profile's set-points ({text})")
-        elif t == "HEARTBEAT" and msg.get_srcComponent() != 190:
+        elif is_autopilot_heartbeat(msg):
             armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if self.armed and not armed and self.armed_by_us and not self.disarming:
                 self._fail("the vehicle disarmed itself")
@@ -131,7 +131,7 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
     status = 0
     with Link(device, baud=baud, tlog=log, signing_key=signing_key) as link, _forwarding(link, forward):
         try:
-            link.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() != 190, timeout=10.0)
+            link.wait_for(is_autopilot_heartbeat, timeout=10.0)
         except commands.LinkLostError:
             print(f"no vehicle heartbeat on {device} within 10 s", file=err)
             return 1

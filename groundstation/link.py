@@ -26,7 +26,7 @@ from pymavlink import mavutil
 from .signature import verify_first
 from .store import TelemetryStore
 
-__all__ = ["Link", "LinkLostError", "LinkStats", "printable"]
+__all__ = ["Link", "LinkLostError", "LinkStats", "is_autopilot_heartbeat", "printable", "whole_frames"]
 
 HEARTBEAT_PERIOD = 1.0
 LINK_LOSS_AFTER = 3.5  # s without a vehicle heartbeat (QGroundControl's rule)
@@ -83,6 +83,48 @@ def _refuse_if_bound(device):
         probe.close()
 
 
+def _checksum_holds(data, start, body_end, msgid):
+    """MAVLink's CRC-16/MCRF4XX over a frame's header and payload and its message's CRC_EXTRA."""
+    entry = mavutil.mavlink.mavlink_map.get(msgid)
+    if entry is None or body_end + 2 > len(data):
+        return False
+    crc = mavutil.mavlink.x25crc(bytes(data[start + 1 : body_end]))
+    crc.accumulate(bytes([entry.crc_extra]))
+    return crc.crc == data[body_end] | data[body_end + 1] << 8
+
+
+def whole_frames(data):
+    """The MAVLink 1 and 2 frames of ``data`` that are whole, of a known message, and whose
+    checksum holds, in order; a false start byte costs only itself (the scan goes on from the
+    byte after it)."""
+    out, i, n = [], 0, len(data)
+    while i + 1 < n:
+        if data[i] == 0xFD and i + 10 <= n:
+            body_end = i + 10 + data[i + 1]
+            size = body_end + 2 - i + (13 if data[i + 2] & 1 else 0)
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif data[i] == 0xFE and i + 6 <= n:
+            body_end = i + 6 + data[i + 1]
+            size = body_end + 2 - i
+            msgid = data[i + 5]
+        else:
+            i += 1
+            continue
+        if i + size <= n and _checksum_holds(data, i, body_end, msgid):
+            out.append(bytes(data[i : i + size]))
+            i += size
+        else:
+            i += 1
+    return out
+
+
+def is_autopilot_heartbeat(msg):
+    """A HEARTBEAT from a vehicle's autopilot: not a ground station's, not from a component that
+    is no autopilot (MAV_AUTOPILOT_INVALID)."""
+    return (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() != 190 and msg.type != mavutil.mavlink.MAV_TYPE_GCS
+            and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID)  # fmt: skip
+
+
 def printable(text):
     """A vehicle's text made safe for a terminal: every control character (an escape sequence's
     ESC among them) shown as ``\\xNN`` instead of being sent to the operator's terminal."""
@@ -105,7 +147,7 @@ class LinkStats:
     undecoded: int = 0  #: udpin: datagrams recorded but dropped undecoded (decoding fell behind)
     per_type: dict = field(default_factory=dict)  #: type -> count
     first_time: float | None = None
-    last_heartbeat: float | None = None
+    last_heartbeat: float | None = None  #: the vehicle's (its autopilot's), not any sender's
     _last_seq: dict = field(default_factory=dict)
 
     def count(self, msg, now):
@@ -118,8 +160,6 @@ class LinkStats:
         if key in self._last_seq:
             self.lost += (seq - self._last_seq[key] - 1) % 256
         self._last_seq[key] = seq
-        if t == "HEARTBEAT":
-            self.last_heartbeat = now
 
     def rates(self, now):
         """Messages per second of each type since the first packet."""
@@ -281,19 +321,10 @@ class Link:
         return data
 
     def _record_datagram(self, data):
-        """Each MAVLink frame of a datagram, whole, behind one timestamp (the tlog's format)."""
-        i, frames = 0, []
-        while i + 1 < len(data):
-            if data[i] == 0xFD and i + 2 < len(data):
-                n = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-            elif data[i] == 0xFE:
-                n = 8 + data[i + 1]
-            else:
-                i += 1
-                continue
-            frames.append(data[i : i + n])
-            i += n
-        for frame in frames:
+        """Each whole MAVLink frame of a datagram whose checksum holds, behind one timestamp (the
+        tlog's format); anything else in it is not recorded, so the log stays readable whatever a
+        flood sends."""
+        for frame in whole_frames(data):
             self._record(frame)
 
     # ---- recording ----------------------------------------------------------------------
@@ -329,17 +360,19 @@ class Link:
         for fn in self.listeners:
             fn(msg)
         t = msg.get_type()
-        if (
-            (self.vehicle_address is None or self.lost)
-            and self._datagram_from is not None
-            and msg.get_srcComponent() != 190
-        ):  # the vehicle's first word (correctly signed, if signing)
+        vehicle_beat = is_autopilot_heartbeat(msg)
+        searching = (self.vehicle_address is None or self.lost) and self._datagram_from is not None
+        if searching and not vehicle_beat:  # answered, as pymavlink answers every sender, but not locked onto
+            self.conn.clients.add(self._datagram_from)
+        if searching and vehicle_beat:
+            # the vehicle's first heartbeat (correctly signed, if signing): whoever else spoke first is not it
             self.vehicle_address = self._datagram_from
             self.conn.clients = {self._datagram_from}
             self.conn.clients_last_alive = {self._datagram_from: time.time()}
-            if self._reader is not None:  # the kernel now drops every other sender's datagrams
+            if self._reader is not None and not self._closing:  # the kernel now drops every other sender's datagrams
                 self.conn.port.connect(self.vehicle_address)
-        if t == "HEARTBEAT" and msg.get_srcComponent() != 190:
+        if vehicle_beat and (self.vehicle_address is None or self._datagram_from == self.vehicle_address):
+            self.stats.last_heartbeat = now
             self.target = (msg.get_srcSystem(), msg.get_srcComponent())
             if self.lost:
                 self.lost = False

@@ -275,6 +275,67 @@ def test_headless_gcs_exits_1_naming_the_failsafe_that_disarmed_the_vehicle(defa
     assert "event: failsafe: sensor stream lost" in out  # and in the summary
 
 
+def test_the_ground_station_takes_as_vehicle_only_a_source_that_beats_like_an_autopilot(tmp_path):
+    """A flood that starts before the vehicle speaks (telemetry, a ground station's heartbeat, a
+    heartbeat that says it is no autopilot) is not taken for the vehicle; the first autopilot
+    heartbeat is, and the flooder is not heard after it."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mav
+
+    port = _port()
+    with Link(f"udpin:127.0.0.1:{port}") as link:
+        m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        flooder, vehicle = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        for sock in (flooder, vehicle):
+            sock.bind(("127.0.0.1", 0))
+        flood = [mav.MAVLink_attitude_message(0, 0.5, 0.5, 0.5, 0, 0, 0).pack(m),
+                 mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(m),  # a ground station's
+                 mav.MAVLink_heartbeat_message(2, 8, 0, 0, 3, 3).pack(m)]  # MAV_AUTOPILOT_INVALID  # fmt: skip
+        for k in range(300):
+            flooder.sendto(flood[k % 3], ("127.0.0.1", port))
+        link.wait_for(lambda msg: msg.get_type() == "HEARTBEAT" and msg.autopilot == 8 and msg.type == 2, timeout=5)
+        assert link.vehicle_address is None and link.stats.last_heartbeat is None
+        vehicle.sendto(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(m), ("127.0.0.1", port))
+        link.wait_for(lambda msg: msg.get_type() == "HEARTBEAT" and msg.autopilot == 12, timeout=5)
+        assert link.vehicle_address == vehicle.getsockname()
+        flooder.close()
+        vehicle.close()
+
+
+def test_a_flood_spoofed_from_the_vehicles_address_leaves_the_tlog_readable(tmp_path):
+    """Datagrams from the vehicle's own address that carry truncated frames, frames with a bad
+    checksum and bytes that only look like a start, between its real ATTITUDE frames: every real
+    frame is in the tlog, and pymavlink reads them all back (a truncated frame written whole had
+    thrown its reader out of step: 8 of 1 666 ATTITUDE frames found)."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mav
+
+    port = _port()
+    tlog = tmp_path / "flood.tlog"
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with Link(f"udpin:127.0.0.1:{port}", tlog=tlog) as link:
+        vehicle.sendto(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(m), ("127.0.0.1", port))
+        link.wait_for(lambda msg: msg.get_type() == "HEARTBEAT", timeout=5)
+        for k in range(500):
+            real = mav.MAVLink_attitude_message(k, 0.1, 0.2, 0.3, 0, 0, 0).pack(m)
+            bad_crc = bytearray(real)
+            bad_crc[-1] ^= 0xFF
+            junk = [real[: 5 + k % 20], bytes(bad_crc), b"\xfd\xff\x00\xfe\x09" * 3, real[:-1]]
+            vehicle.sendto(junk[k % 4], ("127.0.0.1", port))
+            vehicle.sendto(real, ("127.0.0.1", port))
+            vehicle.sendto(b"\xfd" + real, ("127.0.0.1", port))  # a false start byte before a real frame
+        end = mav.MAVLink_statustext_message(6, b"end", 0, 0).pack(m)
+        for _ in range(10):  # the decoder may be inside a frame the junk opened: one of these ends it
+            vehicle.sendto(end, ("127.0.0.1", port))
+        link.wait_for(lambda msg: msg.get_type() == "STATUSTEXT" and msg.text == "end", timeout=10)
+    vehicle.close()
+    stamps = [r.time_boot_ms for r in _read_tlog(tlog) if r.get_type() == "ATTITUDE"]
+    assert stamps == sorted(2 * list(range(500)))  # each real frame twice (alone, and after the false start)
+
+
 def test_profiles():
     from groundstation.profiles import make_profile
 
