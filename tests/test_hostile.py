@@ -78,7 +78,7 @@ def test_malformed_frames_change_nothing_and_the_loop_keeps_running(default_spec
         armed = [m for m in sim.telemetry if m.get_type() == "HEARTBEAT"][-1].base_mode & 128
     assert sim.proc.returncode == 0, sim.stderr()  # ended by itself when the simulator closed: no crash
     np.testing.assert_array_equal(dirty, clean)  # nothing in the corpus moved the rig
-    assert armed and "set-point refused: quaternion not unit" in texts
+    assert armed and "set-point refused: quaternion norm not 1" in texts
     assert abs(plant.x[4] - 0.1) < 0.02
     if sanitized:
         err = sim.stderr()

@@ -130,7 +130,29 @@ def test_set_points_are_clamped_to_the_rig_and_reported(sim):
     assert np.rad2deg(pitch) == pytest.approx(20.0, abs=1e-3)
     assert any(m.get_type() == "STATUSTEXT" and "clamped" in m.text for m in sim.telemetry)
     sim.send_gcs(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.0))
-    assert "not unit" in sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT").text
+    assert "quaternion norm not 1" in sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT").text
+
+
+@pytest.mark.parametrize(
+    ("scale", "type_mask", "flown"),
+    [(1.0, 0x07, True), (1.005, 0x07, True), (0.6, 0x07, False), (1.4, 0x07, False), (1.0, 0x87, False)],
+)
+def test_a_set_point_is_flown_only_when_its_attitude_is_meant(sim, scale, type_mask, flown):
+    """A quaternion off unit by rounding (|q| = 1.005) is normalised and flown; one of norm 0.6 or
+    1.4 is a broken sender's and is refused, as is a set-point whose type_mask says to ignore the
+    attitude (ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, 128): this vehicle flies attitude only.
+    Each is answered by the echo of what is in force."""
+    from groundstation.attitude import euler_to_quaternion
+
+    sim.arm(True)
+    q = [scale * c for c in euler_to_quaternion(0.0, np.deg2rad(8.0), 0.0)]
+    sim.send_gcs(mav.MAVLink_set_attitude_target_message(0, 1, 1, type_mask, q, 0, 0, 0, 0.5))
+    echo = sim.await_gcs(lambda m: m.get_type() == "ATTITUDE_TARGET")  # no step flown: the echo alone
+    pitch = np.rad2deg(np.arcsin(2 * (echo.q[0] * echo.q[2] - echo.q[3] * echo.q[1])))
+    assert pitch == pytest.approx(8.0 if flown else 0.0, abs=1e-3)
+    texts = [m.text for m in sim.telemetry if m.get_type() == "STATUSTEXT"]
+    reason = "type_mask ignores attitude" if type_mask & 128 else "quaternion norm not 1"
+    assert any(reason in t for t in texts) is not flown
 
 
 def test_a_set_point_comes_back_as_it_was_sent(sim):
