@@ -52,9 +52,8 @@ def _cmd_gcs(args):
     from .forward import Forwarder
 
     host, port = host_port(args.web, "gcs: --web")
-    token = None
-    if host not in LOCAL_HOSTS:  # beyond this machine: the page wants the token printed here
-        token = secrets.token_urlsafe(18)
+    token = secrets.token_urlsafe(18)  # on every address: a process on this machine is not the operator either
+    if host not in LOCAL_HOSTS:
         print(f"lqigdg: the dashboard listens on {host}: only the address below, with its token, opens it",
               file=sys.stderr)  # fmt: skip
     try:

@@ -1,5 +1,7 @@
 """Commands to the rig over a :class:`~groundstation.link.Link`, each verified by its answer."""
 
+import math
+
 from pymavlink import mavutil
 
 from codegen.modes import MODES
@@ -161,13 +163,15 @@ def set_param(link, name, value, *, retries=3, timeout=1.0):
     LinkLostError
         No echo after ``retries`` attempts.
     """
+    if not math.isfinite(float(value)):  # NaN would compare unequal to any echo, and pass for accepted
+        raise CommandRefusedError(f"{name} = {value} refused: not a finite number (nothing sent)")
     for _ in range(retries):
         link.mav.param_set_send(*link.target, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
         try:
             echo = link.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, timeout)
         except LinkLostError:
             continue
-        if abs(echo.param_value - float(value)) > 1e-6 * max(1.0, abs(float(value))):
+        if not abs(echo.param_value - float(value)) <= 1e-6 * max(1.0, abs(float(value))):
             raise CommandRefusedError(f"{name} = {value} refused; {echo.param_value:g} remains in force")
         return echo.param_value
     raise LinkLostError(f"no PARAM_VALUE echo for {name} after {retries} attempts")

@@ -189,7 +189,9 @@ class _Page:
         try:
             value = float(self.param_value.value)
         except ValueError:
-            self.backend.note(f"parameter {name}: FAILED: {self.param_value.value!r} is not a number")
+            value = math.nan
+        if not math.isfinite(value):
+            self.backend.note(f"parameter {name}: FAILED: {self.param_value.value.strip()} is not a finite number")
             return
         self.backend.submit(f"parameter {name} = {value:g}", lambda link: _param_set(link, name, value))
 

@@ -71,6 +71,7 @@ def pytest_configure(config):
     if not hasattr(config, "workerinput"):
         config._lqigdg_cache = tempfile.mkdtemp(prefix="lqigdg-test-cache-")
         os.environ["LQIGDG_CACHE"] = config._lqigdg_cache
+        os.environ["LQIGDG_CACHE_KEEP"] = "100000"  # a build a session fixture holds is never pruned under it
 
 
 def pytest_unconfigure(config):
@@ -166,8 +167,9 @@ def built_firmware(tmp_path_factory):
     def get(spec, **options):
         key = (spec.hash, tuple(sorted((k, repr(v)) for k, v in options.items())))
         if key not in builds:
-            if options.get("signing_key") is None:
-                builds[key] = held.enter_context(firmware(spec, **options))
+            if options.get("signing_key") is None:  # the options as the command line gives them: its builds are these
+                shared = {"numeric": "fixed", "controller": "game", "target": "posix", "signing_key": None, **options}
+                builds[key] = held.enter_context(firmware(spec, **shared))
             else:
                 builds[key] = build_firmware(spec, tmp_path_factory.mktemp("fw_signed"), **options)
         return builds[key]

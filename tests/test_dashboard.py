@@ -25,17 +25,13 @@ def _cli(*args, **kw):
                             stderr=subprocess.PIPE, text=True, **kw)  # fmt: skip
 
 
-def _wait_listening(port, proc, timeout=20.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise AssertionError(f"exited early: {proc.stderr.read()}")
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-            return
-        except OSError:
-            time.sleep(0.1)
-    raise AssertionError(f"nothing listens on {port}")
+def _page_url(proc):
+    """The dashboard's address with its token, as the ground station prints it once it listens."""
+    while True:
+        line = proc.stderr.readline()
+        assert line, "the ground station ended before it served the page"
+        if line.startswith("dashboard: "):
+            return line.split()[1]
 
 
 @pytest.fixture(scope="module")
@@ -108,9 +104,17 @@ def live_session(browser, tmp_path_factory):
     gcs = _cli("gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}", "--web", f"127.0.0.1:{web_port}", "--log", str(tlog))
     obs = {}
     try:
-        _wait_listening(web_port, gcs)
+        url = _page_url(gcs)
         obs["listen"] = listening_addresses(web_port)
-        page = _open(browser, f"http://127.0.0.1:{web_port}/")
+        denied = browser.new_page()  # a process on this machine without the token is not the operator
+        denied.goto(f"http://127.0.0.1:{web_port}/")
+        denied.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=20000)
+        obs["denied_locally"] = denied.evaluate(
+            "() => Bokeh.documents[0].get_model_by_name('denied') !== null"
+            " && Bokeh.documents[0].get_model_by_name('btn_arm') === null"
+        )
+        denied.close()
+        page = _open(browser, url)
         t0 = time.monotonic()
         page.evaluate("() => 1")
         obs["first_call_s"] = time.monotonic() - t0  # the page answers a script call at once after loading
@@ -142,6 +146,10 @@ def live_session(browser, tmp_path_factory):
         page.get_by_label("value").fill("1e9")  # out of range: the firmware refuses it
         page.get_by_role("button", name="Set", exact=True).click()
         _wait_event(page, "parameter SR_SERVO = 1e+09:")
+        for text in ("nan", "inf"):  # refused here, never sent: NaN would pass for any echo
+            page.get_by_label("value").fill(text)
+            page.get_by_role("button", name="Set", exact=True).click()
+            _wait_event(page, f"parameter SR_SERVO: FAILED: {text} is not a finite number")
         page.wait_for_function(
             "() => { const d = Bokeh.documents[0].get_model_by_name('src_attitude').data;"
             " return d.pitch[d.pitch.length - 1] > 9.0; }",
@@ -186,6 +194,7 @@ def live_session(browser, tmp_path_factory):
 
 def test_page_binds_to_localhost_and_its_plots_advance(live_session):
     assert live_session["listen"] == {"0100007F"}  # 127.0.0.1 only
+    assert live_session["denied_locally"]  # even there, the page without its token shows nothing to press
     assert live_session["imu_points"] > 10
     assert live_session["first_call_s"] < 3.0  # the legend bug kept the page busy for many seconds at a time
     # about 100 ms: half a refresh period, half a message period and the transit (~90 ms on an idle
@@ -230,6 +239,8 @@ def test_parameters_from_the_page_are_verified_and_refusals_shown(live_session):
     ev = live_session["events"]
     assert "parameter SR_SERVO = 20: 20 in force" in ev
     assert "parameter SR_SERVO = 1e+09: FAILED" in ev and "remains in force" in ev
+    assert "FAILED: nan is not a finite number" in ev and "FAILED: inf is not a finite number" in ev
+    assert "nan in force" not in ev and "5 in force" not in ev
     assert "link ok" in live_session["health"] and "lost 0" in live_session["health"]
 
 
@@ -237,8 +248,7 @@ def test_the_session_tlog_replays_into_the_dashboard(live_session, browser):
     web_port = free_port(socket.SOCK_STREAM)
     gcs = _cli("gcs", "--replay", str(live_session["tlog"]), "--speed", "4", "--web", f"127.0.0.1:{web_port}")
     try:
-        _wait_listening(web_port, gcs)
-        page = _open(browser, f"http://127.0.0.1:{web_port}/")
+        page = _open(browser, _page_url(gcs))
         page.wait_for_function(
             "() => Bokeh.documents[0].get_model_by_name('health').text.includes('finished')", timeout=20000
         )

@@ -130,12 +130,12 @@ def test_c_atan2_and_sincos_match_python(ckernel, y, x):
     assert (s.value, c.value) == fm.sincos_q30(a)
 
 
-def _program(ckernel, directory, name, source, flags=CORE_WARNINGS):
+def _program(ckernel, directory, name, source, flags=CORE_WARNINGS, opt=("-O2",)):
     """A host program of ``source`` that includes the kernel as ``t_fixmath.h``, built with ``flags``."""
     (directory / "t_fixmath.h").write_text(ckernel.header)
     (directory / f"{name}.c").write_text(source)
     exe = directory / name
-    subprocess.run(["gcc", *flags, "-O2", str(directory / f"{name}.c"), "-o", str(exe)], check=True)
+    subprocess.run(["gcc", *flags, *opt, str(directory / f"{name}.c"), "-o", str(exe)], check=True)
     return exe
 
 
@@ -168,7 +168,9 @@ int main(int argc, char **argv)
 def test_the_mixers_square_root_is_the_exact_floor_over_every_input(ckernel, tmp_path):
     """``<p>_sqrt_unit`` (seed, Newton on 1/√, correction) against the definition of the floor
     square root, r² ≤ x·2³⁰ < (r+1)², for every non-negative int32: 2³¹ values in two processes."""
-    exe = _program(ckernel, tmp_path, "exhaustive", EXHAUSTIVE)
+    # the kernel's C is integer arithmetic without undefined behaviour, so any optimisation gives
+    # the same values; -O3 for this host's instructions takes the 2^31 calls in about 60 % of -O2's time
+    exe = _program(ckernel, tmp_path, "exhaustive", EXHAUSTIVE, opt=("-O3", "-march=native"))
     halves = [(0, 2**30 - 1), (2**30, 2**31 - 1)]
     procs = [subprocess.Popen([str(exe), str(a), str(b)], stdout=subprocess.PIPE, text=True) for a, b in halves]
     outs = [p.communicate(timeout=600)[0] for p in procs]

@@ -86,12 +86,12 @@ def test_the_default_rig_at_1_khz_levels_on_the_emulated_m3(tmp_path):
 
 
 @pytest.mark.parametrize(("numeric", "target", "config"), REPLAYS)
-def test_a_recorded_sensor_sequence_gives_identical_outputs_on_host_and_qemu(tmp_path, numeric, target, config):
+def test_a_recorded_sensor_sequence_gives_identical_outputs_on_host_and_qemu(built_firmware, numeric, target, config):
     from codegen.spec import load_spec
 
     spec = load_spec(f"configs/{config}.toml")
-    host = build_firmware(spec, tmp_path / "host", numeric=numeric)
-    mcu = build_firmware(spec, tmp_path / "mcu", numeric=numeric, target=target)
+    host = built_firmware(spec, numeric=numeric)
+    mcu = built_firmware(spec, numeric=numeric, target=target)
     n = round(2.0 / spec.control.Ts)
     with MavlinkSitl(host) as sim:
         sim.record = []
@@ -108,13 +108,13 @@ def test_a_recorded_sensor_sequence_gives_identical_outputs_on_host_and_qemu(tmp
 
 
 @pytest.mark.parametrize("target", ["qemu-netduinoplus2", "qemu-netduino2"])
-def test_an_stm32_whose_pll_does_not_lock_boots_on_hsi_and_says_so(default_spec, tmp_path, target):
+def test_an_stm32_whose_pll_does_not_lock_boots_on_hsi_and_says_so(default_spec, built_firmware, target):
     """QEMU 7.2 models no RCC, so the PLL never reports lock: the board layer's bounded wait gives
     up, the chip stays on HSI, and the vehicle says so at boot, again to the first ground-station
     heartbeat, and in SYS_STATUS (the attitude control loop unhealthy); it flies all the same."""
     from pymavlink.dialects.v20 import common as mav
 
-    elf = build_firmware(default_spec, tmp_path, target=target)
+    elf = built_firmware(default_spec, target=target)
     with MavlinkSitl(elf, launcher=qemu_launcher(target, icount_shift=6), timeout=15) as sim:
         sim.arm(True)
         g, m = np.array([0.0, 0.0, -default_spec.sensors.gravity]), np.array(default_spec.sensors.mag.field_ned)

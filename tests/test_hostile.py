@@ -13,7 +13,6 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 from test_signing import _steps, _texts
 
-from hil.build import build_firmware
 from hil.sim.lockstep import MavlinkSitl
 from hil.sim.plant import Plant, PlantOptions
 
@@ -68,8 +67,8 @@ def _fly(sim, spec, hostile, seed=6):
 
 
 @pytest.mark.parametrize("sanitized", [False, True])
-def test_malformed_frames_change_nothing_and_the_loop_keeps_running(default_spec, tmp_path, sanitized):
-    exe = build_firmware(default_spec, tmp_path / "fw", toolchain="sanitizers" if sanitized else None)
+def test_malformed_frames_change_nothing_and_the_loop_keeps_running(default_spec, built_firmware, sanitized):
+    exe = built_firmware(default_spec, toolchain="sanitizers") if sanitized else built_firmware(default_spec)
     with MavlinkSitl(exe) as sim:
         clean, _ = _fly(sim, default_spec, hostile=False)
     with MavlinkSitl(exe) as sim:
@@ -85,10 +84,10 @@ def test_malformed_frames_change_nothing_and_the_loop_keeps_running(default_spec
         assert "runtime error" not in err and "AddressSanitizer" not in err and "LeakSanitizer" not in err, err
 
 
-def test_the_sanitized_firmware_flies_a_scenario_with_zero_reports(default_spec, tmp_path):
+def test_the_sanitized_firmware_flies_a_scenario_with_zero_reports(default_spec, built_firmware):
     from hil.sim.scenarios import build, evaluate, metrics
 
-    exe = build_firmware(default_spec, tmp_path / "fw", toolchain="sanitizers")
+    exe = built_firmware(default_spec, toolchain="sanitizers")
     sc = build(default_spec)["disturbance"]
     with MavlinkSitl(exe) as sim:
         tr = sim.run(default_spec, sc.duration, sc.reference, sc.plant, sc.x0)

@@ -2,7 +2,8 @@
 
 A build is keyed by the spec's hash, the build's options and the hash of the code that
 generates and builds it (codegen, hil/build, firmware_templates, pymavlink's version), and kept
-under ``$LQIGDG_CACHE`` (default ``~/.cache/lqigdg``) in ``firmware/<key>/``. A build lands
+under ``$LQIGDG_CACHE`` (default ``~/.cache/lqigdg``) in ``firmware/<key>/``, the
+``$LQIGDG_CACHE_KEEP`` (default 32) most recently used. A build lands
 there whole (built in a directory beside it, then renamed) or not at all. Builds with a
 signing key are never cached: the key is compiled in. :func:`firmware` gives those a
 temporary directory that is removed when the caller's ``with`` block ends.
@@ -23,7 +24,7 @@ from .firmware import build_firmware
 
 __all__ = ["KEEP", "cache_root", "firmware"]
 
-KEEP = 32  #: builds the cache keeps; the least recently used beyond that are removed
+KEEP = 32  #: builds the cache keeps by default ($LQIGDG_CACHE_KEEP); the least recently used beyond that are removed
 
 _ROOT = Path(__file__).resolve().parents[2]
 
@@ -74,6 +75,7 @@ def firmware(spec, **options):
 
 
 def _prune():
+    keep = int(os.environ.get("LQIGDG_CACHE_KEEP", KEEP))
     builds = sorted((d for d in cache_root().iterdir() if not d.name.startswith(".")), key=lambda d: d.stat().st_mtime)
-    for old in builds[:-KEEP]:
+    for old in builds[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
