@@ -73,6 +73,17 @@ for i in range({n}):
     return subprocess.Popen([sys.executable, "-c", code])
 
 
+def _peers(n, blocking=True):
+    """``n`` UDP sockets on loopback ports of their own: a vehicle, an attacker, a flooder."""
+    out = []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.setblocking(blocking)
+        out.append(s)
+    return out
+
+
 def _port():
     return free_port(socket.SOCK_DGRAM)
 
@@ -279,16 +290,13 @@ def test_the_ground_station_takes_as_vehicle_only_a_source_that_beats_like_an_au
     """A flood that starts before the vehicle speaks (telemetry, a ground station's heartbeat, a
     heartbeat that says it is no autopilot) is not taken for the vehicle; the first autopilot
     heartbeat is, and the flooder is not heard after it."""
-    import socket
 
     from pymavlink.dialects.v20 import common as mav
 
     port = _port()
     with Link(f"udpin:127.0.0.1:{port}") as link:
         m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-        flooder, vehicle = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
-        for sock in (flooder, vehicle):
-            sock.bind(("127.0.0.1", 0))
+        flooder, vehicle = _peers(2)
         flood = [mav.MAVLink_attitude_message(0, 0.5, 0.5, 0.5, 0, 0, 0).pack(m),
                  mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(m),  # a ground station's
                  mav.MAVLink_heartbeat_message(2, 8, 0, 0, 3, 3).pack(m)]  # MAV_AUTOPILOT_INVALID  # fmt: skip
@@ -438,19 +446,15 @@ def test_vehicle_text_reaches_the_terminal_without_control_characters():
 
 def test_the_ground_station_talks_to_the_vehicle_only_and_refuses_a_held_port():
     """pymavlink's udpin answers every address that ever sent it a datagram; the link answers the
-    vehicle's (its first word's) only, drops the rest, and a second ground station on the same
+    vehicle's (that of its first autopilot heartbeat) only, drops the rest, and a second ground station on the same
     port is refused rather than sharing it silently (SO_REUSEADDR)."""
-    import socket
 
     from pymavlink.dialects.v20 import common as mav
 
     port = _port()
     with Link(f"udpin:127.0.0.1:{port}") as link:
         m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-        vehicle, attacker = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
-        for s in (vehicle, attacker):
-            s.bind(("127.0.0.1", 0))
-            s.setblocking(False)
+        vehicle, attacker = _peers(2, blocking=False)
         hb = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
         vehicle.sendto(hb.pack(m), ("127.0.0.1", port))
         link.wait_for(lambda msg: msg.get_type() == "HEARTBEAT", timeout=5)
