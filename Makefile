@@ -43,12 +43,14 @@ test: $(STAMP) sysdeps
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest -n auto --dist loadgroup
 
-# Benchmarks (not part of CI): the SITL real-time factor, the core's cost, ingest against MAVProxy.
+# Benchmarks (not part of CI): the SITL real-time factor, the core's cost, ingest against MAVProxy,
+# the command line's start.
 bench: $(STAMP) sysdeps
 	$(BIN)/python benchmarks/bench_sitl.py
 	$(BIN)/python benchmarks/bench_campaign.py
 	$(BIN)/python benchmarks/bench_core.py
 	$(BIN)/python benchmarks/bench_ingest.py
+	$(BIN)/python benchmarks/bench_cli.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

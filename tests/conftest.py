@@ -74,18 +74,6 @@ def pytest_configure(config):
         os.environ["LQIGDG_CACHE_KEEP"] = "100000"  # a build a session fixture holds is never pruned under it
 
 
-#: the modules whose tests take longest (QEMU flights, cppcheck, identification flights, the browser,
-#: Dask clusters), handed out first so that the workers finish together (longest first)
-LONGEST_FIRST = ("test_hil", "test_misra", "test_identify", "test_dashboard", "test_campaign", "test_plant_compiled",
-                 "test_signing", "test_fuzz", "test_sitl", "test_fixmath", "test_opcount", "test_generate")  # fmt: skip
-
-
-def pytest_collection_modifyitems(config, items):
-    """Order the tests longest module first (a stable sort: each module's own order is kept)."""
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.module.__name__, len(rank)))
-
-
 def pytest_unconfigure(config):
     cache = getattr(config, "_lqigdg_cache", None)
     if cache is not None:

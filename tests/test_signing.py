@@ -123,11 +123,12 @@ def test_a_key_less_parameter_request_is_refused_not_answered(default_spec, sign
         m = packer(intruder_key)
         sim.send_as_gcs(mav.MAVLink_param_request_list_message(1, 1).pack(m))
         sim.send_as_gcs(mav.MAVLink_param_request_read_message(1, 1, b"SR_IMU", -1).pack(m))
+        sim.await_gcs(lambda msg: msg.get_type() == "STATUSTEXT" and msg.text == REFUSED + "20")  # both heard
         _steps(sim, plant, 100)
         assert sum(m.get_type() == "PARAM_VALUE" for m in sim.telemetry) == n_values
         assert {REFUSED + "21", REFUSED + "20"} <= set(_texts(sim))
         sim.link.mav.param_request_read_send(1, 1, b"SR_IMU", -1)  # the operator's signed request is answered
-        _steps(sim, plant, 20)
+        sim.await_gcs(lambda msg: msg.get_type() == "PARAM_VALUE")
         assert sum(m.get_type() == "PARAM_VALUE" for m in sim.telemetry) == n_values + 1
 
 

@@ -15,6 +15,12 @@ from hil.sim.plant import Plant, PlantOptions
 from conftest import SIGNING_KEY
 
 ARM = mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+DISARM = mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def _says(sim, text):
+    """Wait for the vehicle's STATUSTEXT ``text`` (what it said meanwhile is kept in its telemetry)."""
+    return sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT" and m.text == text)
 
 
 def _param(sim, name):
@@ -86,22 +92,19 @@ def test_a_signed_arm_captured_before_a_reboot_is_refused_after_it(default_spec,
         sim.gcs_heartbeat()
         _steps(sim, plant, 10)
         sim.send_as_gcs(captured)
-        _steps(sim, plant, 10)
-        assert "armed" in _texts(sim)
-        sim.send_as_gcs(mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0).pack(operator))
-        _steps(sim, plant, 10)
-        assert "disarmed" in _texts(sim)
+        _says(sim, "armed")
+        sim.send_as_gcs(DISARM.pack(operator))
+        _says(sim, "disarmed")
     plant = Plant(default_spec, PlantOptions(seed=22))
     with MavlinkSitl(signed_firmware, signing_key=SIGNING_KEY, store=store) as sim:  # rebooted
         sim.gcs_heartbeat()
         _steps(sim, plant, 10)
         sim.send_as_gcs(captured)
-        _steps(sim, plant, 300)
+        _says(sim, REFUSED + "76")
+        _steps(sim, plant, 50)
         assert not _armed(sim) and "armed" not in _texts(sim)
-        assert REFUSED + "76" in _texts(sim)
         sim.send_as_gcs(ARM.pack(packer(SIGNING_KEY, link_id=7)))  # the same station, a fresh frame
-        _steps(sim, plant, 10)
-        assert "armed" in _texts(sim)
+        _says(sim, "armed")
 
 
 def test_an_evicted_stream_cannot_be_replayed(default_spec, signed_firmware):
@@ -115,16 +118,17 @@ def test_an_evicted_stream_cannot_be_replayed(default_spec, signed_firmware):
         sim.gcs_heartbeat()
         _steps(sim, plant, 10)
         sim.send_as_gcs(captured)
-        _steps(sim, plant, 5)
-        sim.send_as_gcs(mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0).pack(first))
-        _steps(sim, plant, 5)
-        assert _texts(sim)[-2:] == ["armed", "disarmed"]
+        _says(sim, "armed")
+        sim.send_as_gcs(DISARM.pack(first))
+        _says(sim, "disarmed")
         for link_id in range(2, 19):
             sim.gcs_heartbeat()  # the operator's own stream stays the most recent
-            sim.send_as_gcs(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 4).pack(packer(SIGNING_KEY, link_id)))
-            _steps(sim, plant, 2)
+            sim.send_as_gcs(
+                mav.MAVLink_param_request_read_message(1, 1, b"SR_IMU", -1).pack(packer(SIGNING_KEY, link_id))
+            )
+            sim.await_gcs(lambda m: m.get_type() == "PARAM_VALUE")  # heard: its stream took a slot
         n_armed = _texts(sim).count("armed")
         sim.send_as_gcs(captured)
+        _says(sim, REFUSED + "76")
         _steps(sim, plant, 50)
         assert not _armed(sim) and _texts(sim).count("armed") == n_armed
-        assert REFUSED + "76" in _texts(sim)

@@ -449,7 +449,7 @@ def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
     log_t, log_x, log_cmd, log_gyro = logs
     calls = _link_calls()
     with kernel.interrupts_held():  # compiled calls: see interrupts_held
-        status, done, plant.t, seq = lockstep_kernel.fly_link(
+        status, done, plant.t, seq = _fly_link()(
             calls.send, calls.recv, calls.poll, fd, timeout_ms, seq, SIM_SYSID, SIM_COMPID, lockstep_kernel.CRC_EXTRA,
             rx, rx_len, plant.y, plant.t, noise, plant.Ts, plant.substeps, plant.prm, plant.fr, plant.dist,
             plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9, plant.full9, plant.lsb9, plant.field, log_t,
@@ -461,6 +461,17 @@ def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
 @functools.cache
 def _link_calls():
     return lockstep_kernel.LinkCalls()
+
+
+def _fly_link():
+    """:func:`~hil.sim.lockstep_kernel.fly_link`'s compiled entry point once it has its one
+    signature, else the dispatcher. Called from Python, numba's dispatcher types every argument of
+    every call, and a ctypes function argument takes its slow path: about 1.5 ms a call, which a
+    reference that changes every period (a chirp) pays once a period. The entry point skips it."""
+    dispatcher = lockstep_kernel.fly_link
+    if len(dispatcher.signatures) == 1:
+        return dispatcher.overloads[dispatcher.signatures[0]].entry_point
+    return dispatcher
 
 
 def _estimate_messages(decoded, pending):
