@@ -37,11 +37,13 @@ demo: $(STAMP)
 	@echo "generated C core: out/default/core (plan: out/default/plan.json)"
 	$(BIN)/lqigdg sitl configs/default.toml --scenario all --out out/sitl
 
-# On every core (pytest-xdist); a module whose fixtures are costly stays on one worker (loadgroup).
+# On every core (pytest-xdist); a module whose fixtures are costly stays on one worker (loadgroup);
+# the tests marked serial (the browser's real-time session) run alone afterwards.
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/pytest -n auto --dist loadgroup
+	$(BIN)/pytest -n auto --dist loadgroup -m "not serial"
+	$(BIN)/pytest -m serial
 
 # Benchmarks (not part of CI): the SITL real-time factor, the core's cost, ingest against MAVProxy,
 # the command line's start.

@@ -80,6 +80,22 @@ def pytest_unconfigure(config):
         shutil.rmtree(cache, ignore_errors=True)
 
 
+def live_sitl_process(*args):
+    """``lqigdg sitl configs/default.toml --live …`` started, returned once it flies (its firmware
+    built and connected: it says so on stderr), so that a ground station started next finds a
+    vehicle at once, however long the build took."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", *args],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    for line in p.stderr:
+        if line.startswith("SITL in real time"):
+            return p
+    p.wait()
+    raise AssertionError(f"the SITL ended before it flew (exit {p.returncode})")
+
+
 @pytest.fixture(autouse=True)
 def in_the_repository(monkeypatch):
     """Every test runs in the repository's root, whatever directory pytest was started from: the

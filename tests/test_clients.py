@@ -16,7 +16,7 @@ import pytest
 from codegen.params import parameters
 from groundstation.vehicle import mavproxy_mode_map
 
-from conftest import free_port
+from conftest import free_port, live_sitl_process
 
 HERE = Path(__file__).parent
 
@@ -25,9 +25,7 @@ HERE = Path(__file__).parent
 def live_sitl():
     """A SITL firmware flying in real time; yields the UDP port its telemetry goes to."""
     port = free_port(socket.SOCK_DGRAM)
-    sitl = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", "120",
-                             "--gcs", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    sitl = live_sitl_process("120", "--gcs", f"127.0.0.1:{port}")
     try:
         yield port
     finally:

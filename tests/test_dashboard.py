@@ -13,7 +13,9 @@ import pytest
 
 from conftest import free_port, listening_addresses
 
-pytestmark = pytest.mark.xdist_group("dashboard")  # its module fixtures are built once, on one worker
+# alone, after the parallel run (make test): the page's display lag is measured, and under xdist the
+# flight's real-time steps lagged (the level-hold wait timed out) even with the other worker idle
+pytestmark = pytest.mark.serial
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",

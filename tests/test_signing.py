@@ -13,7 +13,7 @@ from groundstation.signing import load_key
 from hil.sim.lockstep import MavlinkSitl
 from hil.sim.plant import Plant, PlantOptions
 
-from conftest import SIGNING_KEY, free_port
+from conftest import SIGNING_KEY, free_port, live_sitl_process
 
 KEY = SIGNING_KEY
 REFUSED = "refused, unsigned or bad signature: msg "
@@ -159,9 +159,7 @@ def test_operator_commands_with_the_passphrase_and_a_wrong_one_sees_nothing(tmp_
 
     def session(passphrase, seconds):
         port = free_port(socket.SOCK_DGRAM)
-        sitl = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live",
-                                 str(seconds), "--gcs", f"127.0.0.1:{port}", "--passphrase", "rig bench 3"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        sitl = live_sitl_process(str(seconds), "--gcs", f"127.0.0.1:{port}", "--passphrase", "rig bench 3")
         gcs = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
                               f"udpin:127.0.0.1:{port}", "--passphrase", passphrase, "--profile", "step", "--axes",
                               "pitch", "--amplitude", "8", "--duration", "4", "--arm"],
