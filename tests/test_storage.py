@@ -23,6 +23,19 @@ def _says(sim, text):
     return sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT" and m.text == text)
 
 
+def _arms_and_disarms(sim, plant, station):
+    """A second signed ground station (``station``, a packer) arms and disarms the vehicle; returns
+    its ARM frame, as an eavesdropper captured it."""
+    captured = ARM.pack(station)
+    sim.gcs_heartbeat()
+    _steps(sim, plant, 10)
+    sim.send_as_gcs(captured)
+    _says(sim, "armed")
+    sim.send_as_gcs(DISARM.pack(station))
+    _says(sim, "disarmed")
+    return captured
+
+
 def _param(sim, name):
     return commands.get_params(sim.link)[name]
 
@@ -86,15 +99,8 @@ def test_a_signed_arm_captured_before_a_reboot_is_refused_after_it(default_spec,
     captured ARM, replayed at once, armed the rig. The stored clock refuses it now."""
     store = tmp_path / "signed.store"
     plant = Plant(default_spec, PlantOptions(seed=21))
-    operator = packer(SIGNING_KEY, link_id=7)
-    captured = ARM.pack(operator)
     with MavlinkSitl(signed_firmware, signing_key=SIGNING_KEY, store=store) as sim:
-        sim.gcs_heartbeat()
-        _steps(sim, plant, 10)
-        sim.send_as_gcs(captured)
-        _says(sim, "armed")
-        sim.send_as_gcs(DISARM.pack(operator))
-        _says(sim, "disarmed")
+        captured = _arms_and_disarms(sim, plant, packer(SIGNING_KEY, link_id=7))
     plant = Plant(default_spec, PlantOptions(seed=22))
     with MavlinkSitl(signed_firmware, signing_key=SIGNING_KEY, store=store) as sim:  # rebooted
         sim.gcs_heartbeat()
@@ -112,15 +118,8 @@ def test_an_evicted_stream_cannot_be_replayed(default_spec, signed_firmware):
     ARM, 5 s old, came back as a new stream inside MAVLink's minute and armed the rig; the floor
     that eviction raises refuses it."""
     plant = Plant(default_spec, PlantOptions(seed=23))
-    first = packer(SIGNING_KEY, link_id=1)
-    captured = ARM.pack(first)
     with MavlinkSitl(signed_firmware, signing_key=SIGNING_KEY) as sim:
-        sim.gcs_heartbeat()
-        _steps(sim, plant, 10)
-        sim.send_as_gcs(captured)
-        _says(sim, "armed")
-        sim.send_as_gcs(DISARM.pack(first))
-        _says(sim, "disarmed")
+        captured = _arms_and_disarms(sim, plant, packer(SIGNING_KEY, link_id=1))
         for link_id in range(2, 19):
             sim.gcs_heartbeat()  # the operator's own stream stays the most recent
             sim.send_as_gcs(
