@@ -96,10 +96,19 @@ def live_sitl_process(*args):
     raise AssertionError(f"the SITL ended before it flew (exit {p.returncode})")
 
 
+@pytest.fixture(autouse=True, scope="session")
+def in_the_repository():
+    """Every test and fixture runs in the repository's root, whatever directory pytest was started
+    from: the commands a test runs name the shipped configs as a user in a checkout does."""
+    started = os.getcwd()
+    os.chdir(ROOT)
+    yield
+    os.chdir(started)
+
+
 @pytest.fixture(autouse=True)
-def in_the_repository(monkeypatch):
-    """Every test runs in the repository's root, whatever directory pytest was started from: the
-    commands a test runs name the shipped configs as a user in a checkout does (``configs/…``)."""
+def back_in_the_repository(in_the_repository, monkeypatch):
+    """A test that changes directory is put back in the repository's root for the next."""
     monkeypatch.chdir(ROOT)
 
 

@@ -37,13 +37,23 @@ def _page_url(proc):
 
 
 @pytest.fixture(scope="module")
-def browser():
+def browser(tmp_path_factory):
+    """Debian's Chromium through Playwright, with a home of its own (it writes there, and the
+    suite's HOME may be unwritable)."""
     from playwright.sync_api import sync_playwright
 
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
+    home, previous = tmp_path_factory.mktemp("chromium_home"), os.environ.get("HOME")
+    os.environ["HOME"] = str(home)  # Playwright's driver and the browser it starts inherit it
+    try:
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            yield b
+            b.close()
+    finally:
+        if previous is None:
+            os.environ.pop("HOME", None)
+        else:
+            os.environ["HOME"] = previous
 
 
 def _model(page, name, expr="d.t.length"):
