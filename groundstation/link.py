@@ -121,8 +121,12 @@ def whole_frames(data):
 def is_autopilot_heartbeat(msg):
     """A HEARTBEAT from a vehicle's autopilot: not a ground station's, not from a component that
     is no autopilot (MAV_AUTOPILOT_INVALID)."""
-    return (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() != 190 and msg.type != mavutil.mavlink.MAV_TYPE_GCS
-            and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID)  # fmt: skip
+    return (
+        msg.get_type() == "HEARTBEAT"
+        and msg.get_srcComponent() != 190
+        and msg.type != mavutil.mavlink.MAV_TYPE_GCS
+        and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID
+    )
 
 
 def printable(text):
