@@ -11,11 +11,14 @@ import time
 import tomllib
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from hil.campaign.engine import Campaign, connect, read_results, run_campaign
-from hil.campaign.report import bootstrap_mean, wilson
+from codegen.errors import SpecError
+from hil.campaign.engine import Campaign, CampaignError, batches, connect, fly_batch, read_results, run_campaign
+from hil.campaign.flight import METRICS, Task, base_row, fly, sample_scenario
+from hil.campaign.report import _worst, bootstrap_mean, summarize, wilson
 from hil.campaign.uncertainty import VaryError, draw, parse_vary
 
 from conftest import CONFIGS, interruptible
@@ -137,12 +140,78 @@ def test_a_directory_whose_manifest_is_not_one_is_refused_both_ways(tmp_path, te
     assert (out / "campaign.json").read_text() == text
 
 
+def test_an_output_path_under_a_file_is_refused_before_any_cluster_starts(tmp_path):
+    (tmp_path / "afile").write_text("")
+    out = tmp_path / "afile" / "sub"
+    r = subprocess.run([*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "2", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr  # the cluster's first line never came
+    assert f"cannot create --out {out}: {tmp_path / 'afile'} is a file" in lines[0]
+
+
+# ---- batches, and what a worker writes --------------------------------------------------------
+def test_batches_hold_each_run_once_one_controller_each_and_keep_every_worker_queued():
+    tasks = [Task(i, c, {}, 0) for i in range(100) if i % 7 for c in ("game", "lqr")]
+    for workers in (1, 2, 100):
+        got = batches(tasks, workers)
+        runs = [(t.index, t.controller) for _, b in got for t in b]
+        assert sorted(runs) == sorted((t.index, t.controller) for t in tasks)  # each once
+        assert all(len({t.controller for t in b}) == 1 for _, b in got)
+        assert len({name for name, _ in got}) == len(got)
+        assert max(len(b) for _, b in got) <= 32
+        assert len(got) >= min(len(tasks), 8 * workers) or max(len(b) for _, b in got) == 32
+
+
+def test_a_worker_that_does_not_see_the_output_directory_says_so(tmp_path):
+    campaign = _campaign(1)
+    with pytest.raises(CampaignError, match=f"does not see {tmp_path / 'elsewhere'}: .*shares"):
+        fly_batch(campaign, DATA, tmp_path / "elsewhere", "000000-000000-game", campaign.tasks(DATA)[:1], None)
+
+
+def test_samples_that_are_not_a_rig_are_counted_apart_from_failures_and_never_among_the_worst():
+    vary = ["inertia.Ixx=*uniform(0.7,1.3)", "inertia.Iyy=*uniform(0.7,1.3)", "inertia.Izz=*uniform(0.7,1.3)"]
+    campaign = _campaign(40, vary, "disturbance", 1)
+    tasks = campaign.tasks(DATA)
+    physical = {}
+    for t in tasks:
+        try:
+            sample_scenario(DATA, CONFIG, campaign.scenario, t.values, t.noise_seed)
+            physical[t.index] = True
+        except SpecError:
+            physical[t.index] = False
+    # flown for real: a sample whose inertias break the triangle inequality never reaches the build
+    rows = [fly(DATA, CONFIG, campaign.scenario, t, None, campaign.seed) for t in tasks if not physical[t.index]]
+    bad = [r for r in rows if r["status"] == "nonphysical"]
+    assert bad and len(bad) == len(rows) and all("triangle inequality" in r["reason"] for r in bad), rows
+    good = [t for t in tasks if physical[t.index]][:6]
+    # the flown ones, with known metrics: one diverged, the rest ok with peaks 1, 2, ...
+    known = []
+    for k, t in enumerate(good):
+        row = base_row(t, campaign.seed, "diverged" if k == 0 else "ok", "roll reached 46°" if k == 0 else "")
+        known.append({**row, **dict.fromkeys(METRICS, float(k)), "passed": k > 0})
+    table = pa.Table.from_pylist([r for r in rows if r["status"] == "nonphysical"] + known)
+    summary = summarize(table, campaign)
+    for ctl in ("game", "lqr"):
+        mine = [r for r in known if r["controller"] == ctl]
+        p = summary["controllers"][ctl]
+        assert p["not_flown"] == sum(r["controller"] == ctl for r in bad)
+        assert p["asked"] == len(mine) and p["failed"] == sum(r["status"] == "diverged" for r in mine)
+        assert p["failure_rate"] == pytest.approx(p["failed"] / len(mine))
+    worst = _worst(table, campaign, "out", "peak_deg")
+    for ctl in ("game", "lqr"):  # diverged first, then the flown runs by their peak, worst first
+        mine = [r for r in known if r["controller"] == ctl]
+        expect = [r for r in mine if r["status"] == "diverged"]
+        expect += sorted((r for r in mine if r["status"] == "ok"), key=lambda r: -r["peak_deg"])
+        assert [w["sample"] for w in worst if w["controller"] == ctl] == [r["sample"] for r in expect][:5]
+
+
 # ---- Dask: a worker killed, a campaign interrupted ----------------------------------------------
 def test_a_worker_killed_mid_campaign_loses_nothing_and_changes_nothing(tmp_path, one_worker):
     client, cluster = _cluster(2)
     killed = {}
 
-    def kill_a_busy_worker(row, done, total):
+    def kill_a_busy_worker(rows, done, total):
         if killed:
             return
         busy = {w: ts for w, ts in client.processing().items() if ts}
@@ -152,7 +221,7 @@ def test_a_worker_killed_mid_campaign_loses_nothing_and_changes_nothing(tmp_path
         os.kill(pids[worker], signal.SIGKILL)
 
     try:
-        run_campaign(_campaign(), DATA, tmp_path, client, on_result=kill_a_busy_worker)
+        run_campaign(_campaign(), DATA, tmp_path, client, on_batch=kill_a_busy_worker)
     finally:
         client.close()
         cluster.close()
@@ -174,14 +243,14 @@ def test_an_interrupted_campaign_resumes_on_an_existing_cluster_and_the_sample_r
     p = subprocess.Popen(_cli_campaign(out, "--workers", "1"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, preexec_fn=interruptible)  # fmt: skip
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list((out / "runs").glob("*.parquet"))) < 3:
+    while time.monotonic() < deadline and len(list((out / "runs").glob("*.parquet"))) < 2:
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
-    assert "interrupted" in err and "the same command resumes" in err
-    partial = len(list((out / "runs").glob("*.parquet")))
-    assert 3 <= partial < 2 * RUNS
+    partial = read_results(out).num_rows
+    assert f"interrupted: {partial} of {2 * RUNS} runs are in" in err and "the same command resumes" in err
+    assert 2 <= partial < 2 * RUNS
     client, cluster = _cluster(1)  # an existing cluster, found by its address
     try:
         r = subprocess.run(_cli_campaign(out, "--scheduler", cluster.scheduler_address), capture_output=True,
@@ -207,6 +276,56 @@ def test_an_interrupted_campaign_resumes_on_an_existing_cluster_and_the_sample_r
     again = subprocess.run(other, capture_output=True, text=True, timeout=120)
     assert again.returncode == 2 and "holds another campaign" in again.stderr
     assert len(again.stderr.strip().splitlines()) == 1  # refused before any cluster started
+
+
+def _no_log_lines(stderr):
+    """Nothing from Dask's loggers: a clean run shuts down quietly."""
+    return not [line for line in stderr.splitlines() if " - distributed." in line or "WARNING" in line]
+
+
+def test_a_corrupt_result_file_is_reported_in_one_line_moved_aside_and_flown_again(tmp_path, one_worker):
+    out = tmp_path / "c"
+    client, cluster = _cluster(1)
+    try:
+        run_campaign(_campaign(), DATA, out, client)
+    finally:
+        client.close()
+        cluster.close()
+    victim = sorted((out / "runs").glob("*.parquet"))[1]
+    lost = pq.read_table(victim).num_rows
+    victim.write_bytes(victim.read_bytes()[:100])  # truncated: no footer
+    r = subprocess.run(_cli_campaign(out, "--workers", "1"), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    notes = [line for line in r.stderr.splitlines() if str(victim) in line]
+    assert len(notes) == 1 and "is unreadable" in notes[0] and "its runs fly again" in notes[0], r.stderr
+    assert f"{lost} runs flown" in r.stderr
+    assert (out / "runs" / "rejected" / victim.name).stat().st_size == 100  # kept, not lost
+    assert _rows(out) == one_worker
+    assert _no_log_lines(r.stderr), r.stderr
+
+
+def test_two_campaigns_at_once_on_one_cluster_each_keep_their_own_results(tmp_path):
+    vary = ["inertia.Ixx=*uniform(0.9,1.1)"]
+    client, cluster = _cluster(2)
+    try:
+        procs = {seed: subprocess.Popen([*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "4", "--seed",
+                                         str(seed), "--vary", vary[0], "--out", str(tmp_path / str(seed)),
+                                         "--scheduler", cluster.scheduler_address],
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                 for seed in (0, 1)}  # fmt: skip
+        ends = {seed: p.communicate(timeout=300) for seed, p in procs.items()}
+    finally:
+        client.close()
+        cluster.close()
+    for seed, p in procs.items():
+        assert p.returncode == 0, ends[seed][1]
+        campaign = _campaign(4, vary, "level", seed)
+        rows = read_results(tmp_path / str(seed)).to_pylist()
+        assert len(rows) == 8
+        for row in rows:
+            values, noise = campaign.sample(row["sample"], DATA)
+            assert row["seed"] == seed and row["noise_seed"] == noise, row
+            assert row["v:inertia.Ixx"] == values["inertia.Ixx"]
 
 
 def test_an_infeasible_design_is_a_result_not_a_crash(tmp_path):

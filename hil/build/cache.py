@@ -22,11 +22,12 @@ import pymavlink
 
 from .firmware import build_firmware
 
-__all__ = ["KEEP", "cache_root", "firmware"]
+__all__ = ["BUILD_SOURCES", "KEEP", "cache_root", "code_hash", "firmware"]
 
 KEEP = 32  #: builds the cache keeps by default ($LQIGDG_CACHE_KEEP); the least recently used beyond that are removed
 
 _ROOT = Path(__file__).resolve().parents[2]
+BUILD_SOURCES = ("codegen", "hil/build", "firmware_templates")  #: the folders whose sources determine a build
 
 
 def cache_root():
@@ -34,10 +35,11 @@ def cache_root():
     return Path(os.environ.get("LQIGDG_CACHE", Path.home() / ".cache" / "lqigdg")) / "firmware"
 
 
-@lru_cache(maxsize=1)
-def _code_hash():
+@lru_cache(maxsize=4)
+def code_hash(*tops):
+    """sha256 (hex) of pymavlink's version and the sources under ``tops`` (folders of the repository)."""
     h = hashlib.sha256(pymavlink.__version__.encode())
-    for top in ("codegen", "hil/build", "firmware_templates"):
+    for top in tops:
         for path in sorted((_ROOT / top).rglob("*")):
             if path.is_file() and path.suffix in (".py", ".j2", ".c", ".h"):
                 h.update(path.relative_to(_ROOT).as_posix().encode())
@@ -53,7 +55,7 @@ def firmware(spec, **options):
         with tempfile.TemporaryDirectory(prefix="lqigdg_fw_") as tmp:
             yield build_firmware(spec, tmp, **options)
         return
-    key = hashlib.sha256(json.dumps({"spec": spec.hash, "code": _code_hash(), **options}, sort_keys=True,
+    key = hashlib.sha256(json.dumps({"spec": spec.hash, "code": code_hash(*BUILD_SOURCES), **options}, sort_keys=True,
                                     default=str).encode()).hexdigest()[:24]  # fmt: skip
     done = cache_root() / key
     marker = done / "executable"

@@ -1,6 +1,5 @@
 """``lqigdg campaign``: fly a scenario over a rig's uncertainty with both controllers, on Dask."""
 
-import logging
 import math
 import sys
 import time
@@ -30,7 +29,7 @@ def _controllers(text):
 def _campaign(args):
     from codegen.spec import load_spec
 
-    from .engine import Campaign
+    from .question import Campaign
     from .uncertainty import parse_vary
 
     spec = load_spec(args.config)
@@ -51,12 +50,12 @@ def _campaign(args):
 def _cmd_campaign(args):
     import pyarrow.parquet as pq
 
-    from .engine import RUNS, check_out, connect, read_results, run_campaign, write_atomic
+    from .engine import close, connect, run_campaign
     from .report import write_report
+    from .store import check_out, read_results, write_atomic
 
     campaign, data = _campaign(args)
     check_out(campaign, args.out)
-    logging.getLogger("distributed").setLevel(logging.ERROR)
     client, cluster = connect(args.scheduler, args.workers)
     bar = ProgressBar(sys.stderr, "campaign")
     t0 = time.monotonic()
@@ -66,28 +65,34 @@ def _cmd_campaign(args):
         print(f"campaign: {campaign.runs} samples × {len(campaign.controllers)} controllers on {n_workers} workers; "
               f"Dask dashboard: {client.dashboard_link}", file=sys.stderr, flush=True)  # fmt: skip
 
-        def on_result(row, done, total):
+        def on_batch(rows, done, total):
             nonlocal flown
-            flown += 1
+            flown += rows
             bar.update(done / total)
 
-        try:
-            run_campaign(campaign, data, args.out, client, on_result=on_result)
-        except KeyboardInterrupt:
-            done = len(list((Path(args.out) / RUNS).glob("*.parquet")))
-            print(f"\ncampaign: interrupted: {done} of {campaign.runs * len(campaign.controllers)} runs are in "
-                  f"{args.out}; the same command resumes", file=sys.stderr)  # fmt: skip
-            raise
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        def notice(line):
+            print(line, file=sys.stderr, flush=True)
+
+        run_campaign(campaign, data, args.out, client, on_batch=on_batch, notice=notice)
+    except KeyboardInterrupt:
+        close(client, cluster)  # a local cluster's workers are gone: what is on disk is all there is
+        table = read_results(args.out)
+        done = 0 if table is None else table.num_rows
+        more = "" if cluster is not None else " (batches running on the cluster may still add theirs)"
+        print(f"\ncampaign: interrupted: {done} of {campaign.runs * len(campaign.controllers)} runs are in "
+              f"{args.out}{more}; the same command resumes", file=sys.stderr)  # fmt: skip
+        raise
+    except BaseException:
+        close(client, cluster)
+        raise
+    close(client, cluster)
     bar.done(f"{flown} runs flown in {time.monotonic() - t0:.0f} s")
     table = read_results(args.out, campaign.runs)
     write_atomic(Path(args.out) / "results.parquet", lambda tmp: pq.write_table(table, tmp))
     page, summary = write_report(table, campaign, args.out)
     for ctl, p in summary["controllers"].items():
-        print(f"{ctl}: {p['runs']} runs, failure rate {100 * p['failure_rate']:.1f} %, outcomes {p['status']}")
+        print(f"{ctl}: {p['asked']} runs, {p['not_flown']} more not a rig; failure rate "
+              f"{100 * p['failure_rate']:.1f} % ({p['failed']} of {p['asked']}); outcomes {p['status']}")  # fmt: skip
     for m, p in summary["paired"].items():
         rel = f", {100 * p['relative_mean']:+.1f} %" if math.isfinite(p["relative_mean"]) else ""
         print(f"{m}: game − LQR {p['mean_difference']:+.4g} (95 % CI [{p['ci'][0]:+.4g}, {p['ci'][1]:+.4g}]{rel}), "
@@ -98,7 +103,7 @@ def _cmd_campaign(args):
 
 def load_campaign(directory):
     """The :class:`Campaign` recorded in ``directory``."""
-    from .engine import read_manifest
+    from .store import read_manifest
 
     return read_manifest(directory, f"--campaign {directory}")
 

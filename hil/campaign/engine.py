@@ -1,171 +1,40 @@
-"""A campaign on Dask: every (sample, controller) run as a task, each result on disk as it arrives.
+"""A campaign on Dask: runs flown in batches, each batch written to the output by the worker that flew it.
 
-The output directory holds ``campaign.json`` (what was asked), ``runs/`` (one Parquet file per
-finished run, written whole or not at all) and, at the end, ``results.parquet`` and the report.
-A campaign that stops for any reason resumes from that directory: finished runs are read back,
-the others are flown. A worker that dies has its runs rescheduled by Dask's scheduler.
+The output directory (:mod:`hil.campaign.store`) holds ``campaign.json`` (what was asked),
+``runs/`` (the finished runs, a Parquet file per batch, written whole or not at all) and, at the
+end, ``results.parquet`` and the report. A campaign that stops for any reason resumes from that
+directory: the runs in its files are done, the others are flown. A worker that dies has its
+batches rescheduled by Dask's scheduler. The client holds a batch's future only until its file
+has landed.
 """
 
 import json
+import math
 import os
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
-
 from .errors import CampaignError
-from .flight import CoreImage, Task, error_row, fly
-from .uncertainty import Factor, apply_to_spec, draw
+from .flight import CoreImage, fly
+from .question import Campaign
+from .store import MANIFEST, RUNS, check_out, read_manifest, read_results, scan, write_atomic, write_batch
+from .uncertainty import apply_to_spec
 
-__all__ = ["Campaign", "CampaignError", "check_out", "read_manifest", "read_results", "run_campaign"]
+__all__ = ["Campaign", "CampaignError", "batches", "check_out", "connect", "fly_batch", "read_manifest",
+           "read_results", "run_campaign"]  # fmt: skip
 
-MANIFEST = "campaign.json"
-RUNS = "runs"
-
-
-@dataclass(frozen=True)
-class Campaign:
-    """What a campaign flies; its JSON form is ``campaign.json``."""
-
-    config: str  #: path of the rig spec, as given
-    config_sha256: str
-    scenario: str
-    runs: int
-    controllers: tuple
-    factors: tuple  #: of :class:`~hil.campaign.uncertainty.Factor`
-    seed: int
-    numeric: str = "fixed"
-
-    def to_json(self):
-        d = asdict(self)
-        d["controllers"] = list(self.controllers)
-        d["factors"] = [asdict(f) for f in self.factors]
-        return d
-
-    @classmethod
-    def from_json(cls, d):
-        return cls(**{**d, "controllers": tuple(d["controllers"]), "factors": tuple(Factor(**f) for f in d["factors"])})
-
-    def same_question(self, other):
-        """True if ``other`` asks the same thing, its number of runs aside."""
-        a, b = self.to_json(), other.to_json()
-        a.pop("runs"), b.pop("runs")
-        a.pop("config"), b.pop("config")
-        return a == b
-
-    def sample(self, i, data):
-        """Sample ``i``: its factor values and the plant's noise seed, from ``(seed, i)`` alone."""
-        noise = int(np.random.SeedSequence([self.seed, i, 1]).generate_state(1)[0])
-        return draw(self.factors, self.seed, i, data), noise
-
-    def tasks(self, data):
-        """Every run: each sample flown by every controller on the same values and noise (paired)."""
-        out = []
-        for i in range(self.runs):
-            values, noise = self.sample(i, data)
-            out += [Task(i, ctl, values, noise) for ctl in self.controllers]
-        return out
-
-    @property
-    def redesigns(self):
-        return any(f.name.startswith("design.") for f in self.factors)
-
-
-def read_manifest(directory, context):
-    """The :class:`Campaign` recorded in ``directory``.
-
-    Raises :class:`CampaignError`, its line led by ``context``, if the manifest cannot be read or
-    is not one.
-    """
-    path = Path(directory) / MANIFEST
-    try:
-        return Campaign.from_json(json.loads(path.read_text()))
-    except OSError as e:
-        raise CampaignError(f"{context}: cannot read {path}: {e.strerror}") from None
-    except (ValueError, TypeError, KeyError) as e:
-        raise CampaignError(f"{context}: {path} is not a campaign manifest ({e})") from None
-
-
-def check_out(campaign, out):
-    """Refuse ``out`` before anything starts (no file is written).
-
-    ``out`` must be a directory that can be written, or be creatable; if it holds a manifest, it
-    must be this campaign's. Raises :class:`CampaignError`.
-    """
-    p = Path(out)
-    probe = p
-    while not probe.exists():
-        probe = probe.parent
-    if p.exists() and not p.is_dir():
-        raise CampaignError(f"campaign: --out {out} is a file, not a directory")
-    if not os.access(probe, os.W_OK):
-        raise CampaignError(f"campaign: cannot write to {out}: permission denied")
-    if (p / MANIFEST).exists():
-        try:
-            old = read_manifest(p, "campaign")
-        except CampaignError as e:
-            raise CampaignError(f"{e}; choose another --out") from None
-        if not old.same_question(campaign):
-            what = f"{old.scenario}, seed {old.seed}, {len(old.factors)} factors, spec {old.config_sha256[:12]}"
-            raise CampaignError(f"campaign: {out} holds another campaign ({what}); choose another --out")
-
-
-def prepare(campaign, out):
-    """Check ``out`` and write the manifest; returns the keys of the runs already finished there."""
-    check_out(campaign, out)
-    out = Path(out)
-    runs = out / RUNS
-    try:
-        runs.mkdir(parents=True, exist_ok=True)
-        probe = out / ".lqigdg-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        raise CampaignError(f"campaign: cannot write to {out}: {e.strerror}") from None
-    write_atomic(out / MANIFEST, lambda tmp: tmp.write_text(json.dumps(campaign.to_json(), indent=1) + "\n"))
-    return {p.stem for p in runs.glob("*.parquet")}
-
-
-def run_key(task):
-    """The name of ``task``'s result file: sample and controller."""
-    return _key(task.index, task.controller)
-
-
-def _key(sample, controller):
-    return f"{sample:06d}-{controller}"
-
-
-def write_atomic(path, write):
-    """``write(tmp)`` into a temporary file beside ``path``, then rename it into place: whole or not at all."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
-def write_row(out, row):
-    """One finished run as ``runs/<sample>-<controller>.parquet``, renamed into place once whole."""
-    path = Path(out) / RUNS / f"{_key(row['sample'], row['controller'])}.parquet"
-    write_atomic(path, lambda tmp: pq.write_table(pa.Table.from_pylist([row]), tmp))
-
-
-def read_results(out, runs=None):
-    """Every finished run of ``out`` as a pyarrow Table, sorted by sample and controller."""
-    files = sorted((Path(out) / RUNS).glob("*.parquet"))
-    if not files:
-        return None
-    t = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
-    if runs is not None:
-        t = t.filter(pa.compute.less(t["sample"], runs))
-    return t.sort_by([("sample", "ascending"), ("controller", "ascending")])
+BATCH_MAX = 32  #: runs per batch at most
+BATCHES_PER_WORKER = 8  #: batches queued per worker at least, while there are runs enough
 
 
 def connect(scheduler, workers):
     """A Dask client: of the cluster at ``scheduler``, or of a LocalCluster of ``workers`` processes."""
+    import logging
+
     from distributed import Client, LocalCluster
 
+    # after the import, which sets the level from Dask's configuration: warnings and information of
+    # the scheduler, nannies and workers are not the user's business; errors still are
+    logging.getLogger("distributed").setLevel(logging.ERROR)
     if scheduler:
         try:
             return Client(scheduler, timeout="10s"), None
@@ -175,8 +44,51 @@ def connect(scheduler, workers):
             raise CampaignError(f"campaign: --scheduler {scheduler}: {e}") from None
     n = workers or len(os.sched_getaffinity(0))
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address="127.0.0.1:0")  # fmt: skip
+                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)  # fmt: skip
     return Client(cluster), cluster
+
+
+def close(client, cluster):
+    """Close ``client`` and the local ``cluster`` it started."""
+    try:
+        client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def batches(todo, n_workers):
+    """``todo`` cut into batches of one controller each, ``[(name, tasks)]``.
+
+    A batch holds at most :data:`BATCH_MAX` runs, fewer when that keeps
+    :data:`BATCHES_PER_WORKER` batches queued per worker. Its name is that of its file:
+    ``<first sample>-<last sample>-<controller>``, unique in the output directory because a batch
+    holds only runs no file holds.
+    """
+    size = max(1, min(BATCH_MAX, math.ceil(len(todo) / (BATCHES_PER_WORKER * max(1, n_workers)))))
+    out = []
+    for ctl in dict.fromkeys(t.controller for t in todo):
+        mine = [t for t in todo if t.controller == ctl]
+        for k in range(0, len(mine), size):
+            chunk = mine[k : k + size]
+            out.append((f"{chunk[0].index:06d}-{chunk[-1].index:06d}-{ctl}", chunk))
+    return out
+
+
+def fly_batch(campaign, data, out, name, tasks, image, flight=fly):
+    """On a worker: fly ``tasks`` with ``flight`` and write their rows to ``out`` as batch ``name``.
+
+    Returns the number of rows written. Raises :class:`CampaignError` if this worker does not see
+    the campaign's output directory (it needs a file system shared with the client).
+    """
+    import socket
+
+    if not (Path(out) / MANIFEST).is_file():
+        raise CampaignError(f"campaign: the worker on {socket.gethostname()} does not see {out}: the output must be "
+                            "on a file system every worker shares (docs/campaign.md)")  # fmt: skip
+    rows = [flight(data, campaign.config, campaign.scenario, t, image, campaign.seed) for t in tasks]
+    write_batch(out, name, rows, campaign.question_id)
+    return len(rows)
 
 
 def _shipped(image):
@@ -185,39 +97,65 @@ def _shipped(image):
     return image
 
 
-def run_campaign(campaign, data, out, client, *, on_result=None):
+def prepare(campaign, out, notice=None):
+    """Check ``out``, create it and write the manifest; returns the runs already finished there."""
+    check_out(campaign, out)
+    out = Path(out)
+    try:
+        (out / RUNS).mkdir(parents=True, exist_ok=True)
+        write_atomic(out / MANIFEST, lambda tmp: tmp.write_text(json.dumps(campaign.to_json(), indent=1) + "\n"))
+    except OSError as e:
+        raise CampaignError(f"campaign: cannot write to {out}: {e.strerror}") from None
+    return scan(campaign, out, notice)
+
+
+def run_campaign(campaign, data, out, client, *, on_batch=None, notice=None, flight=fly):
     """Fly every run of ``campaign`` not yet in ``out`` on ``client``; returns (flown now, found done).
 
-    ``on_result(row, done, total)`` is called as each run is written.
+    ``on_batch(rows, done, total)`` is called as each batch's file lands; ``notice(line)`` reports
+    a result file that was rejected. ``flight`` flies one run (:func:`~hil.campaign.flight.fly`).
     """
     from distributed import as_completed
 
-    done = prepare(campaign, out)
+    from hil.build.cache import code_hash
+
+    out = Path(out).absolute()
+    done = prepare(campaign, out, notice)
     tasks = campaign.tasks(data)
-    todo = [t for t in tasks if run_key(t) not in done]
+    todo = [t for t in tasks if (t.index, t.controller) not in done]
+    code = code_hash("codegen", "firmware_templates", "hil")
+    prefix = campaign.task_prefix(code, str(out))
     images = {}
     if todo and not campaign.redesigns:  # one core per controller, built here, shipped to the workers
         nominal = apply_to_spec(data, {}, campaign.config, design=True)
         for ctl in campaign.controllers:
             image = CoreImage.build(nominal, campaign.numeric, ctl)
-            images[ctl] = client.submit(_shipped, image, key=f"core-{image.key}")
-    futures = [client.submit(fly, data, campaign.config, campaign.scenario, t, images.get(t.controller),
-                             campaign.seed, key=f"run-{run_key(t)}-{campaign.config_sha256[:8]}",
-                             pure=False) for t in todo]  # fmt: skip
-    by_future = dict(zip(futures, todo, strict=True))
+            images[ctl] = client.submit(_shipped, image, key=f"core-{image.key}-{code[:16]}")
+    pending = {}
+    for name, chunk in batches(todo, len(client.scheduler_info()["workers"])):
+        fut = client.submit(fly_batch, campaign, data, out, name, chunk, images.get(chunk[0].controller), flight,
+                            key=f"runs-{prefix}-{name}", pure=False)  # fmt: skip
+        pending[fut] = name
+    images.clear()  # the batches hold the cores as long as they need them
     n_done = len(tasks) - len(todo)
     try:
-        for fut in as_completed(futures):
-            task = by_future[fut]
+        for fut in as_completed(list(pending)):
+            name = pending.pop(fut)
             try:
-                row = fut.result()
-            except Exception as e:  # the run raised: recorded as what it is, with the reason
-                row = error_row(task, campaign.seed, e)
-            write_row(out, row)
-            n_done += 1
-            if on_result is not None:
-                on_result(row, n_done, len(tasks))
+                n = fut.result()
+            except CampaignError:
+                raise
+            except Exception as e:
+                raise CampaignError(f"campaign: batch {name} failed on its worker: {type(e).__name__}: "
+                                    f"{str(e).splitlines()[0] if str(e) else ''}") from None  # fmt: skip
+            fut.release()
+            if not (out / RUNS / f"{name}.parquet").is_file():
+                raise CampaignError(f"campaign: batch {name} was reported done, but {out / RUNS / name}.parquet "
+                                    "is not there: do the workers share the client's file system?")  # fmt: skip
+            n_done += n
+            if on_batch is not None:
+                on_batch(n, n_done, len(tasks))
     finally:
-        for f in futures:
+        for f in pending:
             f.cancel()
     return len(todo), len(tasks) - len(todo)

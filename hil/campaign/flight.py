@@ -19,10 +19,19 @@ from ..sim.plant import AddedMass, Disturbance
 from ..sim.scenarios import AXES, build, evaluate, metrics
 from .uncertainty import SCENARIO_FACTORS, apply_to_spec
 
-__all__ = ["METRICS", "CoreImage", "Task", "base_row", "error_row", "fly", "sample_scenario", "scenario_of"]
+__all__ = ["FAILED", "METRICS", "NOT_FLOWN", "CoreImage", "Task", "base_row", "error_row", "fly", "sample_scenario",
+           "scenario_of"]  # fmt: skip
 
 DEG = math.pi / 180.0
 ESTIMATE_DIVERGED_DEG = 10.0  #: a run whose roll or pitch estimate ends this far from the truth has failed
+
+#: outcomes of a sample that is not a rig the controller could be asked to fly: not failures
+NOT_FLOWN = {"nonphysical": "the sampled rig is not a physical one (e.g. its inertias break the triangle inequality)",
+             "invalid": "the sampled design's spec is not a valid one"}  # fmt: skip
+#: outcomes of a run that failed: it was asked to fly a physical rig and did not
+FAILED = {"infeasible": "the sampled design is infeasible; the reason names the check",
+          "diverged": "beyond the stand's tilt limit, non-finite, or its estimate lost",
+          "error": "the run raised; the reason is the exception"}  # fmt: skip
 
 #: the columns every row has besides the sample's factors (``v:<name>``), with their meaning
 METRICS = {
@@ -152,7 +161,7 @@ def _fly(config_data, config_path, scenario, task, image, seed):
     try:
         nominal, plant_spec, sc = sample_scenario(config_data, config_path, scenario, task.values, task.noise_seed)
     except SpecError as e:
-        return {**row, "status": "invalid", "reason": f"the sample is not a physical rig: {e.key}: {e.reason}"}
+        return {**row, "status": "nonphysical", "reason": f"the sample is not a physical rig: {e.key}: {e.reason}"}
     if image is None:
         try:
             design_spec = apply_to_spec(config_data, task.values, config_path, design=True)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .flight import METRICS
+from .flight import FAILED, METRICS, NOT_FLOWN
 
 __all__ = ["bootstrap_mean", "summarize", "write_report"]
 
@@ -54,9 +54,12 @@ def summarize(table, campaign):
         sel = c["controller"] == ctl
         status = c["status"][sel]
         ok = status == "ok"
-        per = {"runs": int(sel.sum()), "status": {s: int((status == s).sum()) for s in sorted(set(status.tolist()))}}
-        per["failure_rate"] = float(np.mean(~ok)) if sel.any() else math.nan
-        per["failure_rate_ci"] = list(wilson(int((~ok).sum()), int(sel.sum())))
+        asked = ~np.isin(status, list(NOT_FLOWN))
+        failed = np.isin(status, list(FAILED))
+        per = {"runs": int(sel.sum()), "status": {s: int((status == s).sum()) for s in sorted(set(status.tolist()))},
+               "not_flown": int((~asked).sum()), "asked": int(asked.sum()), "failed": int(failed.sum())}  # fmt: skip
+        per["failure_rate"] = float(failed.sum() / asked.sum()) if asked.any() else math.nan
+        per["failure_rate_ci"] = list(wilson(int(failed.sum()), int(asked.sum())))
         passed = c["passed"][sel][ok]
         per["criteria_pass_rate"] = float(np.mean(passed.astype(bool))) if ok.any() else math.nan
         per["metrics"] = {}
@@ -173,11 +176,12 @@ def replay_command(campaign, out, sample):
 
 
 def _worst(table, campaign, out, primary):
+    """The worst runs that flew, per controller: those that diverged, then by ``primary``."""
     c = _columns(table)
     rows = []
     for ctl in campaign.controllers:
         sel = np.nonzero(c["controller"] == ctl)[0]
-        failed = [i for i in sel if c["status"][i] != "ok"]
+        failed = [i for i in sel if c["status"][i] == "diverged"]  # flew, and failed: its replay flies
         finite = [i for i in sel if c["status"][i] == "ok" and math.isfinite(float(c[primary][i]))]
         ranked = failed + sorted(finite, key=lambda i: -float(c[primary][i]))
         for i in ranked[:WORST]:
@@ -218,21 +222,26 @@ def write_report(table, campaign, out):
                          f"{100 * p['game_better_ci'][1]:.1f}] %</td><td>{p['ties']}</td></tr>")  # fmt: skip
         parts.append("</table><p>Negative differences: the game controller does better (every metric is "
                      "lower-is-better).</p>")  # fmt: skip
-    parts.append("<h2>Per controller</h2><table border=1><tr><th>controller</th><th>runs</th><th>failure rate</th>"
+    parts.append("<h2>Per controller</h2><table border=1><tr><th>controller</th><th>runs</th><th>not a rig</th>"
+                 "<th>failure rate (of the rest)</th>"
                  "<th>outcomes</th><th>criteria passed (of the runs that flew)</th>"
                  + "".join(f"<th>{m} median / p95</th>" for m in METRICS) + "</tr>")  # fmt: skip
     for ctl, p in summary["controllers"].items():
         cells = "".join(f"<td>{p['metrics'][m]['median']:.4g} / {p['metrics'][m]['p95']:.4g}</td>"
                         if m in p["metrics"] else "<td>-</td>" for m in METRICS)  # fmt: skip
-        parts.append(f"<tr><td>{ctl}</td><td>{p['runs']}</td><td>{100 * p['failure_rate']:.1f} %</td>"
+        parts.append(f"<tr><td>{ctl}</td><td>{p['runs']}</td><td>{p['not_flown']}</td>"
+                     f"<td>{100 * p['failure_rate']:.1f} % ({p['failed']} of {p['asked']})</td>"
                      f"<td>{html.escape(json.dumps(p['status']))}</td><td>{100 * p['criteria_pass_rate']:.1f} %</td>"
                      f"{cells}</tr>")  # fmt: skip
-    parts.append("</table><dl>" + "".join(f"<dt>{m}</dt><dd>{d}</dd>" for m, d in METRICS.items()) + "</dl>")
+    outcomes = {"ok": "flew", **{k: f"not a rig, not counted as a failure: {d}" for k, d in NOT_FLOWN.items()},
+                **{k: f"a failure: {d}" for k, d in FAILED.items()}}  # fmt: skip
+    parts.append("</table><dl>" + "".join(f"<dt>{k}</dt><dd>{d}</dd>" for k, d in outcomes.items())
+                 + "".join(f"<dt>{m}</dt><dd>{d}</dd>" for m, d in METRICS.items()) + "</dl>")  # fmt: skip
     for key, title in (("distributions", "Distributions"), ("paired", "Paired differences"),
                        ("sensitivity", f"Sensitivity of {primary} to each varied quantity")):  # fmt: skip
         if key in pngs:
             parts.append(f"<h2>{title}</h2><img src='{pngs[key]}' width='800'>")
-    parts.append(f"<h2>Worst runs by {primary} (failures first)</h2><table border=1><tr><th>controller</th>"
+    parts.append(f"<h2>Worst runs that flew, by {primary} (diverged first)</h2><table border=1><tr><th>controller</th>"
                  f"<th>sample</th><th>outcome</th><th>{primary}</th><th>values</th><th>replay</th></tr>")  # fmt: skip
     for w in summary["worst"]:
         outcome = w["status"] + (f": {w['reason']}" if w["reason"] else "")
