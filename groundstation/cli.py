@@ -120,9 +120,18 @@ def _peers(args):
 
 
 def _cmd_mavproxy_modes(args):
-    from .vehicle import mavproxy_mode_map
+    import contextlib
+    import io
 
-    print(json.dumps(mavproxy_mode_map(), indent=2))
+    with contextlib.redirect_stdout(io.StringIO()):  # pymavlink prints its complaint about the file at import
+        from .vehicle import install_mode_map, mavproxy_mode_map
+
+    if args.install is None:
+        print(json.dumps(mavproxy_mode_map(), indent=2))
+        return 0
+    path, ours, kept = install_mode_map(args.install)
+    also = f", kept {kept} other entries" if kept else ""
+    print(f"mavproxy-modes: wrote {ours} modes of MAV_TYPE 2 to {path}{also}")
     return 0
 
 
@@ -181,6 +190,9 @@ def register(sub):
                    "e.g. HIGHRES_IMU=250 ACTUATOR_OUTPUT_STATUS=250 to record for identification")  # fmt: skip
     add_signing_arguments(c)
     c.set_defaults(func=_cmd_gcs)
-    m = sub.add_parser("mavproxy-modes", help="print the custom_mode_map.json that lets pymavlink and MAVProxy "
-                       "name the rig's modes (save it as ~/.pymavlink/custom_mode_map.json)")  # fmt: skip
+    m = sub.add_parser("mavproxy-modes", help="the custom_mode_map.json that lets pymavlink and MAVProxy name the "
+                       "rig's modes: printed, or installed with --install")  # fmt: skip
+    m.add_argument("--install", nargs="?", const="~/.pymavlink/custom_mode_map.json", default=None, metavar="FILE",
+                   help="write it to FILE (default ~/.pymavlink/custom_mode_map.json, its folder created), "
+                   "keeping the file's other entries")  # fmt: skip
     m.set_defaults(func=_cmd_mavproxy_modes)

@@ -68,7 +68,59 @@ def vehicle_state(latest):
 def mavproxy_mode_map():
     """``~/.pymavlink/custom_mode_map.json`` content that makes pymavlink and MAVProxy name this
     vehicle's modes. pymavlink replaces a vehicle type's whole map with the file's, so ArduCopter's
-    modes (0–27, which never collide with these) are kept in it."""
+    modes (pymavlink's ``mode_mapping_acm``, numbers below 2¹⁶, which never collide with these)
+    are kept in it."""
     names = {str(k): v for k, v in mavutil.mode_mapping_acm.items()}
     names.update({str(m.custom_mode): m.name for m in MODES})
     return {str(MAV_TYPE_QUADROTOR): names}
+
+
+def install_mode_map(path):
+    """Merge :func:`mavproxy_mode_map` into the JSON file ``path`` (``~`` expanded), creating its
+    folder; the file is replaced whole by a rename. Entries of other vehicle types, and mode
+    numbers of type 2 that are not this vehicle's, are kept.
+
+    Returns ``(path, modes written, other entries kept)``. Raises :class:`~codegen.errors.LqigdgError`
+    if the existing file is not a mode map (nothing is written then).
+    """
+    import json
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from codegen.errors import LqigdgError
+
+    path = Path(path).expanduser()
+    ours = mavproxy_mode_map()
+    merged = {}
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        text = ""
+    except OSError as e:
+        raise LqigdgError(f"mavproxy-modes: cannot read {path}: {e.strerror}") from None
+    if text.strip():
+        try:
+            merged = json.loads(text)
+            if not isinstance(merged, dict) or not all(isinstance(v, dict) for v in merged.values()):
+                raise ValueError("not an object of objects")
+        except ValueError as e:
+            raise LqigdgError(f"mavproxy-modes: {path} is not a mode map ({e}); fix or remove it") from None
+    kept = sum(len(v) for k, v in merged.items() if k not in ours) + sum(
+        1 for k in merged.get(str(MAV_TYPE_QUADROTOR), {}) if k not in ours[str(MAV_TYPE_QUADROTOR)]
+    )
+    for k, v in ours.items():
+        merged[k] = {**merged.get(k, {}), **v}
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        with os.fdopen(fd, "w") as f:
+            json.dump(merged, f, indent=2)
+            f.write("\n")
+        os.replace(tmp, path)
+    except OSError as e:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        raise LqigdgError(f"mavproxy-modes: cannot write {path}: {e.strerror}") from None
+    return path, len(ours[str(MAV_TYPE_QUADROTOR)]), kept

@@ -1,6 +1,7 @@
 """The ``lqigdg design`` command as a user runs it: output, JSON, exit status."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -224,3 +225,26 @@ def test_sitl_live_resolves_localhost_for_the_firmware():
                         f"localhost:{port}"], capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert "final attitude (true)" in r.stdout and "udp 127.0.0.1:" in r.stderr
+
+
+def test_the_printed_mode_map_is_json_even_when_the_shell_has_emptied_its_destination(tmp_path):
+    """``lqigdg mavproxy-modes > ~/.pymavlink/custom_mode_map.json``: the shell truncates the file
+    before pymavlink, imported by the command, reads it and complains on stdout."""
+    (tmp_path / ".pymavlink").mkdir()
+    dest = tmp_path / ".pymavlink" / "custom_mode_map.json"
+    with dest.open("w") as f:
+        r = subprocess.run([sys.executable, "-m", "codegen.cli", "mavproxy-modes"], stdout=f, stderr=subprocess.PIPE,
+                           text=True, timeout=60, env={**os.environ, "HOME": str(tmp_path)})  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "STANDBY" in json.loads(dest.read_text())["2"].values()
+
+
+def test_installing_the_mode_map_refuses_a_file_that_is_not_one_and_leaves_it(tmp_path):
+    dest = tmp_path / "map.json"
+    dest.write_text("[1, 2]")
+    r = run("mavproxy-modes", "--install", str(dest))
+    assert r.returncode == 2 and f"{dest} is not a mode map" in r.stderr and len(r.stderr.splitlines()) == 1
+    assert dest.read_text() == "[1, 2]"
+    fresh = tmp_path / "new" / "folder" / "map.json"
+    r = run("mavproxy-modes", "--install", str(fresh))
+    assert r.returncode == 0 and json.loads(fresh.read_text())["2"]["17039360"] == "STANDBY", r.stderr

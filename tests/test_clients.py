@@ -101,8 +101,14 @@ def _when(lines, text):
 
 
 def test_mavproxy_fetches_the_parameters_shows_mode_and_version_arms_and_disarms(live_sitl, tmp_path, default_spec):
-    (tmp_path / ".pymavlink").mkdir()  # what `lqigdg mavproxy-modes` prints, where pymavlink reads it
-    (tmp_path / ".pymavlink" / "custom_mode_map.json").write_text(json.dumps(mavproxy_mode_map()))
+    # the map installed where pymavlink reads it, as the README says, beside an entry of the user's own
+    (tmp_path / ".pymavlink").mkdir()
+    (tmp_path / ".pymavlink" / "custom_mode_map.json").write_text('{"1": {"0": "MANUAL"}}')
+    r = subprocess.run([sys.executable, "-m", "codegen.cli", "mavproxy-modes", "--install"], capture_output=True,
+                       text=True, timeout=60, env={**os.environ, "HOME": str(tmp_path)})  # fmt: skip
+    assert r.returncode == 0 and "kept 1 other entries" in r.stdout, r.stderr
+    installed = json.loads((tmp_path / ".pymavlink" / "custom_mode_map.json").read_text())
+    assert installed == {"1": {"0": "MANUAL"}, **mavproxy_mode_map()}
     # each answer as MAVProxy prints it once the vehicle's next heartbeat shows the change
     steps = [("version", "AP: lqigdg"), ("arm throttle", "ARMED"), ("mode LEVEL_HOLD", "Mode LEVEL_HOLD"),
              ("mode ATTITUDE", "Mode ATTITUDE"), ("disarm", "DISARMED")]  # fmt: skip
