@@ -147,6 +147,14 @@ def _cmd_hil(args):
 
     from .targets.budget import BudgetError, check_budget, firmware_streams, format_budget, serial_budget
 
+    if args.list_targets:
+        print(f"{'target':20s} {'runs on':24s} {'part, core':36s} links; cores")
+        for t in TARGETS.values():
+            if t.bare_metal:  # the host's build is sitl's
+                print(t.describe())
+        return EXIT_OK
+    if args.config is None:
+        raise LqigdgError("hil: a rig spec (CONFIG) is needed, or --list-targets")
     spec = load_spec(args.config)
     if args.target and args.numeric not in TARGETS[args.target].numerics:
         raise LqigdgError(f"hil: --target {args.target} builds the {' or '.join(TARGETS[args.target].numerics)} "
@@ -316,7 +324,8 @@ def register(sub):
     add_signing_arguments(s)
     s.set_defaults(func=_cmd_sitl)
     h = sub.add_parser("hil", help="HIL: the cross-compiled firmware on QEMU's Cortex-M, or a board on a serial port")
-    h.add_argument("config", help="rig spec (TOML) with a [codegen] table")
+    h.add_argument("config", nargs="?", default=None, help="rig spec (TOML) with a [codegen] table")
+    h.add_argument("--list-targets", action="store_true", help="list the targets (part, core, links) and exit")
     h.add_argument("--target", choices=[n for n, t in TARGETS.items() if t.bare_metal], default=None,
                    help="QEMU board to fly on, or (with --build) any board to build for")  # fmt: skip
     h.add_argument("--build", default=None, metavar="DIR", help="only build --target's firmware (.elf, .bin) into DIR")

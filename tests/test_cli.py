@@ -248,3 +248,17 @@ def test_installing_the_mode_map_refuses_a_file_that_is_not_one_and_leaves_it(tm
     fresh = tmp_path / "new" / "folder" / "map.json"
     r = run("mavproxy-modes", "--install", str(fresh))
     assert r.returncode == 0 and json.loads(fresh.read_text())["2"]["17039360"] == "STANDBY", r.stderr
+
+
+def test_hil_lists_its_targets_with_part_core_and_links():
+    from hil.targets import TARGETS
+
+    r = run("hil", "--list-targets")
+    assert r.returncode == 0, r.stderr
+    rows = {line.split()[0]: line for line in r.stdout.splitlines()[1:]}
+    assert set(rows) == {n for n, t in TARGETS.items() if t.bare_metal}
+    assert "STM32F401RE, Cortex-M4F" in rows["nucleo-f401re"] and "a real board" in rows["nucleo-f401re"]
+    assert "QEMU -M microbit" in rows["qemu-microbit"] and "1 link" in rows["qemu-microbit"]
+    assert rows["qemu-microbit"].endswith("; fixed") and rows["qemu-mps2-an385"].endswith("; fixed/float")
+    bare = run("hil")
+    assert bare.returncode == 2 and "--list-targets" in bare.stderr and len(bare.stderr.splitlines()) == 1

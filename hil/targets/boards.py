@@ -24,6 +24,7 @@ class Target:
     flash_hint: str = ""  #: how to flash the image, with ``{bin}`` and ``{elf}``
     serial_order: tuple = ("sim", "gcs")  #: the links in QEMU's ``-serial`` order (its UARTs' order)
     numerics: tuple = ("fixed", "float")  #: the cores it builds
+    part: str = ""  #: the part (or board) and its core, as its maker names them
 
     @property
     def bare_metal(self):
@@ -32,6 +33,16 @@ class Target:
     @property
     def links(self):
         return self.board.links
+
+    def describe(self):
+        """One line: where it runs, its part and core, its links, the cores it builds."""
+        where = f"QEMU -M {self.qemu_machine}" if self.qemu_machine else "a real board" if self.bare_metal else "host"
+        if self.links == 2:
+            link = f"2 links ({', '.join(self.serial_order)} in QEMU's -serial order)" if self.qemu_machine else (
+                "2 links (simulator, ground station)")  # fmt: skip
+        else:
+            link = f"1 link for simulator and ground station at {self.board.baud} baud"
+        return f"{self.name:20s} {where:24s} {self.part:36s} {link}; {'/'.join(self.numerics)}"
 
 
 _MPS2 = {"template": "boards/board_mps2.c.j2", "links": 2, "bare_metal": True, "tick_hz": 25_000_000,
@@ -100,16 +111,21 @@ _ST_FLASH = (
 )
 
 TARGETS = {
-    "posix": Target("posix", Board("posix", "shell/board_posix.c.j2", links=2, datagram_gcs=True), "host"),
-    "qemu-mps2-an385": Target("qemu-mps2-an385", Board("qemu-mps2-an385", **_MPS2), "cortex-m3", "mps2-an385"),
+    "posix": Target("posix", Board("posix", "shell/board_posix.c.j2", links=2, datagram_gcs=True), "host",
+                    part="this machine (SITL, POSIX)"),
+    "qemu-mps2-an385": Target("qemu-mps2-an385", Board("qemu-mps2-an385", **_MPS2), "cortex-m3", "mps2-an385",
+                              part="Arm MPS2 AN385, Cortex-M3"),
     "qemu-mps2-an386": Target(
-        "qemu-mps2-an386", Board("qemu-mps2-an386", **_MPS2, fpu=True), "cortex-m4f", "mps2-an386"
-    ),
-    "nucleo-f401re": Target("nucleo-f401re", _F401, "cortex-m4f", flash_hint=_ST_FLASH),
+        "qemu-mps2-an386", Board("qemu-mps2-an386", **_MPS2, fpu=True), "cortex-m4f", "mps2-an386",
+        part="Arm MPS2 AN386, Cortex-M4F"),
+    "nucleo-f401re": Target("nucleo-f401re", _F401, "cortex-m4f", flash_hint=_ST_FLASH,
+                            part=STM32_CHIPS["f401"]["part"]),
     "qemu-netduinoplus2": Target("qemu-netduinoplus2", _qemu_stm32("qemu-netduinoplus2", "f405", True, 168_000_000),
-                                 "cortex-m4f", "netduinoplus2", serial_order=("gcs", "sim")),
+                                 "cortex-m4f", "netduinoplus2", serial_order=("gcs", "sim"),
+                                 part=STM32_CHIPS["f405"]["part"]),
     "qemu-netduino2": Target("qemu-netduino2", _qemu_stm32("qemu-netduino2", "f205", False, 120_000_000),
-                             "cortex-m3", "netduino2", serial_order=("gcs", "sim")),
+                             "cortex-m3", "netduino2", serial_order=("gcs", "sim"), part=STM32_CHIPS["f205"]["part"]),
     "qemu-microbit": Target("qemu-microbit", _MICROBIT, "cortex-m0", "microbit", serial_order=("sim",),
-                            numerics=("fixed",)),  # no FPU, 16 KiB of RAM: fixed point is what the M0 is for
+                            # no FPU, 16 KiB of RAM: fixed point is what the M0 is for
+                            numerics=("fixed",), part="BBC micro:bit, nRF51822, Cortex-M0"),
 }  # fmt: skip
