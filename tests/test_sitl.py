@@ -2,6 +2,7 @@
 
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +15,7 @@ from hil.sim.inprocess import build_core, run
 from hil.sim.plant import AddedMass, Disturbance, Plant, PlantOptions, plant_model
 from hil.sim.scenarios import CRITERIA, build, evaluate, metrics
 
-from conftest import CONFIGS
+from conftest import CONFIGS, ROOT
 
 pytestmark = pytest.mark.xdist_group("sitl")  # its module fixtures are built once, on one worker
 
@@ -140,6 +141,12 @@ def test_scenario_passes_its_criteria(cores, name):
     assert evaluate(sc, {"game": m}) == []
     if name == "level":  # the paper's headline: every attitude within 1° of level in under 3 s
         assert all(m["axes"][ax]["converge_time"] < CRITERIA["level"]["converge_within"] for ax in ("roll", "pitch"))
+        # and the times the README and docs/sitl.md print are these
+        for doc in (ROOT / "README.md", ROOT / "docs" / "sitl.md"):
+            quoted = re.findall(r"(\d+\.\d+) s \((roll|pitch|yaw)\)", doc.read_text())
+            assert len(quoted) >= 3, doc
+            for value, ax in quoted[:3]:
+                assert float(value) == pytest.approx(m["axes"][ax]["converge_time"], abs=0.006), (doc.name, ax)
 
 
 def test_game_rejects_the_disturbance_better_than_lqr(cores):
