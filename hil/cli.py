@@ -133,7 +133,7 @@ def _sitl_live(spec, args):
                             store=args.store) as sim:  # fmt: skip
             print(f"SITL in real time for {args.live:g} s (or until SIGTERM); firmware telemetry to udp {host}:{port} "
                   f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
-            rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed), stop=stop)
+            rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed), stop=stop, history=1.0)
     except LockstepError as e:
         raise FirmwareLostError(f"sitl: {e}") from None
     _print_final_attitude(rows)
@@ -197,7 +197,7 @@ def _hil_serial(spec, args, baud):
             where = f"udp {host}:{port} (lqigdg gcs --connect udpin:{host}:{port})"
             print(f"HIL in real time on {args.port} at {baud} baud for {args.duration:g} s; telemetry to {where}",
                   file=sys.stderr, flush=True)  # fmt: skip
-            rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1))
+            rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1), history=1.0)
     except LockstepError as e:
         raise LqigdgError(f"hil: {e}") from None
     _print_final_attitude(rows)

@@ -275,3 +275,42 @@ def test_the_report_opens_each_scenario_with_its_criteria_measured(tmp_path, def
     assert "<img src='lqr_compare.png'" in lqr and "<img src='lqr_compare-lqr.png'" in lqr
     assert (tmp_path / "lqr_compare-lqr.png").stat().st_size > 10000
     assert html.escape("pitch: game's peak deviation, at most LQR's") in lqr
+
+
+class _Hover:
+    """A driver that answers every reading with the same rotor commands."""
+
+    def step(self, *reading):
+        return np.full(4, 0.5)
+
+
+def _fast_flight(spec, seconds):
+    """``fly_realtime`` on a clock that its own sleeps advance: an hour's pacing at once."""
+    import tracemalloc
+
+    from hil.sim.lockstep import fly_realtime
+
+    now = [0.0]
+
+    def sleep(dt):
+        now[0] += dt
+
+    tracemalloc.start()
+    rows, worst = fly_realtime(_Hover(), spec, seconds, PlantOptions(seed=1), history=1.0, clock=lambda: now[0],
+                               sleep=sleep)  # fmt: skip
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return rows, worst, peak
+
+
+def test_a_long_real_time_flight_keeps_one_second_of_rows_and_constant_memory(default_spec):
+    """``sitl --live`` and ``hil --port`` keep the last second: memory does not grow with the flight."""
+    short = _fast_flight(default_spec, 20.0)
+    long = _fast_flight(default_spec, 120.0)
+    per_second = round(1 / default_spec.control.Ts)
+    for rows, worst, _ in (short, long):
+        assert rows.shape == (per_second, 4) and worst == 0.0
+    t = long[0][:, 0]
+    assert t[-1] == pytest.approx(120.0) and t[0] == pytest.approx(120.0 - 1 + default_spec.control.Ts)
+    # 100 s more of the flight: 25 000 rows of four floats kept would be 2.8 MB as lists
+    assert long[2] - short[2] < 200_000, (short[2], long[2])

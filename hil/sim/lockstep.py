@@ -47,24 +47,32 @@ def plant_reading(plant):
     return round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution
 
 
-def fly_realtime(driver, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop=None):
+def fly_realtime(driver, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop=None, *, history=None,
+                 clock=time.monotonic, sleep=time.sleep):  # fmt: skip
     """Fly ``driver`` (anything with ``step(time_usec, gyro, accel, mag)``) paced to the wall clock.
 
-    The flight lasts ``duration`` s, or ends sooner once the event ``stop`` is set.
-    Returns the plant's true ``[t, φ, θ, ψ]`` rows and the worst lag behind real time (s).
+    The flight lasts ``duration`` s, or ends sooner once the event ``stop`` is set. ``history``
+    seconds of the plant's rows are kept (None: all of them), so that a long flight holds constant
+    memory. ``clock`` and ``sleep`` pace it (the wall clock's by default).
+
+    Returns the plant's true ``[t, φ, θ, ψ]`` rows (the last ``history`` seconds) and the worst
+    lag behind real time (s).
     """
+    from collections import deque
+
     plant = Plant(spec, plant_opts, x0)
-    t0 = time.monotonic()
-    rows, worst = [], 0.0
+    t0 = clock()
+    keep = None if history is None else max(1, round(history / spec.control.Ts))
+    rows, worst = deque(maxlen=keep), 0.0
     for _ in range(round(duration / spec.control.Ts)):
         if stop is not None and stop.is_set():
             break
         plant.step(driver.step(*plant_reading(plant)))
         rows.append([plant.t, *plant.x[3:6]])
-        lag = t0 + plant.t - time.monotonic()
+        lag = t0 + plant.t - clock()
         worst = max(worst, -lag)
         if lag > 0:
-            time.sleep(lag)
+            sleep(lag)
     return np.array(rows), worst
 
 
@@ -315,12 +323,12 @@ class MavlinkSitl:
         """Send the plant's sensors; get the commands."""
         return self.step(*plant_reading(plant))
 
-    def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop=None):
+    def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop=None, history=None):
         """Fly paced to the wall clock while an external ground station commands the firmware.
 
-        Returns the plant's true ``[t, φ, θ, ψ]`` rows.
+        Returns the plant's true ``[t, φ, θ, ψ]`` rows, the last ``history`` seconds of them (None: all).
         """
-        return fly_realtime(self, spec, duration, plant_opts, x0, stop)[0]
+        return fly_realtime(self, spec, duration, plant_opts, x0, stop, history=history)[0]
 
     def firmware_gcs_port(self):
         """The UDP port the firmware's ground-station socket sends from (and listens on)."""

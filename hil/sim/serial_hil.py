@@ -55,9 +55,10 @@ class SerialHil:
             if m.time_usec == int(time_usec):
                 return np.array(m.controls[:4], dtype=float)
 
-    def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0)):
-        """Fly paced to the wall clock; returns the plant's true ``[t, φ, θ, ψ]`` rows and the worst lag (s)."""
-        return fly_realtime(self, spec, duration, plant_opts, x0)
+    def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), history=None):
+        """Fly paced to the wall clock; returns the plant's true ``[t, φ, θ, ψ]`` rows (the last
+        ``history`` seconds, None: all) and the worst lag (s)."""
+        return fly_realtime(self, spec, duration, plant_opts, x0, history=history)
 
     def close(self):
         self.relay.close()
