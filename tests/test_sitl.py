@@ -255,11 +255,12 @@ def test_the_report_opens_each_scenario_with_its_criteria_measured(tmp_path, def
     import html
     import re
 
-    from hil.sim.runs import run_scenarios, write_report
+    from hil.sim.runs import FOLD_ROWS, run_scenarios, write_report
     from hil.sim.scenarios import checks
 
-    res = run_scenarios(default_spec, ("level", "lqr_compare"), transport="inprocess")
+    res = run_scenarios(default_spec, ("level", "square", "lqr_compare"), transport="inprocess")
     page = write_report(default_spec, res, tmp_path).read_text()
+    folds = 0
     for name, r in res.items():
         ks = checks(r["scenario"], r["metrics"])
         assert ks and [k.failure for k in ks if not k.passed] == r["failures"]
@@ -271,6 +272,17 @@ def test_the_report_opens_each_scenario_with_its_criteria_measured(tmp_path, def
             assert float(row.group(1)) == pytest.approx(k.limit, rel=1e-3)
             assert float(row.group(2)) == pytest.approx(k.value, rel=1e-3, abs=1e-9)
             assert ("pass" in row.group(3)) == k.passed
+        folded = re.search(r"<details( open)?><summary>(\d+) criteria", section)
+        assert bool(folded) == (len(ks) > FOLD_ROWS)  # a long table folds, and opens when one failed
+        assert not folded or (folded.group(1) is not None) == bool(r["failures"])
+        folds += bool(folded)
+    assert folds  # square's table (five criteria on two axes) is long
+    # it opens with the verdict, the rig and its hash, and the weights the design used
+    passed = sum(not r["failures"] for r in res.values())
+    assert re.search(rf"<h1>SITL report: {passed} of 3 passed(; failed: [^<]+)?</h1>", page), page[:300]
+    assert f"rig {default_spec.name}, spec sha256 {default_spec.hash}" in page
+    for ax, w in default_spec.control.weights.items():
+        assert f"<tr><td>{ax}</td><td>{w.q_layout}</td>" in page and f"<td>{w.Rd:g}</td></tr>" in page
     lqr = page.split("<h2>lqr_compare ")[1]
     assert "<img src='lqr_compare.png'" in lqr and "<img src='lqr_compare-lqr.png'" in lqr
     assert (tmp_path / "lqr_compare-lqr.png").stat().st_size > 10000
@@ -314,3 +326,12 @@ def test_a_long_real_time_flight_keeps_one_second_of_rows_and_constant_memory(de
     assert t[-1] == pytest.approx(120.0) and t[0] == pytest.approx(120.0 - 1 + default_spec.control.Ts)
     # 100 s more of the flight: 25 000 rows of four floats kept would be 2.8 MB as lists
     assert long[2] - short[2] < 200_000, (short[2], long[2])
+
+
+def test_the_verdict_names_each_failed_scenario():
+    from hil.sim.runs import verdict_line as verdict
+
+    ok, bad = {"failures": []}, {"failures": ["roll overshoot 33 % > 30 %"]}
+    assert verdict({"level": ok, "square": ok}) == "2 of 2 passed"
+    assert verdict({"level": ok, "square": bad, "added_mass": {"failures": ["a", "b"]}}) == (
+        "1 of 3 passed; failed: square (1 criterion), added_mass (2 criteria)")  # fmt: skip

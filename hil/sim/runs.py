@@ -108,6 +108,9 @@ def _plot(name, res, ctl, path):
     plt.close(fig)
 
 
+FOLD_ROWS = 6  #: a scenario's criteria table longer than this folds (open when a criterion failed)
+
+
 def _check_table(res):
     """The scenario's criteria as an HTML table: what, limit, measured, verdict."""
     rows = []
@@ -115,8 +118,33 @@ def _check_table(res):
         verdict = "<td style='color:green'>pass</td>" if k.passed else "<td style='color:red'><b>FAIL</b></td>"
         rows.append(f"<tr><td>{html.escape(k.what)}</td><td>≤ {k.limit:.4g} {k.unit}</td>"
                     f"<td>{k.value:.4g} {k.unit}</td>{verdict}</tr>")  # fmt: skip
-    return ("<table border=1 cellpadding=3><tr><th>criterion</th><th>limit</th><th>measured</th><th></th></tr>"
-            + "".join(rows) + "</table>")  # fmt: skip
+    table = ("<table border=1 cellpadding=3><tr><th>criterion</th><th>limit</th><th>measured</th><th></th></tr>"
+             + "".join(rows) + "</table>")  # fmt: skip
+    if len(rows) <= FOLD_ROWS:
+        return table
+    failed = sum(not k.passed for k in checks(res["scenario"], res["metrics"]))
+    what = f"{len(rows)} criteria, {failed} failed" if failed else f"{len(rows)} criteria, all passed"
+    return f"<details{' open' if failed else ''}><summary>{what}</summary>{table}</details>"
+
+
+def verdict_line(results):
+    """The report's first line: how many scenarios passed, and which failed with how many criteria."""
+    failed = {n: len(r["failures"]) for n, r in results.items() if r["failures"]}
+    line = f"{len(results) - len(failed)} of {len(results)} passed"
+    if failed:
+        line += "; failed: " + ", ".join(f"{n} ({k} criteri{'on' if k == 1 else 'a'})" for n, k in failed.items())
+    return line
+
+
+def _weights(spec):
+    """The design's weights per channel, as an HTML table."""
+    rows = []
+    for ax, w in spec.control.weights.items():
+        q = html.escape(np.array2string(np.asarray(w.Q), precision=4))
+        rows.append(f"<tr><td>{ax}</td><td>{w.q_layout}</td><td>{q}</td><td>{w.R:g}</td><td>{w.Rd:g}</td></tr>")
+    return ("<table border=1 cellpadding=3><tr><th>channel</th><th>Q layout</th><th>Q</th><th>R</th><th>R<sub>d</sub>"
+            f"</th></tr>{''.join(rows)}</table><p>Ts {spec.control.Ts:g} s, {spec.control.augmentation}, "
+            f"{spec.control.discretization}</p>")  # fmt: skip
 
 
 def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
@@ -141,7 +169,8 @@ def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
     html_path = out / "index.html"
     html_path.write_text(
         f"<!doctype html><html><head><meta charset='utf-8'><title>lqigdg {title}</title></head><body>"
-        f"<h1>{title}: rig {spec.name}</h1><p>spec sha256 {spec.hash}</p>"
+        f"<h1>{title}: {verdict_line(results)}</h1><p>rig {html.escape(spec.name)}, spec sha256 {spec.hash}</p>"
+        f"{_weights(spec)}"
         f"<p>metrics: <a href='metrics.json'>metrics.json</a></p>{extra_html}" + "".join(rows) + "</body></html>\n"
     )
     return html_path
