@@ -148,3 +148,27 @@ def test_the_ground_station_passes_the_link_on_to_mavsdk_while_it_watches(live_s
     assert "recording ended by SIGTERM after" in err
     assert "vehicle: disarmed STANDBY STANDBY | gyro ok, accel ok, mag ok, estimate ok, motors ok, pre-arm ok" in out
     assert "event: armed" in out and "event: disarmed" in out  # MAVSDK's commands, seen by the watcher too
+
+
+def _fenced(doc, lang):
+    return re.findall(rf"```{lang}\n(.*?)```", doc.read_text(), re.S)
+
+
+def test_the_mavsdk_script_of_the_clients_page_flies_and_prints_what_the_page_says(live_sitl, tmp_path):
+    """docs/clients.md: its script run as a user would, its output the page's, line for line
+    (the pitch within 1.5°), the mode chosen last being the one the next arm enters."""
+    doc = Path(__file__).parent.parent / "docs" / "clients.md"
+    (script,) = _fenced(doc, "python")
+    (printed,) = [b for b in _fenced(doc, "text") if "vehicle found" in b]
+    path = tmp_path / "mavsdk_attitude.py"
+    path.write_text(script)
+    r = subprocess.run([sys.executable, str(path), str(live_sitl)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = r.stdout.strip().splitlines()
+    want = [line.strip() for line in printed.strip().splitlines()]
+    assert len(got) == len(want), (got, want)
+    for g, w in zip(got, want, strict=True):
+        if w.startswith("pitch held:"):
+            assert abs(float(g.split()[2]) - 10.0) < 1.5, g
+        else:
+            assert g == w
