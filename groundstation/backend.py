@@ -168,7 +168,8 @@ class Backend:
         return sorted(link + list(self._events))
 
     def health(self):
-        """Heartbeat age (s), packets, losses, the link-lost flag and rates per message type."""
+        """Heartbeat age (s), packets, losses, the link-lost flag and rates per message type (over the
+        last seconds: a stream that stopped reads 0)."""
         now = time.monotonic()
         s = self.source.stats
         return {
@@ -177,7 +178,7 @@ class Backend:
             "sent": s.sent,
             "lost": s.lost,
             "link_lost": self.source.lost,
-            "rates": s.rates(now),
+            "rates": s.recent_rates(now),
         }
 
     def stop(self):

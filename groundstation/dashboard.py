@@ -11,6 +11,7 @@ find them in the browser through ``Bokeh.documents[0].get_model_by_name``.
 
 import hmac
 import html
+import itertools
 import math
 import socket
 import time
@@ -104,6 +105,7 @@ class _Page:
         doc.add_root(self.clock)
         doc.title = "lqigdg ground station"
         self.seen, self.tick, self.t_end = {}, 0, {}
+        self.vehicle_mode = None  #: the mode the vehicle last reported
         self.rollover = int(4 * BUCKETS + 2 * window / (UPDATE_MS / 1000))
         doc.add_periodic_callback(self.update, UPDATE_MS)
 
@@ -195,6 +197,14 @@ class _Page:
             return
         self.backend.submit(f"parameter {name} = {value:g}", lambda link: _param_set(link, name, value))
 
+    def _forget_session_before(self, t_new):
+        """Clear every source whose newest sample is the old session's (later than ``t_new``, the
+        first sample of the vehicle's new session, by more than a second)."""
+        for name, (key, _) in SOURCES.items():
+            if self.t_end.get(key, -math.inf) > t_new + 1.0:
+                self.sources[name].data = {c: [] for c in self.sources[name].data}
+                del self.t_end[key]
+
     # ---- the 100 ms refresh -------------------------------------------------------------
     def update(self):
         """Stream what arrived since the last refresh, in min/max buckets of ``window / BUCKETS`` s."""
@@ -208,13 +218,15 @@ class _Page:
                 continue
             self.seen[key] = n
             t = t / 1e6
+            restarted = _restart(self.t_end.get(key), t)
+            if restarted is not None:  # the vehicle started again, its clock too: the old session goes
+                t, v = t[restarted:], {f: x[restarted:] for f, x in v.items()}
+                self._forget_session_before(t[0])
+            before = self.t_end.get(key)
             self.t_end[key] = t[-1]
             keep = t >= t[-1] - self.window
             cols = _columns(name, {f: x[keep] for f, x in v.items()})
-            buckets = max(1, int(np.ceil((t[keep][-1] - t[keep][0]) / width)))
-            td, yd = minmax_decimate(t[keep], np.column_stack(list(cols.values())), buckets)
-            new = {"t": td, **{c: yd[:, j] for j, c in enumerate(cols)}}
-            self.sources[name].stream(new, rollover=self.rollover)
+            self.sources[name].stream(_decimated(t[keep], cols, width, before), rollover=self.rollover)
         t_end = max(self.t_end.values(), default=None)
         if t_end is not None and t_end != self.x_range.end:
             self.x_range.update(start=max(0.0, t_end - self.window) if t_end > self.window else 0.0,
@@ -226,10 +238,51 @@ class _Page:
         if self.tick % 10 == 0:  # text at 2 Hz, and only when it changed: each change re-lays out the page
             if newest is not None:
                 _set_text(self.lag, f"display lag {1000 * (time.time() - newest):.0f} ms")
-            _set_text(self.health, _health_html(self.backend.health(), self.backend))
-            _set_text(self.vehicle, _vehicle_html(vehicle_state(self.backend.store.latest)))
+            h = self.backend.health()
+            _set_text(self.health, _health_html(h, self.backend))
+            state = vehicle_state(store.latest)
+            last = max(store.arrived.values(), default=None)
+            age = None if last is None else time.time() - last
+            _set_text(self.vehicle, _vehicle_html(state, lost=h["link_lost"] and not self.backend.replay, age=age))
+            if state.mode != self.vehicle_mode:  # the selector shows the vehicle's mode whenever it changes
+                self.vehicle_mode = state.mode
+                if state.mode in {m.name for m in SELECTABLE}:
+                    self.mode.value = state.mode
             _set_text(self.log, "<br>".join(f"{time.strftime('%H:%M:%S', time.localtime(t))} {html.escape(str(text))}"
                                             for t, text in self.backend.events()[-40:][::-1]))  # fmt: skip
+
+
+GAP_S = 0.5  #: vehicle time without a sample after which a plotted line is broken
+
+
+def _restart(t_end, t):
+    """The index in ``t`` (vehicle seconds) where the vehicle's clock started again, or None.
+
+    A clock more than a second behind the sample before it (``t_end``: the last one streamed) is
+    a new session: a restarted vehicle.
+    """
+    prev = np.concatenate(([t[0] if t_end is None else t_end], t[:-1]))
+    back = np.nonzero(t < prev - 1.0)[0]
+    return int(back[-1]) if back.size else None
+
+
+def _decimated(t, cols, width, before):
+    """``cols`` over ``t`` in min/max buckets of ``width`` s, with a NaN row before every sample
+    that follows a gap longer than :data:`GAP_S` (``before``: the time of the last sample
+    streamed), so that the lines break there."""
+    gap = np.diff(np.concatenate(([t[0] if before is None else before], t))) > GAP_S
+    bounds = [*sorted({0, *np.nonzero(gap)[0].tolist()}), len(t)]
+    y = np.column_stack(list(cols.values()))
+    parts_t, parts_y = [], []
+    for a, b in itertools.pairwise(bounds):
+        if gap[a]:
+            parts_t.append(t[a : a + 1])
+            parts_y.append(np.full((1, y.shape[1]), np.nan))
+        td, yd = minmax_decimate(t[a:b], y[a:b], max(1, int(np.ceil((t[b - 1] - t[a]) / width))))
+        parts_t.append(td)
+        parts_y.append(yd.reshape(len(td), -1))
+    td, yd = np.concatenate(parts_t), np.concatenate(parts_y)
+    return {"t": td, **{c: yd[:, j] for j, c in enumerate(cols)}}
 
 
 def _key(items):
@@ -265,8 +318,18 @@ def _calibration(link, *, gyro=False, level=False):
     return "done: " + ", ".join(f"{k} {v:+.4f}" for k, v in sorted(offsets.items()))
 
 
-def _vehicle_html(v):
-    """QGroundControl's toolbar in a line or two: armed state, mode, system status, sensor health."""
+def _vehicle_html(v, *, lost=False, age=None):
+    """QGroundControl's toolbar in a line or two: armed state, mode, system status, sensor health.
+
+    With the link ``lost`` the panel is red, with the age (s) of the last message, and what the
+    vehicle last said is shown as that, greyed.
+    """
+    if lost:
+        since = "no message yet" if age is None else f"last message {age:.1f} s ago"
+        known = "" if v.armed is None else (
+            f"<br><span style='color:#777'>last known: {html.escape(v.summary())}</span>")  # fmt: skip
+        return (f"<div style='background:#d62728;color:#fff;padding:4px'><b>LINK LOST</b>: {since}</div>"
+                f"{known}")  # fmt: skip
     if v.armed is None:
         return "<b>vehicle</b>: no heartbeat yet"
     armed = "<b style='color:#d62728'>ARMED</b>" if v.armed else "<b style='color:#2ca02c'>disarmed</b>"

@@ -139,6 +139,9 @@ class LinkLostError(RuntimeError):
     """Nothing arrived from the vehicle in time."""
 
 
+RATE_WINDOW = 2.0  #: seconds over which the dashboard's message rates are measured
+
+
 @dataclass
 class LinkStats:
     """Packets, losses from sequence numbers, and rate per message type."""
@@ -153,10 +156,12 @@ class LinkStats:
     first_time: float | None = None
     last_heartbeat: float | None = None  #: the vehicle's (its autopilot's), not any sender's
     _last_seq: dict = field(default_factory=dict)
+    _snapshots: list = field(default_factory=list)
 
     def count(self, msg, now):
         self.received += 1
-        self.first_time = self.first_time or now
+        if self.first_time is None:
+            self.first_time = now
         t = msg.get_type()
         self.per_type[t] = self.per_type.get(t, 0) + 1
         key = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -167,8 +172,20 @@ class LinkStats:
 
     def rates(self, now):
         """Messages per second of each type since the first packet."""
-        span = max(now - (self.first_time or now), 1e-9)
+        span = max(now - (now if self.first_time is None else self.first_time), 1e-9)
         return {k: v / span for k, v in self.per_type.items()}
+
+    def recent_rates(self, now, window=RATE_WINDOW):
+        """Messages per second of each type over about the last ``window`` seconds, 0 for a type
+        that stopped: each call keeps a snapshot of the counts, the rate is against the newest
+        snapshot at least ``window`` old (or the oldest kept)."""
+        self._snapshots.append((now, dict(self.per_type)))
+        while len(self._snapshots) > 2 and self._snapshots[1][0] <= now - window:
+            self._snapshots.pop(0)
+        then, counts = self._snapshots[0]
+        if now - then <= 0:
+            return dict.fromkeys(self.per_type, 0.0)
+        return {k: (v - counts.get(k, 0)) / (now - then) for k, v in self.per_type.items()}
 
 
 class Link:

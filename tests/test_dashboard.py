@@ -318,3 +318,52 @@ def test_beyond_localhost_the_page_wants_its_token_and_its_own_origin(browser, l
             assert pool.submit(lambda: asyncio.run(foreign())).result(timeout=30) == 403
     finally:
         _stop(gcs)
+
+
+def test_a_vehicle_that_goes_away_turns_the_panel_red_and_its_restart_starts_the_plots_again(browser):
+    """Kill the SITL mid-session: the vehicle panel turns red with the age of the last message and
+    the rates fall to zero. Start it again: the panel is the new vehicle's, the plots hold only the
+    new session, the mode selector follows the vehicle's mode, and a refused set-point names the
+    mode that would take it."""
+    gcs_port, web_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
+    live = ["sitl", "configs/default.toml", "--live", "300", "--gcs", f"127.0.0.1:{gcs_port}"]
+    sitl = _cli(*live)
+    gcs = _cli("gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}", "--web", f"127.0.0.1:{web_port}")
+    try:
+        page = _open(browser, _page_url(gcs))
+        _wait_div(page, "vehicle", "disarmed", "STANDBY")
+        page.get_by_role("button", name="Arm", exact=True).click()
+        _wait_event(page, "arm: ok")
+        page.get_by_label("mode").select_option("LEVEL_HOLD")
+        page.get_by_role("button", name="Set mode").click()
+        _wait_div(page, "vehicle", "ARMED", "LEVEL_HOLD")
+        page.get_by_label("pitch (°)").fill("10")  # not level: level hold's own target cannot pass for its echo
+        page.get_by_role("button", name="Send set-point").click()  # LEVEL_HOLD refuses set-points, and says why
+        _wait_event(page, "FAILED: set-point refused: in LEVEL_HOLD; select ATTITUDE")
+        old_end = _model(page, "src_attitude", "d.t[d.t.length - 1]")
+        sitl.kill()
+        sitl.wait()
+        _wait_div(page, "vehicle", "LINK LOST", "last message", "last known: ARMED LEVEL_HOLD")
+        page.wait_for_function(  # the rate table is of the last two seconds: a silent stream reads 0
+            "() => /<td>ATTITUDE<\\/td><td align=right>0\\.0<\\/td>/.test("
+            "Bokeh.documents[0].get_model_by_name('health').text)",
+            timeout=15000,
+        )
+        lost = _div(page, "vehicle")
+        sitl = _cli(*live)  # the same vehicle started again: a fresh firmware, its clock from zero
+        _wait_div(page, "vehicle", "disarmed", "STANDBY", timeout=60000)
+        page.wait_for_function(
+            "(end) => { const d = Bokeh.documents[0].get_model_by_name('src_attitude').data;"
+            " return d.t.length > 10 && Math.max(...d.t) < end; }",
+            arg=old_end,
+            timeout=30000,
+        )
+        assert page.evaluate("() => Bokeh.documents[0].get_model_by_name('mode').value") == "LEVEL_HOLD"
+        page.get_by_role("button", name="Arm", exact=True).click()  # a fresh vehicle arms in ATTITUDE
+        _wait_div(page, "vehicle", "ARMED", "ATTITUDE")
+        page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('mode').value === 'ATTITUDE'",
+                               timeout=5000)  # fmt: skip
+    finally:
+        _stop(sitl)
+        _stop(gcs)
+    assert "background:#d62728" in lost and "disarmed" not in lost.split("last known")[0]

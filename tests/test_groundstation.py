@@ -480,3 +480,46 @@ def test_the_ground_station_talks_to_the_vehicle_only_and_refuses_a_held_port():
             Link(f"udpin:127.0.0.1:{port}")
         vehicle.close()
         attacker.close()
+
+
+def test_the_dashboard_breaks_a_line_at_a_gap_and_finds_a_restart_by_the_clock():
+    from groundstation.dashboard import GAP_S, _decimated, _restart
+
+    t = np.array([10.0, 10.1, 10.2, 11.0, 11.1])  # 0.8 s without a sample between 10.2 and 11.0
+    out = _decimated(t, {"a": np.arange(5.0)}, 0.01, before=9.9)
+    assert np.isnan(out["a"]).sum() == 1 and np.isnan(out["a"][3])  # one break, just before 11.0
+    assert out["t"].tolist() == [10.0, 10.1, 10.2, 11.0, 11.0, 11.1]
+    assert not np.isnan(_decimated(t[:3], {"a": np.zeros(3)}, 0.01, before=9.9)["a"]).any()
+    assert np.isnan(_decimated(t[3:], {"a": np.zeros(2)}, 0.01, before=10.2)["a"][0])  # the gap before a batch
+    assert GAP_S < 0.8
+    assert _restart(None, t) is None and _restart(10.0, t) is None
+    assert _restart(250.0, t) == 0  # the clock 240 s behind the last sample streamed: a new session
+    assert _restart(9.9, np.array([10.0, 10.1, 0.3, 0.4])) == 2
+    assert _restart(9.9, np.array([10.0, 9.5])) is None  # a little behind is jitter, not a restart
+
+
+def test_message_rates_are_of_the_last_seconds_and_a_silent_stream_falls_to_zero():
+    from groundstation.link import LinkStats
+
+    class Msg:
+        def get_type(self):
+            return "ATTITUDE"
+
+        def get_srcSystem(self):
+            return 1
+
+        def get_srcComponent(self):
+            return 1
+
+        def get_seq(self):
+            return 0
+
+    s = LinkStats()
+    for k in range(100):  # 50 Hz for 2 s
+        s.count(Msg(), k / 50)
+        if k % 25 == 0:
+            s.recent_rates(k / 50)
+    assert s.recent_rates(2.0)["ATTITUDE"] == pytest.approx(50.0, rel=0.05)
+    s.recent_rates(3.0)
+    assert s.recent_rates(4.5)["ATTITUDE"] == 0.0  # silent since 2 s: no messages in the window
+    assert s.rates(4.5)["ATTITUDE"] == pytest.approx(100 / 4.5)  # the session's average stays that

@@ -134,7 +134,7 @@ def test_modes_are_selected_by_do_set_mode_and_set_mode_and_gate_the_set_points(
         ack = _command(sim, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *px4["LEVEL_HOLD"])
         assert ack.result == mav.MAV_RESULT_ACCEPTED and (ack.target_system, ack.target_component) == (255, 190)
         assert _mode(sim, plant) == LEVEL_HOLD
-        with pytest.raises(Exception, match="set-point refused: not in attitude mode"):
+        with pytest.raises(Exception, match="set-point refused: in LEVEL_HOLD; select ATTITUDE"):
             sim.set_attitude(0.0, 0.2, 0.0)
         _steps(sim, plant, 750, heartbeat_every=250)
         assert abs(plant.x[4]) < math.radians(2.0)  # level held, not the 0.1 rad set-point
