@@ -21,7 +21,7 @@ from groundstation.link import Link
 from groundstation.store import TelemetryStore
 from hil.sim.lockstep import MavlinkSitl
 
-from conftest import free_port
+from conftest import free_port, live_sitl_process
 
 
 def _read_tlog(path):
@@ -523,3 +523,38 @@ def test_message_rates_are_of_the_last_seconds_and_a_silent_stream_falls_to_zero
     s.recent_rates(3.0)
     assert s.recent_rates(4.5)["ATTITUDE"] == 0.0  # silent since 2 s: no messages in the window
     assert s.rates(4.5)["ATTITUDE"] == pytest.approx(100 / 4.5)  # the session's average stays that
+
+
+def test_headless_gcs_exits_1_when_the_vehicle_refuses_its_profile_or_the_link_is_lost():
+    """Two sessions on a live SITL: one that selects LEVEL_HOLD and plays a profile (every set-point
+    refused, and the vehicle says which mode takes them), one whose vehicle is killed under it."""
+    port = free_port(socket.SOCK_DGRAM)
+    sitl = live_sitl_process("120", "--gcs", f"127.0.0.1:{port}")
+    try:
+        r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}",
+                            "--no-web", "--arm", "--mode", "LEVEL_HOLD", "--profile", "step", "--axes", "pitch",
+                            "--amplitude", "5", "--duration", "3"],
+                           capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert r.returncode == 1, r.stderr
+        assert "failed: the vehicle refused the profile's set-points (set-point refused: in LEVEL_HOLD; select " \
+               "ATTITUDE)" in r.stderr  # fmt: skip
+        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}",
+                                "--no-web", "--duration", "120"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)  # fmt: skip
+        lines = []
+        for line in gcs.stderr:  # the vehicle found, then killed
+            lines.append(line)
+            if line.startswith("vehicle "):
+                sitl.kill()
+                sitl.wait()
+            if "] link lost" in line:
+                gcs.terminate()  # the session ends with its summary, as its duration would
+                break
+        out, rest = gcs.communicate(timeout=60)
+        errs = "".join(lines) + rest
+        assert gcs.returncode == 1, errs
+        assert "failed: the link to the vehicle was lost" in errs and "packets received" in out
+    finally:
+        if sitl.poll() is None:
+            sitl.kill()
+        sitl.communicate(timeout=30)
