@@ -7,10 +7,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 from hil.sim.codec import ControlsReader, hil_sensor_frame
 
 
-def hil_sensor_message(time_usec, gyro, accel, mag):
-    """The reference: pymavlink's HIL_SENSOR of SI readings (MAVLink carries gauss), all fields valid."""
+def hil_sensor_message(time_usec, gyro, accel, mag, encoder=0):
+    """The reference: pymavlink's HIL_SENSOR of SI readings (MAVLink carries gauss), all fields valid,
+    the yaw encoder's count as the pressure altitude."""
     return mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
-                                               *[float(v) / 100.0 for v in mag], 0, 0, 0, 0, 0x1FFF, 0)  # fmt: skip
+                                               *[float(v) / 100.0 for v in mag], 0, 0, float(encoder), 0, 0x1FFF,
+                                               0)  # fmt: skip
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -23,7 +25,8 @@ def test_hil_sensor_frames_are_pymavlinks_byte_for_byte(seed):
         if seq % 7 == 0:
             gy[:] = 0.0  # zeros in the middle of the payload are kept, trailing ones cut
         mav.seq = seq % 256  # pymavlink counts in send(); pack() takes the sequence as it stands
-        assert hil_sensor_frame(seq, 200, 25, t, gy, ac, mg) == hil_sensor_message(t, gy, ac, mg).pack(mav)
+        enc = int(rng.integers(-(2**24), 2**24)) if seq % 2 else 0  # a rig with a yaw encoder, and one without
+        assert hil_sensor_frame(seq, 200, 25, t, gy, ac, mg, enc) == hil_sensor_message(t, gy, ac, mg, enc).pack(mav)
 
 
 def _controls(mav, t, values, flags=1):
@@ -113,8 +116,9 @@ def test_compiled_hil_sensor_frames_are_pymavlinks_byte_for_byte(seed):
         if seq % 7 == 0:
             gy[:] = 0.0
         mav.seq = seq % 256
-        n = hil_sensor_into(out, seq, 200, 25, t, gy, ac, mg)
-        assert bytes(out[:n]) == hil_sensor_message(t, gy, ac, mg).pack(mav)
+        enc = int(rng.integers(-(2**24), 2**24)) if seq % 2 else 0
+        n = hil_sensor_into(out, seq, 200, 25, t, gy, ac, mg, float(enc))
+        assert bytes(out[:n]) == hil_sensor_message(t, gy, ac, mg, enc).pack(mav)
 
 
 def test_the_compiled_search_finds_what_the_reader_finds_in_a_stream_cut_anywhere():

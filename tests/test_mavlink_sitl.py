@@ -400,3 +400,24 @@ def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, f
     assert (got, periods) == (getattr(lockstep_kernel, status), done)
     assert seq == done + (0 if status == "OK" else 1) - 1  # the frames sent: one per period tried
     np.testing.assert_allclose(logs[2][:done], 0.3)  # the answered commands, as float32 carried them
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_yaw_encoder_rig_flies_over_mavlink_exactly_as_in_process(tmp_path, built_firmware, compiled):
+    """The encoder's count rides in HIL_SENSOR's pressure_alt: the firmware's heading is the
+    encoder's, so the flight over MAVLink is bit-identical to the in-process one (whose core reads
+    the count directly), and yaw is estimated, not left at its first guess."""
+    from codegen.spec import load_spec
+
+    from conftest import variant_text
+
+    (tmp_path / "enc.toml").write_text(variant_text("ekf", "yaw_encoder"))
+    spec = load_spec(tmp_path / "enc.toml")
+    sc = build(spec)["level"]
+    with MavlinkSitl(built_firmware(spec, numeric="fixed")) as s:
+        a = s.run(spec, 4.0, sc.reference, sc.plant, sc.x0, compiled=compiled)
+    b = run(spec, build_core(spec), 4.0, sc.reference, sc.plant, sc.x0)
+    np.testing.assert_array_equal(a.truth, b.truth)
+    np.testing.assert_array_equal(a.rotor, b.rotor)
+    assert abs(sc.x0[5]) > np.deg2rad(5)  # level starts off in yaw: a heading-less estimate would stay off
+    assert np.abs(a.estimate[-100:, 5] - a.truth[-100:, 5]).max() < np.deg2rad(1)

@@ -30,14 +30,16 @@ def _crc(frame_body, crc_extra):
     return c.crc
 
 
-def hil_sensor_frame(seq, sysid, compid, time_usec, gyro, accel, mag):
+def hil_sensor_frame(seq, sysid, compid, time_usec, gyro, accel, mag, encoder=0):
     """One HIL_SENSOR frame of SI readings (rad/s, m/s², µT; MAVLink carries gauss), all fields valid.
 
-    The payload's trailing zero bytes are cut, as MAVLink 2 requires (at least one byte stays).
+    ``encoder`` is the yaw encoder's count, carried in ``pressure_alt`` (a stand has no altitude;
+    a float holds every count up to 2²⁴ exactly): 0 on a rig without one. The payload's trailing
+    zero bytes are cut, as MAVLink 2 requires (at least one byte stays).
     """
     payload = SENSOR.unpacker.pack(int(time_usec), float(accel[0]), float(accel[1]), float(accel[2]),
                                    float(gyro[0]), float(gyro[1]), float(gyro[2]), float(mag[0]) / 100.0,
-                                   float(mag[1]) / 100.0, float(mag[2]) / 100.0, 0.0, 0.0, 0.0, 0.0,
+                                   float(mag[1]) / 100.0, float(mag[2]) / 100.0, 0.0, 0.0, float(encoder), 0.0,
                                    ALL_FIELDS, 0).rstrip(b"\0") or b"\0"  # fmt: skip
     msgid = SENSOR.id
     body = bytes((len(payload), 0, 0, seq & 0xFF, sysid, compid, msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))

@@ -38,13 +38,14 @@ class LockstepError(RuntimeError):
 
 
 def plant_reading(plant):
-    """``(time_usec, gyro, accel, mag)`` of the plant now: its raw counts back to SI, as HIL_SENSOR carries them.
+    """``(time_usec, gyro, accel, mag, encoder)`` of the plant now: its raw counts back to SI, as
+    HIL_SENSOR carries them, and the yaw encoder's count (0 without one).
 
     ``time_usec`` is the plant's time plus 1 µs, so the first sample is not at 0.
     """
     s = plant.spec.sensors
-    gy, ac, mg, _ = plant.sensors()
-    return round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution
+    gy, ac, mg, enc = plant.sensors()
+    return round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution, enc
 
 
 def fly_realtime(driver, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop=None, *, history=None,
@@ -110,7 +111,7 @@ class MavlinkSitl:
         self.sim_port = self.server.getsockname()[1]
         self.server.listen(1)
         self._telemetry = []  # every message the firmware sent to the ground station, in order
-        self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag)
+        self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag, encoder)
         self._affinity = None
         self._shared = False
         self.relay = None
@@ -235,13 +236,13 @@ class MavlinkSitl:
         except commands.CommandRefusedError as e:
             raise LockstepError(str(e)) from None
 
-    def step(self, time_usec, gyro, accel, mag):
+    def step(self, time_usec, gyro, accel, mag, encoder=0):
         """One lockstep exchange; returns the four rotor commands (0..1)."""
         if self.record is not None:
             self.record.append((int(time_usec), tuple(map(float, gyro)), tuple(map(float, accel)),
-                                tuple(map(float, mag))))  # fmt: skip
+                                tuple(map(float, mag)), int(encoder)))  # fmt: skip
         self._seq += 1
-        frame = hil_sensor_frame(self._seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag)
+        frame = hil_sensor_frame(self._seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag, encoder)
         if self.relay is not None:
             return self._shared_step(time_usec, frame)
         try:
@@ -460,8 +461,8 @@ def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
         status, done, plant.t, seq = _fly_link()(
             calls.send, calls.recv, calls.poll, fd, timeout_ms, seq, SIM_SYSID, SIM_COMPID, lockstep_kernel.CRC_EXTRA,
             rx, rx_len, plant.y, plant.t, noise, plant.Ts, plant.substeps, plant.prm, plant.fr, plant.dist,
-            plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9, plant.full9, plant.lsb9, plant.field, log_t,
-            log_x, log_cmd, log_gyro,
+            plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9, plant.full9, plant.lsb9, plant.field,
+            plant.enc, plant.spec.sensors.yaw_encoder is not None, log_t, log_x, log_cmd, log_gyro,
         )  # fmt: skip
     return status, done, seq
 

@@ -59,7 +59,7 @@ def _crc(buf, start, end, extra):
 
 
 @_jit
-def hil_sensor_into(out, seq, sysid, compid, time_usec, gyro, accel, mag):
+def hil_sensor_into(out, seq, sysid, compid, time_usec, gyro, accel, mag, encoder):
     """The HIL_SENSOR frame of :func:`hil.sim.codec.hil_sensor_frame` into ``out`` (uint8); returns its length."""
     pay = np.zeros(SENSOR_SIZE, dtype=np.uint8)
     pay[0:8] = np.array([time_usec], dtype=np.uint64).view(np.uint8)
@@ -68,6 +68,7 @@ def hil_sensor_into(out, seq, sysid, compid, time_usec, gyro, accel, mag):
         f[i] = accel[i]
         f[3 + i] = gyro[i]
         f[6 + i] = mag[i] / 100.0
+    f[11] = encoder  # pressure_alt: the yaw encoder's count
     pay[8:60] = f.view(np.uint8)
     pay[60:64] = np.array([ALL_FIELDS], dtype=np.uint32).view(np.uint8)
     n = SENSOR_SIZE
@@ -146,11 +147,12 @@ def _wait(poll, pfd, fd, events, timeout_ms):
 
 @_jit
 def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx_len, y, t, noise, Ts,
-             substeps, prm, fr, dist, masses, g, mis, bias, sigma, full, lsb, field, log_t, log_x, log_cmd,
-             log_gyro):  # fmt: skip
+             substeps, prm, fr, dist, masses, g, mis, bias, sigma, full, lsb, field, enc, enc_on, log_t, log_x,
+             log_cmd, log_gyro):  # fmt: skip
     """``len(noise)`` lockstep periods over the simulator link's socket ``fd``, from time ``t``.
 
-    Each period: the plant's sensors (``noise``: (n, 10) standard normal draws), their HIL_SENSOR
+    Each period: the plant's sensors (``noise``: (n, 10) standard normal draws; the yaw encoder's
+    count from ``enc`` = (resolution, σ) when ``enc_on``), their HIL_SENSOR
     (sequence ``seq`` on), the answering HIL_ACTUATOR_CONTROLS with the same ``time_usec``, the
     plant's step. ``rx`` (uint8) and ``rx_len`` (one int64) carry the bytes received past an answer
     from one call to the next. Returns ``(status, periods done, t, seq)``; status is :data:`OK`,
@@ -172,7 +174,8 @@ def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx
             log_gyro[k, i] = gy[i]
         time_usec = np.int64(np.rint(t * 1e6)) + 1
         seq += 1
-        n = hil_sensor_into(tx, seq, sysid, compid, time_usec, gy, ac, mg)
+        count = kernel.encoder_count(y[5], noise[k, 9], enc) if enc_on else 0
+        n = hil_sensor_into(tx, seq, sysid, compid, time_usec, gy, ac, mg, float(count))
         sent = 0
         while sent < n:  # a full socket buffer (-1, EAGAIN) waits once for room
             w = send(fd, tx.ctypes.data + np.uint64(sent), n - sent, 0)

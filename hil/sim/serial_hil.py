@@ -39,10 +39,10 @@ class SerialHil:
         self.seq = -1
         self.relay = SharedLinkRelay(self.ser.fileno(), lambda: self.ser.read(4096), self.ser.write, gcs)
 
-    def step(self, time_usec, gyro, accel, mag):
+    def step(self, time_usec, gyro, accel, mag, encoder=0):
         """Send one HIL_SENSOR and wait for the HIL_ACTUATOR_CONTROLS that answers it."""
         self.seq += 1
-        self.relay.send(hil_sensor_frame(self.seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag))
+        self.relay.send(hil_sensor_frame(self.seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag, encoder))
         deadline = time.monotonic() + self.timeout
         while True:
             try:
