@@ -4,7 +4,15 @@ import numpy as np
 from scipy.linalg import sqrtm
 from scipy.optimize import brentq, minimize_scalar
 
-__all__ = ["analyse", "frequency_response", "gain_margins", "hinf_norm", "phase_margin", "step_metrics"]
+__all__ = [
+    "analyse",
+    "frequency_response",
+    "gain_margins",
+    "hinf_norm",
+    "phase_margin",
+    "response_metrics",
+    "step_metrics",
+]
 
 
 def frequency_response(A, B, C, D, points):
@@ -84,6 +92,13 @@ def step_metrics(Acl, Ts, *, angle_index=1, t_end=10.0):
     for k in range(n + 1):
         y[k] = e[angle_index] + 1.0
         e = Acl @ e
+    return response_metrics(y, Ts)
+
+
+def response_metrics(y, Ts):
+    """Rise time (10-90 %), 2 % settling time, overshoot (%) and final error of a unit step's
+    response ``y`` sampled every ``Ts`` from the step on."""
+    n = len(y) - 1
     t = np.arange(n + 1) * Ts
     t10 = t[np.argmax(y >= 0.1)] if np.any(y >= 0.1) else np.inf
     t90 = t[np.argmax(y >= 0.9)] if np.any(y >= 0.9) else np.inf

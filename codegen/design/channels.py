@@ -6,7 +6,7 @@ raises :class:`~codegen.errors.InfeasibleDesignError` so that no infeasible desi
 reaches the code generator.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -197,11 +197,17 @@ class ChannelDesign:
 
 @dataclass
 class Design:
-    """The three channels of a rig's design."""
+    """The three channels of a rig's design.
+
+    ``flown`` is the analysis of the loop that flies (:func:`~.flown.flown_analysis`: the rotor
+    lag, and the estimator), per channel and loop; empty when a channel is infeasible or the
+    augmentation is not ``integral_error`` (the layout the generated control law implements).
+    """
 
     spec: object
     model: RigModel
     channels: dict
+    flown: dict = field(default_factory=dict)
 
     @property
     def feasible(self):
@@ -253,5 +259,12 @@ def design_channel(spec, channel, model=None):
 
 def design(spec):
     """Design all three channels of ``spec``. Check :attr:`Design.feasible` before use."""
+    from .flown import flown_analysis
+
     model = RigModel.from_spec(spec)
-    return Design(spec, model, {ch: design_channel(spec, ch, model) for ch in CHANNELS})
+    d = Design(spec, model, {ch: design_channel(spec, ch, model) for ch in CHANNELS})
+    if d.feasible and spec.control.augmentation == "integral_error":
+        K = np.vstack([d.channels[ch].K for ch in CHANNELS])
+        K_lqr = np.vstack([d.channels[ch].K_lqr for ch in CHANNELS])
+        d.flown = flown_analysis(spec, model.kappa, K, K_lqr)
+    return d

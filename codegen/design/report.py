@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from .flown import FLOWN_LOOPS
+
 __all__ = ["design_json", "design_text"]
 
 
@@ -30,7 +32,7 @@ def _cplx(z):
     return [[_num(np.real(v)), _num(np.imag(v))] for v in z]
 
 
-def _channel_json(c, *, continuous, emit):
+def _channel_json(c, *, continuous, emit, flown=None):
     p = c.problem
     if continuous:
         g = c.continuous
@@ -85,6 +87,9 @@ def _channel_json(c, *, continuous, emit):
             "step_lqr": {k: _num(v) for k, v in a["step_lqr"].items()},
             "attenuation": {k: _num(v) for k, v in a["attenuation"].items()},
         }
+        if flown:
+            body["analysis"]["flown"] = {loop: {part: {k: _num(v) for k, v in vals.items()} for part, vals in f.items()}
+                                         for loop, f in flown.items()}  # fmt: skip
     return body
 
 
@@ -99,7 +104,11 @@ def design_json(d, *, continuous=False):
         "feasible": bool(d.feasible),
         "kappa": [float(k) for k in d.model.kappa],
         "moment_limits": [float(k) for k in d.model.moment_limits],
-        "channels": {ch: _channel_json(c, continuous=continuous, emit=emit) for ch, c in d.channels.items()},
+        "rotor_time_constant": d.spec.rotor.time_constant,
+        "channels": {
+            ch: _channel_json(c, continuous=continuous, emit=emit, flown=None if continuous else d.flown.get(ch))
+            for ch, c in d.channels.items()
+        },
     }
 
 
@@ -146,6 +155,7 @@ def design_text(d, *, continuous=False):
             m, st, at = a["margins"], a["step"], a["attenuation"]
             poles = ", ".join(f"{z.real:.4f}{z.imag:+.4f}j" for z in a["poles_s"])
             lines.append(f"  closed-loop poles (s-equivalent): {poles}")
+            lines.append("  the design model (the paper's: the moment acts at once, the full state is known):")
             lines.append(
                 f"  margins at plant input: gain +{m['gm_up_db']:.1f} / {m['gm_down_db']:.1f} dB, "
                 f"phase {m['phase_margin_deg']:.1f}° at {m['w_gain_crossover']:.3g} rad/s"
@@ -160,6 +170,19 @@ def design_text(d, *, continuous=False):
                 f"overshoot {st['overshoot_pct']:.1f}%;  "
                 f"LQR settling {a['step_lqr']['settling_time_2pct']:.3f} s"
             )
+            if ch in d.flown:
+                lines.append(
+                    f"  the loop that flies (rotor lag τ = {s.rotor.time_constant:g} s; at level, unsaturated):"
+                )
+                for loop, what in FLOWN_LOOPS.items():
+                    f = d.flown[ch][loop]
+                    fm, fs = f["margins"], f["step"]
+                    lines.append(
+                        f"    {what}: margins +{fm['gm_up_db']:.1f} / {fm['gm_down_db']:.1f} dB, "
+                        f"phase {fm['phase_margin_deg']:.1f}° at {fm['w_gain_crossover']:.3g} rad/s; step: overshoot "
+                        f"{fs['overshoot_pct']:.1f}%, 2% settling {fs['settling_time_2pct']:.3f} s; "
+                        f"LQR overshoot {f['step_lqr']['overshoot_pct']:.1f}%"
+                    )
         if not g.ok:
             lines.append("  " + c.infeasibility_message())
         lines.append("")

@@ -1,0 +1,134 @@
+"""The loop that flies, linearised at level: the design's gains through the rotors' lag, with and
+without the estimator between the sensors and the control law.
+
+The design (:mod:`.channels`) solves the paper's per-channel game, in which the demanded moment
+acts at once. The rig's moments follow the rotors, a first-order lag of the spec's
+``rotor.time_constant``, and the control law sees the estimator's state, not the truth. This module
+closes the generated core's loop around that plant, period by period as the core runs it:
+
+1. the estimator predicts with the previous period's moments and fuses this period's sample
+   (:func:`~codegen.estimator.ekf.steady_state`'s gain: the EKF at level converges to it);
+2. the control law ``u = -(K_rate x̂_rate + K_angle (x̂_angle - ref) + K_int ∫)``, its integrator
+   advanced by ``Ts (x̂_angle - ref)`` after it (:class:`~codegen.fixedpoint.reference_core`);
+3. the moment ``u`` held over the period through the lag ``ṁ = (u - m)/τ`` (exact ZOH).
+
+Two loops are analysed: the full state through the lag (the estimator replaced by the truth), and
+the estimator in the loop (LQG). Each gives the step metrics of a unit set-point on one channel
+and the margins at that channel's plant input with the other channels' loops closed. Saturation,
+the mixer and the rig's nonlinear coupling are not in them: they hold for steps small enough to
+leave the rotors in their range.
+"""
+
+import numpy as np
+
+from ..estimator.ekf import design_ekf, steady_state
+from .analysis import gain_margins, phase_margin, response_metrics
+from .discretize import zoh
+
+__all__ = ["FLOWN_LOOPS", "flown_analysis", "loop_matrices"]
+
+#: the loops analysed, by name: what stands between the sensors and the control law
+FLOWN_LOOPS = {"lag": "full state, through the rotor lag", "lqg": "estimator and rotor lag (LQG)"}
+
+_S, _I, _XH, _UP = slice(0, 9), slice(9, 12), slice(12, 21), slice(21, 24)  # truth+lag, ∫, x̂, u of k-1
+_N = 24
+MARGIN_GRID = 600  #: log-frequency points that bracket the crossovers (Brent's method refines each)
+
+
+def _plant(kappa, tau, Ts):
+    """Truth ``[p q r φ θ ψ m₁ m₂ m₃]`` over one period of held moments: ``(Ad, Bd)``."""
+    Ac, Bc = np.zeros((9, 9)), np.zeros((9, 3))
+    for i in range(3):
+        Ac[3 + i, i] = 1.0
+        Ac[i, 6 + i] = kappa[i]
+        Ac[6 + i, 6 + i] = -1.0 / tau
+        Bc[6 + i, i] = 1.0 / tau
+    return zoh(Ac, Bc, Ts)
+
+
+def _estimator(spec):
+    """``(F, G, H, L)`` of the estimator at level: predict ``F x̂ + G u``, fuse ``L (z - H x̂)``."""
+    ekf = design_ekf(spec)
+    x0 = np.zeros(9)
+    G = np.column_stack([ekf.f(x0, np.eye(3)[i], 0.0) - ekf.f(x0, np.zeros(3), 0.0) for i in range(3)])
+    return ekf.F(x0, 0.0), G, ekf.H(x0), steady_state(ekf).K
+
+
+def loop_matrices(spec, kappa, K, *, estimator=True):
+    """The closed loop as ``X' = Φ X + Γ ref`` and the control ``u = C_u X + D_u ref``.
+
+    ``X = [truth and lag (9), integrators (3), estimate x̂ of the period before (9), u of the
+    period before (3)]``; ``K`` is 3 × 3 over ``[rate, angle - ref, integral]`` per channel.
+    Without the ``estimator`` the control law reads the truth.
+    """
+    Ts = spec.control.Ts
+    Ad, Bd = _plant(kappa, spec.rotor.time_constant, Ts)
+    Kr, Ka, Ki = (np.diag(K[:, j]) for j in range(3))
+    seen = np.zeros((9, _N))  # the state the control law reads, [p q r φ θ ψ b b b]
+    if estimator:
+        F, G, H, L = _estimator(spec)
+        IKH = np.eye(9) - L @ H
+        seen[:, _XH], seen[:, _UP], seen[:, 0:6] = IKH @ F, IKH @ G, L @ H[:, :6]
+    else:
+        seen[:6, 0:6] = np.eye(6)
+    Cu = -(Kr @ seen[0:3] + Ka @ seen[3:6])
+    Cu[:, _I] -= Ki
+    Du = Ka.copy()
+    Phi, Gam = np.zeros((_N, _N)), np.zeros((_N, 3))
+    Phi[_S, _S] = Ad
+    Phi[_S] += Bd @ Cu
+    Gam[_S] = Bd @ Du
+    Phi[_I, _I] = np.eye(3)
+    Phi[_I] += Ts * seen[3:6]
+    Gam[_I] = -Ts * np.eye(3)
+    Phi[_XH] = seen
+    Phi[_UP], Gam[_UP] = Cu, Du
+    return Phi, Gam, Cu, Du, Bd
+
+
+def _steps(Phi, Gam, Ts, t_end=10.0):
+    """Unit set-point steps on each channel from rest at level (one column each), their
+    :func:`~.analysis.response_metrics` per channel."""
+    n = round(t_end / Ts)
+    X, y = np.zeros((_N, 3)), np.empty((n + 1, 3))
+    for k in range(n + 1):
+        y[k] = X[3:6].diagonal()
+        X = Phi @ X + Gam
+    return [response_metrics(y[:, i], Ts) for i in range(3)]
+
+
+def _margins(Phi, Cu, Bd, i, Ts):
+    """Margins at channel ``i``'s plant input, the other channels closed (negative feedback)."""
+    B = _input_matrix(Bd)[:, i : i + 1]
+    A = Phi - B @ Cu[i : i + 1]  # channel i's plant input opened
+    K = -Cu[i : i + 1]  # the controller's u_i = Cu[i] X: in u = -K X form
+    up, down = gain_margins(A, B, K)
+    pm, wgc = phase_margin(A, B, K, Ts, n_grid=MARGIN_GRID)
+    return {
+        "gm_up_db": float(20 * np.log10(up)) if np.isfinite(up) else float("inf"),
+        "gm_down_db": float(20 * np.log10(down)) if down > 0 else float("-inf"),
+        "phase_margin_deg": float(pm),
+        "w_gain_crossover": float(wgc),
+    }
+
+
+def _input_matrix(Bd):
+    """The plant input matrix in the loop's state (the truth's rows only)."""
+    B = np.zeros((_N, 3))
+    B[_S] = Bd
+    return B
+
+
+def flown_analysis(spec, kappa, K_game, K_lqr):
+    """Per channel and loop (:data:`FLOWN_LOOPS`): the game's step metrics and margins and LQR's
+    step metrics, as ``{channel: {loop: {"step", "margins", "step_lqr"}}}``."""
+    out = {ch: {} for ch in ("roll", "pitch", "yaw")}
+    for loop in FLOWN_LOOPS:
+        est = loop == "lqg"
+        Phi, Gam, Cu, _, Bd = loop_matrices(spec, kappa, K_game, estimator=est)
+        Phi_l, Gam_l, *_ = loop_matrices(spec, kappa, K_lqr, estimator=est)
+        steps, steps_lqr = _steps(Phi, Gam, spec.control.Ts), _steps(Phi_l, Gam_l, spec.control.Ts)
+        for i, ch in enumerate(out):
+            out[ch][loop] = {"step": steps[i], "margins": _margins(Phi, Cu, Bd, i, spec.control.Ts),
+                             "step_lqr": steps_lqr[i]}  # fmt: skip
+    return out
