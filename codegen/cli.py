@@ -12,7 +12,7 @@ import sys
 import time
 from importlib.metadata import entry_points
 
-from .errors import FirmwareLostError, InfeasibleDesignError, LqigdgError
+from .errors import FirmwareLostError, InfeasibleDesignError, LqigdgError, PredictedFailureError
 
 # Every matrix of the design is a few states wide: OpenBLAS's threads cost more than they give
 # there (a 3-state discrete Riccati solve takes 0.6 ms on one thread, 1 to 2.5 ms on two).
@@ -71,22 +71,34 @@ class ProgressBar:
 
 def _cmd_design(args):
     from .design import design
+    from .design.predict import shortfalls
     from .design.report import design_json, design_text
     from .spec import load_spec
 
     d = design(load_spec(args.config))
+    found = shortfalls(d) if d.feasible else []
     if args.json:
-        print(json.dumps(design_json(d, continuous=args.continuous), indent=2, sort_keys=True))
+        obj = design_json(d, continuous=args.continuous)
+        obj["shortfalls"] = [vars(s) for s in found]
+        print(json.dumps(obj, indent=2, sort_keys=True))
     else:
         print(design_text(d, continuous=args.continuous))
     d.require_feasible()
+    for s in found:
+        if args.strict:
+            raise PredictedFailureError(f"--strict: {s}")
+        print(f"lqigdg: warning: {s}", file=sys.stderr)
     return EXIT_OK
 
 
 def _cmd_generate(args):
     from .generate import generate
 
-    paths = generate(args.config, args.out, numeric=args.numeric, prefix=args.prefix, controller=args.controller)
+    def warn(text):
+        print(f"lqigdg: {text}", file=sys.stderr)
+
+    paths = generate(args.config, args.out, numeric=args.numeric, prefix=args.prefix, controller=args.controller,
+                     warn=warn, strict=args.strict)  # fmt: skip
     for p in paths:
         print(p)
     return EXIT_OK
@@ -98,6 +110,8 @@ def register(sub):
     d.add_argument("config", help="rig spec (TOML)")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     d.add_argument("--continuous", action="store_true", help="report the continuous-time game")
+    d.add_argument("--strict", action="store_true",
+                   help="exit 2 when the loop that flies is predicted to miss a scenario's criterion")  # fmt: skip
     d.set_defaults(func=_cmd_design)
     g = sub.add_parser("generate", help="generate the flight controller's C core")
     g.add_argument("config", help="rig spec (TOML) with a [codegen] table")
@@ -106,6 +120,8 @@ def register(sub):
     g.add_argument("--prefix", default=None, help="C symbol prefix (default: [codegen].prefix)")
     g.add_argument("--controller", choices=("game", "lqr"), default="game",
                    help="the game gains (default) or the LQR baseline with the same Q and R")  # fmt: skip
+    g.add_argument("--strict", action="store_true",
+                   help="write nothing, exit 2, when the loop that flies may miss a scenario's criterion")  # fmt: skip
     g.set_defaults(func=_cmd_generate)
 
 
@@ -131,6 +147,9 @@ def main(argv=None):
         return EXIT_FIRMWARE
     except InfeasibleDesignError as e:
         print(f"lqigdg: infeasible design: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except PredictedFailureError as e:
+        print(f"lqigdg: predicted to fail: {e}", file=sys.stderr)
         return EXIT_USAGE
     except LqigdgError as e:
         print(f"lqigdg: error: {e}", file=sys.stderr)

@@ -1,6 +1,13 @@
 """Named exceptions of the lqigdg pipeline; the CLI maps each to an exit status."""
 
-__all__ = ["DesignError", "FirmwareLostError", "InfeasibleDesignError", "LqigdgError", "SpecError"]
+__all__ = [
+    "DesignError",
+    "FirmwareLostError",
+    "InfeasibleDesignError",
+    "LqigdgError",
+    "PredictedFailureError",
+    "SpecError",
+]
 
 
 class LqigdgError(Exception):
@@ -29,6 +36,10 @@ class SpecError(LqigdgError):
 
 class DesignError(LqigdgError):
     """A design problem that is posed wrongly (e.g. not stabilisable)."""
+
+
+class PredictedFailureError(DesignError):
+    """With ``--strict``: the design's loop that flies is predicted to miss a scenario's criterion."""
 
 
 class InfeasibleDesignError(DesignError):

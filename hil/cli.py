@@ -6,13 +6,13 @@ import sys
 from pathlib import Path
 
 from codegen.cli import EXIT_FAILED, EXIT_OK, ProgressBar
+from codegen.criteria import SCENARIOS
 from codegen.errors import FirmwareLostError, LqigdgError
 from groundstation.cli import host_port, ipv4_host
 from groundstation.signing import add_signing_arguments, key_from_arguments
 
 from .campaign.cli import refuse_replay_options
 from .campaign.cli import register as register_campaign
-from .sim.criteria import SCENARIOS
 from .targets import TARGETS
 
 __all__ = ["register"]

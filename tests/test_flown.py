@@ -80,3 +80,53 @@ def test_the_rotor_lag_moves_the_printed_margins_and_step_where_the_design_model
         assert s["step"]["overshoot_pct"] > f["step"]["overshoot_pct"] + 8.0
         # the lag costs phase against the design model's margin, which has none
         assert f["margins"]["phase_margin_deg"] < fast.channels[ch].analysis["margins"]["phase_margin_deg"] - 20.0
+
+
+def _lqigdg(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_the_design_warns_before_building_what_will_fail_and_names_the_weights_that_pass(tmp_path):
+    """The slow-motor rig: the paper's model predicts 19 % overshoot, the loop that flies 28 %, and
+    the square flown with those gains overshoots 32.6 % (criterion 30 %). The design says so, names
+    the integral weights predicted to pass, ``--strict`` refuses, and with the weights it named
+    the square passes."""
+    from hil.sim.scenarios import build, evaluate, metrics
+
+    slow = _rig(tmp_path, "slow motors")
+    text = (CONFIGS / "default.toml").read_text()
+    for old, new in RIGS["slow motors"].items():
+        text = text.replace(old, new)
+    (tmp_path / "slow.toml").write_text(text)  # with the default rig's sensor biases, as the issue flew it
+    r = _lqigdg("design", str(tmp_path / "slow.toml"))
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if line.startswith("lqigdg: warning: square:")]
+    assert len(warnings) == 2 and "roll overshoot predicted 28.2 %" in warnings[0], r.stderr
+    named = dict(re.findall(r"\[control\.(\w+)\] Q = \[([^\]]+)\]", r.stderr))
+    assert set(named) == {"roll", "pitch"}
+    strict = _lqigdg("design", str(tmp_path / "slow.toml"), "--strict")
+    assert strict.returncode == 2 and len(strict.stderr.splitlines()) == 1 and "--strict: square: roll" in strict.stderr
+    gen = _lqigdg("generate", str(tmp_path / "slow.toml"), "-o", str(tmp_path / "out"), "--strict")
+    assert gen.returncode == 2 and not (tmp_path / "out").exists()  # nothing written
+    tuned = text
+    for ch, q in named.items():
+        tuned = re.sub(rf"(\[control\.{ch}\][^\n]*\n)Q = \[[^\]]*\]", rf"\g<1>Q = [{q}]", tuned)
+    assert tuned.count("Q = [0.05, 2.0, 8.0]") == 1  # yaw keeps its weights
+    (tmp_path / "tuned.toml").write_text(tuned)
+    assert _lqigdg("design", str(tmp_path / "tuned.toml"), "--strict").returncode == 0
+    # the square, flown: the spec's weights fail it, the named ones pass it
+    for path, fails in ((tmp_path / "slow.toml", True), (tmp_path / "tuned.toml", False)):
+        spec = load_spec(path)
+        sc = build(spec)["square"]
+        tr = run(spec, build_core(spec, directory=tmp_path / path.stem), sc.duration, sc.reference, sc.plant, sc.x0)
+        failures = evaluate(sc, {"game": metrics(sc, tr, spec.control.Ts)})
+        assert bool(failures) == fails, failures
+    assert slow.control.weights["roll"].Q[2, 2] == 8.0
+
+
+def test_a_rig_the_prediction_passes_builds_without_a_word():
+    r = _lqigdg("design", str(CONFIGS / "default.toml"), "--strict")
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr

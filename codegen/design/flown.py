@@ -25,7 +25,7 @@ from ..estimator.ekf import design_ekf, steady_state
 from .analysis import gain_margins, phase_margin, response_metrics
 from .discretize import zoh
 
-__all__ = ["FLOWN_LOOPS", "flown_analysis", "loop_matrices"]
+__all__ = ["FLOWN_LOOPS", "flown_analysis", "loop_matrices", "steps"]
 
 #: the loops analysed, by name: what stands between the sensors and the control law
 FLOWN_LOOPS = {"lag": "full state, through the rotor lag", "lqg": "estimator and rotor lag (LQG)"}
@@ -86,7 +86,7 @@ def loop_matrices(spec, kappa, K, *, estimator=True):
     return Phi, Gam, Cu, Du, Bd
 
 
-def _steps(Phi, Gam, Ts, t_end=10.0):
+def steps(Phi, Gam, Ts, t_end=10.0):
     """Unit set-point steps on each channel from rest at level (one column each), their
     :func:`~.analysis.response_metrics` per channel."""
     n = round(t_end / Ts)
@@ -127,8 +127,8 @@ def flown_analysis(spec, kappa, K_game, K_lqr):
         est = loop == "lqg"
         Phi, Gam, Cu, _, Bd = loop_matrices(spec, kappa, K_game, estimator=est)
         Phi_l, Gam_l, *_ = loop_matrices(spec, kappa, K_lqr, estimator=est)
-        steps, steps_lqr = _steps(Phi, Gam, spec.control.Ts), _steps(Phi_l, Gam_l, spec.control.Ts)
+        game, lqr = steps(Phi, Gam, spec.control.Ts), steps(Phi_l, Gam_l, spec.control.Ts)
         for i, ch in enumerate(out):
-            out[ch][loop] = {"step": steps[i], "margins": _margins(Phi, Cu, Bd, i, spec.control.Ts),
-                             "step_lqr": steps_lqr[i]}  # fmt: skip
+            out[ch][loop] = {"step": game[i], "margins": _margins(Phi, Cu, Bd, i, spec.control.Ts),
+                             "step_lqr": lqr[i]}  # fmt: skip
     return out

@@ -6,10 +6,10 @@ import time
 from pathlib import Path
 
 from codegen.cli import EXIT_OK, ProgressBar
+from codegen.criteria import SCENARIOS
 from codegen.errors import LqigdgError
 from codegen.tomlfile import read_toml
 
-from ..sim.criteria import SCENARIOS
 from .errors import CampaignError
 
 __all__ = ["load_campaign", "register", "replay_sample"]

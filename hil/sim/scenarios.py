@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .criteria import CRITERIA, SCENARIOS
+from codegen.criteria import CRITERIA, SCENARIOS, SQUARE_AXES
+
 from .plant import AddedMass, Disturbance, PlantOptions
 
 __all__ = ["CRITERIA", "SCENARIOS", "Check", "Scenario", "checks", "evaluate", "metrics"]
@@ -88,7 +89,7 @@ def build(spec):
                           (_zero, _zero, _zero), PlantOptions(seed=1), AXES,
                           notes="from (10°, -10°, 20°) to level"),
         "square": Scenario("square", "Fig 14", 105.0, (0, 0, 0, 0, 0, 0), (sq, sq, _zero), PlantOptions(seed=2),
-                           ("roll", "pitch"), notes="roll and pitch track a ±20° square wave at 0.02 Hz"),
+                           SQUARE_AXES, notes="roll and pitch track a ±20° square wave at 0.02 Hz"),
         "disturbance": Scenario("disturbance", "Fig 15", 80.0, (0, 0, 0, 0, 0, 0), (_zero, _zero, _zero),
                                 PlantOptions(disturbances=dist, seed=3), ("roll", "pitch"),
                                 notes=f"{ARM_FORCE} N at the rotor arm = {torque:.3g} N·m on roll and pitch, 20-60 s"),

@@ -1,9 +1,12 @@
 """The paper's scenarios by name and their pass criteria: plain data, read by the command line
-without loading the simulator."""
+without loading the simulator, by the design (which predicts the criteria it can) and by the
+SITL (which measures them)."""
 
-__all__ = ["CRITERIA", "SCENARIOS"]
+__all__ = ["CRITERIA", "SCENARIOS", "SQUARE_AXES"]
 
 SCENARIOS = ("level", "square", "disturbance", "added_mass", "lqr_compare")
+
+SQUARE_AXES = ("roll", "pitch")  #: the axes the square scenario steps
 
 #: pass criteria (angles in degrees, times in s)
 CRITERIA = {

@@ -1,0 +1,125 @@
+"""The scenario criteria the design can predict, checked before anything is built.
+
+The square scenario's step criteria (overshoot, settling) on its axes are predicted by the loop
+that flies (:mod:`.flown`, estimator and rotor lag). The prediction is linear: it holds to
+within 1 % of overshoot for small steps (``tests/test_flown.py``), and the square's 20° and 40°
+steps move the rig away from level, where the rotors' ω² and the attitude kinematics are not
+linear. :data:`TOLERANCE` is how far the flown square's steps were from the prediction, measured
+(``docs/sitl.md``), rounded up. A criterion the prediction misses by less than that is reported
+as one the flight may fail, with the nearest weights predicted to pass: the channel's integral
+weight scaled down, the weight that sets the overshoot through the rotor lag.
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..criteria import CRITERIA, SQUARE_AXES
+from ..spec import CHANNELS
+from .flown import loop_matrices, steps
+
+__all__ = ["TOLERANCE", "Shortfall", "shortfalls"]
+
+#: how far a flown square step may be from the prediction: overshoot in percentage points,
+#: settling time as a fraction of the predicted one
+TOLERANCE = {"overshoot_pct": 10.0, "settling_frac": 0.25}
+SCALE_FLOOR = 0.02  #: the smallest integral-weight scale the search looks at
+SCALE_STEP = 0.85  #: the search's step down from the spec's integral weight
+
+
+@dataclass(frozen=True)
+class Shortfall:
+    """A criterion the flight may fail: what is predicted, the limit, and the nearest weights that pass."""
+
+    scenario: str
+    channel: str
+    criterion: str  #: key of :data:`codegen.criteria.CRITERIA`
+    predicted: float
+    limit: float
+    margin: float  #: the tolerance the prediction is held to
+    unit: str
+    suggestion: str  #: the nearest weights predicted to pass, or why there are none
+
+    def __str__(self):
+        what = {"overshoot_max_pct": "overshoot", "settling_max": "settling time"}[self.criterion]
+        return (f"{self.scenario}: {self.channel} {what} predicted {self.predicted:.3g} {self.unit} "
+                f"± {self.margin:.2g} against the criterion's {self.limit:g} {self.unit}: the flight may fail it; "
+                f"{self.suggestion}")  # fmt: skip
+
+
+def _checks(step):
+    """``(criterion, predicted, limit, margin, unit, fails)`` of one predicted step on the square's criteria."""
+    c = CRITERIA["square"]
+    over, settle = step["overshoot_pct"], step["settling_time_2pct"]
+    tol_s = TOLERANCE["settling_frac"] * settle
+    return [
+        ("overshoot_max_pct", over, c["overshoot_max_pct"], TOLERANCE["overshoot_pct"], "%",
+         over + TOLERANCE["overshoot_pct"] > c["overshoot_max_pct"]),
+        ("settling_max", settle, c["settling_max"], tol_s, "s", settle + tol_s > c["settling_max"]),
+    ]  # fmt: skip
+
+
+def _predicted(d, K, i):
+    Phi, Gam, *_ = loop_matrices(d.spec, d.model.kappa, K)
+    return steps(Phi, Gam, d.spec.control.Ts)[i]
+
+
+def _nearest(d, ch):
+    """The largest scale of ``ch``'s integral weight whose design is feasible and predicted to pass."""
+    c = d.channels[ch]
+    K = np.vstack([d.channels[x].K for x in CHANNELS])
+    i = CHANNELS.index(ch)
+    Q = c.problem.Q
+
+    def passes(s):
+        Qs = Q.copy()
+        Qs[2, 2] *= s
+        g = replace(c.problem, Q=Qs).solve(c.Ts, c.discretization)
+        if not g.ok:
+            return False, None
+        Ks = K.copy()
+        Ks[i] = g.K[0]
+        step = _predicted(d, Ks, i)
+        return not any(f[-1] for f in _checks(step)), step
+
+    # down from 1 in steps of 15 % to the first scale that passes, then its edge by bisection: a
+    # low enough integral weight settles too slowly, so the passing scales are a band, not a floor
+    hi, lo, step = 1.0, None, None
+    while hi * SCALE_STEP >= SCALE_FLOOR:
+        ok, st = passes(hi * SCALE_STEP)
+        if ok:
+            lo, step = hi * SCALE_STEP, st
+            break
+        hi *= SCALE_STEP
+    if lo is None:
+        return f"no scale of the integral weight down to {SCALE_FLOOR:g} passes: lower Q or raise R"
+    for _ in range(8):
+        mid = np.sqrt(lo * hi)
+        ok, st = passes(mid)
+        if ok:
+            lo, step = mid, st
+        else:
+            hi = mid
+    q = np.diag(Q).copy()
+    printed = float(f"{q[2] * lo * 0.99:.3g}")  # three figures, below the edge: the weight as printed passes
+    ok, shown_step = passes(printed / q[2])
+    if ok:
+        lo, step = printed / q[2], shown_step
+    q[2] *= lo
+    shown = ", ".join(f"{v:.4g}" for v in q)
+    return (f"the nearest weights predicted to pass: [control.{ch}] Q = [{shown}] (the integral's weight × {lo:.2f}: "
+            f"overshoot {step['overshoot_pct']:.1f} %, settling {step['settling_time_2pct']:.2f} s)")  # fmt: skip
+
+
+def shortfalls(d):
+    """Every square criterion the design's loop that flies may fail, as :class:`Shortfall` (empty:
+    none, or no prediction: an infeasible design, or an augmentation other than integral_error)."""
+    out = []
+    for ch in SQUARE_AXES:
+        if ch not in d.flown:
+            continue
+        failing = [f for f in _checks(d.flown[ch]["lqg"]["step"]) if f[-1]]
+        if failing:
+            hint = _nearest(d, ch)
+            out += [Shortfall("square", ch, k, v, lim, m, unit, hint) for k, v, lim, m, unit, _ in failing]
+    return out
