@@ -130,3 +130,28 @@ def test_the_design_warns_before_building_what_will_fail_and_names_the_weights_t
 def test_a_rig_the_prediction_passes_builds_without_a_word():
     r = _lqigdg("design", str(CONFIGS / "default.toml"), "--strict")
     assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("name", ["default", *RIGS])
+def test_the_flown_square_steps_are_within_the_stated_band_of_the_prediction(tmp_path, name):
+    """The square scenario as the SITL flies it (20° and 40° steps, the sensors' biases): each step's
+    overshoot and settling time within :data:`codegen.design.predict.TOLERANCE` of the loop that
+    flies. The band is what these six rigs gave; a rig beyond it fails here."""
+    from codegen.design.predict import TOLERANCE
+    from hil.sim.scenarios import build, metrics
+
+    text = (CONFIGS / "default.toml").read_text()
+    for old, new in RIGS.get(name, {}).items():
+        text = text.replace(old, new)
+    (tmp_path / "rig.toml").write_text(text)
+    spec = load_spec(tmp_path / "rig.toml")
+    d = design(spec)
+    sc = build(spec)["square"]
+    tr = run(spec, build_core(spec, directory=tmp_path / "core"), sc.duration, sc.reference, sc.plant, sc.x0)
+    m = metrics(sc, tr, spec.control.Ts)
+    (o_lo, o_hi), (s_lo, s_hi) = TOLERANCE["overshoot_pct"], TOLERANCE["settling_frac"]
+    for ax in sc.axes:
+        p = d.flown[ax]["lqg"]["step"]
+        for s in m["axes"][ax]["steps"]:
+            assert o_lo <= s["overshoot_pct"] - p["overshoot_pct"] <= o_hi, (ax, s, p)
+            assert s_lo <= s["settling_time"] / p["settling_time_2pct"] - 1 <= s_hi, (ax, s, p)

@@ -1,5 +1,6 @@
 """Plant simulator and the closed loop of the generated core against it."""
 
+import json
 import math
 import os
 import re
@@ -277,6 +278,21 @@ def test_the_report_opens_each_scenario_with_its_criteria_measured(tmp_path, def
         assert not folded or (folded.group(1) is not None) == bool(r["failures"])
         folds += bool(folded)
     assert folds  # square's table (five criteria on two axes) is long
+    # the square's step criteria carry the design's prediction, which these flights agree with
+    from codegen.design import design
+    from hil.sim.runs import _check_table
+
+    flown = design(default_spec).flown
+    square = page.split("<h2>square ")[1].split("<h2>")[0]
+    pred = flown["roll"]["lqg"]["step"]["overshoot_pct"]
+    assert square.count(f"<td>{pred:.4g} %</td>") == 4  # the four roll steps
+    assert "beyond the prediction's band" not in square
+    summary = json.loads((tmp_path / "metrics.json").read_text())["square"]["predicted"]
+    assert summary["all_agree"] and len(summary["criteria"]) == 16  # 2 criteria × 4 steps × 2 axes
+    off = {ax: {**flown[ax]["lqg"]["step"], "overshoot_pct": 60.0} for ax in flown}  # far from what flew
+    flagged = _check_table(res["square"], off)
+    assert flagged.count("<b style='color:#d62728'>beyond the prediction's band</b>") == 8  # each overshoot row
+    assert "8 beyond the prediction's band" in flagged and flagged.startswith("<details open>")
     # it opens with the verdict, the rig and its hash, and the weights the design used
     passed = sum(not r["failures"] for r in res.values())
     assert re.search(rf"<h1>SITL report: {passed} of 3 passed(; failed: [^<]+)?</h1>", page), page[:300]

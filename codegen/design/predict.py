@@ -20,9 +20,11 @@ from .flown import loop_matrices, steps
 
 __all__ = ["TOLERANCE", "Shortfall", "shortfalls"]
 
-#: how far a flown square step may be from the prediction: overshoot in percentage points,
-#: settling time as a fraction of the predicted one
-TOLERANCE = {"overshoot_pct": 10.0, "settling_frac": 0.25}
+#: how far a flown square step is from the prediction, ``(below, above)``: overshoot in
+#: percentage points, settling time as a fraction of the predicted one. Measured over the
+#: square's 20° and 40° steps on six rigs (tests/test_flown.py): -14.4 to +4.4 points and -27 %
+#: to +6.6 %. The flight rarely overshoots more than predicted (its first, smaller step does).
+TOLERANCE = {"overshoot_pct": (-15.0, 5.0), "settling_frac": (-0.30, 0.10)}
 SCALE_FLOOR = 0.02  #: the smallest integral-weight scale the search looks at
 SCALE_STEP = 0.85  #: the search's step down from the spec's integral weight
 
@@ -36,27 +38,26 @@ class Shortfall:
     criterion: str  #: key of :data:`codegen.criteria.CRITERIA`
     predicted: float
     limit: float
-    margin: float  #: the tolerance the prediction is held to
+    margin: float  #: how much more the flight may give than the prediction
     unit: str
     suggestion: str  #: the nearest weights predicted to pass, or why there are none
 
     def __str__(self):
         what = {"overshoot_max_pct": "overshoot", "settling_max": "settling time"}[self.criterion]
-        return (f"{self.scenario}: {self.channel} {what} predicted {self.predicted:.3g} {self.unit} "
-                f"± {self.margin:.2g} against the criterion's {self.limit:g} {self.unit}: the flight may fail it; "
-                f"{self.suggestion}")  # fmt: skip
+        return (f"{self.scenario}: {self.channel} {what} predicted {self.predicted:.3g} {self.unit}, and flown up "
+                f"to {self.margin:.2g} {self.unit} more, against the criterion's {self.limit:g} {self.unit}: the "
+                f"flight may fail it; {self.suggestion}")  # fmt: skip
 
 
 def _checks(step):
     """``(criterion, predicted, limit, margin, unit, fails)`` of one predicted step on the square's criteria."""
     c = CRITERIA["square"]
     over, settle = step["overshoot_pct"], step["settling_time_2pct"]
-    tol_s = TOLERANCE["settling_frac"] * settle
+    tol_o, tol_s = TOLERANCE["overshoot_pct"][1], TOLERANCE["settling_frac"][1] * settle
     return [
-        ("overshoot_max_pct", over, c["overshoot_max_pct"], TOLERANCE["overshoot_pct"], "%",
-         over + TOLERANCE["overshoot_pct"] > c["overshoot_max_pct"]),
+        ("overshoot_max_pct", over, c["overshoot_max_pct"], tol_o, "%", over + tol_o > c["overshoot_max_pct"]),
         ("settling_max", settle, c["settling_max"], tol_s, "s", settle + tol_s > c["settling_max"]),
-    ]  # fmt: skip
+    ]
 
 
 def _predicted(d, K, i):

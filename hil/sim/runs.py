@@ -111,20 +111,47 @@ def _plot(name, res, ctl, path):
 FOLD_ROWS = 6  #: a scenario's criteria table longer than this folds (open when a criterion failed)
 
 
-def _check_table(res):
-    """The scenario's criteria as an HTML table: what, limit, measured, verdict."""
+def _check_table(res, predicted=None):
+    """The scenario's criteria as an HTML table: what, limit, measured, verdict, and the design's
+    prediction where it makes one (flagged when the measured value is outside its band)."""
     rows = []
-    for k in checks(res["scenario"], res["metrics"]):
+    ks = checks(res["scenario"], res["metrics"], predicted)
+    for k in ks:
         verdict = "<td style='color:green'>pass</td>" if k.passed else "<td style='color:red'><b>FAIL</b></td>"
+        if k.predicted is None:
+            pred = "<td>-</td>"
+        else:
+            flag = "" if k.agrees else " <b style='color:#d62728'>beyond the prediction's band</b>"
+            pred = f"<td>{k.predicted:.4g} {k.unit}{flag}</td>"
         rows.append(f"<tr><td>{html.escape(k.what)}</td><td>≤ {k.limit:.4g} {k.unit}</td>"
-                    f"<td>{k.value:.4g} {k.unit}</td>{verdict}</tr>")  # fmt: skip
-    table = ("<table border=1 cellpadding=3><tr><th>criterion</th><th>limit</th><th>measured</th><th></th></tr>"
-             + "".join(rows) + "</table>")  # fmt: skip
+                    f"<td>{k.value:.4g} {k.unit}</td>{verdict}{pred}</tr>")  # fmt: skip
+    table = ("<table border=1 cellpadding=3><tr><th>criterion</th><th>limit</th><th>measured</th><th></th>"
+             "<th>predicted by the design</th></tr>" + "".join(rows) + "</table>")  # fmt: skip
     if len(rows) <= FOLD_ROWS:
         return table
-    failed = sum(not k.passed for k in checks(res["scenario"], res["metrics"]))
+    failed = sum(not k.passed for k in ks)
+    apart = sum(k.agrees is False for k in ks)
     what = f"{len(rows)} criteria, {failed} failed" if failed else f"{len(rows)} criteria, all passed"
-    return f"<details{' open' if failed else ''}><summary>{what}</summary>{table}</details>"
+    what += f", {apart} beyond the prediction's band" if apart else ""
+    return f"<details{' open' if failed or apart else ''}><summary>{what}</summary>{table}</details>"
+
+
+def _predictions(spec):
+    """Axis -> the step the design's loop that flies predicts (estimator and rotor lag), or None."""
+    from codegen.design import design
+
+    d = design(spec)
+    return {ax: f["lqg"]["step"] for ax, f in d.flown.items()} or None
+
+
+def _prediction_summary(res, predicted):
+    """metrics.json's ``predicted``: the band, and per criterion row the prediction and its agreement."""
+    from codegen.design.predict import TOLERANCE
+
+    rows = [{"what": k.what, "measured": k.value, "predicted": k.predicted, "agrees": k.agrees}
+            for k in checks(res["scenario"], res["metrics"], predicted) if k.predicted is not None]  # fmt: skip
+    return {"band": TOLERANCE, "steps": {ax: dict(p) for ax, p in predicted.items()}, "criteria": rows,
+            "all_agree": all(r["agrees"] for r in rows)}  # fmt: skip
 
 
 def verdict_line(results):
@@ -154,6 +181,7 @@ def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
     out.mkdir(parents=True, exist_ok=True)
     summary = {}
     rows = []
+    predicted = _predictions(spec) if "square" in results else None
     for name, res in results.items():
         imgs = []
         for ctl in res["traces"]:
@@ -162,9 +190,12 @@ def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
             imgs.append(f"<img src='{png.name}' width='{800 if len(res['traces']) == 1 else 560}'>")
         summary[name] = {"passed": not res["failures"], "failures": res["failures"], "metrics": res["metrics"],
                          "figure": res["scenario"].figure, "notes": res["scenario"].notes}  # fmt: skip
+        if name == "square" and predicted:
+            summary[name]["predicted"] = _prediction_summary(res, predicted)
         verdict = "PASS" if not res["failures"] else f"FAIL ({len(res['failures'])} of the criteria)"
+        table = _check_table(res, predicted)
         rows.append(f"<h2>{name} ({res['scenario'].figure}): {verdict}</h2><p>{html.escape(res['scenario'].notes)}</p>"
-                    f"{_check_table(res)}<div style='display:flex;gap:8px'>{''.join(imgs)}</div>")  # fmt: skip
+                    f"{table}<div style='display:flex;gap:8px'>{''.join(imgs)}</div>")  # fmt: skip
     (out / "metrics.json").write_text(json.dumps(_clean(summary), indent=1, sort_keys=True) + "\n")
     html_path = out / "index.html"
     html_path.write_text(

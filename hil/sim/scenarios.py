@@ -198,14 +198,31 @@ class Check:
     unit: str  #: of ``limit`` and ``value``
     passed: bool
     failure: str  #: the sentence reported when it fails
+    predicted: float | None = None  #: what the design's loop that flies predicts (codegen.design.predict)
+    agrees: bool | None = None  #: the value within the prediction's stated band
 
 
 def _at_most(what, value, limit, unit, failure):
     return Check(what, float(limit), float(value), unit, bool(value <= limit), failure)
 
 
-def checks(sc, results):
-    """Every pass criterion of ``sc`` against ``results`` (controller -> metrics), in report order."""
+def _predicted(check, value, predicted, kind):
+    """``check`` with the prediction of its ``kind`` (``overshoot_pct`` or ``settling_frac``) beside it."""
+    from dataclasses import replace
+
+    from codegen.design.predict import TOLERANCE
+
+    lo, hi = TOLERANCE[kind]
+    off = value - predicted if kind == "overshoot_pct" else value / predicted - 1.0
+    return replace(check, predicted=float(predicted), agrees=bool(lo <= off <= hi))
+
+
+def checks(sc, results, predicted=None):
+    """Every pass criterion of ``sc`` against ``results`` (controller -> metrics), in report order.
+
+    ``predicted`` (axis -> the design's predicted step, :attr:`codegen.design.Design.flown`) puts
+    the prediction beside the square's step criteria.
+    """
     c = CRITERIA[sc.name]
     m = results["game"]
     out = []
@@ -221,12 +238,17 @@ def checks(sc, results):
             ssmax = c.get("yaw_ss_error_max", c["ss_error_max"]) if ax == "yaw" else c["ss_error_max"]
             for s in m["axes"][ax]["steps"]:
                 at = f"{ax} step at {s['t']:g} s"
-                out.append(_at_most(f"{at}: settling time", s["settling_time"], c["settling_max"], "s",
-                                    f"{at}: settling {s['settling_time']:.2f} s > {c['settling_max']} s"))  # fmt: skip
+                p = (predicted or {}).get(ax) if sc.name == "square" else None
+                k = _at_most(f"{at}: settling time", s["settling_time"], c["settling_max"], "s",
+                             f"{at}: settling {s['settling_time']:.2f} s > {c['settling_max']} s")  # fmt: skip
+                out.append(k if p is None else _predicted(k, s["settling_time"], p["settling_time_2pct"],
+                                                          "settling_frac"))  # fmt: skip
                 if "overshoot_max_pct" in c:
                     cap = c["overshoot_max_pct"]
-                    out.append(_at_most(f"{at}: overshoot", s["overshoot_pct"], cap, "%",
-                                        f"{at}: overshoot {s['overshoot_pct']:.1f}% > {cap}%"))  # fmt: skip
+                    k = _at_most(f"{at}: overshoot", s["overshoot_pct"], cap, "%",
+                                 f"{at}: overshoot {s['overshoot_pct']:.1f}% > {cap}%")  # fmt: skip
+                    out.append(k if p is None else _predicted(k, s["overshoot_pct"], p["overshoot_pct"],
+                                                              "overshoot_pct"))  # fmt: skip
                 out.append(_at_most(f"{at}: steady-state error", s["ss_error"], ssmax, "°",
                                     f"{at}: steady-state error {s['ss_error']:.3f}° > {ssmax}°"))  # fmt: skip
     if sc.name == "disturbance":
