@@ -254,6 +254,9 @@ class EstimatorSpec:
     initial_std_rate: float  #: rad/s
     initial_std_bias: float  #: rad/s
     innovation_gate: float  #: reject a scalar measurement whose |innovation| exceeds this many σ
+    #: steady_state only: the slowest time constant of the constant-gain filter, s (its gyro-bias
+    #: process noise is raised until it learns the bias that fast)
+    bias_time_constant: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -410,6 +413,7 @@ def _estimator(t, sensors):
         initial_std_rate=t.number("initial_std_rate", positive=True),
         initial_std_bias=t.number("initial_std_bias", positive=True),
         innovation_gate=t.number("innovation_gate", positive=True),
+        bias_time_constant=t.number("bias_time_constant", positive=True) if t.has("bias_time_constant") else 2.0,
     )
     if e.heading == "yaw_encoder" and sensors.yaw_encoder is None:
         t.fail("heading", "is 'yaw_encoder' but [sensors.yaw_encoder] is not given")

@@ -213,3 +213,30 @@ def test_a_vector_sensor_whose_axes_differ_in_noise_is_refused(ekf_design, field
     """The turned scalars need the same variance on the three axes; a design without it is refused."""
     with pytest.raises(ValueError, match="the same on its three axes"):
         replace(ekf_design, **{field: getattr(ekf_design, field) * [1.0, 1.0, 2.0]})
+
+
+def test_the_constant_gain_learns_an_unknown_gyro_bias_within_its_stated_time_constant(default_spec):
+    """``estimator.bias_time_constant`` (2 s by default): the steady-state filter's slowest mode is
+    that fast, and, independently, the reference filter at rest learns the rig's true gyro bias
+    as fast; with the sensor's random walk alone as the bias's process noise it takes 10 s."""
+    from codegen.estimator.ekf import slowest_time_constant
+
+    def edit(d):
+        d["estimator"]["kind"] = "steady_state"
+
+    d = design_ekf(modified("default", edit))
+    assert slowest_time_constant(d) == pytest.approx(2.0, rel=1e-3)
+    q = d.q_diag.copy()
+    q[6:9] = default_spec.sensors.gyro.bias_random_walk**2 * d.Ts
+    slow = replace(d, q_diag=q)
+    assert slowest_time_constant(slow) > 8.0
+    bias = np.array(default_spec.sensors.gyro.bias)
+    x0 = np.zeros(NX)
+    z = np.concatenate([bias, gravity_body(x0[3:6], d.gravity), mag_body(x0[3:6], d.field_ned)])  # at rest, level
+    left = {}
+    for name, design in (("stated", d), ("random walk", slow)):
+        ekf = Ekf(design)
+        for _ in range(round(6.0 / d.Ts)):  # three stated time constants
+            ekf.step(np.zeros(3), 0.0, z)
+        left[name] = np.linalg.norm(ekf.x[6:9] - bias) / np.linalg.norm(bias)
+    assert left["stated"] < 0.08 and left["random walk"] > 0.3, left  # e⁻³ ≈ 0.05

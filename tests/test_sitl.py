@@ -351,3 +351,18 @@ def test_the_verdict_names_each_failed_scenario():
     assert verdict({"level": ok, "square": ok}) == "2 of 2 passed"
     assert verdict({"level": ok, "square": bad, "added_mass": {"failures": ["a", "b"]}}) == (
         "1 of 3 passed; failed: square (1 criterion), added_mass (2 criteria)")  # fmt: skip
+
+
+def test_the_steady_state_estimator_flies_all_five_scenarios_on_the_default_rig(tmp_path):
+    """The constant-gain filter the Cortex-M0 needs: with its bias learnt within 2 s it meets every
+    criterion (learnt in 10 s, it failed level's yaw, square's settling and added_mass's errors)."""
+    from codegen.spec import load_spec
+    from hil.sim.runs import run_scenarios
+
+    from conftest import variant_text
+
+    (tmp_path / "ss.toml").write_text(variant_text("steady_state", "magnetometer"))
+    spec = load_spec(tmp_path / "ss.toml")
+    res = run_scenarios(spec, transport="inprocess")
+    assert {n: r["failures"] for n, r in res.items() if r["failures"]} == {}
+    assert len(res) == 5

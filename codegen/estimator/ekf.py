@@ -206,7 +206,7 @@ def design_ekf(spec):
             np.full(3, e.initial_std_bias**2),
         ]
     )
-    return EkfDesign(
+    d = EkfDesign(
         Ts=Ts,
         model=RigModel.from_spec(spec),
         gravity=s.gravity,
@@ -220,3 +220,47 @@ def design_ekf(spec):
         gate=e.innovation_gate,
         kind=e.kind,
     )
+    return _bias_learnt_within(d, e.bias_time_constant) if e.kind == "steady_state" else d
+
+
+def slowest_time_constant(ekf):
+    """The slowest time constant (s) of the constant-gain filter at level: of ``(I - K H) F``."""
+    x0 = np.zeros(NX)
+    A = (np.eye(NX) - steady_state(ekf).K @ ekf.H(x0)) @ ekf.F(x0, 0.0)
+    rho = float(np.abs(np.linalg.eigvals(A)).max())
+    return -ekf.Ts / np.log(rho) if rho < 1.0 else np.inf
+
+
+def _bias_learnt_within(ekf, seconds):
+    """``ekf`` with its gyro-bias process noise raised, by bisection on its logarithm, until the
+    constant-gain filter's slowest mode is at most ``seconds``.
+
+    The sensor's bias random walk alone gives the constant gain almost no bias gain: with the
+    default rig's, an unknown bias of 0.01 rad/s (uncalibrated) is learnt with a 10 s time
+    constant, and the attitude is off meanwhile. The EKF learns it from its initial covariance.
+    """
+    from dataclasses import replace
+
+    def tc(q_bias):
+        q = ekf.q_diag.copy()
+        q[6:9] = q_bias
+        return slowest_time_constant(replace(ekf, q_diag=q)), replace(ekf, q_diag=q)
+
+    lo = max(float(ekf.q_diag[6]), 1e-12 * float(ekf.q_diag.max()))
+    t, d = tc(lo)
+    if t <= seconds:
+        return d
+    hi = lo
+    for _ in range(40):  # up by decades to one that is fast enough
+        hi *= 10.0
+        if tc(hi)[0] <= seconds:
+            break
+    else:
+        return tc(hi)[1]  # the fastest reachable
+    for _ in range(30):
+        mid = np.sqrt(lo * hi)
+        if tc(mid)[0] <= seconds:
+            hi = mid
+        else:
+            lo = mid
+    return tc(hi)[1]
