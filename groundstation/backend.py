@@ -157,10 +157,6 @@ class Backend:
             self._profile = None
             self.note("profile stopped")
 
-    @property
-    def profile_running(self):
-        return self._profile is not None
-
     def events(self):
         """Every event so far, oldest first: ``(wall time, text)``."""
         mono_to_wall = time.time() - time.monotonic()

@@ -1,8 +1,9 @@
 """A MAVLink link to the rig: pymavlink connection, heartbeats, loss detection, statistics, tlog.
 
-One code path for scripts, the SITL driver and (later) the dashboard. Single-threaded: call
-:meth:`Link.poll` often (it reads what arrived, records it, updates the store and sends the
-1 Hz heartbeat) or :meth:`Link.wait_for` to block for a message.
+One code path for scripts, the SITL driver and the dashboard's backend. On ``udpin`` a reader
+thread of its own receives and records every datagram as it arrives; decoding, the store, the
+1 Hz heartbeat and every send happen in the caller's thread, in :meth:`Link.poll` (call it
+often) or :meth:`Link.wait_for` (blocks for a message).
 
 Recording: every message received *and sent* goes to a .tlog in the standard format (an
 8-byte big-endian microsecond timestamp before each raw packet), flushed on every write, so a

@@ -231,7 +231,9 @@ def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, 
     assert np.max(pitch) > 8.0
     kinds = {m.get_type() for m in _read_tlog(tlog)}
     assert {"SET_ATTITUDE_TARGET", "COMMAND_LONG", "ATTITUDE", "HEARTBEAT"} <= kinds
-    assert t[-1] > 6.0
+    held = np.abs(pitch - 10.0) < 1.5  # and held it: a second on end within 1.5° of the step
+    runs = np.diff(np.flatnonzero(np.diff(np.concatenate(([0], held.astype(int), [0])))))[::2]
+    assert runs.size and runs.max() * np.median(np.diff(t)) > 1.0, runs
 
 
 def test_headless_gcs_exits_1_naming_the_failsafe_that_disarmed_the_vehicle(default_spec, firmware):

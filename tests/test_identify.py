@@ -6,6 +6,7 @@ import struct
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,7 +261,19 @@ def test_fit_plots_are_written(clean_logs, tmp_path):
     spec, logs = clean_logs
     fit = identify(spec, logs)
     pngs = plot_fits(spec, fit, logs[:1], tmp_path)
-    assert len(pngs) == 1 and pngs[0].stat().st_size > 20000
+    assert len(pngs) == 1 and pngs[0].name == f"{Path(logs[0].path).stem}_fit.png"
+    import matplotlib.image
+
+    img = matplotlib.image.imread(pngs[0])[..., :3]
+    assert img.shape[:2] == (720, 810)  # 9 × 8 inches at 90 dpi
+
+    def drawn(part, rgb):
+        return int((np.abs(part - np.array(rgb)).max(axis=-1) < 0.05).sum())
+
+    for k, panel in enumerate(np.array_split(img, 3, axis=0)):  # roll, pitch and yaw rate
+        assert drawn(panel, (0.0, 0.0, 0.0)) > 200, k  # measured
+        assert drawn(panel, (0.122, 0.467, 0.706)) > 200, k  # simulated with the identified ρ and τ
+    assert drawn(img, (0.839, 0.153, 0.157)) > 0  # the start's, dashed, mostly under the identified one
 
 
 def test_profiles_prbs_is_binary_and_multisine_moves_every_axis_at_its_own_frequency():

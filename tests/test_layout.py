@@ -59,3 +59,13 @@ def test_each_package_registers_its_own_subcommands():
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert list(sub.choices) == ["design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify", "campaign"]
+
+
+def test_the_architecture_page_names_every_job_the_firmware_shell_includes_in_its_order():
+    import re
+
+    shell = (ROOT / "firmware_templates" / "shell" / "fc_main.c.j2").read_text()
+    included = re.findall(r'\{% include "shell/(fc/\w+)\.c\.j2" %\}', shell)
+    page = re.sub(r"\s+", " ", (ROOT / "docs" / "architecture.md").read_text())
+    named = re.findall(r"`(fc/\w+)`", page.split("includes one template per job")[1].split("the board layer")[0])
+    assert named == included and len(included) == len(list((ROOT / "firmware_templates/shell/fc").glob("*.j2")))

@@ -81,13 +81,13 @@ def _rel_residual(res, P, scale):
 
 
 def _psd_checks(P):
-    asym = float(np.linalg.norm(P - P.T) / max(1.0, np.linalg.norm(P)))
-    lam = float(np.linalg.eigvalsh(0.5 * (P + P.T)).min())
+    """P positive semidefinite. Its symmetry is not a check here: SciPy's Riccati solvers refuse
+    (LinAlgError, reported as ``riccati_solution``) a stable subspace whose ``U₀₀ᴴU₁₀`` is not
+    symmetric, and return the symmetric part of what they solved, so a measure of ‖P - Pᵀ‖ on
+    their output could not fail; the residual, measured on that output, is the check of it."""
+    lam = float(np.linalg.eigvalsh(P).min())
     tol = EIG_TOL * max(1.0, np.linalg.norm(P))
-    return [
-        Check("P_symmetric", asym, asym < 1e-8, "‖P - Pᵀ‖/‖P‖"),
-        Check("P_psd", lam, lam >= -tol, "smallest eigenvalue of P (>= 0)"),
-    ]
+    return [Check("P_psd", lam, lam >= -tol, "smallest eigenvalue of P (>= 0)")]
 
 
 def _failed_solution(name, err):
@@ -97,7 +97,7 @@ def _failed_solution(name, err):
 def solve_continuous_game(A, Bu, Bd, Q, R, Rd):
     """Stabilising solution of the continuous game Riccati equation, verified.
 
-    Checks: relative residual, P symmetric and PSD, ``A - Bu K`` Hurwitz (controller alone)
+    Checks: relative residual, P PSD, ``A - Bu K`` Hurwitz (controller alone)
     and ``A - Bu K + Bd Kd`` Hurwitz (against the worst-case disturbance).
     """
     R, Rd = np.atleast_2d(R), np.atleast_2d(Rd)
@@ -107,7 +107,6 @@ def solve_continuous_game(A, Bu, Bd, Q, R, Rd):
         P = solve_continuous_are(A, B, Q, W)
     except (LinAlgError, ValueError) as e:
         return _failed_solution("riccati_solution", e)
-    P = 0.5 * (P + P.T)
     K = np.linalg.solve(R, Bu.T @ P)
     Kd = np.linalg.solve(Rd, Bd.T @ P)
     S = Bu @ np.linalg.solve(R, Bu.T) - Bd @ np.linalg.solve(Rd, Bd.T)
@@ -137,7 +136,7 @@ def solve_discrete_game(A, Bu, Bd, Q, W, N=None):
 
     and ``[K; -Kd] = (W + BᵀPB)⁻¹(BᵀPA + Nᵀ)``.
 
-    Checks: residual; P symmetric and PSD; ``W_uu + B_uᵀPB_u ≻ 0`` (the controller's
+    Checks: residual; P PSD; ``W_uu + B_uᵀPB_u ≻ 0`` (the controller's
     minimum exists); ``-(W_dd + B_dᵀPB_d) ≻ 0`` (the discrete saddle condition
     ``R_d - B_dᵀPB_d ≻ 0`` with the sampled-data weights); spectral radius of
     ``A - Bu K + Bd Kd`` and of ``A - Bu K`` below 1.
@@ -149,7 +148,6 @@ def solve_discrete_game(A, Bu, Bd, Q, W, N=None):
         P = solve_discrete_are(A, B, Q, W, s=N)
     except (LinAlgError, ValueError) as e:
         return _failed_solution("riccati_solution", e)
-    P = 0.5 * (P + P.T)
     G = W + B.T @ P @ B
     try:
         F = np.linalg.solve(G, B.T @ P @ A + N.T)

@@ -144,7 +144,6 @@ ARRAYS = {
     "K": "controller gains, rows roll, pitch, yaw",
     "K_LS": "left shift aligning each gain product to its accumulator",
     "KI_SIGN": "sign of each integral gain",
-    "ROLL_SIGN": "rotor signs of the roll moment",
     "YAW_SIGN": "rotor signs of the yaw moment",
 }
 GROUP_ARRAYS = {"KSS": "steady-state gain", "SSS": "steady-state innovation variance"}

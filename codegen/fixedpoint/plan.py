@@ -84,7 +84,6 @@ class FixedPlan:
     sh: KeyTable = field(default_factory=lambda: KeyTable("shift"))  #: shift name -> int (negative = left shift)
     bounds: list = field(default_factory=list)  #: interval-analysis rows
     groups: list = field(default_factory=list)  #: measurement groups in update order
-    resolution_bits: float = 0.0  #: steady-state scaled variance resolution, bits
     controller: str = "game"  #: "game" (LQ differential game) or "lqr" (baseline)
     #: per dynamic state, the states its process-Jacobian row touches (codegen.estimator.structure)
     jacobian_nz: list = field(default_factory=list)

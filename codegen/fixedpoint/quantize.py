@@ -20,7 +20,7 @@ import numpy as np
 
 from ..estimator import steady_state
 from ..estimator.structure import jacobian_pattern, measurement_pattern
-from ..model import ROLL_SIGN, YAW_SIGN
+from ..model import YAW_SIGN
 from .kernels import q
 from .plan import Const, FixedPlan, QuantizationError, const_frac, frac_for
 
@@ -171,7 +171,6 @@ def _covariance_scaling(plan, ekf, rg):
     plan.array("S", S, const_frac(S.max()))
     post = np.diag(steady_state(ekf).P_post) / S**2
     res_bits = math.log2(max(np.min(post) * 2.0**fp, 1.0))
-    plan.resolution_bits = res_bits
     if res_bits < MIN_P_RESOLUTION_BITS:
         worst = int(np.argmin(post))
         raise QuantizationError(
@@ -409,5 +408,4 @@ def _mixer(plan, m, mg):
     plan.shift("CMD_SCALE", plan.c["CMD_SCALE"].frac + 30)
     plan.const("OMEGA_MAX", m.omega_max)
     plan.shift("OMEGA_MAX", plan.c["OMEGA_MAX"].frac + 30 - plan.f["W"], by=plan.c["OMEGA_MAX"])
-    plan.arrays["ROLL_SIGN"] = [Const(int(v), 0, float(v)) for v in ROLL_SIGN]
     plan.arrays["YAW_SIGN"] = [Const(int(v), 0, float(v)) for v in YAW_SIGN]

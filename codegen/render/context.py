@@ -1,6 +1,7 @@
 """Render context: the plan as plain data (JSON-serialisable), with every literal pre-formatted.
 
-No arithmetic happens in templates; everything a template prints is computed here.
+Every number a template prints is computed here; the templates add only loop indices and the
+offsets of arrays they index.
 """
 
 from ..fixedpoint import kernels, keys

@@ -3,8 +3,9 @@
 At hundreds of exchanges per simulated second pymavlink's general encoder and per-byte parser
 were half of the simulator's time. This codec handles just these two messages with one
 ``struct`` each and pymavlink's own X.25 CRC and message definitions (ids, CRC extras, wire
-layouts), so nothing about the protocol is declared twice; the tests check it byte for byte
-against pymavlink.
+layouts). :mod:`hil.sim.lockstep_kernel` writes the same two messages in compiled code, with the
+CRC and the field offsets written out again because numba cannot call pymavlink; the tests check
+both codecs byte for byte against pymavlink.
 """
 
 import struct
