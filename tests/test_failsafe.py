@@ -21,7 +21,7 @@ def _fly(sim, plant, seconds, *, heartbeat=True, corrupt=None):
     for k in range(steps):
         if heartbeat and k % 250 == 0:
             sim.gcs_heartbeat()
-        t, gy, ac, mg = plant_reading(plant)
+        t, gy, ac, mg, _ = plant_reading(plant)
         if corrupt is not None:
             gy, ac, mg = corrupt(gy, ac, mg)
         cmd = sim.step(t, gy, ac, mg)
@@ -71,7 +71,7 @@ def test_sensor_stream_loss_is_judged_on_the_clock_the_vehicle_runs_on(default_s
         if gap == "pause":
             time.sleep(0.8)  # longer than FS_SENS_T = 0.5 s
         else:
-            t, gy, ac, mg = plant_reading(plant)
+            t, gy, ac, mg, _ = plant_reading(plant)
             sim.step(t + 800_000, gy, ac, mg)
             plant.t += 0.8
         cmds = _fly(sim, plant, 0.1)
@@ -94,7 +94,7 @@ def test_bad_samples_are_refused_and_leave_the_estimator_untouched(default_spec,
                 args = plant_reading(plant)
                 if bad and k % 40 == 7:
                     t = args[0] + 500 * ((k // 40) % 2)  # before the good one, or after it
-                    gy_, ac_, mg_ = args[1:]
+                    gy_, ac_, mg_ = args[1:4]
                     poison = [(np.array([np.nan, 0, 0]), ac_, mg_), (gy_, np.array([0, np.inf, 0]), mg_),
                               (gy_, ac_, np.array([0, 0, 1e6])), (gy_, ac_ * 1e3, mg_)]  # fmt: skip
                     sim.step(t, *poison[(k // 40) % 4])

@@ -159,7 +159,7 @@ def test_a_false_start_byte_on_a_stream_costs_only_itself(default_spec, firmware
     plant = Plant(default_spec, PlantOptions(seed=10))
     with MavlinkSitl(firmware) as sim:
         _steps(sim, plant, 5)
-        t, gy, ac, mg = plant_reading(plant)
+        t, gy, ac, mg, _ = plant_reading(plant)
         frames = [hil_sensor_frame(100 + k, SIM_SYSID, SIM_COMPID, t + 4000 * k, gy, ac, mg) for k in range(5)]
         sim.sim.sendall(b"\xfd\xff\x00" + b"".join(frames))
         answers, deadline, reader = [], time.monotonic() + 5.0, ControlsReader()
