@@ -50,8 +50,8 @@ def _rows(out):
 
 
 @pytest.fixture(scope="module")
-def one_worker(tmp_path_factory):
-    """The reference: the campaign on a single worker."""
+def reference_out(tmp_path_factory):
+    """The reference: the campaign flown on a single worker; its output directory."""
     out = tmp_path_factory.mktemp("one")
     client, cluster = _cluster(1)
     try:
@@ -59,7 +59,13 @@ def one_worker(tmp_path_factory):
     finally:
         client.close()
         cluster.close()
-    return _rows(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def one_worker(reference_out):
+    """The reference's rows."""
+    return _rows(reference_out)
 
 
 # ---- the uncertainty spec ---------------------------------------------------------------------
@@ -283,14 +289,11 @@ def _no_log_lines(stderr):
     return not [line for line in stderr.splitlines() if " - distributed." in line or "WARNING" in line]
 
 
-def test_a_corrupt_result_file_is_reported_in_one_line_moved_aside_and_flown_again(tmp_path, one_worker):
+def test_a_corrupt_result_file_is_reported_in_one_line_moved_aside_and_flown_again(tmp_path, reference_out, one_worker):
+    import shutil
+
     out = tmp_path / "c"
-    client, cluster = _cluster(1)
-    try:
-        run_campaign(_campaign(), DATA, out, client)
-    finally:
-        client.close()
-        cluster.close()
+    shutil.copytree(reference_out, out)
     victim = sorted((out / "runs").glob("*.parquet"))[1]
     lost = pq.read_table(victim).num_rows
     victim.write_bytes(victim.read_bytes()[:100])  # truncated: no footer
