@@ -32,7 +32,7 @@ FLOWN_LOOPS = {"lag": "full state, through the rotor lag", "lqg": "estimator and
 
 _S, _I, _XH, _UP = slice(0, 9), slice(9, 12), slice(12, 21), slice(21, 24)  # truth+lag, ∫, x̂, u of k-1
 _N = 24
-MARGIN_GRID = 600  #: log-frequency points that bracket the crossovers (Brent's method refines each)
+MARGIN_GRID = 300  #: log-frequency points (50 a decade) that bracket the crossovers; Brent's method refines each
 
 
 def _plant(kappa, tau, Ts):
