@@ -133,25 +133,25 @@ def test_a_rig_the_prediction_passes_builds_without_a_word():
 
 
 @pytest.mark.parametrize("name", ["default", *RIGS])
-def test_the_flown_square_steps_are_within_the_stated_band_of_the_prediction(tmp_path, name):
-    """The square scenario as the SITL flies it (20° and 40° steps, the sensors' biases): each step's
-    overshoot and settling time within :data:`codegen.design.predict.TOLERANCE` of the loop that
-    flies. The band is what these six rigs gave; a rig beyond it fails here."""
-    from codegen.design.predict import TOLERANCE
-    from hil.sim.scenarios import build, metrics
+def test_the_flown_scenarios_are_within_the_stated_bands_of_the_prediction(tmp_path, name):
+    """Square, level, disturbance and lqr_compare as the SITL flies them (large steps and tilts,
+    the sensors' biases): every criterion the design predicts within its band of
+    :data:`codegen.design.predict.TOLERANCE`. The bands are what these six rigs gave; a rig
+    beyond them fails here."""
+    from hil.sim.runs import _predictions
+    from hil.sim.scenarios import build, checks, metrics
 
     text = (CONFIGS / "default.toml").read_text()
     for old, new in RIGS.get(name, {}).items():
         text = text.replace(old, new)
     (tmp_path / "rig.toml").write_text(text)
     spec = load_spec(tmp_path / "rig.toml")
-    d = design(spec)
-    sc = build(spec)["square"]
-    tr = run(spec, build_core(spec, directory=tmp_path / "core"), sc.duration, sc.reference, sc.plant, sc.x0)
-    m = metrics(sc, tr, spec.control.Ts)
-    (o_lo, o_hi), (s_lo, s_hi) = TOLERANCE["overshoot_pct"], TOLERANCE["settling_frac"]
-    for ax in sc.axes:
-        p = d.flown[ax]["lqg"]["step"]
-        for s in m["axes"][ax]["steps"]:
-            assert o_lo <= s["overshoot_pct"] - p["overshoot_pct"] <= o_hi, (ax, s, p)
-            assert s_lo <= s["settling_time"] / p["settling_time_2pct"] - 1 <= s_hi, (ax, s, p)
+    predicted = _predictions(spec)
+    cores = {ctl: build_core(spec, controller=ctl, directory=tmp_path / ctl) for ctl in ("game", "lqr")}
+    for sc in (build(spec)[n] for n in ("square", "level", "disturbance", "lqr_compare")):
+        res = {}
+        for ctl in sc.controllers:
+            tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0)
+            res[ctl] = metrics(sc, tr, spec.control.Ts)
+        ks = [k for k in checks(sc, res, predicted) if k.predicted is not None]
+        assert ks and all(k.agrees for k in ks), [(k.what, k.value, k.predicted) for k in ks if not k.agrees]

@@ -287,9 +287,11 @@ def test_the_report_opens_each_scenario_with_its_criteria_measured(tmp_path, def
     pred = flown["roll"]["lqg"]["step"]["overshoot_pct"]
     assert square.count(f"<td>{pred:.4g} %</td>") == 4  # the four roll steps
     assert "beyond the prediction's band" not in square
-    summary = json.loads((tmp_path / "metrics.json").read_text())["square"]["predicted"]
-    assert summary["all_agree"] and len(summary["criteria"]) == 16  # 2 criteria × 4 steps × 2 axes
-    off = {ax: {**flown[ax]["lqg"]["step"], "overshoot_pct": 60.0} for ax in flown}  # far from what flew
+    summary = json.loads((tmp_path / "metrics.json").read_text())
+    assert summary["square"]["predicted"]["all_agree"] and len(summary["square"]["predicted"]["criteria"]) == 16
+    assert summary["level"]["predicted"]["all_agree"] and len(summary["level"]["predicted"]["criteria"]) == 3
+    assert summary["lqr_compare"]["predicted"]["all_agree"]  # every criterion of these scenarios is predicted
+    off = {"square": {ax: {**flown[ax]["lqg"]["step"], "overshoot_pct": 60.0} for ax in flown}}  # far from the flight
     flagged = _check_table(res["square"], off)
     assert flagged.count("<b style='color:#d62728'>beyond the prediction's band</b>") == 8  # each overshoot row
     assert "8 beyond the prediction's band" in flagged and flagged.startswith("<details open>")

@@ -1,15 +1,19 @@
 """Per-channel analysis of a verified design: poles, margins, attenuation, step metrics."""
 
+import math
+
 import numpy as np
 from scipy.linalg import sqrtm
 from scipy.optimize import brentq, minimize_scalar
 
 __all__ = [
     "analyse",
+    "converge_time",
     "frequency_response",
     "gain_margins",
     "hinf_norm",
     "phase_margin",
+    "recovery_time",
     "response_metrics",
     "step_metrics",
 ]
@@ -194,3 +198,21 @@ def analyse(cd):
     att_d = hinf_norm(Acl, cd.Bd, _perf_output(p.Q, p.R, K), dt=cd.Ts)[0]
     out["attenuation"] = {"gamma": gamma, "continuous": att_c, "discrete": float(att_d)}
     return out
+
+
+def converge_time(t, y_deg, band):
+    """First time after which |y| stays within ``band`` degrees to the end."""
+    outside = np.nonzero(np.abs(y_deg) > band)[0]
+    if outside.size == 0:
+        return 0.0
+    return float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else math.inf
+
+
+def recovery_time(t, e_deg, t0, band, hold=2.0):
+    """Time after ``t0`` until |e| stays within ``band`` degrees for ``hold`` s (inf: never)."""
+    t, e = np.asarray(t, dtype=float), np.asarray(e_deg, dtype=float)
+    end = np.searchsorted(t, t + hold, side="right")  # each window [t_j, t_j + hold], its end exclusive
+    bad = np.concatenate(([0], np.cumsum(np.abs(e) > band)))
+    ok = (bad[end] == bad[np.arange(len(t))]) & (t + hold <= t[-1]) & (t >= t0)
+    first = np.flatnonzero(ok)
+    return float(t[first[0]] - t0) if first.size else math.inf

@@ -25,7 +25,7 @@ from ..estimator.ekf import design_ekf, steady_state
 from .analysis import gain_margins, phase_margin, response_metrics
 from .discretize import zoh
 
-__all__ = ["FLOWN_LOOPS", "flown_analysis", "loop_matrices", "steps"]
+__all__ = ["FLOWN_LOOPS", "flown_analysis", "loop_matrices", "scenario_predictions", "steps"]
 
 #: the loops analysed, by name: what stands between the sensors and the control law
 FLOWN_LOOPS = {"lag": "full state, through the rotor lag", "lqg": "estimator and rotor lag (LQG)"}
@@ -35,14 +35,18 @@ _N = 24
 MARGIN_GRID = 300  #: log-frequency points (50 a decade) that bracket the crossovers; Brent's method refines each
 
 
-def _plant(kappa, tau, Ts):
-    """Truth ``[p q r φ θ ψ m₁ m₂ m₃]`` over one period of held moments: ``(Ad, Bd)``."""
+def _plant(kappa, tau, Ts, *, torque=False):
+    """Truth ``[p q r φ θ ψ m₁ m₂ m₃]`` over one period of held moments: ``(Ad, Bd)``; with
+    ``torque`` the input is a disturbance torque on the body instead, which no rotor lags."""
     Ac, Bc = np.zeros((9, 9)), np.zeros((9, 3))
     for i in range(3):
         Ac[3 + i, i] = 1.0
         Ac[i, 6 + i] = kappa[i]
         Ac[6 + i, 6 + i] = -1.0 / tau
-        Bc[6 + i, i] = 1.0 / tau
+        if torque:
+            Bc[i, i] = kappa[i]
+        else:
+            Bc[6 + i, i] = 1.0 / tau
     return zoh(Ac, Bc, Ts)
 
 
@@ -117,6 +121,57 @@ def _input_matrix(Bd):
     B = np.zeros((_N, 3))
     B[_S] = Bd
     return B
+
+
+def _run(Phi, Gd, X, w, n):
+    """``n + 1`` states of ``X' = Φ X + Gd w`` from ``X``; the angles (deg) of each."""
+    y = np.empty((n + 1, 3))
+    for k in range(n + 1):
+        y[k] = X[3:6]
+        X = Phi @ X + Gd @ w
+    return np.degrees(y)
+
+
+def scenario_predictions(spec, kappa, K_game, K_lqr):
+    """What the loop that flies (estimator and rotor lag) predicts of the scenarios' criteria:
+
+    - ``level``: per axis, the time to stay within its band, from the scenario's initial attitude
+      (the estimator aligned to it, as the core aligns on its first sample);
+    - ``disturbance``: per disturbed axis, the peak deviation within 5 s of the scenario's torque
+      and the time until it stays within 0.5° for 2 s (the release's, by linearity, the same);
+    - ``lqr_compare``: the pitch peak of the game and of LQR under the same torque;
+    - ``square``: per axis, the unit step (:func:`response_metrics`).
+    """
+    from ..criteria import ARM_FORCE, CRITERIA, DISTURBANCE_AXES, LEVEL_START_DEG
+    from .analysis import converge_time, recovery_time
+
+    Ts = spec.control.Ts
+    t = np.arange(round(10.0 / Ts) + 1) * Ts
+    _, Gd_torque = _plant(kappa, spec.rotor.time_constant, Ts, torque=True)
+    Gd = np.zeros((_N, 3))
+    Gd[_S] = Gd_torque
+    torque = ARM_FORCE * spec.rotor.d_cg
+    w = np.array([torque if ax in DISTURBANCE_AXES else 0.0 for ax in ("roll", "pitch", "yaw")])
+    out = {"level": {}, "disturbance": {}, "lqr_compare": {}, "square": {}}
+    for ctl, K in (("game", K_game), ("lqr", K_lqr)):
+        Phi, Gam, *_ = loop_matrices(spec, kappa, K)
+        y = _run(Phi, Gd, np.zeros(_N), w, len(t) - 1)
+        peaks = {ax: float(np.abs(y[t <= 5.0, i]).max()) for i, ax in enumerate(("roll", "pitch", "yaw"))}
+        out["lqr_compare"][ctl] = peaks["pitch"]
+        if ctl != "game":
+            continue
+        for i, ax in enumerate(("roll", "pitch", "yaw")):
+            if ax in DISTURBANCE_AXES:
+                out["disturbance"][ax] = {"dist_peak": peaks[ax], "dist_recovery": recovery_time(t, y[:, i], 0.0, 0.5)}
+        X0 = np.zeros(_N)
+        X0[3:6] = X0[12 + 3 : 12 + 6] = np.radians(LEVEL_START_DEG)
+        y = _run(Phi, Gd, X0, np.zeros(3), len(t) - 1)
+        c = CRITERIA["level"]
+        for i, ax in enumerate(("roll", "pitch", "yaw")):
+            out["level"][ax] = converge_time(t, y[:, i], c["yaw_band"] if ax == "yaw" else c["band"])
+        for ax, st in zip(("roll", "pitch", "yaw"), steps(Phi, Gam, Ts), strict=True):
+            out["square"][ax] = st
+    return out
 
 
 def flown_analysis(spec, kappa, K_game, K_lqr):

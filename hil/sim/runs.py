@@ -137,11 +137,17 @@ def _check_table(res, predicted=None):
 
 
 def _predictions(spec):
-    """Axis -> the step the design's loop that flies predicts (estimator and rotor lag), or None."""
+    """What the design's loop that flies predicts of each scenario (estimator and rotor lag), or
+    None (no prediction: an infeasible design, or an augmentation other than integral_error)."""
     from codegen.design import design
+    from codegen.design.flown import scenario_predictions
 
     d = design(spec)
-    return {ax: f["lqg"]["step"] for ax, f in d.flown.items()} or None
+    if not d.flown:
+        return None
+    K = np.vstack([d.channels[ax].K for ax in ("roll", "pitch", "yaw")])
+    K_lqr = np.vstack([d.channels[ax].K_lqr for ax in ("roll", "pitch", "yaw")])
+    return scenario_predictions(spec, d.model.kappa, K, K_lqr)
 
 
 def _prediction_summary(res, predicted):
@@ -150,7 +156,7 @@ def _prediction_summary(res, predicted):
 
     rows = [{"what": k.what, "measured": k.value, "predicted": k.predicted, "agrees": k.agrees}
             for k in checks(res["scenario"], res["metrics"], predicted) if k.predicted is not None]  # fmt: skip
-    return {"band": TOLERANCE, "steps": {ax: dict(p) for ax, p in predicted.items()}, "criteria": rows,
+    return {"band": TOLERANCE, "prediction": predicted[res["scenario"].name], "criteria": rows,
             "all_agree": all(r["agrees"] for r in rows)}  # fmt: skip
 
 
@@ -181,7 +187,7 @@ def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
     out.mkdir(parents=True, exist_ok=True)
     summary = {}
     rows = []
-    predicted = _predictions(spec) if "square" in results else None
+    predicted = _predictions(spec) if set(results) - {"added_mass", "identify"} else None
     for name, res in results.items():
         imgs = []
         for ctl in res["traces"]:
@@ -190,7 +196,7 @@ def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
             imgs.append(f"<img src='{png.name}' width='{800 if len(res['traces']) == 1 else 560}'>")
         summary[name] = {"passed": not res["failures"], "failures": res["failures"], "metrics": res["metrics"],
                          "figure": res["scenario"].figure, "notes": res["scenario"].notes}  # fmt: skip
-        if name == "square" and predicted:
+        if predicted and name in predicted:
             summary[name]["predicted"] = _prediction_summary(res, predicted)
         verdict = "PASS" if not res["failures"] else f"FAIL ({len(res['failures'])} of the criteria)"
         table = _check_table(res, predicted)

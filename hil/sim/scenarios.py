@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.criteria import CRITERIA, SCENARIOS, SQUARE_AXES
+from codegen.criteria import ARM_FORCE, CRITERIA, LEVEL_START_DEG, SCENARIOS, SQUARE_AXES
+from codegen.design.analysis import converge_time, recovery_time
 
 from .plant import AddedMass, Disturbance, PlantOptions
 
@@ -68,10 +69,6 @@ def _zero(_t):
     return 0.0
 
 
-# 0.5 N at the rotor arm (d_cg = 0.2 m on the shipped rigs): 0.1 N·m
-ARM_FORCE = 0.5
-
-
 def build(spec):
     """The scenarios for ``spec`` (the disturbance torque uses its rotor arm)."""
     torque = ARM_FORCE * spec.rotor.d_cg
@@ -85,7 +82,7 @@ def build(spec):
     tracking = (steps((2, 17), (10 * DEG, -10 * DEG)), steps((7, 22), (-10 * DEG, 10 * DEG)),
                 steps((12, 27), (15 * DEG, -15 * DEG)))  # fmt: skip
     return {
-        "level": Scenario("level", "Figs 12-13", 10.0, (0, 0, 0, 10 * DEG, -10 * DEG, 20 * DEG),
+        "level": Scenario("level", "Figs 12-13", 10.0, (0, 0, 0, *(a * DEG for a in LEVEL_START_DEG)),
                           (_zero, _zero, _zero), PlantOptions(seed=1), AXES,
                           notes="from (10°, -10°, 20°) to level"),
         "square": Scenario("square", "Fig 14", 105.0, (0, 0, 0, 0, 0, 0), (sq, sq, _zero), PlantOptions(seed=2),
@@ -166,26 +163,15 @@ def metrics(sc, tr, Ts):
             e = (tr.truth[:, 3 + i] - tr.reference[:, i]) / DEG
             m = res["axes"][ax]
             m["dist_peak"] = float(np.max(np.abs(e[(tr.t >= on) & (tr.t <= on + 5.0)])))
-            m["dist_recovery"] = _recovery(tr.t, e, on, 0.5)
+            m["dist_recovery"] = recovery_time(tr.t, e, on, 0.5)
             m["release_peak"] = (
                 float(np.max(np.abs(e[(tr.t > off) & (tr.t <= off + 5.0)]))) if np.any(tr.t > off) else 0.0
             )
-            m["release_recovery"] = _recovery(tr.t, e, off, 0.5)
+            m["release_recovery"] = recovery_time(tr.t, e, off, 0.5)
             late = (tr.t >= on + 10.0) & (tr.t <= off)
             if np.any(late):  # a run cut short of the settled window reports no steady state
                 m["dist_ss_error"] = float(np.mean(np.abs(e[late])))
     return res
-
-
-def _recovery(t, e_deg, t0, band):
-    """Time after ``t0`` until |e| stays within ``band`` degrees for 2 s."""
-    idx = np.nonzero(t >= t0)[0]
-    hold = 2.0
-    for j in idx:
-        win = (t >= t[j]) & (t <= t[j] + hold)
-        if t[j] + hold <= t[-1] and np.all(np.abs(e_deg[win]) <= band):
-            return float(t[j] - t0)
-    return math.inf
 
 
 @dataclass(frozen=True)
@@ -213,32 +199,41 @@ def _predicted(check, value, predicted, kind):
     from codegen.design.predict import TOLERANCE
 
     lo, hi = TOLERANCE[kind]
-    off = value - predicted if kind == "overshoot_pct" else value / predicted - 1.0
+    if kind == "overshoot_pct":
+        off = value - predicted
+    else:
+        off = value / predicted - 1.0 if predicted > 0 else (0.0 if value == predicted else math.inf)
     return replace(check, predicted=float(predicted), agrees=bool(lo <= off <= hi))
+
+
+def _with_prediction(check, value, predicted, kind):
+    return check if predicted is None else _predicted(check, value, predicted, kind)
 
 
 def checks(sc, results, predicted=None):
     """Every pass criterion of ``sc`` against ``results`` (controller -> metrics), in report order.
 
-    ``predicted`` (axis -> the design's predicted step, :attr:`codegen.design.Design.flown`) puts
-    the prediction beside the square's step criteria.
+    ``predicted`` (:func:`codegen.design.flown.scenario_predictions`) puts the design's
+    prediction beside each criterion it predicts.
     """
     c = CRITERIA[sc.name]
+    pred = (predicted or {}).get(sc.name) or {}
     m = results["game"]
     out = []
     if sc.name == "level":
         for ax in sc.axes:
             band = c["yaw_band"] if ax == "yaw" else c["band"]
             t = m["axes"][ax].get("converge_time", math.inf)
-            out.append(_at_most(f"{ax}: time to stay within ±{band}° of level", t, c["converge_within"], "s",
-                                f"{ax}: not within ±{band}° of level by {c['converge_within']} s "
-                                f"(at {m['axes'][ax].get('converge_time')} s)"))  # fmt: skip
+            k = _at_most(f"{ax}: time to stay within ±{band}° of level", t, c["converge_within"], "s",
+                         f"{ax}: not within ±{band}° of level by {c['converge_within']} s "
+                         f"(at {m['axes'][ax].get('converge_time')} s)")  # fmt: skip
+            out.append(_with_prediction(k, t, pred.get(ax), "converge_frac"))
     if sc.name in ("square", "added_mass"):
         for ax in sc.axes:
             ssmax = c.get("yaw_ss_error_max", c["ss_error_max"]) if ax == "yaw" else c["ss_error_max"]
             for s in m["axes"][ax]["steps"]:
                 at = f"{ax} step at {s['t']:g} s"
-                p = (predicted or {}).get(ax) if sc.name == "square" else None
+                p = pred.get(ax) if sc.name == "square" else None
                 k = _at_most(f"{at}: settling time", s["settling_time"], c["settling_max"], "s",
                              f"{at}: settling {s['settling_time']:.2f} s > {c['settling_max']} s")  # fmt: skip
                 out.append(k if p is None else _predicted(k, s["settling_time"], p["settling_time_2pct"],
@@ -253,31 +248,27 @@ def checks(sc, results, predicted=None):
                                     f"{at}: steady-state error {s['ss_error']:.3f}° > {ssmax}°"))  # fmt: skip
     if sc.name == "disturbance":
         for ax in sc.axes:
-            a = m["axes"][ax]
-            out.append(_at_most(f"{ax}: peak deviation under the disturbance", a["dist_peak"], c["peak_max"], "°",
-                                f"{ax}: peak deviation {a['dist_peak']:.2f}° > {c['peak_max']}°"))  # fmt: skip
-            for k, what in (("dist_recovery", "recovery after its onset"), ("release_recovery", "after its release")):
-                out.append(_at_most(f"{ax}: {what}", a[k], c["recovery_max"], "s",
-                                    f"{ax}: {k} {a[k]:.2f} s > {c['recovery_max']} s"))  # fmt: skip
+            a, p = m["axes"][ax], pred.get(ax, {})
+            k = _at_most(f"{ax}: peak deviation under the disturbance", a["dist_peak"], c["peak_max"], "°",
+                         f"{ax}: peak deviation {a['dist_peak']:.2f}° > {c['peak_max']}°")  # fmt: skip
+            out.append(_with_prediction(k, a["dist_peak"], p.get("dist_peak"), "peak_frac"))
+            for key, what, kind in (("dist_recovery", "recovery after its onset", "recovery_frac"),
+                                    ("release_recovery", "after its release", "release_frac")):  # fmt: skip
+                k = _at_most(f"{ax}: {what}", a[key], c["recovery_max"], "s",
+                             f"{ax}: {key} {a[key]:.2f} s > {c['recovery_max']} s")  # fmt: skip
+                out.append(_with_prediction(k, a[key], p.get("dist_recovery"), kind))
             e, cap = a["dist_ss_error"], c["ss_error_max"]
             out.append(_at_most(f"{ax}: error under the disturbance", e, cap, "°",
                                 f"{ax}: error under disturbance {e:.3f}° > {cap}°"))  # fmt: skip
     if sc.name == "lqr_compare":
         g, lq = results["game"]["axes"]["pitch"], results["lqr"]["axes"]["pitch"]
         gp, lp = g["dist_peak"], lq["dist_peak"]
-        out.append(_at_most("pitch: game's peak deviation, at most LQR's", gp, lp, "°",
-                            f"pitch: game peak deviation {gp:.3f}° > LQR's {lp:.3f}°"))  # fmt: skip
+        k = _at_most("pitch: game's peak deviation, at most LQR's", gp, lp, "°",
+                     f"pitch: game peak deviation {gp:.3f}° > LQR's {lp:.3f}°")  # fmt: skip
+        out.append(_with_prediction(k, gp, pred.get("game"), "peak_frac"))
     return out
 
 
 def evaluate(sc, results):
     """The failures of :func:`checks`, one sentence each (empty: the scenario passed)."""
     return [k.failure for k in checks(sc, results) if not k.passed]
-
-
-def converge_time(t, y_deg, band):
-    """First time after which |y| stays within ``band`` degrees to the end."""
-    outside = np.nonzero(np.abs(y_deg) > band)[0]
-    if outside.size == 0:
-        return 0.0
-    return float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else math.inf
