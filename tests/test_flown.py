@@ -155,3 +155,13 @@ def test_the_flown_scenarios_are_within_the_stated_bands_of_the_prediction(tmp_p
             res[ctl] = metrics(sc, tr, spec.control.Ts)
         ks = [k for k in checks(sc, res, predicted) if k.predicted is not None]
         assert ks and all(k.agrees for k in ks), [(k.what, k.value, k.predicted) for k in ks if not k.agrees]
+
+
+def test_a_slow_loop_is_warned_of_the_level_criterion_it_may_miss(tmp_path):
+    """Gentle weights: the loop that flies takes 2.1 s to bring yaw within 1.5° of level, and the
+    flights ran up to 55 % longer than predicted, against the 3 s allowed: a warning names it."""
+    text = (CONFIGS / "default.toml").read_text().replace("Q = [0.05, 2.0, 8.0]", "Q = [0.02, 0.5, 1.0]")
+    (tmp_path / "gentle.toml").write_text(text)
+    r = _lqigdg("design", str(tmp_path / "gentle.toml"))
+    assert r.returncode == 0 and "lqigdg: warning: level: yaw time to level predicted 2.09 s" in r.stderr, r.stderr
+    assert _lqigdg("design", str(tmp_path / "gentle.toml"), "--strict").returncode == 2

@@ -48,7 +48,7 @@ class Shortfall:
     suggestion: str  #: the nearest weights predicted to pass, or why there are none
 
     def __str__(self):
-        what = {"overshoot_max_pct": "overshoot", "settling_max": "settling time"}[self.criterion]
+        what = WHAT[self.criterion]
         return (f"{self.scenario}: {self.channel} {what} predicted {self.predicted:.3g} {self.unit}, and flown up "
                 f"to {self.margin:.2g} {self.unit} more, against the criterion's {self.limit:g} {self.unit}: the "
                 f"flight may fail it; {self.suggestion}")  # fmt: skip
@@ -117,9 +117,40 @@ def _nearest(d, ch):
             f"overshoot {step['overshoot_pct']:.1f} %, settling {step['settling_time_2pct']:.2f} s)")  # fmt: skip
 
 
+def _other_scenarios(d):
+    """The level and disturbance criteria the loop that flies may miss, the band's worse side
+    added: ``(scenario, channel, criterion, predicted, limit, margin, unit)``."""
+    from .flown import scenario_predictions
+
+    K = np.vstack([d.channels[ch].K for ch in CHANNELS])
+    K_lqr = np.vstack([d.channels[ch].K_lqr for ch in CHANNELS])
+    p = scenario_predictions(d.spec, d.model.kappa, K, K_lqr)
+    out = []
+    lim = CRITERIA["level"]["converge_within"]
+    for ch, t in p["level"].items():
+        m = TOLERANCE["converge_frac"][1] * t
+        if t + m > lim:
+            out.append(("level", ch, "converge_within", t, lim, m, "s"))
+    c = CRITERIA["disturbance"]
+    for ch, a in p["disturbance"].items():
+        for key, value, limit, kind, unit in (("peak_max", a["dist_peak"], c["peak_max"], "peak_frac", "°"),
+                                              ("recovery_max", a["dist_recovery"], c["recovery_max"], "release_frac",
+                                               "s")):  # fmt: skip
+            m = TOLERANCE[kind][1] * value
+            if value + m > limit:
+                out.append(("disturbance", ch, key, value, limit, m, unit))
+    return out
+
+
+WHAT = {"overshoot_max_pct": "overshoot", "settling_max": "settling time", "converge_within": "time to level",
+        "peak_max": "peak deviation", "recovery_max": "recovery"}  # fmt: skip
+
+
 def shortfalls(d):
-    """Every square criterion the design's loop that flies may fail, as :class:`Shortfall` (empty:
-    none, or no prediction: an infeasible design, or an augmentation other than integral_error)."""
+    """Every criterion the design's loop that flies may fail, as :class:`Shortfall` (empty: none,
+    or no prediction: an infeasible design, or an augmentation other than integral_error). The
+    square's come with the nearest weights predicted to pass; level's and the disturbance's with
+    none (the integral weight is not what sets them)."""
     out = []
     for ch in SQUARE_AXES:
         if ch not in d.flown:
@@ -128,4 +159,7 @@ def shortfalls(d):
         if failing:
             hint = _nearest(d, ch)
             out += [Shortfall("square", ch, k, v, lim, m, unit, hint) for k, v, lim, m, unit, _ in failing]
+    if d.flown:
+        hint = "no weights are searched for this criterion"
+        out += [Shortfall(*f, hint) for f in _other_scenarios(d)]
     return out
