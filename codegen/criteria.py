@@ -2,7 +2,7 @@
 without loading the simulator, by the design (which predicts the criteria it can) and by the
 SITL (which measures them)."""
 
-__all__ = ["ARM_FORCE", "CRITERIA", "DISTURBANCE_AXES", "LEVEL_START_DEG", "SCENARIOS", "SQUARE_AXES"]
+__all__ = ["ADDED_MASS_KG", "ARM_FORCE", "CRITERIA", "DISTURBANCE_AXES", "LEVEL_START_DEG", "SCENARIOS", "SQUARE_AXES"]
 
 SCENARIOS = ("level", "square", "disturbance", "added_mass", "lqr_compare")
 
@@ -10,6 +10,9 @@ SQUARE_AXES = ("roll", "pitch")  #: the axes the square scenario steps
 LEVEL_START_DEG = (10.0, -10.0, 20.0)  #: the level scenario's initial roll, pitch, yaw
 ARM_FORCE = 0.5  #: N at the rotor arm: the disturbance scenarios' torque is this times d_cg
 DISTURBANCE_AXES = ("roll", "pitch")  #: the axes the disturbance torque acts on, at once
+#: added_mass's masses, kg: each split in two at ±d_cg on the axis it names, so that it adds
+#: inertia to that axis (and to yaw) without a net gravity torque
+ADDED_MASS_KG = {"roll": 0.05, "pitch": 0.1}
 
 #: pass criteria (angles in degrees, times in s)
 CRITERIA = {

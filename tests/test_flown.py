@@ -134,8 +134,8 @@ def test_a_rig_the_prediction_passes_builds_without_a_word():
 
 @pytest.mark.parametrize("name", ["default", *RIGS])
 def test_the_flown_scenarios_are_within_the_stated_bands_of_the_prediction(tmp_path, name):
-    """Square, level, disturbance and lqr_compare as the SITL flies them (large steps and tilts,
-    the sensors' biases): every criterion the design predicts within its band of
+    """Every scenario as the SITL flies it (large steps and tilts, the sensors' biases, added_mass's
+    masses): every criterion the design predicts within its band of
     :data:`codegen.design.predict.TOLERANCE`. The bands are what these six rigs gave; a rig
     beyond them fails here."""
     from hil.sim.runs import _predictions
@@ -148,7 +148,7 @@ def test_the_flown_scenarios_are_within_the_stated_bands_of_the_prediction(tmp_p
     spec = load_spec(tmp_path / "rig.toml")
     predicted = _predictions(spec)
     cores = {ctl: build_core(spec, controller=ctl, directory=tmp_path / ctl) for ctl in ("game", "lqr")}
-    for sc in (build(spec)[n] for n in ("square", "level", "disturbance", "lqr_compare")):
+    for sc in (build(spec)[n] for n in ("square", "level", "disturbance", "lqr_compare", "added_mass")):
         res = {}
         for ctl in sc.controllers:
             tr = run(spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0)

@@ -90,14 +90,23 @@ def loop_matrices(spec, kappa, K, *, estimator=True):
     return Phi, Gam, Cu, Du, Bd
 
 
-def steps(Phi, Gam, Ts, t_end=10.0):
-    """Unit set-point steps on each channel from rest at level (one column each), their
-    :func:`~.analysis.response_metrics` per channel."""
+SETTLING_BANDS = np.round(np.arange(0.02, 0.1001, 0.005), 3)  #: the bands (of the step) settling is tabulated at
+
+
+def _unit_steps(Phi, Gam, Ts, t_end=10.0):
+    """The angle of each channel after a unit set-point step on it from rest at level (a column each)."""
     n = round(t_end / Ts)
     X, y = np.zeros((_N, 3)), np.empty((n + 1, 3))
     for k in range(n + 1):
         y[k] = X[3:6].diagonal()
         X = Phi @ X + Gam
+    return y
+
+
+def steps(Phi, Gam, Ts, t_end=10.0):
+    """Unit set-point steps on each channel from rest at level, their
+    :func:`~.analysis.response_metrics` per channel."""
+    y = _unit_steps(Phi, Gam, Ts, t_end)
     return [response_metrics(y[:, i], Ts) for i in range(3)]
 
 
@@ -140,7 +149,8 @@ def scenario_predictions(spec, kappa, K_game, K_lqr):
     - ``disturbance``: per disturbed axis, the peak deviation within 5 s of the scenario's torque
       and the time until it stays within 0.5° for 2 s (the release's, by linearity, the same);
     - ``lqr_compare``: the pitch peak of the game and of LQR under the same torque;
-    - ``square``: per axis, the unit step (:func:`response_metrics`).
+    - ``square``: per axis, the unit step (:func:`response_metrics`);
+    - ``added_mass``: the same on the rig with the scenario's masses (the gains designed without).
     """
     from ..criteria import ARM_FORCE, CRITERIA, DISTURBANCE_AXES, LEVEL_START_DEG
     from .analysis import converge_time, recovery_time
@@ -152,7 +162,7 @@ def scenario_predictions(spec, kappa, K_game, K_lqr):
     Gd[_S] = Gd_torque
     torque = ARM_FORCE * spec.rotor.d_cg
     w = np.array([torque if ax in DISTURBANCE_AXES else 0.0 for ax in ("roll", "pitch", "yaw")])
-    out = {"level": {}, "disturbance": {}, "lqr_compare": {}, "square": {}}
+    out = {"level": {}, "disturbance": {}, "lqr_compare": {}, "square": {}, "added_mass": {}}
     for ctl, K in (("game", K_game), ("lqr", K_lqr)):
         Phi, Gam, *_ = loop_matrices(spec, kappa, K)
         y = _run(Phi, Gd, np.zeros(_N), w, len(t) - 1)
@@ -171,7 +181,21 @@ def scenario_predictions(spec, kappa, K_game, K_lqr):
             out["level"][ax] = converge_time(t, y[:, i], c["yaw_band"] if ax == "yaw" else c["band"])
         for ax, st in zip(("roll", "pitch", "yaw"), steps(Phi, Gam, Ts), strict=True):
             out["square"][ax] = st
+        Phi_m, Gam_m, *_ = loop_matrices(spec, _with_added_mass(kappa, spec.rotor.d_cg), K)
+        y = _unit_steps(Phi_m, Gam_m, Ts)
+        for i, ax in enumerate(("roll", "pitch", "yaw")):
+            out["added_mass"][ax] = {"settling_by_band": {f"{f:.3f}": converge_time(t, y[:, i] - 1.0, f)
+                                                          for f in SETTLING_BANDS}}  # fmt: skip
     return out
+
+
+def _with_added_mass(kappa, d_cg):
+    """κ (1/I per axis) of the rig carrying added_mass's masses: each mass m split at ±d_cg on
+    its axis adds m d_cg² to that axis's inertia and to yaw's."""
+    from ..criteria import ADDED_MASS_KG
+
+    dI = np.array([ADDED_MASS_KG["roll"], ADDED_MASS_KG["pitch"], sum(ADDED_MASS_KG.values())]) * d_cg**2
+    return 1.0 / (1.0 / np.asarray(kappa, dtype=float) + dI)
 
 
 def flown_analysis(spec, kappa, K_game, K_lqr):

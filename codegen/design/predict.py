@@ -28,8 +28,10 @@ __all__ = ["TOLERANCE", "Shortfall", "shortfalls"]
 #: time to converge -29 % to +47 %; the disturbance's peak -15 % to -8 % and its recovery -26 %
 #: to -8 %; the release's recovery +13 % to +45 % (the sensors' biases leave an offset that
 #: the recovery's 0.5° band then has to absorb); lqr_compare's peaks -17 % to -9 %.
+#: added_mass's settling, in its own band (5 % or 1°) on the rig with its masses: -27 % to +9.9 %.
 TOLERANCE = {"overshoot_pct": (-15.0, 5.0), "settling_frac": (-0.30, 0.10), "converge_frac": (-0.35, 0.55),
-             "peak_frac": (-0.20, 0.05), "recovery_frac": (-0.30, 0.05), "release_frac": (0.05, 0.55)}  # fmt: skip
+             "peak_frac": (-0.20, 0.05), "recovery_frac": (-0.30, 0.05), "release_frac": (0.05, 0.55),
+             "added_mass_settling_frac": (-0.30, 0.15)}  # fmt: skip
 SCALE_FLOOR = 0.02  #: the smallest integral-weight scale the search looks at
 SCALE_STEP = 0.85  #: the search's step down from the spec's integral weight
 

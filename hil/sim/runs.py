@@ -187,7 +187,7 @@ def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
     out.mkdir(parents=True, exist_ok=True)
     summary = {}
     rows = []
-    predicted = _predictions(spec) if set(results) - {"added_mass", "identify"} else None
+    predicted = _predictions(spec) if set(results) - {"identify"} else None
     for name, res in results.items():
         imgs = []
         for ctl in res["traces"]:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.criteria import ARM_FORCE, CRITERIA, LEVEL_START_DEG, SCENARIOS, SQUARE_AXES
+from codegen.criteria import ADDED_MASS_KG, ARM_FORCE, CRITERIA, LEVEL_START_DEG, SCENARIOS, SQUARE_AXES
 from codegen.design.analysis import converge_time, recovery_time
 
 from .plant import AddedMass, Disturbance, PlantOptions
@@ -76,8 +76,9 @@ def build(spec):
     dist = (Disturbance((torque, torque, 0.0), 20.0, 60.0),)
     sq = square(20 * DEG, 0.02, 5.0)
     # added masses split at ±r so that they change inertia without a net gravity torque
-    masses = (AddedMass(0.025, (0.0, r, 0.0)), AddedMass(0.025, (0.0, -r, 0.0)),
-              AddedMass(0.05, (r, 0.0, 0.0)), AddedMass(0.05, (-r, 0.0, 0.0)))  # fmt: skip
+    mr, mp = ADDED_MASS_KG["roll"] / 2, ADDED_MASS_KG["pitch"] / 2
+    masses = (AddedMass(mr, (0.0, r, 0.0)), AddedMass(mr, (0.0, -r, 0.0)),
+              AddedMass(mp, (r, 0.0, 0.0)), AddedMass(mp, (-r, 0.0, 0.0)))  # fmt: skip
     # one axis moves at a time, 5 s apart, so each step response is seen on its own
     tracking = (steps((2, 17), (10 * DEG, -10 * DEG)), steps((7, 22), (-10 * DEG, 10 * DEG)),
                 steps((12, 27), (15 * DEG, -15 * DEG)))  # fmt: skip
@@ -206,6 +207,18 @@ def _predicted(check, value, predicted, kind):
     return replace(check, predicted=float(predicted), agrees=bool(lo <= off <= hi))
 
 
+def _predicted_settling(p, step, c):
+    """The predicted settling time of ``step`` in the scenario's band: the square's at 2 %, or
+    added_mass's from the table of bands (the widest tabulated band within the step's)."""
+    if p is None:
+        return None
+    if "settling_time_2pct" in p:
+        return p["settling_time_2pct"]
+    frac = max(c.get("band_frac", 0.02), c.get("band_deg", 0.5) / abs(step["step_deg"]))
+    fits = [b for b in p["settling_by_band"] if float(b) <= frac + 1e-12]
+    return p["settling_by_band"][max(fits, key=float)] if fits else None
+
+
 def _with_prediction(check, value, predicted, kind):
     return check if predicted is None else _predicted(check, value, predicted, kind)
 
@@ -233,11 +246,11 @@ def checks(sc, results, predicted=None):
             ssmax = c.get("yaw_ss_error_max", c["ss_error_max"]) if ax == "yaw" else c["ss_error_max"]
             for s in m["axes"][ax]["steps"]:
                 at = f"{ax} step at {s['t']:g} s"
-                p = pred.get(ax) if sc.name == "square" else None
+                p = pred.get(ax)
                 k = _at_most(f"{at}: settling time", s["settling_time"], c["settling_max"], "s",
                              f"{at}: settling {s['settling_time']:.2f} s > {c['settling_max']} s")  # fmt: skip
-                out.append(k if p is None else _predicted(k, s["settling_time"], p["settling_time_2pct"],
-                                                          "settling_frac"))  # fmt: skip
+                kind = "added_mass_settling_frac" if sc.name == "added_mass" else "settling_frac"
+                out.append(_with_prediction(k, s["settling_time"], _predicted_settling(p, s, c), kind))
                 if "overshoot_max_pct" in c:
                     cap = c["overshoot_max_pct"]
                     k = _at_most(f"{at}: overshoot", s["overshoot_pct"], cap, "%",
