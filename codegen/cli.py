@@ -71,7 +71,7 @@ class ProgressBar:
 
 def _cmd_design(args):
     from .design import design
-    from .design.predict import shortfalls
+    from .design.predict import report_shortfalls, shortfalls
     from .design.report import design_json, design_text
     from .spec import load_spec
 
@@ -84,21 +84,19 @@ def _cmd_design(args):
     else:
         print(design_text(d, continuous=args.continuous))
     d.require_feasible()
-    for s in found:
-        if args.strict:
-            raise PredictedFailureError(f"--strict: {s}")
-        print(f"lqigdg: warning: {s}", file=sys.stderr)
+    report_shortfalls(found, _warn, args.strict)
     return EXIT_OK
+
+
+def _warn(text):
+    print(f"lqigdg: {text}", file=sys.stderr)
 
 
 def _cmd_generate(args):
     from .generate import generate
 
-    def warn(text):
-        print(f"lqigdg: {text}", file=sys.stderr)
-
     paths = generate(args.config, args.out, numeric=args.numeric, prefix=args.prefix, controller=args.controller,
-                     warn=warn, strict=args.strict)  # fmt: skip
+                     warn=_warn, strict=args.strict)  # fmt: skip
     for p in paths:
         print(p)
     return EXIT_OK

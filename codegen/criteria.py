@@ -2,7 +2,16 @@
 without loading the simulator, by the design (which predicts the criteria it can) and by the
 SITL (which measures them)."""
 
-__all__ = ["ADDED_MASS_KG", "ARM_FORCE", "CRITERIA", "DISTURBANCE_AXES", "LEVEL_START_DEG", "SCENARIOS", "SQUARE_AXES"]
+__all__ = [
+    "ADDED_MASS_KG",
+    "ARM_FORCE",
+    "CRITERIA",
+    "DISTURBANCE_AXES",
+    "LEVEL_START_DEG",
+    "SCENARIOS",
+    "SQUARE_AXES",
+    "level_band",
+]
 
 SCENARIOS = ("level", "square", "disturbance", "added_mass", "lqr_compare")
 
@@ -28,3 +37,9 @@ CRITERIA = {
     },
     "lqr_compare": {"game_peak_not_worse": True},
 }
+
+
+def level_band(axis):
+    """The level scenario's band of ``axis``, degrees: yaw's own, or roll's and pitch's."""
+    c = CRITERIA["level"]
+    return c["yaw_band"] if axis == "yaw" else c["band"]

@@ -3,14 +3,14 @@
 import json
 
 from .design import design
-from .errors import LqigdgError, PredictedFailureError
+from .errors import LqigdgError
 from .estimator import design_ekf
 from .fixedpoint import quantize
 from .render import core_jobs, render, write
 from .render.context import build_context
 from .spec import load_spec
 
-__all__ = ["generate", "generate_files", "report_shortfalls"]
+__all__ = ["generate", "generate_files"]
 
 
 def generate_files(spec, numeric="fixed", prefix=None, controller="game", *, warn=None, strict=False):
@@ -31,7 +31,9 @@ def generate_files(spec, numeric="fixed", prefix=None, controller="game", *, war
         raise LqigdgError(f"--prefix: must be a lower-case C identifier, got {prefix!r}")
     d = design(spec).require_feasible()
     if warn is not None or strict:
-        report_shortfalls(d, warn, strict)
+        from .design.predict import report_shortfalls, shortfalls
+
+        report_shortfalls(shortfalls(d), warn, strict)
     ekf = design_ekf(spec)
     plan = quantize(d, ekf, controller)
     if prefix is not None:
@@ -40,16 +42,6 @@ def generate_files(spec, numeric="fixed", prefix=None, controller="game", *, war
     files = {job.output: render(job, ctx) for job in core_jobs(plan.prefix, numeric)}
     files["plan.json"] = json.dumps({"context": ctx, "plan": plan.as_dict()}, indent=1, sort_keys=True) + "\n"
     return files, plan
-
-
-def report_shortfalls(d, warn, strict):
-    """Each :func:`~codegen.design.predict.shortfalls` of ``d`` to ``warn``; the first raised when ``strict``."""
-    from .design.predict import shortfalls
-
-    for s in shortfalls(d):
-        if strict:
-            raise PredictedFailureError(f"--strict: {s}")
-        warn(f"warning: {s}")
 
 
 def generate(config, out_dir, *, numeric="fixed", prefix=None, controller="game", warn=None, strict=False):

@@ -213,6 +213,10 @@ class Design:
     def feasible(self):
         return all(c.feasible for c in self.channels.values())
 
+    def gain_matrix(self, controller="game"):
+        """The 3 × 3 gains of ``controller`` (``game`` or ``lqr``), a row per channel."""
+        return np.vstack([self.channels[ch].K if controller == "game" else self.channels[ch].K_lqr for ch in CHANNELS])
+
     def require_feasible(self):
         """Raise :class:`InfeasibleDesignError` for the first infeasible channel."""
         for ch in self.channels.values():
@@ -264,7 +268,5 @@ def design(spec):
     model = RigModel.from_spec(spec)
     d = Design(spec, model, {ch: design_channel(spec, ch, model) for ch in CHANNELS})
     if d.feasible and spec.control.augmentation == "integral_error":
-        K = np.vstack([d.channels[ch].K for ch in CHANNELS])
-        K_lqr = np.vstack([d.channels[ch].K_lqr for ch in CHANNELS])
-        d.flown = flown_analysis(spec, model.kappa, K, K_lqr)
+        d.flown = flown_analysis(spec, model.kappa, d.gain_matrix("game"), d.gain_matrix("lqr"))
     return d

@@ -21,17 +21,19 @@ leave the rotors in their range.
 
 import numpy as np
 
+from ..criteria import ADDED_MASS_KG, ARM_FORCE, DISTURBANCE_AXES, LEVEL_START_DEG, level_band
 from ..estimator.ekf import design_ekf, steady_state
-from .analysis import gain_margins, phase_margin, response_metrics
+from .analysis import converge_time, gain_margins, phase_margin, recovery_time, response_metrics
 from .discretize import zoh
 
-__all__ = ["FLOWN_LOOPS", "flown_analysis", "loop_matrices", "scenario_predictions", "steps"]
+__all__ = ["FLOWN_LOOPS", "estimator_at_level", "flown_analysis", "loop_matrices", "scenario_predictions", "steps"]
 
 #: the loops analysed, by name: what stands between the sensors and the control law
 FLOWN_LOOPS = {"lag": "full state, through the rotor lag", "lqg": "estimator and rotor lag (LQG)"}
 
 _S, _I, _XH, _UP = slice(0, 9), slice(9, 12), slice(12, 21), slice(21, 24)  # truth+lag, ∫, x̂, u of k-1
 _N = 24
+AXES = ("roll", "pitch", "yaw")
 MARGIN_GRID = 300  #: log-frequency points (50 a decade) that bracket the crossovers; Brent's method refines each
 
 
@@ -50,27 +52,31 @@ def _plant(kappa, tau, Ts, *, torque=False):
     return zoh(Ac, Bc, Ts)
 
 
-def _estimator(spec):
-    """``(F, G, H, L)`` of the estimator at level: predict ``F x̂ + G u``, fuse ``L (z - H x̂)``."""
+def estimator_at_level(spec):
+    """``(F, G, H, L)`` of the estimator at level: predict ``F x̂ + G u``, fuse ``L (z - H x̂)``.
+
+    Computed once per analysis and passed to :func:`loop_matrices`: a steady-state estimator's
+    design searches its bias noise (:func:`~codegen.estimator.ekf.design_ekf`).
+    """
     ekf = design_ekf(spec)
     x0 = np.zeros(9)
     G = np.column_stack([ekf.f(x0, np.eye(3)[i], 0.0) - ekf.f(x0, np.zeros(3), 0.0) for i in range(3)])
     return ekf.F(x0, 0.0), G, ekf.H(x0), steady_state(ekf).K
 
 
-def loop_matrices(spec, kappa, K, *, estimator=True):
+def loop_matrices(spec, kappa, K, estimator):
     """The closed loop as ``X' = Φ X + Γ ref`` and the control ``u = C_u X + D_u ref``.
 
     ``X = [truth and lag (9), integrators (3), estimate x̂ of the period before (9), u of the
     period before (3)]``; ``K`` is 3 × 3 over ``[rate, angle - ref, integral]`` per channel.
-    Without the ``estimator`` the control law reads the truth.
+    ``estimator`` is :func:`estimator_at_level`'s; with None the control law reads the truth.
     """
     Ts = spec.control.Ts
     Ad, Bd = _plant(kappa, spec.rotor.time_constant, Ts)
     Kr, Ka, Ki = (np.diag(K[:, j]) for j in range(3))
     seen = np.zeros((9, _N))  # the state the control law reads, [p q r φ θ ψ b b b]
-    if estimator:
-        F, G, H, L = _estimator(spec)
+    if estimator is not None:
+        F, G, H, L = estimator
         IKH = np.eye(9) - L @ H
         seen[:, _XH], seen[:, _UP], seen[:, 0:6] = IKH @ F, IKH @ G, L @ H[:, :6]
     else:
@@ -141,59 +147,54 @@ def _run(Phi, Gd, X, w, n):
     return np.degrees(y)
 
 
-def scenario_predictions(spec, kappa, K_game, K_lqr):
-    """What the loop that flies (estimator and rotor lag) predicts of the scenarios' criteria:
+def scenario_predictions(d):
+    """What the loop that flies (estimator and rotor lag) of design ``d`` predicts of the
+    scenarios' criteria, or None when ``d`` has no such loop (:attr:`~.channels.Design.flown`):
 
     - ``level``: per axis, the time to stay within its band, from the scenario's initial attitude
       (the estimator aligned to it, as the core aligns on its first sample);
     - ``disturbance``: per disturbed axis, the peak deviation within 5 s of the scenario's torque
       and the time until it stays within 0.5° for 2 s (the release's, by linearity, the same);
     - ``lqr_compare``: the pitch peak of the game and of LQR under the same torque;
-    - ``square``: per axis, the unit step (:func:`response_metrics`);
-    - ``added_mass``: the same on the rig with the scenario's masses (the gains designed without).
+    - ``square``: per axis, the unit step (the design's own, :attr:`~.channels.Design.flown`);
+    - ``added_mass``: per axis, the unit step's settling time in each of :data:`SETTLING_BANDS`,
+      on the rig with the scenario's masses (the gains designed without them).
     """
-    from ..criteria import ARM_FORCE, CRITERIA, DISTURBANCE_AXES, LEVEL_START_DEG
-    from .analysis import converge_time, recovery_time
-
-    Ts = spec.control.Ts
+    if not d.flown:
+        return None
+    spec, kappa, Ts = d.spec, d.model.kappa, d.spec.control.Ts
+    est = estimator_at_level(spec)
     t = np.arange(round(10.0 / Ts) + 1) * Ts
     _, Gd_torque = _plant(kappa, spec.rotor.time_constant, Ts, torque=True)
     Gd = np.zeros((_N, 3))
     Gd[_S] = Gd_torque
     torque = ARM_FORCE * spec.rotor.d_cg
-    w = np.array([torque if ax in DISTURBANCE_AXES else 0.0 for ax in ("roll", "pitch", "yaw")])
-    out = {"level": {}, "disturbance": {}, "lqr_compare": {}, "square": {}, "added_mass": {}}
-    for ctl, K in (("game", K_game), ("lqr", K_lqr)):
-        Phi, Gam, *_ = loop_matrices(spec, kappa, K)
-        y = _run(Phi, Gd, np.zeros(_N), w, len(t) - 1)
-        peaks = {ax: float(np.abs(y[t <= 5.0, i]).max()) for i, ax in enumerate(("roll", "pitch", "yaw"))}
-        out["lqr_compare"][ctl] = peaks["pitch"]
-        if ctl != "game":
-            continue
-        for i, ax in enumerate(("roll", "pitch", "yaw")):
-            if ax in DISTURBANCE_AXES:
-                out["disturbance"][ax] = {"dist_peak": peaks[ax], "dist_recovery": recovery_time(t, y[:, i], 0.0, 0.5)}
-        X0 = np.zeros(_N)
-        X0[3:6] = X0[12 + 3 : 12 + 6] = np.radians(LEVEL_START_DEG)
-        y = _run(Phi, Gd, X0, np.zeros(3), len(t) - 1)
-        c = CRITERIA["level"]
-        for i, ax in enumerate(("roll", "pitch", "yaw")):
-            out["level"][ax] = converge_time(t, y[:, i], c["yaw_band"] if ax == "yaw" else c["band"])
-        for ax, st in zip(("roll", "pitch", "yaw"), steps(Phi, Gam, Ts), strict=True):
-            out["square"][ax] = st
-        Phi_m, Gam_m, *_ = loop_matrices(spec, _with_added_mass(kappa, spec.rotor.d_cg), K)
-        y = _unit_steps(Phi_m, Gam_m, Ts)
-        for i, ax in enumerate(("roll", "pitch", "yaw")):
-            out["added_mass"][ax] = {"settling_by_band": {f"{f:.3f}": converge_time(t, y[:, i] - 1.0, f)
-                                                          for f in SETTLING_BANDS}}  # fmt: skip
+    w = np.array([torque if ax in DISTURBANCE_AXES else 0.0 for ax in AXES])
+    out = {"level": {}, "disturbance": {}, "added_mass": {}, "square": {ax: d.flown[ax]["lqg"]["step"] for ax in AXES}}
+    Phi = {ctl: loop_matrices(spec, kappa, d.gain_matrix(ctl), est)[0] for ctl in ("game", "lqr")}
+    under_torque = {ctl: _run(Phi[ctl], Gd, np.zeros(_N), w, len(t) - 1) for ctl in Phi}
+    out["lqr_compare"] = {ctl: float(np.abs(y[t <= 5.0, AXES.index("pitch")]).max()) for ctl, y in under_torque.items()}
+    y = under_torque["game"]
+    for i, ax in enumerate(AXES):
+        if ax in DISTURBANCE_AXES:
+            out["disturbance"][ax] = {"dist_peak": float(np.abs(y[t <= 5.0, i]).max()),
+                                      "dist_recovery": recovery_time(t, y[:, i], 0.0, 0.5)}  # fmt: skip
+    X0 = np.zeros(_N)
+    X0[3:6] = X0[_XH.start + 3 : _XH.start + 6] = np.radians(LEVEL_START_DEG)
+    y = _run(Phi["game"], Gd, X0, np.zeros(3), len(t) - 1)
+    for i, ax in enumerate(AXES):
+        out["level"][ax] = converge_time(t, y[:, i], level_band(ax))
+    Phi_m, Gam_m, *_ = loop_matrices(spec, _with_added_mass(kappa, spec.rotor.d_cg), d.gain_matrix("game"), est)
+    y = _unit_steps(Phi_m, Gam_m, Ts)
+    for i, ax in enumerate(AXES):
+        out["added_mass"][ax] = {"settling_by_band": {f"{f:.3f}": converge_time(t, y[:, i] - 1.0, f)
+                                                      for f in SETTLING_BANDS}}  # fmt: skip
     return out
 
 
 def _with_added_mass(kappa, d_cg):
     """κ (1/I per axis) of the rig carrying added_mass's masses: each mass m split at ±d_cg on
     its axis adds m d_cg² to that axis's inertia and to yaw's."""
-    from ..criteria import ADDED_MASS_KG
-
     dI = np.array([ADDED_MASS_KG["roll"], ADDED_MASS_KG["pitch"], sum(ADDED_MASS_KG.values())]) * d_cg**2
     return 1.0 / (1.0 / np.asarray(kappa, dtype=float) + dI)
 
@@ -201,11 +202,12 @@ def _with_added_mass(kappa, d_cg):
 def flown_analysis(spec, kappa, K_game, K_lqr):
     """Per channel and loop (:data:`FLOWN_LOOPS`): the game's step metrics and margins and LQR's
     step metrics, as ``{channel: {loop: {"step", "margins", "step_lqr"}}}``."""
-    out = {ch: {} for ch in ("roll", "pitch", "yaw")}
+    out = {ch: {} for ch in AXES}
+    est_at_level = estimator_at_level(spec)
     for loop in FLOWN_LOOPS:
-        est = loop == "lqg"
-        Phi, Gam, Cu, _, Bd = loop_matrices(spec, kappa, K_game, estimator=est)
-        Phi_l, Gam_l, *_ = loop_matrices(spec, kappa, K_lqr, estimator=est)
+        est = est_at_level if loop == "lqg" else None
+        Phi, Gam, Cu, _, Bd = loop_matrices(spec, kappa, K_game, est)
+        Phi_l, Gam_l, *_ = loop_matrices(spec, kappa, K_lqr, est)
         game, lqr = steps(Phi, Gam, spec.control.Ts), steps(Phi_l, Gam_l, spec.control.Ts)
         for i, ch in enumerate(out):
             out[ch][loop] = {"step": game[i], "margins": _margins(Phi, Cu, Bd, i, spec.control.Ts),

@@ -15,10 +15,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..criteria import CRITERIA, SQUARE_AXES
+from ..errors import PredictedFailureError
 from ..spec import CHANNELS
-from .flown import loop_matrices, steps
+from .flown import estimator_at_level, loop_matrices, scenario_predictions, steps
 
-__all__ = ["TOLERANCE", "Shortfall", "shortfalls"]
+__all__ = ["TOLERANCE", "Shortfall", "report_shortfalls", "shortfalls"]
 
 #: how far a flown square step is from the prediction, ``(below, above)``: overshoot in
 #: percentage points, settling time as a fraction of the predicted one. Measured over the
@@ -67,17 +68,13 @@ def _checks(step):
     ]
 
 
-def _predicted(d, K, i):
-    Phi, Gam, *_ = loop_matrices(d.spec, d.model.kappa, K)
-    return steps(Phi, Gam, d.spec.control.Ts)[i]
-
-
 def _nearest(d, ch):
     """The largest scale of ``ch``'s integral weight whose design is feasible and predicted to pass."""
     c = d.channels[ch]
-    K = np.vstack([d.channels[x].K for x in CHANNELS])
+    K = d.gain_matrix("game")
     i = CHANNELS.index(ch)
     Q = c.problem.Q
+    est = estimator_at_level(d.spec)
 
     def passes(s):
         Qs = Q.copy()
@@ -87,7 +84,8 @@ def _nearest(d, ch):
             return False, None
         Ks = K.copy()
         Ks[i] = g.K[0]
-        step = _predicted(d, Ks, i)
+        Phi, Gam, *_ = loop_matrices(d.spec, d.model.kappa, Ks, est)
+        step = steps(Phi, Gam, d.spec.control.Ts)[i]
         return not any(f[-1] for f in _checks(step)), step
 
     # down from 1 in steps of 15 % to the first scale that passes, then its edge by bisection: a
@@ -122,11 +120,7 @@ def _nearest(d, ch):
 def _other_scenarios(d):
     """The level and disturbance criteria the loop that flies may miss, the band's worse side
     added: ``(scenario, channel, criterion, predicted, limit, margin, unit)``."""
-    from .flown import scenario_predictions
-
-    K = np.vstack([d.channels[ch].K for ch in CHANNELS])
-    K_lqr = np.vstack([d.channels[ch].K_lqr for ch in CHANNELS])
-    p = scenario_predictions(d.spec, d.model.kappa, K, K_lqr)
+    p = scenario_predictions(d)
     out = []
     lim = CRITERIA["level"]["converge_within"]
     for ch, t in p["level"].items():
@@ -165,3 +159,12 @@ def shortfalls(d):
         hint = "no weights are searched for this criterion"
         out += [Shortfall(*f, hint) for f in _other_scenarios(d)]
     return out
+
+
+def report_shortfalls(found, warn, strict):
+    """Each of ``found`` (:func:`shortfalls`) to ``warn(text)``; the first raised as
+    :class:`~codegen.errors.PredictedFailureError` when ``strict``."""
+    for s in found:
+        if strict:
+            raise PredictedFailureError(f"--strict: {s}")
+        warn(f"warning: {s}")

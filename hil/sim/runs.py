@@ -142,12 +142,7 @@ def _predictions(spec):
     from codegen.design import design
     from codegen.design.flown import scenario_predictions
 
-    d = design(spec)
-    if not d.flown:
-        return None
-    K = np.vstack([d.channels[ax].K for ax in ("roll", "pitch", "yaw")])
-    K_lqr = np.vstack([d.channels[ax].K_lqr for ax in ("roll", "pitch", "yaw")])
-    return scenario_predictions(spec, d.model.kappa, K, K_lqr)
+    return scenario_predictions(design(spec))
 
 
 def _prediction_summary(res, predicted):

@@ -12,7 +12,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.criteria import ADDED_MASS_KG, ARM_FORCE, CRITERIA, LEVEL_START_DEG, SCENARIOS, SQUARE_AXES
+from codegen.criteria import (
+    ADDED_MASS_KG,
+    ARM_FORCE,
+    CRITERIA,
+    DISTURBANCE_AXES,
+    LEVEL_START_DEG,
+    SCENARIOS,
+    SQUARE_AXES,
+    level_band,
+)
 from codegen.design.analysis import converge_time, recovery_time
 
 from .plant import AddedMass, Disturbance, PlantOptions
@@ -73,7 +82,7 @@ def build(spec):
     """The scenarios for ``spec`` (the disturbance torque uses its rotor arm)."""
     torque = ARM_FORCE * spec.rotor.d_cg
     r = spec.rotor.d_cg
-    dist = (Disturbance((torque, torque, 0.0), 20.0, 60.0),)
+    dist = (Disturbance(tuple(torque if ax in DISTURBANCE_AXES else 0.0 for ax in AXES), 20.0, 60.0),)
     sq = square(20 * DEG, 0.02, 5.0)
     # added masses split at ±r so that they change inertia without a net gravity torque
     mr, mp = ADDED_MASS_KG["roll"] / 2, ADDED_MASS_KG["pitch"] / 2
@@ -89,7 +98,7 @@ def build(spec):
         "square": Scenario("square", "Fig 14", 105.0, (0, 0, 0, 0, 0, 0), (sq, sq, _zero), PlantOptions(seed=2),
                            SQUARE_AXES, notes="roll and pitch track a ±20° square wave at 0.02 Hz"),
         "disturbance": Scenario("disturbance", "Fig 15", 80.0, (0, 0, 0, 0, 0, 0), (_zero, _zero, _zero),
-                                PlantOptions(disturbances=dist, seed=3), ("roll", "pitch"),
+                                PlantOptions(disturbances=dist, seed=3), DISTURBANCE_AXES,
                                 notes=f"{ARM_FORCE} N at the rotor arm = {torque:.3g} N·m on roll and pitch, 20-60 s"),
         "added_mass": Scenario("added_mass", "Fig 16", 32.0, (0, 0, 0, 0, 0, 0), tracking,
                                PlantOptions(added_masses=masses, seed=4), AXES,
@@ -148,11 +157,9 @@ def metrics(sc, tr, Ts):
         m["final_error"] = float(abs(y[-1] - r[-1]) / DEG)
         res["axes"][ax] = m
     if sc.name == "level":
-        c = CRITERIA["level"]
         for i, ax in enumerate(AXES):
             e = (tr.truth[:, 3 + i] - tr.reference[:, i] + math.pi) % (2 * math.pi) - math.pi
-            band = c["yaw_band"] if ax == "yaw" else c["band"]
-            res["axes"][ax]["converge_time"] = converge_time(tr.t, e / DEG, band)
+            res["axes"][ax]["converge_time"] = converge_time(tr.t, e / DEG, level_band(ax))
     sat = np.any((tr.rotor <= 0.0) | (tr.rotor >= 1.0), axis=1)
     res["saturated_fraction"] = float(np.mean(sat))
     d = np.any(np.abs(tr.disturbance) > 0, axis=1)
@@ -194,7 +201,7 @@ def _at_most(what, value, limit, unit, failure):
 
 
 def _predicted(check, value, predicted, kind):
-    """``check`` with the prediction of its ``kind`` (``overshoot_pct`` or ``settling_frac``) beside it."""
+    """``check`` with the prediction of its ``kind`` (a key of ``TOLERANCE``) beside it."""
     from dataclasses import replace
 
     from codegen.design.predict import TOLERANCE
@@ -235,7 +242,7 @@ def checks(sc, results, predicted=None):
     out = []
     if sc.name == "level":
         for ax in sc.axes:
-            band = c["yaw_band"] if ax == "yaw" else c["band"]
+            band = level_band(ax)
             t = m["axes"][ax].get("converge_time", math.inf)
             k = _at_most(f"{ax}: time to stay within ±{band}° of level", t, c["converge_within"], "s",
                          f"{ax}: not within ±{band}° of level by {c['converge_within']} s "
@@ -255,8 +262,7 @@ def checks(sc, results, predicted=None):
                     cap = c["overshoot_max_pct"]
                     k = _at_most(f"{at}: overshoot", s["overshoot_pct"], cap, "%",
                                  f"{at}: overshoot {s['overshoot_pct']:.1f}% > {cap}%")  # fmt: skip
-                    out.append(k if p is None else _predicted(k, s["overshoot_pct"], p["overshoot_pct"],
-                                                              "overshoot_pct"))  # fmt: skip
+                    out.append(_with_prediction(k, s["overshoot_pct"], (p or {}).get("overshoot_pct"), "overshoot_pct"))
                 out.append(_at_most(f"{at}: steady-state error", s["ss_error"], ssmax, "°",
                                     f"{at}: steady-state error {s['ss_error']:.3f}° > {ssmax}°"))  # fmt: skip
     if sc.name == "disturbance":
