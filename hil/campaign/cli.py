@@ -59,7 +59,7 @@ def _cmd_campaign(args):
     client, cluster = connect(args.scheduler, args.workers)
     bar = ProgressBar(sys.stderr, "campaign")
     t0 = time.monotonic()
-    flown = 0
+    flown, interrupted = 0, False
     try:
         n_workers = len(client.scheduler_info()["workers"])
         print(f"campaign: {campaign.runs} samples × {len(campaign.controllers)} controllers on {n_workers} workers; "
@@ -75,17 +75,16 @@ def _cmd_campaign(args):
 
         run_campaign(campaign, data, args.out, client, on_batch=on_batch, notice=notice)
     except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
         close(client, cluster)  # a local cluster's workers are gone: what is on disk is all there is
-        table = read_results(args.out)
-        done = 0 if table is None else table.num_rows
-        more = "" if cluster is not None else " (batches running on the cluster may still add theirs)"
-        print(f"\ncampaign: interrupted: {done} of {campaign.runs * len(campaign.controllers)} runs are in "
-              f"{args.out}{more}; the same command resumes", file=sys.stderr)  # fmt: skip
-        raise
-    except BaseException:
-        close(client, cluster)
-        raise
-    close(client, cluster)
+        if interrupted:
+            table = read_results(args.out)
+            done = 0 if table is None else table.num_rows
+            more = "" if cluster is not None else " (batches running on the cluster may still add theirs)"
+            print(f"\ncampaign: interrupted: {done} of {campaign.runs * len(campaign.controllers)} runs are in "
+                  f"{args.out}{more}; the same command resumes", file=sys.stderr)  # fmt: skip
     bar.done(f"{flown} runs flown in {time.monotonic() - t0:.0f} s")
     table = read_results(args.out, campaign.runs)
     write_atomic(Path(args.out) / "results.parquet", lambda tmp: pq.write_table(table, tmp))
