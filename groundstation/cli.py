@@ -45,8 +45,11 @@ def _cmd_gcs(args):
     peers, streams = _peers(args), _streams(args)
     if args.replay is not None and streams:
         raise LqigdgError("gcs: --stream asks a live vehicle; a replay has none")
+    if args.replay is not None and args.tune:
+        raise LqigdgError("gcs: --tune uploads to a live vehicle; a replay has none")
+    tuner, tunes = _tuning(args)
     if args.no_web:
-        return _gcs_headless(args, peers, streams)
+        return _gcs_headless(args, peers, streams, tuner, tunes)
     from .backend import Backend, open_source
     from .dashboard import serve
     from .forward import Forwarder
@@ -114,6 +117,26 @@ def _stream_request(msg_id, interval):
     return ask
 
 
+def _tuning(args):
+    """The ``--spec`` design loop and the ``--tune`` weights, each tune checked before connecting."""
+    if not args.tune and args.spec is None:
+        return None, {}
+    if args.spec is None:
+        raise LqigdgError("gcs: --tune needs --spec, the rig spec the firmware was built from")
+    from codegen.tune import parse_tune
+
+    from .tuning import Tuner
+
+    tunes = {}
+    for text in args.tune:
+        axis, changes = parse_tune(text)
+        tunes.setdefault(axis, {}).update(changes)
+    tuner = Tuner(args.spec)
+    if tunes:
+        tuner.propose(tunes)  # infeasible, or beyond the build's formats: said now, before any connection
+    return tuner, tunes
+
+
 def _peers(args):
     """The ``--out`` peers as IPv4 ``(host, port)``."""
     return [(ipv4_host(h, "gcs: --out"), p) for h, p in (host_port(o, "gcs: --out") for o in args.out)]
@@ -135,7 +158,7 @@ def _cmd_mavproxy_modes(args):
     return 0
 
 
-def _gcs_headless(args, peers, streams):
+def _gcs_headless(args, peers, streams, tuner=None, tunes=None):
     from .headless import run_headless
     from .profiles import make_profile
 
@@ -153,7 +176,8 @@ def _gcs_headless(args, peers, streams):
         return run_headless(args.connect, baud=args.baud, log=args.log, profile=profile, duration=args.duration,
                             arm=args.arm, signing_key=key_from_arguments(args), mode=args.mode,
                             calibrate=() if args.calibrate is None else CALIBRATIONS[args.calibrate],
-                            forward=peers, streams=streams)  # fmt: skip
+                            forward=peers, streams=streams, tuner=tuner, tunes=tunes or {},
+                            tune_armed=args.tune_armed)  # fmt: skip
     except OSError as e:
         raise LqigdgError(f"gcs: {e}") from None
 
@@ -183,6 +207,17 @@ def register(sub):
                    help="headless: preflight calibration of the resting, disarmed rig first")  # fmt: skip
     c.add_argument("--mode", choices=[m.name for m in SELECTABLE], default=None,
                    help="headless: select this flight mode before arming")  # fmt: skip
+    c.add_argument("--spec", default=None, metavar="TOML",
+                   help="the rig spec the firmware was built from, which --tune and the dashboard's tuning "
+                        "design again")  # fmt: skip
+    c.add_argument("--tune", action="append", default=[], metavar="AXIS:WEIGHTS",
+                   help="redesign and upload the gains before anything else, e.g. 'roll:Q=0.2,5,20;R=1;Rd=10' "
+                        "(repeatable; needs --spec)")  # fmt: skip
+    c.add_argument(
+        "--tune-armed",
+        action="store_true",
+        help="let --tune and the dashboard put gains in force while armed in ATTITUDE",
+    )
     c.add_argument("--out", action="append", default=[], metavar="HOST:PORT",
                    help="also pass the link on to a ground station on UDP HOST:PORT (repeatable)")  # fmt: skip
     c.add_argument("--stream", action="append", default=[], metavar="MESSAGE=HZ",

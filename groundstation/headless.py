@@ -97,6 +97,33 @@ class _Watch:
                 self._fail("the link to the vehicle was lost")
 
 
+def _tune(link, err, tuner, tunes, even_armed):
+    """Design ``tunes`` for the vehicle's build, upload, verify; False (said on ``err``) if it failed."""
+    from codegen.errors import LqigdgError
+
+    from .tuning import query_gains, send_gains
+
+    flying = _verified(err, "gain query failed", query_gains, link)
+    if flying is None:
+        return False
+    try:
+        proposal = tuner.propose(tunes, flying.controller, flying.numeric)
+    except LqigdgError as e:
+        print(f"tune refused: {e}", file=err)
+        return False
+    answer = _verified(err, "tune failed", send_gains, link, tuner.spec.hash, proposal.gains, even_armed=even_armed)
+    if answer is None:
+        return False
+    tuner.tunes = proposal.tunes
+    for axis in tunes:
+        s = proposal.predicted(flying.controller)[axis]
+        step, pm = s["step"], s["margins"]["phase_margin_deg"]
+        print(f"tuned {axis}: {tuner.weights(axis)}; predicted step {step['overshoot_pct']:.1f} % overshoot, "
+              f"settles in {step['settling_time_2pct']:.2f} s, phase margin {pm:.1f}°", file=err)  # fmt: skip
+    print(f"gains: set {flying.gains.set_id:08x} -> {answer.gains.set_id:08x} in force", file=err)
+    return True
+
+
 def _summary(link, out, signing_key):
     now = time.monotonic()
     s = link.stats
@@ -117,7 +144,7 @@ def _summary(link, out, signing_key):
 
 def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
                  out=sys.stdout, err=sys.stderr, signing_key=None, calibrate=(), mode=None, forward=(),
-                 streams=()):  # fmt: skip
+                 streams=(), tuner=None, tunes=None, tune_armed=False):  # fmt: skip
     """Run for ``duration`` s; returns an exit status: 0, or 1 when a command was refused, the link
     was lost, the vehicle failsafed or disarmed itself after the session armed it, or it refused
     the profile's set-points. Each failure is named on ``err`` at the end; what the vehicle says
@@ -126,7 +153,9 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
     ``calibrate`` (any of ``"gyro"``, ``"level"``) runs a preflight calibration first; ``mode``
     (a name of :data:`codegen.modes.MODES`) is selected before arming; ``forward`` lists UDP
     ``(host, port)`` peers the link is passed on to (:class:`~groundstation.forward.Forwarder`);
-    ``streams`` is ``[(message id, interval µs)]`` asked of the vehicle first.
+    ``streams`` is ``[(message id, interval µs)]`` asked of the vehicle first. ``tunes``
+    (``{axis: weights}``) are designed by ``tuner`` (:class:`~groundstation.tuning.Tuner`) and put in
+    force before the mode and the arming (while armed in ATTITUDE only with ``tune_armed``).
     """
     status = 0
     with Link(device, baud=baud, tlog=log, signing_key=signing_key) as link, _forwarding(link, forward):
@@ -150,6 +179,8 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
                 bar.done("failed")
                 return 1
             bar.done(", ".join(f"{k} {v:+.4f}" for k, v in sorted(offsets.items())))
+        if tunes and not _tune(link, err, tuner, tunes, tune_armed):
+            return 1
         if mode is not None and not _verified(err, f"mode {mode} refused", commands.set_mode, link, mode):
             return 1
         if arm and not _verified(err, "arm failed", commands.arm, link, True):

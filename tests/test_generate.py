@@ -279,6 +279,8 @@ def test_cortex_m3_build_and_soft_float_symbols(built, numeric, tmp_path):
                 "ekf_predict",
                 "ekf_update",
                 "ctrl_reset",
+                "gains_default",
+                "gains_check",
                 "ctrl_law",
                 "mix",
                 "ctrl_integrate",

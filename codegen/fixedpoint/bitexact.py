@@ -90,6 +90,9 @@ class FixedCore:
         c = plan.c
         self.C = KeyTable("constant", {k: v.value for k, v in c.items()})
         self.A = KeyTable("table", {k: [x.value for x in v] for k, v in plan.arrays.items()})
+        #: the gains in force (raw words), as ``<p>_gains_t``: the compiled ones until replaced
+        self.k = list(self.A["K"])
+        self.i_max = [self.C[f"I_MAX_{i}"] for i in range(3)]
         self.reset()
 
     # ---- life cycle -------------------------------------------------------------------
@@ -460,7 +463,7 @@ class FixedCore:
             err = sat32(x[3 + i] - _sh(ref[i], sh["REF_TO_X"]))
             if i == 2:
                 err = self._wrap(err)
-            K, ls = A["K"][3 * i : 3 * i + 3], A["K_LS"][3 * i : 3 * i + 3]
+            K, ls = self.k[3 * i : 3 * i + 3], A["K_LS"][3 * i : 3 * i + 3]
             acc = (K[0] * x[i] << ls[0]) + (K[1] * err << ls[1]) + (K[2] * self.integ[i] << ls[2])
             ur = sat32(-_sh(acc, sh[f"ACC_U_{i}"]))
             lim = C[f"U_LIM_{i}"]
@@ -514,7 +517,7 @@ class FixedCore:
             push = -A["KI_SIGN"][i] * inc  # sign of the change this increment makes to u
             if (sat > 0 and push > 0) or (sat < 0 and push < 0):
                 continue
-            lim = C[f"I_MAX_{i}"]
+            lim = self.i_max[i]
             self.integ[i] = _clamp(sat32(self.integ[i] + inc), -lim, lim)
 
     # ---- one control period -------------------------------------------------------------

@@ -142,6 +142,7 @@ ARRAYS = {
     "S": "state scaling S (initial std)",
     "MAG_N": "local field / |field|",
     "K": "controller gains, rows roll, pitch, yaw",
+    "K_LIM": "largest magnitude of each gain a gain set may carry (the proofs hold up to it)",
     "K_LS": "left shift aligning each gain product to its accumulator",
     "KI_SIGN": "sign of each integral gain",
     "YAW_SIGN": "rotor signs of the yaw moment",

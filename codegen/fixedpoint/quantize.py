@@ -349,7 +349,13 @@ def _gain(channel, controller):
 
 
 def _controller(plan, design, mg, controller="game"):
-    """Gains, integrator limits and anti-windup constants of the three channels."""
+    """Gains, integrator limits and anti-windup constants of the three channels.
+
+    The gains live in RAM and a ground station may replace them (:mod:`codegen.fixedpoint.gainset`),
+    so the proofs here hold for every gain set the firmware accepts, not only for the compiled one:
+    each gain up to its limit ``K_LIM`` (the designed gain widened by the margin, the largest its
+    word holds in the gain's format), each integrator up to the whole range of its format.
+    """
     fx, fu = plan.f["X"], plan.f["U"]
     u_lim = design.model.moment_limits
     i_max = [
@@ -359,27 +365,34 @@ def _controller(plan, design, mg, controller="game"):
     fi = plan.f["I"]
     plan.const("TS_I", design.spec.control.Ts)
     plan.shift("TS_I", plan.c["TS_I"].frac + fx - fi, by=plan.c["TS_I"])
-    gains, signs, lshift = [], [], []
+    gains, limits, signs, lshift = [], [], [], []
     for i, ch in enumerate(("roll", "pitch", "yaw")):
         K = _gain(design.channels[ch], controller)[0]
         fmt_in = [fx, fx, fi]
+        # the largest magnitude each gain may take: its word full at the format the widened gain needs
+        f_lim = [const_frac(abs(kk) * mg) for kk in K]
+        k_lim = [2.0 ** (31 - f) for f in f_lim]
         # any state in range: a rate up to the X format's limit, an angle error of a wrapped angle
-        # minus any Q3.28 reference (< π + 8), the integrator up to I_MAX
-        bound = sum(abs(kk) * b for kk, b in zip(K, [2.0 ** (31 - fx), math.pi + 8.0, i_max[i]], strict=True))
+        # minus any Q3.28 reference (< π + 8), the integrator up to its format's limit
+        bound = sum(kl * b for kl, b in zip(k_lim, [2.0 ** (31 - fx), math.pi + 8.0, 2.0 ** (31 - fi)], strict=True))
         # the widest accumulator the int64 sum allows; each gain at its own full precision
-        f_acc = min(62 - math.ceil(math.log2(bound)), max(const_frac(kk) + f for kk, f in zip(K, fmt_in, strict=True)))
-        row = []
-        for kk, f in zip(K, fmt_in, strict=True):
-            fk = min(const_frac(kk), f_acc - f)
+        f_acc = min(62 - math.ceil(math.log2(bound)), max(fl + f for fl, f in zip(f_lim, fmt_in, strict=True)))
+        row, lim_row = [], []
+        for kk, fl, f in zip(K, f_lim, fmt_in, strict=True):
+            fk = min(fl, f_acc - f)
             row.append(Const(q(float(kk), fk), fk, float(kk)))
+            lim_row.append(Const(q(2.0 ** (31 - fl), fk) - 1, fk, 2.0 ** (31 - fl)))
             lshift.append(Const(f_acc - fk - f, 0, float(f_acc - fk - f)))
         gains.append(row)
+        limits.append(lim_row)
         plan.shift(f"ACC_U_{i}", f_acc - fu)
-        plan.bound(f"K·x ({ch})", bound * 2.0**f_acc, 63, "controller accumulator (any state in range)")
+        plan.bound(f"K·x ({ch})", bound * 2.0**f_acc, 63,
+                   "controller accumulator (any gain within K_LIM, any state in range)")  # fmt: skip
         plan.const(f"U_LIM_{i}", u_lim[i], fu)
         plan.const(f"I_MAX_{i}", i_max[i], fi)
         signs.append(1 if K[2] > 0 else -1)
     plan.arrays["K"] = [cc for row in gains for cc in row]
+    plan.arrays["K_LIM"] = [cc for row in limits for cc in row]
     plan.arrays["K_LS"] = lshift  # left shift aligning each product to the channel's accumulator
     plan.arrays["KI_SIGN"] = [Const(sg, 0, float(sg)) for sg in signs]
 

@@ -106,6 +106,11 @@ def build_context(plan, design, ekf, numeric):
         " ".join(f"{_literal(c, numeric)}, /* {_comment(c, numeric)} */" for c in k[3 * i : 3 * i + 3])
         for i in range(3)
     ]
+    k_lim = plan.arrays["K_LIM"]
+    k_lim_rows = [
+        " ".join(f"{_literal(c, numeric)}, /* {_comment(c, numeric)} */" for c in k_lim[3 * i : 3 * i + 3])
+        for i in range(3)
+    ]
     fused = dict((g["name"], first) for g, first in plan.scalar_starts())
     groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"], "scalars": g["scalars"],
                "sfirst": fused[g["name"]], "gains": _steady_gains(plan, g, numeric)}
@@ -156,6 +161,8 @@ def build_context(plan, design, ekf, numeric):
         "ekf_arrays": _ekf_tables(plan, numeric),
         "zero": "0.0f" if numeric == "float" else "0",
         "k_rows": k_rows,
+        "k_lim_rows": k_lim_rows,
+        "i_range": f"{plan.rng('I'):.9e}f",
         "gains_comment": "rows roll, pitch, yaw",
         "ctrl_terms": _control_terms(plan),
         "ki_signs": [int(c.value) for c in plan.arrays["KI_SIGN"]],

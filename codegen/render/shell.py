@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import PurePosixPath
 
+from .. import tune
 from ..modes import MODES
 from ..params import parameters
 from .jobs import RenderJob
@@ -84,6 +85,10 @@ def shell_context(spec, plan, board, *, numeric, links, signing_key=None, steps=
         **dict(zip(("version_major", "version_minor", "version_patch"), _version(), strict=True)),
         "heading": spec.estimator.heading,
         "numeric": numeric,
+        "controller": plan.controller,
+        "tune": tune.LAYOUT,
+        "tune_answers": "; ".join(f"{k} {v.split(' (')[0]}" for k, v in tune.ANSWERS.items()),
+        "gains_id": tune.set_id(spec),
         "params": [vars(q) for q in parameters(spec)],
         "modes": [vars(m) | {"custom_mode": m.custom_mode} for m in MODES],
         "gravity": repr(spec.sensors.gravity),

@@ -46,7 +46,7 @@ DEVIATIONS = (
     Deviation(
         "unusedFunction",
         "*_core.c",
-        "The core's entry points (init, step) are called by the shell, which is outside the analysed core.",
+        "The core's entry points (init, set_gains, step) are called by the shell, which is outside the analysed core.",
     ),
     Deviation(
         "missingIncludeSystem",

@@ -111,6 +111,9 @@ class MavlinkSitl:
         self.sim_port = self.server.getsockname()[1]
         self.server.listen(1)
         self._telemetry = []  # every message the firmware sent to the ground station, in order
+        #: µs added to every HIL_SENSOR's time: a later run on the same firmware starts past the last
+        #: one's end (the firmware refuses a clock that does not advance). A run with one flies step by step.
+        self.clock_offset_usec = 0
         self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag, encoder)
         self._affinity = None
         self._shared = False
@@ -322,7 +325,8 @@ class MavlinkSitl:
 
     def _exchange(self, plant):
         """Send the plant's sensors; get the commands."""
-        return self.step(*plant_reading(plant))
+        time_usec, *reading = plant_reading(plant)
+        return self.step(time_usec + self.clock_offset_usec, *reading)
 
     def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop=None, history=None):
         """Fly paced to the wall clock while an external ground station commands the firmware.
@@ -364,7 +368,7 @@ class MavlinkSitl:
         the run. Otherwise each period is an exchange of :meth:`step` from Python and the
         telemetry is sampled as it arrives (every 5 periods), as before.
         """
-        if compiled and self.relay is None and self.record is None:
+        if compiled and self.relay is None and self.record is None and self.clock_offset_usec == 0:
             return self._run_compiled(spec, duration, reference, plant_opts, x0, on_progress)
         plant = Plant(spec, plant_opts, x0)
         Ts = spec.control.Ts

@@ -39,6 +39,7 @@ typedef struct {
 typedef struct {
     lqg_ekf_t ekf;
     lqg_ctrl_t ctrl;
+    lqg_gains_t gains; /* in force: replaced only through lqg_core_set_gains */
     lqg_q_t u_ach[3];  /* moments applied over the coming period (EKF input) */
     lqg_q_t omega_r;
 } lqg_core_t;
@@ -67,8 +68,11 @@ void lqg_profile_mark(lqg_part_t part);
 #define LQG_PROFILE_MARK(part) ((void)0)
 #endif
 
-/* Zero state: estimator unaligned, P = I (scaled), integrators zero. */
+/* Zero state: estimator unaligned, P = I (scaled), integrators zero, the compiled gains. */
 void lqg_core_init(lqg_core_t *core);
+/* Between two steps: the gains g in force from the next step on, if lqg_gains_check accepts
+ * them; returns its answer (0: accepted), the gains in force unchanged on a refusal. */
+int lqg_core_set_gains(lqg_core_t *core, const lqg_gains_t *g);
 void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out);
 
 #endif /* LQG_CORE_H */

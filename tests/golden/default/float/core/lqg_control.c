@@ -17,6 +17,55 @@ static int8_t sign_of_difference(lqg_q_t a, lqg_q_t b)
     return sg;
 }
 
+void lqg_gains_default(lqg_gains_t *g)
+{
+    /* Gains K per channel over [rate, angle - ref, integral], each in its own Q format: rows roll, pitch, yaw */
+    static const lqg_q_t k_gain[9] = {
+        5.360535310e-01f, /* 0.536053531 */ 2.543812169e+00f, /* 2.54381217 */ 3.376798067e+00f, /* 3.37679807 */
+        5.542427710e-01f, /* 0.554242771 */ 2.569875247e+00f, /* 2.56987525 */ 3.380527995e+00f, /* 3.38052799 */
+        6.538582375e-01f, /* 0.653858238 */ 2.705921827e+00f, /* 2.70592183 */ 3.395269275e+00f, /* 3.39526928 */
+    };
+    int i;
+    for (i = 0; i < 9; ++i) {
+        g->k[i] = k_gain[i];
+    }
+    g->i_max[0] = LQG_C_I_MAX_0;
+    g->i_max[1] = LQG_C_I_MAX_1;
+    g->i_max[2] = LQG_C_I_MAX_2;
+}
+
+int lqg_gains_check(const lqg_gains_t *g)
+{
+    /* Per gain, the largest magnitude the accumulator's proof allows, in the gain's format: */
+    static const lqg_q_t k_lim[9] = {
+        1.000000000e+00f, /* 1 */ 4.000000000e+00f, /* 4 */ 8.000000000e+00f, /* 8 */
+        1.000000000e+00f, /* 1 */ 4.000000000e+00f, /* 4 */ 8.000000000e+00f, /* 8 */
+        1.000000000e+00f, /* 1 */ 4.000000000e+00f, /* 4 */ 8.000000000e+00f, /* 8 */
+    };
+    int bad = 0;
+    int i;
+    for (i = 0; (bad == 0) && (i < 9); ++i) {
+        if (!((g->k[i] <= k_lim[i]) && (g->k[i] >= -k_lim[i]))) {
+            bad = 1 + i; /* beyond its limit, or (float build) not a number */
+        }
+    }
+    if ((bad == 0) && !(g->k[2] > 0.0f)) {
+        bad = 3; /* roll's integral gain keeps its compiled sign (+1): the anti-windup depends on it */
+    }
+    if ((bad == 0) && !(g->k[5] > 0.0f)) {
+        bad = 6; /* pitch's integral gain keeps its compiled sign (+1): the anti-windup depends on it */
+    }
+    if ((bad == 0) && !(g->k[8] > 0.0f)) {
+        bad = 9; /* yaw's integral gain keeps its compiled sign (+1): the anti-windup depends on it */
+    }
+    for (i = 0; (bad == 0) && (i < 3); ++i) {
+        if (!((g->i_max[i] > 0.0f) && (g->i_max[i] < 5.000000000e-01f))) {
+            bad = 10 + i;
+        }
+    }
+    return bad;
+}
+
 void lqg_ctrl_reset(lqg_ctrl_t *c)
 {
     (void)memset(c, 0, sizeof(*c));
@@ -27,21 +76,15 @@ void lqg_ctrl_reset(lqg_ctrl_t *c)
  * (yaw wrapped to [-pi, pi)), 3-term 64-bit sum per channel, one rounding to Q1.30 N·m,
  * then clamped to the mixer's moment limits. 9 multiplies.
  */
-void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
+void lqg_ctrl_law(const lqg_gains_t *g, const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
                    lqg_q_t u_raw[3], lqg_q_t u[3], lqg_q_t e[3])
 {
-    /* Gains K per channel over [rate, angle - ref, integral], each in its own Q format: rows roll, pitch, yaw */
-    static const lqg_q_t k_gain[9] = {
-        5.360535310e-01f, /* 0.536053531 */ 2.543812169e+00f, /* 2.54381217 */ 3.376798067e+00f, /* 3.37679807 */
-        5.542427710e-01f, /* 0.554242771 */ 2.569875247e+00f, /* 2.56987525 */ 3.380527995e+00f, /* 3.38052799 */
-        6.538582375e-01f, /* 0.653858238 */ 2.705921827e+00f, /* 2.70592183 */ 3.395269275e+00f, /* 3.39526928 */
-    };
     { /* roll */
         lqg_q_t err = lqg_sat((lqg_acc_t)x[3] - lqg_sh(ref[0], LQG_SH_REF_TO_X));
         lqg_acc_t acc;
-        acc = lqg_sh(lqg_prod(k_gain[0], x[0]), 0); /* Q0.31 x Q6.25 (rate), << 0: 2^-56 units */
-        acc += lqg_sh(lqg_prod(k_gain[1], err), -2); /* Q2.29 x Q6.25 (error), << 2: 2^-56 units */
-        acc += lqg_sh(lqg_prod(k_gain[2], c->integ[0]), 0); /* Q7.24 x Q-1.32 (integral), << 0: 2^-56 units */
+        acc = lqg_sh(lqg_prod(g->k[0], x[0]), 0); /* Q1.30 x Q6.25 (rate), << 0: 2^-55 units */
+        acc += lqg_sh(lqg_prod(g->k[1], err), -1); /* Q2.29 x Q6.25 (error), << 1: 2^-55 units */
+        acc += lqg_sh(lqg_prod(g->k[2], c->integ[0]), 0); /* Q8.23 x Q-1.32 (integral), << 0: 2^-55 units */
         u_raw[0] = lqg_sat(-lqg_sh(acc, LQG_SH_ACC_U_0));
         u[0] = lqg_clamp(u_raw[0], -LQG_C_U_LIM_0, LQG_C_U_LIM_0);
         e[0] = err;
@@ -49,9 +92,9 @@ void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
     { /* pitch */
         lqg_q_t err = lqg_sat((lqg_acc_t)x[4] - lqg_sh(ref[1], LQG_SH_REF_TO_X));
         lqg_acc_t acc;
-        acc = lqg_sh(lqg_prod(k_gain[3], x[1]), 0); /* Q1.30 x Q6.25 (rate), << 0: 2^-55 units */
-        acc += lqg_sh(lqg_prod(k_gain[4], err), -1); /* Q2.29 x Q6.25 (error), << 1: 2^-55 units */
-        acc += lqg_sh(lqg_prod(k_gain[5], c->integ[1]), 0); /* Q8.23 x Q-1.32 (integral), << 0: 2^-55 units */
+        acc = lqg_sh(lqg_prod(g->k[3], x[1]), 0); /* Q1.30 x Q6.25 (rate), << 0: 2^-55 units */
+        acc += lqg_sh(lqg_prod(g->k[4], err), -1); /* Q2.29 x Q6.25 (error), << 1: 2^-55 units */
+        acc += lqg_sh(lqg_prod(g->k[5], c->integ[1]), 0); /* Q8.23 x Q-1.32 (integral), << 0: 2^-55 units */
         u_raw[1] = lqg_sat(-lqg_sh(acc, LQG_SH_ACC_U_1));
         u[1] = lqg_clamp(u_raw[1], -LQG_C_U_LIM_1, LQG_C_U_LIM_1);
         e[1] = err;
@@ -66,9 +109,9 @@ void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
         } else {
             /* within [-pi, pi) */
         }
-        acc = lqg_sh(lqg_prod(k_gain[6], x[2]), 0); /* Q1.30 x Q6.25 (rate), << 0: 2^-55 units */
-        acc += lqg_sh(lqg_prod(k_gain[7], err), -1); /* Q2.29 x Q6.25 (error), << 1: 2^-55 units */
-        acc += lqg_sh(lqg_prod(k_gain[8], c->integ[2]), 0); /* Q8.23 x Q-1.32 (integral), << 0: 2^-55 units */
+        acc = lqg_sh(lqg_prod(g->k[6], x[2]), 0); /* Q1.30 x Q6.25 (rate), << 0: 2^-55 units */
+        acc += lqg_sh(lqg_prod(g->k[7], err), -1); /* Q2.29 x Q6.25 (error), << 1: 2^-55 units */
+        acc += lqg_sh(lqg_prod(g->k[8], c->integ[2]), 0); /* Q8.23 x Q-1.32 (integral), << 0: 2^-55 units */
         u_raw[2] = lqg_sat(-lqg_sh(acc, LQG_SH_ACC_U_2));
         u[2] = lqg_clamp(u_raw[2], -LQG_C_U_LIM_2, LQG_C_U_LIM_2);
         e[2] = err;
@@ -145,7 +188,7 @@ void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
 }
 
 /* Integrator update after the mixer (conditional integration, then clamp). 3 multiplies. */
-void lqg_ctrl_integrate(lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3],
+void lqg_ctrl_integrate(const lqg_gains_t *g, lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3],
                          const lqg_q_t u[3], const int8_t mix_sat[3])
 {
     {
@@ -156,7 +199,7 @@ void lqg_ctrl_integrate(lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3
         }
         /* integral gain > 0: the increment moves u by -inc; held while that pushes further into saturation */
         if (((sat <= 0) || (inc >= 0.0f)) && ((sat >= 0) || (inc <= 0.0f))) {
-            c->integ[0] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[0] + inc), -LQG_C_I_MAX_0, LQG_C_I_MAX_0);
+            c->integ[0] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[0] + inc), -g->i_max[0], g->i_max[0]);
         }
     }
     {
@@ -167,7 +210,7 @@ void lqg_ctrl_integrate(lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3
         }
         /* integral gain > 0: the increment moves u by -inc; held while that pushes further into saturation */
         if (((sat <= 0) || (inc >= 0.0f)) && ((sat >= 0) || (inc <= 0.0f))) {
-            c->integ[1] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[1] + inc), -LQG_C_I_MAX_1, LQG_C_I_MAX_1);
+            c->integ[1] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[1] + inc), -g->i_max[1], g->i_max[1]);
         }
     }
     {
@@ -178,7 +221,7 @@ void lqg_ctrl_integrate(lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3
         }
         /* integral gain > 0: the increment moves u by -inc; held while that pushes further into saturation */
         if (((sat <= 0) || (inc >= 0.0f)) && ((sat >= 0) || (inc <= 0.0f))) {
-            c->integ[2] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[2] + inc), -LQG_C_I_MAX_2, LQG_C_I_MAX_2);
+            c->integ[2] = lqg_clamp(lqg_sat((lqg_acc_t)c->integ[2] + inc), -g->i_max[2], g->i_max[2]);
         }
     }
 }

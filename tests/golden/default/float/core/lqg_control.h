@@ -11,6 +11,13 @@
  */
 #include "lqg_params.h"
 
+/* The gains in force: loaded from the compiled design by lqg_gains_default, replaceable as a
+ * whole by a set lqg_gains_check accepts (the fixed-point proofs hold for every such set). */
+typedef struct {
+    lqg_q_t k[9];     /* K per channel over [rate, angle - ref, integral], rows roll, pitch, yaw: rows roll, pitch, yaw */
+    lqg_q_t i_max[3]; /* integrator limits (the integral alone commands the full moment), Q-1.32 rad·s */
+} lqg_gains_t;
+
 typedef struct {
     lqg_q_t integ[3]; /* integral of the angle error, Q-1.32 rad·s */
 } lqg_ctrl_t;
@@ -22,11 +29,17 @@ typedef struct {
     int8_t sat[3];         /* +1 / -1: the mixer cut this channel's demand from above / below */
 } lqg_mix_t;
 
+/* The compiled design's gains. */
+void lqg_gains_default(lqg_gains_t *g);
+/* 0 if every gain is within its limit K_LIM and keeps the compiled integral gain's sign, and every
+ * integrator limit is positive; else 1 + the index of the first entry that is not (k[0..8], then
+ * i_max[0..2] as 9..11). */
+int lqg_gains_check(const lqg_gains_t *g);
 void lqg_ctrl_reset(lqg_ctrl_t *c);
-void lqg_ctrl_law(const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
+void lqg_ctrl_law(const lqg_gains_t *g, const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
                    lqg_q_t u_raw[3], lqg_q_t u[3], lqg_q_t e[3]);
 void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out);
-void lqg_ctrl_integrate(lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3],
+void lqg_ctrl_integrate(const lqg_gains_t *g, lqg_ctrl_t *c, const lqg_q_t e[3], const lqg_q_t u_raw[3],
                          const lqg_q_t u[3], const int8_t mix_sat[3]);
 
 #endif /* LQG_CONTROL_H */

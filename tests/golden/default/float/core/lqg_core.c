@@ -8,6 +8,16 @@ void lqg_core_init(lqg_core_t *core)
     (void)memset(core, 0, sizeof(*core));
     lqg_ekf_reset(&core->ekf);
     lqg_ctrl_reset(&core->ctrl);
+    lqg_gains_default(&core->gains);
+}
+
+int lqg_core_set_gains(lqg_core_t *core, const lqg_gains_t *g)
+{
+    int bad = lqg_gains_check(g);
+    if (bad == 0) {
+        core->gains = *g;
+    }
+    return bad;
 }
 
 /* Raw counts to measurement formats: the core's only unit conversion. */
@@ -43,12 +53,12 @@ void lqg_core_step(lqg_core_t *core, const lqg_input_t *in, lqg_output_t *out)
     }
     lqg_ekf_update(&core->ekf, z);
     LQG_PROFILE_MARK(LQG_PART_UPDATE);
-    lqg_ctrl_law(&core->ctrl, core->ekf.x, in->ref, u_raw, u, e);
+    lqg_ctrl_law(&core->gains, &core->ctrl, core->ekf.x, in->ref, u_raw, u, e);
     LQG_PROFILE_MARK(LQG_PART_CONTROL_LAW);
     lqg_mix(u, &mix);
     LQG_PROFILE_MARK(LQG_PART_MIXER);
     if (in->armed != 0u) {
-        lqg_ctrl_integrate(&core->ctrl, e, u_raw, u, mix.sat);
+        lqg_ctrl_integrate(&core->gains, &core->ctrl, e, u_raw, u, mix.sat);
     } else {
         (void)memset(&mix, 0, sizeof(mix));
         lqg_ctrl_reset(&core->ctrl);

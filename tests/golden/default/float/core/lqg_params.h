@@ -103,7 +103,7 @@
 
 /* Shifts. */
 #define LQG_SH_ACC_LSB (16)
-#define LQG_SH_ACC_U_0 (26)
+#define LQG_SH_ACC_U_0 (25)
 #define LQG_SH_ACC_U_1 (25)
 #define LQG_SH_ACC_U_2 (25)
 #define LQG_SH_ALPHA1_J (34)

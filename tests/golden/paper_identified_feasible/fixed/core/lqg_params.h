@@ -103,9 +103,9 @@
 
 /* Shifts. */
 #define LQG_SH_ACC_LSB (16)
-#define LQG_SH_ACC_U_0 (25)
-#define LQG_SH_ACC_U_1 (25)
-#define LQG_SH_ACC_U_2 (22)
+#define LQG_SH_ACC_U_0 (24)
+#define LQG_SH_ACC_U_1 (24)
+#define LQG_SH_ACC_U_2 (21)
 #define LQG_SH_ALPHA1_J (32)
 #define LQG_SH_ALPHA1_XD (31)
 #define LQG_SH_ALPHA2_J (36)
