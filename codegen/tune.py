@@ -282,8 +282,14 @@ class Proposal:
 
     spec: object
     design: object
-    gains: GainSet
+    gains: GainSet | None  #: None for the spec's own design before a build is known
     tunes: dict
+
+    def step_response(self, controller="game", t_end=6.0):
+        """``(t, y)`` of :func:`codegen.design.flown.step_responses` for this design."""
+        from .design.flown import step_responses
+
+        return step_responses(self.design, controller, t_end)
 
     def predicted(self, controller="game"):
         """Per axis, the step metrics and margins of the loop that flies (estimator and rotor lag)."""

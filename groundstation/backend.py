@@ -10,6 +10,8 @@ import threading
 import time
 from collections import deque
 
+from codegen.errors import LqigdgError
+
 from . import commands
 from .link import Link, LinkStats
 from .store import TelemetryStore
@@ -128,7 +130,7 @@ class Backend:
                 return
             try:
                 result = fn(self.source)
-            except (commands.CommandRefusedError, commands.LinkLostError, ValueError) as e:
+            except (commands.CommandRefusedError, commands.LinkLostError, ValueError, LqigdgError) as e:
                 self.note(f"{label}: FAILED: {e}")
             else:
                 self.note(f"{label}: ok" if result is None else f"{label}: {result}")

@@ -72,9 +72,11 @@ def _cmd_gcs(args):
     backend = Backend(source).start()
     for msg_id, interval in streams:
         backend.submit(f"stream {msg_id} every {interval:.0f} µs", _stream_request(msg_id, interval))
+    if tunes:
+        backend.submit("tune " + " ".join(args.tune), _tune_request(tuner, tunes, args.tune_armed))
     what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
     try:
-        serve(backend, host, port, window=args.window, token=token,
+        serve(backend, host, port, window=args.window, token=token, tuner=tuner, tune_armed=args.tune_armed,
               on_ready=lambda url: print(f"dashboard: {url} ({what})", file=sys.stderr, flush=True))  # fmt: skip
     except OSError as e:
         raise LqigdgError(f"gcs: cannot serve the dashboard on {args.web}: {e.strerror}") from None
@@ -135,6 +137,18 @@ def _tuning(args):
     if tunes:
         tuner.propose(tunes)  # infeasible, or beyond the build's formats: said now, before any connection
     return tuner, tunes
+
+
+def _tune_request(tuner, tunes, even_armed):
+    """The backend job that puts ``--tune``'s set in force (its outcome: the set, or the refusal)."""
+
+    def tune(link):
+        from .tuning import apply_tunes
+
+        _, proposal = apply_tunes(link, tuner, tunes, even_armed=even_armed)
+        return f"set {proposal.gains.set_id:08x} in force"
+
+    return tune
 
 
 def _peers(args):

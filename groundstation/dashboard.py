@@ -83,7 +83,9 @@ PLOTS = {
 class _Page:
     """One browser session's document."""
 
-    def __init__(self, backend, doc, window):
+    def __init__(self, backend, doc, window, tuner=None, tune_armed=False):
+        from .tuning_panel import TuningPanel
+
         self.backend, self.doc, self.window = backend, doc, window
         self.sources = {}
         # one explicit x range, moved once per refresh: a shared auto-range would be recomputed
@@ -101,7 +103,9 @@ class _Page:
         self.lag = Div(name="lag", text="", width=360, height=20)
         self.clock = ColumnDataSource(data={"wall": [0.0]}, name="src_clock")  # arrival time of the newest sample
         grid = column(*[row(*plots[i : i + 2]) for i in range(0, len(plots), 2)])
-        doc.add_root(row(grid, column(self.vehicle, self._controls(), self.health, self.lag, self.log)))
+        self.tuning = TuningPanel(backend, tuner, even_armed=tune_armed)
+        doc.add_root(row(grid, column(self.vehicle, self._controls(), self.health, self.lag, self.log),
+                         self.tuning.layout()))  # fmt: skip
         doc.add_root(self.clock)
         doc.title = "lqigdg ground station"
         self.seen, self.tick, self.t_end = {}, 0, {}
@@ -234,6 +238,7 @@ class _Page:
         newest = store.arrived.get("ATTITUDE")
         if newest is not None:
             self.clock.data = {"wall": [newest]}
+        self.tuning.refresh()
         self.tick += 1
         if self.tick % 10 == 0:  # text at 2 Hz, and only when it changed: each change re-lays out the page
             if newest is not None:
@@ -340,7 +345,9 @@ def _vehicle_html(v, *, lost=False, age=None):
         for name, state in v.sensors.items()
     )
     status = f"<b style='color:{status_color}'>{html.escape(v.status)}</b>"
-    return f"{armed} &nbsp; mode <b>{html.escape(v.mode)}</b> &nbsp; {status}<br>{sensors or 'no SYS_STATUS yet'}"
+    gains = "" if v.gains is None else f" &nbsp; gains <b>{v.gains:08x}</b>"
+    return (f"{armed} &nbsp; mode <b>{html.escape(v.mode)}</b> &nbsp; {status}{gains}<br>"
+            f"{sensors or 'no SYS_STATUS yet'}")  # fmt: skip
 
 
 def _param_listing(link):
@@ -379,7 +386,8 @@ def _denied(doc):
     doc.title = "lqigdg ground station"
 
 
-def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, token=None):
+def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, token=None, tuner=None,
+          tune_armed=False):  # fmt: skip
     """Serve the dashboard until interrupted (blocks; Ctrl-C returns).
 
     Parameters
@@ -395,6 +403,10 @@ def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, t
     token : str, optional
         Required as ``?token=…`` in the page's address (as Jupyter does); a page opened without
         it shows no plots and no controls. Websockets are accepted from the page's own origins only.
+    tuner : groundstation.tuning.Tuner, optional
+        The rig spec's design loop behind the tuning panel (None: the panel says how to get one).
+    tune_armed : bool
+        Let the panel put gains in force while armed in ATTITUDE.
     """
 
     def page(doc):
@@ -403,7 +415,7 @@ def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, t
             if not hmac.compare_digest(given, token.encode()):
                 _denied(doc)
                 return
-        _Page(backend, doc, window)
+        _Page(backend, doc, window, tuner, tune_armed)
 
     server = Server({"/": Application(FunctionHandler(page))}, address=host, port=port,
                     allow_websocket_origin=_origins(host, port), num_procs=1)  # fmt: skip

@@ -101,26 +101,22 @@ def _tune(link, err, tuner, tunes, even_armed):
     """Design ``tunes`` for the vehicle's build, upload, verify; False (said on ``err``) if it failed."""
     from codegen.errors import LqigdgError
 
-    from .tuning import query_gains, send_gains
+    from .tuning import apply_tunes
 
-    flying = _verified(err, "gain query failed", query_gains, link)
-    if flying is None:
-        return False
     try:
-        proposal = tuner.propose(tunes, flying.controller, flying.numeric)
+        done = _verified(err, "tune failed", apply_tunes, link, tuner, tunes, even_armed=even_armed)
     except LqigdgError as e:
         print(f"tune refused: {e}", file=err)
         return False
-    answer = _verified(err, "tune failed", send_gains, link, tuner.spec.hash, proposal.gains, even_armed=even_armed)
-    if answer is None:
+    if done is None:
         return False
-    tuner.tunes = proposal.tunes
+    flying, proposal = done
     for axis in tunes:
         s = proposal.predicted(flying.controller)[axis]
         step, pm = s["step"], s["margins"]["phase_margin_deg"]
         print(f"tuned {axis}: {tuner.weights(axis)}; predicted step {step['overshoot_pct']:.1f} % overshoot, "
               f"settles in {step['settling_time_2pct']:.2f} s, phase margin {pm:.1f}°", file=err)  # fmt: skip
-    print(f"gains: set {flying.gains.set_id:08x} -> {answer.gains.set_id:08x} in force", file=err)
+    print(f"gains: set {flying.gains.set_id:08x} -> {proposal.gains.set_id:08x} in force", file=err)
     return True
 
 

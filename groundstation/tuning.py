@@ -14,7 +14,7 @@ from codegen import tune
 from .commands import CommandRefusedError
 from .link import LinkLostError
 
-__all__ = ["Tuner", "query_gains", "send_gains"]
+__all__ = ["Tuner", "apply_tunes", "query_gains", "send_gains"]
 
 M = mavutil.mavlink
 
@@ -42,7 +42,18 @@ class Tuner:
         self.design = design(self.spec).require_feasible()
         self._ekf = design_ekf(self.spec)
         self._plans = {}
-        self.tunes = {}  #: ``{axis: changes}`` of the set last put in force (empty: the spec's own)
+        #: the :class:`~codegen.tune.Proposal` in force as far as this ground station knows: the
+        #: spec's own design until a set it sent is in force
+        self.flying = tune.Proposal(self.spec, self.design, None, {})
+
+    @property
+    def tunes(self):
+        """``{axis: changes}`` of the set in force (empty: the spec's own weights)."""
+        return self.flying.tunes
+
+    def adopt(self, proposal):
+        """``proposal`` is in force now (its set was accepted)."""
+        self.flying = proposal
 
     def plan(self, controller):
         """The build's fixed-point plan for ``controller`` (``game`` or ``lqr``)."""
@@ -117,3 +128,22 @@ def send_gains(link, build_hash, gains, *, even_armed=False, timeout=3.0):
         raise CommandRefusedError(f"gain set {gains.set_id:08x}: the vehicle echoed {answer.gains.set_id:08x} "
                                   "with other words")  # fmt: skip
     return answer
+
+
+def apply_tunes(link, tuner, tunes, *, even_armed=False, timeout=3.0):
+    """Design ``tunes`` for the vehicle's build (it is asked which), upload and verify them.
+
+    Returns ``(before, proposal)``: the vehicle's answer before, and the proposal now in force.
+
+    Raises
+    ------
+    LqigdgError
+        The design is infeasible or the build cannot take its gains (nothing was sent).
+    CommandRefusedError, LinkLostError
+        As :func:`send_gains`.
+    """
+    before = query_gains(link, timeout)
+    proposal = tuner.propose(tunes, before.controller, before.numeric)
+    send_gains(link, tuner.spec.hash, proposal.gains, even_armed=even_armed, timeout=timeout)
+    tuner.adopt(proposal)
+    return before, proposal

@@ -1,4 +1,4 @@
-"""The vehicle at a glance, read from its newest HEARTBEAT and SYS_STATUS (QGroundControl's toolbar).
+"""The vehicle at a glance, read from its newest HEARTBEAT, SYS_STATUS and GAIN_ID (QGroundControl's toolbar).
 
 Modes are named from :mod:`codegen.modes`, the table the firmware's encoding is rendered from.
 """
@@ -32,6 +32,7 @@ class VehicleState:
     mode: str | None  #: a name of :data:`codegen.modes.MODES`, or ``custom_mode N`` for another
     status: str | None  #: MAV_STATE without its prefix: STANDBY, ACTIVE, CRITICAL, …
     sensors: dict  #: name -> "ok", "unhealthy" or "disabled" (absent sensors are left out)
+    gains: int | None = None  #: the id of the gain set in force (NAMED_VALUE_INT GAIN_ID)
 
     @property
     def healthy(self):
@@ -62,7 +63,9 @@ def vehicle_state(latest):
                 enabled = ss.onboard_control_sensors_enabled & bit
                 healthy = ss.onboard_control_sensors_health & bit
                 sensors[name] = "ok" if enabled and healthy else ("unhealthy" if enabled else "disabled")
-    return VehicleState(armed, mode, status, sensors)
+    nv = latest.get("NAMED_VALUE_INT")
+    gains = nv.value & 0xFFFFFFFF if nv is not None and nv.name == "GAIN_ID" else None
+    return VehicleState(armed, mode, status, sensors, gains)
 
 
 def mavproxy_mode_map():

@@ -113,7 +113,8 @@ def live_session(browser, tmp_path_factory):
     gcs_port, web_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
     tlog = tmp / "session.tlog"
     sitl = _cli("sitl", "configs/default.toml", "--live", "300", "--gcs", f"127.0.0.1:{gcs_port}")
-    gcs = _cli("gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}", "--web", f"127.0.0.1:{web_port}", "--log", str(tlog))
+    gcs = _cli("gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}", "--web", f"127.0.0.1:{web_port}", "--log", str(tlog),
+               "--spec", "configs/default.toml")  # fmt: skip
     obs = {}
     try:
         url = _page_url(gcs)
@@ -194,6 +195,7 @@ def live_session(browser, tmp_path_factory):
         page.screenshot(path=str(tmp / "dashboard.png"), full_page=True)
         if os.environ.get("LQIGDG_SCREENSHOT"):
             shutil.copy(tmp / "dashboard.png", os.environ["LQIGDG_SCREENSHOT"])
+        obs.update(_tuning_session(page, tmp))
         sitl.terminate()  # ends the flight: the SITL prints the plant's true attitude and exits 0
         out, err = sitl.communicate(timeout=40)
         obs["sitl"] = (sitl.returncode, out, err)
@@ -201,6 +203,37 @@ def live_session(browser, tmp_path_factory):
         _stop(sitl)
         _stop(gcs)
     obs["tlog"] = tlog
+    return obs
+
+
+def _tuning_session(page, tmp):
+    """In LEVEL_HOLD, armed: an infeasible weight refused on the page; slower roll weights predicted
+    (plotted beside the design flying), applied, and the new set id read in the vehicle panel."""
+    obs = {}
+    page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('src_tune').data.t.length > 0", timeout=20000)
+    obs["tune_loaded"] = {n: page.get_by_label(label).input_value()
+                          for n, label in (("q2", "Q integral"), ("rd", "Rd"))}  # fmt: skip
+    page.get_by_label("Rd").fill("0.5")
+    page.get_by_role("button", name="Predict").click()
+    _wait_div(page, "tune_status", "refused")
+    obs["tune_refused"] = _div(page, "tune_status")
+    obs["apply_after_refusal"] = page.get_by_role("button", name="Apply gains").is_disabled()
+    for label, value in (("Rd", "3"), ("Q rate", "0.5"), ("Q angle", "1"), ("Q integral", "5")):
+        page.get_by_label(label).fill(value)
+    page.get_by_role("button", name="Predict").click()
+    _wait_div(page, "tune_status", "predicted")
+    obs["tune_predicted"] = _div(page, "tune_status")
+    obs["tune_curves"] = page.evaluate("() => { const d = Bokeh.documents[0].get_model_by_name('src_tune').data;"
+                                       " return [Array.from(d.flying), Array.from(d.new)]; }")  # fmt: skip
+    page.screenshot(path=str(tmp / "tuning.png"), full_page=True)
+    if os.environ.get("LQIGDG_TUNING_SCREENSHOT"):
+        shutil.copy(tmp / "tuning.png", os.environ["LQIGDG_TUNING_SCREENSHOT"])
+    sid = obs["tune_predicted"].split("set ")[1].split()[0]
+    page.get_by_role("button", name="Apply gains").click()
+    _wait_event(page, f": set {sid} in force", timeout=15000)
+    obs["tune_events"] = _div(page, "events")
+    _wait_div(page, "vehicle", f"gains <b>{sid}</b>")
+    obs["vehicle_tuned"] = _div(page, "vehicle")
     return obs
 
 
@@ -367,3 +400,25 @@ def test_a_vehicle_that_goes_away_turns_the_panel_red_and_its_restart_starts_the
         _stop(sitl)
         _stop(gcs)
     assert "background:#d62728" in lost and "disarmed" not in lost.split("last known")[0]
+
+
+def test_the_page_predicts_a_tuned_design_before_sending_it_and_shows_the_set_in_force(live_session):
+    from groundstation.tuning import Tuner
+
+    s = live_session
+    tuner = Tuner("configs/default.toml")
+    compiled, slow = tuner.propose({}), tuner.propose({"roll": {"Q": [0.5, 1.0, 5.0]}})
+    assert s["tune_loaded"] == {"q2": "8", "rd": "3"}  # the spec's weights, in force
+    assert "refused" in s["tune_refused"] and "raise Rd from 0.5 to above" in s["tune_refused"]
+    assert s["apply_after_refusal"]  # nothing to send
+    flying, new = (np.array(c, dtype=float) for c in s["tune_curves"])
+    _, y = slow.step_response()
+    np.testing.assert_allclose(new, y[:, 0], rtol=1e-9)  # the new design's step, plotted before sending
+    np.testing.assert_allclose(flying, compiled.step_response()[1][:, 0], rtol=1e-9)
+    assert np.abs(new - flying).max() > 0.05
+    set_id = f"{slow.gains.set_id:08x}"
+    assert f"set {set_id} predicted" in s["tune_predicted"] and "flying 17.9 % overshoot" in s["tune_predicted"]
+    assert f"gains {set_id}: set {set_id} in force" in s["tune_events"]
+    assert "gains query: set 30ba420f (fixed game build)" in s["tune_events"] and "gains query: FAILED" not in s[
+        "tune_events"]  # asked once the vehicle was heard  # fmt: skip
+    assert f"gains <b>{set_id}</b>" in s["vehicle_tuned"]

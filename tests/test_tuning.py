@@ -309,3 +309,51 @@ def test_the_headless_ground_station_tunes_the_vehicle_and_records_it(firmware, 
     assert ("sent", tune.pack_set(tuner.spec.hash, slow)) in frames  # what was sent, and what answered
     answers = [tune.unpack_answer(p) for d, p in frames if d == "answer"]
     assert answers[-1].accepted and answers[-1].gains == slow
+    # replayed, the session shows the set that went in force, and nothing the ground station sent
+    from groundstation.backend import Replay
+    from groundstation.vehicle import vehicle_state
+
+    replay = Replay(log, speed=1e9)
+    tunnels = []
+    while not replay.done:
+        tunnels += [m for m in replay.poll() if m.get_type() == "TUNNEL"]
+    replay.close()
+    assert vehicle_state(replay.store.latest).gains == slow.set_id
+    assert tunnels and all(m.get_srcSystem() == 1 for m in tunnels)  # the vehicle's answers only
+
+
+def test_identification_reads_a_log_with_tuning_in_it_as_without(tmp_path):
+    """The plant's inputs and outputs do not depend on the gains that produced them: a recording
+    across a tuning is identified from the same samples as one without its tuning frames."""
+    from pymavlink.dialects.v20 import common as mav
+
+    from hil.identify.logs import load_tlog
+
+    vehicle, station = mav.MAVLink(None, srcSystem=1, srcComponent=1), mav.MAVLink(None, srcSystem=255,
+                                                                                   srcComponent=190)  # fmt: skip
+    rng = np.random.default_rng(3)
+    plain, tuned = bytearray(), bytearray()
+    payload = tune.pack_set("ab" * 8, tune.GainSet(7, tuple(range(12)), "fixed"))
+    for k in range(2500):  # 10 s at 250 Hz
+        usec = 4000 * k + 1
+        gyro = rng.normal(0, 0.1, 3)
+        imu = mav.MAVLink_highres_imu_message(usec, 0, 0, -9.8, *gyro, 0, 0, 0, 0, 0, 0, 0, 0)
+        cmd = [0.3 + 0.01 * rng.normal() for _ in range(4)] + [0.0] * 28
+        frames = [imu.pack(vehicle), mav.MAVLink_actuator_output_status_message(usec, 4, cmd).pack(vehicle)]
+        extra = []
+        if k == 1200:  # the tuning, mid-recording: the set sent, the answer, the id and the words
+            extra = [mav.MAVLink_tunnel_message(1, 1, tune.LAYOUT["payload_type"], len(payload),
+                                                payload + bytes(128 - len(payload))).pack(station),
+                     mav.MAVLink_tunnel_message(255, 190, tune.LAYOUT["payload_type"], 56, bytes(128)).pack(vehicle),
+                     mav.MAVLink_named_value_int_message(usec // 1000, b"GAIN_ID", 7).pack(vehicle),
+                     mav.MAVLink_statustext_message(6, b"gains: set 00000007 in force").pack(vehicle)]  # fmt: skip
+        for f in frames:
+            plain += struct.pack(">Q", 10**15 + usec) + f
+        for f in [*extra, *frames]:
+            tuned += struct.pack(">Q", 10**15 + usec) + f
+    (tmp_path / "plain.tlog").write_bytes(plain)
+    (tmp_path / "tuned.tlog").write_bytes(tuned)
+    a, b = load_tlog(tmp_path / "plain.tlog"), load_tlog(tmp_path / "tuned.tlog")
+    assert len(a.t) == 2500 and not b.notes
+    for field in ("t", "cmd", "rates"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))

@@ -116,6 +116,16 @@ def steps(Phi, Gam, Ts, t_end=10.0):
     return [response_metrics(y[:, i], Ts) for i in range(3)]
 
 
+def step_responses(d, controller="game", t_end=10.0):
+    """``(t, y)``: each channel's angle after a unit set-point step on it from rest at level, in the
+    loop that flies (estimator and rotor lag) of design ``d`` with ``controller``'s gains (a column
+    per channel), sampled every period."""
+    spec = d.spec
+    Phi, Gam, *_ = loop_matrices(spec, d.model.kappa, d.gain_matrix(controller), estimator_at_level(spec))
+    y = _unit_steps(Phi, Gam, spec.control.Ts, t_end)
+    return np.arange(len(y)) * spec.control.Ts, y
+
+
 def _margins(Phi, Cu, Bd, i, Ts):
     """Margins at channel ``i``'s plant input, the other channels closed (negative feedback)."""
     B = _input_matrix(Bd)[:, i : i + 1]
