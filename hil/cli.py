@@ -186,18 +186,23 @@ def _cmd_hil(args):
 
 
 def _hil_serial(spec, args, baud):
+    import signal
+    import threading
+
     from .sim.lockstep import LockstepError
     from .sim.plant import PlantOptions
     from .sim.serial_hil import SerialHil
 
     host, port = host_port(args.gcs, "hil: --gcs")
     host = ipv4_host(host, "hil: --gcs")
+    stop = threading.Event()  # SIGTERM ends the flight as its duration would
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         with SerialHil(args.port, baud, gcs=(host, port)) as hil:
             where = f"udp {host}:{port} (lqigdg gcs --connect udpin:{host}:{port})"
-            print(f"HIL in real time on {args.port} at {baud} baud for {args.duration:g} s; telemetry to {where}",
-                  file=sys.stderr, flush=True)  # fmt: skip
-            rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1), history=1.0)
+            print(f"HIL in real time on {args.port} at {baud} baud for {args.duration:g} s (or until SIGTERM); "
+                  f"telemetry to {where}", file=sys.stderr, flush=True)  # fmt: skip
+            rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1), history=1.0, stop=stop)
     except LockstepError as e:
         raise LqigdgError(f"hil: {e}") from None
     _print_final_attitude(rows)
@@ -336,7 +341,8 @@ def register(sub):
     h.add_argument("--port", default=None, help="a real board's serial device (real time, one link for both)")
     h.add_argument("--baud", type=int, default=None,
                    help="baud rate the serial budget is checked at (default: the target's, else 921600)")  # fmt: skip
-    h.add_argument("--duration", type=float, default=60.0, help="with --port: seconds to fly")
+    h.add_argument("--duration", type=float, default=60.0,
+                   help="with --port: seconds to fly (SIGTERM ends the flight early)")  # fmt: skip
     h.add_argument("--gcs", default="127.0.0.1:14550", help="with --port: where the board's telemetry is forwarded")
     h.add_argument("--budget", action="store_true", help="print the serial budget and exit")
     add_signing_arguments(h)

@@ -4,8 +4,10 @@ bit-exactly against the host build, and is profiled instruction by instruction; 
 budget is checked against hand counts."""
 
 import json
+import math
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -156,9 +158,16 @@ def test_the_worst_step_takes_the_saturating_forms_and_gives_the_same_integers(d
 
 def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(default_spec, tmp_path):
     """`lqigdg hil --port` against a one-link build on QEMU's UART0 exposed as a pty (a real
-    serial line), while `lqigdg gcs --no-web` commands a pitch step through the forwarded link."""
+    serial line), while `lqigdg gcs --no-web` commands a pitch step through the forwarded link.
+
+    The flight ends when the rig has held the step for a second, as the ground station's own
+    forwarded telemetry shows (`gcs --out`), by SIGTERM: the HIL then prints the plant's true pitch.
+    """
     import re
+    import signal
     import socket
+
+    from pymavlink import mavutil
 
     from hil.targets.qemu import qemu_binary
 
@@ -166,7 +175,9 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
     qemu = subprocess.Popen([qemu_binary(), "-M", "mps2-an385", "-display", "none", "-monitor", "none", "-nodefaults",
                              "-kernel", str(elf), "-serial", "pty", "-icount", "shift=6,sleep=off"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
-    gcs = None
+    gcs = hil = None
+    watch_port = free_port(socket.SOCK_DGRAM)
+    watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", dialect="common")
     try:
         line = ""
         while "/dev/pts" not in line:
@@ -176,20 +187,36 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
         port = free_port(socket.SOCK_DGRAM)
         gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
                                 f"udpin:127.0.0.1:{port}", "--profile", "step", "--axes", "pitch", "--amplitude", "10",
-                                "--duration", "6", "--arm"],
+                                "--duration", "60", "--arm", "--out", f"127.0.0.1:{watch_port}"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-        hil = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--port", pty,
-                              "--duration", "6", "--gcs", f"127.0.0.1:{port}"],
-                             capture_output=True, text=True, timeout=60)  # fmt: skip
+        hil = subprocess.Popen([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--port", pty,
+                                "--duration", "60", "--gcs", f"127.0.0.1:{port}"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        held_since, t_end = None, time.monotonic() + 50
+        while time.monotonic() < t_end:  # the step, held for a second of vehicle time
+            m = watch.recv_match(type="ATTITUDE", blocking=True, timeout=1.0)
+            if m is None:
+                continue
+            if abs(math.degrees(m.pitch) - 10.0) < 0.5:
+                held_since = m.time_boot_ms if held_since is None else held_since
+                if m.time_boot_ms - held_since >= 1000:
+                    break
+            else:
+                held_since = None
+        hil.send_signal(signal.SIGTERM)
+        hil_out, hil_err = hil.communicate(timeout=30)
+        gcs.send_signal(signal.SIGTERM)  # ends its session as its duration would: disarm, summary
         out, _ = gcs.communicate(timeout=30)
     finally:
+        watch.close()
         qemu.kill()
         qemu.wait()
-        if gcs is not None and gcs.poll() is None:
-            gcs.kill()
-    assert hil.returncode == 0, hil.stderr
-    assert "shared down" in hil.stderr  # the one-link budget was checked
-    pitch = float(hil.stdout.split("pitch ")[1].split("°")[0])
+        for p in (gcs, hil):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert hil.returncode == 0, hil_err
+    assert "shared down" in hil_err  # the one-link budget was checked
+    pitch = float(hil_out.split("pitch ")[1].split("°")[0])
     assert abs(pitch - 10.0) < 1.0  # the step commanded by the ground station, flown on the emulated board
     assert "event: armed" in out and "lost 0 " in out
 

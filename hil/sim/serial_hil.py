@@ -55,10 +55,11 @@ class SerialHil:
             if m.time_usec == int(time_usec):
                 return np.array(m.controls[:4], dtype=float)
 
-    def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), history=None):
-        """Fly paced to the wall clock; returns the plant's true ``[t, φ, θ, ψ]`` rows (the last
-        ``history`` seconds, None: all) and the worst lag (s)."""
-        return fly_realtime(self, spec, duration, plant_opts, x0, history=history)
+    def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), history=None, stop=None):
+        """Fly paced to the wall clock for ``duration`` s, or until the event ``stop`` is set; returns
+        the plant's true ``[t, φ, θ, ψ]`` rows (the last ``history`` seconds, None: all) and the worst
+        lag (s)."""
+        return fly_realtime(self, spec, duration, plant_opts, x0, stop, history=history)
 
     def close(self):
         self.relay.close()
