@@ -15,7 +15,7 @@ from codegen.errors import LqigdgError
 from . import commands
 from .link import Link, LinkStats
 from .store import TelemetryStore
-from .tlog import open_tlog
+from .tlog import MAX_BYTES, TlogError, TlogReader
 
 __all__ = ["Backend", "Replay"]
 
@@ -29,10 +29,13 @@ class Replay:
     station itself sent (component 190) are skipped, commands are refused.
     """
 
-    def __init__(self, path, *, speed=1.0, store=None):
+    POLL_MAX = 2000  #: messages one poll plays: memory stays bounded at any speed
+
+    def __init__(self, path, *, speed=1.0, store=None, max_bytes=MAX_BYTES):
         if not speed > 0:
             raise ValueError(f"replay speed must be positive, got {speed}")
-        self.conn = open_tlog(path)  # TlogError (an OSError) names the path and the reason
+        # streamed: memory does not grow with the file; TlogError (an OSError) names the path and the reason
+        self._messages = TlogReader(path, max_bytes=max_bytes).messages()
         self.path, self.speed = str(path), float(speed)
         self.stats = LinkStats()
         self.store = store or TelemetryStore()
@@ -42,17 +45,21 @@ class Replay:
         self._pending, self._origin = None, None
 
     def poll(self):
+        """The messages due by now, at most :attr:`POLL_MAX` (the rest at the next call)."""
         now = time.monotonic()
         out = []
-        while not self.done:
-            msg = self._pending or self.conn.recv_msg()
+        while not self.done and len(out) < self.POLL_MAX:
+            try:
+                msg = self._pending or next(self._messages, None)
+            except TlogError as e:  # what was played stays on the page; the rest is refused
+                self.done = True
+                self.events.append((now, f"replay of {self.path} stopped: {e}"))
+                break
             self._pending = None
             if msg is None:
                 self.done = True
                 self.events.append((now, f"replay of {self.path} finished"))
                 break
-            if msg.get_type() == "BAD_DATA":
-                continue
             if self._origin is None:
                 self._origin = (now, msg._timestamp)
             if self._origin[0] + (msg._timestamp - self._origin[1]) / self.speed > now:
@@ -69,7 +76,7 @@ class Replay:
         return out
 
     def close(self):
-        self.conn.close()
+        self._messages.close()
 
 
 class Backend:
@@ -186,8 +193,9 @@ class Backend:
         self.source.close()
 
 
-def open_source(connect=None, *, baud=921600, log=None, replay=None, speed=1.0, signing_key=None):
-    """A :class:`Link` to ``connect``, or a :class:`Replay` of ``replay``."""
+def open_source(connect=None, *, baud=921600, log=None, replay=None, speed=1.0, signing_key=None,
+                max_log_bytes=MAX_BYTES):  # fmt: skip
+    """A :class:`Link` to ``connect``, or a :class:`Replay` of ``replay`` (within ``max_log_bytes``)."""
     if replay is not None:
-        return Replay(replay, speed=speed)
+        return Replay(replay, speed=speed, max_bytes=max_log_bytes)
     return Link(connect, baud=baud, tlog=log, signing_key=signing_key)

@@ -61,6 +61,7 @@ def _cmd_gcs(args):
               file=sys.stderr)  # fmt: skip
     try:
         source = open_source(args.connect, baud=args.baud, log=args.log, replay=args.replay, speed=args.speed,
+                             max_log_bytes=args.max_log_bytes,
                              signing_key=key_from_arguments(args))  # fmt: skip
     except (OSError, ValueError) as e:
         raise LqigdgError(f"gcs: {e}") from None
@@ -210,6 +211,8 @@ def register(sub):
     c.add_argument("--window", type=float, default=20.0, help="seconds of history on the dashboard's plots")
     c.add_argument("--replay", default=None, help="play this .tlog into the dashboard instead of connecting")
     c.add_argument("--speed", type=float, default=1.0, help="replay speed (times real time)")
+    c.add_argument("--max-log-bytes", type=int, default=1 << 30, metavar="N",
+                   help="with --replay: refuse a tlog larger than this (default 1 GiB)")  # fmt: skip
     c.add_argument("--log", default=None, help="record every packet to this .tlog")
     c.add_argument("--profile", default=None, help=f"{', '.join(PROFILES)} or csv:FILE")
     c.add_argument("--axes", default="roll+pitch", choices=tuple(AXES))

@@ -145,6 +145,7 @@ class TuningPanel:
 
 
 def _metrics(p):
-    s = p["step"]
+    s, m = p["step"], p["margins"]
     return (f"{s['overshoot_pct']:.1f} % overshoot, settles in {s['settling_time_2pct']:.2f} s, "
-            f"phase margin {p['margins']['phase_margin_deg']:.1f}°")  # fmt: skip
+            f"phase margin {m['phase_margin_deg']:.1f}°, "
+            f"gain margin {m['gm_up_db']:+.1f}/{m['gm_down_db']:+.1f} dB")  # fmt: skip

@@ -276,10 +276,10 @@ def _cmd_identify(args):
     from .identify.plan import PLAN
 
     spec = load_spec(args.config)
-    logs = [load_log(path) for path in args.logs]
+    logs = [load_log(path, args.max_log_bytes) for path in args.logs]
     _check_writable(Path(args.output).resolve().parent, "identify")
     start = load_spec(args.start).rho if args.start else None
-    checks = [load_log(path) for path in args.validate]
+    checks = [load_log(path, args.max_log_bytes) for path in args.validate]
     fit = identify(spec, logs, start=start, estimate_tau=not args.fixed_tau, validation=checks)
     print(format_table(fit))
     for w in fit.warnings:
@@ -362,5 +362,7 @@ def register(sub):
                    help="logs never fitted, only predicted by the result (the plan's validation flight)")  # fmt: skip
     i.add_argument("-o", "--output", required=True, help="identified rig spec to write")
     i.add_argument("--plots", default=None, help="directory for measured-against-simulated plots per log")
+    i.add_argument("--max-log-bytes", type=int, default=None, metavar="N",
+                   help="refuse a tlog larger than this (default 1 GiB)")  # fmt: skip
     i.set_defaults(func=_cmd_identify)
     register_campaign(sub)

@@ -286,3 +286,53 @@ def test_profiles_prbs_is_binary_and_multisine_moves_every_axis_at_its_own_frequ
     peaks = [np.fft.rfftfreq(len(t), 0.004)[np.argmax(np.abs(np.fft.rfft(x[:, i])))] for i in range(3)]
     np.testing.assert_allclose(peaks, [0.3, 0.45, 0.2], atol=0.02)
     np.testing.assert_allclose(np.degrees(np.abs(x).max(axis=0)), [15, 15, 30], rtol=1e-3)
+
+
+def _heartbeat_tlog(path, size):
+    """``size`` bytes of well-formed heartbeats: a telemetry log, of nothing to identify."""
+    from pymavlink.dialects.v20 import common as mav
+
+    hb = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav.MAVLink(None, srcSystem=1, srcComponent=1))
+    record = struct.pack(">Q", 10**15) + hb
+    path.write_bytes(record * (size // len(record)))
+    return path
+
+
+def test_a_large_tlog_is_streamed_in_bounded_memory_and_a_noisy_one_refused_with_what_made_sense(
+        tmp_path, monkeypatch):  # fmt: skip
+    """The crafted logs of the hardening issue: 10 MB of tiny frames took 21 s and 620 MB; a log
+    of noise parsed on. Streamed, the reader holds about two chunks whatever the file's size (here
+    chunks of 64 KiB, 30 of them), and refuses noise once its first 4 MiB show it, with the count
+    of the records that made sense."""
+    import tracemalloc
+
+    from groundstation import tlog
+
+    monkeypatch.setattr(tlog, "CHUNK", 1 << 16)
+    big = _heartbeat_tlog(tmp_path / "beats.tlog", 2_000_000)
+    tracemalloc.start()
+    reader = tlog.TlogReader(big)
+    assert sum(1 for _ in reader.frames({105})) == 0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert reader.records == 2_000_000 // 29 and not reader.truncated  # every record, across 30 chunk boundaries
+    assert peak < 4 * tlog.CHUNK, peak  # the buffer and a chunk, not the file
+    with pytest.raises(IdentificationError, match="needs HIGHRES_IMU and ACTUATOR_OUTPUT_STATUS"):
+        load_tlog(big)
+    noisy = tmp_path / "noise.tlog"
+    noisy.write_bytes(big.read_bytes()[:290] + np.random.default_rng(1).bytes(6_000_000))
+    with pytest.raises(IdentificationError, match=r"noise\.tlog: mostly noise: \d+ records \(\d+ of \d+ bytes\) make"):
+        load_tlog(noisy)
+    with pytest.raises(IdentificationError, match=r"beats\.tlog: 1999985 bytes, over the 1000000 byte limit "
+                                                  r"\(raise it with --max-log-bytes\)"):  # fmt: skip
+        load_tlog(big, max_bytes=1_000_000)
+
+
+def test_the_identify_command_takes_a_raised_log_limit(tmp_path):
+    big = _heartbeat_tlog(tmp_path / "beats.tlog", 300_000)
+    base = [sys.executable, "-m", "codegen.cli", "identify", str(big), "--config", str(CONFIGS / "default.toml"),
+            "-o", str(tmp_path / "o.toml")]  # fmt: skip
+    over = subprocess.run([*base, "--max-log-bytes", "100000"], capture_output=True, text=True, timeout=120)
+    assert over.returncode == 2 and "over the 100000 byte limit" in over.stderr and over.stderr.count("\n") == 1
+    raised = subprocess.run([*base, "--max-log-bytes", "1000000"], capture_output=True, text=True, timeout=120)
+    assert raised.returncode == 2 and "needs HIGHRES_IMU" in raised.stderr  # read, and judged on its contents

@@ -240,3 +240,31 @@ def test_under_a_flood_every_datagram_of_the_vehicle_is_recorded(tmp_path):
         seen.append(msg.time_boot_ms)
     assert seen == list(range(3000))
     assert flooded > 100_000  # the flood really came (the kernel dropped it: the socket hears the vehicle only)
+
+
+def test_a_replay_streams_its_log_and_stops_at_noise_saying_so(tmp_path):
+    """A 100 MB log once grew the replay from 300 to 988 MB: one poll at a high speed played the
+    whole file into one list. It is streamed now (the reader's memory is tested in
+    test_identify.py), and a poll plays at most POLL_MAX messages. A log that turns to noise plays
+    what made sense, then stops with the count of its records."""
+    veh = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    att = mav.MAVLink_attitude_message(0, 0.1, 0, 0, 0, 0, 0).pack(veh)
+    recs = struct.pack(">Q", 10**15) + att
+    n = 3 * Replay.POLL_MAX + 7
+    (tmp_path / "big.tlog").write_bytes(recs * n)
+    rp = Replay(tmp_path / "big.tlog", speed=1e12)
+    sizes = []
+    while not rp.done:
+        sizes.append(len(rp.poll()))
+    rp.close()
+    assert sizes[:4] == [Replay.POLL_MAX] * 3 + [7] and rp.stats.received == n
+    assert rp.events[-1][1].endswith("finished")
+    noisy = tmp_path / "noisy.tlog"
+    noisy.write_bytes(recs * 100 + np.random.default_rng(2).bytes(6_000_000))
+    rp = Replay(noisy, speed=1e12)
+    while not rp.done:
+        rp.poll()
+    assert rp.store.count("ATTITUDE") == 100
+    assert "stopped" in rp.events[-1][1] and "mostly noise: 100 records" in rp.events[-1][1]
+    with pytest.raises(OSError, match=r"over the 1000 byte limit"):
+        Replay(noisy, max_bytes=1000)

@@ -21,6 +21,7 @@ __all__ = ["COLUMNS", "MIN_SECONDS", "IdentificationError", "Log", "load_csv", "
 
 COLUMNS = ("t", "cmd1", "cmd2", "cmd3", "cmd4", "p", "q", "r")
 MIN_SECONDS = 2.0
+MAX_SAMPLES = 1_000_000  #: of each message in one tlog: 66 minutes at 250 Hz
 
 
 class IdentificationError(LqigdgError):
@@ -43,11 +44,11 @@ class Log:
         return float(self.t[1] - self.t[0])
 
 
-def load_log(path):
-    """A CSV or tlog by its extension (``.tlog`` in any case), else refused."""
+def load_log(path, max_bytes=None):
+    """A CSV or tlog by its extension (``.tlog`` in any case, within ``max_bytes``), else refused."""
     suffix = Path(path).suffix.lower()
     if suffix == ".tlog":
-        return load_tlog(path)
+        return load_tlog(path, max_bytes)
     if suffix == ".csv":
         return load_csv(path)
     raise IdentificationError(f"{path}: not a log (want .csv or .tlog)")
@@ -132,38 +133,46 @@ def _longest_uniform_run(t):
     return best
 
 
-def load_tlog(path):
+def load_tlog(path, max_bytes=None):
     """A log from a ground-station tlog: HIGHRES_IMU gyro and ACTUATOR_OUTPUT_STATUS commands,
     paired on the firmware's ``time_usec`` (stream both at the control rate to identify:
     ``lqigdg gcs --stream HIGHRES_IMU=RATE --stream ACTUATOR_OUTPUT_STATUS=RATE``).
 
-    The longest stretch where the pairs come at one steady period is used; a recording that
-    also holds a stretch at other rates (streams changed during it), or that ends in a
-    truncated packet, keeps its usable part and says so in :attr:`Log.notes`.
+    The file is streamed (:class:`groundstation.tlog.TlogReader`, within ``max_bytes``, default
+    its :data:`~groundstation.tlog.MAX_BYTES`) and at most :data:`MAX_SAMPLES` of each message are
+    kept. The longest stretch where the pairs come at one steady period is used; a recording that
+    also holds a stretch at other rates (streams changed during it), or that ends in a truncated
+    packet, keeps its usable part and says so in :attr:`Log.notes`.
 
     Raises
     ------
     IdentificationError
-        Naming the file: unreadable, without both message types, or too short.
+        Naming the file: unreadable, over its byte budget, mostly noise, with more samples than
+        :data:`MAX_SAMPLES`, without both message types, or too short.
     """
-    from groundstation.tlog import TlogError, open_tlog
+    from pymavlink.dialects.v20 import common
+
+    from groundstation.tlog import MAX_BYTES, TlogError, TlogReader
 
     p = Path(path)
+    imu, act = {}, {}
+    wanted = {common.MAVLINK_MSG_ID_HIGHRES_IMU, common.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS}
     try:
-        log = open_tlog(p)
-        raw = p.read_bytes()
+        log = TlogReader(p, max_bytes=MAX_BYTES if max_bytes is None else max_bytes)
+        for m in log.messages(wanted):
+            if m.get_type() == "HIGHRES_IMU":
+                imu[m.time_usec] = (m.xgyro, m.ygyro, m.zgyro)
+            else:
+                act[m.time_usec] = tuple(m.actuator[:4])
+            if max(len(imu), len(act)) > MAX_SAMPLES:
+                raise IdentificationError(f"{p}: more than {MAX_SAMPLES} samples (over an hour at the control rate): "
+                                          "split the recording")  # fmt: skip
     except TlogError as e:
         raise IdentificationError(str(e)) from None
     except OSError as e:
         raise IdentificationError(f"{p}: cannot read: {e.strerror}") from None
-    imu, act = {}, {}
-    while (m := log.recv_match(type=["HIGHRES_IMU", "ACTUATOR_OUTPUT_STATUS"])) is not None:
-        if m.get_type() == "HIGHRES_IMU":
-            imu[m.time_usec] = (m.xgyro, m.ygyro, m.zgyro)
-        else:
-            act[m.time_usec] = tuple(m.actuator[:4])
     notes = []
-    if _ends_truncated(raw):
+    if log.truncated:
         notes.append(f"{p.name}: the recording ends in a truncated packet; the complete part is used")
     both = sorted(set(imu) & set(act))
     if len(both) < 2:
@@ -180,21 +189,4 @@ def load_tlog(path):
         raise IdentificationError(f"{p}: too short at one steady rate ({t[-1] - t[0]:.2f} s < {MIN_SECONDS} s)")
     cmd = np.array([act[k] for k in keep])
     _check_commands(p, cmd, lambda k: f"time_usec {keep[k]}: ")
-    return Log(str(p), t, cmd, np.array([imu[k] for k in keep]), hashlib.sha256(raw).hexdigest(), notes)
-
-
-def _ends_truncated(raw):
-    """Whether the last record of a tlog (8-byte stamp, then a MAVLink frame) is cut short."""
-    i = 0
-    while i + 10 <= len(raw):
-        stx, n = raw[i + 8], raw[i + 9]
-        if stx == 0xFD:
-            size = 12 + n + (13 if i + 10 < len(raw) and raw[i + 10] & 1 else 0)
-        elif stx == 0xFE:
-            size = 8 + n
-        else:
-            return False  # not our framing: pymavlink's reader judges it
-        if i + 8 + size > len(raw):
-            return True
-        i += 8 + size
-    return i != len(raw)
+    return Log(str(p), t, cmd, np.array([imu[k] for k in keep]), log.sha256, notes)
