@@ -13,6 +13,7 @@ import hmac
 import html
 import itertools
 import math
+import secrets
 import socket
 import time
 
@@ -386,6 +387,33 @@ def _denied(doc):
     doc.title = "lqigdg ground station"
 
 
+def _checked_websockets(server, secret):
+    """Bokeh's websocket handler of ``server`` replaced by one that checks the session token first:
+    signed by this server (``secret``), well formed, not expired. A forged or malformed token is
+    refused by closing the socket; Bokeh's own checks raised (a TypeError, a base64 error, a
+    ProtocolError) into the server's log for each one."""
+    from bokeh.server.views.ws import WSHandler
+    from bokeh.util.token import check_token_signature, get_token_payload
+
+    class CheckedWSHandler(WSHandler):
+        def open(self):
+            token = self._token
+            try:
+                ok = (self.selected_subprotocol == "bokeh" and token is not None
+                      and check_token_signature(token, signed=True, secret_key=secret)
+                      and time.time() < get_token_payload(token)["session_expiry"])  # fmt: skip
+            except Exception:  # any token Bokeh cannot read is a refused one
+                ok = False
+            if not ok:
+                self.close(code=1008, reason="invalid session token")
+                return None
+            return super().open()
+
+    for rule in server._tornado.wildcard_router.rules:
+        if rule.target is WSHandler:
+            rule.target = CheckedWSHandler
+
+
 def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, token=None, tuner=None,
           tune_armed=False):  # fmt: skip
     """Serve the dashboard until interrupted (blocks; Ctrl-C returns).
@@ -417,8 +445,11 @@ def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, t
                 return
         _Page(backend, doc, window, tuner, tune_armed)
 
+    secret = secrets.token_urlsafe(32).encode()  # sessions signed by this process only
     server = Server({"/": Application(FunctionHandler(page))}, address=host, port=port,
-                    allow_websocket_origin=_origins(host, port), num_procs=1)  # fmt: skip
+                    allow_websocket_origin=_origins(host, port), num_procs=1, sign_sessions=True,
+                    secret_key=secret)  # fmt: skip
+    _checked_websockets(server, secret)
     server.start()
     if on_ready is not None:
         shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host

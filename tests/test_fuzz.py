@@ -27,8 +27,27 @@ def test_inputs_that_once_crashed_now_pass(fuzzer):
     assert "runtime error" not in r.stderr
 
 
-def test_a_short_fuzz_run_finds_nothing(fuzzer, tmp_path):
-    corpus = seed_corpus(tmp_path / "corpus")
+def test_the_seeds_of_the_gain_set_and_storage_paths_start_inside_them(fuzzer, default_spec, firmware, tmp_path):
+    """The storage seeds are records the firmware loads (a SITL booted on one takes its values),
+    and every seed, gain set and storage slots included, runs clean under ASan and UBSan."""
+    from groundstation import commands
+    from hil.build.fuzz import storage_record
+    from hil.sim.lockstep import MavlinkSitl
+
+    store = tmp_path / "STORE"
+    (tmp_path / "STORE.0").write_bytes(storage_record(default_spec, 5, values={"SR_IMU": 25.0}))
+    with MavlinkSitl(firmware, store=store) as sim:
+        sim.await_gcs(lambda m: m.get_type() == "STATUSTEXT" and m.text == "storage: parameters loaded")
+        assert commands.get_params(sim.link)["SR_IMU"] == 25.0
+    corpus = seed_corpus(tmp_path / "corpus", spec=default_spec)
+    seeds = sorted(p for p in corpus.iterdir() if p.name.startswith(("storage_", "record_8", "record_9")))
+    assert len(seeds) == 7
+    r = subprocess.run([str(fuzzer), *map(str, seeds)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "runtime error" not in r.stderr, r.stderr[-2000:]
+
+
+def test_a_short_fuzz_run_finds_nothing(fuzzer, default_spec, tmp_path):
+    corpus = seed_corpus(tmp_path / "corpus", spec=default_spec)
     rc, stats, tail = run_fuzzer(fuzzer, None, corpus, tmp_path / "artifacts", runs=40_000)
     assert rc == 0, tail
     assert stats["number_of_executed_units"] >= 40_000  # it really ran
@@ -42,7 +61,7 @@ def test_a_short_fuzz_run_of_the_signed_build_finds_nothing(default_spec, tmp_pa
     from test_signing import KEY
 
     exe = build_fuzzer(default_spec, tmp_path / "fuzz", signing_key=KEY)
-    corpus = seed_corpus(tmp_path / "corpus", signing_key=KEY)
+    corpus = seed_corpus(tmp_path / "corpus", signing_key=KEY, spec=default_spec)
     rc, stats, tail = run_fuzzer(exe, None, corpus, tmp_path / "artifacts", runs=20_000)
     assert rc == 0, tail
     assert stats["number_of_executed_units"] >= 20_000 and stats["new_units_added"] > 50

@@ -247,3 +247,47 @@ def test_signing_streams_are_evicted_oldest_first_and_only_by_the_key(default_sp
         _steps(sim, plant, 20)
         assert sum(t.startswith(REFUSED) for t in _texts(sim)) >= 5
         sim.arm(True)  # the operator's own stream (link 0) was kept
+
+
+def test_a_forged_dashboard_session_token_is_refused_without_an_exception():
+    """The page's websocket carries Bokeh's session token. Forged ones (bad base64, a payload of
+    the wrong type, no expiry, no signature) made Bokeh raise into the server's log (TypeError,
+    binascii.Error, ProtocolError). Sessions are signed by the ground station's process now, and
+    a token that is not one of its own is refused by closing the socket, with nothing logged."""
+    import base64
+    import json
+    import subprocess
+    import sys
+
+    from tornado.httpclient import HTTPRequest
+    from tornado.ioloop import IOLoop
+    from tornado.websocket import websocket_connect
+
+    from conftest import free_port
+
+    web = free_port(socket.SOCK_STREAM)
+    gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{free_port()}",
+                            "--web", f"127.0.0.1:{web}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)  # fmt: skip
+    try:
+        while not (line := gcs.stderr.readline()).startswith("dashboard: "):
+            assert line, "the ground station ended before it served the page"
+
+        def b64(obj):
+            return base64.urlsafe_b64encode(json.dumps(obj).encode()).decode().rstrip("=")
+
+        forged = ["AAAAA", b64(5), b64({"session_id": "x"}), b64({"session_id": "x", "session_expiry": 2e9}) + ".AAAA",
+                  "a.b.c"]  # fmt: skip
+
+        async def answer(token):
+            req = HTTPRequest(f"ws://127.0.0.1:{web}/ws", headers={"Sec-WebSocket-Protocol": f"bokeh, {token}",
+                                                                   "Origin": f"http://127.0.0.1:{web}"})  # fmt: skip
+            conn = await websocket_connect(req)
+            return await conn.read_message(), conn.close_code
+
+        answers = [IOLoop.current().run_sync(lambda t=t: answer(t)) for t in forged]
+    finally:
+        gcs.terminate()
+        _, err = gcs.communicate(timeout=20)
+    assert answers == [(None, 1008)] * len(forged)  # closed: "invalid session token", no session opened
+    assert "Traceback" not in err and "Error" not in err and "Uncaught" not in err, err

@@ -18,7 +18,7 @@ from codegen.render import RenderJob, render
 from .firmware import build_firmware
 from .toolchain import SHELL_WARNINGS, TOOLCHAINS
 
-__all__ = ["build_fuzzer", "run_fuzzer", "seed_corpus"]
+__all__ = ["build_fuzzer", "run_fuzzer", "seed_corpus", "storage_record"]
 
 
 def build_fuzzer(spec, out_dir, numeric="fixed", signing_key=None):
@@ -52,9 +52,30 @@ def _record(msg, m):
     return bytes([length, msg.id & 0xFF, (msg.id >> 8) & 0xFF, 255]) + payload
 
 
-def seed_corpus(directory, signing_key=None):
+def storage_record(spec, seq, signing_ts=0, values=None):
+    """The persistence record the firmware of ``spec`` stores: the default parameters, or those of
+    ``values`` (``{name: value}``), in the layout of ``firmware_templates/shell/fc/storage.c.j2``."""
+    import struct
+
+    from codegen.params import parameters
+
+    params = parameters(spec)
+    body = struct.pack("<IHHI8sQ", 0x5347514C, 1, len(params), seq, bytes.fromhex(spec.hash[:16]), signing_ts)
+    values = values or {}
+    body += struct.pack(f"<{len(params)}f", *(values.get(q.name, q.default) for q in params))
+    return body + struct.pack("<H", mav.x25crc(body).crc)
+
+
+def _storage_seed(slot0, slot1):
+    """A storage-mode input of the harness: both slots' contents."""
+    return b"\x04" + len(slot0).to_bytes(2, "little") + slot0 + slot1
+
+
+def seed_corpus(directory, signing_key=None, spec=None):
     """Seeds: well-formed records of every message the firmware handles, and raw frames (signed
-    with ``signing_key`` too, when given, so the fuzzer starts inside the signed path)."""
+    with ``signing_key`` too, when given, so the fuzzer starts inside the signed path). With the
+    ``spec`` the harness was built from: a gain set for that build and a query (TUNNEL), and
+    storage slots holding its records (two of them, one cut short, one with a wrong CRC)."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     m = mav.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -68,6 +89,21 @@ def seed_corpus(directory, signing_key=None):
         mav.MAVLink_param_set_message(1, 1, b"FS_GCS_T", 3.0, 9),
         mav.MAVLink_hil_sensor_message(8000, 0, 0, -9.8, 0, 0, 0, 0.2, 0, 0.4, 0, 0, 0, 0, 0x1FFF, 0),
     ]
+    if spec is not None:
+        from codegen import tune
+        from codegen.design import design
+        from codegen.estimator import design_ekf
+        from codegen.fixedpoint.quantize import quantize
+
+        gains = tune.compiled_set(quantize(design(spec), design_ekf(spec)), spec, "fixed")
+        for payload in (tune.pack_set(spec.hash, gains), tune.pack_query()):
+            msgs.append(mav.MAVLink_tunnel_message(1, 1, tune.LAYOUT["payload_type"], len(payload),
+                                                   payload + bytes(128 - len(payload))))  # fmt: skip
+        a, b = storage_record(spec, 7, 10**11), storage_record(spec, 8, 2 * 10**11)
+        bad = bytearray(b)
+        bad[-1] ^= 0xFF
+        for i, slots in enumerate(((a, b), (b, a), (a, b[:-5]), (bytes(bad), a), (b"", b""))):
+            (d / f"storage_{i}").write_bytes(_storage_seed(*slots))
     for i, msg in enumerate(msgs):
         (d / f"record_{i}").write_bytes(b"\x01" + _record(msg, m))
         (d / f"raw_gcs_{i}").write_bytes(b"\x02" + msg.pack(m))
