@@ -12,6 +12,7 @@ pytestmark = pytest.mark.xdist_group("fuzz")  # its module fixtures are built on
 
 REGRESSIONS = Path(__file__).parent / "fuzz_regressions"
 GCS_TARGET = Path(__file__).parent / "fuzz" / "gcs_target.py"
+FILE_TARGET = Path(__file__).parent / "fuzz" / "file_target.py"
 
 
 @pytest.fixture(scope="module")
@@ -96,3 +97,30 @@ def test_the_ground_station_fuzz_regressions_replay_within_memory(tmp_path):
                         *map(str, inputs)], capture_output=True, text=True, timeout=300, cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     assert all(f"Running: {p}" in r.stderr for p in inputs)
+
+
+def test_the_spec_and_tlog_readers_survive_a_fuzz_run(tmp_path):
+    """Atheris on the readers of a user's files: the shipped specs and a recorded log as seeds,
+    each refusal the reader's own error, nothing else raised."""
+    import struct
+    import sys
+
+    from pymavlink.dialects.v20 import common as mav
+
+    seeds = tmp_path / "seeds"
+    seeds.mkdir()
+    for toml in sorted((Path(__file__).parents[1] / "configs").glob("*.toml"))[:4]:
+        (seeds / toml.name).write_bytes(b"\x01" + toml.read_bytes())
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = [mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3), mav.MAVLink_attitude_message(4, 0.1, 0, 0, 0, 0, 0),
+              mav.MAVLink_named_value_int_message(4, b"GAIN_ID", 7)]  # fmt: skip
+    (seeds / "log").write_bytes(b"\x00" + b"".join(struct.pack(">Q", 10**15 + k) + f.pack(m)
+                                                 for k, f in enumerate(frames * 3)))  # fmt: skip
+    artifacts = tmp_path / "artifacts"
+    artifacts.mkdir()
+    r = subprocess.run([sys.executable, str(FILE_TARGET), "-atheris_runs=10000", "-max_len=4096",
+                        f"-artifact_prefix={artifacts}/", str(seeds)], capture_output=True, text=True, timeout=300,
+                       cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "Done 10000" in r.stderr
+    assert not list(artifacts.iterdir())
