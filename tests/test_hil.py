@@ -239,3 +239,82 @@ def test_the_nucleo_f401re_firmware_builds_with_warnings_as_errors(default_spec,
     cli = [sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--target", "nucleo-f401re"]
     r = subprocess.run([*cli, "--build", str(tmp_path / "cli"), "--numeric", numeric], capture_output=True, text=True)
     assert r.returncode == 0 and "st-flash write" in r.stdout
+
+
+def test_the_micro_bit_keeps_its_parameters_in_flash_across_a_reset(tmp_path):
+    """The nRF51's NVMC, as QEMU emulates it: a parameter set over the serial line is written to
+    a flash page, and after the machine is reset the firmware boots with it; MAV_CMD_PREFLIGHT_STORAGE
+    reset (param 1 = 2) stores the defaults, which the next boot then has."""
+    import re
+    import socket
+
+    from pymavlink import mavutil
+
+    import groundstation  # noqa: F401  (MAVLink 2 framing, before mavutil is imported)
+    from codegen.spec import load_spec
+    from hil.targets.qemu import qemu_binary
+
+    spec = load_spec(CONFIGS / "microbit.toml")
+    elf = build_firmware(spec, tmp_path / "fw", target="qemu-microbit")
+    monitor = tmp_path / "monitor.sock"
+    qemu = subprocess.Popen([qemu_binary(), "-M", "microbit", "-display", "none", "-nodefaults", "-kernel", str(elf),
+                             "-serial", "pty", "-monitor", f"unix:{monitor},server=on,wait=off",
+                             "-icount", "shift=4,sleep=off"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    texts = []
+    try:
+        line = ""
+        while "/dev/pts" not in line:
+            line = qemu.stdout.readline()
+            assert line, "QEMU printed no pty"
+        pty = re.search(r"(/dev/pts/\d+)", line).group(1)
+        link = mavutil.mavlink_connection(pty, baud=1_000_000, source_system=255, source_component=190,
+                                          dialect="common")  # fmt: skip
+
+        def wait(want, timeout=20.0):
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                m = link.recv_match(blocking=True, timeout=0.5)
+                if m is not None and m.get_type() == "STATUSTEXT":
+                    texts.append(m.text)
+                if m is not None and want(m):
+                    return m
+            raise AssertionError(f"no answer from the board; it said {texts}")
+
+        def reset():
+            with socket.socket(socket.AF_UNIX) as s:  # QEMU's monitor: the machine reset, as a power cycle
+                s.connect(str(monitor))
+                s.settimeout(10.0)
+                s.sendall(b"system_reset\n")
+                said = b""
+                while said.count(b"(qemu)") < 2:  # its prompt again: the command has run
+                    chunk = s.recv(4096)
+                    assert chunk, said
+                    said += chunk
+            wait(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("lqigdg "))
+
+        def read(name):
+            for _ in range(10):  # the board may still be starting: asked again until it answers
+                link.mav.param_request_read_send(1, 1, name.encode(), -1)
+                try:
+                    return wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 2.0).param_value
+                except AssertionError:
+                    continue
+            raise AssertionError(f"no PARAM_VALUE {name}; the board said {texts}")
+
+        assert read("SR_IMU") == 50.0 and "storage: parameters loaded" not in texts  # erased flash: defaults
+        link.mav.param_set_send(1, 1, b"SR_IMU", 25.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SR_IMU" and m.param_value == 25.0)
+        texts.clear()
+        reset()
+        assert read("SR_IMU") == 25.0
+        assert "storage: parameters loaded" in texts
+        link.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE, 0, 2, 0, 0, 0, 0, 0, 0)
+        ack = wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE)
+        assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        reset()
+        assert read("SR_IMU") == 50.0
+        link.close()
+    finally:
+        qemu.kill()
+        qemu.wait()
