@@ -102,8 +102,13 @@ _MICROBIT = Board(
     tick_source="TIMER0 at 16 MHz (virtual time under -icount)",
     clock_real=False,
     baud=1_000_000,
-    memory={"flash_origin": "0x00000000", "flash_kib": 256, "storage_kib": 2, "ram_origin": "0x20000000",
-            "ram_kib": 16},  # fmt: skip
+    memory={
+        "flash_origin": "0x00000000",
+        "flash_kib": 256,
+        "storage_kib": 2,
+        "ram_origin": "0x20000000",
+        "ram_kib": 16,
+    },
     irq_table=tuple("UART0_IRQHandler" if i == 2 else "Default_Handler" for i in range(26)),
 )
 
