@@ -214,11 +214,13 @@ def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, 
     while the simulator flies in real time; the attitude follows the commanded step."""
     gcs_port = _port()
     tlog = tmp_path / "op.tlog"
+    # started first: it waits for the vehicle, and neither its start-up nor the single CPU the
+    # lockstep takes for itself and its firmware (MavlinkSitl) is shared with the flight
+    gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
+                            "--no-web", "--log", str(tlog), "--profile", "step", "--axes", "pitch",
+                            "--amplitude", "10", "--duration", "5", "--arm"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     with MavlinkSitl(firmware, gcs_port=gcs_port, own_gcs=False) as sim:
-        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
-                                "--no-web", "--log", str(tlog), "--profile", "step", "--axes", "pitch",
-                                "--amplitude", "10", "--duration", "5", "--arm"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
         rows = sim.run_realtime(default_spec, 6.5, _opts(), (0,) * 6)
         out, errs = gcs.communicate(timeout=30)
     assert gcs.returncode == 0, errs
@@ -267,12 +269,12 @@ def test_headless_gcs_exits_1_naming_the_failsafe_that_disarmed_the_vehicle(defa
             if line.rstrip().endswith("] armed"):
                 armed.set()
 
+    gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
+                            "--no-web", "--profile", "step", "--axes", "pitch", "--amplitude", "5", "--duration",
+                            "60", "--arm"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    reader = threading.Thread(target=read, args=(gcs.stderr,))
+    reader.start()
     with MavlinkSitl(firmware, gcs_port=gcs_port, own_gcs=False, clock="wall") as sim:
-        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
-                                "--no-web", "--profile", "step", "--axes", "pitch", "--amplitude", "5", "--duration",
-                                "60", "--arm"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-        reader = threading.Thread(target=read, args=(gcs.stderr,))
-        reader.start()
         driver = PausingOnce(sim, armed)
         fly_realtime(driver, default_spec, 30.0, _opts(), stop=driver.done)
         gcs.terminate()

@@ -284,25 +284,22 @@ def test_a_tune_the_build_cannot_take_is_refused_in_one_line_before_connecting(a
     assert r.returncode == 2 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
-def test_the_headless_ground_station_tunes_the_vehicle_and_records_it(firmware, tuner, default_spec, tmp_path):
-    import subprocess
-    import sys
-    import threading
-
-    from conftest import free_port
+def test_the_headless_ground_station_tunes_the_vehicle_and_records_it(tuner, tmp_path):
+    """`lqigdg gcs --no-web --spec … --tune …` against `lqigdg sitl --live`: the set designed,
+    uploaded, verified and recorded."""
+    from conftest import free_port, live_sitl_process
 
     port, log = free_port(), tmp_path / "tune.tlog"
     slow = tuner.propose(SLOW_ROLL).gains
-    with MavlinkSitl(firmware, gcs_port=port, own_gcs=False) as sim:
-        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}",
-                                "--no-web", "--duration", "0.5", "--log", str(log), "--spec", str(SPEC),
-                                "--tune", "roll:Q=0.5,1,5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)  # fmt: skip
-        done = threading.Event()
-        threading.Thread(target=lambda: (gcs.wait(), done.set()), daemon=True).start()
-        sim.run_realtime(default_spec, 30.0, PlantOptions(seed=1), (0,) * 6, stop=done)
-        _, errs = gcs.communicate(timeout=30)
-    assert gcs.returncode == 0, errs
+    sitl = live_sitl_process("120", "--gcs", f"127.0.0.1:{port}")
+    try:
+        r = _gcs("--connect", f"udpin:127.0.0.1:{port}", "--no-web", "--duration", "0.5", "--log", str(log),
+                 "--spec", str(SPEC), "--tune", "roll:Q=0.5,1,5")  # fmt: skip
+    finally:
+        sitl.terminate()
+        sitl.communicate(timeout=30)
+    errs = r.stderr
+    assert r.returncode == 0, errs
     assert f"gains: set {tune.set_id(tuner.spec):08x} -> {slow.set_id:08x} in force" in errs
     assert "tuned roll: {'Q': [0.5, 1.0, 5.0], 'R': 1.0, 'Rd': 3.0}; predicted step" in errs
     frames = _tunnel_frames(log)
