@@ -156,6 +156,17 @@ def test_the_worst_step_takes_the_saturating_forms_and_gives_the_same_integers(d
         profile(default_spec, "qemu-mps2-an386", "float", steps=50, unproven=True)
 
 
+def _pty_of(qemu):
+    """The pseudo-terminal QEMU's ``-serial pty`` opened, as it prints it."""
+    import re
+
+    line = ""
+    while "/dev/pts" not in line:
+        line = qemu.stdout.readline()
+        assert line, "QEMU printed no pty"
+    return re.search(r"(/dev/pts/\d+)", line).group(1)
+
+
 def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(default_spec, tmp_path):
     """`lqigdg hil --port` against a one-link build on QEMU's UART0 exposed as a pty (a real
     serial line), while `lqigdg gcs --no-web` commands a pitch step through the forwarded link.
@@ -163,7 +174,6 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
     The flight ends when the rig has held the step for a second, as the ground station's own
     forwarded telemetry shows (`gcs --out`), by SIGTERM: the HIL then prints the plant's true pitch.
     """
-    import re
     import signal
     import socket
 
@@ -179,11 +189,7 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
     watch_port = free_port(socket.SOCK_DGRAM)
     watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", dialect="common")
     try:
-        line = ""
-        while "/dev/pts" not in line:
-            line = qemu.stdout.readline()
-            assert line, "QEMU printed no pty"
-        pty = re.search(r"(/dev/pts/\d+)", line).group(1)
+        pty = _pty_of(qemu)
         port = free_port(socket.SOCK_DGRAM)
         gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
                                 f"udpin:127.0.0.1:{port}", "--profile", "step", "--axes", "pitch", "--amplitude", "10",
@@ -245,7 +251,6 @@ def test_the_micro_bit_keeps_its_parameters_in_flash_across_a_reset(tmp_path):
     """The nRF51's NVMC, as QEMU emulates it: a parameter set over the serial line is written to
     a flash page, and after the machine is reset the firmware boots with it; MAV_CMD_PREFLIGHT_STORAGE
     reset (param 1 = 2) stores the defaults, which the next boot then has."""
-    import re
     import socket
 
     from pymavlink import mavutil
@@ -263,11 +268,7 @@ def test_the_micro_bit_keeps_its_parameters_in_flash_across_a_reset(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
     texts = []
     try:
-        line = ""
-        while "/dev/pts" not in line:
-            line = qemu.stdout.readline()
-            assert line, "QEMU printed no pty"
-        pty = re.search(r"(/dev/pts/\d+)", line).group(1)
+        pty = _pty_of(qemu)
         link = mavutil.mavlink_connection(pty, baud=1_000_000, source_system=255, source_component=190,
                                           dialect="common")  # fmt: skip
 

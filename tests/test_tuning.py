@@ -9,6 +9,7 @@ import struct
 import numpy as np
 import pytest
 from pymavlink import mavutil
+from test_signing import _steps, _texts
 
 from codegen import tune
 from codegen.design import design
@@ -33,16 +34,6 @@ SLOW_ROLL = {"roll": {"Q": [0.5, 1.0, 5.0]}}  #: feasible, within the default bu
 @pytest.fixture(scope="module")
 def tuner():
     return Tuner(SPEC)
-
-
-def _steps(sim, plant, n):
-    for _ in range(n):
-        plant.step(sim._exchange(plant))
-    sim.drain()
-
-
-def _texts(sim):
-    return [m.text for m in sim.telemetry if m.get_type() == "STATUSTEXT"]
 
 
 # ---- the design side: known answers -----------------------------------------------------------
