@@ -214,8 +214,7 @@ def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, 
     while the simulator flies in real time; the attitude follows the commanded step."""
     gcs_port = _port()
     tlog = tmp_path / "op.tlog"
-    # started first: it waits for the vehicle, and neither its start-up nor the single CPU the
-    # lockstep takes for itself and its firmware (MavlinkSitl) is shared with the flight
+    # started first: it waits for the vehicle's first heartbeat, as an operator's would
     gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
                             "--no-web", "--log", str(tlog), "--profile", "step", "--axes", "pitch",
                             "--amplitude", "10", "--duration", "5", "--arm"],
