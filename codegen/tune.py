@@ -160,10 +160,6 @@ class GainSet:
         return [w / 2.0**f for w, f in zip(self.words, fracs, strict=True)]
 
 
-def _gains(design, controller):
-    return design.gain_matrix(controller)
-
-
 def gain_set(plan, design, controller, numeric):
     """The gain set of ``design`` in the words of the build ``plan`` was made for.
 
@@ -176,7 +172,7 @@ def gain_set(plan, design, controller, numeric):
     """
     from .fixedpoint.kernels import q
 
-    K = _gains(design, controller)
+    K = design.gain_matrix(controller)
     u_lim = design.model.moment_limits
     words, over, sign = [], [], None
     for j, (k, c, lim) in enumerate(zip(K.ravel(), plan.arrays["K"], plan.arrays["K_LIM"], strict=True)):

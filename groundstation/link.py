@@ -89,8 +89,7 @@ def _checksum_holds(data, start, body_end, msgid):
     entry = mavutil.mavlink.mavlink_map.get(msgid)
     if entry is None or body_end + 2 > len(data):
         return False
-    crc = mavutil.mavlink.x25crc(bytes(data[start + 1 : body_end]))
-    crc.accumulate(bytes([entry.crc_extra]))
+    crc = mavutil.mavlink.x25crc(bytes(data[start + 1 : body_end]) + bytes((entry.crc_extra,)))
     return crc.crc == data[body_end] | data[body_end + 1] << 8
 
 

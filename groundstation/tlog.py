@@ -69,21 +69,6 @@ def open_tlog(path, max_bytes=MAX_BYTES):
         raise TlogError(f"{p}: cannot read: {e.strerror}") from None
 
 
-_CRC_EXTRA = {msgid: entry.crc_extra for msgid, entry in common.mavlink_map.items()}
-
-
-def _frame_ok(buf, start, body_end, msgid):
-    """MAVLink's checksum of the frame at ``buf[start]``: with pymavlink's compiled CRC-16/MCRF4XX
-    (fastcrc) where it has it, else its own (:func:`~groundstation.link._checksum_holds`)."""
-    extra = _CRC_EXTRA.get(msgid)
-    if extra is None or body_end + 2 > len(buf):
-        return False
-    if common.mcrf4xx is None:
-        return _checksum_holds(buf, start, body_end, msgid)
-    crc = common.mcrf4xx(bytes(buf[start + 1 : body_end]) + bytes((extra,)), 0xFFFF)
-    return crc == buf[body_end] | buf[body_end + 1] << 8
-
-
 def _frame_size(buf, i):
     """``(size, body_end, msgid)`` of the frame starting at ``buf[i]``, or None if it cannot start one;
     ``size`` may run past the buffer."""
@@ -152,7 +137,7 @@ class TlogReader:
                     if found is not None:
                         size, body_end, msgid = found
                         end = i + 8 + size
-                        if end <= n and _frame_ok(buf, i + 8, body_end, msgid):
+                        if end <= n and _checksum_holds(buf, i + 8, body_end, msgid):
                             self.records += 1
                             self.record_bytes += 8 + size
                             if msgids is None or msgid in msgids:
@@ -177,8 +162,6 @@ class TlogReader:
         """Yield each record that makes sense (of ``msgids`` only, if given) as a pymavlink message
         with its ``_timestamp`` (s), in order; raises as :meth:`frames`."""
         if self._mav is None:
-            from pymavlink.dialects.v20 import common
-
             self._mav = common.MAVLink(None)
             self._mav.robust_parsing = True
         for usec, _, frame in self.frames(msgids):
