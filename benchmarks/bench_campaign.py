@@ -39,17 +39,25 @@ def flights(data, factors, spec, runs):
         client, cluster = connect(None, workers)
         try:
             with tempfile.TemporaryDirectory() as warm, tempfile.TemporaryDirectory() as out:
-                run_campaign(Campaign(CONFIG, spec.hash, "disturbance", 2 * workers, ("game", "lqr"), factors, 99),
-                             data, warm, client)  # fmt: skip
+                run_campaign(
+                    Campaign(CONFIG, spec.hash, "disturbance", 2 * workers, ("game", "lqr"), factors, 99),
+                    data,
+                    warm,
+                    client,
+                )
                 t0 = time.perf_counter()
-                run_campaign(Campaign(CONFIG, spec.hash, "disturbance", runs, ("game", "lqr"), factors, 0), data, out,
-                             client)  # fmt: skip
+                run_campaign(
+                    Campaign(CONFIG, spec.hash, "disturbance", runs, ("game", "lqr"), factors, 0), data, out, client
+                )
                 elapsed = time.perf_counter() - t0
         finally:
             close(client, cluster)
         rate[workers] = 2 * runs / elapsed * 60
-        print(f"  {workers} worker(s): {2 * runs} runs of 80 s in {elapsed:5.1f} s = {rate[workers]:6.0f} runs/min "
-              f"({2 * runs * 80 / elapsed:5.0f}x real time)", flush=True)  # fmt: skip
+        print(
+            f"  {workers} worker(s): {2 * runs} runs of 80 s in {elapsed:5.1f} s = {rate[workers]:6.0f} runs/min "
+            f"({2 * runs * 80 / elapsed:5.0f}x real time)",
+            flush=True,
+        )
     print(f"  scaling 2 workers / 1 worker = {rate[2] / rate[1]:.2f}")
     return rate
 
@@ -61,15 +69,24 @@ def collector(data, factors, spec, collected):
     try:
         with tempfile.TemporaryDirectory() as out:
             campaign = Campaign(CONFIG, spec.hash, "disturbance", collected // 2, ("game", "lqr"), factors, 0)
-            run_campaign(campaign, data, out, client, flight=precomputed,
-                         on_batch=lambda n, done, total: landed.append((time.perf_counter(), n)))  # fmt: skip
+            run_campaign(
+                campaign,
+                data,
+                out,
+                client,
+                flight=precomputed,
+                on_batch=lambda n, done, total: landed.append((time.perf_counter(), n)),
+            )
             files = len(list((Path(out) / "runs").glob("*.parquet")))
     finally:
         close(client, cluster)
     rows = sum(n for _, n in landed[1:])
     rate = rows / (landed[-1][0] - landed[0][0])
-    print(f"  collection: {rows} precomputed results in {len(landed) - 1} batches ({files} files) at "
-          f"{rate:7.0f} results/s", flush=True)  # fmt: skip
+    print(
+        f"  collection: {rows} precomputed results in {len(landed) - 1} batches ({files} files) at "
+        f"{rate:7.0f} results/s",
+        flush=True,
+    )
     return rate
 
 
@@ -80,8 +97,10 @@ def main(runs=40, collected=20_000):
     rate = flights(data, factors, spec, runs)
     capacity = collector(data, factors, spec, collected)
     per_worker = rate[1] / 60
-    print(f"  one worker flies {per_worker:.2f} runs/s ({1 / per_worker:.3f} s a run): collection saturates at "
-          f"about {math.floor(capacity / per_worker)} workers")  # fmt: skip
+    print(
+        f"  one worker flies {per_worker:.2f} runs/s ({1 / per_worker:.3f} s a run): collection saturates at "
+        f"about {math.floor(capacity / per_worker)} workers"
+    )
 
 
 if __name__ == "__main__":

@@ -37,8 +37,10 @@ def host_ns(core, out, n=200000, repeats=5):
     exe = out / "driver"
     srcs = [str(HERE / "core_driver.c"), *sorted(str(c) for c in core.glob("*.c"))]
     subprocess.run(["gcc", "-std=c99", "-O2", f"-I{core}", *srcs, "-o", str(exe), "-lm"], check=True)
-    runs = [float(subprocess.run([str(exe), str(n)], capture_output=True, text=True, check=True).stdout.split()[0])
-            for _ in range(repeats)]  # fmt: skip
+    runs = [
+        float(subprocess.run([str(exe), str(n)], capture_output=True, text=True, check=True).stdout.split()[0])
+        for _ in range(repeats)
+    ]
     return min(runs)
 
 
@@ -65,11 +67,15 @@ def main(config="configs/default.toml"):
         print(f"  {k:<8} {operations_text(v)}")
     print("Cortex-M3 (arm-none-eabi-gcc, text / data / bss bytes):")
     for numeric, r in results.items():
-        print(f"  {numeric:<6} -Os {r['size_Os'][0]:>6} / {r['size_Os'][1]} / {r['size_Os'][2]}"
-              f"    -O2 {r['size_O2'][0]:>6} / {r['size_O2'][1]} / {r['size_O2'][2]}")  # fmt: skip
+        print(
+            f"  {numeric:<6} -Os {r['size_Os'][0]:>6} / {r['size_Os'][1]} / {r['size_Os'][2]}"
+            f"    -O2 {r['size_O2'][0]:>6} / {r['size_O2'][1]} / {r['size_O2'][2]}"
+        )
     f, fl = results["fixed"]["host_ns"], results["float"]["host_ns"]
-    print(f"host time per step (gcc -O2, best of 5 x 200k steps): fixed {f:.0f} ns, float {fl:.0f} ns, "
-          f"fixed/float = {f / fl:.2f}")  # fmt: skip
+    print(
+        f"host time per step (gcc -O2, best of 5 x 200k steps): fixed {f:.0f} ns, float {fl:.0f} ns, "
+        f"fixed/float = {f / fl:.2f}"
+    )
     return results
 
 

@@ -47,8 +47,10 @@ def main(seeds=8):
         print(f"  {'param':<7} {'truth':>12} {'estimate':>12} {'error':>9} {'se':>10} {'|err|/se':>8}")
         for n, t, v, e, se, z in _table(fit, truth.rho):
             print(f"  {n:<7} {t: 12.6g} {v: 12.6g} {e:+8.4f}% {se:10.3g} {z:8.2f}")
-        print(f"  τ {fit.tau * 1e3:.3f} ms (truth {clean.rotor.time_constant * 1e3:.3f}); one identification of "
-              f"4 x {DURATION:g} s took {wall:.2f} s")  # fmt: skip
+        print(
+            f"  τ {fit.tau * 1e3:.3f} ms (truth {clean.rotor.time_constant * 1e3:.3f}); one identification of "
+            f"4 x {DURATION:g} s took {wall:.2f} s"
+        )
         z_all = []
         print(f"\nwith the declared sensor noise and gyro bias, {seeds} seeds (error %, |error|/se):")
         for k in range(seeds):
@@ -58,8 +60,10 @@ def main(seeds=8):
             z_all.append([z for *_, z in rows])
             print(f"  seed {k}: " + "  ".join(f"{n} {e:+.3f}% ({z:.1f})" for n, _, _, e, _, z in rows))
         z_all = np.array(z_all)
-        print("coverage (runs with the truth within 3 reported se): "
-              + ", ".join(f"{n} {int(np.sum(z_all[:, i] <= 3))}/{seeds}" for i, n in enumerate(RHO_NAMES)))  # fmt: skip
+        print(
+            "coverage (runs with the truth within 3 reported se): "
+            + ", ".join(f"{n} {int(np.sum(z_all[:, i] <= 3))}/{seeds}" for i, n in enumerate(RHO_NAMES))
+        )
         print(f"median |error|/se {np.median(z_all):.2f} (about 0.67 for honest normal errors)")
         print("\nwhat the tool says of:")
         cases = {
@@ -88,8 +92,10 @@ def _report(what, spec, logs, truth):
         print(f"  {what}: refused: {e}")
         return
     bad = [n for n in RHO_NAMES if fit.identified[n] and abs(fit.rho[n] - truth[n]) > 3 * fit.stderr[n]]
-    print(f"  {what}: not identified {fit.not_identified or 'none'}; identified but off by more than 3 se: "
-          f"{bad or 'none'}; τ {fit.tau * 1e3:.1f} ± {fit.tau_stderr * 1e3:.1f} ms")  # fmt: skip
+    print(
+        f"  {what}: not identified {fit.not_identified or 'none'}; identified but off by more than 3 se: "
+        f"{bad or 'none'}; τ {fit.tau * 1e3:.1f} ± {fit.tau_stderr * 1e3:.1f} ms"
+    )
     for n in RHO_NAMES:
         if fit.identified[n]:
             err = fit.rho[n] - truth[n]

@@ -57,12 +57,29 @@ def _count(tlog):
 
 def _receiver(kind, port, tlog, duration, workdir):
     if kind == "lqigdg":
-        cmd = [sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect", f"udpin:127.0.0.1:{port}",
-               "--log", str(tlog), "--duration", str(duration + 12)]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "gcs",
+            "--no-web",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--log",
+            str(tlog),
+            "--duration",
+            str(duration + 12),
+        ]
     else:
-        cmd = [shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py"),
-               f"--master=udpin:127.0.0.1:{port}", f"--logfile={tlog}", "--daemon", "--non-interactive",
-               f"--state-basedir={workdir}", "--default-modules=link"]  # fmt: skip
+        cmd = [
+            shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py"),
+            f"--master=udpin:127.0.0.1:{port}",
+            f"--logfile={tlog}",
+            "--daemon",
+            "--non-interactive",
+            f"--state-basedir={workdir}",
+            "--default-modules=link",
+        ]
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=Path(__file__).parents[1])
 
 
@@ -82,8 +99,14 @@ def measure(kind, rate, duration, workdir):
         proc.kill()
         proc.wait()
     got = _count(tlog) if tlog.exists() else 0
-    return {"receiver": kind, "rate_pairs_per_s": rate, "sent": sent, "recorded": got, "lost": sent - got,
-            "cpu_ms_per_1000": 1e6 * cpu / max(got, 1)}  # fmt: skip
+    return {
+        "receiver": kind,
+        "rate_pairs_per_s": rate,
+        "sent": sent,
+        "recorded": got,
+        "lost": sent - got,
+        "cpu_ms_per_1000": 1e6 * cpu / max(got, 1),
+    }
 
 
 def main():
@@ -98,8 +121,11 @@ def main():
             for kind in ("lqigdg", "mavproxy"):
                 r = measure(kind, rate, a.duration, work)
                 rows.append(r)
-                print(f"{kind:<9} {rate:>6} pairs/s  sent {r['sent']:>7}  lost {r['lost']:>7}  "
-                      f"CPU {r['cpu_ms_per_1000']:7.1f} ms per 1000 msgs", flush=True)  # fmt: skip
+                print(
+                    f"{kind:<9} {rate:>6} pairs/s  sent {r['sent']:>7}  lost {r['lost']:>7}  "
+                    f"CPU {r['cpu_ms_per_1000']:7.1f} ms per 1000 msgs",
+                    flush=True,
+                )
     best = {}
     for kind in ("lqigdg", "mavproxy"):
         ok = [r["rate_pairs_per_s"] for r in rows if r["receiver"] == kind and r["lost"] == 0]

@@ -24,8 +24,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from codegen.spec import load_spec
 from hil.targets.profile import PARTS, profile
 
-VARIANTS = [("qemu-mps2-an385", "fixed"), ("qemu-mps2-an385", "float"), ("qemu-mps2-an386", "fixed"),
-            ("qemu-mps2-an386", "float")]  # fmt: skip
+VARIANTS = [
+    ("qemu-mps2-an385", "fixed"),
+    ("qemu-mps2-an385", "float"),
+    ("qemu-mps2-an386", "fixed"),
+    ("qemu-mps2-an386", "float"),
+]
 
 
 def main():
@@ -38,14 +42,19 @@ def main():
     spec = load_spec(a.config)
     res = {f"{t}/{n}": profile(spec, t, n, steps=a.steps) for t, n in VARIANTS}
     names = list(res)
-    print(f"instructions per control step ({a.steps} steps, -icount; known answer 1002: "
-          + ", ".join(f"{r['nop1000']:.1f}" for r in res.values()) + ")")  # fmt: skip
+    print(
+        f"instructions per control step ({a.steps} steps, -icount; known answer 1002: "
+        + ", ".join(f"{r['nop1000']:.1f}" for r in res.values())
+        + ")"
+    )
     print(f"{'part':<14}" + "".join(f"{n.replace('qemu-mps2-', ''):>15}" for n in names))
     for part in PARTS:
         print(f"{part:<14}" + "".join(f"{res[n]['instructions'][part]:>15.0f}" for n in names))
     step_us = 1e6 * spec.control.Ts
-    full = {n: r["instructions"]["core_step"] + r["instructions"]["mavlink_parse"] + r["instructions"]["mavlink_pack"]
-            for n, r in res.items()}  # fmt: skip
+    full = {
+        n: r["instructions"]["core_step"] + r["instructions"]["mavlink_parse"] + r["instructions"]["mavlink_pack"]
+        for n, r in res.items()
+    }
     print(f"{'step+MAVLink':<14}" + "".join(f"{full[n]:>15.0f}" for n in names))
     print(f"{'% of period':<14}" + "".join(f"{100 * full[n] / a.mhz / step_us:>14.1f}%" for n in names))
     print(f"{'% of 72 MHz':<14}" + "".join(f"{100 * full[n] / 72.0 / step_us:>14.1f}%" for n in names))
@@ -84,8 +93,22 @@ def _stack(spec):
         write(d, files)
         core = Path(d) / "core"
         for c in sorted(core.glob("*.c")):
-            subprocess.run([tc.cc, *CORE_WARNINGS, tc.opt, *tc.cflags, "-fstack-usage", "-fcallgraph-info=su", "-c",
-                            str(c), "-o", str(c.with_suffix(".o"))], check=True, cwd=core)  # fmt: skip
+            subprocess.run(
+                [
+                    tc.cc,
+                    *CORE_WARNINGS,
+                    tc.opt,
+                    *tc.cflags,
+                    "-fstack-usage",
+                    "-fcallgraph-info=su",
+                    "-c",
+                    str(c),
+                    "-o",
+                    str(c.with_suffix(".o")),
+                ],
+                check=True,
+                cwd=core,
+            )
             text = c.with_suffix(".ci").read_text()
             for name, size in re.findall(r'node: \{ title: "([^"]+)" label: "[^"]*\\n(\d+) bytes', text):
                 frames[name] = int(size)
@@ -125,8 +148,10 @@ def _steady_state(steps, config):
     spec = _variant(config, 'kind = "ekf"', 'kind = "steady_state"', "steady-state estimator")
     r = profile(spec, "qemu-mps2-an385", "fixed", steps=steps)
     ins = r["instructions"]
-    print(f"\nsteady-state estimator, M3 fixed: core step {ins['core_step']:.0f} (predict {ins['ekf_predict']:.0f}, "
-          f"update {ins['ekf_update']:.0f}, mixer {ins['mixer']:.0f}), flash {r['sizes']['flash']} B")  # fmt: skip
+    print(
+        f"\nsteady-state estimator, M3 fixed: core step {ins['core_step']:.0f} (predict {ins['ekf_predict']:.0f}, "
+        f"update {ins['ekf_update']:.0f}, mixer {ins['mixer']:.0f}), flash {r['sizes']['flash']} B"
+    )
     return r
 
 
@@ -135,9 +160,11 @@ def _unproven(spec, steps, proven):
     saturating, entry by entry (each step starts with no bound on P~)."""
     r = profile(spec, "qemu-mps2-an385", "fixed", steps=steps, unproven=True)
     ins, was = r["instructions"], proven["instructions"]
-    print(f"\nworst step, M3 fixed (no covariance proof holds): core step {ins['core_step']:.0f} "
-          f"(predict {ins['ekf_predict']:.0f}, update {ins['ekf_update']:.0f}), against {was['core_step']:.0f} "
-          f"with the proofs")  # fmt: skip
+    print(
+        f"\nworst step, M3 fixed (no covariance proof holds): core step {ins['core_step']:.0f} "
+        f"(predict {ins['ekf_predict']:.0f}, update {ins['ekf_update']:.0f}), against {was['core_step']:.0f} "
+        f"with the proofs"
+    )
     return r
 
 
@@ -148,9 +175,11 @@ def _one_khz(steps, config):
     r = profile(fast, "qemu-mps2-an385", "fixed", steps=steps)
     ins = r["instructions"]
     total = ins["core_step"] + ins["mavlink_parse"] + ins["mavlink_pack"]
-    print(f"\n1 kHz variant, M3 fixed: core step {ins['core_step']:.0f}, with MAVLink {total:.0f} instructions: "
-          f"{100 * total / 72e3:.1f} % of a 72 MHz Cortex-M3, {100 * total / 84e3:.1f} % of an 84 MHz STM32F401 "
-          f"(flash {r['sizes']['flash']} B)")  # fmt: skip
+    print(
+        f"\n1 kHz variant, M3 fixed: core step {ins['core_step']:.0f}, with MAVLink {total:.0f} instructions: "
+        f"{100 * total / 72e3:.1f} % of a 72 MHz Cortex-M3, {100 * total / 84e3:.1f} % of an 84 MHz STM32F401 "
+        f"(flash {r['sizes']['flash']} B)"
+    )
     return r
 
 
@@ -171,23 +200,29 @@ def _cycles(spec, config):
         steady = calls[1:]  # the first step aligns instead of predicting
         n, best, worst = (mean(getattr(c, k) for c in steady) for k in ("instructions", "best", "worst"))
         rate = 1.0 / s.control.Ts
-        share = ", ".join(f"{100 * best * rate / (mhz * 1e6):.1f}-{100 * worst * rate / (mhz * 1e6):.1f} % of {mhz} MHz"
-                          for mhz in (72, 84))  # fmt: skip
-        print(f"  {label} ({rate:.0f} Hz): core step {n:.0f} instructions, {best:.0f}-{worst:.0f} cycles "
-              f"({best / n:.2f}-{worst / n:.2f} per instruction): {share}; known answer {nop.instructions} "
-              f"instructions, {nop.best}-{nop.worst} cycles (1001, 1002-1004)")  # fmt: skip
+        share = ", ".join(
+            f"{100 * best * rate / (mhz * 1e6):.1f}-{100 * worst * rate / (mhz * 1e6):.1f} % of {mhz} MHz"
+            for mhz in (72, 84)
+        )
+        print(
+            f"  {label} ({rate:.0f} Hz): core step {n:.0f} instructions, {best:.0f}-{worst:.0f} cycles "
+            f"({best / n:.2f}-{worst / n:.2f} per instruction): {share}; known answer {nop.instructions} "
+            f"instructions, {nop.best}-{nop.worst} cycles (1001, 1002-1004)"
+        )
         out[label] = {"instructions": n, "best": best, "worst": worst}
     return out
 
 
 #: the other emulated parts: (target, numeric, config) and the clocks whose period share is printed
 M0_CLOCKS = {"nRF51 16 MHz": 16, "STM32F0 48 MHz": 48}
-OTHER_PARTS = [("qemu-netduinoplus2", "fixed", None, None, {"STM32F405 168 MHz": 168}),
-               ("qemu-netduinoplus2", "float", None, None, {"STM32F405 168 MHz": 168}),
-               ("qemu-netduino2", "fixed", None, None, {"STM32F205 120 MHz": 120}),
-               ("qemu-microbit", "fixed", None, None, M0_CLOCKS),
-               ("qemu-microbit", "fixed", None, "steady_state", M0_CLOCKS),
-               ("qemu-microbit", "fixed", "configs/microbit.toml", None, M0_CLOCKS)]  # fmt: skip
+OTHER_PARTS = [
+    ("qemu-netduinoplus2", "fixed", None, None, {"STM32F405 168 MHz": 168}),
+    ("qemu-netduinoplus2", "float", None, None, {"STM32F405 168 MHz": 168}),
+    ("qemu-netduino2", "fixed", None, None, {"STM32F205 120 MHz": 120}),
+    ("qemu-microbit", "fixed", None, None, M0_CLOCKS),
+    ("qemu-microbit", "fixed", None, "steady_state", M0_CLOCKS),
+    ("qemu-microbit", "fixed", "configs/microbit.toml", None, M0_CLOCKS),
+]
 
 
 def _other_parts(steps, config):

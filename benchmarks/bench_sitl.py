@@ -40,13 +40,33 @@ def link_floors_us(repeats=3):
     exchange over TCP and over a Unix-domain socket pair, and one telemetry datagram sent."""
     with tempfile.TemporaryDirectory() as d:
         exe = Path(d) / "socket_round_trip"
-        subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", str(HERE / "socket_round_trip.c"),
-                        "-o", str(exe)], check=True)  # fmt: skip
+        subprocess.run(
+            [
+                "gcc",
+                "-std=c99",
+                "-O2",
+                "-Wall",
+                "-Wextra",
+                "-Werror",
+                str(HERE / "socket_round_trip.c"),
+                "-o",
+                str(exe),
+            ],
+            check=True,
+        )
         cpu = str(min(os.sched_getaffinity(0)))
         n = {"tcp": 200000, "unix": 200000, "udp": 100000}
-        return {mode: min(float(subprocess.run([str(exe), mode, str(n[mode]), cpu], capture_output=True, text=True,
-                                               check=True).stdout) for _ in range(repeats))
-                for mode in n}  # fmt: skip
+        return {
+            mode: min(
+                float(
+                    subprocess.run(
+                        [str(exe), mode, str(n[mode]), cpu], capture_output=True, text=True, check=True
+                    ).stdout
+                )
+                for _ in range(repeats)
+            )
+            for mode in n
+        }
 
 
 def rtf(spec):
@@ -80,23 +100,31 @@ def main(config="configs/default.toml"):
     for s in (spec, fast):
         inproc, mav, loop, telemetry = rtf(s)
         periods[s.control.Ts] = (1e6 * s.control.Ts / inproc, 1e6 * s.control.Ts / mav, telemetry)
-        print(f"  {1 / s.control.Ts:>5.0f} Hz: MAVLink lockstep {mav:6.1f}x (exchange by exchange {loop:5.1f}x)   "
-              f"in-process reference {inproc:6.1f}x   lockstep/in-process = {mav / inproc:.2f}")  # fmt: skip
+        print(
+            f"  {1 / s.control.Ts:>5.0f} Hz: MAVLink lockstep {mav:6.1f}x (exchange by exchange {loop:5.1f}x)   "
+            f"in-process reference {inproc:6.1f}x   lockstep/in-process = {mav / inproc:.2f}"
+        )
     floor = link_floors_us()
-    print(f"  with nothing computed (socket_round_trip.c, one CPU): one exchange {floor['tcp']:.2f} us over TCP, "
-          f"{floor['unix']:.2f} us over a Unix socket pair; one telemetry datagram sent "
-          f"{floor['udp']:.2f} us")  # fmt: skip
+    print(
+        f"  with nothing computed (socket_round_trip.c, one CPU): one exchange {floor['tcp']:.2f} us over TCP, "
+        f"{floor['unix']:.2f} us over a Unix socket pair; one telemetry datagram sent "
+        f"{floor['udp']:.2f} us"
+    )
     for Ts, (p_in, p_mav, telemetry) in periods.items():
         least = {m: p_in + floor[m] + telemetry * floor["udp"] for m in ("tcp", "unix")}
-        print(f"  {1 / Ts:>5.0f} Hz: a period in-process {p_in:.2f} us, in lockstep {p_mav:.2f} us; with "
-              f"{telemetry:.2f} telemetry messages a period, no lockstep can pass {p_in / least['tcp']:.2f} (TCP) "
-              f"or {p_in / least['unix']:.2f} (Unix socket) of the in-process speed")  # fmt: skip
+        print(
+            f"  {1 / Ts:>5.0f} Hz: a period in-process {p_in:.2f} us, in lockstep {p_mav:.2f} us; with "
+            f"{telemetry:.2f} telemetry messages a period, no lockstep can pass {p_in / least['tcp']:.2f} (TCP) "
+            f"or {p_in / least['unix']:.2f} (Unix socket) of the in-process speed"
+        )
     sc = build(spec)["disturbance"]
     core = build_core(spec)
     t0 = time.perf_counter()
     run(spec, core, sc.duration, sc.reference, sc.plant, sc.x0)
-    print(f"  in-process, the {sc.duration:g} s disturbance scenario a campaign flies: "
-          f"{sc.duration / (time.perf_counter() - t0):.0f}x")  # fmt: skip
+    print(
+        f"  in-process, the {sc.duration:g} s disturbance scenario a campaign flies: "
+        f"{sc.duration / (time.perf_counter() - t0):.0f}x"
+    )
 
 
 if __name__ == "__main__":

@@ -60,8 +60,12 @@ class ProgressBar:
             return
         self.next = now + self.every
         n = round(self.width * frac)
-        print(f"\r  {self.label} [{'#' * n}{'.' * (self.width - n)}] {100 * frac:5.1f}%", end="", file=self.stream,
-              flush=True)  # fmt: skip
+        print(
+            f"\r  {self.label} [{'#' * n}{'.' * (self.width - n)}] {100 * frac:5.1f}%",
+            end="",
+            file=self.stream,
+            flush=True,
+        )
 
     def done(self, text):
         """End the bar with one line: ``label text``."""
@@ -95,8 +99,15 @@ def _warn(text):
 def _cmd_generate(args):
     from .generate import generate
 
-    paths = generate(args.config, args.out, numeric=args.numeric, prefix=args.prefix, controller=args.controller,
-                     warn=_warn, strict=args.strict)  # fmt: skip
+    paths = generate(
+        args.config,
+        args.out,
+        numeric=args.numeric,
+        prefix=args.prefix,
+        controller=args.controller,
+        warn=_warn,
+        strict=args.strict,
+    )
     for p in paths:
         print(p)
     return EXIT_OK
@@ -108,26 +119,40 @@ def register(sub):
     d.add_argument("config", help="rig spec (TOML)")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     d.add_argument("--continuous", action="store_true", help="report the continuous-time game")
-    d.add_argument("--strict", action="store_true",
-                   help="exit 2 when the loop that flies is predicted to miss a scenario's criterion")  # fmt: skip
+    d.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit 2 when the loop that flies is predicted to miss a scenario's criterion",
+    )
     d.set_defaults(func=_cmd_design)
     g = sub.add_parser("generate", help="generate the flight controller's C core")
     g.add_argument("config", help="rig spec (TOML) with a [codegen] table")
     g.add_argument("-o", "--out", required=True, help="output directory (core/ is written below it)")
     g.add_argument("--numeric", choices=("fixed", "float"), default="fixed", help="arithmetic of the core")
     g.add_argument("--prefix", default=None, help="C symbol prefix (default: [codegen].prefix)")
-    g.add_argument("--controller", choices=("game", "lqr"), default="game",
-                   help="the game gains (default) or the LQR baseline with the same Q and R")  # fmt: skip
-    g.add_argument("--strict", action="store_true",
-                   help="write nothing, exit 2, when the loop that flies may miss a scenario's criterion")  # fmt: skip
+    g.add_argument(
+        "--controller",
+        choices=("game", "lqr"),
+        default="game",
+        help="the game gains (default) or the LQR baseline with the same Q and R",
+    )
+    g.add_argument(
+        "--strict",
+        action="store_true",
+        help="write nothing, exit 2, when the loop that flies may miss a scenario's criterion",
+    )
     g.set_defaults(func=_cmd_generate)
 
 
 def build_parser():
     """The parser with every installed package's subcommands (entry-point group ``lqigdg.commands``)."""
-    p = argparse.ArgumentParser(prog="lqigdg", description="LQ integral differential-game attitude control of a "
-                                "3-DoF quadrotor rig: design, fixed-point C, SITL/HIL, ground station.",
-                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="lqigdg",
+        description="LQ integral differential-game attitude control of a "
+        "3-DoF quadrotor rig: design, fixed-point C, SITL/HIL, ground station.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     register(sub)
     for ep in sorted(entry_points(group=COMMAND_GROUP), key=lambda e: e.name):

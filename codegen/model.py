@@ -174,9 +174,25 @@ class RigModel:
         return np.array(self._rates_dot(p, q, r, mx, my, mz, float(omega_r)))
 
     def _rates_dot(self, p, q, r, mx, my, mz, omega_r):
-        return body_rates_dot(self.alpha1, self.alpha2, self.alpha3, self.beta1, self.beta2, self.beta3,
-                              self.gamma1, self.gamma2, self.b * self.d_cg, self.d,
-                              p, q, r, mx, my, mz, omega_r)  # fmt: skip
+        return body_rates_dot(
+            self.alpha1,
+            self.alpha2,
+            self.alpha3,
+            self.beta1,
+            self.beta2,
+            self.beta3,
+            self.gamma1,
+            self.gamma2,
+            self.b * self.d_cg,
+            self.d,
+            p,
+            q,
+            r,
+            mx,
+            my,
+            mz,
+            omega_r,
+        )
 
     @property
     def parameters(self):
@@ -248,8 +264,22 @@ def euler_rates(rates, angles):
 # run them compiled (numba) as well as interpreted. The methods and array functions call them.
 
 #: the RigModel fields a compiled simulator receives, in this order
-PARAMETERS = ("alpha1", "alpha2", "alpha3", "beta1", "beta2", "beta3", "gamma1", "gamma2",
-              "b", "d", "d_cg", "omega_min", "omega_max", "time_constant")  # fmt: skip
+PARAMETERS = (
+    "alpha1",
+    "alpha2",
+    "alpha3",
+    "beta1",
+    "beta2",
+    "beta3",
+    "gamma1",
+    "gamma2",
+    "b",
+    "d",
+    "d_cg",
+    "omega_min",
+    "omega_max",
+    "time_constant",
+)
 
 
 def rotor_moments(bd, d, o1, o2, o3, o4):

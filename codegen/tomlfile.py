@@ -42,8 +42,9 @@ def check_shape(text, where):
         if keys > MAX_KEYS:
             raise SpecError(where, "<file>", f"more than {MAX_KEYS} keys")
         if m.group(1).count(".") + 1 > MAX_KEY_PARTS:
-            raise SpecError(where, "<file>", f"a dotted key of more than {MAX_KEY_PARTS} parts: "
-                            f"{m.group(1)[:40].strip()}…")  # fmt: skip
+            raise SpecError(
+                where, "<file>", f"a dotted key of more than {MAX_KEY_PARTS} parts: {m.group(1)[:40].strip()}…"
+            )
     for m in _HEADER.finditer(bare):
         if m.group(1).count(".") + 1 > MAX_KEY_PARTS:
             raise SpecError(where, "<file>", f"a table header of more than {MAX_KEY_PARTS} parts")

@@ -114,8 +114,9 @@ def parse_tune(text):
         if not all(math.isfinite(v) and v >= 0 for v in numbers) or (name != "Q" and numbers[0] <= 0):
             raise TuneSyntaxError(f"--tune {text!r}: {name} must be finite, Q's entries >= 0, R and Rd > 0")
         if len(numbers) != (3 if name == "Q" else 1):
-            raise TuneSyntaxError(f"--tune {text!r}: {name} takes {3 if name == 'Q' else 1} number(s), "
-                                  f"got {len(numbers)}")  # fmt: skip
+            raise TuneSyntaxError(
+                f"--tune {text!r}: {name} takes {3 if name == 'Q' else 1} number(s), got {len(numbers)}"
+            )
         changes[name] = numbers if name == "Q" else numbers[0]
     if not changes:
         raise TuneSyntaxError(f"--tune {text!r}: names no weight (Q=..., R=..., Rd=...)")
@@ -191,14 +192,18 @@ def gain_set(plan, design, controller, numeric):
         if not (i_max < i_range and (numeric == "float" or w <= 2**31 - 1)):
             over.append((9 + i, i_max, i_range, _least_margin(i_max, i_max0)))
     if sign is not None:
-        raise GainSetError(f"{ENTRIES[sign]}: {K.ravel()[sign]:.6g} has the other sign than the compiled one; "
-                           "the build's anti-windup depends on it: regenerate with these weights")  # fmt: skip
+        raise GainSetError(
+            f"{ENTRIES[sign]}: {K.ravel()[sign]:.6g} has the other sign than the compiled one; "
+            "the build's anti-windup depends on it: regenerate with these weights"
+        )
     if over:
         j, value, lim, _ = over[0]
         need = math.ceil(max(r for *_, r in over) * 100) / 100
         margin = design.spec.codegen.margin
-        raise GainSetError(f"{ENTRIES[j]} {value:.6g} is beyond its compiled limit {lim:.6g}: regenerate with "
-                           f"margin {max(need, margin):.2f} ([codegen] margin, now {margin:g})")  # fmt: skip
+        raise GainSetError(
+            f"{ENTRIES[j]} {value:.6g} is beyond its compiled limit {lim:.6g}: regenerate with "
+            f"margin {max(need, margin):.2f} ([codegen] margin, now {margin:g})"
+        )
     return GainSet(set_id(design.spec), tuple(words), numeric)
 
 
@@ -290,8 +295,10 @@ class Proposal:
     def predicted(self, controller="game"):
         """Per axis, the step metrics and margins of the loop that flies (estimator and rotor lag)."""
         key = "step" if controller == "game" else "step_lqr"
-        return {a: {"step": self.design.flown[a]["lqg"][key], "margins": self.design.flown[a]["lqg"]["margins"]}
-                for a in AXES}  # fmt: skip
+        return {
+            a: {"step": self.design.flown[a]["lqg"][key], "margins": self.design.flown[a]["lqg"]["margins"]}
+            for a in AXES
+        }
 
 
 def propose(data, path, tunes, plan, controller="game", numeric="fixed"):

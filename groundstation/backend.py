@@ -193,8 +193,9 @@ class Backend:
         self.source.close()
 
 
-def open_source(connect=None, *, baud=921600, log=None, replay=None, speed=1.0, signing_key=None,
-                max_log_bytes=MAX_BYTES):  # fmt: skip
+def open_source(
+    connect=None, *, baud=921600, log=None, replay=None, speed=1.0, signing_key=None, max_log_bytes=MAX_BYTES
+):
     """A :class:`Link` to ``connect``, or a :class:`Replay` of ``replay`` (within ``max_log_bytes``)."""
     if replay is not None:
         return Replay(replay, speed=speed, max_bytes=max_log_bytes)

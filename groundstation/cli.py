@@ -38,8 +38,9 @@ def _cmd_gcs(args):
     if args.replay is not None and args.no_web:
         raise LqigdgError("gcs: --replay plays into the dashboard; drop --no-web")
     if not args.no_web and (args.calibrate or args.mode):
-        raise LqigdgError("gcs: --calibrate and --mode are headless options (the dashboard has buttons for both); "
-                          "add --no-web")  # fmt: skip
+        raise LqigdgError(
+            "gcs: --calibrate and --mode are headless options (the dashboard has buttons for both); add --no-web"
+        )
     if args.replay is not None and args.out:
         raise LqigdgError("gcs: --out forwards a live link; a replay has none")
     peers, streams = _peers(args), _streams(args)
@@ -57,12 +58,20 @@ def _cmd_gcs(args):
     host, port = host_port(args.web, "gcs: --web")
     token = secrets.token_urlsafe(18)  # on every address: a process on this machine is not the operator either
     if host not in LOCAL_HOSTS:
-        print(f"lqigdg: the dashboard listens on {host}: only the address below, with its token, opens it",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"lqigdg: the dashboard listens on {host}: only the address below, with its token, opens it",
+            file=sys.stderr,
+        )
     try:
-        source = open_source(args.connect, baud=args.baud, log=args.log, replay=args.replay, speed=args.speed,
-                             max_log_bytes=args.max_log_bytes,
-                             signing_key=key_from_arguments(args))  # fmt: skip
+        source = open_source(
+            args.connect,
+            baud=args.baud,
+            log=args.log,
+            replay=args.replay,
+            speed=args.speed,
+            max_log_bytes=args.max_log_bytes,
+            signing_key=key_from_arguments(args),
+        )
     except (OSError, ValueError) as e:
         raise LqigdgError(f"gcs: {e}") from None
     try:
@@ -77,8 +86,16 @@ def _cmd_gcs(args):
         backend.submit("tune " + " ".join(args.tune), _tune_request(tuner, tunes, args.tune_armed))
     what = f"replay of {args.replay} at x{args.speed:g}" if args.replay else args.connect
     try:
-        serve(backend, host, port, window=args.window, token=token, tuner=tuner, tune_armed=args.tune_armed,
-              on_ready=lambda url: print(f"dashboard: {url} ({what})", file=sys.stderr, flush=True))  # fmt: skip
+        serve(
+            backend,
+            host,
+            port,
+            window=args.window,
+            token=token,
+            tuner=tuner,
+            tune_armed=args.tune_armed,
+            on_ready=lambda url: print(f"dashboard: {url} ({what})", file=sys.stderr, flush=True),
+        )
     except OSError as e:
         raise LqigdgError(f"gcs: cannot serve the dashboard on {args.web}: {e.strerror}") from None
     finally:
@@ -103,8 +120,9 @@ def _streams(args):
         except ValueError:
             rate = float("nan")
         if msg_id is None or not (0 < rate < 1e6):
-            raise LqigdgError(f"gcs: --stream wants MESSAGE=HZ with a MAVLink message name and a rate above 0, "
-                              f"got {text!r}")  # fmt: skip
+            raise LqigdgError(
+                f"gcs: --stream wants MESSAGE=HZ with a MAVLink message name and a rate above 0, got {text!r}"
+            )
         out.append((msg_id, 1e6 / rate))
     return out
 
@@ -188,11 +206,22 @@ def _gcs_headless(args, peers, streams, tuner=None, tunes=None):
     except (ValueError, OSError) as e:
         raise LqigdgError(f"gcs: --profile: {e}") from None
     try:
-        return run_headless(args.connect, baud=args.baud, log=args.log, profile=profile, duration=args.duration,
-                            arm=args.arm, signing_key=key_from_arguments(args), mode=args.mode,
-                            calibrate=() if args.calibrate is None else CALIBRATIONS[args.calibrate],
-                            forward=peers, streams=streams, tuner=tuner, tunes=tunes or {},
-                            tune_armed=args.tune_armed)  # fmt: skip
+        return run_headless(
+            args.connect,
+            baud=args.baud,
+            log=args.log,
+            profile=profile,
+            duration=args.duration,
+            arm=args.arm,
+            signing_key=key_from_arguments(args),
+            mode=args.mode,
+            calibrate=() if args.calibrate is None else CALIBRATIONS[args.calibrate],
+            forward=peers,
+            streams=streams,
+            tuner=tuner,
+            tunes=tunes or {},
+            tune_armed=args.tune_armed,
+        )
     except OSError as e:
         raise LqigdgError(f"gcs: {e}") from None
 
@@ -211,8 +240,13 @@ def register(sub):
     c.add_argument("--window", type=float, default=20.0, help="seconds of history on the dashboard's plots")
     c.add_argument("--replay", default=None, help="play this .tlog into the dashboard instead of connecting")
     c.add_argument("--speed", type=float, default=1.0, help="replay speed (times real time)")
-    c.add_argument("--max-log-bytes", type=int, default=1 << 30, metavar="N",
-                   help="with --replay: refuse a tlog larger than this (default 1 GiB)")  # fmt: skip
+    c.add_argument(
+        "--max-log-bytes",
+        type=int,
+        default=1 << 30,
+        metavar="N",
+        help="with --replay: refuse a tlog larger than this (default 1 GiB)",
+    )
     c.add_argument("--log", default=None, help="record every packet to this .tlog")
     c.add_argument("--profile", default=None, help=f"{', '.join(PROFILES)} or csv:FILE")
     c.add_argument("--axes", default="roll+pitch", choices=tuple(AXES))
@@ -220,31 +254,66 @@ def register(sub):
     c.add_argument("--freq", type=float, default=0.02, help="Hz (square, sine; chirp start)")
     c.add_argument("--duration", type=float, default=10.0, help="seconds")
     c.add_argument("--arm", action="store_true", help="arm before the profile, disarm after")
-    c.add_argument("--calibrate", choices=tuple(CALIBRATIONS), default=None,
-                   help="headless: preflight calibration of the resting, disarmed rig first")  # fmt: skip
-    c.add_argument("--mode", choices=[m.name for m in SELECTABLE], default=None,
-                   help="headless: select this flight mode before arming")  # fmt: skip
-    c.add_argument("--spec", default=None, metavar="TOML",
-                   help="the rig spec the firmware was built from, which --tune and the dashboard's tuning "
-                        "design again")  # fmt: skip
-    c.add_argument("--tune", action="append", default=[], metavar="AXIS:WEIGHTS",
-                   help="redesign and upload the gains before anything else, e.g. 'roll:Q=0.2,5,20;R=1;Rd=10' "
-                        "(repeatable; needs --spec)")  # fmt: skip
+    c.add_argument(
+        "--calibrate",
+        choices=tuple(CALIBRATIONS),
+        default=None,
+        help="headless: preflight calibration of the resting, disarmed rig first",
+    )
+    c.add_argument(
+        "--mode",
+        choices=[m.name for m in SELECTABLE],
+        default=None,
+        help="headless: select this flight mode before arming",
+    )
+    c.add_argument(
+        "--spec",
+        default=None,
+        metavar="TOML",
+        help="the rig spec the firmware was built from, which --tune and the dashboard's tuning design again",
+    )
+    c.add_argument(
+        "--tune",
+        action="append",
+        default=[],
+        metavar="AXIS:WEIGHTS",
+        help="redesign and upload the gains before anything else, e.g. 'roll:Q=0.2,5,20;R=1;Rd=10' "
+        "(repeatable; needs --spec)",
+    )
     c.add_argument(
         "--tune-armed",
         action="store_true",
         help="let --tune and the dashboard put gains in force while armed in ATTITUDE",
     )
-    c.add_argument("--out", action="append", default=[], metavar="HOST:PORT",
-                   help="also pass the link on to a ground station on UDP HOST:PORT (repeatable)")  # fmt: skip
-    c.add_argument("--stream", action="append", default=[], metavar="MESSAGE=HZ",
-                   help="ask the vehicle to stream MESSAGE at HZ (MAV_CMD_SET_MESSAGE_INTERVAL; repeatable), "
-                   "e.g. HIGHRES_IMU=250 ACTUATOR_OUTPUT_STATUS=250 to record for identification")  # fmt: skip
+    c.add_argument(
+        "--out",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also pass the link on to a ground station on UDP HOST:PORT (repeatable)",
+    )
+    c.add_argument(
+        "--stream",
+        action="append",
+        default=[],
+        metavar="MESSAGE=HZ",
+        help="ask the vehicle to stream MESSAGE at HZ (MAV_CMD_SET_MESSAGE_INTERVAL; repeatable), "
+        "e.g. HIGHRES_IMU=250 ACTUATOR_OUTPUT_STATUS=250 to record for identification",
+    )
     add_signing_arguments(c)
     c.set_defaults(func=_cmd_gcs)
-    m = sub.add_parser("mavproxy-modes", help="the custom_mode_map.json that lets pymavlink and MAVProxy name the "
-                       "rig's modes: printed, or installed with --install")  # fmt: skip
-    m.add_argument("--install", nargs="?", const="~/.pymavlink/custom_mode_map.json", default=None, metavar="FILE",
-                   help="write it to FILE (default ~/.pymavlink/custom_mode_map.json, its folder created), "
-                   "keeping the file's other entries")  # fmt: skip
+    m = sub.add_parser(
+        "mavproxy-modes",
+        help="the custom_mode_map.json that lets pymavlink and MAVProxy name the "
+        "rig's modes: printed, or installed with --install",
+    )
+    m.add_argument(
+        "--install",
+        nargs="?",
+        const="~/.pymavlink/custom_mode_map.json",
+        default=None,
+        metavar="FILE",
+        help="write it to FILE (default ~/.pymavlink/custom_mode_map.json, its folder created), "
+        "keeping the file's other entries",
+    )
     m.set_defaults(func=_cmd_mavproxy_modes)

@@ -19,7 +19,7 @@ __all__ = [
     "set_mode",
     "set_param",
     "storage",
-]  # fmt: skip
+]
 
 M = mavutil.mavlink
 
@@ -47,8 +47,13 @@ def set_mode(link, name, timeout=3.0):
     mode = next((m for m in MODES if m.name == name.upper()), None)
     if mode is None:
         raise ValueError(f"no mode {name!r}; the rig's are {', '.join(m.name for m in MODES)}")
-    return _command(link, M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode.custom_mode),
-                    timeout=timeout)  # fmt: skip
+    return _command(
+        link,
+        M.MAV_CMD_DO_SET_MODE,
+        float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+        float(mode.custom_mode),
+        timeout=timeout,
+    )
 
 
 def calibrate(link, *, gyro=True, level=True, timeout=10.0, on_progress=None):
@@ -79,8 +84,9 @@ def calibrate(link, *, gyro=True, level=True, timeout=10.0, on_progress=None):
             return False
         return True
 
-    link.mav.command_long_send(*link.target, M.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 1.0 if gyro else 0.0, 0, 0, 0,
-                               2.0 if level else 0.0, 0, 0)  # fmt: skip
+    link.mav.command_long_send(
+        *link.target, M.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 1.0 if gyro else 0.0, 0, 0, 0, 2.0 if level else 0.0, 0, 0
+    )
     ack = link.wait_for(final, timeout)
     if ack.result != M.MAV_RESULT_ACCEPTED:
         why = [text for _, text in list(link.events)[n0:] if "calibration" in text]

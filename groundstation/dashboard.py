@@ -105,8 +105,9 @@ class _Page:
         self.clock = ColumnDataSource(data={"wall": [0.0]}, name="src_clock")  # arrival time of the newest sample
         grid = column(*[row(*plots[i : i + 2]) for i in range(0, len(plots), 2)])
         self.tuning = TuningPanel(backend, tuner, even_armed=tune_armed)
-        doc.add_root(row(grid, column(self.vehicle, self._controls(), self.health, self.lag, self.log),
-                         self.tuning.layout()))  # fmt: skip
+        doc.add_root(
+            row(grid, column(self.vehicle, self._controls(), self.health, self.lag, self.log), self.tuning.layout())
+        )
         doc.add_root(self.clock)
         doc.title = "lqigdg ground station"
         self.seen, self.tick, self.t_end = {}, 0, {}
@@ -116,8 +117,14 @@ class _Page:
 
     # ---- layout -------------------------------------------------------------------------
     def _figure(self, title):
-        return figure(title=title, width=520, height=200, x_range=self.x_range, tools="xpan,xwheel_zoom,reset,save",
-                      x_axis_label="vehicle time (s)")  # fmt: skip
+        return figure(
+            title=title,
+            width=520,
+            height=200,
+            x_range=self.x_range,
+            tools="xpan,xwheel_zoom,reset,save",
+            x_axis_label="vehicle time (s)",
+        )
 
     def _attitude_plot(self, i, axis):
         f = self._figure(f"{axis} (°): set-point and estimate")
@@ -140,10 +147,10 @@ class _Page:
         self.sp = {a: Spinner(title=f"{a} (°)", value=0.0, step=1.0, width=90, name=f"sp_{a}") for a in AXES}
         send = Button(label="Send set-point", name="btn_setpoint")
         send.on_click(self._send_setpoint)
-        self.profile = Select(title="profile", value="square", options=list(PROFILES),
-                              name="profile", width=100)  # fmt: skip
-        self.profile_axes = Select(title="axes", value="roll+pitch", options=list(PROFILE_AXES),
-                                   name="profile_axes", width=100)  # fmt: skip
+        self.profile = Select(title="profile", value="square", options=list(PROFILES), name="profile", width=100)
+        self.profile_axes = Select(
+            title="axes", value="roll+pitch", options=list(PROFILE_AXES), name="profile_axes", width=100
+        )
         self.amplitude = Spinner(title="amplitude (°)", value=20.0, step=1.0, low=0.0, width=90, name="amplitude")
         self.freq = Spinner(title="freq (Hz)", value=0.02, step=0.01, low=0.001, width=90, name="freq")
         self.duration = Spinner(title="duration (s)", value=100.0, step=10.0, low=1.0, width=90, name="duration")
@@ -157,18 +164,27 @@ class _Page:
         pset.on_click(self._set_param)
         plist = Button(label="List parameters", name="btn_param_list")
         plist.on_click(lambda: b.submit("parameters", _param_listing))
-        self.mode = Select(title="mode", value=SELECTABLE[0].name, options=[m.name for m in SELECTABLE],
-                           name="mode", width=120)  # fmt: skip
+        self.mode = Select(
+            title="mode", value=SELECTABLE[0].name, options=[m.name for m in SELECTABLE], name="mode", width=120
+        )
         set_mode = Button(label="Set mode", name="btn_mode")
         set_mode.on_click(lambda: b.submit(f"mode {self.mode.value}", lambda link: _mode_set(link, self.mode.value)))
         cal_gyro = Button(label="Calibrate gyro", name="btn_cal_gyro")
         cal_level = Button(label="Calibrate level", name="btn_cal_level")
         cal_gyro.on_click(lambda: b.submit("calibration (gyro)", lambda link: _calibration(link, gyro=True)))
         cal_level.on_click(lambda: b.submit("calibration (level)", lambda link: _calibration(link, level=True)))
-        widgets = [row(arm, disarm), row(*self.sp.values()), send, row(self.profile, self.profile_axes),
-                   row(self.amplitude, self.freq, self.duration), row(start, stop),
-                   row(self.param_name, self.param_value), row(pset, plist), row(self.mode, set_mode),
-                   row(cal_gyro, cal_level)]  # fmt: skip
+        widgets = [
+            row(arm, disarm),
+            row(*self.sp.values()),
+            send,
+            row(self.profile, self.profile_axes),
+            row(self.amplitude, self.freq, self.duration),
+            row(start, stop),
+            row(self.param_name, self.param_value),
+            row(pset, plist),
+            row(self.mode, set_mode),
+            row(cal_gyro, cal_level),
+        ]
         if b.replay:
             for w in (arm, disarm, send, start, stop, pset, plist, set_mode, cal_gyro, cal_level):
                 w.disabled = True
@@ -183,9 +199,13 @@ class _Page:
 
     def _start_profile(self):
         try:
-            fn = make_profile(self.profile.value, axes=self.profile_axes.value,
-                              amplitude_deg=float(self.amplitude.value), freq=float(self.freq.value),
-                              duration=float(self.duration.value))  # fmt: skip
+            fn = make_profile(
+                self.profile.value,
+                axes=self.profile_axes.value,
+                amplitude_deg=float(self.amplitude.value),
+                freq=float(self.freq.value),
+                duration=float(self.duration.value),
+            )
         except (TypeError, ValueError) as e:
             self.backend.note(f"profile: FAILED: {e}")
             return
@@ -234,8 +254,9 @@ class _Page:
             self.sources[name].stream(_decimated(t[keep], cols, width, before), rollover=self.rollover)
         t_end = max(self.t_end.values(), default=None)
         if t_end is not None and t_end != self.x_range.end:
-            self.x_range.update(start=max(0.0, t_end - self.window) if t_end > self.window else 0.0,
-                                end=max(t_end, self.window))  # fmt: skip
+            self.x_range.update(
+                start=max(0.0, t_end - self.window) if t_end > self.window else 0.0, end=max(t_end, self.window)
+            )
         newest = store.arrived.get("ATTITUDE")
         if newest is not None:
             self.clock.data = {"wall": [newest]}
@@ -254,8 +275,13 @@ class _Page:
                 self.vehicle_mode = state.mode
                 if state.mode in {m.name for m in SELECTABLE}:
                     self.mode.value = state.mode
-            _set_text(self.log, "<br>".join(f"{time.strftime('%H:%M:%S', time.localtime(t))} {html.escape(str(text))}"
-                                            for t, text in self.backend.events()[-40:][::-1]))  # fmt: skip
+            _set_text(
+                self.log,
+                "<br>".join(
+                    f"{time.strftime('%H:%M:%S', time.localtime(t))} {html.escape(str(text))}"
+                    for t, text in self.backend.events()[-40:][::-1]
+                ),
+            )
 
 
 GAP_S = 0.5  #: vehicle time without a sample after which a plotted line is broken
@@ -332,10 +358,10 @@ def _vehicle_html(v, *, lost=False, age=None):
     """
     if lost:
         since = "no message yet" if age is None else f"last message {age:.1f} s ago"
-        known = "" if v.armed is None else (
-            f"<br><span style='color:#777'>last known: {html.escape(v.summary())}</span>")  # fmt: skip
-        return (f"<div style='background:#d62728;color:#fff;padding:4px'><b>LINK LOST</b>: {since}</div>"
-                f"{known}")  # fmt: skip
+        known = (
+            "" if v.armed is None else (f"<br><span style='color:#777'>last known: {html.escape(v.summary())}</span>")
+        )
+        return f"<div style='background:#d62728;color:#fff;padding:4px'><b>LINK LOST</b>: {since}</div>{known}"
     if v.armed is None:
         return "<b>vehicle</b>: no heartbeat yet"
     armed = "<b style='color:#d62728'>ARMED</b>" if v.armed else "<b style='color:#2ca02c'>disarmed</b>"
@@ -347,8 +373,9 @@ def _vehicle_html(v, *, lost=False, age=None):
     )
     status = f"<b style='color:{status_color}'>{html.escape(v.status)}</b>"
     gains = "" if v.gains is None else f" &nbsp; gains <b>{v.gains:08x}</b>"
-    return (f"{armed} &nbsp; mode <b>{html.escape(v.mode)}</b> &nbsp; {status}{gains}<br>"
-            f"{sensors or 'no SYS_STATUS yet'}")  # fmt: skip
+    return (
+        f"{armed} &nbsp; mode <b>{html.escape(v.mode)}</b> &nbsp; {status}{gains}<br>{sensors or 'no SYS_STATUS yet'}"
+    )
 
 
 def _param_listing(link):
@@ -363,8 +390,10 @@ def _health_html(h, backend):
         src = backend.source
         state = f"<b>replay</b> ×{src.speed:g}" + (" (finished)" if src.done else "")
     rates = "".join(f"<tr><td>{k}</td><td align=right>{v:.1f}</td></tr>" for k, v in sorted(h["rates"].items()))
-    return (f"{state}<br>heartbeat age {age}<br>received {h['received']}, sent {h['sent']}, lost {h['lost']}"
-            f"<table><tr><th>message</th><th>/s</th></tr>{rates}</table>")  # fmt: skip
+    return (
+        f"{state}<br>heartbeat age {age}<br>received {h['received']}, sent {h['sent']}, lost {h['lost']}"
+        f"<table><tr><th>message</th><th>/s</th></tr>{rates}</table>"
+    )
 
 
 def _origins(host, port):
@@ -382,8 +411,9 @@ def _origins(host, port):
 
 
 def _denied(doc):
-    doc.add_root(Div(text="<b>access denied</b>: open the address the ground station printed, with its token",
-                     name="denied"))  # fmt: skip
+    doc.add_root(
+        Div(text="<b>access denied</b>: open the address the ground station printed, with its token", name="denied")
+    )
     doc.title = "lqigdg ground station"
 
 
@@ -399,9 +429,12 @@ def _checked_websockets(server, secret):
         def open(self):
             token = self._token
             try:
-                ok = (self.selected_subprotocol == "bokeh" and token is not None
-                      and check_token_signature(token, signed=True, secret_key=secret)
-                      and time.time() < get_token_payload(token)["session_expiry"])  # fmt: skip
+                ok = (
+                    self.selected_subprotocol == "bokeh"
+                    and token is not None
+                    and check_token_signature(token, signed=True, secret_key=secret)
+                    and time.time() < get_token_payload(token)["session_expiry"]
+                )
             except Exception:  # any token Bokeh cannot read is a refused one
                 ok = False
             if not ok:
@@ -414,8 +447,9 @@ def _checked_websockets(server, secret):
             rule.target = CheckedWSHandler
 
 
-def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, token=None, tuner=None,
-          tune_armed=False):  # fmt: skip
+def serve(
+    backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, token=None, tuner=None, tune_armed=False
+):
     """Serve the dashboard until interrupted (blocks; Ctrl-C returns).
 
     Parameters
@@ -446,9 +480,15 @@ def serve(backend, host="127.0.0.1", port=5006, *, window=20.0, on_ready=None, t
         _Page(backend, doc, window, tuner, tune_armed)
 
     secret = secrets.token_urlsafe(32).encode()  # sessions signed by this process only
-    server = Server({"/": Application(FunctionHandler(page))}, address=host, port=port,
-                    allow_websocket_origin=_origins(host, port), num_procs=1, sign_sessions=True,
-                    secret_key=secret)  # fmt: skip
+    server = Server(
+        {"/": Application(FunctionHandler(page))},
+        address=host,
+        port=port,
+        allow_websocket_origin=_origins(host, port),
+        num_procs=1,
+        sign_sessions=True,
+        secret_key=secret,
+    )
     _checked_websockets(server, secret)
     server.start()
     if on_ready is not None:

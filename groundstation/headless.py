@@ -114,8 +114,11 @@ def _tune(link, err, tuner, tunes, even_armed):
     for axis in tunes:
         s = proposal.predicted(flying.controller)[axis]
         step, pm = s["step"], s["margins"]["phase_margin_deg"]
-        print(f"tuned {axis}: {tuner.weights(axis)}; predicted step {step['overshoot_pct']:.1f} % overshoot, "
-              f"settles in {step['settling_time_2pct']:.2f} s, phase margin {pm:.1f}°", file=err)  # fmt: skip
+        print(
+            f"tuned {axis}: {tuner.weights(axis)}; predicted step {step['overshoot_pct']:.1f} % overshoot, "
+            f"settles in {step['settling_time_2pct']:.2f} s, phase margin {pm:.1f}°",
+            file=err,
+        )
     print(f"gains: set {flying.gains.set_id:08x} -> {proposal.gains.set_id:08x} in force", file=err)
     return True
 
@@ -138,9 +141,26 @@ def _summary(link, out, signing_key):
         print(f"event: {text}", file=out)
 
 
-def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, arm=False, rate=20.0,
-                 out=sys.stdout, err=sys.stderr, signing_key=None, calibrate=(), mode=None, forward=(),
-                 streams=(), tuner=None, tunes=None, tune_armed=False):  # fmt: skip
+def run_headless(
+    device,
+    *,
+    baud=921600,
+    log=None,
+    profile=None,
+    duration=10.0,
+    arm=False,
+    rate=20.0,
+    out=sys.stdout,
+    err=sys.stderr,
+    signing_key=None,
+    calibrate=(),
+    mode=None,
+    forward=(),
+    streams=(),
+    tuner=None,
+    tunes=None,
+    tune_armed=False,
+):
     """Run for ``duration`` s; returns an exit status: 0, or 1 when a command was refused, the link
     was lost, the vehicle failsafed or disarmed itself after the session armed it, or it refused
     the profile's set-points. Each failure is named on ``err`` at the end; what the vehicle says
@@ -164,13 +184,26 @@ def run_headless(device, *, baud=921600, log=None, profile=None, duration=10.0, 
         watch = _Watch(link, err, time.monotonic(), armed_by_us=arm, sends_setpoints=profile is not None)
         link.listeners.append(watch)
         for msg_id, interval in streams:
-            if not _verified(err, f"stream {msg_id} at {1e6 / interval:g} Hz refused",
-                             commands.set_message_interval, link, msg_id, interval):  # fmt: skip
+            if not _verified(
+                err,
+                f"stream {msg_id} at {1e6 / interval:g} Hz refused",
+                commands.set_message_interval,
+                link,
+                msg_id,
+                interval,
+            ):
                 return 1
         if calibrate:
             bar = ProgressBar(err, "calibration")
-            offsets = _verified(err, "calibration failed", commands.calibrate, link, gyro="gyro" in calibrate,
-                                level="level" in calibrate, on_progress=lambda p: bar.update(p / 100.0))  # fmt: skip
+            offsets = _verified(
+                err,
+                "calibration failed",
+                commands.calibrate,
+                link,
+                gyro="gyro" in calibrate,
+                level="level" in calibrate,
+                on_progress=lambda p: bar.update(p / 100.0),
+            )
             if offsets is None:
                 bar.done("failed")
                 return 1

@@ -204,14 +204,20 @@ class Link:
         are unsigned or wrongly signed are dropped (counted in ``stats.bad_signature``).
     """
 
-    def __init__(self, device, *, baud=921600, tlog=None, source_system=255, source_component=190, store=None,
-                 signing_key=None):  # fmt: skip
+    def __init__(
+        self, device, *, baud=921600, tlog=None, source_system=255, source_component=190, store=None, signing_key=None
+    ):
         _check_device(device)
         if str(device).startswith("udpin:"):
             _refuse_if_bound(device)
-        self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=source_system,
-                                               source_component=source_component, dialect="common",
-                                               autoreconnect=True)  # fmt: skip
+        self.conn = mavutil.mavlink_connection(
+            device,
+            baud=baud,
+            source_system=source_system,
+            source_component=source_component,
+            dialect="common",
+            autoreconnect=True,
+        )
         self.mav = self.conn.mav
         self.vehicle_address = None  #: udpin: the address the vehicle's first message came from
         self._datagram_from = None
@@ -235,8 +241,10 @@ class Link:
         if tlog is not None:
             if os.path.isfile(tlog) and os.path.getsize(tlog) > 0:
                 self.conn.close()
-                raise OSError(f"the telemetry log {tlog} already holds a recording: a new one never goes into it "
-                              "(choose another name)")  # fmt: skip
+                raise OSError(
+                    f"the telemetry log {tlog} already holds a recording: a new one never goes into it "
+                    "(choose another name)"
+                )
             try:
                 self._tlog = open(tlog, "ab", buffering=0)
             except OSError as e:

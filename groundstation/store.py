@@ -208,10 +208,12 @@ def minmax_decimate(t, y, buckets):
     # which extreme comes first: compare the positions of the first min and the first max
     idx = np.arange(n)[:, None]
     big = n + 1
-    pos_lo = np.minimum.reduceat(np.where(y2 == np.repeat(lo_v, np.diff(np.append(starts, n)), axis=0), idx, big),
-                                 starts, axis=0)  # fmt: skip
-    pos_hi = np.minimum.reduceat(np.where(y2 == np.repeat(hi_v, np.diff(np.append(starts, n)), axis=0), idx, big),
-                                 starts, axis=0)  # fmt: skip
+    pos_lo = np.minimum.reduceat(
+        np.where(y2 == np.repeat(lo_v, np.diff(np.append(starts, n)), axis=0), idx, big), starts, axis=0
+    )
+    pos_hi = np.minimum.reduceat(
+        np.where(y2 == np.repeat(hi_v, np.diff(np.append(starts, n)), axis=0), idx, big), starts, axis=0
+    )
     lo_first = pos_lo <= pos_hi
     first = np.where(lo_first, lo_v, hi_v)
     second = np.where(lo_first, hi_v, lo_v)

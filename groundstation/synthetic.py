@@ -43,8 +43,9 @@ def send_stream(port, rate, duration, host="127.0.0.1"):
         while sent < due:
             t_us = int(sent * 1e6 / rate)
             x = math.sin(2 * math.pi * sent / rate)
-            imu = mav.MAVLink_highres_imu_message(t_us, 0.1 * x, 0.0, -9.81, x, 0.5 * x, 0.0, 0.2, 0.0, 0.4, 0, 0, 0, 0,
-                                                  0x1FFF, 0)  # fmt: skip
+            imu = mav.MAVLink_highres_imu_message(
+                t_us, 0.1 * x, 0.0, -9.81, x, 0.5 * x, 0.0, 0.2, 0.0, 0.4, 0, 0, 0, 0, 0x1FFF, 0
+            )
             att = mav.MAVLink_attitude_message(t_us // 1000, 0.1 * x, 0.05 * x, 0.0, x, 0.5 * x, 0.0)
             put(imu)
             put(att)

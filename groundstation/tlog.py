@@ -108,8 +108,10 @@ class TlogReader:
         self._mav = None
 
     def _noise(self, seen):
-        return TlogError(f"{self.path}: mostly noise: {self.records} records ({self.record_bytes} of {seen} bytes) "
-                         "make sense as MAVLink")  # fmt: skip
+        return TlogError(
+            f"{self.path}: mostly noise: {self.records} records ({self.record_bytes} of {seen} bytes) "
+            "make sense as MAVLink"
+        )
 
     def frames(self, msgids=None):
         """Yield ``(usec, msgid, frame bytes)`` of each record that makes sense (of ``msgids`` only,

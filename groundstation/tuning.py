@@ -87,8 +87,11 @@ class Tuner:
 
 def _answer(link, timeout):
     def is_answer(m):
-        return (m.get_type() == "TUNNEL" and m.payload_type == tune.LAYOUT["payload_type"]
-                and tune.unpack_answer(bytes(m.payload[: m.payload_length])) is not None)  # fmt: skip
+        return (
+            m.get_type() == "TUNNEL"
+            and m.payload_type == tune.LAYOUT["payload_type"]
+            and tune.unpack_answer(bytes(m.payload[: m.payload_length])) is not None
+        )
 
     m = link.wait_for(is_answer, timeout)
     return tune.unpack_answer(bytes(m.payload[: m.payload_length]))
@@ -122,11 +125,13 @@ def send_gains(link, build_hash, gains, *, even_armed=False, timeout=3.0):
     except LinkLostError:
         raise LinkLostError(f"no answer to the gain set {gains.set_id:08x} within {timeout:g} s") from None
     if not answer.accepted:
-        raise CommandRefusedError(f"gain set {gains.set_id:08x} refused: {answer.reason}; "
-                                  f"{answer.gains.set_id:08x} stays in force")  # fmt: skip
+        raise CommandRefusedError(
+            f"gain set {gains.set_id:08x} refused: {answer.reason}; {answer.gains.set_id:08x} stays in force"
+        )
     if answer.gains != gains:
-        raise CommandRefusedError(f"gain set {gains.set_id:08x}: the vehicle echoed {answer.gains.set_id:08x} "
-                                  "with other words")  # fmt: skip
+        raise CommandRefusedError(
+            f"gain set {gains.set_id:08x}: the vehicle echoed {answer.gains.set_id:08x} with other words"
+        )
     return answer
 
 

@@ -21,8 +21,7 @@ from .tuning import query_gains, send_gains
 
 __all__ = ["TuningPanel"]
 
-WEIGHTS = (("Q rate", "tune_q0"), ("Q angle", "tune_q1"), ("Q integral", "tune_q2"), ("R", "tune_r"),
-           ("Rd", "tune_rd"))  # fmt: skip
+WEIGHTS = (("Q rate", "tune_q0"), ("Q angle", "tune_q1"), ("Q integral", "tune_q2"), ("R", "tune_r"), ("Rd", "tune_rd"))
 STEP_S = 6.0  #: seconds of the predicted unit step plotted
 
 
@@ -41,8 +40,9 @@ class TuningPanel:
         self.apply_btn = Button(label="Apply gains", name="btn_tune_apply", button_type="warning", disabled=True)
         self.status = Div(name="tune_status", width=360, height=60)
         self.src = ColumnDataSource(data={"t": [], "flying": [], "new": []}, name="src_tune")
-        fig = figure(title="predicted unit step: the loop that flies", width=360, height=200,
-                     tools="save", x_axis_label="s")  # fmt: skip
+        fig = figure(
+            title="predicted unit step: the loop that flies", width=360, height=200, tools="save", x_axis_label="s"
+        )
         fig.line("t", "flying", source=self.src, color="#777", line_dash="dashed", legend_label="flying")
         fig.line("t", "new", source=self.src, color="#d62728", legend_label="new")
         fig.legend.location = "bottom_right"
@@ -60,8 +60,13 @@ class TuningPanel:
         self._asked = False  #: the vehicle has been asked which set is in force
 
     def layout(self):
-        return column(Div(text="<b>tuning</b>"), row(self.axis, *self.inputs), row(self.predict_btn, self.apply_btn),
-                      self.status, self.figure)  # fmt: skip
+        return column(
+            Div(text="<b>tuning</b>"),
+            row(self.axis, *self.inputs),
+            row(self.predict_btn, self.apply_btn),
+            self.status,
+            self.figure,
+        )
 
     # ---- Bokeh's thread -------------------------------------------------------------------
     def load(self):
@@ -77,8 +82,12 @@ class TuningPanel:
     def refresh(self):
         """Called by the page's refresh: ask the vehicle which set flies once it is heard, and
         redraw once a set has gone in force."""
-        if not self._asked and self.tuner is not None and not self.backend.replay and (
-                "HEARTBEAT" in self.backend.store.latest):  # fmt: skip
+        if (
+            not self._asked
+            and self.tuner is not None
+            and not self.backend.replay
+            and ("HEARTBEAT" in self.backend.store.latest)
+        ):
             self._asked = True
             self.backend.submit("gains query", self._query)
         if self.applied is not None:
@@ -101,8 +110,9 @@ class TuningPanel:
         t, y = self._step(p)
         self.src.data = {"t": t, "flying": self.src.data["flying"], "new": y}
         new, old = p.predicted(controller)[axis], self.tuner.flying.predicted(controller)[axis]
-        self.status.text = (f"{html.escape(axis)}: set {p.gains.set_id:08x} predicted "
-                            f"{_metrics(new)}; flying {_metrics(old)}")  # fmt: skip
+        self.status.text = (
+            f"{html.escape(axis)}: set {p.gains.set_id:08x} predicted {_metrics(new)}; flying {_metrics(old)}"
+        )
         self.proposal, self.proposal_kind = p, (controller, numeric)
         self.apply_btn.disabled = False
 
@@ -116,8 +126,11 @@ class TuningPanel:
 
     def _refuse(self, why):
         self.status.text = f"<b style='color:#d62728'>refused</b>: {html.escape(why)}"
-        self.src.data = {"t": self.src.data["t"], "flying": self.src.data["flying"],
-                         "new": [math.nan] * len(self.src.data["t"])}  # fmt: skip
+        self.src.data = {
+            "t": self.src.data["t"],
+            "flying": self.src.data["flying"],
+            "new": [math.nan] * len(self.src.data["t"]),
+        }
         self.proposal = None
         self.apply_btn.disabled = True
 
@@ -136,8 +149,10 @@ class TuningPanel:
         if self.kind is None:
             self._query(link)
         if kind != self.kind:
-            raise ValueError(f"designed for a {kind[1]} {kind[0]} build, the vehicle runs a {self.kind[1]} "
-                             f"{self.kind[0]} one: predict again")  # fmt: skip
+            raise ValueError(
+                f"designed for a {kind[1]} {kind[0]} build, the vehicle runs a {self.kind[1]} "
+                f"{self.kind[0]} one: predict again"
+            )
         answer = send_gains(link, self.tuner.spec.hash, proposal.gains, even_armed=self.even_armed)
         self.tuner.adopt(proposal)
         self.applied = proposal
@@ -146,6 +161,8 @@ class TuningPanel:
 
 def _metrics(p):
     s, m = p["step"], p["margins"]
-    return (f"{s['overshoot_pct']:.1f} % overshoot, settles in {s['settling_time_2pct']:.2f} s, "
-            f"phase margin {m['phase_margin_deg']:.1f}°, "
-            f"gain margin {m['gm_up_db']:+.1f}/{m['gm_down_db']:+.1f} dB")  # fmt: skip
+    return (
+        f"{s['overshoot_pct']:.1f} % overshoot, settles in {s['settling_time_2pct']:.2f} s, "
+        f"phase margin {m['phase_margin_deg']:.1f}°, "
+        f"gain margin {m['gm_up_db']:+.1f}/{m['gm_down_db']:+.1f} dB"
+    )

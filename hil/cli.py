@@ -39,8 +39,18 @@ class _ScenarioProgress:
             print(f"      {f}", file=sys.stderr)
 
 
-def _fly(spec, args, *, target="posix", transport="mavlink", title="SITL report", extra_html="", plant_spec=None,
-         scenarios=None, names=None):  # fmt: skip
+def _fly(
+    spec,
+    args,
+    *,
+    target="posix",
+    transport="mavlink",
+    title="SITL report",
+    extra_html="",
+    plant_spec=None,
+    scenarios=None,
+    names=None,
+):
     """The scenarios of ``args``, the report and the tally; the exit status."""
     from .sim.lockstep import LockstepError
     from .sim.runs import run_scenarios, write_report
@@ -49,9 +59,18 @@ def _fly(spec, args, *, target="posix", transport="mavlink", title="SITL report"
     names = names or (SCENARIOS if args.scenario == "all" else (args.scenario,))
     progress = _ScenarioProgress(names)
     try:
-        results = run_scenarios(spec, names, args.numeric, progress=progress.scenario, transport=transport,
-                                on_step=progress.step, target=target, signing_key=key_from_arguments(args),
-                                plant_spec=plant_spec, scenarios=scenarios)  # fmt: skip
+        results = run_scenarios(
+            spec,
+            names,
+            args.numeric,
+            progress=progress.scenario,
+            transport=transport,
+            on_step=progress.step,
+            target=target,
+            signing_key=key_from_arguments(args),
+            plant_spec=plant_spec,
+            scenarios=scenarios,
+        )
     except FileNotFoundError as e:
         raise LqigdgError(f"{args.command}: {e}") from None
     except LockstepError as e:
@@ -103,14 +122,24 @@ def _sitl_replay(args):
     note = "<p>Sample {} of the campaign in {}: {}.</p>".format(
         args.sample, args.campaign, ", ".join(f"{k} = {v:.6g}" for k, v in values.items()) or "nominal"
     )
-    return _fly(design, args, transport=args.transport, title=f"campaign sample {args.sample}", extra_html=note,
-                plant_spec=plant, scenarios={sc.name: sc}, names=(sc.name,))  # fmt: skip
+    return _fly(
+        design,
+        args,
+        transport=args.transport,
+        title=f"campaign sample {args.sample}",
+        extra_html=note,
+        plant_spec=plant,
+        scenarios={sc.name: sc},
+        names=(sc.name,),
+    )
 
 
 def _print_final_attitude(rows):
     """The plant's true attitude at the end of a real-time flight (rows of ``[t, φ, θ, ψ]``)."""
-    print("final attitude (true): " + ", ".join(f"{a} {math.degrees(v):.2f}°" for a, v in
-                                                zip(("roll", "pitch", "yaw"), rows[-1, 1:], strict=True)))  # fmt: skip
+    print(
+        "final attitude (true): "
+        + ", ".join(f"{a} {math.degrees(v):.2f}°" for a, v in zip(("roll", "pitch", "yaw"), rows[-1, 1:], strict=True))
+    )
 
 
 def _sitl_live(spec, args):
@@ -128,11 +157,16 @@ def _sitl_live(spec, args):
     stop = threading.Event()  # SIGTERM ends the flight as its duration would
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        with firmware(spec, numeric=args.numeric, signing_key=key_from_arguments(args)) as exe, \
-                MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False, clock="wall",
-                            store=args.store) as sim:  # fmt: skip
-            print(f"SITL in real time for {args.live:g} s (or until SIGTERM); firmware telemetry to udp {host}:{port} "
-                  f"(watch with: lqigdg gcs --connect udpin:{host}:{port})", file=sys.stderr, flush=True)  # fmt: skip
+        with (
+            firmware(spec, numeric=args.numeric, signing_key=key_from_arguments(args)) as exe,
+            MavlinkSitl(exe, gcs_host=host, gcs_port=port, own_gcs=False, clock="wall", store=args.store) as sim,
+        ):
+            print(
+                f"SITL in real time for {args.live:g} s (or until SIGTERM); firmware telemetry to udp {host}:{port} "
+                f"(watch with: lqigdg gcs --connect udpin:{host}:{port})",
+                file=sys.stderr,
+                flush=True,
+            )
             rows = sim.run_realtime(spec, args.live, PlantOptions(seed=args.seed), stop=stop, history=1.0)
     except LockstepError as e:
         raise FirmwareLostError(f"sitl: {e}") from None
@@ -157,8 +191,10 @@ def _cmd_hil(args):
         raise LqigdgError("hil: a rig spec (CONFIG) is needed, or --list-targets")
     spec = load_spec(args.config)
     if args.target and args.numeric not in TARGETS[args.target].numerics:
-        raise LqigdgError(f"hil: --target {args.target} builds the {' or '.join(TARGETS[args.target].numerics)} "
-                          f"core only, not --numeric {args.numeric}")  # fmt: skip
+        raise LqigdgError(
+            f"hil: --target {args.target} builds the {' or '.join(TARGETS[args.target].numerics)} "
+            f"core only, not --numeric {args.numeric}"
+        )
     board = TARGETS[args.target].board if args.target else None
     links = 1 if args.port else board.links if board else 2
     baud = args.baud if args.baud is not None else board.baud if board else 921600
@@ -168,8 +204,9 @@ def _cmd_hil(args):
     try:
         check_budget(budget)
     except BudgetError as e:
-        raise LqigdgError(f"hil: {e}; lower the stream rates (SR_* parameters) or the control rate, "
-                          "or raise --baud") from None  # fmt: skip
+        raise LqigdgError(
+            f"hil: {e}; lower the stream rates (SR_* parameters) or the control rate, or raise --baud"
+        ) from None
     if args.budget:
         return EXIT_OK
     if args.build:
@@ -200,8 +237,12 @@ def _hil_serial(spec, args, baud):
     try:
         with SerialHil(args.port, baud, gcs=(host, port)) as hil:
             where = f"udp {host}:{port} (lqigdg gcs --connect udpin:{host}:{port})"
-            print(f"HIL in real time on {args.port} at {baud} baud for {args.duration:g} s (or until SIGTERM); "
-                  f"telemetry to {where}", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"HIL in real time on {args.port} at {baud} baud for {args.duration:g} s (or until SIGTERM); "
+                f"telemetry to {where}",
+                file=sys.stderr,
+                flush=True,
+            )
             rows, worst = hil.run_realtime(spec, args.duration, PlantOptions(seed=1), history=1.0, stop=stop)
     except LockstepError as e:
         raise LqigdgError(f"hil: {e}") from None
@@ -220,9 +261,15 @@ def _sitl_identify(spec, args):
     rate = 1 / spec.control.Ts
     try:
         with firmware(spec, numeric=args.numeric, signing_key=key_from_arguments(args)) as exe:
-            paths = record_plan(spec, exe, args.out, seed=args.seed,
-                                on_experiment=lambda e: print(f"experiment {e.number}: {e.gcs_arguments()}",
-                                                              file=sys.stderr, flush=True))  # fmt: skip
+            paths = record_plan(
+                spec,
+                exe,
+                args.out,
+                seed=args.seed,
+                on_experiment=lambda e: print(
+                    f"experiment {e.number}: {e.gcs_arguments()}", file=sys.stderr, flush=True
+                ),
+            )
     except LockstepError as e:
         raise FirmwareLostError(f"sitl: {e}") from None
     for p in paths:
@@ -230,8 +277,10 @@ def _sitl_identify(spec, args):
     streams = " ".join(f"--stream {n}={rate:g}" for n in IDENTIFICATION_STREAMS)
     print(f"on the rig: lqigdg gcs --no-web --arm {streams} --log expN.tlog plus each experiment's options above")
     fitted, check = paths[:-1], paths[-1]
-    print(f"then: lqigdg identify {' '.join(str(p) for p in fitted)} --validate {check} --config {args.config} "
-          "-o RIG_ID.toml")  # fmt: skip
+    print(
+        f"then: lqigdg identify {' '.join(str(p) for p in fitted)} --validate {check} --config {args.config} "
+        "-o RIG_ID.toml"
+    )
     return EXIT_OK
 
 
@@ -257,8 +306,9 @@ def _hil_build(spec, args):
     from .build import build_firmware
 
     try:
-        elf = build_firmware(spec, args.build, numeric=args.numeric, target=args.target,
-                             signing_key=key_from_arguments(args))  # fmt: skip
+        elf = build_firmware(
+            spec, args.build, numeric=args.numeric, target=args.target, signing_key=key_from_arguments(args)
+        )
     except (RuntimeError, ValueError) as e:
         raise LqigdgError(f"hil: {e}") from None
     print(f"built {elf} and {elf.with_suffix('.bin')}")
@@ -289,9 +339,11 @@ def _cmd_identify(args):
         plan = {e.number: e for e in PLAN}
         fly = sorted({EXPERIMENT_FOR[n] for n in missing})
         how = "; ".join(f"experiment {k} (lqigdg gcs --no-web --arm {plan[k].gcs_arguments()})" for k in fly)
-        raise LqigdgError(f"identify: not identified: {', '.join(missing)} (relative standard error above "
-                          f"{MAX_RELATIVE_SE:.0%}); nothing written. Fly {how}, or pass --partial to keep their "
-                          "start values")  # fmt: skip
+        raise LqigdgError(
+            f"identify: not identified: {', '.join(missing)} (relative standard error above "
+            f"{MAX_RELATIVE_SE:.0%}); nothing written. Fly {how}, or pass --partial to keep their "
+            "start values"
+        )
     out = write_identified_spec(args.config, fit, logs, args.output)
     if args.plots:
         for p in plot_fits(spec, fit, logs, args.plots):
@@ -305,64 +357,107 @@ def register(sub):
     scenarios = ("all", *SCENARIOS)
     s = sub.add_parser("sitl", help="fly the paper's scenarios: generated firmware against the nonlinear rig")
     s.add_argument("config", help="rig spec (TOML) with a [codegen] table")
-    s.add_argument("--scenario", default="all", choices=(*scenarios, "identify"),
-                   help="a paper scenario, all of them, or identify: fly the identification plan and write "
-                   "its tlogs into --out")  # fmt: skip
+    s.add_argument(
+        "--scenario",
+        default="all",
+        choices=(*scenarios, "identify"),
+        help="a paper scenario, all of them, or identify: fly the identification plan and write its tlogs into --out",
+    )
     s.add_argument("--numeric", choices=("fixed", "float"), default="fixed")
-    s.add_argument("--transport", choices=("mavlink", "inprocess"), default="mavlink",
-                   help="firmware process in MAVLink lockstep (default), or the core called in-process")  # fmt: skip
+    s.add_argument(
+        "--transport",
+        choices=("mavlink", "inprocess"),
+        default="mavlink",
+        help="firmware process in MAVLink lockstep (default), or the core called in-process",
+    )
     s.add_argument("--out", default="out/sitl", help="report directory (PNG, metrics.json, index.html)")
     s.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    s.add_argument("--live", type=float, default=None, metavar="SECONDS",
-                   help="no scenario: fly in real time for a ground station (lqigdg gcs) to command; "
-                        "SIGTERM ends the flight early")  # fmt: skip
+    s.add_argument(
+        "--live",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="no scenario: fly in real time for a ground station (lqigdg gcs) to command; "
+        "SIGTERM ends the flight early",
+    )
     s.add_argument("--gcs", default="127.0.0.1:14550", help="with --live: where the firmware sends its telemetry")
     s.add_argument("--seed", type=int, default=1, help="with --live or --scenario identify: the plant's noise seed")
-    s.add_argument("--store", default=None, metavar="FILE",
-                   help="with --live: the vehicle's persistent storage (parameters, calibration, the signing "
-                        "clock) in FILE.0 and FILE.1, kept across runs; default: none, a fresh vehicle")  # fmt: skip
-    s.add_argument("--build", default=None, metavar="DIR",
-                   help="only build the POSIX SITL firmware into DIR; print how to run it")  # fmt: skip
-    s.add_argument("--campaign", default=None, metavar="DIR",
-                   help="fly one sample of the campaign in DIR again (its rig, scenario and controllers)")  # fmt: skip
+    s.add_argument(
+        "--store",
+        default=None,
+        metavar="FILE",
+        help="with --live: the vehicle's persistent storage (parameters, calibration, the signing "
+        "clock) in FILE.0 and FILE.1, kept across runs; default: none, a fresh vehicle",
+    )
+    s.add_argument(
+        "--build", default=None, metavar="DIR", help="only build the POSIX SITL firmware into DIR; print how to run it"
+    )
+    s.add_argument(
+        "--campaign",
+        default=None,
+        metavar="DIR",
+        help="fly one sample of the campaign in DIR again (its rig, scenario and controllers)",
+    )
     s.add_argument("--sample", type=int, default=None, metavar="I", help="with --campaign: the sample to fly")
     add_signing_arguments(s)
     s.set_defaults(func=_cmd_sitl)
     h = sub.add_parser("hil", help="HIL: the cross-compiled firmware on QEMU's Cortex-M, or a board on a serial port")
     h.add_argument("config", nargs="?", default=None, help="rig spec (TOML) with a [codegen] table")
     h.add_argument("--list-targets", action="store_true", help="list the targets (part, core, links) and exit")
-    h.add_argument("--target", choices=[n for n, t in TARGETS.items() if t.bare_metal], default=None,
-                   help="QEMU board to fly on, or (with --build) any board to build for")  # fmt: skip
+    h.add_argument(
+        "--target",
+        choices=[n for n, t in TARGETS.items() if t.bare_metal],
+        default=None,
+        help="QEMU board to fly on, or (with --build) any board to build for",
+    )
     h.add_argument("--build", default=None, metavar="DIR", help="only build --target's firmware (.elf, .bin) into DIR")
     h.add_argument("--scenario", default="all", choices=scenarios)
     h.add_argument("--numeric", choices=("fixed", "float"), default="fixed")
     h.add_argument("--out", default="out/hil", help="report directory")
     h.add_argument("--json", action="store_true", help="print the metrics as JSON")
     h.add_argument("--port", default=None, help="a real board's serial device (real time, one link for both)")
-    h.add_argument("--baud", type=int, default=None,
-                   help="baud rate the serial budget is checked at (default: the target's, else 921600)")  # fmt: skip
-    h.add_argument("--duration", type=float, default=60.0,
-                   help="with --port: seconds to fly (SIGTERM ends the flight early)")  # fmt: skip
+    h.add_argument(
+        "--baud",
+        type=int,
+        default=None,
+        help="baud rate the serial budget is checked at (default: the target's, else 921600)",
+    )
+    h.add_argument(
+        "--duration", type=float, default=60.0, help="with --port: seconds to fly (SIGTERM ends the flight early)"
+    )
     h.add_argument("--gcs", default="127.0.0.1:14550", help="with --port: where the board's telemetry is forwarded")
     h.add_argument("--budget", action="store_true", help="print the serial budget and exit")
     add_signing_arguments(h)
     h.set_defaults(func=_cmd_hil)
-    i = sub.add_parser("identify", help="identify rho and the rotor time constant from logged runs "
-                       "(linear output-error least squares, cluster-robust error bars)")  # fmt: skip
+    i = sub.add_parser(
+        "identify",
+        help="identify rho and the rotor time constant from logged runs "
+        "(linear output-error least squares, cluster-robust error bars)",
+    )
     i.add_argument(
         "logs", nargs="+", help="tlogs (HIGHRES_IMU + ACTUATOR_OUTPUT_STATUS) or CSV logs (t, cmd1..4, p, q, r)"
     )
     i.add_argument("--config", required=True, help="rig spec the logs were flown with")
-    i.add_argument("--start", default=None,
-                   help="spec whose [rho] is kept where the logs identify nothing (default: --config's)")  # fmt: skip
-    i.add_argument("--partial", action="store_true",
-                   help="write the spec even if some parameters are not identified (kept at --start)")  # fmt: skip
+    i.add_argument(
+        "--start", default=None, help="spec whose [rho] is kept where the logs identify nothing (default: --config's)"
+    )
+    i.add_argument(
+        "--partial",
+        action="store_true",
+        help="write the spec even if some parameters are not identified (kept at --start)",
+    )
     i.add_argument("--fixed-tau", action="store_true", help="take the rotor time constant from --config, do not fit it")
-    i.add_argument("--validate", nargs="+", default=[], metavar="LOG",
-                   help="logs never fitted, only predicted by the result (the plan's validation flight)")  # fmt: skip
+    i.add_argument(
+        "--validate",
+        nargs="+",
+        default=[],
+        metavar="LOG",
+        help="logs never fitted, only predicted by the result (the plan's validation flight)",
+    )
     i.add_argument("-o", "--output", required=True, help="identified rig spec to write")
     i.add_argument("--plots", default=None, help="directory for measured-against-simulated plots per log")
-    i.add_argument("--max-log-bytes", type=int, default=None, metavar="N",
-                   help="refuse a tlog larger than this (default 1 GiB)")  # fmt: skip
+    i.add_argument(
+        "--max-log-bytes", type=int, default=None, metavar="N", help="refuse a tlog larger than this (default 1 GiB)"
+    )
     i.set_defaults(func=_cmd_identify)
     register_campaign(sub)

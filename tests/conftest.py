@@ -87,8 +87,12 @@ def live_sitl_process(*args):
     import subprocess
     import sys
 
-    p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", *args],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     for line in p.stderr:
         if line.startswith("SITL in real time"):
             return p
@@ -170,8 +174,12 @@ def variant_text(kind="ekf", heading="magnetometer"):
 SIGNING_KEY = load_key(passphrase="rig bench 3")  #: the signed builds' key (``--passphrase "rig bench 3"``)
 
 
-VARIANTS = [("ekf", "magnetometer"), ("ekf", "yaw_encoder"), ("steady_state", "magnetometer"),
-            ("steady_state", "yaw_encoder")]  # fmt: skip
+VARIANTS = [
+    ("ekf", "magnetometer"),
+    ("ekf", "yaw_encoder"),
+    ("steady_state", "magnetometer"),
+    ("steady_state", "yaw_encoder"),
+]
 
 
 @pytest.fixture(scope="session")

@@ -23,8 +23,9 @@ def truth_spec(*, noise_scale=1.0, gyro_bias=True, tau=None):
     d = (CONFIGS / "default.toml").read_text()
     spec = parse_spec(tomllib.loads(text[: text.index("[control]")] + d[d.index("[control]") :]), "truth.toml")
     s = spec.sensors
-    gyro = replace(s.gyro, noise_density=s.gyro.noise_density * noise_scale,
-                   bias=s.gyro.bias if gyro_bias else np.zeros(3))  # fmt: skip
+    gyro = replace(
+        s.gyro, noise_density=s.gyro.noise_density * noise_scale, bias=s.gyro.bias if gyro_bias else np.zeros(3)
+    )
     accel = replace(s.accel, noise_density=s.accel.noise_density * noise_scale)
     spec = replace(spec, sensors=replace(s, gyro=gyro, accel=accel))
     if tau is not None:

@@ -27,8 +27,12 @@ pytestmark = pytest.mark.xdist_group("campaign")  # its module fixtures are buil
 
 CONFIG = str(CONFIGS / "default.toml")
 DATA = tomllib.loads((CONFIGS / "default.toml").read_text())
-VARY = ["inertia.Ixx=*uniform(0.8,1.2)", "inertia.Iyy=*uniform(0.8,1.2)", "rotor.time_constant=uniform(0.03,0.08)",
-        "disturbance.magnitude=uniform(0,0.2)"]  # fmt: skip
+VARY = [
+    "inertia.Ixx=*uniform(0.8,1.2)",
+    "inertia.Iyy=*uniform(0.8,1.2)",
+    "rotor.time_constant=uniform(0.03,0.08)",
+    "disturbance.magnitude=uniform(0,0.2)",
+]
 RUNS = 10
 LQIGDG = [sys.executable, "-m", "codegen.cli"]
 
@@ -36,8 +40,9 @@ LQIGDG = [sys.executable, "-m", "codegen.cli"]
 def _campaign(runs=RUNS, vary=VARY, scenario="disturbance", seed=11):
     from codegen.spec import load_spec
 
-    return Campaign(CONFIG, load_spec(CONFIG).hash, scenario, runs, ("game", "lqr"), parse_vary(vary, DATA, CONFIG),
-                    seed)  # fmt: skip
+    return Campaign(
+        CONFIG, load_spec(CONFIG).hash, scenario, runs, ("game", "lqr"), parse_vary(vary, DATA, CONFIG), seed
+    )
 
 
 def _cluster(n):
@@ -80,12 +85,21 @@ def test_samples_depend_on_the_seed_and_their_index_alone():
 
 def test_a_toml_vary_table_reads_like_the_inline_form(tmp_path):
     p = tmp_path / "vary.toml"
-    p.write_text('[vary]\n"inertia.Ixx" = { dist = "uniform", low = 0.8, high = 1.2, relative = true }\n'
-                 '"sensors.gyro.bias[0]" = { dist = "normal", mean = 0.0, std = 0.002 }\n'
-                 '"rotor.time_constant" = { dist = "lognormal", median = 0.05, sigma = 0.2 }\n')  # fmt: skip
+    p.write_text(
+        '[vary]\n"inertia.Ixx" = { dist = "uniform", low = 0.8, high = 1.2, relative = true }\n'
+        '"sensors.gyro.bias[0]" = { dist = "normal", mean = 0.0, std = 0.002 }\n'
+        '"rotor.time_constant" = { dist = "lognormal", median = 0.05, sigma = 0.2 }\n'
+    )
     toml = parse_vary([str(p)], DATA, CONFIG)
-    inline = parse_vary(["inertia.Ixx=*uniform(0.8,1.2)", "sensors.gyro.bias[0]=normal(0,0.002)",
-                         "rotor.time_constant=lognormal(0.05,0.2)"], DATA, CONFIG)  # fmt: skip
+    inline = parse_vary(
+        [
+            "inertia.Ixx=*uniform(0.8,1.2)",
+            "sensors.gyro.bias[0]=normal(0,0.002)",
+            "rotor.time_constant=lognormal(0.05,0.2)",
+        ],
+        DATA,
+        CONFIG,
+    )
     assert toml == inline
 
 
@@ -134,10 +148,15 @@ def test_a_directory_whose_manifest_is_not_one_is_refused_both_ways(tmp_path, te
     out = tmp_path / "c"
     out.mkdir()
     (out / "campaign.json").write_text(text)
-    fly = subprocess.run([*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "2", "--out", str(out)],
-                         capture_output=True, text=True, timeout=120)  # fmt: skip
-    replay = subprocess.run([*LQIGDG, "sitl", CONFIG, "--campaign", str(out), "--sample", "0"],
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    fly = subprocess.run(
+        [*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    replay = subprocess.run(
+        [*LQIGDG, "sitl", CONFIG, "--campaign", str(out), "--sample", "0"], capture_output=True, text=True, timeout=120
+    )
     for r, lead in ((fly, "campaign: "), (replay, f"--campaign {out}: ")):
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1, r.stderr  # no cluster was started
@@ -149,8 +168,12 @@ def test_a_directory_whose_manifest_is_not_one_is_refused_both_ways(tmp_path, te
 def test_an_output_path_under_a_file_is_refused_before_any_cluster_starts(tmp_path):
     (tmp_path / "afile").write_text("")
     out = tmp_path / "afile" / "sub"
-    r = subprocess.run([*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "2", "--out", str(out)],
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1, r.stderr  # the cluster's first line never came
     assert f"cannot create --out {out}: {tmp_path / 'afile'} is a file" in lines[0]
@@ -239,15 +262,33 @@ def test_a_worker_killed_mid_campaign_loses_nothing_and_changes_nothing(tmp_path
 
 
 def _cli_campaign(out, *extra):
-    return [*LQIGDG, "campaign", CONFIG, "--scenario", "disturbance", "--runs", str(RUNS), "--seed", "11",
-            *[a for v in VARY for a in ("--vary", v)], "--out", str(out), *extra]  # fmt: skip
+    return [
+        *LQIGDG,
+        "campaign",
+        CONFIG,
+        "--scenario",
+        "disturbance",
+        "--runs",
+        str(RUNS),
+        "--seed",
+        "11",
+        *[a for v in VARY for a in ("--vary", v)],
+        "--out",
+        str(out),
+        *extra,
+    ]
 
 
 def test_an_interrupted_campaign_resumes_on_an_existing_cluster_and_the_sample_replays(tmp_path, one_worker):
     out = tmp_path / "c"
     # Ctrl-C reaches it, whatever the suite inherited
-    p = subprocess.Popen(_cli_campaign(out, "--workers", "1"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, preexec_fn=interruptible)  # fmt: skip
+    p = subprocess.Popen(
+        _cli_campaign(out, "--workers", "1"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=interruptible,
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list((out / "runs").glob("*.parquet"))) < 2:
         time.sleep(0.05)
@@ -259,8 +300,9 @@ def test_an_interrupted_campaign_resumes_on_an_existing_cluster_and_the_sample_r
     assert 2 <= partial < 2 * RUNS
     client, cluster = _cluster(1)  # an existing cluster, found by its address
     try:
-        r = subprocess.run(_cli_campaign(out, "--scheduler", cluster.scheduler_address), capture_output=True,
-                           text=True, timeout=300)  # fmt: skip
+        r = subprocess.run(
+            _cli_campaign(out, "--scheduler", cluster.scheduler_address), capture_output=True, text=True, timeout=300
+        )
     finally:
         client.close()
         cluster.close()
@@ -311,11 +353,31 @@ def test_two_campaigns_at_once_on_one_cluster_each_keep_their_own_results(tmp_pa
     vary = ["inertia.Ixx=*uniform(0.9,1.1)"]
     client, cluster = _cluster(2)
     try:
-        procs = {seed: subprocess.Popen([*LQIGDG, "campaign", CONFIG, "--scenario", "level", "--runs", "4", "--seed",
-                                         str(seed), "--vary", vary[0], "--out", str(tmp_path / str(seed)),
-                                         "--scheduler", cluster.scheduler_address],
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                 for seed in (0, 1)}  # fmt: skip
+        procs = {
+            seed: subprocess.Popen(
+                [
+                    *LQIGDG,
+                    "campaign",
+                    CONFIG,
+                    "--scenario",
+                    "level",
+                    "--runs",
+                    "4",
+                    "--seed",
+                    str(seed),
+                    "--vary",
+                    vary[0],
+                    "--out",
+                    str(tmp_path / str(seed)),
+                    "--scheduler",
+                    cluster.scheduler_address,
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for seed in (0, 1)
+        }
         ends = {seed: p.communicate(timeout=300) for seed, p in procs.items()}
     finally:
         client.close()

@@ -107,8 +107,9 @@ def test_usage_errors_exit_2_with_a_usage_line_and_no_traceback(args):
 HEAVY = ("numba", "pyarrow", "dask", "distributed", "bokeh", "matplotlib", "scipy", "control", "sympy", "jinja2")
 
 
-@pytest.mark.parametrize("command", [None, "design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify",
-                                     "campaign"])  # fmt: skip
+@pytest.mark.parametrize(
+    "command", [None, "design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify", "campaign"]
+)
 def test_help_loads_no_heavy_module(command):
     """``lqigdg [COMMAND] --help`` builds every subcommand's parser and prints, importing none of the
     numerical, distributed or plotting packages: each subcommand imports what it uses when it runs."""
@@ -168,9 +169,11 @@ def test_a_log_path_is_read_never_run(tmp_path, name):
     exe.parent.mkdir(parents=True, exist_ok=True)
     exe.write_text(f"#!/bin/sh\ntouch {marker}\n")
     exe.chmod(0o755)
-    for args in (["gcs", "--replay", str(exe), "--web", "127.0.0.1:1"],
-                 ["identify", str(exe), "--config", "configs/default.toml", "-o", str(tmp_path / "o.toml")],
-                 ["gcs", "--no-web", "--connect", str(exe), "--duration", "1"]):  # fmt: skip
+    for args in (
+        ["gcs", "--replay", str(exe), "--web", "127.0.0.1:1"],
+        ["identify", str(exe), "--config", "configs/default.toml", "-o", str(tmp_path / "o.toml")],
+        ["gcs", "--no-web", "--connect", str(exe), "--duration", "1"],
+    ):
         r = subprocess.run([sys.executable, "-m", "codegen.cli", *args], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, (args, r.stderr)
         assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
@@ -211,8 +214,12 @@ def test_replay_of_an_empty_or_foreign_file_is_one_line(tmp_path):
     text = tmp_path / "notes.tlog"
     text.write_text("these are not MAVLink packets\n")
     for path, reason in ((empty, "empty"), (text, "not a telemetry log")):
-        r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--replay", str(path), "--web", "127.0.0.1:1"],
-                           capture_output=True, text=True, timeout=60)  # fmt: skip
+        r = subprocess.run(
+            [sys.executable, "-m", "codegen.cli", "gcs", "--replay", str(path), "--web", "127.0.0.1:1"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 2 and reason in r.stderr and r.stderr.count("\n") == 1, r.stderr
 
 
@@ -221,8 +228,22 @@ def test_sitl_live_resolves_localhost_for_the_firmware():
     import socket
 
     port = free_port(socket.SOCK_DGRAM)
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", "1", "--gcs",
-                        f"localhost:{port}"], capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "sitl",
+            "configs/default.toml",
+            "--live",
+            "1",
+            "--gcs",
+            f"localhost:{port}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert "final attitude (true)" in r.stdout and "udp 127.0.0.1:" in r.stderr
 
@@ -233,8 +254,14 @@ def test_the_printed_mode_map_is_json_even_when_the_shell_has_emptied_its_destin
     (tmp_path / ".pymavlink").mkdir()
     dest = tmp_path / ".pymavlink" / "custom_mode_map.json"
     with dest.open("w") as f:
-        r = subprocess.run([sys.executable, "-m", "codegen.cli", "mavproxy-modes"], stdout=f, stderr=subprocess.PIPE,
-                           text=True, timeout=60, env={**os.environ, "HOME": str(tmp_path)})  # fmt: skip
+        r = subprocess.run(
+            [sys.executable, "-m", "codegen.cli", "mavproxy-modes"],
+            stdout=f,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=60,
+            env={**os.environ, "HOME": str(tmp_path)},
+        )
     assert r.returncode == 0, r.stderr
     assert "STANDBY" in json.loads(dest.read_text())["2"].values()
 

@@ -21,8 +21,9 @@ def test_generate_writes_the_core_and_its_plan(tmp_path):
     r = run("generate", str(CONFIGS / "default.toml"), "-o", str(tmp_path / "out"))
     assert r.returncode == 0, r.stderr
     names = sorted(p.name for p in (tmp_path / "out" / "core").iterdir())
-    assert names == sorted(f"lqg_{n}" for n in ("fixmath.h", "params.h", "ekf.h", "ekf.c", "control.h", "control.c",
-                                               "core.h", "core.c"))  # fmt: skip
+    assert names == sorted(
+        f"lqg_{n}" for n in ("fixmath.h", "params.h", "ekf.h", "ekf.c", "control.h", "control.c", "core.h", "core.c")
+    )
     plan = json.loads((tmp_path / "out" / "plan.json").read_text())["plan"]
     params = (tmp_path / "out" / "core" / "lqg_params.h").read_text()
     # the plan written beside the C is the plan the C was generated from
@@ -86,8 +87,11 @@ def test_gyro_resolution_finer_than_the_state_is_refused():
         quantize(design(spec).require_feasible(), design_ekf(spec))
 
 
-CODEGEN_ERRORS = [("prefix", "Lqg", "lower-case C identifier"), ("margin", 0.5, "must be >= 1"),
-                  ("tilt_limit_deg", 85.0, "< 80")]  # fmt: skip
+CODEGEN_ERRORS = [
+    ("prefix", "Lqg", "lower-case C identifier"),
+    ("margin", 0.5, "must be >= 1"),
+    ("tilt_limit_deg", 85.0, "< 80"),
+]
 
 
 @pytest.mark.parametrize("key, value, reason", CODEGEN_ERRORS)

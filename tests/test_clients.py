@@ -34,8 +34,12 @@ def live_sitl():
 
 
 def test_mavsdk_knows_the_vehicle_its_health_mode_and_parameters(live_sitl, default_spec):
-    r = subprocess.run([sys.executable, str(HERE / "clients" / "mavsdk_session.py"), str(live_sitl)],
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, str(HERE / "clients" / "mavsdk_session.py"), str(live_sitl)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(r.stdout.strip().splitlines()[-1])
     assert s["discovered"] and s["armable"]
@@ -61,9 +65,19 @@ def _mavproxy(port, home, steps, timeout=30.0):
     of ``steps`` is typed once the answer to the one before has been printed. Returns its output
     lines, each with the seconds since start at which it came."""
     env = {**os.environ, "HOME": str(home)}
-    p = subprocess.Popen([str(Path(sys.executable).parent / "mavproxy.py"), f"--master=udpin:127.0.0.1:{port}",
-                          f"--state-basedir={home}"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True, env=env, cwd=home)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            str(Path(sys.executable).parent / "mavproxy.py"),
+            f"--master=udpin:127.0.0.1:{port}",
+            f"--state-basedir={home}",
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        cwd=home,
+    )
     t0, lines, arrived = time.monotonic(), [], threading.Condition()
 
     def read():
@@ -104,14 +118,24 @@ def test_mavproxy_fetches_the_parameters_shows_mode_and_version_arms_and_disarms
     # the map installed where pymavlink reads it, as the README says, beside an entry of the user's own
     (tmp_path / ".pymavlink").mkdir()
     (tmp_path / ".pymavlink" / "custom_mode_map.json").write_text('{"1": {"0": "MANUAL"}}')
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "mavproxy-modes", "--install"], capture_output=True,
-                       text=True, timeout=60, env={**os.environ, "HOME": str(tmp_path)})  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "mavproxy-modes", "--install"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "HOME": str(tmp_path)},
+    )
     assert r.returncode == 0 and "kept 1 other entries" in r.stdout, r.stderr
     installed = json.loads((tmp_path / ".pymavlink" / "custom_mode_map.json").read_text())
     assert installed == {"1": {"0": "MANUAL"}, **mavproxy_mode_map()}
     # each answer as MAVProxy prints it once the vehicle's next heartbeat shows the change
-    steps = [("version", "AP: lqigdg"), ("arm throttle", "ARMED"), ("mode LEVEL_HOLD", "Mode LEVEL_HOLD"),
-             ("mode ATTITUDE", "Mode ATTITUDE"), ("disarm", "DISARMED")]  # fmt: skip
+    steps = [
+        ("version", "AP: lqigdg"),
+        ("arm throttle", "ARMED"),
+        ("mode LEVEL_HOLD", "Mode LEVEL_HOLD"),
+        ("mode ATTITUDE", "Mode ATTITUDE"),
+        ("disarm", "DISARMED"),
+    ]
     lines = _mavproxy(live_sitl, tmp_path, steps)
     out = "".join(ln for _, ln in lines)
     n = len(parameters(default_spec))
@@ -129,12 +153,31 @@ def test_the_ground_station_passes_the_link_on_to_mavsdk_while_it_watches(live_s
     """Two ground stations at once: ``lqigdg gcs --out`` forwards the vehicle to a MAVSDK script,
     which flies it through the forward while the headless ground station records and summarises."""
     port = free_port(socket.SOCK_DGRAM)
-    gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
-                            f"udpin:127.0.0.1:{live_sitl}", "--out", f"127.0.0.1:{port}", "--duration", "600"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    gcs = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "gcs",
+            "--no-web",
+            "--connect",
+            f"udpin:127.0.0.1:{live_sitl}",
+            "--out",
+            f"127.0.0.1:{port}",
+            "--duration",
+            "600",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        r = subprocess.run([sys.executable, str(HERE / "clients" / "mavsdk_session.py"), str(port)],
-                           capture_output=True, text=True, timeout=120)  # fmt: skip
+        r = subprocess.run(
+            [sys.executable, str(HERE / "clients" / "mavsdk_session.py"), str(port)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         gcs.terminate()  # MAVSDK is done: SIGTERM ends the session as its duration would, with its summary
         out, err = gcs.communicate(timeout=60)
     finally:

@@ -10,9 +10,18 @@ from hil.sim.codec import ControlsReader, hil_sensor_frame
 def hil_sensor_message(time_usec, gyro, accel, mag, encoder=0):
     """The reference: pymavlink's HIL_SENSOR of SI readings (MAVLink carries gauss), all fields valid,
     the yaw encoder's count as the pressure altitude."""
-    return mavlink2.MAVLink_hil_sensor_message(int(time_usec), *[float(v) for v in accel], *[float(v) for v in gyro],
-                                               *[float(v) / 100.0 for v in mag], 0, 0, float(encoder), 0, 0x1FFF,
-                                               0)  # fmt: skip
+    return mavlink2.MAVLink_hil_sensor_message(
+        int(time_usec),
+        *[float(v) for v in accel],
+        *[float(v) for v in gyro],
+        *[float(v) / 100.0 for v in mag],
+        0,
+        0,
+        float(encoder),
+        0,
+        0x1FFF,
+        0,
+    )
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -30,8 +39,7 @@ def test_hil_sensor_frames_are_pymavlinks_byte_for_byte(seed):
 
 
 def _controls(mav, t, values, flags=1):
-    return mavlink2.MAVLink_hil_actuator_controls_message(t, [*values, *[0.0] * (16 - len(values))], 0,
-                                                          flags).pack(mav)  # fmt: skip
+    return mavlink2.MAVLink_hil_actuator_controls_message(t, [*values, *[0.0] * (16 - len(values))], 0, flags).pack(mav)
 
 
 def test_controls_are_found_in_a_stream_cut_anywhere_among_other_frames_and_noise():

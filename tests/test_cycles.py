@@ -13,12 +13,31 @@ CONFIG = "configs/default.toml"
 
 @pytest.mark.parametrize(
     "mnemonic, cls",
-    [("bls", "branch"), ("ble.n", "branch"), ("bl", "branch"), ("bx", "branch"), ("cbnz", "branch"),
-     ("adds", "alu"), ("lsls", "alu"), ("teq.w", "alu"), ("movne", "alu"), ("subseq", "alu"), ("itte", "it"),
-     ("smlal", "mlal"), ("umull", "mull"), ("mla", "mla"), ("muls", "mul"), ("udiv", "div"),
-     ("ldrbeq.w", "load"), ("ldrd", "pair"), ("strh.w", "store"), ("pop", "multiple"), ("stmdb", "multiple"),
-     ("tbb", "table_branch")],
-)  # fmt: skip
+    [
+        ("bls", "branch"),
+        ("ble.n", "branch"),
+        ("bl", "branch"),
+        ("bx", "branch"),
+        ("cbnz", "branch"),
+        ("adds", "alu"),
+        ("lsls", "alu"),
+        ("teq.w", "alu"),
+        ("movne", "alu"),
+        ("subseq", "alu"),
+        ("itte", "it"),
+        ("smlal", "mlal"),
+        ("umull", "mull"),
+        ("mla", "mla"),
+        ("muls", "mul"),
+        ("udiv", "div"),
+        ("ldrbeq.w", "load"),
+        ("ldrd", "pair"),
+        ("strh.w", "store"),
+        ("pop", "multiple"),
+        ("stmdb", "multiple"),
+        ("tbb", "table_branch"),
+    ],
+)
 def test_mnemonics_get_their_cortex_m3_class(mnemonic, cls):
     assert classify(mnemonic) == cls
 

@@ -18,13 +18,21 @@ from conftest import free_port, listening_addresses
 pytestmark = pytest.mark.serial
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run", "--disable-quic"]  # fmt: skip
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
 
 
 def _cli(*args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "codegen.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "codegen.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+    )
 
 
 def _page_url(proc):
@@ -113,8 +121,17 @@ def live_session(browser, tmp_path_factory):
     gcs_port, web_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
     tlog = tmp / "session.tlog"
     sitl = _cli("sitl", "configs/default.toml", "--live", "300", "--gcs", f"127.0.0.1:{gcs_port}")
-    gcs = _cli("gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}", "--web", f"127.0.0.1:{web_port}", "--log", str(tlog),
-               "--spec", "configs/default.toml")  # fmt: skip
+    gcs = _cli(
+        "gcs",
+        "--connect",
+        f"udpin:127.0.0.1:{gcs_port}",
+        "--web",
+        f"127.0.0.1:{web_port}",
+        "--log",
+        str(tlog),
+        "--spec",
+        "configs/default.toml",
+    )
     obs = {}
     try:
         url = _page_url(gcs)
@@ -211,8 +228,9 @@ def _tuning_session(page, tmp):
     (plotted beside the design flying), applied, and the new set id read in the vehicle panel."""
     obs = {}
     page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('src_tune').data.t.length > 0", timeout=20000)
-    obs["tune_loaded"] = {n: page.get_by_label(label).input_value()
-                          for n, label in (("q2", "Q integral"), ("rd", "Rd"))}  # fmt: skip
+    obs["tune_loaded"] = {
+        n: page.get_by_label(label).input_value() for n, label in (("q2", "Q integral"), ("rd", "Rd"))
+    }
     page.get_by_label("Rd").fill("0.5")
     page.get_by_role("button", name="Predict").click()
     _wait_div(page, "tune_status", "refused")
@@ -223,8 +241,10 @@ def _tuning_session(page, tmp):
     page.get_by_role("button", name="Predict").click()
     _wait_div(page, "tune_status", "predicted")
     obs["tune_predicted"] = _div(page, "tune_status")
-    obs["tune_curves"] = page.evaluate("() => { const d = Bokeh.documents[0].get_model_by_name('src_tune').data;"
-                                       " return [Array.from(d.flying), Array.from(d.new)]; }")  # fmt: skip
+    obs["tune_curves"] = page.evaluate(
+        "() => { const d = Bokeh.documents[0].get_model_by_name('src_tune').data;"
+        " return [Array.from(d.flying), Array.from(d.new)]; }"
+    )
     page.screenshot(path=str(tmp / "tuning.png"), full_page=True)
     if os.environ.get("LQIGDG_TUNING_SCREENSHOT"):
         shutil.copy(tmp / "tuning.png", os.environ["LQIGDG_TUNING_SCREENSHOT"])
@@ -394,8 +414,7 @@ def test_a_vehicle_that_goes_away_turns_the_panel_red_and_its_restart_starts_the
         assert page.evaluate("() => Bokeh.documents[0].get_model_by_name('mode').value") == "LEVEL_HOLD"
         page.get_by_role("button", name="Arm", exact=True).click()  # a fresh vehicle arms in ATTITUDE
         _wait_div(page, "vehicle", "ARMED", "ATTITUDE")
-        page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('mode').value === 'ATTITUDE'",
-                               timeout=5000)  # fmt: skip
+        page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('mode').value === 'ATTITUDE'", timeout=5000)
     finally:
         _stop(sitl)
         _stop(gcs)
@@ -419,6 +438,8 @@ def test_the_page_predicts_a_tuned_design_before_sending_it_and_shows_the_set_in
     set_id = f"{slow.gains.set_id:08x}"
     assert f"set {set_id} predicted" in s["tune_predicted"] and "flying 17.9 % overshoot" in s["tune_predicted"]
     assert f"gains {set_id}: set {set_id} in force" in s["tune_events"]
-    assert "gains query: set 30ba420f (fixed game build)" in s["tune_events"] and "gains query: FAILED" not in s[
-        "tune_events"]  # asked once the vehicle was heard  # fmt: skip
+    assert (
+        "gains query: set 30ba420f (fixed game build)" in s["tune_events"]
+        and "gains query: FAILED" not in s["tune_events"]
+    )  # asked once the vehicle was heard
     assert f"gains <b>{set_id}</b>" in s["vehicle_tuned"]

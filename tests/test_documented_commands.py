@@ -38,8 +38,13 @@ PLACEHOLDERS = {"RIG.toml": "configs/default.toml", "RIG_ID.toml": "out/RIG_ID.t
 #: programs for a board on the bench: not on this machine, and not needed by the tests
 HARDWARE = {"st-flash": "flashes a NUCLEO over ST-LINK", "openocd": "flashes a NUCLEO over ST-LINK"}
 #: lqigdg commands that run in full here (each takes seconds), by their first two words and a word they hold
-RUN = [("design", "configs/default.toml"), ("design", "configs/paper.toml"), ("generate", "-o"),
-       ("hil", "--budget"), ("hil", "--list-targets")]  # fmt: skip
+RUN = [
+    ("design", "configs/default.toml"),
+    ("design", "configs/paper.toml"),
+    ("generate", "-o"),
+    ("hil", "--budget"),
+    ("hil", "--list-targets"),
+]
 
 
 def _commands():
@@ -151,8 +156,9 @@ def test_a_fast_documented_command_runs_as_written(command, tmp_path):
     where, _, text, words, comment = command
     (tmp_path / "configs").symlink_to(ROOT / "configs")
     env = {**os.environ, "HOME": str(tmp_path)}
-    r = subprocess.run([str(VENV / "lqigdg"), *_lqigdg_args(words)], capture_output=True, text=True, timeout=300,
-                       cwd=tmp_path, env=env)  # fmt: skip
+    r = subprocess.run(
+        [str(VENV / "lqigdg"), *_lqigdg_args(words)], capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env
+    )
     want = _expected_status(comment)
     assert r.returncode == want, f"{where}: {text!r} exited {r.returncode}, the text says {want}\n{r.stderr}"
     if want:
@@ -174,8 +180,11 @@ def test_every_option_named_in_the_prose_is_one_its_subcommand_has():
     sub = next(a for a in build_parser()._actions if a.dest == "command").choices
     named = _inline()
     assert len(named) > 20
-    wrong = [f"{where}: lqigdg {cmd} {opt}" for where, cmd, opt in named
-             if cmd not in sub or opt not in sub[cmd]._option_string_actions]  # fmt: skip
+    wrong = [
+        f"{where}: lqigdg {cmd} {opt}"
+        for where, cmd, opt in named
+        if cmd not in sub or opt not in sub[cmd]._option_string_actions
+    ]
     assert not wrong, wrong
 
 

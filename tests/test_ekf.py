@@ -165,8 +165,11 @@ def test_a_vector_sensor_as_two_turned_scalars_is_the_batch_update_of_its_three_
     A = rng.normal(0, 1, (NX, NX))
     P = A @ A.T * 10.0 ** rng.uniform(-4, -1) + 1e-6 * np.eye(NX)
     nu = rng.normal(0, 0.3, 9)
-    axes, fused, r = (slice(3, 6), slice(3, 5), d.r_accel[0]) if sensor == "accelerometer" else (
-        slice(6, 9), slice(5, 7), d.r_heading[0])  # fmt: skip
+    axes, fused, r = (
+        (slice(3, 6), slice(3, 5), d.r_accel[0])
+        if sensor == "accelerometer"
+        else (slice(6, 9), slice(5, 7), d.r_heading[0])
+    )
     Hs = d.H(x)[axes]
     K = P @ Hs.T @ np.linalg.inv(Hs @ P @ Hs.T + r * np.eye(3))
     rows, nus, rs = d.fused(x, nu)
@@ -187,9 +190,13 @@ def test_a_vector_sensor_as_two_turned_scalars_is_the_batch_update_of_its_three_
 
 @pytest.mark.parametrize(
     "heading, field",
-    [("magnetometer", None), ("magnetometer", (24.0, -3.0, 0.0)), ("magnetometer", (0.5, 0.0, 48.0)),
-     ("yaw_encoder", None)],
-)  # fmt: skip
+    [
+        ("magnetometer", None),
+        ("magnetometer", (24.0, -3.0, 0.0)),
+        ("magnetometer", (0.5, 0.0, 48.0)),
+        ("yaw_encoder", None),
+    ],
+)
 def test_the_fused_rows_touch_exactly_the_states_the_structure_names(default_spec, heading, field):
     """The structural non-zeros the generator reads off the model are the fused rows' non-zeros at
     random states: the turned rows' cross terms cancel, every other entry is non-zero. A field

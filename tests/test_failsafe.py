@@ -95,8 +95,12 @@ def test_bad_samples_are_refused_and_leave_the_estimator_untouched(default_spec,
                 if bad and k % 40 == 7:
                     t = args[0] + 500 * ((k // 40) % 2)  # before the good one, or after it
                     gy_, ac_, mg_ = args[1:4]
-                    poison = [(np.array([np.nan, 0, 0]), ac_, mg_), (gy_, np.array([0, np.inf, 0]), mg_),
-                              (gy_, ac_, np.array([0, 0, 1e6])), (gy_, ac_ * 1e3, mg_)]  # fmt: skip
+                    poison = [
+                        (np.array([np.nan, 0, 0]), ac_, mg_),
+                        (gy_, np.array([0, np.inf, 0]), mg_),
+                        (gy_, ac_, np.array([0, 0, 1e6])),
+                        (gy_, ac_ * 1e3, mg_),
+                    ]
                     sim.step(t, *poison[(k // 40) % 4])
                 if bad and k % 50 == 20:
                     sim.step(*args)  # a good sample sent twice: the repeat does not advance time

@@ -294,8 +294,9 @@ int main(void)
 """
 
 
-@pytest.mark.parametrize("kind, heading", [("ekf", "magnetometer"), ("ekf", "yaw_encoder"),
-                                           ("steady_state", "magnetometer")])  # fmt: skip
+@pytest.mark.parametrize(
+    "kind, heading", [("ekf", "magnetometer"), ("ekf", "yaw_encoder"), ("steady_state", "magnetometer")]
+)
 def test_the_saturations_the_plan_drops_cannot_trigger(built, tmp_path, kind, heading):
     """Every product the plan proves unsaturated: the C without saturation equals the saturating C
     at the worst operands; the generated core skips the saturation at exactly those shifts."""
@@ -304,12 +305,14 @@ def test_the_saturations_the_plan_drops_cannot_trigger(built, tmp_path, kind, he
     _, plan, _, d = built(kind, heading)
     proofs = plan.unsaturated
     assert len(proofs) >= 10  # the process model, the Jacobian, the conversions, the mixer
-    rows = ",\n".join(f"    {{ {p['constant']}, {p['shift']}, {p['operand_bits']}, {p['worst']!r} }}"
-                      for p in proofs.values())  # fmt: skip
+    rows = ",\n".join(
+        f"    {{ {p['constant']}, {p['shift']}, {p['operand_bits']}, {p['worst']!r} }}" for p in proofs.values()
+    )
     (tmp_path / "proofs.c").write_text(PROOFS.replace("@PROOFS@", rows))
     exe = tmp_path / "proofs"
-    subprocess.run(["gcc", *CORE_WARNINGS, "-O2", f"-I{d / 'core'}", str(tmp_path / "proofs.c"), "-o", str(exe)],
-                   check=True)  # fmt: skip
+    subprocess.run(
+        ["gcc", *CORE_WARNINGS, "-O2", f"-I{d / 'core'}", str(tmp_path / "proofs.c"), "-o", str(exe)], check=True
+    )
     r = subprocess.run([str(exe)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout
     code = "".join(f.read_text() for f in (d / "core").glob("*.c"))
@@ -360,8 +363,9 @@ def test_the_float_kernels_sincos_against_libm_in_double(tmp_path):
     shim = '#include "t_fixmath.h"\nvoid s_sincos(float a, float *s, float *c) { t_sincos(a, s, c); }\n'
     (tmp_path / "shim.c").write_text(shim)
     so = tmp_path / "shim.so"
-    subprocess.run(["gcc", *CORE_WARNINGS, "-O2", "-fPIC", "-shared", str(tmp_path / "shim.c"), "-o", str(so), "-lm"],
-                   check=True)  # fmt: skip
+    subprocess.run(
+        ["gcc", *CORE_WARNINGS, "-O2", "-fPIC", "-shared", str(tmp_path / "shim.c"), "-o", str(so), "-lm"], check=True
+    )
     lib = ctypes.CDLL(str(so))
     lib.s_sincos.argtypes = [ctypes.c_float, ctypes.POINTER(ctypes.c_float), ctypes.POINTER(ctypes.c_float)]
     s, c = ctypes.c_float(), ctypes.c_float()

@@ -79,8 +79,13 @@ def test_the_ground_station_parsing_path_survives_a_fuzz_run(tmp_path):
         (seeds / f"frame_{f.name}").write_bytes(f.read_bytes()[1:])
     artifacts = tmp_path / "artifacts"
     artifacts.mkdir()
-    r = subprocess.run([sys.executable, str(GCS_TARGET), "-atheris_runs=30000", f"-artifact_prefix={artifacts}/",
-                        str(seeds)], capture_output=True, text=True, timeout=300, cwd=tmp_path)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, str(GCS_TARGET), "-atheris_runs=30000", f"-artifact_prefix={artifacts}/", str(seeds)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "Done 30000" in r.stderr
     assert not list(artifacts.iterdir())
@@ -93,8 +98,13 @@ def test_the_ground_station_fuzz_regressions_replay_within_memory(tmp_path):
 
     inputs = sorted((REGRESSIONS / "groundstation").iterdir())
     assert inputs
-    r = subprocess.run([sys.executable, str(GCS_TARGET), "-rss_limit_mb=1024", f"-artifact_prefix={tmp_path}/",
-                        *map(str, inputs)], capture_output=True, text=True, timeout=300, cwd=tmp_path)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, str(GCS_TARGET), "-rss_limit_mb=1024", f"-artifact_prefix={tmp_path}/", *map(str, inputs)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert all(f"Running: {p}" in r.stderr for p in inputs)
 
@@ -112,15 +122,30 @@ def test_the_spec_and_tlog_readers_survive_a_fuzz_run(tmp_path):
     for toml in sorted((Path(__file__).parents[1] / "configs").glob("*.toml"))[:4]:
         (seeds / toml.name).write_bytes(b"\x01" + toml.read_bytes())
     m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-    frames = [mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3), mav.MAVLink_attitude_message(4, 0.1, 0, 0, 0, 0, 0),
-              mav.MAVLink_named_value_int_message(4, b"GAIN_ID", 7)]  # fmt: skip
-    (seeds / "log").write_bytes(b"\x00" + b"".join(struct.pack(">Q", 10**15 + k) + f.pack(m)
-                                                 for k, f in enumerate(frames * 3)))  # fmt: skip
+    frames = [
+        mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3),
+        mav.MAVLink_attitude_message(4, 0.1, 0, 0, 0, 0, 0),
+        mav.MAVLink_named_value_int_message(4, b"GAIN_ID", 7),
+    ]
+    (seeds / "log").write_bytes(
+        b"\x00" + b"".join(struct.pack(">Q", 10**15 + k) + f.pack(m) for k, f in enumerate(frames * 3))
+    )
     artifacts = tmp_path / "artifacts"
     artifacts.mkdir()
-    r = subprocess.run([sys.executable, str(FILE_TARGET), "-atheris_runs=10000", "-max_len=4096",
-                        f"-artifact_prefix={artifacts}/", str(seeds)], capture_output=True, text=True, timeout=300,
-                       cwd=tmp_path)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(FILE_TARGET),
+            "-atheris_runs=10000",
+            "-max_len=4096",
+            f"-artifact_prefix={artifacts}/",
+            str(seeds),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "Done 10000" in r.stderr
     assert not list(artifacts.iterdir())

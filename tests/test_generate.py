@@ -375,8 +375,9 @@ def test_a_misspelt_plan_name_fails_at_generation_naming_it(default_spec):
         _ = plan.sh["ENC_X"]  # declared, but a magnetometer rig has no encoder
     ctx = build_context(plan, d, ekf, "fixed")
     assert ctx["SH"]["RR"] == "LQG_SH_RR" and ctx["C"]["ALPHA1"] == "LQG_C_ALPHA1"
-    typo = jinja2.Environment(loader=jinja2.DictLoader({"typo.c.j2": "x = {{ SH.ALPHA1_XDD }};"}),
-                              undefined=jinja2.StrictUndefined)  # fmt: skip
+    typo = jinja2.Environment(
+        loader=jinja2.DictLoader({"typo.c.j2": "x = {{ SH.ALPHA1_XDD }};"}), undefined=jinja2.StrictUndefined
+    )
     with pytest.raises(RenderError, match=r"firmware_templates/typo\.c\.j2: .*ALPHA1_XDD"):
         render(RenderJob("typo.c.j2", "typo.c"), ctx, env=typo)
     assert render(RenderJob("core/params.h.j2", "p.h"), ctx).count("#define LQG_SH_RR (") == 1
@@ -412,8 +413,16 @@ int main(void)
 
 def test_the_shells_clock_division_is_the_64_bit_division(tmp_path):
     """``<p>_div_small`` (16-bit digits, no libgcc 64-bit division) against C's ``/``, 20 million times."""
-    ctx = {"p": "t", "P": "T", "spec_hash": "0" * 64, "links": 2, "datagram_gcs": False, "tick_hz": 1,
-           "tick_source": "-", "clock_real": True}  # fmt: skip
+    ctx = {
+        "p": "t",
+        "P": "T",
+        "spec_hash": "0" * 64,
+        "links": 2,
+        "datagram_gcs": False,
+        "tick_hz": 1,
+        "tick_source": "-",
+        "clock_real": True,
+    }
     (tmp_path / "t_board.h").write_text(render(RenderJob("shell/board.h.j2", "t_board.h"), ctx))
     (tmp_path / "clock.c").write_text(CLOCK_DIVISION)
     exe = tmp_path / "clock"

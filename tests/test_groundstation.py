@@ -45,8 +45,12 @@ def test_tlog_records_both_directions_on_a_udp_link(default_spec, firmware, tmp_
     assert {"COMMAND_LONG", "SET_ATTITUDE_TARGET"} <= kinds  # sent
     stamps = [m._timestamp for m in msgs]
     assert all(b >= a for a, b in itertools.pairwise(stamps)) and stamps[0] > 1.6e9  # µs since 1970, in order
-    dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "ATTITUDE", str(tlog)],
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    dump = subprocess.run(
+        [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "ATTITUDE", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert dump.returncode == 0 and dump.stdout.count("ATTITUDE") >= 40
 
 
@@ -203,9 +207,24 @@ def test_a_new_recording_never_goes_into_an_old_tlog(tmp_path):
     with pytest.raises(OSError, match="already holds a recording"):
         Link(f"udpin:127.0.0.1:{_port()}", tlog=old)
     assert old.read_bytes() == b"an earlier flight"
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
-                        f"udpin:127.0.0.1:{_port()}", "--log", str(old), "--duration", "1"],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "gcs",
+            "--no-web",
+            "--connect",
+            f"udpin:127.0.0.1:{_port()}",
+            "--log",
+            str(old),
+            "--duration",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "already holds a recording" in r.stderr and r.stderr.count("\n") == 1
 
 
@@ -215,10 +234,31 @@ def test_headless_gcs_flies_a_step_on_the_sitl_firmware(default_spec, firmware, 
     gcs_port = _port()
     tlog = tmp_path / "op.tlog"
     # started first: it waits for the vehicle's first heartbeat, as an operator's would
-    gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
-                            "--no-web", "--log", str(tlog), "--profile", "step", "--axes", "pitch",
-                            "--amplitude", "10", "--duration", "5", "--arm"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    gcs = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "gcs",
+            "--connect",
+            f"udpin:127.0.0.1:{gcs_port}",
+            "--no-web",
+            "--log",
+            str(tlog),
+            "--profile",
+            "step",
+            "--axes",
+            "pitch",
+            "--amplitude",
+            "10",
+            "--duration",
+            "5",
+            "--arm",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     with MavlinkSitl(firmware, gcs_port=gcs_port, own_gcs=False) as sim:
         rows = sim.run_realtime(default_spec, 6.5, _opts(), (0,) * 6)
         out, errs = gcs.communicate(timeout=30)
@@ -268,9 +308,29 @@ def test_headless_gcs_exits_1_naming_the_failsafe_that_disarmed_the_vehicle(defa
             if line.rstrip().endswith("] armed"):
                 armed.set()
 
-    gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{gcs_port}",
-                            "--no-web", "--profile", "step", "--axes", "pitch", "--amplitude", "5", "--duration",
-                            "60", "--arm"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    gcs = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "gcs",
+            "--connect",
+            f"udpin:127.0.0.1:{gcs_port}",
+            "--no-web",
+            "--profile",
+            "step",
+            "--axes",
+            "pitch",
+            "--amplitude",
+            "5",
+            "--duration",
+            "60",
+            "--arm",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     reader = threading.Thread(target=read, args=(gcs.stderr,))
     reader.start()
     with MavlinkSitl(firmware, gcs_port=gcs_port, own_gcs=False, clock="wall") as sim:
@@ -300,9 +360,11 @@ def test_the_ground_station_takes_as_vehicle_only_a_source_that_beats_like_an_au
     with Link(f"udpin:127.0.0.1:{port}") as link:
         m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         flooder, vehicle = _peers(2)
-        flood = [mav.MAVLink_attitude_message(0, 0.5, 0.5, 0.5, 0, 0, 0).pack(m),
-                 mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(m),  # a ground station's
-                 mav.MAVLink_heartbeat_message(2, 8, 0, 0, 3, 3).pack(m)]  # MAV_AUTOPILOT_INVALID  # fmt: skip
+        flood = [
+            mav.MAVLink_attitude_message(0, 0.5, 0.5, 0.5, 0, 0, 0).pack(m),
+            mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(m),  # a ground station's
+            mav.MAVLink_heartbeat_message(2, 8, 0, 0, 3, 3).pack(m),
+        ]  # MAV_AUTOPILOT_INVALID
         for k in range(300):
             flooder.sendto(flood[k % 3], ("127.0.0.1", port))
         link.wait_for(lambda msg: msg.get_type() == "HEARTBEAT" and msg.autopilot == 8 and msg.type == 2, timeout=5)
@@ -374,8 +436,11 @@ def test_csv_profile_and_its_errors(tmp_path):
     bad.write_text("t,roll,pitch,yaw\n0,x,0,0\n")
     with pytest.raises(ValueError, match="line 2: not a number"):
         make_profile(f"csv:{bad}")
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--profile", f"csv:{bad}"],
-                       capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--profile", f"csv:{bad}"],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "not a number" in r.stderr
 
 
@@ -384,9 +449,24 @@ def test_a_full_disk_is_reported_by_the_headless_ground_station():
     port = _port()
     peer = _heartbeat_peer(port, 40, period=0.05)
     try:
-        r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
-                            f"udpin:127.0.0.1:{port}", "--log", "/dev/full", "--duration", "2"],
-                           capture_output=True, text=True, timeout=30)  # fmt: skip
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "codegen.cli",
+                "gcs",
+                "--no-web",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--log",
+                "/dev/full",
+                "--duration",
+                "2",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
     finally:
         peer.kill()
         peer.wait()
@@ -421,9 +501,13 @@ def test_attitude_conversions_are_the_models_zyx_rotation():
     angles = np.column_stack([rng.uniform(-3, 3, 200), rng.uniform(-1.5, 1.5, 200), rng.uniform(-3, 3, 200)])
     qs = np.array([euler_to_quaternion(*a) for a in angles])
     for (w, x, y, z), a in zip(qs, angles, strict=True):
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+        R = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         np.testing.assert_allclose(R, rotation_nb(a), atol=1e-12)
     back = np.column_stack(quaternion_to_euler(*qs.T))
     np.testing.assert_allclose(back, angles, atol=1e-9)
@@ -534,16 +618,52 @@ def test_headless_gcs_exits_1_when_the_vehicle_refuses_its_profile_or_the_link_i
     port = free_port(socket.SOCK_DGRAM)
     sitl = live_sitl_process("120", "--gcs", f"127.0.0.1:{port}")
     try:
-        r = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}",
-                            "--no-web", "--arm", "--mode", "LEVEL_HOLD", "--profile", "step", "--axes", "pitch",
-                            "--amplitude", "5", "--duration", "3"],
-                           capture_output=True, text=True, timeout=60)  # fmt: skip
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "codegen.cli",
+                "gcs",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--no-web",
+                "--arm",
+                "--mode",
+                "LEVEL_HOLD",
+                "--profile",
+                "step",
+                "--axes",
+                "pitch",
+                "--amplitude",
+                "5",
+                "--duration",
+                "3",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 1, r.stderr
-        assert "failed: the vehicle refused the profile's set-points (set-point refused: in LEVEL_HOLD; select " \
-               "ATTITUDE)" in r.stderr  # fmt: skip
-        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}",
-                                "--no-web", "--duration", "120"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)  # fmt: skip
+        assert (
+            "failed: the vehicle refused the profile's set-points (set-point refused: in LEVEL_HOLD; select "
+            "ATTITUDE)" in r.stderr
+        )
+        gcs = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "codegen.cli",
+                "gcs",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--no-web",
+                "--duration",
+                "120",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         lines = []
         for line in gcs.stderr:  # the vehicle found, then killed
             lines.append(line)

@@ -108,14 +108,22 @@ def test_a_hover_log_is_refused_naming_what_to_fly(tmp_path):
     text, d = (CONFIGS / "paper_identified.toml").read_text(), (CONFIGS / "default.toml").read_text()
     cfg.write_text(text[: text.index("[control]")] + d[d.index("[control]") :])
     out = tmp_path / "rig_id.toml"
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", log.path, "--config", str(cfg), "-o",
-                        str(out)], capture_output=True, text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "identify", log.path, "--config", str(cfg), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 2 and not out.exists()
     last = r.stderr.strip().splitlines()[-1]
     assert "not identified: alpha1, alpha2, beta1, beta2, gamma1" in last and "experiment 4" in last
     assert "--profile multisine --axes all" in last
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", log.path, "--config", str(cfg), "-o",
-                        str(out), "--partial"], capture_output=True, text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "identify", log.path, "--config", str(cfg), "-o", str(out), "--partial"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0 and "not identified here: the start value" in out.read_text()
 
 
@@ -129,18 +137,46 @@ def test_a_log_not_at_the_control_rate_is_refused(clean_logs):
 def test_the_documented_path_sitl_plan_then_identify_from_its_tlogs(tmp_path):
     """``lqigdg sitl --scenario identify`` records the plan through the MAVLink firmware and the
     ground-station library (streams at the control rate); ``lqigdg identify`` reads the tlogs."""
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(CONFIGS / "default.toml"), "--scenario",
-                        "identify", "--out", str(tmp_path / "logs")],
-                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "sitl",
+            str(CONFIGS / "default.toml"),
+            "--scenario",
+            "identify",
+            "--out",
+            str(tmp_path / "logs"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     tlogs = sorted((tmp_path / "logs").glob("exp*.tlog"))
     assert len(tlogs) == 5 and "--stream HIGHRES_IMU=250 --stream ACTUATOR_OUTPUT_STATUS=250" in r.stdout
     fitted, check = tlogs[:4], tlogs[4]  # experiments 1-4; 5 is the validation flight
     assert check.name.startswith("exp5") and f"--validate {check}" in r.stdout
     out = tmp_path / "rig_id.toml"
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", *map(str, fitted), "--validate", str(check),
-                        "--config", str(CONFIGS / "default.toml"), "-o", str(out)],
-                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "identify",
+            *map(str, fitted),
+            "--validate",
+            str(check),
+            "--config",
+            str(CONFIGS / "default.toml"),
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert "cluster-robust" in r.stdout and "held-out" in r.stdout
     line = r.stdout.split("never fitted (fit %):")[1].splitlines()[1]
@@ -234,9 +270,22 @@ def test_a_csv_with_a_byte_order_mark_and_odd_extensions(tmp_path):
 def test_the_identify_command_refuses_bad_input_in_one_line(tmp_path):
     bad = _write(tmp_path, HEADER + "".join(ROWS[:10]) + "0.04,30,30,30,30,0,0,0\n" + "".join(ROWS[11:]))
     for args, message in [([str(bad)], "outside 0..1"), (["x.tlog"], "x.tlog: cannot read")]:
-        r = subprocess.run([sys.executable, "-m", "codegen.cli", "identify", *args, "--config",
-                            str(CONFIGS / "default.toml"), "-o", str(tmp_path / "o.toml")],
-                           capture_output=True, text=True, timeout=120)  # fmt: skip
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "codegen.cli",
+                "identify",
+                *args,
+                "--config",
+                str(CONFIGS / "default.toml"),
+                "-o",
+                str(tmp_path / "o.toml"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert r.stderr.count("\n") == 1
 
@@ -298,8 +347,7 @@ def _heartbeat_tlog(path, size):
     return path
 
 
-def test_a_large_tlog_is_streamed_in_bounded_memory_and_a_noisy_one_refused_with_what_made_sense(
-        tmp_path, monkeypatch):  # fmt: skip
+def test_a_large_tlog_is_streamed_in_bounded_memory_and_a_noisy_one_refused_with_what_made_sense(tmp_path, monkeypatch):
     """The crafted logs of the hardening issue: 10 MB of tiny frames took 21 s and 620 MB; a log
     of noise parsed on. Streamed, the reader holds about two chunks whatever the file's size (here
     chunks of 64 KiB, 30 of them), and refuses noise once its first 4 MiB show it, with the count
@@ -323,15 +371,27 @@ def test_a_large_tlog_is_streamed_in_bounded_memory_and_a_noisy_one_refused_with
     noisy.write_bytes(big.read_bytes()[:290] + np.random.default_rng(1).bytes(6_000_000))
     with pytest.raises(IdentificationError, match=r"noise\.tlog: mostly noise: \d+ records \(\d+ of \d+ bytes\) make"):
         load_tlog(noisy)
-    with pytest.raises(IdentificationError, match=r"beats\.tlog: 1999985 bytes, over the 1000000 byte limit "
-                                                  r"\(raise it with --max-log-bytes\)"):  # fmt: skip
+    with pytest.raises(
+        IdentificationError,
+        match=r"beats\.tlog: 1999985 bytes, over the 1000000 byte limit "
+        r"\(raise it with --max-log-bytes\)",
+    ):
         load_tlog(big, max_bytes=1_000_000)
 
 
 def test_the_identify_command_takes_a_raised_log_limit(tmp_path):
     big = _heartbeat_tlog(tmp_path / "beats.tlog", 300_000)
-    base = [sys.executable, "-m", "codegen.cli", "identify", str(big), "--config", str(CONFIGS / "default.toml"),
-            "-o", str(tmp_path / "o.toml")]  # fmt: skip
+    base = [
+        sys.executable,
+        "-m",
+        "codegen.cli",
+        "identify",
+        str(big),
+        "--config",
+        str(CONFIGS / "default.toml"),
+        "-o",
+        str(tmp_path / "o.toml"),
+    ]
     over = subprocess.run([*base, "--max-log-bytes", "100000"], capture_output=True, text=True, timeout=120)
     assert over.returncode == 2 and "over the 100000 byte limit" in over.stderr and over.stderr.count("\n") == 1
     raised = subprocess.run([*base, "--max-log-bytes", "1000000"], capture_output=True, text=True, timeout=120)

@@ -29,8 +29,12 @@ def _imports(path):
 
 @pytest.mark.parametrize("package", ORDER)
 def test_no_module_imports_a_package_above_its_own(package):
-    bad = [(str(p.relative_to(ROOT)), name) for p, _ in _modules(package) for name in _imports(p)
-           if name.split(".")[0] in UPWARD[package]]  # fmt: skip
+    bad = [
+        (str(p.relative_to(ROOT)), name)
+        for p, _ in _modules(package)
+        for name in _imports(p)
+        if name.split(".")[0] in UPWARD[package]
+    ]
     assert not bad
 
 

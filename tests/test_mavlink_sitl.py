@@ -66,8 +66,11 @@ def test_the_compiled_lockstep_flies_exactly_like_the_exchange_by_exchange_loop(
     assert len(np.unique(b.reference, axis=0)) >= 2  # the run crossed a set-point change
     for k in ("t", "truth", "rotor", "u", "disturbance", "reference"):
         np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
-    att = [(m.time_boot_ms * 1000, (m.rollspeed, m.pitchspeed, m.yawspeed, m.roll, m.pitch, m.yaw))
-           for m in decoded if m.get_type() == "ATTITUDE"]  # fmt: skip
+    att = [
+        (m.time_boot_ms * 1000, (m.rollspeed, m.pitchspeed, m.yawspeed, m.roll, m.pitch, m.yaw))
+        for m in decoded
+        if m.get_type() == "ATTITUDE"
+    ]
     itg = [(m.time_usec, (m.x, m.y, m.z)) for m in decoded if m.get_type() == "DEBUG_VECT" and m.name == "INTEG"]
     est, integ = _held(att, itg, np.rint(b.t * 1e6).astype(np.int64) + 1)
     np.testing.assert_array_equal(b.estimate, est)
@@ -170,8 +173,11 @@ def test_message_interval_switches_a_stream_off(sim, default_spec):
     sim.arm(True)
     p = default_spec.sensors
     g, field = np.array([0, 0, -p.gravity]), np.array(p.mag.field_ned)
-    sim.send_gcs(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                  mav.MAVLINK_MSG_ID_HIGHRES_IMU, -1, 0, 0, 0, 0, 0))  # fmt: skip
+    sim.send_gcs(
+        mav.MAVLink_command_long_message(
+            1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mav.MAVLINK_MSG_ID_HIGHRES_IMU, -1, 0, 0, 0, 0, 0
+        )
+    )
     assert sim.await_gcs(lambda m: m.get_type() == "COMMAND_ACK").result == mav.MAV_RESULT_ACCEPTED
     n0 = len(sim.telemetry)
     for k in range(100):
@@ -221,9 +227,23 @@ def _sitl_with_its_firmware(tmp_path):
     from conftest import interruptible
 
     before = _firmware_pids()
-    p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
-                          "--scenario", "disturbance", "--out", str(tmp_path)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, preexec_fn=interruptible)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "sitl",
+            str(ROOT / "configs" / "default.toml"),
+            "--scenario",
+            "disturbance",
+            "--out",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=interruptible,
+    )
     deadline = time.monotonic() + 60
     while not _firmware_pids(parent=p.pid) and time.monotonic() < deadline:  # its own, not another test's
         time.sleep(0.1)
@@ -274,9 +294,22 @@ def test_a_firmware_killed_under_sitl_live_is_exit_3_as_documented(tmp_path):
     import subprocess
     import sys
 
-    p = subprocess.Popen([sys.executable, "-m", "codegen.cli", "sitl", "configs/default.toml", "--live", "60",
-                          "--gcs", f"127.0.0.1:{free_port()}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "sitl",
+            "configs/default.toml",
+            "--live",
+            "60",
+            "--gcs",
+            f"127.0.0.1:{free_port()}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert "SITL in real time" in p.stderr.readline()  # flying
         pids = _firmware_pids(parent=p.pid)
@@ -317,9 +350,22 @@ def test_an_unwritable_report_directory_is_refused_before_flying(tmp_path):
 
     blocker = tmp_path / "a_file"
     blocker.write_text("")
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
-                        "--scenario", "level", "--out", str(blocker / "report")], capture_output=True, text=True,
-                       timeout=30)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "sitl",
+            str(ROOT / "configs" / "default.toml"),
+            "--scenario",
+            "level",
+            "--out",
+            str(blocker / "report"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert "cannot write the report to" in r.stderr and "Not a directory" in r.stderr
 
@@ -330,8 +376,11 @@ def test_sitl_build_makes_a_firmware_any_px4_simulator_can_drive(tmp_path):
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"),
-                        "--build", str(tmp_path)], capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"), "--build", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     exe = tmp_path / "lqg_sitl"
     assert f"built {exe}" in r.stdout and "--sim HOST:PORT --gcs HOST:PORT [--clock sim|wall]" in r.stdout
@@ -363,8 +412,9 @@ def test_a_long_compiled_run_decodes_all_its_telemetry(default_spec, firmware):
     assert np.abs(np.rad2deg(tr.estimate[-1, 3:5] - tr.truth[-1, 3:5])).max() < 0.5
 
 
-@pytest.mark.parametrize("shift, flags, status, done", [(0, 1, "OK", 6), (7, 1, "OUT_OF_STEP", 2),
-                                                        (0, 0, "OUT_OF_STEP", 2)])  # fmt: skip
+@pytest.mark.parametrize(
+    "shift, flags, status, done", [(0, 1, "OK", 6), (7, 1, "OUT_OF_STEP", 2), (0, 0, "OUT_OF_STEP", 2)]
+)
 def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, flags, status, done):
     """A peer on a real socket pair answers each HIL_SENSOR; its third answer carries another
     ``time_usec`` (``shift``) or lacks the lockstep flag. The compiled loop stops right there."""
@@ -383,8 +433,9 @@ def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, f
             for msg in m.parse_buffer(data) or []:
                 n += 1
                 third = n == 3
-                answer = mav.MAVLink_hil_actuator_controls_message(msg.time_usec + (shift if third else 0),
-                                                                   [0.3] * 16, 0, flags if third else 1)  # fmt: skip
+                answer = mav.MAVLink_hil_actuator_controls_message(
+                    msg.time_usec + (shift if third else 0), [0.3] * 16, 0, flags if third else 1
+                )
                 theirs.sendall(answer.pack(m))
 
     thread = threading.Thread(target=peer, daemon=True)

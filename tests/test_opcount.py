@@ -25,9 +25,19 @@ from hil.build.toolchain import CORE_WARNINGS
 from conftest import VARIANTS
 
 COUNTER = Path(__file__).parent / "c" / "count_calls.c"
-KIND = {"prod": "mul", "mul": "mul", "mul_c": "mul", "sub_hi": "mul", "div": "div",
-        "sincos": "sincos", "atan2": "atan2",
-        "isqrt64": "sqrt", "sqrt_prod": "sqrt", "sqrt_unit": "sqrt", "hypot": "sqrt"}  # fmt: skip
+KIND = {
+    "prod": "mul",
+    "mul": "mul",
+    "mul_c": "mul",
+    "sub_hi": "mul",
+    "div": "div",
+    "sincos": "sincos",
+    "atan2": "atan2",
+    "isqrt64": "sqrt",
+    "sqrt_prod": "sqrt",
+    "sqrt_unit": "sqrt",
+    "hypot": "sqrt",
+}
 KERNELS = {*KIND, "sat", "rshift", "sh", "horner", "to_cmd"}
 
 
@@ -38,8 +48,24 @@ def _instrumented(core_dir, out):
     subprocess.run(["gcc", "-O0", "-fPIC", "-c", str(COUNTER), "-o", str(obj)], check=True)
     srcs = sorted(str(p) for p in Path(core_dir).glob("*.c"))
     lib = out / "counted.so"
-    subprocess.run(["gcc", *CORE_WARNINGS, "-O0", "-g", "-finstrument-functions", "-fPIC", "-shared", *srcs,
-                    str(obj), "-o", str(lib), "-lm", "-Wl,-Bsymbolic"], check=True)  # fmt: skip
+    subprocess.run(
+        [
+            "gcc",
+            *CORE_WARNINGS,
+            "-O0",
+            "-g",
+            "-finstrument-functions",
+            "-fPIC",
+            "-shared",
+            *srcs,
+            str(obj),
+            "-o",
+            str(lib),
+            "-lm",
+            "-Wl,-Bsymbolic",
+        ],
+        check=True,
+    )
     return lib
 
 
@@ -67,8 +93,9 @@ def _calls(lib_path, call, prefix):
     def name(address):
         return max((s for s in syms if s[0] <= address), default=(0, "?"))[1].removeprefix(f"{prefix}_")
 
-    return [(by_addr.get(fn[i] - base, "?").removeprefix(f"{prefix}_"), name(site[i] - base), hits[i])
-            for i in range(k)]  # fmt: skip
+    return [
+        (by_addr.get(fn[i] - base, "?").removeprefix(f"{prefix}_"), name(site[i] - base), hits[i]) for i in range(k)
+    ]
 
 
 def _count(lib_path, call, prefix, caller_is=None):
@@ -103,8 +130,9 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
     if kind == "ekf":  # what the groups' updates call over the nine scalars, each row as sparse as it is
         per = Counter()  # each group's scalar update is its own function, its shifts constants
         for g in plan.groups:
-            per += _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p,
-                          caller_is=f"update_{g['name'].lower()}")  # fmt: skip
+            per += _count(
+                lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is=f"update_{g['name'].lower()}"
+            )
         assert per.pop("calls") == len(plan.h_nz)  # the scalars fused (the accelerometer: two of its three axes)
         # the scalars' rank-one updates proven not to saturate are one shared function's products
         shared = _count(lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is="rank_one")
@@ -167,8 +195,10 @@ def _conditioned(rng, floor, top):
     if rng.random() < 1 / 3:
         diag[rng.integers(0, 9, 3)] = top
     rho = rng.uniform(-1, 1, (9, 9)) * (rng.random((9, 9)) < 0.7)
-    P = [[int(diag[j]) if j == k else int(rho[min(j, k), max(j, k)] * np.sqrt(diag[j] * diag[k]))
-          for k in range(9)] for j in range(9)]  # fmt: skip
+    P = [
+        [int(diag[j]) if j == k else int(rho[min(j, k), max(j, k)] * np.sqrt(diag[j] * diag[k])) for k in range(9)]
+        for j in range(9)
+    ]
     return P
 
 

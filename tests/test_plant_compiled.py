@@ -40,16 +40,28 @@ TOLERANCE = 1e-9
 
 def _fly_all(jit):
     env = {**os.environ, "NUMBA_DISABLE_JIT": "0" if jit else "1"}
-    r = subprocess.run([sys.executable, "-c", FLY_ALL, str(CONFIGS / "default.toml")], capture_output=True, text=True,
-                       env=env, cwd=ROOT, timeout=600)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-c", FLY_ALL, str(CONFIGS / "default.toml")],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     return {k: np.array(v) for k, v in json.loads(r.stdout).items()}
 
 
 def test_compiled_plant_matches_the_interpreted_one_over_the_five_scenarios():
     compiled, interpreted = _fly_all(True), _fly_all(False)
-    assert set(compiled) == {"level/game", "square/game", "disturbance/game", "added_mass/game", "lqr_compare/game",
-                             "lqr_compare/lqr"}  # fmt: skip
+    assert set(compiled) == {
+        "level/game",
+        "square/game",
+        "disturbance/game",
+        "added_mass/game",
+        "lqr_compare/game",
+        "lqr_compare/lqr",
+    }
     for k, a in compiled.items():
         assert a.shape == interpreted[k].shape
         assert np.max(np.abs(a - interpreted[k])) <= TOLERANCE, k
@@ -100,8 +112,9 @@ def test_the_imu_mounting_rotates_every_reading():
     c, si = math.cos(yaw), math.sin(yaw)
     turn = np.array([[c, si, 0], [-si, c, 0], [0, 0, 1]])  # body to sensor: Rz(yaw)ᵀ
     got, ref = mounted.sensors(), level.sensors()
-    for i, (lsb, bias) in enumerate(((s.gyro.resolution, s.gyro.bias), (s.accel.resolution, s.accel.bias),
-                                     (s.mag.resolution, s.mag.bias))):  # fmt: skip
+    for i, (lsb, bias) in enumerate(
+        ((s.gyro.resolution, s.gyro.bias), (s.accel.resolution, s.accel.bias), (s.mag.resolution, s.mag.bias))
+    ):
         truth = ref[i] * lsb - bias  # the unrotated reading, within one LSB
         np.testing.assert_allclose(got[i] * lsb - bias, turn @ truth, atol=2 * lsb)
     assert not np.array_equal(got[0], ref[0])

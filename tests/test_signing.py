@@ -92,10 +92,12 @@ def test_a_wrong_key_or_no_key_cannot_arm_or_steer(default_spec, signed_firmware
         sim.gcs_heartbeat()
         _steps(sim, plant, 10)
         m = packer(intruder_key)
-        for msg in (mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),  # refused when signed wrongly, dropped if unsigned
-                    mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),  # arm
-                    mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.9, 0.43, 0.0, 0.0], 0, 0, 0, 0),
-                    mav.MAVLink_param_set_message(1, 1, b"FS_GCS_T", 0.0, 9)):  # switch a failsafe off  # fmt: skip
+        for msg in (
+            mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),  # refused when signed wrongly, dropped if unsigned
+            mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),  # arm
+            mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.9, 0.43, 0.0, 0.0], 0, 0, 0, 0),
+            mav.MAVLink_param_set_message(1, 1, b"FS_GCS_T", 0.0, 9),
+        ):  # switch a failsafe off
             sim.send_as_gcs(msg.pack(m))
         _steps(sim, plant, 300)
         refused = [t for t in _texts(sim) if t.startswith(REFUSED)]
@@ -160,10 +162,31 @@ def test_operator_commands_with_the_passphrase_and_a_wrong_one_sees_nothing(tmp_
     def session(passphrase, seconds):
         port = free_port(socket.SOCK_DGRAM)
         sitl = live_sitl_process(str(seconds), "--gcs", f"127.0.0.1:{port}", "--passphrase", "rig bench 3")
-        gcs = subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
-                              f"udpin:127.0.0.1:{port}", "--passphrase", passphrase, "--profile", "step", "--axes",
-                              "pitch", "--amplitude", "8", "--duration", "4", "--arm"],
-                             capture_output=True, text=True, timeout=60)  # fmt: skip
+        gcs = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "codegen.cli",
+                "gcs",
+                "--no-web",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--passphrase",
+                passphrase,
+                "--profile",
+                "step",
+                "--axes",
+                "pitch",
+                "--amplitude",
+                "8",
+                "--duration",
+                "4",
+                "--arm",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         out, _ = sitl.communicate(timeout=60)
         return gcs, out
 

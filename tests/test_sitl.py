@@ -46,8 +46,9 @@ def test_plant_dynamics_are_euler_equations_of_the_rig(default_spec):
             (q * math.sin(phi) + r * math.cos(phi)) / math.cos(th),
         ]
         got = np.empty(10)
-        kernel.derivative(np.array([p, q, r, phi, th, psi, *om]), om, plant.prm, plant.fr, np.zeros(3),
-                          plant.masses, plant.g, got)  # fmt: skip
+        kernel.derivative(
+            np.array([p, q, r, phi, th, psi, *om]), om, plant.prm, plant.fr, np.zeros(3), plant.masses, plant.g, got
+        )
         np.testing.assert_allclose(got[:6], want, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(got[6:], 0.0, atol=1e-12)  # commanded = actual speeds: no lag
 
@@ -65,8 +66,7 @@ def test_added_mass_inertia_and_gravity_torque_closed_forms(default_spec):
     am = AddedMass(0.1, (0.0, 0.2, 0.05))
     np.testing.assert_allclose(am.inertia(), 0.1 * np.array([0.2**2 + 0.05**2, 0.05**2, 0.2**2]))
     # level: weight m g down (+z body); torque p x F = (0.2, 0.05 offsets): [y*Fz, -x*Fz, 0]
-    np.testing.assert_allclose(_gravity_torque(default_spec, am, (0, 0, 0)), [0.2 * 0.1 * 9.81, 0.0, 0.0],
-                               atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(_gravity_torque(default_spec, am, (0, 0, 0)), [0.2 * 0.1 * 9.81, 0.0, 0.0], atol=1e-12)
     # a mass ahead of the pivot pitches the nose down, by x times the weight's body-z part: τ_y = -x m g cos θ
     ahead = AddedMass(0.1, (0.2, 0.0, 0.0))
     th = 0.3
@@ -196,15 +196,21 @@ def test_change_indication_csv(cores):
 
 def test_sitl_cli_reports_and_exits_nonzero_on_failure(tmp_path):
     cmd = [sys.executable, "-m", "codegen.cli", "sitl"]
-    ok = subprocess.run([*cmd, str(CONFIGS / "default.toml"), "--scenario", "level", "--out", str(tmp_path / "ok")],
-                        capture_output=True, text=True)  # fmt: skip
+    ok = subprocess.run(
+        [*cmd, str(CONFIGS / "default.toml"), "--scenario", "level", "--out", str(tmp_path / "ok")],
+        capture_output=True,
+        text=True,
+    )
     assert ok.returncode == 0, ok.stderr
     assert (tmp_path / "ok" / "index.html").exists() and (tmp_path / "ok" / "level.png").stat().st_size > 10000
     slow = (CONFIGS / "default.toml").read_text().replace("Q = [0.05, 2.0, 8.0]", "Q = [0.01, 0.02, 0.001]")
     cfg = tmp_path / "slow.toml"
     cfg.write_text(slow)
-    bad = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(cfg), "--scenario", "level",
-                          "--out", str(tmp_path / "bad")], capture_output=True, text=True)  # fmt: skip
+    bad = subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "sitl", str(cfg), "--scenario", "level", "--out", str(tmp_path / "bad")],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 1
     assert "level        FAIL" in bad.stderr and "not within" in bad.stderr
 
@@ -242,9 +248,23 @@ def test_builds_are_cached_in_one_place_and_nothing_is_left_in_tmp(tmp_path):
     env = {**os.environ, "LQIGDG_CACHE": str(tmp_path / "cache"), "TMPDIR": str(tmp_path / "tmp")}
     (tmp_path / "tmp").mkdir()
     for k in range(2):
-        r = subprocess.run([sys.executable, "-m", "codegen.cli", "sitl", str(CONFIGS / "default.toml"), "--scenario",
-                            "level", "--out", str(tmp_path / f"report{k}")], capture_output=True, text=True,
-                           timeout=300, env=env)  # fmt: skip
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "codegen.cli",
+                "sitl",
+                str(CONFIGS / "default.toml"),
+                "--scenario",
+                "level",
+                "--out",
+                str(tmp_path / f"report{k}"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env,
+        )
         assert r.returncode == 0, r.stderr
         assert len(list((tmp_path / "cache" / "firmware").iterdir())) == 1
     assert list((tmp_path / "tmp").iterdir()) == []
@@ -326,8 +346,9 @@ def _fast_flight(spec, seconds):
         now[0] += dt
 
     tracemalloc.start()
-    rows, worst = fly_realtime(_Hover(), spec, seconds, PlantOptions(seed=1), history=1.0, clock=lambda: now[0],
-                               sleep=sleep)  # fmt: skip
+    rows, worst = fly_realtime(
+        _Hover(), spec, seconds, PlantOptions(seed=1), history=1.0, clock=lambda: now[0], sleep=sleep
+    )
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     return rows, worst, peak
@@ -352,7 +373,8 @@ def test_the_verdict_names_each_failed_scenario():
     ok, bad = {"failures": []}, {"failures": ["roll overshoot 33 % > 30 %"]}
     assert verdict({"level": ok, "square": ok}) == "2 of 2 passed"
     assert verdict({"level": ok, "square": bad, "added_mass": {"failures": ["a", "b"]}}) == (
-        "1 of 3 passed; failed: square (1 criterion), added_mass (2 criteria)")  # fmt: skip
+        "1 of 3 passed; failed: square (1 criterion), added_mass (2 criteria)"
+    )
 
 
 def test_the_steady_state_estimator_flies_all_five_scenarios_on_the_default_rig(tmp_path):

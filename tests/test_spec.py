@@ -49,8 +49,16 @@ def test_paper_config_is_table1_and_table2_as_printed(paper_spec):
 
 
 def test_identified_config_is_value_after_evaluation(identified_spec):
-    expected = dict(alpha1=-1.56, alpha2=0.0020, alpha3=5.47e-5, beta1=1.57, beta2=0.0027,
-                    beta3=7.13e-5, gamma1=-0.085, gamma2=1.3e-6)  # fmt: skip
+    expected = dict(
+        alpha1=-1.56,
+        alpha2=0.0020,
+        alpha3=5.47e-5,
+        beta1=1.57,
+        beta2=0.0027,
+        beta3=7.13e-5,
+        gamma1=-0.085,
+        gamma2=1.3e-6,
+    )
     assert identified_spec.model_form == "identified"
     assert identified_spec.rho == expected
 
@@ -198,8 +206,13 @@ def test_a_hostile_spec_is_refused_in_one_line_before_it_is_parsed(tmp_path, cas
     def limit():
         resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
 
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "design", str(p)], capture_output=True, text=True,
-                       timeout=60, preexec_fn=limit)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "design", str(p)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=limit,
+    )
     assert r.returncode == 2 and reason in r.stderr and r.stderr.count("\n") == 1, r.stderr[-500:]
 
 
@@ -208,8 +221,14 @@ def test_strings_and_comments_do_not_count_against_the_limits(tmp_path):
     from codegen.tomlfile import read_toml
 
     p = tmp_path / "fine.toml"
-    p.write_text('"a.b.c.d.e.f.g.h.i.j.k.l.m.n.o.p.q.r" = "[[[[[[[[[[[[[[[[[[[[{{{{"  # ' + "." * 100 + "[" * 40
-                 + '\nx = """\n' + "[" * 40 + '\n"""\ny = [[1, 2], [3.5, 4.25]]\n')  # fmt: skip
+    p.write_text(
+        '"a.b.c.d.e.f.g.h.i.j.k.l.m.n.o.p.q.r" = "[[[[[[[[[[[[[[[[[[[[{{{{"  # '
+        + "." * 100
+        + "[" * 40
+        + '\nx = """\n'
+        + "[" * 40
+        + '\n"""\ny = [[1, 2], [3.5, 4.25]]\n'
+    )
     d = read_toml(p)
     assert d["y"] == [[1, 2], [3.5, 4.25]] and d["x"].strip() == "[" * 40
 

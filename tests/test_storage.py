@@ -49,8 +49,9 @@ def test_parameters_are_kept_across_a_reboot_and_a_fresh_vehicle_keeps_none(defa
         assert _param(sim, "SR_SERVO") == 7.0
         assert "storage: parameters loaded" in _texts(sim)
     with MavlinkSitl(firmware) as sim:  # no storage: the compiled defaults
-        default = next(p.default for p in __import__("codegen.params").params.parameters(default_spec)
-                       if p.name == "SR_SERVO")  # fmt: skip
+        default = next(
+            p.default for p in __import__("codegen.params").params.parameters(default_spec) if p.name == "SR_SERVO"
+        )
         assert _param(sim, "SR_SERVO") == pytest.approx(default)
 
 

@@ -40,9 +40,15 @@ def tuner():
 def test_tune_texts_parse_and_bad_ones_name_what_is_wrong():
     assert tune.parse_tune("roll:Q=0.2,5,20;R=1;Rd=10") == ("roll", {"Q": [0.2, 5.0, 20.0], "R": 1.0, "Rd": 10.0})
     assert tune.parse_tune(" yaw: rd=4 ") == ("yaw", {"Rd": 4.0})
-    for text, says in (("rol:Q=1,2,3", "roll:, pitch: or yaw:"), ("roll:Q=1,2", "takes 3"), ("roll:", "names no"),
-                       ("roll:R=-1", "R and Rd > 0"), ("roll:Q=1,x,3", "must be numbers"), ("roll:K=1", "not Q"),
-                       ("roll:Rd=nan", "finite")):  # fmt: skip
+    for text, says in (
+        ("rol:Q=1,2,3", "roll:, pitch: or yaw:"),
+        ("roll:Q=1,2", "takes 3"),
+        ("roll:", "names no"),
+        ("roll:R=-1", "R and Rd > 0"),
+        ("roll:Q=1,x,3", "must be numbers"),
+        ("roll:K=1", "not Q"),
+        ("roll:Rd=nan", "finite"),
+    ):
         with pytest.raises(tune.TuneSyntaxError, match=says):
             tune.parse_tune(text)
 
@@ -68,8 +74,11 @@ def test_a_set_id_is_the_hash_of_the_design_inputs(tuner):
     data = raw_config("default")
     data["control"]["roll"]["Q"] = [0.5, 1.0, 5.0]
     spec = parse_spec(data, "x.toml")
-    assert tuner.propose(SLOW_ROLL).gains.set_id == int(hashlib.sha256(
-        __import__("json").dumps(data, sort_keys=True).encode()).hexdigest()[:8], 16) == tune.set_id(spec)  # fmt: skip
+    assert (
+        tuner.propose(SLOW_ROLL).gains.set_id
+        == int(hashlib.sha256(__import__("json").dumps(data, sort_keys=True).encode()).hexdigest()[:8], 16)
+        == tune.set_id(spec)
+    )
 
 
 def test_the_fixed_words_are_the_designed_gains_in_the_plans_formats(tuner):
@@ -89,8 +98,10 @@ def test_an_infeasible_rd_is_refused_with_the_nearest_feasible_one(tuner):
         tuner.propose({"roll": {"Rd": 0.5}})
 
 
-@pytest.mark.parametrize("weights, entry", [({"Q": [0.05, 20.0, 80.0]}, "roll angle gain"),
-                                            ({"Q": [0.05, 0.5, 1.0]}, "roll integrator limit")])  # fmt: skip
+@pytest.mark.parametrize(
+    "weights, entry",
+    [({"Q": [0.05, 20.0, 80.0]}, "roll angle gain"), ({"Q": [0.05, 0.5, 1.0]}, "roll integrator limit")],
+)
 def test_gains_beyond_the_compiled_formats_are_refused_and_the_margin_named_fits_them(tuner, weights, entry):
     """The margin the refusal names is the least that fits: the build regenerated with it takes the
     same set, and with 2 % less it does not."""
@@ -149,8 +160,12 @@ def test_the_firmware_refuses_a_set_whole_and_keeps_the_one_in_force(firmware, t
         for j, word in ((2, lim[2].value + 1), (0, -lim[0].value - 1), (5, -5), (10, 0)):  # beyond, beyond, sign, limit
             words = list(slow.words)
             words[j] = word
-            a = _refused(sim, tune.pack_set(spec.hash, dataclasses.replace(slow, words=tuple(words))), 4,
-                         "gains refused: beyond the compiled limits")  # fmt: skip
+            a = _refused(
+                sim,
+                tune.pack_set(spec.hash, dataclasses.replace(slow, words=tuple(words))),
+                4,
+                "gains refused: beyond the compiled limits",
+            )
             assert a.entry == j + 1 and a.gains == compiled
         _refused(sim, tune.pack_set("ab" * 8, slow), 1, "gains refused: designed for another build")
         _refused(sim, tune.pack_set(spec.hash, slow)[:-4], 5, "gains refused: malformed")
@@ -196,8 +211,10 @@ def test_a_tuned_roll_flies_its_new_prediction_without_reflashing(firmware, tune
     sc = dataclasses.replace(build(spec)["square"], duration=35.0)  # its 20° step at 5 s and 40° step at 30 s
     slow = tuner.propose(SLOW_ROLL)
     predicted = {"before": scenario_predictions(tuner.design), "after": scenario_predictions(slow.design)}
-    assert predicted["after"]["square"]["roll"]["settling_time_2pct"] > 1.3 * predicted["before"]["square"]["roll"][
-        "settling_time_2pct"]  # clearly different  # fmt: skip
+    assert (
+        predicted["after"]["square"]["roll"]["settling_time_2pct"]
+        > 1.3 * predicted["before"]["square"]["roll"]["settling_time_2pct"]
+    )  # clearly different
     log = tmp_path / "tuned.tlog"
     flown = {}
     with MavlinkSitl(firmware, tlog=log) as sim:
@@ -211,8 +228,11 @@ def test_a_tuned_roll_flies_its_new_prediction_without_reflashing(firmware, tune
         tr = sim.run(spec, sc.duration, sc.reference, sc.plant, tuple(tr.truth[-1]))
         flown["after"] = metrics(sc, tr, spec.control.Ts)
     for when in flown:
-        roll = [k for k in checks(sc, {"game": flown[when]}, predicted[when]) if k.what.startswith("roll")
-                and k.predicted is not None]  # fmt: skip
+        roll = [
+            k
+            for k in checks(sc, {"game": flown[when]}, predicted[when])
+            if k.what.startswith("roll") and k.predicted is not None
+        ]
         assert len(roll) == 4  # settling and overshoot of both steps
         assert all(k.agrees for k in roll), [(when, k.what, k.value, k.predicted) for k in roll]
     s = {w: [st["settling_time"] for st in flown[w]["axes"]["roll"]["steps"]] for w in flown}
@@ -246,8 +266,13 @@ def test_an_answer_payload_round_trips():
     words = tuple(range(-6, 6))
     body = bytes([3, 0, 0, 2]) + struct.pack("<I", 0xDEADBEEF) + struct.pack("<12i", *words)
     a = tune.unpack_answer(body)
-    assert (a.accepted, a.controller, a.numeric, a.gains.set_id, a.gains.words) == (True, "lqr", "fixed",
-                                                                                    0xDEADBEEF, words)  # fmt: skip
+    assert (a.accepted, a.controller, a.numeric, a.gains.set_id, a.gains.words) == (
+        True,
+        "lqr",
+        "fixed",
+        0xDEADBEEF,
+        words,
+    )
     assert tune.unpack_answer(body[:-1]) is None and tune.unpack_answer(b"\x01" + body[1:]) is None
     floats = tune.unpack_answer(bytes([3, 0, 0, 1]) + body[4:8] + struct.pack("<12f", *words))
     assert floats.numeric == "float" and math.isclose(floats.gains.words[0], -6)
@@ -259,17 +284,24 @@ def _gcs(*args, **kw):
     import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "codegen.cli", "gcs", *args], capture_output=True, text=True,
-                          timeout=60, **kw)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "gcs", *args], capture_output=True, text=True, timeout=60, **kw
+    )
 
 
-@pytest.mark.parametrize("args, says", [
-    (["--tune", "roll:Rd=0.5", "--spec", str(SPEC)], "roll: the game has no stabilising saddle point"),
-    (["--tune", "roll:Q=0.05,20,80", "--spec", str(SPEC)], "is beyond its compiled limit 4: regenerate with margin"),
-    (["--tune", "roll:Q=1,2"], "--tune needs --spec"),
-    (["--tune", "rol:Q=1,2,3", "--spec", str(SPEC)], "must start with roll:"),
-    (["--tune", "roll:Rd=4", "--spec", "configs/nope.toml"], "nope.toml"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--tune", "roll:Rd=0.5", "--spec", str(SPEC)], "roll: the game has no stabilising saddle point"),
+        (
+            ["--tune", "roll:Q=0.05,20,80", "--spec", str(SPEC)],
+            "is beyond its compiled limit 4: regenerate with margin",
+        ),
+        (["--tune", "roll:Q=1,2"], "--tune needs --spec"),
+        (["--tune", "rol:Q=1,2,3", "--spec", str(SPEC)], "must start with roll:"),
+        (["--tune", "roll:Rd=4", "--spec", "configs/nope.toml"], "nope.toml"),
+    ],
+)
 def test_a_tune_the_build_cannot_take_is_refused_in_one_line_before_connecting(args, says):
     r = _gcs("--no-web", "--connect", "udpin:127.0.0.1:1", *args)
     assert r.returncode == 2 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
@@ -284,8 +316,19 @@ def test_the_headless_ground_station_tunes_the_vehicle_and_records_it(tuner, tmp
     slow = tuner.propose(SLOW_ROLL).gains
     sitl = live_sitl_process("120", "--gcs", f"127.0.0.1:{port}")
     try:
-        r = _gcs("--connect", f"udpin:127.0.0.1:{port}", "--no-web", "--duration", "0.5", "--log", str(log),
-                 "--spec", str(SPEC), "--tune", "roll:Q=0.5,1,5")  # fmt: skip
+        r = _gcs(
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--no-web",
+            "--duration",
+            "0.5",
+            "--log",
+            str(log),
+            "--spec",
+            str(SPEC),
+            "--tune",
+            "roll:Q=0.5,1,5",
+        )
     finally:
         sitl.terminate()
         sitl.communicate(timeout=30)
@@ -317,8 +360,10 @@ def test_identification_reads_a_log_with_tuning_in_it_as_without(tmp_path):
 
     from hil.identify.logs import load_tlog
 
-    vehicle, station = mav.MAVLink(None, srcSystem=1, srcComponent=1), mav.MAVLink(None, srcSystem=255,
-                                                                                   srcComponent=190)  # fmt: skip
+    vehicle, station = (
+        mav.MAVLink(None, srcSystem=1, srcComponent=1),
+        mav.MAVLink(None, srcSystem=255, srcComponent=190),
+    )
     rng = np.random.default_rng(3)
     plain, tuned = bytearray(), bytearray()
     payload = tune.pack_set("ab" * 8, tune.GainSet(7, tuple(range(12)), "fixed"))
@@ -330,11 +375,14 @@ def test_identification_reads_a_log_with_tuning_in_it_as_without(tmp_path):
         frames = [imu.pack(vehicle), mav.MAVLink_actuator_output_status_message(usec, 4, cmd).pack(vehicle)]
         extra = []
         if k == 1200:  # the tuning, mid-recording: the set sent, the answer, the id and the words
-            extra = [mav.MAVLink_tunnel_message(1, 1, tune.LAYOUT["payload_type"], len(payload),
-                                                payload + bytes(128 - len(payload))).pack(station),
-                     mav.MAVLink_tunnel_message(255, 190, tune.LAYOUT["payload_type"], 56, bytes(128)).pack(vehicle),
-                     mav.MAVLink_named_value_int_message(usec // 1000, b"GAIN_ID", 7).pack(vehicle),
-                     mav.MAVLink_statustext_message(6, b"gains: set 00000007 in force").pack(vehicle)]  # fmt: skip
+            extra = [
+                mav.MAVLink_tunnel_message(
+                    1, 1, tune.LAYOUT["payload_type"], len(payload), payload + bytes(128 - len(payload))
+                ).pack(station),
+                mav.MAVLink_tunnel_message(255, 190, tune.LAYOUT["payload_type"], 56, bytes(128)).pack(vehicle),
+                mav.MAVLink_named_value_int_message(usec // 1000, b"GAIN_ID", 7).pack(vehicle),
+                mav.MAVLink_statustext_message(6, b"gains: set 00000007 in force").pack(vehicle),
+            ]
         for f in frames:
             plain += struct.pack(">Q", 10**15 + usec) + f
         for f in [*extra, *frames]:

@@ -57,8 +57,9 @@ def test_autopilot_version_on_request_says_which_controller_is_flashed(default_s
         _steps(sim, plant, 10)
         m = sim.link.mav
         if how == "request_message":
-            m.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0,
-                                0, 0)  # fmt: skip
+            m.command_long_send(
+                1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+            )
         else:
             m.command_long_send(1, 1, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0, 1, 0, 0, 0, 0, 0, 0)
         v = sim.await_gcs(lambda msg: msg.get_type() == "AUTOPILOT_VERSION")
@@ -76,9 +77,15 @@ def test_sys_status_says_which_sensors_are_there_and_healthy(default_spec, firmw
     with MavlinkSitl(firmware) as sim:
         _steps(sim, plant, 600)
         s = _last(sim, "SYS_STATUS")
-    want = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
-            | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | mav.MAV_SYS_STATUS_PREARM_CHECK | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION)  # fmt: skip
+    want = (
+        mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+        | mav.MAV_SYS_STATUS_AHRS
+        | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        | mav.MAV_SYS_STATUS_PREARM_CHECK
+        | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    )
     assert s.onboard_control_sensors_present == want
     assert s.onboard_control_sensors_enabled == want
     assert s.onboard_control_sensors_health == want | mav.MAV_SYS_STATUS_GEOFENCE  # no fence: none breached
@@ -110,8 +117,9 @@ def _command(sim, command, *params, target=(1, 1)):
     p = [*params, *[0.0] * (7 - len(params))]
     n0 = len(sim.telemetry)
     sim.link.mav.command_long_send(*target, command, 0, *p)
-    return sim.await_gcs(lambda msg: msg.get_type() == "COMMAND_ACK" and msg.command == command and
-                         sim.telemetry.index(msg) >= n0)  # fmt: skip
+    return sim.await_gcs(
+        lambda msg: msg.get_type() == "COMMAND_ACK" and msg.command == command and sim.telemetry.index(msg) >= n0
+    )
 
 
 def _mode(sim, plant):
@@ -148,17 +156,29 @@ def test_modes_are_selected_by_do_set_mode_and_set_mode_and_gate_the_set_points(
         ack = sim.await_gcs(lambda m: m.get_type() == "COMMAND_ACK" and sim.telemetry.index(m) >= n0)
         assert (ack.command, ack.result) == (mav.MAV_CMD_DO_SET_MODE, mav.MAV_RESULT_ACCEPTED)
         assert _mode(sim, plant) == LEVEL_HOLD
-        for base, custom, why in [(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, STANDBY, "follow arming"),
-                                  (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FAILSAFE, "follow arming"),
-                                  (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 7 << 16, "not a mode of this rig"),
-                                  (mav.MAV_MODE_FLAG_SAFETY_ARMED, ATTITUDE, "only custom modes")]:  # fmt: skip
+        for base, custom, why in [
+            (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, STANDBY, "follow arming"),
+            (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FAILSAFE, "follow arming"),
+            (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 7 << 16, "not a mode of this rig"),
+            (mav.MAV_MODE_FLAG_SAFETY_ARMED, ATTITUDE, "only custom modes"),
+        ]:
             ack = _command(sim, mav.MAV_CMD_DO_SET_MODE, base, float(custom))
             assert ack.result == mav.MAV_RESULT_DENIED
             assert any(why in m.text for m in sim.telemetry if m.get_type() == "STATUSTEXT")
         assert _mode(sim, plant) == LEVEL_HOLD  # nothing refused changed it
         for target in [(42, 1), (1, 99)]:  # addressed to another vehicle: ignored, unanswered
-            sim.link.mav.command_long_send(*target, mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                           float(ATTITUDE), 0, 0, 0, 0, 0)  # fmt: skip
+            sim.link.mav.command_long_send(
+                *target,
+                mav.MAV_CMD_DO_SET_MODE,
+                0,
+                mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                float(ATTITUDE),
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
         sim.link.mav.set_mode_send(42, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ATTITUDE)
         assert _mode(sim, plant) == LEVEL_HOLD
         sim.arm(False)

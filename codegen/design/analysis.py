@@ -75,8 +75,7 @@ def phase_margin(A, B, K, dt, *, n_grid=2000):
     cross = np.nonzero(np.sign(excess[:-1]) * np.sign(excess[1:]) < 0)[0]
     if cross.size == 0:
         return float("inf"), float("nan")
-    wc = np.array([brentq(lambda w: abs(loop(w)[0]) - 1.0, ws[i], ws[i + 1], xtol=1e-12, rtol=1e-12)
-                   for i in cross])  # fmt: skip
+    wc = np.array([brentq(lambda w: abs(loop(w)[0]) - 1.0, ws[i], ws[i + 1], xtol=1e-12, rtol=1e-12) for i in cross])
     pm = np.remainder(np.angle(loop(wc), deg=True), 360.0) - 180.0
     j = int(np.argmin(np.abs(pm)))
     return float(pm[j]), float(wc[j])

@@ -187,8 +187,10 @@ def scenario_predictions(d):
     y = under_torque["game"]
     for i, ax in enumerate(AXES):
         if ax in DISTURBANCE_AXES:
-            out["disturbance"][ax] = {"dist_peak": float(np.abs(y[t <= 5.0, i]).max()),
-                                      "dist_recovery": recovery_time(t, y[:, i], 0.0, 0.5)}  # fmt: skip
+            out["disturbance"][ax] = {
+                "dist_peak": float(np.abs(y[t <= 5.0, i]).max()),
+                "dist_recovery": recovery_time(t, y[:, i], 0.0, 0.5),
+            }
     X0 = np.zeros(_N)
     X0[3:6] = X0[_XH.start + 3 : _XH.start + 6] = np.radians(LEVEL_START_DEG)
     y = _run(Phi["game"], Gd, X0, np.zeros(3), len(t) - 1)
@@ -197,8 +199,9 @@ def scenario_predictions(d):
     Phi_m, Gam_m, *_ = loop_matrices(spec, _with_added_mass(kappa, spec.rotor.d_cg), d.gain_matrix("game"), est)
     y = _unit_steps(Phi_m, Gam_m, Ts)
     for i, ax in enumerate(AXES):
-        out["added_mass"][ax] = {"settling_by_band": {f"{f:.3f}": converge_time(t, y[:, i] - 1.0, f)
-                                                      for f in SETTLING_BANDS}}  # fmt: skip
+        out["added_mass"][ax] = {
+            "settling_by_band": {f"{f:.3f}": converge_time(t, y[:, i] - 1.0, f) for f in SETTLING_BANDS}
+        }
     return out
 
 
@@ -220,6 +223,5 @@ def flown_analysis(spec, kappa, K_game, K_lqr):
         Phi_l, Gam_l, *_ = loop_matrices(spec, kappa, K_lqr, est)
         game, lqr = steps(Phi, Gam, spec.control.Ts), steps(Phi_l, Gam_l, spec.control.Ts)
         for i, ch in enumerate(out):
-            out[ch][loop] = {"step": game[i], "margins": _margins(Phi, Cu, Bd, i, spec.control.Ts),
-                             "step_lqr": lqr[i]}  # fmt: skip
+            out[ch][loop] = {"step": game[i], "margins": _margins(Phi, Cu, Bd, i, spec.control.Ts), "step_lqr": lqr[i]}
     return out

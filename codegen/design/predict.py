@@ -30,9 +30,15 @@ __all__ = ["TOLERANCE", "Shortfall", "report_shortfalls", "shortfalls"]
 #: to -8 %; the release's recovery +13 % to +45 % (the sensors' biases leave an offset that
 #: the recovery's 0.5° band then has to absorb); lqr_compare's peaks -17 % to -9 %.
 #: added_mass's settling, in its own band (5 % or 1°) on the rig with its masses: -27 % to +9.9 %.
-TOLERANCE = {"overshoot_pct": (-15.0, 5.0), "settling_frac": (-0.30, 0.10), "converge_frac": (-0.35, 0.55),
-             "peak_frac": (-0.20, 0.05), "recovery_frac": (-0.30, 0.05), "release_frac": (0.05, 0.55),
-             "added_mass_settling_frac": (-0.30, 0.15)}  # fmt: skip
+TOLERANCE = {
+    "overshoot_pct": (-15.0, 5.0),
+    "settling_frac": (-0.30, 0.10),
+    "converge_frac": (-0.35, 0.55),
+    "peak_frac": (-0.20, 0.05),
+    "recovery_frac": (-0.30, 0.05),
+    "release_frac": (0.05, 0.55),
+    "added_mass_settling_frac": (-0.30, 0.15),
+}
 SCALE_FLOOR = 0.02  #: the smallest integral-weight scale the search looks at
 SCALE_STEP = 0.85  #: the search's step down from the spec's integral weight
 
@@ -52,9 +58,11 @@ class Shortfall:
 
     def __str__(self):
         what = WHAT[self.criterion]
-        return (f"{self.scenario}: {self.channel} {what} predicted {self.predicted:.3g} {self.unit}, and flown up "
-                f"to {self.margin:.2g} {self.unit} more, against the criterion's {self.limit:g} {self.unit}: the "
-                f"flight may fail it; {self.suggestion}")  # fmt: skip
+        return (
+            f"{self.scenario}: {self.channel} {what} predicted {self.predicted:.3g} {self.unit}, and flown up "
+            f"to {self.margin:.2g} {self.unit} more, against the criterion's {self.limit:g} {self.unit}: the "
+            f"flight may fail it; {self.suggestion}"
+        )
 
 
 def _checks(step):
@@ -113,8 +121,10 @@ def _nearest(d, ch):
         lo, step = printed / q[2], shown_step
     q[2] *= lo
     shown = ", ".join(f"{v:.4g}" for v in q)
-    return (f"the nearest weights predicted to pass: [control.{ch}] Q = [{shown}] (the integral's weight × {lo:.2f}: "
-            f"overshoot {step['overshoot_pct']:.1f} %, settling {step['settling_time_2pct']:.2f} s)")  # fmt: skip
+    return (
+        f"the nearest weights predicted to pass: [control.{ch}] Q = [{shown}] (the integral's weight × {lo:.2f}: "
+        f"overshoot {step['overshoot_pct']:.1f} %, settling {step['settling_time_2pct']:.2f} s)"
+    )
 
 
 def _other_scenarios(d):
@@ -129,17 +139,23 @@ def _other_scenarios(d):
             out.append(("level", ch, "converge_within", t, lim, m, "s"))
     c = CRITERIA["disturbance"]
     for ch, a in p["disturbance"].items():
-        for key, value, limit, kind, unit in (("peak_max", a["dist_peak"], c["peak_max"], "peak_frac", "°"),
-                                              ("recovery_max", a["dist_recovery"], c["recovery_max"], "release_frac",
-                                               "s")):  # fmt: skip
+        for key, value, limit, kind, unit in (
+            ("peak_max", a["dist_peak"], c["peak_max"], "peak_frac", "°"),
+            ("recovery_max", a["dist_recovery"], c["recovery_max"], "release_frac", "s"),
+        ):
             m = TOLERANCE[kind][1] * value
             if value + m > limit:
                 out.append(("disturbance", ch, key, value, limit, m, unit))
     return out
 
 
-WHAT = {"overshoot_max_pct": "overshoot", "settling_max": "settling time", "converge_within": "time to level",
-        "peak_max": "peak deviation", "recovery_max": "recovery"}  # fmt: skip
+WHAT = {
+    "overshoot_max_pct": "overshoot",
+    "settling_max": "settling time",
+    "converge_within": "time to level",
+    "peak_max": "peak deviation",
+    "recovery_max": "recovery",
+}
 
 
 def shortfalls(d):

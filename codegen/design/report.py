@@ -88,8 +88,10 @@ def _channel_json(c, *, continuous, emit, flown=None):
             "attenuation": {k: _num(v) for k, v in a["attenuation"].items()},
         }
         if flown:
-            body["analysis"]["flown"] = {loop: {part: {k: _num(v) for k, v in vals.items()} for part, vals in f.items()}
-                                         for loop, f in flown.items()}  # fmt: skip
+            body["analysis"]["flown"] = {
+                loop: {part: {k: _num(v) for k, v in vals.items()} for part, vals in f.items()}
+                for loop, f in flown.items()
+            }
     return body
 
 

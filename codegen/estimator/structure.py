@@ -63,12 +63,20 @@ def measurement_pattern(heading, field_ned=(1.0, 1.0, 1.0)):
 
     x = _states(sympy)
     gyro = [x[i] + x[6 + i] for i in range(3)]
-    vectors = [(_symbolic(model.specific_force, sympy)(x[3], x[4], sympy.Symbol("g", positive=True)),
-                _symbolic(model.tilt_axes, sympy)(x[3], x[4]))]  # fmt: skip
+    vectors = [
+        (
+            _symbolic(model.specific_force, sympy)(x[3], x[4], sympy.Symbol("g", positive=True)),
+            _symbolic(model.tilt_axes, sympy)(x[3], x[4]),
+        )
+    ]
     if heading == "magnetometer":
         field = [sympy.nsimplify(v) for v in field_ned]
-        vectors.append((_symbolic(model.ned_to_body, sympy)(x[3], x[4], x[5], *field),
-                        _symbolic(model.field_axes, sympy)(x[3], x[4], x[5], *field)[:2]))  # fmt: skip
+        vectors.append(
+            (
+                _symbolic(model.ned_to_body, sympy)(x[3], x[4], x[5], *field),
+                _symbolic(model.field_axes, sympy)(x[3], x[4], x[5], *field)[:2],
+            )
+        )
     rows = [[sympy.diff(h, xj) for xj in x] for h in gyro]
     for f, axes in vectors:  # the turned rows u·∂f/∂x, u held at the prior
         for u in axes:

@@ -295,8 +295,19 @@ class FixedCore:
             unexplained.append((gh, sat32(_sh(_prod(mh, w) + _prod(mv, t2), 30) - one)))
             cth_c, cth_s = rmul(cth, c_, 30), rmul(cth, s_, 30)
             sf = C["S_FIELD_H"]
-            rows.append([0, 0, 0, sat32(-rmul(sth, C["MH_H"], 30) - rmul(cth_c, C["MV_H"], 30)),
-                         rmul(s_, C["MV_H"], 30), C["MH_H"], 0, 0, 0])  # fmt: skip
+            rows.append(
+                [
+                    0,
+                    0,
+                    0,
+                    sat32(-rmul(sth, C["MH_H"], 30) - rmul(cth_c, C["MV_H"], 30)),
+                    rmul(s_, C["MV_H"], 30),
+                    C["MH_H"],
+                    0,
+                    0,
+                    0,
+                ]
+            )
             rows.append([0, 0, 0, -rmul(cth_s, sf, 30), -rmul(c_, sf, 30), 0, 0, 0, 0])
         elif self.p.heading == "magnetometer":
             spsi, cpsi = sincos_q30(self._to_angle(x[5]))
@@ -498,8 +509,11 @@ class FixedCore:
             w = sqrt_q30(si)
             om.append(w)
             cmd.append(_clamp(rshift((w - C["W_LO"]) * C["CMD_SCALE"], sh["CMD_SCALE"]), 0, 65535))
-        ach = [_mul(hr, C["C_RP_INV"], sh["C_RP_INV"]), _mul(hp, C["C_RP_INV"], sh["C_RP_INV"]),
-               _mul(yw, C["C_Y_INV"], sh["C_Y_INV"])]  # fmt: skip
+        ach = [
+            _mul(hr, C["C_RP_INV"], sh["C_RP_INV"]),
+            _mul(hp, C["C_RP_INV"], sh["C_RP_INV"]),
+            _mul(yw, C["C_Y_INV"], sh["C_Y_INV"]),
+        ]
         omega_r = _mul(-om[0] + om[1] - om[2] + om[3], C["OMEGA_MAX"], sh["OMEGA_MAX"])
         sat = [(r > v) - (r < v) for r, v in zip(raw, (hr, hp, yw), strict=True)]
         return cmd, ach, omega_r, sat

@@ -59,8 +59,9 @@ class KeyTable(dict):
 
     def _check(self, name):
         if name not in self.names:
-            raise QuantizationError(f"fixed-point plan: {name!r} is not a declared {self.kind} "
-                                    "(codegen/fixedpoint/keys.py)")  # fmt: skip
+            raise QuantizationError(
+                f"fixed-point plan: {name!r} is not a declared {self.kind} (codegen/fixedpoint/keys.py)"
+            )
 
     def __setitem__(self, name, value):
         self._check(name)
@@ -116,8 +117,15 @@ class FixedPlan:
     def bound(self, name, worst, capacity_bits, note):
         """Record that ``|name| <= worst`` (raw integer units) fits ``2^capacity_bits``."""
         spare = capacity_bits - math.log2(max(worst, 1.0))
-        self.bounds.append({"name": name, "worst_raw": float(worst), "capacity_bits": capacity_bits,
-                            "spare_bits": float(spare), "note": note})  # fmt: skip
+        self.bounds.append(
+            {
+                "name": name,
+                "worst_raw": float(worst),
+                "capacity_bits": capacity_bits,
+                "spare_bits": float(spare),
+                "note": note,
+            }
+        )
         if spare < 0:
             raise QuantizationError(
                 f"{name} can reach {worst:.4g} (2^{math.log2(worst):.2f}) but holds only 2^{capacity_bits}: {note}"
@@ -147,8 +155,13 @@ class FixedPlan:
             c = max(abs(k.value) for k in (by if isinstance(by, list) else [by]))
             worst = 2.0**operand_bits * c / 2.0**value + 0.5
             if worst <= 2**31 - 1:
-                self.unsaturated[name] = {"constant": c, "shift": int(value), "operand_bits": operand_bits,
-                                          "worst": worst, "capacity": 2**31 - 1}  # fmt: skip
+                self.unsaturated[name] = {
+                    "constant": c,
+                    "shift": int(value),
+                    "operand_bits": operand_bits,
+                    "worst": worst,
+                    "capacity": 2**31 - 1,
+                }
         return value
 
     def sum_by_constants(self, name, constants, operand_bits=31):
@@ -164,9 +177,13 @@ class FixedPlan:
         worst = 2.0**operand_bits * total / 2.0**n + 0.5
         holds = n >= 0 and worst <= 2**31 - 1
         if holds:
-            self.unsaturated_sums[name] = {"constants": [c.value for c in constants], "shift": n,
-                                           "operand_bits": operand_bits, "worst": worst,
-                                           "capacity": 2**31 - 1}  # fmt: skip
+            self.unsaturated_sums[name] = {
+                "constants": [c.value for c in constants],
+                "shift": n,
+                "operand_bits": operand_bits,
+                "worst": worst,
+                "capacity": 2**31 - 1,
+            }
         return holds
 
     def rng(self, name):

@@ -93,14 +93,25 @@ def _ranges(plan, design):
     a1, a2 = abs(m.alpha1), abs(m.alpha2)
     b1, b2, g1 = abs(m.beta1), abs(m.beta2), abs(m.gamma1)
     k = m.kappa
-    rate_dot = max(a1 * R * R + a2 * R * omega_r_max + k[0] * u_lim[0],
-                   b1 * R * R + b2 * R * omega_r_max + k[1] * u_lim[1],
-                   g1 * R * R + k[2] * u_lim[2])  # fmt: skip
+    rate_dot = max(
+        a1 * R * R + a2 * R * omega_r_max + k[0] * u_lim[0],
+        b1 * R * R + b2 * R * omega_r_max + k[1] * u_lim[1],
+        g1 * R * R + k[2] * u_lim[2],
+    )
     w_max = math.sqrt(2) * R
     angle_dot = max(R + w_max * tan_max, w_max * sec_max, w_max)
     plan.signal("XD", max(rate_dot, angle_dot), mg)
-    j_max = max(a1 * R + a2 * omega_r_max, b1 * R + b2 * omega_r_max, g1 * R, 1.0, tan_max, sec_max,
-                w_max * tan_max, w_max * sec_max**2, w_max)  # fmt: skip
+    j_max = max(
+        a1 * R + a2 * omega_r_max,
+        b1 * R + b2 * omega_r_max,
+        g1 * R,
+        1.0,
+        tan_max,
+        sec_max,
+        w_max * tan_max,
+        w_max * sec_max**2,
+        w_max,
+    )
     plan.signal("J", j_max, mg)
     fx = plan.f["X"]
     plan.bound("state", max(R, math.pi) * 2.0**fx, 31, "rates, angles and biases in one format")
@@ -114,8 +125,16 @@ def _process_model(plan, design):
     spec, m = design.spec, design.model
     fx, fxd, fj, fsec, fw = plan.f["X"], plan.f["XD"], plan.f["J"], plan.f["SEC"], plan.f["W"]
     k = m.kappa
-    for name, val in (("ALPHA1", m.alpha1), ("ALPHA2", m.alpha2), ("BETA1", m.beta1), ("BETA2", m.beta2),
-                      ("GAMMA1", m.gamma1), ("KAPPA_X", k[0]), ("KAPPA_Y", k[1]), ("KAPPA_Z", k[2])):  # fmt: skip
+    for name, val in (
+        ("ALPHA1", m.alpha1),
+        ("ALPHA2", m.alpha2),
+        ("BETA1", m.beta1),
+        ("BETA2", m.beta2),
+        ("GAMMA1", m.gamma1),
+        ("KAPPA_X", k[0]),
+        ("KAPPA_Y", k[1]),
+        ("KAPPA_Z", k[2]),
+    ):
         plan.const(name, val)
     plan.const("TS", spec.control.Ts)
     plan.const("TILT", spec.codegen.tilt_limit, fx)
@@ -197,17 +216,41 @@ def _group_table(spec, ekf, S):
     acc_range, mag_range = s.accel.range / g + 1.0, s.mag.range / fnorm + 1.0
     turned = math.sqrt(3) if full else 1.0
     groups = [
-        dict(name="GYRO", n=3, scalars=3, z_range=2 * max(R, math.pi), h_max=max(s_rate, s_bias),
-             h_l1=s_rate + s_bias, r=float(ekf.r_gyro[0])),
-        dict(name="ACC", n=3, scalars=2 if full else 3, z_range=turned * acc_range, h_max=s_ang,
-             h_l1=s_ang if full else 2 * s_ang, r=float(ekf.r_accel[0]) / g**2),
-    ]  # fmt: skip
+        dict(
+            name="GYRO",
+            n=3,
+            scalars=3,
+            z_range=2 * max(R, math.pi),
+            h_max=max(s_rate, s_bias),
+            h_l1=s_rate + s_bias,
+            r=float(ekf.r_gyro[0]),
+        ),
+        dict(
+            name="ACC",
+            n=3,
+            scalars=2 if full else 3,
+            z_range=turned * acc_range,
+            h_max=s_ang,
+            h_l1=s_ang if full else 2 * s_ang,
+            r=float(ekf.r_accel[0]) / g**2,
+        ),
+    ]
     if ekf.heading == "magnetometer":
-        groups.append(dict(name="MAG", n=3, scalars=2 if full else 3, z_range=turned * mag_range, h_max=s_ang,
-                           h_l1=3 * s_ang, r=float(ekf.r_heading[0]) / fnorm**2))  # fmt: skip
+        groups.append(
+            dict(
+                name="MAG",
+                n=3,
+                scalars=2 if full else 3,
+                z_range=turned * mag_range,
+                h_max=s_ang,
+                h_l1=3 * s_ang,
+                r=float(ekf.r_heading[0]) / fnorm**2,
+            )
+        )
     else:
-        groups.append(dict(name="ENC", n=1, scalars=1, z_range=2 * math.pi, h_max=s_ang, h_l1=s_ang,
-                           r=float(ekf.r_heading[0])))  # fmt: skip
+        groups.append(
+            dict(name="ENC", n=1, scalars=1, z_range=2 * math.pi, h_max=s_ang, h_l1=s_ang, r=float(ekf.r_heading[0]))
+        )
     return groups
 
 
@@ -386,8 +429,9 @@ def _controller(plan, design, mg, controller="game"):
         gains.append(row)
         limits.append(lim_row)
         plan.shift(f"ACC_U_{i}", f_acc - fu)
-        plan.bound(f"K·x ({ch})", bound * 2.0**f_acc, 63,
-                   "controller accumulator (any gain within K_LIM, any state in range)")  # fmt: skip
+        plan.bound(
+            f"K·x ({ch})", bound * 2.0**f_acc, 63, "controller accumulator (any gain within K_LIM, any state in range)"
+        )
         plan.const(f"U_LIM_{i}", u_lim[i], fu)
         plan.const(f"I_MAX_{i}", i_max[i], fi)
         signs.append(1 if K[2] > 0 else -1)

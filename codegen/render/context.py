@@ -37,8 +37,13 @@ def _rows(consts, numeric, per_row=4):
     return [" ".join(items[i : i + per_row]) for i in range(0, len(items), per_row)]
 
 
-_OPERATION_NAMES = (("mul", "multiply", "multiplies"), ("div", "division", "divisions"), ("sincos", "sincos", "sincos"),
-                    ("atan2", "atan2", "atan2"), ("sqrt", "square root", "square roots"))  # fmt: skip
+_OPERATION_NAMES = (
+    ("mul", "multiply", "multiplies"),
+    ("div", "division", "divisions"),
+    ("sincos", "sincos", "sincos"),
+    ("atan2", "atan2", "atan2"),
+    ("sqrt", "square root", "square roots"),
+)
 
 
 def operations_text(ops):
@@ -68,13 +73,15 @@ def _ekf_tables(plan, numeric):
             "S": f"state scaling S (initial std), {_qname(consts[0].frac)}",
             "MAG_N": "local field / |field|, Q1.30",
         }
-        tables.append({
-            "name": "S_TAB" if name == "S" else name,
-            "scope": "predict" if name in ("CE", "Q_DIAG") else "update",  # the one function that reads it
-            "length": len(consts),
-            "rows": _rows(consts, numeric),
-            "comment": notes.get(name, f"steady-state {name}, {_qname(consts[0].frac)}"),
-        })  # fmt: skip
+        tables.append(
+            {
+                "name": "S_TAB" if name == "S" else name,
+                "scope": "predict" if name in ("CE", "Q_DIAG") else "update",  # the one function that reads it
+                "length": len(consts),
+                "rows": _rows(consts, numeric),
+                "comment": notes.get(name, f"steady-state {name}, {_qname(consts[0].frac)}"),
+            }
+        )
     return tables
 
 
@@ -85,8 +92,11 @@ def _control_terms(plan):
     channels = []
     for i in range(3):
         terms = []
-        operands = ((f"x[{i}]", "rate", plan.f["X"]), ("err", "error", plan.f["X"]),
-                    (f"c->integ[{i}]", "integral", plan.f["I"]))  # fmt: skip
+        operands = (
+            (f"x[{i}]", "rate", plan.f["X"]),
+            ("err", "error", plan.f["X"]),
+            (f"c->integ[{i}]", "integral", plan.f["I"]),
+        )
         for j, (operand, name, f) in enumerate(operands):
             g, shift = k[3 * i + j], ls[3 * i + j].value
             note = f"{_qname(g.frac)} x {_qname(f)} ({name}), << {shift}: 2^-{g.frac + f + shift} units"
@@ -112,9 +122,18 @@ def build_context(plan, design, ekf, numeric):
         for i in range(3)
     ]
     fused = dict((g["name"], first) for g, first in plan.scalar_starts())
-    groups = [{"name": g["name"], "n": g["n"], "first": first, "fm": g["fm"], "scalars": g["scalars"],
-               "sfirst": fused[g["name"]], "gains": _steady_gains(plan, g, numeric)}
-              for g, first in plan.group_starts()]  # fmt: skip
+    groups = [
+        {
+            "name": g["name"],
+            "n": g["n"],
+            "first": first,
+            "fm": g["fm"],
+            "scalars": g["scalars"],
+            "sfirst": fused[g["name"]],
+            "gains": _steady_gains(plan, g, numeric),
+        }
+        for g, first in plan.group_starts()
+    ]
     fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
     return {
         "p": p,

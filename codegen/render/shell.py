@@ -64,8 +64,10 @@ def shell_jobs(prefix, board, image="flight"):
         RenderJob(board.template, f"shell/{prefix}_board_{layer}.c"),
     ]
     if board.bare_metal:
-        jobs += [RenderJob("boards/startup_cortexm.c.j2", f"shell/{prefix}_startup.c"),
-                 RenderJob("boards/cortexm.ld.j2", "shell/link.ld")]  # fmt: skip
+        jobs += [
+            RenderJob("boards/startup_cortexm.c.j2", f"shell/{prefix}_startup.c"),
+            RenderJob("boards/cortexm.ld.j2", "shell/link.ld"),
+        ]
     return jobs
 
 

@@ -55,8 +55,11 @@ def firmware(spec, **options):
         with tempfile.TemporaryDirectory(prefix="lqigdg_fw_") as tmp:
             yield build_firmware(spec, tmp, **options)
         return
-    key = hashlib.sha256(json.dumps({"spec": spec.hash, "code": code_hash(*BUILD_SOURCES), **options}, sort_keys=True,
-                                    default=str).encode()).hexdigest()[:24]  # fmt: skip
+    key = hashlib.sha256(
+        json.dumps(
+            {"spec": spec.hash, "code": code_hash(*BUILD_SOURCES), **options}, sort_keys=True, default=str
+        ).encode()
+    ).hexdigest()[:24]
     done = cache_root() / key
     marker = done / "executable"
     if not marker.exists():

@@ -32,12 +32,24 @@ class CoreLib:
         self.q = q
 
         class Input(ctypes.Structure):
-            _fields_ = [("gyro", ctypes.c_int16 * 3), ("accel", ctypes.c_int16 * 3), ("mag", ctypes.c_int16 * 3),
-                        ("yaw_counts", ctypes.c_int32), ("ref", q * 3), ("armed", ctypes.c_uint8)]  # fmt: skip
+            _fields_ = [
+                ("gyro", ctypes.c_int16 * 3),
+                ("accel", ctypes.c_int16 * 3),
+                ("mag", ctypes.c_int16 * 3),
+                ("yaw_counts", ctypes.c_int32),
+                ("ref", q * 3),
+                ("armed", ctypes.c_uint8),
+            ]
 
         class Output(ctypes.Structure):
-            _fields_ = [("rotor", ctypes.c_uint16 * 4), ("u", q * 3), ("u_ach", q * 3), ("x", q * 9),
-                        ("integ", q * 3), ("rejected", ctypes.c_uint32)]  # fmt: skip
+            _fields_ = [
+                ("rotor", ctypes.c_uint16 * 4),
+                ("u", q * 3),
+                ("u_ach", q * 3),
+                ("x", q * 9),
+                ("integ", q * 3),
+                ("rejected", ctypes.c_uint32),
+            ]
 
         self.Input, self.Output = Input, Output
         self.core = ctypes.create_string_buffer(8192)
@@ -66,5 +78,11 @@ class CoreLib:
         i.armed = 1 if armed else 0
         self._step(self.core, ctypes.byref(i), ctypes.byref(self.out))
         o = self.out
-        return {"cmd": list(o.rotor), "u": list(o.u), "u_ach": list(o.u_ach), "x": list(o.x),
-                "integ": list(o.integ), "rejected": o.rejected}  # fmt: skip
+        return {
+            "cmd": list(o.rotor),
+            "u": list(o.u),
+            "u_ach": list(o.u_ach),
+            "x": list(o.x),
+            "integ": list(o.integ),
+            "rejected": o.rejected,
+        }

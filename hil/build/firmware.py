@@ -41,8 +41,20 @@ def mavlink_headers(out):
     return out
 
 
-def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", toolchain=None, target="posix", links=None,
-                   image="flight", steps=2000, signing_key=None, unproven=False):  # fmt: skip
+def build_firmware(
+    spec,
+    out_dir,
+    *,
+    numeric="fixed",
+    controller="game",
+    toolchain=None,
+    target="posix",
+    links=None,
+    image="flight",
+    steps=2000,
+    signing_key=None,
+    unproven=False,
+):
     """Render, generate and compile the firmware for ``target``; returns the executable (or ELF).
 
     Parameters
@@ -96,8 +108,7 @@ def build_firmware(spec, out_dir, *, numeric="fixed", controller="game", toolcha
         flags += [f"-T{out / 'shell' / 'link.ld'}", f"-Wl,-Map={out / (exe.stem + '.map')}"]
     else:
         exe = out / f"{plan.prefix}_sitl"
-    cmd = [tc.cc, *flags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(mav), *srcs, "-o", str(exe),
-           "-lm"]  # fmt: skip
+    cmd = [tc.cc, *flags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(mav), *srcs, "-o", str(exe), "-lm"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"firmware build failed:\n{' '.join(cmd)}\n{r.stderr}")

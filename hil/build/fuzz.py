@@ -36,8 +36,21 @@ def build_fuzzer(spec, out_dir, numeric="fixed", signing_key=None):
     harness.write_text(render(RenderJob("fuzz/fuzz_mavlink.c.j2", harness.name), ctx))
     exe = out / f"{p}_fuzz_mavlink"
     cores = sorted(str(f) for f in (out / "core").glob("*.c"))
-    cmd = [tc.cc, *SHELL_WARNINGS, tc.opt, *tc.cflags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem",
-           str(out / "mavlink"), *cores, str(harness), "-o", str(exe), "-lm"]  # fmt: skip
+    cmd = [
+        tc.cc,
+        *SHELL_WARNINGS,
+        tc.opt,
+        *tc.cflags,
+        f"-I{out / 'core'}",
+        f"-I{out / 'shell'}",
+        "-isystem",
+        str(out / "mavlink"),
+        *cores,
+        str(harness),
+        "-o",
+        str(exe),
+        "-lm",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"fuzzer build failed:\n{' '.join(cmd)}\n{r.stderr}")
@@ -97,8 +110,11 @@ def seed_corpus(directory, signing_key=None, spec=None):
 
         gains = tune.compiled_set(quantize(design(spec), design_ekf(spec)), spec, "fixed")
         for payload in (tune.pack_set(spec.hash, gains), tune.pack_query()):
-            msgs.append(mav.MAVLink_tunnel_message(1, 1, tune.LAYOUT["payload_type"], len(payload),
-                                                   payload + bytes(128 - len(payload))))  # fmt: skip
+            msgs.append(
+                mav.MAVLink_tunnel_message(
+                    1, 1, tune.LAYOUT["payload_type"], len(payload), payload + bytes(128 - len(payload))
+                )
+            )
         a, b = storage_record(spec, 7, 10**11), storage_record(spec, 8, 2 * 10**11)
         bad = bytearray(b)
         bad[-1] ^= 0xFF
@@ -123,8 +139,15 @@ def run_fuzzer(exe, seconds, corpus, artifacts, extra=(), *, runs=None):
     as a test wants); returns ``(returncode, {stat: value}, output tail)``."""
     Path(artifacts).mkdir(parents=True, exist_ok=True)
     budget = f"-runs={int(runs)}" if runs is not None else f"-max_total_time={int(seconds)}"
-    cmd = [str(exe), budget, "-print_final_stats=1", "-max_len=600", f"-artifact_prefix={artifacts}/", str(corpus),
-           *extra]  # fmt: skip
+    cmd = [
+        str(exe),
+        budget,
+        "-print_final_stats=1",
+        "-max_len=600",
+        f"-artifact_prefix={artifacts}/",
+        str(corpus),
+        *extra,
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=None if seconds is None else seconds + 120)
     stats = {k: int(v) for k, v in re.findall(r"stat::(\w+):\s+(\d+)", r.stderr)}
     return r.returncode, stats, r.stderr[-3000:]

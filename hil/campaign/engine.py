@@ -19,8 +19,17 @@ from .question import Campaign
 from .store import MANIFEST, RUNS, check_out, read_manifest, read_results, scan, write_atomic, write_batch
 from .uncertainty import apply_to_spec
 
-__all__ = ["Campaign", "CampaignError", "batches", "check_out", "connect", "fly_batch", "read_manifest",
-           "read_results", "run_campaign"]  # fmt: skip
+__all__ = [
+    "Campaign",
+    "CampaignError",
+    "batches",
+    "check_out",
+    "connect",
+    "fly_batch",
+    "read_manifest",
+    "read_results",
+    "run_campaign",
+]
 
 BATCH_MAX = 32  #: runs per batch at most
 BATCHES_PER_WORKER = 8  #: batches queued per worker at least, while there are runs enough
@@ -43,8 +52,14 @@ def connect(scheduler, workers):
         except ValueError as e:
             raise CampaignError(f"campaign: --scheduler {scheduler}: {e}") from None
     n = workers or len(os.sched_getaffinity(0))
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)  # fmt: skip
+    cluster = LocalCluster(
+        n_workers=n,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address="127.0.0.1:0",
+        silence_logs=logging.ERROR,
+    )
     return Client(cluster), cluster
 
 
@@ -84,8 +99,10 @@ def fly_batch(campaign, data, out, name, tasks, image, flight=fly):
     import socket
 
     if not (Path(out) / MANIFEST).is_file():
-        raise CampaignError(f"campaign: the worker on {socket.gethostname()} does not see {out}: the output must be "
-                            "on a file system every worker shares (docs/campaign.md)")  # fmt: skip
+        raise CampaignError(
+            f"campaign: the worker on {socket.gethostname()} does not see {out}: the output must be "
+            "on a file system every worker shares (docs/campaign.md)"
+        )
     rows = [flight(data, campaign.config, campaign.scenario, t, image, campaign.seed) for t in tasks]
     write_batch(out, name, rows, campaign.question_id)
     return len(rows)
@@ -133,8 +150,18 @@ def run_campaign(campaign, data, out, client, *, on_batch=None, notice=None, fli
             images[ctl] = client.submit(_shipped, image, key=f"core-{image.key}-{code[:16]}")
     pending = {}
     for name, chunk in batches(todo, len(client.scheduler_info()["workers"])):
-        fut = client.submit(fly_batch, campaign, data, out, name, chunk, images.get(chunk[0].controller), flight,
-                            key=f"runs-{prefix}-{name}", pure=False)  # fmt: skip
+        fut = client.submit(
+            fly_batch,
+            campaign,
+            data,
+            out,
+            name,
+            chunk,
+            images.get(chunk[0].controller),
+            flight,
+            key=f"runs-{prefix}-{name}",
+            pure=False,
+        )
         pending[fut] = name
     images.clear()  # the batches hold the cores as long as they need them
     n_done = len(tasks) - len(todo)
@@ -146,12 +173,16 @@ def run_campaign(campaign, data, out, client, *, on_batch=None, notice=None, fli
             except CampaignError:
                 raise
             except Exception as e:
-                raise CampaignError(f"campaign: batch {name} failed on its worker: {type(e).__name__}: "
-                                    f"{str(e).splitlines()[0] if str(e) else ''}") from None  # fmt: skip
+                raise CampaignError(
+                    f"campaign: batch {name} failed on its worker: {type(e).__name__}: "
+                    f"{str(e).splitlines()[0] if str(e) else ''}"
+                ) from None
             fut.release()
             if not (out / RUNS / f"{name}.parquet").is_file():
-                raise CampaignError(f"campaign: batch {name} was reported done, but {out / RUNS / name}.parquet "
-                                    "is not there: do the workers share the client's file system?")  # fmt: skip
+                raise CampaignError(
+                    f"campaign: batch {name} was reported done, but {out / RUNS / name}.parquet "
+                    "is not there: do the workers share the client's file system?"
+                )
             n_done += n
             if on_batch is not None:
                 on_batch(n, n_done, len(tasks))

@@ -19,19 +19,33 @@ from ..sim.plant import AddedMass, Disturbance
 from ..sim.scenarios import AXES, build, evaluate, metrics
 from .uncertainty import SCENARIO_FACTORS, apply_to_spec
 
-__all__ = ["FAILED", "METRICS", "NOT_FLOWN", "CoreImage", "Task", "base_row", "error_row", "fly", "sample_scenario",
-           "scenario_of"]  # fmt: skip
+__all__ = [
+    "FAILED",
+    "METRICS",
+    "NOT_FLOWN",
+    "CoreImage",
+    "Task",
+    "base_row",
+    "error_row",
+    "fly",
+    "sample_scenario",
+    "scenario_of",
+]
 
 DEG = math.pi / 180.0
 ESTIMATE_DIVERGED_DEG = 10.0  #: a run whose roll or pitch estimate ends this far from the truth has failed
 
 #: outcomes of a sample that is not a rig the controller could be asked to fly: not failures
-NOT_FLOWN = {"nonphysical": "the sampled rig is not a physical one (e.g. its inertias break the triangle inequality)",
-             "invalid": "the sampled design's spec is not a valid one"}  # fmt: skip
+NOT_FLOWN = {
+    "nonphysical": "the sampled rig is not a physical one (e.g. its inertias break the triangle inequality)",
+    "invalid": "the sampled design's spec is not a valid one",
+}
 #: outcomes of a run that failed: it was asked to fly a physical rig and did not
-FAILED = {"infeasible": "the sampled design is infeasible; the reason names the check",
-          "diverged": "beyond the stand's tilt limit, non-finite, or its estimate lost",
-          "error": "the run raised; the reason is the exception"}  # fmt: skip
+FAILED = {
+    "infeasible": "the sampled design is infeasible; the reason names the check",
+    "diverged": "beyond the stand's tilt limit, non-finite, or its estimate lost",
+    "error": "the run raised; the reason is the exception",
+}
 
 #: the columns every row has besides the sample's factors (``v:<name>``), with their meaning
 METRICS = {
@@ -63,8 +77,14 @@ class CoreImage:
         with tempfile.TemporaryDirectory(prefix="lqigdg_campaign_") as d:
             core = build_core(spec, numeric, controller, directory=d)
             data = (Path(d) / "libcore.so").read_bytes()
-        return cls(f"{spec.hash[:16]}-{numeric}-{controller}", controller, numeric, spec.codegen.prefix,
-                   dict(core.scales), data)  # fmt: skip
+        return cls(
+            f"{spec.hash[:16]}-{numeric}-{controller}",
+            controller,
+            numeric,
+            spec.codegen.prefix,
+            dict(core.scales),
+            data,
+        )
 
     def load(self):
         """This process's loaded copy (written once to a private temporary file, then reused)."""
@@ -107,8 +127,12 @@ def scenario_of(nominal_spec, name, values):
     if "added_mass.roll" in v or "added_mass.pitch" in v:
         r = nominal_spec.rotor.d_cg
         mr, mp = v.get("added_mass.roll", 0.0) / 2, v.get("added_mass.pitch", 0.0) / 2
-        masses = (AddedMass(mr, (0.0, r, 0.0)), AddedMass(mr, (0.0, -r, 0.0)),
-                  AddedMass(mp, (r, 0.0, 0.0)), AddedMass(mp, (-r, 0.0, 0.0)))  # fmt: skip
+        masses = (
+            AddedMass(mr, (0.0, r, 0.0)),
+            AddedMass(mr, (0.0, -r, 0.0)),
+            AddedMass(mp, (r, 0.0, 0.0)),
+            AddedMass(mp, (-r, 0.0, 0.0)),
+        )
         opts = replace(opts, added_masses=opts.added_masses + masses)
     x0 = list(sc.x0)
     for i, ax in enumerate(AXES):
@@ -119,8 +143,16 @@ def scenario_of(nominal_spec, name, values):
 
 def base_row(task, seed, status="ok", reason=""):
     """The row of ``task`` before its metrics are known (all NaN): every row has the same columns."""
-    row = {"sample": task.index, "controller": task.controller, "seed": seed, "noise_seed": task.noise_seed,
-           "status": status, "reason": reason, "passed": False, "failures": ""}  # fmt: skip
+    row = {
+        "sample": task.index,
+        "controller": task.controller,
+        "seed": seed,
+        "noise_seed": task.noise_seed,
+        "status": status,
+        "reason": reason,
+        "passed": False,
+        "failures": "",
+    }
     row.update({f"v:{k}": float(x) for k, x in task.values.items()})
     row.update(dict.fromkeys(METRICS, math.nan))
     return row
@@ -214,6 +246,11 @@ def _reduce(sc, m, tr, Ts):
     ss = worst("dist_ss_error")
     if math.isnan(ss):
         ss = max((s["ss_error"] for s in steps), default=math.nan)
-    return {"peak_deg": worst("dist_peak"), "recovery_s": worst("dist_recovery"), "settling_s": float(settling),
-            "iae_deg_s": float(sum(a["iae"] for a in axes)), "saturation_s": m["saturated_fraction"] * len(tr.t) * Ts,
-            "ss_error_deg": float(ss)}  # fmt: skip
+    return {
+        "peak_deg": worst("dist_peak"),
+        "recovery_s": worst("dist_recovery"),
+        "settling_s": float(settling),
+        "iae_deg_s": float(sum(a["iae"] for a in axes)),
+        "saturation_s": m["saturated_fraction"] * len(tr.t) * Ts,
+        "ss_error_deg": float(ss),
+    }

@@ -48,16 +48,26 @@ def summarize(table, campaign):
     """Every number of the report, as a dict (what ``summary.json`` holds)."""
     c = _columns(table)
     ctls = list(campaign.controllers)
-    out = {"runs": len(c["sample"]), "samples": len(set(c["sample"].tolist())), "controllers": {},
-           "factors": [f.describe() for f in campaign.factors], "paired": {}}  # fmt: skip
+    out = {
+        "runs": len(c["sample"]),
+        "samples": len(set(c["sample"].tolist())),
+        "controllers": {},
+        "factors": [f.describe() for f in campaign.factors],
+        "paired": {},
+    }
     for ctl in ctls:
         sel = c["controller"] == ctl
         status = c["status"][sel]
         ok = status == "ok"
         asked = ~np.isin(status, list(NOT_FLOWN))
         failed = np.isin(status, list(FAILED))
-        per = {"runs": int(sel.sum()), "status": {s: int((status == s).sum()) for s in sorted(set(status.tolist()))},
-               "not_flown": int((~asked).sum()), "asked": int(asked.sum()), "failed": int(failed.sum())}  # fmt: skip
+        per = {
+            "runs": int(sel.sum()),
+            "status": {s: int((status == s).sum()) for s in sorted(set(status.tolist()))},
+            "not_flown": int((~asked).sum()),
+            "asked": int(asked.sum()),
+            "failed": int(failed.sum()),
+        }
         per["failure_rate"] = float(failed.sum() / asked.sum()) if asked.any() else math.nan
         per["failure_rate_ci"] = list(wilson(int(failed.sum()), int(asked.sum())))
         passed = c["passed"][sel][ok]
@@ -67,8 +77,13 @@ def summarize(table, campaign):
             v = c[m][sel][ok].astype(float)
             v = v[np.isfinite(v)]
             if v.size:
-                per["metrics"][m] = {"mean": float(v.mean()), "median": float(np.median(v)), "max": float(v.max()),
-                                     "p95": float(np.quantile(v, 0.95)), "n": int(v.size)}  # fmt: skip
+                per["metrics"][m] = {
+                    "mean": float(v.mean()),
+                    "median": float(np.median(v)),
+                    "max": float(v.max()),
+                    "p95": float(np.quantile(v, 0.95)),
+                    "n": int(v.size),
+                }
         out["controllers"][ctl] = per
     if {"game", "lqr"} <= set(ctls):
         rng = np.random.default_rng(campaign.seed)
@@ -79,10 +94,17 @@ def summarize(table, campaign):
             d = g - lq
             lo, hi = bootstrap_mean(d, rng)
             wins = int((d < 0).sum())
-            out["paired"][m] = {"n": int(d.size), "mean_difference": float(d.mean()), "ci": [lo, hi],
-                                "median_difference": float(np.median(d)), "relative_mean": float(d.mean() / lq.mean())
-                                if lq.mean() else math.nan, "game_better": wins, "game_better_fraction": wins / d.size,
-                                "game_better_ci": list(wilson(wins, d.size)), "ties": int((d == 0).sum())}  # fmt: skip
+            out["paired"][m] = {
+                "n": int(d.size),
+                "mean_difference": float(d.mean()),
+                "ci": [lo, hi],
+                "median_difference": float(np.median(d)),
+                "relative_mean": float(d.mean() / lq.mean()) if lq.mean() else math.nan,
+                "game_better": wins,
+                "game_better_fraction": wins / d.size,
+                "game_better_ci": list(wilson(wins, d.size)),
+                "ties": int((d == 0).sum()),
+            }
     return out
 
 
@@ -93,8 +115,11 @@ def _paired(c, metric, beside=None):
     for ctl in ("game", "lqr"):
         sel = (c["controller"] == ctl) & (c["status"] == "ok")
         vals[ctl] = dict(zip(c["sample"][sel].tolist(), c[metric][sel].astype(float).tolist(), strict=True))
-    both = sorted(k for k in vals["game"].keys() & vals["lqr"].keys()
-                  if math.isfinite(vals["game"][k]) and math.isfinite(vals["lqr"][k]))  # fmt: skip
+    both = sorted(
+        k
+        for k in vals["game"].keys() & vals["lqr"].keys()
+        if math.isfinite(vals["game"][k]) and math.isfinite(vals["lqr"][k])
+    )
     g, lq = np.array([vals["game"][k] for k in both]), np.array([vals["lqr"][k] for k in both])
     if beside is None:
         return g, lq
@@ -171,8 +196,21 @@ def _plots(table, campaign, out, primary):
 
 def replay_command(campaign, out, sample):
     """The one command that flies sample ``sample`` again as a single SITL run with its plots."""
-    return shlex.join(["lqigdg", "sitl", campaign.config, "--campaign", str(out), "--sample", str(sample),
-                       "--transport", "inprocess", "--out", str(Path(out) / f"replay-{sample}")])  # fmt: skip
+    return shlex.join(
+        [
+            "lqigdg",
+            "sitl",
+            campaign.config,
+            "--campaign",
+            str(out),
+            "--sample",
+            str(sample),
+            "--transport",
+            "inprocess",
+            "--out",
+            str(Path(out) / f"replay-{sample}"),
+        ]
+    )
 
 
 def _worst(table, campaign, out, primary):
@@ -186,10 +224,17 @@ def _worst(table, campaign, out, primary):
         ranked = failed + sorted(finite, key=lambda i: -float(c[primary][i]))
         for i in ranked[:WORST]:
             s = int(c["sample"][i])
-            rows.append({"controller": ctl, "sample": s, "status": c["status"][i], "reason": c["reason"][i],
-                         primary: float(c[primary][i]),
-                         "values": {f.name: float(c[f"v:{f.name}"][i]) for f in campaign.factors},
-                         "replay": replay_command(campaign, out, s)})  # fmt: skip
+            rows.append(
+                {
+                    "controller": ctl,
+                    "sample": s,
+                    "status": c["status"][i],
+                    "reason": c["reason"][i],
+                    primary: float(c[primary][i]),
+                    "values": {f.name: float(c[f"v:{f.name}"][i]) for f in campaign.factors},
+                    "replay": replay_command(campaign, out, s),
+                }
+            )
     return rows
 
 
@@ -205,52 +250,85 @@ def write_report(table, campaign, out):
     pngs = _plots(table, campaign, out, primary)
     summary["worst"] = _worst(table, campaign, out, primary)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=True) + "\n")
-    parts = [f"<h1>Campaign: {html.escape(campaign.scenario)} on {html.escape(campaign.config)}</h1>",
-             f"<p>{summary['samples']} samples, {summary['runs']} runs, seed {campaign.seed}, spec sha256 "
-             f"{campaign.config_sha256[:16]}. Varied: {html.escape('; '.join(summary['factors'])) or 'nothing'}.</p>",
-             "<p>Data: <a href='results.parquet'>results.parquet</a> (one row per run), "
-             "<a href='summary.json'>summary.json</a>.</p>"]  # fmt: skip
+    parts = [
+        f"<h1>Campaign: {html.escape(campaign.scenario)} on {html.escape(campaign.config)}</h1>",
+        f"<p>{summary['samples']} samples, {summary['runs']} runs, seed {campaign.seed}, spec sha256 "
+        f"{campaign.config_sha256[:16]}. Varied: {html.escape('; '.join(summary['factors'])) or 'nothing'}.</p>",
+        "<p>Data: <a href='results.parquet'>results.parquet</a> (one row per run), "
+        "<a href='summary.json'>summary.json</a>.</p>",
+    ]
     if summary["paired"]:
-        parts.append(f"<h2>Game − LQR, paired over the same samples ({LEVEL:.0%} intervals)</h2><table border=1>"
-                     "<tr><th>metric</th><th>n</th><th>mean difference</th><th>bootstrap CI</th><th>relative</th>"
-                     "<th>game better</th><th>its CI</th><th>ties</th></tr>")  # fmt: skip
+        parts.append(
+            f"<h2>Game − LQR, paired over the same samples ({LEVEL:.0%} intervals)</h2><table border=1>"
+            "<tr><th>metric</th><th>n</th><th>mean difference</th><th>bootstrap CI</th><th>relative</th>"
+            "<th>game better</th><th>its CI</th><th>ties</th></tr>"
+        )
         for m, p in summary["paired"].items():
             rel = f"{100 * p['relative_mean']:+.1f} %" if math.isfinite(p["relative_mean"]) else "-"
-            parts.append(f"<tr><td>{m}</td><td>{p['n']}</td><td>{p['mean_difference']:+.4g}</td>"
-                         f"<td>[{p['ci'][0]:+.4g}, {p['ci'][1]:+.4g}]</td><td>{rel}</td>"
-                         f"<td>{100 * p['game_better_fraction']:.1f} %</td><td>[{100 * p['game_better_ci'][0]:.1f}, "
-                         f"{100 * p['game_better_ci'][1]:.1f}] %</td><td>{p['ties']}</td></tr>")  # fmt: skip
-        parts.append("</table><p>Negative differences: the game controller does better (every metric is "
-                     "lower-is-better).</p>")  # fmt: skip
-    parts.append("<h2>Per controller</h2><table border=1><tr><th>controller</th><th>runs</th><th>not a rig</th>"
-                 "<th>failure rate (of the rest)</th>"
-                 "<th>outcomes</th><th>criteria passed (of the runs that flew)</th>"
-                 + "".join(f"<th>{m} median / p95</th>" for m in METRICS) + "</tr>")  # fmt: skip
+            parts.append(
+                f"<tr><td>{m}</td><td>{p['n']}</td><td>{p['mean_difference']:+.4g}</td>"
+                f"<td>[{p['ci'][0]:+.4g}, {p['ci'][1]:+.4g}]</td><td>{rel}</td>"
+                f"<td>{100 * p['game_better_fraction']:.1f} %</td><td>[{100 * p['game_better_ci'][0]:.1f}, "
+                f"{100 * p['game_better_ci'][1]:.1f}] %</td><td>{p['ties']}</td></tr>"
+            )
+        parts.append(
+            "</table><p>Negative differences: the game controller does better (every metric is lower-is-better).</p>"
+        )
+    parts.append(
+        "<h2>Per controller</h2><table border=1><tr><th>controller</th><th>runs</th><th>not a rig</th>"
+        "<th>failure rate (of the rest)</th>"
+        "<th>outcomes</th><th>criteria passed (of the runs that flew)</th>"
+        + "".join(f"<th>{m} median / p95</th>" for m in METRICS)
+        + "</tr>"
+    )
     for ctl, p in summary["controllers"].items():
-        cells = "".join(f"<td>{p['metrics'][m]['median']:.4g} / {p['metrics'][m]['p95']:.4g}</td>"
-                        if m in p["metrics"] else "<td>-</td>" for m in METRICS)  # fmt: skip
-        parts.append(f"<tr><td>{ctl}</td><td>{p['runs']}</td><td>{p['not_flown']}</td>"
-                     f"<td>{100 * p['failure_rate']:.1f} % ({p['failed']} of {p['asked']})</td>"
-                     f"<td>{html.escape(json.dumps(p['status']))}</td><td>{100 * p['criteria_pass_rate']:.1f} %</td>"
-                     f"{cells}</tr>")  # fmt: skip
-    outcomes = {"ok": "flew", **{k: f"not a rig, not counted as a failure: {d}" for k, d in NOT_FLOWN.items()},
-                **{k: f"a failure: {d}" for k, d in FAILED.items()}}  # fmt: skip
-    parts.append("</table><dl>" + "".join(f"<dt>{k}</dt><dd>{d}</dd>" for k, d in outcomes.items())
-                 + "".join(f"<dt>{m}</dt><dd>{d}</dd>" for m, d in METRICS.items()) + "</dl>")  # fmt: skip
-    for key, title in (("distributions", "Distributions"), ("paired", "Paired differences"),
-                       ("sensitivity", f"Sensitivity of {primary} to each varied quantity")):  # fmt: skip
+        cells = "".join(
+            f"<td>{p['metrics'][m]['median']:.4g} / {p['metrics'][m]['p95']:.4g}</td>"
+            if m in p["metrics"]
+            else "<td>-</td>"
+            for m in METRICS
+        )
+        parts.append(
+            f"<tr><td>{ctl}</td><td>{p['runs']}</td><td>{p['not_flown']}</td>"
+            f"<td>{100 * p['failure_rate']:.1f} % ({p['failed']} of {p['asked']})</td>"
+            f"<td>{html.escape(json.dumps(p['status']))}</td><td>{100 * p['criteria_pass_rate']:.1f} %</td>"
+            f"{cells}</tr>"
+        )
+    outcomes = {
+        "ok": "flew",
+        **{k: f"not a rig, not counted as a failure: {d}" for k, d in NOT_FLOWN.items()},
+        **{k: f"a failure: {d}" for k, d in FAILED.items()},
+    }
+    parts.append(
+        "</table><dl>"
+        + "".join(f"<dt>{k}</dt><dd>{d}</dd>" for k, d in outcomes.items())
+        + "".join(f"<dt>{m}</dt><dd>{d}</dd>" for m, d in METRICS.items())
+        + "</dl>"
+    )
+    for key, title in (
+        ("distributions", "Distributions"),
+        ("paired", "Paired differences"),
+        ("sensitivity", f"Sensitivity of {primary} to each varied quantity"),
+    ):
         if key in pngs:
             parts.append(f"<h2>{title}</h2><img src='{pngs[key]}' width='800'>")
-    parts.append(f"<h2>Worst runs that flew, by {primary} (diverged first)</h2><table border=1><tr><th>controller</th>"
-                 f"<th>sample</th><th>outcome</th><th>{primary}</th><th>values</th><th>replay</th></tr>")  # fmt: skip
+    parts.append(
+        f"<h2>Worst runs that flew, by {primary} (diverged first)</h2><table border=1><tr><th>controller</th>"
+        f"<th>sample</th><th>outcome</th><th>{primary}</th><th>values</th><th>replay</th></tr>"
+    )
     for w in summary["worst"]:
         outcome = w["status"] + (f": {w['reason']}" if w["reason"] else "")
         vals = ", ".join(f"{k} = {v:.4g}" for k, v in w["values"].items())
-        parts.append(f"<tr><td>{w['controller']}</td><td>{w['sample']}</td><td>{html.escape(outcome)}</td>"
-                     f"<td>{_fmt(w[primary])}</td><td>{html.escape(vals)}</td>"
-                     f"<td><code>{html.escape(w['replay'])}</code></td></tr>")  # fmt: skip
+        parts.append(
+            f"<tr><td>{w['controller']}</td><td>{w['sample']}</td><td>{html.escape(outcome)}</td>"
+            f"<td>{_fmt(w[primary])}</td><td>{html.escape(vals)}</td>"
+            f"<td><code>{html.escape(w['replay'])}</code></td></tr>"
+        )
     parts.append("</table>")
     page = out / "report.html"
-    page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>lqigdg campaign</title></head><body>"
-                    + "".join(parts) + "</body></html>\n")  # fmt: skip
+    page.write_text(
+        "<!doctype html><html><head><meta charset='utf-8'><title>lqigdg campaign</title></head><body>"
+        + "".join(parts)
+        + "</body></html>\n"
+    )
     return page, summary

@@ -120,8 +120,11 @@ def _factors_of(item):
     if m:
         name, star, dist, a, b = m.groups()
         try:
-            return [_factor(name, {"dist": dist, DISTS[dist][0]: float(a), DISTS[dist][1]: float(b),
-                                   "relative": star == "*"})]  # fmt: skip
+            return [
+                _factor(
+                    name, {"dist": dist, DISTS[dist][0]: float(a), DISTS[dist][1]: float(b), "relative": star == "*"}
+                )
+            ]
         except ValueError:
             raise VaryError(f"--vary {item!r}: the parameters of {dist}(…) must be numbers") from None
     p = Path(item)
@@ -222,8 +225,10 @@ def _check(f, data, path):
             raise VaryError(f"--vary {f.describe()}: design.Rd is absolute; use design.control.<ch>.Rd relatively")
     elif _locate(data, f.name.removeprefix("design.")) is None:
         allowed = ", ".join([*SCENARIO_FACTORS, *DESIGN_GROUPS])
-        raise VaryError(f"--vary: unknown parameter {f.name!r}: not a number of {path} (a dotted key such as "
-                        f"inertia.Ixx or sensors.gyro.bias[0], design.<key>) nor one of {allowed}")  # fmt: skip
+        raise VaryError(
+            f"--vary: unknown parameter {f.name!r}: not a number of {path} (a dotted key such as "
+            f"inertia.Ixx or sensors.gyro.bias[0], design.<key>) nor one of {allowed}"
+        )
     for end in f.reach():  # each extreme alone, the rest nominal: the spec's own checks decide
         try:
             apply_to_spec(data, {f.name: _value(f, end, data)}, path, design=f.name.startswith("design."))

@@ -4,5 +4,18 @@ from .fit import MAX_RELATIVE_SE, SE_METHOD, Fit, identify, predict
 from .logs import IdentificationError, Log, load_csv, load_log, load_tlog
 from .output import format_table, plot_fits, write_identified_spec
 
-__all__ = ["MAX_RELATIVE_SE", "SE_METHOD", "Fit", "IdentificationError", "Log", "format_table", "identify",
-           "load_csv", "load_log", "load_tlog", "plot_fits", "predict", "write_identified_spec"]  # fmt: skip
+__all__ = [
+    "MAX_RELATIVE_SE",
+    "SE_METHOD",
+    "Fit",
+    "IdentificationError",
+    "Log",
+    "format_table",
+    "identify",
+    "load_csv",
+    "load_log",
+    "load_tlog",
+    "plot_fits",
+    "predict",
+    "write_identified_spec",
+]

@@ -77,9 +77,11 @@ def _check_rates(spec, logs):
     for lg in logs:
         h = lg.period
         if abs(h - Ts) > 1e-3 * Ts:
-            raise IdentificationError(f"{lg.path}: sampled at {1 / h:.4g} Hz, the control rate is {1 / Ts:.4g} Hz: "
-                                      "the fit integrates between samples, so log at the control rate (lqigdg gcs "
-                                      "--stream HIGHRES_IMU=RATE --stream ACTUATOR_OUTPUT_STATUS=RATE)")  # fmt: skip
+            raise IdentificationError(
+                f"{lg.path}: sampled at {1 / h:.4g} Hz, the control rate is {1 / Ts:.4g} Hz: "
+                "the fit integrates between samples, so log at the control rate (lqigdg gcs "
+                "--stream HIGHRES_IMU=RATE --stream ACTUATOR_OUTPUT_STATUS=RATE)"
+            )
 
 
 class _Problem:
@@ -190,8 +192,10 @@ def _covariance(problem, sols, eta, skip):
 def _split(lg, share):
     """``lg`` cut in two at ``share`` of its samples."""
     n = int(len(lg.t) * share)
-    return (replace(lg, t=lg.t[:n], cmd=lg.cmd[:n], rates=lg.rates[:n]),
-            replace(lg, t=lg.t[n:], cmd=lg.cmd[n:], rates=lg.rates[n:]))  # fmt: skip
+    return (
+        replace(lg, t=lg.t[:n], cmd=lg.cmd[:n], rates=lg.rates[:n]),
+        replace(lg, t=lg.t[n:], cmd=lg.cmd[n:], rates=lg.rates[n:]),
+    )
 
 
 def _fit_percent(y, yhat):
@@ -239,10 +243,16 @@ def identify(spec, logs, start=None, *, estimate_tau=True, validation=()):
     skip = max(1, math.ceil(SETTLE_TAUS * tau0 / logs[0].period))
     eta0 = np.r_[math.log(tau0), np.zeros(3 * len(logs))]
     if estimate_tau:
-        sol = least_squares(lambda eta: _nonlinear(model, logs, eta, skip).residuals(), eta0, method="trf",
-                            x_scale=np.r_[0.1, np.full(3 * len(logs), 0.01)],
-                            bounds=(np.r_[math.log(0.2 * tau0), np.full(3 * len(logs), -0.5)],
-                                    np.r_[math.log(5 * tau0), np.full(3 * len(logs), 0.5)]))  # fmt: skip
+        sol = least_squares(
+            lambda eta: _nonlinear(model, logs, eta, skip).residuals(),
+            eta0,
+            method="trf",
+            x_scale=np.r_[0.1, np.full(3 * len(logs), 0.01)],
+            bounds=(
+                np.r_[math.log(0.2 * tau0), np.full(3 * len(logs), -0.5)],
+                np.r_[math.log(5 * tau0), np.full(3 * len(logs), 0.5)],
+            ),
+        )
         eta = sol.x
     else:
         eta = eta0
@@ -257,9 +267,13 @@ def identify(spec, logs, start=None, *, estimate_tau=True, validation=()):
     for lg, a, b in zip(logs, edges[:-1], edges[1:], strict=True):
         for ch, c in enumerate(CHANNELS):
             ratio[(lg.path, c)] = float(np.sqrt(np.mean(sols[ch][1][a:b] ** 2)) / sigma)
-    model_warnings = [f"{Path(p).name} {c}: residual RMS {r:.2f}x the declared gyro noise: the model does not "
-                      "describe this rig (rotor range, friction, an unmodelled torque?), or the gyro is noisier than "
-                      "the spec says" for (p, c), r in ratio.items() if r > MAX_RESIDUAL_RATIO]  # fmt: skip
+    model_warnings = [
+        f"{Path(p).name} {c}: residual RMS {r:.2f}x the declared gyro noise: the model does not "
+        "describe this rig (rotor range, friction, an unmodelled torque?), or the gyro is noisier than "
+        "the spec says"
+        for (p, c), r in ratio.items()
+        if r > MAX_RESIDUAL_RATIO
+    ]
     cov = _covariance(problem, sols, eta, skip)
     se = np.sqrt(np.abs(np.diag(cov)))
     names = [*RHO_NAMES, "tau", *(f"gyro bias {c} of log {i + 1}" for i in range(len(logs)) for c in "pqr")]
@@ -303,13 +317,27 @@ def identify(spec, logs, start=None, *, estimate_tau=True, validation=()):
                 continue  # this log barely moves this axis: its fit % says nothing
             name = Path(lg.path).name
             if val_pct[key] < same - HELD_OUT_DROP:
-                warnings.append(f"{name} {c}: predicted {val_pct[key]:.1f} % from the first 70 % of the logs, "
-                                f"{same:.1f} % from all: the estimate depends on which data it saw")  # fmt: skip
+                warnings.append(
+                    f"{name} {c}: predicted {val_pct[key]:.1f} % from the first 70 % of the logs, "
+                    f"{same:.1f} % from all: the estimate depends on which data it saw"
+                )
     checked = {}
     for lg in validation:
         _, y, yh = predict(model, lg, est, tau, biases.mean(axis=0))
         for ch, c in enumerate(CHANNELS):
             checked[(lg.path, c)] = _fit_percent(y[:, ch], yh[:, ch])
-    return Fit(rho, {n: float(se[i]) for i, n in enumerate(RHO_NAMES)},
-               float(tau), float(se[i_tau]), identified, corr, fit_pct, val_pct, ratio, warnings, rho0,
-               biases, checked)  # fmt: skip
+    return Fit(
+        rho,
+        {n: float(se[i]) for i, n in enumerate(RHO_NAMES)},
+        float(tau),
+        float(se[i_tau]),
+        identified,
+        corr,
+        fit_pct,
+        val_pct,
+        ratio,
+        warnings,
+        rho0,
+        biases,
+        checked,
+    )

@@ -58,8 +58,10 @@ def _check_commands(p, cmd, line_of):
     bad = np.nonzero(~np.all((cmd >= 0.0) & (cmd <= 1.0), axis=1))[0]
     if len(bad):
         k = int(bad[0])
-        raise IdentificationError(f"{p}: {line_of(k)}rotor command {cmd[k].max():g} outside 0..1 (commands are "
-                                  "fractions of [Ω_min, Ω_max], not percent); refused, not clipped")  # fmt: skip
+        raise IdentificationError(
+            f"{p}: {line_of(k)}rotor command {cmd[k].max():g} outside 0..1 (commands are "
+            "fractions of [Ω_min, Ω_max], not percent); refused, not clipped"
+        )
 
 
 def _check_grid(p, t, what):
@@ -165,8 +167,9 @@ def load_tlog(path, max_bytes=None):
             else:
                 act[m.time_usec] = tuple(m.actuator[:4])
             if max(len(imu), len(act)) > MAX_SAMPLES:
-                raise IdentificationError(f"{p}: more than {MAX_SAMPLES} samples (over an hour at the control rate): "
-                                          "split the recording")  # fmt: skip
+                raise IdentificationError(
+                    f"{p}: more than {MAX_SAMPLES} samples (over an hour at the control rate): split the recording"
+                )
     except TlogError as e:
         raise IdentificationError(str(e)) from None
     except OSError as e:
@@ -176,13 +179,17 @@ def load_tlog(path, max_bytes=None):
         notes.append(f"{p.name}: the recording ends in a truncated packet; the complete part is used")
     both = sorted(set(imu) & set(act))
     if len(both) < 2:
-        raise IdentificationError(f"{p}: needs HIGHRES_IMU and ACTUATOR_OUTPUT_STATUS with matching time_usec "
-                                  f"(found {len(imu)} and {len(act)}): stream both at the control rate")  # fmt: skip
+        raise IdentificationError(
+            f"{p}: needs HIGHRES_IMU and ACTUATOR_OUTPUT_STATUS with matching time_usec "
+            f"(found {len(imu)} and {len(act)}): stream both at the control rate"
+        )
     t = np.array(both, dtype=float) * 1e-6
     a, b = _longest_uniform_run(t)
     if (a, b) != (0, len(t)):
-        notes.append(f"{p.name}: {t[b - 1] - t[a]:.1f} s of {t[-1] - t[0]:.1f} s used, the longest stretch at one "
-                     f"rate ({1 / np.median(np.diff(t[a:b])):.4g} Hz)")  # fmt: skip
+        notes.append(
+            f"{p.name}: {t[b - 1] - t[a]:.1f} s of {t[-1] - t[0]:.1f} s used, the longest stretch at one "
+            f"rate ({1 / np.median(np.diff(t[a:b])):.4g} Hz)"
+        )
     keep = both[a:b]
     t = t[a:b]
     if t[-1] - t[0] < MIN_SECONDS:

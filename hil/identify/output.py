@@ -30,8 +30,11 @@ def format_table(fit):
         cells = []
         for c in CHANNELS:
             est, val = fit.fit_percent[(path, c)], fit.validation_percent.get((path, c))
-            cells.append(f"{c} {est:5.1f}" + ("" if val is None else f" / {val:5.1f}")
-                         + f" (residual {fit.residual_ratio[(path, c)]:.2f}x noise)")  # fmt: skip
+            cells.append(
+                f"{c} {est:5.1f}"
+                + ("" if val is None else f" / {val:5.1f}")
+                + f" (residual {fit.residual_ratio[(path, c)]:.2f}x noise)"
+            )
         lines.append(f"  {Path(path).name}: " + ", ".join(cells))
     if fit.validation:
         lines.append("validation flights, predicted by the fit and never fitted (fit %):")
@@ -93,8 +96,12 @@ def write_identified_spec(spec_path, fit, logs, out):
         if table == "rotor" and s.startswith("time_constant"):
             ln = f"time_constant = {fit.tau:.6g}  # identified: ± {fit.tau_stderr:.3g} s"
         out_lines.append(ln)
-    prov = ["", "[rho]", "# identified by `lqigdg identify`: linear output-error least squares per channel, τ by",
-            f"# profiled search; ± one standard error, {SE_METHOD}"]  # fmt: skip
+    prov = [
+        "",
+        "[rho]",
+        "# identified by `lqigdg identify`: linear output-error least squares per channel, τ by",
+        f"# profiled search; ± one standard error, {SE_METHOD}",
+    ]
     for lg in logs:
         prov.append(f"# log {Path(lg.path).name} sha256 {lg.sha256}")
     for w in fit.warnings:

@@ -23,13 +23,16 @@ class Experiment:
 
     def reference(self):
         """The set-point profile, a function of time (s) to [roll, pitch, yaw] (rad)."""
-        return make_profile(self.profile, axes=self.axes, amplitude_deg=self.amplitude_deg, freq=self.freq,
-                            duration=DURATION)  # fmt: skip
+        return make_profile(
+            self.profile, axes=self.axes, amplitude_deg=self.amplitude_deg, freq=self.freq, duration=DURATION
+        )
 
     def gcs_arguments(self):
         """The ``lqigdg gcs`` options that fly it."""
-        return (f"--profile {self.profile} --axes {self.axes} --amplitude {self.amplitude_deg:g} "
-                f"--freq {self.freq:g} --duration {DURATION:g}")  # fmt: skip
+        return (
+            f"--profile {self.profile} --axes {self.axes} --amplitude {self.amplitude_deg:g} "
+            f"--freq {self.freq:g} --duration {DURATION:g}"
+        )
 
 
 PLAN = (

@@ -17,8 +17,9 @@ __all__ = ["IDENTIFICATION_STREAMS", "record_plan"]
 IDENTIFICATION_STREAMS = ("HIGHRES_IMU", "ACTUATOR_OUTPUT_STATUS")
 
 
-def record_plan(spec, exe, out_dir, *, seed=1, plant_opts=None, plan=(*PLAN, VALIDATION), duration=DURATION,
-                on_experiment=None):  # fmt: skip
+def record_plan(
+    spec, exe, out_dir, *, seed=1, plant_opts=None, plan=(*PLAN, VALIDATION), duration=DURATION, on_experiment=None
+):
     """Fly ``plan`` (the identification plan and its validation flight) on the SITL firmware
     ``exe`` against the nonlinear plant; returns the tlog paths.
 

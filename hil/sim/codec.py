@@ -38,10 +38,27 @@ def hil_sensor_frame(seq, sysid, compid, time_usec, gyro, accel, mag, encoder=0)
     a float holds every count up to 2²⁴ exactly): 0 on a rig without one. The payload's trailing
     zero bytes are cut, as MAVLink 2 requires (at least one byte stays).
     """
-    payload = SENSOR.unpacker.pack(int(time_usec), float(accel[0]), float(accel[1]), float(accel[2]),
-                                   float(gyro[0]), float(gyro[1]), float(gyro[2]), float(mag[0]) / 100.0,
-                                   float(mag[1]) / 100.0, float(mag[2]) / 100.0, 0.0, 0.0, float(encoder), 0.0,
-                                   ALL_FIELDS, 0).rstrip(b"\0") or b"\0"  # fmt: skip
+    payload = (
+        SENSOR.unpacker.pack(
+            int(time_usec),
+            float(accel[0]),
+            float(accel[1]),
+            float(accel[2]),
+            float(gyro[0]),
+            float(gyro[1]),
+            float(gyro[2]),
+            float(mag[0]) / 100.0,
+            float(mag[1]) / 100.0,
+            float(mag[2]) / 100.0,
+            0.0,
+            0.0,
+            float(encoder),
+            0.0,
+            ALL_FIELDS,
+            0,
+        ).rstrip(b"\0")
+        or b"\0"
+    )
     msgid = SENSOR.id
     body = bytes((len(payload), 0, 0, seq & 0xFF, sysid, compid, msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
     body += payload
@@ -111,8 +128,9 @@ def _frame_at(buf, i):
 def _crc_holds(buf, start, crc_at, msgid):
     """True if the frame at ``start`` is of a known message and its CRC (at ``crc_at``) holds."""
     known = mavlink2.mavlink_map.get(msgid)
-    return known is not None and struct.unpack_from("<H", buf, crc_at)[0] == _crc(bytes(buf[start + 1 : crc_at]),
-                                                                                   known.crc_extra)  # fmt: skip
+    return known is not None and struct.unpack_from("<H", buf, crc_at)[0] == _crc(
+        bytes(buf[start + 1 : crc_at]), known.crc_extra
+    )
 
 
 def _next_start(buf, i):

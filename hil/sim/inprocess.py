@@ -104,10 +104,40 @@ def _run(spec, core, duration, reference, plant_opts, x0, on_progress):
         if on_progress is not None:
             on_progress(k0 / n)
         k1 = min(n, k0 + chunk)
-        plant.t = kernel.fly(lib.step_function, lib.state_address, inp, out, plant.y, plant.t, ref_core[k0:k1],
-                   noise[k0:k1], heading_mag, plant.enc, plant.Ts, plant.substeps, plant.prm, plant.fr, plant.dist,
-                   plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9, plant.full9, plant.lsb9,
-                   plant.field, *(log[k][k0:k1] for k in LOGGED))  # fmt: skip
-    return Trace(t=t, truth=log["truth"], estimate=log["estimate"] * core.scale("X"), reference=ref,
-                 rotor=log["rotor"], u=log["u"] * core.scale("U"), integ=log["integ"] * core.scale("I"),
-                 disturbance=plant.disturbances(t), gyro=log["gyro"])  # fmt: skip
+        plant.t = kernel.fly(
+            lib.step_function,
+            lib.state_address,
+            inp,
+            out,
+            plant.y,
+            plant.t,
+            ref_core[k0:k1],
+            noise[k0:k1],
+            heading_mag,
+            plant.enc,
+            plant.Ts,
+            plant.substeps,
+            plant.prm,
+            plant.fr,
+            plant.dist,
+            plant.masses,
+            plant.g,
+            plant.mis,
+            plant.bias9,
+            plant.sigma9,
+            plant.full9,
+            plant.lsb9,
+            plant.field,
+            *(log[k][k0:k1] for k in LOGGED),
+        )
+    return Trace(
+        t=t,
+        truth=log["truth"],
+        estimate=log["estimate"] * core.scale("X"),
+        reference=ref,
+        rotor=log["rotor"],
+        u=log["u"] * core.scale("U"),
+        integ=log["integ"] * core.scale("I"),
+        disturbance=plant.disturbances(t),
+        gyro=log["gyro"],
+    )

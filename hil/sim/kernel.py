@@ -119,8 +119,25 @@ def derivative(y, cmd, prm, fr, tq, masses, g, out):
             mx += -m * (py * fz - pz * fy)
             my += -m * (pz * fx - px * fz)
             mz += -m * (px * fy - py * fx)
-    out[0], out[1], out[2] = _rates(prm[A1], prm[A2], prm[A3], prm[B1], prm[B2], prm[B3], prm[G1], prm[G2],
-                                    bd, prm[D], p, q, r, mx, my, mz, _residual_speed(o1, o2, o3, o4))  # fmt: skip
+    out[0], out[1], out[2] = _rates(
+        prm[A1],
+        prm[A2],
+        prm[A3],
+        prm[B1],
+        prm[B2],
+        prm[B3],
+        prm[G1],
+        prm[G2],
+        bd,
+        prm[D],
+        p,
+        q,
+        r,
+        mx,
+        my,
+        mz,
+        _residual_speed(o1, o2, o3, o4),
+    )
     out[3], out[4], out[5] = _euler(p, q, r, phi, th)
     for i in range(4):
         out[6 + i] = (cmd[i] - y[6 + i]) / prm[TAU]
@@ -205,8 +222,37 @@ def sensor_counts(x, noise, mis, bias, sigma, full, lsb, field, g, counts):
 
 
 @_jit
-def fly(core_step, core, inp, out, y, t, refs, noise, heading_mag, enc, Ts, substeps, prm, fr, dist, masses, g,
-        mis, bias, sigma, full, lsb, field, log_x, log_cmd, log_gyro, log_est, log_u, log_integ):  # fmt: skip
+def fly(
+    core_step,
+    core,
+    inp,
+    out,
+    y,
+    t,
+    refs,
+    noise,
+    heading_mag,
+    enc,
+    Ts,
+    substeps,
+    prm,
+    fr,
+    dist,
+    masses,
+    g,
+    mis,
+    bias,
+    sigma,
+    full,
+    lsb,
+    field,
+    log_x,
+    log_cmd,
+    log_gyro,
+    log_est,
+    log_u,
+    log_integ,
+):
     """The in-process lockstep for ``len(refs)`` periods from time ``t``: sensors, the core's step,
     the plant. Returns the time at the end.
 

@@ -48,8 +48,18 @@ def plant_reading(plant):
     return round(plant.t * 1e6) + 1, gy * s.gyro.resolution, ac * s.accel.resolution, mg * s.mag.resolution, enc
 
 
-def fly_realtime(driver, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop=None, *, history=None,
-                 clock=time.monotonic, sleep=time.sleep):  # fmt: skip
+def fly_realtime(
+    driver,
+    spec,
+    duration,
+    plant_opts,
+    x0=(0, 0, 0, 0, 0, 0),
+    stop=None,
+    *,
+    history=None,
+    clock=time.monotonic,
+    sleep=time.sleep,
+):
     """Fly ``driver`` (anything with ``step(time_usec, gyro, accel, mag)``) paced to the wall clock.
 
     The flight lasts ``duration`` s, or ends sooner once the event ``stop`` is set. ``history``
@@ -101,8 +111,21 @@ class MavlinkSitl:
         files ``STORE.0`` and ``STORE.1``); None, the default, flies a fresh vehicle with none.
     """
 
-    def __init__(self, exe, *, sim_port=None, gcs_port=None, gcs_host="127.0.0.1", timeout=5.0, tlog=None,
-                 own_gcs=True, launcher=None, signing_key=None, clock="sim", store=None):  # fmt: skip
+    def __init__(
+        self,
+        exe,
+        *,
+        sim_port=None,
+        gcs_port=None,
+        gcs_host="127.0.0.1",
+        timeout=5.0,
+        tlog=None,
+        own_gcs=True,
+        launcher=None,
+        signing_key=None,
+        clock="sim",
+        store=None,
+    ):
         self.signing_key = signing_key
         self.timeout = timeout
         self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -128,8 +151,9 @@ class MavlinkSitl:
             self.sim.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.sim.settimeout(timeout)
             if self._shared:
-                self.relay = SharedLinkRelay(self.sim, socket_reader(self.sim), self.sim.sendall,
-                                             ("127.0.0.1", self.gcs_port))  # fmt: skip
+                self.relay = SharedLinkRelay(
+                    self.sim, socket_reader(self.sim), self.sim.sendall, ("127.0.0.1", self.gcs_port)
+                )
             self._seq, self._controls = -1, ControlsReader()
             if own_gcs:
                 self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word
@@ -161,8 +185,17 @@ class MavlinkSitl:
                 raise ValueError("MavlinkSitl: own_gcs=False needs the gcs_port an outside ground station listens on")
             self.gcs_port = gcs_port
         if argv is None:
-            argv = [str(exe), "--sim", f"127.0.0.1:{self.sim_port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
-                    "--clock", clock, "--store", "none" if store is None else str(store)]  # fmt: skip
+            argv = [
+                str(exe),
+                "--sim",
+                f"127.0.0.1:{self.sim_port}",
+                "--gcs",
+                f"{gcs_host}:{self.gcs_port}",
+                "--clock",
+                clock,
+                "--store",
+                "none" if store is None else str(store),
+            ]
         self._errlog = tempfile.TemporaryFile()  # the firmware's stderr, kept for :meth:`stderr` (a pipe could fill)
         try:
             self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=self._errlog, pass_fds=pass_fds)
@@ -242,8 +275,15 @@ class MavlinkSitl:
     def step(self, time_usec, gyro, accel, mag, encoder=0):
         """One lockstep exchange; returns the four rotor commands (0..1)."""
         if self.record is not None:
-            self.record.append((int(time_usec), tuple(map(float, gyro)), tuple(map(float, accel)),
-                                tuple(map(float, mag)), int(encoder)))  # fmt: skip
+            self.record.append(
+                (
+                    int(time_usec),
+                    tuple(map(float, gyro)),
+                    tuple(map(float, accel)),
+                    tuple(map(float, mag)),
+                    int(encoder),
+                )
+            )
         self._seq += 1
         frame = hil_sensor_frame(self._seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag, encoder)
         if self.relay is not None:
@@ -435,10 +475,14 @@ class MavlinkSitl:
             status, _, self._seq = fly_segment(fd, timeout_ms, self._seq, rx, rx_len, plant, noise[k0:k1], logs)
             if status != lockstep_kernel.OK:
                 usec = round(plant.t * 1e6) + 1
-                raise LockstepError({lockstep_kernel.TIMEOUT: f"no HIL_ACTUATOR_CONTROLS for time_usec {usec}",
-                                     lockstep_kernel.CLOSED: "the firmware closed the simulator link",
-                                     lockstep_kernel.OUT_OF_STEP: f"out of step at time_usec {usec}"}[status]
-                                    + self._exit_note())  # fmt: skip
+                raise LockstepError(
+                    {
+                        lockstep_kernel.TIMEOUT: f"no HIL_ACTUATOR_CONTROLS for time_usec {usec}",
+                        lockstep_kernel.CLOSED: "the firmware closed the simulator link",
+                        lockstep_kernel.OUT_OF_STEP: f"out of step at time_usec {usec}",
+                    }[status]
+                    + self._exit_note()
+                )
             if self.link.backlog() > DECODE_BACKLOG // 2:  # decoded before the oldest undecoded would be dropped
                 self.drain()
             if on_progress is not None:
@@ -448,8 +492,9 @@ class MavlinkSitl:
         est, integ = _held(att, itg, np.rint(log_t * 1e6).astype(np.int64) + 1)
         with kernel.interrupts_held():
             u, dist = kernel.commanded_moments(log_cmd, plant.prm), plant.disturbances(log_t)
-        return Trace(t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd, u=u, integ=integ,
-                     disturbance=dist)  # fmt: skip
+        return Trace(
+            t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd, u=u, integ=integ, disturbance=dist
+        )
 
 
 def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
@@ -463,11 +508,40 @@ def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
     calls = _link_calls()
     with kernel.interrupts_held():  # compiled calls: see interrupts_held
         status, done, plant.t, seq = _fly_link()(
-            calls.send, calls.recv, calls.poll, fd, timeout_ms, seq, SIM_SYSID, SIM_COMPID, lockstep_kernel.CRC_EXTRA,
-            rx, rx_len, plant.y, plant.t, noise, plant.Ts, plant.substeps, plant.prm, plant.fr, plant.dist,
-            plant.masses, plant.g, plant.mis, plant.bias9, plant.sigma9, plant.full9, plant.lsb9, plant.field,
-            plant.enc, plant.spec.sensors.yaw_encoder is not None, log_t, log_x, log_cmd, log_gyro,
-        )  # fmt: skip
+            calls.send,
+            calls.recv,
+            calls.poll,
+            fd,
+            timeout_ms,
+            seq,
+            SIM_SYSID,
+            SIM_COMPID,
+            lockstep_kernel.CRC_EXTRA,
+            rx,
+            rx_len,
+            plant.y,
+            plant.t,
+            noise,
+            plant.Ts,
+            plant.substeps,
+            plant.prm,
+            plant.fr,
+            plant.dist,
+            plant.masses,
+            plant.g,
+            plant.mis,
+            plant.bias9,
+            plant.sigma9,
+            plant.full9,
+            plant.lsb9,
+            plant.field,
+            plant.enc,
+            plant.spec.sensors.yaw_encoder is not None,
+            log_t,
+            log_x,
+            log_cmd,
+            log_gyro,
+        )
     return status, done, seq
 
 
@@ -491,8 +565,11 @@ def _estimate_messages(decoded, pending):
     """``(attitude, integrators)``: ``[(µs, values)]`` of the ATTITUDE and DEBUG_VECT "INTEG"
     messages among the ``decoded`` messages and the raw ``pending`` datagrams (frames whose CRC
     holds; the decoded ones came before the pending ones)."""
-    att = [(m.time_boot_ms * 1000, (m.rollspeed, m.pitchspeed, m.yawspeed, m.roll, m.pitch, m.yaw))
-           for m in decoded if m.get_type() == "ATTITUDE"]  # fmt: skip
+    att = [
+        (m.time_boot_ms * 1000, (m.rollspeed, m.pitchspeed, m.yawspeed, m.roll, m.pitch, m.yaw))
+        for m in decoded
+        if m.get_type() == "ATTITUDE"
+    ]
     itg = [(m.time_usec, (m.x, m.y, m.z)) for m in decoded if m.get_type() == "DEBUG_VECT" and m.name == "INTEG"]
     for data in pending:
         for msgid, payload in frames(data):

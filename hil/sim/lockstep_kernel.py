@@ -146,9 +146,41 @@ def _wait(poll, pfd, fd, events, timeout_ms):
 
 
 @_jit
-def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx_len, y, t, noise, Ts,
-             substeps, prm, fr, dist, masses, g, mis, bias, sigma, full, lsb, field, enc, enc_on, log_t, log_x,
-             log_cmd, log_gyro):  # fmt: skip
+def fly_link(
+    send,
+    recv,
+    poll,
+    fd,
+    timeout_ms,
+    seq,
+    sysid,
+    compid,
+    crc_extra,
+    rx,
+    rx_len,
+    y,
+    t,
+    noise,
+    Ts,
+    substeps,
+    prm,
+    fr,
+    dist,
+    masses,
+    g,
+    mis,
+    bias,
+    sigma,
+    full,
+    lsb,
+    field,
+    enc,
+    enc_on,
+    log_t,
+    log_x,
+    log_cmd,
+    log_gyro,
+):
     """``len(noise)`` lockstep periods over the simulator link's socket ``fd``, from time ``t``.
 
     Each period: the plant's sensors (``noise``: (n, 10) standard normal draws; the yaw encoder's

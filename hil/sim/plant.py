@@ -70,9 +70,17 @@ def plant_model(spec, opts=PlantOptions()):
             m = replace(m, **rho_from_inertia(new, spec.rotor))
         else:
             f = np.array([i.Ixx, i.Iyy, i.Izz]) / (np.array([i.Ixx, i.Iyy, i.Izz]) + dI)
-            m = replace(m, alpha1=m.alpha1 * f[0], alpha2=m.alpha2 * f[0], alpha3=m.alpha3 * f[0],
-                        beta1=m.beta1 * f[1], beta2=m.beta2 * f[1], beta3=m.beta3 * f[1],
-                        gamma1=m.gamma1 * f[2], gamma2=m.gamma2 * f[2])  # fmt: skip
+            m = replace(
+                m,
+                alpha1=m.alpha1 * f[0],
+                alpha2=m.alpha2 * f[0],
+                alpha3=m.alpha3 * f[0],
+                beta1=m.beta1 * f[1],
+                beta2=m.beta2 * f[1],
+                beta3=m.beta3 * f[1],
+                gamma1=m.gamma1 * f[2],
+                gamma2=m.gamma2 * f[2],
+            )
     if opts.rho_scale:
         m = replace(m, **{k: getattr(m, k) * v for k, v in opts.rho_scale.items()})
     return m
@@ -141,8 +149,18 @@ class Plant:
     def step(self, rotor_cmd):
         """Advance one control period with rotor commands normalised to [0, 1] (RK4)."""
         cmd = np.asarray(rotor_cmd, dtype=float)
-        self.t = kernel.step(self.y, cmd, self.t, self.Ts / self.substeps, self.substeps, self.prm, self.fr,
-                             self.dist, self.masses, self.g)  # fmt: skip
+        self.t = kernel.step(
+            self.y,
+            cmd,
+            self.t,
+            self.Ts / self.substeps,
+            self.substeps,
+            self.prm,
+            self.fr,
+            self.dist,
+            self.masses,
+            self.g,
+        )
 
     # ---- sensors ------------------------------------------------------------------------
     def draw_noise(self, n=None):
@@ -157,8 +175,9 @@ class Plant:
         """
         noise = self.draw_noise()
         c = self._counts
-        kernel.sensor_counts(self.y, noise, self.mis, self.bias9, self.sigma9, self.full9, self.lsb9, self.field,
-                             self.g, c)  # fmt: skip
+        kernel.sensor_counts(
+            self.y, noise, self.mis, self.bias9, self.sigma9, self.full9, self.lsb9, self.field, self.g, c
+        )
         enc = 0
         if self.spec.sensors.yaw_encoder is not None:
             enc = kernel.encoder_count(self.y[5], noise[9], self.enc)

@@ -25,8 +25,18 @@ __all__ = ["run_scenarios", "write_report"]
 QEMU_SHIFT = 6  # -icount: deterministic virtual time, one instruction per 64 ns (a 15.6 MIPS MCU)
 
 
-def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transport="mavlink", on_step=None,
-                  target="posix", signing_key=None, plant_spec=None, scenarios=None):  # fmt: skip
+def run_scenarios(
+    spec,
+    names=SCENARIOS,
+    numeric="fixed",
+    progress=None,
+    transport="mavlink",
+    on_step=None,
+    target="posix",
+    signing_key=None,
+    plant_spec=None,
+    scenarios=None,
+):
     """Run ``names``; returns ``{name: {"scenario", "traces", "metrics", "failures"}}``.
 
     ``target`` other than ``posix`` (a QEMU board of :data:`hil.targets.TARGETS`) runs the
@@ -46,15 +56,20 @@ def run_scenarios(spec, names=SCENARIOS, numeric="fixed", progress=None, transpo
             for ctl in sc.controllers:
                 if ctl not in cores:
                     if transport == "mavlink":
-                        cores[ctl] = builds.enter_context(firmware(spec, numeric=numeric, controller=ctl, target=target,
-                                                                   signing_key=signing_key))  # fmt: skip
+                        cores[ctl] = builds.enter_context(
+                            firmware(spec, numeric=numeric, controller=ctl, target=target, signing_key=signing_key)
+                        )
                     else:
                         tmp = builds.enter_context(tempfile.TemporaryDirectory(prefix="lqigdg_core_"))
                         cores[ctl] = build_core(spec, numeric, ctl, directory=tmp)
                 tick = None if on_step is None else (lambda f, n=name, c=ctl: on_step(n, c, f))
                 if transport == "mavlink":
-                    with MavlinkSitl(cores[ctl], launcher=launcher, timeout=5.0 if launcher is None else 15.0,
-                                     signing_key=signing_key) as sim:  # fmt: skip
+                    with MavlinkSitl(
+                        cores[ctl],
+                        launcher=launcher,
+                        timeout=5.0 if launcher is None else 15.0,
+                        signing_key=signing_key,
+                    ) as sim:
                         tr = sim.run(plant_spec, sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
                 else:
                     tr = run(plant_spec, cores[ctl], sc.duration, sc.reference, sc.plant, sc.x0, on_progress=tick)
@@ -123,10 +138,14 @@ def _check_table(res, predicted=None):
         else:
             flag = "" if k.agrees else " <b style='color:#d62728'>beyond the prediction's band</b>"
             pred = f"<td>{k.predicted:.4g} {k.unit}{flag}</td>"
-        rows.append(f"<tr><td>{html.escape(k.what)}</td><td>≤ {k.limit:.4g} {k.unit}</td>"
-                    f"<td>{k.value:.4g} {k.unit}</td>{verdict}{pred}</tr>")  # fmt: skip
-    table = ("<table border=1 cellpadding=3><tr><th>criterion</th><th>limit</th><th>measured</th><th></th>"
-             "<th>predicted by the design</th></tr>" + "".join(rows) + "</table>")  # fmt: skip
+        rows.append(
+            f"<tr><td>{html.escape(k.what)}</td><td>≤ {k.limit:.4g} {k.unit}</td>"
+            f"<td>{k.value:.4g} {k.unit}</td>{verdict}{pred}</tr>"
+        )
+    table = (
+        "<table border=1 cellpadding=3><tr><th>criterion</th><th>limit</th><th>measured</th><th></th>"
+        "<th>predicted by the design</th></tr>" + "".join(rows) + "</table>"
+    )
     if len(rows) <= FOLD_ROWS:
         return table
     failed = sum(not k.passed for k in ks)
@@ -149,10 +168,17 @@ def _prediction_summary(res, predicted):
     """metrics.json's ``predicted``: the band, and per criterion row the prediction and its agreement."""
     from codegen.design.predict import TOLERANCE
 
-    rows = [{"what": k.what, "measured": k.value, "predicted": k.predicted, "agrees": k.agrees}
-            for k in checks(res["scenario"], res["metrics"], predicted) if k.predicted is not None]  # fmt: skip
-    return {"band": TOLERANCE, "prediction": predicted[res["scenario"].name], "criteria": rows,
-            "all_agree": all(r["agrees"] for r in rows)}  # fmt: skip
+    rows = [
+        {"what": k.what, "measured": k.value, "predicted": k.predicted, "agrees": k.agrees}
+        for k in checks(res["scenario"], res["metrics"], predicted)
+        if k.predicted is not None
+    ]
+    return {
+        "band": TOLERANCE,
+        "prediction": predicted[res["scenario"].name],
+        "criteria": rows,
+        "all_agree": all(r["agrees"] for r in rows),
+    }
 
 
 def verdict_line(results):
@@ -170,9 +196,11 @@ def _weights(spec):
     for ax, w in spec.control.weights.items():
         q = html.escape(np.array2string(np.asarray(w.Q), precision=4))
         rows.append(f"<tr><td>{ax}</td><td>{w.q_layout}</td><td>{q}</td><td>{w.R:g}</td><td>{w.Rd:g}</td></tr>")
-    return ("<table border=1 cellpadding=3><tr><th>channel</th><th>Q layout</th><th>Q</th><th>R</th><th>R<sub>d</sub>"
-            f"</th></tr>{''.join(rows)}</table><p>Ts {spec.control.Ts:g} s, {spec.control.augmentation}, "
-            f"{spec.control.discretization}</p>")  # fmt: skip
+    return (
+        "<table border=1 cellpadding=3><tr><th>channel</th><th>Q layout</th><th>Q</th><th>R</th><th>R<sub>d</sub>"
+        f"</th></tr>{''.join(rows)}</table><p>Ts {spec.control.Ts:g} s, {spec.control.augmentation}, "
+        f"{spec.control.discretization}</p>"
+    )
 
 
 def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
@@ -189,14 +217,21 @@ def write_report(spec, results, out_dir, title="SITL report", extra_html=""):
             png = out / (f"{name}.png" if ctl == "game" else f"{name}-{ctl}.png")
             _plot(name, res, ctl, png)
             imgs.append(f"<img src='{png.name}' width='{800 if len(res['traces']) == 1 else 560}'>")
-        summary[name] = {"passed": not res["failures"], "failures": res["failures"], "metrics": res["metrics"],
-                         "figure": res["scenario"].figure, "notes": res["scenario"].notes}  # fmt: skip
+        summary[name] = {
+            "passed": not res["failures"],
+            "failures": res["failures"],
+            "metrics": res["metrics"],
+            "figure": res["scenario"].figure,
+            "notes": res["scenario"].notes,
+        }
         if predicted and name in predicted:
             summary[name]["predicted"] = _prediction_summary(res, predicted)
         verdict = "PASS" if not res["failures"] else f"FAIL ({len(res['failures'])} of the criteria)"
         table = _check_table(res, predicted)
-        rows.append(f"<h2>{name} ({res['scenario'].figure}): {verdict}</h2><p>{html.escape(res['scenario'].notes)}</p>"
-                    f"{table}<div style='display:flex;gap:8px'>{''.join(imgs)}</div>")  # fmt: skip
+        rows.append(
+            f"<h2>{name} ({res['scenario'].figure}): {verdict}</h2><p>{html.escape(res['scenario'].notes)}</p>"
+            f"{table}<div style='display:flex;gap:8px'>{''.join(imgs)}</div>"
+        )
     (out / "metrics.json").write_text(json.dumps(_clean(summary), indent=1, sort_keys=True) + "\n")
     html_path = out / "index.html"
     html_path.write_text(

@@ -86,28 +86,71 @@ def build(spec):
     sq = square(20 * DEG, 0.02, 5.0)
     # added masses split at ±r so that they change inertia without a net gravity torque
     mr, mp = ADDED_MASS_KG["roll"] / 2, ADDED_MASS_KG["pitch"] / 2
-    masses = (AddedMass(mr, (0.0, r, 0.0)), AddedMass(mr, (0.0, -r, 0.0)),
-              AddedMass(mp, (r, 0.0, 0.0)), AddedMass(mp, (-r, 0.0, 0.0)))  # fmt: skip
+    masses = (
+        AddedMass(mr, (0.0, r, 0.0)),
+        AddedMass(mr, (0.0, -r, 0.0)),
+        AddedMass(mp, (r, 0.0, 0.0)),
+        AddedMass(mp, (-r, 0.0, 0.0)),
+    )
     # one axis moves at a time, 5 s apart, so each step response is seen on its own
-    tracking = (steps((2, 17), (10 * DEG, -10 * DEG)), steps((7, 22), (-10 * DEG, 10 * DEG)),
-                steps((12, 27), (15 * DEG, -15 * DEG)))  # fmt: skip
+    tracking = (
+        steps((2, 17), (10 * DEG, -10 * DEG)),
+        steps((7, 22), (-10 * DEG, 10 * DEG)),
+        steps((12, 27), (15 * DEG, -15 * DEG)),
+    )
     return {
-        "level": Scenario("level", "Figs 12-13", 10.0, (0, 0, 0, *(a * DEG for a in LEVEL_START_DEG)),
-                          (_zero, _zero, _zero), PlantOptions(seed=1), AXES,
-                          notes="from (10°, -10°, 20°) to level"),
-        "square": Scenario("square", "Fig 14", 105.0, (0, 0, 0, 0, 0, 0), (sq, sq, _zero), PlantOptions(seed=2),
-                           SQUARE_AXES, notes="roll and pitch track a ±20° square wave at 0.02 Hz"),
-        "disturbance": Scenario("disturbance", "Fig 15", 80.0, (0, 0, 0, 0, 0, 0), (_zero, _zero, _zero),
-                                PlantOptions(disturbances=dist, seed=3), DISTURBANCE_AXES,
-                                notes=f"{ARM_FORCE} N at the rotor arm = {torque:.3g} N·m on roll and pitch, 20-60 s"),
-        "added_mass": Scenario("added_mass", "Fig 16", 32.0, (0, 0, 0, 0, 0, 0), tracking,
-                               PlantOptions(added_masses=masses, seed=4), AXES,
-                               notes="+50 g on the roll axis and +100 g on the pitch axis (split at ±d_cg), "
-                                     "all three axes tracking steps"),
-        "lqr_compare": Scenario("lqr_compare", "Fig 17", 80.0, (0, 0, 0, 0, 0, 0), (_zero, sq, _zero),
-                                PlantOptions(disturbances=dist, seed=5), ("pitch",), controllers=("game", "lqr"),
-                                notes="pitch square wave plus the disturbance, game against LQR"),
-    }  # fmt: skip
+        "level": Scenario(
+            "level",
+            "Figs 12-13",
+            10.0,
+            (0, 0, 0, *(a * DEG for a in LEVEL_START_DEG)),
+            (_zero, _zero, _zero),
+            PlantOptions(seed=1),
+            AXES,
+            notes="from (10°, -10°, 20°) to level",
+        ),
+        "square": Scenario(
+            "square",
+            "Fig 14",
+            105.0,
+            (0, 0, 0, 0, 0, 0),
+            (sq, sq, _zero),
+            PlantOptions(seed=2),
+            SQUARE_AXES,
+            notes="roll and pitch track a ±20° square wave at 0.02 Hz",
+        ),
+        "disturbance": Scenario(
+            "disturbance",
+            "Fig 15",
+            80.0,
+            (0, 0, 0, 0, 0, 0),
+            (_zero, _zero, _zero),
+            PlantOptions(disturbances=dist, seed=3),
+            DISTURBANCE_AXES,
+            notes=f"{ARM_FORCE} N at the rotor arm = {torque:.3g} N·m on roll and pitch, 20-60 s",
+        ),
+        "added_mass": Scenario(
+            "added_mass",
+            "Fig 16",
+            32.0,
+            (0, 0, 0, 0, 0, 0),
+            tracking,
+            PlantOptions(added_masses=masses, seed=4),
+            AXES,
+            notes="+50 g on the roll axis and +100 g on the pitch axis (split at ±d_cg), all three axes tracking steps",
+        ),
+        "lqr_compare": Scenario(
+            "lqr_compare",
+            "Fig 17",
+            80.0,
+            (0, 0, 0, 0, 0, 0),
+            (_zero, sq, _zero),
+            PlantOptions(disturbances=dist, seed=5),
+            ("pitch",),
+            controllers=("game", "lqr"),
+            notes="pitch square wave plus the disturbance, game against LQR",
+        ),
+    }
 
 
 def _axis_metrics(t, y, r, u, Ts, band_frac=0.02, band_deg=0.5, cuts=()):
@@ -115,8 +158,11 @@ def _axis_metrics(t, y, r, u, Ts, band_frac=0.02, band_deg=0.5, cuts=()):
     change of any axis (``cuts``, sample indices), so cross-coupling from other axes' steps
     is not counted as this axis's settling."""
     e = y - r
-    out = {"iae": float(np.sum(np.abs(e)) * Ts / DEG), "rms_error": float(np.sqrt(np.mean(e**2)) / DEG),
-           "effort": float(np.sum(u**2) * Ts)}  # fmt: skip
+    out = {
+        "iae": float(np.sum(np.abs(e)) * Ts / DEG),
+        "rms_error": float(np.sqrt(np.mean(e**2)) / DEG),
+        "effort": float(np.sum(u**2) * Ts),
+    }
     segs = []
     changes = [0, *(np.nonzero(np.abs(np.diff(r)) > 1e-12)[0] + 1), len(t)]
     for i0, i1 in itertools.pairwise(changes):
@@ -134,10 +180,16 @@ def _axis_metrics(t, y, r, u, Ts, band_frac=0.02, band_deg=0.5, cuts=()):
         outside = np.nonzero(np.abs(ys - r1) > max(band_frac * abs(step), band_deg * DEG))[0]
         settle = 0.0 if outside.size == 0 else (ts[outside[-1] + 1] if outside[-1] + 1 < len(ts) else math.inf)
         tail = ys[ts >= ts[-1] - 2.0]
-        segs.append({"t": float(a), "step_deg": float(step / DEG), "rise_time": float(rise),
-                     "settling_time": float(settle),
-                     "overshoot_pct": float(max(0.0, np.max(frac) - 1.0) * 100.0),
-                     "ss_error": float(np.mean(np.abs(tail - r1)) / DEG)})  # fmt: skip
+        segs.append(
+            {
+                "t": float(a),
+                "step_deg": float(step / DEG),
+                "rise_time": float(rise),
+                "settling_time": float(settle),
+                "overshoot_pct": float(max(0.0, np.max(frac) - 1.0) * 100.0),
+                "ss_error": float(np.mean(np.abs(tail - r1)) / DEG),
+            }
+        )
     out["steps"] = segs
     return out
 
@@ -152,8 +204,10 @@ def metrics(sc, tr, Ts):
             y = r + (y - r + math.pi) % (2 * math.pi) - math.pi
         c = CRITERIA[sc.name]
         m = _axis_metrics(tr.t, y, r, tr.u[:, i], Ts, c.get("band_frac", 0.02), c.get("band_deg", 0.5), cuts)
-        m["estimation_rms"] = float(np.sqrt(np.mean(((tr.estimate[:, 3 + i] - tr.truth[:, 3 + i] + math.pi)
-                                                     % (2 * math.pi) - math.pi) ** 2)) / DEG)  # fmt: skip
+        m["estimation_rms"] = float(
+            np.sqrt(np.mean(((tr.estimate[:, 3 + i] - tr.truth[:, 3 + i] + math.pi) % (2 * math.pi) - math.pi) ** 2))
+            / DEG
+        )
         m["final_error"] = float(abs(y[-1] - r[-1]) / DEG)
         res["axes"][ax] = m
     if sc.name == "level":
@@ -244,9 +298,14 @@ def checks(sc, results, predicted=None):
         for ax in sc.axes:
             band = level_band(ax)
             t = m["axes"][ax].get("converge_time", math.inf)
-            k = _at_most(f"{ax}: time to stay within ±{band}° of level", t, c["converge_within"], "s",
-                         f"{ax}: not within ±{band}° of level by {c['converge_within']} s "
-                         f"(at {m['axes'][ax].get('converge_time')} s)")  # fmt: skip
+            k = _at_most(
+                f"{ax}: time to stay within ±{band}° of level",
+                t,
+                c["converge_within"],
+                "s",
+                f"{ax}: not within ±{band}° of level by {c['converge_within']} s "
+                f"(at {m['axes'][ax].get('converge_time')} s)",
+            )
             out.append(_with_prediction(k, t, pred.get(ax), "converge_frac"))
     if sc.name in ("square", "added_mass"):
         for ax in sc.axes:
@@ -254,36 +313,77 @@ def checks(sc, results, predicted=None):
             for s in m["axes"][ax]["steps"]:
                 at = f"{ax} step at {s['t']:g} s"
                 p = pred.get(ax)
-                k = _at_most(f"{at}: settling time", s["settling_time"], c["settling_max"], "s",
-                             f"{at}: settling {s['settling_time']:.2f} s > {c['settling_max']} s")  # fmt: skip
+                k = _at_most(
+                    f"{at}: settling time",
+                    s["settling_time"],
+                    c["settling_max"],
+                    "s",
+                    f"{at}: settling {s['settling_time']:.2f} s > {c['settling_max']} s",
+                )
                 kind = "added_mass_settling_frac" if sc.name == "added_mass" else "settling_frac"
                 out.append(_with_prediction(k, s["settling_time"], _predicted_settling(p, s, c), kind))
                 if "overshoot_max_pct" in c:
                     cap = c["overshoot_max_pct"]
-                    k = _at_most(f"{at}: overshoot", s["overshoot_pct"], cap, "%",
-                                 f"{at}: overshoot {s['overshoot_pct']:.1f}% > {cap}%")  # fmt: skip
+                    k = _at_most(
+                        f"{at}: overshoot",
+                        s["overshoot_pct"],
+                        cap,
+                        "%",
+                        f"{at}: overshoot {s['overshoot_pct']:.1f}% > {cap}%",
+                    )
                     out.append(_with_prediction(k, s["overshoot_pct"], (p or {}).get("overshoot_pct"), "overshoot_pct"))
-                out.append(_at_most(f"{at}: steady-state error", s["ss_error"], ssmax, "°",
-                                    f"{at}: steady-state error {s['ss_error']:.3f}° > {ssmax}°"))  # fmt: skip
+                out.append(
+                    _at_most(
+                        f"{at}: steady-state error",
+                        s["ss_error"],
+                        ssmax,
+                        "°",
+                        f"{at}: steady-state error {s['ss_error']:.3f}° > {ssmax}°",
+                    )
+                )
     if sc.name == "disturbance":
         for ax in sc.axes:
             a, p = m["axes"][ax], pred.get(ax, {})
-            k = _at_most(f"{ax}: peak deviation under the disturbance", a["dist_peak"], c["peak_max"], "°",
-                         f"{ax}: peak deviation {a['dist_peak']:.2f}° > {c['peak_max']}°")  # fmt: skip
+            k = _at_most(
+                f"{ax}: peak deviation under the disturbance",
+                a["dist_peak"],
+                c["peak_max"],
+                "°",
+                f"{ax}: peak deviation {a['dist_peak']:.2f}° > {c['peak_max']}°",
+            )
             out.append(_with_prediction(k, a["dist_peak"], p.get("dist_peak"), "peak_frac"))
-            for key, what, kind in (("dist_recovery", "recovery after its onset", "recovery_frac"),
-                                    ("release_recovery", "after its release", "release_frac")):  # fmt: skip
-                k = _at_most(f"{ax}: {what}", a[key], c["recovery_max"], "s",
-                             f"{ax}: {key} {a[key]:.2f} s > {c['recovery_max']} s")  # fmt: skip
+            for key, what, kind in (
+                ("dist_recovery", "recovery after its onset", "recovery_frac"),
+                ("release_recovery", "after its release", "release_frac"),
+            ):
+                k = _at_most(
+                    f"{ax}: {what}",
+                    a[key],
+                    c["recovery_max"],
+                    "s",
+                    f"{ax}: {key} {a[key]:.2f} s > {c['recovery_max']} s",
+                )
                 out.append(_with_prediction(k, a[key], p.get("dist_recovery"), kind))
             e, cap = a["dist_ss_error"], c["ss_error_max"]
-            out.append(_at_most(f"{ax}: error under the disturbance", e, cap, "°",
-                                f"{ax}: error under disturbance {e:.3f}° > {cap}°"))  # fmt: skip
+            out.append(
+                _at_most(
+                    f"{ax}: error under the disturbance",
+                    e,
+                    cap,
+                    "°",
+                    f"{ax}: error under disturbance {e:.3f}° > {cap}°",
+                )
+            )
     if sc.name == "lqr_compare":
         g, lq = results["game"]["axes"]["pitch"], results["lqr"]["axes"]["pitch"]
         gp, lp = g["dist_peak"], lq["dist_peak"]
-        k = _at_most("pitch: game's peak deviation, at most LQR's", gp, lp, "°",
-                     f"pitch: game peak deviation {gp:.3f}° > LQR's {lp:.3f}°")  # fmt: skip
+        k = _at_most(
+            "pitch: game's peak deviation, at most LQR's",
+            gp,
+            lp,
+            "°",
+            f"pitch: game peak deviation {gp:.3f}° > LQR's {lp:.3f}°",
+        )
         out.append(_with_prediction(k, gp, pred.get("game"), "peak_frac"))
     return out
 

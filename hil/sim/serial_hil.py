@@ -50,8 +50,9 @@ class SerialHil:
             except queue.Empty:
                 raise LockstepError(f"no HIL_ACTUATOR_CONTROLS from {self.device} for time_usec {time_usec}") from None
             if m is None:
-                raise LockstepError(f"no HIL_ACTUATOR_CONTROLS from {self.device} for time_usec {time_usec}: "
-                                    f"{self.relay.error}")  # fmt: skip
+                raise LockstepError(
+                    f"no HIL_ACTUATOR_CONTROLS from {self.device} for time_usec {time_usec}: {self.relay.error}"
+                )
             if m.time_usec == int(time_usec):
                 return np.array(m.controls[:4], dtype=float)
 

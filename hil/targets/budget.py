@@ -101,8 +101,10 @@ def check_budget(budget):
         if not row["fits"]:
             top = sorted(row["streams"], key=lambda x: -x[1])[:3]
             names = ", ".join(f"{m} {b:.0f} B/s" for m, b in top)
-            bad.append(f"{link} link {direction}: {row['bytes_per_s']:.0f} B/s > {row['capacity']:.0f} B/s usable "
-                       f"(largest: {names})")  # fmt: skip
+            bad.append(
+                f"{link} link {direction}: {row['bytes_per_s']:.0f} B/s > {row['capacity']:.0f} B/s usable "
+                f"(largest: {names})"
+            )
     if bad:
         raise BudgetError("serial budget exceeded: " + "; ".join(bad))
 
@@ -111,6 +113,8 @@ def format_budget(budget, baud):
     lines = [f"serial budget at {baud} baud (8N1, 20 % headroom kept):"]
     for (link, direction), row in sorted(budget.items()):
         pct = 100 * row["bytes_per_s"] / row["capacity"]
-        lines.append(f"  {link:<6} {direction:<4} {row['bytes_per_s']:9.0f} B/s of {row['capacity']:.0f} "
-                     f"({pct:5.1f} %) {'ok' if row['fits'] else 'DOES NOT FIT'}")  # fmt: skip
+        lines.append(
+            f"  {link:<6} {direction:<4} {row['bytes_per_s']:9.0f} B/s of {row['capacity']:.0f} "
+            f"({pct:5.1f} %) {'ok' if row['fits'] else 'DOES NOT FIT'}"
+        )
     return "\n".join(lines)

@@ -197,8 +197,23 @@ def trace_profile_image(spec, target="qemu-mps2-an385", numeric="fixed", steps=1
         elf = build_firmware(spec, Path(tmp) / "p", numeric=numeric, target=target, image="profile", steps=steps)
         log = Path(tmp) / "qemu.log"
         serial = [a for link in tg.serial_order for a in ("-serial", "stdio" if link == "sim" else "null")]
-        argv = [qemu_binary(), "-M", tg.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults",
-                "-kernel", str(elf), *serial, "-d", "in_asm,exec,nochain", "-D", str(log)]  # fmt: skip
+        argv = [
+            qemu_binary(),
+            "-M",
+            tg.qemu_machine,
+            "-display",
+            "none",
+            "-monitor",
+            "none",
+            "-nodefaults",
+            "-kernel",
+            str(elf),
+            *serial,
+            "-d",
+            "in_asm,exec,nochain",
+            "-D",
+            str(log),
+        ]
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         try:
             done = any(line.strip() == "done" for line in proc.stdout)

@@ -47,12 +47,26 @@ def profile(spec, target, numeric="fixed", steps=400, timeout=300.0, unproven=Fa
     tg = TARGETS[target]
     ns_per_tick = 1e9 / tg.board.tick_hz
     with tempfile.TemporaryDirectory(prefix="lqigdg_prof_") as tmp:
-        elf = build_firmware(spec, Path(tmp) / "p", numeric=numeric, target=target, image="profile", steps=steps,
-                             unproven=unproven)  # fmt: skip
+        elf = build_firmware(
+            spec, Path(tmp) / "p", numeric=numeric, target=target, image="profile", steps=steps, unproven=unproven
+        )
         flight = build_firmware(spec, Path(tmp) / "f", numeric=numeric, target=target)
         serial = [a for link in tg.serial_order for a in ("-serial", "stdio" if link == "sim" else "null")]
-        argv = [qemu_binary(), "-M", tg.qemu_machine, "-display", "none", "-monitor", "none", "-nodefaults",
-                "-kernel", str(elf), *serial, "-icount", f"shift={SHIFT},sleep=off"]  # fmt: skip
+        argv = [
+            qemu_binary(),
+            "-M",
+            tg.qemu_machine,
+            "-display",
+            "none",
+            "-monitor",
+            "none",
+            "-nodefaults",
+            "-kernel",
+            str(elf),
+            *serial,
+            "-icount",
+            f"shift={SHIFT},sleep=off",
+        ]
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         rows = {}
         try:

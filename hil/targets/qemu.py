@@ -38,8 +38,10 @@ def qemu_launcher(target, *, icount_shift=None, extra=()):
         QEMU inherits (``pass_fds``) and serves the ground station's UART on."""
         import socket
 
-        chardevs = {"sim": f"socket,id=sim,host=127.0.0.1,port={sim_port},nodelay=on",
-                    "gcs": f"socket,id=gcs,fd={gcs_fd},server=on,wait=on,nodelay=on"}  # fmt: skip
+        chardevs = {
+            "sim": f"socket,id=sim,host=127.0.0.1,port={sim_port},nodelay=on",
+            "gcs": f"socket,id=gcs,fd={gcs_fd},server=on,wait=on,nodelay=on",
+        }
         argv = [qemu, "-M", machine, "-display", "none", "-monitor", "none", "-nodefaults", "-kernel", str(elf)]
         for link in order:
             argv += ["-chardev", chardevs[link], "-serial", f"chardev:{link}"]
