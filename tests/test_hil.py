@@ -34,8 +34,11 @@ def test_frame_sizes_are_mavlink2_header_payload_and_crc():
 
 
 def test_budget_sums_each_direction_and_names_what_does_not_fit(default_spec):
-    streams = [Stream("sim", "up", "HIL_SENSOR", 250.0), Stream("sim", "down", "HIL_ACTUATOR_CONTROLS", 250.0),
-               Stream("gcs", "down", "ATTITUDE", 50.0)]  # fmt: skip
+    streams = [
+        Stream("sim", "up", "HIL_SENSOR", 250.0),
+        Stream("sim", "down", "HIL_ACTUATOR_CONTROLS", 250.0),
+        Stream("gcs", "down", "ATTITUDE", 50.0),
+    ]
     b = serial_budget(streams, baud=921600, links=2)
     assert b[("sim", "up")]["bytes_per_s"] == 77 * 250 and b[("gcs", "down")]["bytes_per_s"] == 40 * 50
     assert b[("sim", "up")]["capacity"] == pytest.approx(92160 * 0.8)
@@ -47,24 +50,63 @@ def test_budget_sums_each_direction_and_names_what_does_not_fit(default_spec):
 
 
 def test_hil_cli_refuses_a_budget_that_does_not_fit():
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--target",
-                        "qemu-mps2-an385", "--baud", "57600"], capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "hil",
+            "configs/default.toml",
+            "--target",
+            "qemu-mps2-an385",
+            "--baud",
+            "57600",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "serial budget exceeded" in r.stderr and "DOES NOT FIT" in r.stderr
 
 
-LEVEL_RUNS = [("qemu-mps2-an385", "fixed", "default"), ("qemu-mps2-an386", "float", "default"),
-              ("qemu-netduinoplus2", "fixed", "default"), ("qemu-netduino2", "fixed", "default"),
-              ("qemu-microbit", "fixed", "microbit")]  # fmt: skip
-REPLAYS = [("fixed", "qemu-mps2-an385", "default"), ("float", "qemu-mps2-an386", "default"),
-           ("float", "qemu-netduinoplus2", "default"), ("fixed", "qemu-netduino2", "default"),
-           ("fixed", "qemu-microbit", "microbit")]  # fmt: skip
+LEVEL_RUNS = [
+    ("qemu-mps2-an385", "fixed", "default"),
+    ("qemu-mps2-an386", "float", "default"),
+    ("qemu-netduinoplus2", "fixed", "default"),
+    ("qemu-netduino2", "fixed", "default"),
+    ("qemu-microbit", "fixed", "microbit"),
+]
+REPLAYS = [
+    ("fixed", "qemu-mps2-an385", "default"),
+    ("float", "qemu-mps2-an386", "default"),
+    ("float", "qemu-netduinoplus2", "default"),
+    ("fixed", "qemu-netduino2", "default"),
+    ("fixed", "qemu-microbit", "microbit"),
+]
 
 
 @pytest.mark.parametrize(("target", "numeric", "config"), LEVEL_RUNS)
 def test_hil_level_scenario_passes_on_the_emulated_mcu(target, numeric, config, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", f"configs/{config}.toml", "--target", target,
-                        "--numeric", numeric, "--scenario", "level", "--out", str(tmp_path), "--json"],
-                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "hil",
+            f"configs/{config}.toml",
+            "--target",
+            target,
+            "--numeric",
+            numeric,
+            "--scenario",
+            "level",
+            "--out",
+            str(tmp_path),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     m = json.loads(r.stdout)["level"]
     assert m["passed"] and not m["failures"]
@@ -79,9 +121,27 @@ def test_the_default_rig_at_1_khz_levels_on_the_emulated_m3(tmp_path):
     assert "Ts = 0.004" in text
     config = tmp_path / "default_1khz.toml"
     config.write_text(text.replace("Ts = 0.004", "Ts = 0.001").replace('name = "default"', 'name = "default_1khz"'))
-    r = subprocess.run([sys.executable, "-m", "codegen.cli", "hil", str(config), "--target", "qemu-mps2-an385",
-                        "--scenario", "level", "--baud", "2000000", "--out", str(tmp_path / "out"), "--json"],
-                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "hil",
+            str(config),
+            "--target",
+            "qemu-mps2-an385",
+            "--scenario",
+            "level",
+            "--baud",
+            "2000000",
+            "--out",
+            str(tmp_path / "out"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     m = json.loads(r.stdout)["level"]
     assert m["passed"] and not m["failures"]
@@ -182,22 +242,76 @@ def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(defaul
     from hil.targets.qemu import qemu_binary
 
     elf = build_firmware(default_spec, tmp_path / "fw", target="qemu-mps2-an385", links=1)
-    qemu = subprocess.Popen([qemu_binary(), "-M", "mps2-an385", "-display", "none", "-monitor", "none", "-nodefaults",
-                             "-kernel", str(elf), "-serial", "pty", "-icount", "shift=6,sleep=off"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    qemu = subprocess.Popen(
+        [
+            qemu_binary(),
+            "-M",
+            "mps2-an385",
+            "-display",
+            "none",
+            "-monitor",
+            "none",
+            "-nodefaults",
+            "-kernel",
+            str(elf),
+            "-serial",
+            "pty",
+            "-icount",
+            "shift=6,sleep=off",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     gcs = hil = None
     watch_port = free_port(socket.SOCK_DGRAM)
     watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", dialect="common")
     try:
         pty = _pty_of(qemu)
         port = free_port(socket.SOCK_DGRAM)
-        gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--no-web", "--connect",
-                                f"udpin:127.0.0.1:{port}", "--profile", "step", "--axes", "pitch", "--amplitude", "10",
-                                "--duration", "60", "--arm", "--out", f"127.0.0.1:{watch_port}"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-        hil = subprocess.Popen([sys.executable, "-m", "codegen.cli", "hil", "configs/default.toml", "--port", pty,
-                                "--duration", "60", "--gcs", f"127.0.0.1:{port}"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        gcs = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "codegen.cli",
+                "gcs",
+                "--no-web",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--profile",
+                "step",
+                "--axes",
+                "pitch",
+                "--amplitude",
+                "10",
+                "--duration",
+                "60",
+                "--arm",
+                "--out",
+                f"127.0.0.1:{watch_port}",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        hil = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "codegen.cli",
+                "hil",
+                "configs/default.toml",
+                "--port",
+                pty,
+                "--duration",
+                "60",
+                "--gcs",
+                f"127.0.0.1:{port}",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         held_since, t_end = None, time.monotonic() + 50
         while time.monotonic() < t_end:  # the step, held for a second of vehicle time
             m = watch.recv_match(type="ATTITUDE", blocking=True, timeout=1.0)
@@ -247,75 +361,177 @@ def test_the_nucleo_f401re_firmware_builds_with_warnings_as_errors(default_spec,
     assert r.returncode == 0 and "st-flash write" in r.stdout
 
 
-def test_the_micro_bit_keeps_its_parameters_in_flash_across_a_reset(tmp_path):
+class _QemuBoard:
+    """A QEMU ``machine`` running ``elf``, its ground-station UART a pty that a pymavlink link
+    reads (the machine's other UARTs, ``others``, unconnected), its monitor a Unix socket;
+    ``preload`` maps flash addresses to bytes that QEMU's loader writes before the firmware starts
+    (the state a power cut left in the flash)."""
+
+    def __init__(self, elf, tmp_path, machine="microbit", preload=(), baud=1_000_000, others=0):
+        from hil.targets.qemu import qemu_binary
+
+        self.monitor = tmp_path / "monitor.sock"
+        loaders = []
+        for k, (addr, data) in enumerate(preload):
+            image = tmp_path / f"preload{k}.bin"
+            image.write_bytes(data)
+            loaders += ["-device", f"loader,file={image},addr={addr:#x},force-raw=on"]
+        self.baud = baud
+        self.qemu = subprocess.Popen(
+            [
+                qemu_binary(),
+                "-M",
+                machine,
+                "-display",
+                "none",
+                "-nodefaults",
+                "-kernel",
+                str(elf),
+                *loaders,
+                "-serial",
+                "pty",
+                *["-serial", "null"] * others,
+                "-monitor",
+                f"unix:{self.monitor},server=on,wait=off",
+                "-icount",
+                "shift=4,sleep=off",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        self.texts = []
+        self.link = None
+
+    def __enter__(self):
+        from pymavlink import mavutil
+
+        import groundstation  # noqa: F401  (MAVLink 2 framing, before mavutil is imported)
+
+        try:
+            self.link = mavutil.mavlink_connection(
+                _pty_of(self.qemu), baud=self.baud, source_system=255, source_component=190, dialect="common"
+            )
+        except BaseException:
+            self.qemu.kill()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        if self.link is not None:
+            self.link.close()
+        self.qemu.kill()
+        self.qemu.wait()
+
+    def wait(self, want, timeout=20.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.link.recv_match(blocking=True, timeout=0.5)
+            if m is not None and m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+            if m is not None and want(m):
+                return m
+        raise AssertionError(f"no answer from the board; it said {self.texts}")
+
+    def reset(self):
+        import socket
+
+        with socket.socket(socket.AF_UNIX) as s:  # QEMU's monitor: the machine reset, as a power cycle
+            s.connect(str(self.monitor))
+            s.settimeout(10.0)
+            s.sendall(b"system_reset\n")
+            said = b""
+            while said.count(b"(qemu)") < 2:  # its prompt again: the command has run
+                chunk = s.recv(4096)
+                assert chunk, said
+                said += chunk
+        self.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("lqigdg "))
+
+    def read(self, name):
+        for _ in range(10):  # the board may still be starting: asked again until it answers
+            self.link.mav.param_request_read_send(1, 1, name.encode(), -1)
+            try:
+                return self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 2.0).param_value
+            except AssertionError:
+                continue
+        raise AssertionError(f"no PARAM_VALUE {name}; the board said {self.texts}")
+
+
+@pytest.fixture(scope="module")
+def microbit_build(tmp_path_factory):
+    from codegen.spec import load_spec
+
+    spec = load_spec(CONFIGS / "microbit.toml")
+    return spec, build_firmware(spec, tmp_path_factory.mktemp("microbit"), target="qemu-microbit")
+
+
+def test_the_micro_bit_keeps_its_parameters_in_flash_across_a_reset(microbit_build, tmp_path):
     """The nRF51's NVMC, as QEMU emulates it: a parameter set over the serial line is written to
     a flash page, and after the machine is reset the firmware boots with it; MAV_CMD_PREFLIGHT_STORAGE
     reset (param 1 = 2) stores the defaults, which the next boot then has."""
-    import socket
-
     from pymavlink import mavutil
 
-    import groundstation  # noqa: F401  (MAVLink 2 framing, before mavutil is imported)
-    from codegen.spec import load_spec
-    from hil.targets.qemu import qemu_binary
-
-    spec = load_spec(CONFIGS / "microbit.toml")
-    elf = build_firmware(spec, tmp_path / "fw", target="qemu-microbit")
-    monitor = tmp_path / "monitor.sock"
-    qemu = subprocess.Popen([qemu_binary(), "-M", "microbit", "-display", "none", "-nodefaults", "-kernel", str(elf),
-                             "-serial", "pty", "-monitor", f"unix:{monitor},server=on,wait=off",
-                             "-icount", "shift=4,sleep=off"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
-    texts = []
-    try:
-        pty = _pty_of(qemu)
-        link = mavutil.mavlink_connection(pty, baud=1_000_000, source_system=255, source_component=190,
-                                          dialect="common")  # fmt: skip
-
-        def wait(want, timeout=20.0):
-            end = time.monotonic() + timeout
-            while time.monotonic() < end:
-                m = link.recv_match(blocking=True, timeout=0.5)
-                if m is not None and m.get_type() == "STATUSTEXT":
-                    texts.append(m.text)
-                if m is not None and want(m):
-                    return m
-            raise AssertionError(f"no answer from the board; it said {texts}")
-
-        def reset():
-            with socket.socket(socket.AF_UNIX) as s:  # QEMU's monitor: the machine reset, as a power cycle
-                s.connect(str(monitor))
-                s.settimeout(10.0)
-                s.sendall(b"system_reset\n")
-                said = b""
-                while said.count(b"(qemu)") < 2:  # its prompt again: the command has run
-                    chunk = s.recv(4096)
-                    assert chunk, said
-                    said += chunk
-            wait(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("lqigdg "))
-
-        def read(name):
-            for _ in range(10):  # the board may still be starting: asked again until it answers
-                link.mav.param_request_read_send(1, 1, name.encode(), -1)
-                try:
-                    return wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 2.0).param_value
-                except AssertionError:
-                    continue
-            raise AssertionError(f"no PARAM_VALUE {name}; the board said {texts}")
-
-        assert read("SR_IMU") == 50.0 and "storage: parameters loaded" not in texts  # erased flash: defaults
-        link.mav.param_set_send(1, 1, b"SR_IMU", 25.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-        wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SR_IMU" and m.param_value == 25.0)
-        texts.clear()
-        reset()
-        assert read("SR_IMU") == 25.0
-        assert "storage: parameters loaded" in texts
-        link.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE, 0, 2, 0, 0, 0, 0, 0, 0)
-        ack = wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE)
+    with _QemuBoard(microbit_build[1], tmp_path) as board:
+        assert board.read("SR_IMU") == 50.0 and "storage: parameters loaded" not in board.texts  # erased flash
+        board.link.mav.param_set_send(1, 1, b"SR_IMU", 25.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        board.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SR_IMU" and m.param_value == 25.0)
+        board.texts.clear()
+        board.reset()
+        assert board.read("SR_IMU") == 25.0
+        assert "storage: parameters loaded" in board.texts
+        board.link.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE, 0, 2, 0, 0, 0, 0, 0, 0)
+        ack = board.wait(
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE
+        )
         assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
-        reset()
-        assert read("SR_IMU") == 50.0
-        link.close()
-    finally:
-        qemu.kill()
-        qemu.wait()
+        board.reset()
+        assert board.read("SR_IMU") == 50.0
+
+
+def _flash_page(record, length_written=True):
+    """A 1 KiB storage page as the nRF51 board writes it: the length word, then the record's words,
+    the rest erased (0xFF); with ``length_written`` False, as a power cut before that last word leaves it."""
+    import struct
+
+    length = struct.pack("<I", len(record) if length_written else 0xFFFFFFFF)
+    return (length + record).ljust(1024, b"\xff")
+
+
+def test_a_power_cut_in_a_micro_bit_flash_write_leaves_the_previous_record(microbit_build, tmp_path):
+    """The flash states a power cut leaves in the newer page, written into the emulated flash
+    before boot: a page whose length word was never written, and one whose words were half
+    programmed (a programmed bit goes from 1 to 0, so a cut word keeps 1s it should have cleared).
+    The board boots with the older, whole record in both; the whole newer page is taken (the control)."""
+    from hil.build.fuzz import storage_record
+
+    spec, elf = microbit_build
+    slot0, slot1 = 0x3F800, 0x3FC00  # the last two 1 KiB pages of the 256 KiB flash
+    older = _flash_page(storage_record(spec, 1, values={"SR_IMU": 25.0}))
+    newer = storage_record(spec, 2, values={"SR_IMU": 40.0})
+    half = bytearray(_flash_page(newer))
+    half[40:48] = bytes(b | 0xF0 for b in half[40:48])  # two words of the parameters, half programmed
+    assert bytes(half) != _flash_page(newer)
+    cases = [(_flash_page(newer, length_written=False), 25.0), (bytes(half), 25.0), (_flash_page(newer), 40.0)]
+    for page, want in cases:
+        with _QemuBoard(elf, tmp_path, preload=[(slot0, older), (slot1, page)]) as board:
+            assert board.read("SR_IMU") == want, board.texts
+
+
+def test_an_stm32_board_under_qemu_says_its_flash_does_not_write(default_spec, tmp_path):
+    """QEMU's STM32F205 has no model of the flash interface: the sector the storage driver erases
+    stays as it was, the driver's check finds it so, and the vehicle says that its storage write
+    failed, once, and answers PREFLIGHT_STORAGE write with FAILED rather than claiming a save.
+    (On a real part the same driver programs the sector; that is compiled here, not run.)"""
+    from pymavlink import mavutil
+
+    elf = build_firmware(default_spec, tmp_path / "fw", target="qemu-netduino2")
+    with _QemuBoard(elf, tmp_path, machine="netduino2", baud=921_600, others=1) as board:
+        board.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "storage: write failed, off until reboot")
+        board.link.mav.heartbeat_send(6, 8, 0, 0, 0)
+        assert board.read("SR_IMU") == 50.0
+        board.link.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = board.wait(
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE
+        )
+        assert ack.result == mavutil.mavlink.MAV_RESULT_FAILED
+        assert board.texts.count("storage: write failed, off until reboot") == 1

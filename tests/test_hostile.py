@@ -107,7 +107,9 @@ def _udp_local_addresses(port):
 
 def test_the_firmware_hears_its_ground_station_only_and_binds_to_loopback(default_spec, firmware):
     """An unsigned build: an ARM and a 20° set-point from another socket change nothing, and the
-    firmware's ground-station socket is bound to 127.0.0.1, not every interface."""
+    firmware's ground-station socket is bound to 127.0.0.1, not every interface. A
+    PARAM_REQUEST_LIST from there (14 bytes that draw 750 from the operator's ground station) is
+    not answered, to it or anyone: the vehicle cannot be made to reflect a flood at a third party."""
     plant = Plant(default_spec, PlantOptions(seed=8))
     with MavlinkSitl(firmware) as sim:
         sim.gcs_heartbeat()
@@ -117,13 +119,24 @@ def test_the_firmware_hears_its_ground_station_only_and_binds_to_loopback(defaul
         peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             for _ in range(5):
-                peer.sendto(mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(m),
-                            ("127.0.0.1", sim.firmware_gcs_port()))  # fmt: skip
-                peer.sendto(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.985, 0.0, 0.17, 0.0], 0, 0, 0,
-                            0).pack(m), ("127.0.0.1", sim.firmware_gcs_port()))  # fmt: skip
+                peer.sendto(
+                    mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(m),
+                    ("127.0.0.1", sim.firmware_gcs_port()),
+                )
+                peer.sendto(
+                    mav.MAVLink_set_attitude_target_message(0, 1, 1, 0x07, [0.985, 0.0, 0.17, 0.0], 0, 0, 0, 0).pack(m),
+                    ("127.0.0.1", sim.firmware_gcs_port()),
+                )
+                peer.sendto(
+                    mav.MAVLink_param_request_list_message(1, 1).pack(m), ("127.0.0.1", sim.firmware_gcs_port())
+                )
                 _steps(sim, plant, 50)
+            peer.setblocking(False)
+            with pytest.raises(BlockingIOError):
+                peer.recv(4096)
         finally:
             peer.close()
+        assert not any(m.get_type() == "PARAM_VALUE" for m in sim.telemetry)
         assert "armed" not in _texts(sim)
         assert not any(m.get_type() == "COMMAND_ACK" for m in sim.telemetry)
         assert all(abs(m.q[2]) < 1e-6 for m in sim.telemetry if m.get_type() == "ATTITUDE_TARGET")
@@ -211,11 +224,13 @@ def test_messages_addressed_elsewhere_are_ignored(default_spec, firmware, where)
         m = mav.MAVLink(None, srcSystem=255, srcComponent=190)
         n_values = sum(t.get_type() == "PARAM_VALUE" for t in sim.telemetry)
         q = [0.985, 0.0, 0.17, 0.0]
-        for msg in (mav.MAVLink_param_set_message(sys_id, comp, b"SR_SERVO", 3.0, 9),
-                    mav.MAVLink_param_request_list_message(sys_id, comp),
-                    mav.MAVLink_param_request_read_message(sys_id, comp, b"SR_IMU", -1),
-                    mav.MAVLink_command_long_message(sys_id, comp, 400, 0, 1, 0, 0, 0, 0, 0, 0),
-                    mav.MAVLink_set_attitude_target_message(0, sys_id, comp, 0x07, q, 0, 0, 0, 0)):  # fmt: skip
+        for msg in (
+            mav.MAVLink_param_set_message(sys_id, comp, b"SR_SERVO", 3.0, 9),
+            mav.MAVLink_param_request_list_message(sys_id, comp),
+            mav.MAVLink_param_request_read_message(sys_id, comp, b"SR_IMU", -1),
+            mav.MAVLink_command_long_message(sys_id, comp, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+            mav.MAVLink_set_attitude_target_message(0, sys_id, comp, 0x07, q, 0, 0, 0, 0),
+        ):
             sim.send_as_gcs(msg.pack(m))
             _steps(sim, plant, 30)
         assert sum(t.get_type() == "PARAM_VALUE" for t in sim.telemetry) == n_values
@@ -236,8 +251,11 @@ def test_signing_streams_are_evicted_oldest_first_and_only_by_the_key(default_sp
         sim.gcs_heartbeat()
         _steps(sim, plant, 20)
         for link_id in range(1, 25):  # 24 new streams, each setting SR_SERVO to its link id
-            sim.send_as_gcs(mav.MAVLink_param_set_message(1, 1, b"SR_SERVO", float(link_id % 20), 9)
-                            .pack(packer(KEY, link_id=link_id)))  # fmt: skip
+            sim.send_as_gcs(
+                mav.MAVLink_param_set_message(1, 1, b"SR_SERVO", float(link_id % 20), 9).pack(
+                    packer(KEY, link_id=link_id)
+                )
+            )
             _steps(sim, plant, 5)
         values = [t.param_value for t in sim.telemetry if t.get_type() == "PARAM_VALUE"]
         assert values[-24:] == [float(k % 20) for k in range(1, 25)]
@@ -266,9 +284,21 @@ def test_a_forged_dashboard_session_token_is_refused_without_an_exception():
     from conftest import free_port
 
     web = free_port(socket.SOCK_STREAM)
-    gcs = subprocess.Popen([sys.executable, "-m", "codegen.cli", "gcs", "--connect", f"udpin:127.0.0.1:{free_port()}",
-                            "--web", f"127.0.0.1:{web}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)  # fmt: skip
+    gcs = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "codegen.cli",
+            "gcs",
+            "--connect",
+            f"udpin:127.0.0.1:{free_port()}",
+            "--web",
+            f"127.0.0.1:{web}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         while not (line := gcs.stderr.readline()).startswith("dashboard: "):
             assert line, "the ground station ended before it served the page"
@@ -276,12 +306,19 @@ def test_a_forged_dashboard_session_token_is_refused_without_an_exception():
         def b64(obj):
             return base64.urlsafe_b64encode(json.dumps(obj).encode()).decode().rstrip("=")
 
-        forged = ["AAAAA", b64(5), b64({"session_id": "x"}), b64({"session_id": "x", "session_expiry": 2e9}) + ".AAAA",
-                  "a.b.c"]  # fmt: skip
+        forged = [
+            "AAAAA",
+            b64(5),
+            b64({"session_id": "x"}),
+            b64({"session_id": "x", "session_expiry": 2e9}) + ".AAAA",
+            "a.b.c",
+        ]
 
         async def answer(token):
-            req = HTTPRequest(f"ws://127.0.0.1:{web}/ws", headers={"Sec-WebSocket-Protocol": f"bokeh, {token}",
-                                                                   "Origin": f"http://127.0.0.1:{web}"})  # fmt: skip
+            req = HTTPRequest(
+                f"ws://127.0.0.1:{web}/ws",
+                headers={"Sec-WebSocket-Protocol": f"bokeh, {token}", "Origin": f"http://127.0.0.1:{web}"},
+            )
             conn = await websocket_connect(req)
             return await conn.read_message(), conn.close_code
 
