@@ -74,6 +74,16 @@ int32_t s_div(int32_t a, int32_t b, int n) { return t_div(a, b, n); }
 uint32_t s_isqrt(uint64_t x) { return t_isqrt64(x); }
 int32_t s_atan2(int32_t y, int32_t x) { return t_atan2(y, x); }
 void s_sincos(int32_t a, int32_t *s, int32_t *c) { t_sincos(a, s, c); }
+int64_t s_sum_rshift(const int32_t *a, const int32_t *b, int k, int n)
+{
+    int64_t q = 0;
+    int32_t r = 0;
+    int i;
+    for (i = 0; i < k; ++i) {
+        t_sum4(&q, &r, (int64_t)a[i] * b[i]);
+    }
+    return t_rshift4(q, r, n);
+}
 """
 
 
@@ -94,6 +104,8 @@ def ckernel(tmp_path_factory):
     lib.s_mul.restype = lib.s_div.restype = ctypes.c_int32
     lib.s_isqrt.argtypes, lib.s_isqrt.restype = [ctypes.c_uint64], ctypes.c_uint32
     lib.s_atan2.argtypes, lib.s_atan2.restype = [ctypes.c_int32, ctypes.c_int32], ctypes.c_int32
+    pair = ctypes.POINTER(ctypes.c_int32)
+    lib.s_sum_rshift.argtypes, lib.s_sum_rshift.restype = [pair, pair, ctypes.c_int, ctypes.c_int], ctypes.c_int64
     lib.header = header
     return lib
 
@@ -128,6 +140,27 @@ def test_c_atan2_and_sincos_match_python(ckernel, y, x):
     s, c = ctypes.c_int32(), ctypes.c_int32()
     ckernel.s_sincos(ctypes.c_int32(a), ctypes.byref(s), ctypes.byref(c))
     assert (s.value, c.value) == fm.sincos_q30(a)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(i32, i32), min_size=1, max_size=7), st.integers(2, 62))
+def test_a_sum_of_products_kept_by_quarters_rounds_as_the_exact_sum(ckernel, pairs, n):
+    """``<p>_sum4`` and ``<p>_rshift4``: up to 7 products of any two words, where 5 of them at
+    the extremes overflow 64 bits, rounded as ``rshift`` rounds their exact (Python) sum."""
+    a = (ctypes.c_int32 * len(pairs))(*(x for x, _ in pairs))
+    b = (ctypes.c_int32 * len(pairs))(*(y for _, y in pairs))
+    assert ckernel.s_sum_rshift(a, b, len(pairs), n) == fm.rshift(sum(x * y for x, y in pairs), n)
+
+
+def test_five_extreme_products_kept_by_quarters_are_exact(ckernel):
+    """The worst case of the saturating covariance predict's rows: five products of INT32_MIN
+    with itself (5 2^62, past 64 bits) and with INT32_MAX, each shift."""
+    lo, hi = -(2**31), 2**31 - 1
+    for a_, b_ in ([lo] * 5, [lo] * 5), ([lo] * 5, [hi] * 5), ([hi, lo, hi, lo, hi], [hi, hi, lo, lo, hi]):
+        for n in (2, 25, 31, 62):
+            a, b = (ctypes.c_int32 * 5)(*a_), (ctypes.c_int32 * 5)(*b_)
+            exact = sum(x * y for x, y in zip(a_, b_, strict=True))
+            assert ckernel.s_sum_rshift(a, b, 5, n) == fm.rshift(exact, n), (a_, b_, n)
 
 
 def _program(ckernel, directory, name, source, flags=CORE_WARNINGS, opt=("-O2",)):

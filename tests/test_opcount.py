@@ -38,7 +38,7 @@ KIND = {
     "sqrt_unit": "sqrt",
     "hypot": "sqrt",
 }
-KERNELS = {*KIND, "sat", "rshift", "sh", "horner", "to_cmd"}
+KERNELS = {*KIND, "sat", "rshift", "rshift4", "sum4", "sh", "horner", "to_cmd"}
 
 
 def _instrumented(core_dir, out):
@@ -301,7 +301,7 @@ def test_the_unsaturated_covariance_predict_is_taken_only_where_it_gives_the_sat
             core, counted, p, "predict", (uc, ctypes.c_int32(w)), x, P, py, trial
         ):
             paths[callee, caller] += hits
-    assert paths["round_hi", "ekf_predict"] > 0 and paths["rshift", "ekf_predict"] > 0, paths
+    assert paths["round_hi", "ekf_predict"] > 0 and paths["rshift4", "ekf_predict"] > 0, paths
 
 
 def test_the_update_after_a_predict_starts_from_the_bound_the_predict_proved(built, tmp_path):

@@ -178,8 +178,8 @@ class FixedCore:
         J[21] = _mul(dw, tan, sh["XD_SEC_J"])
         J[22] = _mul(w, sec2, sh["XD_SEC_J"])
         J[25] = _sh(cphi, sh["T_J"])
-        J[26] = -_sh(sphi, sh["T_J"])
-        J[27] = -_sh(w, sh["XD_J"])
+        J[26] = sat32(-_sh(sphi, sh["T_J"]))
+        J[27] = sat32(-_sh(w, sh["XD_J"]))
         J[31] = _mul(sphi, sec, sh["T_SEC_J"])
         J[32] = _mul(cphi, sec, sh["T_SEC_J"])
         J[33] = _mul(dw, sec, sh["XD_SEC_J"])
@@ -474,6 +474,7 @@ class FixedCore:
             err = sat32(x[3 + i] - _sh(ref[i], sh["REF_TO_X"]))
             if i == 2:
                 err = self._wrap(err)
+            err = _clamp(err, -C["ERR_LIM"], C["ERR_LIM"])
             K, ls = self.k[3 * i : 3 * i + 3], A["K_LS"][3 * i : 3 * i + 3]
             acc = (K[0] * x[i] << ls[0]) + (K[1] * err << ls[1]) + (K[2] * self.integ[i] << ls[2])
             ur = sat32(-_sh(acc, sh[f"ACC_U_{i}"]))

@@ -49,6 +49,7 @@ CONSTANTS = {
     "TILT": "roll and pitch limit of the stand, rad",
     "PI": "π in the state format",
     "TWO_PI": "2π in the state format",
+    "ERR_LIM": "the largest angle error the control law admits (π + 8 rad: a wrapped angle minus any reference)",
     "P_MAX": "scaled covariance ceiling",
     "P_FLOOR": "scaled covariance floor (LSB)",
     "P_ONE": "1 in the covariance format",

@@ -391,6 +391,12 @@ def _gain(channel, controller):
     return channel.K if controller == "game" else channel.K_lqr
 
 
+#: The angle error the control law admits, rad: a wrapped angle (within [-π, π)) minus any Q3.28
+#: reference (within [-8, 8)). The law clamps the error to it, so that its accumulator's proof
+#: holds for any state word, the estimate's angles wrapped or not.
+ERR_LIM = math.pi + 8.0
+
+
 def _controller(plan, design, mg, controller="game"):
     """Gains, integrator limits and anti-windup constants of the three channels.
 
@@ -405,6 +411,7 @@ def _controller(plan, design, mg, controller="game"):
         u_lim[i] / abs(_gain(design.channels[ch], controller)[0, 2]) for i, ch in enumerate(("roll", "pitch", "yaw"))
     ]
     plan.signal("I", max(i_max), mg)
+    plan.const("ERR_LIM", ERR_LIM, fx)
     fi = plan.f["I"]
     plan.const("TS_I", design.spec.control.Ts)
     plan.shift("TS_I", plan.c["TS_I"].frac + fx - fi, by=plan.c["TS_I"])
@@ -415,9 +422,9 @@ def _controller(plan, design, mg, controller="game"):
         # the largest magnitude each gain may take: its word full at the format the widened gain needs
         f_lim = [const_frac(abs(kk) * mg) for kk in K]
         k_lim = [2.0 ** (31 - f) for f in f_lim]
-        # any state in range: a rate up to the X format's limit, an angle error of a wrapped angle
-        # minus any Q3.28 reference (< π + 8), the integrator up to its format's limit
-        bound = sum(kl * b for kl, b in zip(k_lim, [2.0 ** (31 - fx), math.pi + 8.0, 2.0 ** (31 - fi)], strict=True))
+        # any state in range: a rate up to the X format's limit, the angle error within ERR_LIM,
+        # the integrator up to its format's limit
+        bound = sum(kl * b for kl, b in zip(k_lim, [2.0 ** (31 - fx), ERR_LIM, 2.0 ** (31 - fi)], strict=True))
         # the widest accumulator the int64 sum allows; each gain at its own full precision
         f_acc = min(62 - math.ceil(math.log2(bound)), max(fl + f for fl, f in zip(f_lim, fmt_in, strict=True)))
         row, lim_row = [], []

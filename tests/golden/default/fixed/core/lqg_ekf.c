@@ -387,8 +387,8 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     J[21] = lqg_mul(dw, t.tan, LQG_SH_XD_SEC_J);
     J[22] = lqg_mul(w, sec2, LQG_SH_XD_SEC_J);
     J[25] = lqg_sat(lqg_sh(t.cphi, LQG_SH_T_J));
-    J[26] = -lqg_sat(lqg_sh(t.sphi, LQG_SH_T_J));
-    J[27] = -lqg_sat(lqg_sh(w, LQG_SH_XD_J));
+    J[26] = lqg_sat(-(lqg_acc_t)lqg_sh(t.sphi, LQG_SH_T_J)); /* negated before the saturation: -INT32_MIN is not an int32 */
+    J[27] = lqg_sat(-(lqg_acc_t)lqg_sh(w, LQG_SH_XD_J));
     J[31] = lqg_mul(t.sphi, t.sec, LQG_SH_T_SEC_J);
     J[32] = lqg_mul(t.cphi, t.sec, LQG_SH_T_SEC_J);
     J[33] = lqg_mul(dw, t.sec, LQG_SH_XD_SEC_J);
@@ -506,27 +506,30 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     } else {
         static const uint8_t e_row[7] = { 0, 2, 4, 6, 11, 14, 18 };
         static const uint8_t e_col[18] = { 1, 2, 0, 2, 0, 1, 0, 1, 2, 3, 4, 1, 2, 3, 1, 2, 3, 4 };
-        lqg_acc_t acc;
+        lqg_acc_t acc; /* a row's sum of up to 5 products of any two words, by quarters (lqg_sum4): */
+        int32_t rem;       /* 5 2^62 would not fit in 64 bits, 5 2^60 does */
         int nz; /* index into e_col */
         for (j = 0; j < 6; ++j) {
             for (k = 0; k < 9; ++k) {
                 acc = 0;
+                rem = 0;
                 for (nz = (int)e_row[j]; nz < (int)e_row[j + 1]; ++nz) {
                     int l = (int)e_col[nz];
-                    acc += lqg_prod(E[(6 * j) + l], P[sym[(9 * l) + k]]);
+                    lqg_sum4(&acc, &rem, lqg_prod(E[(6 * j) + l], P[sym[(9 * l) + k]]));
                 }
-                M[j][k] = lqg_sat((lqg_acc_t)P[sym[(9 * j) + k]] + lqg_rshift(acc, LQG_F_E));
+                M[j][k] = lqg_sat((lqg_acc_t)P[sym[(9 * j) + k]] + lqg_rshift4(acc, rem, LQG_F_E));
             }
         }
         for (k = 0; k < 6; ++k) {
             for (j = 0; j <= k; ++j) {
                 lqg_q_t v;
                 acc = 0;
+                rem = 0;
                 for (nz = (int)e_row[k]; nz < (int)e_row[k + 1]; ++nz) {
                     int l = (int)e_col[nz];
-                    acc += lqg_prod(M[j][l], E[(6 * k) + l]);
+                    lqg_sum4(&acc, &rem, lqg_prod(M[j][l], E[(6 * k) + l]));
                 }
-                v = lqg_sat((lqg_acc_t)M[j][k] + lqg_rshift(acc, LQG_F_E));
+                v = lqg_sat((lqg_acc_t)M[j][k] + lqg_rshift4(acc, rem, LQG_F_E));
                 if (j == k) {
                     v = lqg_sat((lqg_acc_t)v + q_diag[k]);
                 }
@@ -559,18 +562,29 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     P[44] = lqg_sat((lqg_acc_t)P[44] + q_diag[8]);
 }
 
+/* The fast paths' tests, split() and split_within(), at each call: each call's constant shift then
+ * folds them (as calls they cost some 400 instructions a step on the M3). */
+#if defined(__GNUC__)
+#define LQG_AT_EACH_CALL __attribute__((always_inline)) inline
+#else
+#define LQG_AT_EACH_CALL inline
+#endif
+
 /*
  * Factors 2^sa and 2^sb, sa + sb = 32 - n, that keep operands bounded by |a| <= ab and |b| <= bb
  * (ab, bb >= 1) within 32 bits, if there are any. The product of the scaled operands, rounded
  * by taking its high word, is then round(a b 2^-n), and no larger than 2^30 in magnitude
  * (ab bb < 2^(62 - 32 + n)): such a product cannot saturate.
  */
-static int split(uint32_t ab, uint32_t bb, int n, lqg_q_t *ma, lqg_q_t *mb)
+static LQG_AT_EACH_CALL int split(uint32_t ab, uint32_t bb, int n, lqg_q_t *ma, lqg_q_t *mb)
 {
     int ha = lqg_clz(ab) - 1; /* a 2^ha still fits in 32 bits */
     int hb = lqg_clz(bb) - 1;
     int s = 32 - n;
     int fits = 0;
+    if (hb < 0) {
+        hb = 0; /* bb >= 2^31: b, an int32, fits unscaled (and sb = -1 would be no shift) */
+    }
     if ((s >= 0) && ((ha + hb) >= s)) {
         int sb = (hb < s) ? hb : s;
         int sa = s - sb;
@@ -588,7 +602,8 @@ static int split(uint32_t ab, uint32_t bb, int n, lqg_q_t *ma, lqg_q_t *mb)
  * the room left (what INT32_MAX leaves above the bound on |x|), with split()'s factors: the room
  * is then spent by floor(ab bb 2^-n) + 1, the most the sum can move.
  */
-static int split_within(uint32_t ab, uint32_t bb, int n, uint32_t *room, lqg_q_t *ma, lqg_q_t *mb)
+static LQG_AT_EACH_CALL int split_within(uint32_t ab, uint32_t bb, int n, uint32_t *room, lqg_q_t *ma,
+                                          lqg_q_t *mb)
 {
     int fits = split(ab, bb, n, ma, mb);
     if (fits != 0) {

@@ -73,7 +73,7 @@ void lqg_ctrl_reset(lqg_ctrl_t *c)
 
 /*
  * u = -K x_a. Inputs: state Q6.25, references Q3.28 rad. Error in the state format
- * (yaw wrapped to [-pi, pi)), 3-term 64-bit sum per channel, one rounding to Q1.30 N·m,
+ * (yaw wrapped to [-pi, pi)) clamped to ERR_LIM, 3-term 64-bit sum per channel, one rounding to Q1.30 N·m,
  * then clamped to the mixer's moment limits. 9 multiplies.
  */
 void lqg_ctrl_law(const lqg_gains_t *g, const lqg_ctrl_t *c, const lqg_q_t x[9], const lqg_q_t ref[3],
@@ -82,6 +82,7 @@ void lqg_ctrl_law(const lqg_gains_t *g, const lqg_ctrl_t *c, const lqg_q_t x[9],
     { /* roll */
         lqg_q_t err = lqg_sat((lqg_acc_t)x[3] - lqg_sh(ref[0], LQG_SH_REF_TO_X));
         lqg_acc_t acc;
+        err = lqg_clamp(err, -LQG_C_ERR_LIM, LQG_C_ERR_LIM); /* the accumulator's proof takes |err| <= ERR_LIM */
         acc = lqg_sh(lqg_prod(g->k[0], x[0]), 0); /* Q2.29 x Q6.25 (rate), << 0: 2^-54 units */
         acc += lqg_sh(lqg_prod(g->k[1], err), -1); /* Q3.28 x Q6.25 (error), << 1: 2^-54 units */
         acc += lqg_sh(lqg_prod(g->k[2], c->integ[0]), 0); /* Q9.22 x Q-1.32 (integral), << 0: 2^-54 units */
@@ -92,6 +93,7 @@ void lqg_ctrl_law(const lqg_gains_t *g, const lqg_ctrl_t *c, const lqg_q_t x[9],
     { /* pitch */
         lqg_q_t err = lqg_sat((lqg_acc_t)x[4] - lqg_sh(ref[1], LQG_SH_REF_TO_X));
         lqg_acc_t acc;
+        err = lqg_clamp(err, -LQG_C_ERR_LIM, LQG_C_ERR_LIM); /* the accumulator's proof takes |err| <= ERR_LIM */
         acc = lqg_sh(lqg_prod(g->k[3], x[1]), 0); /* Q2.29 x Q6.25 (rate), << 0: 2^-54 units */
         acc += lqg_sh(lqg_prod(g->k[4], err), 0); /* Q2.29 x Q6.25 (error), << 0: 2^-54 units */
         acc += lqg_sh(lqg_prod(g->k[5], c->integ[1]), 0); /* Q9.22 x Q-1.32 (integral), << 0: 2^-54 units */
@@ -109,6 +111,7 @@ void lqg_ctrl_law(const lqg_gains_t *g, const lqg_ctrl_t *c, const lqg_q_t x[9],
         } else {
             /* within [-pi, pi) */
         }
+        err = lqg_clamp(err, -LQG_C_ERR_LIM, LQG_C_ERR_LIM); /* the accumulator's proof takes |err| <= ERR_LIM */
         acc = lqg_sh(lqg_prod(g->k[6], x[2]), 0); /* Q5.26 x Q6.25 (rate), << 0: 2^-51 units */
         acc += lqg_sh(lqg_prod(g->k[7], err), 0); /* Q5.26 x Q6.25 (error), << 0: 2^-51 units */
         acc += lqg_sh(lqg_prod(g->k[8], c->integ[2]), 0); /* Q12.19 x Q-1.32 (integral), << 0: 2^-51 units */

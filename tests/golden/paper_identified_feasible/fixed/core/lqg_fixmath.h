@@ -32,6 +32,7 @@ static inline int32_t lqg_sat(int64_t x)
     if ((int64_t)r != x) {
         r = (int32_t)((((uint64_t)x >> 63) != 0u) ? INT32_MIN : INT32_MAX); /* the sign bit alone */
     }
+    /*@ assert exact: INT32_MIN <= x <= INT32_MAX ==> r == x; */
     return r;
 }
 
@@ -51,6 +52,23 @@ static inline int64_t lqg_rshift(int64_t x, int n)
 }
 
 /* Signed shift: right with rounding for n >= 0, left (by multiplication) for n < 0. */
+/*
+ * A sum of up to 7 products of two int32 (each of magnitude at most 2^62, where 5 of them would
+ * overflow 64 bits), kept exactly as 4 q + r: q += floor(t / 4), r += t mod 4, so that
+ * |q| <= 7 2^60 and 0 <= r <= 21.
+ */
+static inline void lqg_sum4(int64_t *q, int32_t *r, int64_t t)
+{
+    *q += t >> 2;
+    *r += (int32_t)(t & 3);
+}
+
+/* round((4 q + r) 2^-n), half up, for 2 <= n <= 62: rshift() of the sum sum4() kept, without forming it */
+static inline int64_t lqg_rshift4(int64_t q, int32_t r, int n)
+{
+    return (q + (((int64_t)r + ((int64_t)1 << (n - 1))) >> 2)) >> (n - 2);
+}
+
 static inline int64_t lqg_sh(int64_t x, int n)
 {
     return n >= 0 ? lqg_rshift(x, n) : x * ((int64_t)1 << (-n));
@@ -200,16 +218,21 @@ static inline int32_t lqg_div(int32_t num, int32_t den, int n)
  * m in [1/4, 1) (Q0.32); y ~ 1/sqrt(m) (Q2.30) from a 24-entry seed (5 bits), three Newton
  * steps y <- y (3 - m y^2) / 2, then r = m y scaled back, corrected to the exact floor.
  */
+/*@ ensures zero: \old(x) <= 0 ==> \result == 0;
+    ensures positive: \old(x) > 0 ==> \result >= 1;
+    ensures unit: \old(x) <= 0x40000000 ==> \result <= 0x40000000;
+    ensures range: 0 <= \result <= 1518500249; */
 static inline int32_t lqg_sqrt_unit(int32_t x)
 {
-    /* 1/sqrt((i + 8.5) / 32), Q2.30, i = 0..23: 1.940285 to 1.007905 */
-    static const uint32_t seed[24] = { UINT32_C(2083365155), UINT32_C(1970666148), UINT32_C(1874477404), UINT32_C(1791125178), UINT32_C(1717986918), UINT32_C(1653133683), UINT32_C(1595110809), UINT32_C(1542797797), UINT32_C(1495315679), UINT32_C(1451963954), UINT32_C(1412176548), UINT32_C(1375490368), UINT32_C(1341522400), UINT32_C(1309952745), UINT32_C(1280511845), UINT32_C(1252970736), UINT32_C(1227133513), UINT32_C(1202831433), UINT32_C(1179918260), UINT32_C(1158266544), UINT32_C(1137764631), UINT32_C(1118314230), UINT32_C(1099828424), UINT32_C(1082230034) };
+    /* indexed by m's top five bits i + 8: 1/sqrt((i + 8.5) / 32), Q2.30, i = 0..23: 1.940285 to 1.007905.
+     * A normalised m has them at 8 or more; the first eight words make every index in bounds. */
+    static const uint32_t seed[32] = { 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, UINT32_C(2083365155), UINT32_C(1970666148), UINT32_C(1874477404), UINT32_C(1791125178), UINT32_C(1717986918), UINT32_C(1653133683), UINT32_C(1595110809), UINT32_C(1542797797), UINT32_C(1495315679), UINT32_C(1451963954), UINT32_C(1412176548), UINT32_C(1375490368), UINT32_C(1341522400), UINT32_C(1309952745), UINT32_C(1280511845), UINT32_C(1252970736), UINT32_C(1227133513), UINT32_C(1202831433), UINT32_C(1179918260), UINT32_C(1158266544), UINT32_C(1137764631), UINT32_C(1118314230), UINT32_C(1099828424), UINT32_C(1082230034) };
     uint64_t r = 0u;
     if (x > 0) {
         uint64_t n = (uint64_t)x << 30;
         uint32_t s = (uint32_t)lqg_clz((uint32_t)x) & ~1u; /* even, <= 30 */
         uint32_t m = (uint32_t)x << s;
-        uint32_t y = seed[(m >> 27) - 8u];
+        uint32_t y = seed[m >> 27];
         int i;
         for (i = 0; i < 3; ++i) {
             uint32_t y2 = (uint32_t)(((uint64_t)y * y) >> 31); /* Q3.29 */
@@ -254,6 +277,8 @@ static inline int32_t lqg_hypot(int32_t a, int32_t b)
  * and every partial sum of either polynomial stays within 1422288196, below 2^31
  * (codegen.fixedpoint.kernels.sincos_bounds, tested). 11 multiplies.
  */
+/*@ ensures sin_range: -0x40000008 <= *s <= 0x40000008;
+    ensures cos_range: -0x40000008 <= *c <= 0x40000008; */
 static inline void lqg_sincos(int32_t a, int32_t *s, int32_t *c)
 {
     int64_t n = lqg_rshift((int64_t)a * INT64_C(683565276), 58);
@@ -285,6 +310,7 @@ static inline void lqg_sincos(int32_t a, int32_t *s, int32_t *c)
  * atan2(y, x) in Q3.28 rad, inputs in any common scale; |error| <= 5e-8 rad for
  * max(|x|, |y|) >= 2^8. CORDIC vectoring, 30 iterations in 64 bits. atan2(0, 0) = 0.
  */
+/*@ ensures range: -843314857 <= \result <= 843314857; */
 static inline int32_t lqg_atan2(int32_t yi, int32_t xi)
 {
     static const int32_t atan_tab[30] = { INT32_C(210828714), INT32_C(124459457), INT32_C(65760959), INT32_C(33381290), INT32_C(16755422), INT32_C(8385879), INT32_C(4193963), INT32_C(2097109), INT32_C(1048571), INT32_C(524287), INT32_C(262144), INT32_C(131072), INT32_C(65536), INT32_C(32768), INT32_C(16384), INT32_C(8192), INT32_C(4096), INT32_C(2048), INT32_C(1024), INT32_C(512), INT32_C(256), INT32_C(128), INT32_C(64), INT32_C(32), INT32_C(16), INT32_C(8), INT32_C(4), INT32_C(2), INT32_C(1), INT32_C(1) };
