@@ -4,7 +4,7 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
-APT_PKGS := gcc-arm-none-eabi libnewlib-arm-none-eabi chromium qemu-system-arm clang libclang-rt-14-dev cppcheck
+APT_PKGS := gcc-arm-none-eabi libnewlib-arm-none-eabi chromium qemu-system-arm clang libclang-rt-14-dev cppcheck frama-c-base
 
 .PHONY: demo test bench lint format sysdeps venv clean
 
@@ -17,15 +17,16 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 # Debian packages the tests need: the Cortex-M cross compiler, QEMU's Arm boards for HIL, clang
-# with its libFuzzer and sanitizer runtimes, cppcheck with its MISRA C:2012 addon, and
-# Chromium for the dashboard's browser tests (Playwright drives Debian's build; it never
-# downloads one). Installed only if missing.
+# with its libFuzzer and sanitizer runtimes, cppcheck with its MISRA C:2012 addon, Frama-C (its
+# EVA plugin) for the core's proof, and Chromium for the dashboard's browser tests (Playwright
+# drives Debian's build; it never downloads one). Installed only if missing.
 sysdeps:
 	@if ! command -v arm-none-eabi-gcc >/dev/null 2>&1 || \
 	    ! test -e /usr/lib/arm-none-eabi/include/stdint.h || \
 	    ! test -x /usr/bin/chromium || \
 	    ! command -v qemu-system-arm >/dev/null 2>&1 || \
 	    ! command -v cppcheck >/dev/null 2>&1 || \
+	    ! command -v frama-c >/dev/null 2>&1 || \
 	    ! ls /usr/lib/llvm-*/lib/clang/*/lib/linux/libclang_rt.fuzzer-*.a >/dev/null 2>&1; then \
 	    echo "installing $(APT_PKGS)"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PKGS); \

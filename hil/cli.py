@@ -352,8 +352,39 @@ def _cmd_identify(args):
     return EXIT_OK
 
 
+def _cmd_prove(args):
+    from codegen.spec import load_spec
+
+    from .build import prove as pv
+
+    spec = load_spec(args.config)
+    try:
+        proof = pv.prove(spec, args.numeric, args.controller, steps=args.steps)
+    except (FileNotFoundError, RuntimeError) as exc:
+        raise LqigdgError(f"prove: {exc}") from None
+    left = proof.left()
+    print(
+        f"Frama-C EVA on the {args.numeric} core of {spec.name} ({args.controller}), "
+        f"from init and from any state, {args.steps} steps: {len(proof.alarms)} alarms in {proof.seconds:.0f} s"
+    )
+    for kind, n in sorted(proof.by_kind().items()):
+        print(f"  {n:5d} {kind}")
+    families = {}
+    for a in proof.alarms:
+        d = pv.covering(a)
+        if d is not None:
+            families[d] = families.get(d, 0) + 1
+    print(
+        f"{len(proof.alarms) - len(left)} in the record's {len(families)} families (docs/prove.md), "
+        f"{len(left)} outside the record"
+    )
+    for a in left if not args.list else proof.alarms:
+        print(f"  {a}")
+    return EXIT_OK if not left else EXIT_FAILED
+
+
 def register(sub):
-    """Add ``sitl``, ``hil``, ``campaign`` and ``identify`` to the ``lqigdg`` subcommands."""
+    """Add ``sitl``, ``hil``, ``campaign``, ``identify`` and ``prove`` to the ``lqigdg`` subcommands."""
     scenarios = ("all", *SCENARIOS)
     s = sub.add_parser("sitl", help="fly the paper's scenarios: generated firmware against the nonlinear rig")
     s.add_argument("config", help="rig spec (TOML) with a [codegen] table")
@@ -460,4 +491,11 @@ def register(sub):
         "--max-log-bytes", type=int, default=None, metavar="N", help="refuse a tlog larger than this (default 1 GiB)"
     )
     i.set_defaults(func=_cmd_identify)
+    pr = sub.add_parser("prove", help="prove the generated core free of run-time errors (Frama-C's EVA)")
+    pr.add_argument("config", help="rig spec (TOML) with a [codegen] table")
+    pr.add_argument("--numeric", choices=("fixed", "float"), default="fixed", help="arithmetic of the core")
+    pr.add_argument("--controller", choices=("game", "lqr"), default="game", help="the gains the core is built with")
+    pr.add_argument("--steps", type=int, default=3, help="steps the harness runs from each start (default 3)")
+    pr.add_argument("--list", action="store_true", help="print every alarm, the record's included")
+    pr.set_defaults(func=_cmd_prove)
     register_campaign(sub)

@@ -62,7 +62,17 @@ def test_each_package_registers_its_own_subcommands():
     from codegen.cli import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert list(sub.choices) == ["design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify", "campaign"]
+    assert list(sub.choices) == [
+        "design",
+        "generate",
+        "gcs",
+        "mavproxy-modes",
+        "sitl",
+        "hil",
+        "identify",
+        "prove",
+        "campaign",
+    ]
 
 
 def test_the_architecture_page_names_every_job_the_firmware_shell_includes_in_its_order():
