@@ -62,8 +62,9 @@ def test_mavsdk_knows_the_vehicle_its_health_mode_and_parameters(live_sitl, defa
 
 def _mavproxy(port, home, steps, timeout=30.0):
     """MAVProxy with its default modules: after the parameters arrive, each ``(command, answer)``
-    of ``steps`` is typed once the answer to the one before has been printed. Returns its output
-    lines, each with the seconds since start at which it came."""
+    of ``steps`` is typed once the answer to the one before has been printed (or, for an answer
+    that is a function, once it returns true: an effect outside MAVProxy's output). Returns its
+    output lines, each with the seconds since start at which it came."""
     env = {**os.environ, "HOME": str(home)}
     p = subprocess.Popen(
         [
@@ -99,7 +100,13 @@ def _mavproxy(port, home, steps, timeout=30.0):
             mark = len(lines)
             p.stdin.write(command + "\n")
             p.stdin.flush()
-            await_text(answer, mark)
+            if callable(answer):
+                end = time.monotonic() + timeout
+                while not answer():
+                    assert time.monotonic() < end, f"{command!r}: no effect within {timeout:g} s"
+                    time.sleep(0.1)
+            else:
+                await_text(answer, mark)
         p.stdin.close()
         p.wait(timeout=30)
     finally:
@@ -215,3 +222,36 @@ def test_the_mavsdk_script_of_the_clients_page_flies_and_prints_what_the_page_sa
             assert abs(float(g.split()[2]) - 10.0) < 1.5, g
         else:
             assert g == w
+
+
+def test_a_parameter_mavproxy_sets_is_kept_across_a_reboot_of_the_vehicle(tmp_path, default_spec):
+    """MAVProxy sets a parameter on a vehicle with storage (MAVProxy sends the set in its own
+    time, so the test waits for the vehicle's stored record to hold it); the vehicle is stopped and
+    started again on the same storage, and a second MAVProxy fetches the value back. The firmware
+    stores a set parameter at once, as ArduPilot does: nothing but the set is needed."""
+    import struct
+
+    names = [q.name for q in parameters(default_spec)]
+    store = tmp_path / "vehicle.store"
+
+    def stored_servo_rate():
+        """SR_SERVO in the newest whole record of the two slots (their layout: storage.c.j2)."""
+        best = None
+        for k in (0, 1):
+            path = tmp_path / f"vehicle.store.{k}"
+            b = path.read_bytes() if path.exists() else b""
+            if len(b) >= 28 + 4 * len(names):
+                seq = struct.unpack_from("<I", b, 8)[0]
+                if best is None or seq > best[0]:
+                    best = (seq, struct.unpack_from("<f", b, 28 + 4 * names.index("SR_SERVO"))[0])
+        return best is not None and best[1] == 7.0
+
+    for steps in ([("param set SR_SERVO 7", stored_servo_rate)], [("param fetch SR_SERVO", "SR_SERVO = 7.0000000")]):
+        port = free_port(socket.SOCK_DGRAM)
+        sitl = live_sitl_process("60", "--gcs", f"127.0.0.1:{port}", "--store", str(store))
+        try:
+            lines = _mavproxy(port, tmp_path, steps)
+        finally:
+            sitl.terminate()
+            sitl.communicate(timeout=30)
+    assert any("SR_SERVO = 7.0000000" in ln for _, ln in lines)
