@@ -495,7 +495,7 @@ def register(sub):
     pr.add_argument("config", help="rig spec (TOML) with a [codegen] table")
     pr.add_argument("--numeric", choices=("fixed", "float"), default="fixed", help="arithmetic of the core")
     pr.add_argument("--controller", choices=("game", "lqr"), default="game", help="the gains the core is built with")
-    pr.add_argument("--steps", type=int, default=3, help="steps the harness runs from each start (default 3)")
+    pr.add_argument("--steps", type=int, default=2, help="steps from each start (default 2, which covers every run)")
     pr.add_argument("--list", action="store_true", help="print every alarm, the record's included")
     pr.set_defaults(func=_cmd_prove)
     register_campaign(sub)

@@ -326,8 +326,9 @@ def analyse(sources, include, run="init", defines=(), workdir=None):
     return alarms
 
 
-def prove(spec, numeric="fixed", controller="game", steps=3, workdir=None):
-    """Generate the core of ``spec`` and its harness, and run EVA from init and from any state.
+def prove(spec, numeric="fixed", controller="game", steps=2, workdir=None):
+    """Generate the core of ``spec`` and its harness, and run EVA from init and from any state,
+    ``steps`` steps each (two cover every run: the harness's any-state set is closed under a step).
 
     Raises
     ------
