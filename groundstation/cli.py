@@ -226,6 +226,7 @@ def _gcs_headless(args, peers, streams, tuner=None, tunes=None):
         raise LqigdgError(f"gcs: {e}") from None
 
 
+# size: argparse declarations, one statement per option of gcs and mavproxy-modes
 def register(sub):
     """Add ``gcs`` to the ``lqigdg`` subcommands."""
     from .profiles import AXES, PROFILES

@@ -141,6 +141,7 @@ def _summary(link, out, signing_key):
         print(f"event: {text}", file=out)
 
 
+# size: the headless session in the order it runs (connect, wait, arm, fly, report); its keywords are the CLI's
 def run_headless(
     device,
     *,

@@ -383,6 +383,7 @@ def _cmd_prove(args):
     return EXIT_OK if not left else EXIT_FAILED
 
 
+# size: argparse declarations, one statement per option of sitl, hil, identify and prove
 def register(sub):
     """Add ``sitl``, ``hil``, ``campaign``, ``identify`` and ``prove`` to the ``lqigdg`` subcommands."""
     scenarios = ("all", *SCENARIOS)

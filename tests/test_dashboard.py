@@ -110,6 +110,7 @@ def _wait_event(page, text, timeout=15000):
     )
 
 
+# size: the browser session's fixture: the SITL, the ground station and Chromium started and torn down
 @pytest.fixture(scope="module")
 def live_session(browser, tmp_path_factory):
     """An operator at the page: arms, sends pitch 10°, edits a parameter; the SITL flies it.

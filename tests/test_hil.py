@@ -227,6 +227,7 @@ def _pty_of(qemu):
     return re.search(r"(/dev/pts/\d+)", line).group(1)
 
 
+# size: three processes (QEMU, lqigdg hil --port, lqigdg gcs) started, watched and stopped in one flight
 def test_a_board_on_a_serial_line_flies_for_a_ground_station_in_real_time(default_spec, tmp_path):
     """`lqigdg hil --port` against a one-link build on QEMU's UART0 exposed as a pty (a real
     serial line), while `lqigdg gcs --no-web` commands a pitch step through the forwarded link.

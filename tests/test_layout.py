@@ -83,3 +83,36 @@ def test_the_architecture_page_names_every_job_the_firmware_shell_includes_in_it
     page = re.sub(r"\s+", " ", (ROOT / "docs" / "architecture.md").read_text())
     named = re.findall(r"`(fc/\w+)`", page.split("includes one template per job")[1].split("the board layer")[0])
     assert named == included and len(included) == len(list((ROOT / "firmware_templates/shell/fc").glob("*.j2")))
+
+
+FUNCTION_LINES, TEMPLATE_LINES = 80, 400
+
+
+def _tracked(pattern):
+    out = subprocess.run(["git", "ls-files", pattern], cwd=ROOT, capture_output=True, text=True, check=True)
+    return [ROOT / p for p in out.stdout.split()]
+
+
+def test_no_function_is_over_80_lines_without_a_reason_beside_it():
+    """A function longer than 80 lines carries a ``# size:`` comment on the line above it (or
+    above its decorators) that says why it is one piece."""
+    unexplained = []
+    for path in _tracked("*.py"):
+        lines = path.read_text().splitlines()
+        for node in ast.walk(ast.parse("\n".join(lines))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                if node.end_lineno - node.lineno + 1 <= FUNCTION_LINES:
+                    continue
+                first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+                if not lines[first - 2].strip().startswith("# size: "):
+                    unexplained.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}")
+    assert not unexplained, unexplained
+
+
+def test_no_template_is_over_400_lines_without_a_reason_at_its_top():
+    unexplained = []
+    for path in _tracked("firmware_templates/*.j2"):
+        lines = path.read_text().splitlines()
+        if len(lines) > TEMPLATE_LINES and not any("{# size: " in ln for ln in lines[:3]):
+            unexplained.append(f"{path.relative_to(ROOT)} ({len(lines)} lines)")
+    assert not unexplained, unexplained

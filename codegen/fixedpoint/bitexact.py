@@ -240,6 +240,7 @@ class FixedCore:
                     P[k][j] = v
 
     # ---- EKF: measurements -------------------------------------------------------------
+    # size: the measurement Jacobian of every group, row by row in the order of ekf.c.j2's rows
     def _h_and_H(self, trig, z):
         """Innovations ν and scaled Jacobian rows h̃ for every scalar, in group formats, and the
         vector sensors' components along their predicted vectors (group, ν), gated and not fused.

@@ -105,6 +105,7 @@ def _control_terms(plan):
     return channels
 
 
+# size: one dict literal: every name a template reads, each beside its value
 def build_context(plan, design, ekf, numeric):
     """Everything the templates print, as plain data."""
     spec = design.spec

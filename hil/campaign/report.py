@@ -242,6 +242,7 @@ def _fmt(v):
     return f"{v:.4g}" if isinstance(v, float) else html.escape(str(v))
 
 
+# size: the report's HTML sections in page order, one f-string each
 def write_report(table, campaign, out):
     """``report.html``, its plots and ``summary.json`` in ``out``; returns the HTML's path and the summary."""
     out = Path(out)

@@ -220,6 +220,7 @@ def predict(model, log, rho, tau, bias=(0.0, 0.0, 0.0)):
     return log.t[k0:], np.column_stack(ys), np.column_stack(yh)
 
 
+# size: the identification's stages in the order docs/identify.md gives them, sharing the logs' arrays
 def identify(spec, logs, start=None, *, estimate_tau=True, validation=()):
     """Identify ρ (and τ) from ``logs``; returns a :class:`Fit`.
 

@@ -145,6 +145,7 @@ def _wait(poll, pfd, fd, events, timeout_ms):
     return poll(pfd.ctypes.data, 1, timeout_ms) > 0
 
 
+# size: one numba-compiled loop: the simulator's whole lockstep exchange without a return to Python per step
 @_jit
 def fly_link(
     send,

@@ -284,6 +284,7 @@ def _with_prediction(check, value, predicted, kind):
     return check if predicted is None else _predicted(check, value, predicted, kind)
 
 
+# size: every scenario's pass criteria in report order, one block per criterion
 def checks(sc, results, predicted=None):
     """Every pass criterion of ``sc`` against ``results`` (controller -> metrics), in report order.
 
