@@ -43,7 +43,7 @@ demo: $(STAMP)
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/pytest -n auto --dist loadgroup -m "not serial"
+	$(BIN)/pytest -n auto --dist loadgroup -m "not serial" --durations=25
 	$(BIN)/pytest -m serial
 
 # Benchmarks (not part of CI): the SITL real-time factor, the core's cost, ingest against MAVProxy,
