@@ -112,6 +112,9 @@ class _Page:
         doc.title = "lqigdg ground station"
         self.seen, self.tick, self.t_end = {}, 0, {}
         self.vehicle_mode = None  #: the mode the vehicle last reported
+        #: what the mode selector showed when it last followed the vehicle (or was submitted): while
+        #: it shows something else, the operator has picked a mode not yet sent, which is kept
+        self.mode_followed = None
         self.rollover = int(4 * BUCKETS + 2 * window / (UPDATE_MS / 1000))
         doc.add_periodic_callback(self.update, UPDATE_MS)
 
@@ -167,8 +170,9 @@ class _Page:
         self.mode = Select(
             title="mode", value=SELECTABLE[0].name, options=[m.name for m in SELECTABLE], name="mode", width=120
         )
+        self.mode_followed = self.mode.value
         set_mode = Button(label="Set mode", name="btn_mode")
-        set_mode.on_click(lambda: b.submit(f"mode {self.mode.value}", lambda link: _mode_set(link, self.mode.value)))
+        set_mode.on_click(self._submit_mode)
         cal_gyro = Button(label="Calibrate gyro", name="btn_cal_gyro")
         cal_level = Button(label="Calibrate level", name="btn_cal_level")
         cal_gyro.on_click(lambda: b.submit("calibration (gyro)", lambda link: _calibration(link, gyro=True)))
@@ -210,6 +214,11 @@ class _Page:
             self.backend.note(f"profile: FAILED: {e}")
             return
         self.backend.start_profile(fn, self.duration.value, self.profile.value)
+
+    def _submit_mode(self):
+        """Send the mode the selector shows; from then on it follows the vehicle again."""
+        mode = self.mode_followed = self.mode.value
+        self.backend.submit(f"mode {mode}", lambda link: _mode_set(link, mode))
 
     def _set_param(self):
         name = (self.param_name.value or "").strip()
@@ -271,10 +280,10 @@ class _Page:
             last = max(store.arrived.values(), default=None)
             age = None if last is None else time.time() - last
             _set_text(self.vehicle, _vehicle_html(state, lost=h["link_lost"] and not self.backend.replay, age=age))
-            if state.mode != self.vehicle_mode:  # the selector shows the vehicle's mode whenever it changes
-                self.vehicle_mode = state.mode
-                if state.mode in {m.name for m in SELECTABLE}:
-                    self.mode.value = state.mode
+            if state.mode != self.vehicle_mode:  # the selector shows the vehicle's mode whenever it
+                self.vehicle_mode = state.mode  # changes, unless the operator has picked one not yet sent
+                if state.mode in {m.name for m in SELECTABLE} and self.mode.value == self.mode_followed:
+                    self.mode.value = self.mode_followed = state.mode
             _set_text(
                 self.log,
                 "<br>".join(

@@ -83,14 +83,24 @@ def _div(page, name):
     return page.evaluate(f"() => Bokeh.documents[0].get_model_by_name('{name}').text")
 
 
+def _page_said(page, *names):
+    """What the divs ``names`` and the event log show now: the message of a wait that failed."""
+    return "; ".join(f"{n}: {_div(page, n)!r}" for n in (*names, "events"))
+
+
 def _wait_div(page, name, *texts, timeout=15000):
     """Wait until the div ``name`` shows every one of ``texts``."""
-    page.wait_for_function(
-        "([n, ts]) => { const t = Bokeh.documents[0].get_model_by_name(n).text;"
-        " return ts.every((x) => t.includes(x)); }",
-        arg=[name, list(texts)],
-        timeout=timeout,
-    )
+    from playwright.sync_api import TimeoutError as PageTimeout
+
+    try:
+        page.wait_for_function(
+            "([n, ts]) => { const t = Bokeh.documents[0].get_model_by_name(n).text;"
+            " return ts.every((x) => t.includes(x)); }",
+            arg=[name, list(texts)],
+            timeout=timeout,
+        )
+    except PageTimeout:
+        raise AssertionError(f"{name} never showed {texts} in {timeout} ms; {_page_said(page, name)}") from None
 
 
 def _stop(proc):
@@ -105,9 +115,14 @@ def _stop(proc):
 
 def _wait_event(page, text, timeout=15000):
     """Wait until the page's event log shows ``text`` (a command's verified outcome)."""
-    page.wait_for_function(
-        "(t) => Bokeh.documents[0].get_model_by_name('events').text.includes(t)", arg=text, timeout=timeout
-    )
+    from playwright.sync_api import TimeoutError as PageTimeout
+
+    try:
+        page.wait_for_function(
+            "(t) => Bokeh.documents[0].get_model_by_name('events').text.includes(t)", arg=text, timeout=timeout
+        )
+    except PageTimeout:
+        raise AssertionError(f"the event log never showed {text!r} in {timeout} ms; {_page_said(page)}") from None
 
 
 # size: the browser session's fixture: the SITL, the ground station and Chromium started and torn down

@@ -35,6 +35,27 @@ BATCH_MAX = 32  #: runs per batch at most
 BATCHES_PER_WORKER = 8  #: batches queued per worker at least, while there are runs enough
 
 
+def _listening(scheduler):
+    """Refuse at once a ``tcp://host:port`` where nothing listens: Dask's client would retry a
+    refused connection for its whole timeout. Other addresses are left to Dask."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(scheduler)
+    if parts.scheme != "tcp" or not parts.hostname:
+        return
+    try:
+        port = parts.port
+    except ValueError as e:
+        raise CampaignError(f"campaign: --scheduler {scheduler}: {e}") from None
+    if port is None:
+        return
+    try:
+        socket.create_connection((parts.hostname, port), timeout=5).close()
+    except OSError as e:
+        raise CampaignError(f"campaign: cannot reach the scheduler at {scheduler}: {e}") from None
+
+
 def connect(scheduler, workers):
     """A Dask client: of the cluster at ``scheduler``, or of a LocalCluster of ``workers`` processes."""
     import logging
@@ -45,6 +66,7 @@ def connect(scheduler, workers):
     # the scheduler, nannies and workers are not the user's business; errors still are
     logging.getLogger("distributed").setLevel(logging.ERROR)
     if scheduler:
+        _listening(scheduler)
         try:
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as e:
