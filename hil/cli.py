@@ -369,13 +369,8 @@ def _cmd_prove(args):
     )
     for kind, n in sorted(proof.by_kind().items()):
         print(f"  {n:5d} {kind}")
-    families = {}
-    for a in proof.alarms:
-        d = pv.covering(a)
-        if d is not None:
-            families[d] = families.get(d, 0) + 1
     print(
-        f"{len(proof.alarms) - len(left)} in the record's {len(families)} families (docs/prove.md), "
+        f"{len(proof.alarms) - len(left)} in the record's {len(proof.families())} families (docs/prove.md), "
         f"{len(left)} outside the record"
     )
     for a in left if not args.list else proof.alarms:

@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from codegen.generate import generate_files
+from codegen.render import write
 from hil.build import prove as pv
 
 from conftest import CONFIGS
@@ -60,12 +61,9 @@ int main(void)
 
 @pytest.fixture(scope="module")
 def default_core(tmp_path_factory, default_spec):
-    d = tmp_path_factory.mktemp("core")
-    files, _ = generate_files(default_spec, "fixed")
-    for name, text in files.items():
-        if name.startswith("core/"):
-            (d / name.removeprefix("core/")).write_text(text)
-    return d
+    out = tmp_path_factory.mktemp("generated")
+    write(out, generate_files(default_spec, "fixed")[0])
+    return out / "core"
 
 
 def test_split_keeps_every_scaled_operand_within_32_bits_at_its_bound(default_core, tmp_path):

@@ -264,6 +264,10 @@ class Proof:
         """The alarms no deviation covers."""
         return undeviated(self.alarms)
 
+    def families(self):
+        """``{deviation: count}`` of the record's families the alarms fall in."""
+        return Counter(d for d in map(covering, self.alarms) if d is not None)
+
 
 def covering(alarm):
     """The deviation that covers ``alarm``, or None."""
@@ -338,22 +342,18 @@ def prove(spec, numeric="fixed", controller="game", steps=2, workdir=None):
         If the design is infeasible (no core is generated for it).
     """
     from codegen.generate import generate_files
-    from codegen.render import render
+    from codegen.render import render, write
     from codegen.render.jobs import RenderJob
 
     files, plan = generate_files(spec, numeric, controller=controller)
     ctx = json.loads(files["plan.json"])["context"]
-    ctx["diag"] = [9 * j - j * (j - 1) // 2 for j in range(9)]  # P~(j, j) in the symmetric storage
     files["core/harness.c"] = render(RenderJob("prove/harness.c.j2", "core/harness.c"), ctx)
     t0 = time.monotonic()
     alarms = []
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        core = Path(tmp) / "core"
-        core.mkdir()
-        for name, text in files.items():
-            if name.startswith("core/"):
-                (Path(tmp) / name).write_text(text)
-        sources = sorted(p for p in core.glob("*.c"))
+        core = Path(tmp) / "out" / "core"
+        write(core.parent, files)
+        sources = sorted(core.glob("*.c"))
         for run, defines in RUNS.items():
             defines = [d.format(P=plan.prefix.upper()) for d in defines]
             defines.append(f"{plan.prefix.upper()}_PROVE_STEPS={int(steps)}")
