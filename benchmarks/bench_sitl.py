@@ -1,6 +1,6 @@
 """SITL real-time factor (simulated s per wall s) at the rig's rate and at 1 kHz, two transports.
 
-Run: ``.venv/bin/python benchmarks/bench_sitl.py [CONFIG]``. In one run: the MAVLink lockstep
+Run: ``.venv/bin/python benchmarks/bench_sitl.py [CONFIG] [--qemu]``. In one run: the MAVLink lockstep
 (firmware process, TCP simulator link, UDP ground-station link) with its simulator side compiled
 (:mod:`hil.sim.lockstep_kernel`) and exchange by exchange from Python, and the in-process
 reference loop (same compiled plant, the generated core called from the compiled loop through
@@ -14,6 +14,10 @@ a Unix-domain socket pair, and times one telemetry datagram's send. A lockstep p
 the in-process period ``P`` (the same plant and core), plus one exchange, plus the sends of the
 telemetry the firmware emits in a period, so the ratio can never pass
 ``P / (P + exchange + telemetry · send)``; the benchmark prints it for both sockets.
+
+With ``--qemu``, the same lockstep with the firmware on the emulated Cortex-M3 (QEMU's
+``mps2-an385``), its threads and the simulator on one CPU as :class:`MavlinkSitl` runs them, and
+left to the scheduler across every CPU: the ratio is what sharing one CPU saves a HIL flight.
 """
 
 import os
@@ -91,7 +95,39 @@ def rtf(spec):
     return inproc, mav[True], mav[False], sent * spec.control.Ts / SECONDS
 
 
-def main(config="configs/default.toml"):
+def qemu_rtf(spec, target="qemu-mps2-an385", repeats=3):
+    """The level scenario's real-time factor on ``target`` in QEMU, the best of ``repeats`` flights
+    each: ``(one CPU, every CPU)``."""
+    from hil.targets.qemu import qemu_launcher
+
+    sc = build(spec)["level"]
+    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_bench_"), target=target)
+    shared = MavlinkSitl._share_one_cpu
+    best = {}
+    try:
+        for mode in ("one CPU", "every CPU"):
+            if mode == "every CPU":
+                MavlinkSitl._share_one_cpu = lambda self: None
+            for _ in range(repeats):
+                with MavlinkSitl(exe, launcher=qemu_launcher(target), timeout=15) as sim:
+                    t0 = time.perf_counter()
+                    sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0)
+                    best[mode] = max(best.get(mode, 0.0), sc.duration / (time.perf_counter() - t0))
+    finally:
+        MavlinkSitl._share_one_cpu = shared
+    return best["one CPU"], best["every CPU"]
+
+
+def main(config="configs/default.toml", *flags):
+    if config == "--qemu":
+        config, flags = "configs/default.toml", ("--qemu", *flags)
+    if "--qemu" in flags:
+        one, every = qemu_rtf(load_spec(config))
+        print(
+            f"HIL on QEMU's mps2-an385, the level scenario: {one:.2f}x real time with QEMU and the simulator "
+            f"on one CPU, {every:.2f}x across every CPU (one CPU / every CPU = {one / every:.2f})"
+        )
+        return
     spec = load_spec(config)
     text = open(config).read().replace(f"Ts = {spec.control.Ts:g}", "Ts = 0.001")
     fast = parse_spec(tomllib.loads(text), config + " @1kHz")

@@ -493,7 +493,10 @@ def test_the_set_point_echo_is_told_apart_from_streamed_attitude_targets():
 
 def test_attitude_conversions_are_the_models_zyx_rotation():
     """The quaternion of Euler angles rotates as the model's R = Rz(ψ) Ry(θ) Rx(φ) (an independent
-    closed form), and converting back gives the angles, element-wise over arrays."""
+    closed form), is scipy's, sign included, and converting back gives the angles, element-wise
+    over arrays."""
+    from scipy.spatial.transform import Rotation
+
     from codegen.model import rotation_nb
     from groundstation.attitude import quaternion_to_euler
 
@@ -509,6 +512,8 @@ def test_attitude_conversions_are_the_models_zyx_rotation():
             ]
         )
         np.testing.assert_allclose(R, rotation_nb(a), atol=1e-12)
+    x, y, z, w = Rotation.from_euler("ZYX", angles[:, ::-1]).as_quat().T  # scipy's: the sign as well
+    np.testing.assert_allclose(qs, np.column_stack([w, x, y, z]), atol=1e-12)
     back = np.column_stack(quaternion_to_euler(*qs.T))
     np.testing.assert_allclose(back, angles, atol=1e-9)
 

@@ -140,6 +140,7 @@ class MavlinkSitl:
         self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag, encoder)
         self._affinity = None
         self._shared = False
+        self._ends_with_link = launcher is None  # the POSIX firmware exits when its link closes; QEMU runs on
         self.relay = None
         try:
             self._launch(exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock, store)
@@ -164,9 +165,8 @@ class MavlinkSitl:
     def _launch(self, exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock, store):
         """Open the ground-station side and start the firmware; every port is bound before it is named."""
         pass_fds, gcs_listener, gcs_device, argv = (), None, None, None
-        if launcher is None:  # the POSIX SITL firmware: it sends its telemetry to our UDP port
-            self._share_one_cpu()
-        else:  # e.g. QEMU: its ground-station UART listens on a socket bound here and handed over
+        self._share_one_cpu()
+        if launcher is not None:  # e.g. QEMU: its ground-station UART listens on a socket bound here and handed over
             gcs_listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             gcs_listener.bind(("127.0.0.1", 0))
             gcs_listener.listen(1)
@@ -206,12 +206,15 @@ class MavlinkSitl:
             self._open_gcs(gcs_device, tlog)
 
     def _share_one_cpu(self):
-        """Run this thread, the ground-station reader it starts and the firmware it launches on one CPU.
+        """Run this thread, the ground-station reader it starts and the firmware it launches (the
+        POSIX process, or QEMU and its threads) on one CPU.
 
         Lockstep is a strict hand-over: one side computes while the other waits. On one CPU a
         hand-over is a context switch; across two it is a cross-CPU wake-up, which on this
         project's virtual machines costs about three times the whole exchange
-        (``benchmarks/bench_sitl.py``). The CPU is chosen by process id among those allowed,
+        (``benchmarks/bench_sitl.py``). QEMU's UART models take a byte at a time, so a period is
+        some 200 hand-overs between its threads and this one: on one CPU a QEMU flight takes half
+        the time (``benchmarks/bench_sitl.py --qemu``). The CPU is chosen by process id among those allowed,
         so parallel workers spread out; :meth:`close` restores the thread's affinity.
         """
         if not hasattr(os, "sched_setaffinity"):
@@ -340,10 +343,11 @@ class MavlinkSitl:
             self.link.close()
         if getattr(self, "proc", None) is None:
             return
-        try:  # the firmware ends by itself when the simulator link closes (sanitizers report then)
-            self.proc.wait(timeout=1.0)
-        except subprocess.TimeoutExpired:
-            pass
+        if self._ends_with_link:  # the POSIX firmware ends by itself, and its sanitizers report then
+            try:
+                self.proc.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                pass
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -555,10 +559,17 @@ def _fly_link():
     signature, else the dispatcher. Called from Python, numba's dispatcher types every argument of
     every call, and a ctypes function argument takes its slow path: about 1.5 ms a call, which a
     reference that changes every period (a chirp) pays once a period. The entry point skips it."""
+    global _FLY_LINK_ENTRY
+    if _FLY_LINK_ENTRY is not None:
+        return _FLY_LINK_ENTRY
     dispatcher = lockstep_kernel.fly_link
-    if len(dispatcher.signatures) == 1:
-        return dispatcher.overloads[dispatcher.signatures[0]].entry_point
+    if len(dispatcher.signatures) == 1:  # asking costs some 50 µs, so it is asked until it has one
+        _FLY_LINK_ENTRY = dispatcher.overloads[dispatcher.signatures[0]].entry_point
+        return _FLY_LINK_ENTRY
     return dispatcher
+
+
+_FLY_LINK_ENTRY = None  #: the compiled entry point, once :func:`_fly_link` has found it
 
 
 def _estimate_messages(decoded, pending):
