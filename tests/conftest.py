@@ -67,19 +67,7 @@ def listening_addresses(port):
 
 
 def pytest_configure(config):
-    """One firmware cache for the whole run, which every xdist worker shares, never ``~/.cache``;
-    each xdist worker on a CPU of its own.
-
-    A lockstep flight puts its simulator and firmware on one CPU, chosen by process id
-    (:meth:`hil.sim.lockstep.MavlinkSitl._share_one_cpu`); two flights that chose the same CPU
-    would share it while the other idles. A worker that holds one CPU, which every process it
-    starts inherits, leaves that no choice.
-    """
-    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-    if hasattr(config, "workerinput") and hasattr(os, "sched_setaffinity"):
-        cpus = sorted(os.sched_getaffinity(0))
-        if workers <= len(cpus):
-            os.sched_setaffinity(0, {cpus[WORKER % len(cpus)]})
+    """One firmware cache for the whole run, which every xdist worker shares, never ``~/.cache``."""
     if not hasattr(config, "workerinput"):
         config._lqigdg_cache = tempfile.mkdtemp(prefix="lqigdg-test-cache-")
         os.environ["LQIGDG_CACHE"] = config._lqigdg_cache

@@ -83,7 +83,10 @@ def analyse(core_dir):
     exe = shutil.which("cppcheck")
     if exe is None:
         raise FileNotFoundError("cppcheck: not installed (make sysdeps installs it)")
-    run = subprocess.run([exe, *CPPCHECK_ARGS, "."], cwd=core_dir, capture_output=True, text=True, check=False)
+    # the addon runs in this interpreter, not whatever ``python3`` PATH finds first (a version
+    # manager's shim costs a shell script chain at each of cppcheck's eight starts of it)
+    argv = [exe, *CPPCHECK_ARGS, f"--addon-python={sys.executable}", "."]
+    run = subprocess.run(argv, cwd=core_dir, capture_output=True, text=True, check=False)
     if run.returncode != 0:
         raise RuntimeError(f"cppcheck failed ({run.returncode}): {run.stderr.strip()[:500]}")
     findings = []
