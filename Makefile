@@ -39,12 +39,13 @@ demo: $(STAMP)
 	$(BIN)/lqigdg sitl configs/default.toml --scenario all --out out/sitl
 
 # On every core (pytest-xdist); a module whose fixtures are costly stays on one worker (loadgroup);
-# the tests marked serial (the browser's real-time session) run alone afterwards.
+# the tests marked serial (the browser's real-time session) run alone afterwards. Each part's
+# per-test times are kept in build/junit-*.xml.
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/pytest -n auto --dist loadgroup -m "not serial" --durations=25
-	$(BIN)/pytest -m serial
+	$(BIN)/pytest -n auto --dist loadgroup -m "not serial" --durations=25 --junitxml=build/junit-parallel.xml
+	$(BIN)/pytest -m serial --junitxml=build/junit-serial.xml
 
 # Benchmarks (not part of CI): the SITL real-time factor, the core's cost, ingest against MAVProxy,
 # the command line's start.
