@@ -356,6 +356,21 @@ def test_no_saturation_is_reached_on_a_realistic_run(built, kind, heading, monke
     assert clipped == []
 
 
+def test_each_group_name_written_out_is_its_family_and_group_and_declared():
+    """:data:`~codegen.fixedpoint.keys.GROUP_KEYS` spells every name out; a slip in one (a name of
+    another group, or of another family) would pass the plan's checks and mix two groups."""
+    from dataclasses import fields
+
+    from codegen.fixedpoint import keys
+
+    declared = {n for kind in ("format", "constant", "shift", "table") for n in keys.declared(kind)}
+    assert set(keys.GROUP_KEYS) == set(keys.GROUPS)
+    for group, names in keys.GROUP_KEYS.items():
+        for f in fields(names):
+            assert getattr(names, f.name) == f"{f.name.upper()}_{group}", (group, f.name)
+            assert getattr(names, f.name) in declared
+
+
 def test_a_misspelt_plan_name_fails_at_generation_naming_it(default_spec):
     """The plan takes and gives only declared names; a template reaching for a macro the plan
     does not hold fails at render, naming the template and the name."""

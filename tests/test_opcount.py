@@ -131,7 +131,7 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         per = Counter()  # each group's scalar update is its own function, its shifts constants
         for g in plan.groups:
             per += _count(
-                lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is=f"update_{g['name'].lower()}"
+                lib_path, lambda: getattr(lib, f"{p}_ekf_update")(ekf, z), p, caller_is=f"update_{g.name.lower()}"
             )
         assert per.pop("calls") == len(plan.h_nz)  # the scalars fused (the accelerometer: two of its three axes)
         # the scalars' rank-one updates proven not to saturate are one shared function's products
@@ -140,7 +140,7 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         per += shared
         rows, gains = [], []  # a scalar's whole count; the part its group's update forms (v, innov and s are the row's)
         for cols in plan.h_nz:
-            one_core, g = FixedCore(plan), plan.groups[0]["name"]
+            one_core, g = FixedCore(plan), plan.groups[0].keys
             with count_operations() as row:
                 innov, v, s = one_core._scalar_row([0] * 9, 0, g, [0] * 9, cols)
             with count_operations() as gain:
@@ -228,7 +228,9 @@ def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_inte
             paths[callee, caller.startswith("update_")] += hits
         gating = FixedCore(plan)  # the components along the predicted vectors are gated, never fused
         gating.x = list(x)
-        gated_only = sum(gating._gated(nu, gating.C[f"R_{g}"], g) for g, nu in gating._h_and_H(gating._trig(), z)[2])
+        gated_only = sum(
+            gating._gated(nu, gating.C[g.keys.r], g.keys) for g, nu in gating._h_and_H(gating._trig(), z)[2]
+        )
         accepted += len(plan.h_nz) - (py.rejected - gated_only)
     taken = paths["rank_one", True]
     # each scalar's gains and corrections: nine products rounded by their high word, or nine saturated

@@ -252,20 +252,19 @@ class FixedCore:
         full = self.p.ekf_kind == "ekf"
         sphi, cphi, sth, cth, _sec, _tan = trig
         rows, nus = [], []
-        g0 = self.p.groups[0]["name"]
+        gyro, accel, heading = self.p.groups  # in update order; the heading is MAG or ENC
         for i in range(3):  # gyro: ω + b
             h = [0] * 9
             h[i] = C["S_RATE_H"]
             h[6 + i] = C["S_BIAS_H"]
-            pred = sat32(_sh(x[i], sh[f"X_M_{g0}"]) + _sh(x[6 + i], sh[f"X_M_{g0}"]))
+            pred = sat32(_sh(x[i], sh[gyro.keys.x_m]) + _sh(x[6 + i], sh[gyro.keys.x_m]))
             rows += [h] if full else []
             nus.append(sat32(z[i] - pred))
         # accelerometer in g: [sθ, -sφ cθ, -cφ cθ]
-        ga = self.p.groups[1]["name"]
         sphi_cth = rmul(sphi, cth, 30)
         cphi_cth = rmul(cphi, cth, 30)
         pred = [sth, -sphi_cth, -cphi_cth]
-        nu_a = [sat32(z[3 + i] - _sh(pred[i], sh[f"T_M_{ga}"])) for i in range(3)]
+        nu_a = [sat32(z[3 + i] - _sh(pred[i], sh[accel.keys.t_m])) for i in range(3)]
         unexplained = []
         if full:  # turned into the level frame: u_φ = [0, -cφ, sφ], u_θ = [cθ, sφ sθ, cφ sθ]
             sphi_sth, cphi_sth = rmul(sphi, sth, 30), rmul(cphi, sth, 30)
@@ -276,10 +275,9 @@ class FixedCore:
             rows.append([0, 0, 0, 0, tilt, 0, 0, 0, 0])
             # along the specific force [sθ, -sφ cθ, -cφ cθ]: gated, not fused
             along = _prod(sth, nu_a[0]) - _prod(sphi_cth, nu_a[1]) - _prod(cphi_cth, nu_a[2])
-            unexplained.append((ga, sat32(_sh(along, 30))))
+            unexplained.append((accel, sat32(_sh(along, 30))))
         else:
             nus += nu_a
-        gh = self.p.groups[2]["name"]
         if self.p.heading == "magnetometer" and full:
             # z turned into the level frame: t = Ry(θ) Rx(φ) z
             zm = z[6:9]
@@ -292,8 +290,8 @@ class FixedCore:
             w = sat32(_sh(_prod(c_, t0) - _prod(s_, t1), 30))  # the horizontal reading along the field
             nus.append(sat32(_sh(-_prod(s_, t0) - _prod(c_, t1), 30)))
             nus.append(sat32(_sh(_prod(mv, w) - _prod(mh, t2), 30)))
-            one = _sh(1 << 30, sh[f"T_M_{gh}"])
-            unexplained.append((gh, sat32(_sh(_prod(mh, w) + _prod(mv, t2), 30) - one)))
+            one = _sh(1 << 30, sh[heading.keys.t_m])
+            unexplained.append((heading, sat32(_sh(_prod(mh, w) + _prod(mv, t2), 30) - one)))
             cth_c, cth_s = rmul(cth, c_, 30), rmul(cth, s_, 30)
             sf = C["S_FIELD_H"]
             rows.append(
@@ -321,12 +319,12 @@ class FixedCore:
             c1 = sat32(rmul(cphi, a1, 30) + rmul(sphi, b2, 30))
             c2 = sat32(rmul(cphi, b2, 30) - rmul(sphi, a1, 30))
             for i, pred in enumerate((b0, c1, c2)):
-                nus.append(sat32(z[6 + i] - _sh(pred, sh[f"T_M_{gh}"])))
+                nus.append(sat32(z[6 + i] - _sh(pred, sh[heading.keys.t_m])))
         else:
             h = [0] * 9
             h[5] = C["S_ANGLE_H"]
             rows += [h] if full else []
-            nu = sat32(z[6] - _sh(x[5], sh[f"X_M_{gh}"]))
+            nu = sat32(z[6] - _sh(x[5], sh[heading.keys.x_m]))
             nus.append(self._wrap_m(nu))
         return rows, nus, unexplained
 
@@ -340,12 +338,13 @@ class FixedCore:
             nu += two
         return nu
 
-    def _scalar_update(self, h, nu, gname, delta, cols):
-        """One scalar: ``cols`` are the states ``h`` touches; its zeros are never summed."""
-        innov, v, s = self._scalar_row(h, nu, gname, delta, cols)
-        self._scalar_gain(innov, v, s, gname, delta)
+    def _scalar_update(self, h, nu, group, delta, cols):
+        """One scalar of ``group`` (a :class:`~codegen.fixedpoint.plan.MeasurementGroup`): ``cols``
+        are the states ``h`` touches; its zeros are never summed."""
+        innov, v, s = self._scalar_row(h, nu, group.keys, delta, cols)
+        self._scalar_gain(innov, v, s, group.keys, delta)
 
-    def _scalar_row(self, h, nu, gname, delta, cols):
+    def _scalar_row(self, h, nu, kk, delta, cols):
         """A scalar's innovation (corrected for ``delta``), ``v = P~ h`` and ``s = hᵀ v + r``: what the
         C forms for each row where it is written out, before the group's update."""
         sh, C, P = self.p.sh, self.C, self.P
@@ -354,38 +353,37 @@ class FixedCore:
             acc = 0
             for k in cols:
                 acc += _prod(P[j][k], h[k])
-            v[j] = sat32(_sh(acc, sh[f"PH_{gname}"]))
+            v[j] = sat32(_sh(acc, sh[kk.ph]))
         acc = 0
         for j in cols:
             acc += _prod(h[j], delta[j])
-        innov = sat32(nu - _sh(acc, sh[f"HD_{gname}"]))
+        innov = sat32(nu - _sh(acc, sh[kk.hd]))
         acc = 0
         for j in cols:
             acc += _prod(h[j], v[j])
-        s = sat32(_sh(acc, sh[f"HV_{gname}"]) + C[f"R_{gname}"])
+        s = sat32(_sh(acc, sh[kk.hv]) + C[kk.r])
         return innov, v, s
 
-    def _scalar_gain(self, innov, v, s, gname, delta):
+    def _scalar_gain(self, innov, v, s, kk, delta):
         """The group's update of one scalar: the gate, ``k = v / s``, ``delta += k innov`` and ``P~ -= k vᵀ``."""
         sh, P = self.p.sh, self.P
-        if self._gated(innov, s, gname):
+        if self._gated(innov, s, kk):
             return
-        inv_s = div_round_signed(1 << 30, s, sh[f"INV_{gname}"])  # 1/s, one division per scalar
-        k = [_mul(v[j], inv_s, sh[f"VINV_{gname}"]) for j in range(9)]
+        inv_s = div_round_signed(1 << 30, s, sh[kk.inv])  # 1/s, one division per scalar
+        k = [_mul(v[j], inv_s, sh[kk.vinv]) for j in range(9)]
         for j in range(9):
-            delta[j] = sat32(delta[j] + _mul(k[j], innov, sh[f"KM_{gname}"]))
+            delta[j] = sat32(delta[j] + _mul(k[j], innov, sh[kk.km]))
         for j in range(9):
             for m in range(j, 9):
-                val = sat32(P[j][m] - _sh(_prod(k[j], v[m]), sh[f"KV_{gname}"]))  # P - k vᵀ, upper triangle
+                val = sat32(P[j][m] - _sh(_prod(k[j], v[m]), sh[kk.kv]))  # P - k vᵀ, upper triangle
                 P[j][m] = val
                 P[m][j] = val
 
-    def _gated(self, innov, s, gname):
-        """Whether ``innov² > gate² s`` (the group's formats): the scalar is then counted as rejected."""
+    def _gated(self, innov, s, kk):
+        """Whether ``innov² > gate² s`` (the formats of the group whose names are ``kk``): the
+        scalar is then counted as rejected."""
         sh = self.p.sh
-        rejected = _sh(_prod(innov, innov), sh[f"GATE_L_{gname}"]) > _sh(
-            _prod(self.C["GATE2"], s), sh[f"GATE_R_{gname}"]
-        )
+        rejected = _sh(_prod(innov, innov), sh[kk.gate_l]) > _sh(_prod(self.C["GATE2"], s), sh[kk.gate_r])
         self.rejected += int(rejected)
         return rejected
 
@@ -393,36 +391,34 @@ class FixedCore:
         """Fuse one measurement vector (measurement formats); sequential scalar rank-one updates."""
         trig = self._trig()
         rows, nus, unexplained = self._h_and_H(trig, z)
-        for gname, nu in unexplained:  # no state moves them: s = r
-            self._gated(nu, self.C[f"R_{gname}"], gname)
+        for group, nu in unexplained:  # no state moves them: s = r
+            self._gated(nu, self.C[group.keys.r], group.keys)
         delta = [0] * 9
         if self.p.ekf_kind == "ekf":
             for gr, first in self.p.scalar_starts():
-                for i in range(first, first + gr["scalars"]):
-                    self._scalar_update(rows[i], nus[i], gr["name"], delta, self.p.h_nz[i])
+                for i in range(first, first + gr.scalars):
+                    self._scalar_update(rows[i], nus[i], gr, delta, self.p.h_nz[i])
             self._condition()
         else:
             for gr, first in self.p.group_starts():
-                for i in range(first, first + gr["n"]):
-                    self._steady_update(nus, i, gr, delta)
+                for i in range(first, first + gr.n):
+                    self._steady_update(i - first, nus[i], gr, delta)
         sh, A = self.p.sh, self.A
         for j in range(9):
             self.x[j] = sat32(self.x[j] + _mul(A["S"][j], delta[j], sh["SD_X"]))
         for j in (3, 4, 5):
             self.x[j] = self._wrap(self.x[j])
 
-    def _steady_update(self, nus, i, gr, delta):
-        """Constant-gain update: δ̃ += K̃[:, i] ν_i unless ν_i fails the gate."""
-        n, sh, A = gr["name"], self.p.sh, self.A
-        col = i - sum(g["n"] for g in self.p.groups[: self.p.groups.index(gr)])
-        nu = nus[i]
-        s = A[f"SSS_{n}"][col]
-        if self._gated(nu, s, n):
+    def _steady_update(self, col, nu, gr, delta):
+        """Constant-gain update: δ̃ += K̃[:, i] ν_i unless ν_i fails the gate (``col``: i within ``gr``)."""
+        keys, sh, A = gr.keys, self.p.sh, self.A
+        s = A[keys.sss][col]
+        if self._gated(nu, s, keys):
             return
         for j in range(9):
-            kk = A[f"KSS_{n}"][j * gr["n"] + col]
+            kk = A[keys.kss][j * gr.n + col]
             if kk != 0:  # a gain quantised to zero adds nothing: the C forms no product for it
-                delta[j] = sat32(delta[j] + _mul(kk, nu, sh[f"KSM_{n}"]))
+                delta[j] = sat32(delta[j] + _mul(kk, nu, sh[keys.ksm]))
 
     def align(self, z):
         """Attitude from one accelerometer (and magnetometer) sample; atan2 by CORDIC."""
@@ -449,10 +445,10 @@ class FixedCore:
     # ---- boundary -----------------------------------------------------------------------
     def level_measurement(self):
         """The measurement vector (measurement formats) of the rig level and at rest, heading 0."""
-        fm = {gr["name"]: gr["fm"] for gr in self.p.groups}
-        z = [0, 0, 0, 0, 0, -(1 << fm["ACC"])]  # gyro 0; the accelerometer, in g, feels -1 on z
+        _, accel, heading = self.p.groups  # in update order; the heading is MAG or ENC
+        z = [0, 0, 0, 0, 0, -(1 << accel.fm)]  # gyro 0; the accelerometer, in g, feels -1 on z
         if self.p.heading == "magnetometer":
-            return z + [rshift(m, 30 - fm["MAG"]) for m in self.A["MAG_N"]]  # the local field, Q1.30 to M_MAG
+            return z + [rshift(m, 30 - heading.fm) for m in self.A["MAG_N"]]  # the local field, Q1.30 to M_MAG
         return [*z, 0]
 
     def convert(self, gyro, accel, heading):
@@ -595,6 +591,6 @@ def operations_per_call(plan):
     with count_operations() as scalar:
         if plan.ekf_kind == "ekf":  # the row touching the most states
             i = max(range(len(plan.h_nz)), key=lambda k: len(plan.h_nz[k]))
-            group = next(g["name"] for g, first in plan.scalar_starts() if first <= i < first + g["scalars"])
+            group = next(g for g, first in plan.scalar_starts() if first <= i < first + g.scalars)
             core._scalar_update([0] * 9, 0, group, [0] * 9, plan.h_nz[i])
     return {"predict": predict, "update": update, "scalar": scalar}

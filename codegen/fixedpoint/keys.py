@@ -2,15 +2,142 @@
 
 :class:`~codegen.fixedpoint.plan.FixedPlan` refuses any other name, when it is set and when it
 is read, and the templates reach the plan's macros only through maps built from the plan, so a
-misspelt name fails at generation with a message that names it. Per-group names are the group's
-family followed by ``_GYRO``, ``_ACC``, ``_MAG`` or ``_ENC``; indexed names by ``_0`` to ``_2``
-(roll, pitch, yaw).
+misspelt name fails at generation with a message that names it. A measurement group's names are
+written out in full in :data:`GROUP_KEYS` (``KV_GYRO``, ``GATE_L_MAG``, ...), and code reaches
+them as a group's :class:`GroupKeys` fields, so each use of one is found by its name; indexed
+names end in ``_0`` to ``_2`` (roll, pitch, yaw).
 """
 
-__all__ = ["ARRAYS", "CONSTANTS", "FORMATS", "GROUPS", "SHIFTS", "declared"]
+from dataclasses import dataclass
+
+__all__ = ["ARRAYS", "CONSTANTS", "FORMATS", "GROUPS", "GROUP_KEYS", "SHIFTS", "GroupKeys", "declared"]
 
 GROUPS = ("GYRO", "ACC", "MAG", "ENC")  #: measurement groups, in update order (MAG or ENC)
 AXES = ("0", "1", "2")
+
+
+@dataclass(frozen=True)
+class GroupKeys:
+    """The plan's names of one measurement group: formats, its constant, shifts and tables."""
+
+    m: str  #: format: measurement
+    h: str  #: format: scaled measurement Jacobian row
+    v: str  #: format: v = P h
+    s: str  #: format: innovation variance s = hᵀ v + r
+    k: str  #: format: gain k = v / s
+    inv: str  #: format 1/s, and the shift 2^30 / s -> that format
+    ks: str  #: format: steady-state gain
+    r: str  #: constant: measurement variance
+    hd: str  #: shift: h · δ -> M
+    ph: str  #: shift: P h -> V
+    hv: str  #: shift: hᵀ v -> S
+    vinv: str  #: shift: v × 1/s -> K
+    km: str  #: shift: k × innovation -> D
+    kv: str  #: shift: k vᵀ products -> P
+    gate_l: str  #: shift: innovation² side of the gate
+    gate_r: str  #: shift: gate² s side of the gate
+    x_m: str  #: shift: state -> M (gyro, encoder)
+    t_m: str  #: shift: unit vector -> M (accelerometer, magnetometer)
+    ksm: str  #: shift: steady-state gain × innovation -> D
+    kss: str  #: table: steady-state gain
+    sss: str  #: table: steady-state innovation variance
+
+
+#: every measurement group's plan names, each written out
+GROUP_KEYS = {
+    "GYRO": GroupKeys(
+        m="M_GYRO",
+        h="H_GYRO",
+        v="V_GYRO",
+        s="S_GYRO",
+        k="K_GYRO",
+        inv="INV_GYRO",
+        ks="KS_GYRO",
+        r="R_GYRO",
+        hd="HD_GYRO",
+        ph="PH_GYRO",
+        hv="HV_GYRO",
+        vinv="VINV_GYRO",
+        km="KM_GYRO",
+        kv="KV_GYRO",
+        gate_l="GATE_L_GYRO",
+        gate_r="GATE_R_GYRO",
+        x_m="X_M_GYRO",
+        t_m="T_M_GYRO",
+        ksm="KSM_GYRO",
+        kss="KSS_GYRO",
+        sss="SSS_GYRO",
+    ),
+    "ACC": GroupKeys(
+        m="M_ACC",
+        h="H_ACC",
+        v="V_ACC",
+        s="S_ACC",
+        k="K_ACC",
+        inv="INV_ACC",
+        ks="KS_ACC",
+        r="R_ACC",
+        hd="HD_ACC",
+        ph="PH_ACC",
+        hv="HV_ACC",
+        vinv="VINV_ACC",
+        km="KM_ACC",
+        kv="KV_ACC",
+        gate_l="GATE_L_ACC",
+        gate_r="GATE_R_ACC",
+        x_m="X_M_ACC",
+        t_m="T_M_ACC",
+        ksm="KSM_ACC",
+        kss="KSS_ACC",
+        sss="SSS_ACC",
+    ),
+    "MAG": GroupKeys(
+        m="M_MAG",
+        h="H_MAG",
+        v="V_MAG",
+        s="S_MAG",
+        k="K_MAG",
+        inv="INV_MAG",
+        ks="KS_MAG",
+        r="R_MAG",
+        hd="HD_MAG",
+        ph="PH_MAG",
+        hv="HV_MAG",
+        vinv="VINV_MAG",
+        km="KM_MAG",
+        kv="KV_MAG",
+        gate_l="GATE_L_MAG",
+        gate_r="GATE_R_MAG",
+        x_m="X_M_MAG",
+        t_m="T_M_MAG",
+        ksm="KSM_MAG",
+        kss="KSS_MAG",
+        sss="SSS_MAG",
+    ),
+    "ENC": GroupKeys(
+        m="M_ENC",
+        h="H_ENC",
+        v="V_ENC",
+        s="S_ENC",
+        k="K_ENC",
+        inv="INV_ENC",
+        ks="KS_ENC",
+        r="R_ENC",
+        hd="HD_ENC",
+        ph="PH_ENC",
+        hv="HV_ENC",
+        vinv="VINV_ENC",
+        km="KM_ENC",
+        kv="KV_ENC",
+        gate_l="GATE_L_ENC",
+        gate_r="GATE_R_ENC",
+        x_m="X_M_ENC",
+        t_m="T_M_ENC",
+        ksm="KSM_ENC",
+        kss="KSS_ENC",
+        sss="SSS_ENC",
+    ),
+}
 
 #: signal formats (fractional bits): name -> what the format holds
 FORMATS = {
@@ -31,14 +158,14 @@ FORMATS = {
     "D": "scaled state correction",
     "I": "integral of the angle error, rad·s",
 }
-GROUP_FORMATS = {
-    "M": "measurement",
-    "H": "scaled measurement Jacobian row",
-    "V": "v = P h",
-    "S": "innovation variance s = hᵀ v + r",
-    "K": "gain k = v / s",
-    "INV": "1/s",
-    "KS": "steady-state gain",
+GROUP_FORMATS = {  # by GroupKeys field
+    "m": "measurement",
+    "h": "scaled measurement Jacobian row",
+    "v": "v = P h",
+    "s": "innovation variance s = hᵀ v + r",
+    "k": "gain k = v / s",
+    "inv": "1/s",
+    "ks": "steady-state gain",
 }
 
 #: integer constants: name -> what it is (its value and format are printed beside it)
@@ -82,7 +209,7 @@ CONSTANTS = {
     "CMD_SCALE": "65535 / (1 - Ω_min / Ω_max)",
     "OMEGA_MAX": "Ω_max, rad/s",
 }
-GROUP_CONSTANTS = {"R": "measurement variance"}
+GROUP_CONSTANTS = {"r": "measurement variance"}  # by GroupKeys field
 AXIS_CONSTANTS = {"U_LIM": "moment limit, N·m", "I_MAX": "integrator limit, rad·s"}
 
 #: shifts (signed bit counts, negative = left): name -> the conversion it makes
@@ -120,19 +247,19 @@ SHIFTS = {
     "CMD_SCALE": "speed -> rotor command",
     "OMEGA_MAX": "speed ratio -> W",
 }
-GROUP_SHIFTS = {
-    "HD": "h · δ -> M",
-    "PH": "P h -> V",
-    "HV": "hᵀ v -> S",
-    "INV": "2^30 / s -> INV",
-    "VINV": "v × 1/s -> K",
-    "KM": "k × innovation -> D",
-    "KV": "k vᵀ products -> P",
-    "GATE_L": "innovation² side of the gate",
-    "GATE_R": "gate² s side of the gate",
-    "X_M": "state -> M (gyro, encoder)",
-    "T_M": "unit vector -> M (accelerometer, magnetometer)",
-    "KSM": "steady-state gain × innovation -> D",
+GROUP_SHIFTS = {  # by GroupKeys field
+    "hd": "h · δ -> M",
+    "ph": "P h -> V",
+    "hv": "hᵀ v -> S",
+    "inv": "2^30 / s -> INV",
+    "vinv": "v × 1/s -> K",
+    "km": "k × innovation -> D",
+    "kv": "k vᵀ products -> P",
+    "gate_l": "innovation² side of the gate",
+    "gate_r": "gate² s side of the gate",
+    "x_m": "state -> M (gyro, encoder)",
+    "t_m": "unit vector -> M (accelerometer, magnetometer)",
+    "ksm": "steady-state gain × innovation -> D",
 }
 AXIS_SHIFTS = {"ACC_U": "controller accumulator -> U"}
 
@@ -148,12 +275,12 @@ ARRAYS = {
     "KI_SIGN": "sign of each integral gain",
     "YAW_SIGN": "rotor signs of the yaw moment",
 }
-GROUP_ARRAYS = {"KSS": "steady-state gain", "SSS": "steady-state innovation variance"}
+GROUP_ARRAYS = {"kss": "steady-state gain", "sss": "steady-state innovation variance"}  # by GroupKeys field
 
 
 def _expand(plain, per_group, per_axis=None):
     names = dict(plain)
-    names.update({f"{k}_{g}": f"{v} ({g})" for k, v in per_group.items() for g in GROUPS})
+    names.update({getattr(GROUP_KEYS[g], k): f"{v} ({g})" for k, v in per_group.items() for g in GROUPS})
     names.update({f"{k}_{i}": v for k, v in (per_axis or {}).items() for i in AXES})
     return names
 

@@ -6,7 +6,7 @@ below is f. Every name is one of :mod:`codegen.fixedpoint.keys`.
 """
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -14,7 +14,7 @@ from ..errors import LqigdgError
 from . import keys
 from .kernels import q
 
-__all__ = ["Const", "FixedPlan", "KeyTable", "QuantizationError", "const_frac", "frac_for"]
+__all__ = ["Const", "FixedPlan", "KeyTable", "MeasurementGroup", "QuantizationError", "const_frac", "frac_for"]
 
 
 class QuantizationError(LqigdgError):
@@ -45,6 +45,34 @@ class Const:
     @property
     def error(self):
         return abs(self.value / 2.0**self.frac - self.real)
+
+
+@dataclass
+class MeasurementGroup:
+    """One measurement group of the update: its size, range and Jacobian-row bounds, then the
+    formats the plan chose for it (fractional bits; None until :mod:`~codegen.fixedpoint.quantize`
+    sets them)."""
+
+    name: str  #: one of :data:`codegen.fixedpoint.keys.GROUPS`
+    n: int  #: measurements
+    scalars: int  #: of which the full filter fuses this many
+    z_range: float  #: the measurement's range, in its unit
+    h_max: float  #: largest entry of a scaled Jacobian row
+    h_l1: float  #: largest 1-norm of a scaled Jacobian row
+    r: float  #: measurement variance
+    fm: int | None = None  #: frac bits of the measurement
+    fh: int | None = None  #: of a scaled Jacobian row
+    fv: int | None = None  #: of v = P h
+    fs: int | None = None  #: of s = hᵀ v + r
+    fk: int | None = None  #: of k = v / s
+
+    @property
+    def keys(self):
+        """The group's plan names (:class:`codegen.fixedpoint.keys.GroupKeys`)."""
+        return keys.GROUP_KEYS[self.name]
+
+    def as_dict(self):
+        return asdict(self)
 
 
 class KeyTable(dict):
@@ -84,7 +112,7 @@ class FixedPlan:
     arrays: KeyTable = field(default_factory=lambda: KeyTable("table"))  #: name -> list of Const
     sh: KeyTable = field(default_factory=lambda: KeyTable("shift"))  #: shift name -> int (negative = left shift)
     bounds: list = field(default_factory=list)  #: interval-analysis rows
-    groups: list = field(default_factory=list)  #: measurement groups in update order
+    groups: list = field(default_factory=list)  #: the :class:`MeasurementGroup` list, in update order
     controller: str = "game"  #: "game" (LQ differential game) or "lqr" (baseline)
     #: per dynamic state, the states its process-Jacobian row touches (codegen.estimator.structure)
     jacobian_nz: list = field(default_factory=list)
@@ -196,7 +224,7 @@ class FixedPlan:
         first = 0
         for g in self.groups:
             yield g, first
-            first += g[count]
+            first += getattr(g, count)
 
     def scalar_starts(self):
         """:meth:`group_starts` by the scalars the full filter fuses."""
@@ -215,7 +243,7 @@ class FixedPlan:
             },
             "shifts": dict(self.sh),
             "bounds": list(self.bounds),
-            "groups": [dict(g) for g in self.groups],
+            "groups": [g.as_dict() for g in self.groups],
             "jacobian_nz": [list(r) for r in self.jacobian_nz],
             "h_nz": [list(r) for r in self.h_nz],
             "unsaturated": {k: dict(v) for k, v in self.unsaturated.items()},

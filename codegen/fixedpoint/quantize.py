@@ -22,7 +22,7 @@ from ..estimator import steady_state
 from ..estimator.structure import jacobian_pattern, measurement_pattern
 from ..model import YAW_SIGN
 from .kernels import q
-from .plan import Const, FixedPlan, QuantizationError, const_frac, frac_for
+from .plan import Const, FixedPlan, MeasurementGroup, QuantizationError, const_frac, frac_for
 
 __all__ = ["FixedPlan", "QuantizationError", "frac_for", "quantize"]
 
@@ -202,7 +202,7 @@ def _covariance_scaling(plan, ekf, rg):
 
 def _group_table(spec, ekf, S):
     """The measurement groups in update order: size (``n`` measurements, of which the full filter
-    fuses ``scalars``), range, Jacobian-row bounds and variance.
+    fuses ``scalars``), range, Jacobian-row bounds and variance, as :class:`MeasurementGroup`.
 
     The full filter fuses the accelerometer's residual turned into the level frame, and the
     magnetometer's turned into the field's axes (:meth:`~codegen.estimator.ekf.EkfDesign.fused`):
@@ -216,7 +216,7 @@ def _group_table(spec, ekf, S):
     acc_range, mag_range = s.accel.range / g + 1.0, s.mag.range / fnorm + 1.0
     turned = math.sqrt(3) if full else 1.0
     groups = [
-        dict(
+        MeasurementGroup(
             name="GYRO",
             n=3,
             scalars=3,
@@ -225,7 +225,7 @@ def _group_table(spec, ekf, S):
             h_l1=s_rate + s_bias,
             r=float(ekf.r_gyro[0]),
         ),
-        dict(
+        MeasurementGroup(
             name="ACC",
             n=3,
             scalars=2 if full else 3,
@@ -237,7 +237,7 @@ def _group_table(spec, ekf, S):
     ]
     if ekf.heading == "magnetometer":
         groups.append(
-            dict(
+            MeasurementGroup(
                 name="MAG",
                 n=3,
                 scalars=2 if full else 3,
@@ -249,7 +249,9 @@ def _group_table(spec, ekf, S):
         )
     else:
         groups.append(
-            dict(name="ENC", n=1, scalars=1, z_range=2 * math.pi, h_max=s_ang, h_l1=s_ang, r=float(ekf.r_heading[0]))
+            MeasurementGroup(
+                name="ENC", n=1, scalars=1, z_range=2 * math.pi, h_max=s_ang, h_l1=s_ang, r=float(ekf.r_heading[0])
+            )
         )
     return groups
 
@@ -261,49 +263,47 @@ def _measurement_groups(plan, spec, ekf, S, rg):
     gate = spec.estimator.innovation_gate
     plan.const("GATE2", gate * gate)
     groups = _group_table(spec, ekf, S)
-    n_fused = sum(gr["scalars"] for gr in groups)
+    n_fused = sum(gr.scalars for gr in groups)
     d_max = n_fused * gate * math.sqrt(P_MAX)
     plan.signal("D", d_max, mg)
     fd = plan.f["D"]
     for gr in groups:
-        n = gr["name"]
-        fm = plan.signal(f"M_{n}", gr["z_range"], mg)
-        fh = plan.signal(f"H_{n}", gr["h_max"], mg)
-        fv = plan.signal(f"V_{n}", P_MAX * gr["h_l1"], mg)
+        n, kk = gr.name, gr.keys
+        fm = plan.signal(kk.m, gr.z_range, mg)
+        fh = plan.signal(kk.h, gr.h_max, mg)
+        fv = plan.signal(kk.v, P_MAX * gr.h_l1, mg)
         # guard bits: the 9-term sums P·h and h·v must fit int64
-        while 9 * P_MAX * 2.0**fp * gr["h_max"] * 2.0**fh >= 2.0**62:
+        while 9 * P_MAX * 2.0**fp * gr.h_max * 2.0**fh >= 2.0**62:
             fh -= 1
-        while 9 * gr["h_max"] * 2.0**fh * P_MAX * gr["h_l1"] * 2.0**fv >= 2.0**62:
+        while 9 * gr.h_max * 2.0**fh * P_MAX * gr.h_l1 * 2.0**fv >= 2.0**62:
             fv -= 1
-        plan.f[f"H_{n}"], plan.f[f"V_{n}"] = fh, fv
-        fs = plan.signal(f"S_{n}", P_MAX * gr["h_l1"] ** 2 + gr["r"], mg)
-        kmax = math.sqrt(P_MAX) / (2 * math.sqrt(gr["r"]))
-        fk = plan.signal(f"K_{n}", kmax, mg)
-        plan.const(f"R_{n}", gr["r"], fs)
-        if plan.c[f"R_{n}"].value < 256:
-            raise QuantizationError(f"measurement variance of {n} is only {plan.c[f'R_{n}'].value} LSB in Q.{fs}")
-        plan.shift(f"HD_{n}", fh + fd - fm)
-        plan.shift(f"PH_{n}", fp + fh - fv)
-        plan.shift(f"HV_{n}", fh + fv - fs)
-        finv = plan.signal(f"INV_{n}", 1.0 / gr["r"], mg)  # s >= r, so 1/s <= 1/r
-        plan.shift(f"INV_{n}", finv + fs - 30)  # 2^30 (Q1.30 one) / s -> INV format
-        plan.shift(f"VINV_{n}", fv + finv - fk)
-        plan.shift(f"KM_{n}", fk + fm - fd)
-        plan.shift(f"KV_{n}", fk + fv - fp)
-        plan.mac_bound(f"P·h ({n})", 9, fp, P_MAX, fh, gr["h_max"], "v = P h")
-        plan.mac_bound(f"h·v ({n})", 9, fh, gr["h_max"], fv, P_MAX * gr["h_l1"], "s = hᵀ v")
-        plan.bound(f"k v ({n})", kmax * 2.0**fk * P_MAX * gr["h_l1"] * 2.0**fv, 63, "rank-one products P - k vᵀ")
-        plan.bound(f"h·δ ({n})", gr["h_l1"] * d_max * 2.0 ** (fh + fd), 63, "innovation correction")
-        plan.bound(f"1 << INV ({n})", 2.0 ** (30 + max(plan.sh[f"INV_{n}"], 0)), 63, "numerator of 1/s")
-        plan.bound(f"v·(1/s) ({n})", P_MAX * gr["h_l1"] * 2.0**fv * 2.0**31, 63, "gain product")
-        plan.bound(f"innov² ({n})", (gr["z_range"] * mg) ** 2 * 2.0 ** (2 * fm), 63, "gate test")
-        gr.update(fm=fm, fh=fh, fv=fv, fs=fs, fk=fk)
+        plan.f[kk.h], plan.f[kk.v] = fh, fv
+        fs = plan.signal(kk.s, P_MAX * gr.h_l1**2 + gr.r, mg)
+        kmax = math.sqrt(P_MAX) / (2 * math.sqrt(gr.r))
+        fk = plan.signal(kk.k, kmax, mg)
+        plan.const(kk.r, gr.r, fs)
+        if plan.c[kk.r].value < 256:
+            raise QuantizationError(f"measurement variance of {n} is only {plan.c[kk.r].value} LSB in Q.{fs}")
+        plan.shift(kk.hd, fh + fd - fm)
+        plan.shift(kk.ph, fp + fh - fv)
+        plan.shift(kk.hv, fh + fv - fs)
+        finv = plan.signal(kk.inv, 1.0 / gr.r, mg)  # s >= r, so 1/s <= 1/r
+        plan.shift(kk.inv, finv + fs - 30)  # 2^30 (Q1.30 one) / s -> INV format
+        plan.shift(kk.vinv, fv + finv - fk)
+        plan.shift(kk.km, fk + fm - fd)
+        plan.shift(kk.kv, fk + fv - fp)
+        plan.mac_bound(f"P·h ({n})", 9, fp, P_MAX, fh, gr.h_max, "v = P h")
+        plan.mac_bound(f"h·v ({n})", 9, fh, gr.h_max, fv, P_MAX * gr.h_l1, "s = hᵀ v")
+        plan.bound(f"k v ({n})", kmax * 2.0**fk * P_MAX * gr.h_l1 * 2.0**fv, 63, "rank-one products P - k vᵀ")
+        plan.bound(f"h·δ ({n})", gr.h_l1 * d_max * 2.0 ** (fh + fd), 63, "innovation correction")
+        plan.bound(f"1 << INV ({n})", 2.0 ** (30 + max(plan.sh[kk.inv], 0)), 63, "numerator of 1/s")
+        plan.bound(f"v·(1/s) ({n})", P_MAX * gr.h_l1 * 2.0**fv * 2.0**31, 63, "gain product")
+        plan.bound(f"innov² ({n})", (gr.z_range * mg) ** 2 * 2.0 ** (2 * fm), 63, "gate test")
+        gr.fm, gr.fh, gr.fv, gr.fs, gr.fk = fm, fh, fv, fs, fk
     for gr in groups:
-        n = gr["name"]
-        fm = gr["fm"]
-        lo = min(2 * fm, plan.c["GATE2"].frac + gr["fs"])
-        plan.shift(f"GATE_L_{n}", 2 * fm - lo)
-        plan.shift(f"GATE_R_{n}", plan.c["GATE2"].frac + gr["fs"] - lo)
+        lo = min(2 * gr.fm, plan.c["GATE2"].frac + gr.fs)
+        plan.shift(gr.keys.gate_l, 2 * gr.fm - lo)
+        plan.shift(gr.keys.gate_r, plan.c["GATE2"].frac + gr.fs - lo)
     plan.groups = groups
     plan.shift("SD_X", plan.arrays["S"][0].frac + fd - fx, by=plan.arrays["S"])
     return groups
@@ -314,43 +314,43 @@ def _sensor_boundary(plan, spec, ekf, S, groups):
     sensor counts into them."""
     s, fx = spec.sensors, plan.f["X"]
     g, fnorm = s.gravity, np.linalg.norm(s.mag.field_ned)
+    gyro, accel, heading = groups  # in update order; the heading is MAG or ENC
     for gr in groups:
-        n = gr["name"]
-        if n in ("GYRO", "ENC"):  # predicted from the state directly
-            plan.shift(f"X_M_{n}", fx - gr["fm"])
-        if n in ("ACC", "MAG"):  # predicted as unit vectors (Q1.30)
-            plan.shift(f"T_M_{n}", TRIG_FRAC - gr["fm"])
+        if gr.name in ("GYRO", "ENC"):  # predicted from the state directly
+            plan.shift(gr.keys.x_m, fx - gr.fm)
+        else:  # ACC, MAG: predicted as unit vectors (Q1.30)
+            plan.shift(gr.keys.t_m, TRIG_FRAC - gr.fm)
     # h̃ constants for the gyro rows
-    plan.const("S_RATE_H", S[0], groups[0]["fh"])
-    plan.const("S_BIAS_H", S[6], groups[0]["fh"])
-    plan.const("S_ANGLE_H", S[3], groups[-1]["fh"])  # encoder row (or unused)
+    plan.const("S_RATE_H", S[0], gyro.fh)
+    plan.const("S_BIAS_H", S[6], gyro.fh)
+    plan.const("S_ANGLE_H", S[3], heading.fh)  # encoder row (or unused)
     # the level-frame accelerometer rows: S_TILT_H on theta, cos(theta) S_TILT_H on phi
-    plan.const("S_TILT_H", S[3], groups[1]["fh"])
+    plan.const("S_TILT_H", S[3], accel.fh)
     if ekf.heading == "magnetometer":  # the field's axes: its horizontal and down parts, and the rows' scales
         mh, mv = math.hypot(*s.mag.field_ned[:2]) / fnorm, s.mag.field_ned[2] / fnorm
         plan.const("MAG_H", mh, TRIG_FRAC)
         plan.const("MAG_V", mv, TRIG_FRAC)
-        plan.const("S_FIELD_H", S[3], groups[2]["fh"])
-        plan.const("MH_H", mh * S[3], groups[2]["fh"])
-        plan.const("MV_H", mv * S[3], groups[2]["fh"])
+        plan.const("S_FIELD_H", S[3], heading.fh)
+        plan.const("MH_H", mh * S[3], heading.fh)
+        plan.const("MV_H", mv * S[3], heading.fh)
     # the gyro rows' v = P~ h, h = (S_RATE_H, S_BIAS_H): bounded whatever P~ holds
-    plan.sum_by_constants("PH_GYRO", [plan.c["S_RATE_H"], plan.c["S_BIAS_H"]])
+    plan.sum_by_constants(gyro.keys.ph, [plan.c["S_RATE_H"], plan.c["S_BIAS_H"]])
     plan.array("MAG_N", s.mag.field_ned / fnorm, TRIG_FRAC)
     plan.const("PSI_DECL", math.atan2(s.mag.field_ned[1], s.mag.field_ned[0]), ANGLE_FRAC)
     # boundary conversions: raw counts -> measurement formats
     c = plan.c
     plan.const("GYRO_LSB", s.gyro.resolution)
-    plan.shift("GYRO_LSB", c["GYRO_LSB"].frac - groups[0]["fm"], by=c["GYRO_LSB"], operand_bits=15)  # int16 counts
+    plan.shift("GYRO_LSB", c["GYRO_LSB"].frac - gyro.fm, by=c["GYRO_LSB"], operand_bits=15)  # int16 counts
     plan.const("ACC_LSB", s.accel.resolution / g)
-    plan.shift("ACC_LSB", c["ACC_LSB"].frac - groups[1]["fm"], by=c["ACC_LSB"], operand_bits=15)
+    plan.shift("ACC_LSB", c["ACC_LSB"].frac - accel.fm, by=c["ACC_LSB"], operand_bits=15)
     if ekf.heading == "magnetometer":
         plan.const("MAG_LSB", s.mag.resolution / fnorm)
-        plan.shift("MAG_LSB", c["MAG_LSB"].frac - groups[2]["fm"], by=c["MAG_LSB"], operand_bits=15)
+        plan.shift("MAG_LSB", c["MAG_LSB"].frac - heading.fm, by=c["MAG_LSB"], operand_bits=15)
     else:
         plan.const("ENC_LSB", s.yaw_encoder.resolution)
-        plan.shift("ENC_LSB", c["ENC_LSB"].frac - groups[2]["fm"], by=c["ENC_LSB"])
-        plan.const("PI_ENC", math.pi, groups[2]["fm"])
-        plan.shift("ENC_X", groups[2]["fm"] - fx)
+        plan.shift("ENC_LSB", c["ENC_LSB"].frac - heading.fm, by=c["ENC_LSB"])
+        plan.const("PI_ENC", math.pi, heading.fm)
+        plan.shift("ENC_X", heading.fm - fx)
     plan.bound("raw sensor × LSB", 2.0**15 * 2.0**31, 63, "boundary conversion product")
 
 
@@ -370,20 +370,19 @@ def _steady_gain(plan, ekf, S, groups, mg):
     Kt = (K * unit[None, :]) / S[:, None]  # δ̃ per (normalised) measurement unit
     col = 0
     for gr in groups:
-        n = gr["name"]
-        blk = Kt[:, col : col + gr["n"]]
+        kk = gr.keys
+        blk = Kt[:, col : col + gr.n]
         fks = frac_for(np.abs(blk).max(), mg)
-        plan.f[f"KS_{n}"] = fks
-        plan.array(f"KSS_{n}", blk, fks)
-        plan.shift(f"KSM_{n}", fks + gr["fm"] - plan.f["D"], by=plan.arrays[f"KSS_{n}"])
-        col += gr["n"]
+        plan.f[kk.ks] = fks
+        plan.array(kk.kss, blk, fks)
+        plan.shift(kk.ksm, fks + gr.fm - plan.f["D"], by=plan.arrays[kk.kss])
+        col += gr.n
     # constant innovation variances for the gate
     Sd = np.diag(ss.S) / unit**2
     col = 0
     for gr in groups:
-        n = gr["name"]
-        plan.array(f"SSS_{n}", Sd[col : col + gr["n"]], gr["fs"])
-        col += gr["n"]
+        plan.array(gr.keys.sss, Sd[col : col + gr.n], gr.fs)
+        col += gr.n
 
 
 def _gain(channel, controller):

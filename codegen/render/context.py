@@ -4,6 +4,8 @@ Every number a template prints is computed here; the templates add only loop ind
 offsets of arrays they index.
 """
 
+from dataclasses import asdict
+
 from ..fixedpoint import kernels, keys
 from ..fixedpoint.bitexact import operations_per_call
 
@@ -122,18 +124,19 @@ def build_context(plan, design, ekf, numeric):
         " ".join(f"{_literal(c, numeric)}, /* {_comment(c, numeric)} */" for c in k_lim[3 * i : 3 * i + 3])
         for i in range(3)
     ]
-    fused = dict((g["name"], first) for g, first in plan.scalar_starts())
-    groups = [
+    fused = [first for _, first in plan.scalar_starts()]
+    groups = [  # each group's update as the templates lay it out, and the plan names of its macros
         {
-            "name": g["name"],
-            "n": g["n"],
+            "name": g.name,
+            "n": g.n,
             "first": first,
-            "fm": g["fm"],
-            "scalars": g["scalars"],
-            "sfirst": fused[g["name"]],
+            "fm": g.fm,
+            "scalars": g.scalars,
+            "sfirst": sfirst,
             "gains": _steady_gains(plan, g, numeric),
+            "names": asdict(g.keys),
         }
-        for g, first in plan.group_starts()
+        for (g, first), sfirst in zip(plan.group_starts(), fused, strict=True)
     ]
     fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
     return {
@@ -151,8 +154,8 @@ def build_context(plan, design, ekf, numeric):
         "heading": plan.heading,
         "controller": plan.controller,
         "ekf_kind": plan.ekf_kind,
-        "n_meas": sum(g["n"] for g in plan.groups),
-        "n_fused": sum(g["scalars"] for g in plan.groups),
+        "n_meas": sum(g.n for g in plan.groups),
+        "n_fused": sum(g.scalars for g in plan.groups),
         "fx": fx,
         "fu": fu,
         "fw": plan.f["W"],
@@ -189,6 +192,9 @@ def build_context(plan, design, ekf, numeric):
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
         "yaw_signs": [int(c.value) for c in plan.arrays["YAW_SIGN"]],
         "groups": groups,
+        "gyro": groups[0],  # the groups by what they measure, in update order
+        "accel": groups[1],
+        "heading_group": groups[2],  # MAG or ENC
         "e_cols": plan.jacobian_nz,
         "wmax": max((len(r) for r in plan.jacobian_nz), default=0),
         "q_max": _max_const(plan.arrays.get("Q_DIAG", [])),
@@ -241,7 +247,7 @@ def _steady_gains(plan, group, numeric):
     formed for the others."""
     if plan.ekf_kind != "steady_state":
         return []
-    table, n = plan.arrays[f"KSS_{group['name']}"], group["n"]
+    table, n = plan.arrays[group.keys.kss], group.n
     nonzero = (lambda c: c.value != 0) if numeric == "fixed" else (lambda c: c.real != 0.0)
     return [[(j, j * n + i) for j in range(9) if nonzero(table[j * n + i])] for i in range(n)]
 
