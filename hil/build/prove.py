@@ -19,12 +19,14 @@ The command line (``FRAMA_C_ARGS``) and the record are declared here once.
 import csv
 import fnmatch
 import json
+import os
 import re
 import shutil
 import subprocess
 import tempfile
 import time
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -354,8 +356,20 @@ def prove(spec, numeric="fixed", controller="game", steps=2, workdir=None):
         core = Path(tmp) / "out" / "core"
         write(core.parent, files)
         sources = sorted(core.glob("*.c"))
-        for run, defines in RUNS.items():
-            defines = [d.format(P=plan.prefix.upper()) for d in defines]
-            defines.append(f"{plan.prefix.upper()}_PROVE_STEPS={int(steps)}")
-            alarms += analyse(sources, core, run, defines, workdir=tmp)
+        P = plan.prefix.upper()
+        # the runs are independent Frama-C processes: at once, on as many CPUs as there are
+        with ThreadPoolExecutor(max_workers=min(len(RUNS), len(os.sched_getaffinity(0)))) as pool:
+            runs = [
+                pool.submit(
+                    analyse,
+                    sources,
+                    core,
+                    run,
+                    [*(d.format(P=P) for d in defines), f"{P}_PROVE_STEPS={int(steps)}"],
+                    workdir=tmp,
+                )
+                for run, defines in RUNS.items()
+            ]
+            for r in runs:  # in the order of RUNS
+                alarms += r.result()
     return Proof(alarms, time.monotonic() - t0)
