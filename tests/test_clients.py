@@ -229,22 +229,16 @@ def test_a_parameter_mavproxy_sets_is_kept_across_a_reboot_of_the_vehicle(tmp_pa
     time, so the test waits for the vehicle's stored record to hold it); the vehicle is stopped and
     started again on the same storage, and a second MAVProxy fetches the value back. The firmware
     stores a set parameter at once, as ArduPilot does: nothing but the set is needed."""
-    import struct
+    from hil.build.fuzz import read_storage_record
 
-    names = [q.name for q in parameters(default_spec)]
     store = tmp_path / "vehicle.store"
 
     def stored_servo_rate():
-        """SR_SERVO in the newest whole record of the two slots (their layout: storage.c.j2)."""
-        best = None
-        for k in (0, 1):
-            path = tmp_path / f"vehicle.store.{k}"
-            b = path.read_bytes() if path.exists() else b""
-            if len(b) >= 28 + 4 * len(names):
-                seq = struct.unpack_from("<I", b, 8)[0]
-                if best is None or seq > best[0]:
-                    best = (seq, struct.unpack_from("<f", b, 28 + 4 * names.index("SR_SERVO"))[0])
-        return best is not None and best[1] == 7.0
+        """SR_SERVO is 7 in the newest whole record of the two slots."""
+        paths = (tmp_path / f"vehicle.store.{k}" for k in (0, 1))
+        records = [read_storage_record(default_spec, p.read_bytes()) for p in paths if p.exists()]
+        records = [r for r in records if r is not None]
+        return bool(records) and max(records, key=lambda r: r[0])[1]["SR_SERVO"] == 7.0
 
     for steps in ([("param set SR_SERVO 7", stored_servo_rate)], [("param fetch SR_SERVO", "SR_SERVO = 7.0000000")]):
         port = free_port(socket.SOCK_DGRAM)

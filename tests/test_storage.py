@@ -2,13 +2,12 @@
 across a reboot, two slots that survive a write cut short, MAV_CMD_PREFLIGHT_STORAGE, and the
 replays a forgotten signing stream used to let through (after a reboot, after an eviction)."""
 
-import struct
-
 import pytest
 from pymavlink.dialects.v20 import common as mav
 from test_signing import REFUSED, _armed, _steps, _texts, packer
 
 from groundstation import commands
+from hil.build.fuzz import read_storage_record
 from hil.sim.lockstep import MavlinkSitl
 from hil.sim.plant import Plant, PlantOptions
 
@@ -55,7 +54,7 @@ def test_parameters_are_kept_across_a_reboot_and_a_fresh_vehicle_keeps_none(defa
         assert _param(sim, "SR_SERVO") == pytest.approx(default)
 
 
-def test_a_write_cut_short_leaves_the_previous_record(firmware, tmp_path):
+def test_a_write_cut_short_leaves_the_previous_record(default_spec, firmware, tmp_path):
     """Each save goes to the slot the newest record is not in. A newer slot that is truncated, or
     whose CRC fails, is ignored as a whole, and the previous record is loaded."""
     store = tmp_path / "v.store"
@@ -63,7 +62,7 @@ def test_a_write_cut_short_leaves_the_previous_record(firmware, tmp_path):
         commands.set_param(sim.link, "SR_SERVO", 5.0)
         commands.set_param(sim.link, "SR_SERVO", 9.0)
     slots = {k: (tmp_path / f"v.store.{k}").read_bytes() for k in (0, 1)}
-    seq = {k: struct.unpack_from("<I", b, 8)[0] for k, b in slots.items()}
+    seq = {k: read_storage_record(default_spec, b)[0] for k, b in slots.items()}
     newest, older = max(seq, key=seq.get), min(seq, key=seq.get)
     for damaged in (slots[newest][: len(slots[newest]) // 2], slots[newest][:-1] + bytes([slots[newest][-1] ^ 1])):
         (tmp_path / f"v.store.{newest}").write_bytes(damaged)

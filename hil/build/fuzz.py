@@ -8,6 +8,7 @@ returns libFuzzer's final statistics. Crashes, sanitizer reports and a stalled c
 
 import re
 import shutil
+import struct
 import subprocess
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from codegen.render import RenderJob, render
 from .firmware import build_firmware
 from .toolchain import SHELL_WARNINGS, TOOLCHAINS
 
-__all__ = ["build_fuzzer", "run_fuzzer", "seed_corpus", "storage_record"]
+__all__ = ["build_fuzzer", "read_storage_record", "run_fuzzer", "seed_corpus", "storage_record"]
 
 
 def build_fuzzer(spec, out_dir, numeric="fixed", signing_key=None):
@@ -65,18 +66,40 @@ def _record(msg, m):
     return bytes([length, msg.id & 0xFF, (msg.id >> 8) & 0xFF, 255]) + payload
 
 
+#: a persistence record's header (``firmware_templates/shell/fc/storage.c.j2``): magic, version,
+#: parameter count, sequence number, the spec hash's first 8 bytes, the signing time; then the
+#: parameters (float32 each) and the CRC of all that (X.25)
+STORE_HEADER = struct.Struct("<IHHI8sQ")
+STORE_MAGIC = 0x5347514C
+
+
 def storage_record(spec, seq, signing_ts=0, values=None):
     """The persistence record the firmware of ``spec`` stores: the default parameters, or those of
     ``values`` (``{name: value}``), in the layout of ``firmware_templates/shell/fc/storage.c.j2``."""
-    import struct
-
     from codegen.params import parameters
 
     params = parameters(spec)
-    body = struct.pack("<IHHI8sQ", 0x5347514C, 1, len(params), seq, bytes.fromhex(spec.hash[:16]), signing_ts)
+    body = STORE_HEADER.pack(STORE_MAGIC, 1, len(params), seq, bytes.fromhex(spec.hash[:16]), signing_ts)
     values = values or {}
     body += struct.pack(f"<{len(params)}f", *(values.get(q.name, q.default) for q in params))
     return body + struct.pack("<H", mav.x25crc(body).crc)
+
+
+def read_storage_record(spec, data):
+    """``(seq, {name: value})`` of the persistence record at the start of ``data`` (the layout of
+    :func:`storage_record`), or None unless it is a whole record of ``spec``'s parameters whose
+    CRC holds."""
+    from codegen.params import parameters
+
+    params = parameters(spec)
+    n = STORE_HEADER.size + 4 * len(params)
+    if len(data) < n + 2 or struct.unpack_from("<H", data, n)[0] != mav.x25crc(data[:n]).crc:
+        return None
+    magic, _version, count, seq, _hash, _signing_ts = STORE_HEADER.unpack_from(data)
+    if magic != STORE_MAGIC or count != len(params):
+        return None
+    values = struct.unpack_from(f"<{len(params)}f", data, STORE_HEADER.size)
+    return seq, dict(zip((q.name for q in params), values, strict=True))
 
 
 def _storage_seed(slot0, slot1):
