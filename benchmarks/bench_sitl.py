@@ -118,16 +118,15 @@ def qemu_rtf(spec, target="qemu-mps2-an385", repeats=3):
     return best["one CPU"], best["every CPU"]
 
 
-def main(config="configs/default.toml", *flags):
-    if config == "--qemu":
-        config, flags = "configs/default.toml", ("--qemu", *flags)
-    if "--qemu" in flags:
-        one, every = qemu_rtf(load_spec(config))
-        print(
-            f"HIL on QEMU's mps2-an385, the level scenario: {one:.2f}x real time with QEMU and the simulator "
-            f"on one CPU, {every:.2f}x across every CPU (one CPU / every CPU = {one / every:.2f})"
-        )
-        return
+def main_qemu(config="configs/default.toml"):
+    one, every = qemu_rtf(load_spec(config))
+    print(
+        f"HIL on QEMU's mps2-an385, the level scenario: {one:.2f}x real time with QEMU and the simulator "
+        f"on one CPU, {every:.2f}x across every CPU (one CPU / every CPU = {one / every:.2f})"
+    )
+
+
+def main(config="configs/default.toml"):
     spec = load_spec(config)
     text = open(config).read().replace(f"Ts = {spec.control.Ts:g}", "Ts = 0.001")
     fast = parse_spec(tomllib.loads(text), config + " @1kHz")
@@ -164,4 +163,5 @@ def main(config="configs/default.toml", *flags):
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    args = sys.argv[1:]
+    (main_qemu if "--qemu" in args else main)(*(a for a in args if a != "--qemu"))

@@ -71,9 +71,6 @@ class MeasurementGroup:
         """The group's plan names (:class:`codegen.fixedpoint.keys.GroupKeys`)."""
         return keys.GROUP_KEYS[self.name]
 
-    def as_dict(self):
-        return asdict(self)
-
 
 class KeyTable(dict):
     """A dict of the plan that takes and gives only the declared names of one kind."""
@@ -243,7 +240,7 @@ class FixedPlan:
             },
             "shifts": dict(self.sh),
             "bounds": list(self.bounds),
-            "groups": [g.as_dict() for g in self.groups],
+            "groups": [asdict(g) for g in self.groups],
             "jacobian_nz": [list(r) for r in self.jacobian_nz],
             "h_nz": [list(r) for r in self.h_nz],
             "unsaturated": {k: dict(v) for k, v in self.unsaturated.items()},

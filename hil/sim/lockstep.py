@@ -213,8 +213,9 @@ class MavlinkSitl:
         hand-over is a context switch; across two it is a cross-CPU wake-up, which on this
         project's virtual machines costs about three times the whole exchange
         (``benchmarks/bench_sitl.py``). QEMU's UART models take a byte at a time, so a period is
-        some 200 hand-overs between its threads and this one: on one CPU a QEMU flight takes half
-        the time (``benchmarks/bench_sitl.py --qemu``). The CPU is chosen by process id among those allowed,
+        hundreds of hand-overs between its threads and this one (strace counts some 840 futex
+        calls a period): on one CPU a QEMU flight takes about half the time
+        (``benchmarks/bench_sitl.py --qemu``). The CPU is chosen by process id among those allowed,
         so parallel workers spread out; :meth:`close` restores the thread's affinity.
         """
         if not hasattr(os, "sched_setaffinity"):
