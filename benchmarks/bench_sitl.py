@@ -81,17 +81,18 @@ def rtf(spec):
     t0 = time.perf_counter()
     run(spec, core, SECONDS, sc.reference, opts, sc.x0)
     inproc = SECONDS / (time.perf_counter() - t0)
-    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_bench_"))
-    mav = {}
-    for compiled in (True, False):
-        with MavlinkSitl(exe) as sim:
-            sim.run(spec, 1.0, sc.reference, opts, sc.x0, compiled=compiled)  # armed, the kernels loaded
-            before = len(sim.telemetry)
-            t0 = time.perf_counter()
-            sim.run(spec, SECONDS, sc.reference, opts, sc.x0, compiled=compiled)
-            mav[compiled] = SECONDS / (time.perf_counter() - t0)
-            if compiled:  # the messages the firmware sent the ground station, in the run the ceiling bounds
-                sent = len(sim.telemetry) - before
+    with tempfile.TemporaryDirectory(prefix="lqigdg_bench_") as d:
+        exe = build_firmware(spec, d)
+        mav = {}
+        for compiled in (True, False):
+            with MavlinkSitl(exe) as sim:
+                sim.run(spec, 1.0, sc.reference, opts, sc.x0, compiled=compiled)  # armed, the kernels loaded
+                before = len(sim.telemetry)
+                t0 = time.perf_counter()
+                sim.run(spec, SECONDS, sc.reference, opts, sc.x0, compiled=compiled)
+                mav[compiled] = SECONDS / (time.perf_counter() - t0)
+                if compiled:  # the messages the firmware sent the ground station, in the run the ceiling bounds
+                    sent = len(sim.telemetry) - before
     return inproc, mav[True], mav[False], sent * spec.control.Ts / SECONDS
 
 
@@ -101,20 +102,21 @@ def qemu_rtf(spec, target="qemu-mps2-an385", repeats=3):
     from hil.targets.qemu import qemu_launcher
 
     sc = build(spec)["level"]
-    exe = build_firmware(spec, tempfile.mkdtemp(prefix="lqigdg_bench_"), target=target)
     shared = MavlinkSitl._share_one_cpu
     best = {}
-    try:
-        for mode in ("one CPU", "every CPU"):
-            if mode == "every CPU":
-                MavlinkSitl._share_one_cpu = lambda self: None
-            for _ in range(repeats):
-                with MavlinkSitl(exe, launcher=qemu_launcher(target), timeout=15) as sim:
-                    t0 = time.perf_counter()
-                    sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0)
-                    best[mode] = max(best.get(mode, 0.0), sc.duration / (time.perf_counter() - t0))
-    finally:
-        MavlinkSitl._share_one_cpu = shared
+    with tempfile.TemporaryDirectory(prefix="lqigdg_bench_") as d:
+        exe = build_firmware(spec, d, target=target)
+        try:
+            for mode in ("one CPU", "every CPU"):
+                if mode == "every CPU":
+                    MavlinkSitl._share_one_cpu = lambda self: None
+                for _ in range(repeats):
+                    with MavlinkSitl(exe, launcher=qemu_launcher(target), timeout=15) as sim:
+                        t0 = time.perf_counter()
+                        sim.run(spec, sc.duration, sc.reference, sc.plant, sc.x0)
+                        best[mode] = max(best.get(mode, 0.0), sc.duration / (time.perf_counter() - t0))
+        finally:
+            MavlinkSitl._share_one_cpu = shared
     return best["one CPU"], best["every CPU"]
 
 

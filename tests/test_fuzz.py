@@ -1,7 +1,9 @@
 """libFuzzer on the firmware's MAVLink input path (ASan + UBSan): a short run in CI, the
 regression inputs it found, and the seed corpus reaching the handlers."""
 
+import os
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -71,8 +73,6 @@ def test_a_short_fuzz_run_of_the_signed_build_finds_nothing(default_spec, tmp_pa
 
 def test_the_ground_station_parsing_path_survives_a_fuzz_run(tmp_path):
     """Atheris (libFuzzer for Python) on pymavlink's parser and Link._handle."""
-    import sys
-
     seeds = tmp_path / "seeds"
     seed_corpus(seeds)  # the firmware's seeds carry whole frames after their first byte
     for f in list(seeds.iterdir()):
@@ -94,8 +94,6 @@ def test_the_ground_station_parsing_path_survives_a_fuzz_run(tmp_path):
 def test_the_ground_station_fuzz_regressions_replay_within_memory(tmp_path):
     """Every input the ground-station fuzzer once failed on (an out-of-memory: invented DEBUG_VECT
     names each took a ring buffer) runs through the target again, under a 1 GiB RSS limit."""
-    import sys
-
     inputs = sorted((REGRESSIONS / "groundstation").iterdir())
     assert inputs
     r = subprocess.run(
@@ -113,7 +111,6 @@ def test_the_spec_and_tlog_readers_survive_a_fuzz_run(tmp_path):
     """Atheris on the readers of a user's files: the shipped specs and a recorded log as seeds,
     each refusal the reader's own error, nothing else raised."""
     import struct
-    import sys
 
     from pymavlink.dialects.v20 import common as mav
 
@@ -132,6 +129,8 @@ def test_the_spec_and_tlog_readers_survive_a_fuzz_run(tmp_path):
     )
     artifacts = tmp_path / "artifacts"
     artifacts.mkdir()
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
     r = subprocess.run(
         [
             sys.executable,
@@ -145,7 +144,9 @@ def test_the_spec_and_tlog_readers_survive_a_fuzz_run(tmp_path):
         text=True,
         timeout=300,
         cwd=tmp_path,
+        env={**os.environ, "TMPDIR": str(tmp)},
     )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "Done 10000" in r.stderr
     assert not list(artifacts.iterdir())
+    assert not list(tmp.iterdir())  # the target's scratch files went with it

@@ -125,6 +125,27 @@ def test_runs_are_deterministic(default_spec):
     np.testing.assert_array_equal(a.rotor, b.rotor)
 
 
+def test_a_core_built_or_shipped_to_a_worker_leaves_no_directory_behind(default_spec, tmp_path, monkeypatch):
+    """``build_core`` without a directory, and a campaign worker loading the core it was shipped,
+    each remove their temporary directory once the library is loaded; both libraries still fly,
+    and fly the same."""
+    import tempfile
+
+    from hil.campaign import flight
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    built = build_core(default_spec)
+    image = flight.CoreImage.build(default_spec, "fixed", "game")
+    monkeypatch.delitem(flight._LOADED, image.key, raising=False)
+    shipped = image.load()
+    assert list(tmp_path.iterdir()) == []
+    assert built.directory is None and shipped.directory is None
+    sc = build(default_spec)["level"]
+    a, b = (run(default_spec, c, 1.0, sc.reference, sc.plant, sc.x0) for c in (built, shipped))
+    assert np.ptp(a.rotor) > 0
+    np.testing.assert_array_equal(a.rotor, b.rotor)
+
+
 @pytest.fixture(scope="module")
 def cores(tmp_path_factory):
     from codegen.spec import load_spec

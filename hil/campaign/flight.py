@@ -87,13 +87,14 @@ class CoreImage:
         )
 
     def load(self):
-        """This process's loaded copy (written once to a private temporary file, then reused)."""
+        """This process's loaded copy, reused; the file it was loaded from is removed once loaded."""
         got = _LOADED.get(self.key)
         if got is None:
-            d = Path(tempfile.mkdtemp(prefix="lqigdg_worker_"))
-            path = d / f"{self.key}.so"
-            path.write_bytes(self.library)
-            got = BuiltCore(CoreLib(path, self.prefix, self.numeric), self.scales, self.numeric, self.controller, d)
+            with tempfile.TemporaryDirectory(prefix="lqigdg_worker_") as d:
+                path = Path(d) / f"{self.key}.so"
+                path.write_bytes(self.library)
+                lib = CoreLib(path, self.prefix, self.numeric)
+            got = BuiltCore(lib, self.scales, self.numeric, self.controller, None)
             _LOADED[self.key] = got
         return got
 

@@ -5,7 +5,7 @@ directly, no MAVLink) and ``lqigdg sitl --transport inprocess``.
 """
 
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,7 @@ class BuiltCore:
     scales: dict  #: SI per unit of the core's state ``X``, moments ``U`` and integrators ``I``
     numeric: str
     controller: str
-    directory: Path
+    directory: Path | None  #: where its sources and library were kept, or None when built in a temporary one
 
     def scale(self, fmt):
         return self.scales[fmt]
@@ -40,8 +40,22 @@ class BuiltCore:
 
 
 def build_core(spec, numeric="fixed", controller="game", directory=None):
-    """Generate the core of ``spec`` and build it as a host shared library."""
-    d = Path(directory or tempfile.mkdtemp(prefix=f"lqigdg_{numeric}_{controller}_"))
+    """Generate the core of ``spec`` and build it as a host shared library.
+
+    Parameters
+    ----------
+    directory : path, optional
+        Where the generated sources and the library are kept. Without it they are built in a
+        temporary directory, removed as soon as the library is loaded (the process keeps its
+        mapping).
+    """
+    if directory is not None:
+        return _build_core_in(Path(directory), spec, numeric, controller)
+    with tempfile.TemporaryDirectory(prefix=f"lqigdg_{numeric}_{controller}_") as d:
+        return replace(_build_core_in(Path(d), spec, numeric, controller), directory=None)
+
+
+def _build_core_in(d, spec, numeric, controller):
     files, plan = generate_files(spec, numeric, controller=controller)
     write(d, files)
     lib = CoreLib(build_shared(d / "core", d / "libcore.so"), plan.prefix, numeric)

@@ -7,7 +7,9 @@ Each reader may refuse the file with its own error (a one-line message for the u
 exception is a finding. Run: ``python tests/fuzz/file_target.py -atheris_runs=20000 SEEDS``.
 """
 
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 
@@ -20,6 +22,7 @@ with atheris.instrument_imports(include=["codegen.spec", "codegen.tomlfile", "gr
     from groundstation.tlog import TlogError, TlogReader
 
 DIR = tempfile.mkdtemp(prefix="lqigdg_file_fuzz_")
+atexit.register(shutil.rmtree, DIR, ignore_errors=True)
 PATHS = {0: os.path.join(DIR, "input.tlog"), 1: os.path.join(DIR, "input.toml")}
 
 
