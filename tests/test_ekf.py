@@ -215,6 +215,51 @@ def test_the_fused_rows_touch_exactly_the_states_the_structure_names(default_spe
         assert [tuple(np.flatnonzero(np.abs(h) > 1e-12)) for h in rows] == pattern
 
 
+@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
+def test_the_jacobian_the_core_computes_is_the_models_scaled_row_by_row(default_spec, heading):
+    """The one table of H's entries that the integer model evaluates and the C prints
+    (:mod:`codegen.fixedpoint.jacobian`), evaluated in real arithmetic with the plan's constants,
+    is the design's fused rows (the model's Jacobian, held to finite differences above) times
+    each state's scale S_j, in the group's unit (g for the accelerometer, |m_n| for the
+    magnetometer); and it has an entry exactly where the model's structure has a non-zero."""
+    from codegen.design import design
+    from codegen.fixedpoint import jacobian
+    from codegen.fixedpoint.quantize import quantize
+
+    spec = default_spec if heading == "magnetometer" else encoder_spec()
+    ekf = design_ekf(spec)
+    plan = quantize(design(spec).require_feasible(), ekf)
+    scale = np.array([c.real for c in plan.arrays["S"]])
+    consts = {n: c.real for n, c in plan.c.items()}
+    unit = {"GYRO": 1.0, "ACC": spec.sensors.gravity, "MAG": np.linalg.norm(spec.sensors.mag.field_ned), "ENC": 1.0}
+    units = np.concatenate([[unit[g.name]] * g.scalars for g in plan.groups])
+    entries = [
+        {
+            (scalar + axis, state + axis)
+            for axis in range(g.scalars if g.name in jacobian.PER_AXIS else 1)
+            for scalar, state, _ in jacobian.ROWS[g.name]
+        }
+        for g in plan.groups
+    ]
+    table = [tuple(sorted(c for r, c in e if r == i)) for e in entries for i in range(max(r for r, _ in e) + 1)]
+    assert table == measurement_pattern(heading, ekf.field_ned)
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        x = np.concatenate([rng.normal(0, 1, 3), rng.uniform(-1.2, 1.2, 3), rng.normal(0, 0.01, 3)])
+        decl = consts.get("PSI_DECL", 0.0)
+        quantities = {
+            "sth": np.sin(x[4]),
+            "cth": np.cos(x[4]),
+            "smag": np.sin(x[5] - decl),
+            "cmag": np.cos(x[5] - decl),
+        }
+        got = np.vstack(
+            [jacobian.group_rows(g.name, g.scalars, quantities, consts, lambda a, b, n: a * b) for g in plan.groups]
+        )
+        rows, _, _ = ekf.fused(x, np.zeros(len(ekf.r_diag)))
+        np.testing.assert_allclose(got / scale, rows / units[:, None], rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.parametrize("field", ["r_accel", "r_heading"])
 def test_a_vector_sensor_whose_axes_differ_in_noise_is_refused(ekf_design, field):
     """The turned scalars need the same variance on the three axes; a design without it is refused."""

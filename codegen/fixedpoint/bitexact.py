@@ -16,6 +16,7 @@ from collections import Counter
 from contextlib import contextmanager
 
 from . import kernels
+from .jacobian import group_rows
 from .kernels import rshift, sat32, sqrt_q30
 from .plan import KeyTable
 
@@ -240,7 +241,6 @@ class FixedCore:
                     P[k][j] = v
 
     # ---- EKF: measurements -------------------------------------------------------------
-    # size: the measurement Jacobian of every group, row by row in the order of ekf.c.j2's rows
     def _h_and_H(self, trig, z):
         """Innovations ν and scaled Jacobian rows h̃ for every scalar, in group formats, and the
         vector sensors' components along their predicted vectors (group, ν), gated and not fused.
@@ -253,12 +253,10 @@ class FixedCore:
         sphi, cphi, sth, cth, _sec, _tan = trig
         rows, nus = [], []
         gyro, accel, heading = self.p.groups  # in update order; the heading is MAG or ENC
+        quantities = {"sth": sth, "cth": cth}
+        rows += group_rows(gyro.name, gyro.scalars, quantities, C, rmul) if full else []
         for i in range(3):  # gyro: ω + b
-            h = [0] * 9
-            h[i] = C["S_RATE_H"]
-            h[6 + i] = C["S_BIAS_H"]
             pred = sat32(_sh(x[i], sh[gyro.keys.x_m]) + _sh(x[6 + i], sh[gyro.keys.x_m]))
-            rows += [h] if full else []
             nus.append(sat32(z[i] - pred))
         # accelerometer in g: [sθ, -sφ cθ, -cφ cθ]
         sphi_cth = rmul(sphi, cth, 30)
@@ -270,9 +268,7 @@ class FixedCore:
             sphi_sth, cphi_sth = rmul(sphi, sth, 30), rmul(cphi, sth, 30)
             nus.append(sat32(_sh(_prod(sphi, nu_a[2]) - _prod(cphi, nu_a[1]), 30)))
             nus.append(sat32(_sh(_prod(cth, nu_a[0]) + _prod(sphi_sth, nu_a[1]) + _prod(cphi_sth, nu_a[2]), 30)))
-            tilt = C["S_TILT_H"]
-            rows.append([0, 0, 0, rmul(cth, tilt, 30), 0, 0, 0, 0, 0])
-            rows.append([0, 0, 0, 0, tilt, 0, 0, 0, 0])
+            rows += group_rows(accel.name, accel.scalars, quantities, C, rmul)
             # along the specific force [sθ, -sφ cθ, -cφ cθ]: gated, not fused
             along = _prod(sth, nu_a[0]) - _prod(sphi_cth, nu_a[1]) - _prod(cphi_cth, nu_a[2])
             unexplained.append((accel, sat32(_sh(along, 30))))
@@ -292,22 +288,7 @@ class FixedCore:
             nus.append(sat32(_sh(_prod(mv, w) - _prod(mh, t2), 30)))
             one = _sh(1 << 30, sh[heading.keys.t_m])
             unexplained.append((heading, sat32(_sh(_prod(mh, w) + _prod(mv, t2), 30) - one)))
-            cth_c, cth_s = rmul(cth, c_, 30), rmul(cth, s_, 30)
-            sf = C["S_FIELD_H"]
-            rows.append(
-                [
-                    0,
-                    0,
-                    0,
-                    sat32(-rmul(sth, C["MH_H"], 30) - rmul(cth_c, C["MV_H"], 30)),
-                    rmul(s_, C["MV_H"], 30),
-                    C["MH_H"],
-                    0,
-                    0,
-                    0,
-                ]
-            )
-            rows.append([0, 0, 0, -rmul(cth_s, sf, 30), -rmul(c_, sf, 30), 0, 0, 0, 0])
+            rows += group_rows(heading.name, heading.scalars, {**quantities, "smag": s_, "cmag": c_}, C, rmul)
         elif self.p.heading == "magnetometer":
             spsi, cpsi = sincos_q30(self._to_angle(x[5]))
             mn = A["MAG_N"]
@@ -321,9 +302,7 @@ class FixedCore:
             for i, pred in enumerate((b0, c1, c2)):
                 nus.append(sat32(z[6 + i] - _sh(pred, sh[heading.keys.t_m])))
         else:
-            h = [0] * 9
-            h[5] = C["S_ANGLE_H"]
-            rows += [h] if full else []
+            rows += group_rows(heading.name, heading.scalars, quantities, C, rmul) if full else []
             nu = sat32(z[6] - _sh(x[5], sh[heading.keys.x_m]))
             nus.append(self._wrap_m(nu))
         return rows, nus, unexplained

@@ -6,7 +6,7 @@ offsets of arrays they index.
 
 from dataclasses import asdict
 
-from ..fixedpoint import kernels, keys
+from ..fixedpoint import jacobian, kernels, keys
 from ..fixedpoint.bitexact import operations_per_call
 
 __all__ = ["build_context", "operations_text"]
@@ -107,6 +107,20 @@ def _control_terms(plan):
     return channels
 
 
+def _jacobian_entries(group, p):
+    """The group's entries of H (:data:`codegen.fixedpoint.jacobian.ROWS`): row and column as C
+    (``i`` and ``6 + i`` along the axes of a per-axis group), and the value's C expression."""
+    name, per_axis = group["name"], group["name"] in jacobian.PER_AXIS
+    return [
+        {
+            "row": "i" if per_axis else group["sfirst"] + scalar,
+            "col": (f"{state} + i" if state else "i") if per_axis else state,
+            "value": jacobian.to_c(expr, p),
+        }
+        for scalar, state, expr in jacobian.ROWS[name]
+    ]
+
+
 # size: one dict literal: every name a template reads, each beside its value
 def build_context(plan, design, ekf, numeric):
     """Everything the templates print, as plain data."""
@@ -202,6 +216,7 @@ def build_context(plan, design, ekf, numeric):
         "e_row": _offsets(plan.jacobian_nz),
         "e_col": [c for r in plan.jacobian_nz for c in r],
         "h_nz": plan.h_nz,
+        "jacobian": {g["name"]: _jacobian_entries(g, p) for g in groups},  # H's entries, per group, as C
         "sym": [_packed(min(j, k), max(j, k)) for j in range(9) for k in range(9)],
         "ops": {  # counted by the bit-exact model, the rig level and at rest, every scalar accepted
             "predict_text": f"Per call: {operations_text(ops['predict'])}.",
