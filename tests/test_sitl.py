@@ -46,9 +46,7 @@ def test_plant_dynamics_are_euler_equations_of_the_rig(default_spec):
             (q * math.sin(phi) + r * math.cos(phi)) / math.cos(th),
         ]
         got = np.empty(10)
-        kernel.derivative(
-            np.array([p, q, r, phi, th, psi, *om]), om, plant.prm, plant.fr, np.zeros(3), plant.masses, plant.g, got
-        )
+        kernel.derivative(np.array([p, q, r, phi, th, psi, *om]), om, plant.dynamics, np.zeros(3), got)
         np.testing.assert_allclose(got[:6], want, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(got[6:], 0.0, atol=1e-12)  # commanded = actual speeds: no lag
 
@@ -58,7 +56,7 @@ def _gravity_torque(spec, mass, angles):
     plant = Plant(spec, PlantOptions(added_masses=(mass,), noise=False))
     y = np.array([0, 0, 0, *angles, *[plant.model.omega_mean] * 4], dtype=float)
     out = np.empty(10)
-    kernel.derivative(y, y[6:], plant.prm, plant.fr, np.zeros(3), plant.masses, 9.81, out)
+    kernel.derivative(y, y[6:], plant.dynamics._replace(g=9.81), np.zeros(3), out)
     return out[:3] / plant.model.kappa
 
 

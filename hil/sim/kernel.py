@@ -15,11 +15,15 @@ Array layouts (all float64 unless stated):
 * ``fr`` (7): viscous (3), Coulomb (3), Coulomb width.
 * ``dist`` (k, 5): ``[τx, τy, τz, t_on, t_off]`` per window.
 * ``masses`` (k, 4): ``[m, x, y, z]`` per added point mass.
+
+The rig's arrays travel as two named tuples, :class:`Dynamics` (what the integrator reads) and
+:class:`Sensing` (what the sensor model reads), which the compiled functions take as they are.
 """
 
 import signal
 import threading
 from contextlib import contextmanager
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -27,6 +31,8 @@ import numpy as np
 from codegen import model
 
 __all__ = [
+    "Dynamics",
+    "Sensing",
     "commanded_moments",
     "derivative",
     "disturbance",
@@ -49,6 +55,33 @@ _ned_to_body = _jit(model.ned_to_body)
 _residual_speed = _jit(model.residual_rotor_speed)
 
 A1, A2, A3, B1, B2, B3, G1, G2, B, D, DCG, OMIN, OMAX, TAU = range(len(model.PARAMETERS))
+
+
+class Dynamics(NamedTuple):
+    """What the integrator reads of the rig and the run (layouts in the module's docstring)."""
+
+    prm: np.ndarray  #: :data:`codegen.model.PARAMETERS`
+    fr: np.ndarray  #: friction
+    dist: np.ndarray  #: disturbance windows
+    masses: np.ndarray  #: added point masses
+    g: float  #: gravity, m/s²
+    h: float  #: the RK4 substep, s
+    substeps: int  #: RK4 substeps per control period
+
+
+class Sensing(NamedTuple):
+    """What the sensor model reads: the nine IMU channels (gyro, accelerometer, magnetometer) as
+    vectors, for one noise draw and one quantisation, and the yaw encoder."""
+
+    mis: np.ndarray  #: mounting rotation, body to sensor (3×3)
+    bias: np.ndarray  #: (9)
+    sigma: np.ndarray  #: white noise σ per reading (9)
+    full: np.ndarray  #: range (9)
+    lsb: np.ndarray  #: resolution (9)
+    field: np.ndarray  #: the magnetic field, NED
+    g: float  #: gravity, m/s²
+    enc: np.ndarray  #: the yaw encoder's (resolution, noise σ)
+    encoder: bool  #: whether the rig has a yaw encoder
 
 
 @contextmanager
@@ -103,8 +136,10 @@ def encoder_count(psi, draw, enc):
 
 
 @_jit
-def derivative(y, cmd, prm, fr, tq, masses, g, out):
-    """``ẏ`` into ``out``: rigid body, kinematics and rotor lag toward ``cmd`` (rad/s)."""
+def derivative(y, cmd, dyn, tq, out):
+    """``ẏ`` into ``out``: rigid body, kinematics and rotor lag toward ``cmd`` (rad/s), under the
+    torque ``tq``."""
+    prm, fr, masses = dyn.prm, dyn.fr, dyn.masses
     p, q, r, phi, th = y[0], y[1], y[2], y[3], y[4]
     o1, o2, o3, o4 = y[6], y[7], y[8], y[9]
     bd = prm[B] * prm[DCG]
@@ -113,7 +148,7 @@ def derivative(y, cmd, prm, fr, tq, masses, g, out):
     my = uy + tq[1] + _friction(q, fr[1], fr[4], fr[6])
     mz = uz + tq[2] + _friction(r, fr[2], fr[5], fr[6])
     if masses.shape[0]:
-        fx, fy, fz = _specific_force(phi, th, g)
+        fx, fy, fz = _specific_force(phi, th, dyn.g)
         for i in range(masses.shape[0]):  # p × F with the gravity force F = -m f_b
             m, px, py, pz = masses[i, 0], masses[i, 1], masses[i, 2], masses[i, 3]
             mx += -m * (py * fz - pz * fy)
@@ -144,30 +179,30 @@ def derivative(y, cmd, prm, fr, tq, masses, g, out):
 
 
 @_jit
-def step(y, rotor_cmd, t, h, substeps, prm, fr, dist, masses, g):
-    """Advance ``y`` in place by ``substeps`` RK4 steps of ``h`` s; returns the new time.
+def step(y, rotor_cmd, t, dyn):
+    """Advance ``y`` in place by ``dyn.substeps`` RK4 steps of ``dyn.h`` s; returns the new time.
 
     ``rotor_cmd`` (4) is normalised to [0, 1] and held; the disturbance is held over each
     substep at its value at the substep's start; rotor speeds are clamped to their range after
     each substep and ψ is wrapped to [-π, π) at the end.
     """
-    lo, hi = prm[OMIN], prm[OMAX]
+    lo, hi, h = dyn.prm[OMIN], dyn.prm[OMAX], dyn.h
     cmd = np.empty(4)
     for i in range(4):
         cmd[i] = lo + min(max(rotor_cmd[i], 0.0), 1.0) * (hi - lo)
     k1, k2, k3, k4, ys, tq = np.empty(10), np.empty(10), np.empty(10), np.empty(10), np.empty(10), np.empty(3)
-    for _ in range(substeps):
-        tq[0], tq[1], tq[2] = disturbance(dist, t)
-        derivative(y, cmd, prm, fr, tq, masses, g, k1)
+    for _ in range(dyn.substeps):
+        tq[0], tq[1], tq[2] = disturbance(dyn.dist, t)
+        derivative(y, cmd, dyn, tq, k1)
         for i in range(10):
             ys[i] = y[i] + h / 2 * k1[i]
-        derivative(ys, cmd, prm, fr, tq, masses, g, k2)
+        derivative(ys, cmd, dyn, tq, k2)
         for i in range(10):
             ys[i] = y[i] + h / 2 * k2[i]
-        derivative(ys, cmd, prm, fr, tq, masses, g, k3)
+        derivative(ys, cmd, dyn, tq, k3)
         for i in range(10):
             ys[i] = y[i] + h * k3[i]
-        derivative(ys, cmd, prm, fr, tq, masses, g, k4)
+        derivative(ys, cmd, dyn, tq, k4)
         for i in range(10):
             y[i] += h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
         for i in range(6, 10):
@@ -202,16 +237,17 @@ def step_times(n, h, substeps):
 
 
 @_jit
-def sensor_counts(x, noise, mis, bias, sigma, full, lsb, field, g, counts):
+def sensor_counts(x, noise, sens, counts):
     """The nine IMU counts of state ``x`` into ``counts`` (int64): gyro, accelerometer, magnetometer.
 
-    Each reading is the truth turned by the mounting rotation ``mis`` (3×3, body to sensor),
-    plus ``bias``, plus ``noise × sigma`` (``noise``: standard normal draws), clipped to the
-    range ``full``, quantised to ``lsb`` (round half to even) and saturated to int16.
+    Each reading is the truth turned by the mounting rotation ``sens.mis``, plus its bias, plus
+    ``noise × sigma`` (``noise``: standard normal draws), clipped to its range, quantised to its
+    LSB (round half to even) and saturated to int16.
     """
+    mis, bias, sigma, full, lsb, field = sens.mis, sens.bias, sens.sigma, sens.full, sens.lsb, sens.field
     truth = np.empty(9)
     truth[0], truth[1], truth[2] = x[0], x[1], x[2]
-    truth[3], truth[4], truth[5] = _specific_force(x[3], x[4], g)
+    truth[3], truth[4], truth[5] = _specific_force(x[3], x[4], sens.g)
     truth[6], truth[7], truth[8] = _ned_to_body(x[3], x[4], x[5], field[0], field[1], field[2])
     for s in range(3):
         for i in range(3):
@@ -232,20 +268,8 @@ def fly(
     refs,
     noise,
     heading_mag,
-    enc,
-    Ts,
-    substeps,
-    prm,
-    fr,
-    dist,
-    masses,
-    g,
-    mis,
-    bias,
-    sigma,
-    full,
-    lsb,
-    field,
+    dyn,
+    sens,
     log_x,
     log_cmd,
     log_gyro,
@@ -259,26 +283,24 @@ def fly(
     ``core_step`` is the generated ``<p>_core_step`` (ctypes, three pointers), ``core`` its
     state's address, ``inp`` / ``out`` one-record arrays of its input and output structs.
     ``refs`` (n, 3) are the set-points in the core's units, ``noise`` (n, 10) standard normal
-    draws (nine IMU channels, then the yaw encoder), ``enc`` = (resolution, noise σ). Each
-    period logs the plant's state and the core's outputs, the rotor commands as float32 as
-    MAVLink carries them.
+    draws (nine IMU channels, then the yaw encoder). Each period logs the plant's state and the
+    core's outputs, the rotor commands as float32 as MAVLink carries them.
     """
     counts = np.empty(9, dtype=np.int64)
     cmd = np.empty(4)
-    h = Ts / substeps
     for k in range(refs.shape[0]):
-        sensor_counts(y, noise[k], mis, bias, sigma, full, lsb, field, g, counts)
+        sensor_counts(y, noise[k], sens, counts)
         rec = inp[0]
         for i in range(3):
             rec["gyro"][i] = counts[i]
             rec["accel"][i] = counts[3 + i]
             rec["ref"][i] = refs[k, i]
-            log_gyro[k, i] = counts[i] * lsb[i]
+            log_gyro[k, i] = counts[i] * sens.lsb[i]
         if heading_mag:
             for i in range(3):
                 rec["mag"][i] = counts[6 + i]
         else:
-            rec["yaw_counts"] = encoder_count(y[5], noise[k, 9], enc)
+            rec["yaw_counts"] = encoder_count(y[5], noise[k, 9], sens.enc)
         rec["armed"] = 1
         core_step(core, inp.ctypes.data, out.ctypes.data)
         o = out[0]
@@ -292,5 +314,5 @@ def fly(
             log_integ[k, i] = o["integ"][i]
         for i in range(6):
             log_x[k, i] = y[i]
-        t = step(y, cmd, t, h, substeps, prm, fr, dist, masses, g)
+        t = step(y, cmd, t, dyn)
     return t

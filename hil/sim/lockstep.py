@@ -496,7 +496,7 @@ class MavlinkSitl:
         att, itg = _estimate_messages(self._telemetry[first:], self.link.pending())
         est, integ = _held(att, itg, np.rint(log_t * 1e6).astype(np.int64) + 1)
         with kernel.interrupts_held():
-            u, dist = kernel.commanded_moments(log_cmd, plant.prm), plant.disturbances(log_t)
+            u, dist = kernel.commanded_moments(log_cmd, plant.dynamics.prm), plant.disturbances(log_t)
         return Trace(
             t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd, u=u, integ=integ, disturbance=dist
         )
@@ -509,7 +509,6 @@ def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
     ``(t, truth, rotor commands, gyro)`` rows to fill. Advances ``plant.t``; returns ``(status,
     periods done, seq)`` with a status of :mod:`hil.sim.lockstep_kernel`.
     """
-    log_t, log_x, log_cmd, log_gyro = logs
     calls = _link_calls()
     with kernel.interrupts_held():  # compiled calls: see interrupts_held
         status, done, plant.t, seq = _fly_link()(
@@ -527,25 +526,9 @@ def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
             plant.y,
             plant.t,
             noise,
-            plant.Ts,
-            plant.substeps,
-            plant.prm,
-            plant.fr,
-            plant.dist,
-            plant.masses,
-            plant.g,
-            plant.mis,
-            plant.bias9,
-            plant.sigma9,
-            plant.full9,
-            plant.lsb9,
-            plant.field,
-            plant.enc,
-            plant.spec.sensors.yaw_encoder is not None,
-            log_t,
-            log_x,
-            log_cmd,
-            log_gyro,
+            plant.dynamics,
+            plant.sensing,
+            logs,
         )
     return status, done, seq
 

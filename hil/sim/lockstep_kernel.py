@@ -147,59 +147,27 @@ def _wait(poll, pfd, fd, events, timeout_ms):
 
 # size: one numba-compiled loop: the simulator's whole lockstep exchange without a return to Python per step
 @_jit
-def fly_link(
-    send,
-    recv,
-    poll,
-    fd,
-    timeout_ms,
-    seq,
-    sysid,
-    compid,
-    crc_extra,
-    rx,
-    rx_len,
-    y,
-    t,
-    noise,
-    Ts,
-    substeps,
-    prm,
-    fr,
-    dist,
-    masses,
-    g,
-    mis,
-    bias,
-    sigma,
-    full,
-    lsb,
-    field,
-    enc,
-    enc_on,
-    log_t,
-    log_x,
-    log_cmd,
-    log_gyro,
-):
+def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx_len, y, t, noise, dyn, sens, logs):
     """``len(noise)`` lockstep periods over the simulator link's socket ``fd``, from time ``t``.
 
-    Each period: the plant's sensors (``noise``: (n, 10) standard normal draws; the yaw encoder's
-    count from ``enc`` = (resolution, σ) when ``enc_on``), their HIL_SENSOR
+    Each period: the plant's sensors (:class:`~hil.sim.kernel.Sensing` ``sens``; ``noise``: (n, 10)
+    standard normal draws, the yaw encoder's last), their HIL_SENSOR
     (sequence ``seq`` on), the answering HIL_ACTUATOR_CONTROLS with the same ``time_usec``, the
-    plant's step. ``rx`` (uint8) and ``rx_len`` (one int64) carry the bytes received past an answer
+    plant's step (:class:`~hil.sim.kernel.Dynamics` ``dyn``), logged into ``logs`` = ``(t, truth,
+    rotor commands, gyro)`` rows. ``rx`` (uint8) and ``rx_len`` (one int64) carry the bytes received past an answer
     from one call to the next. Returns ``(status, periods done, t, seq)``; status is :data:`OK`,
     or :data:`TIMEOUT` (no answer within ``timeout_ms``), :data:`CLOSED` or :data:`OUT_OF_STEP`.
     """
+    log_t, log_x, log_cmd, log_gyro = logs
+    lsb = sens.lsb
     counts = np.empty(9, dtype=np.int64)
     gy, ac, mg = np.empty(3), np.empty(3), np.empty(3)
     tx = np.empty(300, dtype=np.uint8)
     pfd = np.zeros(2, dtype=np.int32)
     controls = np.zeros(16, dtype=np.float32)
     cmd = np.empty(4)
-    h = Ts / substeps
     for k in range(noise.shape[0]):
-        kernel.sensor_counts(y, noise[k], mis, bias, sigma, full, lsb, field, g, counts)
+        kernel.sensor_counts(y, noise[k], sens, counts)
         for i in range(3):
             gy[i] = counts[i] * lsb[i]
             ac[i] = counts[3 + i] * lsb[3 + i]
@@ -207,7 +175,7 @@ def fly_link(
             log_gyro[k, i] = gy[i]
         time_usec = np.int64(np.rint(t * 1e6)) + 1
         seq += 1
-        count = kernel.encoder_count(y[5], noise[k, 9], enc) if enc_on else 0
+        count = kernel.encoder_count(y[5], noise[k, 9], sens.enc) if sens.encoder else 0
         n = hil_sensor_into(tx, seq, sysid, compid, time_usec, gy, ac, mg, float(count))
         sent = 0
         while sent < n:  # a full socket buffer (-1, EAGAIN) waits once for room
@@ -242,5 +210,5 @@ def fly_link(
             log_cmd[k, i] = controls[i]
         for i in range(6):
             log_x[k, i] = y[i]
-        t = kernel.step(y, cmd, t, h, substeps, prm, fr, dist, masses, g)
+        t = kernel.step(y, cmd, t, dyn)
     return OK, noise.shape[0], t, seq

@@ -106,25 +106,29 @@ class Plant:
         self.y = np.concatenate([np.array(x0, dtype=float), np.full(4, self.model.omega_min)])
         self.t = 0.0
         self.rng = np.random.default_rng(opts.seed)
-        s = spec.sensors
-        self.g = s.gravity
-        self.prm = self.model.parameters
-        f = spec.friction
-        self.fr = np.concatenate([f.viscous, f.coulomb, [f.coulomb_width]])
-        self.dist = np.array([[*d.torque, d.t_on, d.t_off] for d in opts.disturbances], dtype=float).reshape(-1, 5)
-        self.masses = np.array([[m.mass, *m.position] for m in opts.added_masses], dtype=float).reshape(-1, 4)
-        # the nine IMU channels (gyro, accel, mag) as vectors, for one noise draw and one quantisation
-        self.mis = np.ascontiguousarray(rotation_nb(s.misalignment).T)
-        self.field = np.array(s.mag.field_ned, dtype=float)
-        self.bias9 = np.concatenate([s.gyro.bias, s.accel.bias, s.mag.bias])
-        sd = 1.0 / math.sqrt(self.Ts)
-        self.sigma9 = np.repeat([s.gyro.noise_density * sd, s.accel.noise_density * sd, s.mag.noise_density * sd], 3)
-        if not opts.noise:
-            self.sigma9[:] = 0.0
-        self.full9 = np.repeat([s.gyro.range, s.accel.range, s.mag.range], 3)
-        self.lsb9 = np.repeat([s.gyro.resolution, s.accel.resolution, s.mag.resolution], 3)
+        s, f = spec.sensors, spec.friction
+        self.dynamics = kernel.Dynamics(
+            prm=self.model.parameters,
+            fr=np.concatenate([f.viscous, f.coulomb, [f.coulomb_width]]),
+            dist=np.array([[*d.torque, d.t_on, d.t_off] for d in opts.disturbances], dtype=float).reshape(-1, 5),
+            masses=np.array([[m.mass, *m.position] for m in opts.added_masses], dtype=float).reshape(-1, 4),
+            g=float(s.gravity),
+            h=self.Ts / self.substeps,
+            substeps=int(self.substeps),
+        )
+        sd = 1.0 / math.sqrt(self.Ts) if opts.noise else 0.0
         e = s.yaw_encoder
-        self.enc = np.array([e.resolution, e.noise if opts.noise else 0.0] if e is not None else [1.0, 0.0])
+        self.sensing = kernel.Sensing(
+            mis=np.ascontiguousarray(rotation_nb(s.misalignment).T),
+            bias=np.concatenate([s.gyro.bias, s.accel.bias, s.mag.bias]),
+            sigma=np.repeat([s.gyro.noise_density * sd, s.accel.noise_density * sd, s.mag.noise_density * sd], 3),
+            full=np.repeat([s.gyro.range, s.accel.range, s.mag.range], 3).astype(float),
+            lsb=np.repeat([s.gyro.resolution, s.accel.resolution, s.mag.resolution], 3).astype(float),
+            field=np.array(s.mag.field_ned, dtype=float),
+            g=float(s.gravity),
+            enc=np.array([e.resolution, e.noise if opts.noise else 0.0] if e is not None else [1.0, 0.0]),
+            encoder=e is not None,
+        )
         self._counts = np.empty(9, dtype=np.int64)
 
     @property
@@ -140,27 +144,15 @@ class Plant:
     # ---- dynamics -----------------------------------------------------------------------
     def disturbance(self, t):
         """The disturbance torque acting at time ``t`` (sum of the active windows), N·m."""
-        return np.array(kernel.disturbance(self.dist, float(t)))
+        return np.array(kernel.disturbance(self.dynamics.dist, float(t)))
 
     def disturbances(self, t):
         """The disturbance torque at each of the times ``t`` (n,), as an (n, 3) array, N·m."""
-        return kernel.disturbances(self.dist, np.asarray(t, dtype=float))
+        return kernel.disturbances(self.dynamics.dist, np.asarray(t, dtype=float))
 
     def step(self, rotor_cmd):
         """Advance one control period with rotor commands normalised to [0, 1] (RK4)."""
-        cmd = np.asarray(rotor_cmd, dtype=float)
-        self.t = kernel.step(
-            self.y,
-            cmd,
-            self.t,
-            self.Ts / self.substeps,
-            self.substeps,
-            self.prm,
-            self.fr,
-            self.dist,
-            self.masses,
-            self.g,
-        )
+        self.t = kernel.step(self.y, np.asarray(rotor_cmd, dtype=float), self.t, self.dynamics)
 
     # ---- sensors ------------------------------------------------------------------------
     def draw_noise(self, n=None):
@@ -175,10 +167,6 @@ class Plant:
         """
         noise = self.draw_noise()
         c = self._counts
-        kernel.sensor_counts(
-            self.y, noise, self.mis, self.bias9, self.sigma9, self.full9, self.lsb9, self.field, self.g, c
-        )
-        enc = 0
-        if self.spec.sensors.yaw_encoder is not None:
-            enc = kernel.encoder_count(self.y[5], noise[9], self.enc)
+        kernel.sensor_counts(self.y, noise, self.sensing, c)
+        enc = kernel.encoder_count(self.y[5], noise[9], self.sensing.enc) if self.sensing.encoder else 0
         return c[:3].copy(), c[3:6].copy(), c[6:9].copy(), enc
