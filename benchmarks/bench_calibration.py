@@ -24,7 +24,7 @@ def _rest(sim, plant, seconds, measure=True):
     for k in range(round(seconds / plant.spec.control.Ts)):
         if k % 250 == 0:
             sim.gcs_heartbeat()
-        plant.step(sim._exchange(plant))
+        plant.step(sim.exchange(plant))
         if measure and k % 5 == 4:
             sim.drain()
             a = next(m for m in reversed(sim.telemetry) if m.get_type() == "ATTITUDE")

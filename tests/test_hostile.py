@@ -59,7 +59,7 @@ def _fly(sim, spec, hostile, seed=6):
     for k in range(500):
         if hostile and k % 10 == 5:  # from the ground station's own address: the firmware hears no other
             sim.send_as_gcs(corpus[(k // 10) % len(corpus)])
-        cmd = sim._exchange(plant)  # each HIL_SENSOR must still be answered
+        cmd = sim.exchange(plant)  # each HIL_SENSOR must still be answered
         out.append(cmd)
         plant.step(cmd)
     sim.drain()
@@ -166,8 +166,8 @@ def test_a_false_start_byte_on_a_stream_costs_only_itself(default_spec, firmware
     """On a byte stream (the simulator's TCP link, as on a serial line) a false start byte opens a
     255-byte frame that swallows the real ones after it; when its checksum fails, the parser scans
     again from the byte after it and finds every real frame."""
-    from hil.sim.codec import ControlsReader, hil_sensor_frame
-    from hil.sim.lockstep import SIM_COMPID, SIM_SYSID, plant_reading
+    from hil.sim.codec import SIM_COMPID, SIM_SYSID, ControlsReader, hil_sensor_frame
+    from hil.sim.lockstep import plant_reading
 
     plant = Plant(default_spec, PlantOptions(seed=10))
     with MavlinkSitl(firmware) as sim:
@@ -205,7 +205,7 @@ def test_heartbeats_that_do_not_verify_do_not_hold_off_the_ground_station_failsa
                 if forgery == "operator's stream, forged signature":
                     frame[-6:] = os.urandom(6)  # the 48-bit signature: anything but the key's
                 sim.send_as_gcs(bytes(frame))
-            plant.step(sim._exchange(plant))
+            plant.step(sim.exchange(plant))
         sim.drain()
         texts = _texts(sim)
         assert "failsafe: ground station lost, level hold" in texts

@@ -216,7 +216,7 @@ def test_a_tlog_whose_streams_changed_uses_its_steady_part_and_says_so(tmp_path)
             if k % 250 == 0:
                 sim.gcs_heartbeat()
             sim.set_attitude(*prof(plant.t))
-            plant.step(sim._exchange(plant))
+            plant.step(sim.exchange(plant))
     log = load_tlog(tlog)
     assert np.allclose(np.diff(log.t), spec.control.Ts) and len(log.t) > 1400
     assert any("the longest stretch at one rate (250 Hz)" in n for n in log.notes)

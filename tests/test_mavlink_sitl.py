@@ -53,7 +53,7 @@ def test_mavlink_lockstep_flies_exactly_like_the_in_process_loop(default_spec, f
 def test_the_compiled_lockstep_flies_exactly_like_the_exchange_by_exchange_loop(default_spec, firmware):
     """The square scenario (set-point changes mid-run): truth, commands and moments bit-identical;
     the compiled run's estimate is the telemetry the firmware sent, held by its timestamps."""
-    from hil.sim.lockstep import _held
+    from hil.sim.telemetry_samples import held
 
     sc = build(default_spec)["square"]
     runs = {}
@@ -72,7 +72,7 @@ def test_the_compiled_lockstep_flies_exactly_like_the_exchange_by_exchange_loop(
         if m.get_type() == "ATTITUDE"
     ]
     itg = [(m.time_usec, (m.x, m.y, m.z)) for m in decoded if m.get_type() == "DEBUG_VECT" and m.name == "INTEG"]
-    est, integ = _held(att, itg, np.rint(b.t * 1e6).astype(np.int64) + 1)
+    est, integ = held(att, itg, np.rint(b.t * 1e6).astype(np.int64) + 1)
     np.testing.assert_array_equal(b.estimate, est)
     np.testing.assert_array_equal(b.integ, integ)
     assert np.abs(b.estimate[50:, 3:6] - b.truth[50:, 3:6]).max() < np.deg2rad(2)  # the estimate is the attitude
@@ -422,7 +422,7 @@ def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, f
     import threading
 
     from hil.sim import lockstep_kernel
-    from hil.sim.lockstep import fly_segment
+    from hil.sim.lockstep_runs import fly_segment
     from hil.sim.plant import Plant
 
     ours, theirs = socket.socketpair()

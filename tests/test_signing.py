@@ -39,7 +39,7 @@ def test_keys_from_a_passphrase_or_a_file(tmp_path):
 
 def _steps(sim, plant, n):
     for _ in range(n):
-        plant.step(sim._exchange(plant))
+        plant.step(sim.exchange(plant))
     sim.drain()
 
 

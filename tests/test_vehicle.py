@@ -20,7 +20,7 @@ def _steps(sim, plant, n, heartbeat_every=None):
     for k in range(n):
         if heartbeat_every and k % heartbeat_every == 0:
             sim.gcs_heartbeat()
-        plant.step(sim._exchange(plant))
+        plant.step(sim.exchange(plant))
     sim.drain()
 
 
@@ -212,7 +212,7 @@ def _attitude_error(sim, plant, seconds):
     for k in range(round(seconds / plant.spec.control.Ts)):
         if k % 250 == 0:
             sim.gcs_heartbeat()
-        plant.step(sim._exchange(plant))
+        plant.step(sim.exchange(plant))
         if k % 5 == 4:
             sim.drain()
             a = _last(sim, "ATTITUDE")

@@ -13,8 +13,9 @@ import struct
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
-__all__ = ["ControlsReader", "frames", "hil_sensor_frame"]
+__all__ = ["SIM_COMPID", "SIM_SYSID", "ControlsReader", "frames", "hil_sensor_frame"]
 
+SIM_SYSID, SIM_COMPID = 200, mavlink2.MAV_COMP_ID_USER1  # the simulator's identity on its link
 SENSOR = mavlink2.MAVLink_hil_sensor_message
 CONTROLS = mavlink2.MAVLink_hil_actuator_controls_message
 STX = 0xFD  # MAVLink 2

@@ -7,34 +7,21 @@ and arming travel on the ground-station UDP link, and each waits for its echo
 ends the firmware process even on an error or Ctrl-C.
 """
 
-import functools
 import os
 import queue
 import socket
-import subprocess
-import tempfile
 import time
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink2
 
-from groundstation import commands
-from groundstation.link import DECODE_BACKLOG, Link, LinkLostError
-
-from . import kernel, lockstep_kernel
-from .codec import ControlsReader, frames, hil_sensor_frame
-from .inprocess import Trace
+from . import lockstep_runs
+from .codec import SIM_COMPID, SIM_SYSID, ControlsReader, hil_sensor_frame
+from .firmware_process import FirmwareProcess, share_one_cpu
 from .plant import Plant
 from .shared_link import SharedLinkRelay, socket_reader
+from .sim_gcs import LockstepError, SimGroundStation
 
-__all__ = ["LockstepError", "MavlinkSitl", "fly_segment"]
-
-SIM_SYSID, SIM_COMPID = 200, mavlink2.MAV_COMP_ID_USER1  # the simulator's identity on its link
-ATTITUDE, DEBUG_VECT = mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_debug_vect_message
-
-
-class LockstepError(RuntimeError):
-    """The firmware did not answer in time, or answered out of step."""
+__all__ = ["LockstepError", "MavlinkSitl", "fly_realtime", "plant_reading"]
 
 
 def plant_reading(plant):
@@ -133,15 +120,13 @@ class MavlinkSitl:
         self.server.bind(("127.0.0.1", sim_port or 0))  # 0: the kernel's pick, held from here on
         self.sim_port = self.server.getsockname()[1]
         self.server.listen(1)
-        self._telemetry = []  # every message the firmware sent to the ground station, in order
         #: µs added to every HIL_SENSOR's time: a later run on the same firmware starts past the last
         #: one's end (the firmware refuses a clock that does not advance). A run with one flies step by step.
         self.clock_offset_usec = 0
         self.record = None  # set to a list to record every HIL_SENSOR sent: (time_usec, gyro, accel, mag, encoder)
+        self.gcs = self.firmware = self.relay = self.sim = None
         self._affinity = None
         self._shared = False
-        self._ends_with_link = launcher is None  # the POSIX firmware exits when its link closes; QEMU runs on
-        self.relay = None
         try:
             self._launch(exe, launcher, own_gcs, gcs_host, gcs_port, tlog, clock, store)
             self.server.settimeout(timeout)
@@ -155,7 +140,7 @@ class MavlinkSitl:
                 self.relay = SharedLinkRelay(
                     self.sim, socket_reader(self.sim), self.sim.sendall, ("127.0.0.1", self.gcs_port)
                 )
-            self._seq, self._controls = -1, ControlsReader()
+            self.seq, self.controls = -1, ControlsReader()  # the simulator link's sequence and unread bytes
             if own_gcs:
                 self.await_gcs(lambda m: m.get_type() == "STATUSTEXT")  # the firmware's first word
         except BaseException:
@@ -196,9 +181,8 @@ class MavlinkSitl:
                 "--store",
                 "none" if store is None else str(store),
             ]
-        self._errlog = tempfile.TemporaryFile()  # the firmware's stderr, kept for :meth:`stderr` (a pipe could fill)
         try:
-            self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=self._errlog, pass_fds=pass_fds)
+            self.firmware = FirmwareProcess(argv, pass_fds, ends_with_link=launcher is None)
         finally:
             if gcs_listener is not None:
                 gcs_listener.close()  # QEMU's copy listens on
@@ -206,27 +190,26 @@ class MavlinkSitl:
             self._open_gcs(gcs_device, tlog)
 
     def _share_one_cpu(self):
-        """Run this thread, the ground-station reader it starts and the firmware it launches (the
-        POSIX process, or QEMU and its threads) on one CPU.
-
-        Lockstep is a strict hand-over: one side computes while the other waits. On one CPU a
-        hand-over is a context switch; across two it is a cross-CPU wake-up, which on this
-        project's virtual machines costs about three times the whole exchange
-        (``benchmarks/bench_sitl.py``). QEMU's UART models take a byte at a time, so a period is
-        hundreds of hand-overs between its threads and this one (strace counts some 840 futex
-        calls a period): on one CPU a QEMU flight takes about half the time
-        (``benchmarks/bench_sitl.py --qemu``). The CPU is chosen by process id among those allowed,
-        so parallel workers spread out; :meth:`close` restores the thread's affinity.
-        """
-        if not hasattr(os, "sched_setaffinity"):
-            return
-        allowed = sorted(os.sched_getaffinity(0))
-        self._affinity = set(allowed)
-        os.sched_setaffinity(0, {allowed[os.getpid() % len(allowed)]})
+        """This thread, the ground-station reader it starts and the firmware it launches on one
+        CPU (:func:`hil.sim.firmware_process.share_one_cpu`); :meth:`close` restores the thread's
+        affinity."""
+        self._affinity = share_one_cpu()
 
     def _open_gcs(self, device, tlog):
-        self.link = Link(device, tlog=tlog, signing_key=self.signing_key)
-        self.link.listeners.append(self._telemetry.append)
+        self.gcs = SimGroundStation(
+            device, tlog=tlog, signing_key=self.signing_key, timeout=self.timeout, exit_note=self.exit_note
+        )
+
+    # ---- the parts ----------------------------------------------------------------------
+    @property
+    def proc(self):
+        """The firmware's process (:class:`subprocess.Popen`)."""
+        return self.firmware.proc
+
+    @property
+    def link(self):
+        """The ground station's :class:`~groundstation.link.Link` to the firmware."""
+        return self.gcs.link
 
     @property
     def telemetry(self):
@@ -235,47 +218,51 @@ class MavlinkSitl:
         Reading it decodes what has arrived: a compiled lockstep run leaves the decoding to the
         next reader (the link's reader thread records every datagram as it comes).
         """
-        if hasattr(self, "link"):
-            self.drain()
-        return self._telemetry
+        if self.gcs is None:
+            return []
+        self.gcs.drain()
+        return self.gcs.telemetry
 
-    # ---- links --------------------------------------------------------------------------
+    def exit_note(self):
+        """How the firmware ended (``: the firmware exited with 1``), or "" while it runs."""
+        return self.firmware.exit_note() if self.firmware is not None else ""
+
+    def stderr(self):
+        """What the firmware process wrote to stderr so far (sanitizer reports, for one)."""
+        return self.firmware.stderr()
+
+    # ---- the ground-station link (:class:`~hil.sim.sim_gcs.SimGroundStation`) ------------
     def await_gcs(self, want):
         """Wait for a ground-station message satisfying ``want`` (everything read is kept)."""
-        try:
-            return self.link.wait_for(want, self.timeout)
-        except LinkLostError:
-            raise LockstepError(f"no answer from the firmware on the ground-station link{self._exit_note()}") from None
+        return self.gcs.wait_for(want)
 
     def send_gcs(self, msg):
-        self.link.mav.send(msg)
+        self.gcs.send(msg)
 
     def send_as_gcs(self, data):
-        """Raw bytes to the firmware's ground-station port from the ground station's own address:
-        what an attacker who spoofs that address can send (the firmware hears no other address)."""
-        self.link.conn.port.sendto(bytes(data), next(iter(self.link.conn.clients)))
+        """Raw bytes to the firmware's ground-station port from the ground station's own address."""
+        self.gcs.send_raw(data)
 
     def drain(self):
         """Collect the ground-station telemetry that has arrived (non-blocking)."""
-        self.link.poll()
+        self.gcs.drain()
 
     def arm(self, arm=True):
-        try:
-            commands.arm(self.link, arm, timeout=self.timeout)
-        except commands.CommandRefusedError as e:
-            raise LockstepError(str(e)) from None
-        except LinkLostError:
-            raise LockstepError(f"no answer to the arming command{self._exit_note()}") from None
+        self.gcs.arm(arm)
 
     def set_attitude(self, roll, pitch, yaw):
         """SET_ATTITUDE_TARGET through the ground-station library; waits for the echo."""
-        try:  # the echo, not one of the streamed ATTITUDE_TARGETs still on their way
-            return commands.set_attitude(self.link, roll, pitch, yaw, timeout=self.timeout)
-        except LinkLostError:
-            raise LockstepError(f"no set-point echo from the firmware{self._exit_note()}") from None
-        except commands.CommandRefusedError as e:
-            raise LockstepError(str(e)) from None
+        return self.gcs.set_attitude(roll, pitch, yaw)
 
+    def gcs_heartbeat(self):
+        """A ground-station HEARTBEAT now (in lockstep the link's own beat is wall-clock time)."""
+        self.gcs.heartbeat()
+
+    def firmware_gcs_port(self):
+        """The UDP port the firmware's ground-station socket sends from (and listens on)."""
+        return self.gcs.firmware_port()
+
+    # ---- the simulator link -------------------------------------------------------------
     def step(self, time_usec, gyro, accel, mag, encoder=0):
         """One lockstep exchange; returns the four rotor commands (0..1)."""
         if self.record is not None:
@@ -288,8 +275,8 @@ class MavlinkSitl:
                     int(encoder),
                 )
             )
-        self._seq += 1
-        frame = hil_sensor_frame(self._seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag, encoder)
+        self.seq += 1
+        frame = hil_sensor_frame(self.seq, SIM_SYSID, SIM_COMPID, time_usec, gyro, accel, mag, encoder)
         if self.relay is not None:
             return self._shared_step(time_usec, frame)
         try:
@@ -300,12 +287,12 @@ class MavlinkSitl:
             try:
                 data = self.sim.recv(4096)
             except TimeoutError:
-                raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self._exit_note()}") from None
+                raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self.exit_note()}") from None
             except OSError as e:
                 raise LockstepError(self._closed(e)) from None
             if not data:
-                raise LockstepError(f"the firmware closed the simulator link{self._exit_note()}")
-            for answer in self._controls.feed(data):
+                raise LockstepError(f"the firmware closed the simulator link{self.exit_note()}")
+            for answer in self.controls.feed(data):
                 return _rotor_commands(*answer, time_usec)
 
     def _shared_step(self, time_usec, frame):
@@ -313,54 +300,34 @@ class MavlinkSitl:
             self.relay.send(frame)
             m = self.relay.controls.get(timeout=self.timeout)
         except OSError as e:
-            raise LockstepError(f"the firmware closed its link ({e.strerror}){self._exit_note()}") from None
+            raise LockstepError(f"the firmware closed its link ({e.strerror}){self.exit_note()}") from None
         except queue.Empty:
-            raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self._exit_note()}") from None
+            raise LockstepError(f"no HIL_ACTUATOR_CONTROLS for time_usec {time_usec}{self.exit_note()}") from None
         if m is None:
-            raise LockstepError(f"{self.relay.error}{self._exit_note()}")
+            raise LockstepError(f"{self.relay.error}{self.exit_note()}")
         return _rotor_commands(m.time_usec, m.flags, m.controls, time_usec)
 
     def _closed(self, err):
-        return f"the firmware closed the simulator link ({err.strerror}){self._exit_note()}"
+        return f"the firmware closed the simulator link ({err.strerror}){self.exit_note()}"
 
-    def _exit_note(self):
-        """``: the firmware process was killed by signal 9`` and the like, once it has ended."""
-        try:
-            rc = self.proc.wait(timeout=0.5)
-        except subprocess.TimeoutExpired:
-            return ""
-        return f": the firmware process was killed by signal {-rc}" if rc < 0 else f": the firmware exited with {rc}"
+    def exchange(self, plant):
+        """Send the plant's sensors now; returns the rotor commands that answer them."""
+        time_usec, *reading = plant_reading(plant)
+        return self.step(time_usec + self.clock_offset_usec, *reading)
 
     def close(self):
-        if getattr(self, "_affinity", None):
+        if self._affinity:
             os.sched_setaffinity(0, self._affinity)
             self._affinity = None
-        if getattr(self, "relay", None) is not None:
+        if self.relay is not None:
             self.relay.close()
-        for s in ("sim", "server"):
-            if hasattr(self, s):
-                getattr(self, s).close()
-        if hasattr(self, "link"):
-            self.link.close()
-        if getattr(self, "proc", None) is None:
-            return
-        if self._ends_with_link:  # the POSIX firmware ends by itself, and its sanitizers report then
-            try:
-                self.proc.wait(timeout=1.0)
-            except subprocess.TimeoutExpired:
-                pass
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=2)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-
-    def stderr(self):
-        """What the firmware process wrote to stderr so far (sanitizer reports, for one)."""
-        self._errlog.seek(0)
-        return self._errlog.read().decode(errors="replace")
+        for sock in (self.sim, self.server):
+            if sock is not None:
+                sock.close()
+        if self.gcs is not None:
+            self.gcs.close()
+        if self.firmware is not None:
+            self.firmware.close()
 
     def __enter__(self):
         return self
@@ -368,25 +335,13 @@ class MavlinkSitl:
     def __exit__(self, *exc):
         self.close()
 
-    def _exchange(self, plant):
-        """Send the plant's sensors; get the commands."""
-        time_usec, *reading = plant_reading(plant)
-        return self.step(time_usec + self.clock_offset_usec, *reading)
-
+    # ---- whole flights ------------------------------------------------------------------
     def run_realtime(self, spec, duration, plant_opts, x0=(0, 0, 0, 0, 0, 0), stop=None, history=None):
         """Fly paced to the wall clock while an external ground station commands the firmware.
 
         Returns the plant's true ``[t, φ, θ, ψ]`` rows, the last ``history`` seconds of them (None: all).
         """
         return fly_realtime(self, spec, duration, plant_opts, x0, stop, history=history)[0]
-
-    def firmware_gcs_port(self):
-        """The UDP port the firmware's ground-station socket sends from (and listens on)."""
-        return next(iter(self.link.conn.clients))[1]
-
-    def gcs_heartbeat(self):
-        """A ground-station HEARTBEAT now: in lockstep the link's 1 Hz wall-clock beat is not 1 Hz of firmware time."""
-        self.link.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
     def replay(self, sensors, setpoints):
         """Arm, then send recorded HIL_SENSOR rows; ``setpoints`` maps a row index to (φ, θ, ψ).
@@ -403,192 +358,14 @@ class MavlinkSitl:
             out.append(self.step(*row))
         return np.array(out)
 
-    # ---- a whole run --------------------------------------------------------------------
     def run(self, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None, compiled=True):
-        """Lockstep run of a scenario; the same :class:`Trace` as the in-process loop.
+        """Lockstep run of a scenario; the same :class:`~hil.sim.inprocess.Trace` as the in-process loop.
 
         ``compiled`` (the default where the simulator link is this process's own socket): the
-        periods between ground-station events run in :func:`hil.sim.lockstep_kernel.fly_link`,
-        and the estimate and integrators are read from the telemetry by its timestamps after
-        the run. Otherwise each period is an exchange of :meth:`step` from Python and the
-        telemetry is sampled as it arrives (every 5 periods), as before.
+        periods between ground-station events run compiled
+        (:func:`hil.sim.lockstep_runs.fly_compiled`). Otherwise each period is an exchange from
+        Python (:func:`hil.sim.lockstep_runs.fly_stepwise`).
         """
-        if compiled and self.relay is None and self.record is None and self.clock_offset_usec == 0:
-            return self._run_compiled(spec, duration, reference, plant_opts, x0, on_progress)
-        plant = Plant(spec, plant_opts, x0)
-        Ts = spec.control.Ts
-        self.arm(True)
-        last_ref = None
-        rows = {k: [] for k in ("t", "truth", "estimate", "reference", "rotor", "u", "integ", "disturbance")}
-        est, integ = np.zeros(9), np.zeros(3)
-        m = plant.model
-        for k in range(round(duration / Ts)):
-            t = plant.t
-            ref = np.asarray(reference(t), dtype=float)
-            if last_ref is None or np.any(ref != last_ref):
-                self.set_attitude(*ref)
-                last_ref = ref
-            if k % round(1.0 / Ts) == 0:  # the ground station's heartbeat, at 1 Hz of simulated time
-                self.gcs_heartbeat()
-            cmd = self._exchange(plant)
-            if on_progress is not None and k % 250 == 0:
-                on_progress(k * Ts / duration)
-            if k % 5 == 0:  # telemetry streams at 50 Hz: sample and hold
-                n0 = len(self._telemetry)
-                self.drain()
-                att, itg = _estimate_messages(self._telemetry[n0:], [])
-                if att:
-                    est[:6] = att[-1][1]
-                if itg:
-                    integ = np.array(itg[-1][1])
-            rows["t"].append(t)
-            rows["truth"].append(plant.x.copy())
-            rows["estimate"].append(est.copy())
-            rows["reference"].append(ref)
-            rows["rotor"].append(cmd)
-            rows["u"].append(m.moments(m.omega_min + cmd * (m.omega_max - m.omega_min)))  # commanded, N·m
-            rows["integ"].append(integ.copy())
-            rows["disturbance"].append(plant.disturbance(t))
-            plant.step(cmd)
-        self.drain()
-        return Trace(**{kk: np.array(v) for kk, v in rows.items()})
-
-    def _run_compiled(self, spec, duration, reference, plant_opts, x0, on_progress):
-        plant = Plant(spec, plant_opts, x0)
-        Ts = spec.control.Ts
-        n = round(duration / Ts)
-        self.arm(True)
-        first = len(self._telemetry)
-        with kernel.interrupts_held():  # compiled calls: see interrupts_held
-            times = kernel.step_times(n, plant.Ts / plant.substeps, plant.substeps)
-        refs = np.array([reference(tk) for tk in times], dtype=float).reshape(n, 3)
-        beat = round(1.0 / Ts)  # the ground station's heartbeat, at 1 Hz of simulated time
-        starts = {*range(0, n, beat), *(1 + np.flatnonzero(np.any(refs[1:] != refs[:-1], axis=1))).tolist()}
-        starts = sorted(k for k in starts if k < n)
-        noise = plant.draw_noise(n)
-        log_t, log_x, log_cmd, log_gyro = np.zeros(n), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, 3))
-        rx = np.zeros(65536, dtype=np.uint8)
-        rx_len = np.array([len(self._controls.buf)], dtype=np.int64)
-        rx[: rx_len[0]] = np.frombuffer(bytes(self._controls.buf), dtype=np.uint8)
-        fd, timeout_ms = self.sim.fileno(), max(1, round(1000 * self.timeout))
-        for k0, k1 in zip(starts, [*starts[1:], n], strict=True):
-            if k0 == 0 or np.any(refs[k0] != refs[k0 - 1]):
-                self.set_attitude(*refs[k0])
-            if k0 % beat == 0:
-                self.gcs_heartbeat()
-            logs = (log_t[k0:k1], log_x[k0:k1], log_cmd[k0:k1], log_gyro[k0:k1])
-            status, _, self._seq = fly_segment(fd, timeout_ms, self._seq, rx, rx_len, plant, noise[k0:k1], logs)
-            if status != lockstep_kernel.OK:
-                usec = round(plant.t * 1e6) + 1
-                raise LockstepError(
-                    {
-                        lockstep_kernel.TIMEOUT: f"no HIL_ACTUATOR_CONTROLS for time_usec {usec}",
-                        lockstep_kernel.CLOSED: "the firmware closed the simulator link",
-                        lockstep_kernel.OUT_OF_STEP: f"out of step at time_usec {usec}",
-                    }[status]
-                    + self._exit_note()
-                )
-            if self.link.backlog() > DECODE_BACKLOG // 2:  # decoded before the oldest undecoded would be dropped
-                self.drain()
-            if on_progress is not None:
-                on_progress(k1 / n)
-        self._controls.buf = bytearray(rx[: rx_len[0]].tobytes())
-        att, itg = _estimate_messages(self._telemetry[first:], self.link.pending())
-        est, integ = _held(att, itg, np.rint(log_t * 1e6).astype(np.int64) + 1)
-        with kernel.interrupts_held():
-            u, dist = kernel.commanded_moments(log_cmd, plant.dynamics.prm), plant.disturbances(log_t)
-        return Trace(
-            t=log_t, truth=log_x, estimate=est, reference=refs, rotor=log_cmd, u=u, integ=integ, disturbance=dist
-        )
-
-
-def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
-    """``len(noise)`` lockstep periods of ``plant`` over the simulator link's socket ``fd``, compiled.
-
-    ``rx`` and ``rx_len`` carry the bytes received past the last answer; ``logs`` are the
-    ``(t, truth, rotor commands, gyro)`` rows to fill. Advances ``plant.t``; returns ``(status,
-    periods done, seq)`` with a status of :mod:`hil.sim.lockstep_kernel`.
-    """
-    calls = _link_calls()
-    with kernel.interrupts_held():  # compiled calls: see interrupts_held
-        status, done, plant.t, seq = _fly_link()(
-            calls.send,
-            calls.recv,
-            calls.poll,
-            fd,
-            timeout_ms,
-            seq,
-            SIM_SYSID,
-            SIM_COMPID,
-            lockstep_kernel.CRC_EXTRA,
-            rx,
-            rx_len,
-            plant.y,
-            plant.t,
-            noise,
-            plant.dynamics,
-            plant.sensing,
-            logs,
-        )
-    return status, done, seq
-
-
-@functools.cache
-def _link_calls():
-    return lockstep_kernel.LinkCalls()
-
-
-def _fly_link():
-    """:func:`~hil.sim.lockstep_kernel.fly_link`'s compiled entry point once it has its one
-    signature, else the dispatcher. Called from Python, numba's dispatcher types every argument of
-    every call, and a ctypes function argument takes its slow path: about 1.5 ms a call, which a
-    reference that changes every period (a chirp) pays once a period. The entry point skips it."""
-    global _FLY_LINK_ENTRY
-    if _FLY_LINK_ENTRY is not None:
-        return _FLY_LINK_ENTRY
-    dispatcher = lockstep_kernel.fly_link
-    if len(dispatcher.signatures) == 1:  # asking costs some 50 µs, so it is asked until it has one
-        _FLY_LINK_ENTRY = dispatcher.overloads[dispatcher.signatures[0]].entry_point
-        return _FLY_LINK_ENTRY
-    return dispatcher
-
-
-_FLY_LINK_ENTRY = None  #: the compiled entry point, once :func:`_fly_link` has found it
-
-
-def _estimate_messages(decoded, pending):
-    """``(attitude, integrators)``: ``[(µs, values)]`` of the ATTITUDE and DEBUG_VECT "INTEG"
-    messages among the ``decoded`` messages and the raw ``pending`` datagrams (frames whose CRC
-    holds; the decoded ones came before the pending ones)."""
-    att = [
-        (m.time_boot_ms * 1000, (m.rollspeed, m.pitchspeed, m.yawspeed, m.roll, m.pitch, m.yaw))
-        for m in decoded
-        if m.get_type() == "ATTITUDE"
-    ]
-    itg = [(m.time_usec, (m.x, m.y, m.z)) for m in decoded if m.get_type() == "DEBUG_VECT" and m.name == "INTEG"]
-    for data in pending:
-        for msgid, payload in frames(data):
-            if msgid == ATTITUDE.id:
-                f = ATTITUDE.unpacker.unpack(payload.ljust(ATTITUDE.unpacker.size, b"\0"))
-                att.append((f[0] * 1000, (f[4], f[5], f[6], f[1], f[2], f[3])))
-            elif msgid == DEBUG_VECT.id:
-                f = DEBUG_VECT.unpacker.unpack(payload.ljust(DEBUG_VECT.unpacker.size, b"\0"))
-                if f[4].rstrip(b"\0") == b"INTEG":
-                    itg.append((f[0], (f[1], f[2], f[3])))
-    return att, itg
-
-
-def _held(att, itg, time_usec):
-    """The estimate ``[p q r φ θ ψ 0 0 0]`` and integrators at each period: each period holds the
-    last ATTITUDE and DEBUG_VECT "INTEG" stamped at or before its HIL_SENSOR time (ATTITUDE
-    carries milliseconds, DEBUG_VECT microseconds)."""
-    est, integ = np.zeros((len(time_usec), 9)), np.zeros((len(time_usec), 3))
-    for rows, series, width, unit in ((est, att, 6, 1000), (integ, itg, 3, 1)):
-        if not series:
-            continue
-        stamps = np.array([s for s, _ in series], dtype=np.int64)
-        values = np.array([v for _, v in series], dtype=float)
-        idx = np.searchsorted(stamps, time_usec // unit * unit, side="right") - 1
-        ok = idx >= 0
-        rows[ok, :width] = values[idx[ok]]
-    return est, integ
+        own = self.relay is None and self.record is None and self.clock_offset_usec == 0
+        fly = lockstep_runs.fly_compiled if compiled and own else lockstep_runs.fly_stepwise
+        return fly(self, spec, duration, reference, plant_opts, x0, on_progress)

@@ -12,8 +12,8 @@ import time
 import numpy as np
 import serial
 
-from .codec import hil_sensor_frame
-from .lockstep import SIM_COMPID, SIM_SYSID, LockstepError, fly_realtime
+from .codec import SIM_COMPID, SIM_SYSID, hil_sensor_frame
+from .lockstep import LockstepError, fly_realtime
 from .shared_link import SharedLinkRelay
 
 __all__ = ["SerialHil"]
