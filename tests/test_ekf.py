@@ -224,6 +224,7 @@ def test_the_jacobian_the_core_computes_is_the_models_scaled_row_by_row(default_
     magnetometer); and it has an entry exactly where the model's structure has a non-zero."""
     from codegen.design import design
     from codegen.fixedpoint import jacobian
+    from codegen.fixedpoint.expressions import Kernels
     from codegen.fixedpoint.quantize import quantize
 
     spec = default_spec if heading == "magnetometer" else encoder_spec()
@@ -248,16 +249,56 @@ def test_the_jacobian_the_core_computes_is_the_models_scaled_row_by_row(default_
         x = np.concatenate([rng.normal(0, 1, 3), rng.uniform(-1.2, 1.2, 3), rng.normal(0, 0.01, 3)])
         decl = consts.get("PSI_DECL", 0.0)
         quantities = {
-            "sth": np.sin(x[4]),
-            "cth": np.cos(x[4]),
+            "t.sth": np.sin(x[4]),
+            "t.cth": np.cos(x[4]),
             "smag": np.sin(x[5] - decl),
             "cmag": np.cos(x[5] - decl),
         }
-        got = np.vstack(
-            [jacobian.group_rows(g.name, g.scalars, quantities, consts, lambda a, b, n: a * b) for g in plan.groups]
-        )
+        real = Kernels(mul=lambda a, b, n: a * b)
+        got = np.vstack([jacobian.group_rows(g.name, g.scalars, quantities, consts, real) for g in plan.groups])
         rows, _, _ = ekf.fused(x, np.zeros(len(ekf.r_diag)))
         np.testing.assert_allclose(got / scale, rows / units[:, None], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("config", ["default", "microbit"])
+def test_the_process_model_the_core_computes_is_the_models(config):
+    """The one statement list of the predict's derivatives and Jacobian that the integer model
+    runs and the C prints (:mod:`codegen.fixedpoint.process`), run in real arithmetic on the plan's
+    formats and constants, is the model's ẋ and ∂ẋ/∂x (held to finite differences in
+    test_model.py) at random states; and it sets every entry of J the model's structure reads."""
+    from codegen.design import design
+    from codegen.estimator.structure import jacobian_pattern
+    from codegen.fixedpoint import expressions, process
+    from codegen.fixedpoint.quantize import quantize
+    from codegen.spec import load_spec
+
+    from conftest import CONFIGS
+
+    spec = load_spec(CONFIGS / f"{config}.toml")
+    ekf = design_ekf(spec)
+    plan = quantize(design(spec).require_feasible(), ekf)
+    f, consts = plan.f, {n: c.value for n, c in plan.c.items()}
+    set_by_table = {target for target, *_ in process.JACOBIAN}
+    read = {f"J[{6 * i + j}]" for i, row in enumerate(jacobian_pattern(ekf.model)) for j in row}
+    assert read and read <= set_by_table
+    real = expressions.Kernels(mul=lambda a, b, n: a * b * 2.0**-n, sh=lambda x, n: x * 2.0**-n)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        x = rng.uniform(-1, 1, 6) * [2, 2, 2, 0.8, 0.8, 3]
+        u, om_r = rng.uniform(-0.05, 0.05, 3), rng.uniform(-50, 50)
+        phi, th = x[3], x[4]
+        values = {
+            **{name: x[i] * 2.0 ** f["X"] for i, name in enumerate("pqr")},
+            **{f"u[{i}]": u[i] * 2.0 ** f["U"] for i in range(3)},
+            "omega_r": om_r * 2.0 ** f["W"],
+            **{"t.sphi": np.sin(phi) * 2.0**30, "t.cphi": np.cos(phi) * 2.0**30, "t.sth": np.sin(th) * 2.0**30},
+            **{"t.sec": 2.0 ** f["SEC"] / np.cos(th), "t.tan": np.tan(th) * 2.0 ** f["SEC"]},
+        }
+        expressions.run(process.DERIVATIVES + process.JACOBIAN, values, consts, plan.sh, real)
+        xd = np.array([values[f"xd[{i}]"] for i in range(6)]) * 2.0 ** -f["XD"]
+        J = np.array([values.get(f"J[{k}]", 0.0) for k in range(36)]).reshape(6, 6) * 2.0 ** -f["J"]
+        np.testing.assert_allclose(xd, ekf.model.state_derivative(x, u, om_r), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(J, ekf.model.state_jacobian(x, om_r), rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize("field", ["r_accel", "r_heading"])

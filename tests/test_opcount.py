@@ -240,9 +240,9 @@ def test_the_unsaturated_update_is_taken_only_where_it_gives_the_saturating_inte
 
 def _process_jacobian_bound(py):
     """``|E| <= eo + 1`` for the model's state: the OR of the predict's E entries' bounds, as the C forms them."""
-    trig = py._trig(kinematics=True)
-    _, w, dw = py._derivatives(trig)
-    J = py._jacobian(trig, w, dw)
+    values = py._process_values(py._trig(kinematics=True))
+    py._derivatives(values)
+    J = py._jacobian(values)
     ce, n = py.A["CE"], py.p.sh["CE_E"]
     eo = 0
     for j, cols in enumerate(py.p.jacobian_nz):

@@ -15,7 +15,8 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import kernels
+from . import expressions, kernels, process
+from .expressions import Kernels
 from .jacobian import group_rows
 from .kernels import rshift, sat32, sqrt_q30
 from .plan import KeyTable
@@ -72,6 +73,7 @@ def _mul(a, b, n):
 
 
 rmul = _mul
+_KERNELS = Kernels(mul=_mul)  #: the expressions' kernels, counted
 
 
 def _clamp(x, lo, hi):
@@ -131,69 +133,42 @@ class FixedCore:
         tan = rmul(sth, sec, 30) if kinematics else 0
         return sphi, cphi, sth, cth, sec, tan
 
-    def _derivatives(self, trig):
-        """ẋ (XD format) of eqs (15)-(20) and the intermediate w, dw."""
-        x, C, sh = self.x, self.C, self.p.sh
-        p, qq, r = x[0], x[1], x[2]
-        sphi, cphi, _sth, _cth, sec, tan = trig
-        u, wr = self.u_ach, self.omega_r
-        qr = _mul(qq, r, sh["RR"])
-        pr = _mul(p, r, sh["RR"])
-        pq = _mul(p, qq, sh["RR"])
-        qw = _mul(qq, wr, sh["RW"])
-        pw = _mul(p, wr, sh["RW"])
-        pdot = sat32(
-            _mul(C["ALPHA1"], qr, sh["ALPHA1_XD"])
-            + _mul(C["ALPHA2"], qw, sh["ALPHA2_XD"])
-            + _mul(C["KAPPA_X"], u[0], sh["KAPPA_X_XD"])
-        )
-        qdot = sat32(
-            _mul(C["BETA1"], pr, sh["BETA1_XD"])
-            - _mul(C["BETA2"], pw, sh["BETA2_XD"])
-            + _mul(C["KAPPA_Y"], u[1], sh["KAPPA_Y_XD"])
-        )
-        rdot = sat32(_mul(C["GAMMA1"], pq, sh["GAMMA1_XD"]) + _mul(C["KAPPA_Z"], u[2], sh["KAPPA_Z_XD"]))
-        w = sat32(_mul(qq, sphi, sh["X_XD"]) + _mul(r, cphi, sh["X_XD"]))
-        dw = sat32(_mul(qq, cphi, sh["X_XD"]) - _mul(r, sphi, sh["X_XD"]))
-        phidot = sat32(_sh(p, sh["X_TO_XD"]) + _mul(w, tan, sh["SEC_SEC"]))
-        psidot = _mul(w, sec, sh["SEC_SEC"])
-        return [pdot, qdot, rdot, phidot, dw, psidot], w, dw
-
-    def _jacobian(self, trig, w, dw):
-        """6×6 ∂ẋ/∂x in the J format (row-major)."""
-        x, C, sh = self.x, self.C, self.p.sh
-        p, qq, r = x[0], x[1], x[2]
+    def _process_values(self, trig):
+        """The names :mod:`codegen.fixedpoint.process` reads, at the state now."""
+        x, u = self.x, self.u_ach
         sphi, cphi, sth, _cth, sec, tan = trig
-        wr = self.omega_r
-        sec2 = _mul(sec, sec, sh["SEC_SEC"])
-        J = [0] * 36
-        J[1] = sat32(_mul(C["ALPHA1"], r, sh["ALPHA1_J"]) + _mul(C["ALPHA2"], wr, sh["ALPHA2_J"]))
-        J[2] = _mul(C["ALPHA1"], qq, sh["ALPHA1_J"])
-        J[6] = sat32(_mul(C["BETA1"], r, sh["BETA1_J"]) - _mul(C["BETA2"], wr, sh["BETA2_J"]))
-        J[8] = _mul(C["BETA1"], p, sh["BETA1_J"])
-        J[12] = _mul(C["GAMMA1"], qq, sh["GAMMA1_J"])
-        J[13] = _mul(C["GAMMA1"], p, sh["GAMMA1_J"])
-        J[18] = _sh(1 << 30, sh["T_J"])
-        J[19] = _mul(sphi, tan, sh["T_SEC_J"])
-        J[20] = _mul(cphi, tan, sh["T_SEC_J"])
-        J[21] = _mul(dw, tan, sh["XD_SEC_J"])
-        J[22] = _mul(w, sec2, sh["XD_SEC_J"])
-        J[25] = _sh(cphi, sh["T_J"])
-        J[26] = sat32(-_sh(sphi, sh["T_J"]))
-        J[27] = sat32(-_sh(w, sh["XD_J"]))
-        J[31] = _mul(sphi, sec, sh["T_SEC_J"])
-        J[32] = _mul(cphi, sec, sh["T_SEC_J"])
-        J[33] = _mul(dw, sec, sh["XD_SEC_J"])
-        J[34] = _mul(_mul(w, sth, sh["XD_T_XD"]), sec2, sh["XD_SEC_J"])
-        return J
+        return {
+            "p": x[0],
+            "q": x[1],
+            "r": x[2],
+            "omega_r": self.omega_r,
+            "u[0]": u[0],
+            "u[1]": u[1],
+            "u[2]": u[2],
+            "t.sphi": sphi,
+            "t.cphi": cphi,
+            "t.sth": sth,
+            "t.sec": sec,
+            "t.tan": tan,
+        }
+
+    def _derivatives(self, values):
+        """ẋ (XD format) of eqs (15)-(20), the intermediates (w, dw) set in ``values``."""
+        expressions.run(process.DERIVATIVES, values, self.C, self.p.sh, _KERNELS)
+        return [values[f"xd[{i}]"] for i in range(6)]
+
+    def _jacobian(self, values):
+        """6×6 ∂ẋ/∂x in the J format (row-major), from the values :meth:`_derivatives` left."""
+        expressions.run(process.JACOBIAN, values, self.C, self.p.sh, _KERNELS)
+        return [values.get(f"J[{k}]", 0) for k in range(36)]
 
     def predict(self):
         """Propagate state (Euler step) and scaled covariance ``P ← F P Fᵀ + Q``; the update conditions it."""
         sh, C, A = self.p.sh, self.C, self.A
-        trig = self._trig(kinematics=True)
-        xd, w, dw = self._derivatives(trig)
+        values = self._process_values(self._trig(kinematics=True))
+        xd = self._derivatives(values)
         if self.p.ekf_kind == "ekf":
-            J = self._jacobian(trig, w, dw)
+            J = self._jacobian(values)
         for i in range(6):
             self.x[i] = sat32(self.x[i] + _mul(xd[i], C["TS"], sh["TS_X"]))
         for i in (3, 4, 5):
@@ -253,8 +228,8 @@ class FixedCore:
         sphi, cphi, sth, cth, _sec, _tan = trig
         rows, nus = [], []
         gyro, accel, heading = self.p.groups  # in update order; the heading is MAG or ENC
-        quantities = {"sth": sth, "cth": cth}
-        rows += group_rows(gyro.name, gyro.scalars, quantities, C, rmul) if full else []
+        quantities = {"t.sth": sth, "t.cth": cth}
+        rows += group_rows(gyro.name, gyro.scalars, quantities, C, _KERNELS) if full else []
         for i in range(3):  # gyro: ω + b
             pred = sat32(_sh(x[i], sh[gyro.keys.x_m]) + _sh(x[6 + i], sh[gyro.keys.x_m]))
             nus.append(sat32(z[i] - pred))
@@ -268,7 +243,7 @@ class FixedCore:
             sphi_sth, cphi_sth = rmul(sphi, sth, 30), rmul(cphi, sth, 30)
             nus.append(sat32(_sh(_prod(sphi, nu_a[2]) - _prod(cphi, nu_a[1]), 30)))
             nus.append(sat32(_sh(_prod(cth, nu_a[0]) + _prod(sphi_sth, nu_a[1]) + _prod(cphi_sth, nu_a[2]), 30)))
-            rows += group_rows(accel.name, accel.scalars, quantities, C, rmul)
+            rows += group_rows(accel.name, accel.scalars, quantities, C, _KERNELS)
             # along the specific force [sθ, -sφ cθ, -cφ cθ]: gated, not fused
             along = _prod(sth, nu_a[0]) - _prod(sphi_cth, nu_a[1]) - _prod(cphi_cth, nu_a[2])
             unexplained.append((accel, sat32(_sh(along, 30))))
@@ -288,7 +263,7 @@ class FixedCore:
             nus.append(sat32(_sh(_prod(mv, w) - _prod(mh, t2), 30)))
             one = _sh(1 << 30, sh[heading.keys.t_m])
             unexplained.append((heading, sat32(_sh(_prod(mh, w) + _prod(mv, t2), 30) - one)))
-            rows += group_rows(heading.name, heading.scalars, {**quantities, "smag": s_, "cmag": c_}, C, rmul)
+            rows += group_rows(heading.name, heading.scalars, {**quantities, "smag": s_, "cmag": c_}, C, _KERNELS)
         elif self.p.heading == "magnetometer":
             spsi, cpsi = sincos_q30(self._to_angle(x[5]))
             mn = A["MAG_N"]
@@ -302,7 +277,7 @@ class FixedCore:
             for i, pred in enumerate((b0, c1, c2)):
                 nus.append(sat32(z[6 + i] - _sh(pred, sh[heading.keys.t_m])))
         else:
-            rows += group_rows(heading.name, heading.scalars, quantities, C, rmul) if full else []
+            rows += group_rows(heading.name, heading.scalars, quantities, C, _KERNELS) if full else []
             nu = sat32(z[6] - _sh(x[5], sh[heading.keys.x_m]))
             nus.append(self._wrap_m(nu))
         return rows, nus, unexplained

@@ -6,7 +6,7 @@ offsets of arrays they index.
 
 from dataclasses import asdict
 
-from ..fixedpoint import jacobian, kernels, keys
+from ..fixedpoint import expressions, jacobian, kernels, keys, process
 from ..fixedpoint.bitexact import operations_per_call
 
 __all__ = ["build_context", "operations_text"]
@@ -115,7 +115,7 @@ def _jacobian_entries(group, p):
         {
             "row": "i" if per_axis else group["sfirst"] + scalar,
             "col": (f"{state} + i" if state else "i") if per_axis else state,
-            "value": jacobian.to_c(expr, p),
+            "value": expressions.to_c(expr, p),
         }
         for scalar, state, expr in jacobian.ROWS[name]
     ]
@@ -153,6 +153,7 @@ def build_context(plan, design, ekf, numeric):
         for (g, first), sfirst in zip(plan.group_starts(), fused, strict=True)
     ]
     fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
+    mul = {n: f"{p}_mul_c" if numeric == "fixed" and n in plan.unsaturated else f"{p}_mul" for n in plan.sh}
     return {
         "p": p,
         "P": p.upper(),
@@ -192,7 +193,7 @@ def build_context(plan, design, ekf, numeric):
         "C": {n: f"{p.upper()}_C_{n}" for n in plan.c},
         "SH": {n: f"{p.upper()}_SH_{n}" for n in plan.sh},
         # the product kernel of each shift: unsaturated where the plan proves it cannot saturate
-        "MUL": {n: f"{p}_mul_c" if numeric == "fixed" and n in plan.unsaturated else f"{p}_mul" for n in plan.sh},
+        "MUL": mul,
         # the shifts of the sums by constants (v = P~ h of a constant row) the plan proves cannot saturate
         "unsaturated_sums": sorted(plan.unsaturated_sums) if numeric == "fixed" else [],
         "ekf_arrays": _ekf_tables(plan, numeric),
@@ -217,6 +218,10 @@ def build_context(plan, design, ekf, numeric):
         "e_col": [c for r in plan.jacobian_nz for c in r],
         "h_nz": plan.h_nz,
         "jacobian": {g["name"]: _jacobian_entries(g, p) for g in groups},  # H's entries, per group, as C
+        "process": {  # the predict's statements as C lines (codegen.fixedpoint.process)
+            "derivatives": expressions.c_lines(process.DERIVATIVES, p, mul.__getitem__),
+            "jacobian": expressions.c_lines(process.JACOBIAN, p, mul.__getitem__),
+        },
         "sym": [_packed(min(j, k), max(j, k)) for j in range(9) for k in range(9)],
         "ops": {  # counted by the bit-exact model, the rig level and at rest, every scalar accepted
             "predict_text": f"Per call: {operations_text(ops['predict'])}.",

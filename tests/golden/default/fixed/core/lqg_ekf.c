@@ -366,8 +366,7 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     xd[1] = lqg_sat((lqg_acc_t)lqg_mul(LQG_C_BETA1, pr, LQG_SH_BETA1_XD)
                   - lqg_mul_c(LQG_C_BETA2, pw, LQG_SH_BETA2_XD)
                   + lqg_mul_c(LQG_C_KAPPA_Y, u[1], LQG_SH_KAPPA_Y_XD));
-    xd[2] = lqg_sat((lqg_acc_t)lqg_mul_c(LQG_C_GAMMA1, pq, LQG_SH_GAMMA1_XD)
-                  + lqg_mul_c(LQG_C_KAPPA_Z, u[2], LQG_SH_KAPPA_Z_XD));
+    xd[2] = lqg_sat((lqg_acc_t)lqg_mul_c(LQG_C_GAMMA1, pq, LQG_SH_GAMMA1_XD) + lqg_mul_c(LQG_C_KAPPA_Z, u[2], LQG_SH_KAPPA_Z_XD));
     w = lqg_sat((lqg_acc_t)lqg_mul(q, t.sphi, LQG_SH_X_XD) + lqg_mul(r, t.cphi, LQG_SH_X_XD));
     dw = lqg_sat((lqg_acc_t)lqg_mul(q, t.cphi, LQG_SH_X_XD) - lqg_mul(r, t.sphi, LQG_SH_X_XD));
     xd[3] = lqg_sat(lqg_sh(p, LQG_SH_X_TO_XD) + lqg_mul(w, t.tan, LQG_SH_SEC_SEC));
