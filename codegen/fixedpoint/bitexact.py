@@ -15,7 +15,7 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import expressions, kernels, process
+from . import expressions, kernels, measurement, process
 from .expressions import Kernels
 from .jacobian import group_rows
 from .kernels import rshift, sat32, sqrt_q30
@@ -73,7 +73,7 @@ def _mul(a, b, n):
 
 
 rmul = _mul
-_KERNELS = Kernels(mul=_mul)  #: the expressions' kernels, counted
+_KERNELS = Kernels(mul=_mul, prod=_prod)  #: the expressions' kernels, counted
 
 
 def _clamp(x, lo, hi):
@@ -220,67 +220,49 @@ class FixedCore:
         """Innovations ν and scaled Jacobian rows h̃ for every scalar, in group formats, and the
         vector sensors' components along their predicted vectors (group, ν), gated and not fused.
 
-        The steady-state filter's gains are constant: it forms no rows (``rows`` is then empty) and
+        The arithmetic is :mod:`codegen.fixedpoint.measurement`'s and
+        :mod:`codegen.fixedpoint.jacobian`'s, run in the order the update runs it. The
+        steady-state filter's gains are constant: it forms no rows (``rows`` is then empty) and
         gates the raw axes.
         """
         x, C, sh, A = self.x, self.C, self.p.sh, self.A
         full = self.p.ekf_kind == "ekf"
         sphi, cphi, sth, cth, _sec, _tan = trig
-        rows, nus = [], []
         gyro, accel, heading = self.p.groups  # in update order; the heading is MAG or ENC
-        quantities = {"t.sth": sth, "t.cth": cth}
-        rows += group_rows(gyro.name, gyro.scalars, quantities, C, _KERNELS) if full else []
-        for i in range(3):  # gyro: ω + b
-            pred = sat32(_sh(x[i], sh[gyro.keys.x_m]) + _sh(x[6 + i], sh[gyro.keys.x_m]))
-            nus.append(sat32(z[i] - pred))
-        # accelerometer in g: [sθ, -sφ cθ, -cφ cθ]
-        sphi_cth = rmul(sphi, cth, 30)
-        cphi_cth = rmul(cphi, cth, 30)
-        pred = [sth, -sphi_cth, -cphi_cth]
-        nu_a = [sat32(z[3 + i] - _sh(pred[i], sh[accel.keys.t_m])) for i in range(3)]
-        unexplained = []
-        if full:  # turned into the level frame: u_φ = [0, -cφ, sφ], u_θ = [cθ, sφ sθ, cφ sθ]
-            sphi_sth, cphi_sth = rmul(sphi, sth, 30), rmul(cphi, sth, 30)
-            nus.append(sat32(_sh(_prod(sphi, nu_a[2]) - _prod(cphi, nu_a[1]), 30)))
-            nus.append(sat32(_sh(_prod(cth, nu_a[0]) + _prod(sphi_sth, nu_a[1]) + _prod(cphi_sth, nu_a[2]), 30)))
-            rows += group_rows(accel.name, accel.scalars, quantities, C, _KERNELS)
-            # along the specific force [sθ, -sφ cθ, -cφ cθ]: gated, not fused
-            along = _prod(sth, nu_a[0]) - _prod(sphi_cth, nu_a[1]) - _prod(cphi_cth, nu_a[2])
-            unexplained.append((accel, sat32(_sh(along, 30))))
-        else:
-            nus += nu_a
+        hb = list(self.p.scalar_starts() if full else self.p.group_starts())[2][1]  # the heading's first ν
+        v = {f"z[{i}]": zi for i, zi in enumerate(z)} | {f"x[{i}]": xi for i, xi in enumerate(x)}
+        v |= {"t.sphi": sphi, "t.cphi": cphi, "t.sth": sth, "t.cth": cth}
+
+        def run(statements, per_axis=False):
+            for i in range(3) if per_axis else (0,):
+                expressions.run(statements, v, C, sh, _KERNELS, {"i": i, "hb": hb})
+
+        rows, unexplained = [], []
+        rows += group_rows(gyro.name, gyro.scalars, v, C, _KERNELS) if full else []
+        run(measurement.GYRO_AXIS, per_axis=True)
+        run(measurement.ACCEL)
+        run(measurement.ACCEL_AXIS, per_axis=True)
+        if full:
+            run(measurement.ACCEL_TURNED)
+            rows += group_rows(accel.name, accel.scalars, v, C, _KERNELS)
+            unexplained.append((accel, v["nu_f"]))
         if self.p.heading == "magnetometer" and full:
-            # z turned into the level frame: t = Ry(θ) Rx(φ) z
-            zm = z[6:9]
-            t0 = sat32(_sh(_prod(cth, zm[0]) + _prod(sphi_sth, zm[1]) + _prod(cphi_sth, zm[2]), 30))
-            t1 = sat32(_sh(_prod(cphi, zm[1]) - _prod(sphi, zm[2]), 30))
-            t2 = sat32(_sh(_prod(sphi_cth, zm[1]) + _prod(cphi_cth, zm[2]) - _prod(sth, zm[0]), 30))
-            # the field's axes at ψ less the declination, (c, s): u_1 = (-s, -c, 0), u_2 = (m_v c, -m_v s, -m_h)
-            s_, c_ = sincos_q30(sat32(self._to_angle(x[5]) - C["PSI_DECL"]))
-            mh, mv = C["MAG_H"], C["MAG_V"]
-            w = sat32(_sh(_prod(c_, t0) - _prod(s_, t1), 30))  # the horizontal reading along the field
-            nus.append(sat32(_sh(-_prod(s_, t0) - _prod(c_, t1), 30)))
-            nus.append(sat32(_sh(_prod(mv, w) - _prod(mh, t2), 30)))
-            one = _sh(1 << 30, sh[heading.keys.t_m])
-            unexplained.append((heading, sat32(_sh(_prod(mh, w) + _prod(mv, t2), 30) - one)))
-            rows += group_rows(heading.name, heading.scalars, {**quantities, "smag": s_, "cmag": c_}, C, _KERNELS)
+            run(measurement.MAG_LEVEL)
+            v["smag"], v["cmag"] = sincos_q30(sat32(self._to_angle(x[5]) - C["PSI_DECL"]))
+            run(measurement.MAG_FIELD_AXES)
+            unexplained.append((heading, v["nu_f"]))
+            rows += group_rows(heading.name, heading.scalars, v, C, _KERNELS)
         elif self.p.heading == "magnetometer":
-            spsi, cpsi = sincos_q30(self._to_angle(x[5]))
-            mn = A["MAG_N"]
-            a0 = sat32(rmul(cpsi, mn[0], 30) + rmul(spsi, mn[1], 30))
-            a1 = sat32(rmul(cpsi, mn[1], 30) - rmul(spsi, mn[0], 30))
-            a2 = mn[2]
-            b0 = sat32(rmul(cth, a0, 30) - rmul(sth, a2, 30))
-            b2 = sat32(rmul(sth, a0, 30) + rmul(cth, a2, 30))
-            c1 = sat32(rmul(cphi, a1, 30) + rmul(sphi, b2, 30))
-            c2 = sat32(rmul(cphi, b2, 30) - rmul(sphi, a1, 30))
-            for i, pred in enumerate((b0, c1, c2)):
-                nus.append(sat32(z[6 + i] - _sh(pred, sh[heading.keys.t_m])))
+            v["spsi"], v["cpsi"] = sincos_q30(sat32(self._to_angle(x[5])))
+            v |= {f"mag_n[{i}]": m for i, m in enumerate(A["MAG_N"])}
+            run(measurement.MAG_BODY)
+            run(measurement.MAG_AXIS, per_axis=True)
         else:
-            rows += group_rows(heading.name, heading.scalars, quantities, C, _KERNELS) if full else []
-            nu = sat32(z[6] - _sh(x[5], sh[heading.keys.x_m]))
-            nus.append(self._wrap_m(nu))
-        return rows, nus, unexplained
+            rows += group_rows(heading.name, heading.scalars, v, C, _KERNELS) if full else []
+            run(measurement.ENCODER)
+            v[f"nu[{hb}]"] = self._wrap_m(v[f"nu[{hb}]"])
+        n = sum(g.scalars if full else g.n for g in self.p.groups)
+        return rows, [v[f"nu[{k}]"] for k in range(n)], unexplained
 
     def _wrap_m(self, nu):
         """Wrap an encoder innovation (ENC format) to [-π, π)."""

@@ -3,8 +3,10 @@ model and printed as the core's C, so that the two perform the same operations.
 
 A statement list is a tuple of ``(target, expression)`` or ``(target, expression, comment)``.
 Names are the C's own: a local (``qr``), an element (``xd[0]``, ``u[1]``) or a field of the
-trigonometry (``t.sphi``). :func:`run` evaluates the list into a dict of those names;
-:func:`c_lines` prints it.
+trigonometry (``t.sphi``). An index may name a loop's variable or a position the template knows
+(``nu[3 + i]``, ``nu[hb + 1]``): :func:`run` and :func:`c_lines` take their values (``index``,
+``bind``), and C keeps the ones it is not given. A target ``"q_t name"`` declares the local as it
+sets it. :func:`run` evaluates the list into a dict of the names; :func:`c_lines` prints it.
 
 Expressions
 -----------
@@ -20,8 +22,12 @@ Expressions
 ``("pmul", a, b, shift)``
     The same integer, by the plan's product kernel for that shift: ``<p>_mul_c`` where the plan
     proves the product cannot saturate, else ``<p>_mul``.
+``("prod", a, b)``
+    The 64-bit product: ``<p>_prod(a, b)``.
 ``("sh", a, shift)``
     ``a 2^-shift`` rounded (a left shift for a negative one), in 64 bits: ``<p>_sh(a, shift)``.
+``("add", a, b, ...)``
+    The terms summed in 64 bits, not saturated (the operand of a ``sh``): ``a + b ...``.
 ``("neg", a)``
     ``-a``.
 ``("sat", a, b, ...)``
@@ -30,6 +36,7 @@ Expressions
     bits); a sum of three terms or more is printed one term a line.
 """
 
+import re
 from dataclasses import dataclass
 
 from . import kernels
@@ -37,6 +44,10 @@ from . import kernels
 __all__ = ["INTEGER", "Kernels", "c_lines", "evaluate", "run", "to_c"]
 
 ONE_T = 1 << 30
+
+
+def _prod(a, b):
+    return a * b
 
 
 def _sh(x, n):
@@ -50,6 +61,7 @@ class Kernels:
 
     mul: object = kernels.rmul  #: ``mul(a, b, n)``: ``sat32(round(a b 2^-n))``
     sh: object = _sh  #: ``sh(x, n)``: ``round(x 2^-n)``, a left shift for ``n < 0``
+    prod: object = _prod  #: ``prod(a, b)``: the 64-bit product
 
 
 INTEGER = Kernels()  #: the plain integer kernels
@@ -59,7 +71,26 @@ def _shift(shift, shifts):
     return shift if isinstance(shift, int) else shifts[shift]
 
 
-def evaluate(expr, values, consts, shifts, k=INTEGER):
+_INDEXED = re.compile(r"^([\w.]+)\[([^\]]+)\]$")
+
+
+def _bound(name, bind):
+    """``name`` with the index variables in ``bind`` replaced by their values, an index whose
+    terms are all known summed: ``nu[hb + 1]`` with hb = 7 is ``nu[8]``, ``nu[hb + i]`` is ``nu[7 + i]``."""
+    m = _INDEXED.match(name)
+    if m is None:
+        return name
+    terms = [str(bind[t]) if t in bind else t for t in (x.strip() for x in m.group(2).split("+"))]
+    if all(t.isdigit() for t in terms):
+        return f"{m.group(1)}[{sum(map(int, terms))}]"
+    return f"{m.group(1)}[{' + '.join(terms)}]"
+
+
+def _local(target):
+    return target[4:] if target.startswith("q_t ") else target
+
+
+def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
     """The integer value of ``expr``.
 
     Parameters
@@ -69,38 +100,58 @@ def evaluate(expr, values, consts, shifts, k=INTEGER):
     consts, shifts : dict
         The plan's constants (integers) and shifts, by name.
     k : Kernels
+    index : dict, optional
+        The values of the index variables its names use.
     """
-    if isinstance(expr, str):
-        if expr.startswith("C."):
-            return consts[expr[2:]]
-        return ONE_T if expr == "ONE_T" else values[expr]
-    op, *args = expr
-    if op in ("mul", "pmul"):
-        a, b = (evaluate(x, values, consts, shifts, k) for x in args[:2])
-        return k.mul(a, b, _shift(args[2], shifts))
-    if op == "sh":
-        return k.sh(evaluate(args[0], values, consts, shifts, k), _shift(args[1], shifts))
-    if op == "neg":
-        return -evaluate(args[0], values, consts, shifts, k)
-    if op == "sat":
-        return kernels.sat32(sum(evaluate(x, values, consts, shifts, k) for x in args))
-    raise ValueError(f"unknown operation {op!r}")
+    index = index or {}
+
+    def ev(e):
+        if isinstance(e, str):
+            if e.startswith("C."):
+                return consts[e[2:]]
+            return ONE_T if e == "ONE_T" else values[_bound(e, index)]
+        op, *args = e
+        if op in ("mul", "pmul"):
+            return k.mul(ev(args[0]), ev(args[1]), _shift(args[2], shifts))
+        if op == "prod":
+            return k.prod(ev(args[0]), ev(args[1]))
+        if op == "sh":
+            return k.sh(ev(args[0]), _shift(args[1], shifts))
+        if op == "neg":
+            return -ev(args[0])
+        if op == "add":
+            return sum(ev(x) for x in args)
+        if op == "sat":
+            return kernels.sat32(sum(ev(x) for x in args))
+        raise ValueError(f"unknown operation {op!r}")
+
+    return ev(expr)
 
 
-def run(statements, values, consts, shifts, k=INTEGER):
+def run(statements, values, consts, shifts, k=INTEGER, index=None):
     """Evaluate ``statements`` in order; returns ``values`` with every target set."""
     for target, expr, *_ in statements:
-        values[target] = evaluate(expr, values, consts, shifts, k)
+        values[_bound(_local(target), index or {})] = evaluate(expr, values, consts, shifts, k, index)
     return values
 
 
-def to_c(expr, p, mul_kernel=None, indent=""):
+def to_c(expr, p, mul_kernel=None, indent="", bind=None):
     """``expr`` as C for the core with prefix ``p``.
 
     ``mul_kernel(shift)`` names the product kernel of a ``pmul`` (``<p>_mul`` if not given);
-    ``indent`` is the continuation lines' indent of a sum printed one term a line.
+    ``indent`` is the continuation lines' indent of a sum printed one term a line; ``bind``
+    gives the index variables C is to have as numbers.
     """
     P = p.upper()
+    bind = bind or {}
+
+    def terms(args, sep):
+        text = ""
+        for n, term in enumerate(args):
+            neg = not isinstance(term, str) and term[0] == "neg"
+            body = c(term[1] if neg else term)
+            text += ("-" if neg else "") + body if n == 0 else f"{sep}{'-' if neg else '+'} {body}"
+        return text
 
     def shift_c(s):
         return str(s) if isinstance(s, int) else f"{P}_SH_{s}"
@@ -109,17 +160,21 @@ def to_c(expr, p, mul_kernel=None, indent=""):
         if isinstance(e, str):
             if e.startswith("C."):
                 return f"{P}_C_{e[2:]}"
-            return f"{P}_ONE_T" if e == "ONE_T" else e
+            return f"{P}_ONE_T" if e == "ONE_T" else _bound(e, bind)
         op, *args = e
         if op == "mul":
             return f"{p}_mul({c(args[0])}, {c(args[1])}, {shift_c(args[2])})"
         if op == "pmul":
             kernel = mul_kernel(args[2]) if mul_kernel is not None else f"{p}_mul"
             return f"{kernel}({c(args[0])}, {c(args[1])}, {shift_c(args[2])})"
+        if op == "prod":
+            return f"{p}_prod({c(args[0])}, {c(args[1])})"
         if op == "sh":
             return f"{p}_sh({c(args[0])}, {shift_c(args[1])})"
         if op == "neg":
             return f"-{c(args[0])}"
+        if op == "add":
+            return terms(args, " ")
         if op == "sat":
             sep = f"\n{indent}" if len(args) >= 3 else " "
             text = ""
@@ -137,10 +192,11 @@ def to_c(expr, p, mul_kernel=None, indent=""):
     return c(expr)
 
 
-def c_lines(statements, p, mul_kernel=None, indent="    "):
+def c_lines(statements, p, mul_kernel=None, indent="    ", bind=None):
     """``statements`` as C lines (without their newlines), each ``target = expression;``."""
     out = []
     for target, expr, *comment in statements:
-        line = f"{indent}{target} = {to_c(expr, p, mul_kernel, indent + ' ' * 14)};"
+        lhs = f"{p}_{target}" if target.startswith("q_t ") else _bound(target, bind or {})
+        line = f"{indent}{lhs} = {to_c(expr, p, mul_kernel, indent + ' ' * 14, bind)};"
         out.append(line + (f" /* {comment[0]} */" if comment else ""))
     return out

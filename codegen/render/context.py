@@ -6,7 +6,7 @@ offsets of arrays they index.
 
 from dataclasses import asdict
 
-from ..fixedpoint import expressions, jacobian, kernels, keys, process
+from ..fixedpoint import expressions, jacobian, kernels, keys, measurement, process
 from ..fixedpoint.bitexact import operations_per_call
 
 __all__ = ["build_context", "operations_text"]
@@ -121,6 +121,18 @@ def _jacobian_entries(group, p):
     ]
 
 
+def _measurement_lines(plan, p, groups):
+    """The update's statements (:mod:`codegen.fixedpoint.measurement`) as C lines, each list at
+    the indent the update prints it, with the heading's first innovation ``hb`` as a number."""
+    heading = groups[2]
+    hb = heading["sfirst"] if plan.ekf_kind == "ekf" else heading["first"]
+    indents = {"ACCEL": 4, "ENCODER": 4, "MAG_AXIS": 12}
+    return {
+        name: expressions.c_lines(getattr(measurement, name), p, indent=" " * indents.get(name, 8), bind={"hb": hb})
+        for name in measurement.__all__
+    }
+
+
 # size: one dict literal: every name a template reads, each beside its value
 def build_context(plan, design, ekf, numeric):
     """Everything the templates print, as plain data."""
@@ -218,6 +230,7 @@ def build_context(plan, design, ekf, numeric):
         "e_col": [c for r in plan.jacobian_nz for c in r],
         "h_nz": plan.h_nz,
         "jacobian": {g["name"]: _jacobian_entries(g, p) for g in groups},  # H's entries, per group, as C
+        "measurement": _measurement_lines(plan, p, groups),
         "process": {  # the predict's statements as C lines (codegen.fixedpoint.process)
             "derivatives": expressions.c_lines(process.DERIVATIVES, p, mul.__getitem__),
             "jacobian": expressions.c_lines(process.JACOBIAN, p, mul.__getitem__),
