@@ -410,3 +410,47 @@ def test_the_float_kernels_sincos_against_libm_in_double(tmp_path):
         lib.s_sincos(a, ctypes.byref(s), ctypes.byref(c))
         worst = max(worst, abs(s.value - math.sin(a)), abs(c.value - math.cos(a)))
     assert worst < 1.5e-7, worst
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["process.DERIVATIVES", "process.JACOBIAN", *(f"measurement.{n}" for n in ("GYRO_AXIS", "ACCEL", "ACCEL_AXIS"))]
+    + [f"measurement.{n}" for n in ("ACCEL_TURNED", "MAG_LEVEL", "MAG_FIELD_AXES", "MAG_BODY", "MAG_AXIS", "ENCODER")],
+)
+def test_a_compiled_statement_list_gives_the_interpreters_integers(default_spec, name):
+    """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
+    inputs (the extremes included, so that sums saturate) each statement's value is what the
+    reference interpreter, :func:`~codegen.fixedpoint.expressions.evaluate`, gives it, and the C
+    that :func:`~codegen.fixedpoint.expressions.c_lines` prints names every target."""
+    import collections
+
+    from codegen.design import design
+    from codegen.estimator.ekf import design_ekf
+    from codegen.fixedpoint import expressions, measurement, process
+    from codegen.fixedpoint.quantize import quantize
+
+    module, attr = name.split(".")
+    statements = getattr({"process": process, "measurement": measurement}[module], attr)
+    plan = quantize(design(default_spec).require_feasible(), design_ekf(default_spec))
+    consts = {n: c.value for n, c in plan.c.items()}
+    shifts = collections.defaultdict(lambda: 5, plan.sh)  # the plan's own, and any another variant names
+    names = {"p", "q", "r", "omega_r", "w", "dw", "smag", "cmag", "spsi", "cpsi", "sphi_cth", "cphi_cth"}
+    names |= {"sphi_sth", "cphi_sth", "t0", "t1", "t2"} | {
+        f"t.{a}" for a in ("sphi", "cphi", "sth", "cth", "sec", "tan")
+    }
+    names |= {f"{a}[{i}]" for a in ("u", "x", "z", "nu", "pred", "mag_n") for i in range(9)}
+    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    for trial in range(50):
+        edge = trial % 5 == 0
+        start = {
+            n: int(rng.choice([-(2**31), 2**31 - 1])) if edge else int(rng.integers(-(2**31), 2**31)) for n in names
+        }
+        index = {"i": trial % 3, "hb": 6}
+        got = expressions.run(statements, dict(start), consts, shifts, index=index)
+        want = dict(start)
+        for target, expr, *_ in statements:
+            key = expressions._bound(expressions._local(target), index)
+            want[key] = expressions.evaluate(expr, want, consts, shifts, index=index)
+        assert got == want
+    lines = expressions.c_lines(statements, "lqg", bind={"hb": 6})
+    assert len(lines) == len(statements) and all(" = " in ln and ln.rstrip().endswith((";", "*/")) for ln in lines)

@@ -73,6 +73,7 @@ def _mul(a, b, n):
 
 
 rmul = _mul
+_Z, _X, _NU = (tuple(f"{a}[{i}]" for i in range(9)) for a in ("z", "x", "nu"))  #: the C's names of their elements
 _KERNELS = Kernels(mul=_mul, prod=_prod)  #: the expressions' kernels, counted
 
 
@@ -230,7 +231,7 @@ class FixedCore:
         sphi, cphi, sth, cth, _sec, _tan = trig
         gyro, accel, heading = self.p.groups  # in update order; the heading is MAG or ENC
         hb = list(self.p.scalar_starts() if full else self.p.group_starts())[2][1]  # the heading's first ν
-        v = {f"z[{i}]": zi for i, zi in enumerate(z)} | {f"x[{i}]": xi for i, xi in enumerate(x)}
+        v = dict(zip(_Z, z, strict=False)) | dict(zip(_X, x, strict=True))  # z: the plan's N_MEAS
         v |= {"t.sphi": sphi, "t.cphi": cphi, "t.sth": sth, "t.cth": cth}
 
         def run(statements, per_axis=False):
@@ -262,7 +263,7 @@ class FixedCore:
             run(measurement.ENCODER)
             v[f"nu[{hb}]"] = self._wrap_m(v[f"nu[{hb}]"])
         n = sum(g.scalars if full else g.n for g in self.p.groups)
-        return rows, [v[f"nu[{k}]"] for k in range(n)], unexplained
+        return rows, [v[key] for key in _NU[:n]], unexplained
 
     def _wrap_m(self, nu):
         """Wrap an encoder innovation (ENC format) to [-π, π)."""

@@ -129,10 +129,52 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
 
 
 def run(statements, values, consts, shifts, k=INTEGER, index=None):
-    """Evaluate ``statements`` in order; returns ``values`` with every target set."""
-    for target, expr, *_ in statements:
-        values[_bound(_local(target), index or {})] = evaluate(expr, values, consts, shifts, k, index)
+    """Evaluate ``statements`` in order; returns ``values`` with every target set.
+
+    The list is compiled once per index to a Python function of the same operations
+    (:func:`_compiled`), so that the integer model runs at the speed of code written by hand;
+    :func:`evaluate` is the reference it is tested against.
+    """
+    _compiled(statements, index or {})(values, consts, shifts, k.mul, k.prod, k.sh, kernels.sat32)
     return values
+
+
+_COMPILED = {}  #: (id(statements), *index) -> (statements, function)
+
+
+def _compiled(statements, index):
+    key = (id(statements), *index.items())
+    got = _COMPILED.get(key)
+    if got is not None and got[0] is statements:
+        return got[1]
+
+    def py(e):
+        if isinstance(e, str):
+            if e.startswith("C."):
+                return f"C[{e[2:]!r}]"
+            return str(ONE_T) if e == "ONE_T" else f"v[{_bound(e, index)!r}]"
+        op, *args = e
+        shift = args[-1] if op in ("mul", "pmul", "sh") else None
+        n = (str(shift) if isinstance(shift, int) else f"sh[{shift!r}]") if shift is not None else ""
+        if op in ("mul", "pmul"):
+            return f"mul({py(args[0])}, {py(args[1])}, {n})"
+        if op == "prod":
+            return f"prod({py(args[0])}, {py(args[1])})"
+        if op == "sh":
+            return f"shk({py(args[0])}, {n})"
+        if op == "neg":
+            return f"(-{py(args[0])})"
+        if op == "add":
+            return "(" + " + ".join(py(x) for x in args) + ")"
+        if op == "sat":
+            return "sat32(" + " + ".join(py(x) for x in args) + ")"
+        raise ValueError(f"unknown operation {op!r}")
+
+    body = [f"    v[{_bound(_local(t), index)!r}] = {py(e)}" for t, e, *_ in statements] or ["    pass"]
+    scope = {}
+    exec("def f(v, C, sh, mul, prod, shk, sat32):\n" + "\n".join(body), scope)
+    _COMPILED[key] = (statements, scope["f"])
+    return scope["f"]
 
 
 def to_c(expr, p, mul_kernel=None, indent="", bind=None):

@@ -10,6 +10,8 @@ The entries read ``t.sth``, ``t.cth`` (the prior's sin θ and cos θ) and, for t
 ``smag``, ``cmag`` (sin and cos of ψ less the declination), all Q1.30.
 """
 
+import functools
+
 from . import expressions
 
 __all__ = ["PER_AXIS", "ROWS", "group_rows"]
@@ -49,8 +51,21 @@ def group_rows(name, scalars, values, consts, k=expressions.INTEGER):
     ``values`` holds the quantities the entries read; ``k`` the kernels
     (:class:`~codegen.fixedpoint.expressions.Kernels`).
     """
+    statements, places = _statements(name, scalars)
+    expressions.run(statements, values, consts, {}, k)
     rows = [[0] * 9 for _ in range(scalars)]
-    for axis in range(scalars if name in PER_AXIS else 1):
-        for scalar, state, expr in ROWS[name]:
-            rows[scalar + axis][state + axis] = expressions.evaluate(expr, values, consts, {}, k)
+    for (target, _), (row, state) in zip(statements, places, strict=True):
+        rows[row][state] = values[target]
     return rows
+
+
+@functools.cache
+def _statements(name, scalars):
+    """Group ``name``'s entries as statements (one a target ``h~ROW_STATE``) and their places."""
+    places = tuple(
+        (scalar + axis, state + axis)
+        for axis in range(scalars if name in PER_AXIS else 1)
+        for scalar, state, _ in ROWS[name]
+    )
+    exprs = [expr for _ in range(scalars if name in PER_AXIS else 1) for _, _, expr in ROWS[name]]
+    return tuple((f"h~{r}_{c}", e) for (r, c), e in zip(places, exprs, strict=True)), places
