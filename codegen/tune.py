@@ -184,7 +184,7 @@ def gain_set(plan, design, controller, numeric):
         if j % 3 == 2 and np.sign(k) != plan.arrays["KI_SIGN"][j // 3].value:
             sign = sign if sign is not None else j
     fi, i_range = plan.f["I"], plan.rng("I")
-    i_max0 = max(plan.c[f"I_MAX_{i}"].real for i in range(3))
+    i_max0 = max(plan.c[a.i_max].real for a in _axis_keys())
     for i in range(3):
         i_max = u_lim[i] / abs(K[i, 2]) if K[i, 2] != 0 else math.inf
         w = float(np.float32(i_max)) if numeric == "float" else (q(i_max, fi) if math.isfinite(i_max) else 2**31)
@@ -221,10 +221,10 @@ def _least_margin(value, compiled):
 def compiled_set(plan, spec, numeric):
     """The set the build of ``plan`` boots with (``<p>_gains_default``)."""
     if numeric == "float":
-        words = [c.real for c in plan.arrays["K"]] + [plan.c[f"I_MAX_{i}"].real for i in range(3)]
+        words = [c.real for c in plan.arrays["K"]] + [plan.c[a.i_max].real for a in _axis_keys()]
         words = [float(np.float32(w)) for w in words]
     else:
-        words = [c.value for c in plan.arrays["K"]] + [plan.c[f"I_MAX_{i}"].value for i in range(3)]
+        words = [c.value for c in plan.arrays["K"]] + [plan.c[a.i_max].value for a in _axis_keys()]
     return GainSet(set_id(spec), tuple(words), numeric)
 
 
@@ -321,3 +321,10 @@ def propose(data, path, tunes, plan, controller="game", numeric="fixed"):
     spec = parse_spec(retuned_data(data, tunes), path)
     d = design(spec).require_feasible()
     return Proposal(spec, d, gain_set(plan, d, controller, numeric), dict(tunes))
+
+
+def _axis_keys():
+    """:data:`codegen.fixedpoint.keys.AXIS_KEYS`, imported when used (the package loads scipy)."""
+    from .fixedpoint.keys import AXIS_KEYS
+
+    return AXIS_KEYS

@@ -371,6 +371,24 @@ def test_each_group_name_written_out_is_its_family_and_group_and_declared():
             assert getattr(names, f.name) in declared
 
 
+def test_each_axis_name_written_out_is_its_family_and_axis_and_declared():
+    """:data:`~codegen.fixedpoint.keys.AXIS_KEYS` spells out roll's, pitch's and yaw's names: each
+    is its field's family with its axis (``_0``..``_2``, or X, Y, Z for κ), and declared."""
+    from dataclasses import fields
+
+    from codegen.fixedpoint import keys
+
+    declared = {n for kind in ("constant", "shift") for n in keys.declared(kind)}
+    assert len(keys.AXIS_KEYS) == 3
+    for i, names in enumerate(keys.AXIS_KEYS):
+        for f in fields(names):
+            want = (
+                f.name.upper().replace("KAPPA", f"KAPPA_{'XYZ'[i]}") if "kappa" in f.name else f"{f.name.upper()}_{i}"
+            )
+            assert getattr(names, f.name) == want, (i, f.name)
+            assert getattr(names, f.name) in declared
+
+
 def test_a_misspelt_plan_name_fails_at_generation_naming_it(default_spec):
     """The plan takes and gives only declared names; a template reaching for a macro the plan
     does not hold fails at render, naming the template and the name."""

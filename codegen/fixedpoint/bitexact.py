@@ -15,7 +15,7 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import expressions, kernels, measurement, process
+from . import expressions, kernels, keys, measurement, process
 from .expressions import Kernels
 from .jacobian import group_rows
 from .kernels import rshift, sat32, sqrt_q30
@@ -96,7 +96,7 @@ class FixedCore:
         self.A = KeyTable("table", {k: [x.value for x in v] for k, v in plan.arrays.items()})
         #: the gains in force (raw words), as ``<p>_gains_t``: the compiled ones until replaced
         self.k = list(self.A["K"])
-        self.i_max = [self.C[f"I_MAX_{i}"] for i in range(3)]
+        self.i_max = [self.C[a.i_max] for a in keys.AXIS_KEYS]
         self.reset()
 
     # ---- life cycle -------------------------------------------------------------------
@@ -411,8 +411,8 @@ class FixedCore:
             err = _clamp(err, -C["ERR_LIM"], C["ERR_LIM"])
             K, ls = self.k[3 * i : 3 * i + 3], A["K_LS"][3 * i : 3 * i + 3]
             acc = (K[0] * x[i] << ls[0]) + (K[1] * err << ls[1]) + (K[2] * self.integ[i] << ls[2])
-            ur = sat32(-_sh(acc, sh[f"ACC_U_{i}"]))
-            lim = C[f"U_LIM_{i}"]
+            ur = sat32(-_sh(acc, sh[keys.AXIS_KEYS[i].acc_u]))
+            lim = C[keys.AXIS_KEYS[i].u_lim]
             u_raw.append(ur)
             u.append(_clamp(ur, -lim, lim))
             e.append(err)

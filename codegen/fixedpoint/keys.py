@@ -4,16 +4,26 @@
 is read, and the templates reach the plan's macros only through maps built from the plan, so a
 misspelt name fails at generation with a message that names it. A measurement group's names are
 written out in full in :data:`GROUP_KEYS` (``KV_GYRO``, ``GATE_L_MAG``, ...), and code reaches
-them as a group's :class:`GroupKeys` fields, so each use of one is found by its name; indexed
-names end in ``_0`` to ``_2`` (roll, pitch, yaw).
+them as a group's :class:`GroupKeys` fields, so each use of one is found by its name. A control
+axis's names (roll, pitch, yaw) are written out the same way, in :data:`AXIS_KEYS`.
 """
 
 from dataclasses import dataclass
 
-__all__ = ["ARRAYS", "CONSTANTS", "FORMATS", "GROUPS", "GROUP_KEYS", "SHIFTS", "GroupKeys", "declared"]
+__all__ = [
+    "ARRAYS",
+    "AXIS_KEYS",
+    "CONSTANTS",
+    "FORMATS",
+    "GROUPS",
+    "GROUP_KEYS",
+    "SHIFTS",
+    "AxisKeys",
+    "GroupKeys",
+    "declared",
+]
 
 GROUPS = ("GYRO", "ACC", "MAG", "ENC")  #: measurement groups, in update order (MAG or ENC)
-AXES = ("0", "1", "2")
 
 
 @dataclass(frozen=True)
@@ -42,6 +52,24 @@ class GroupKeys:
     kss: str  #: table: steady-state gain
     sss: str  #: table: steady-state innovation variance
 
+
+@dataclass(frozen=True)
+class AxisKeys:
+    """The plan's names of one control axis: its constants and shifts."""
+
+    kappa: str  #: constant: input effectiveness, per N·m
+    kappa_xd: str  #: shift: κ × moment -> XD
+    u_lim: str  #: constant: moment limit
+    i_max: str  #: constant: integrator limit
+    acc_u: str  #: shift: the control law's accumulator -> U
+
+
+#: the control axes' plan names, roll, pitch and yaw, each written out
+AXIS_KEYS = (
+    AxisKeys(kappa="KAPPA_X", kappa_xd="KAPPA_X_XD", u_lim="U_LIM_0", i_max="I_MAX_0", acc_u="ACC_U_0"),
+    AxisKeys(kappa="KAPPA_Y", kappa_xd="KAPPA_Y_XD", u_lim="U_LIM_1", i_max="I_MAX_1", acc_u="ACC_U_1"),
+    AxisKeys(kappa="KAPPA_Z", kappa_xd="KAPPA_Z_XD", u_lim="U_LIM_2", i_max="I_MAX_2", acc_u="ACC_U_2"),
+)
 
 #: every measurement group's plan names, each written out
 GROUP_KEYS = {
@@ -171,7 +199,6 @@ GROUP_FORMATS = {  # by GroupKeys field
 #: integer constants: name -> what it is (its value and format are printed beside it)
 CONSTANTS = {
     **{n: "model coefficient of eqs (15)-(17)" for n in ("ALPHA1", "ALPHA2", "BETA1", "BETA2", "GAMMA1")},
-    **{f"KAPPA_{a}": "input effectiveness, per N·m" for a in "XYZ"},
     "TS": "control period, s",
     "TILT": "roll and pitch limit of the stand, rad",
     "PI": "π in the state format",
@@ -210,14 +237,17 @@ CONSTANTS = {
     "OMEGA_MAX": "Ω_max, rad/s",
 }
 GROUP_CONSTANTS = {"r": "measurement variance"}  # by GroupKeys field
-AXIS_CONSTANTS = {"U_LIM": "moment limit, N·m", "I_MAX": "integrator limit, rad·s"}
+AXIS_CONSTANTS = {  # by AxisKeys field
+    "kappa": "input effectiveness, per N·m",
+    "u_lim": "moment limit, N·m",
+    "i_max": "integrator limit, rad·s",
+}
 
 #: shifts (signed bit counts, negative = left): name -> the conversion it makes
 SHIFTS = {
     "RR": "rate × rate -> RR",
     "RW": "rate × residual speed -> RW",
     **{f"{n}_XD": f"{n} × product -> XD" for n in ("ALPHA1", "ALPHA2", "BETA1", "BETA2", "GAMMA1")},
-    **{f"KAPPA_{a}_XD": "κ × moment -> XD" for a in "XYZ"},
     **{f"{n}_J": f"{n} × state -> J" for n in ("ALPHA1", "ALPHA2", "BETA1", "BETA2", "GAMMA1")},
     "X_XD": "rate × trig -> XD",
     "X_TO_XD": "X -> XD",
@@ -261,7 +291,7 @@ GROUP_SHIFTS = {  # by GroupKeys field
     "t_m": "unit vector -> M (accelerometer, magnetometer)",
     "ksm": "steady-state gain × innovation -> D",
 }
-AXIS_SHIFTS = {"ACC_U": "controller accumulator -> U"}
+AXIS_SHIFTS = {"kappa_xd": "κ × moment -> XD", "acc_u": "controller accumulator -> U"}  # by AxisKeys field
 
 #: tables: name -> what they hold
 ARRAYS = {
@@ -281,7 +311,7 @@ GROUP_ARRAYS = {"kss": "steady-state gain", "sss": "steady-state innovation vari
 def _expand(plain, per_group, per_axis=None):
     names = dict(plain)
     names.update({getattr(GROUP_KEYS[g], k): f"{v} ({g})" for k, v in per_group.items() for g in GROUPS})
-    names.update({f"{k}_{i}": v for k, v in (per_axis or {}).items() for i in AXES})
+    names.update({getattr(a, k): v for k, v in (per_axis or {}).items() for a in AXIS_KEYS})
     return names
 
 

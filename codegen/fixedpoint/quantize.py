@@ -21,6 +21,7 @@ import numpy as np
 from ..estimator import steady_state
 from ..estimator.structure import jacobian_pattern, measurement_pattern
 from ..model import YAW_SIGN
+from . import keys
 from .kernels import q
 from .plan import Const, FixedPlan, MeasurementGroup, QuantizationError, const_frac, frac_for
 
@@ -131,9 +132,7 @@ def _process_model(plan, design):
         ("BETA1", m.beta1),
         ("BETA2", m.beta2),
         ("GAMMA1", m.gamma1),
-        ("KAPPA_X", k[0]),
-        ("KAPPA_Y", k[1]),
-        ("KAPPA_Z", k[2]),
+        *((a.kappa, ka) for a, ka in zip(keys.AXIS_KEYS, k, strict=True)),
     ):
         plan.const(name, val)
     plan.const("TS", spec.control.Ts)
@@ -145,8 +144,8 @@ def _process_model(plan, design):
     plan.shift("RW", fx + fw - plan.f["RW"])
     for name, fin in (("ALPHA1", "RR"), ("BETA1", "RR"), ("GAMMA1", "RR"), ("ALPHA2", "RW"), ("BETA2", "RW")):
         plan.shift(f"{name}_XD", c[name].frac + plan.f[fin] - fxd, by=c[name])
-    for ax in "XYZ":
-        plan.shift(f"KAPPA_{ax}_XD", c[f"KAPPA_{ax}"].frac + plan.f["U"] - fxd, by=c[f"KAPPA_{ax}"])
+    for a in keys.AXIS_KEYS:
+        plan.shift(a.kappa_xd, c[a.kappa].frac + plan.f["U"] - fxd, by=c[a.kappa])
     plan.shift("X_XD", fx + TRIG_FRAC - fxd)  # rate * trig -> XD
     plan.shift("X_TO_XD", fx - fxd)
     plan.shift("TS_X", c["TS"].frac + fxd - fx, by=c["TS"])
@@ -434,12 +433,12 @@ def _controller(plan, design, mg, controller="game"):
             lshift.append(Const(f_acc - fk - f, 0, float(f_acc - fk - f)))
         gains.append(row)
         limits.append(lim_row)
-        plan.shift(f"ACC_U_{i}", f_acc - fu)
+        plan.shift(keys.AXIS_KEYS[i].acc_u, f_acc - fu)
         plan.bound(
             f"K·x ({ch})", bound * 2.0**f_acc, 63, "controller accumulator (any gain within K_LIM, any state in range)"
         )
-        plan.const(f"U_LIM_{i}", u_lim[i], fu)
-        plan.const(f"I_MAX_{i}", i_max[i], fi)
+        plan.const(keys.AXIS_KEYS[i].u_lim, u_lim[i], fu)
+        plan.const(keys.AXIS_KEYS[i].i_max, i_max[i], fi)
         signs.append(1 if K[2] > 0 else -1)
     plan.arrays["K"] = [cc for row in gains for cc in row]
     plan.arrays["K_LIM"] = [cc for row in limits for cc in row]
