@@ -142,8 +142,14 @@ def _process_model(plan, design):
     c = plan.c
     plan.shift("RR", 2 * fx - plan.f["RR"])
     plan.shift("RW", fx + fw - plan.f["RW"])
-    for name, fin in (("ALPHA1", "RR"), ("BETA1", "RR"), ("GAMMA1", "RR"), ("ALPHA2", "RW"), ("BETA2", "RW")):
-        plan.shift(f"{name}_XD", c[name].frac + plan.f[fin] - fxd, by=c[name])
+    for name, shift, fin in (
+        ("ALPHA1", "ALPHA1_XD", "RR"),
+        ("BETA1", "BETA1_XD", "RR"),
+        ("GAMMA1", "GAMMA1_XD", "RR"),
+        ("ALPHA2", "ALPHA2_XD", "RW"),
+        ("BETA2", "BETA2_XD", "RW"),
+    ):
+        plan.shift(shift, c[name].frac + plan.f[fin] - fxd, by=c[name])
     for a in keys.AXIS_KEYS:
         plan.shift(a.kappa_xd, c[a.kappa].frac + plan.f["U"] - fxd, by=c[a.kappa])
     plan.shift("X_XD", fx + TRIG_FRAC - fxd)  # rate * trig -> XD
@@ -153,8 +159,14 @@ def _process_model(plan, design):
     plan.shift("A_TO_X", ANGLE_FRAC - fx)
     plan.shift("REF_TO_X", REF_FRAC - fx)
     plan.shift("SEC_DIV", fsec)  # sec = 2^30 << SEC_DIV / cos
-    for name, fin in (("ALPHA1", fx), ("BETA1", fx), ("GAMMA1", fx), ("ALPHA2", fw), ("BETA2", fw)):
-        plan.shift(f"{name}_J", c[name].frac + fin - fj, by=c[name])
+    for name, shift, fin in (
+        ("ALPHA1", "ALPHA1_J", fx),
+        ("BETA1", "BETA1_J", fx),
+        ("GAMMA1", "GAMMA1_J", fx),
+        ("ALPHA2", "ALPHA2_J", fw),
+        ("BETA2", "BETA2_J", fw),
+    ):
+        plan.shift(shift, c[name].frac + fin - fj, by=c[name])
     plan.shift("T_SEC_J", TRIG_FRAC + fsec - fj)
     plan.shift("XD_SEC_J", fxd + fsec - fj)
     plan.shift("T_J", TRIG_FRAC - fj)
