@@ -412,26 +412,32 @@ def test_the_float_kernels_sincos_against_libm_in_double(tmp_path):
     assert worst < 1.5e-7, worst
 
 
+@pytest.fixture(scope="module")
+def default_plan(default_spec):
+    from codegen.design import design
+    from codegen.estimator.ekf import design_ekf
+    from codegen.fixedpoint.quantize import quantize
+
+    return quantize(design(default_spec).require_feasible(), design_ekf(default_spec))
+
+
 @pytest.mark.parametrize(
     "name",
     ["process.DERIVATIVES", "process.JACOBIAN", *(f"measurement.{n}" for n in ("GYRO_AXIS", "ACCEL", "ACCEL_AXIS"))]
     + [f"measurement.{n}" for n in ("ACCEL_TURNED", "MAG_LEVEL", "MAG_FIELD_AXES", "MAG_BODY", "MAG_AXIS", "ENCODER")],
 )
-def test_a_compiled_statement_list_gives_the_interpreters_integers(default_spec, name):
+def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
     inputs (the extremes included, so that sums saturate) each statement's value is what the
     reference interpreter, :func:`~codegen.fixedpoint.expressions.evaluate`, gives it, and the C
     that :func:`~codegen.fixedpoint.expressions.c_lines` prints names every target."""
     import collections
 
-    from codegen.design import design
-    from codegen.estimator.ekf import design_ekf
     from codegen.fixedpoint import expressions, measurement, process
-    from codegen.fixedpoint.quantize import quantize
 
     module, attr = name.split(".")
     statements = getattr({"process": process, "measurement": measurement}[module], attr)
-    plan = quantize(design(default_spec).require_feasible(), design_ekf(default_spec))
+    plan = default_plan
     consts = {n: c.value for n, c in plan.c.items()}
     shifts = collections.defaultdict(lambda: 5, plan.sh)  # the plan's own, and any another variant names
     names = {"p", "q", "r", "omega_r", "w", "dw", "smag", "cmag", "spsi", "cpsi", "sphi_cth", "cphi_cth"}
