@@ -73,7 +73,8 @@ def _mul(a, b, n):
 
 
 rmul = _mul
-_Z, _X, _NU = (tuple(f"{a}[{i}]" for i in range(9)) for a in ("z", "x", "nu"))  #: the C's names of their elements
+_Z, _X, _NU, _DELTA, _S_TAB = (tuple(f"{a}[{i}]" for i in range(9)) for a in ("z", "x", "nu", "delta", "s_tab"))
+_CE, _E = (tuple(f"{a}[{k}]" for k in range(36)) for a in ("ce", "E"))  #: the C's names of their elements
 _KERNELS = Kernels(mul=_mul, prod=_prod)  #: the expressions' kernels, counted
 
 
@@ -167,20 +168,23 @@ class FixedCore:
         """Propagate state (Euler step) and scaled covariance ``P ← F P Fᵀ + Q``; the update conditions it."""
         sh, C, A = self.p.sh, self.C, self.A
         values = self._process_values(self._trig(kinematics=True))
-        xd = self._derivatives(values)
+        self._derivatives(values)  # ẋ into values, and J's non-zeros for the full filter
         if self.p.ekf_kind == "ekf":
-            J = self._jacobian(values)
-        for i in range(6):
-            self.x[i] = sat32(self.x[i] + _mul(xd[i], C["TS"], sh["TS_X"]))
+            self._jacobian(values)
+        values |= dict(zip(_X, self.x, strict=True))
+        expressions.run_each(process.EULER, values, C, sh, _KERNELS, "i", range(6))
+        self.x[:6] = [values[key] for key in _X[:6]]
         for i in (3, 4, 5):
             self.x[i] = self._wrap(self.x[i])
         if self.p.ekf_kind != "ekf":
             return
         nz = self.p.jacobian_nz  # the structural zeros of E are never formed nor summed
         E = [0] * 36
-        for j, cols in enumerate(nz):
-            for n in cols:
-                E[j * 6 + n] = _mul(J[j * 6 + n], A["CE"][j * 6 + n], sh["CE_E"])
+        values |= dict(zip(_CE, A["CE"], strict=True))
+        e_nz = tuple(6 * j + n for j, cols in enumerate(nz) for n in cols)
+        expressions.run_each(process.E_ENTRY, values, C, sh, _KERNELS, "k", e_nz)
+        for k in e_nz:
+            E[k] = values[_E[k]]
         fe = self.p.f["E"]
         P = self.P
         M = [row[:] for row in P]
@@ -235,8 +239,7 @@ class FixedCore:
         v |= {"t.sphi": sphi, "t.cphi": cphi, "t.sth": sth, "t.cth": cth}
 
         def run(statements, per_axis=False):
-            for i in range(3) if per_axis else (0,):
-                expressions.run(statements, v, C, sh, _KERNELS, {"i": i, "hb": hb})
+            expressions.run_each(statements, v, C, sh, _KERNELS, "i", range(3) if per_axis else (0,), {"hb": hb})
 
         rows, unexplained = [], []
         rows += group_rows(gyro.name, gyro.scalars, v, C, _KERNELS) if full else []
@@ -341,8 +344,10 @@ class FixedCore:
                 for i in range(first, first + gr.n):
                     self._steady_update(i - first, nus[i], gr, delta)
         sh, A = self.p.sh, self.A
-        for j in range(9):
-            self.x[j] = sat32(self.x[j] + _mul(A["S"][j], delta[j], sh["SD_X"]))
+        values = dict(zip(_X, self.x, strict=True)) | dict(zip(_DELTA, delta, strict=True))
+        values |= dict(zip(_S_TAB, A["S"], strict=True))
+        expressions.run_each(measurement.CORRECTION, values, self.C, sh, _KERNELS, "i", range(9))
+        self.x[:] = [values[key] for key in _X]
         for j in (3, 4, 5):
             self.x[j] = self._wrap(self.x[j])
 

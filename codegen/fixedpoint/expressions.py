@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 from . import kernels
 
-__all__ = ["INTEGER", "Kernels", "c_lines", "evaluate", "run", "to_c"]
+__all__ = ["INTEGER", "Kernels", "c_lines", "evaluate", "run", "run_each", "to_c"]
 
 ONE_T = 1 << 30
 
@@ -132,21 +132,36 @@ def run(statements, values, consts, shifts, k=INTEGER, index=None):
     """Evaluate ``statements`` in order; returns ``values`` with every target set.
 
     The list is compiled once per index to a Python function of the same operations
-    (:func:`_compiled`), so that the integer model runs at the speed of code written by hand;
+    (:func:`_compile`), so that the integer model runs at the speed of code written by hand;
     :func:`evaluate` is the reference it is tested against.
     """
-    _compiled(statements, index or {})(values, consts, shifts, k.mul, k.prod, k.sh, kernels.sat32)
+    return run_each(statements, values, consts, shifts, k, None, (None,), index)
+
+
+def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(3), index=None):
+    """:func:`run` for ``var`` = each of ``over`` in turn (the C's loop), as one compiled function."""
+    index = index or {}
+    key = (id(statements), var, tuple(over), *index.items())
+    got = _COMPILED.get(key)
+    if got is None or got[0] is not statements:
+        got = _COMPILED[key] = (statements, _compile(statements, [{**index, var: n} for n in over]))
+    got[1](values, consts, shifts, k.mul, k.prod, k.sh, kernels.sat32)
     return values
 
 
-_COMPILED = {}  #: (id(statements), *index) -> (statements, function)
+_COMPILED = {}  #: (id(statements), var, over, *index) -> (statements, function)
 
 
-def _compiled(statements, index):
-    key = (id(statements), *index.items())
-    got = _COMPILED.get(key)
-    if got is not None and got[0] is statements:
-        return got[1]
+def _compile(statements, bindings):
+    """One Python function running ``statements`` once for each of the index ``bindings``."""
+    body = [line for index in bindings for line in _python(statements, index)] or ["    pass"]
+    scope = {}
+    exec("def f(v, C, sh, mul, prod, shk, sat32):\n" + "\n".join(body), scope)
+    return scope["f"]
+
+
+def _python(statements, index):
+    """``statements`` as lines of Python with the index variables ``index`` bound."""
 
     def py(e):
         if isinstance(e, str):
@@ -170,11 +185,7 @@ def _compiled(statements, index):
             return "sat32(" + " + ".join(py(x) for x in args) + ")"
         raise ValueError(f"unknown operation {op!r}")
 
-    body = [f"    v[{_bound(_local(t), index)!r}] = {py(e)}" for t, e, *_ in statements] or ["    pass"]
-    scope = {}
-    exec("def f(v, C, sh, mul, prod, shk, sat32):\n" + "\n".join(body), scope)
-    _COMPILED[key] = (statements, scope["f"])
-    return scope["f"]
+    return [f"    v[{_bound(_local(t), index)!r}] = {py(e)}" for t, e, *_ in statements]
 
 
 def to_c(expr, p, mul_kernel=None, indent="", bind=None):

@@ -16,6 +16,7 @@ __all__ = [
     "ACCEL",
     "ACCEL_AXIS",
     "ACCEL_TURNED",
+    "CORRECTION",
     "ENCODER",
     "GYRO_AXIS",
     "MAG_AXIS",
@@ -134,3 +135,6 @@ MAG_AXIS = (("nu[hb + i]", ("sat", "z[6 + i]", ("neg", ("sh", "pred[i]", "T_M_MA
 
 #: the yaw encoder reads ψ (its innovation is then wrapped to [-π, π))
 ENCODER = (("nu[hb]", ("sat", "z[6]", ("neg", ("sh", "x[5]", "X_M_ENC")))),)
+
+#: the fixed filter's state correction, for i = 0..8: x <- x + S δ̃ (s_tab: the scales S)
+CORRECTION = (("x[i]", ("sat", "x[i]", ("pmul", "s_tab[i]", "delta[i]", "SD_X"))),)

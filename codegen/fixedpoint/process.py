@@ -10,7 +10,7 @@ J the covariance predict reads is the model's answer
 (:func:`codegen.estimator.structure.jacobian_pattern`); every one of those is set here.
 """
 
-__all__ = ["DERIVATIVES", "JACOBIAN"]
+__all__ = ["DERIVATIVES", "EULER", "E_ENTRY", "JACOBIAN"]
 
 #: ẋ: the rigid body with the rotors' gyroscopic term, then the ZYX kinematics (w = q sφ + r cφ)
 DERIVATIVES = (
@@ -72,3 +72,9 @@ JACOBIAN = (
     ("wsth", ("mul", "w", "t.sth", "XD_T_XD")),
     ("J[34]", ("mul", "wsth", "sec2", "XD_SEC_J")),
 )
+
+#: the Euler step of the dynamic states, for i = 0..5: x <- x + Ts ẋ
+EULER = (("x[i]", ("sat", "x[i]", ("pmul", "xd[i]", "C.TS", "TS_X"))),)
+
+#: E = Ts S⁻¹ J S at each non-zero k of J, with the table ce[k] of Ts s_j / s_i (E's format)
+E_ENTRY = (("E[k]", ("pmul", "J[k]", "ce[k]", "CE_E")),)

@@ -121,14 +121,16 @@ def _jacobian_entries(group, p):
     ]
 
 
-def _measurement_lines(plan, p, groups):
+def _measurement_lines(plan, p, groups, mul):
     """The update's statements (:mod:`codegen.fixedpoint.measurement`) as C lines, each list at
     the indent the update prints it, with the heading's first innovation ``hb`` as a number."""
     heading = groups[2]
     hb = heading["sfirst"] if plan.ekf_kind == "ekf" else heading["first"]
     indents = {"ACCEL": 4, "ENCODER": 4, "MAG_AXIS": 12}
     return {
-        name: expressions.c_lines(getattr(measurement, name), p, indent=" " * indents.get(name, 8), bind={"hb": hb})
+        name: expressions.c_lines(
+            getattr(measurement, name), p, mul.__getitem__, indent=" " * indents.get(name, 8), bind={"hb": hb}
+        )
         for name in measurement.__all__
     }
 
@@ -231,10 +233,16 @@ def build_context(plan, design, ekf, numeric):
         "e_col": [c for r in plan.jacobian_nz for c in r],
         "h_nz": plan.h_nz,
         "jacobian": {g["name"]: _jacobian_entries(g, p) for g in groups},  # H's entries, per group, as C
-        "measurement": _measurement_lines(plan, p, groups),
+        "measurement": _measurement_lines(plan, p, groups, mul),
         "process": {  # the predict's statements as C lines (codegen.fixedpoint.process)
             "derivatives": expressions.c_lines(process.DERIVATIVES, p, mul.__getitem__),
             "jacobian": expressions.c_lines(process.JACOBIAN, p, mul.__getitem__),
+            "euler": expressions.c_lines(process.EULER, p, mul.__getitem__, indent=" " * 8),
+            "e_entries": [
+                line
+                for k in (6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r)
+                for line in expressions.c_lines(process.E_ENTRY, p, mul.__getitem__, bind={"k": k})
+            ],
         },
         "sym": [_packed(min(j, k), max(j, k)) for j in range(9) for k in range(9)],
         "ops": {  # counted by the bit-exact model, the rig level and at rest, every scalar accepted
