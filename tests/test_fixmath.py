@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from codegen.fixedpoint import kernels as fm
+from codegen.fixedpoint import measurement, process
 from hil.build.toolchain import CORE_WARNINGS
 
 i32 = st.integers(-(2**31), 2**31 - 1)
@@ -422,9 +423,7 @@ def default_plan(default_spec):
 
 
 @pytest.mark.parametrize(
-    "name",
-    ["process.DERIVATIVES", "process.JACOBIAN", *(f"measurement.{n}" for n in ("GYRO_AXIS", "ACCEL", "ACCEL_AXIS"))]
-    + [f"measurement.{n}" for n in ("ACCEL_TURNED", "MAG_LEVEL", "MAG_FIELD_AXES", "MAG_BODY", "MAG_AXIS", "ENCODER")],
+    "name", [f"process.{n}" for n in process.__all__] + [f"measurement.{n}" for n in measurement.__all__]
 )
 def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
@@ -433,30 +432,37 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
     that :func:`~codegen.fixedpoint.expressions.c_lines` prints names every target."""
     import collections
 
-    from codegen.fixedpoint import expressions, measurement, process
+    from codegen.fixedpoint import expressions
 
     module, attr = name.split(".")
     statements = getattr({"process": process, "measurement": measurement}[module], attr)
-    plan = default_plan
-    consts = {n: c.value for n, c in plan.c.items()}
-    shifts = collections.defaultdict(lambda: 5, plan.sh)  # the plan's own, and any another variant names
-    names = {"p", "q", "r", "omega_r", "w", "dw", "smag", "cmag", "spsi", "cpsi", "sphi_cth", "cphi_cth"}
-    names |= {"sphi_sth", "cphi_sth", "t0", "t1", "t2"} | {
-        f"t.{a}" for a in ("sphi", "cphi", "sth", "cth", "sec", "tan")
-    }
-    names |= {f"{a}[{i}]" for a in ("u", "x", "z", "nu", "pred", "mag_n") for i in range(9)}
+    consts = {n: c.value for n, c in default_plan.c.items()}
+    shifts = collections.defaultdict(lambda: 5, default_plan.sh)  # the plan's own, and any another variant names
+
+    def leaves(e):
+        if isinstance(e, str):
+            return set() if e.startswith("C.") or e == "ONE_T" else {e}
+        return set().union(*(leaves(a) for a in e[1:] if not isinstance(a, int)))
+
+    read = set().union(*(leaves(e) for _, e, *_ in statements))
     rng = np.random.default_rng(abs(hash(name)) % 2**32)
     for trial in range(50):
-        edge = trial % 5 == 0
+        index = {"i": trial % 3, "hb": 6, "k": trial % 36}
+        extremes = trial % 5 == 0
+        names = {expressions._bound(n, {**index, "i": i}) for n in read for i in range(3)}
         start = {
-            n: int(rng.choice([-(2**31), 2**31 - 1])) if edge else int(rng.integers(-(2**31), 2**31)) for n in names
+            n: int(rng.choice([-(2**31), 2**31 - 1])) if extremes else int(rng.integers(-(2**31), 2**31))
+            for n in sorted(names)
         }
-        index = {"i": trial % 3, "hb": 6}
         got = expressions.run(statements, dict(start), consts, shifts, index=index)
         want = dict(start)
         for target, expr, *_ in statements:
             key = expressions._bound(expressions._local(target), index)
             want[key] = expressions.evaluate(expr, want, consts, shifts, index=index)
         assert got == want
+        looped = expressions.run_each(statements, dict(start), consts, shifts, var="i", over=(2, 0, 1), index=index)
+        for i in (2, 0, 1):
+            start = expressions.run(statements, start, consts, shifts, index={**index, "i": i})
+        assert looped == start  # one function for the loop: the same as a run per index, in order
     lines = expressions.c_lines(statements, "lqg", bind={"hb": 6})
     assert len(lines) == len(statements) and all(" = " in ln and ln.rstrip().endswith((";", "*/")) for ln in lines)
