@@ -242,7 +242,8 @@ def _process_jacobian_bound(py):
     """``|E| <= eo + 1`` for the model's state: the OR of the predict's E entries' bounds, as the C forms them."""
     values = py._process_values(py._trig(kinematics=True))
     py._derivatives(values)
-    J = py._jacobian(values)
+    py._jacobian(values)
+    J = [values.get(f"J[{k}]", 0) for k in range(36)]
     ce, n = py.A["CE"], py.p.sh["CE_E"]
     eo = 0
     for j, cols in enumerate(py.p.jacobian_nz):

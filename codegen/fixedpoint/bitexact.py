@@ -62,9 +62,7 @@ def _prod(a, b):
     return a * b
 
 
-def _sh(x, n):
-    """Signed shift as in ``<p>_shift``: right with rounding for n >= 0, left otherwise."""
-    return rshift(x, n) if n >= 0 else x * (1 << -n)
+_sh = kernels.sh
 
 
 def _mul(a, b, n):
@@ -98,6 +96,14 @@ class FixedCore:
         #: the gains in force (raw words), as ``<p>_gains_t``: the compiled ones until replaced
         self.k = list(self.A["K"])
         self.i_max = [self.C[a.i_max] for a in keys.AXIS_KEYS]
+        full = plan.ekf_kind == "ekf"
+        self._hb = list(plan.scalar_starts() if full else plan.group_starts())[2][1]  # the heading's first ν
+        self._nu = _NU[: sum(g.scalars if full else g.n for g in plan.groups)]  # the ν the update fuses or gates
+        self._e_nz = tuple(plan.e_nz())  # the structural zeros of E are never formed nor summed
+        self._tables = dict(zip(_CE, self.A["CE"], strict=True)) if "CE" in plan.arrays else {}
+        self._tables |= dict(zip(_S_TAB, self.A["S"], strict=True))
+        if "MAG_N" in plan.arrays:
+            self._tables |= {f"mag_n[{i}]": m for i, m in enumerate(self.A["MAG_N"])}
         self.reset()
 
     # ---- life cycle -------------------------------------------------------------------
@@ -155,20 +161,18 @@ class FixedCore:
         }
 
     def _derivatives(self, values):
-        """ẋ (XD format) of eqs (15)-(20), the intermediates (w, dw) set in ``values``."""
+        """ẋ (XD format) of eqs (15)-(20) into ``values`` (``xd[i]``, and the intermediates w, dw)."""
         expressions.run(process.DERIVATIVES, values, self.C, self.p.sh, _KERNELS)
-        return [values[f"xd[{i}]"] for i in range(6)]
 
     def _jacobian(self, values):
-        """6×6 ∂ẋ/∂x in the J format (row-major), from the values :meth:`_derivatives` left."""
+        """∂ẋ/∂x's non-zeros (J format, ``J[6 i + j]``) into ``values``, from :meth:`_derivatives`'."""
         expressions.run(process.JACOBIAN, values, self.C, self.p.sh, _KERNELS)
-        return [values.get(f"J[{k}]", 0) for k in range(36)]
 
     def predict(self):
         """Propagate state (Euler step) and scaled covariance ``P ← F P Fᵀ + Q``; the update conditions it."""
         sh, C, A = self.p.sh, self.C, self.A
         values = self._process_values(self._trig(kinematics=True))
-        self._derivatives(values)  # ẋ into values, and J's non-zeros for the full filter
+        self._derivatives(values)
         if self.p.ekf_kind == "ekf":
             self._jacobian(values)
         values |= dict(zip(_X, self.x, strict=True))
@@ -178,12 +182,11 @@ class FixedCore:
             self.x[i] = self._wrap(self.x[i])
         if self.p.ekf_kind != "ekf":
             return
-        nz = self.p.jacobian_nz  # the structural zeros of E are never formed nor summed
+        nz = self.p.jacobian_nz
         E = [0] * 36
-        values |= dict(zip(_CE, A["CE"], strict=True))
-        e_nz = tuple(6 * j + n for j, cols in enumerate(nz) for n in cols)
-        expressions.run_each(process.E_ENTRY, values, C, sh, _KERNELS, "k", e_nz)
-        for k in e_nz:
+        values |= self._tables
+        expressions.run_each(process.E_ENTRY, values, C, sh, _KERNELS, "k", self._e_nz)
+        for k in self._e_nz:
             E[k] = values[_E[k]]
         fe = self.p.f["E"]
         P = self.P
@@ -230,12 +233,12 @@ class FixedCore:
         steady-state filter's gains are constant: it forms no rows (``rows`` is then empty) and
         gates the raw axes.
         """
-        x, C, sh, A = self.x, self.C, self.p.sh, self.A
+        x, C, sh = self.x, self.C, self.p.sh
         full = self.p.ekf_kind == "ekf"
         sphi, cphi, sth, cth, _sec, _tan = trig
         gyro, accel, heading = self.p.groups  # in update order; the heading is MAG or ENC
-        hb = list(self.p.scalar_starts() if full else self.p.group_starts())[2][1]  # the heading's first ν
-        v = dict(zip(_Z, z, strict=False)) | dict(zip(_X, x, strict=True))  # z: the plan's N_MEAS
+        hb = self._hb
+        v = dict(zip(_Z, z, strict=False)) | dict(zip(_X, x, strict=True)) | self._tables  # z: the plan's N_MEAS
         v |= {"t.sphi": sphi, "t.cphi": cphi, "t.sth": sth, "t.cth": cth}
 
         def run(statements, per_axis=False):
@@ -258,15 +261,13 @@ class FixedCore:
             rows += group_rows(heading.name, heading.scalars, v, C, _KERNELS)
         elif self.p.heading == "magnetometer":
             v["spsi"], v["cpsi"] = sincos_q30(sat32(self._to_angle(x[5])))
-            v |= {f"mag_n[{i}]": m for i, m in enumerate(A["MAG_N"])}
             run(measurement.MAG_BODY)
             run(measurement.MAG_AXIS, per_axis=True)
         else:
             rows += group_rows(heading.name, heading.scalars, v, C, _KERNELS) if full else []
             run(measurement.ENCODER)
             v[f"nu[{hb}]"] = self._wrap_m(v[f"nu[{hb}]"])
-        n = sum(g.scalars if full else g.n for g in self.p.groups)
-        return rows, [v[key] for key in _NU[:n]], unexplained
+        return rows, [v[key] for key in self._nu], unexplained
 
     def _wrap_m(self, nu):
         """Wrap an encoder innovation (ENC format) to [-π, π)."""
@@ -343,9 +344,8 @@ class FixedCore:
             for gr, first in self.p.group_starts():
                 for i in range(first, first + gr.n):
                     self._steady_update(i - first, nus[i], gr, delta)
-        sh, A = self.p.sh, self.A
-        values = dict(zip(_X, self.x, strict=True)) | dict(zip(_DELTA, delta, strict=True))
-        values |= dict(zip(_S_TAB, A["S"], strict=True))
+        sh = self.p.sh
+        values = dict(zip(_X, self.x, strict=True)) | dict(zip(_DELTA, delta, strict=True)) | self._tables
         expressions.run_each(measurement.CORRECTION, values, self.C, sh, _KERNELS, "i", range(9))
         self.x[:] = [values[key] for key in _X]
         for j in (3, 4, 5):

@@ -50,17 +50,13 @@ def _prod(a, b):
     return a * b
 
 
-def _sh(x, n):
-    return kernels.rshift(x, n) if n >= 0 else x * (1 << -n)
-
-
 @dataclass(frozen=True)
 class Kernels:
     """The kernels an evaluation uses: the integers' by default; the integer model passes its
     counted product, and a test real arithmetic."""
 
     mul: object = kernels.rmul  #: ``mul(a, b, n)``: ``sat32(round(a b 2^-n))``
-    sh: object = _sh  #: ``sh(x, n)``: ``round(x 2^-n)``, a left shift for ``n < 0``
+    sh: object = kernels.sh  #: ``sh(x, n)``: ``round(x 2^-n)``, a left shift for ``n < 0``
     prod: object = _prod  #: ``prod(a, b)``: the 64-bit product
 
 
@@ -139,12 +135,14 @@ def run(statements, values, consts, shifts, k=INTEGER, index=None):
 
 
 def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(3), index=None):
-    """:func:`run` for ``var`` = each of ``over`` in turn (the C's loop), as one compiled function."""
+    """:func:`run` for ``var`` = each of ``over`` in turn (the C's loop), as one compiled function.
+    With ``var`` None it runs once, with ``index`` alone."""
     index = index or {}
     key = (id(statements), var, tuple(over), *index.items())
     got = _COMPILED.get(key)
     if got is None or got[0] is not statements:
-        got = _COMPILED[key] = (statements, _compile(statements, [{**index, var: n} for n in over]))
+        bindings = [index] if var is None else [{**index, var: n} for n in over]
+        got = _COMPILED[key] = (statements, _compile(statements, bindings))
     got[1](values, consts, shifts, k.mul, k.prod, k.sh, kernels.sat32)
     return values
 
@@ -198,12 +196,17 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
     P = p.upper()
     bind = bind or {}
 
-    def terms(args, sep):
+    def terms(args, sep, widen=False):
+        """The terms joined by + and -; ``widen`` casts the first to 64 bits unless it is a ``sh``."""
         text = ""
         for n, term in enumerate(args):
             neg = not isinstance(term, str) and term[0] == "neg"
-            body = c(term[1] if neg else term)
-            text += ("-" if neg else "") + body if n == 0 else f"{sep}{'-' if neg else '+'} {body}"
+            operand = term[1] if neg else term
+            if n == 0:
+                wide = not widen or (not neg and not isinstance(operand, str) and operand[0] == "sh")
+                text = ("-" if neg else "") + ("" if wide else f"({p}_acc_t)") + c(operand)
+            else:
+                text += f"{sep}{'-' if neg else '+'} {c(operand)}"
         return text
 
     def shift_c(s):
@@ -229,17 +232,8 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
         if op == "add":
             return terms(args, " ")
         if op == "sat":
-            sep = f"\n{indent}" if len(args) >= 3 else " "
-            text = ""
-            for n, term in enumerate(args):
-                neg = not isinstance(term, str) and term[0] == "neg"
-                body = c(term[1] if neg else term)
-                if n == 0:
-                    wide = not isinstance(term[1] if neg else term, str) and (term[1] if neg else term)[0] == "sh"
-                    text = ("-" if neg else "") + ("" if wide and not neg else f"({p}_acc_t)") + body
-                else:
-                    text += f"{sep}{'-' if neg else '+'} {body}"
-            return f"{p}_sat({text})"
+            sep = "\n" + indent if len(args) >= 3 else " "
+            return f"{p}_sat({terms(args, sep, widen=True)})"
         raise ValueError(f"unknown operation {op!r}")
 
     return c(expr)

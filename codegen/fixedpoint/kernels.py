@@ -26,6 +26,7 @@ __all__ = [
     "rmul",
     "rshift",
     "sat32",
+    "sh",
     "sincos_q30",
     "sqrt_q30",
 ]
@@ -52,6 +53,11 @@ def rshift(x, n):
     if n == 0:
         return x
     return (x + (1 << (n - 1))) >> n
+
+
+def sh(x, n):
+    """``<p>_sh``: shift right by ``n >= 0`` with rounding half up, left by ``-n`` otherwise."""
+    return rshift(x, n) if n >= 0 else x * (1 << -n)
 
 
 def rmul(a, b, n):

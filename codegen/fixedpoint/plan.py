@@ -223,6 +223,10 @@ class FixedPlan:
             yield g, first
             first += getattr(g, count)
 
+    def e_nz(self):
+        """The row-major indices ``6 i + j`` of the process Jacobian's (and E's) non-zeros."""
+        return [6 * i + j for i, row in enumerate(self.jacobian_nz) for j in row]
+
     def scalar_starts(self):
         """:meth:`group_starts` by the scalars the full filter fuses."""
         return self.group_starts("scalars")

@@ -228,7 +228,7 @@ def build_context(plan, design, ekf, numeric):
         "e_cols": plan.jacobian_nz,
         "wmax": max((len(r) for r in plan.jacobian_nz), default=0),
         "q_max": _max_const(plan.arrays.get("Q_DIAG", [])),
-        "e_nz": [6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r],
+        "e_nz": plan.e_nz(),
         "e_row": _offsets(plan.jacobian_nz),
         "e_col": [c for r in plan.jacobian_nz for c in r],
         "h_nz": plan.h_nz,
@@ -240,7 +240,7 @@ def build_context(plan, design, ekf, numeric):
             "euler": expressions.c_lines(process.EULER, p, mul.__getitem__, indent=" " * 8),
             "e_entries": [
                 line
-                for k in (6 * j + c for j, r in enumerate(plan.jacobian_nz) for c in r)
+                for k in plan.e_nz()
                 for line in expressions.c_lines(process.E_ENTRY, p, mul.__getitem__, bind={"k": k})
             ],
         },
