@@ -106,7 +106,7 @@ def _run(spec, core, duration, reference, plant_opts, x0, on_progress):
     lib = core.lib
     lib.reset()
     n = round(duration / spec.control.Ts)
-    t = kernel.step_times(n, plant.Ts / plant.substeps, plant.substeps)
+    t = kernel.step_times(n, plant.dynamics.h, plant.dynamics.substeps)
     ref = np.array([reference(tk) for tk in t], dtype=float).reshape(n, 3)
     ref_core = core.ref_in(ref)
     log = {k: np.zeros((n, w)) for k, w in LOGGED.items()}

@@ -71,7 +71,7 @@ def fly_compiled(sitl, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0,
     sitl.arm(True)
     first = len(sitl.gcs.telemetry)
     with kernel.interrupts_held():  # compiled calls: see interrupts_held
-        times = kernel.step_times(n, plant.Ts / plant.substeps, plant.substeps)
+        times = kernel.step_times(n, plant.dynamics.h, plant.dynamics.substeps)
     refs = np.array([reference(tk) for tk in times], dtype=float).reshape(n, 3)
     beat = round(1.0 / Ts)  # the ground station's heartbeat, at 1 Hz of simulated time
     starts = {*range(0, n, beat), *(1 + np.flatnonzero(np.any(refs[1:] != refs[:-1], axis=1))).tolist()}

@@ -102,7 +102,7 @@ class Plant:
         self.spec, self.opts = spec, opts
         self.model = plant_model(spec, opts)
         self.Ts = spec.control.Ts
-        self.substeps = opts.substeps or max(1, math.ceil(self.Ts / 0.002 - 1e-9))
+        substeps = opts.substeps or max(1, math.ceil(self.Ts / 0.002 - 1e-9))
         self.y = np.concatenate([np.array(x0, dtype=float), np.full(4, self.model.omega_min)])
         self.t = 0.0
         self.rng = np.random.default_rng(opts.seed)
@@ -113,8 +113,8 @@ class Plant:
             dist=np.array([[*d.torque, d.t_on, d.t_off] for d in opts.disturbances], dtype=float).reshape(-1, 5),
             masses=np.array([[m.mass, *m.position] for m in opts.added_masses], dtype=float).reshape(-1, 4),
             g=float(s.gravity),
-            h=self.Ts / self.substeps,
-            substeps=int(self.substeps),
+            h=self.Ts / substeps,
+            substeps=int(substeps),
         )
         sd = 1.0 / math.sqrt(self.Ts) if opts.noise else 0.0
         e = s.yaw_encoder
