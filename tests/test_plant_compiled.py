@@ -24,12 +24,12 @@ import numpy as np
 from codegen.spec import load_spec
 from hil.sim.inprocess import build_core, run
 from hil.sim.scenarios import build
-spec = load_spec(sys.argv[1])
+spec, seconds = load_spec(sys.argv[1]), float(sys.argv[2])
 cores, out = {}, {}
 for name, sc in build(spec).items():
     for ctl in sc.controllers:
         core = cores.get(ctl) or cores.setdefault(ctl, build_core(spec, "fixed", ctl))
-        out[f"{name}/{ctl}"] = run(spec, core, sc.duration, sc.reference, sc.plant, sc.x0).truth.tolist()
+        out[f"{name}/{ctl}"] = run(spec, core, min(sc.duration, seconds), sc.reference, sc.plant, sc.x0).truth.tolist()
 json.dump(out, sys.stdout)
 """
 
@@ -37,11 +37,16 @@ json.dump(out, sys.stdout)
 #: this (rad, rad/s) over every scenario; measured: bit for bit
 TOLERANCE = 1e-9
 
+#: each scenario flown this long (s), or whole if shorter: past every kind of event the plant meets
+#: (the added masses' steps from 2 s, the square wave's rise at 5 s and its 40° swing at 30 s,
+#: the disturbance torque from 20 s); the rest of the longer ones repeats them
+SECONDS = 35.0
+
 
 def _fly_all(jit):
     env = {**os.environ, "NUMBA_DISABLE_JIT": "0" if jit else "1"}
     r = subprocess.run(
-        [sys.executable, "-c", FLY_ALL, str(CONFIGS / "default.toml")],
+        [sys.executable, "-c", FLY_ALL, str(CONFIGS / "default.toml"), str(SECONDS)],
         capture_output=True,
         text=True,
         env=env,

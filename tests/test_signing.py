@@ -160,9 +160,10 @@ def test_operator_commands_with_the_passphrase_and_a_wrong_one_sees_nothing(tmp_
     import sys
 
     def session(passphrase, seconds):
+        """The SITL and the ground station of one passphrase, both started: they fly in real time."""
         port = free_port(socket.SOCK_DGRAM)
         sitl = live_sitl_process(str(seconds), "--gcs", f"127.0.0.1:{port}", "--passphrase", "rig bench 3")
-        gcs = subprocess.run(
+        gcs = subprocess.Popen(
             [
                 sys.executable,
                 "-m",
@@ -183,19 +184,25 @@ def test_operator_commands_with_the_passphrase_and_a_wrong_one_sees_nothing(tmp_
                 "4",
                 "--arm",
             ],
-            capture_output=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
             text=True,
-            timeout=60,
         )
-        out, _ = sitl.communicate(timeout=60)
-        return gcs, out
+        return sitl, gcs
 
-    gcs, sitl_out = session("rig bench 3", 7)
-    assert gcs.returncode == 0, gcs.stderr
-    assert "dropped for a missing or wrong signature: 0" in gcs.stdout and "event: armed" in gcs.stdout
+    def ended(sitl, gcs):
+        gcs_out, gcs_err = gcs.communicate(timeout=60)
+        out, _ = sitl.communicate(timeout=60)
+        return gcs.returncode, gcs_out, gcs_err, out
+
+    # the two sessions fly at once, each on its own port: neither hears the other
+    right, wrong = session("rig bench 3", 7), session("guess", 12)
+    code, gcs_out, gcs_err, sitl_out = ended(*right)
+    assert code == 0, gcs_err
+    assert "dropped for a missing or wrong signature: 0" in gcs_out and "event: armed" in gcs_out
     assert abs(float(sitl_out.split("pitch ")[1].split("°")[0]) - 8.0) < 1.5
-    gcs, sitl_out = session("guess", 12)
-    assert gcs.returncode == 1 and "no vehicle heartbeat" in gcs.stderr
+    code, gcs_out, gcs_err, sitl_out = ended(*wrong)
+    assert code == 1 and "no vehicle heartbeat" in gcs_err
     assert abs(float(sitl_out.split("pitch ")[1].split("°")[0])) < 0.5  # nothing moved
 
 

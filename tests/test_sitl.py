@@ -286,7 +286,27 @@ def test_builds_are_cached_in_one_place_and_nothing_is_left_in_tmp(tmp_path):
         )
         assert r.returncode == 0, r.stderr
         assert len(list((tmp_path / "cache" / "firmware").iterdir())) == 1
+        assert len(list((tmp_path / "cache" / "mavlink").iterdir())) == 1
     assert list((tmp_path / "tmp").iterdir()) == []
+
+
+def test_the_mavlink_headers_are_generated_once_and_in_place_where_no_cache_can_be_written(tmp_path, monkeypatch):
+    from hil.build.cache import mavlink_cache
+    from hil.build.firmware import mavlink_headers
+
+    monkeypatch.setenv("LQIGDG_CACHE", str(tmp_path / "cache"))
+    a, b = mavlink_headers(tmp_path / "a"), mavlink_headers(tmp_path / "b")
+    shared = mavlink_cache()
+    assert [d.name for d in (tmp_path / "cache" / "mavlink").iterdir()] == [shared.name]
+    header = Path("common") / "mavlink_msg_hil_sensor.h"
+    assert (a / header).read_bytes() == (b / header).read_bytes() == (shared / header).read_bytes()
+    assert (a / header).stat().st_ino == (shared / header).stat().st_ino  # linked, not generated again
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("LQIGDG_CACHE", str(tmp_path / "file" / "cache"))  # not a directory: nothing to write to
+    assert mavlink_cache() is None
+    c = mavlink_headers(tmp_path / "c")
+    assert (c / header).read_bytes() == (shared / header).read_bytes()
+    assert (c / header).stat().st_ino != (shared / header).stat().st_ino
 
 
 def test_the_report_opens_each_scenario_with_its_criteria_measured(tmp_path, default_spec):

@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 from scipy.linalg import sqrtm
-from scipy.optimize import brentq, minimize_scalar
 
 __all__ = [
     "analyse",
@@ -27,11 +26,44 @@ def frequency_response(A, B, C, D, points):
 
 
 def _sigma_max(A, B, C, D, s):
-    return float(np.linalg.svd(frequency_response(A, B, C, D, s)[0], compute_uv=False)[0])
+    """The largest singular value of the response at each point of ``s``."""
+    return np.linalg.svd(frequency_response(A, B, C, D, s), compute_uv=False)[:, 0]
+
+
+#: the bracket's refinement: points a round, and rounds (the bracket shrinks 16-fold a round)
+ZOOM_POINTS, ZOOM_ROUNDS = 33, 8
+
+
+def _zoom_max(f, lo, hi):
+    """Maximise ``f`` (vectorised) on ``[lo, hi]``: a grid of the bracket, narrowed to the two cells
+    beside its best point, round after round; returns ``(value, argument)`` of the best point seen."""
+    best = (-np.inf, lo)
+    for _ in range(ZOOM_ROUNDS):
+        ws = np.linspace(lo, hi, ZOOM_POINTS)
+        vals = f(ws)
+        j = int(np.argmax(vals))
+        if vals[j] > best[0]:
+            best = (float(vals[j]), float(ws[j]))
+        lo, hi = ws[max(j - 1, 0)], ws[min(j + 1, ZOOM_POINTS - 1)]
+    return best
+
+
+def _bisect_roots(f, lo, hi, *, rtol=1e-12):
+    """Roots of ``f`` (vectorised), one in each bracket ``[lo[i], hi[i]]`` where it changes sign:
+    every bracket halved at once until it is narrower than ``rtol`` of its end."""
+    lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+    f_lo = f(lo)
+    while np.any(hi - lo > rtol * hi):
+        mid = 0.5 * (lo + hi)
+        f_mid = f(mid)
+        left = np.sign(f_mid) == np.sign(f_lo)
+        lo, f_lo = np.where(left, mid, lo), np.where(left, f_mid, f_lo)
+        hi = np.where(left, hi, mid)
+    return 0.5 * (lo + hi)
 
 
 def hinf_norm(A, B, C, D=None, *, dt=None, n_grid=1500):
-    """H∞ norm of a stable system by a log-frequency sweep refined by a bounded 1-D search.
+    """H∞ norm of a stable system by a log-frequency sweep, its peak's bracket refined by grids.
 
     ``dt=None`` means continuous time; otherwise the unit circle up to Nyquist is swept.
     """
@@ -48,12 +80,12 @@ def hinf_norm(A, B, C, D=None, *, dt=None, n_grid=1500):
         def point(w):
             return np.exp(1j * w * dt)
 
-    vals = np.linalg.svd(frequency_response(A, B, C, D, point(ws)), compute_uv=False)[:, 0]
+    vals = _sigma_max(A, B, C, D, point(ws))
     i = int(np.argmax(vals))
     lo, hi = ws[max(i - 1, 0)], ws[min(i + 1, len(ws) - 1)]
     if hi > lo:
-        r = minimize_scalar(lambda w: -_sigma_max(A, B, C, D, point(w)), bounds=(lo, hi), method="bounded")
-        return max(vals[i], -r.fun), (r.x if -r.fun > vals[i] else ws[i])
+        peak, w = _zoom_max(lambda w: _sigma_max(A, B, C, D, point(w)), lo, hi)
+        return (peak, w) if peak > vals[i] else (vals[i], ws[i])
     return vals[i], ws[i]
 
 
@@ -61,7 +93,7 @@ def phase_margin(A, B, K, dt, *, n_grid=2000):
     """Phase margin (degrees) of ``L(z) = K (zI - A)⁻¹ B`` broken at the plant input, and its frequency.
 
     Every gain crossover ``|L(e^{jωT})| = 1`` on ``0 < ω ≤ π/T`` is bracketed on a log grid and
-    solved by Brent's method; the margin at a crossover is ``∠L + 180°`` wrapped to [-180°, 180°),
+    solved by bisection to 1e-12 of its frequency; the margin at a crossover is ``∠L + 180°`` wrapped to [-180°, 180°),
     and the one of smallest magnitude is returned, as python-control's ``stability_margins``
     chooses. ``(inf, nan)`` when the loop gain never crosses 1.
     """
@@ -75,7 +107,7 @@ def phase_margin(A, B, K, dt, *, n_grid=2000):
     cross = np.nonzero(np.sign(excess[:-1]) * np.sign(excess[1:]) < 0)[0]
     if cross.size == 0:
         return float("inf"), float("nan")
-    wc = np.array([brentq(lambda w: abs(loop(w)[0]) - 1.0, ws[i], ws[i + 1], xtol=1e-12, rtol=1e-12) for i in cross])
+    wc = _bisect_roots(lambda w: np.abs(loop(w)) - 1.0, ws[cross], ws[cross + 1])
     pm = np.remainder(np.angle(loop(wc), deg=True), 360.0) - 180.0
     j = int(np.argmin(np.abs(pm)))
     return float(pm[j]), float(wc[j])

@@ -6,7 +6,9 @@ under ``$LQIGDG_CACHE`` (default ``~/.cache/lqigdg``) in ``firmware/<key>/``, th
 ``$LQIGDG_CACHE_KEEP`` (default 32) most recently used. A build lands
 there whole (built in a directory beside it, then renamed) or not at all. Builds with a
 signing key are never cached: the key is compiled in. :func:`firmware` gives those a
-temporary directory that is removed when the caller's ``with`` block ends.
+temporary directory that is removed when the caller's ``with`` block ends. The MAVLink C
+headers every build includes are generated once per pymavlink release into ``mavlink/<key>/``
+beside the builds (:func:`mavlink_cache`) and linked into each build.
 """
 
 import contextlib
@@ -20,9 +22,9 @@ from pathlib import Path
 
 import pymavlink
 
-from .firmware import build_firmware
+from .firmware import COMMON_XML, build_firmware, generate_mavlink_headers
 
-__all__ = ["BUILD_SOURCES", "KEEP", "cache_root", "code_hash", "firmware"]
+__all__ = ["BUILD_SOURCES", "KEEP", "cache_root", "code_hash", "firmware", "mavlink_cache"]
 
 KEEP = 32  #: builds the cache keeps by default ($LQIGDG_CACHE_KEEP); the least recently used beyond that are removed
 
@@ -84,3 +86,27 @@ def _prune():
     builds = sorted((d for d in cache_root().iterdir() if not d.name.startswith(".")), key=lambda d: d.stat().st_mtime)
     for old in builds[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def mavlink_cache():
+    """The MAVLink C headers generated once per pymavlink release and common.xml, in
+    ``$LQIGDG_CACHE/mavlink/<key>`` (landed whole, as a build is); None if that cannot be written."""
+    key = hashlib.sha256(pymavlink.__version__.encode() + COMMON_XML.read_bytes()).hexdigest()[:16]
+    root = cache_root().parent / "mavlink"
+    done = root / key
+    if (done / "common" / "mavlink.h").exists():
+        return done
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
+    except OSError:
+        return None
+    try:
+        generate_mavlink_headers(staging)
+        try:
+            staging.rename(done)
+        except OSError:  # another process generated them meanwhile
+            pass
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return done

@@ -4,6 +4,8 @@ The MAVLink C headers are generated at build time by pymavlink's own generator f
 common.xml shipped in the pymavlink wheel; nothing is vendored.
 """
 
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -17,15 +19,31 @@ from codegen.render.shell import shell_context, shell_jobs
 from ..targets import TARGETS
 from .toolchain import SHELL_WARNINGS, TOOLCHAINS
 
-__all__ = ["build_firmware", "mavlink_headers"]
+__all__ = ["COMMON_XML", "build_firmware", "generate_mavlink_headers", "mavlink_headers"]
+
+#: the message set the firmware speaks, as pymavlink ships it
+COMMON_XML = Path(pymavlink.__file__).parent / "dialects" / "v20" / "common.xml"
 
 
 def mavlink_headers(out):
-    """Generate the MAVLink 2 C headers for common.xml into ``out`` (once)."""
+    """The MAVLink 2 C headers of common.xml in ``out``: copied from the set generated once beside
+    the firmware cache (:func:`hil.build.cache.mavlink_cache`), or generated there when no cache
+    can be written."""
+    from .cache import mavlink_cache  # the cache builds firmware with this module
+
     out = Path(out)
     if (out / "common" / "mavlink.h").exists():
         return out
-    xml = Path(pymavlink.__file__).parent / "dialects" / "v20" / "common.xml"
+    shared = mavlink_cache()
+    if shared is None:
+        return generate_mavlink_headers(out)
+    shutil.copytree(shared, out, copy_function=_link_or_copy)
+    return out
+
+
+def generate_mavlink_headers(out):
+    """Run pymavlink's mavgen on the common.xml of its wheel into ``out``; returns ``out``."""
+    out = Path(out)
     cmd = [
         sys.executable,
         "-m",
@@ -33,12 +51,20 @@ def mavlink_headers(out):
         "--lang=C",
         "--wire-protocol=2.0",
         f"--output={out}",
-        str(xml),
+        str(COMMON_XML),
     ]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0 or not (out / "common" / "mavlink.h").exists():
         raise RuntimeError(f"mavgen failed:\n{r.stdout}\n{r.stderr}")
     return out
+
+
+def _link_or_copy(src, dst):
+    """A hard link to the shared header where the file system allows one, else a copy."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
 
 
 def build_firmware(
