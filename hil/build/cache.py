@@ -66,19 +66,28 @@ def firmware(spec, **options):
     marker = done / "executable"
     if not marker.exists():
         cache_root().mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=cache_root()))
-        try:
-            exe = build_firmware(spec, staging, **options)
-            (staging / "executable").write_text(exe.name)
-            try:
-                staging.rename(done)
-            except OSError:  # another process built it meanwhile
-                pass
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
+
+        def build(staging):
+            (staging / "executable").write_text(build_firmware(spec, staging, **options).name)
+
+        _land(done, build)
         _prune()
     os.utime(done)  # recently used
     yield done / marker.read_text()
+
+
+def _land(done, make):
+    """``make(staging)`` into a directory beside ``done``, then renamed to ``done``: it lands whole
+    or not at all (a process that made it meanwhile wins, and this one's copy is removed)."""
+    staging = Path(tempfile.mkdtemp(prefix=f".{done.name}.", dir=done.parent))
+    try:
+        make(staging)
+        try:
+            staging.rename(done)
+        except OSError:  # another process made it meanwhile
+            pass
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def _prune():
@@ -98,15 +107,7 @@ def mavlink_cache():
         return done
     try:
         root.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
+        _land(done, generate_mavlink_headers)
     except OSError:
         return None
-    try:
-        generate_mavlink_headers(staging)
-        try:
-            staging.rename(done)
-        except OSError:  # another process generated them meanwhile
-            pass
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     return done
