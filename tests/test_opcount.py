@@ -6,6 +6,7 @@ counts where the EKF's own code makes it (the products inside sincos are sincos'
 :func:`codegen.fixedpoint.bitexact.count_operations` defines the counts the generator prints.
 """
 
+import bisect
 import ctypes
 import functools
 import re
@@ -71,7 +72,14 @@ def _instrumented(core_dir, out):
 
 def _symbols(lib):
     """``[(address, name)]`` of the library's functions, sorted (static ones included)."""
-    out = subprocess.run(["nm", "--defined-only", str(lib)], capture_output=True, text=True, check=True).stdout
+    st = Path(lib).stat()
+    return _symbols_of(str(lib), st.st_mtime_ns, st.st_size)
+
+
+@functools.cache
+def _symbols_of(lib, _mtime_ns, _size):
+    """:func:`_symbols` of one build of ``lib`` (read by ``nm`` once, not at every counted call)."""
+    out = subprocess.run(["nm", "--defined-only", lib], capture_output=True, text=True, check=True).stdout
     rows = [line.split() for line in out.splitlines()]
     return sorted((int(a, 16), n) for a, t, n in (r for r in rows if len(r) == 3) if t in "tT")
 
@@ -90,8 +98,12 @@ def _calls(lib_path, call, prefix):
     fn, site, hits = (ctypes.c_void_p * n)(), (ctypes.c_void_p * n)(), (ctypes.c_ulong * n)()
     k = counter.count_dump(fn, site, hits, n)
 
+    addresses = [a for a, _ in syms]
+
     def name(address):
-        return max((s for s in syms if s[0] <= address), default=(0, "?"))[1].removeprefix(f"{prefix}_")
+        """The function whose code holds ``address``: the last symbol at or below it."""
+        i = bisect.bisect_right(addresses, address)
+        return (syms[i - 1][1] if i else "?").removeprefix(f"{prefix}_")
 
     return [
         (by_addr.get(fn[i] - base, "?").removeprefix(f"{prefix}_"), name(site[i] - base), hits[i]) for i in range(k)
