@@ -431,6 +431,7 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
     reference interpreter, :func:`~codegen.fixedpoint.expressions.evaluate`, gives it, and the C
     that :func:`~codegen.fixedpoint.expressions.c_lines` prints names every target."""
     import collections
+    import zlib
 
     from codegen.fixedpoint import expressions
 
@@ -445,7 +446,7 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         return set().union(*(leaves(a) for a in e[1:] if not isinstance(a, int)))
 
     read = set().union(*(leaves(e) for _, e, *_ in statements))
-    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))  # the same inputs in every run
     for trial in range(50):
         index = {"i": trial % 3, "hb": 6, "k": trial % 36}
         extremes = trial % 5 == 0

@@ -96,9 +96,9 @@ class FixedCore:
         #: the gains in force (raw words), as ``<p>_gains_t``: the compiled ones until replaced
         self.k = list(self.A["K"])
         self.i_max = [self.C[a.i_max] for a in keys.AXIS_KEYS]
-        full = plan.ekf_kind == "ekf"
-        self._hb = list(plan.scalar_starts() if full else plan.group_starts())[2][1]  # the heading's first ν
-        self._nu = _NU[: sum(g.scalars if full else g.n for g in plan.groups)]  # the ν the update fuses or gates
+        starts, n_nu = plan.innovations()
+        self._hb = starts[2][1]  # the heading's first ν
+        self._nu = _NU[:n_nu]  # the ν the update fuses or gates
         self._e_nz = tuple(plan.e_nz())  # the structural zeros of E are never formed nor summed
         self._tables = dict(zip(_CE, self.A["CE"], strict=True)) if "CE" in plan.arrays else {}
         self._tables |= dict(zip(_S_TAB, self.A["S"], strict=True))

@@ -62,10 +62,9 @@ def group_rows(name, scalars, values, consts, k=expressions.INTEGER):
 @functools.cache
 def _statements(name, scalars):
     """Group ``name``'s entries as statements (one a target ``h~ROW_STATE``) and their places."""
-    places = tuple(
-        (scalar + axis, state + axis)
+    entries = [
+        ((scalar + axis, state + axis), expr)
         for axis in range(scalars if name in PER_AXIS else 1)
-        for scalar, state, _ in ROWS[name]
-    )
-    exprs = [expr for _ in range(scalars if name in PER_AXIS else 1) for _, _, expr in ROWS[name]]
-    return tuple((f"h~{r}_{c}", e) for (r, c), e in zip(places, exprs, strict=True)), places
+        for scalar, state, expr in ROWS[name]
+    ]
+    return tuple((f"h~{r}_{c}", e) for (r, c), e in entries), tuple(place for place, _ in entries)

@@ -231,6 +231,13 @@ class FixedPlan:
         """:meth:`group_starts` by the scalars the full filter fuses."""
         return self.group_starts("scalars")
 
+    def innovations(self):
+        """The update's innovations: each group with the index of its first, and their number.
+        The full filter forms one a scalar it fuses; the steady-state filter, whose gains gate
+        the raw axes, one a measurement."""
+        count = "scalars" if self.ekf_kind == "ekf" else "n"
+        return list(self.group_starts(count)), sum(getattr(g, count) for g in self.groups)
+
     def as_dict(self):
         """Plain data (formats, constants, shifts, bounds) for JSON and templates."""
         return {

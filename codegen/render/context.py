@@ -121,11 +121,10 @@ def _jacobian_entries(group, p):
     ]
 
 
-def _measurement_lines(plan, p, groups, mul):
+def _measurement_lines(plan, p, mul):
     """The update's statements (:mod:`codegen.fixedpoint.measurement`) as C lines, each list at
     the indent the update prints it, with the heading's first innovation ``hb`` as a number."""
-    heading = groups[2]
-    hb = heading["sfirst"] if plan.ekf_kind == "ekf" else heading["first"]
+    hb = plan.innovations()[0][2][1]
     indents = {"ACCEL": 4, "ENCODER": 4, "MAG_AXIS": 12}
     return {
         name: expressions.c_lines(
@@ -233,7 +232,7 @@ def build_context(plan, design, ekf, numeric):
         "e_col": [c for r in plan.jacobian_nz for c in r],
         "h_nz": plan.h_nz,
         "jacobian": {g["name"]: _jacobian_entries(g, p) for g in groups},  # H's entries, per group, as C
-        "measurement": _measurement_lines(plan, p, groups, mul),
+        "measurement": _measurement_lines(plan, p, mul),
         "process": {  # the predict's statements as C lines (codegen.fixedpoint.process)
             "derivatives": expressions.c_lines(process.DERIVATIVES, p, mul.__getitem__),
             "jacobian": expressions.c_lines(process.JACOBIAN, p, mul.__getitem__),
