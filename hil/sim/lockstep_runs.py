@@ -20,13 +20,19 @@ __all__ = ["fly_compiled", "fly_segment", "fly_stepwise"]
 def fly_stepwise(sitl, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0, 0), on_progress=None):
     """A scenario flown exchange by exchange from Python (:meth:`MavlinkSitl.exchange`), the
     telemetry sampled as it arrives (every 5 periods); the same :class:`Trace` as the in-process
-    loop."""
+    loop.
+
+    The firmware streams a period's telemetry after it answers that period's sensors, so a sample
+    holds every message up to the previous period's, and the current one's if it came in time:
+    the estimate is at most 5 periods late.
+    """
     plant = Plant(spec, plant_opts, x0)
     Ts = spec.control.Ts
     sitl.arm(True)
     last_ref = None
     rows = {k: [] for k in ("t", "truth", "estimate", "reference", "rotor", "u", "integ", "disturbance")}
     est, integ = np.zeros(9), np.zeros(3)
+    seen = len(sitl.gcs.telemetry)  # what came before is sampled, including what a set-point's echo wait read
     m = plant.model
     for k in range(round(duration / Ts)):
         t = plant.t
@@ -39,10 +45,10 @@ def fly_stepwise(sitl, spec, duration, reference, plant_opts, x0=(0, 0, 0, 0, 0,
         cmd = sitl.exchange(plant)
         if on_progress is not None and k % 250 == 0:
             on_progress(k * Ts / duration)
-        if k % 5 == 0:  # telemetry streams at 50 Hz: sample and hold
-            n0 = len(sitl.gcs.telemetry)
+        if k % 5 == 0:  # telemetry streams at 50 Hz: sample and hold; all up to the last period's has arrived
             sitl.drain()
-            att, itg = estimate_messages(sitl.gcs.telemetry[n0:], [])
+            att, itg = estimate_messages(sitl.gcs.telemetry[seen:], [])
+            seen = len(sitl.gcs.telemetry)
             if att:
                 est[:6] = att[-1][1]
             if itg:
