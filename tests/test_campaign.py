@@ -17,7 +17,8 @@ import pytest
 
 from codegen.errors import SpecError
 from hil.campaign.engine import Campaign, CampaignError, batches, connect, fly_batch, read_results, run_campaign
-from hil.campaign.flight import METRICS, Task, base_row, fly, sample_scenario
+from hil.campaign.flight import METRICS, base_row, fly, sample_scenario
+from hil.campaign.question import Task
 from hil.campaign.report import _worst, bootstrap_mean, summarize, wilson
 from hil.campaign.uncertainty import VaryError, draw, parse_vary
 

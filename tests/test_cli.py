@@ -129,6 +129,37 @@ def test_help_loads_no_heavy_module(command):
     assert r.stderr.strip() == "", f"--help loaded {r.stderr.strip()}"
 
 
+@pytest.mark.parametrize(
+    "bad", [["--runs", "0"], ["--controllers", "game,pid"], ["--vary", "inertia.Jxx=uniform(0.01,0.02)"]]
+)
+def test_a_refused_campaign_loads_neither_dask_nor_the_flight_code(tmp_path, bad):
+    """Bad campaign input is refused (exit 2) before Dask, pyarrow and the simulator load."""
+    argv = [
+        "campaign",
+        str(CONFIGS / "default.toml"),
+        "--scenario",
+        "level",
+        "--runs",
+        "2",
+        "--out",
+        str(tmp_path / "c"),
+    ]
+    argv += bad
+    code = (
+        "import sys\n"
+        "from codegen.cli import main\n"
+        "try:\n"
+        f"    main({argv!r})\n"
+        "except SystemExit as e:\n"
+        "    assert e.code == 2, e.code\n"
+        f"print(' '.join(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.startswith("lqigdg: error: ") and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not {"numba", "pyarrow", "dask", "distributed"} & set(r.stdout.split()), r.stdout
+
+
 def test_progress_is_a_bar_on_a_terminal_and_one_line_elsewhere():
     import io
     import os

@@ -50,13 +50,13 @@ def _campaign(args):
 
 
 def _cmd_campaign(args):
+    campaign, data = _campaign(args)  # the input refused, if it is, before Dask and the flight code load
     import pyarrow.parquet as pq
 
     from .engine import close, connect, run_campaign
     from .report import write_report
     from .store import check_out, read_results, write_atomic
 
-    campaign, data = _campaign(args)
     check_out(campaign, args.out)
     client, cluster = connect(args.scheduler, args.workers)
     bar = ProgressBar(sys.stderr, "campaign")

@@ -24,7 +24,6 @@ __all__ = [
     "METRICS",
     "NOT_FLOWN",
     "CoreImage",
-    "Task",
     "base_row",
     "error_row",
     "fly",
@@ -100,16 +99,6 @@ class CoreImage:
 
 
 _LOADED = {}
-
-
-@dataclass(frozen=True)
-class Task:
-    """One run: sample ``index`` of the campaign, its factor values, and the controller's core."""
-
-    index: int
-    controller: str
-    values: dict
-    noise_seed: int
 
 
 def scenario_of(nominal_spec, name, values):

@@ -6,10 +6,19 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .flight import Task
 from .uncertainty import Factor, draw
 
-__all__ = ["Campaign"]
+__all__ = ["Campaign", "Task"]
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run: sample ``index`` of the campaign, its factor values, and the controller's core."""
+
+    index: int
+    controller: str
+    values: dict
+    noise_seed: int
 
 
 @dataclass(frozen=True)
