@@ -325,22 +325,26 @@ def test_a_firmware_killed_under_sitl_live_is_exit_3_as_documented(tmp_path):
 
 
 def test_a_firmware_killed_mid_flight_ends_the_compiled_run_with_its_exit_status(default_spec, firmware):
+    """SIGKILL once the run has flown its first compiled segment (the first second), so the next
+    segment meets the closed link; the run's error says so, and how the firmware ended."""
     import os
     import signal
-    import threading
 
     from hil.sim.lockstep import LockstepError
 
     sc = build(default_spec)["level"]
+    killed_at = []
+
+    def kill_once(fraction):
+        if not killed_at:
+            killed_at.append(fraction)
+            os.kill(s.proc.pid, signal.SIGKILL)
+
     with MavlinkSitl(firmware) as s:
         s.run(default_spec, 1.0, sc.reference, sc.plant, sc.x0)  # armed, flying
-        timer = threading.Timer(1.5, os.kill, (s.proc.pid, signal.SIGKILL))
-        timer.start()
-        try:
-            with pytest.raises(LockstepError, match="killed by signal 9") as e:
-                s.run(default_spec, 1200.0, sc.reference, sc.plant, sc.x0)  # seconds of wall time, unless cut
-        finally:
-            timer.cancel()
+        with pytest.raises(LockstepError, match="killed by signal 9") as e:
+            s.run(default_spec, 60.0, sc.reference, sc.plant, sc.x0, on_progress=kill_once)
+    assert killed_at and 0 < killed_at[0] < 1
     assert "closed the simulator link" in str(e.value) or "no HIL_ACTUATOR_CONTROLS" in str(e.value)
 
 
