@@ -181,6 +181,34 @@ def test_a_false_start_byte_on_a_stream_costs_only_itself(default_spec, firmware
         assert answers == [t + 4000 * k for k in range(5)]
 
 
+def test_a_message_the_vehicle_does_not_take_is_dropped_and_the_frames_after_it_are_not(default_spec, firmware):
+    """Well-formed frames of messages outside the parser's table (codegen/render/shell.py,
+    TAKEN_MESSAGES) ahead of real ones on the simulator's byte stream. Each fails the vehicle's
+    checksum, as a frame of an unknown dialect does, and is dropped; the start bytes and long
+    lengths inside their payloads do not swallow the HIL_SENSOR frames after them."""
+    from codegen.render.shell import TAKEN_MESSAGES
+    from hil.sim.codec import SIM_COMPID, SIM_SYSID, ControlsReader, hil_sensor_frame
+    from hil.sim.lockstep import plant_reading
+
+    m = mav.MAVLink(None, srcSystem=SIM_SYSID, srcComponent=SIM_COMPID)
+    untaken = [
+        mav.MAVLink_statustext_message(6, b"\xfd\xff\x00\x00" * 12, 0, 0),
+        mav.MAVLink_system_time_message(2**63 - 1, 0xFDFDFDFD),
+        mav.MAVLink_debug_vect_message(b"\xfd\xf0\xfd\xf0", 1, 2.0, 3.0, 4.0),
+    ]
+    assert not {u.get_type() for u in untaken} & set(TAKEN_MESSAGES)
+    plant = Plant(default_spec, PlantOptions(seed=10))
+    with MavlinkSitl(firmware) as sim:
+        _steps(sim, plant, 5)
+        t, gy, ac, mg, _ = plant_reading(plant)
+        frames = [hil_sensor_frame(100 + k, SIM_SYSID, SIM_COMPID, t + 4000 * k, gy, ac, mg) for k in range(3)]
+        sim.sim.sendall(b"".join(u.pack(m) + f for u, f in zip(untaken, frames, strict=True)))
+        answers, deadline, reader = [], time.monotonic() + 5.0, ControlsReader()
+        while len(answers) < 3 and time.monotonic() < deadline:
+            answers += [time_usec for time_usec, _, _ in reader.feed(sim.sim.recv(4096))]
+        assert answers == [t + 4000 * k for k in range(3)]
+
+
 @pytest.mark.parametrize("forgery", ["unsigned", "wrong key", "operator's stream, forged signature"])
 def test_heartbeats_that_do_not_verify_do_not_hold_off_the_ground_station_failsafe(
     default_spec, signed_firmware, forgery

@@ -85,6 +85,19 @@ def test_the_architecture_page_names_every_job_the_firmware_shell_includes_in_it
     assert named == included and len(included) == len(list((ROOT / "firmware_templates/shell/fc").glob("*.j2")))
 
 
+def test_the_parsers_table_holds_the_messages_the_shell_handles_and_no_other():
+    """TAKEN_MESSAGES (the parser's table) against the shell's handlers: each ``case`` of a message
+    id and each comparison of a frame's id with one."""
+    import re
+
+    from codegen.render.shell import TAKEN_MESSAGES
+
+    text = "".join(p.read_text() for p in (ROOT / "firmware_templates" / "shell").rglob("*.c.j2"))
+    handled = set(re.findall(r"(?:case |msgid [!=]= )MAVLINK_MSG_ID_(\w+)", text))
+    assert "HIL_SENSOR" in handled and "PARAM_SET" in handled
+    assert sorted(TAKEN_MESSAGES) == sorted(handled)
+
+
 FUNCTION_LINES, TEMPLATE_LINES = 80, 400
 
 

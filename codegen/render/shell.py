@@ -14,10 +14,30 @@ from ..modes import MODES
 from ..params import parameters
 from .jobs import RenderJob
 
-__all__ = ["CAL_SECONDS", "IMAGES", "Board", "shell_context", "shell_jobs"]
+__all__ = ["CAL_SECONDS", "IMAGES", "TAKEN_MESSAGES", "Board", "shell_context", "shell_jobs"]
 
 IMAGES = ("flight", "profile")  #: the flight controller, or the image that times the core's parts
 STACK_BYTES = 8192
+
+#: The MAVLink messages the flight controller takes, each with its handler in the shell
+#: (``shell/fc/simulator.c.j2``, ``shell/fc/commands.c.j2``); the per-step HIL_SENSOR first, as
+#: the parser looks them up in this order. The parser's table holds these alone
+#: (``shell/mavlink.h.j2``), so a frame of any other message fails its checksum and is dropped.
+TAKEN_MESSAGES = (
+    "HIL_SENSOR",
+    "HEARTBEAT",
+    "SET_ATTITUDE_TARGET",
+    "SET_MODE",
+    "COMMAND_LONG",
+    "COMMAND_INT",
+    "PING",
+    "TIMESYNC",
+    "FILE_TRANSFER_PROTOCOL",
+    "TUNNEL",
+    "PARAM_REQUEST_LIST",
+    "PARAM_REQUEST_READ",
+    "PARAM_SET",
+)
 
 
 @dataclass(frozen=True)
@@ -51,7 +71,7 @@ def _version():
 
 def shell_jobs(prefix, board, image="flight"):
     """The shell's files for ``board``: main (flight or profile image), board header and layer,
-    and on bare metal the start-up code and linker script."""
+    the MAVLink header with the parser's table, and on bare metal the start-up code and linker script."""
     if image not in IMAGES:
         raise ValueError(f"unknown image {image!r}: {' or '.join(IMAGES)}")
     if image == "profile" and not board.bare_metal:
@@ -60,6 +80,7 @@ def shell_jobs(prefix, board, image="flight"):
     main = ("fc_main.c", "shell/fc_main.c.j2") if image == "flight" else ("profile_main.c", "boards/profile_main.c.j2")
     jobs = [
         RenderJob("shell/board.h.j2", f"shell/{prefix}_board.h"),
+        RenderJob("shell/mavlink.h.j2", f"shell/{prefix}_mavlink.h"),
         RenderJob(main[1], f"shell/{prefix}_{main[0]}"),
         RenderJob(board.template, f"shell/{prefix}_board_{layer}.c"),
     ]
@@ -92,6 +113,7 @@ def shell_context(spec, plan, board, *, numeric, links, signing_key=None, steps=
         "tune_answers": "; ".join(f"{k} {v.split(' (')[0]}" for k, v in tune.ANSWERS.items()),
         "gains_id": tune.set_id(spec),
         "params": [vars(q) for q in parameters(spec)],
+        "taken_messages": TAKEN_MESSAGES,
         "modes": [vars(m) | {"custom_mode": m.custom_mode} for m in MODES],
         "gravity": repr(spec.sensors.gravity),
         "cal_seconds": CAL_SECONDS,
