@@ -423,7 +423,10 @@ def default_plan(default_spec):
 
 
 @pytest.mark.parametrize(
-    "name", [f"process.{n}" for n in process.__all__] + [f"measurement.{n}" for n in measurement.__all__]
+    "name",
+    [f"process.{n}" for n in process.__all__]
+    + [f"measurement.{n}" for n in measurement.__all__]
+    + [f"control_law.{i}" for i in range(3)],
 )
 def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
@@ -433,10 +436,13 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
     import collections
     import zlib
 
-    from codegen.fixedpoint import expressions
+    from codegen.fixedpoint import control_law, expressions
 
     module, attr = name.split(".")
-    statements = getattr({"process": process, "measurement": measurement}[module], attr)
+    if module == "control_law":  # a channel's two lists, one after the other
+        statements = sum(control_law.channel(default_plan, int(attr)), ())
+    else:
+        statements = getattr({"process": process, "measurement": measurement}[module], attr)
     consts = {n: c.value for n, c in default_plan.c.items()}
     shifts = collections.defaultdict(lambda: 5, default_plan.sh)  # the plan's own, and any another variant names
 
@@ -466,4 +472,5 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
             start = expressions.run(statements, start, consts, shifts, index={**index, "i": i})
         assert looped == start  # one function for the loop: the same as a run per index, in order
     lines = expressions.c_lines(statements, "lqg", bind={"hb": 6})
-    assert len(lines) == len(statements) and all(" = " in ln and ln.rstrip().endswith((";", "*/")) for ln in lines)
+    assert len(lines) == len(statements)
+    assert all((" = " in ln or " += " in ln) and ln.rstrip().endswith((";", "*/")) for ln in lines)

@@ -1,8 +1,13 @@
 """Bit-exact Python model of the generated fixed-point core (EKF, controller, mixer).
 
-Each method mirrors one C function of ``firmware_templates/core`` operation for operation,
-using the kernel of :mod:`codegen.fixedpoint.kernels` and the formats of a
-:class:`~codegen.fixedpoint.quantize.FixedPlan`. Tests require identical outputs from the compiled C.
+Each method performs what one C function of ``firmware_templates/core`` performs, with the
+kernels of :mod:`codegen.fixedpoint.kernels` and the formats of a
+:class:`~codegen.fixedpoint.quantize.FixedPlan`. The straight-line parts (the process model, the
+measurement model and its Jacobian, the control law) it runs from the statement lists the C is
+printed from (:mod:`codegen.fixedpoint.expressions`); the rest (the scalar and rank-one updates,
+their fast paths, the conditioning, the alignment, the mixer, the integrator) is written here a
+second time, and the golden files, the QEMU replays and the bit-exact tests hold the two to
+identical outputs.
 
 Interface (integer units at the core's boundary):
 
@@ -15,7 +20,7 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import expressions, kernels, keys, measurement, process
+from . import control_law, expressions, kernels, keys, measurement, process
 from .expressions import Kernels
 from .jacobian import group_rows
 from .kernels import rshift, sat32, sqrt_q30
@@ -76,8 +81,7 @@ _CE, _E = (tuple(f"{a}[{k}]" for k in range(36)) for a in ("ce", "E"))  #: the C
 _KERNELS = Kernels(mul=_mul, prod=_prod)  #: the expressions' kernels, counted
 
 
-def _clamp(x, lo, hi):
-    return lo if x < lo else hi if x > hi else x
+_clamp = kernels.clamp
 
 
 class FixedCore:
@@ -100,6 +104,7 @@ class FixedCore:
         self._hb = starts[2][1]  # the heading's first ν
         self._nu = _NU[:n_nu]  # the ν the update fuses or gates
         self._e_nz = tuple(plan.e_nz())  # the structural zeros of E are never formed nor summed
+        self._law = tuple(control_law.channel(plan, i) for i in range(3))
         self._tables = dict(zip(_CE, self.A["CE"], strict=True)) if "CE" in plan.arrays else {}
         self._tables |= dict(zip(_S_TAB, self.A["S"], strict=True))
         if "MAG_N" in plan.arrays:
@@ -406,22 +411,19 @@ class FixedCore:
 
     # ---- controller and mixer -----------------------------------------------------------
     def control(self, ref):
-        """u = -K x_a per channel, clamped to the mixer's limits; returns (u_raw, u, e)."""
-        sh, C, A, x = self.p.sh, self.C, self.A, self.x
-        u_raw, u, e = [], [], []
-        for i in range(3):
-            err = sat32(x[3 + i] - _sh(ref[i], sh["REF_TO_X"]))
+        """u = -K x_a per channel (:mod:`~codegen.fixedpoint.control_law`), clamped to the
+        mixer's limits; returns (u_raw, u, e)."""
+        sh, C = self.p.sh, self.C
+        v = dict(zip(_X, self.x, strict=True))
+        v |= {f"ref[{i}]": r for i, r in enumerate(ref)}
+        v |= {f"g->k[{j}]": k for j, k in enumerate(self.k)}
+        v |= {f"c->integ[{i}]": g for i, g in enumerate(self.integ)}
+        for i, (error, law) in enumerate(self._law):
+            expressions.run(error, v, C, sh, _KERNELS)
             if i == 2:
-                err = self._wrap(err)
-            err = _clamp(err, -C["ERR_LIM"], C["ERR_LIM"])
-            K, ls = self.k[3 * i : 3 * i + 3], A["K_LS"][3 * i : 3 * i + 3]
-            acc = (K[0] * x[i] << ls[0]) + (K[1] * err << ls[1]) + (K[2] * self.integ[i] << ls[2])
-            ur = sat32(-_sh(acc, sh[keys.AXIS_KEYS[i].acc_u]))
-            lim = C[keys.AXIS_KEYS[i].u_lim]
-            u_raw.append(ur)
-            u.append(_clamp(ur, -lim, lim))
-            e.append(err)
-        return u_raw, u, e
+                v["err"] = self._wrap(v["err"])
+            expressions.run(law, v, C, sh, _KERNELS)
+        return tuple([v[f"{a}[{i}]"] for i in range(3)] for a in ("u_raw", "u", "e"))
 
     def mix(self, u):
         """Moments (U format) to rotor commands with roll/pitch priority over yaw.

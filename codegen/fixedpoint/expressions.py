@@ -33,7 +33,11 @@ Expressions
 ``("sat", a, b, ...)``
     The terms summed in 64 bits, then saturated to 32: ``<p>_sat((<p>_acc_t)a + b ...)``. A term
     ``("neg", x)`` is subtracted. The first term is widened unless it is a ``sh`` (already 64
-    bits); a sum of three terms or more is printed one term a line.
+    bits), negated or not; a sum of three terms or more is printed one term a line.
+``("clamp", a, lo, hi)``
+    ``a`` within [lo, hi]: ``<p>_clamp(a, lo, hi)``.
+
+A statement ``(x, ("add", x, b, ...))`` is printed ``x += b ...``.
 """
 
 import re
@@ -119,6 +123,8 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
             return sum(ev(x) for x in args)
         if op == "sat":
             return kernels.sat32(sum(ev(x) for x in args))
+        if op == "clamp":
+            return kernels.clamp(*map(ev, args))
         raise ValueError(f"unknown operation {op!r}")
 
     return ev(expr)
@@ -143,7 +149,7 @@ def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(
     if got is None or got[0] is not statements:
         bindings = [index] if var is None else [{**index, var: n} for n in over]
         got = _COMPILED[key] = (statements, _compile(statements, bindings))
-    got[1](values, consts, shifts, k.mul, k.prod, k.sh, kernels.sat32)
+    got[1](values, consts, shifts, k.mul, k.prod, k.sh, kernels.sat32, kernels.clamp)
     return values
 
 
@@ -154,7 +160,7 @@ def _compile(statements, bindings):
     """One Python function running ``statements`` once for each of the index ``bindings``."""
     body = [line for index in bindings for line in _python(statements, index)] or ["    pass"]
     scope = {}
-    exec("def f(v, C, sh, mul, prod, shk, sat32):\n" + "\n".join(body), scope)
+    exec("def f(v, C, sh, mul, prod, shk, sat32, clamp):\n" + "\n".join(body), scope)
     return scope["f"]
 
 
@@ -181,6 +187,8 @@ def _python(statements, index):
             return "(" + " + ".join(py(x) for x in args) + ")"
         if op == "sat":
             return "sat32(" + " + ".join(py(x) for x in args) + ")"
+        if op == "clamp":
+            return "clamp(" + ", ".join(py(x) for x in args) + ")"
         raise ValueError(f"unknown operation {op!r}")
 
     return [f"    v[{_bound(_local(t), index)!r}] = {py(e)}" for t, e, *_ in statements]
@@ -203,7 +211,7 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
             neg = not isinstance(term, str) and term[0] == "neg"
             operand = term[1] if neg else term
             if n == 0:
-                wide = not widen or (not neg and not isinstance(operand, str) and operand[0] == "sh")
+                wide = not widen or (not isinstance(operand, str) and operand[0] == "sh")
                 text = ("-" if neg else "") + ("" if wide else f"({p}_acc_t)") + c(operand)
             else:
                 text += f"{sep}{'-' if neg else '+'} {c(operand)}"
@@ -234,6 +242,8 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
         if op == "sat":
             sep = "\n" + indent if len(args) >= 3 else " "
             return f"{p}_sat({terms(args, sep, widen=True)})"
+        if op == "clamp":
+            return f"{p}_clamp({', '.join(map(c, args))})"
         raise ValueError(f"unknown operation {op!r}")
 
     return c(expr)
@@ -244,6 +254,9 @@ def c_lines(statements, p, mul_kernel=None, indent="    ", bind=None):
     out = []
     for target, expr, *comment in statements:
         lhs = f"{p}_{target}" if target.startswith("q_t ") else _bound(target, bind or {})
-        line = f"{indent}{lhs} = {to_c(expr, p, mul_kernel, indent + ' ' * 14, bind)};"
+        assign = "="
+        if not isinstance(expr, str) and expr[0] == "add" and expr[1] == target:
+            assign, expr = "+=", ("add", *expr[2:]) if len(expr) > 3 else expr[2]
+        line = f"{indent}{lhs} {assign} {to_c(expr, p, mul_kernel, indent + ' ' * 14, bind)};"
         out.append(line + (f" /* {comment[0]} */" if comment else ""))
     return out

@@ -20,6 +20,7 @@ __all__ = [
     "INT32_MIN",
     "atan2_q28",
     "cdiv",
+    "clamp",
     "div_round",
     "isqrt64",
     "q",
@@ -41,6 +42,11 @@ def q(value, frac):
     """Round a real to an integer with ``frac`` fractional bits (half away from zero)."""
     v = value * 2.0**frac
     return math.floor(v + 0.5) if v >= 0 else -math.floor(-v + 0.5)
+
+
+def clamp(x, lo, hi):
+    """``x`` within [lo, hi]: ``<p>_clamp``."""
+    return lo if x < lo else hi if x > hi else x
 
 
 def sat32(x):

@@ -14,11 +14,25 @@ from ..errors import LqigdgError
 from . import keys
 from .kernels import q
 
-__all__ = ["Const", "FixedPlan", "KeyTable", "MeasurementGroup", "QuantizationError", "const_frac", "frac_for"]
+__all__ = [
+    "Const",
+    "FixedPlan",
+    "KeyTable",
+    "MeasurementGroup",
+    "QuantizationError",
+    "const_frac",
+    "frac_for",
+    "qname",
+]
 
 
 class QuantizationError(LqigdgError):
     """A range or resolution cannot be represented in 32-bit words, or a name is not declared."""
+
+
+def qname(frac):
+    """The name of the 32-bit format with ``frac`` fractional bits: ``Q1.30`` for 30."""
+    return f"Q{31 - frac}.{frac}"
 
 
 def frac_for(bound, margin=1.0):

@@ -6,14 +6,11 @@ offsets of arrays they index.
 
 from dataclasses import asdict
 
-from ..fixedpoint import expressions, jacobian, kernels, keys, measurement, process
+from ..fixedpoint import control_law, expressions, jacobian, kernels, keys, measurement, process
 from ..fixedpoint.bitexact import operations_per_call
+from ..fixedpoint.plan import qname
 
 __all__ = ["build_context", "operations_text"]
-
-
-def _qname(frac):
-    return f"Q{31 - frac}.{frac}"
 
 
 def _literal(c, numeric):
@@ -25,7 +22,7 @@ def _literal(c, numeric):
 def _comment(c, numeric):
     if numeric == "float":
         return f"{c.real:.9g}"
-    return f"{c.real:.9g}, {_qname(c.frac)}"
+    return f"{c.real:.9g}, {qname(c.frac)}"
 
 
 def _max_const(consts):
@@ -70,9 +67,9 @@ def _ekf_tables(plan, numeric):
     for name in names:
         consts = plan.arrays[name]
         notes = {
-            "CE": f"Ts s_k/s_j, {_qname(plan.f['CE'])}",
-            "Q_DIAG": f"scaled process noise, {_qname(plan.f['P'])}",
-            "S": f"state scaling S (initial std), {_qname(consts[0].frac)}",
+            "CE": f"Ts s_k/s_j, {qname(plan.f['CE'])}",
+            "Q_DIAG": f"scaled process noise, {qname(plan.f['P'])}",
+            "S": f"state scaling S (initial std), {qname(consts[0].frac)}",
             "MAG_N": "local field / |field|, Q1.30",
         }
         tables.append(
@@ -81,30 +78,22 @@ def _ekf_tables(plan, numeric):
                 "scope": "predict" if name in ("CE", "Q_DIAG") else "update",  # the one function that reads it
                 "length": len(consts),
                 "rows": _rows(consts, numeric),
-                "comment": notes.get(name, f"steady-state {name}, {_qname(consts[0].frac)}"),
+                "comment": notes.get(name, f"steady-state {name}, {qname(consts[0].frac)}"),
             }
         )
     return tables
 
 
-def _control_terms(plan):
-    """Per channel, its three products ``K x`` as the control law sums them: the gain's index, the
-    operand, the left shift aligning the product to the channel's sum, and a note of the formats."""
-    k, ls = plan.arrays["K"], plan.arrays["K_LS"]
-    channels = []
+def _control_lines(plan, p):
+    """Per channel, the law's C (:mod:`codegen.fixedpoint.control_law`): the error's line, and the
+    lines after the yaw's wrap."""
+    out = []
     for i in range(3):
-        terms = []
-        operands = (
-            (f"x[{i}]", "rate", plan.f["X"]),
-            ("err", "error", plan.f["X"]),
-            (f"c->integ[{i}]", "integral", plan.f["I"]),
+        error, law = control_law.channel(plan, i)
+        out.append(
+            {"error": expressions.c_lines(error, p, indent=" " * 8), "law": expressions.c_lines(law, p, indent=" " * 8)}
         )
-        for j, (operand, name, f) in enumerate(operands):
-            g, shift = k[3 * i + j], ls[3 * i + j].value
-            note = f"{_qname(g.frac)} x {_qname(f)} ({name}), << {shift}: 2^-{g.frac + f + shift} units"
-            terms.append({"k": 3 * i + j, "operand": operand, "shift": shift, "note": note})
-        channels.append(terms)
-    return channels
+    return out
 
 
 def _jacobian_entries(group, p):
@@ -165,7 +154,7 @@ def build_context(plan, design, ekf, numeric):
         }
         for (g, first), sfirst in zip(plan.group_starts(), fused, strict=True)
     ]
-    fx_note = "float rad, rad/s" if numeric == "float" else f"{_qname(fx)} rad, rad/s"
+    fx_note = "float rad, rad/s" if numeric == "float" else f"{qname(fx)} rad, rad/s"
     mul = {n: f"{p}_mul_c" if numeric == "fixed" and n in plan.unsaturated else f"{p}_mul" for n in plan.sh}
     return {
         "p": p,
@@ -193,7 +182,7 @@ def build_context(plan, design, ekf, numeric):
         "fi": plan.f["I"],
         "fsec": plan.f["SEC"],
         "formats": [
-            {"name": n, "frac": f, "comment": f"{_qname(f)} {keys.FORMATS.get(n, '')}".strip()}
+            {"name": n, "frac": f, "comment": f"{qname(f)} {keys.FORMATS.get(n, '')}".strip()}
             for n, f in sorted(plan.f.items())
         ],
         "consts": [
@@ -215,7 +204,7 @@ def build_context(plan, design, ekf, numeric):
         "k_lim_rows": k_lim_rows,
         "i_range": f"{plan.rng('I'):.9e}f",
         "gains_comment": "rows roll, pitch, yaw",
-        "ctrl_terms": _control_terms(plan),
+        "ctrl": _control_lines(plan, p),
         "ki_signs": [int(c.value) for c in plan.arrays["KI_SIGN"]],
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
         "yaw_signs": [int(c.value) for c in plan.arrays["YAW_SIGN"]],
@@ -257,7 +246,7 @@ def build_context(plan, design, ekf, numeric):
         "enc_lsb": f"{spec.sensors.yaw_encoder.resolution:g}" if spec.sensors.yaw_encoder else "-",
         "ref_unit": "float rad" if numeric == "float" else "Q3.28 rad",
         "x_unit": fx_note,
-        "u_unit": "float N·m" if numeric == "float" else f"{_qname(fu)} N·m",
+        "u_unit": "float N·m" if numeric == "float" else f"{qname(fu)} N·m",
         "omega_min": f"{design.model.omega_min:.6g}",
         "omega_max": f"{design.model.omega_max:.6g}",
         **kernel_tables(),

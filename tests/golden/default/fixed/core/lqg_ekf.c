@@ -386,8 +386,8 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
     J[21] = lqg_mul(dw, t.tan, LQG_SH_XD_SEC_J);
     J[22] = lqg_mul(w, sec2, LQG_SH_XD_SEC_J);
     J[25] = lqg_sat(lqg_sh(t.cphi, LQG_SH_T_J));
-    J[26] = lqg_sat(-(lqg_acc_t)lqg_sh(t.sphi, LQG_SH_T_J)); /* negated before the saturation: -INT32_MIN is not an int32 */
-    J[27] = lqg_sat(-(lqg_acc_t)lqg_sh(w, LQG_SH_XD_J));
+    J[26] = lqg_sat(-lqg_sh(t.sphi, LQG_SH_T_J)); /* negated before the saturation: -INT32_MIN is not an int32 */
+    J[27] = lqg_sat(-lqg_sh(w, LQG_SH_XD_J));
     J[31] = lqg_mul(t.sphi, t.sec, LQG_SH_T_SEC_J);
     J[32] = lqg_mul(t.cphi, t.sec, LQG_SH_T_SEC_J);
     J[33] = lqg_mul(dw, t.sec, LQG_SH_XD_SEC_J);
