@@ -3,9 +3,9 @@
 Each method performs what one C function of ``firmware_templates/core`` performs, with the
 kernels of :mod:`codegen.fixedpoint.kernels` and the formats of a
 :class:`~codegen.fixedpoint.quantize.FixedPlan`. The straight-line parts (the process model, the
-measurement model and its Jacobian, the control law) it runs from the statement lists the C is
-printed from (:mod:`codegen.fixedpoint.expressions`); the rest (the scalar and rank-one updates,
-their fast paths, the conditioning, the alignment, the mixer, the integrator) is written here a
+measurement model and its Jacobian, the control law, the mixer) it runs from the statement lists
+the C is printed from (:mod:`codegen.fixedpoint.expressions`); the rest (the scalar and rank-one
+updates, their fast paths, the conditioning, the alignment, the integrator) is written here a
 second time, and the golden files, the QEMU replays and the bit-exact tests hold the two to
 identical outputs.
 
@@ -20,10 +20,10 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import control_law, expressions, kernels, keys, measurement, process
+from . import control_law, expressions, kernels, keys, measurement, mixer, process
 from .expressions import Kernels
 from .jacobian import group_rows
-from .kernels import rshift, sat32, sqrt_q30
+from .kernels import rshift, sat32
 from .plan import KeyTable
 
 __all__ = ["FixedCore", "count_operations", "operations_per_call"]
@@ -105,6 +105,8 @@ class FixedCore:
         self._nu = _NU[:n_nu]  # the ν the update fuses or gates
         self._e_nz = tuple(plan.e_nz())  # the structural zeros of E are never formed nor summed
         self._law = tuple(control_law.channel(plan, i) for i in range(3))
+        self._yaw_sign = {f"yaw_sign[{i}]": sg for i, sg in enumerate(self.A["YAW_SIGN"])}
+        self._room = tuple(mixer.room(i, sg) for i, sg in enumerate(self.A["YAW_SIGN"]))
         self._tables = dict(zip(_CE, self.A["CE"], strict=True)) if "CE" in plan.arrays else {}
         self._tables |= dict(zip(_S_TAB, self.A["S"], strict=True))
         if "MAG_N" in plan.arrays:
@@ -426,39 +428,22 @@ class FixedCore:
         return tuple([v[f"{a}[{i}]"] for i in range(3)] for a in ("u_raw", "u", "e"))
 
     def mix(self, u):
-        """Moments (U format) to rotor commands with roll/pitch priority over yaw.
+        """Moments (U format) to rotor commands with roll/pitch priority over yaw
+        (:mod:`~codegen.fixedpoint.mixer`).
 
         Returns (cmd uint16 ×4, achieved moments ×3, Ω_r in W format, saturation signs ×3).
         """
-        sh, C, A = self.p.sh, self.C, self.A
-        head = C["HEAD"]
-        raw = [_mul(u[0], C["C_RP"], sh["C_RP"]), _mul(u[1], C["C_RP"], sh["C_RP"]), _mul(u[2], C["C_Y"], sh["C_Y"])]
-        hr = _clamp(raw[0], -head, head)
-        hp = _clamp(raw[1], -head, head)
-        yw = raw[2]
-        m2, lo, one = C["M2"], C["LO2"], C["ONE_Q30"]
-        s = [m2 + hp, m2 + hr, m2 - hp, m2 - hr]
-        up, down = one, one
-        for i in range(4):
-            if A["YAW_SIGN"][i] > 0:
-                up, down = min(up, one - s[i]), min(down, s[i] - lo)
-            else:
-                up, down = min(up, s[i] - lo), min(down, one - s[i])
-        yw = _clamp(yw, -down, up)
-        cmd, om = [], []
-        for i in range(4):
-            si = _clamp(s[i] + A["YAW_SIGN"][i] * yw, lo, one)
-            w = sqrt_q30(si)
-            om.append(w)
-            cmd.append(_clamp(rshift((w - C["W_LO"]) * C["CMD_SCALE"], sh["CMD_SCALE"]), 0, 65535))
-        ach = [
-            _mul(hr, C["C_RP_INV"], sh["C_RP_INV"]),
-            _mul(hp, C["C_RP_INV"], sh["C_RP_INV"]),
-            _mul(yw, C["C_Y_INV"], sh["C_Y_INV"]),
-        ]
-        omega_r = _mul(-om[0] + om[1] - om[2] + om[3], C["OMEGA_MAX"], sh["OMEGA_MAX"])
-        sat = [(r > v) - (r < v) for r, v in zip(raw, (hr, hp, yw), strict=True)]
-        return cmd, ach, omega_r, sat
+        sh, C = self.p.sh, self.C
+        v = {f"u[{i}]": x for i, x in enumerate(u)} | self._yaw_sign
+        expressions.run(mixer.HEAD, v, C, sh, _KERNELS)
+        for room in self._room:
+            expressions.run(room, v, C, sh, _KERNELS)
+        expressions.run(mixer.YAW, v, C, sh, _KERNELS)
+        expressions.run_each(mixer.ROTOR, v, C, sh, _KERNELS, "i", range(4))
+        expressions.run(mixer.OUTPUT, v, C, sh, _KERNELS)
+        cmd = [v[f"out->cmd[{i}]"] for i in range(4)]
+        ach = [v[f"out->u_ach[{i}]"] for i in range(3)]
+        return cmd, ach, v["out->omega_r"], [v[f"out->sat[{i}]"] for i in range(3)]
 
     def integrate(self, e, u_raw, u, mix_sat):
         """Anti-windup by conditional integration, then clamp to ±I_MAX.

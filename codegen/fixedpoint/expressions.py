@@ -36,6 +36,16 @@ Expressions
     bits), negated or not; a sum of three terms or more is printed one term a line.
 ``("clamp", a, lo, hi)``
     ``a`` within [lo, hi]: ``<p>_clamp(a, lo, hi)``.
+``("min", a, b)``
+    The smaller: ``(a < b) ? a : b``.
+``("imul", a, b)``
+    The 32-bit product the plan proves in range (a sign times a word): ``(a * b)``.
+``("sqrt_unit", a)``
+    ``floor(sqrt(a 2^30))`` of a Q1.30 value: ``<p>_sqrt_unit(a)``.
+``("to_cmd", a, shift)``
+    A rotor command, ``a 2^-shift`` rounded within [0, 65535]: ``<p>_to_cmd(a, shift)``.
+``("sign", a, b)``
+    The sign of ``a - b``, 1, 0 or -1: ``sign_of_difference(a, b)``.
 
 A statement ``(x, ("add", x, b, ...))`` is printed ``x += b ...``.
 """
@@ -71,7 +81,7 @@ def _shift(shift, shifts):
     return shift if isinstance(shift, int) else shifts[shift]
 
 
-_INDEXED = re.compile(r"^([\w.]+)\[([^\]]+)\]$")
+_INDEXED = re.compile(r"^([\w.>-]+)\[([^\]]+)\]$")  # ``out->cmd[i]`` too
 
 
 def _bound(name, bind):
@@ -125,9 +135,17 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
             return kernels.sat32(sum(ev(x) for x in args))
         if op == "clamp":
             return kernels.clamp(*map(ev, args))
+        if op == "to_cmd":
+            return kernels.to_cmd(ev(args[0]), _shift(args[1], shifts))
+        if op in _PLAIN:
+            return _PLAIN[op](*map(ev, args))
         raise ValueError(f"unknown operation {op!r}")
 
     return ev(expr)
+
+
+#: the operations whose integers are one function of their operands' values
+_PLAIN = {"min": min, "imul": _prod, "sqrt_unit": kernels.sqrt_q30, "sign": kernels.sign}
 
 
 def run(statements, values, consts, shifts, k=INTEGER, index=None):
@@ -149,7 +167,7 @@ def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(
     if got is None or got[0] is not statements:
         bindings = [index] if var is None else [{**index, var: n} for n in over]
         got = _COMPILED[key] = (statements, _compile(statements, bindings))
-    got[1](values, consts, shifts, k.mul, k.prod, k.sh, kernels.sat32, kernels.clamp)
+    got[1](values, consts, shifts, k.mul, k.prod, k.sh)
     return values
 
 
@@ -159,8 +177,8 @@ _COMPILED = {}  #: (id(statements), var, over, *index) -> (statements, function)
 def _compile(statements, bindings):
     """One Python function running ``statements`` once for each of the index ``bindings``."""
     body = [line for index in bindings for line in _python(statements, index)] or ["    pass"]
-    scope = {}
-    exec("def f(v, C, sh, mul, prod, shk, sat32, clamp):\n" + "\n".join(body), scope)
+    scope = {"sat32": kernels.sat32, "clamp": kernels.clamp, "to_cmd": kernels.to_cmd, **_PLAIN}
+    exec("def f(v, C, sh, mul, prod, shk):\n" + "\n".join(body), scope)
     return scope["f"]
 
 
@@ -173,7 +191,7 @@ def _python(statements, index):
                 return f"C[{e[2:]!r}]"
             return str(ONE_T) if e == "ONE_T" else f"v[{_bound(e, index)!r}]"
         op, *args = e
-        shift = args[-1] if op in ("mul", "pmul", "sh") else None
+        shift = args[-1] if op in ("mul", "pmul", "sh", "to_cmd") else None
         n = (str(shift) if isinstance(shift, int) else f"sh[{shift!r}]") if shift is not None else ""
         if op in ("mul", "pmul"):
             return f"mul({py(args[0])}, {py(args[1])}, {n})"
@@ -187,8 +205,10 @@ def _python(statements, index):
             return "(" + " + ".join(py(x) for x in args) + ")"
         if op == "sat":
             return "sat32(" + " + ".join(py(x) for x in args) + ")"
-        if op == "clamp":
-            return "clamp(" + ", ".join(py(x) for x in args) + ")"
+        if op == "clamp" or op in _PLAIN:
+            return f"{op}(" + ", ".join(py(x) for x in args) + ")"
+        if op == "to_cmd":
+            return f"to_cmd({py(args[0])}, {n})"
         raise ValueError(f"unknown operation {op!r}")
 
     return [f"    v[{_bound(_local(t), index)!r}] = {py(e)}" for t, e, *_ in statements]
@@ -244,6 +264,17 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
             return f"{p}_sat({terms(args, sep, widen=True)})"
         if op == "clamp":
             return f"{p}_clamp({', '.join(map(c, args))})"
+        if op == "min":
+            a, b = map(c, args)
+            return f"({a} < {b}) ? {a} : {b}"
+        if op == "imul":
+            return f"({c(args[0])} * {c(args[1])})"
+        if op == "sqrt_unit":
+            return f"{p}_sqrt_unit({c(args[0])})"
+        if op == "to_cmd":
+            return f"{p}_to_cmd({c(args[0])}, {shift_c(args[1])})"
+        if op == "sign":
+            return f"sign_of_difference({c(args[0])}, {c(args[1])})"
         raise ValueError(f"unknown operation {op!r}")
 
     return c(expr)

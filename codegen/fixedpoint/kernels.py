@@ -28,8 +28,10 @@ __all__ = [
     "rshift",
     "sat32",
     "sh",
+    "sign",
     "sincos_q30",
     "sqrt_q30",
+    "to_cmd",
 ]
 
 INT32_MAX = 2**31 - 1
@@ -64,6 +66,16 @@ def rshift(x, n):
 def sh(x, n):
     """``<p>_sh``: shift right by ``n >= 0`` with rounding half up, left by ``-n`` otherwise."""
     return rshift(x, n) if n >= 0 else x * (1 << -n)
+
+
+def to_cmd(x, n):
+    """A rotor command: ``sh(x, n)`` within [0, 65535] (``<p>_to_cmd``)."""
+    return clamp(sh(x, n), 0, 65535)
+
+
+def sign(a, b):
+    """The sign of ``a - b``: 1, 0 or -1 (``sign_of_difference``)."""
+    return (a > b) - (a < b)
 
 
 def rmul(a, b, n):

@@ -4,9 +4,10 @@ Every number a template prints is computed here; the templates add only loop ind
 offsets of arrays they index.
 """
 
+import functools
 from dataclasses import asdict
 
-from ..fixedpoint import control_law, expressions, jacobian, kernels, keys, measurement, process
+from ..fixedpoint import control_law, expressions, jacobian, kernels, keys, measurement, mixer, process
 from ..fixedpoint.bitexact import operations_per_call
 from ..fixedpoint.plan import qname
 
@@ -94,6 +95,20 @@ def _control_lines(plan, p):
             {"error": expressions.c_lines(error, p, indent=" " * 8), "law": expressions.c_lines(law, p, indent=" " * 8)}
         )
     return out
+
+
+def _mixer_lines(plan, p, mul):
+    """The mixer's C (:mod:`codegen.fixedpoint.mixer`): the head, each rotor's room, the yaw's
+    clamp, the rotors' loop body and the outputs."""
+    signs = [int(c.value) for c in plan.arrays["YAW_SIGN"]]
+    lines = functools.partial(expressions.c_lines, p=p, mul_kernel=mul.__getitem__)
+    return {
+        "head": lines(mixer.HEAD),
+        "room": [lines(mixer.room(i, sg), indent=" " * 8) for i, sg in enumerate(signs)],
+        "yaw": lines(mixer.YAW),
+        "rotor": lines(mixer.ROTOR, indent=" " * 8),
+        "output": lines(mixer.OUTPUT),
+    }
 
 
 def _jacobian_entries(group, p):
@@ -205,6 +220,7 @@ def build_context(plan, design, ekf, numeric):
         "i_range": f"{plan.rng('I'):.9e}f",
         "gains_comment": "rows roll, pitch, yaw",
         "ctrl": _control_lines(plan, p),
+        "mix": _mixer_lines(plan, p, mul),
         "ki_signs": [int(c.value) for c in plan.arrays["KI_SIGN"]],
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
         "yaw_signs": [int(c.value) for c in plan.arrays["YAW_SIGN"]],

@@ -136,8 +136,8 @@ void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
     lqg_q_t hr;
     lqg_q_t hp;
     lqg_q_t yw;
-    lqg_q_t up = LQG_C_ONE_Q30;
-    lqg_q_t down = LQG_C_ONE_Q30;
+    lqg_q_t up;
+    lqg_q_t down;
     int i;
     raw[0] = lqg_mul(u[0], LQG_C_C_RP, LQG_SH_C_RP);
     raw[1] = lqg_mul(u[1], LQG_C_C_RP, LQG_SH_C_RP);
@@ -149,6 +149,8 @@ void lqg_mix(const lqg_q_t u[3], lqg_mix_t *out)
     s[1] = LQG_C_M2 + hr;
     s[2] = LQG_C_M2 - hp;
     s[3] = LQG_C_M2 - hr;
+    up = LQG_C_ONE_Q30;
+    down = LQG_C_ONE_Q30;
     /* the yaw moment's room: a rotor whose yaw sign is + limits up by its headroom to 1 and down by
        its margin above lo, a rotor of sign - the other way round */
     {
