@@ -223,7 +223,6 @@ def build_context(plan, design, ekf, numeric):
         "mix": _mixer_lines(plan, p, mul),
         "ki_signs": [int(c.value) for c in plan.arrays["KI_SIGN"]],
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
-        "yaw_signs": [int(c.value) for c in plan.arrays["YAW_SIGN"]],
         "groups": groups,
         "axes": [asdict(a) for a in keys.AXIS_KEYS],  # each control axis's plan names, roll, pitch, yaw
         "gyro": groups[0],  # the groups by what they measure, in update order
