@@ -107,26 +107,32 @@ def test_usage_errors_exit_2_with_a_usage_line_and_no_traceback(args):
 HEAVY = ("numba", "pyarrow", "dask", "distributed", "bokeh", "matplotlib", "scipy", "control", "sympy", "jinja2")
 
 
-@pytest.mark.parametrize(
-    "command", [None, "design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify", "campaign"]
-)
-def test_help_loads_no_heavy_module(command):
-    """``lqigdg [COMMAND] --help`` builds every subcommand's parser and prints, importing none of the
-    numerical, distributed or plotting packages: each subcommand imports what it uses when it runs."""
-    argv = ["--help"] if command is None else [command, "--help"]
+def _heavy_loaded(argv, exit_code):
+    """Run ``lqigdg ARGV`` in a fresh interpreter; returns the process (its stderr the command's
+    own) and the heavy packages loaded by the time it exited with ``exit_code``."""
     code = (
         "import sys\n"
         "from codegen.cli import main\n"
         "try:\n"
         f"    main({argv!r})\n"
         "except SystemExit as e:\n"
-        "    assert e.code == 0, e.code\n"
-        f"print(' '.join(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))), file=sys.stderr)\n"
+        f"    assert e.code == {exit_code}, e.code\n"
+        f"print(' '.join(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))))\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
+    return r, set(r.stdout.splitlines()[-1].split()) if r.stdout.strip() else set()
+
+
+@pytest.mark.parametrize(
+    "command", [None, "design", "generate", "gcs", "mavproxy-modes", "sitl", "hil", "identify", "campaign"]
+)
+def test_help_loads_no_heavy_module(command):
+    """``lqigdg [COMMAND] --help`` builds every subcommand's parser and prints, importing none of the
+    numerical, distributed or plotting packages: each subcommand imports what it uses when it runs."""
+    r, loaded = _heavy_loaded(["--help"] if command is None else [command, "--help"], 0)
     assert "usage: lqigdg" in r.stdout
-    assert r.stderr.strip() == "", f"--help loaded {r.stderr.strip()}"
+    assert not loaded, f"--help loaded {' '.join(sorted(loaded))}"
 
 
 @pytest.mark.parametrize(
@@ -134,30 +140,10 @@ def test_help_loads_no_heavy_module(command):
 )
 def test_a_refused_campaign_loads_neither_dask_nor_the_flight_code(tmp_path, bad):
     """Bad campaign input is refused (exit 2) before Dask, pyarrow and the simulator load."""
-    argv = [
-        "campaign",
-        str(CONFIGS / "default.toml"),
-        "--scenario",
-        "level",
-        "--runs",
-        "2",
-        "--out",
-        str(tmp_path / "c"),
-    ]
-    argv += bad
-    code = (
-        "import sys\n"
-        "from codegen.cli import main\n"
-        "try:\n"
-        f"    main({argv!r})\n"
-        "except SystemExit as e:\n"
-        "    assert e.code == 2, e.code\n"
-        f"print(' '.join(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))))\n"
-    )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
+    argv = ["campaign", str(CONFIGS / "default.toml"), "--scenario", "level", "--runs", "2"]
+    r, loaded = _heavy_loaded([*argv, "--out", str(tmp_path / "c"), *bad], 2)
     assert r.stderr.startswith("lqigdg: error: ") and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert not {"numba", "pyarrow", "dask", "distributed"} & set(r.stdout.split()), r.stdout
+    assert not {"numba", "pyarrow", "dask", "distributed"} & loaded, loaded
 
 
 def test_progress_is_a_bar_on_a_terminal_and_one_line_elsewhere():
