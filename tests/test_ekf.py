@@ -117,6 +117,35 @@ def test_alignment_from_accelerometer_and_magnetometer(default_spec):
     np.testing.assert_allclose(ekf_e.x[3:6], ang, atol=1e-12)
 
 
+@pytest.mark.parametrize("heading", ["magnetometer", "yaw_encoder"])
+def test_the_fixed_alignment_finds_a_known_attitude(default_spec, heading):
+    """The alignment's statement lists (:mod:`codegen.fixedpoint.alignment`), run by the integer
+    model on the sensors' raw counts of an attitude, give that attitude to within the counts'
+    resolution (the tilt's resolution over |g|, the heading's over the horizontal field)."""
+    from codegen.design import design
+    from codegen.fixedpoint.bitexact import FixedCore
+    from codegen.fixedpoint.quantize import quantize
+
+    spec = default_spec if heading == "magnetometer" else encoder_spec()
+    s = spec.sensors
+    core = FixedCore(quantize(design(spec).require_feasible(), design_ekf(spec)))
+    fx = core.p.f["X"]
+    rng = np.random.default_rng(3)
+    for ang in [np.zeros(3), *(rng.uniform(-1, 1, 3) * [0.6, 0.6, 3.1] for _ in range(40))]:
+        accel = np.round(gravity_body(ang, s.gravity) / s.accel.resolution).astype(int)
+        if heading == "magnetometer":
+            counts = np.round(mag_body(ang, s.mag.field_ned) / s.mag.resolution).astype(int)
+            tol = 3 * s.mag.resolution / np.hypot(*s.mag.field_ned[:2])
+        else:
+            counts = [round(ang[2] / s.yaw_encoder.resolution)]
+            tol = s.yaw_encoder.resolution
+        core.reset()
+        core.align(core.convert([0, 0, 0], list(accel), list(counts)))
+        got = np.array(core.x[3:6]) * 2.0**-fx
+        assert np.abs(got[:2] - ang[:2]).max() < 3 * s.accel.resolution / s.gravity
+        assert abs((got[2] - ang[2] + np.pi) % (2 * np.pi) - np.pi) < tol
+
+
 def test_steady_state_gain_is_the_limit_of_the_ekf_at_rest(default_spec):
     def edit(d):
         d["estimator"]["kind"] = "steady_state"

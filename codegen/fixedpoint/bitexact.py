@@ -3,9 +3,9 @@
 Each method performs what one C function of ``firmware_templates/core`` performs, with the
 kernels of :mod:`codegen.fixedpoint.kernels` and the formats of a
 :class:`~codegen.fixedpoint.quantize.FixedPlan`. The straight-line parts (the process model, the
-measurement model and its Jacobian, the control law, the mixer) it runs from the statement lists
-the C is printed from (:mod:`codegen.fixedpoint.expressions`); the rest (the scalar and rank-one
-updates, their fast paths, the conditioning, the alignment, the integrator) is written here a
+measurement model and its Jacobian, the alignment, the control law, the mixer) it runs from the
+statement lists the C is printed from (:mod:`codegen.fixedpoint.expressions`); the rest (the
+scalar and rank-one updates, their fast paths, the conditioning, the integrator) is written here a
 second time, and the golden files, the QEMU replays and the bit-exact tests hold the two to
 identical outputs.
 
@@ -20,7 +20,7 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import control_law, expressions, kernels, keys, measurement, mixer, process
+from . import alignment, control_law, expressions, kernels, keys, measurement, mixer, process
 from .expressions import Kernels
 from .jacobian import group_rows
 from .kernels import rshift, sat32
@@ -370,25 +370,20 @@ class FixedCore:
                 delta[j] = sat32(delta[j] + _mul(kk, nu, sh[keys.ksm]))
 
     def align(self, z):
-        """Attitude from one accelerometer (and magnetometer) sample; atan2 by CORDIC."""
+        """Attitude from one accelerometer (and magnetometer) sample
+        (:mod:`~codegen.fixedpoint.alignment`); atan2 by CORDIC."""
         sh, C = self.p.sh, self.C
-        fx, fy, fz = z[3], z[4], z[5]
-        phi = atan2_q28(-fy, -fz)
-        th = atan2_q28(fx, isqrt64(fy * fy + fz * fz))
+        v = dict(zip(_Z, z, strict=False))
+        expressions.run(alignment.LEVEL, v, C, sh, _KERNELS)
         if self.p.heading == "magnetometer":
-            sphi, cphi = sincos_q30(phi)
-            sth, cth = sincos_q30(th)
-            m0, m1, m2 = z[6], z[7], z[8]
-            v1 = sat32(rmul(cphi, m1, 30) - rmul(sphi, m2, 30))
-            v2 = sat32(rmul(sphi, m1, 30) + rmul(cphi, m2, 30))
-            l0 = sat32(rmul(cth, m0, 30) + rmul(sth, v2, 30))
-            psi = sat32(C["PSI_DECL"] - atan2_q28(v1, l0))
-            psi = _sh(psi, sh["A_TO_X"])
+            v["sphi"], v["cphi"] = sincos_q30(v["phi"])
+            v["sth"], v["cth"] = sincos_q30(v["th"])
+            expressions.run(alignment.HEADING_MAGNETOMETER, v, C, sh, _KERNELS)
         else:
-            psi = _sh(z[6], sh["ENC_X"])  # encoder measurement format -> state format
-        self.x[3] = _sh(phi, sh["A_TO_X"])
-        self.x[4] = _sh(th, sh["A_TO_X"])
-        self.x[5] = self._wrap(psi)
+            expressions.run(alignment.HEADING_ENCODER, v, C, sh, _KERNELS)
+        expressions.run(alignment.STATE, v, C, sh, _KERNELS)
+        self.x[3], self.x[4] = v["ekf->x[3]"], v["ekf->x[4]"]
+        self.x[5] = self._wrap(v["psi"])
         self.aligned = True
 
     # ---- boundary -----------------------------------------------------------------------

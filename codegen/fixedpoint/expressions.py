@@ -46,6 +46,10 @@ Expressions
     A rotor command, ``a 2^-shift`` rounded within [0, 65535]: ``<p>_to_cmd(a, shift)``.
 ``("sign", a, b)``
     The sign of ``a - b``, 1, 0 or -1: ``sign_of_difference(a, b)``.
+``("atan2", y, x)``
+    The angle of (x, y) in the angle format: ``angle_atan2(y, x)``.
+``("hypot", a, b)``
+    ``floor(sqrt(a² + b²))``, saturated: ``<p>_hypot(a, b)``.
 
 A statement ``(x, ("add", x, b, ...))`` is printed ``x += b ...``.
 """
@@ -145,7 +149,14 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
 
 
 #: the operations whose integers are one function of their operands' values
-_PLAIN = {"min": min, "imul": _prod, "sqrt_unit": kernels.sqrt_q30, "sign": kernels.sign}
+_PLAIN = {
+    "min": min,
+    "imul": _prod,
+    "sqrt_unit": kernels.sqrt_q30,
+    "sign": kernels.sign,
+    "atan2": kernels.atan2_q28,
+    "hypot": kernels.hypot,
+}
 
 
 def run(statements, values, consts, shifts, k=INTEGER, index=None):
@@ -275,6 +286,10 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
             return f"{p}_to_cmd({c(args[0])}, {shift_c(args[1])})"
         if op == "sign":
             return f"sign_of_difference({c(args[0])}, {c(args[1])})"
+        if op == "atan2":
+            return f"angle_atan2({c(args[0])}, {c(args[1])})"
+        if op == "hypot":
+            return f"{p}_hypot({c(args[0])}, {c(args[1])})"
         raise ValueError(f"unknown operation {op!r}")
 
     return c(expr)

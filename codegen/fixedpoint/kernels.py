@@ -22,6 +22,7 @@ __all__ = [
     "cdiv",
     "clamp",
     "div_round",
+    "hypot",
     "isqrt64",
     "q",
     "rmul",
@@ -99,6 +100,11 @@ def div_round(num, den, n):
 def isqrt64(x):
     """Floor square root of a non-negative 64-bit value (``<p>_isqrt64``)."""
     return math.isqrt(x)
+
+
+def hypot(a, b):
+    """``floor(sqrt(a² + b²))`` saturated to a word (``<p>_hypot``)."""
+    return sat32(isqrt64(a * a + b * b))
 
 
 def sqrt_q30(x):

@@ -7,7 +7,7 @@ offsets of arrays they index.
 import functools
 from dataclasses import asdict
 
-from ..fixedpoint import control_law, expressions, jacobian, kernels, keys, measurement, mixer, process
+from ..fixedpoint import alignment, control_law, expressions, jacobian, kernels, keys, measurement, mixer, process
 from ..fixedpoint.bitexact import operations_per_call
 from ..fixedpoint.plan import qname
 
@@ -221,6 +221,13 @@ def build_context(plan, design, ekf, numeric):
         "gains_comment": "rows roll, pitch, yaw",
         "ctrl": _control_lines(plan, p),
         "mix": _mixer_lines(plan, p, mul),
+        "align": {
+            "level": expressions.c_lines(alignment.LEVEL, p),
+            "heading": expressions.c_lines(
+                alignment.HEADING_MAGNETOMETER if plan.heading == "magnetometer" else alignment.HEADING_ENCODER, p
+            ),
+            "state": expressions.c_lines(alignment.STATE, p),
+        },
         "ki_signs": [int(c.value) for c in plan.arrays["KI_SIGN"]],
         "yaw_sign": ", ".join(_literal(c, numeric) for c in plan.arrays["YAW_SIGN"]),
         "groups": groups,
