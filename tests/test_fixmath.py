@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from codegen.fixedpoint import alignment, measurement, mixer, process
+from codegen.fixedpoint import alignment, integrator, measurement, mixer, process
 from codegen.fixedpoint import kernels as fm
 from hil.build.toolchain import CORE_WARNINGS
 
@@ -428,7 +428,8 @@ def default_plan(default_spec):
     + [f"measurement.{n}" for n in measurement.__all__]
     + [f"control_law.{i}" for i in range(3)]
     + [f"mixer.{n}" for n in mixer.__all__]
-    + [f"alignment.{n}" for n in alignment.__all__],
+    + [f"alignment.{n}" for n in alignment.__all__]
+    + [f"integrator.{n}" for n in integrator.__all__],
 )
 def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
@@ -445,8 +446,8 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         statements = sum(control_law.channel(default_plan, int(attr)), ())
     elif attr == "room":  # a rotor of each yaw sign
         statements = mixer.room(0, 1) + mixer.room(1, -1)
-    elif module in ("mixer", "alignment"):
-        statements = getattr({"mixer": mixer, "alignment": alignment}[module], attr)
+    elif module in ("mixer", "alignment", "integrator"):
+        statements = getattr({"mixer": mixer, "alignment": alignment, "integrator": integrator}[module], attr)
     else:
         statements = getattr({"process": process, "measurement": measurement}[module], attr)
     consts = {n: c.value for n, c in default_plan.c.items()}

@@ -172,6 +172,35 @@ def test_mixer_matches_the_model_mixer(built):
                 assert sat[i] == sat_d[i]
 
 
+def test_the_integrators_sum_the_error_hold_in_a_cut_and_stop_at_their_limit(built):
+    """Closed forms of the conditional integration (:mod:`codegen.fixedpoint.integrator`): with
+    no cut, n steps of a constant error add n round(e Ts); a cut in the direction the increment
+    pushes holds the integral, one against it lets it move; it never passes ``I_MAX``."""
+    spec, plan, _, _ = built()
+    py = FixedCore(plan)
+    fx, fi = plan.f["X"], plan.f["I"]
+    e = [round(0.1 * 2**fx), round(-0.05 * 2**fx), round(0.2 * 2**fx)]
+    step = [round(x * 2.0**-fx * spec.control.Ts * 2**fi) for x in e]
+    py.integ = [0, 0, 0]
+    for _ in range(10):
+        py.integrate(e, [0, 0, 0], [0, 0, 0], [0, 0, 0])
+    assert [abs(a - 10 * b) <= 10 for a, b in zip(py.integ, step, strict=True)] == [True] * 3
+    signs = plan.arrays["KI_SIGN"]
+    held = list(py.integ)
+    pushes = [-signs[i].value * step[i] for i in range(3)]  # the sign each increment moves u by
+    py.integrate(e, [0, 0, 0], [0, 0, 0], [1 if p > 0 else -1 for p in pushes])  # cut where it pushes
+    assert py.integ == held
+    py.integrate(e, [0, 0, 0], [0, 0, 0], [-1 if p > 0 else 1 for p in pushes])  # cut against it
+    assert all(abs(a - h - b) <= 1 for a, h, b in zip(py.integ, held, step, strict=True))
+    held = list(py.integ)
+    py.integrate(e, [5, 5, 5], [0, 0, 0], [0, 0, 0])  # the controller's own cut: u_raw > u, saturated upwards
+    for i in range(3):
+        assert (py.integ[i] == held[i]) == (pushes[i] > 0), i
+    for _ in range(2000):
+        py.integrate([2**30] * 3, [0, 0, 0], [0, 0, 0], [0, 0, 0])
+    assert py.integ == py.i_max
+
+
 @pytest.mark.parametrize("numeric", ["fixed", "float"])
 def test_covariance_stays_healthy_for_ten_minutes(built, numeric):
     """150 000 periods at rest: P~ symmetric, diagonal within its clamps, positive definite (both

@@ -3,9 +3,10 @@
 Each method performs what one C function of ``firmware_templates/core`` performs, with the
 kernels of :mod:`codegen.fixedpoint.kernels` and the formats of a
 :class:`~codegen.fixedpoint.quantize.FixedPlan`. The straight-line parts (the process model, the
-measurement model and its Jacobian, the alignment, the control law, the mixer) it runs from the
-statement lists the C is printed from (:mod:`codegen.fixedpoint.expressions`); the rest (the
-scalar and rank-one updates, their fast paths, the conditioning, the integrator) is written here a
+measurement model and its Jacobian, the alignment, the control law, the mixer, the integrators)
+it runs from the statement lists the C is printed from (:mod:`codegen.fixedpoint.expressions`),
+with the branches between them; the rest (the scalar and rank-one updates, their fast paths,
+the conditioning) is written here a
 second time, and the golden files, the QEMU replays and the bit-exact tests hold the two to
 identical outputs.
 
@@ -20,7 +21,7 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import alignment, control_law, expressions, kernels, keys, measurement, mixer, process
+from . import alignment, control_law, expressions, integrator, kernels, keys, measurement, mixer, process
 from .expressions import Kernels
 from .jacobian import group_rows
 from .kernels import rshift, sat32
@@ -441,20 +442,23 @@ class FixedCore:
         return cmd, ach, v["out->omega_r"], [v[f"out->sat[{i}]"] for i in range(3)]
 
     def integrate(self, e, u_raw, u, mix_sat):
-        """Anti-windup by conditional integration, then clamp to ±I_MAX.
+        """Anti-windup by conditional integration, then clamp to ±I_MAX
+        (:mod:`~codegen.fixedpoint.integrator`).
 
         A channel is saturated upwards (+1) or downwards (-1) where the controller's own clamp
         to the moment limit or the mixer cut its demand.
         """
         sh, C, A = self.p.sh, self.C, self.A
         for i in range(3):
-            inc = _mul(e[i], C["TS_I"], sh["TS_I"])
-            sat = (u_raw[i] > u[i]) - (u_raw[i] < u[i]) or mix_sat[i]
-            push = -A["KI_SIGN"][i] * inc  # sign of the change this increment makes to u
+            index = {"i": i}
+            v = {f"e[{i}]": e[i], f"u_raw[{i}]": u_raw[i], f"u[{i}]": u[i]}
+            v |= {f"c->integ[{i}]": self.integ[i], f"g->i_max[{i}]": self.i_max[i]}
+            expressions.run(integrator.INCREMENT, v, C, sh, _KERNELS, index)
+            sat = v["sat"] or mix_sat[i]
+            push = -A["KI_SIGN"][i] * v["inc"]  # sign of the change this increment makes to u
             if (sat > 0 and push > 0) or (sat < 0 and push < 0):
                 continue
-            lim = self.i_max[i]
-            self.integ[i] = _clamp(sat32(self.integ[i] + inc), -lim, lim)
+            self.integ[i] = expressions.run(integrator.UPDATE, v, C, sh, _KERNELS, index)[f"c->integ[{i}]"]
 
     # ---- one control period -------------------------------------------------------------
     def step(self, gyro, accel, heading, ref, armed):

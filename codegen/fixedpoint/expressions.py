@@ -5,8 +5,8 @@ A statement list is a tuple of ``(target, expression)`` or ``(target, expression
 Names are the C's own: a local (``qr``), an element (``xd[0]``, ``u[1]``) or a field of the
 trigonometry (``t.sphi``). An index may name a loop's variable or a position the template knows
 (``nu[3 + i]``, ``nu[hb + 1]``): :func:`run` and :func:`c_lines` take their values (``index``,
-``bind``), and C keeps the ones it is not given. A target ``"q_t name"`` declares the local as it
-sets it. :func:`run` evaluates the list into a dict of the names; :func:`c_lines` prints it.
+``bind``), and C keeps the ones it is not given. A target ``"q_t name"`` (or ``"int8_t name"``)
+declares the local as it sets it. :func:`run` evaluates the list into a dict of the names; :func:`c_lines` prints it.
 
 Expressions
 -----------
@@ -100,8 +100,12 @@ def _bound(name, bind):
     return f"{m.group(1)}[{' + '.join(terms)}]"
 
 
+_DECLARED = ("q_t ", "int8_t ")  #: the types a target may declare its local with
+
+
 def _local(target):
-    return target[4:] if target.startswith("q_t ") else target
+    """The name a target sets: ``err`` of ``q_t err`` or ``int8_t sat`` (a declaration)."""
+    return target.split(" ", 1)[1] if target.startswith(_DECLARED) else target
 
 
 def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
@@ -299,7 +303,10 @@ def c_lines(statements, p, mul_kernel=None, indent="    ", bind=None):
     """``statements`` as C lines (without their newlines), each ``target = expression;``."""
     out = []
     for target, expr, *comment in statements:
-        lhs = f"{p}_{target}" if target.startswith("q_t ") else _bound(target, bind or {})
+        if target.startswith("q_t "):
+            lhs = f"{p}_{target}"
+        else:
+            lhs = target if target.startswith(_DECLARED) else _bound(target, bind or {})
         assign = "="
         if not isinstance(expr, str) and expr[0] == "add" and expr[1] == target:
             assign, expr = "+=", ("add", *expr[2:]) if len(expr) > 3 else expr[2]

@@ -7,7 +7,18 @@ offsets of arrays they index.
 import functools
 from dataclasses import asdict
 
-from ..fixedpoint import alignment, control_law, expressions, jacobian, kernels, keys, measurement, mixer, process
+from ..fixedpoint import (
+    alignment,
+    control_law,
+    expressions,
+    integrator,
+    jacobian,
+    kernels,
+    keys,
+    measurement,
+    mixer,
+    process,
+)
 from ..fixedpoint.bitexact import operations_per_call
 from ..fixedpoint.plan import qname
 
@@ -221,6 +232,10 @@ def build_context(plan, design, ekf, numeric):
         "gains_comment": "rows roll, pitch, yaw",
         "ctrl": _control_lines(plan, p),
         "mix": _mixer_lines(plan, p, mul),
+        "integ": {
+            name: [expressions.c_lines(lst, p, mul.__getitem__, " " * indent, {"i": i}) for i in range(3)]
+            for name, lst, indent in (("increment", integrator.INCREMENT, 8), ("integral", integrator.UPDATE, 12))
+        },
         "align": {
             "level": expressions.c_lines(alignment.LEVEL, p),
             "heading": expressions.c_lines(
