@@ -141,26 +141,27 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
             return sum(ev(x) for x in args)
         if op == "sat":
             return kernels.sat32(sum(ev(x) for x in args))
-        if op == "clamp":
-            return kernels.clamp(*map(ev, args))
         if op == "to_cmd":
             return kernels.to_cmd(ev(args[0]), _shift(args[1], shifts))
-        if op in _PLAIN:
-            return _PLAIN[op](*map(ev, args))
+        if op in _FUNCTIONS:
+            return _FUNCTIONS[op](*map(ev, args))
         raise ValueError(f"unknown operation {op!r}")
 
     return ev(expr)
 
 
-#: the operations whose integers are one function of their operands' values
-_PLAIN = {
-    "min": min,
-    "imul": _prod,
-    "sqrt_unit": kernels.sqrt_q30,
-    "sign": kernels.sign,
-    "atan2": kernels.atan2_q28,
-    "hypot": kernels.hypot,
+#: the operations that are a call of one C function on their operands: its name (``{p}`` the
+#: core's prefix) and the function of the integers
+_CALLS = {
+    "clamp": ("{p}_clamp", kernels.clamp),
+    "sqrt_unit": ("{p}_sqrt_unit", kernels.sqrt_q30),
+    "sign": ("sign_of_difference", kernels.sign),
+    "atan2": ("angle_atan2", kernels.atan2_q28),
+    "hypot": ("{p}_hypot", kernels.hypot),
 }
+#: the operations that are a C operator on their operands: its form and the function of the integers
+_OPERATORS = {"min": ("({0} < {1}) ? {0} : {1}", min), "imul": ("({0} * {1})", _prod)}
+_FUNCTIONS = {op: fn for op, (_, fn) in (_CALLS | _OPERATORS).items()}  #: the integers' functions, by operation
 
 
 def run(statements, values, consts, shifts, k=INTEGER, index=None):
@@ -192,7 +193,7 @@ _COMPILED = {}  #: (id(statements), var, over, *index) -> (statements, function)
 def _compile(statements, bindings):
     """One Python function running ``statements`` once for each of the index ``bindings``."""
     body = [line for index in bindings for line in _python(statements, index)] or ["    pass"]
-    scope = {"sat32": kernels.sat32, "clamp": kernels.clamp, "to_cmd": kernels.to_cmd, **_PLAIN}
+    scope = {"sat32": kernels.sat32, "to_cmd": kernels.to_cmd, **_FUNCTIONS}
     exec("def f(v, C, sh, mul, prod, shk):\n" + "\n".join(body), scope)
     return scope["f"]
 
@@ -220,7 +221,7 @@ def _python(statements, index):
             return "(" + " + ".join(py(x) for x in args) + ")"
         if op == "sat":
             return "sat32(" + " + ".join(py(x) for x in args) + ")"
-        if op == "clamp" or op in _PLAIN:
+        if op in _FUNCTIONS:
             return f"{op}(" + ", ".join(py(x) for x in args) + ")"
         if op == "to_cmd":
             return f"to_cmd({py(args[0])}, {n})"
@@ -277,23 +278,12 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
         if op == "sat":
             sep = "\n" + indent if len(args) >= 3 else " "
             return f"{p}_sat({terms(args, sep, widen=True)})"
-        if op == "clamp":
-            return f"{p}_clamp({', '.join(map(c, args))})"
-        if op == "min":
-            a, b = map(c, args)
-            return f"({a} < {b}) ? {a} : {b}"
-        if op == "imul":
-            return f"({c(args[0])} * {c(args[1])})"
-        if op == "sqrt_unit":
-            return f"{p}_sqrt_unit({c(args[0])})"
         if op == "to_cmd":
             return f"{p}_to_cmd({c(args[0])}, {shift_c(args[1])})"
-        if op == "sign":
-            return f"sign_of_difference({c(args[0])}, {c(args[1])})"
-        if op == "atan2":
-            return f"angle_atan2({c(args[0])}, {c(args[1])})"
-        if op == "hypot":
-            return f"{p}_hypot({c(args[0])}, {c(args[1])})"
+        if op in _CALLS:
+            return f"{_CALLS[op][0].format(p=p)}({', '.join(map(c, args))})"
+        if op in _OPERATORS:
+            return _OPERATORS[op][0].format(*map(c, args))
         raise ValueError(f"unknown operation {op!r}")
 
     return c(expr)
