@@ -6,7 +6,8 @@ Names are the C's own: a local (``qr``), an element (``xd[0]``, ``u[1]``) or a f
 trigonometry (``t.sphi``). An index may name a loop's variable or a position the template knows
 (``nu[3 + i]``, ``nu[hb + 1]``): :func:`run` and :func:`c_lines` take their values (``index``,
 ``bind``), and C keeps the ones it is not given. A target ``"q_t name"`` (or ``"int8_t name"``)
-declares the local as it sets it. :func:`run` evaluates the list into a dict of the names; :func:`c_lines` prints it.
+declares the local as it sets it. :func:`run` evaluates the list into a dict of the names;
+:func:`c_lines` prints it.
 
 Expressions
 -----------
