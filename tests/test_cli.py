@@ -110,13 +110,14 @@ HEAVY = ("numba", "pyarrow", "dask", "distributed", "bokeh", "matplotlib", "scip
 def _heavy_loaded(argv, exit_code):
     """Run ``lqigdg ARGV`` in a fresh interpreter; returns the process (its stderr the command's
     own) and the heavy packages loaded by the time it exited with ``exit_code``."""
-    code = (
+    code = (  # argparse exits (--help, a usage error); a command returns its exit status
         "import sys\n"
         "from codegen.cli import main\n"
         "try:\n"
-        f"    main({argv!r})\n"
+        f"    rc = main({argv!r})\n"
         "except SystemExit as e:\n"
-        f"    assert e.code == {exit_code}, e.code\n"
+        "    rc = e.code\n"
+        f"assert rc == {exit_code}, rc\n"
         f"print(' '.join(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))))\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
