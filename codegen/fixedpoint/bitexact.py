@@ -56,7 +56,6 @@ def _counted(name, fn):
 
 
 sincos_q30 = _counted("sincos", kernels.sincos_q30)
-atan2_q28 = _counted("atan2", kernels.atan2_q28)
 isqrt64 = _counted("sqrt", kernels.isqrt64)
 div_round = _counted("div", kernels.div_round)
 
