@@ -153,6 +153,45 @@ def test_the_compiled_search_steps_over_mavlink1_and_reads_signed_frames():
     assert [(t, c[0]) for t, _, c in _compiled_reader([_mavlink1_signed_plain()])] == [(7, 0.25), (8, 0.75)]
 
 
+def test_the_bytes_the_lockstep_waits_for_are_never_more_than_the_search_needs():
+    """:func:`frame_shortfall` sets how many bytes the compiled loop waits for (SO_RCVLOWAT). Fed
+    a stream of MAVLink 1, signed, plain and truncated frames a byte at a time, as a UART sends
+    them, the search moves on at no byte short of that count, and the whole stream is found."""
+    from hil.sim.lockstep_kernel import CRC_EXTRA, frame_shortfall, next_controls
+
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    stream = b"".join(
+        [
+            _mavlink1_signed_plain(),
+            mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav),
+            _controls(mav, 9, [0.0] * 4, flags=0),  # all zeros after the time: the payload is cut short
+            *[_controls(mav, 10 + k, [0.125 * k] * 4) for k in range(3)],
+        ]
+    )
+    buf, controls = np.zeros(4096, dtype=np.uint8), np.zeros(16, dtype=np.float32)
+    length, found = 0, []
+    for i in range(len(stream) + 1):
+        while True:  # the lockstep's search: consumed bytes dropped, an incomplete frame kept
+            used, got, t, _ = next_controls(buf, length, CRC_EXTRA, controls)
+            buf[: length - used] = buf[used:length].copy()
+            length -= used
+            if not got:
+                break
+            found.append((int(t), float(controls[0])))
+        short = frame_shortfall(buf, length)
+        assert short >= 1
+        if i + short <= len(stream):  # every byte short of the count leaves the search where it is
+            for k in range(1, short):
+                probe = buf.copy()
+                probe[length : length + k] = np.frombuffer(stream[i : i + k], dtype=np.uint8)
+                assert next_controls(probe, length + k, CRC_EXTRA, controls)[:2] == (0, False)
+        if i < len(stream):
+            buf[length] = stream[i]
+            length += 1
+    assert found == [(7, 0.25), (8, 0.75), (9, 0.0), (10, 0.0), (11, 0.125), (12, 0.25)]
+    assert length == 0 and frame_shortfall(buf, 0) == 8
+
+
 def test_frames_are_the_messages_pymavlink_parses():
     from hil.sim.codec import frames
 

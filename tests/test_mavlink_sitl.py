@@ -457,6 +457,52 @@ def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, f
     np.testing.assert_allclose(logs[2][:done], 0.3)  # the answered commands, as float32 carried them
 
 
+def test_the_compiled_loop_takes_answers_sent_in_pieces_and_leaves_the_socket_as_it_was(default_spec):
+    """A peer on a real TCP connection sends each answer in 5-byte segments, as a UART's stream
+    arrives, after a signed HEARTBEAT (another message the loop steps over). The loop waits for
+    whole frames (SO_RCVLOWAT), takes every answer, and leaves the socket's low-water mark at 1.
+    (Segments of one byte would not do: their memory overhead makes Linux wake a reader early.)"""
+    import socket
+    import threading
+
+    from hil.sim import lockstep_kernel
+    from hil.sim.lockstep_runs import fly_segment
+    from hil.sim.plant import Plant
+
+    server = socket.create_server(("127.0.0.1", 0))
+    ours = socket.create_connection(server.getsockname())
+    theirs, _ = server.accept()
+    server.close()
+    theirs.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    ours.settimeout(5.0)  # non-blocking underneath, as MavlinkSitl's link
+
+    def peer():
+        m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        signer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        signer.signing.secret_key, signer.signing.sign_outgoing = bytes(range(32)), True
+        while data := theirs.recv(4096):
+            for msg in m.parse_buffer(data) or []:
+                frames = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(signer)
+                frames += mav.MAVLink_hil_actuator_controls_message(msg.time_usec, [0.3] * 16, 0, 1).pack(m)
+                for i in range(0, len(frames), 5):
+                    theirs.send(frames[i : i + 5])
+
+    thread = threading.Thread(target=peer, daemon=True)
+    thread.start()
+    plant = Plant(default_spec, PlantOptions(seed=1))
+    n = 20
+    logs = (np.zeros(n), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, 3)))
+    rx, rx_len = np.zeros(65536, dtype=np.uint8), np.zeros(1, dtype=np.int64)
+    got, periods, _ = fly_segment(ours.fileno(), 2000, -1, rx, rx_len, plant, plant.draw_noise(n), logs)
+    lowat = ours.getsockopt(socket.SOL_SOCKET, socket.SO_RCVLOWAT)
+    ours.close()
+    thread.join(timeout=5)
+    theirs.close()
+    assert (got, periods) == (lockstep_kernel.OK, n)
+    np.testing.assert_allclose(logs[2], 0.3)
+    assert lowat == 1
+
+
 @pytest.mark.parametrize("compiled", [False, True])
 def test_a_yaw_encoder_rig_flies_over_mavlink_exactly_as_in_process(tmp_path, built_firmware, compiled):
     """The encoder's count rides in HIL_SENSOR's pressure_alt: the firmware's heading is the

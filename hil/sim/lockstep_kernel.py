@@ -29,21 +29,27 @@ for _id, _cls in mavlink2.mavlink_map.items():
 SENSOR_ID, SENSOR_EXTRA, SENSOR_SIZE = SENSOR.id, SENSOR.crc_extra, SENSOR.unpacker.size
 CONTROLS_ID, CONTROLS_SIZE = CONTROLS.id, CONTROLS.unpacker.size
 POLLIN, POLLOUT = 0x001, 0x004
+SOL_SOCKET, SO_RCVLOWAT = 1, 18  #: Linux's: the bytes a TCP socket holds before poll calls it readable
+MSG_DONTWAIT = 0x40
 #: what :func:`fly_link` returns as its status
 OK, TIMEOUT, CLOSED, OUT_OF_STEP = 0, 1, 2, 3
 
 
 class LinkCalls:
-    """The C library's ``send``, ``recv`` and ``poll``, typed for calls from compiled code."""
+    """The C library's ``send``, ``recv``, ``poll`` and ``setsockopt``, typed for calls from compiled
+    code; :attr:`all` is the tuple :func:`fly_link` takes."""
 
     def __init__(self):
         libc = ctypes.CDLL(None)
-        self.send, self.recv, self.poll = libc.send, libc.recv, libc.poll
+        self.send, self.recv, self.poll, self.setsockopt = libc.send, libc.recv, libc.poll, libc.setsockopt
         for f in (self.send, self.recv):
             f.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
             f.restype = ctypes.c_ssize_t
         self.poll.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_int]
         self.poll.restype = ctypes.c_int
+        self.setsockopt.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_uint32]
+        self.setsockopt.restype = ctypes.c_int
+        self.all = (self.send, self.recv, self.poll, self.setsockopt)
 
 
 @_jit
@@ -145,10 +151,42 @@ def _wait(poll, pfd, fd, events, timeout_ms):
     return poll(pfd.ctypes.data, 1, timeout_ms) > 0
 
 
-# size: one numba-compiled loop: the simulator's whole lockstep exchange without a return to Python per step
 @_jit
-def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx_len, y, t, noise, dyn, sens, logs):
+def frame_shortfall(buf, length):
+    """How many more bytes :func:`next_controls` needs before it can move on in ``buf[:length]`` (at least 1).
+
+    It leaves ``buf`` empty or starting at a frame's first byte. Empty, the buffer lacks the
+    shortest frame's 8 bytes (MAVLink 1, no payload); a MAVLink 2 frame first lacks its 10-byte
+    header, then the payload, checksum and signature the header names. Never more than the search
+    needs, so a wait for them is never a wait for bytes that may not come.
+    """
+    if length == 0:
+        return 8
+    if buf[0] == 0xFE:
+        return max(1, 8 + np.int64(buf[1]) - length) if length >= 2 else 8 - length
+    if buf[0] != 0xFD:
+        return 1
+    if length < 10:
+        return 10 - length
+    return max(1, 12 + np.int64(buf[1]) + (13 if buf[2] & 1 else 0) - length)
+
+
+@_jit
+def _wait_bytes(poll, setsockopt, pfd, fd, want, lowat, timeout_ms):
+    """Wait until ``fd`` holds ``want`` bytes: a TCP socket's SO_RCVLOWAT (``lowat[0]``, its value
+    now) makes poll wait for them, so that a UART's byte-by-byte stream (QEMU's) wakes the
+    simulator about three times a frame, not once a byte. False: none came in ``timeout_ms``."""
+    if want != lowat[0]:
+        lowat[0] = want
+        setsockopt(fd, SOL_SOCKET, SO_RCVLOWAT, lowat.ctypes.data, 4)
+    return _wait(poll, pfd, fd, POLLIN, timeout_ms)
+
+
+@_jit
+def fly_link(calls, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx_len, y, t, noise, dyn, sens, logs):
     """``len(noise)`` lockstep periods over the simulator link's socket ``fd``, from time ``t``.
+
+    ``calls`` are the C library's ``(send, recv, poll, setsockopt)`` (:class:`LinkCalls`).
 
     Each period: the plant's sensors (:class:`~hil.sim.kernel.Sensing` ``sens``; ``noise``: (n, 10)
     standard normal draws, the yaw encoder's last), their HIL_SENSOR
@@ -157,7 +195,23 @@ def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx
     rotor commands, gyro)`` rows. ``rx`` (uint8) and ``rx_len`` (one int64) carry the bytes received past an answer
     from one call to the next. Returns ``(status, periods done, t, seq)``; status is :data:`OK`,
     or :data:`TIMEOUT` (no answer within ``timeout_ms``), :data:`CLOSED` or :data:`OUT_OF_STEP`.
+    The socket's SO_RCVLOWAT is 1 again on return, as Python's calls on it expect.
     """
+    lowat = np.ones(1, dtype=np.int32)
+    out = _periods(
+        calls, lowat, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx_len, y, t, noise, dyn, sens, logs
+    )
+    if lowat[0] != 1:
+        lowat[0] = 1
+        calls[3](fd, SOL_SOCKET, SO_RCVLOWAT, lowat.ctypes.data, 4)
+    return out
+
+
+# size: one numba-compiled loop: the simulator's whole lockstep exchange without a return to Python per step
+@_jit
+def _periods(calls, lowat, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx_len, y, t, noise, dyn, sens, logs):
+    """:func:`fly_link`'s periods; ``lowat`` (one int32) is the socket's SO_RCVLOWAT as they leave it."""
+    send, recv, poll, setsockopt = calls
     log_t, log_x, log_cmd, log_gyro = logs
     lsb = sens.lsb
     counts = np.empty(9, dtype=np.int64)
@@ -196,9 +250,10 @@ def fly_link(send, recv, poll, fd, timeout_ms, seq, sysid, compid, crc_extra, rx
                 break
             if rx_len[0] == rx.shape[0]:
                 rx_len[0] = 0  # a full buffer with no frame in it: noise
-            if not _wait(poll, pfd, fd, POLLIN, timeout_ms):
+            want = frame_shortfall(rx, rx_len[0])
+            if not _wait_bytes(poll, setsockopt, pfd, fd, want, lowat, timeout_ms):
                 return TIMEOUT, k, t, seq
-            got = recv(fd, rx.ctypes.data + np.uint64(rx_len[0]), rx.shape[0] - rx_len[0], 0)
+            got = recv(fd, rx.ctypes.data + np.uint64(rx_len[0]), rx.shape[0] - rx_len[0], MSG_DONTWAIT)
             if got <= 0:
                 return CLOSED, k, t, seq
             rx_len[0] += got

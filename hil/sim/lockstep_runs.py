@@ -127,9 +127,7 @@ def fly_segment(fd, timeout_ms, seq, rx, rx_len, plant, noise, logs):
     calls = _link_calls()
     with kernel.interrupts_held():  # compiled calls: see interrupts_held
         status, done, plant.t, seq = _fly_link()(
-            calls.send,
-            calls.recv,
-            calls.poll,
+            calls.all,
             fd,
             timeout_ms,
             seq,
