@@ -146,6 +146,45 @@ def test_the_fixed_alignment_finds_a_known_attitude(default_spec, heading):
         assert abs((got[2] - ang[2] + np.pi) % (2 * np.pi) - np.pi) < tol
 
 
+def test_the_fixed_conditioning_clamps_the_variances_and_clips_what_breaks_cauchy_schwarz(default_spec):
+    """The conditioning's statements (:mod:`codegen.fixedpoint.conditioning`) run by the integer
+    model: every variance into [P_FLOOR, P_MAX]; a covariance within sqrt(d_j d_k) of its clamped
+    variances kept, one beyond it set to floor(sqrt(d_j d_k)) with its sign; one square root a
+    clipped entry and two products an entry, as the C counts them."""
+    from math import isqrt
+
+    from codegen.design import design
+    from codegen.fixedpoint.bitexact import FixedCore, count_operations
+    from codegen.fixedpoint.quantize import quantize
+
+    core = FixedCore(quantize(design(default_spec).require_feasible(), design_ekf(default_spec)))
+    floor, top = core.C["P_FLOOR"], core.C["P_MAX"]
+    rng = np.random.default_rng(5)
+    kept = clipped_all = 0
+    for _ in range(20):
+        d = [int(v) for v in rng.integers(-(2**31), 2**31, 9)]  # below the floor (negative too) and beyond P_MAX
+        d[:3] = [floor - 1, top + 1, (floor + top) // 2]
+        P = [[d[j] if j == k else 0 for k in range(9)] for j in range(9)]
+        for j in range(9):
+            for k in range(j + 1, 9):
+                P[j][k] = P[k][j] = int(rng.integers(-(2**31), 2**31))
+        core.P = [row[:] for row in P]
+        with count_operations() as ops:
+            core._condition()
+        dc = [min(max(v, floor), top) for v in d]
+        clipped = 0
+        for j in range(9):
+            assert core.P[j][j] == dc[j]
+            for k in range(j + 1, 9):
+                bound = isqrt(dc[j] * dc[k])
+                inside = P[j][k] ** 2 <= dc[j] * dc[k]
+                clipped += not inside
+                assert core.P[j][k] == core.P[k][j] == (P[j][k] if inside else (bound if P[j][k] > 0 else -bound))
+        assert ops == {"mul": 72, "sqrt": clipped}
+        kept, clipped_all = kept + 36 - clipped, clipped_all + clipped
+    assert kept > 50 and clipped_all > 50  # both sides of the bound are drawn
+
+
 def test_steady_state_gain_is_the_limit_of_the_ekf_at_rest(default_spec):
     def edit(d):
         d["estimator"]["kind"] = "steady_state"

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from codegen.fixedpoint import alignment, integrator, measurement, mixer, process
+from codegen.fixedpoint import alignment, conditioning, integrator, measurement, mixer, process
 from codegen.fixedpoint import kernels as fm
 from hil.build.toolchain import CORE_WARNINGS
 
@@ -429,13 +429,15 @@ def default_plan(default_spec):
     + [f"control_law.{i}" for i in range(3)]
     + [f"mixer.{n}" for n in mixer.__all__]
     + [f"alignment.{n}" for n in alignment.__all__]
-    + [f"integrator.{n}" for n in integrator.__all__],
+    + [f"integrator.{n}" for n in integrator.__all__]
+    + ["conditioning.STATEMENTS"],
 )
 def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
     inputs (the extremes included, so that sums saturate) each statement's value is what the
-    reference interpreter, :func:`~codegen.fixedpoint.expressions.evaluate`, gives it, and the C
-    that :func:`~codegen.fixedpoint.expressions.c_lines` prints names every target."""
+    reference interpreter, :func:`~codegen.fixedpoint.expressions.execute` (each expression by
+    :func:`~codegen.fixedpoint.expressions.evaluate`), gives it, and the C that
+    :func:`~codegen.fixedpoint.expressions.c_lines` prints names every target or condition."""
     import collections
     import zlib
 
@@ -446,8 +448,9 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         statements = sum(control_law.channel(default_plan, int(attr)), ())
     elif attr == "room":  # a rotor of each yaw sign
         statements = mixer.room(0, 1) + mixer.room(1, -1)
-    elif module in ("mixer", "alignment", "integrator"):
-        statements = getattr({"mixer": mixer, "alignment": alignment, "integrator": integrator}[module], attr)
+    elif module in ("mixer", "alignment", "integrator", "conditioning"):
+        modules = {"mixer": mixer, "alignment": alignment, "integrator": integrator, "conditioning": conditioning}
+        statements = getattr(modules[module], attr)
     else:
         statements = getattr({"process": process, "measurement": measurement}[module], attr)
     consts = {n: c.value for n, c in default_plan.c.items()}
@@ -458,7 +461,13 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
             return set() if e.startswith("C.") or e == "ONE_T" else {e}
         return set().union(*(leaves(a) for a in e[1:] if not isinstance(a, int)))
 
-    read = set().union(*(leaves(e) for _, e, *_ in statements))
+    def flat(statements):  # an if's statements too
+        for t, e, *rest in statements:
+            yield t, e
+            if t == "if":
+                yield from flat(rest[0])
+
+    read = set().union(*(leaves(e) for _, e in flat(statements)))
     rng = np.random.default_rng(zlib.crc32(name.encode()))  # the same inputs in every run
     for trial in range(50):
         index = {"i": trial % 3, "hb": 6, "k": trial % 36}
@@ -469,15 +478,15 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
             for n in sorted(names)
         }
         got = expressions.run(statements, dict(start), consts, shifts, index=index)
-        want = dict(start)
-        for target, expr, *_ in statements:
-            key = expressions._bound(expressions._local(target), index)
-            want[key] = expressions.evaluate(expr, want, consts, shifts, index=index)
-        assert got == want
+        assert got == expressions.execute(statements, dict(start), consts, shifts, index=index)
         looped = expressions.run_each(statements, dict(start), consts, shifts, var="i", over=(2, 0, 1), index=index)
         for i in (2, 0, 1):
             start = expressions.run(statements, start, consts, shifts, index={**index, "i": i})
         assert looped == start  # one function for the loop: the same as a run per index, in order
-    lines = expressions.c_lines(statements, "lqg", bind={"hb": 6})
-    assert len(lines) == len(statements)
-    assert all((" = " in ln or " += " in ln) and ln.rstrip().endswith((";", "*/")) for ln in lines)
+    lines = [ln for ln in expressions.c_lines(statements, "lqg", bind={"hb": 6}) if not ln.strip() == "}"]
+    assert len(lines) == len(list(flat(statements)))
+    for ln in lines:
+        if ln.lstrip().startswith("if ("):
+            assert ln.endswith(") {")
+        else:
+            assert (" = " in ln or " += " in ln) and ln.rstrip().endswith((";", "*/"))

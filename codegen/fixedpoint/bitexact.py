@@ -21,7 +21,7 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import alignment, control_law, expressions, integrator, kernels, keys, measurement, mixer, process
+from . import alignment, conditioning, control_law, expressions, integrator, kernels, keys, measurement, mixer, process
 from .expressions import Kernels
 from .jacobian import group_rows
 from .kernels import rshift, sat32
@@ -56,7 +56,6 @@ def _counted(name, fn):
 
 
 sincos_q30 = _counted("sincos", kernels.sincos_q30)
-isqrt64 = _counted("sqrt", kernels.isqrt64)
 div_round = _counted("div", kernels.div_round)
 
 
@@ -78,7 +77,9 @@ def _mul(a, b, n):
 rmul = _mul
 _Z, _X, _NU, _DELTA, _S_TAB = (tuple(f"{a}[{i}]" for i in range(9)) for a in ("z", "x", "nu", "delta", "s_tab"))
 _CE, _E = (tuple(f"{a}[{k}]" for k in range(36)) for a in ("ce", "E"))  #: the C's names of their elements
-_KERNELS = Kernels(mul=_mul, prod=_prod)  #: the expressions' kernels, counted
+_KERNELS = Kernels(mul=_mul, prod=_prod, clip=_counted("sqrt", kernels.clip))  #: the expressions' kernels, counted
+#: the C's name of P~(j, k), j <= k, in its symmetric storage
+_PACKED = [[f"P[{conditioning.packed(j, k)}]" if k >= j else None for k in range(9)] for j in range(9)]
 
 
 _clamp = kernels.clamp
@@ -218,17 +219,13 @@ class FixedCore:
                 P[k][j] = v
 
     def _condition(self):
-        """Diagonal into [P_FLOOR, P_MAX]; off-diagonals within Cauchy-Schwarz."""
-        P, C = self.P, self.C
+        """Diagonal into [P_FLOOR, P_MAX]; off-diagonals within Cauchy-Schwarz (:mod:`conditioning`)."""
+        P = self.P
+        values = {_PACKED[j][k]: P[j][k] for j in range(9) for k in range(j, 9)}
+        expressions.run(conditioning.STATEMENTS, values, self.C, self.p.sh, _KERNELS)
         for j in range(9):
-            P[j][j] = _clamp(P[j][j], C["P_FLOOR"], C["P_MAX"])
-        for j in range(9):
-            for k in range(j + 1, 9):
-                if _prod(P[j][k], P[j][k]) > _prod(P[j][j], P[k][k]):
-                    v = isqrt64(P[j][j] * P[k][k])  # <p>_sqrt_prod
-                    v = v if P[j][k] > 0 else -v
-                    P[j][k] = v
-                    P[k][j] = v
+            for k in range(j, 9):
+                P[j][k] = P[k][j] = values[_PACKED[j][k]]
 
     # ---- EKF: measurements -------------------------------------------------------------
     def _h_and_H(self, trig, z):

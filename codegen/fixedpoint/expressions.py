@@ -1,7 +1,8 @@
 """The flight arithmetic's straight-line parts as data: each written once, evaluated by the integer
 model and printed as the core's C, so that the two perform the same operations.
 
-A statement list is a tuple of ``(target, expression)`` or ``(target, expression, comment)``.
+A statement list is a tuple of ``(target, expression)`` or ``(target, expression, comment)``, or
+of ``("if", condition, statements)``: the statements, run where the condition holds.
 Names are the C's own: a local (``qr``), an element (``xd[0]``, ``u[1]``) or a field of the
 trigonometry (``t.sphi``). An index may name a loop's variable or a position the template knows
 (``nu[3 + i]``, ``nu[hb + 1]``): :func:`run` and :func:`c_lines` take their values (``index``,
@@ -51,16 +52,21 @@ Expressions
     The angle of (x, y) in the angle format: ``angle_atan2(y, x)``.
 ``("hypot", a, b)``
     ``floor(sqrt(a² + b²))``, saturated: ``<p>_hypot(a, b)``.
+``("clip", e, a, b)``
+    ``sqrt(a b)`` with the sign of ``e``: ``clip_to_bound(e, a, b)``.
+``("gt", a, b)``
+    ``a > b``, an ``if``'s condition: ``a > b``.
 
 A statement ``(x, ("add", x, b, ...))`` is printed ``x += b ...``.
 """
 
+import operator
 import re
 from dataclasses import dataclass
 
 from . import kernels
 
-__all__ = ["INTEGER", "Kernels", "c_lines", "evaluate", "run", "run_each", "to_c"]
+__all__ = ["INTEGER", "Kernels", "c_lines", "evaluate", "execute", "run", "run_each", "to_c"]
 
 ONE_T = 1 << 30
 
@@ -77,6 +83,7 @@ class Kernels:
     mul: object = kernels.rmul  #: ``mul(a, b, n)``: ``sat32(round(a b 2^-n))``
     sh: object = kernels.sh  #: ``sh(x, n)``: ``round(x 2^-n)``, a left shift for ``n < 0``
     prod: object = _prod  #: ``prod(a, b)``: the 64-bit product
+    clip: object = kernels.clip  #: ``clip(e, a, b)``: ``sqrt(a b)`` with the sign of ``e``
 
 
 INTEGER = Kernels()  #: the plain integer kernels
@@ -144,6 +151,8 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
             return kernels.sat32(sum(ev(x) for x in args))
         if op == "to_cmd":
             return kernels.to_cmd(ev(args[0]), _shift(args[1], shifts))
+        if op == "clip":
+            return k.clip(*map(ev, args))
         if op in _FUNCTIONS:
             return _FUNCTIONS[op](*map(ev, args))
         raise ValueError(f"unknown operation {op!r}")
@@ -161,8 +170,25 @@ _CALLS = {
     "hypot": ("{p}_hypot", kernels.hypot),
 }
 #: the operations that are a C operator on their operands: its form and the function of the integers
-_OPERATORS = {"min": ("({0} < {1}) ? {0} : {1}", min), "imul": ("({0} * {1})", _prod)}
+_OPERATORS = {
+    "min": ("({0} < {1}) ? {0} : {1}", min),
+    "imul": ("({0} * {1})", _prod),
+    "gt": ("{0} > {1}", operator.gt),
+}
 _FUNCTIONS = {op: fn for op, (_, fn) in (_CALLS | _OPERATORS).items()}  #: the integers' functions, by operation
+
+
+def execute(statements, values, consts, shifts, k=INTEGER, index=None):
+    """The reference run of ``statements``: each expression by :func:`evaluate`, in order;
+    returns ``values`` with every target set. :func:`run` is tested against it."""
+    index = index or {}
+    for target, expr, *rest in statements:
+        if target == "if":
+            if evaluate(expr, values, consts, shifts, k, index):
+                execute(rest[0], values, consts, shifts, k, index)
+        else:
+            values[_bound(_local(target), index)] = evaluate(expr, values, consts, shifts, k, index)
+    return values
 
 
 def run(statements, values, consts, shifts, k=INTEGER, index=None):
@@ -184,7 +210,7 @@ def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(
     if got is None or got[0] is not statements:
         bindings = [index] if var is None else [{**index, var: n} for n in over]
         got = _COMPILED[key] = (statements, _compile(statements, bindings))
-    got[1](values, consts, shifts, k.mul, k.prod, k.sh)
+    got[1](values, consts, shifts, k.mul, k.prod, k.sh, k.clip)
     return values
 
 
@@ -195,7 +221,7 @@ def _compile(statements, bindings):
     """One Python function running ``statements`` once for each of the index ``bindings``."""
     body = [line for index in bindings for line in _python(statements, index)] or ["    pass"]
     scope = {"sat32": kernels.sat32, "to_cmd": kernels.to_cmd, **_FUNCTIONS}
-    exec("def f(v, C, sh, mul, prod, shk):\n" + "\n".join(body), scope)
+    exec("def f(v, C, sh, mul, prod, shk, clipk):\n" + "\n".join(body), scope)
     return scope["f"]
 
 
@@ -216,6 +242,8 @@ def _python(statements, index):
             return f"prod({py(args[0])}, {py(args[1])})"
         if op == "sh":
             return f"shk({py(args[0])}, {n})"
+        if op == "clip":
+            return "clipk(" + ", ".join(py(x) for x in args) + ")"
         if op == "neg":
             return f"(-{py(args[0])})"
         if op == "add":
@@ -228,7 +256,15 @@ def _python(statements, index):
             return f"to_cmd({py(args[0])}, {n})"
         raise ValueError(f"unknown operation {op!r}")
 
-    return [f"    v[{_bound(_local(t), index)!r}] = {py(e)}" for t, e, *_ in statements]
+    def lines(statements, indent):
+        for t, e, *rest in statements:
+            if t == "if":
+                yield f"{indent}if {py(e)}:"
+                yield from lines(rest[0], indent + "    ")
+            else:
+                yield f"{indent}v[{_bound(_local(t), index)!r}] = {py(e)}"
+
+    return list(lines(statements, "    "))
 
 
 def to_c(expr, p, mul_kernel=None, indent="", bind=None):
@@ -281,6 +317,8 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
             return f"{p}_sat({terms(args, sep, widen=True)})"
         if op == "to_cmd":
             return f"{p}_to_cmd({c(args[0])}, {shift_c(args[1])})"
+        if op == "clip":
+            return f"clip_to_bound({', '.join(map(c, args))})"
         if op in _CALLS:
             return f"{_CALLS[op][0].format(p=p)}({', '.join(map(c, args))})"
         if op in _OPERATORS:
@@ -291,9 +329,15 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
 
 
 def c_lines(statements, p, mul_kernel=None, indent="    ", bind=None):
-    """``statements`` as C lines (without their newlines), each ``target = expression;``."""
+    """``statements`` as C lines (without their newlines), each ``target = expression;``, an
+    ``if`` as ``if (condition) {``, its statements indented, and ``}``."""
     out = []
     for target, expr, *comment in statements:
+        if target == "if":
+            out.append(f"{indent}if ({to_c(expr, p, mul_kernel, indent, bind)}) {{")
+            out += c_lines(comment[0], p, mul_kernel, indent + "    ", bind)
+            out.append(f"{indent}}}")
+            continue
         if target.startswith("q_t "):
             lhs = f"{p}_{target}"
         else:

@@ -21,6 +21,7 @@ __all__ = [
     "atan2_q28",
     "cdiv",
     "clamp",
+    "clip",
     "div_round",
     "hypot",
     "isqrt64",
@@ -31,6 +32,7 @@ __all__ = [
     "sh",
     "sign",
     "sincos_q30",
+    "sqrt_prod",
     "sqrt_q30",
     "to_cmd",
 ]
@@ -100,6 +102,17 @@ def div_round(num, den, n):
 def isqrt64(x):
     """Floor square root of a non-negative 64-bit value (``<p>_isqrt64``)."""
     return math.isqrt(x)
+
+
+def sqrt_prod(a, b):
+    """``floor(sqrt(a b))`` saturated to a word, for ``a b >= 0`` (``<p>_sqrt_prod``)."""
+    return sat32(isqrt64(a * b))
+
+
+def clip(e, a, b):
+    """``sqrt(a b)`` with the sign of ``e`` (``clip_to_bound``): ``e`` clipped to its Cauchy-Schwarz bound."""
+    v = sqrt_prod(a, b)
+    return v if e > 0 else -v
 
 
 def hypot(a, b):

@@ -9,6 +9,7 @@ from dataclasses import asdict
 
 from ..fixedpoint import (
     alignment,
+    conditioning,
     control_law,
     expressions,
     integrator,
@@ -60,11 +61,6 @@ _OPERATION_NAMES = (
 def operations_text(ops):
     """``"602 multiplies, 1 division, 2 sincos"`` of a count of :func:`operations_per_call`."""
     return ", ".join(f"{ops[k]} {one if ops[k] == 1 else many}" for k, one, many in _OPERATION_NAMES if ops[k])
-
-
-def _packed(j, k):
-    """Index of P~(j, k), j <= k, in the covariance's symmetric storage (upper triangle by rows)."""
-    return 9 * j - j * (j - 1) // 2 + k - j
 
 
 def _ekf_tables(plan, numeric):
@@ -236,6 +232,7 @@ def build_context(plan, design, ekf, numeric):
             name: [expressions.c_lines(lst, p, mul.__getitem__, " " * indent, {"i": i}) for i in range(3)]
             for name, lst, indent in (("increment", integrator.INCREMENT, 8), ("integral", integrator.UPDATE, 12))
         },
+        "conditioning": expressions.c_lines(conditioning.STATEMENTS, p),
         "align": {
             "level": expressions.c_lines(alignment.LEVEL, p),
             "heading": expressions.c_lines(
@@ -269,7 +266,7 @@ def build_context(plan, design, ekf, numeric):
                 for line in expressions.c_lines(process.E_ENTRY, p, mul.__getitem__, bind={"k": k})
             ],
         },
-        "sym": [_packed(min(j, k), max(j, k)) for j in range(9) for k in range(9)],
+        "sym": [conditioning.packed(min(j, k), max(j, k)) for j in range(9) for k in range(9)],
         "ops": {  # counted by the bit-exact model, the rig level and at rest, every scalar accepted
             "predict_text": f"Per call: {operations_text(ops['predict'])}.",
             "update_text": f"Per call, every scalar accepted: {operations_text(ops['update'])}.",
