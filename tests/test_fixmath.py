@@ -485,8 +485,9 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         assert looped == start  # one function for the loop: the same as a run per index, in order
     lines = [ln for ln in expressions.c_lines(statements, "lqg", bind={"hb": 6}) if not ln.strip() == "}"]
     assert len(lines) == len(list(flat(statements)))
-    for ln in lines:
-        if ln.lstrip().startswith("if ("):
-            assert ln.endswith(") {")
+    for (target, _), ln in zip(flat(statements), lines, strict=True):
+        if target == "if":
+            assert ln.lstrip().startswith("if (") and ln.endswith(") {")
         else:
-            assert (" = " in ln or " += " in ln) and ln.rstrip().endswith((";", "*/"))
+            assert expressions._bound(expressions._local(target), {"hb": 6}) in ln
+            assert ln.rstrip().endswith((";", "*/"))

@@ -53,11 +53,13 @@ Expressions
 ``("hypot", a, b)``
     ``floor(sqrt(a² + b²))``, saturated: ``<p>_hypot(a, b)``.
 ``("clip", e, a, b)``
-    ``sqrt(a b)`` with the sign of ``e``: ``clip_to_bound(e, a, b)``.
+    ``sqrt(a b)`` with the sign of ``e``, as the statement ``(e, ("clip", e, a, b))`` only:
+    ``clip_to_bound(&e, a, b)``, which sets ``e`` in place.
 ``("gt", a, b)``
     ``a > b``, an ``if``'s condition: ``a > b``.
 
-A statement ``(x, ("add", x, b, ...))`` is printed ``x += b ...``.
+A statement ``(x, ("add", x, b, ...))`` is printed ``x += b ...``, and ``(e, ("clip", e, a, b))``
+``clip_to_bound(&e, a, b)``.
 """
 
 import operator
@@ -317,8 +319,6 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
             return f"{p}_sat({terms(args, sep, widen=True)})"
         if op == "to_cmd":
             return f"{p}_to_cmd({c(args[0])}, {shift_c(args[1])})"
-        if op == "clip":
-            return f"clip_to_bound({', '.join(map(c, args))})"
         if op in _CALLS:
             return f"{_CALLS[op][0].format(p=p)}({', '.join(map(c, args))})"
         if op in _OPERATORS:
@@ -343,6 +343,10 @@ def c_lines(statements, p, mul_kernel=None, indent="    ", bind=None):
         else:
             lhs = target if target.startswith(_DECLARED) else _bound(target, bind or {})
         assign = "="
+        if not isinstance(expr, str) and expr[0] == "clip" and expr[1] == target:
+            bounds = ", ".join(to_c(a, p, bind=bind) for a in expr[2:])
+            out.append(f"{indent}clip_to_bound(&{lhs}, {bounds});" + (f" /* {comment[0]} */" if comment else ""))
+            continue
         if not isinstance(expr, str) and expr[0] == "add" and expr[1] == target:
             assign, expr = "+=", ("add", *expr[2:]) if len(expr) > 3 else expr[2]
         line = f"{indent}{lhs} {assign} {to_c(expr, p, mul_kernel, indent + ' ' * 14, bind)};"

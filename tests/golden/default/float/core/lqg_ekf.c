@@ -104,11 +104,11 @@ void lqg_ekf_align(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
     ekf->aligned = 1u;
 }
 
-/* P~(j, k), e, whose |e| is above sqrt(dj dk): clipped to it, its sign kept. */
-static LQG_ONE_COPY lqg_q_t clip_to_bound(lqg_q_t e, lqg_q_t dj, lqg_q_t dk)
+/* P~(j, k) at e, |P~(j, k)| above sqrt(dj dk): clipped to it, its sign kept. */
+static LQG_ONE_COPY void clip_to_bound(lqg_q_t *e, lqg_q_t dj, lqg_q_t dk)
 {
     lqg_q_t v = lqg_sqrt_prod(dj, dk);
-    return (e > 0.0f) ? v : -v;
+    *e = (*e > 0.0f) ? v : -v;
 }
 
 /*
@@ -137,112 +137,112 @@ static void condition(lqg_q_t P[45])
     P[42] = d7;
     P[44] = d8;
     if (lqg_prod(P[1], P[1]) > lqg_prod(d0, d1)) {
-        P[1] = clip_to_bound(P[1], d0, d1);
+        clip_to_bound(&P[1], d0, d1);
     }
     if (lqg_prod(P[2], P[2]) > lqg_prod(d0, d2)) {
-        P[2] = clip_to_bound(P[2], d0, d2);
+        clip_to_bound(&P[2], d0, d2);
     }
     if (lqg_prod(P[3], P[3]) > lqg_prod(d0, d3)) {
-        P[3] = clip_to_bound(P[3], d0, d3);
+        clip_to_bound(&P[3], d0, d3);
     }
     if (lqg_prod(P[4], P[4]) > lqg_prod(d0, d4)) {
-        P[4] = clip_to_bound(P[4], d0, d4);
+        clip_to_bound(&P[4], d0, d4);
     }
     if (lqg_prod(P[5], P[5]) > lqg_prod(d0, d5)) {
-        P[5] = clip_to_bound(P[5], d0, d5);
+        clip_to_bound(&P[5], d0, d5);
     }
     if (lqg_prod(P[6], P[6]) > lqg_prod(d0, d6)) {
-        P[6] = clip_to_bound(P[6], d0, d6);
+        clip_to_bound(&P[6], d0, d6);
     }
     if (lqg_prod(P[7], P[7]) > lqg_prod(d0, d7)) {
-        P[7] = clip_to_bound(P[7], d0, d7);
+        clip_to_bound(&P[7], d0, d7);
     }
     if (lqg_prod(P[8], P[8]) > lqg_prod(d0, d8)) {
-        P[8] = clip_to_bound(P[8], d0, d8);
+        clip_to_bound(&P[8], d0, d8);
     }
     if (lqg_prod(P[10], P[10]) > lqg_prod(d1, d2)) {
-        P[10] = clip_to_bound(P[10], d1, d2);
+        clip_to_bound(&P[10], d1, d2);
     }
     if (lqg_prod(P[11], P[11]) > lqg_prod(d1, d3)) {
-        P[11] = clip_to_bound(P[11], d1, d3);
+        clip_to_bound(&P[11], d1, d3);
     }
     if (lqg_prod(P[12], P[12]) > lqg_prod(d1, d4)) {
-        P[12] = clip_to_bound(P[12], d1, d4);
+        clip_to_bound(&P[12], d1, d4);
     }
     if (lqg_prod(P[13], P[13]) > lqg_prod(d1, d5)) {
-        P[13] = clip_to_bound(P[13], d1, d5);
+        clip_to_bound(&P[13], d1, d5);
     }
     if (lqg_prod(P[14], P[14]) > lqg_prod(d1, d6)) {
-        P[14] = clip_to_bound(P[14], d1, d6);
+        clip_to_bound(&P[14], d1, d6);
     }
     if (lqg_prod(P[15], P[15]) > lqg_prod(d1, d7)) {
-        P[15] = clip_to_bound(P[15], d1, d7);
+        clip_to_bound(&P[15], d1, d7);
     }
     if (lqg_prod(P[16], P[16]) > lqg_prod(d1, d8)) {
-        P[16] = clip_to_bound(P[16], d1, d8);
+        clip_to_bound(&P[16], d1, d8);
     }
     if (lqg_prod(P[18], P[18]) > lqg_prod(d2, d3)) {
-        P[18] = clip_to_bound(P[18], d2, d3);
+        clip_to_bound(&P[18], d2, d3);
     }
     if (lqg_prod(P[19], P[19]) > lqg_prod(d2, d4)) {
-        P[19] = clip_to_bound(P[19], d2, d4);
+        clip_to_bound(&P[19], d2, d4);
     }
     if (lqg_prod(P[20], P[20]) > lqg_prod(d2, d5)) {
-        P[20] = clip_to_bound(P[20], d2, d5);
+        clip_to_bound(&P[20], d2, d5);
     }
     if (lqg_prod(P[21], P[21]) > lqg_prod(d2, d6)) {
-        P[21] = clip_to_bound(P[21], d2, d6);
+        clip_to_bound(&P[21], d2, d6);
     }
     if (lqg_prod(P[22], P[22]) > lqg_prod(d2, d7)) {
-        P[22] = clip_to_bound(P[22], d2, d7);
+        clip_to_bound(&P[22], d2, d7);
     }
     if (lqg_prod(P[23], P[23]) > lqg_prod(d2, d8)) {
-        P[23] = clip_to_bound(P[23], d2, d8);
+        clip_to_bound(&P[23], d2, d8);
     }
     if (lqg_prod(P[25], P[25]) > lqg_prod(d3, d4)) {
-        P[25] = clip_to_bound(P[25], d3, d4);
+        clip_to_bound(&P[25], d3, d4);
     }
     if (lqg_prod(P[26], P[26]) > lqg_prod(d3, d5)) {
-        P[26] = clip_to_bound(P[26], d3, d5);
+        clip_to_bound(&P[26], d3, d5);
     }
     if (lqg_prod(P[27], P[27]) > lqg_prod(d3, d6)) {
-        P[27] = clip_to_bound(P[27], d3, d6);
+        clip_to_bound(&P[27], d3, d6);
     }
     if (lqg_prod(P[28], P[28]) > lqg_prod(d3, d7)) {
-        P[28] = clip_to_bound(P[28], d3, d7);
+        clip_to_bound(&P[28], d3, d7);
     }
     if (lqg_prod(P[29], P[29]) > lqg_prod(d3, d8)) {
-        P[29] = clip_to_bound(P[29], d3, d8);
+        clip_to_bound(&P[29], d3, d8);
     }
     if (lqg_prod(P[31], P[31]) > lqg_prod(d4, d5)) {
-        P[31] = clip_to_bound(P[31], d4, d5);
+        clip_to_bound(&P[31], d4, d5);
     }
     if (lqg_prod(P[32], P[32]) > lqg_prod(d4, d6)) {
-        P[32] = clip_to_bound(P[32], d4, d6);
+        clip_to_bound(&P[32], d4, d6);
     }
     if (lqg_prod(P[33], P[33]) > lqg_prod(d4, d7)) {
-        P[33] = clip_to_bound(P[33], d4, d7);
+        clip_to_bound(&P[33], d4, d7);
     }
     if (lqg_prod(P[34], P[34]) > lqg_prod(d4, d8)) {
-        P[34] = clip_to_bound(P[34], d4, d8);
+        clip_to_bound(&P[34], d4, d8);
     }
     if (lqg_prod(P[36], P[36]) > lqg_prod(d5, d6)) {
-        P[36] = clip_to_bound(P[36], d5, d6);
+        clip_to_bound(&P[36], d5, d6);
     }
     if (lqg_prod(P[37], P[37]) > lqg_prod(d5, d7)) {
-        P[37] = clip_to_bound(P[37], d5, d7);
+        clip_to_bound(&P[37], d5, d7);
     }
     if (lqg_prod(P[38], P[38]) > lqg_prod(d5, d8)) {
-        P[38] = clip_to_bound(P[38], d5, d8);
+        clip_to_bound(&P[38], d5, d8);
     }
     if (lqg_prod(P[40], P[40]) > lqg_prod(d6, d7)) {
-        P[40] = clip_to_bound(P[40], d6, d7);
+        clip_to_bound(&P[40], d6, d7);
     }
     if (lqg_prod(P[41], P[41]) > lqg_prod(d6, d8)) {
-        P[41] = clip_to_bound(P[41], d6, d8);
+        clip_to_bound(&P[41], d6, d8);
     }
     if (lqg_prod(P[43], P[43]) > lqg_prod(d7, d8)) {
-        P[43] = clip_to_bound(P[43], d7, d8);
+        clip_to_bound(&P[43], d7, d8);
     }
 }
 
