@@ -416,6 +416,28 @@ def test_a_long_compiled_run_decodes_all_its_telemetry(default_spec, firmware):
     assert np.abs(np.rad2deg(tr.estimate[-1, 3:5] - tr.truth[-1, 3:5])).max() < 0.5
 
 
+def _fly_against(peer, ours, theirs, spec, n):
+    """``n`` periods of the compiled loop on socket ``ours`` against ``peer`` (a thread's target)
+    answering on ``theirs``; returns ``(status, periods, seq, logs, SO_RCVLOWAT after)``."""
+    import socket
+    import threading
+
+    from hil.sim.lockstep_runs import fly_segment
+    from hil.sim.plant import Plant
+
+    thread = threading.Thread(target=peer, daemon=True)
+    thread.start()
+    plant = Plant(spec, PlantOptions(seed=1))
+    logs = (np.zeros(n), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, 3)))
+    rx, rx_len = np.zeros(65536, dtype=np.uint8), np.zeros(1, dtype=np.int64)
+    got, periods, seq = fly_segment(ours.fileno(), 2000, -1, rx, rx_len, plant, plant.draw_noise(n), logs)
+    lowat = ours.getsockopt(socket.SOL_SOCKET, socket.SO_RCVLOWAT)
+    ours.close()
+    thread.join(timeout=5)
+    theirs.close()
+    return got, periods, seq, logs, lowat
+
+
 @pytest.mark.parametrize(
     "shift, flags, status, done", [(0, 1, "OK", 6), (7, 1, "OUT_OF_STEP", 2), (0, 0, "OUT_OF_STEP", 2)]
 )
@@ -423,11 +445,8 @@ def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, f
     """A peer on a real socket pair answers each HIL_SENSOR; its third answer carries another
     ``time_usec`` (``shift``) or lacks the lockstep flag. The compiled loop stops right there."""
     import socket
-    import threading
 
     from hil.sim import lockstep_kernel
-    from hil.sim.lockstep_runs import fly_segment
-    from hil.sim.plant import Plant
 
     ours, theirs = socket.socketpair()
 
@@ -442,16 +461,7 @@ def test_the_compiled_loop_stops_at_an_answer_out_of_step(default_spec, shift, f
                 )
                 theirs.sendall(answer.pack(m))
 
-    thread = threading.Thread(target=peer, daemon=True)
-    thread.start()
-    plant = Plant(default_spec, PlantOptions(seed=1))
-    n = 6
-    logs = (np.zeros(n), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, 3)))
-    rx, rx_len = np.zeros(65536, dtype=np.uint8), np.zeros(1, dtype=np.int64)
-    got, periods, seq = fly_segment(ours.fileno(), 2000, -1, rx, rx_len, plant, plant.draw_noise(n), logs)
-    ours.close()
-    thread.join(timeout=5)
-    theirs.close()
+    got, periods, seq, logs, _ = _fly_against(peer, ours, theirs, default_spec, 6)
     assert (got, periods) == (getattr(lockstep_kernel, status), done)
     assert seq == done + (0 if status == "OK" else 1) - 1  # the frames sent: one per period tried
     np.testing.assert_allclose(logs[2][:done], 0.3)  # the answered commands, as float32 carried them
@@ -463,11 +473,8 @@ def test_the_compiled_loop_takes_answers_sent_in_pieces_and_leaves_the_socket_as
     whole frames (SO_RCVLOWAT), takes every answer, and leaves the socket's low-water mark at 1.
     (Segments of one byte would not do: their memory overhead makes Linux wake a reader early.)"""
     import socket
-    import threading
 
     from hil.sim import lockstep_kernel
-    from hil.sim.lockstep_runs import fly_segment
-    from hil.sim.plant import Plant
 
     server = socket.create_server(("127.0.0.1", 0))
     ours = socket.create_connection(server.getsockname())
@@ -487,17 +494,8 @@ def test_the_compiled_loop_takes_answers_sent_in_pieces_and_leaves_the_socket_as
                 for i in range(0, len(frames), 5):
                     theirs.send(frames[i : i + 5])
 
-    thread = threading.Thread(target=peer, daemon=True)
-    thread.start()
-    plant = Plant(default_spec, PlantOptions(seed=1))
     n = 20
-    logs = (np.zeros(n), np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, 3)))
-    rx, rx_len = np.zeros(65536, dtype=np.uint8), np.zeros(1, dtype=np.int64)
-    got, periods, _ = fly_segment(ours.fileno(), 2000, -1, rx, rx_len, plant, plant.draw_noise(n), logs)
-    lowat = ours.getsockopt(socket.SOL_SOCKET, socket.SO_RCVLOWAT)
-    ours.close()
-    thread.join(timeout=5)
-    theirs.close()
+    got, periods, _, logs, lowat = _fly_against(peer, ours, theirs, default_spec, n)
     assert (got, periods) == (lockstep_kernel.OK, n)
     np.testing.assert_allclose(logs[2], 0.3)
     assert lowat == 1
