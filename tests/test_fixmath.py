@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from codegen.fixedpoint import alignment, conditioning, integrator, measurement, mixer, process
+from codegen.fixedpoint import alignment, conditioning, integrator, measurement, mixer, process, scalar_row
 from codegen.fixedpoint import kernels as fm
 from hil.build.toolchain import CORE_WARNINGS
 
@@ -430,7 +430,8 @@ def default_plan(default_spec):
     + [f"mixer.{n}" for n in mixer.__all__]
     + [f"alignment.{n}" for n in alignment.__all__]
     + [f"integrator.{n}" for n in integrator.__all__]
-    + ["conditioning.STATEMENTS"],
+    + ["conditioning.STATEMENTS"]
+    + [f"scalar_row.{i}" for i in (0, 3, 6)],
 )
 def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
@@ -446,6 +447,10 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
     module, attr = name.split(".")
     if module == "control_law":  # a channel's two lists, one after the other
         statements = sum(control_law.channel(default_plan, int(attr)), ())
+    elif module == "scalar_row":  # the row of scalar i, of its group
+        i = int(attr)
+        group = next(g for g, first in default_plan.scalar_starts() if first <= i < first + g.scalars)
+        statements = sum(scalar_row.statements(i, default_plan.h_nz[i], group.keys), ())
     elif attr == "room":  # a rotor of each yaw sign
         statements = mixer.room(0, 1) + mixer.room(1, -1)
     elif module in ("mixer", "alignment", "integrator", "conditioning"):
@@ -491,3 +496,44 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         else:
             assert expressions._bound(expressions._local(target), {"hb": 6}) in ln
             assert ln.rstrip().endswith((";", "*/"))
+
+
+def test_the_unsaturated_row_gives_the_saturating_integers_wherever_the_covariance_lies(default_plan):
+    """:func:`codegen.fixedpoint.scalar_row.unsaturated`, the C's rewrite of the gyro rows' ``v``:
+    with the row the Jacobian gives (:func:`codegen.fixedpoint.jacobian.group_rows`) and any
+    int32 ``P~``, its extremes included, the narrowed sums equal the saturating ones. The same
+    rewrite with a row of large entries wraps where the saturation clips: the proof is what
+    makes it exact, and the plan records it for the gyro's shift only."""
+    from codegen.fixedpoint import expressions
+    from codegen.fixedpoint.jacobian import group_rows
+
+    plan = default_plan
+    consts = {n: c.value for n, c in plan.c.items()}
+    gyro, first = next((g, f) for g, f in plan.scalar_starts() if g.name == "GYRO")
+    assert list(plan.unsaturated_sums) == [gyro.keys.ph]
+    rows = group_rows("GYRO", gyro.scalars, {}, consts)
+    rng = np.random.default_rng(5)
+
+    def v(statements, i, row, P):
+        values = {f"ekf->P[{n}]": int(x) for n, x in enumerate(P)} | {f"H[{i}][{c}]": row[c] for c in plan.h_nz[i]}
+        values = expressions.execute(statements, values, consts, plan.sh)
+        return [values[f"v[{m}]"] for m in range(9)]
+
+    for axis in range(gyro.scalars):
+        i = first + axis
+        heads, saturating, _ = scalar_row.statements(i, plan.h_nz[i], gyro.keys)
+        narrowed = heads + tuple(scalar_row.unsaturated(st) for st in saturating)
+        assert sorted(abs(rows[axis][c]) for c in plan.h_nz[i]) == sorted(
+            abs(c) for c in plan.unsaturated_sums[gyro.keys.ph]["constants"]
+        )
+        for trial in range(200):
+            if trial % 4 == 0:  # every entry at an extreme: the largest sums there are
+                P = rng.choice([-(2**31), 2**31 - 1], size=45)
+            else:
+                P = rng.integers(-(2**31), 2**31, size=45)
+            assert v(narrowed, i, rows[axis], P) == v(heads + saturating, i, rows[axis], P)
+        big = [2**31 - 1] * 9  # a row the proof does not cover
+        P = [2**31 - 1] * 45
+        assert v(narrowed, i, big, P) != v(heads + saturating, i, big, P)
+    with pytest.raises(ValueError, match="not a saturated shift"):
+        scalar_row.unsaturated(("innov", ("neg", "nu[0]")))

@@ -151,10 +151,10 @@ def test_printed_operation_counts_are_the_codes_own(built, tmp_path, kind, headi
         assert shared.pop("calls") == len(plan.h_nz)  # at level every scalar's update is proven to fit
         per += shared
         rows, gains = [], []  # a scalar's whole count; the part its group's update forms (v, innov and s are the row's)
-        for cols in plan.h_nz:
+        for i in range(len(plan.h_nz)):
             one_core, g = FixedCore(plan), plan.groups[0].keys
             with count_operations() as row:
-                innov, v, s = one_core._scalar_row([0] * 9, 0, g, [0] * 9, cols)
+                innov, v, s = one_core._scalar_row(i, [0] * 9, 0, [0] * 9)
             with count_operations() as gain:
                 one_core._scalar_gain(innov, v, s, g, [0] * 9)
             rows.append(+row + +gain)

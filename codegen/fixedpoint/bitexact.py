@@ -21,7 +21,19 @@ Interface (integer units at the core's boundary):
 from collections import Counter
 from contextlib import contextmanager
 
-from . import alignment, conditioning, control_law, expressions, integrator, kernels, keys, measurement, mixer, process
+from . import (
+    alignment,
+    conditioning,
+    control_law,
+    expressions,
+    integrator,
+    kernels,
+    keys,
+    measurement,
+    mixer,
+    process,
+    scalar_row,
+)
 from .expressions import Kernels
 from .jacobian import group_rows
 from .kernels import rshift, sat32
@@ -108,6 +120,16 @@ class FixedCore:
         self._law = tuple(control_law.channel(plan, i) for i in range(3))
         self._yaw_sign = {f"yaw_sign[{i}]": sg for i, sg in enumerate(self.A["YAW_SIGN"])}
         self._room = tuple(mixer.room(i, sg) for i, sg in enumerate(self.A["YAW_SIGN"]))
+        #: each fused scalar's row (:mod:`scalar_row`) by the scalar's index: all its statements,
+        #: and the covariance entries ``(name, j, k)`` they read
+        self._rows = {
+            i: (
+                sum(scalar_row.statements(i, plan.h_nz[i], g.keys), ()),
+                [(f"ekf->{_PACKED[min(c, m)][max(c, m)]}", c, m) for c in plan.h_nz[i] for m in range(9)],
+            )
+            for g, first in (plan.scalar_starts() if plan.ekf_kind == "ekf" else ())
+            for i in range(first, first + g.scalars)
+        }
         self._tables = dict(zip(_CE, self.A["CE"], strict=True)) if "CE" in plan.arrays else {}
         self._tables |= dict(zip(_S_TAB, self.A["S"], strict=True))
         if "MAG_N" in plan.arrays:
@@ -283,31 +305,22 @@ class FixedCore:
             nu += two
         return nu
 
-    def _scalar_update(self, h, nu, group, delta, cols):
-        """One scalar of ``group`` (a :class:`~codegen.fixedpoint.plan.MeasurementGroup`): ``cols``
-        are the states ``h`` touches; its zeros are never summed."""
-        innov, v, s = self._scalar_row(h, nu, group.keys, delta, cols)
+    def _scalar_update(self, i, h, nu, group, delta):
+        """Scalar ``i`` of ``group`` (a :class:`~codegen.fixedpoint.plan.MeasurementGroup`), its
+        row ``h``; the states its row does not touch are never summed."""
+        innov, v, s = self._scalar_row(i, h, nu, delta)
         self._scalar_gain(innov, v, s, group.keys, delta)
 
-    def _scalar_row(self, h, nu, kk, delta, cols):
-        """A scalar's innovation (corrected for ``delta``), ``v = P~ h`` and ``s = hᵀ v + r``: what the
-        C forms for each row where it is written out, before the group's update."""
-        sh, C, P = self.p.sh, self.C, self.P
-        v = [0] * 9
-        for j in range(9):
-            acc = 0
-            for k in cols:
-                acc += _prod(P[j][k], h[k])
-            v[j] = sat32(_sh(acc, sh[kk.ph]))
-        acc = 0
-        for j in cols:
-            acc += _prod(h[j], delta[j])
-        innov = sat32(nu - _sh(acc, sh[kk.hd]))
-        acc = 0
-        for j in cols:
-            acc += _prod(h[j], v[j])
-        s = sat32(_sh(acc, sh[kk.hv]) + C[kk.r])
-        return innov, v, s
+    def _scalar_row(self, i, h, nu, delta):
+        """Scalar ``i``'s innovation (corrected for ``delta``), ``v = P~ h`` and ``s = hᵀ v + r``
+        (:mod:`scalar_row`): what the C forms for each row, before the group's update."""
+        P, (statements, reads) = self.P, self._rows[i]
+        values = {name: P[j][k] for name, j, k in reads}
+        values |= {f"H[{i}][{c}]": h[c] for c in self.p.h_nz[i]}
+        values |= dict(zip(_DELTA, delta, strict=True))
+        values[_NU[i]] = nu
+        expressions.run(statements, values, self.C, self.p.sh, _KERNELS)
+        return values["innov"], [values[f"v[{m}]"] for m in range(9)], values["s"]
 
     def _scalar_gain(self, innov, v, s, kk, delta):
         """The group's update of one scalar: the gate, ``k = v / s``, ``delta += k innov`` and ``P~ -= k vᵀ``."""
@@ -342,7 +355,7 @@ class FixedCore:
         if self.p.ekf_kind == "ekf":
             for gr, first in self.p.scalar_starts():
                 for i in range(first, first + gr.scalars):
-                    self._scalar_update(rows[i], nus[i], gr, delta, self.p.h_nz[i])
+                    self._scalar_update(i, rows[i], nus[i], gr, delta)
             self._condition()
         else:
             for gr, first in self.p.group_starts():
@@ -516,5 +529,5 @@ def operations_per_call(plan):
         if plan.ekf_kind == "ekf":  # the row touching the most states
             i = max(range(len(plan.h_nz)), key=lambda k: len(plan.h_nz[k]))
             group = next(g for g, first in plan.scalar_starts() if first <= i < first + g.scalars)
-            core._scalar_update([0] * 9, 0, group, [0] * 9, plan.h_nz[i])
+            core._scalar_update(i, [0] * 9, 0, group, [0] * 9)
     return {"predict": predict, "update": update, "scalar": scalar}

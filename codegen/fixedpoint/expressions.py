@@ -55,6 +55,8 @@ Expressions
 ``("clip", e, a, b)``
     ``sqrt(a b)`` with the sign of ``e``, as the statement ``(e, ("clip", e, a, b))`` only:
     ``clip_to_bound(&e, a, b)``, which sets ``e`` in place.
+``("narrow", a)``
+    A sum the plan proves fits in a word, narrowed to it unchecked: ``(<p>_q_t)(a)``.
 ``("gt", a, b)``
     ``a > b``, an ``if``'s condition: ``a > b``.
 
@@ -155,6 +157,8 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
             return kernels.to_cmd(ev(args[0]), _shift(args[1], shifts))
         if op == "clip":
             return k.clip(*map(ev, args))
+        if op == "narrow":
+            return kernels.narrow(ev(args[0]))
         if op in _FUNCTIONS:
             return _FUNCTIONS[op](*map(ev, args))
         raise ValueError(f"unknown operation {op!r}")
@@ -200,7 +204,13 @@ def run(statements, values, consts, shifts, k=INTEGER, index=None):
     (:func:`_compile`), so that the integer model runs at the speed of code written by hand;
     :func:`evaluate` is the reference it is tested against.
     """
-    return run_each(statements, values, consts, shifts, k, None, (None,), index)
+    if index:
+        return run_each(statements, values, consts, shifts, k, None, (None,), index)
+    got = _ONCE.get(id(statements))
+    if got is None or got[0] is not statements:
+        got = _ONCE[id(statements)] = (statements, _compile(statements, [{}]))
+    got[1](values, consts, shifts, k.mul, k.prod, k.sh, k.clip)
+    return values
 
 
 def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(3), index=None):
@@ -217,12 +227,13 @@ def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(
 
 
 _COMPILED = {}  #: (id(statements), var, over, *index) -> (statements, function)
+_ONCE = {}  #: id(statements) -> (statements, function): :func:`run` without an index
 
 
 def _compile(statements, bindings):
     """One Python function running ``statements`` once for each of the index ``bindings``."""
     body = [line for index in bindings for line in _python(statements, index)] or ["    pass"]
-    scope = {"sat32": kernels.sat32, "to_cmd": kernels.to_cmd, **_FUNCTIONS}
+    scope = {"sat32": kernels.sat32, "to_cmd": kernels.to_cmd, "narrow": kernels.narrow, **_FUNCTIONS}
     exec("def f(v, C, sh, mul, prod, shk, clipk):\n" + "\n".join(body), scope)
     return scope["f"]
 
@@ -246,6 +257,8 @@ def _python(statements, index):
             return f"shk({py(args[0])}, {n})"
         if op == "clip":
             return "clipk(" + ", ".join(py(x) for x in args) + ")"
+        if op == "narrow":
+            return f"narrow({py(args[0])})"
         if op == "neg":
             return f"(-{py(args[0])})"
         if op == "add":
@@ -319,6 +332,8 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
             return f"{p}_sat({terms(args, sep, widen=True)})"
         if op == "to_cmd":
             return f"{p}_to_cmd({c(args[0])}, {shift_c(args[1])})"
+        if op == "narrow":
+            return f"({p}_q_t)({c(args[0])})"
         if op in _CALLS:
             return f"{_CALLS[op][0].format(p=p)}({', '.join(map(c, args))})"
         if op in _OPERATORS:

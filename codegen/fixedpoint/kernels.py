@@ -25,6 +25,7 @@ __all__ = [
     "div_round",
     "hypot",
     "isqrt64",
+    "narrow",
     "q",
     "rmul",
     "rshift",
@@ -57,6 +58,12 @@ def clamp(x, lo, hi):
 def sat32(x):
     """Saturate to int32 (``<p>_sat32``)."""
     return INT32_MAX if x > INT32_MAX else INT32_MIN if x < INT32_MIN else x
+
+
+def narrow(x):
+    """``x`` as C's conversion to a word leaves it (GCC's: modulo 2^32), unchecked: the plan's
+    proven sums only, which fit."""
+    return ((x + 2**31) % 2**32) - 2**31
 
 
 def rshift(x, n):

@@ -19,6 +19,7 @@ from ..fixedpoint import (
     measurement,
     mixer,
     process,
+    scalar_row,
 )
 from ..fixedpoint.bitexact import operations_per_call
 from ..fixedpoint.plan import qname
@@ -61,6 +62,24 @@ _OPERATION_NAMES = (
 def operations_text(ops):
     """``"602 multiplies, 1 division, 2 sincos"`` of a count of :func:`operations_per_call`."""
     return ", ".join(f"{ops[k]} {one if ops[k] == 1 else many}" for k, one, many in _OPERATION_NAMES if ops[k])
+
+
+def _scalar_rows(plan, numeric, p):
+    """Each scalar the full filter fuses, by its index: its row's C lines (:mod:`scalar_row`), the
+    sums of ``v`` narrowed unchecked where the plan proves a row of constants fits them."""
+    if plan.ekf_kind != "ekf":
+        return {}
+    rows, indent = {}, " " * 8
+    for g, first in plan.scalar_starts():
+        proven = numeric == "fixed" and g.keys.ph in plan.unsaturated_sums
+        for i in range(first, first + g.scalars):
+            heads, v, tail = scalar_row.statements(i, plan.h_nz[i], g.keys)
+            rows[i] = {
+                "heads": expressions.c_lines(heads, p, indent=indent),
+                "v": expressions.c_lines([scalar_row.unsaturated(st) for st in v] if proven else v, p, indent=indent),
+                "tail": expressions.c_lines(tail, p, indent=indent),
+            }
+    return rows
 
 
 def _ekf_tables(plan, numeric):
@@ -233,6 +252,7 @@ def build_context(plan, design, ekf, numeric):
             for name, lst, indent in (("increment", integrator.INCREMENT, 8), ("integral", integrator.UPDATE, 12))
         },
         "conditioning": expressions.c_lines(conditioning.STATEMENTS, p),
+        "scalar_rows": _scalar_rows(plan, numeric, p),
         "align": {
             "level": expressions.c_lines(alignment.LEVEL, p),
             "heading": expressions.c_lines(
