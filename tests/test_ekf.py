@@ -401,3 +401,53 @@ def test_the_constant_gain_learns_an_unknown_gyro_bias_within_its_stated_time_co
             ekf.step(np.zeros(3), 0.0, z)
         left[name] = np.linalg.norm(ekf.x[6:9] - bias) / np.linalg.norm(bias)
     assert left["stated"] < 0.08 and left["random walk"] > 0.3, left  # e⁻³ ≈ 0.05
+
+
+def test_the_fixed_scalar_update_is_the_kalman_update_of_its_quantised_inputs(default_spec):
+    """One gyro scalar through the integer model's row and update (:mod:`~codegen.fixedpoint.scalar_row`,
+    :mod:`~codegen.fixedpoint.scalar_gain`), against the Kalman update in double arithmetic of the
+    same integers read in their formats: ``v = P h``, ``s = hᵀ v + r``, ``k = v / s``,
+    ``δ = k ν`` and ``P - k vᵀ``, each within a few units of the least significant bit the
+    formats carry. An innovation beyond the gate leaves both untouched and is counted."""
+    from codegen.design import design
+    from codegen.fixedpoint.bitexact import FixedCore
+    from codegen.fixedpoint.quantize import quantize
+
+    plan = quantize(design(default_spec).require_feasible(), design_ekf(default_spec))
+    gyro, first = next((g, f) for g, f in plan.scalar_starts() if g.name == "GYRO")
+    f, kk = plan.f, gyro.keys
+    rng = np.random.default_rng(11)
+    for trial in range(10):
+        core = FixedCore(plan)
+        A = rng.normal(size=(9, 9)) * 0.3
+        P_real = A @ A.T + 0.05 * np.eye(9)  # SPD, within P_MAX
+        P = [[round(float(x) * 2.0 ** f["P"]) for x in row] for row in P_real]
+        P = [[P[min(j, k)][max(j, k)] for k in range(9)] for j in range(9)]
+        core.P = [row[:] for row in P]
+        i = first + trial % gyro.scalars
+        h = [0] * 9
+        for n, c in enumerate(plan.h_nz[i]):
+            h[c] = plan.c[("S_RATE_H", "S_BIAS_H")[n]].value
+        nu = int(rng.normal() * 0.01 * 2.0 ** f[kk.m])
+        delta = [0] * 9
+        core._scalar_update(i, h, nu, gyro, delta)
+
+        Pr = np.array(P, dtype=float) * 2.0 ** -f["P"]
+        hr = np.array(h, dtype=float) * 2.0 ** -f[kk.h]
+        v = Pr @ hr
+        s = hr @ v + plan.c[kk.r].value * 2.0 ** -f[kk.s]
+        k = v / s
+        lsb_k = 2.0 ** -f[kk.k] + np.abs(k) * (2.0 ** -f[kk.inv] * s + 2.0 ** -f[kk.v] / np.abs(v).max())
+        got_delta, nu_r = np.array(delta) * 2.0 ** -f["D"], nu * 2.0 ** -f[kk.m]
+        assert np.all(np.abs(got_delta - k * nu_r) <= lsb_k * abs(nu_r) + 2 * 2.0 ** -f["D"])
+        got_P = np.array(core.P) * 2.0 ** -f["P"]
+        bound = np.outer(lsb_k, np.abs(v)) + 4 * 2.0 ** -f["P"]
+        assert np.all(np.abs(got_P - (Pr - np.outer(k, v))) <= bound + bound.T)
+        assert np.abs(got_P - Pr).max() > 100 * bound.max()  # the update moved P~ beyond its tolerance
+        assert core.rejected == 0
+
+    core = FixedCore(plan)
+    before = [row[:] for row in core.P]
+    delta = [0] * 9
+    core._scalar_update(first, h, 2**31 - 1, gyro, delta)  # far beyond the gate
+    assert (delta, core.P, core.rejected) == ([0] * 9, before, 1)

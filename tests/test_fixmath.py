@@ -9,7 +9,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from codegen.fixedpoint import alignment, conditioning, integrator, measurement, mixer, process, scalar_row
+from codegen.fixedpoint import (
+    alignment,
+    conditioning,
+    integrator,
+    measurement,
+    mixer,
+    process,
+    scalar_gain,
+    scalar_row,
+)
 from codegen.fixedpoint import kernels as fm
 from hil.build.toolchain import CORE_WARNINGS
 
@@ -122,9 +131,7 @@ def test_c_mul_matches_python(ckernel, a, b, n):
 @settings(max_examples=400, deadline=None)
 @given(i32, st.integers(1, 2**31 - 1), st.integers(-8, 31))
 def test_c_div_matches_python(ckernel, a, b, n):
-    from codegen.fixedpoint.bitexact import div_round_signed
-
-    assert ckernel.s_div(a, b, n) == div_round_signed(a, b, n)
+    assert ckernel.s_div(a, b, n) == fm.div(a, b, n)
 
 
 @settings(max_examples=300, deadline=None)
@@ -431,7 +438,8 @@ def default_plan(default_spec):
     + [f"alignment.{n}" for n in alignment.__all__]
     + [f"integrator.{n}" for n in integrator.__all__]
     + ["conditioning.STATEMENTS"]
-    + [f"scalar_row.{i}" for i in (0, 3, 6)],
+    + [f"scalar_row.{i}" for i in (0, 3, 6)]
+    + [f"scalar_gain.{n}" for n in scalar_gain.__all__ if n != "UPPER"],
 )
 def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
@@ -451,6 +459,10 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         i = int(attr)
         group = next(g for g, first in default_plan.scalar_starts() if first <= i < first + g.scalars)
         statements = sum(scalar_row.statements(i, default_plan.h_nz[i], group.keys), ())
+    elif module == "scalar_gain":  # the accelerometer's; the gate as a statement
+        keys = default_plan.groups[1].keys
+        statements = getattr(scalar_gain, attr)(keys)
+        statements = (("q_t fails", statements),) if attr == "gate" else statements
     elif attr == "room":  # a rotor of each yaw sign
         statements = mixer.room(0, 1) + mixer.room(1, -1)
     elif module in ("mixer", "alignment", "integrator", "conditioning"):

@@ -32,6 +32,7 @@ from . import (
     measurement,
     mixer,
     process,
+    scalar_gain,
     scalar_row,
 )
 from .expressions import Kernels
@@ -89,7 +90,10 @@ def _mul(a, b, n):
 rmul = _mul
 _Z, _X, _NU, _DELTA, _S_TAB = (tuple(f"{a}[{i}]" for i in range(9)) for a in ("z", "x", "nu", "delta", "s_tab"))
 _CE, _E = (tuple(f"{a}[{k}]" for k in range(36)) for a in ("ce", "E"))  #: the C's names of their elements
-_KERNELS = Kernels(mul=_mul, prod=_prod, clip=_counted("sqrt", kernels.clip))  #: the expressions' kernels, counted
+#: the expressions' kernels, counted
+_KERNELS = Kernels(mul=_mul, prod=_prod, clip=_counted("sqrt", kernels.clip), div=_counted("div", kernels.div))
+_V = tuple(f"v[{m}]" for m in range(9))
+_P_UPPER = tuple((f"ekf->P[{b['e']}]", b["j"], b["m"]) for b in scalar_gain.UPPER)  #: name, j, m
 #: the C's name of P~(j, k), j <= k, in its symmetric storage
 _PACKED = [[f"P[{conditioning.packed(j, k)}]" if k >= j else None for k in range(9)] for j in range(9)]
 
@@ -120,15 +124,22 @@ class FixedCore:
         self._law = tuple(control_law.channel(plan, i) for i in range(3))
         self._yaw_sign = {f"yaw_sign[{i}]": sg for i, sg in enumerate(self.A["YAW_SIGN"])}
         self._room = tuple(mixer.room(i, sg) for i, sg in enumerate(self.A["YAW_SIGN"]))
-        #: each fused scalar's row (:mod:`scalar_row`) by the scalar's index: all its statements,
-        #: and the covariance entries ``(name, j, k)`` they read
+        #: each fused scalar's row (:mod:`scalar_row`), all its statements, by the scalar's index
         self._rows = {
-            i: (
-                sum(scalar_row.statements(i, plan.h_nz[i], g.keys), ()),
-                [(f"ekf->{_PACKED[min(c, m)][max(c, m)]}", c, m) for c in plan.h_nz[i] for m in range(9)],
-            )
+            i: sum(scalar_row.statements(i, plan.h_nz[i], g.keys), ())
             for g, first in (plan.scalar_starts() if plan.ekf_kind == "ekf" else ())
             for i in range(first, first + g.scalars)
+        }
+        #: each group's update (:mod:`scalar_gain`), by its plan names: the gate, 1/s, k and
+        #: delta (for each state), P~
+        self._gains = {
+            g.keys: (
+                (("q_t fails", scalar_gain.gate(g.keys)),),
+                scalar_gain.inverse(g.keys),
+                scalar_gain.gain(g.keys) + scalar_gain.correction(g.keys),
+                scalar_gain.rank_one(g.keys),
+            )
+            for g in plan.groups
         }
         self._tables = dict(zip(_CE, self.A["CE"], strict=True)) if "CE" in plan.arrays else {}
         self._tables |= dict(zip(_S_TAB, self.A["S"], strict=True))
@@ -307,41 +318,59 @@ class FixedCore:
 
     def _scalar_update(self, i, h, nu, group, delta):
         """Scalar ``i`` of ``group`` (a :class:`~codegen.fixedpoint.plan.MeasurementGroup`), its
-        row ``h``; the states its row does not touch are never summed."""
-        innov, v, s = self._scalar_row(i, h, nu, delta)
-        self._scalar_gain(innov, v, s, group.keys, delta)
+        row ``h``, on ``delta`` and ``P~``; the states its row does not touch are never summed."""
+        values = self._update_values(delta) | {_NU[i]: nu}
+        self._fuse(values, i, h, group.keys)
+        self._take_update(values, delta)
 
     def _scalar_row(self, i, h, nu, delta):
         """Scalar ``i``'s innovation (corrected for ``delta``), ``v = P~ h`` and ``s = hᵀ v + r``
         (:mod:`scalar_row`): what the C forms for each row, before the group's update."""
-        P, (statements, reads) = self.P, self._rows[i]
-        values = {name: P[j][k] for name, j, k in reads}
+        values = self._update_values(delta) | {_NU[i]: nu}
         values |= {f"H[{i}][{c}]": h[c] for c in self.p.h_nz[i]}
-        values |= dict(zip(_DELTA, delta, strict=True))
-        values[_NU[i]] = nu
-        expressions.run(statements, values, self.C, self.p.sh, _KERNELS)
-        return values["innov"], [values[f"v[{m}]"] for m in range(9)], values["s"]
+        expressions.run(self._rows[i], values, self.C, self.p.sh, _KERNELS)
+        return values["innov"], [values[name] for name in _V], values["s"]
 
     def _scalar_gain(self, innov, v, s, kk, delta):
-        """The group's update of one scalar: the gate, ``k = v / s``, ``delta += k innov`` and ``P~ -= k vᵀ``."""
-        sh, P = self.p.sh, self.P
-        if self._gated(innov, s, kk):
+        """The update of one scalar of the group whose names are ``kk`` (:mod:`scalar_gain`), from
+        its row: the gate, ``k = v / s``, ``delta += k innov`` and ``P~ -= k vᵀ``."""
+        values = self._update_values(delta) | {"innov": innov, "s": s} | dict(zip(_V, v, strict=True))
+        self._gain(values, kk)
+        self._take_update(values, delta)
+
+    def _update_values(self, delta):
+        """The C's names of what the scalar updates read and set: ``ekf->P[e]``, ``delta[j]``."""
+        P = self.P
+        return {name: P[j][m] for name, j, m in _P_UPPER} | dict(zip(_DELTA, delta, strict=True))
+
+    def _take_update(self, values, delta):
+        """``delta`` and ``P~`` as the scalar updates on ``values`` left them."""
+        P = self.P
+        for name, j, m in _P_UPPER:
+            P[j][m] = P[m][j] = values[name]
+        delta[:] = [values[name] for name in _DELTA]
+
+    def _fuse(self, values, i, h, kk):
+        """Scalar ``i``, its row ``h``, of the group whose names are ``kk``, on ``values``."""
+        values |= {f"H[{i}][{c}]": h[c] for c in self.p.h_nz[i]}
+        expressions.run(self._rows[i], values, self.C, self.p.sh, _KERNELS)
+        self._gain(values, kk)
+
+    def _gain(self, values, kk):
+        """The gate, then ``1/s``, ``k``, ``delta`` and ``P~`` (:mod:`scalar_gain`) on ``values``."""
+        if self._gated(values["innov"], values["s"], kk):
             return
-        inv_s = div_round_signed(1 << 30, s, sh[kk.inv])  # 1/s, one division per scalar
-        k = [_mul(v[j], inv_s, sh[kk.vinv]) for j in range(9)]
-        for j in range(9):
-            delta[j] = sat32(delta[j] + _mul(k[j], innov, sh[kk.km]))
-        for j in range(9):
-            for m in range(j, 9):
-                val = sat32(P[j][m] - _sh(_prod(k[j], v[m]), sh[kk.kv]))  # P - k vᵀ, upper triangle
-                P[j][m] = val
-                P[m][j] = val
+        C, sh = self.C, self.p.sh
+        _, inverse, gain, rank_one = self._gains[kk]
+        expressions.run(inverse, values, C, sh, _KERNELS)
+        expressions.run_each(gain, values, C, sh, _KERNELS, "j", range(9))
+        expressions.run_over(rank_one, values, C, sh, _KERNELS, scalar_gain.UPPER)
 
     def _gated(self, innov, s, kk):
         """Whether ``innov² > gate² s`` (the formats of the group whose names are ``kk``): the
         scalar is then counted as rejected."""
-        sh = self.p.sh
-        rejected = _sh(_prod(innov, innov), sh[kk.gate_l]) > _sh(_prod(self.C["GATE2"], s), sh[kk.gate_r])
+        values = expressions.run(self._gains[kk][0], {"innov": innov, "s": s}, self.C, self.p.sh, _KERNELS)
+        rejected = bool(values["fails"])
         self.rejected += int(rejected)
         return rejected
 
@@ -352,10 +381,12 @@ class FixedCore:
         for group, nu in unexplained:  # no state moves them: s = r
             self._gated(nu, self.C[group.keys.r], group.keys)
         delta = [0] * 9
-        if self.p.ekf_kind == "ekf":
+        if self.p.ekf_kind == "ekf":  # one scalar after another on the C's names
+            values = self._update_values(delta) | {_NU[i]: nu for i, nu in enumerate(nus)}
             for gr, first in self.p.scalar_starts():
                 for i in range(first, first + gr.scalars):
-                    self._scalar_update(i, rows[i], nus[i], gr, delta)
+                    self._fuse(values, i, rows[i], gr.keys)
+            self._take_update(values, delta)
             self._condition()
         else:
             for gr, first in self.p.group_starts():
@@ -497,13 +528,6 @@ class FixedCore:
             "integ": list(self.integ),
             "rejected": self.rejected,
         }
-
-
-def div_round_signed(num, den, n):
-    """``<p>_div``: round(num·2^n / den) with den > 0 and a signed shift n."""
-    if n < 0:
-        return div_round(rshift(num, -n), den, 0)
-    return div_round(num, den, n)
 
 
 def operations_per_call(plan):

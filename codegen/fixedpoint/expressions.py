@@ -26,6 +26,9 @@ Expressions
     proves the product cannot saturate, else ``<p>_mul``.
 ``("prod", a, b)``
     The 64-bit product: ``<p>_prod(a, b)``.
+``("div", a, b, shift)``
+    ``sat32(round(a 2^shift / b))``, ``b > 0``, a right shift first for a negative ``shift``:
+    ``<p>_div(a, b, shift)``.
 ``("sh", a, shift)``
     ``a 2^-shift`` rounded (a left shift for a negative one), in 64 bits: ``<p>_sh(a, shift)``.
 ``("add", a, b, ...)``
@@ -70,7 +73,7 @@ from dataclasses import dataclass
 
 from . import kernels
 
-__all__ = ["INTEGER", "Kernels", "c_lines", "evaluate", "execute", "run", "run_each", "to_c"]
+__all__ = ["INTEGER", "Kernels", "c_lines", "evaluate", "execute", "run", "run_each", "run_over", "to_c"]
 
 ONE_T = 1 << 30
 
@@ -88,6 +91,7 @@ class Kernels:
     sh: object = kernels.sh  #: ``sh(x, n)``: ``round(x 2^-n)``, a left shift for ``n < 0``
     prod: object = _prod  #: ``prod(a, b)``: the 64-bit product
     clip: object = kernels.clip  #: ``clip(e, a, b)``: ``sqrt(a b)`` with the sign of ``e``
+    div: object = kernels.div  #: ``div(a, b, n)``: ``sat32(round(a 2^n / b))``
 
 
 INTEGER = Kernels()  #: the plain integer kernels
@@ -157,6 +161,8 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
             return kernels.to_cmd(ev(args[0]), _shift(args[1], shifts))
         if op == "clip":
             return k.clip(*map(ev, args))
+        if op == "div":
+            return k.div(ev(args[0]), ev(args[1]), _shift(args[2], shifts))
         if op == "narrow":
             return kernels.narrow(ev(args[0]))
         if op in _FUNCTIONS:
@@ -209,7 +215,7 @@ def run(statements, values, consts, shifts, k=INTEGER, index=None):
     got = _ONCE.get(id(statements))
     if got is None or got[0] is not statements:
         got = _ONCE[id(statements)] = (statements, _compile(statements, [{}]))
-    got[1](values, consts, shifts, k.mul, k.prod, k.sh, k.clip)
+    got[1](values, consts, shifts, k.mul, k.prod, k.sh, k.clip, k.div)
     return values
 
 
@@ -222,11 +228,23 @@ def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(
     if got is None or got[0] is not statements:
         bindings = [index] if var is None else [{**index, var: n} for n in over]
         got = _COMPILED[key] = (statements, _compile(statements, bindings))
-    got[1](values, consts, shifts, k.mul, k.prod, k.sh, k.clip)
+    got[1](values, consts, shifts, k.mul, k.prod, k.sh, k.clip, k.div)
+    return values
+
+
+def run_over(statements, values, consts, shifts, k=INTEGER, bindings=()):
+    """:func:`run` once for each of ``bindings`` (dicts of index values) in turn, as one compiled
+    function: a C loop whose body reads several indices."""
+    key = (id(statements), id(bindings))
+    got = _OVER.get(key)
+    if got is None or got[0] is not statements or got[1] is not bindings:
+        got = _OVER[key] = (statements, bindings, _compile(statements, list(bindings)))
+    got[2](values, consts, shifts, k.mul, k.prod, k.sh, k.clip, k.div)
     return values
 
 
 _COMPILED = {}  #: (id(statements), var, over, *index) -> (statements, function)
+_OVER = {}  #: (id(statements), id(bindings)) -> (statements, bindings, function)
 _ONCE = {}  #: id(statements) -> (statements, function): :func:`run` without an index
 
 
@@ -234,7 +252,7 @@ def _compile(statements, bindings):
     """One Python function running ``statements`` once for each of the index ``bindings``."""
     body = [line for index in bindings for line in _python(statements, index)] or ["    pass"]
     scope = {"sat32": kernels.sat32, "to_cmd": kernels.to_cmd, "narrow": kernels.narrow, **_FUNCTIONS}
-    exec("def f(v, C, sh, mul, prod, shk, clipk):\n" + "\n".join(body), scope)
+    exec("def f(v, C, sh, mul, prod, shk, clipk, divk):\n" + "\n".join(body), scope)
     return scope["f"]
 
 
@@ -247,7 +265,7 @@ def _python(statements, index):
                 return f"C[{e[2:]!r}]"
             return str(ONE_T) if e == "ONE_T" else f"v[{_bound(e, index)!r}]"
         op, *args = e
-        shift = args[-1] if op in ("mul", "pmul", "sh", "to_cmd") else None
+        shift = args[-1] if op in ("mul", "pmul", "sh", "to_cmd", "div") else None
         n = (str(shift) if isinstance(shift, int) else f"sh[{shift!r}]") if shift is not None else ""
         if op in ("mul", "pmul"):
             return f"mul({py(args[0])}, {py(args[1])}, {n})"
@@ -257,6 +275,8 @@ def _python(statements, index):
             return f"shk({py(args[0])}, {n})"
         if op == "clip":
             return "clipk(" + ", ".join(py(x) for x in args) + ")"
+        if op == "div":
+            return f"divk({py(args[0])}, {py(args[1])}, {n})"
         if op == "narrow":
             return f"narrow({py(args[0])})"
         if op == "neg":
@@ -321,6 +341,8 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
             return f"{kernel}({c(args[0])}, {c(args[1])}, {shift_c(args[2])})"
         if op == "prod":
             return f"{p}_prod({c(args[0])}, {c(args[1])})"
+        if op == "div":
+            return f"{p}_div({c(args[0])}, {c(args[1])}, {shift_c(args[2])})"
         if op == "sh":
             return f"{p}_sh({c(args[0])}, {shift_c(args[1])})"
         if op == "neg":

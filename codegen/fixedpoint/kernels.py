@@ -22,6 +22,7 @@ __all__ = [
     "cdiv",
     "clamp",
     "clip",
+    "div",
     "div_round",
     "hypot",
     "isqrt64",
@@ -104,6 +105,14 @@ def div_round(num, den, n):
     x = num << n
     h = den >> 1
     return sat32(cdiv(x + h if x >= 0 else x - h, den))
+
+
+def div(num, den, n):
+    """``<p>_div``: ``round(num 2^n / den)``, ``den > 0``, saturated; a negative ``n`` shifts
+    ``num`` right (rounded) first."""
+    if n < 0:
+        return div_round(rshift(num, -n), den, 0)
+    return div_round(num, den, n)
 
 
 def isqrt64(x):

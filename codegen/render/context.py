@@ -19,6 +19,7 @@ from ..fixedpoint import (
     measurement,
     mixer,
     process,
+    scalar_gain,
     scalar_row,
 )
 from ..fixedpoint.bitexact import operations_per_call
@@ -80,6 +81,23 @@ def _scalar_rows(plan, numeric, p):
                 "tail": expressions.c_lines(tail, p, indent=indent),
             }
     return rows
+
+
+def _scalar_gains(plan, p):
+    """Each measurement group's update (:mod:`scalar_gain`) as C, by the group's name: its gate
+    with ``{nu}`` and ``{s}`` for the innovation and its variance, ``1/s``, and the saturating
+    gain, correction and rank-one statements, each a line of the C's loop over ``j`` (or ``e``)."""
+    out = {}
+    for g in plan.groups:
+        kk = g.keys
+        out[g.name] = {
+            "gate": expressions.to_c(scalar_gain.gate(kk, "{nu}", "{s}"), p),
+            "inverse": expressions.c_lines(scalar_gain.inverse(kk), p, indent=" " * 8),
+            "gain": expressions.c_lines(scalar_gain.gain(kk), p, indent=" " * 16),
+            "correction": expressions.c_lines(scalar_gain.correction(kk), p, indent=" " * 16),
+            "rank_one": expressions.c_lines(scalar_gain.rank_one(kk), p, indent=" " * 20),
+        }
+    return out
 
 
 def _ekf_tables(plan, numeric):
@@ -253,6 +271,7 @@ def build_context(plan, design, ekf, numeric):
         },
         "conditioning": expressions.c_lines(conditioning.STATEMENTS, p),
         "scalar_rows": _scalar_rows(plan, numeric, p),
+        "scalar_gains": _scalar_gains(plan, p),
         "align": {
             "level": expressions.c_lines(alignment.LEVEL, p),
             "heading": expressions.c_lines(
