@@ -18,6 +18,7 @@ Interface (integer units at the core's boundary):
   format (N·m); estimated state in the ``X`` format.
 """
 
+import functools
 from collections import Counter
 from contextlib import contextmanager
 
@@ -101,6 +102,21 @@ _PACKED = [[f"P[{conditioning.packed(j, k)}]" if k >= j else None for k in range
 _clamp = kernels.clamp
 
 
+@functools.cache
+def _row_list(i, cols, keys):
+    """Scalar ``i``'s row (:func:`scalar_row.statements`) as one list, built once for its states
+    and names, so that every core of the plan runs the same compiled function."""
+    return sum(scalar_row.statements(i, cols, keys), ())
+
+
+@functools.cache
+def _update_lists(keys):
+    """The update of the group whose names are ``keys`` (:mod:`scalar_gain`), built once: the
+    gate, 1/s, then k and delta (one list, for each state), and P~."""
+    gain = scalar_gain.gain(keys) + scalar_gain.correction(keys)
+    return ((("q_t fails", scalar_gain.gate(keys)),), scalar_gain.inverse(keys), gain, scalar_gain.rank_one(keys))
+
+
 class FixedCore:
     """The fixed-point core: ``reset``, ``step``; state held in plain attributes.
 
@@ -126,21 +142,12 @@ class FixedCore:
         self._room = tuple(mixer.room(i, sg) for i, sg in enumerate(self.A["YAW_SIGN"]))
         #: each fused scalar's row (:mod:`scalar_row`), all its statements, by the scalar's index
         self._rows = {
-            i: sum(scalar_row.statements(i, plan.h_nz[i], g.keys), ())
+            i: _row_list(i, tuple(plan.h_nz[i]), g.keys)
             for g, first in (plan.scalar_starts() if plan.ekf_kind == "ekf" else ())
             for i in range(first, first + g.scalars)
         }
-        #: each group's update (:mod:`scalar_gain`), by its plan names: the gate, 1/s, k and
-        #: delta (for each state), P~
-        self._gains = {
-            g.keys: (
-                (("q_t fails", scalar_gain.gate(g.keys)),),
-                scalar_gain.inverse(g.keys),
-                scalar_gain.gain(g.keys) + scalar_gain.correction(g.keys),
-                scalar_gain.rank_one(g.keys),
-            )
-            for g in plan.groups
-        }
+        #: each group's update (:mod:`scalar_gain`), by its plan names
+        self._gains = {g.keys: _update_lists(g.keys) for g in plan.groups}
         self._tables = dict(zip(_CE, self.A["CE"], strict=True)) if "CE" in plan.arrays else {}
         self._tables |= dict(zip(_S_TAB, self.A["S"], strict=True))
         if "MAG_N" in plan.arrays:
