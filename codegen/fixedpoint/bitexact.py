@@ -94,9 +94,11 @@ _CE, _E = (tuple(f"{a}[{k}]" for k in range(36)) for a in ("ce", "E"))  #: the C
 #: the expressions' kernels, counted
 _KERNELS = Kernels(mul=_mul, prod=_prod, clip=_counted("sqrt", kernels.clip), div=_counted("div", kernels.div))
 _V = tuple(f"v[{m}]" for m in range(9))
-_P_UPPER = tuple((f"ekf->P[{b['e']}]", b["j"], b["m"]) for b in scalar_gain.UPPER)  #: name, j, m
-#: the C's name of P~(j, k), j <= k, in its symmetric storage
-_PACKED = [[f"P[{conditioning.packed(j, k)}]" if k >= j else None for k in range(9)] for j in range(9)]
+#: the C's names of P~(j, m), j <= m, in its symmetric storage, with j and m: the conditioning's
+#: (``P``, its argument) and the scalar updates' (``ekf->P``)
+_P_CONDITION, _P_UPPER = (
+    tuple((f"{array}[{b['e']}]", b["j"], b["m"]) for b in scalar_gain.UPPER) for array in ("P", "ekf->P")
+)
 
 
 _clamp = kernels.clamp
@@ -260,12 +262,9 @@ class FixedCore:
 
     def _condition(self):
         """Diagonal into [P_FLOOR, P_MAX]; off-diagonals within Cauchy-Schwarz (:mod:`conditioning`)."""
-        P = self.P
-        values = {_PACKED[j][k]: P[j][k] for j in range(9) for k in range(j, 9)}
+        values = self._covariance(_P_CONDITION)
         expressions.run(conditioning.STATEMENTS, values, self.C, self.p.sh, _KERNELS)
-        for j in range(9):
-            for k in range(j, 9):
-                P[j][k] = P[k][j] = values[_PACKED[j][k]]
+        self._take_covariance(values, _P_CONDITION)
 
     # ---- EKF: measurements -------------------------------------------------------------
     def _h_and_H(self, trig, z):
@@ -334,8 +333,7 @@ class FixedCore:
         """Scalar ``i``'s innovation (corrected for ``delta``), ``v = P~ h`` and ``s = hᵀ v + r``
         (:mod:`scalar_row`): what the C forms for each row, before the group's update."""
         values = self._update_values(delta) | {_NU[i]: nu}
-        values |= {f"H[{i}][{c}]": h[c] for c in self.p.h_nz[i]}
-        expressions.run(self._rows[i], values, self.C, self.p.sh, _KERNELS)
+        self._row(values, i, h)
         return values["innov"], [values[name] for name in _V], values["s"]
 
     def _scalar_gain(self, innov, v, s, kk, delta):
@@ -345,22 +343,34 @@ class FixedCore:
         self._gain(values, kk)
         self._take_update(values, delta)
 
+    def _covariance(self, names):
+        """``P~``'s upper triangle by the C's ``names`` (``_P_CONDITION`` or ``_P_UPPER``)."""
+        P = self.P
+        return {name: P[j][m] for name, j, m in names}
+
+    def _take_covariance(self, values, names):
+        """``P~`` as a list run on its ``names`` left it in ``values``, both triangles."""
+        P = self.P
+        for name, j, m in names:
+            P[j][m] = P[m][j] = values[name]
+
     def _update_values(self, delta):
         """The C's names of what the scalar updates read and set: ``ekf->P[e]``, ``delta[j]``."""
-        P = self.P
-        return {name: P[j][m] for name, j, m in _P_UPPER} | dict(zip(_DELTA, delta, strict=True))
+        return self._covariance(_P_UPPER) | dict(zip(_DELTA, delta, strict=True))
 
     def _take_update(self, values, delta):
         """``delta`` and ``P~`` as the scalar updates on ``values`` left them."""
-        P = self.P
-        for name, j, m in _P_UPPER:
-            P[j][m] = P[m][j] = values[name]
+        self._take_covariance(values, _P_UPPER)
         delta[:] = [values[name] for name in _DELTA]
+
+    def _row(self, values, i, h):
+        """Scalar ``i``'s row (:mod:`scalar_row`), its Jacobian row ``h``, on ``values``."""
+        values |= {f"H[{i}][{c}]": h[c] for c in self.p.h_nz[i]}
+        expressions.run(self._rows[i], values, self.C, self.p.sh, _KERNELS)
 
     def _fuse(self, values, i, h, kk):
         """Scalar ``i``, its row ``h``, of the group whose names are ``kk``, on ``values``."""
-        values |= {f"H[{i}][{c}]": h[c] for c in self.p.h_nz[i]}
-        expressions.run(self._rows[i], values, self.C, self.p.sh, _KERNELS)
+        self._row(values, i, h)
         self._gain(values, kk)
 
     def _gain(self, values, kk):

@@ -212,11 +212,7 @@ def run(statements, values, consts, shifts, k=INTEGER, index=None):
     """
     if index:
         return run_each(statements, values, consts, shifts, k, None, (None,), index)
-    got = _ONCE.get(id(statements))
-    if got is None or got[0] is not statements:
-        got = _ONCE[id(statements)] = (statements, _compile(statements, [{}]))
-    got[1](values, consts, shifts, k.mul, k.prod, k.sh, k.clip, k.div)
-    return values
+    return _call(_function(id(statements), statements, None, lambda: [{}]), values, consts, shifts, k)
 
 
 def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(3), index=None):
@@ -224,28 +220,34 @@ def run_each(statements, values, consts, shifts, k=INTEGER, var="i", over=range(
     With ``var`` None it runs once, with ``index`` alone."""
     index = index or {}
     key = (id(statements), var, tuple(over), *index.items())
-    got = _COMPILED.get(key)
-    if got is None or got[0] is not statements:
-        bindings = [index] if var is None else [{**index, var: n} for n in over]
-        got = _COMPILED[key] = (statements, _compile(statements, bindings))
-    got[1](values, consts, shifts, k.mul, k.prod, k.sh, k.clip, k.div)
-    return values
+    f = _function(key, statements, None, lambda: [index] if var is None else [{**index, var: n} for n in over])
+    return _call(f, values, consts, shifts, k)
 
 
 def run_over(statements, values, consts, shifts, k=INTEGER, bindings=()):
     """:func:`run` once for each of ``bindings`` (dicts of index values) in turn, as one compiled
     function: a C loop whose body reads several indices."""
-    key = (id(statements), id(bindings))
-    got = _OVER.get(key)
+    f = _function(("over", id(statements), id(bindings)), statements, bindings, lambda: list(bindings))
+    return _call(f, values, consts, shifts, k)
+
+
+#: key -> (statements, bindings, function): each list's compiled function, by what it runs for
+_COMPILED = {}
+
+
+def _function(key, statements, bindings, make_bindings):
+    """The compiled function cached under ``key``, compiled for ``make_bindings()`` if the entry
+    is missing or another list's (or ``bindings``', where given) whose id was reused."""
+    got = _COMPILED.get(key)
     if got is None or got[0] is not statements or got[1] is not bindings:
-        got = _OVER[key] = (statements, bindings, _compile(statements, list(bindings)))
-    got[2](values, consts, shifts, k.mul, k.prod, k.sh, k.clip, k.div)
+        got = _COMPILED[key] = (statements, bindings, _compile(statements, make_bindings()))
+    return got[2]
+
+
+def _call(f, values, consts, shifts, k):
+    """Run compiled function ``f`` on ``values`` with kernels ``k``; returns ``values``."""
+    f(values, consts, shifts, k.mul, k.prod, k.sh, k.clip, k.div)
     return values
-
-
-_COMPILED = {}  #: (id(statements), var, over, *index) -> (statements, function)
-_OVER = {}  #: (id(statements), id(bindings)) -> (statements, bindings, function)
-_ONCE = {}  #: id(statements) -> (statements, function): :func:`run` without an index
 
 
 def _compile(statements, bindings):
