@@ -97,7 +97,7 @@ def _stack(spec):
                 [
                     tc.cc,
                     *CORE_WARNINGS,
-                    tc.opt,
+                    tc.core_optimisation("fixed"),
                     *tc.cflags,
                     "-fstack-usage",
                     "-fcallgraph-info=su",

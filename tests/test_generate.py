@@ -290,7 +290,8 @@ def test_cortex_m3_build_and_soft_float_symbols(built, numeric, tmp_path):
     undefined = set()
     for f in sorted((d / "core").glob("*.c")):
         obj = tmp_path / (f.stem + ".o")
-        flags = [*TOOLCHAINS["cortex-m3"].cflags, *CORE_WARNINGS, "-O2"]
+        tc = TOOLCHAINS["cortex-m3"]
+        flags = [*tc.cflags, *CORE_WARNINGS, tc.core_optimisation(numeric)]
         subprocess.run([gcc, *flags, "-c", str(f), "-o", str(obj)], check=True)
         for row in _nm(obj, "arm-none-eabi-nm"):
             if row[0] == "U":

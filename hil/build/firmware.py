@@ -17,7 +17,7 @@ from codegen.render import render, write
 from codegen.render.shell import shell_context, shell_jobs
 
 from ..targets import TARGETS
-from .toolchain import SHELL_WARNINGS, TOOLCHAINS
+from .toolchain import CORE_WARNINGS, SHELL_WARNINGS, TOOLCHAINS
 
 __all__ = ["COMMON_XML", "build_firmware", "generate_mavlink_headers", "mavlink_headers"]
 
@@ -65,6 +65,29 @@ def _link_or_copy(src, dst):
         os.link(src, dst)
     except OSError:
         shutil.copy2(src, dst)
+
+
+def _compile(cmd, cwd):
+    """Run the compiler command ``cmd`` in ``cwd``; a failure raises with the command and its errors."""
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd)
+    if r.returncode != 0:
+        raise RuntimeError(f"firmware build failed:\n{' '.join(cmd)}\n{r.stderr}")
+
+
+def _compile_and_link(tc, numeric, out, exe, defines, linker, mav):
+    """The core in ``out/core`` compiled as a library of its own (the strictest warnings, and the
+    optimisation its ``numeric`` takes), then the shell in ``out/shell`` linked with it into ``exe``."""
+    objects = out / "core_obj"
+    objects.mkdir(exist_ok=True)
+    core = sorted((out / "core").glob("*.c"))
+    _compile(
+        [tc.cc, *CORE_WARNINGS, tc.core_optimisation(numeric), *tc.cflags, *defines, "-c", *map(str, core)], objects
+    )
+    shell = sorted(str(f) for f in (out / "shell").glob("*.c"))
+    linked = [str(objects / f"{c.stem}.o") for c in core]
+    flags = [*SHELL_WARNINGS, tc.opt, *tc.cflags, *tc.ldflags, *defines, *linker]
+    includes = [f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(mav)]
+    _compile([tc.cc, *flags, *includes, *shell, *linked, "-o", str(exe), "-lm"], out)
 
 
 def build_firmware(
@@ -124,20 +147,16 @@ def build_firmware(
         files[job.output] = render(job, ctx)
     write(out, files)
     mav = mavlink_headers(out / "mavlink")
-    srcs = sorted(str(f) for f in (out / "core").glob("*.c")) + sorted(str(f) for f in (out / "shell").glob("*.c"))
-    flags = [*SHELL_WARNINGS, tc.opt, *tc.cflags, *tc.ldflags]
+    defines = []
     if image == "profile":  # core_step marks the end of each of its parts for the profile image
-        flags.append(f"-D{plan.prefix.upper()}_PROFILE=1")
-        flags += [f"-D{plan.prefix.upper()}_PROFILE_UNPROVEN=1"] if unproven else []
+        defines.append(f"-D{plan.prefix.upper()}_PROFILE=1")
+        defines += [f"-D{plan.prefix.upper()}_PROFILE_UNPROVEN=1"] if unproven else []
     if tg.bare_metal:
         exe = out / f"{plan.prefix}_{target}{'_profile' if image == 'profile' else ''}.elf"
-        flags += [f"-T{out / 'shell' / 'link.ld'}", f"-Wl,-Map={out / (exe.stem + '.map')}"]
+        linker = [f"-T{out / 'shell' / 'link.ld'}", f"-Wl,-Map={out / (exe.stem + '.map')}"]
     else:
-        exe = out / f"{plan.prefix}_sitl"
-    cmd = [tc.cc, *flags, f"-I{out / 'core'}", f"-I{out / 'shell'}", "-isystem", str(mav), *srcs, "-o", str(exe), "-lm"]
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"firmware build failed:\n{' '.join(cmd)}\n{r.stderr}")
+        exe, linker = out / f"{plan.prefix}_sitl", []
+    _compile_and_link(tc, numeric, out, exe, defines, linker, mav)
     if tg.bare_metal:
         subprocess.run(["arm-none-eabi-objcopy", "-O", "binary", str(exe), str(exe.with_suffix(".bin"))], check=True)
     return exe
