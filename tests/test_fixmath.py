@@ -439,7 +439,7 @@ def default_plan(default_spec):
     + [f"integrator.{n}" for n in integrator.__all__]
     + ["conditioning.STATEMENTS"]
     + [f"scalar_row.{i}" for i in (0, 3, 6)]
-    + [f"scalar_gain.{n}" for n in scalar_gain.__all__ if n != "UPPER"],
+    + [f"scalar_gain.{n}" for n in scalar_gain.__all__ if n not in ("UPPER", "scale")],
 )
 def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
@@ -461,7 +461,13 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         statements = sum(scalar_row.statements(i, default_plan.h_nz[i], group.keys), ())
     elif module == "scalar_gain":  # the accelerometer's; the gate as a statement
         keys = default_plan.groups[1].keys
-        statements = getattr(scalar_gain, attr)(keys)
+        if attr == "scaled_rank_one":
+            statements = scalar_gain.scaled_rank_one()
+        elif attr == "split":  # the gain's and the correction's fast paths, one after the other
+            statements = (scalar_gain.scale("inv_s"), scalar_gain.split(scalar_gain.gain(keys)[0]))
+            statements += (scalar_gain.scale("innov"), scalar_gain.split(scalar_gain.correction(keys)[0]))
+        else:
+            statements = getattr(scalar_gain, attr)(keys)
         statements = (("q_t fails", statements),) if attr == "gate" else statements
     elif attr == "room":  # a rotor of each yaw sign
         statements = mixer.room(0, 1) + mixer.room(1, -1)
@@ -549,3 +555,116 @@ def test_the_unsaturated_row_gives_the_saturating_integers_wherever_the_covarian
         assert v(narrowed, i, big, P) != v(heads + saturating, i, big, P)
     with pytest.raises(ValueError, match="not a saturated shift"):
         scalar_row.unsaturated(("innov", ("neg", "nu[0]")))
+
+
+def _splits(a, b, n):
+    """Every ``(2^sa, 2^sb)``, ``sa + sb = 32 - n``, that keeps ``a 2^sa`` and ``b 2^sb`` within a word."""
+    for sa in range(0, 33 - n):
+        sb = 32 - n - sa
+        if abs(a) < 2 ** (31 - sa) and abs(b) < 2 ** (31 - sb):
+            yield 2**sa, 2**sb
+
+
+def test_the_split_products_give_the_saturating_integers_for_every_split_that_fits(default_plan):
+    """:func:`codegen.fixedpoint.scalar_gain.split`, the C's fast path of each group's gain
+    ``k = v / s`` and correction ``delta += k innov``: with any factors ``2^sa``, ``2^sb`` that keep
+    both operands within a word (not only those the C's ``split()`` picks), and a product and a
+    sum that stay within a word, it gives the saturating statements' integers. Where the product
+    leaves a word, the high word wraps where the saturation clips: the C's tests are what make it
+    exact."""
+    from codegen.fixedpoint import expressions, scalar_gain
+
+    plan = default_plan
+    consts = {n: c.value for n, c in plan.c.items()}
+    rng = np.random.default_rng(11)
+
+    def run(statements, values):
+        return expressions.execute(statements, dict(values), consts, plan.sh, index={"j": 0})
+
+    checked = 0
+    for g in plan.groups:
+        for saturating, (a_name, b_name), adds in (
+            (scalar_gain.gain(g.keys), ("v[j]", "inv_s"), False),
+            (scalar_gain.correction(g.keys), ("kk[j]", "innov"), True),
+        ):
+            target, expr = saturating[0]
+            target = expressions._bound(target, {"j": 0})
+            n = plan.sh[(expr[2] if adds else expr)[3]]
+            assert 0 <= n <= 32
+            fast = (scalar_gain.scale(b_name), *(scalar_gain.split(st) for st in saturating))
+            a_key = expressions._bound(a_name, {"j": 0})
+            for trial in range(400):
+                a = int(rng.integers(-(2 ** rng.integers(1, 32)), 2 ** rng.integers(1, 32)))
+                b = int(rng.integers(-(2 ** rng.integers(1, 32)), 2 ** rng.integers(1, 32)))
+                if trial % 5 == 0:  # a b an odd multiple of 2^(n - 1): the rounding's tie
+                    a = int(2 * rng.integers(-(2**12), 2**12) + 1)
+                    b = int(2 * rng.integers(-(2**8), 2**8) + 1) * 2 ** (n - 1)
+                d = int(rng.integers(-(2**30), 2**30)) if trial % 2 else int(rng.choice([-(2**31), 2**31 - 1]))
+                values = {a_key: a, b_name: b, "delta[0]": d}
+                hi = d if adds else 0
+                if abs(a * b) >= 2 ** (30 + n) or abs(hi) + abs(a * b) / 2**n + 1 >= 2**31:
+                    continue  # the C's split() or split_within() declines it
+                exact = run(saturating, values)[target]
+                for ma, mb in _splits(a, b, n):
+                    got = run(fast, values | {"ma": ma, "mb": mb})
+                    assert abs(a * ma) < 2**31 and abs(got[f"{b_name}_sc"]) < 2**31
+                    assert got[target] == exact, (g.name, target, a, b, d, ma, mb)
+                    checked += 1
+            big = {a_key: 2**30, b_name: 2**30, "delta[0]": 0}  # 2^(60 - n) leaves a word
+            wrapped = run(fast, big | {"ma": 1, "mb": 2 ** (32 - n)})[target]
+            assert wrapped != run(saturating, big)[target]
+    assert checked > 5000, checked
+    with pytest.raises(ValueError, match="not a product"):
+        scalar_gain.split(("ekf->P[e]", ("sat", "ekf->P[e]", ("neg", "x"))))
+
+
+def test_the_scaled_rank_one_gives_the_saturating_integers_for_every_split_that_fits(default_plan):
+    """:func:`codegen.fixedpoint.scalar_gain.scaled_rank_one`, the body of the C's straight-line
+    ``rank_one()``: for each group's shift ``n``, gains ``k`` and rows ``v`` within bounds whose
+    product fits (``kb vb < 2^(30 + n)``, with a tie of the rounding among them), every pair of
+    factors that keeps ``k_j mk`` and ``v_m mv`` within a word, and a ``P~`` within the room the
+    products leave, its 45 entries are those of the saturating
+    :func:`~codegen.fixedpoint.scalar_gain.rank_one` over the upper triangle. Where the entries
+    leave a word, the high word wraps where the saturation clips."""
+    from codegen.fixedpoint import expressions, scalar_gain
+
+    plan = default_plan
+    consts = {n: c.value for n, c in plan.c.items()}
+    fast = scalar_gain.scaled_rank_one()
+    rng = np.random.default_rng(12)
+
+    def both(P, k, v, mk, mv, n):
+        named = {f"ekf->P[{e}]": P[e] for e in range(45)} | {f"kk[{j}]": k[j] for j in range(9)}
+        named |= {f"v[{m}]": v[m] for m in range(9)}
+        exact = expressions.run_over(saturating, named, consts, plan.sh, bindings=scalar_gain.UPPER)
+        args = {f"P[{e}]": P[e] for e in range(45)} | {f"k[{j}]": k[j] for j in range(9)}
+        args |= {f"v[{m}]": v[m] for m in range(9)} | {"mk": mk, "mv": mv}
+        got = expressions.execute(fast, args, consts, plan.sh)
+        return [got[f"P[{e}]"] for e in range(45)], [exact[f"ekf->P[{e}]"] for e in range(45)]
+
+    checked = 0
+    for g in plan.groups:
+        saturating = scalar_gain.rank_one(g.keys)
+        n = plan.sh[g.keys.kv]
+        assert 1 <= n <= 32
+        for trial in range(60):
+            kb, vb = (int(2 ** rng.integers(0, 31)) for _ in range(2))
+            if kb * vb >= 2 ** (30 + n):
+                continue  # the C's split_within() declines it
+            k = [int(x) for x in rng.integers(-kb, kb + 1, 9)]
+            v = [int(x) for x in rng.integers(-vb, vb + 1, 9)]
+            if trial % 3 == 0 and vb >= 2 ** (n - 1):  # k_0 v_0 = 2^(n - 1): the rounding's tie
+                k[0], v[0] = 1, 2 ** (n - 1)
+            room = 2**31 - 2 - (kb * vb >> n)
+            P = [int(x) for x in rng.integers(-room, room + 1, 45)]
+            for sk in range(33 - n):
+                mk, mv = 2**sk, 2 ** (32 - n - sk)
+                if kb * mk < 2**31 and vb * mv < 2**31:
+                    got, exact = both(P, k, v, mk, mv, n)
+                    assert got == exact, (g.name, mk, mv)
+                    checked += 1
+        # P~ at its top, each entry moved up by 2^(30 - n) 2^(n - 30): it leaves a word
+        sk = min(32 - n, 15)
+        got, exact = both([2**31 - 1] * 45, [-(2**15)] * 9, [2**15] * 9, 2**sk, 2 ** (32 - n - sk), n)
+        assert got != exact
+    assert checked > 500, checked

@@ -18,6 +18,8 @@ Expressions
     1.0 in Q1.30 (``<P>_ONE_T``).
 ``"name"``
     A value named in the dict :func:`run` is given, or one an earlier statement set.
+``0``
+    An integer literal.
 ``("mul", a, b, shift)``
     ``sat32(round(a b 2^-shift))``: ``<p>_mul(a, b, shift)``. ``shift`` is a plan shift's name
     (``<P>_SH_NAME``) or an integer.
@@ -53,6 +55,12 @@ Expressions
     The sign of ``a - b``, 1, 0 or -1: ``sign_of_difference(a, b)``.
 ``("atan2", y, x)``
     The angle of (x, y) in the angle format: ``angle_atan2(y, x)``.
+``("round_hi", hi, x)``
+    ``hi + round(x 2^-32)``, the high word of a 64-bit sum, unsaturated (the caller proves that
+    it fits): ``<p>_round_hi(hi, x)``.
+``("sub_hi", hi, na, b)``
+    ``hi - round(-na b 2^-32)``, the high word of one multiply-accumulate, unsaturated (the caller
+    proves that it fits): ``<p>_sub_hi(hi, na, b)``.
 ``("hypot", a, b)``
     ``floor(sqrt(a² + b²))``, saturated: ``<p>_hypot(a, b)``.
 ``("clip", e, a, b)``
@@ -140,6 +148,8 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
     index = index or {}
 
     def ev(e):
+        if isinstance(e, int):
+            return e
         if isinstance(e, str):
             if e.startswith("C."):
                 return consts[e[2:]]
@@ -180,6 +190,8 @@ _CALLS = {
     "sign": ("sign_of_difference", kernels.sign),
     "atan2": ("angle_atan2", kernels.atan2_q28),
     "hypot": ("{p}_hypot", kernels.hypot),
+    "round_hi": ("{p}_round_hi", kernels.round_hi),
+    "sub_hi": ("{p}_sub_hi", kernels.sub_hi),
 }
 #: the operations that are a C operator on their operands: its form and the function of the integers
 _OPERATORS = {
@@ -262,6 +274,8 @@ def _python(statements, index):
     """``statements`` as lines of Python with the index variables ``index`` bound."""
 
     def py(e):
+        if isinstance(e, int):
+            return str(e)
         if isinstance(e, str):
             if e.startswith("C."):
                 return f"C[{e[2:]!r}]"
@@ -318,10 +332,10 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
         """The terms joined by + and -; ``widen`` casts the first to 64 bits unless it is a ``sh``."""
         text = ""
         for n, term in enumerate(args):
-            neg = not isinstance(term, str) and term[0] == "neg"
+            neg = isinstance(term, tuple) and term[0] == "neg"
             operand = term[1] if neg else term
             if n == 0:
-                wide = not widen or (not isinstance(operand, str) and operand[0] == "sh")
+                wide = not widen or (isinstance(operand, tuple) and operand[0] == "sh")
                 text = ("-" if neg else "") + ("" if wide else f"({p}_acc_t)") + c(operand)
             else:
                 text += f"{sep}{'-' if neg else '+'} {c(operand)}"
@@ -331,6 +345,8 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
         return str(s) if isinstance(s, int) else f"{P}_SH_{s}"
 
     def c(e):
+        if isinstance(e, int):
+            return str(e)
         if isinstance(e, str):
             if e.startswith("C."):
                 return f"{P}_C_{e[2:]}"
@@ -382,11 +398,11 @@ def c_lines(statements, p, mul_kernel=None, indent="    ", bind=None):
         else:
             lhs = target if target.startswith(_DECLARED) else _bound(target, bind or {})
         assign = "="
-        if not isinstance(expr, str) and expr[0] == "clip" and expr[1] == target:
+        if isinstance(expr, tuple) and expr[0] == "clip" and expr[1] == target:
             bounds = ", ".join(to_c(a, p, bind=bind) for a in expr[2:])
             out.append(f"{indent}clip_to_bound(&{lhs}, {bounds});" + (f" /* {comment[0]} */" if comment else ""))
             continue
-        if not isinstance(expr, str) and expr[0] == "add" and expr[1] == target:
+        if isinstance(expr, tuple) and expr[0] == "add" and expr[1] == target:
             assign, expr = "+=", ("add", *expr[2:]) if len(expr) > 3 else expr[2]
         line = f"{indent}{lhs} {assign} {to_c(expr, p, mul_kernel, indent + ' ' * 14, bind)};"
         out.append(line + (f" /* {comment[0]} */" if comment else ""))

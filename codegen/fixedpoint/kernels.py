@@ -29,6 +29,7 @@ __all__ = [
     "narrow",
     "q",
     "rmul",
+    "round_hi",
     "rshift",
     "sat32",
     "sh",
@@ -36,6 +37,7 @@ __all__ = [
     "sincos_q30",
     "sqrt_prod",
     "sqrt_q30",
+    "sub_hi",
     "to_cmd",
 ]
 
@@ -65,6 +67,19 @@ def narrow(x):
     """``x`` as C's conversion to a word leaves it (GCC's: modulo 2^32), unchecked: the plan's
     proven sums only, which fit."""
     return ((x + 2**31) % 2**32) - 2**31
+
+
+def round_hi(hi, x):
+    """``<p>_round_hi``: ``hi + round(x 2^-32)``, half up, the high word of the 64-bit sum
+    ``hi 2^32 + 2^31 + x`` converted to a word as C converts it (modulo 2^32): for the sums the
+    caller proves fit."""
+    return narrow(((hi << 32) + (1 << 31) + x) >> 32)
+
+
+def sub_hi(hi, na, b):
+    """``<p>_sub_hi``: ``hi - round(-na b 2^-32)``, half up, the high word of one multiply-accumulate
+    onto ``(hi, 2^31 - 1)``, converted to a word as C converts it: for the sums the caller proves fit."""
+    return narrow(((hi << 32) + (1 << 31) - 1 + na * b) >> 32)
 
 
 def rshift(x, n):

@@ -83,10 +83,21 @@ def _scalar_rows(plan, numeric, p):
     return rows
 
 
+def _split(statements, scaled, p):
+    """A product's fast path (:func:`scalar_gain.split`) as C: ``scale``, the line scaling its
+    second operand ``scaled``, and ``each``, the lines of each state ``j`` written out."""
+    rewritten = tuple(scalar_gain.split(st) for st in statements)
+    return {
+        "scale": expressions.c_lines((scalar_gain.scale(scaled),), p, indent=" " * 12),
+        "each": [expressions.c_lines(rewritten, p, indent=" " * 12, bind={"j": j}) for j in range(9)],
+    }
+
+
 def _scalar_gains(plan, p):
     """Each measurement group's update (:mod:`scalar_gain`) as C, by the group's name: its gate
     with ``{nu}`` and ``{s}`` for the innovation and its variance, ``1/s``, and the saturating
-    gain, correction and rank-one statements, each a line of the C's loop over ``j`` (or ``e``)."""
+    gain, correction and rank-one statements, each a line of the C's loop over ``j`` (or ``e``),
+    and the gain's and the correction's fast paths."""
     out = {}
     for g in plan.groups:
         kk = g.keys
@@ -95,6 +106,8 @@ def _scalar_gains(plan, p):
             "inverse": expressions.c_lines(scalar_gain.inverse(kk), p, indent=" " * 8),
             "gain": expressions.c_lines(scalar_gain.gain(kk), p, indent=" " * 16),
             "correction": expressions.c_lines(scalar_gain.correction(kk), p, indent=" " * 16),
+            "split_gain": _split(scalar_gain.gain(kk), "inv_s", p),
+            "split_correction": _split(scalar_gain.correction(kk), "innov", p),
             "rank_one": expressions.c_lines(scalar_gain.rank_one(kk), p, indent=" " * 20),
         }
     return out
@@ -272,6 +285,7 @@ def build_context(plan, design, ekf, numeric):
         "conditioning": expressions.c_lines(conditioning.STATEMENTS, p),
         "scalar_rows": _scalar_rows(plan, numeric, p),
         "scalar_gains": _scalar_gains(plan, p),
+        "scaled_rank_one": expressions.c_lines(scalar_gain.scaled_rank_one(), p),
         "align": {
             "level": expressions.c_lines(alignment.LEVEL, p),
             "heading": expressions.c_lines(

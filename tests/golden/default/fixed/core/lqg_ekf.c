@@ -620,22 +620,21 @@ static LQG_AT_EACH_CALL int split_within(uint32_t ab, uint32_t bb, int n, uint32
 /*
  * P~ <- P~ - round(k v' 2^-n) on the upper triangle, where split_within() proves no entry saturates,
  * with the factors mk = 2^sk and mv = 2^sv it chose: 45 SMLAL of -k 2^sk and v 2^sv, straight-line,
- * shared by every scalar.
+ * shared by every scalar (codegen/fixedpoint/scalar_gain.py, scaled_rank_one).
  */
 static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_q_t mk, lqg_q_t mv)
 {
     lqg_q_t nmk = -mk;
-    lqg_q_t v0 = v[0] * mv;
-    lqg_q_t v1 = v[1] * mv;
-    lqg_q_t v2 = v[2] * mv;
-    lqg_q_t v3 = v[3] * mv;
-    lqg_q_t v4 = v[4] * mv;
-    lqg_q_t v5 = v[5] * mv;
-    lqg_q_t v6 = v[6] * mv;
-    lqg_q_t v7 = v[7] * mv;
-    lqg_q_t v8 = v[8] * mv;
-    lqg_q_t nk;
-    nk = k[0] * nmk;
+    lqg_q_t v0 = (v[0] * mv);
+    lqg_q_t v1 = (v[1] * mv);
+    lqg_q_t v2 = (v[2] * mv);
+    lqg_q_t v3 = (v[3] * mv);
+    lqg_q_t v4 = (v[4] * mv);
+    lqg_q_t v5 = (v[5] * mv);
+    lqg_q_t v6 = (v[6] * mv);
+    lqg_q_t v7 = (v[7] * mv);
+    lqg_q_t v8 = (v[8] * mv);
+    lqg_q_t nk = (k[0] * nmk);
     P[0] = lqg_sub_hi(P[0], nk, v0);
     P[1] = lqg_sub_hi(P[1], nk, v1);
     P[2] = lqg_sub_hi(P[2], nk, v2);
@@ -645,7 +644,7 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_
     P[6] = lqg_sub_hi(P[6], nk, v6);
     P[7] = lqg_sub_hi(P[7], nk, v7);
     P[8] = lqg_sub_hi(P[8], nk, v8);
-    nk = k[1] * nmk;
+    nk = (k[1] * nmk);
     P[9] = lqg_sub_hi(P[9], nk, v1);
     P[10] = lqg_sub_hi(P[10], nk, v2);
     P[11] = lqg_sub_hi(P[11], nk, v3);
@@ -654,7 +653,7 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_
     P[14] = lqg_sub_hi(P[14], nk, v6);
     P[15] = lqg_sub_hi(P[15], nk, v7);
     P[16] = lqg_sub_hi(P[16], nk, v8);
-    nk = k[2] * nmk;
+    nk = (k[2] * nmk);
     P[17] = lqg_sub_hi(P[17], nk, v2);
     P[18] = lqg_sub_hi(P[18], nk, v3);
     P[19] = lqg_sub_hi(P[19], nk, v4);
@@ -662,32 +661,32 @@ static void rank_one(lqg_q_t P[45], const lqg_q_t k[9], const lqg_q_t v[9], lqg_
     P[21] = lqg_sub_hi(P[21], nk, v6);
     P[22] = lqg_sub_hi(P[22], nk, v7);
     P[23] = lqg_sub_hi(P[23], nk, v8);
-    nk = k[3] * nmk;
+    nk = (k[3] * nmk);
     P[24] = lqg_sub_hi(P[24], nk, v3);
     P[25] = lqg_sub_hi(P[25], nk, v4);
     P[26] = lqg_sub_hi(P[26], nk, v5);
     P[27] = lqg_sub_hi(P[27], nk, v6);
     P[28] = lqg_sub_hi(P[28], nk, v7);
     P[29] = lqg_sub_hi(P[29], nk, v8);
-    nk = k[4] * nmk;
+    nk = (k[4] * nmk);
     P[30] = lqg_sub_hi(P[30], nk, v4);
     P[31] = lqg_sub_hi(P[31], nk, v5);
     P[32] = lqg_sub_hi(P[32], nk, v6);
     P[33] = lqg_sub_hi(P[33], nk, v7);
     P[34] = lqg_sub_hi(P[34], nk, v8);
-    nk = k[5] * nmk;
+    nk = (k[5] * nmk);
     P[35] = lqg_sub_hi(P[35], nk, v5);
     P[36] = lqg_sub_hi(P[36], nk, v6);
     P[37] = lqg_sub_hi(P[37], nk, v7);
     P[38] = lqg_sub_hi(P[38], nk, v8);
-    nk = k[6] * nmk;
+    nk = (k[6] * nmk);
     P[39] = lqg_sub_hi(P[39], nk, v6);
     P[40] = lqg_sub_hi(P[40], nk, v7);
     P[41] = lqg_sub_hi(P[41], nk, v8);
-    nk = k[7] * nmk;
+    nk = (k[7] * nmk);
     P[42] = lqg_sub_hi(P[42], nk, v7);
     P[43] = lqg_sub_hi(P[43], nk, v8);
-    nk = k[8] * nmk;
+    nk = (k[8] * nmk);
     P[44] = lqg_sub_hi(P[44], nk, v8);
 }
 
@@ -712,24 +711,24 @@ static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[
         uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_GYRO); /* 1/s: the only division of the update */
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_GYRO, &ma, &mb) != 0) {
-            lqg_q_t inv_sc = inv_s * mb;
-            kk[0] = lqg_round_hi(0, lqg_prod(v[0] * ma, inv_sc));
+            lqg_q_t inv_s_sc = (inv_s * mb);
+            kk[0] = lqg_round_hi(0, lqg_prod((v[0] * ma), inv_s_sc));
             kb |= lqg_mag(kk[0]);
-            kk[1] = lqg_round_hi(0, lqg_prod(v[1] * ma, inv_sc));
+            kk[1] = lqg_round_hi(0, lqg_prod((v[1] * ma), inv_s_sc));
             kb |= lqg_mag(kk[1]);
-            kk[2] = lqg_round_hi(0, lqg_prod(v[2] * ma, inv_sc));
+            kk[2] = lqg_round_hi(0, lqg_prod((v[2] * ma), inv_s_sc));
             kb |= lqg_mag(kk[2]);
-            kk[3] = lqg_round_hi(0, lqg_prod(v[3] * ma, inv_sc));
+            kk[3] = lqg_round_hi(0, lqg_prod((v[3] * ma), inv_s_sc));
             kb |= lqg_mag(kk[3]);
-            kk[4] = lqg_round_hi(0, lqg_prod(v[4] * ma, inv_sc));
+            kk[4] = lqg_round_hi(0, lqg_prod((v[4] * ma), inv_s_sc));
             kb |= lqg_mag(kk[4]);
-            kk[5] = lqg_round_hi(0, lqg_prod(v[5] * ma, inv_sc));
+            kk[5] = lqg_round_hi(0, lqg_prod((v[5] * ma), inv_s_sc));
             kb |= lqg_mag(kk[5]);
-            kk[6] = lqg_round_hi(0, lqg_prod(v[6] * ma, inv_sc));
+            kk[6] = lqg_round_hi(0, lqg_prod((v[6] * ma), inv_s_sc));
             kb |= lqg_mag(kk[6]);
-            kk[7] = lqg_round_hi(0, lqg_prod(v[7] * ma, inv_sc));
+            kk[7] = lqg_round_hi(0, lqg_prod((v[7] * ma), inv_s_sc));
             kb |= lqg_mag(kk[7]);
-            kk[8] = lqg_round_hi(0, lqg_prod(v[8] * ma, inv_sc));
+            kk[8] = lqg_round_hi(0, lqg_prod((v[8] * ma), inv_s_sc));
             kb |= lqg_mag(kk[8]);
         } else {
             for (j = 0; j < 9; ++j) {
@@ -738,16 +737,16 @@ static void update_gyro(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[
             }
         }
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_GYRO, droom, &ma, &mb) != 0) {
-            lqg_q_t innov_sc = innov * mb;
-            delta[0] = lqg_round_hi(delta[0], lqg_prod(kk[0] * ma, innov_sc));
-            delta[1] = lqg_round_hi(delta[1], lqg_prod(kk[1] * ma, innov_sc));
-            delta[2] = lqg_round_hi(delta[2], lqg_prod(kk[2] * ma, innov_sc));
-            delta[3] = lqg_round_hi(delta[3], lqg_prod(kk[3] * ma, innov_sc));
-            delta[4] = lqg_round_hi(delta[4], lqg_prod(kk[4] * ma, innov_sc));
-            delta[5] = lqg_round_hi(delta[5], lqg_prod(kk[5] * ma, innov_sc));
-            delta[6] = lqg_round_hi(delta[6], lqg_prod(kk[6] * ma, innov_sc));
-            delta[7] = lqg_round_hi(delta[7], lqg_prod(kk[7] * ma, innov_sc));
-            delta[8] = lqg_round_hi(delta[8], lqg_prod(kk[8] * ma, innov_sc));
+            lqg_q_t innov_sc = (innov * mb);
+            delta[0] = lqg_round_hi(delta[0], lqg_prod((kk[0] * ma), innov_sc));
+            delta[1] = lqg_round_hi(delta[1], lqg_prod((kk[1] * ma), innov_sc));
+            delta[2] = lqg_round_hi(delta[2], lqg_prod((kk[2] * ma), innov_sc));
+            delta[3] = lqg_round_hi(delta[3], lqg_prod((kk[3] * ma), innov_sc));
+            delta[4] = lqg_round_hi(delta[4], lqg_prod((kk[4] * ma), innov_sc));
+            delta[5] = lqg_round_hi(delta[5], lqg_prod((kk[5] * ma), innov_sc));
+            delta[6] = lqg_round_hi(delta[6], lqg_prod((kk[6] * ma), innov_sc));
+            delta[7] = lqg_round_hi(delta[7], lqg_prod((kk[7] * ma), innov_sc));
+            delta[8] = lqg_round_hi(delta[8], lqg_prod((kk[8] * ma), innov_sc));
         } else { /* saturating; the room is then unknown */
             *droom = 0u;
             for (j = 0; j < 9; ++j) {
@@ -790,24 +789,24 @@ static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
         uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_ACC); /* 1/s: the only division of the update */
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_ACC, &ma, &mb) != 0) {
-            lqg_q_t inv_sc = inv_s * mb;
-            kk[0] = lqg_round_hi(0, lqg_prod(v[0] * ma, inv_sc));
+            lqg_q_t inv_s_sc = (inv_s * mb);
+            kk[0] = lqg_round_hi(0, lqg_prod((v[0] * ma), inv_s_sc));
             kb |= lqg_mag(kk[0]);
-            kk[1] = lqg_round_hi(0, lqg_prod(v[1] * ma, inv_sc));
+            kk[1] = lqg_round_hi(0, lqg_prod((v[1] * ma), inv_s_sc));
             kb |= lqg_mag(kk[1]);
-            kk[2] = lqg_round_hi(0, lqg_prod(v[2] * ma, inv_sc));
+            kk[2] = lqg_round_hi(0, lqg_prod((v[2] * ma), inv_s_sc));
             kb |= lqg_mag(kk[2]);
-            kk[3] = lqg_round_hi(0, lqg_prod(v[3] * ma, inv_sc));
+            kk[3] = lqg_round_hi(0, lqg_prod((v[3] * ma), inv_s_sc));
             kb |= lqg_mag(kk[3]);
-            kk[4] = lqg_round_hi(0, lqg_prod(v[4] * ma, inv_sc));
+            kk[4] = lqg_round_hi(0, lqg_prod((v[4] * ma), inv_s_sc));
             kb |= lqg_mag(kk[4]);
-            kk[5] = lqg_round_hi(0, lqg_prod(v[5] * ma, inv_sc));
+            kk[5] = lqg_round_hi(0, lqg_prod((v[5] * ma), inv_s_sc));
             kb |= lqg_mag(kk[5]);
-            kk[6] = lqg_round_hi(0, lqg_prod(v[6] * ma, inv_sc));
+            kk[6] = lqg_round_hi(0, lqg_prod((v[6] * ma), inv_s_sc));
             kb |= lqg_mag(kk[6]);
-            kk[7] = lqg_round_hi(0, lqg_prod(v[7] * ma, inv_sc));
+            kk[7] = lqg_round_hi(0, lqg_prod((v[7] * ma), inv_s_sc));
             kb |= lqg_mag(kk[7]);
-            kk[8] = lqg_round_hi(0, lqg_prod(v[8] * ma, inv_sc));
+            kk[8] = lqg_round_hi(0, lqg_prod((v[8] * ma), inv_s_sc));
             kb |= lqg_mag(kk[8]);
         } else {
             for (j = 0; j < 9; ++j) {
@@ -816,16 +815,16 @@ static void update_acc(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
             }
         }
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_ACC, droom, &ma, &mb) != 0) {
-            lqg_q_t innov_sc = innov * mb;
-            delta[0] = lqg_round_hi(delta[0], lqg_prod(kk[0] * ma, innov_sc));
-            delta[1] = lqg_round_hi(delta[1], lqg_prod(kk[1] * ma, innov_sc));
-            delta[2] = lqg_round_hi(delta[2], lqg_prod(kk[2] * ma, innov_sc));
-            delta[3] = lqg_round_hi(delta[3], lqg_prod(kk[3] * ma, innov_sc));
-            delta[4] = lqg_round_hi(delta[4], lqg_prod(kk[4] * ma, innov_sc));
-            delta[5] = lqg_round_hi(delta[5], lqg_prod(kk[5] * ma, innov_sc));
-            delta[6] = lqg_round_hi(delta[6], lqg_prod(kk[6] * ma, innov_sc));
-            delta[7] = lqg_round_hi(delta[7], lqg_prod(kk[7] * ma, innov_sc));
-            delta[8] = lqg_round_hi(delta[8], lqg_prod(kk[8] * ma, innov_sc));
+            lqg_q_t innov_sc = (innov * mb);
+            delta[0] = lqg_round_hi(delta[0], lqg_prod((kk[0] * ma), innov_sc));
+            delta[1] = lqg_round_hi(delta[1], lqg_prod((kk[1] * ma), innov_sc));
+            delta[2] = lqg_round_hi(delta[2], lqg_prod((kk[2] * ma), innov_sc));
+            delta[3] = lqg_round_hi(delta[3], lqg_prod((kk[3] * ma), innov_sc));
+            delta[4] = lqg_round_hi(delta[4], lqg_prod((kk[4] * ma), innov_sc));
+            delta[5] = lqg_round_hi(delta[5], lqg_prod((kk[5] * ma), innov_sc));
+            delta[6] = lqg_round_hi(delta[6], lqg_prod((kk[6] * ma), innov_sc));
+            delta[7] = lqg_round_hi(delta[7], lqg_prod((kk[7] * ma), innov_sc));
+            delta[8] = lqg_round_hi(delta[8], lqg_prod((kk[8] * ma), innov_sc));
         } else { /* saturating; the room is then unknown */
             *droom = 0u;
             for (j = 0; j < 9; ++j) {
@@ -868,24 +867,24 @@ static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
         uint32_t kb = 0u; /* the OR of |k_j|'s bounds */
         inv_s = lqg_div(LQG_ONE_T, s, LQG_SH_INV_MAG); /* 1/s: the only division of the update */
         if (split(vb + 1u, lqg_mag(inv_s) + 1u, LQG_SH_VINV_MAG, &ma, &mb) != 0) {
-            lqg_q_t inv_sc = inv_s * mb;
-            kk[0] = lqg_round_hi(0, lqg_prod(v[0] * ma, inv_sc));
+            lqg_q_t inv_s_sc = (inv_s * mb);
+            kk[0] = lqg_round_hi(0, lqg_prod((v[0] * ma), inv_s_sc));
             kb |= lqg_mag(kk[0]);
-            kk[1] = lqg_round_hi(0, lqg_prod(v[1] * ma, inv_sc));
+            kk[1] = lqg_round_hi(0, lqg_prod((v[1] * ma), inv_s_sc));
             kb |= lqg_mag(kk[1]);
-            kk[2] = lqg_round_hi(0, lqg_prod(v[2] * ma, inv_sc));
+            kk[2] = lqg_round_hi(0, lqg_prod((v[2] * ma), inv_s_sc));
             kb |= lqg_mag(kk[2]);
-            kk[3] = lqg_round_hi(0, lqg_prod(v[3] * ma, inv_sc));
+            kk[3] = lqg_round_hi(0, lqg_prod((v[3] * ma), inv_s_sc));
             kb |= lqg_mag(kk[3]);
-            kk[4] = lqg_round_hi(0, lqg_prod(v[4] * ma, inv_sc));
+            kk[4] = lqg_round_hi(0, lqg_prod((v[4] * ma), inv_s_sc));
             kb |= lqg_mag(kk[4]);
-            kk[5] = lqg_round_hi(0, lqg_prod(v[5] * ma, inv_sc));
+            kk[5] = lqg_round_hi(0, lqg_prod((v[5] * ma), inv_s_sc));
             kb |= lqg_mag(kk[5]);
-            kk[6] = lqg_round_hi(0, lqg_prod(v[6] * ma, inv_sc));
+            kk[6] = lqg_round_hi(0, lqg_prod((v[6] * ma), inv_s_sc));
             kb |= lqg_mag(kk[6]);
-            kk[7] = lqg_round_hi(0, lqg_prod(v[7] * ma, inv_sc));
+            kk[7] = lqg_round_hi(0, lqg_prod((v[7] * ma), inv_s_sc));
             kb |= lqg_mag(kk[7]);
-            kk[8] = lqg_round_hi(0, lqg_prod(v[8] * ma, inv_sc));
+            kk[8] = lqg_round_hi(0, lqg_prod((v[8] * ma), inv_s_sc));
             kb |= lqg_mag(kk[8]);
         } else {
             for (j = 0; j < 9; ++j) {
@@ -894,16 +893,16 @@ static void update_mag(lqg_ekf_t *ekf, lqg_q_t innov, lqg_q_t s, lqg_q_t delta[9
             }
         }
         if (split_within(kb + 1u, lqg_mag(innov) + 1u, LQG_SH_KM_MAG, droom, &ma, &mb) != 0) {
-            lqg_q_t innov_sc = innov * mb;
-            delta[0] = lqg_round_hi(delta[0], lqg_prod(kk[0] * ma, innov_sc));
-            delta[1] = lqg_round_hi(delta[1], lqg_prod(kk[1] * ma, innov_sc));
-            delta[2] = lqg_round_hi(delta[2], lqg_prod(kk[2] * ma, innov_sc));
-            delta[3] = lqg_round_hi(delta[3], lqg_prod(kk[3] * ma, innov_sc));
-            delta[4] = lqg_round_hi(delta[4], lqg_prod(kk[4] * ma, innov_sc));
-            delta[5] = lqg_round_hi(delta[5], lqg_prod(kk[5] * ma, innov_sc));
-            delta[6] = lqg_round_hi(delta[6], lqg_prod(kk[6] * ma, innov_sc));
-            delta[7] = lqg_round_hi(delta[7], lqg_prod(kk[7] * ma, innov_sc));
-            delta[8] = lqg_round_hi(delta[8], lqg_prod(kk[8] * ma, innov_sc));
+            lqg_q_t innov_sc = (innov * mb);
+            delta[0] = lqg_round_hi(delta[0], lqg_prod((kk[0] * ma), innov_sc));
+            delta[1] = lqg_round_hi(delta[1], lqg_prod((kk[1] * ma), innov_sc));
+            delta[2] = lqg_round_hi(delta[2], lqg_prod((kk[2] * ma), innov_sc));
+            delta[3] = lqg_round_hi(delta[3], lqg_prod((kk[3] * ma), innov_sc));
+            delta[4] = lqg_round_hi(delta[4], lqg_prod((kk[4] * ma), innov_sc));
+            delta[5] = lqg_round_hi(delta[5], lqg_prod((kk[5] * ma), innov_sc));
+            delta[6] = lqg_round_hi(delta[6], lqg_prod((kk[6] * ma), innov_sc));
+            delta[7] = lqg_round_hi(delta[7], lqg_prod((kk[7] * ma), innov_sc));
+            delta[8] = lqg_round_hi(delta[8], lqg_prod((kk[8] * ma), innov_sc));
         } else { /* saturating; the room is then unknown */
             *droom = 0u;
             for (j = 0; j < 9; ++j) {
