@@ -10,6 +10,8 @@ the integrator takes. Between its two lists the yaw's error is wrapped into [-π
 which the statements do not express, written beside them in the template and the model.
 """
 
+from functools import cache
+
 from . import keys
 from .plan import qname
 
@@ -24,20 +26,30 @@ def channel(plan, i):
     ``error`` declares and sets ``err``, the angle's error saturated to a word; ``law`` clamps it
     to ``ERR_LIM`` (the bound the accumulator's proof takes), sums the three products of the gain
     row in the 64-bit ``acc``, each aligned to the channel's sum by its left shift ``K_LS``, and
-    forms the demand: saturated to a word, then clamped to the mixer's limit ``U_LIM``.
+    forms the demand: saturated to a word, then clamped to the mixer's limit ``U_LIM``. The lists
+    are built once for each channel and formats, so that every core of them reuses their compiled
+    functions.
     """
-    axis = keys.AXIS_KEYS[i]
     k, ls = plan.arrays["K"], plan.arrays["K_LS"]
+    row = range(3 * i, 3 * i + 3)
+    return _channel(i, tuple(k[n].frac for n in row), tuple(ls[n].value for n in row), plan.f["X"], plan.f["I"])
+
+
+@cache
+def _channel(i, gain_fracs, shifts, fx, fi):
+    """:func:`channel` of the gains' formats ``gain_fracs``, their left shifts ``shifts`` and the
+    state's and the integral's formats ``fx`` and ``fi``."""
+    axis = keys.AXIS_KEYS[i]
     error = (("q_t err", ("sat", f"x[{3 + i}]", ("neg", ("sh", f"ref[{i}]", "REF_TO_X")))),)
     law = [
         ("err", ("clamp", "err", ("neg", "C.ERR_LIM"), "C.ERR_LIM"), "the accumulator's proof takes |err| <= ERR_LIM")
     ]
     operands = (f"x[{i}]", "err", f"c->integ[{i}]")
-    formats = (plan.f["X"], plan.f["X"], plan.f["I"])
+    formats = (fx, fx, fi)
     for j, (operand, name, f) in enumerate(zip(operands, OPERANDS, formats, strict=True)):
-        g, shift = k[3 * i + j], ls[3 * i + j].value
+        frac, shift = gain_fracs[j], shifts[j]
         product = ("sh", ("prod", f"g->k[{3 * i + j}]", operand), -shift)
-        note = f"{qname(g.frac)} x {qname(f)} ({name}), << {shift}: 2^-{g.frac + f + shift} units"
+        note = f"{qname(frac)} x {qname(f)} ({name}), << {shift}: 2^-{frac + f + shift} units"
         law.append(("acc", product if j == 0 else ("add", "acc", product), note))
     law += [
         (f"u_raw[{i}]", ("sat", ("neg", ("sh", "acc", axis.acc_u)))),

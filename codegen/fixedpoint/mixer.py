@@ -9,6 +9,8 @@ commands ``out->cmd[i]`` (0..65535 over [Ω_min, Ω_max]), the achieved moments 
 ``out->sat`` (1 where the mixer lowered the demand, -1 where it raised it).
 """
 
+from functools import cache
+
 __all__ = ["HEAD", "OUTPUT", "ROTOR", "YAW", "room"]
 
 #: the roll and pitch moments within their headroom, and each rotor's σ without yaw
@@ -28,9 +30,11 @@ HEAD = (
 )
 
 
+@cache
 def room(i, yaw_sign):
     """Rotor ``i``'s limits on the yaw moment's room: a rotor whose yaw sign is + limits ``up`` by
-    its headroom to 1 and ``down`` by its margin above ``LO2``, a rotor of sign - the other way round."""
+    its headroom to 1 and ``down`` by its margin above ``LO2``, a rotor of sign - the other way round
+    (built once for each rotor and sign, so that every core reuses its compiled function)."""
     first, second = ("up", "down") if yaw_sign > 0 else ("down", "up")
     return (
         ("q_t to_hi", ("add", "C.ONE_Q30", ("neg", f"s[{i}]"))),
