@@ -375,18 +375,19 @@ def test_an_unwritable_report_directory_is_refused_before_flying(tmp_path):
 
 
 def test_sitl_build_makes_a_firmware_any_px4_simulator_can_drive(tmp_path):
-    """``lqigdg sitl --build DIR`` alone, then the built program against a simulator of our own
-    that listens where the printed command line says."""
+    """``lqigdg sitl --build DIR`` alone, DIR relative to the working directory, then the built
+    program against a simulator of our own that listens where the printed command line says."""
     import subprocess
     import sys
 
     r = subprocess.run(
-        [sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"), "--build", str(tmp_path)],
+        [sys.executable, "-m", "codegen.cli", "sitl", str(ROOT / "configs" / "default.toml"), "--build", "rel"],
         capture_output=True,
         text=True,
+        cwd=tmp_path,
     )
     assert r.returncode == 0, r.stderr
-    exe = tmp_path / "lqg_sitl"
+    exe = tmp_path / "rel" / "lqg_sitl"
     assert f"built {exe}" in r.stdout and "--sim HOST:PORT --gcs HOST:PORT [--clock sim|wall]" in r.stdout
     with MavlinkSitl(exe) as s:
         s.arm(True)

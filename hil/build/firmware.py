@@ -140,7 +140,7 @@ def build_firmware(
     links = tg.links if links is None else links
     if links not in (1, 2) or (target == "posix" and links != 2):
         raise ValueError(f"target {target} cannot have {links} links")
-    out = Path(out_dir)
+    out = Path(out_dir).absolute()  # the compilers run in the build's folders
     files, plan = generate_files(spec, numeric, controller=controller)
     ctx = shell_context(spec, plan, tg.board, numeric=numeric, links=links, signing_key=signing_key, steps=steps)
     for job in shell_jobs(plan.prefix, tg.board, image):
