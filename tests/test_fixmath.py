@@ -464,8 +464,9 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         if attr == "scaled_rank_one":
             statements = scalar_gain.scaled_rank_one()
         elif attr == "split":  # the gain's and the correction's fast paths, one after the other
-            statements = (scalar_gain.scale("inv_s"), scalar_gain.split(scalar_gain.gain(keys)[0]))
-            statements += (scalar_gain.scale("innov"), scalar_gain.split(scalar_gain.correction(keys)[0]))
+            statements = ()
+            for product in scalar_gain.gain(keys) + scalar_gain.correction(keys):
+                statements += (scalar_gain.scale(product), scalar_gain.split(product))
         else:
             statements = getattr(scalar_gain, attr)(keys)
         statements = (("q_t fails", statements),) if attr == "gate" else statements
@@ -591,7 +592,7 @@ def test_the_split_products_give_the_saturating_integers_for_every_split_that_fi
             target = expressions._bound(target, {"j": 0})
             n = plan.sh[(expr[2] if adds else expr)[3]]
             assert 0 <= n <= 32
-            fast = (scalar_gain.scale(b_name), *(scalar_gain.split(st) for st in saturating))
+            fast = (scalar_gain.scale(saturating[0]), *(scalar_gain.split(st) for st in saturating))
             a_key = expressions._bound(a_name, {"j": 0})
             for trial in range(400):
                 a = int(rng.integers(-(2 ** rng.integers(1, 32)), 2 ** rng.integers(1, 32)))

@@ -79,7 +79,7 @@ def round_hi(hi, x):
 def sub_hi(hi, na, b):
     """``<p>_sub_hi``: ``hi - round(-na b 2^-32)``, half up, the high word of one multiply-accumulate
     onto ``(hi, 2^31 - 1)``, converted to a word as C converts it: for the sums the caller proves fit."""
-    return narrow(((hi << 32) + (1 << 31) - 1 + na * b) >> 32)
+    return round_hi(hi, na * b - 1)
 
 
 def rshift(x, n):

@@ -53,10 +53,22 @@ def rank_one(keys):
     return (("ekf->P[e]", ("sat", "ekf->P[e]", ("neg", ("sh", ("prod", "kk[j]", "v[m]"), keys.kv)))),)
 
 
-def scale(name, factor="mb"):
-    """``name`` times the power of two ``factor``, the second operand of a :func:`split` product:
-    a declaration of ``<name>_sc``, a 32-bit product that the factor's choice keeps in range."""
-    return (f"q_t {name}_sc", ("imul", name, factor))
+def _product(statement):
+    """``(hi, a, b)`` of a product statement: ``(x, mul(a, b, n))``, ``hi`` 0, or
+    ``(x, sat(x, mul(a, b, n)))``, ``hi`` the target ``x``."""
+    target, expr = statement[:2]
+    if expr[0] == "mul":
+        return 0, expr[1], expr[2]
+    if expr[0] == "sat" and len(expr) == 3 and expr[1] == target and expr[2][0] == "mul":
+        return target, expr[2][1], expr[2][2]
+    raise ValueError(f"not a product, nor a product added to its target: {statement!r}")
+
+
+def scale(statement, factor="mb"):
+    """The second operand ``b`` of :func:`split`'s product in ``statement`` times the power of two
+    ``factor``: a declaration of ``<b>_sc``, a 32-bit product that the factor's choice keeps in range."""
+    b = _product(statement)[2]
+    return (f"q_t {b}_sc", ("imul", b, factor))
 
 
 def split(statement, factor="ma"):
@@ -69,15 +81,8 @@ def split(statement, factor="ma"):
     neither the product's rounding nor its sum with ``x`` leaves one: what the C's ``split()``
     and ``split_within()`` test before they take it.
     """
-    target, expr = statement[:2]
-    if expr[0] == "mul":
-        hi, product = 0, expr
-    elif expr[0] == "sat" and len(expr) == 3 and expr[1] == target and expr[2][0] == "mul":
-        hi, product = target, expr[2]
-    else:
-        raise ValueError(f"not a product, nor a product added to its target: {statement!r}")
-    _, a, b, _shift = product
-    return target, ("round_hi", hi, ("prod", ("imul", a, factor), f"{b}_sc"))
+    hi, a, b = _product(statement)
+    return statement[0], ("round_hi", hi, ("prod", ("imul", a, factor), f"{b}_sc"))
 
 
 @cache

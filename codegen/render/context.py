@@ -83,12 +83,12 @@ def _scalar_rows(plan, numeric, p):
     return rows
 
 
-def _split(statements, scaled, p):
+def _split(statements, p):
     """A product's fast path (:func:`scalar_gain.split`) as C: ``scale``, the line scaling its
-    second operand ``scaled``, and ``each``, the lines of each state ``j`` written out."""
+    second operand, and ``each``, the lines of each state ``j`` written out."""
     rewritten = tuple(scalar_gain.split(st) for st in statements)
     return {
-        "scale": expressions.c_lines((scalar_gain.scale(scaled),), p, indent=" " * 12),
+        "scale": expressions.c_lines((scalar_gain.scale(statements[0]),), p, indent=" " * 12),
         "each": [expressions.c_lines(rewritten, p, indent=" " * 12, bind={"j": j}) for j in range(9)],
     }
 
@@ -106,8 +106,8 @@ def _scalar_gains(plan, p):
             "inverse": expressions.c_lines(scalar_gain.inverse(kk), p, indent=" " * 8),
             "gain": expressions.c_lines(scalar_gain.gain(kk), p, indent=" " * 16),
             "correction": expressions.c_lines(scalar_gain.correction(kk), p, indent=" " * 16),
-            "split_gain": _split(scalar_gain.gain(kk), "inv_s", p),
-            "split_correction": _split(scalar_gain.correction(kk), "innov", p),
+            "split_gain": _split(scalar_gain.gain(kk), p),
+            "split_correction": _split(scalar_gain.correction(kk), p),
             "rank_one": expressions.c_lines(scalar_gain.rank_one(kk), p, indent=" " * 20),
         }
     return out
