@@ -658,12 +658,10 @@ def test_the_scaled_rank_one_gives_the_saturating_integers_for_every_split_that_
                 k[0], v[0] = 1, 2 ** (n - 1)
             room = 2**31 - 2 - (kb * vb >> n)
             P = [int(x) for x in rng.integers(-room, room + 1, 45)]
-            for sk in range(33 - n):
-                mk, mv = 2**sk, 2 ** (32 - n - sk)
-                if kb * mk < 2**31 and vb * mv < 2**31:
-                    got, exact = both(P, k, v, mk, mv, n)
-                    assert got == exact, (g.name, mk, mv)
-                    checked += 1
+            for mk, mv in _splits(kb, vb, n):
+                got, exact = both(P, k, v, mk, mv, n)
+                assert got == exact, (g.name, mk, mv)
+                checked += 1
         # P~ at its top, each entry moved up by 2^(30 - n) 2^(n - 30): it leaves a word
         sk = min(32 - n, 15)
         got, exact = both([2**31 - 1] * 45, [-(2**15)] * 9, [2**15] * 9, 2**sk, 2 ** (32 - n - sk), n)
