@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from codegen.fixedpoint import (
     alignment,
     conditioning,
+    covariance,
     integrator,
     measurement,
     mixer,
@@ -429,6 +430,45 @@ def default_plan(default_spec):
     return quantize(design(default_spec).require_feasible(), design_ekf(default_spec))
 
 
+def _named_statements(plan, name):
+    """The statement list ``name`` (``module.attribute``) of the default plan, as the C prints it."""
+    from codegen.fixedpoint import control_law
+
+    module, attr = name.split(".")
+    if module == "control_law":  # a channel's two lists, one after the other
+        statements = sum(control_law.channel(plan, int(attr)), ())
+    elif module == "scalar_row":  # the row of scalar i, of its group
+        i = int(attr)
+        group = next(g for g, first in plan.scalar_starts() if first <= i < first + g.scalars)
+        statements = sum(scalar_row.statements(i, plan.h_nz[i], group.keys), ())
+    elif module == "scalar_gain":  # the accelerometer's; the gate as a statement
+        keys = plan.groups[1].keys
+        if attr == "scaled_rank_one":
+            statements = scalar_gain.scaled_rank_one()
+        elif attr == "split":  # the gain's and the correction's fast paths, one after the other
+            statements = ()
+            for product in scalar_gain.gain(keys) + scalar_gain.correction(keys):
+                statements += (scalar_gain.scale(product), scalar_gain.split(product))
+        else:
+            statements = getattr(scalar_gain, attr)(keys)
+        statements = (("q_t fails", statements),) if attr == "gate" else statements
+    elif module == "covariance":  # the rewrites' rows and columns, one after the other
+        cols = tuple(map(tuple, plan.jacobian_nz))
+        made = {"rounded_rows": covariance.rounded_rows, "rounded_columns": covariance.rounded_columns}
+        if attr in made:
+            statements = sum((st for _, st in made[attr](cols)), ())
+        else:
+            statements = covariance.scale(plan.f["E"]) if attr == "scale" else getattr(covariance, attr)
+    elif attr == "room":  # a rotor of each yaw sign
+        statements = mixer.room(0, 1) + mixer.room(1, -1)
+    elif module in ("mixer", "alignment", "integrator", "conditioning"):
+        modules = {"mixer": mixer, "alignment": alignment, "integrator": integrator, "conditioning": conditioning}
+        statements = getattr(modules[module], attr)
+    else:
+        statements = getattr({"process": process, "measurement": measurement}[module], attr)
+    return statements
+
+
 @pytest.mark.parametrize(
     "name",
     [f"process.{n}" for n in process.__all__]
@@ -439,7 +479,8 @@ def default_plan(default_spec):
     + [f"integrator.{n}" for n in integrator.__all__]
     + ["conditioning.STATEMENTS"]
     + [f"scalar_row.{i}" for i in (0, 3, 6)]
-    + [f"scalar_gain.{n}" for n in scalar_gain.__all__ if n not in ("UPPER", "scale")],
+    + [f"scalar_gain.{n}" for n in scalar_gain.__all__ if n not in ("UPPER", "scale")]
+    + [f"covariance.{n}" for n in covariance.__all__ if n not in ("SYM", "program")],
 )
 def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan, name):
     """:func:`codegen.fixedpoint.expressions.run` compiles a list to Python; on full-range int32
@@ -450,33 +491,10 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
     import collections
     import zlib
 
-    from codegen.fixedpoint import control_law, expressions
+    from codegen.fixedpoint import expressions
 
-    module, attr = name.split(".")
-    if module == "control_law":  # a channel's two lists, one after the other
-        statements = sum(control_law.channel(default_plan, int(attr)), ())
-    elif module == "scalar_row":  # the row of scalar i, of its group
-        i = int(attr)
-        group = next(g for g, first in default_plan.scalar_starts() if first <= i < first + g.scalars)
-        statements = sum(scalar_row.statements(i, default_plan.h_nz[i], group.keys), ())
-    elif module == "scalar_gain":  # the accelerometer's; the gate as a statement
-        keys = default_plan.groups[1].keys
-        if attr == "scaled_rank_one":
-            statements = scalar_gain.scaled_rank_one()
-        elif attr == "split":  # the gain's and the correction's fast paths, one after the other
-            statements = ()
-            for product in scalar_gain.gain(keys) + scalar_gain.correction(keys):
-                statements += (scalar_gain.scale(product), scalar_gain.split(product))
-        else:
-            statements = getattr(scalar_gain, attr)(keys)
-        statements = (("q_t fails", statements),) if attr == "gate" else statements
-    elif attr == "room":  # a rotor of each yaw sign
-        statements = mixer.room(0, 1) + mixer.room(1, -1)
-    elif module in ("mixer", "alignment", "integrator", "conditioning"):
-        modules = {"mixer": mixer, "alignment": alignment, "integrator": integrator, "conditioning": conditioning}
-        statements = getattr(modules[module], attr)
-    else:
-        statements = getattr({"process": process, "measurement": measurement}[module], attr)
+    module = name.split(".")[0]
+    statements = _named_statements(default_plan, name)
     consts = {n: c.value for n, c in default_plan.c.items()}
     shifts = collections.defaultdict(lambda: 5, default_plan.sh)  # the plan's own, and any another variant names
 
@@ -494,9 +512,10 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
     read = set().union(*(leaves(e) for _, e in flat(statements)))
     rng = np.random.default_rng(zlib.crc32(name.encode()))  # the same inputs in every run
     for trial in range(50):
-        index = {"i": trial % 3, "hb": 6, "k": trial % 36}
+        index = {"i": trial % 3, "hb": 6, "k": trial % (9 if module == "covariance" else 36)}
+        index |= {"j": trial % 6, "l": (trial // 6) % 6, "sym": covariance.SYM}
         extremes = trial % 5 == 0
-        names = {expressions._bound(n, {**index, "i": i}) for n in read for i in range(3)}
+        names = {expressions.bound(n, {**index, "i": i}) for n in read for i in range(3)}
         start = {
             n: int(rng.choice([-(2**31), 2**31 - 1])) if extremes else int(rng.integers(-(2**31), 2**31))
             for n in sorted(names)
@@ -513,7 +532,7 @@ def test_a_compiled_statement_list_gives_the_interpreters_integers(default_plan,
         if target == "if":
             assert ln.lstrip().startswith("if (") and ln.endswith(") {")
         else:
-            assert expressions._bound(expressions._local(target), {"hb": 6}) in ln
+            assert expressions.bound(expressions._local(target), {"hb": 6}) in ln
             assert ln.rstrip().endswith((";", "*/"))
 
 
@@ -589,11 +608,11 @@ def test_the_split_products_give_the_saturating_integers_for_every_split_that_fi
             (scalar_gain.correction(g.keys), ("kk[j]", "innov"), True),
         ):
             target, expr = saturating[0]
-            target = expressions._bound(target, {"j": 0})
+            target = expressions.bound(target, {"j": 0})
             n = plan.sh[(expr[2] if adds else expr)[3]]
             assert 0 <= n <= 32
             fast = (scalar_gain.scale(saturating[0]), *(scalar_gain.split(st) for st in saturating))
-            a_key = expressions._bound(a_name, {"j": 0})
+            a_key = expressions.bound(a_name, {"j": 0})
             for trial in range(400):
                 a = int(rng.integers(-(2 ** rng.integers(1, 32)), 2 ** rng.integers(1, 32)))
                 b = int(rng.integers(-(2 ** rng.integers(1, 32)), 2 ** rng.integers(1, 32)))

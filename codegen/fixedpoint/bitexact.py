@@ -2,12 +2,12 @@
 
 Each method performs what one C function of ``firmware_templates/core`` performs, with the
 kernels of :mod:`codegen.fixedpoint.kernels` and the formats of a
-:class:`~codegen.fixedpoint.quantize.FixedPlan`. The straight-line parts (the process model, the
-measurement model and its Jacobian, the alignment, the control law, the mixer, the integrators)
-it runs from the statement lists the C is printed from (:mod:`codegen.fixedpoint.expressions`),
-with the branches between them; the rest (the scalar and rank-one updates, their fast paths,
-the conditioning) is written here a
-second time, and the golden files, the QEMU replays and the bit-exact tests hold the two to
+:class:`~codegen.fixedpoint.quantize.FixedPlan`. Its arithmetic (the process model and the
+covariance predict, the measurement model and its Jacobian, the scalar rows and updates, the
+conditioning, the alignment, the control law, the mixer, the integrators) it runs from the
+statement lists the C is printed from (:mod:`codegen.fixedpoint.expressions`). What lies between
+the lists is written here as in the C: the order, the gates, the angle wraps and the trigonometry's
+kernel calls. The golden files, the QEMU replays and the bit-exact tests hold the two to
 identical outputs.
 
 Interface (integer units at the core's boundary):
@@ -26,6 +26,7 @@ from . import (
     alignment,
     conditioning,
     control_law,
+    covariance,
     expressions,
     integrator,
     kernels,
@@ -94,6 +95,7 @@ _CE, _E = (tuple(f"{a}[{k}]" for k in range(36)) for a in ("ce", "E"))  #: the C
 #: the expressions' kernels, counted
 _KERNELS = Kernels(mul=_mul, prod=_prod, clip=_counted("sqrt", kernels.clip), div=_counted("div", kernels.div))
 _V = tuple(f"v[{m}]" for m in range(9))
+_Q_DIAG = tuple(f"q_diag[{k}]" for k in range(9))
 #: the C's names of P~(j, m), j <= m, in its symmetric storage, with j and m: the conditioning's
 #: (``P``, its argument) and the scalar updates' (``ekf->P``)
 _P_CONDITION, _P_UPPER = (
@@ -139,6 +141,9 @@ class FixedCore:
         self._hb = starts[2][1]  # the heading's first ν
         self._nu = _NU[:n_nu]  # the ν the update fuses or gates
         self._e_nz = tuple(plan.e_nz())  # the structural zeros of E are never formed nor summed
+        #: the covariance predict's steps (:mod:`covariance`) and its shifts, E's format's among them
+        self._predict = covariance.program(tuple(map(tuple, plan.jacobian_nz))) if plan.ekf_kind == "ekf" else ()
+        self._predict_shifts = {**plan.sh, "F.E": plan.f["E"]} if plan.ekf_kind == "ekf" else plan.sh
         self._law = tuple(control_law.channel(plan, i) for i in range(3))
         self._yaw_sign = {f"yaw_sign[{i}]": sg for i, sg in enumerate(self.A["YAW_SIGN"])}
         self._room = tuple(mixer.room(i, sg) for i, sg in enumerate(self.A["YAW_SIGN"]))
@@ -232,33 +237,14 @@ class FixedCore:
             self.x[i] = self._wrap(self.x[i])
         if self.p.ekf_kind != "ekf":
             return
-        nz = self.p.jacobian_nz
-        E = [0] * 36
         values |= self._tables
         expressions.run_each(process.E_ENTRY, values, C, sh, _KERNELS, "k", self._e_nz)
-        for k in self._e_nz:
-            E[k] = values[_E[k]]
-        fe = self.p.f["E"]
         P = self.P
-        M = [row[:] for row in P]
-        for j in range(6):
-            for k in range(9):
-                acc = 0
-                for n in nz[j]:
-                    acc += _prod(E[j * 6 + n], P[n][k])
-                M[j][k] = sat32(P[j][k] + rshift(acc, fe))
-        for j in range(9):
-            for k in range(j, 9):
-                v = M[j][k]
-                if k < 6:
-                    acc = 0
-                    for n in nz[k]:
-                        acc += _prod(M[j][n], E[k * 6 + n])
-                    v = sat32(v + rshift(acc, fe))
-                if j == k:
-                    v = sat32(v + A["Q_DIAG"][j])
-                P[j][k] = v
-                P[k][j] = v
+        values |= {name: P[j][m] for name, j, m in _P_CONDITION}
+        values |= dict(zip(_Q_DIAG, A["Q_DIAG"], strict=True))
+        expressions.run_sequence(self._predict, values, C, self._predict_shifts, _KERNELS)
+        for name, j, m in _P_CONDITION:
+            P[j][m] = P[m][j] = values[name]
 
     def _condition(self):
         """Diagonal into [P_FLOOR, P_MAX]; off-diagonals within Cauchy-Schwarz (:mod:`conditioning`)."""

@@ -17,12 +17,13 @@ Expressions
 ``"ONE_T"``
     1.0 in Q1.30 (``<P>_ONE_T``).
 ``"name"``
-    A value named in the dict :func:`run` is given, or one an earlier statement set.
+    A value named in the dict :func:`run` is given, or one an earlier statement set; the name of
+    an index variable reads its value.
 ``0``
     An integer literal.
 ``("mul", a, b, shift)``
     ``sat32(round(a b 2^-shift))``: ``<p>_mul(a, b, shift)``. ``shift`` is a plan shift's name
-    (``<P>_SH_NAME``) or an integer.
+    (``<P>_SH_NAME``), a format's ``"F.NAME"`` (its fraction bits, ``<P>_F_NAME``) or an integer.
 ``("pmul", a, b, shift)``
     The same integer, by the plan's product kernel for that shift: ``<p>_mul_c`` where the plan
     proves the product cannot saturate, else ``<p>_mul``.
@@ -34,7 +35,8 @@ Expressions
 ``("sh", a, shift)``
     ``a 2^-shift`` rounded (a left shift for a negative one), in 64 bits: ``<p>_sh(a, shift)``.
 ``("add", a, b, ...)``
-    The terms summed in 64 bits, not saturated (the operand of a ``sh``): ``a + b ...``.
+    The terms summed in 64 bits, not saturated (the operand of a ``sh``): ``a + b ...``, one term
+    a line where they would not fit in sixty-four characters.
 ``("neg", a)``
     ``-a``.
 ``("sat", a, b, ...)``
@@ -68,11 +70,19 @@ Expressions
     ``clip_to_bound(&e, a, b)``, which sets ``e`` in place.
 ``("narrow", a)``
     A sum the plan proves fits in a word, narrowed to it unchecked: ``(<p>_q_t)(a)``.
-``("gt", a, b)``
-    ``a > b``, an ``if``'s condition: ``a > b``.
+``("gt", a, b)``, ``("eq", a, b)``
+    ``a > b``, ``a == b``: an ``if``'s or a ``select``'s condition.
+``("select", cond, a, b)``
+    ``a`` where ``cond`` holds, else ``b``: ``(cond) ? (a) : (b)``, or the branch taken where the
+    condition compares two known integers.
+``("sum4", acc, x)``
+    ``acc + x``, exact, as the statement ``(acc, ("sum4", acc, x))`` only: the C's sum by quarters
+    of its pair ``(acc, rem)``, ``<p>_sum4(&acc, &rem, x)``, which holds sums past 64 bits.
+``("rshift4", acc, shift)``
+    That sum rounded, ``round(acc 2^-shift)``: ``<p>_rshift4(acc, rem, shift)``.
 
-A statement ``(x, ("add", x, b, ...))`` is printed ``x += b ...``, and ``(e, ("clip", e, a, b))``
-``clip_to_bound(&e, a, b)``.
+A statement ``(x, ("add", x, b, ...))`` is printed ``x += b ...``, ``(x, ("imul", x, n))`` with an
+integer ``n`` ``x *= n``, and ``(e, ("clip", e, a, b))`` ``clip_to_bound(&e, a, b)``.
 """
 
 import operator
@@ -81,7 +91,19 @@ from dataclasses import dataclass
 
 from . import kernels
 
-__all__ = ["INTEGER", "Kernels", "c_lines", "evaluate", "execute", "run", "run_each", "run_over", "to_c"]
+__all__ = [
+    "INTEGER",
+    "Kernels",
+    "bound",
+    "c_lines",
+    "evaluate",
+    "execute",
+    "run",
+    "run_each",
+    "run_over",
+    "run_sequence",
+    "to_c",
+]
 
 ONE_T = 1 << 30
 
@@ -109,21 +131,46 @@ def _shift(shift, shifts):
     return shift if isinstance(shift, int) else shifts[shift]
 
 
-_INDEXED = re.compile(r"^([\w.>-]+)\[([^\]]+)\]$")  # ``out->cmd[i]`` too
+_INNERMOST = re.compile(r"\[([^\[\]]*)\]")  #: an index with no index inside it
+_WORD = re.compile(r"\b[A-Za-z_]\w*\b")
+_ARITHMETIC = re.compile(r"[\d\s+*()-]+")  #: an index of known terms, to be computed
+_KNOWN_GROUP = re.compile(r"\(([\d\s+*-]+)\)")  #: a parenthesised part of known terms
+_TABLE_ELEMENT = re.compile(r"\b([A-Za-z_]\w*)\[(\d+)\]")
 
 
-def _bound(name, bind):
+def _index(text, bind):
+    """Index ``text`` with the variables of ``bind`` replaced by their values: the integer where
+    every term is known, else the text with its known parenthesised parts computed."""
+    text = _WORD.sub(lambda m: str(bind[m.group(0)]) if isinstance(bind.get(m.group(0)), int) else m.group(0), text)
+    if _ARITHMETIC.fullmatch(text):
+        return str(eval(text))  # digits, + - * and parentheses only
+    text = _KNOWN_GROUP.sub(lambda m: str(eval(m.group(1))), text)
+    return text[4:] if text.startswith("0 + ") else text
+
+
+def bound(name, bind):
     """``name`` with the index variables in ``bind`` replaced by their values, an index whose
-    terms are all known summed: ``nu[hb + 1]`` with hb = 7 is ``nu[8]``, ``nu[hb + i]`` is ``nu[7 + i]``."""
-    m = _INDEXED.match(name)
-    if m is None:
+    terms are all known computed: ``nu[hb + 1]`` with hb = 7 is ``nu[8]``, ``nu[hb + i]`` is
+    ``nu[7 + i]``, ``M[j][l]`` with j = 1 ``M[1][l]``. A table in ``bind`` (a sequence) gives its
+    element: ``P[sym[(9 * l) + k]]`` with l = 2, k = 1 and ``sym`` is ``P[sym[19]]``, then
+    ``P[<sym[19]>]``, and with l = 2 alone ``P[sym[18 + k]]``."""
+    if "[" not in name or not bind:
         return name
-    terms = [str(bind[t]) if t in bind else t for t in (x.strip() for x in m.group(2).split("+"))]
-    if all(t.isdigit() for t in terms):
-        return f"{m.group(1)}[{sum(map(int, terms))}]"
-    return f"{m.group(1)}[{' + '.join(terms)}]"
+    while True:
+        text = _INNERMOST.sub(lambda m: f"[{_index(m.group(1), bind)}]", name)
+        text = _TABLE_ELEMENT.sub(
+            lambda m: str(bind[m.group(1)][int(m.group(2))]) if _is_table(bind.get(m.group(1))) else m.group(0), text
+        )
+        if text == name:
+            return text
+        name = text
 
 
+def _is_table(value):
+    return isinstance(value, tuple | list)
+
+
+_LINE = 64  #: the longest sum printed on one line
 _DECLARED = ("q_t ", "int8_t ")  #: the types a target may declare its local with
 
 
@@ -153,10 +200,18 @@ def evaluate(expr, values, consts, shifts, k=INTEGER, index=None):
         if isinstance(e, str):
             if e.startswith("C."):
                 return consts[e[2:]]
-            return ONE_T if e == "ONE_T" else values[_bound(e, index)]
+            if isinstance(index.get(e), int):
+                return index[e]
+            return ONE_T if e == "ONE_T" else values[bound(e, index)]
         op, *args = e
         if op in ("mul", "pmul"):
             return k.mul(ev(args[0]), ev(args[1]), _shift(args[2], shifts))
+        if op == "sum4":
+            return ev(args[0]) + ev(args[1])
+        if op == "rshift4":
+            return kernels.rshift(ev(args[0]), _shift(args[1], shifts))
+        if op == "select":
+            return ev(args[1]) if ev(args[0]) else ev(args[2])
         if op == "prod":
             return k.prod(ev(args[0]), ev(args[1]))
         if op == "sh":
@@ -198,6 +253,7 @@ _OPERATORS = {
     "min": ("({0} < {1}) ? {0} : {1}", min),
     "imul": ("({0} * {1})", _prod),
     "gt": ("{0} > {1}", operator.gt),
+    "eq": ("{0} == {1}", operator.eq),
 }
 _FUNCTIONS = {op: fn for op, (_, fn) in (_CALLS | _OPERATORS).items()}  #: the integers' functions, by operation
 
@@ -211,7 +267,7 @@ def execute(statements, values, consts, shifts, k=INTEGER, index=None):
             if evaluate(expr, values, consts, shifts, k, index):
                 execute(rest[0], values, consts, shifts, k, index)
         else:
-            values[_bound(_local(target), index)] = evaluate(expr, values, consts, shifts, k, index)
+            values[bound(_local(target), index)] = evaluate(expr, values, consts, shifts, k, index)
     return values
 
 
@@ -243,16 +299,26 @@ def run_over(statements, values, consts, shifts, k=INTEGER, bindings=()):
     return _call(f, values, consts, shifts, k)
 
 
+def run_sequence(steps, values, consts, shifts, k=INTEGER):
+    """:func:`run` of each ``(statements, index)`` of ``steps`` in turn, as one compiled function:
+    C loops whose bodies are several lists (a sum, then what it sets)."""
+    f = _function(("sequence", id(steps)), steps, None, lambda: None)
+    return _call(f, values, consts, shifts, k)
+
+
 #: key -> (statements, bindings, function): each list's compiled function, by what it runs for
 _COMPILED = {}
 
 
 def _function(key, statements, bindings, make_bindings):
     """The compiled function cached under ``key``, compiled for ``make_bindings()`` if the entry
-    is missing or another list's (or ``bindings``', where given) whose id was reused."""
+    is missing or another list's (or ``bindings``', where given) whose id was reused. Where
+    ``make_bindings()`` gives None, ``statements`` are the ``(statements, index)`` steps themselves."""
     got = _COMPILED.get(key)
     if got is None or got[0] is not statements or got[1] is not bindings:
-        got = _COMPILED[key] = (statements, bindings, _compile(statements, make_bindings()))
+        index = make_bindings()
+        steps = statements if index is None else [(statements, b) for b in index]
+        got = _COMPILED[key] = (statements, bindings, _compile(steps))
     return got[2]
 
 
@@ -262,10 +328,11 @@ def _call(f, values, consts, shifts, k):
     return values
 
 
-def _compile(statements, bindings):
-    """One Python function running ``statements`` once for each of the index ``bindings``."""
-    body = [line for index in bindings for line in _python(statements, index)] or ["    pass"]
-    scope = {"sat32": kernels.sat32, "to_cmd": kernels.to_cmd, "narrow": kernels.narrow, **_FUNCTIONS}
+def _compile(steps):
+    """One Python function running each ``(statements, index)`` of ``steps`` in turn."""
+    body = [line for statements, index in steps for line in _python(statements, index)] or ["    pass"]
+    scope = {"sat32": kernels.sat32, "to_cmd": kernels.to_cmd, "narrow": kernels.narrow, "rshift": kernels.rshift}
+    scope |= _FUNCTIONS
     exec("def f(v, C, sh, mul, prod, shk, clipk, divk):\n" + "\n".join(body), scope)
     return scope["f"]
 
@@ -279,9 +346,11 @@ def _python(statements, index):
         if isinstance(e, str):
             if e.startswith("C."):
                 return f"C[{e[2:]!r}]"
-            return str(ONE_T) if e == "ONE_T" else f"v[{_bound(e, index)!r}]"
+            if isinstance(index.get(e), int):
+                return str(index[e])
+            return str(ONE_T) if e == "ONE_T" else f"v[{bound(e, index)!r}]"
         op, *args = e
-        shift = args[-1] if op in ("mul", "pmul", "sh", "to_cmd", "div") else None
+        shift = args[-1] if op in ("mul", "pmul", "sh", "to_cmd", "div", "rshift4") else None
         n = (str(shift) if isinstance(shift, int) else f"sh[{shift!r}]") if shift is not None else ""
         if op in ("mul", "pmul"):
             return f"mul({py(args[0])}, {py(args[1])}, {n})"
@@ -295,6 +364,12 @@ def _python(statements, index):
             return f"divk({py(args[0])}, {py(args[1])}, {n})"
         if op == "narrow":
             return f"narrow({py(args[0])})"
+        if op == "sum4":
+            return f"({py(args[0])} + {py(args[1])})"
+        if op == "rshift4":
+            return f"rshift({py(args[0])}, {n})"
+        if op == "select":
+            return f"({py(args[1])} if {py(args[0])} else {py(args[2])})"
         if op == "neg":
             return f"(-{py(args[0])})"
         if op == "add":
@@ -313,7 +388,7 @@ def _python(statements, index):
                 yield f"{indent}if {py(e)}:"
                 yield from lines(rest[0], indent + "    ")
             else:
-                yield f"{indent}v[{_bound(_local(t), index)!r}] = {py(e)}"
+                yield f"{indent}v[{bound(_local(t), index)!r}] = {py(e)}"
 
     return list(lines(statements, "    "))
 
@@ -342,7 +417,9 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
         return text
 
     def shift_c(s):
-        return str(s) if isinstance(s, int) else f"{P}_SH_{s}"
+        if isinstance(s, int):
+            return str(s)
+        return f"{P}_F_{s[2:]}" if s.startswith("F.") else f"{P}_SH_{s}"
 
     def c(e):
         if isinstance(e, int):
@@ -350,7 +427,9 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
         if isinstance(e, str):
             if e.startswith("C."):
                 return f"{P}_C_{e[2:]}"
-            return f"{P}_ONE_T" if e == "ONE_T" else _bound(e, bind)
+            if isinstance(bind.get(e), int):
+                return str(bind[e])
+            return f"{P}_ONE_T" if e == "ONE_T" else bound(e, bind)
         op, *args = e
         if op == "mul":
             return f"{p}_mul({c(args[0])}, {c(args[1])}, {shift_c(args[2])})"
@@ -366,7 +445,8 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
         if op == "neg":
             return f"-{c(args[0])}"
         if op == "add":
-            return terms(args, " ")
+            line = terms(args, " ")
+            return terms(args, "\n" + indent) if len(line) > _LINE else line
         if op == "sat":
             sep = "\n" + indent if len(args) >= 3 else " "
             return f"{p}_sat({terms(args, sep, widen=True)})"
@@ -374,6 +454,14 @@ def to_c(expr, p, mul_kernel=None, indent="", bind=None):
             return f"{p}_to_cmd({c(args[0])}, {shift_c(args[1])})"
         if op == "narrow":
             return f"({p}_q_t)({c(args[0])})"
+        if op == "rshift4":
+            return f"{p}_rshift4({c(args[0])}, rem, {shift_c(args[1])})"
+        if op == "select":
+            cond = [c(a) for a in args[0][1:]]
+            if args[0][0] == "eq" and all(x.isdigit() for x in cond):  # known: the branch it takes
+                return c(args[1] if cond[0] == cond[1] else args[2])
+            a, b = (f"({c(x)})" if isinstance(x, tuple) else c(x) for x in args[1:])
+            return f"({c(args[0])}) ? {a} : {b}"
         if op in _CALLS:
             return f"{_CALLS[op][0].format(p=p)}({', '.join(map(c, args))})"
         if op in _OPERATORS:
@@ -396,12 +484,17 @@ def c_lines(statements, p, mul_kernel=None, indent="    ", bind=None):
         if target.startswith("q_t "):
             lhs = f"{p}_{target}"
         else:
-            lhs = target if target.startswith(_DECLARED) else _bound(target, bind or {})
+            lhs = target if target.startswith(_DECLARED) else bound(target, bind or {})
         assign = "="
         if isinstance(expr, tuple) and expr[0] == "clip" and expr[1] == target:
             bounds = ", ".join(to_c(a, p, bind=bind) for a in expr[2:])
             out.append(f"{indent}clip_to_bound(&{lhs}, {bounds});" + (f" /* {comment[0]} */" if comment else ""))
             continue
+        if isinstance(expr, tuple) and expr[0] == "sum4" and expr[1] == target:
+            out.append(f"{indent}{p}_sum4(&{lhs}, &rem, {to_c(expr[2], p, mul_kernel, indent, bind)});")
+            continue
+        if isinstance(expr, tuple) and expr[0] == "imul" and expr[1] == target and isinstance(expr[2], int):
+            assign, expr = "*=", expr[2]
         if isinstance(expr, tuple) and expr[0] == "add" and expr[1] == target:
             assign, expr = "+=", ("add", *expr[2:]) if len(expr) > 3 else expr[2]
         line = f"{indent}{lhs} {assign} {to_c(expr, p, mul_kernel, indent + ' ' * 14, bind)};"

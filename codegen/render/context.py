@@ -11,6 +11,7 @@ from ..fixedpoint import (
     alignment,
     conditioning,
     control_law,
+    covariance,
     expressions,
     integrator,
     jacobian,
@@ -110,6 +111,31 @@ def _scalar_gains(plan, p):
             "split_correction": _split(scalar_gain.correction(kk), p),
             "rank_one": expressions.c_lines(scalar_gain.rank_one(kk), p, indent=" " * 20),
         }
+    return out
+
+
+def _covariance_lines(plan, p):
+    """The covariance predict (:mod:`covariance`) as C: the saturating loops' bodies (``m_term``,
+    ``m_entry``, ``p_term``, ``p_entry``), the fast path's scaling of E and its rows and columns
+    (``rows``, ``columns``: each C loop's index and body), and the bias columns (``bias``)."""
+    cov = covariance
+    cols, sym = tuple(map(tuple, plan.jacobian_nz)), {"sym": cov.SYM}
+
+    def lines(statements, indent, bind=None):
+        return expressions.c_lines(statements, p, indent=" " * indent, bind=bind)
+
+    bias = [
+        line
+        for k in range(6, 9)
+        for st, b in [*((cov.BIAS, {"j": j, "k": k}) for j in range(6)), (cov.BIAS_DIAG, {"k": k})]
+        for line in lines(st, 4, {**b, **sym})
+    ]
+    out = {"bias": bias, "m_term": lines(cov.M_TERM, 16), "m_entry": lines(cov.M_ENTRY, 12)}
+    out |= {"p_term": lines(cov.P_TERM, 16), "p_entry": lines(cov.P_ENTRY, 12)}
+    if "E" in plan.f and plan.f["E"] <= 32:
+        out["scale"] = [line for k in plan.e_nz() for line in lines(cov.scale(plan.f["E"]), 8, {"k": k})]
+        out["rows"] = [(j, lines(st, 12)) for j, st in cov.rounded_rows(cols)]
+        out["columns"] = [(k, lines(st, 12)) for k, st in cov.rounded_columns(cols)]
     return out
 
 
@@ -286,6 +312,7 @@ def build_context(plan, design, ekf, numeric):
         "scalar_rows": _scalar_rows(plan, numeric, p),
         "scalar_gains": _scalar_gains(plan, p),
         "scaled_rank_one": expressions.c_lines(scalar_gain.scaled_rank_one(), p),
+        "covariance": _covariance_lines(plan, p) if plan.ekf_kind == "ekf" else {},
         "align": {
             "level": expressions.c_lines(alignment.LEVEL, p),
             "heading": expressions.c_lines(

@@ -441,66 +441,63 @@ void lqg_ekf_predict(lqg_ekf_t *ekf, const lqg_q_t u[3], lqg_q_t omega_r)
         E[33] *= 128;
         E[34] *= 128;
         for (k = 0; k < 9; ++k) {
-            M[0][k] = lqg_round_hi(P[sym[k]], lqg_prod(E[1], P[sym[9 + k]])
-                + lqg_prod(E[2], P[sym[18 + k]]));
+            M[0][k] = lqg_round_hi(P[sym[k]], lqg_prod(E[1], P[sym[9 + k]]) + lqg_prod(E[2], P[sym[18 + k]]));
         }
         for (k = 0; k < 9; ++k) {
-            M[1][k] = lqg_round_hi(P[sym[9 + k]], lqg_prod(E[6], P[sym[k]])
-                + lqg_prod(E[8], P[sym[18 + k]]));
+            M[1][k] = lqg_round_hi(P[sym[9 + k]], lqg_prod(E[6], P[sym[k]]) + lqg_prod(E[8], P[sym[18 + k]]));
         }
         for (k = 0; k < 9; ++k) {
-            M[2][k] = lqg_round_hi(P[sym[18 + k]], lqg_prod(E[12], P[sym[k]])
-                + lqg_prod(E[13], P[sym[9 + k]]));
+            M[2][k] = lqg_round_hi(P[sym[18 + k]], lqg_prod(E[12], P[sym[k]]) + lqg_prod(E[13], P[sym[9 + k]]));
         }
         for (k = 0; k < 9; ++k) {
             M[3][k] = lqg_round_hi(P[sym[27 + k]], lqg_prod(E[18], P[sym[k]])
-                + lqg_prod(E[19], P[sym[9 + k]])
-                + lqg_prod(E[20], P[sym[18 + k]])
-                + lqg_prod(E[21], P[sym[27 + k]])
-                + lqg_prod(E[22], P[sym[36 + k]]));
+                          + lqg_prod(E[19], P[sym[9 + k]])
+                          + lqg_prod(E[20], P[sym[18 + k]])
+                          + lqg_prod(E[21], P[sym[27 + k]])
+                          + lqg_prod(E[22], P[sym[36 + k]]));
         }
         for (k = 0; k < 9; ++k) {
             M[4][k] = lqg_round_hi(P[sym[36 + k]], lqg_prod(E[25], P[sym[9 + k]])
-                + lqg_prod(E[26], P[sym[18 + k]])
-                + lqg_prod(E[27], P[sym[27 + k]]));
+                          + lqg_prod(E[26], P[sym[18 + k]])
+                          + lqg_prod(E[27], P[sym[27 + k]]));
         }
         for (k = 0; k < 9; ++k) {
             M[5][k] = lqg_round_hi(P[sym[45 + k]], lqg_prod(E[31], P[sym[9 + k]])
-                + lqg_prod(E[32], P[sym[18 + k]])
-                + lqg_prod(E[33], P[sym[27 + k]])
-                + lqg_prod(E[34], P[sym[36 + k]]));
+                          + lqg_prod(E[32], P[sym[18 + k]])
+                          + lqg_prod(E[33], P[sym[27 + k]])
+                          + lqg_prod(E[34], P[sym[36 + k]]));
         }
-        P[0] = lqg_round_hi(M[0][0], lqg_prod(M[0][1], E[1])
-            + lqg_prod(M[0][2], E[2])) + q_diag[0];
+        {
+            lqg_q_t v = lqg_round_hi(M[0][0], lqg_prod(M[0][1], E[1]) + lqg_prod(M[0][2], E[2]));
+            P[0] = v + q_diag[0];
+        }
         for (j = 0; j <= 1; ++j) {
-            lqg_q_t v = lqg_round_hi(M[j][1], lqg_prod(M[j][0], E[6])
-                + lqg_prod(M[j][2], E[8]));
+            lqg_q_t v = lqg_round_hi(M[j][1], lqg_prod(M[j][0], E[6]) + lqg_prod(M[j][2], E[8]));
             P[sym[(9 * j) + 1]] = (j == 1) ? (v + q_diag[1]) : v;
         }
         for (j = 0; j <= 2; ++j) {
-            lqg_q_t v = lqg_round_hi(M[j][2], lqg_prod(M[j][0], E[12])
-                + lqg_prod(M[j][1], E[13]));
+            lqg_q_t v = lqg_round_hi(M[j][2], lqg_prod(M[j][0], E[12]) + lqg_prod(M[j][1], E[13]));
             P[sym[(9 * j) + 2]] = (j == 2) ? (v + q_diag[2]) : v;
         }
         for (j = 0; j <= 3; ++j) {
             lqg_q_t v = lqg_round_hi(M[j][3], lqg_prod(M[j][0], E[18])
-                + lqg_prod(M[j][1], E[19])
-                + lqg_prod(M[j][2], E[20])
-                + lqg_prod(M[j][3], E[21])
-                + lqg_prod(M[j][4], E[22]));
+                          + lqg_prod(M[j][1], E[19])
+                          + lqg_prod(M[j][2], E[20])
+                          + lqg_prod(M[j][3], E[21])
+                          + lqg_prod(M[j][4], E[22]));
             P[sym[(9 * j) + 3]] = (j == 3) ? (v + q_diag[3]) : v;
         }
         for (j = 0; j <= 4; ++j) {
             lqg_q_t v = lqg_round_hi(M[j][4], lqg_prod(M[j][1], E[25])
-                + lqg_prod(M[j][2], E[26])
-                + lqg_prod(M[j][3], E[27]));
+                          + lqg_prod(M[j][2], E[26])
+                          + lqg_prod(M[j][3], E[27]));
             P[sym[(9 * j) + 4]] = (j == 4) ? (v + q_diag[4]) : v;
         }
         for (j = 0; j <= 5; ++j) {
             lqg_q_t v = lqg_round_hi(M[j][5], lqg_prod(M[j][1], E[31])
-                + lqg_prod(M[j][2], E[32])
-                + lqg_prod(M[j][3], E[33])
-                + lqg_prod(M[j][4], E[34]));
+                          + lqg_prod(M[j][2], E[32])
+                          + lqg_prod(M[j][3], E[33])
+                          + lqg_prod(M[j][4], E[34]));
             P[sym[(9 * j) + 5]] = (j == 5) ? (v + q_diag[5]) : v;
         }
     } else {
@@ -993,10 +990,14 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
          * the third.
          */
         lqg_q_t nu_phi = lqg_sat(lqg_sh(lqg_prod(t.sphi, nu[5]) - lqg_prod(t.cphi, nu[4]), 30));
-        lqg_q_t nu_f = lqg_sat(lqg_sh(lqg_prod(t.sth, nu[3]) - lqg_prod(sphi_cth, nu[4]) - lqg_prod(cphi_cth, nu[5]), 30));
+        lqg_q_t nu_f = lqg_sat(lqg_sh(lqg_prod(t.sth, nu[3])
+                      - lqg_prod(sphi_cth, nu[4])
+                      - lqg_prod(cphi_cth, nu[5]), 30));
         sphi_sth = lqg_mul(t.sphi, t.sth, 30);
         cphi_sth = lqg_mul(t.cphi, t.sth, 30);
-        nu[4] = lqg_sat(lqg_sh(lqg_prod(t.cth, nu[3]) + lqg_prod(sphi_sth, nu[4]) + lqg_prod(cphi_sth, nu[5]), 30));
+        nu[4] = lqg_sat(lqg_sh(lqg_prod(t.cth, nu[3])
+                      + lqg_prod(sphi_sth, nu[4])
+                      + lqg_prod(cphi_sth, nu[5]), 30));
         nu[3] = nu_phi;
         H[3][3] = lqg_mul(t.cth, LQG_C_S_TILT_H, 30);
         H[4][4] = LQG_C_S_TILT_H;
@@ -1021,9 +1022,13 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t t2;
         lqg_q_t w;
         lqg_q_t nu_f;
-        t0 = lqg_sat(lqg_sh(lqg_prod(t.cth, z[6]) + lqg_prod(sphi_sth, z[7]) + lqg_prod(cphi_sth, z[8]), 30));
+        t0 = lqg_sat(lqg_sh(lqg_prod(t.cth, z[6])
+                      + lqg_prod(sphi_sth, z[7])
+                      + lqg_prod(cphi_sth, z[8]), 30));
         t1 = lqg_sat(lqg_sh(lqg_prod(t.cphi, z[7]) - lqg_prod(t.sphi, z[8]), 30));
-        t2 = lqg_sat(lqg_sh(lqg_prod(sphi_cth, z[7]) + lqg_prod(cphi_cth, z[8]) - lqg_prod(t.sth, z[6]), 30));
+        t2 = lqg_sat(lqg_sh(lqg_prod(sphi_cth, z[7])
+                      + lqg_prod(cphi_cth, z[8])
+                      - lqg_prod(t.sth, z[6]), 30));
         angle_sincos(lqg_sat((lqg_acc_t)lqg_sh(x[5], LQG_SH_X_TO_A) - LQG_C_PSI_DECL), &smag, &cmag);
         w = lqg_sat(lqg_sh(lqg_prod(cmag, t0) - lqg_prod(smag, t1), 30)); /* the horizontal reading along the field */
         nu[5] = lqg_sat(lqg_sh(-lqg_prod(smag, t0) - lqg_prod(cmag, t1), 30));
@@ -1185,26 +1190,46 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t h0 = H[5][3];
         lqg_q_t h1 = H[5][4];
         lqg_q_t h2 = H[5][5];
-        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0) + lqg_prod(ekf->P[4], h1) + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
+        v[0] = lqg_sat(lqg_sh(lqg_prod(ekf->P[3], h0)
+                      + lqg_prod(ekf->P[4], h1)
+                      + lqg_prod(ekf->P[5], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[0]);
-        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0) + lqg_prod(ekf->P[12], h1) + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
+        v[1] = lqg_sat(lqg_sh(lqg_prod(ekf->P[11], h0)
+                      + lqg_prod(ekf->P[12], h1)
+                      + lqg_prod(ekf->P[13], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[1]);
-        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0) + lqg_prod(ekf->P[19], h1) + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
+        v[2] = lqg_sat(lqg_sh(lqg_prod(ekf->P[18], h0)
+                      + lqg_prod(ekf->P[19], h1)
+                      + lqg_prod(ekf->P[20], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[2]);
-        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0) + lqg_prod(ekf->P[25], h1) + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
+        v[3] = lqg_sat(lqg_sh(lqg_prod(ekf->P[24], h0)
+                      + lqg_prod(ekf->P[25], h1)
+                      + lqg_prod(ekf->P[26], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[3]);
-        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0) + lqg_prod(ekf->P[30], h1) + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
+        v[4] = lqg_sat(lqg_sh(lqg_prod(ekf->P[25], h0)
+                      + lqg_prod(ekf->P[30], h1)
+                      + lqg_prod(ekf->P[31], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[4]);
-        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0) + lqg_prod(ekf->P[31], h1) + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
+        v[5] = lqg_sat(lqg_sh(lqg_prod(ekf->P[26], h0)
+                      + lqg_prod(ekf->P[31], h1)
+                      + lqg_prod(ekf->P[35], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[5]);
-        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0) + lqg_prod(ekf->P[32], h1) + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
+        v[6] = lqg_sat(lqg_sh(lqg_prod(ekf->P[27], h0)
+                      + lqg_prod(ekf->P[32], h1)
+                      + lqg_prod(ekf->P[36], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[6]);
-        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0) + lqg_prod(ekf->P[33], h1) + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
+        v[7] = lqg_sat(lqg_sh(lqg_prod(ekf->P[28], h0)
+                      + lqg_prod(ekf->P[33], h1)
+                      + lqg_prod(ekf->P[37], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[7]);
-        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0) + lqg_prod(ekf->P[34], h1) + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
+        v[8] = lqg_sat(lqg_sh(lqg_prod(ekf->P[29], h0)
+                      + lqg_prod(ekf->P[34], h1)
+                      + lqg_prod(ekf->P[38], h2), LQG_SH_PH_MAG));
         vb |= lqg_mag(v[8]);
         /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
+        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3])
+                      + lqg_prod(h1, delta[4])
+                      + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
         update_mag(ekf, innov, s, delta, v, vb, &droom, &room);
     }

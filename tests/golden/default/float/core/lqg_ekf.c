@@ -663,10 +663,14 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
          * the third.
          */
         lqg_q_t nu_phi = lqg_sat(lqg_sh(lqg_prod(t.sphi, nu[5]) - lqg_prod(t.cphi, nu[4]), 30));
-        lqg_q_t nu_f = lqg_sat(lqg_sh(lqg_prod(t.sth, nu[3]) - lqg_prod(sphi_cth, nu[4]) - lqg_prod(cphi_cth, nu[5]), 30));
+        lqg_q_t nu_f = lqg_sat(lqg_sh(lqg_prod(t.sth, nu[3])
+                      - lqg_prod(sphi_cth, nu[4])
+                      - lqg_prod(cphi_cth, nu[5]), 30));
         sphi_sth = lqg_mul(t.sphi, t.sth, 30);
         cphi_sth = lqg_mul(t.cphi, t.sth, 30);
-        nu[4] = lqg_sat(lqg_sh(lqg_prod(t.cth, nu[3]) + lqg_prod(sphi_sth, nu[4]) + lqg_prod(cphi_sth, nu[5]), 30));
+        nu[4] = lqg_sat(lqg_sh(lqg_prod(t.cth, nu[3])
+                      + lqg_prod(sphi_sth, nu[4])
+                      + lqg_prod(cphi_sth, nu[5]), 30));
         nu[3] = nu_phi;
         H[3][3] = lqg_mul(t.cth, LQG_C_S_TILT_H, 30);
         H[4][4] = LQG_C_S_TILT_H;
@@ -691,9 +695,13 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         lqg_q_t t2;
         lqg_q_t w;
         lqg_q_t nu_f;
-        t0 = lqg_sat(lqg_sh(lqg_prod(t.cth, z[6]) + lqg_prod(sphi_sth, z[7]) + lqg_prod(cphi_sth, z[8]), 30));
+        t0 = lqg_sat(lqg_sh(lqg_prod(t.cth, z[6])
+                      + lqg_prod(sphi_sth, z[7])
+                      + lqg_prod(cphi_sth, z[8]), 30));
         t1 = lqg_sat(lqg_sh(lqg_prod(t.cphi, z[7]) - lqg_prod(t.sphi, z[8]), 30));
-        t2 = lqg_sat(lqg_sh(lqg_prod(sphi_cth, z[7]) + lqg_prod(cphi_cth, z[8]) - lqg_prod(t.sth, z[6]), 30));
+        t2 = lqg_sat(lqg_sh(lqg_prod(sphi_cth, z[7])
+                      + lqg_prod(cphi_cth, z[8])
+                      - lqg_prod(t.sth, z[6]), 30));
         angle_sincos(lqg_sat((lqg_acc_t)lqg_sh(x[5], LQG_SH_X_TO_A) - LQG_C_PSI_DECL), &smag, &cmag);
         w = lqg_sat(lqg_sh(lqg_prod(cmag, t0) - lqg_prod(smag, t1), 30)); /* the horizontal reading along the field */
         nu[5] = lqg_sat(lqg_sh(-lqg_prod(smag, t0) - lqg_prod(cmag, t1), 30));
@@ -811,7 +819,9 @@ void lqg_ekf_update(lqg_ekf_t *ekf, const lqg_q_t z[LQG_N_MEAS])
         v[7] = lqg_fma(ekf->P[37], h2, lqg_fma(ekf->P[33], h1, ekf->P[28] * h0));
         v[8] = lqg_fma(ekf->P[38], h2, lqg_fma(ekf->P[34], h1, ekf->P[29] * h0));
         /* the innovation, corrected for the update so far, and s = h' v + r */
-        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3]) + lqg_prod(h1, delta[4]) + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
+        innov = lqg_sat((lqg_acc_t)nu[5] - lqg_sh(lqg_prod(h0, delta[3])
+                      + lqg_prod(h1, delta[4])
+                      + lqg_prod(h2, delta[5]), LQG_SH_HD_MAG));
         s = lqg_sat(lqg_sh(lqg_prod(h0, v[3]) + lqg_prod(h1, v[4]) + lqg_prod(h2, v[5]), LQG_SH_HV_MAG) + LQG_C_R_MAG);
         update_mag(ekf, innov, s, delta, v);
     }
