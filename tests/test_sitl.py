@@ -429,3 +429,34 @@ def test_the_steady_state_estimator_flies_all_five_scenarios_on_the_default_rig(
     res = run_scenarios(spec, transport="inprocess")
     assert {n: r["failures"] for n, r in res.items() if r["failures"]} == {}
     assert len(res) == 5
+
+
+def test_a_long_runs_plot_draws_every_lines_extremes_with_fewer_samples_than_pixels():
+    """The report's plot of a 105 s run at 250 Hz (the square wave's): each line reduced to its
+    extremes over more buckets than the figure has pixel columns, its maximum and minimum and a
+    one-sample spike still drawn within its pixel column, and the run's first and last instants too."""
+    from hil.sim.inprocess import Trace
+    from hil.sim.runs import PLOT_BUCKETS, PLOT_DPI, PLOT_SIZE, drawn_lines
+
+    n = 26250
+    rng = np.random.default_rng(40)
+    tr = Trace(
+        t=np.arange(n) * 0.004,
+        truth=rng.normal(0, 0.1, (n, 6)),
+        estimate=rng.normal(0, 0.1, (n, 9)),
+        reference=np.zeros((n, 3)),
+        rotor=0.3 + rng.normal(0, 0.01, (n, 4)),
+        u=rng.normal(0, 0.01, (n, 3)),
+        integ=np.cumsum(rng.normal(0, 1e-4, (n, 3)), axis=0),
+        disturbance=np.zeros((n, 3)),
+    )
+    tr.rotor[12345, 2] = 0.95  # one period's spike
+    t, lines = drawn_lines(tr)
+    assert PLOT_BUCKETS > PLOT_SIZE[0] * PLOT_DPI  # more buckets than the whole figure's pixel columns
+    assert len(t) <= 2 * PLOT_BUCKETS < n and t[0] == tr.t[0] and t[-1] == tr.t[-1]
+    rotor, bucket = lines[4], tr.t[-1] / PLOT_BUCKETS  # a bucket's span, under a pixel column's
+    assert bucket < tr.t[-1] / (PLOT_SIZE[0] * PLOT_DPI)
+    assert rotor.max() == 0.95 and abs(t[np.argmax(rotor[:, 2])] - tr.t[12345]) <= bucket  # drawn in its column
+    for drawn, full in zip(lines[4:], (tr.rotor, tr.integ, tr.u), strict=True):
+        assert np.array_equal(drawn.max(axis=0), full.max(axis=0))
+        assert np.array_equal(drawn.min(axis=0), full.min(axis=0))

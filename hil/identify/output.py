@@ -45,13 +45,18 @@ def format_table(fit):
     return "\n".join(lines)
 
 
+FIT_PLOT_SIZE, FIT_PLOT_DPI = (9, 8), 90  #: a fit's figure: inches, and pixels an inch
+#: a fit plot's buckets of samples (:func:`groundstation.store.minmax_decimate`): more than the
+#: figure's pixel columns, so that each line's extremes draw the picture of all its samples
+FIT_PLOT_BUCKETS = 1000
+
+
 def plot_fits(spec, fit, logs, out_dir):
     """Measured against simulated rates per log and channel, with the start and the identified
     ρ (the paper's Figs 4-11). Returns the PNG paths."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from groundstation.store import minmax_decimate
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -60,7 +65,10 @@ def plot_fits(spec, fit, logs, out_dir):
     for lg in logs:
         t, y, after = predict(model, lg, fit.rho, fit.tau)
         _, _, before = predict(model, lg, fit.start, model.time_constant)
-        fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+        t, drawn = minmax_decimate(t, np.hstack([y, before, after]), FIT_PLOT_BUCKETS)
+        y, before, after = np.split(drawn, 3, axis=1)
+        fig = Figure(figsize=FIT_PLOT_SIZE)
+        axs = fig.subplots(3, 1, sharex=True)
         for ch, (ax, name) in enumerate(zip(axs, ("p (roll rate)", "q (pitch rate)", "r (yaw rate)"), strict=True)):
             ax.plot(t, np.rad2deg(y[:, ch]), "k", lw=0.8, label="measured")
             ax.plot(t, np.rad2deg(before[:, ch]), "C3--", lw=1.0, label="simulated, start ρ")
@@ -71,8 +79,7 @@ def plot_fits(spec, fit, logs, out_dir):
         fig.suptitle(f"{Path(lg.path).name}: measured against simulated rates", fontsize=10)
         fig.tight_layout()
         p = out / (Path(lg.path).stem + "_fit.png")
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
+        fig.savefig(p, dpi=FIT_PLOT_DPI)
         paths.append(p)
     return paths
 

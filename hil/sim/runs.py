@@ -20,7 +20,7 @@ from .inprocess import build_core, run
 from .lockstep import MavlinkSitl
 from .scenarios import SCENARIOS, build, checks, evaluate, metrics
 
-__all__ = ["run_scenarios", "write_report"]
+__all__ = ["PLOT_BUCKETS", "PLOT_DPI", "PLOT_SIZE", "drawn_lines", "run_scenarios", "write_report"]
 
 QEMU_SHIFT = 6  # -icount: deterministic virtual time, one instruction per 64 ns (a 15.6 MIPS MCU)
 
@@ -90,24 +90,40 @@ def _clean(o):
     return o
 
 
+PLOT_SIZE, PLOT_DPI = (7, 12), 80  #: a run's figure: inches, and pixels an inch
+#: a plot's buckets of samples (:func:`groundstation.store.minmax_decimate`): more than the figure's
+#: pixel columns, so that the picture of each line's extremes is the picture of all its samples
+PLOT_BUCKETS = 600
+
+
+def drawn_lines(tr):
+    """What the plot of trace ``tr`` draws: ``(t, [true attitude, estimate, reference (deg),
+    estimation error (deg), rotor commands, integrators, moments])``, each line's samples reduced
+    to their extremes over :data:`PLOT_BUCKETS` buckets (all of them for a shorter run)."""
+    from groundstation.store import minmax_decimate
+
+    err = np.rad2deg((tr.estimate[:, 3:6] - tr.truth[:, 3:6] + np.pi) % (2 * np.pi) - np.pi)
+    lines = [np.rad2deg(tr.truth[:, 3:6]), np.rad2deg(tr.estimate[:, 3:6]), np.rad2deg(tr.reference[:, :3])]
+    lines += [err, tr.rotor, tr.integ, tr.u]
+    t, drawn = minmax_decimate(tr.t, np.hstack(lines), PLOT_BUCKETS)
+    return t, np.split(drawn, np.cumsum([x.shape[1] for x in lines])[:-1], axis=1)
+
+
 def _plot(name, res, ctl, path):
     """The run of controller ``ctl``: attitude, estimation error, rotors, integrators, moments."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tr = res["traces"][ctl]
-    fig, axs = plt.subplots(5, 1, figsize=(7, 12), sharex=True)
+    t, (truth, estimate, reference, err, rotor, integ, u) = drawn_lines(res["traces"][ctl])
+    fig = Figure(figsize=PLOT_SIZE)
+    axs = fig.subplots(5, 1, sharex=True)
     for i, (ax_name, color) in enumerate(zip(("roll", "pitch", "yaw"), ("C0", "C1", "C2"), strict=True)):
-        axs[0].plot(tr.t, np.rad2deg(tr.truth[:, 3 + i]), "-", color=color, lw=1.2, label=f"{ax_name} true")
-        axs[0].plot(tr.t, np.rad2deg(tr.estimate[:, 3 + i]), ":", color=color, lw=1.0, label=f"{ax_name} estimate")
-        axs[0].plot(tr.t, np.rad2deg(tr.reference[:, i]), color="k", lw=0.6, alpha=0.5)
-    err = np.rad2deg((tr.estimate[:, 3:6] - tr.truth[:, 3:6] + np.pi) % (2 * np.pi) - np.pi)
-    axs[1].plot(tr.t, err, lw=0.8)
-    axs[2].plot(tr.t, tr.rotor, lw=0.8)
-    axs[3].plot(tr.t, tr.integ, lw=0.8)
-    axs[4].plot(tr.t, tr.u, lw=0.8)
+        axs[0].plot(t, truth[:, i], "-", color=color, lw=1.2, label=f"{ax_name} true")
+        axs[0].plot(t, estimate[:, i], ":", color=color, lw=1.0, label=f"{ax_name} estimate")
+        axs[0].plot(t, reference[:, i], color="k", lw=0.6, alpha=0.5)
+    axs[1].plot(t, err, lw=0.8)
+    axs[2].plot(t, rotor, lw=0.8)
+    axs[3].plot(t, integ, lw=0.8)
+    axs[4].plot(t, u, lw=0.8)
     axs[0].set_ylabel("attitude (deg)")
     axs[0].legend(fontsize=7, ncol=3)
     axs[1].set_ylabel("estimation error (deg)")
@@ -119,8 +135,7 @@ def _plot(name, res, ctl, path):
     axs[4].set_xlabel("time (s)")
     fig.suptitle(f"{name}: {ctl.upper() if ctl == 'lqr' else ctl}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    fig.savefig(path, dpi=PLOT_DPI)
 
 
 FOLD_ROWS = 6  #: a scenario's criteria table longer than this folds (open when a criterion failed)
