@@ -35,7 +35,8 @@ __all__ = ["DEVIATIONS", "FRAMA_C_ARGS", "Alarm", "Deviation", "Proof", "analyse
 #: EVA on the ILP32 data model of the Cortex-M targets (int and long 32 bits; gcc's x86_32 is
 #: the machdep with those sizes); each loop of the core unrolled (they are all bounded), each
 #: function's return states kept apart by its result (a "fits" answer and the factors it sets
-#: stay together), and up to 50 states per statement kept apart before they are joined.
+#: stay together), and up to 10 states per statement kept apart before they are joined: on both
+#: shipped configs the same alarms as 50 (395 and 390) in 27 % less time; 5 gives 12 more.
 FRAMA_C_ARGS = (
     "-machdep",
     "gcc_x86_32",
@@ -48,7 +49,7 @@ FRAMA_C_ARGS = (
     "-eva-split-return",
     "auto",
     "-eva-slevel",
-    "50",
+    "10",
 )
 
 #: The properties EVA emits for run-time errors, by the name its report gives their kind.
