@@ -4,7 +4,7 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
-APT_PKGS := gcc-arm-none-eabi libnewlib-arm-none-eabi chromium qemu-system-arm clang libclang-rt-14-dev cppcheck frama-c-base
+APT_PKGS := gcc-arm-none-eabi libnewlib-arm-none-eabi chromium qemu-system-arm clang libclang-rt-14-dev cppcheck frama-c-base why3 cvc4
 
 .PHONY: demo test bench lint format sysdeps venv clean
 
@@ -18,8 +18,8 @@ venv: $(STAMP)
 
 # Debian packages the tests need: the Cortex-M cross compiler, QEMU's Arm boards for HIL, clang
 # with its libFuzzer and sanitizer runtimes, cppcheck with its MISRA C:2012 addon, Frama-C (its
-# EVA plugin) for the core's proof, and Chromium for the dashboard's browser tests (Playwright
-# drives Debian's build; it never downloads one). Installed only if missing.
+# EVA and WP plugins) with Why3 and CVC4 for the core's proof, and Chromium for the dashboard's
+# browser tests (Playwright drives Debian's build; it never downloads one). Installed only if missing.
 sysdeps:
 	@if ! command -v arm-none-eabi-gcc >/dev/null 2>&1 || \
 	    ! test -e /usr/lib/arm-none-eabi/include/stdint.h || \
@@ -27,6 +27,8 @@ sysdeps:
 	    ! command -v qemu-system-arm >/dev/null 2>&1 || \
 	    ! command -v cppcheck >/dev/null 2>&1 || \
 	    ! command -v frama-c >/dev/null 2>&1 || \
+	    ! command -v why3 >/dev/null 2>&1 || \
+	    ! command -v cvc4 >/dev/null 2>&1 || \
 	    ! ls /usr/lib/llvm-*/lib/clang/*/lib/linux/libclang_rt.fuzzer-*.a >/dev/null 2>&1; then \
 	    echo "installing $(APT_PKGS)"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PKGS); \

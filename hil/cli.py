@@ -364,7 +364,7 @@ def _cmd_prove(args):
         raise LqigdgError(f"prove: {exc}") from None
     left = proof.left()
     print(
-        f"Frama-C EVA on the {args.numeric} core of {spec.name} ({args.controller}), "
+        f"Frama-C EVA, then WP, on the {args.numeric} core of {spec.name} ({args.controller}), "
         f"from init and from any state, {args.steps} steps: {len(proof.alarms)} alarms in {proof.seconds:.0f} s"
     )
     for kind, n in sorted(proof.by_kind().items()):

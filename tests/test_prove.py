@@ -105,6 +105,25 @@ def test_an_overflow_the_record_does_not_cover_is_found(tmp_path):
     assert [(a.kind, a.function) for a in pv.undeviated(alarms)] == [("signed_overflow", "main")]
 
 
+def test_wp_proves_a_relational_assertion_eva_cannot_and_only_a_true_one(tmp_path):
+    """After EVA, WP takes the assertions named ``exact``: ``<p>_sat``'s form (a narrowed int64
+    compared with itself) is proven for every input and is no alarm, while the same assertion
+    made false stays one, and so does an assertion of another name."""
+    body = (
+        '#include "__fc_builtin.h"\n#include <stdint.h>\n'
+        "int32_t narrow(int64_t x)\n{\n    int32_t r = (int32_t)x;\n    if ((int64_t)r != x) {\n        r = 0;\n    }\n"
+        "    /*@ assert %s: INT32_MIN <= x <= INT32_MAX ==> r == x%s; */\n    return r;\n}\n"
+        "int main(void) { return (int)narrow(Frama_C_int64_interval(INT64_MIN, INT64_MAX)); }\n"
+    )
+    found = {}
+    for name, claim in (("exact", ""), ("exact", " + 1"), ("other", "")):
+        (tmp_path / "k.c").write_text(body % (name, claim))
+        found[name, claim] = [(a.kind, a.function) for a in pv.analyse([tmp_path / "k.c"], tmp_path)]
+    assert found["exact", ""] == []
+    assert found["exact", " + 1"] == [("user assertion", "narrow")]
+    assert found["other", ""] == [("user assertion", "narrow")]
+
+
 def test_the_command_holds_the_micro_bit_core_to_the_record_too():
     """The other shipped rig that has a feasible design (the M0's full EKF at 50 Hz, its E scaled
     by 2^9), through the command line."""

@@ -52,6 +52,12 @@ FRAMA_C_ARGS = (
     "10",
 )
 
+#: Then WP, through Why3 with Debian's CVC4, on the kernel's assertions that intervals cannot
+#: decide but a prover can: ``<p>_sat``'s ``exact`` (a word's value is kept by its conversion).
+#: Proven, they are no longer alarms: EVA has used each at its calls, and WP proves it for every
+#: input of its function.
+WP_ARGS = ("-wp", "-wp-prop", "exact", "-wp-prover", "cvc4", "-wp-timeout", "10", "-wp-cache", "none")
+
 #: The properties EVA emits for run-time errors, by the name its report gives their kind.
 KINDS = {
     "signed_overflow": "signed overflow",
@@ -117,16 +123,6 @@ _SPLIT_TESTS = (
 
 #: The record: every family of alarms the analyzer cannot remove, with its proof and its test.
 DEVIATIONS = (
-    Deviation(
-        "user assertion",
-        "*_fixmath.h",
-        "*_sat*",
-        r"\(long long\)r ≡ x",
-        "<p>_sat's 'exact': an int64 within int32's range converts to the same value (C99 6.3.1.3), "
-        "so the test (int64_t)r != x fails and r is x. The test is relational, which intervals cannot "
-        "decide; the assertion states the fact so that a caller's in-range sum keeps its interval.",
-        "tests/test_fixmath.py::test_sat32_and_div_round; tests/test_fixmath.py::test_c_mul_matches_python",
-    ),
     Deviation(
         "postcondition",
         "*_fixmath.h",
@@ -300,14 +296,34 @@ def _proven(status):
     return status.startswith("Valid") or status in ("Considered valid", "Dead", "Unreachable")
 
 
-def analyse(sources, include, run="init", defines=(), workdir=None):
-    """EVA on the C ``sources`` (headers under ``include``, the macros ``defines`` defined);
-    returns the :class:`Alarm` list, each marked with ``run``.
+def _why3_environment(directory):
+    """The environment WP runs in: Why3's provers detected into ``directory``, never the home.
 
     Raises
     ------
     FileNotFoundError
-        If Frama-C is not installed.
+        If Why3 or CVC4 is not installed.
+    RuntimeError
+        If Why3 cannot write its configuration.
+    """
+    for tool in ("why3", "cvc4"):
+        if shutil.which(tool) is None:
+            raise FileNotFoundError(f"{tool}: not installed (make sysdeps installs Debian's why3 and cvc4)")
+    env = {**os.environ, "WHY3CONFIG": str(Path(directory) / "why3.conf")}
+    r = subprocess.run(["why3", "config", "detect"], env=env, capture_output=True, text=True, check=False)
+    if r.returncode != 0 or not Path(env["WHY3CONFIG"]).exists():
+        raise RuntimeError(f"why3 config detect failed ({r.returncode}): {r.stderr.strip()[:300]}")
+    return env
+
+
+def analyse(sources, include, run="init", defines=(), workdir=None):
+    """EVA on the C ``sources`` (headers under ``include``, the macros ``defines`` defined), then
+    WP on the assertions of :data:`WP_ARGS`; returns the :class:`Alarm` list, each marked with ``run``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If Frama-C, Why3 or CVC4 is not installed.
     RuntimeError
         If Frama-C fails (a parse error, say), with what it said.
     """
@@ -315,9 +331,14 @@ def analyse(sources, include, run="init", defines=(), workdir=None):
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         report = Path(tmp) / "report.csv"
         cpp = " ".join([f"-I{include}", *(f"-D{d}" for d in defines)])
-        args = [exe, *FRAMA_C_ARGS, f"-cpp-extra-args={cpp}", *map(str, sources)]
+        args = [exe, *FRAMA_C_ARGS, f"-cpp-extra-args={cpp}", *map(str, sources), "-then", *WP_ARGS]
         r = subprocess.run(
-            [*args, "-then", "-report-csv", str(report)], cwd=tmp, capture_output=True, text=True, check=False
+            [*args, "-then", "-report-csv", str(report)],
+            cwd=tmp,
+            env=_why3_environment(tmp),
+            capture_output=True,
+            text=True,
+            check=False,
         )
         if r.returncode != 0 or not report.exists():
             said = [line for line in r.stdout.splitlines() if "[kernel]" in line or "error" in line.lower()]
