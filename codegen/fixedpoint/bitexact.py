@@ -91,7 +91,7 @@ def _mul(a, b, n):
 
 rmul = _mul
 _Z, _X, _NU, _DELTA, _S_TAB = (tuple(f"{a}[{i}]" for i in range(9)) for a in ("z", "x", "nu", "delta", "s_tab"))
-_CE, _E = (tuple(f"{a}[{k}]" for k in range(36)) for a in ("ce", "E"))  #: the C's names of their elements
+_CE = tuple(f"ce[{k}]" for k in range(36))  #: the C's names of the table's elements
 #: the expressions' kernels, counted
 _KERNELS = Kernels(mul=_mul, prod=_prod, clip=_counted("sqrt", kernels.clip), div=_counted("div", kernels.div))
 _V = tuple(f"v[{m}]" for m in range(9))

@@ -17,7 +17,7 @@ entry ``P[e]``). ``acc`` is a sum of up to five products of any two words, past 
 C keeps by quarters in ``(acc, rem)``; the C's loops zero it before each sum, and so do the
 steps of :func:`program`.
 
-Where ``predictbound()`` proves that no sum leaves 32 bits, the C scales E by ``2^(32 - fe)``
+Where ``predict_bound()`` proves that no sum leaves 32 bits, the C scales E by ``2^(32 - fe)``
 (:func:`scale`) and rounds each sum by its 64-bit high word, unsaturated: :func:`rounded_rows`
 and :func:`rounded_columns` rewrite the saturating lists so, and the tests hold the rewrites to
 them.
@@ -93,12 +93,11 @@ def scale(fe):
 def _rounded(entry, term, cols, bind):
     """``entry``'s saturated sum of ``term`` over ``cols`` as the high word of the 64-bit sum,
     unsaturated, with ``bind``'s indices: ``(target, round_hi(base, Σ prod))``."""
-    target, (_, base, _) = entry[:2]
-    prods = [tuple(bound(x, {**bind, "l": n}) if isinstance(x, str) else x for x in term[0][1][2]) for n in cols]
+    target, (_, base, _) = _bind_expr(entry[:2], bind)
+    prods = [_bind_expr(term[0][1][2], {**bind, "l": n}) for n in cols]
     if not prods:
-        return bound(target, bind), bound(base, bind)
-    total = prods[0] if len(prods) == 1 else ("add", *prods)
-    return bound(target, bind), ("round_hi", bound(base, bind), total)
+        return target, base
+    return target, ("round_hi", base, prods[0] if len(prods) == 1 else ("add", *prods))
 
 
 @cache

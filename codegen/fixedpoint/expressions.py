@@ -152,8 +152,8 @@ def bound(name, bind):
     """``name`` with the index variables in ``bind`` replaced by their values, an index whose
     terms are all known computed: ``nu[hb + 1]`` with hb = 7 is ``nu[8]``, ``nu[hb + i]`` is
     ``nu[7 + i]``, ``M[j][l]`` with j = 1 ``M[1][l]``. A table in ``bind`` (a sequence) gives its
-    element: ``P[sym[(9 * l) + k]]`` with l = 2, k = 1 and ``sym`` is ``P[sym[19]]``, then
-    ``P[<sym[19]>]``, and with l = 2 alone ``P[sym[18 + k]]``."""
+    element: ``P[sym[(9 * l) + k]]`` with l = 2, k = 1 and the table ``sym`` bound is ``P[e]``,
+    ``e = sym[19]``; with l = 2 alone it is ``P[sym[18 + k]]``."""
     if "[" not in name or not bind:
         return name
     while True:
