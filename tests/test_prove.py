@@ -1,6 +1,8 @@
 """`lqigdg prove`: Frama-C's EVA on the generated core, every alarm it cannot remove in the
 record of hil/build/prove.py, and the tests that record names for the proofs it gives."""
 
+import os
+import shutil
 import subprocess
 import sys
 
@@ -161,3 +163,24 @@ def test_every_test_the_record_names_exists():
     assert len(named) >= 8
     for file, name in named:
         assert re.search(rf"^def {name}\(", (root / "tests" / file).read_text(), re.M), f"{file}::{name}"
+
+
+@pytest.mark.parametrize("missing", ["why3", "cvc4"])
+def test_a_missing_prover_is_one_line_and_exit_2(tmp_path, missing):
+    """Frama-C found but Why3 or CVC4 not: the command names what to install, before any analysis."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for tool in ("frama-c", "why3", "cvc4", "gcc", "cpp", "cc"):
+        if tool != missing and shutil.which(tool):
+            (bin_dir / tool).symlink_to(shutil.which(tool))
+    r = subprocess.run(
+        [sys.executable, "-m", "codegen.cli", "prove", str(CONFIGS / "default.toml")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PATH": str(bin_dir)},
+    )
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.strip().splitlines() == [
+        f"lqigdg: error: prove: {missing}: not installed (make sysdeps installs Debian's why3 and cvc4)"
+    ]
