@@ -262,11 +262,15 @@ def test_default_step_size_is_converged(default_spec):
 
 
 def test_builds_are_cached_in_one_place_and_nothing_is_left_in_tmp(tmp_path):
-    """Two runs of the same spec build once, into $LQIGDG_CACHE; neither leaves a directory in
-    the system's temporary directory."""
+    """Two runs of the same spec build once, into $LQIGDG_CACHE; a run where no cache can be made
+    builds in a temporary directory. None of them leaves a directory in the system's temporary
+    directory."""
     env = {**os.environ, "LQIGDG_CACHE": str(tmp_path / "cache"), "TMPDIR": str(tmp_path / "tmp")}
     (tmp_path / "tmp").mkdir()
-    for k in range(2):
+    (tmp_path / "file").write_text("")
+    for k in range(3):
+        if k == 2:
+            env["LQIGDG_CACHE"] = str(tmp_path / "file" / "cache")  # not a directory: nothing to write to
         r = subprocess.run(
             [
                 sys.executable,
@@ -285,9 +289,51 @@ def test_builds_are_cached_in_one_place_and_nothing_is_left_in_tmp(tmp_path):
             env=env,
         )
         assert r.returncode == 0, r.stderr
+        assert "1 passed, 0 failed" in r.stdout
         assert len(list((tmp_path / "cache" / "firmware").iterdir())) == 1
         assert len(list((tmp_path / "cache" / "mavlink").iterdir())) == 1
     assert list((tmp_path / "tmp").iterdir()) == []
+
+
+def test_the_host_core_is_built_once_into_the_cache_and_without_one_where_none_can_be_made(
+    default_spec, tmp_path, monkeypatch
+):
+    """``build_core`` builds the host library once per spec, numeric and controller into
+    $LQIGDG_CACHE, and loads it from there with no compiler; a copy goes where a directory is
+    asked for. Where no cache can be made it builds in a temporary directory it removes. Every
+    one of them flies the same."""
+    import tempfile
+
+    from hil.build.cache import CORE_LIBRARY, core_library
+
+    monkeypatch.setenv("LQIGDG_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    first = build_core(default_spec)
+    builds = tmp_path / "cache" / "firmware"
+    assert [d.name for d in builds.iterdir()] == [core_library(default_spec).name]
+    path = os.environ["PATH"]
+    monkeypatch.setenv("PATH", str(tmp_path / "tmp"))  # no compiler from here on: the cache's build is loaded
+    again = build_core(default_spec)
+    kept = build_core(default_spec, directory=tmp_path / "kept")
+    assert (tmp_path / "kept" / CORE_LIBRARY).is_file() and (tmp_path / "kept" / "core" / "lqg_ekf.c").is_file()
+    assert kept.directory == tmp_path / "kept" and first.directory is None and again.directory is None
+    with pytest.raises(FileNotFoundError):  # another controller is another build
+        build_core(default_spec, controller="lqr")
+    monkeypatch.setenv("PATH", path)
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("LQIGDG_CACHE", str(tmp_path / "file" / "cache"))  # not a directory: nothing to write to
+    assert core_library(default_spec) is None
+    uncached = build_core(default_spec)
+    assert list((tmp_path / "tmp").iterdir()) == [] and uncached.directory is None
+    sc = build(default_spec)["level"]
+    a, b, c, d = (
+        run(default_spec, core, 1.0, sc.reference, sc.plant, sc.x0) for core in (first, again, kept, uncached)
+    )
+    assert np.ptp(a.rotor) > 0
+    for other in (b, c, d):
+        np.testing.assert_array_equal(a.rotor, other.rotor)
+        np.testing.assert_array_equal(a.estimate, other.estimate)
 
 
 def test_the_mavlink_headers_are_generated_once_and_in_place_where_no_cache_can_be_written(tmp_path, monkeypatch):

@@ -6,7 +6,9 @@ under ``$LQIGDG_CACHE`` (default ``~/.cache/lqigdg``) in ``firmware/<key>/``, th
 ``$LQIGDG_CACHE_KEEP`` (default 32) most recently used. A build lands
 there whole (built in a directory beside it, then renamed) or not at all. Builds with a
 signing key are never cached: the key is compiled in. :func:`firmware` gives those a
-temporary directory that is removed when the caller's ``with`` block ends. The MAVLink C
+temporary directory that is removed when the caller's ``with`` block ends. The core alone,
+built as a host library for the in-process loop and the campaigns' workers
+(:func:`core_library`), is kept the same way, beside the firmware. The MAVLink C
 headers every build includes are generated once per pymavlink release into ``mavlink/<key>/``
 beside the builds (:func:`mavlink_cache`) and linked into each build.
 """
@@ -22,9 +24,22 @@ from pathlib import Path
 
 import pymavlink
 
+from codegen.generate import generate_files
+from codegen.render import write
+
+from .corelib import build_shared
 from .firmware import COMMON_XML, build_firmware, generate_mavlink_headers
 
-__all__ = ["BUILD_SOURCES", "KEEP", "cache_root", "code_hash", "firmware", "mavlink_cache"]
+__all__ = [
+    "BUILD_SOURCES",
+    "CORE_LIBRARY",
+    "KEEP",
+    "cache_root",
+    "code_hash",
+    "core_library",
+    "firmware",
+    "mavlink_cache",
+]
 
 KEEP = 32  #: builds the cache keeps by default ($LQIGDG_CACHE_KEEP); the least recently used beyond that are removed
 
@@ -52,20 +67,15 @@ def code_hash(*tops):
 @contextlib.contextmanager
 def firmware(spec, **options):
     """The firmware of ``spec`` built with ``options`` (those of :func:`build_firmware`), from the
-    cache when it holds it; a context manager that yields the executable (or ELF)."""
-    if options.get("signing_key") is not None:
+    cache when it holds it; a context manager that yields the executable (or ELF). A build with a
+    signing key, or where the cache's folder cannot be made, is made in a temporary directory."""
+    done = cache_root() / _key(spec, options)
+    marker = done / "executable"
+    if options.get("signing_key") is not None or not (marker.exists() or _made()):
         with tempfile.TemporaryDirectory(prefix="lqigdg_fw_") as tmp:
             yield build_firmware(spec, tmp, **options)
         return
-    key = hashlib.sha256(
-        json.dumps(
-            {"spec": spec.hash, "code": code_hash(*BUILD_SOURCES), **options}, sort_keys=True, default=str
-        ).encode()
-    ).hexdigest()[:24]
-    done = cache_root() / key
-    marker = done / "executable"
     if not marker.exists():
-        cache_root().mkdir(parents=True, exist_ok=True)
 
         def build(staging):
             (staging / "executable").write_text(build_firmware(spec, staging, **options).name)
@@ -74,6 +84,46 @@ def firmware(spec, **options):
         _prune()
     os.utime(done)  # recently used
     yield done / marker.read_text()
+
+
+CORE_LIBRARY = "libcore.so"  #: the host library's name in a :func:`core_library` folder
+
+
+def core_library(spec, numeric="fixed", controller="game"):
+    """The core of ``spec`` built as a host shared library (:func:`~.corelib.build_shared`), from
+    the cache when it holds it.
+
+    Returns the cache's folder of it: the generated files (``core/``, ``plan.json``) and the
+    library (:data:`CORE_LIBRARY`); None where the cache's folder cannot be made.
+    """
+    done = cache_root() / _key(spec, {"library": "host", "numeric": numeric, "controller": controller})
+    if not (done / CORE_LIBRARY).exists():
+        if not _made():
+            return None
+
+        def build(staging):
+            write(staging, generate_files(spec, numeric, controller=controller)[0])
+            build_shared(staging / "core", staging / CORE_LIBRARY)
+
+        _land(done, build)
+        _prune()
+    os.utime(done)  # recently used
+    return done
+
+
+def _made():
+    """Whether the cache's folder is there, made now if need be."""
+    try:
+        cache_root().mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return True
+
+
+def _key(spec, options):
+    """A build's name in the cache: the hash of the spec, the code that builds it and ``options``."""
+    what = {"spec": spec.hash, "code": code_hash(*BUILD_SOURCES), **options}
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 
 def _land(done, make):

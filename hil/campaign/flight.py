@@ -13,6 +13,7 @@ import numpy as np
 
 from codegen.errors import InfeasibleDesignError, SpecError
 
+from ..build.cache import CORE_LIBRARY
 from ..build.corelib import CoreLib
 from ..sim.inprocess import BuiltCore, build_core, run
 from ..sim.plant import AddedMass, Disturbance
@@ -75,7 +76,7 @@ class CoreImage:
     def build(cls, spec, numeric, controller):
         with tempfile.TemporaryDirectory(prefix="lqigdg_campaign_") as d:
             core = build_core(spec, numeric, controller, directory=d)
-            data = (Path(d) / "libcore.so").read_bytes()
+            data = (Path(d) / CORE_LIBRARY).read_bytes()
         return cls(
             f"{spec.hash[:16]}-{numeric}-{controller}",
             controller,

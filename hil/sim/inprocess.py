@@ -4,8 +4,10 @@ This is the reference loop of the SITL benchmark (same plant, generated controll
 directly, no MAVLink) and ``lqigdg sitl --transport inprocess``.
 """
 
+import json
+import shutil
 import tempfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,7 @@ import numpy as np
 from codegen.generate import generate_files
 from codegen.render import write
 
+from ..build.cache import CORE_LIBRARY, core_library
 from ..build.corelib import CoreLib, build_shared
 from . import kernel
 from .plant import Plant
@@ -40,27 +43,43 @@ class BuiltCore:
 
 
 def build_core(spec, numeric="fixed", controller="game", directory=None):
-    """Generate the core of ``spec`` and build it as a host shared library.
+    """The core of ``spec`` built as a host shared library, and loaded.
+
+    The build is the firmware cache's (:func:`hil.build.cache.core_library`), made there once.
 
     Parameters
     ----------
     directory : path, optional
-        Where the generated sources and the library are kept. Without it they are built in a
-        temporary directory, removed as soon as the library is loaded (the process keeps its
-        mapping).
+        Where a copy of the generated sources and the library is kept, and loaded from.
+        Without it, the library is loaded from the cache; where the cache cannot be made, it
+        is built in a temporary directory, removed as soon as the library is loaded (the
+        process keeps its mapping).
     """
+    cached = core_library(spec, numeric, controller)
     if directory is not None:
-        return _build_core_in(Path(directory), spec, numeric, controller)
+        if cached is None:
+            _build_in(Path(directory), spec, numeric, controller)
+        else:
+            shutil.copytree(cached, directory, dirs_exist_ok=True)
+        return _load(Path(directory), numeric, controller, Path(directory))
+    if cached is not None:
+        return _load(cached, numeric, controller, None)
     with tempfile.TemporaryDirectory(prefix=f"lqigdg_{numeric}_{controller}_") as d:
-        return replace(_build_core_in(Path(d), spec, numeric, controller), directory=None)
+        _build_in(Path(d), spec, numeric, controller)
+        return _load(Path(d), numeric, controller, None)
 
 
-def _build_core_in(d, spec, numeric, controller):
-    files, plan = generate_files(spec, numeric, controller=controller)
-    write(d, files)
-    lib = CoreLib(build_shared(d / "core", d / "libcore.so"), plan.prefix, numeric)
-    scales = {k: 1.0 if numeric == "float" else 2.0 ** -plan.f[k] for k in ("X", "U", "I")}
-    return BuiltCore(lib, scales, numeric, controller, d)
+def _build_in(d, spec, numeric, controller):
+    write(d, generate_files(spec, numeric, controller=controller)[0])
+    build_shared(d / "core", d / CORE_LIBRARY)
+
+
+def _load(d, numeric, controller, directory):
+    """The library built in ``d`` loaded, with the scales its plan (``d/plan.json``) gives."""
+    plan = json.loads((d / "plan.json").read_text())["plan"]
+    lib = CoreLib(d / CORE_LIBRARY, plan["prefix"], numeric)
+    scales = {k: 1.0 if numeric == "float" else 2.0 ** -plan["formats"][k] for k in ("X", "U", "I")}
+    return BuiltCore(lib, scales, numeric, controller, directory)
 
 
 @dataclass

@@ -9,7 +9,6 @@ import contextlib
 import html
 import json
 import math
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -60,8 +59,7 @@ def run_scenarios(
                             firmware(spec, numeric=numeric, controller=ctl, target=target, signing_key=signing_key)
                         )
                     else:
-                        tmp = builds.enter_context(tempfile.TemporaryDirectory(prefix="lqigdg_core_"))
-                        cores[ctl] = build_core(spec, numeric, ctl, directory=tmp)
+                        cores[ctl] = build_core(spec, numeric, ctl)
                 tick = None if on_step is None else (lambda f, n=name, c=ctl: on_step(n, c, f))
                 if transport == "mavlink":
                     with MavlinkSitl(
