@@ -195,6 +195,40 @@ def test_teardown_leaves_no_process(firmware):
     assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
 
 
+def test_flights_at_once_take_cpus_no_other_flight_holds(monkeypatch):
+    """Two flights at once (two threads here) run on two CPUs where there are two; a flight's CPU
+    is free again once it is released, and the thread's affinity is what it was."""
+    import os
+    import threading
+
+    from hil.sim import firmware_process
+
+    cpus = sorted(os.sched_getaffinity(0))
+    monkeypatch.setattr(
+        firmware_process, "CPU_CLAIM", f"\0lqigdg-test-{os.getpid()}-cpu-{{cpu}}"
+    )  # apart from real flights
+    first = []
+    other = threading.Thread(target=lambda: first.append(firmware_process.share_one_cpu()))
+    other.start()
+    other.join()
+    a, b = first[0], firmware_process.share_one_cpu()
+    try:
+        assert a.held and os.sched_getaffinity(0) == {b.cpu}
+        if len(cpus) > 1:
+            assert b.held and b.cpu != a.cpu
+        else:  # every CPU held: the process id's choice, shared
+            assert not b.held and b.cpu == a.cpu
+    finally:
+        b.release()
+        a.release()
+    assert sorted(os.sched_getaffinity(0)) == cpus
+    c = firmware_process.share_one_cpu()  # both released: the first choice is free again
+    try:
+        assert c.held and c.cpu == a.cpu
+    finally:
+        c.release()
+
+
 def test_firmware_runs_the_lqr_baseline_too(default_spec, tmp_path):
     exe = build_firmware(default_spec, tmp_path, controller="lqr")
     with MavlinkSitl(exe) as s:

@@ -2,30 +2,70 @@
 CPU that it and the simulator share in lockstep."""
 
 import os
+import socket
 import subprocess
 import tempfile
 
-__all__ = ["FirmwareProcess", "share_one_cpu"]
+__all__ = ["CPU_CLAIM", "FirmwareProcess", "SharedCpu", "share_one_cpu"]
 
 
 def share_one_cpu():
-    """Run this thread, and what it starts from now on, on one CPU; returns the CPUs it was
-    allowed before (to restore with ``os.sched_setaffinity(0, ...)``), or None where the system
-    has no affinity.
+    """Run this thread, and what it starts from now on, on one CPU; returns its :class:`SharedCpu`
+    (whose :meth:`~SharedCpu.release` gives the thread back the CPUs it was allowed), or None where
+    the system has no affinity.
 
     Lockstep is a strict hand-over: one side computes while the other waits. On one CPU a
     hand-over is a context switch; across two it is a cross-CPU wake-up, which on this project's
     virtual machines costs about three times the whole exchange (``benchmarks/bench_sitl.py``).
     QEMU's UART models take a byte at a time, so a period is hundreds of hand-overs between its
     threads and this one (strace counts some 840 futex calls a period): on one CPU a QEMU flight
-    takes about half the time (``benchmarks/bench_sitl.py --qemu``). The CPU is chosen by process
-    id among those allowed, so parallel workers spread out.
+    takes about half the time (``benchmarks/bench_sitl.py --qemu``).
+
+    The CPU is one that no other flight on this machine holds, if one is free: each holds its CPU
+    by binding a Unix socket to an abstract name (:data:`CPU_CLAIM`), which the kernel releases
+    when the socket closes or the process ends, and leaves no file. The search starts at a CPU
+    chosen by process id, which is also the choice when every CPU is held, so that parallel flights
+    spread out.
     """
     if not hasattr(os, "sched_setaffinity"):
         return None
     allowed = sorted(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {allowed[os.getpid() % len(allowed)]})
-    return set(allowed)
+    start = os.getpid() % len(allowed)
+    order = allowed[start:] + allowed[:start]
+    for cpu in order:
+        claim = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        try:
+            claim.bind(CPU_CLAIM.format(cpu=cpu))
+            break
+        except OSError:  # another flight holds it (or the name is taken): the next
+            claim.close()
+    else:
+        cpu, claim = order[0], None
+    os.sched_setaffinity(0, {cpu})
+    return SharedCpu(cpu, set(allowed), claim)
+
+
+#: the abstract socket name (a leading NUL: no file) a flight binds to hold CPU ``cpu``
+CPU_CLAIM = "\0lqigdg-flight-cpu-{cpu}"
+
+
+class SharedCpu:
+    """The CPU a flight runs on (:func:`share_one_cpu`), and the claim on it held until :meth:`release`."""
+
+    def __init__(self, cpu, allowed, claim):
+        self.cpu, self.allowed, self._claim = cpu, allowed, claim
+
+    @property
+    def held(self):
+        """True when this flight holds its CPU alone (every CPU was held by others otherwise)."""
+        return self._claim is not None
+
+    def release(self):
+        """The thread's CPUs as they were before, and the CPU free for another flight."""
+        os.sched_setaffinity(0, self.allowed)
+        if self._claim is not None:
+            self._claim.close()
+            self._claim = None
 
 
 class FirmwareProcess:

@@ -7,7 +7,6 @@ and arming travel on the ground-station UDP link, and each waits for its echo
 ends the firmware process even on an error or Ctrl-C.
 """
 
-import os
 import queue
 import socket
 import time
@@ -192,7 +191,7 @@ class MavlinkSitl:
     def _share_one_cpu(self):
         """This thread, the ground-station reader it starts and the firmware it launches on one
         CPU (:func:`hil.sim.firmware_process.share_one_cpu`); :meth:`close` restores the thread's
-        affinity."""
+        affinity and frees the CPU for another flight."""
         self._affinity = share_one_cpu()
 
     def _open_gcs(self, device, tlog):
@@ -316,9 +315,6 @@ class MavlinkSitl:
         return self.step(time_usec + self.clock_offset_usec, *reading)
 
     def close(self):
-        if self._affinity:
-            os.sched_setaffinity(0, self._affinity)
-            self._affinity = None
         if self.relay is not None:
             self.relay.close()
         for sock in (self.sim, self.server):
@@ -328,6 +324,9 @@ class MavlinkSitl:
             self.gcs.close()
         if self.firmware is not None:
             self.firmware.close()
+        if self._affinity is not None:  # the firmware has ended: its CPU is free for another flight
+            self._affinity.release()
+            self._affinity = None
 
     def __enter__(self):
         return self
