@@ -329,7 +329,7 @@ def test_parameters_from_the_page_are_verified_and_refusals_shown(live_session):
 
 def test_the_session_tlog_replays_into_the_dashboard(live_session, browser):
     web_port = free_port(socket.SOCK_STREAM)
-    gcs = _cli("gcs", "--replay", str(live_session["tlog"]), "--speed", "4", "--web", f"127.0.0.1:{web_port}")
+    gcs = _cli("gcs", "--replay", str(live_session["tlog"]), "--speed", "16", "--web", f"127.0.0.1:{web_port}")
     try:
         page = _open(browser, _page_url(gcs))
         page.wait_for_function(
