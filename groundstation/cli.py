@@ -52,8 +52,6 @@ def _cmd_gcs(args):
     if args.no_web:
         return _gcs_headless(args, peers, streams, tuner, tunes)
     from .backend import Backend, open_source
-    from .dashboard import serve
-    from .forward import Forwarder
 
     host, port = host_port(args.web, "gcs: --web")
     token = secrets.token_urlsafe(18)  # on every address: a process on this machine is not the operator either
@@ -74,6 +72,9 @@ def _cmd_gcs(args):
         )
     except (OSError, ValueError) as e:
         raise LqigdgError(f"gcs: {e}") from None
+    from .dashboard import serve  # Bokeh: imported once the source is open, so that a bad one is refused at once
+    from .forward import Forwarder
+
     try:
         fwd = Forwarder(source, peers) if peers else None
     except OSError as e:

@@ -147,6 +147,15 @@ def test_a_refused_campaign_loads_neither_dask_nor_the_flight_code(tmp_path, bad
     assert not {"numba", "pyarrow", "dask", "distributed"} & loaded, loaded
 
 
+def test_a_replay_that_is_no_tlog_is_refused_before_the_dashboard_loads(tmp_path):
+    """``gcs --replay`` of a file that is not a tlog is refused (exit 2) before Bokeh loads."""
+    bad = tmp_path / "flight.tlog"
+    bad.write_text("#!/bin/sh\n")
+    r, loaded = _heavy_loaded(["gcs", "--replay", str(bad), "--web", "127.0.0.1:1"], 2)
+    assert r.stderr.startswith("lqigdg: error: gcs: ") and str(bad) in r.stderr, r.stderr
+    assert not {"bokeh", "matplotlib", "numba"} & loaded, loaded
+
+
 def test_progress_is_a_bar_on_a_terminal_and_one_line_elsewhere():
     import io
     import os
