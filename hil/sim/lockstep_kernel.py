@@ -65,18 +65,27 @@ def _crc(buf, start, end, extra):
 
 
 @_jit
+def _copy(dst, at, src, start, n):
+    """``dst[at : at + n] = src[start : start + n]``, element by element: a slice assignment
+    would compile numba's shape-mismatch error and its string formatting, some 4 s of a cold
+    compile."""
+    for i in range(n):
+        dst[at + i] = src[start + i]
+
+
+@_jit
 def hil_sensor_into(out, seq, sysid, compid, time_usec, gyro, accel, mag, encoder):
     """The HIL_SENSOR frame of :func:`hil.sim.codec.hil_sensor_frame` into ``out`` (uint8); returns its length."""
     pay = np.zeros(SENSOR_SIZE, dtype=np.uint8)
-    pay[0:8] = np.array([time_usec], dtype=np.uint64).view(np.uint8)
+    _copy(pay, 0, np.array([time_usec], dtype=np.uint64).view(np.uint8), 0, 8)
     f = np.zeros(13, dtype=np.float32)
     for i in range(3):
         f[i] = accel[i]
         f[3 + i] = gyro[i]
         f[6 + i] = mag[i] / 100.0
     f[11] = encoder  # pressure_alt: the yaw encoder's count
-    pay[8:60] = f.view(np.uint8)
-    pay[60:64] = np.array([ALL_FIELDS], dtype=np.uint32).view(np.uint8)
+    _copy(pay, 8, f.view(np.uint8), 0, 52)
+    _copy(pay, 60, np.array([ALL_FIELDS], dtype=np.uint32).view(np.uint8), 0, 4)
     n = SENSOR_SIZE
     while n > 1 and pay[n - 1] == 0:
         n -= 1
@@ -90,7 +99,7 @@ def hil_sensor_into(out, seq, sysid, compid, time_usec, gyro, accel, mag, encode
     out[7] = SENSOR_ID & 0xFF
     out[8] = (SENSOR_ID >> 8) & 0xFF
     out[9] = SENSOR_ID >> 16
-    out[10 : 10 + n] = pay[:n]
+    _copy(out, 10, pay, 0, n)
     crc = _crc(out, 1, 10 + n, SENSOR_EXTRA)
     out[10 + n] = crc & 0xFF
     out[11 + n] = crc >> 8
@@ -136,10 +145,10 @@ def next_controls(buf, length, crc_extra, controls):
             i = end
             continue
         pay = np.zeros(CONTROLS_SIZE, dtype=np.uint8)
-        pay[: min(n, CONTROLS_SIZE)] = buf[i + 10 : i + 10 + min(n, CONTROLS_SIZE)]
+        _copy(pay, 0, buf, i + 10, min(n, CONTROLS_SIZE))
         t = pay[0:8].copy().view(np.uint64)[0]
         flags = pay[8:16].copy().view(np.uint64)[0]
-        controls[:] = pay[16:80].copy().view(np.float32)
+        _copy(controls, 0, pay[16:80].copy().view(np.float32), 0, 16)
         return end, True, t, flags
     return length, False, np.uint64(0), np.uint64(0)
 
@@ -244,7 +253,7 @@ def _periods(calls, lowat, fd, timeout_ms, seq, sysid, compid, crc_extra, rx, rx
         while True:
             used, found, answer, flags = next_controls(rx, rx_len[0], crc_extra, controls)
             rest = rx_len[0] - used
-            rx[:rest] = rx[used : rx_len[0]].copy()
+            _copy(rx, 0, rx, used, rest)  # forward: each byte is read before any write reaches it
             rx_len[0] = rest
             if found:
                 break
