@@ -304,7 +304,8 @@ def test_the_host_core_is_built_once_into_the_cache_and_without_one_where_none_c
     one of them flies the same."""
     import tempfile
 
-    from hil.build.cache import CORE_LIBRARY, core_library
+    from hil.build.cache import core_library
+    from hil.build.corelib import CORE_LIBRARY
 
     monkeypatch.setenv("LQIGDG_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))

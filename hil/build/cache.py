@@ -24,15 +24,11 @@ from pathlib import Path
 
 import pymavlink
 
-from codegen.generate import generate_files
-from codegen.render import write
-
-from .corelib import build_shared
+from .corelib import CORE_LIBRARY, build_generated
 from .firmware import COMMON_XML, build_firmware, generate_mavlink_headers
 
 __all__ = [
     "BUILD_SOURCES",
-    "CORE_LIBRARY",
     "KEEP",
     "cache_root",
     "code_hash",
@@ -69,42 +65,36 @@ def firmware(spec, **options):
     """The firmware of ``spec`` built with ``options`` (those of :func:`build_firmware`), from the
     cache when it holds it; a context manager that yields the executable (or ELF). A build with a
     signing key, or where the cache's folder cannot be made, is made in a temporary directory."""
-    done = cache_root() / _key(spec, options)
-    marker = done / "executable"
-    if options.get("signing_key") is not None or not (marker.exists() or _made()):
+
+    def build(staging):
+        (staging / "executable").write_text(build_firmware(spec, staging, **options).name)
+
+    done = None if options.get("signing_key") is not None else _cached(_key(spec, options), "executable", build)
+    if done is None:
         with tempfile.TemporaryDirectory(prefix="lqigdg_fw_") as tmp:
             yield build_firmware(spec, tmp, **options)
         return
-    if not marker.exists():
-
-        def build(staging):
-            (staging / "executable").write_text(build_firmware(spec, staging, **options).name)
-
-        _land(done, build)
-        _prune()
-    os.utime(done)  # recently used
-    yield done / marker.read_text()
-
-
-CORE_LIBRARY = "libcore.so"  #: the host library's name in a :func:`core_library` folder
+    yield done / (done / "executable").read_text()
 
 
 def core_library(spec, numeric="fixed", controller="game"):
-    """The core of ``spec`` built as a host shared library (:func:`~.corelib.build_shared`), from
-    the cache when it holds it.
+    """The core of ``spec`` built as a host shared library (:func:`~.corelib.build_generated`),
+    from the cache when it holds it.
 
     Returns the cache's folder of it: the generated files (``core/``, ``plan.json``) and the
-    library (:data:`CORE_LIBRARY`); None where the cache's folder cannot be made.
+    library (:data:`~.corelib.CORE_LIBRARY`); None where the cache's folder cannot be made.
     """
-    done = cache_root() / _key(spec, {"library": "host", "numeric": numeric, "controller": controller})
-    if not (done / CORE_LIBRARY).exists():
+    key = _key(spec, {"library": "host", "numeric": numeric, "controller": controller})
+    return _cached(key, CORE_LIBRARY, lambda staging: build_generated(staging, spec, numeric, controller))
+
+
+def _cached(key, made, build):
+    """The cache's folder ``key``, whose file ``made`` says it is built: landed by ``build(staging)``
+    first if it is missing, then marked recently used; None where the cache's folder cannot be made."""
+    done = cache_root() / key
+    if not (done / made).exists():
         if not _made():
             return None
-
-        def build(staging):
-            write(staging, generate_files(spec, numeric, controller=controller)[0])
-            build_shared(staging / "core", staging / CORE_LIBRARY)
-
         _land(done, build)
         _prune()
     os.utime(done)  # recently used

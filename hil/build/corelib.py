@@ -7,9 +7,14 @@ import ctypes
 import subprocess
 from pathlib import Path
 
+from codegen.generate import generate_files
+from codegen.render import write
+
 from .toolchain import CORE_WARNINGS, TOOLCHAINS
 
-__all__ = ["CoreLib", "build_shared"]
+__all__ = ["CORE_LIBRARY", "CoreLib", "build_generated", "build_shared"]
+
+CORE_LIBRARY = "libcore.so"  #: the host library's name in a folder :func:`build_generated` fills
 
 
 def build_shared(core_dir, out, *, toolchain="host", opt=None):
@@ -21,6 +26,14 @@ def build_shared(core_dir, out, *, toolchain="host", opt=None):
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stderr}")
     return Path(out)
+
+
+def build_generated(directory, spec, numeric="fixed", controller="game"):
+    """The core of ``spec`` generated into ``directory`` (``core/``, ``plan.json``) and built there
+    as the host library :data:`CORE_LIBRARY`; returns the library's path."""
+    directory = Path(directory)
+    write(directory, generate_files(spec, numeric, controller=controller)[0])
+    return build_shared(directory / "core", directory / CORE_LIBRARY)
 
 
 class CoreLib:

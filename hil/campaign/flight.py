@@ -13,8 +13,7 @@ import numpy as np
 
 from codegen.errors import InfeasibleDesignError, SpecError
 
-from ..build.cache import CORE_LIBRARY
-from ..build.corelib import CoreLib
+from ..build.corelib import CORE_LIBRARY, CoreLib
 from ..sim.inprocess import BuiltCore, build_core, run
 from ..sim.plant import AddedMass, Disturbance
 from ..sim.scenarios import AXES, build, evaluate, metrics

@@ -12,11 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.generate import generate_files
-from codegen.render import write
-
-from ..build.cache import CORE_LIBRARY, core_library
-from ..build.corelib import CoreLib, build_shared
+from ..build.cache import core_library
+from ..build.corelib import CORE_LIBRARY, CoreLib, build_generated
 from . import kernel
 from .plant import Plant
 
@@ -58,20 +55,15 @@ def build_core(spec, numeric="fixed", controller="game", directory=None):
     cached = core_library(spec, numeric, controller)
     if directory is not None:
         if cached is None:
-            _build_in(Path(directory), spec, numeric, controller)
+            build_generated(directory, spec, numeric, controller)
         else:
             shutil.copytree(cached, directory, dirs_exist_ok=True)
         return _load(Path(directory), numeric, controller, Path(directory))
     if cached is not None:
         return _load(cached, numeric, controller, None)
     with tempfile.TemporaryDirectory(prefix=f"lqigdg_{numeric}_{controller}_") as d:
-        _build_in(Path(d), spec, numeric, controller)
+        build_generated(d, spec, numeric, controller)
         return _load(Path(d), numeric, controller, None)
-
-
-def _build_in(d, spec, numeric, controller):
-    write(d, generate_files(spec, numeric, controller=controller)[0])
-    build_shared(d / "core", d / CORE_LIBRARY)
 
 
 def _load(d, numeric, controller, directory):
